@@ -1,0 +1,94 @@
+"""Controller parameters: Table 2 gains, the autopilot's own nominal vehicle (Table 1) and options.
+
+The autopilot never reads the simulator's configuration: its nominal vehicle is declared here. Each field has a
+default, a valid range and a unit; `gain_vector` packs them into the array that `autopilot.control.step` reads.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from l1quad.config import ConfigError, param
+from . import control as ctl
+
+CONTROLLERS = ("stc", "nftstc", "l1-stc", "l1-nftstc")
+
+
+@dataclass(frozen=True)
+class LoopGains:
+    """Sliding-surface, super-twisting and L1 gains of one loop (translation or rotation)."""
+    s_l: float = param(0.7, 0.01, 100.0, "1/s", "linear surface slope (STC)")
+    alpha: float = param(1.0, 0.0, 100.0, "", "NFT surface: weight of |e|^lambda")
+    beta: float = param(2.2, 1e-3, 100.0, "", "NFT surface: weight of |de|^mu")
+    lam: float = param(1.6, 1.0, 5.0, "", "NFT exponent lambda (> mu)")
+    mu: float = param(1.5, 1.0001, 1.9999, "", "NFT exponent mu, 1 < mu < 2")
+    k1: float = param(1.0, 0.0, 100.0, "", "super-twisting proportional gain")
+    k2: float = param(0.2, 0.0, 100.0, "", "super-twisting integral gain")
+    a_s: float = param(5.0, 0.1, 1000.0, "1/s", "L1 predictor: A_s = -a_s I6")
+    omega_c: float = param(10.0, 0.1, 1000.0, "rad/s", "L1 low-pass filter bandwidth")
+
+    def validate(self) -> None:
+        if self.lam <= self.mu:
+            raise ConfigError(f"lam = {self.lam} must exceed mu = {self.mu} (nonsingular terminal surface)")
+
+
+TRANSLATION_TABLE2 = LoopGains()
+ROTATION_TABLE2 = LoopGains(s_l=10.0, alpha=10.0, beta=1.0, lam=1.2, mu=1.1, k1=2.0, k2=0.4, a_s=10.0, omega_c=10.0)
+
+
+@dataclass(frozen=True)
+class NominalVehicle:
+    """What the controller believes the vehicle is (Table 1); the plant may differ."""
+    mass_kg: float = param(5.0, 0.01, 1000.0, "kg")
+    arm_m: float = param(0.5, 0.01, 10.0, "m")
+    ixx_kgm2: float = param(0.3125, 1e-6, 1000.0, "kg m^2")
+    iyy_kgm2: float = param(0.3125, 1e-6, 1000.0, "kg m^2")
+    izz_kgm2: float = param(0.625, 1e-6, 1000.0, "kg m^2")
+    jr_kgm2: float = param(1.0e-4, 0.0, 1.0, "kg m^2")
+    lift_coeff: float = param(5.0e-5, 1e-9, 1.0, "N s^2", "f = b Omega^2")
+    drag_coeff: float = param(1.0e-6, 1e-12, 1.0, "N m s^2", "tau = d Omega^2")
+    gravity_mps2: float = param(9.81, 0.0, 30.0, "m/s^2")
+    omega_max_radps: float = param(800.0, 1.0, 1e5, "rad/s", "rotor speed at a command of 1.0")
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Everything `control.step` needs."""
+    controller: str = field(default="l1-nftstc", metadata={"choices": CONTROLLERS, "doc": "control law"})
+    translation: LoopGains = TRANSLATION_TABLE2
+    rotation: LoopGains = ROTATION_TABLE2
+    vehicle: NominalVehicle = NominalVehicle()
+    ts_s: float = param(0.01, 1e-4, 0.1, "s", "control period T_s")
+    ff_mode: int = param(1, 0, 2, "", "attitude-command feed-forward: 0 none, 1 rate, 2 rate and acceleration")
+    uz_min_frac: float = param(0.1, 0.01, 1.0, "", "floor of U_Z as a fraction of m g")
+
+    def validate(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise ConfigError(f"controller = {self.controller!r} is not one of {', '.join(CONTROLLERS)}")
+
+
+def gain_vector(p: ControllerParams) -> np.ndarray:
+    """Pack `p` into the (NG,) array read by `control.step`."""
+    G = np.zeros(ctl.NG)
+    for off, lg in ((0, p.translation), (ctl.G_ROT, p.rotation)):
+        G[off + ctl.G_SL], G[off + ctl.G_ALPHA], G[off + ctl.G_BETA] = lg.s_l, lg.alpha, lg.beta
+        G[off + ctl.G_LAM], G[off + ctl.G_MU], G[off + ctl.G_K1] = lg.lam, lg.mu, lg.k1
+        G[off + ctl.G_K2], G[off + ctl.G_AS], G[off + ctl.G_WC] = lg.k2, lg.a_s, lg.omega_c
+    v = p.vehicle
+    G[ctl.G_M], G[ctl.G_L], G[ctl.G_IXX], G[ctl.G_IYY] = v.mass_kg, v.arm_m, v.ixx_kgm2, v.iyy_kgm2
+    G[ctl.G_IZZ], G[ctl.G_JR], G[ctl.G_B], G[ctl.G_D] = v.izz_kgm2, v.jr_kgm2, v.lift_coeff, v.drag_coeff
+    G[ctl.G_G], G[ctl.G_OMAX], G[ctl.G_TS] = v.gravity_mps2, v.omega_max_radps, p.ts_s
+    G[ctl.G_SURFACE] = ctl.SURFACE_NFT if "nftstc" in p.controller else ctl.SURFACE_LINEAR
+    G[ctl.G_L1] = 1.0 if p.controller.startswith("l1-") else 0.0
+    G[ctl.G_FF] = p.ff_mode
+    G[ctl.G_UZMIN] = p.uz_min_frac
+    return G
+
+
+def with_controller(p: ControllerParams, name: str) -> ControllerParams:
+    """A copy of `p` flying control law `name`."""
+    if name not in CONTROLLERS:
+        raise ConfigError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
+    return dataclasses.replace(p, controller=name)

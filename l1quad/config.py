@@ -1,0 +1,118 @@
+"""Frozen, range-checked configuration dataclasses and their loading from TOML mappings.
+
+Every field of a configuration class is declared with `param(default, lo, hi, unit, doc)`; `build(cls, mapping,
+source)` makes an instance from a (possibly nested) mapping, and rejects unknown keys, wrong types and values out
+of range with an error that names the key and the file, so that nothing starts on a bad configuration.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from typing import Any, Mapping
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+
+def param(default: Any, lo: float | None = None, hi: float | None = None, unit: str = "", doc: str = ""):
+    """A dataclass field with a default, an inclusive valid range [lo, hi], a unit and a description."""
+    return dataclasses.field(default=default, metadata={"lo": lo, "hi": hi, "unit": unit, "doc": doc})
+
+
+def check_ranges(obj: Any, where: str = "") -> None:
+    """Raise ConfigError if a numeric field of dataclass `obj` is NaN or outside its declared range."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
+        values = value if isinstance(value, tuple) else (value,)
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                continue
+            key = f"{where}{f.name}"
+            if math.isnan(v):
+                raise ConfigError(f"{key} is NaN; give a number")
+            if lo is not None and v < lo or hi is not None and v > hi:
+                unit = f" {f.metadata.get('unit')}" if f.metadata.get("unit") else ""
+                raise ConfigError(f"{key} = {v}{unit} is outside its valid range [{lo}, {hi}]")
+
+
+def _coerce(f: dataclasses.Field, value: Any, key: str, source: str) -> Any:
+    default = f.default
+    if dataclasses.is_dataclass(default) or (f.default_factory is not dataclasses.MISSING):  # type: ignore[misc]
+        proto = default if dataclasses.is_dataclass(default) else f.default_factory()  # type: ignore[misc]
+        if dataclasses.is_dataclass(proto):
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"{source}: {key} must be a table of keys, got {value!r}")
+            return build(type(proto), value, source, prefix=key + ".", base=proto)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{source}: {key} must be true or false, got {value!r}")
+        return value
+    if isinstance(default, (int, float)) and not isinstance(default, bool):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{source}: {key} must be a number, got {value!r}")
+        return float(value) if isinstance(default, float) else int(value) if float(value).is_integer() else value
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{source}: {key} must be a list, got {value!r}")
+        if default and len(value) != len(default):
+            raise ConfigError(f"{source}: {key} must have {len(default)} elements, got {len(value)}")
+        out = []
+        for v in value:
+            if isinstance(v, bool) or not isinstance(v, (int, float, list, tuple)):
+                raise ConfigError(f"{source}: {key} must hold numbers, got {v!r}")
+            out.append(tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v))
+        return tuple(out)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{source}: {key} must be a string, got {value!r}")
+        choices = f.metadata.get("choices")
+        if choices and value not in choices:
+            raise ConfigError(f"{source}: {key} = {value!r} is not one of {', '.join(choices)}")
+        return value
+    return value
+
+
+def build(cls: type, mapping: Mapping[str, Any], source: str = "<config>", prefix: str = "", base: Any = None):
+    """Make a `cls` instance from `mapping`, starting from `base` (or the defaults); strict about keys and ranges."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(mapping) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"{source}: unknown key {prefix}{unknown[0]}; valid keys here: {', '.join(sorted(fields))}")
+    changes = {name: _coerce(fields[name], value, prefix + name, source) for name, value in mapping.items()}
+    obj = dataclasses.replace(base, **changes) if base is not None else cls(**changes)
+    try:
+        check_ranges(obj, prefix)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    post = getattr(obj, "validate", None)
+    if post is not None:
+        try:
+            post()
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: {exc}") from None
+    return obj
+
+
+def load_toml(path: str) -> dict:
+    """Read a TOML file; a syntax error names the file and the line."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def to_dict(obj: Any) -> dict:
+    """A JSON-friendly dict of a (nested) configuration dataclass."""
+    return dataclasses.asdict(obj)
