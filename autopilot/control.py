@@ -16,7 +16,9 @@ Arrays (float64, Z-up frames: world NWU, body FLU, ZYX Euler angles):
 Choices where the paper is silent (EQUATIONS.md "open"): nu of the super-twisting term by explicit Euler at T_s;
 the attitude-command rates by backward differences (G_FF: 0 none, 1 rate only, 2 rate and acceleration);
 U_Z floored at G_UZMIN * m g so that the attitude command stays defined; rotor forces clipped to
-[0, b omega_max^2] with the clipped rotors counted in D_SAT; the L1 state predictor integrated exactly over T_s
+[0, b omega_max^2] with yaw given the lowest priority (a yaw demand beyond the rotors' headroom is reduced
+before any rotor is clipped, so that thrust, roll and pitch keep their authority), and the rotors whose demanded
+force was out of range counted in D_SAT; the L1 state predictor integrated exactly over T_s
 with the measurement held (zero-order hold), the adaptation law evaluated at each sample.
 """
 from __future__ import annotations
@@ -210,18 +212,39 @@ def step(G, C, Y, R, W, D):
         d[D_UWRENCH], d[D_UWRENCH + 1], d[D_UWRENCH + 2], d[D_UWRENCH + 3] = U1, U2, U3, U4
         # ---- rotor mixing (inverse of the U-map), clipped to what the rotors can give
         yaw_part = b * U4 / (4.0 * dcoef)
-        f0 = U1 / 4.0 - U3 / (2.0 * L) - yaw_part
-        f1 = U1 / 4.0 - U2 / (2.0 * L) + yaw_part
-        f2 = U1 / 4.0 + U3 / (2.0 * L) - yaw_part
-        f3 = U1 / 4.0 + U2 / (2.0 * L) + yaw_part
+        # thrust + roll/pitch share of each rotor; the yaw share enters rotors 2, 4 with +, rotors 1, 3 with -
+        g0 = U1 / 4.0 - U3 / (2.0 * L)
+        g1 = U1 / 4.0 - U2 / (2.0 * L)
+        g2 = U1 / 4.0 + U3 / (2.0 * L)
+        g3 = U1 / 4.0 + U2 / (2.0 * L)
+        # D_SAT counts the rotors whose *demanded* force (plain inverse mix) is outside [0, fmax]
         sat = 0.0
-        for i, f in enumerate((f0, f1, f2, f3)):
+        for f in (g0 - yaw_part, g1 + yaw_part, g2 - yaw_part, g3 + yaw_part):
+            if f < 0.0 or f > fmax:
+                sat += 1.0
+        # Yaw-deprioritised desaturation (FIX, rigid-body L1-NFTSTC divergence): the yaw torque of this vehicle
+        # is weak (d/b = 0.02 m "arm", at most 2 d omega_max^2 = 1.28 N m), and a yaw demand that exceeds it used
+        # to be clipped per rotor, which drives rotors 1, 3 to 0 and 2, 4 to fmax and so leaves *no* roll/pitch
+        # torque (U2 = U3 = 0): the attitude then runs away. As in common multirotor mixers (PX4's
+        # MultirotorMixer adds yaw last with the remaining headroom; ArduPilot's AP_MotorsMatrix sacrifices yaw
+        # first), |yaw_part| is reduced to the largest value that keeps every rotor inside [0, fmax] given the
+        # thrust/roll/pitch share, then all rotors are clipped as before. Identical to plain clipping whenever
+        # nothing saturates (the paper plant in Scenario 1 never does).
+        if sat > 0.0:
+            sy = 1.0 if yaw_part >= 0.0 else -1.0
+            ylim = abs(yaw_part)
+            for k, gk in enumerate((g0, g1, g2, g3)):
+                gk = 0.0 if gk < 0.0 else (fmax if gk > fmax else gk)
+                up_room = (k == 1 or k == 3) == (sy > 0.0)  # does the yaw share push this rotor up?
+                room = fmax - gk if up_room else gk
+                if room < ylim:
+                    ylim = room
+            yaw_part = sy * ylim
+        for i, f in enumerate((g0 - yaw_part, g1 + yaw_part, g2 - yaw_part, g3 + yaw_part)):
             if f < 0.0:
                 f = 0.0
-                sat += 1.0
             elif f > fmax:
                 f = fmax
-                sat += 1.0
             d[D_F + i] = f
             w = math.sqrt(f / b)
             W[v, i] = w

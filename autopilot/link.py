@@ -1,0 +1,178 @@
+"""The autopilot's I/O: the simulator link (PX4's simulator API, client side), Zenoh internals, the 100 Hz loop.
+
+The loop is driven by HIL_SENSOR timestamps: whenever the vehicle clock reaches the next control tick (every
+T_s), the core runs once on the latest ground truth (ODOMETRY of the same time) and HIL_ACTUATOR_CONTROLS goes
+back with the sensor's `time_usec`, which is what the simulator's lockstep waits for. The same code follows a
+real-time simulator, which simply sends sensors at the wall-clock pace. Conversions from NED/FRD happen here,
+through `l1quad.frames`, and nowhere else in the autopilot.
+"""
+from __future__ import annotations
+
+import math
+import select
+import socket
+import sys
+import time
+
+from l1quad import frames
+from l1quad.mav import AUTOPILOT_COMPONENT, HIL_ACTUATOR_LOCKSTEP, MAV, MODE_ARMED, SYSTEM_ID, Endpoint
+from .core import FlightCore
+
+
+class SimLinkError(RuntimeError):
+    """The simulator could not be reached or went away."""
+
+
+def parse_address(spec: str, default_port: int = 4560):
+    """'tcp:127.0.0.1:4560' / 'udp:127.0.0.1:4560' / '127.0.0.1:4560' -> (transport, host, port)."""
+    parts = spec.split(":")
+    transport = "tcp"
+    if parts[0] in ("tcp", "udp"):
+        transport, parts = parts[0], parts[1:]
+    host = parts[0] if parts and parts[0] else "127.0.0.1"
+    try:
+        port = int(parts[1]) if len(parts) > 1 else default_port
+    except ValueError:
+        raise ValueError(f"bad simulator address {spec!r}; expected tcp:HOST:PORT or udp:HOST:PORT") from None
+    return transport, host, port
+
+
+class SimClient:
+    """Connection to the simulator with MAVLink framing."""
+
+    def __init__(self, spec: str, timeout_s: float = 30.0):
+        self.transport, self.host, self.port = parse_address(spec)
+        self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT)
+        deadline = time.monotonic() + timeout_s
+        if self.transport == "tcp":
+            while True:
+                try:
+                    self.sock = socket.create_connection((self.host, self.port), timeout=1.0)
+                    break
+                except OSError as exc:
+                    if time.monotonic() > deadline:
+                        raise SimLinkError(f"cannot reach the simulator at tcp {self.host}:{self.port} "
+                                           f"within {timeout_s:g} s ({exc}); start `l1quad-sim` first") from None
+                    time.sleep(0.05)
+            self.sock.settimeout(None)
+            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        else:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.bind(("127.0.0.1", 0))
+        self.send(MAV.MAVLink_heartbeat_message(
+            MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_GENERIC, 0, 0, MAV.MAV_STATE_STANDBY, 3).pack(self.endpoint.mav))
+
+    def send(self, data: bytes) -> None:
+        try:
+            if self.transport == "tcp":
+                self.sock.sendall(data)
+            else:
+                self.sock.sendto(data, (self.host, self.port))
+        except OSError as exc:
+            raise SimLinkError(f"simulator link lost: {exc}") from None
+
+    def receive(self, timeout_s):
+        """Messages within timeout_s (None = block). Returns None when the simulator closed the link."""
+        r, _, _ = select.select([self.sock], [], [], timeout_s)
+        if not r:
+            return []
+        try:
+            data = self.sock.recv(65536)
+        except OSError:
+            return None
+        if not data:
+            return None
+        return self.endpoint.parse(data)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def measurement_from_odometry(msg):
+    """Z-up (pos, vel, eta, eta_dot) from an ODOMETRY message (pose in local NED, twist in body FRD)."""
+    q_zup = frames.quat_ned_to_zup(msg.q)
+    n = math.sqrt(sum(c * c for c in q_zup))
+    if not n > 0.0 or not math.isfinite(n):
+        raise ValueError("ODOMETRY quaternion is zero or not finite")
+    q_zup = tuple(c / n for c in q_zup)
+    eta = frames.euler_from_quat(q_zup)
+    pos = frames.ned_to_zup((msg.x, msg.y, msg.z))
+    vel_flu = frames.ned_to_zup((msg.vx, msg.vy, msg.vz))  # FRD -> FLU: the same C
+    w, x, y, z = q_zup
+    vx, vy, vz = vel_flu
+    vel = ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
+           2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
+           2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
+    rates = frames.ned_to_zup((msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+    eta_dot = frames.euler_rates_from_body_rates(eta, rates)
+    values = pos + vel + eta + eta_dot
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError("ODOMETRY holds a non-finite value")
+    return pos, vel, eta, eta_dot
+
+
+class ControlLoop:
+    """Turns the simulator's message stream into control steps and actuator messages."""
+
+    def __init__(self, core: FlightCore, sim: SimClient, pub=None, gcs=None, log=None):
+        self.core = core
+        self.sim = sim
+        self.pub = pub
+        self.gcs = gcs
+        self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.ts_us = int(round(core.params.ts_s * 1e6))
+        self.next_tick_us = None
+        self.meas = None
+        self.meas_time_us = -1
+        self.bad_state = 0
+        self.control_steps = 0
+        self.time_usec = 0
+
+    def handle(self, msg) -> None:
+        """Process one message from the simulator."""
+        mid = msg.get_msgId()
+        if mid == MAV.MAVLINK_MSG_ID_ODOMETRY:
+            try:
+                self.meas = measurement_from_odometry(msg)
+                self.meas_time_us = msg.time_usec
+            except ValueError as exc:
+                self.bad_state += 1
+                if self.bad_state < 5:
+                    self.log(f"autopilot: dropped ODOMETRY: {exc}")
+        elif mid == MAV.MAVLINK_MSG_ID_HIL_SENSOR:
+            self.on_sensor(msg.time_usec)
+
+    def on_sensor(self, time_usec: int) -> None:
+        """Run the control step when the vehicle clock reaches the next tick, and answer the simulator."""
+        self.time_usec = time_usec
+        if self.next_tick_us is None:
+            self.next_tick_us = time_usec
+        if time_usec < self.next_tick_us or self.meas is None:
+            return
+        self.next_tick_us = time_usec - (time_usec % self.ts_us) + self.ts_us
+        core = self.core
+        if self.gcs is not None:
+            self.gcs.before_step(time_usec, self.meas)
+        cmd = core.step(time_usec * 1e-6, *self.meas)
+        mode = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MODE_ARMED if core.armed else 0)
+        controls = list(cmd) + [0.0] * 12
+        self.sim.send(MAV.MAVLink_hil_actuator_controls_message(
+            time_usec, controls, mode, HIL_ACTUATOR_LOCKSTEP).pack(self.sim.endpoint.mav))
+        self.control_steps += 1
+        if self.pub is not None:
+            core.fill_control(self.pub.buffer, time_usec)
+            self.pub.put()
+
+    def run(self) -> str:
+        """Until the simulator closes the link: returns 'sim-closed'."""
+        sim_sock = self.sim.sock
+        while True:
+            if self.gcs is not None:
+                ready = self.gcs.poll(sim_sock)
+                if sim_sock not in ready:
+                    continue
+            msgs = self.sim.receive(None)
+            if msgs is None:
+                return "sim-closed"
+            for m in msgs:
+                self.handle(m)

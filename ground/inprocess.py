@@ -1,0 +1,48 @@
+"""The in-process fast path: the simulator and autopilot cores composed directly, no sockets or processes.
+
+It produces the same telemetry arrays as a run across the processes (schemas of `l1quad.telemetry`), so the same
+scoring applies; tests compare the two to show that the MAVLink link adds no quantization or lag.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from autopilot.core import FlightCore
+from l1quad import telemetry
+from sitl import dynamics as dyn
+from sitl.sim import Simulation
+from .scenario import Scenario
+
+
+def run(scenario: Scenario, controller: str, progress=None):
+    """Fly `scenario` with `controller`: returns (truth (N, 41), control (N, 70), summary dict)."""
+    sim = Simulation(scenario.sim, scenario.vehicle)
+    core = FlightCore(dataclasses.replace(scenario.autopilot, controller=controller))
+    core.armed = True
+    n = scenario.sim.steps
+    truth = np.zeros((n, len(telemetry.TRUTH_FIELDS)))
+    control = np.zeros((n, len(telemetry.CONTROL_FIELDS)))
+    omax = scenario.vehicle.omega_max_radps
+    wall0 = time.perf_counter()
+    status = "done"
+    k = 0
+    for k in range(n):
+        if sim.diverged():
+            status = "diverged"
+            break
+        t = sim.truth()
+        sim.fill_truth(truth[k])
+        cmd = core.step(sim.time_s, t[dyn.T_POS:dyn.T_POS + 3], t[dyn.T_VEL:dyn.T_VEL + 3],
+                        t[dyn.T_ETA:dyn.T_ETA + 3], t[dyn.T_ETAD:dyn.T_ETAD + 3])
+        core.fill_control(control[k], sim.time_usec)
+        sim.command([c * omax for c in cmd])
+        sim.advance()
+        if progress is not None and (k + 1) % 1000 == 0:
+            progress(k + 1, n)
+    else:
+        k = n
+    return truth[:k], control[:k], {"status": status, "wall_time_s": time.perf_counter() - wall0,
+                                    "sim_time_s": k * scenario.sim.ts_s}

@@ -1,0 +1,159 @@
+"""`l1quad run`: fly a scenario across the real processes (simulator and autopilot as OS processes, MAVLink
+between them, Zenoh telemetry to us), score every run, print a table and write results.json.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from l1quad import telemetry
+from . import scoring
+from .scenario import Scenario, write_json
+from .telemetry_sink import TelemetrySink
+
+
+class RunError(RuntimeError):
+    """A run could not complete; the message says why and what to do."""
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1 (bound and released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _tail(path: Path, n: int = 8) -> str:
+    try:
+        lines = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return "\n".join(lines[-n:])
+
+
+def _stop(procs) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + 5.0
+    for p in procs:
+        try:
+            p.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float = 0.0, zenoh_connect=None,
+                  progress=None, sim_transport: str = "tcp") -> dict:
+    """One run of `sc` with `controller` across the processes. Returns its result row (see docs/results.md)."""
+    import zenoh
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg_path = run_dir / "scenario.json"
+    write_json(cfg_path, sc.process_config(controller))
+    zport = free_port()
+    ep = telemetry.endpoint(zport)
+    listen = [] if zenoh_connect else [ep]
+    connect = list(zenoh_connect or [])
+    child_connect = connect or [ep]
+    sim_port = free_port()
+    py = sys.executable
+    zargs = sum((["--zenoh-connect", e] for e in child_connect), []) + ["--zenoh-wait", "15"]
+    sim_cmd = [py, "-m", "sitl", "--config", str(cfg_path), "--port", str(sim_port), "--transport", sim_transport,
+               "--watchdog", "10"] + zargs
+    if speed > 0:
+        sim_cmd += ["--speed", str(speed)]
+    ap_cmd = [py, "-m", "autopilot", "--config", str(cfg_path), "--controller", controller, "--arm",
+              "--sim", f"{sim_transport}:127.0.0.1:{sim_port}"] + zargs
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    with zenoh.open(telemetry.session_config(listen, connect)) as session:
+        sink = TelemetrySink(session)
+        logs = {name: open(run_dir / f"{name}.log", "w") for name in ("sim", "autopilot")}
+        procs = []
+        wall0 = time.perf_counter()
+        try:
+            sim_p = subprocess.Popen(sim_cmd, stdout=logs["sim"], stderr=subprocess.STDOUT, env=env)
+            procs.append(sim_p)
+            ap_p = subprocess.Popen(ap_cmd, stdout=logs["autopilot"], stderr=subprocess.STDOUT, env=env)
+            procs.append(ap_p)
+            steps = sc.sim.steps
+            last = 0.0
+            while sim_p.poll() is None or ap_p.poll() is None:
+                time.sleep(0.05)
+                if ap_p.poll() not in (None, 0) and sim_p.poll() is None:
+                    break  # the autopilot died: stop the simulator below
+                if progress is not None and time.monotonic() - last > 0.5:
+                    last = time.monotonic()
+                    progress(len(sink.truth), steps)
+            _stop(procs)
+            wall = time.perf_counter() - wall0
+            done = sink.event("sim", "done")
+            if sim_p.returncode not in (0, 3) or done is None:
+                raise RunError(f"the simulator failed (exit {sim_p.returncode}):\n{_tail(run_dir / 'sim.log')}\n"
+                               f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
+            if ap_p.returncode not in (0, None):
+                raise RunError(f"the autopilot failed (exit {ap_p.returncode}):\n{_tail(run_dir / 'autopilot.log')}")
+            n = int(done.get("samples", 0))
+            if not sink.wait_samples(n, n, 10.0):
+                raise RunError(f"telemetry incomplete: {len(sink.truth)}/{n} truth and {len(sink.control)}/{n} "
+                               "control samples arrived over Zenoh")
+        except KeyboardInterrupt:
+            _stop(procs)
+            raise
+        finally:
+            _stop(procs)
+            for f in logs.values():
+                f.close()
+        truth, control = sink.arrays()
+        sink.close()
+    row = score_run(sc, controller, truth, control, sim_status=done.get("status", "done"))
+    row.update(wall_time_s=wall, real_time_factor=row["sim_time_s"] / wall if wall > 0 else None,
+               mode="processes", watchdog_events=done.get("watchdog_events", 0),
+               bad_packets=done.get("bad_packets", 0))
+    return row
+
+
+def score_run(sc: Scenario, controller: str, truth, control, sim_status: str = "done") -> dict:
+    """The result row of one run from its telemetry arrays."""
+    obstacles = [(o.center_m, o.radius_m) for o in sc.obstacles]
+    fault_t = sc.sim.damage.time_s if sc.sim.damage.enabled else None
+    metrics = scoring.score(truth, control, sc.sim.ts_s, sc.scoring, obstacles=obstacles, fault_time_s=fault_t,
+                            goal_m=None, sim_status=sim_status)
+    row = {"scenario": sc.name, "controller": controller, "seed": sc.seed,
+           "sim_time_s": metrics["samples"] * sc.sim.ts_s}
+    row.update(metrics)
+    return row
+
+
+def print_table(rows: list[dict], file=sys.stdout) -> None:
+    """A plain text table of the main metrics."""
+    head = f"{'scenario':10s} {'controller':10s} {'seed':>4s} {'ISE':>9s} {'IAE':>8s} {'max err':>8s} " \
+           f"{'diverged':>9s} {'RTF':>6s}"
+    print(head, file=file)
+    print("-" * len(head), file=file)
+    for r in rows:
+        ise = f"{r['ise']:9.2f}" if r.get("ise") is not None else f"{'-':>9s}"
+        iae = f"{r['iae']:8.2f}" if r.get("iae") is not None else f"{'-':>8s}"
+        mx = f"{r['max_error_m']:8.2f}" if r.get("max_error_m") is not None else f"{'-':>8s}"
+        dv = f"{r['diverged_at_s']:.1f} s" if r.get("diverged") and r.get("diverged_at_s") is not None else (
+            "yes" if r.get("diverged") else "no")
+        rtf = f"{r['real_time_factor']:5.1f}x" if r.get("real_time_factor") else f"{'-':>6s}"
+        print(f"{r['scenario']:10s} {r['controller']:10s} {r['seed']:4d} {ise} {iae} {mx} {dv:>9s} {rtf}",
+              file=file)
+
+
+def write_results(out_dir: Path, rows: list[dict], extra: dict | None = None) -> Path:
+    """results.json in out_dir, written atomically."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    doc = {"schema": "l1quad.results.v1", "runs": rows}
+    doc.update(extra or {})
+    path = out_dir / "results.json"
+    write_json(path, json.loads(json.dumps(doc, default=float)))
+    return path

@@ -1,0 +1,191 @@
+"""Scenario files: one validated schema for the vehicle, plant, disturbances, faults, controller, reference,
+obstacles, duration and seed; `--set KEY=VALUE` overrides; resolution into what each process reads.
+
+A scenario is a TOML file (scenarios/*.toml, docs/scenarios.md):
+
+    name = "wind"            description = "..."
+    duration_s = 90.0        seed = 1
+    [sim]        sitl.sim.SimConfig keys (model, substeps, initial, wind, periodic, damage, ...)
+    [vehicle]    sitl.vehicle.VehicleConfig overrides of the paper's Table 1
+    [autopilot]  autopilot.params.ControllerParams overrides (gains, options)
+    [reference]  type = "circle" (radius_m, period_s, altitude_m) or "guided" (the potential-field guidance)
+    [[obstacles]] center_m = [x, y, z] (paper frame, Z up), radius_m
+    [scoring]    ground.scoring.ScoringConfig keys
+
+Every key is checked: an unknown key, a wrong type or a value out of range is a ConfigError naming the key and the
+file, raised before anything starts. Positions in scenarios are in the paper's frame (X north, Y west, Z up).
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from l1quad.config import ConfigError, build, load_toml, param
+from autopilot.params import ControllerParams
+from sitl.sim import SimConfig
+from sitl.vehicle import VehicleConfig
+from .scoring import ScoringConfig
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+TOP_KEYS = ("name", "description", "duration_s", "seed", "sim", "vehicle", "autopilot", "reference", "obstacles",
+            "scoring", "guidance")
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """The reference the vehicle tracks (paper frame)."""
+    type: str = field(default="circle", metadata={"choices": ("circle",), "doc": "reference kind"})
+    radius_m: float = param(5.0, 0.1, 1000.0, "m")
+    period_s: float = param(30.0, 1.0, 1e4, "s", "time of one lap")
+    altitude_m: float = param(5.0, 0.0, 1000.0, "m")
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A sphere (paper frame) the vehicle must keep out of; flown as a fence exclusion circle."""
+    center_m: tuple = param((0.0, 0.0, 0.0), -1e4, 1e4, "m")
+    radius_m: float = param(1.0, 0.01, 1000.0, "m")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A fully resolved, validated scenario."""
+    name: str
+    description: str
+    path: str
+    duration_s: float
+    seed: int
+    sim: SimConfig
+    vehicle: VehicleConfig
+    autopilot: ControllerParams
+    reference: ReferenceConfig
+    obstacles: tuple
+    scoring: ScoringConfig
+    raw: dict
+
+    def process_config(self, controller: str | None = None) -> dict:
+        """The JSON document the simulator and autopilot processes read (--config)."""
+        ap = self.autopilot if controller is None else dataclasses.replace(self.autopilot, controller=controller)
+        return {"scenario": self.name, "sim": dataclasses.asdict(self.sim),
+                "vehicle": dataclasses.asdict(self.vehicle), "autopilot": dataclasses.asdict(ap),
+                "reference": dataclasses.asdict(self.reference),
+                "obstacles": [dataclasses.asdict(o) for o in self.obstacles]}
+
+    def resolved(self) -> dict:
+        """Every parameter of the scenario after defaults and overrides (for results.json)."""
+        d = self.process_config()
+        d.update(name=self.name, duration_s=self.duration_s, seed=self.seed,
+                 scoring=dataclasses.asdict(self.scoring))
+        return d
+
+
+def scenario_dirs() -> list[Path]:
+    """Where scenario names are looked up: ./scenarios, then the repository's scenarios/."""
+    here = Path(__file__).resolve().parents[1] / "scenarios"
+    return [Path.cwd() / "scenarios", here]
+
+
+def find(name_or_path: str) -> Path:
+    """Path of a scenario given by name (scenarios/NAME.toml) or by path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" and p.exists():
+        return p
+    for d in scenario_dirs():
+        c = d / f"{name_or_path}.toml"
+        if c.exists():
+            return c
+    known = sorted({c.stem for d in scenario_dirs() if d.exists() for c in d.glob("*.toml")})
+    raise ConfigError(f"no scenario {name_or_path!r}; known scenarios: {', '.join(known) or 'none'} "
+                      "(or give a path to a .toml file)")
+
+
+def parse_set(item: str):
+    """'a.b.c=VALUE' -> (['a','b','c'], value); VALUE is read as a TOML value, else kept as a string."""
+    if "=" not in item:
+        raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. --set wind.w20_mps=15.4")
+    key, text = item.split("=", 1)
+    key = key.strip()
+    if not key:
+        raise ConfigError(f"--set {item!r}: empty key")
+    try:
+        value = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text
+    parts = key.split(".")
+    # convenience: wind.*, periodic.*, damage.*, initial.*, model belong to [sim]
+    if parts[0] in ("wind", "periodic", "damage", "initial", "model", "substeps", "home"):
+        parts = ["sim"] + parts
+    return parts, value
+
+
+def apply_sets(raw: dict, sets: list[str]) -> dict:
+    """A copy of raw with --set overrides applied."""
+    out = copy.deepcopy(raw)
+    for item in sets or []:
+        parts, value = parse_set(item)
+        node = out
+        for p in parts[:-1]:
+            nxt = node.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"--set {item!r}: {p} is not a table")
+            node = nxt
+        node[parts[-1]] = value
+    return out
+
+
+def from_mapping(raw: dict, source: str) -> Scenario:
+    """Validate and resolve a scenario mapping."""
+    unknown = sorted(set(raw) - set(TOP_KEYS))
+    if unknown:
+        raise ConfigError(f"{source}: unknown key {unknown[0]}; valid top-level keys: {', '.join(TOP_KEYS)}")
+    name = raw.get("name", Path(source).stem)
+    duration = raw.get("duration_s", 90.0)
+    seed = raw.get("seed", 1)
+    sim_map = dict(raw.get("sim", {}))
+    for k in ("duration_s", "seed"):
+        if k in sim_map:
+            raise ConfigError(f"{source}: sim.{k} is set at the top level of a scenario ({k} = ...)")
+    sim_map.update(duration_s=duration, seed=seed)
+    sim = build(SimConfig, sim_map, source, prefix="sim.")
+    vehicle = build(VehicleConfig, raw.get("vehicle", {}), source, prefix="vehicle.")
+    autopilot = build(ControllerParams, raw.get("autopilot", {}), source, prefix="autopilot.")
+    reference = build(ReferenceConfig, raw.get("reference", {}), source, prefix="reference.")
+    scoring = build(ScoringConfig, raw.get("scoring", {}), source, prefix="scoring.")
+    obstacles = []
+    for i, o in enumerate(raw.get("obstacles", [])):
+        if not isinstance(o, dict):
+            raise ConfigError(f"{source}: obstacles[{i}] must be a table with center_m and radius_m")
+        obstacles.append(build(Obstacle, o, source, prefix=f"obstacles[{i}]."))
+    if raw.get("guidance") is not None and not isinstance(raw["guidance"], dict):
+        raise ConfigError(f"{source}: guidance must be a table")
+    return Scenario(name=str(name), description=str(raw.get("description", "")), path=source,
+                    duration_s=float(duration), seed=int(seed), sim=sim, vehicle=vehicle, autopilot=autopilot,
+                    reference=reference, obstacles=tuple(obstacles), scoring=scoring, raw=raw)
+
+
+def load(name_or_path: str, sets: list[str] | None = None, seed: int | None = None,
+         duration_s: float | None = None) -> Scenario:
+    """Find, read, override and validate a scenario."""
+    path = find(name_or_path)
+    raw = apply_sets(load_toml(str(path)), sets or [])
+    if seed is not None:
+        raw["seed"] = seed
+    if duration_s is not None:
+        raw["duration_s"] = duration_s
+    return from_mapping(raw, str(path))
+
+
+def write_json(path: Path, doc: dict) -> None:
+    """Write JSON atomically (temporary file, then rename): readers never see half a file."""
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=2, default=float))
+    tmp.replace(path)

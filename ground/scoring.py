@@ -1,0 +1,91 @@
+"""Scoring of a run from its telemetry: ISE, IAE, maximum error, divergence, clearance, saturation.
+
+Pure functions over the sample arrays of `l1quad.telemetry` (rows = control steps, columns = schema fields).
+Definitions (docs/results.md): e_p(t_k) = p(t_k) - p_d(t_k) at every control step k of the run;
+ISE = sum_k |e_p|^2 T_s and IAE = sum_k |e_p| T_s (rectangle rule at the control rate, the paper's T_s).
+A run diverges at the first step where the tilt exceeds `diverge_tilt_deg` or |e_p| exceeds `diverge_error_m`,
+or when the simulator stopped on a non-finite state.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from l1quad.config import param
+from l1quad.telemetry import CONTROL_INDEX as CI, TRUTH_INDEX as TI
+
+
+@dataclass(frozen=True)
+class ScoringConfig:
+    """Divergence criteria."""
+    diverge_tilt_deg: float = param(90.0, 1.0, 180.0, "deg", "tilt beyond which the run counts as lost")
+    diverge_error_m: float = param(20.0, 0.1, 1e6, "m", "position error beyond which the run counts as lost")
+
+
+def join(truth: np.ndarray, control: np.ndarray):
+    """Rows of truth and control with the same time_usec, in time order: (truth_rows, control_rows)."""
+    if len(truth) == 0 or len(control) == 0:
+        return truth[:0], control[:0]
+    tt = truth[:, 0].astype(np.int64)
+    tc = control[:, 0].astype(np.int64)
+    common, it, ic = np.intersect1d(tt, tc, assume_unique=False, return_indices=True)
+    return truth[it], control[ic]
+
+
+def tilt_deg(truth: np.ndarray) -> np.ndarray:
+    """Angle between body up and world up (deg) per row."""
+    qx, qy = truth[:, TI["quat_x"]], truth[:, TI["quat_y"]]
+    cos_tilt = np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0)
+    return np.degrees(np.arccos(cos_tilt))
+
+
+def score(truth: np.ndarray, control: np.ndarray, ts_s: float, cfg: ScoringConfig = ScoringConfig(),
+          obstacles=(), fault_time_s: float | None = None, goal_m=None, sim_status: str = "done") -> dict:
+    """Metrics of one run from its joined telemetry (see module docstring)."""
+    t, c = join(truth, control)
+    n = len(t)
+    out = {"samples": n}
+    if n == 0:
+        out.update(ise=None, iae=None, max_error_m=None, diverged=True, diverged_at_s=None)
+        return out
+    time_s = t[:, 0] * 1e-6
+    pos = t[:, TI["pos_m_x"]:TI["pos_m_x"] + 3]
+    ref = c[:, CI["ref_pos_m_x"]:CI["ref_pos_m_x"] + 3]
+    err = np.linalg.norm(pos - ref, axis=1)
+    tilt = tilt_deg(t)
+    bad = (tilt > cfg.diverge_tilt_deg) | (err > cfg.diverge_error_m) | ~np.isfinite(err)
+    first = int(np.argmax(bad)) if bad.any() else None
+    diverged = first is not None or sim_status == "diverged"
+    finite = np.isfinite(err)
+    out.update(
+        ise=float(np.sum(err[finite] ** 2) * ts_s),
+        iae=float(np.sum(err[finite]) * ts_s),
+        max_error_m=float(np.max(err[finite])) if finite.any() else None,
+        diverged=bool(diverged),
+        diverged_at_s=float(time_s[first]) if first is not None else (float(time_s[-1]) if diverged else None),
+        max_tilt_deg=float(np.nanmax(tilt)),
+        rotor_saturation_pct=float(100.0 * np.mean(c[:, CI["saturated_rotors"]] > 0)),
+        final_error_m=float(err[-1]),
+    )
+    if obstacles:
+        dmin = math.inf
+        collided = False
+        for centre, radius in obstacles:
+            d = np.linalg.norm(pos - np.asarray(centre, dtype=float), axis=1)
+            dmin = min(dmin, float(np.nanmin(d)))
+            collided = collided or bool(np.any(d < radius))
+        out.update(min_obstacle_distance_m=dmin, collided=collided)
+    else:
+        out.update(min_obstacle_distance_m=None, collided=False)
+    if goal_m is not None:
+        out["final_goal_distance_m"] = float(np.linalg.norm(pos[-1] - np.asarray(goal_m, dtype=float)))
+    else:
+        out["final_goal_distance_m"] = None
+    if fault_time_s is not None:
+        after = time_s >= fault_time_s
+        out["max_error_after_fault_m"] = float(np.nanmax(err[after])) if after.any() else None
+    else:
+        out["max_error_after_fault_m"] = None
+    return out

@@ -1,0 +1,48 @@
+"""Shared command-line plumbing of the three processes: config files, Zenoh options, clean shutdown on signals."""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+
+from .config import ConfigError, load_toml
+
+
+def load_config_file(path: str) -> dict:
+    """A resolved scenario (JSON) or a TOML file, as a dict; errors name the file."""
+    if path.endswith(".json"):
+        try:
+            with open(path) as fh:
+                return json.load(fh)
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: no such file") from None
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{path}: not valid JSON: {exc}") from None
+    return load_toml(path)
+
+
+def add_zenoh_args(p: argparse.ArgumentParser) -> None:
+    """--zenoh-connect/--zenoh-listen/--zenoh-wait/--no-zenoh/--vehicle-id."""
+    g = p.add_argument_group("telemetry (Zenoh)")
+    g.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (a ground station or your zenohd)")
+    g.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (default: none)")
+    g.add_argument("--zenoh-wait", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for a telemetry subscriber before starting (so none is lost)")
+    g.add_argument("--no-zenoh", action="store_true", help="publish no telemetry")
+    g.add_argument("--vehicle-id", default="v1", help="vehicle name in the Zenoh key space (default v1)")
+
+
+def install_signal_handlers() -> None:
+    """SIGTERM raises KeyboardInterrupt, so that a terminated child unwinds like Ctrl-C (finally blocks run)."""
+    def _raise(signum, frame):
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, _raise)
+
+
+def fail(prog: str, message: str, code: int = 2) -> int:
+    """Print an error the user can act on and return an exit code."""
+    print(f"{prog}: error: {message}", file=sys.stderr, flush=True)
+    return code

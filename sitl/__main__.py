@@ -1,0 +1,97 @@
+"""`l1quad-sim`: the simulated vehicle process (PX4 simulator API on TCP/UDP, Zenoh ground truth)."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from l1quad import procs, telemetry
+from l1quad.config import ConfigError, build
+from .link import LinkError, SimLink, run
+from .sim import SimConfig, Simulation
+from .vehicle import load_vehicle
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="l1quad-sim", description=__doc__)
+    p.add_argument("--config", help="resolved scenario (.json) or TOML with [sim] and [vehicle] tables")
+    p.add_argument("--vehicle", help="vehicle TOML (default: the paper's Table 1)")
+    p.add_argument("--model", choices=("paper", "rigid-body"), help="plant model (default from config: paper)")
+    p.add_argument("--duration", type=float, help="seconds of simulated time; 0 runs until stopped")
+    p.add_argument("--seed", type=int, help="seed of the wind and every other random source")
+    p.add_argument("--transport", choices=("tcp", "udp"), default="tcp")
+    p.add_argument("--port", type=int, default=4560, help="port to listen on for the autopilot (default 4560)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--speed", type=float, default=0.0,
+                   help="real time at this factor (1 = wall clock); default 0 = lockstep, as fast as possible")
+    p.add_argument("--connect-timeout", type=float, default=30.0, help="seconds to wait for the autopilot")
+    p.add_argument("--watchdog", type=float, default=2.0, help="lockstep: seconds to wait for controls")
+    p.add_argument("--watchdog-action", choices=("stop", "hold", "fall"), default="stop",
+                   help="when the autopilot does not answer: stop with an error, hold the last command, cut rotors")
+    p.add_argument("--progress", action="store_true", help="print progress to stderr")
+    procs.add_zenoh_args(p)
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    procs.install_signal_handlers()
+    try:
+        data = procs.load_config_file(args.config) if args.config else {}
+        source = args.config or "<defaults>"
+        sim_map = dict(data.get("sim", {}))
+        for key, val in (("model", args.model), ("duration_s", args.duration), ("seed", args.seed)):
+            if val is not None:
+                sim_map[key] = val
+        cfg = build(SimConfig, sim_map, source, prefix="sim.")
+        vehicle = load_vehicle(args.vehicle, data.get("vehicle"))
+    except ConfigError as exc:
+        return procs.fail("l1quad-sim", str(exc))
+    sim = Simulation(cfg, vehicle)
+    session = None
+    link = None
+    try:
+        try:
+            link = SimLink(args.transport, args.host, args.port)
+        except OSError as exc:
+            return procs.fail("l1quad-sim", f"cannot listen on {args.transport} {args.host}:{args.port}: {exc}; "
+                                            "is another simulator running? choose --port")
+        print(f"l1quad-sim: listening on {args.transport} {args.host}:{link.port} ({cfg.model} plant, "
+              f"{'lockstep' if args.speed <= 0 else f'real time x{args.speed:g}'})", file=sys.stderr, flush=True)
+        pub = None
+        if not args.no_zenoh:
+            import zenoh
+            session = zenoh.open(telemetry.session_config(args.zenoh_listen, args.zenoh_connect))
+            pub = telemetry.Publisher(session, args.vehicle_id, "sim", "truth")
+            if args.zenoh_wait > 0 and not pub.wait_for_subscriber(args.zenoh_wait):
+                return procs.fail("l1quad-sim", f"no telemetry subscriber within {args.zenoh_wait:g} s on "
+                                                f"{args.zenoh_connect or args.zenoh_listen}")
+        link.accept(args.connect_timeout)
+        if pub is not None:
+            pub.event("started", model=cfg.model, steps=cfg.steps, ts_s=cfg.ts_s, seed=cfg.seed)
+        progress = None
+        if args.progress:
+            progress = lambda k, n: print(f"sim: {k}/{n} steps", file=sys.stderr, flush=True)  # noqa: E731
+        summary = run(sim, link, pub, lockstep=args.speed <= 0, speed=args.speed or 1.0,
+                      watchdog_s=args.watchdog, watchdog_action=args.watchdog_action, progress=progress)
+        if pub is not None:
+            pub.event("done", time_usec=sim.time_usec, samples=pub.sent, **summary)
+        print(f"l1quad-sim: {summary['status']}: {summary['steps']} steps, {summary['sim_time_s']:.2f} s simulated "
+              f"in {summary['wall_time_s']:.2f} s", file=sys.stderr, flush=True)
+        return 0 if summary["status"] == "done" else 3
+    except LinkError as exc:
+        if session is not None and pub is not None:
+            pub.event("error", message=str(exc), time_usec=sim.time_usec, samples=pub.sent)
+        return procs.fail("l1quad-sim", str(exc), 4)
+    except KeyboardInterrupt:
+        if session is not None and pub is not None:
+            pub.event("interrupted", time_usec=sim.time_usec, samples=pub.sent)
+        return 130
+    finally:
+        if link is not None:
+            link.close()
+        if session is not None:
+            session.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,141 @@
+"""The simulated vehicle as one pure object: plant, wind, periodic disturbance and propeller damage, stepped one
+control period at a time. No sockets, clocks or printing: `sitl.link` drives it, and so can an in-process run.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from l1quad.config import ConfigError, param
+from . import dynamics as dyn
+from .disturbances import DamageConfig, PeriodicConfig, periodic_wrench, rotor_effectiveness
+from .vehicle import VehicleConfig
+from .wind import DrydenWind, WindConfig
+
+
+@dataclass(frozen=True)
+class InitialConfig:
+    """Where the vehicle starts (paper frame: X north, Y west, Z up)."""
+    pos_m: tuple = param((0.0, 0.0, 0.0), -1e4, 1e4, "m", "initial position, Z-up")
+    yaw_rad: float = param(0.0, -3.1416, 3.1416, "rad")
+    rotors: str = field(default="hover", metadata={"choices": ("hover", "stopped"),
+                                                   "doc": "initial rotor speeds: hover speed or at rest"})
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything the simulator process needs besides the vehicle."""
+    model: str = field(default="paper", metadata={"choices": tuple(dyn.MODELS), "doc": "plant model"})
+    ts_s: float = param(0.01, 1e-4, 0.1, "s", "control period (one lockstep step)")
+    substeps: int = param(10, 1, 1000, "", "RK4 substeps per control period (10 -> 1 kHz)")
+    duration_s: float = param(90.0, 0.0, 1e6, "s")
+    seed: int = param(1, 0, 2**32 - 1, "", "seed of every random source of the simulator")
+    initial: InitialConfig = InitialConfig()
+    wind: WindConfig = WindConfig()
+    periodic: PeriodicConfig = PeriodicConfig()
+    damage: DamageConfig = DamageConfig()
+    home: tuple = param((47.397742, 8.545594, 488.0), -1e4, 1e4, "deg, deg, m", "home lat, lon, alt AMSL")
+    gps_rate_hz: float = param(10.0, 0.0, 1000.0, "Hz", "HIL_GPS rate (0 = none)")
+    diverge_pos_m: float = param(1e4, 1.0, 1e9, "m", "stop the run when the vehicle is this far from home")
+
+    def validate(self) -> None:
+        if self.model not in dyn.MODELS:
+            raise ConfigError(f"model = {self.model!r} is not one of {', '.join(dyn.MODELS)}")
+
+    @property
+    def steps(self) -> int:
+        """Number of control periods in the run."""
+        return int(round(self.duration_s / self.ts_s))
+
+
+class Simulation:
+    """One vehicle. `truth()` describes the current instant; `command(omega)` sets the rotor-speed commands held
+    over the next period; `advance()` integrates that period. `time_usec` is the vehicle clock."""
+
+    def __init__(self, cfg: SimConfig, vehicle: VehicleConfig):
+        self.cfg = cfg
+        self.vehicle = vehicle
+        self.model = dyn.MODELS[cfg.model]
+        self.P = vehicle.to_array()
+        rotor = vehicle.hover_radps() if cfg.initial.rotors == "hover" else 0.0
+        self.S = dyn.initial_state(self.model, cfg.initial.pos_m, cfg.initial.yaw_rad, rotor)[None, :].copy()
+        self.U = dyn.healthy_inputs(1)
+        self.T = np.zeros((1, dyn.NT))
+        self.rng = np.random.default_rng(cfg.seed)
+        self.wind = DrydenWind(cfg.wind, self.rng)
+        self.k = 0
+        self.ts_us = int(round(cfg.ts_s * 1e6))
+        self._inertia = (vehicle.ixx_kgm2, vehicle.iyy_kgm2, vehicle.izz_kgm2)
+        self._prepare()
+
+    @property
+    def time_s(self) -> float:
+        return self.k * self.cfg.ts_s
+
+    @property
+    def time_usec(self) -> int:
+        return self.k * self.ts_us
+
+    def _prepare(self) -> None:
+        """Disturbance inputs for the period starting now, held over it (zero-order hold at the control rate)."""
+        t = self.time_s
+        u = self.U[0]
+        eff, effd = rotor_effectiveness(self.cfg.damage, t)
+        u[dyn.U_EFF:dyn.U_EFF + 4] = eff
+        u[dyn.U_EFFD:dyn.U_EFFD + 4] = effd
+        force, torque = periodic_wrench(self.cfg.periodic, t, self.vehicle.mass_kg, self._inertia)
+        u[dyn.U_FEXT:dyn.U_FEXT + 3] = force
+        u[dyn.U_TEXT:dyn.U_TEXT + 3] = torque
+        s = self.S[0]
+        vel = s[6:9] if self.model == dyn.MODEL_PAPER else s[3:6]
+        w = u[dyn.U_WIND:dyn.U_WIND + 3]  # last period's wind: the airspeed that sets the frozen-turbulence V
+        airspeed = float(np.sqrt((vel[0] - w[0]) ** 2 + (vel[1] - w[1]) ** 2 + (vel[2] - w[2]) ** 2))
+        u[dyn.U_WIND:dyn.U_WIND + 3] = self.wind.step(self.cfg.ts_s, float(s[2]), airspeed)
+        dyn.observe(self.model, self.S, self.P, self.U, self.T)
+
+    def truth(self) -> np.ndarray:
+        """Ground truth (NT,) at the current instant, Z-up (see `sitl.dynamics` T_* indices)."""
+        return self.T[0]
+
+    @property
+    def inputs(self) -> np.ndarray:
+        """The (NU,) input row of the current period: commands, effectiveness, disturbance wrench, wind."""
+        return self.U[0]
+
+    def command(self, omega_cmd_radps) -> None:
+        """Rotor-speed commands (rad/s, 4) for the current period; NaN entries keep the previous command."""
+        u = self.U[0]
+        for i in range(4):
+            w = float(omega_cmd_radps[i])
+            if w == w:  # not NaN
+                u[dyn.U_CMD + i] = w
+
+    def advance(self) -> None:
+        """Integrate one control period and prepare the next one."""
+        dyn.step(self.model, self.S, self.P, self.U, self.cfg.ts_s, self.cfg.substeps)
+        self.k += 1
+        self._prepare()
+
+    def diverged(self) -> bool:
+        """True when the state is not finite or the vehicle left the region of interest."""
+        s = self.S[0]
+        return not np.isfinite(s).all() or float(np.abs(s[0:3]).max()) > self.cfg.diverge_pos_m
+
+    def fill_truth(self, buf: np.ndarray) -> None:
+        """Write the `l1quad.telemetry.TRUTH_FIELDS` sample of the current instant into buf."""
+        t = self.T[0]
+        u = self.U[0]
+        buf[0] = self.time_usec
+        buf[1:17] = t[0:16]
+        buf[17:21] = t[dyn.T_OMEGA:dyn.T_OMEGA + 4]
+        buf[21:30] = t[dyn.T_ACC:dyn.T_ACC + 9]
+        buf[30:33] = u[dyn.U_WIND:dyn.U_WIND + 3]
+        buf[33:37] = u[dyn.U_CMD:dyn.U_CMD + 4]
+        buf[37:41] = u[dyn.U_EFF:dyn.U_EFF + 4]
+
+
+def replace(cfg: SimConfig, **changes) -> SimConfig:
+    """A copy of cfg with changes (convenience for tests and sweeps)."""
+    return dataclasses.replace(cfg, **changes)

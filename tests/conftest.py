@@ -1,0 +1,73 @@
+"""Shared fixtures: random generator, the Table 1 vehicle as the plant's parameter array, the Table 2 gains.
+
+Numba kernels are compiled with cache=True, so only the first run on a machine pays the compile time.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from autopilot import control as ctl
+from autopilot import params as prm
+from sitl import dynamics as dyn
+from sitl.vehicle import load_vehicle
+
+MODEL_NAMES = tuple(dyn.MODELS)  # ("paper", "rigid-body")
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    """Seeded generator: every randomized test is reproducible."""
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def vehicle():
+    """The paper's vehicle (Table 1 plus the documented open values), as a VehicleConfig."""
+    return load_vehicle()
+
+
+@pytest.fixture
+def P(vehicle) -> np.ndarray:
+    """Plant parameter array (NP,), a fresh copy per test (tests may switch ground/drag off)."""
+    return vehicle.to_array()
+
+
+@pytest.fixture
+def P_free(vehicle) -> np.ndarray:
+    """Plant parameters without ground and without aerodynamic drag: the idealized rigid body."""
+    P = vehicle.to_array()
+    P[dyn.P_GROUND] = 0.0
+    P[dyn.P_KDRAG] = 0.0
+    return P
+
+
+@pytest.fixture(scope="session")
+def hover_radps(vehicle) -> float:
+    """sqrt(m g / (4 b)): each rotor carries a quarter of the weight."""
+    return vehicle.hover_radps()
+
+
+@pytest.fixture(scope="session")
+def gains() -> dict:
+    """Gain vectors (NG,) of the four controllers, Table 2 defaults, keyed by controller name."""
+    return {name: prm.gain_vector(prm.with_controller(prm.ControllerParams(), name)) for name in prm.CONTROLLERS}
+
+
+@pytest.fixture(params=MODEL_NAMES)
+def model(request) -> int:
+    """Each plant model in turn."""
+    return dyn.MODELS[request.param]
+
+
+def measurement_from_truth(T: np.ndarray, Y: np.ndarray) -> None:
+    """Controller measurement Y (n, 12) = position, velocity, Euler angles, Euler rates from truth T (n, NT)."""
+    Y[:, 0:3] = T[:, dyn.T_POS:dyn.T_POS + 3]
+    Y[:, 3:6] = T[:, dyn.T_VEL:dyn.T_VEL + 3]
+    Y[:, 6:9] = T[:, dyn.T_ETA:dyn.T_ETA + 3]
+    Y[:, 9:12] = T[:, dyn.T_ETAD:dyn.T_ETAD + 3]
+
+
+def controller_buffers(n: int = 1):
+    """Fresh (C, Y, R, W, D) arrays for `control.step`."""
+    return ctl.new_state(n), np.zeros((n, 12)), np.zeros((n, 10)), np.zeros((n, 4)), np.zeros((n, ctl.ND))

@@ -1,0 +1,195 @@
+"""l1quad.frames: Z-up (NWU/FLU) <-> NED/FRD conversions, ZYX Euler <-> quaternion, body <-> Euler rates.
+
+Oracle: scipy.spatial.transform.Rotation (intrinsic "ZYX" = Rz(psi) Ry(theta) Rx(phi), quaternions scalar-last).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+from scipy.spatial.transform import Rotation
+
+from l1quad import frames as fr
+
+C = np.diag([1.0, -1.0, -1.0])  # NWU -> NED and FLU -> FRD (180 deg about x)
+E3 = np.array([0.0, 0.0, 1.0])
+
+finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
+angle = st.floats(min_value=-math.pi, max_value=math.pi, allow_nan=False)
+# pitch away from the +-90 deg gimbal lock, where ZYX Euler angles are not unique
+pitch = st.floats(min_value=-1.5, max_value=1.5, allow_nan=False)
+rate = st.floats(min_value=-50.0, max_value=50.0, allow_nan=False)
+
+
+def random_euler(rng, n):
+    return np.column_stack([rng.uniform(-math.pi, math.pi, n), rng.uniform(-1.5, 1.5, n),
+                            rng.uniform(-math.pi, math.pi, n)])
+
+
+def rot_from_euler(phi, theta, psi):
+    return Rotation.from_euler("ZYX", [psi, theta, phi]).as_matrix()
+
+
+def rot_from_quat(q):
+    w, x, y, z = q
+    return Rotation.from_quat([x, y, z, w]).as_matrix()
+
+
+def same_quat(q1, q2, **kw):
+    """Quaternions equal up to the double cover (q and -q are the same rotation)."""
+    q1, q2 = np.asarray(q1), np.asarray(q2)
+    s = 1.0 if np.dot(q1, q2) >= 0.0 else -1.0
+    assert_allclose(q1, s * q2, **kw)
+
+
+# ---------------------------------------------------------------- round trips
+
+@given(st.tuples(finite, finite, finite))
+def test_vector_round_trip_and_matrix(v):
+    assert_allclose(fr.ned_to_zup(fr.zup_to_ned(v)), v, rtol=0, atol=0)
+    assert_allclose(fr.zup_to_ned(v), C @ np.asarray(v), rtol=0, atol=0)
+
+
+@given(angle, pitch, angle)
+def test_euler_round_trip(phi, theta, psi):
+    assert_allclose(fr.euler_ned_to_zup(*fr.euler_zup_to_ned(phi, theta, psi)), (phi, theta, psi), atol=0)
+
+
+@given(st.tuples(finite, finite, finite, finite).filter(lambda q: np.linalg.norm(q) > 1e-3))
+def test_quat_round_trip(q):
+    q = np.asarray(q) / np.linalg.norm(q)
+    assert_allclose(fr.quat_ned_to_zup(fr.quat_zup_to_ned(q)), q, atol=0)
+
+
+@given(angle, pitch, angle)
+def test_euler_quat_euler(phi, theta, psi):
+    q = fr.quat_from_euler(phi, theta, psi)
+    assert_allclose(np.linalg.norm(q), 1.0, rtol=1e-12)
+    eta = fr.euler_from_quat(q)
+    # compare as angles (wrap differences) to survive psi = +-pi
+    d = [fr.wrap_pi(a - b) for a, b in zip(eta, (phi, theta, psi))]
+    assert_allclose(d, 0.0, atol=1e-9)
+
+
+# ---------------------------------------------------------------- against the rotation-matrix oracle
+
+def test_quat_from_euler_matches_scipy(rng):
+    for phi, theta, psi in random_euler(rng, 200):
+        q = fr.quat_from_euler(phi, theta, psi)
+        x, y, z, w = Rotation.from_euler("ZYX", [psi, theta, phi]).as_quat()
+        same_quat(q, (w, x, y, z), atol=1e-12)
+        assert_allclose(rot_from_quat(q), rot_from_euler(phi, theta, psi), atol=1e-12)
+
+
+def test_euler_from_quat_matches_scipy(rng):
+    q = rng.normal(size=(200, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    for qq in q:
+        phi, theta, psi = fr.euler_from_quat(qq)
+        assert -math.pi / 2 <= theta <= math.pi / 2
+        assert_allclose(rot_from_euler(phi, theta, psi), rot_from_quat(qq), atol=1e-9)
+
+
+def test_elementary_rotations():
+    """Rz(psi) Ry(theta) Rx(phi): a pure roll/pitch/yaw gives the textbook single-axis quaternion."""
+    a = 0.3
+    same_quat(fr.quat_from_euler(a, 0, 0), (math.cos(a / 2), math.sin(a / 2), 0, 0), atol=1e-15)
+    same_quat(fr.quat_from_euler(0, a, 0), (math.cos(a / 2), 0, math.sin(a / 2), 0), atol=1e-15)
+    same_quat(fr.quat_from_euler(0, 0, a), (math.cos(a / 2), 0, 0, math.sin(a / 2)), atol=1e-15)
+
+
+# ---------------------------------------------------------------- physical consistency of the frame change
+
+def test_ned_conversions_agree_with_the_matrix_C(rng):
+    """R_ned = C R_zup C: Euler and quaternion conversions are the same change of frame."""
+    for phi, theta, psi in random_euler(rng, 100):
+        R_zup = rot_from_euler(phi, theta, psi)
+        R_ned_expected = C @ R_zup @ C
+        assert_allclose(rot_from_euler(*fr.euler_zup_to_ned(phi, theta, psi)), R_ned_expected, atol=1e-12)
+        q_ned = fr.quat_zup_to_ned(fr.quat_from_euler(phi, theta, psi))
+        assert_allclose(rot_from_quat(q_ned), R_ned_expected, atol=1e-12)
+        same_quat(q_ned, fr.quat_from_euler(*fr.euler_zup_to_ned(phi, theta, psi)), atol=1e-12)
+
+
+def test_positive_zup_pitch_is_nose_down_and_a_negative_ned_pitch():
+    """In FLU/NWU a pitch theta > 0 (about the *left* axis) turns forward x to (cos, 0, -sin): nose below the
+    horizon. In FRD/NED positive pitch (about the *right* axis) is nose up, so the same attitude is -theta.
+    """
+    theta = 0.2
+    R_zup = rot_from_euler(0.0, theta, 0.0)
+    nose_nwu = R_zup @ np.array([1.0, 0, 0])
+    assert nose_nwu[2] < 0.0  # nose below the horizon (Z up)
+    phi_n, theta_n, psi_n = fr.euler_zup_to_ned(0.0, theta, 0.0)
+    assert theta_n < 0.0
+    assert_allclose((phi_n, theta_n, psi_n), (0.0, -theta, 0.0), atol=0)
+    nose_ned = rot_from_euler(phi_n, theta_n, psi_n) @ np.array([1.0, 0, 0])
+    assert nose_ned[2] > 0.0  # the nose points down: NED z is down
+    assert_allclose(nose_ned, fr.zup_to_ned(nose_nwu), atol=1e-15)
+
+
+def test_thrust_axis_up_flu_is_minus_down_frd(rng):
+    """Thrust along body up (FLU e3) is along body -down (FRD -e3): R_zup e3 in NWU == -R_ned e3 expressed back."""
+    for phi, theta, psi in random_euler(rng, 100):
+        thrust_nwu = rot_from_euler(phi, theta, psi) @ E3
+        R_ned = rot_from_quat(fr.quat_zup_to_ned(fr.quat_from_euler(phi, theta, psi)))
+        thrust_ned = -R_ned @ E3
+        assert_allclose(fr.zup_to_ned(thrust_nwu), thrust_ned, atol=1e-12)
+        assert_allclose(fr.ned_to_zup(thrust_ned), thrust_nwu, atol=1e-12)
+
+
+def test_yaw_sense():
+    """A yaw of +90 deg in NWU (nose to the west) is -90 deg in NED (west is -east)."""
+    psi_zup = math.pi / 2
+    nose_nwu = rot_from_euler(0, 0, psi_zup) @ np.array([1.0, 0, 0])
+    assert_allclose(nose_nwu, (0, 1, 0), atol=1e-15)  # +Y = west
+    _, _, psi_ned = fr.euler_zup_to_ned(0, 0, psi_zup)
+    assert_allclose(psi_ned, -math.pi / 2)
+    assert_allclose(rot_from_euler(0, 0, psi_ned) @ np.array([1.0, 0, 0]), (0, -1, 0), atol=1e-15)  # NED -y = west
+
+
+# ---------------------------------------------------------------- rates
+
+@settings(max_examples=200)
+@given(angle, pitch, angle, rate, rate, rate)
+def test_body_euler_rates_inverse(phi, theta, psi, a, b, c):
+    eta = (phi, theta, psi)
+    assert_allclose(fr.euler_rates_from_body_rates(eta, fr.body_rates_from_euler_rates(eta, (a, b, c))),
+                    (a, b, c), rtol=1e-9, atol=1e-9 * (1.0 + 1.0 / math.cos(theta) ** 2) * 50)
+    assert_allclose(fr.body_rates_from_euler_rates(eta, fr.euler_rates_from_body_rates(eta, (a, b, c))),
+                    (a, b, c), rtol=1e-9, atol=1e-9 * (1.0 + 1.0 / math.cos(theta) ** 2) * 50)
+
+
+def test_body_rates_are_the_kinematics_of_R(rng):
+    """omega = W(eta) eta_dot is the body angular velocity: R^T dR/dt = [omega]x (central difference oracle)."""
+    h = 1e-6
+    for _ in range(50):
+        eta = random_euler(rng, 1)[0]
+        etad = rng.uniform(-3, 3, 3)
+        Rp = rot_from_euler(*(eta + h * etad))
+        Rm = rot_from_euler(*(eta - h * etad))
+        Om = rot_from_euler(*eta).T @ (Rp - Rm) / (2 * h)
+        omega_fd = np.array([Om[2, 1], Om[0, 2], Om[1, 0]])
+        assert_allclose(Om + Om.T, 0.0, atol=1e-7)  # skew-symmetric
+        assert_allclose(fr.body_rates_from_euler_rates(eta, etad), omega_fd, atol=1e-7)
+
+
+def test_body_rates_convert_like_vectors(rng):
+    """Body rates FLU -> FRD by C, and the NED Euler rates are (phid, -thetad, -psid): both routes agree."""
+    for _ in range(50):
+        eta = random_euler(rng, 1)[0]
+        etad = rng.uniform(-3, 3, 3)
+        w_flu = fr.body_rates_from_euler_rates(eta, etad)
+        eta_n = fr.euler_zup_to_ned(*eta)
+        etad_n = (etad[0], -etad[1], -etad[2])
+        assert_allclose(fr.zup_to_ned(w_flu), fr.body_rates_from_euler_rates(eta_n, etad_n), atol=1e-12)
+
+
+def test_wrap_pi():
+    x = np.linspace(-20, 20, 401)
+    w = np.array([fr.wrap_pi(a) for a in x])
+    assert np.all(w >= -math.pi) and np.all(w < math.pi)
+    assert_allclose(np.sin(w), np.sin(x), atol=1e-12)
+    assert_allclose(np.cos(w), np.cos(x), atol=1e-12)

@@ -1,0 +1,254 @@
+"""Dryden wind (sitl.wind): exact discretization, statistics, frames, reproducibility and configuration."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from l1quad.config import ConfigError, build
+from sitl.wind import (FT_M, KT_MPS, PRESETS_W20_MPS, DrydenWind, WindConfig, dryden_scales,
+                       second_order_discrete)
+
+SEED = 20250878
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(SEED)
+
+
+def gusts(wind: DrydenWind, n: int, dt: float, h: float, v: float) -> np.ndarray:
+    """(n, 3) gust components (u, v, w) after each of n steps."""
+    out = np.empty((n, 3))
+    step = wind.step
+    for i in range(n):
+        step(dt, h, v)
+        out[i] = wind.gust
+    return out
+
+
+def rms(x: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.mean(x * x, axis=0))
+
+
+def autocorr(x: np.ndarray, lag: int) -> float:
+    x = x - x.mean()
+    return float(np.dot(x[:-lag], x[lag:]) / (len(x) - lag) / np.mean(x * x))
+
+
+# -- the discretization itself (deterministic) --------------------------------------------------------------------
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(min_value=1e-9, max_value=200.0))
+def test_second_order_keeps_unit_stationary_covariance(eps):
+    m11, m12, m21, m22, n11, n21, n22 = second_order_discrete(eps)
+    M = np.array([[m11, m12], [m21, m22]])
+    N = np.array([[n11, 0.0], [n21, n22]])
+    assert np.allclose(M @ M.T + N @ N.T, np.eye(2), atol=1e-13, rtol=0)
+    assert n11 >= 0 and n22 >= 0
+
+
+@pytest.mark.parametrize("eps", [1e-6, 1e-3, 0.05, 0.3, 0.7, 2.0])
+def test_second_order_matches_van_loan(eps):
+    """Closed form vs. a numerical Van Loan discretization of the Jordan realisation (a = 1, sigma = 1)."""
+    from scipy.linalg import expm
+    a, h, q = 1.0, eps, 1.0
+    A = np.array([[-a, 1.0], [0.0, -a]])
+    BBt = np.array([[0.0, 0.0], [0.0, q]])
+    E = expm(np.block([[-A, BBt], [np.zeros((2, 2)), A.T]]) * h)
+    phi = E[2:, 2:].T
+    qd = phi @ E[:2, 2:]
+    S = np.array([[1 / (2 * a * a), 0.0], [1 / (2 * a), 1 / (2 * a)]])
+    Si = np.linalg.inv(S)
+    assert np.allclose(S @ S.T, np.array([[1 / (4 * a**4), 1 / (4 * a**3)], [1 / (4 * a**3), 1 / (2 * a * a)]]))
+    m11, m12, m21, m22, n11, n21, n22 = second_order_discrete(eps)
+    N = np.array([[n11, 0.0], [n21, n22]])
+    assert np.allclose([[m11, m12], [m21, m22]], Si @ phi @ S, atol=1e-14)
+    qz = Si @ qd @ Si.T
+    assert np.allclose(N @ N.T, qz, rtol=1e-9, atol=1e-16)
+
+
+def test_second_order_autocorrelation_is_mil_f_8785c():
+    """c M^k c^T equals the lateral/vertical Dryden autocorrelation (1 - tau/(2T)) exp(-tau/T) exactly."""
+    eps = 0.04
+    m11, m12, m21, m22, *_ = second_order_discrete(eps)
+    M = np.array([[m11, m12], [m21, m22]])
+    c = np.array([0.5, math.sqrt(3) / 2])
+    for k in (0, 1, 10, 25, 50, 120):
+        tau = k * eps
+        assert c @ np.linalg.matrix_power(M, k) @ c == pytest.approx((1 - tau / 2) * math.exp(-tau), abs=1e-12)
+
+
+def test_low_altitude_scales():
+    h_ft = 5.0 / FT_M
+    lu, lv, lw, su, sv, sw = dryden_scales(5.0, 10.0)
+    k = 0.177 + 0.000823 * h_ft
+    assert lw == pytest.approx(5.0)
+    assert lu == lv == pytest.approx(h_ft / k**1.2 * FT_M)
+    assert sw == pytest.approx(1.0)
+    assert su == sv == pytest.approx(1.0 / k**0.4)
+    # at the top of the low-altitude forms (1000 ft) all lengths and sigmas meet; clamped above
+    lu, lv, lw, su, sv, sw = dryden_scales(1000 * FT_M, 10.0)
+    assert lu == pytest.approx(lw) and su == pytest.approx(sw)
+    assert dryden_scales(2000 * FT_M, 10.0) == pytest.approx(dryden_scales(1000 * FT_M, 10.0))
+
+
+# -- statistics of the simulated gusts ----------------------------------------------------------------------------
+
+def test_rms_equals_sigma(rng):
+    cfg = WindConfig(enabled=True, preset="moderate", mean_speed_mps=8.0, mean_from_deg=45.0)
+    wind = DrydenWind(cfg, rng)
+    # a long step and a fast airspeed give nearly independent samples: 1e5 samples, RMS std ~0.3 %
+    g = gusts(wind, 100_000, 1.0, 5.0, 50.0)
+    sig = np.array(wind.scales[3:])
+    assert sig[2] == pytest.approx(0.1 * 30 * KT_MPS)
+    assert rms(g) == pytest.approx(sig, rel=0.02)
+    assert (np.abs(g.mean(axis=0)) < 0.02 * sig).all()
+
+
+def test_rms_independent_of_step(rng):
+    """Same RMS at dt = 1 ms and 10 ms (short length scales near the ground make both runs span many L/V)."""
+    cfg = WindConfig(enabled=True, w20_mps=10.0, min_altitude_m=0.1)
+    h, v = 0.1, 50.0
+    res = {}
+    for dt in (0.001, 0.01):
+        wind = DrydenWind(cfg, rng)
+        res[dt] = rms(gusts(wind, 150_000, dt, h, v))
+        sig = np.array(wind.scales[3:])
+        assert res[dt] == pytest.approx(sig, rel=0.03), dt
+    assert res[0.001] == pytest.approx(res[0.01], rel=0.04)
+
+
+def test_u_autocorrelation_at_l_over_v(rng):
+    cfg = WindConfig(enabled=True, w20_mps=10.0)
+    h, v, lag = 5.0, 20.0, 20
+    lu, lv, lw = dryden_scales(h, 10.0)[:3]
+    wind = DrydenWind(cfg, rng)
+    g = gusts(wind, 200_000, lu / v / lag, h, v)      # L_u / V is exactly `lag` steps
+    assert autocorr(g[:, 0], lag) == pytest.approx(math.exp(-1.0), abs=0.03)
+    assert autocorr(g[:, 0], 2 * lag) == pytest.approx(math.exp(-2.0), abs=0.03)
+    # v shares L_u: its autocorrelation at L/V is (1 - 1/2) exp(-1)
+    assert autocorr(g[:, 1], lag) == pytest.approx(0.5 * math.exp(-1.0), abs=0.03)
+
+
+def test_stationary_from_the_first_step():
+    """No warm-up transient: the first sample of many independent instances already has RMS sigma."""
+    cfg = WindConfig(enabled=True, w20_mps=10.0)
+    rng = np.random.default_rng(SEED)
+    first = np.empty((8000, 3))
+    for i in range(len(first)):
+        wind = DrydenWind(cfg, rng)
+        wind.step(0.01, 5.0, 0.0)
+        first[i] = wind.gust
+    assert rms(first) == pytest.approx(np.array(wind.scales[3:]), rel=0.04)
+
+
+# -- frames, speed floor, reproducibility, switches ---------------------------------------------------------------
+
+def test_mean_wind_direction_convention():
+    calm = np.random.default_rng(0)
+    w = DrydenWind(WindConfig(enabled=True, turbulence=False, mean_speed_mps=10.0, mean_from_deg=0.0), calm)
+    assert w.step(0.01, 5.0, 0.0) == pytest.approx((-10.0, 0.0, 0.0), abs=1e-12)    # from north -> to south
+    w = DrydenWind(WindConfig(enabled=True, turbulence=False, mean_speed_mps=10.0, mean_from_deg=90.0), calm)
+    assert w.step(0.01, 5.0, 0.0) == pytest.approx((0.0, 10.0, 0.0), abs=1e-12)     # from east -> to west (+Y)
+    w = DrydenWind(WindConfig(enabled=True, turbulence=False, mean_speed_mps=10.0, mean_from_deg=270.0), calm)
+    assert w.step(0.01, 5.0, 0.0) == pytest.approx((0.0, -10.0, 0.0), abs=1e-12)
+
+
+@pytest.mark.parametrize("from_deg", [0.0, 90.0, 210.0])
+def test_gust_axes(rng, from_deg):
+    cfg = WindConfig(enabled=True, w20_mps=10.0, mean_speed_mps=5.0, mean_from_deg=from_deg)
+    wind = DrydenWind(cfg, rng)
+    th = math.radians(from_deg)
+    e_u = np.array([-math.cos(th), math.sin(th)])
+    e_v = np.array([-e_u[1], e_u[0]])                   # z x u
+    for _ in range(10):
+        total = np.array(wind.step(0.01, 5.0, 3.0))
+        gu, gv, gw = wind.gust
+        gx, gy, gz = wind.gust_world
+        assert total == pytest.approx(np.array(wind.mean_world) + np.array(wind.gust_world), abs=1e-12)
+        assert np.dot([gx, gy], e_u) == pytest.approx(gu, abs=1e-12)
+        assert np.dot([gx, gy], e_v) == pytest.approx(gv, abs=1e-12)
+        assert gz == gw
+
+
+def test_zero_mean_wind_u_along_north(rng):
+    wind = DrydenWind(WindConfig(enabled=True, w20_mps=10.0, mean_from_deg=123.0), rng)
+    wind.step(0.01, 5.0, 0.0)
+    gu, gv, gw = wind.gust
+    assert wind.gust_world == pytest.approx((gu, gv, gw))       # u north (+X), v = z x u west (+Y)
+
+
+def test_speed_floor_and_mean_speed():
+    """V = max(airspeed, mean speed, floor): below the floor or below the mean wind the airspeed does not matter."""
+    def run(cfg, airspeed):
+        w = DrydenWind(cfg, np.random.default_rng(7))
+        return [w.step(0.01, 5.0, airspeed) for _ in range(50)]
+    cfg = WindConfig(enabled=True, w20_mps=10.0, min_airspeed_mps=1.0)
+    assert run(cfg, 0.0) == run(cfg, 0.7) == run(cfg, 1.0)
+    assert run(cfg, 0.0) != run(cfg, 3.0)
+    cfg = WindConfig(enabled=True, w20_mps=10.0, mean_speed_mps=6.0)
+    assert run(cfg, 0.0) == run(cfg, 5.9) == run(cfg, 6.0)
+    assert run(cfg, 0.0) != run(cfg, 12.0)
+
+
+def test_reproducible_for_a_seed():
+    cfg = WindConfig(enabled=True, preset="light", mean_speed_mps=3.0)
+    a = DrydenWind(cfg, np.random.default_rng(42))
+    b = DrydenWind(cfg, np.random.default_rng(42))
+    c = DrydenWind(cfg, np.random.default_rng(43))
+    sa = [a.step(0.01, 5.0, 1.0) for _ in range(200)]
+    sb = [b.step(0.01, 5.0, 1.0) for _ in range(200)]
+    sc = [c.step(0.01, 5.0, 1.0) for _ in range(200)]
+    assert sa == sb
+    assert sa != sc
+
+
+def test_disabled_is_zero_and_draws_nothing(rng):
+    before = rng.bit_generator.state
+    wind = DrydenWind(WindConfig(enabled=False, preset="severe", mean_speed_mps=10.0), rng)
+    for _ in range(100):
+        assert wind.step(0.01, 5.0, 2.0) == (0.0, 0.0, 0.0)
+    assert wind.gust == (0.0, 0.0, 0.0)
+    assert rng.bit_generator.state == before
+
+
+def test_no_turbulence_is_mean_only_and_draws_nothing(rng):
+    before = rng.bit_generator.state
+    wind = DrydenWind(WindConfig(enabled=True, turbulence=False, preset="severe", mean_speed_mps=4.0), rng)
+    out = {wind.step(0.01, 5.0, 2.0) for _ in range(100)}
+    assert len(out) == 1
+    assert rng.bit_generator.state == before
+
+
+def test_bad_step_rejected(rng):
+    wind = DrydenWind(WindConfig(enabled=True, w20_mps=5.0), rng)
+    with pytest.raises(ValueError):
+        wind.step(0.0, 5.0, 1.0)
+
+
+# -- configuration ------------------------------------------------------------------------------------------------
+
+def test_preset_and_w20_precedence():
+    assert WindConfig(preset="light").w20_effective_mps == pytest.approx(7.72, abs=0.01)
+    assert WindConfig(preset="moderate").w20_effective_mps == pytest.approx(15.43, abs=0.01)
+    assert WindConfig(preset="severe").w20_effective_mps == pytest.approx(23.15, abs=0.01)
+    assert WindConfig(preset="severe", w20_mps=3.0).w20_effective_mps == 3.0         # explicit w20 wins
+    assert WindConfig().w20_effective_mps == 0.0
+    assert set(PRESETS_W20_MPS) == {"light", "moderate", "severe"}
+
+
+def test_config_validation():
+    cfg = build(WindConfig, {"enabled": True, "preset": "moderate", "mean_speed_mps": 5}, "test.toml")
+    assert cfg.mean_speed_mps == 5.0 and isinstance(cfg.mean_speed_mps, float)
+    with pytest.raises(ConfigError, match="preset"):
+        build(WindConfig, {"preset": "hurricane"}, "test.toml")
+    with pytest.raises(ConfigError, match="w20_mps"):
+        build(WindConfig, {"w20_mps": 61.0}, "test.toml")
+    with pytest.raises(ConfigError, match="min_airspeed_mps"):
+        build(WindConfig, {"min_airspeed_mps": 0.0}, "test.toml")
+    with pytest.raises(ConfigError, match="unknown key"):
+        build(WindConfig, {"gusty": True}, "test.toml")
