@@ -1,0 +1,63 @@
+"""Per-call cost of the hot kernels at one vehicle and on a batch: controller step, plant step (10 RK4 substeps).
+
+Run: .venv/bin/python benchmarks/kernels.py   (prints a table; --json FILE writes the figures)
+Measured with time.perf_counter over many calls after a warm-up call (numba compiled and cached).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from autopilot import control as ctl
+from autopilot.params import ControllerParams, gain_vector, with_controller
+from sitl import dynamics as dyn
+from sitl.vehicle import load_vehicle
+
+
+def per_call_us(fn, n: int) -> float:
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - t0) / n * 1e6
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--json", help="write the figures to this file")
+    args = ap.parse_args()
+    veh = load_vehicle()
+    P = veh.to_array()
+    rows = {}
+    for nveh in (1, 1000):
+        for name in ("l1-nftstc", "stc"):
+            G = gain_vector(with_controller(ControllerParams(), name))
+            C = ctl.new_state(nveh)
+            Y = np.zeros((nveh, 12))
+            R = np.zeros((nveh, 10))
+            R[:, 2] = 1.0
+            W = np.zeros((nveh, 4))
+            D = np.zeros((nveh, ctl.ND))
+            us = per_call_us(lambda: ctl.step(G, C, Y, R, W, D), 20000 if nveh == 1 else 200)
+            rows[f"controller {name} step, n={nveh}"] = us
+        for model_name, model in dyn.MODELS.items():
+            S = np.repeat(dyn.initial_state(model, (0, 0, 5), 0, veh.hover_radps())[None, :], nveh, axis=0)
+            U = dyn.healthy_inputs(nveh)
+            U[:, 0:4] = veh.hover_radps()
+            us = per_call_us(lambda: dyn.step(model, S, P, U, 0.01, 10), 5000 if nveh == 1 else 50)
+            rows[f"plant {model_name} step (10 RK4 substeps), n={nveh}"] = us
+    width = max(len(k) for k in rows)
+    print(f"{'kernel':{width}s}  {'us/call':>10s}  {'us/vehicle':>10s}")
+    for k, v in rows.items():
+        n = int(k.rsplit("n=", 1)[1])
+        print(f"{k:{width}s}  {v:10.2f}  {v / n:10.3f}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"kernels_us_per_call": rows}, fh, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,533 @@
+"""The ground side of our MAVLink link: a small, blocking GCS client over UDP (loopback by default).
+
+`MavClient()` listens on udp 127.0.0.1:14550 like QGroundControl and talks to whatever vehicle heartbeats there
+(`wait_heartbeat` learns its address from the datagram source); `MavClient(local=None, remote=(host, port))`
+sends to a vehicle that listens, like MAVSDK's udpout (heartbeats go out while waiting, so the vehicle learns us).
+It speaks MAVLink 2 through `l1quad.mav.Endpoint(GCS_SYSTEM_ID, 190)` and, once a vehicle is known, sends a GCS
+HEARTBEAT every second from inside every wait, so a vehicle's GCS-loss failsafe never fires because we block.
+
+Mission upload/download/clear follow https://mavlink.io/en/services/mission.html step by step (MISSION_COUNT is
+resent every 1.5 s, at most 5 times, until the first request; requests are answered with MISSION_ITEM_INT, legacy
+MISSION_REQUEST included; if the final ACK is lost the last item is resent; download requests an item every
+0.25 s until it comes). A refusal raises `MissionError` with the MAV_MISSION_RESULT name and the vehicle's
+STATUSTEXTs. `param_set` raises `ParamRefused` with the vehicle's STATUSTEXT when it answers with the old value.
+INT32 parameters travel bytewise in `param_value` (PX4 convention, as `autopilot.paramserver`).
+
+Bad input never raises: undecodable datagrams are counted (`bad_packets`), messages from other systems are ignored.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import select
+import socket
+import struct
+import time
+from typing import Callable, Iterable, Sequence
+
+from l1quad.mav import AUTOPILOT_COMPONENT, GCS_SYSTEM_ID, MAV, Endpoint
+from l1quad.mission import (MISSION, MISSION_TYPE_NAMES, MissionItem, StatusTextAssembler, command_name,
+                            result_name, validate_all)
+
+GCS_COMPONENT = MAV.MAV_COMP_ID_MISSIONPLANNER  # 190, as QGroundControl
+ACK_TIMEOUT_S = 1.5     # the spec's default timeout
+ITEM_TIMEOUT_S = 0.25   # the spec's mission-item timeout
+MAX_RETRIES = 5
+PARAM_RETRY_S = 1.0
+REAL32, INT32 = MAV.MAV_PARAM_TYPE_REAL32, MAV.MAV_PARAM_TYPE_INT32
+
+
+class MavError(Exception):
+    """Base class of the client's errors."""
+
+
+class NoVehicle(MavError):
+    """No vehicle heard (or none to talk to yet)."""
+
+
+class MavTimeout(MavError):
+    """The vehicle did not answer in time."""
+
+
+class MissionError(MavError):
+    """A mission transfer failed; `result` is the MAV_MISSION_RESULT (None for a timeout)."""
+
+    def __init__(self, message: str, result: int | None = None, statustexts: Sequence[str] = ()):
+        super().__init__(message)
+        self.result = result
+        self.result_name = result_name(result) if result is not None else None
+        self.statustexts = list(statustexts)
+
+
+class ParamError(MavError):
+    """A parameter operation failed."""
+
+
+class ParamRefused(ParamError):
+    """The vehicle refused a parameter (set: it answered with the old value `value`); `reason` is its STATUSTEXT."""
+
+    def __init__(self, message: str, name: str = "", value=None, reason: str = ""):
+        super().__init__(message)
+        self.name, self.value, self.reason = name, value, reason
+
+
+def encode_int32(v: int) -> float:
+    """Bytewise INT32 parameter encoding: the float with the int32's bytes."""
+    return struct.unpack("<f", struct.pack("<i", int(v)))[0]
+
+
+def decode_int32(f: float) -> int:
+    """Inverse of `encode_int32`."""
+    return struct.unpack("<i", struct.pack("<f", f))[0]
+
+
+def _f32(v: float) -> float:
+    try:
+        return struct.unpack("<f", struct.pack("<f", v))[0]
+    except (OverflowError, struct.error):
+        return math.copysign(math.inf, v)
+
+
+def _pname(raw) -> str:
+    if isinstance(raw, (bytes, bytearray)):
+        raw = bytes(raw).decode("ascii", errors="replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+def _fmt(addr) -> str:
+    return f"udp {addr[0]}:{addr[1]}"
+
+
+class MavClient:
+    """A blocking MAVLink GCS over UDP (see the module docstring). Use as a context manager or call `close()`."""
+
+    def __init__(self, local: tuple | None = ("127.0.0.1", 14550), remote: tuple | None = None, *,
+                 system_id: int = GCS_SYSTEM_ID, component_id: int = GCS_COMPONENT,
+                 target_component: int = AUTOPILOT_COMPONENT, heartbeat_period_s: float = 1.0):
+        if local is None and remote is None:
+            raise ValueError("give local=(host, port) to listen or remote=(host, port) to send to")
+        self.ep = Endpoint(system_id, component_id)
+        self.system_id, self.component_id = system_id, component_id
+        self.target_system: int | None = None
+        self.target_component = target_component
+        self.heartbeat_period_s = heartbeat_period_s
+        self.remote = tuple(remote) if remote is not None else None
+        self.vehicle_address: tuple | None = self.remote
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        except OSError:
+            pass
+        if local is None:
+            host = self.remote[0]
+            local = ("127.0.0.1", 0) if host.startswith("127.") or host == "localhost" else ("0.0.0.0", 0)
+        self.local = tuple(local)
+        try:
+            self.sock.bind(self.local)
+        except OSError as exc:
+            self.sock.close()
+            hint = " (is QGroundControl or another GCS already listening there?)" if self.local[1] else ""
+            raise MavError(f"cannot listen on {_fmt(self.local)}: {exc.strerror or exc}{hint}") from None
+        self.sock.setblocking(False)
+        self._inbox: collections.deque = collections.deque(maxlen=20000)
+        self.statustexts: collections.deque = collections.deque(maxlen=200)  # (monotonic time, severity, text)
+        self._assembler = StatusTextAssembler()
+        self._last_hb = -math.inf
+        self.param_types: dict[str, int] = {}
+        self.ignored = 0  # datagrams from other addresses/systems
+
+    # -- plumbing ---------------------------------------------------------------------------------------------
+    @property
+    def local_address(self) -> tuple:
+        """The (host, port) our socket is bound to."""
+        return self.sock.getsockname()
+
+    @property
+    def bad_packets(self) -> int:
+        """Undecodable frames received so far."""
+        return self.ep.bad_packets
+
+    def close(self) -> None:
+        """Close the socket."""
+        self.sock.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def send(self, msg) -> None:
+        """Send one message to the vehicle (NoVehicle if none is known yet)."""
+        if self.vehicle_address is None:
+            raise NoVehicle(f"no vehicle known yet on {_fmt(self.local_address)}: call wait_heartbeat() first")
+        try:
+            self.sock.sendto(self.ep.pack(msg), self.vehicle_address)
+        except OSError as exc:
+            raise MavError(f"cannot send to {_fmt(self.vehicle_address)}: {exc.strerror or exc}") from None
+
+    def _heartbeat(self, now: float) -> None:
+        if self.vehicle_address is not None and now - self._last_hb >= self.heartbeat_period_s:
+            self._last_hb = now
+            try:
+                self.send(MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                        MAV.MAV_STATE_ACTIVE, 3))
+            except MavError:
+                pass
+
+    def _accept(self, msg, addr) -> bool:
+        src = msg.get_srcSystem()
+        if src == self.system_id and msg.get_srcComponent() == self.component_id:
+            return False
+        if msg.get_type() == "HEARTBEAT" and msg.type != MAV.MAV_TYPE_GCS \
+                and msg.get_srcComponent() == self.target_component \
+                and (self.target_system is None or src == self.target_system):
+            if self.remote is None or addr == self.vehicle_address or self.vehicle_address is None:
+                self.vehicle_address = addr  # learn (or follow a restarted vehicle to its new port)
+            self.target_system = src
+            return True
+        return self.target_system is not None and src == self.target_system and \
+            (self.vehicle_address is None or addr == self.vehicle_address)
+
+    def _pump(self, timeout: float) -> None:
+        """Receive for up to `timeout` s (returns as soon as something was queued)."""
+        end = time.monotonic() + max(timeout, 0.0)
+        while True:
+            now = time.monotonic()
+            self._heartbeat(now)
+            wait = min(end - now, max(self.heartbeat_period_s, 0.05))
+            try:
+                ready, _, _ = select.select([self.sock], [], [], max(wait, 0.0))
+            except (OSError, ValueError):
+                return
+            got = False
+            while ready:
+                try:
+                    data, addr = self.sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # e.g. ICMP port unreachable surfaced on the socket
+                    break
+                for msg in self.ep.parse(data):
+                    try:
+                        if not self._accept(msg, addr):
+                            self.ignored += 1
+                            continue
+                        if msg.get_type() == "STATUSTEXT":
+                            text = self._assembler.add(msg, addr)
+                            if text is not None:
+                                self.statustexts.append((time.monotonic(), msg.severity, text))
+                        self._inbox.append(msg)
+                        got = True
+                    except Exception:  # a malformed field must not take the client down
+                        self.ep.bad_packets += 1
+                mav = self.ep.mav
+                if len(getattr(mav, "buf", b"")) - getattr(mav, "buf_index", 0) > 0:  # truncated frame: one
+                    self.ep.bad_packets += 1                                             # datagram, one chance
+                    mav.buf, mav.buf_index = bytearray(), 0
+            if got or time.monotonic() >= end:
+                return
+
+    def recv_match(self, type: str | Iterable[str] | None = None, timeout: float = 1.0,
+                   condition: Callable | None = None):
+        """The next message from the vehicle of `type` (a name or names) satisfying `condition`, or None.
+
+        Like pymavlink's recv_match, messages that do not match are consumed and dropped (STATUSTEXTs are kept in
+        `statustexts` regardless).
+        """
+        types = None if type is None else {type} if isinstance(type, str) else set(type)
+        end = time.monotonic() + timeout
+        while True:
+            while self._inbox:
+                msg = self._inbox.popleft()
+                if types is not None and msg.get_type() not in types:
+                    continue
+                try:
+                    if condition is not None and not condition(msg):
+                        continue
+                except Exception:
+                    continue
+                return msg
+            left = end - time.monotonic()
+            if left <= 0:
+                return None
+            self._pump(left)
+
+    def wait_heartbeat(self, timeout: float = 5.0):
+        """Wait for the vehicle's HEARTBEAT; learns its address and system id. Raises NoVehicle."""
+        end = time.monotonic() + timeout
+        while True:
+            if self.remote is not None:
+                self._heartbeat(time.monotonic())  # a listening vehicle learns our address from these
+            msg = self.recv_match("HEARTBEAT", timeout=min(max(end - time.monotonic(), 0), 0.5),
+                                  condition=lambda m: m.get_srcComponent() == self.target_component
+                                  and m.type != MAV.MAV_TYPE_GCS)
+            if msg is not None:
+                return msg
+            if time.monotonic() >= end:
+                where = (f"no vehicle answered from {_fmt(self.remote)}" if self.remote is not None
+                         else f"no vehicle heard on {_fmt(self.local_address)}")
+                raise NoVehicle(f"{where} within {timeout:g} s: is `l1quad sitl` running?")
+
+    def _need_vehicle(self) -> None:
+        if self.target_system is None:
+            self.wait_heartbeat()
+
+    def _texts_since(self, t0: float) -> list[str]:
+        return [text for (t, _sev, text) in self.statustexts if t >= t0]
+
+    # -- missions ---------------------------------------------------------------------------------------------
+    def _for_me(self, m) -> bool:
+        return getattr(m, "target_system", 0) in (0, self.system_id)
+
+    def upload(self, items: Sequence[MissionItem], mission_type: int = MISSION, timeout: float = 15.0,
+               validate: bool = True) -> list[MissionItem]:
+        """Upload `items` as plan `mission_type` (renumbered 0..n-1, item 0 current); returns what was sent.
+
+        With `validate`, items this autopilot would refuse raise MissionError before anything is sent.
+        """
+        self._need_vehicle()
+        kind = MISSION_TYPE_NAMES.get(mission_type, str(mission_type))
+        items = [it.replace(seq=i, mission_type=mission_type, current=int(i == 0)) for i, it in enumerate(items)]
+        if validate:
+            v, _ = validate_all(items)
+            if not v.ok:
+                raise MissionError(f"{kind} not uploaded: {result_name(v.result)}: {v.reason}", v.result)
+        n, t0 = len(items), time.monotonic()
+        end = t0 + timeout
+        count = MAV.MAVLink_mission_count_message(self.target_system, self.target_component, n, mission_type)
+        self.send(count)
+        sends, last_req, last_activity = 1, -1, time.monotonic()
+        tail_resends = 0
+        want = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
+        while True:
+            now = time.monotonic()
+            if now >= end:
+                raise MissionError(f"{kind} upload timed out after {timeout:g} s (last item requested: "
+                                   f"{last_req})", None, self._texts_since(t0))
+            wait = min(end - now, max(ACK_TIMEOUT_S - (now - last_activity), 0.01))
+            msg = self.recv_match(want, wait, lambda m: m.mission_type == mission_type and self._for_me(m))
+            if msg is None:
+                if time.monotonic() - last_activity < ACK_TIMEOUT_S:
+                    continue
+                last_activity = time.monotonic()
+                if last_req < 0:
+                    if sends > MAX_RETRIES:
+                        raise MissionError(f"{kind} upload failed: the vehicle did not answer MISSION_COUNT "
+                                           f"({sends} sent)", None, self._texts_since(t0))
+                    self.send(count)
+                    sends += 1
+                elif last_req == n - 1 and tail_resends < MAX_RETRIES:
+                    self.send(items[-1].to_msg(self.target_system, self.target_component))  # final ACK lost?
+                    tail_resends += 1
+                continue
+            last_activity = time.monotonic()
+            if msg.get_type() == "MISSION_ACK":
+                if msg.type == MAV.MAV_MISSION_ACCEPTED and (n == 0 or last_req == n - 1):
+                    return items
+                texts = self._texts_since(t0)
+                detail = f": {'; '.join(texts)}" if texts else ""
+                raise MissionError(f"{kind} upload refused: {result_name(msg.type)}{detail}", msg.type, texts)
+            seq = msg.seq
+            if seq >= n:
+                raise MissionError(f"{kind} upload failed: the vehicle requested item {seq} of {n}", None,
+                                   self._texts_since(t0))
+            self.send(items[seq].to_msg(self.target_system, self.target_component))
+            last_req = seq
+
+    def download(self, mission_type: int = MISSION, timeout: float = 15.0) -> list[MissionItem]:
+        """Download plan `mission_type` from the vehicle."""
+        self._need_vehicle()
+        kind = MISSION_TYPE_NAMES.get(mission_type, str(mission_type))
+        t0 = time.monotonic()
+        end = t0 + timeout
+        cond = (lambda m: getattr(m, "mission_type", 0) == mission_type and self._for_me(m))
+        req = MAV.MAVLink_mission_request_list_message(self.target_system, self.target_component, mission_type)
+        msg = self._exchange(req, ("MISSION_COUNT", "MISSION_ACK"), cond, ACK_TIMEOUT_S, end)
+        if msg is None:
+            raise MissionError(f"{kind} download failed: no MISSION_COUNT from the vehicle", None,
+                               self._texts_since(t0))
+        self._raise_on_ack(msg, f"{kind} download", t0)
+        items = []
+        for seq in range(msg.count):
+            r = MAV.MAVLink_mission_request_int_message(self.target_system, self.target_component, seq, mission_type)
+            got = self._exchange(r, ("MISSION_ITEM_INT", "MISSION_ACK"),
+                                 lambda m, s=seq: cond(m) and (m.get_type() == "MISSION_ACK" or m.seq == s),
+                                 ITEM_TIMEOUT_S, end, retries=2 * MAX_RETRIES)
+            if got is None:
+                raise MissionError(f"{kind} download failed: item {seq} never came", None, self._texts_since(t0))
+            self._raise_on_ack(got, f"{kind} download", t0)
+            items.append(MissionItem.from_msg(got))
+        self.send(MAV.MAVLink_mission_ack_message(self.target_system, self.target_component,
+                                                  MAV.MAV_MISSION_ACCEPTED, mission_type))
+        return items
+
+    def clear(self, mission_type: int = MISSION, timeout: float = 10.0) -> None:
+        """Clear plan `mission_type` (MAV_MISSION_TYPE_ALL = 255 clears all) on the vehicle."""
+        self._need_vehicle()
+        kind = MISSION_TYPE_NAMES.get(mission_type, "all plans" if mission_type == 255 else str(mission_type))
+        t0 = time.monotonic()
+        req = MAV.MAVLink_mission_clear_all_message(self.target_system, self.target_component, mission_type)
+        msg = self._exchange(req, "MISSION_ACK", lambda m: m.mission_type == mission_type and self._for_me(m),
+                             ACK_TIMEOUT_S, t0 + timeout)
+        if msg is None:
+            raise MissionError(f"{kind} clear failed: no MISSION_ACK from the vehicle", None, self._texts_since(t0))
+        if msg.type != MAV.MAV_MISSION_ACCEPTED:
+            self._raise_on_ack(msg, f"{kind} clear", t0)
+
+    def _exchange(self, msg, types, cond, every_s: float, end: float, retries: int = MAX_RETRIES):
+        """Send `msg`, wait for a reply; resend every `every_s` up to `retries` times (not past `end`)."""
+        for _ in range(retries + 1):
+            self.send(msg)
+            left = end - time.monotonic()
+            if left <= 0:
+                return None
+            got = self.recv_match(types, min(every_s, left), cond)
+            if got is not None:
+                return got
+        return None
+
+    def _raise_on_ack(self, msg, what: str, t0: float) -> None:
+        if msg.get_type() == "MISSION_ACK":
+            texts = self._texts_since(t0)
+            detail = f": {'; '.join(texts)}" if texts else ""
+            raise MissionError(f"{what} refused: {result_name(msg.type)}{detail}", msg.type, texts)
+
+    # -- parameters -------------------------------------------------------------------------------------------
+    def _decode(self, m):
+        name = _pname(m.param_id)
+        self.param_types[name] = m.param_type
+        return name, (decode_int32(m.param_value) if m.param_type == INT32 else float(m.param_value))
+
+    def params_list(self, timeout: float = 15.0) -> dict:
+        """All parameters {name: value}; missing ones are re-requested by index (as QGroundControl does)."""
+        self._need_vehicle()
+        t0 = time.monotonic()
+        end = t0 + timeout
+        self.send(MAV.MAVLink_param_request_list_message(self.target_system, self.target_component))
+        values, seen, total, quiet_since, lists = {}, set(), None, time.monotonic(), 1
+        while time.monotonic() < end:
+            m = self.recv_match("PARAM_VALUE", min(0.3, max(end - time.monotonic(), 0)))
+            if m is not None:
+                name, value = self._decode(m)
+                values[name] = value
+                total = m.param_count
+                if m.param_index < total:
+                    seen.add(m.param_index)
+                quiet_since = time.monotonic()
+                if len(seen) >= total:
+                    return values
+                continue
+            if time.monotonic() - quiet_since < 0.3:
+                continue
+            quiet_since = time.monotonic()
+            if total is None:
+                if lists > MAX_RETRIES:
+                    break
+                self.send(MAV.MAVLink_param_request_list_message(self.target_system, self.target_component))
+                lists += 1
+            else:
+                for idx in [i for i in range(total) if i not in seen][:20]:
+                    self.send(MAV.MAVLink_param_request_read_message(self.target_system, self.target_component,
+                                                                     b"", idx))
+        got = f"{len(seen)} of {total}" if total is not None else "none"
+        raise ParamError(f"parameter list incomplete after {timeout:g} s: got {got}")
+
+    def param_get(self, name: str, timeout: float = 3.0):
+        """The vehicle's value of `name` (int for INT32 params). Raises ParamRefused for an unknown name."""
+        self._need_vehicle()
+        t0 = time.monotonic()
+        req = MAV.MAVLink_param_request_read_message(self.target_system, self.target_component,
+                                                     name.encode("ascii", "replace"), -1)
+        m = self._exchange(req, "PARAM_VALUE", lambda m: _pname(m.param_id) == name, PARAM_RETRY_S,
+                           t0 + timeout, retries=max(int(timeout / PARAM_RETRY_S) - 1, 0))
+        if m is None:
+            texts = self._texts_since(t0)
+            if texts:
+                raise ParamRefused(f"{name}: {'; '.join(texts)}", name, None, "; ".join(texts))
+            raise ParamError(f"{name}: no PARAM_VALUE from the vehicle within {timeout:g} s")
+        return self._decode(m)[1]
+
+    def param_set(self, name: str, value, timeout: float = 3.0):
+        """Set `name`; returns the value the vehicle reports. Raises ParamRefused if it kept the old value."""
+        self._need_vehicle()
+        typ = self.param_types.get(name)
+        if typ is None:
+            self.param_get(name, timeout)
+            typ = self.param_types[name]
+        if typ == INT32:
+            if isinstance(value, float) and not value.is_integer():
+                raise ParamRefused(f"{name} is an integer parameter; {value} is not an integer", name, None,
+                                   "not an integer")
+            wire, want = encode_int32(int(value)), int(value)
+        else:
+            wire = float(value)
+            want = _f32(wire)
+        t0 = time.monotonic()
+        req = MAV.MAVLink_param_set_message(self.target_system, self.target_component,
+                                            name.encode("ascii", "replace"), wire, typ)
+        m = self._exchange(req, "PARAM_VALUE", lambda m: _pname(m.param_id) == name, PARAM_RETRY_S,
+                           t0 + timeout, retries=max(int(timeout / PARAM_RETRY_S) - 1, 0))
+        if m is None:
+            raise ParamError(f"{name}: no PARAM_VALUE answered PARAM_SET within {timeout:g} s")
+        reported = self._decode(m)[1]
+        if reported == want:
+            return reported
+        texts = self._texts_since(t0)
+        if not texts:  # the reason may still be in flight
+            self._pump(0.2)
+            texts = self._texts_since(t0)
+        reason = "; ".join(texts) if texts else "no reason given"
+        raise ParamRefused(f"{name}={value} refused, still {reported}: {reason}", name, reported, reason)
+
+    # -- commands ---------------------------------------------------------------------------------------------
+    def command_long(self, cmd: int, *params: float, timeout: float = 3.0, retries: int = 3) -> int:
+        """Send COMMAND_LONG `cmd` (up to 7 params) and return the MAV_RESULT of its COMMAND_ACK."""
+        self._need_vehicle()
+        if len(params) > 7:
+            raise ValueError("COMMAND_LONG has 7 params")
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        end = time.monotonic() + timeout
+        per = timeout / max(retries, 1)
+        for attempt in range(max(retries, 1)):
+            self.send(MAV.MAVLink_command_long_message(self.target_system, self.target_component, cmd,
+                                                       min(attempt, 255), *p))
+            wait_end = min(end, time.monotonic() + per)
+            while time.monotonic() < wait_end:
+                ack = self.recv_match("COMMAND_ACK", wait_end - time.monotonic(),
+                                      lambda m: m.command == cmd and self._for_me(m))
+                if ack is None:
+                    break
+                if ack.result == MAV.MAV_RESULT_IN_PROGRESS:
+                    wait_end = end  # a long-running command: wait for its final ACK
+                    continue
+                return ack.result
+        raise MavTimeout(f"no COMMAND_ACK for {command_name(cmd)} within {timeout:g} s")
+
+    def request_message(self, msg_id: int, timeout: float = 3.0):
+        """Ask for one message with MAV_CMD_REQUEST_MESSAGE and return it (MavError if refused or absent)."""
+        self._need_vehicle()
+        cls = MAV.mavlink_map.get(msg_id)
+        if cls is None:
+            raise ValueError(f"unknown MAVLink message id {msg_id}")
+        name = cls.msgname
+        end = time.monotonic() + timeout
+        attempt, result = 0, None
+        while time.monotonic() < end and attempt < 3:
+            self.send(MAV.MAVLink_command_long_message(self.target_system, self.target_component,
+                                                       MAV.MAV_CMD_REQUEST_MESSAGE, attempt, msg_id, 0, 0, 0, 0, 0, 0))
+            attempt += 1
+            wait_end = min(end, time.monotonic() + timeout / 3)
+            while time.monotonic() < wait_end:
+                m = self.recv_match((name, "COMMAND_ACK"), wait_end - time.monotonic(),
+                                    lambda m: m.get_type() == name or (m.command == MAV.MAV_CMD_REQUEST_MESSAGE
+                                                                        and self._for_me(m)))
+                if m is None:
+                    break
+                if m.get_type() == name:
+                    return m
+                result = m.result
+                if result not in (MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS):
+                    rname = MAV.enums["MAV_RESULT"][result].name if result in MAV.enums["MAV_RESULT"] else result
+                    raise MavError(f"vehicle refused to send {name}: {rname}")
+        raise MavTimeout(f"no {name} within {timeout:g} s" + (" (the command was accepted)" if result == 0 else ""))

@@ -1,0 +1,100 @@
+"""The real processes over loopback: MAVLink lockstep, Zenoh telemetry, scoring, watchdog, failures."""
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from ground import inprocess, run as grun, scenario as scen
+from l1quad.mav import MAV, Endpoint
+
+pytestmark = pytest.mark.integration
+
+
+def test_circle_across_processes_matches_in_process(tmp_path):
+    """90 s of the circle with L1-NFTSTC: the link adds no quantization or lag (ISE within 1 %)."""
+    sc = scen.load("circle")
+    row = grun.run_processes(sc, "l1-nftstc", tmp_path / "run")
+    truth, control, _ = inprocess.run(sc, "l1-nftstc")
+    ref = grun.score_run(sc, "l1-nftstc", truth, control)
+    assert row["samples"] == sc.sim.steps == ref["samples"]
+    assert not row["diverged"]
+    assert row["ise"] == pytest.approx(ref["ise"], rel=0.01)
+    assert row["iae"] == pytest.approx(ref["iae"], rel=0.01)
+    assert row["real_time_factor"] > 1.0
+
+
+def test_lockstep_is_deterministic_for_a_seed(tmp_path):
+    sc = scen.load("wind", seed=7, duration_s=8.0)
+    a = grun.run_processes(sc, "stc", tmp_path / "a")
+    b = grun.run_processes(sc, "stc", tmp_path / "b")
+    assert a["samples"] == b["samples"] == 800
+    assert a["ise"] == b["ise"] and a["iae"] == b["iae"] and a["max_error_m"] == b["max_error_m"]
+    c = grun.run_processes(scen.load("wind", seed=8, duration_s=8.0), "stc", tmp_path / "c")
+    assert c["ise"] != a["ise"]  # another seed, another turbulence
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _silent_autopilot(port):
+    """Connects to the simulator, says hello, never sends controls."""
+    deadline = time.monotonic() + 10
+    while True:
+        try:
+            return socket.create_connection(("127.0.0.1", port), timeout=1)
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+
+
+def test_watchdog_stops_with_a_clear_error():
+    port = _free_port()
+    p = subprocess.Popen([sys.executable, "-m", "sitl", "--no-zenoh", "--port", str(port), "--duration", "5",
+                          "--watchdog", "0.3"], stderr=subprocess.PIPE, text=True)
+    s = _silent_autopilot(port)
+    s.sendall(Endpoint(1, 1).pack(MAV.MAVLink_heartbeat_message(2, 0, 0, 0, 3, 3)))
+    try:
+        _, err = p.communicate(timeout=20)
+    finally:
+        s.close()
+    assert p.returncode == 4
+    assert "watchdog" in err and "did not answer" in err
+
+
+def test_watchdog_hold_reports_and_continues():
+    port = _free_port()
+    p = subprocess.Popen([sys.executable, "-m", "sitl", "--no-zenoh", "--port", str(port), "--duration", "0.05",
+                          "--watchdog", "0.1", "--watchdog-action", "hold"], stderr=subprocess.PIPE, text=True)
+    s = _silent_autopilot(port)
+    try:
+        _, err = p.communicate(timeout=20)
+    finally:
+        s.close()
+    assert p.returncode == 0, err
+    assert err.count("watchdog: no HIL_ACTUATOR_CONTROLS") == 5
+    assert "done: 5 steps" in err
+
+
+def test_bad_config_fails_before_starting(tmp_path):
+    cfg = tmp_path / "bad.json"
+    cfg.write_text(json.dumps({"sim": {"wind": {"w20": 3}}}))
+    p = subprocess.run([sys.executable, "-m", "sitl", "--config", str(cfg), "--no-zenoh"], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2
+    assert "unknown key sim.wind.w20" in p.stderr and "bad.json" in p.stderr
+
+
+def test_failing_child_fails_the_run_with_its_message(tmp_path, monkeypatch):
+    sc = scen.load("circle", duration_s=1.0)
+    bad = dict(sc.process_config("l1-nftstc"))
+    bad["autopilot"]["ts_s"] = 5.0  # out of range: the autopilot refuses to start
+    monkeypatch.setattr(type(sc), "process_config", lambda self, c=None: bad)
+    with pytest.raises(grun.RunError, match="autopilot.ts_s"):
+        grun.run_processes(sc, "l1-nftstc", tmp_path / "run")
