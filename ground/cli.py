@@ -8,7 +8,7 @@ from pathlib import Path
 
 from autopilot.params import CONTROLLERS
 from l1quad.config import ConfigError
-from . import inprocess, scenario as scen
+from . import inprocess, plots, scenario as scen
 from .run import RunError, print_table, run_processes, score_run, write_results
 
 
@@ -46,21 +46,31 @@ def cmd_run(args) -> int:
     out = Path(args.out or f"out/{scenarios[0].name}")
     rows = []
     for sc in scenarios:
+        telemetry_by_controller = {}
         for c in controllers:
             label = f"{sc.name} {c} seed {sc.seed}"
             progress = _progress_printer(label) if not args.quiet else None
             if args.in_process:
                 truth, control, summ = inprocess.run(sc, c, progress=progress)
+                telemetry_by_controller[c] = (truth, control)
                 row = score_run(sc, c, truth, control, summ["status"])
                 row.update(wall_time_s=summ["wall_time_s"], mode="in-process",
                            real_time_factor=row["sim_time_s"] / summ["wall_time_s"])
             else:
-                row = run_processes(sc, c, out / f"{sc.name}-{c}-s{sc.seed}", speed=args.speed or 0.0,
-                                    zenoh_connect=args.zenoh_connect, progress=progress)
+                row, truth, control = run_processes(sc, c, out / f"{sc.name}-{c}-s{sc.seed}",
+                                                    speed=args.speed or 0.0, zenoh_connect=args.zenoh_connect,
+                                                    progress=progress)
+                telemetry_by_controller[c] = (truth, control)
             if progress is not None:
                 print("", file=sys.stderr)
             row["parameters"] = sc.resolved()
             rows.append(row)
+        if not args.no_plots and sc is scenarios[0]:
+            files = plots.figures(telemetry_by_controller, out, sc.name,
+                                  obstacles=[(o.center_m, o.radius_m) for o in sc.obstacles],
+                                  mass_kg=sc.vehicle.mass_kg,
+                                  inertia=(sc.vehicle.ixx_kgm2, sc.vehicle.iyy_kgm2, sc.vehicle.izz_kgm2))
+            print(f"figures: {len(files)} PNG files in {out}/", file=sys.stderr)
     print_table(rows)
     summary = {}
     if len(seeds) > 1:
@@ -105,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
                    help="use your Zenoh router instead of our loopback peer, e.g. tcp/127.0.0.1:7447")
     r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.add_argument("--no-plots", action="store_true", help="write no figures")
     r.set_defaults(func=cmd_run)
     return p
 

@@ -12,6 +12,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from l1quad import telemetry
 from . import scoring
 from .scenario import Scenario, write_json
@@ -51,8 +53,10 @@ def _stop(procs) -> None:
 
 
 def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float = 0.0, zenoh_connect=None,
-                  progress=None, sim_transport: str = "tcp") -> dict:
-    """One run of `sc` with `controller` across the processes. Returns its result row (see docs/results.md)."""
+                  progress=None, sim_transport: str = "tcp"):
+    """One run of `sc` with `controller` across the processes: (result row, truth array, control array).
+
+    The telemetry arrays are also saved as run_dir/telemetry.npz (keys truth, control; columns: the schemas)."""
     import zenoh
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -113,11 +117,12 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                 f.close()
         truth, control = sink.arrays()
         sink.close()
+    np.savez_compressed(run_dir / "telemetry.npz", truth=truth, control=control)
     row = score_run(sc, controller, truth, control, sim_status=done.get("status", "done"))
     row.update(wall_time_s=wall, real_time_factor=row["sim_time_s"] / wall if wall > 0 else None,
                mode="processes", watchdog_events=done.get("watchdog_events", 0),
                bad_packets=done.get("bad_packets", 0))
-    return row
+    return row, truth, control
 
 
 def score_run(sc: Scenario, controller: str, truth, control, sim_status: str = "done") -> dict:

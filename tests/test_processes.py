@@ -16,7 +16,7 @@ pytestmark = pytest.mark.integration
 def test_circle_across_processes_matches_in_process(tmp_path):
     """90 s of the circle with L1-NFTSTC: the link adds no quantization or lag (ISE within 1 %)."""
     sc = scen.load("circle")
-    row = grun.run_processes(sc, "l1-nftstc", tmp_path / "run")
+    row, _, _ = grun.run_processes(sc, "l1-nftstc", tmp_path / "run")
     truth, control, _ = inprocess.run(sc, "l1-nftstc")
     ref = grun.score_run(sc, "l1-nftstc", truth, control)
     assert row["samples"] == sc.sim.steps == ref["samples"]
@@ -28,11 +28,11 @@ def test_circle_across_processes_matches_in_process(tmp_path):
 
 def test_lockstep_is_deterministic_for_a_seed(tmp_path):
     sc = scen.load("wind", seed=7, duration_s=8.0)
-    a = grun.run_processes(sc, "stc", tmp_path / "a")
-    b = grun.run_processes(sc, "stc", tmp_path / "b")
+    a, _, _ = grun.run_processes(sc, "stc", tmp_path / "a")
+    b, _, _ = grun.run_processes(sc, "stc", tmp_path / "b")
     assert a["samples"] == b["samples"] == 800
     assert a["ise"] == b["ise"] and a["iae"] == b["iae"] and a["max_error_m"] == b["max_error_m"]
-    c = grun.run_processes(scen.load("wind", seed=8, duration_s=8.0), "stc", tmp_path / "c")
+    c, _, _ = grun.run_processes(scen.load("wind", seed=8, duration_s=8.0), "stc", tmp_path / "c")
     assert c["ise"] != a["ise"]  # another seed, another turbulence
 
 

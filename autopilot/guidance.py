@@ -1,0 +1,92 @@
+"""Artificial-potential guidance (paper, Section 4.2): attraction to a moving target, repulsion from obstacles.
+
+    U_s = C_s sqrt(|e_p|^2 + L_s)            e_p = p - p_target      (attractive)
+    U_r = C_r exp(-|e_o|^2 / L_r)            e_o = p - p_obstacle    (repulsive, one per obstacle)
+    v_d = -grad U_s - sum grad U_r,          p_d = integral of v_d dt
+
+Decisions (EQUATIONS.md leaves them open; docs/reproduction.md): the target is the moving reference point; the
+gradient is evaluated at the guide point p_d itself, so p_d is a smooth kinematic reference that the vehicle's
+disturbances do not feed back into (the controllers' tracking of it is what ISE measures); obstacles are vertical
+cylinders (fence exclusion circles), so e_o is horizontal; p_d is integrated with classical RK4 over T_s using the
+target's motion, and a_d = dv_d/dt is the exact derivative along the motion, so p_d, v_d, a_d are continuous.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from l1quad.config import param
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    """Potential-field parameters (the paper does not give them)."""
+    c_s_mps: float = param(2.0, 0.01, 50.0, "m/s", "attractive gradient magnitude (top guide speed)")
+    l_s_m2: float = param(1.0, 1e-4, 100.0, "m^2", "attractive smoothing near the target")
+    c_r_m2ps: float = param(4.0, 0.0, 1000.0, "m^2/s", "repulsive magnitude C_r")
+    l_r_m2: float = param(2.0, 1e-3, 100.0, "m^2", "repulsive width L_r")
+
+
+def velocity(p, target, cfg: GuidanceConfig, obstacles) -> tuple:
+    """v_d at guide point p (Z-up, m) for a target point and obstacles [(centre xyz, radius)], m/s."""
+    ex, ey, ez = p[0] - target[0], p[1] - target[1], p[2] - target[2]
+    s = math.sqrt(ex * ex + ey * ey + ez * ez + cfg.l_s_m2)
+    vx, vy, vz = -cfg.c_s_mps * ex / s, -cfg.c_s_mps * ey / s, -cfg.c_s_mps * ez / s
+    k = 2.0 * cfg.c_r_m2ps / cfg.l_r_m2
+    for c, _r in obstacles:
+        ox, oy = p[0] - c[0], p[1] - c[1]
+        g = k * math.exp(-(ox * ox + oy * oy) / cfg.l_r_m2)
+        vx += g * ox
+        vy += g * oy
+    return vx, vy, vz
+
+
+def acceleration(p, target, target_vel, v, cfg: GuidanceConfig, obstacles) -> tuple:
+    """a_d = d v_d / dt along the motion: J_s (v - v_target) + sum J_r v (exact Jacobians)."""
+    ex, ey, ez = p[0] - target[0], p[1] - target[1], p[2] - target[2]
+    de = (v[0] - target_vel[0], v[1] - target_vel[1], v[2] - target_vel[2])
+    s2 = ex * ex + ey * ey + ez * ez + cfg.l_s_m2
+    s = math.sqrt(s2)
+    edot = ex * de[0] + ey * de[1] + ez * de[2]
+    a = [-cfg.c_s_mps * (de[i] / s - (ex, ey, ez)[i] * edot / (s2 * s)) for i in range(3)]
+    k = 2.0 * cfg.c_r_m2ps / cfg.l_r_m2
+    for c, _r in obstacles:
+        ox, oy = p[0] - c[0], p[1] - c[1]
+        g = k * math.exp(-(ox * ox + oy * oy) / cfg.l_r_m2)
+        odot = ox * v[0] + oy * v[1]
+        a[0] += g * (v[0] - 2.0 * ox * odot / cfg.l_r_m2)
+        a[1] += g * (v[1] - 2.0 * oy * odot / cfg.l_r_m2)
+    return a[0], a[1], a[2]
+
+
+class GuidedReference:
+    """Wraps a target reference (`.sample(t) -> p, v, a, yaw`) with potential-field guidance.
+
+    Call `sample` once per control step with increasing t; the first call puts the guide point at `start`.
+    """
+
+    def __init__(self, target, cfg: GuidanceConfig, obstacles, start=(0.0, 0.0, 0.0)):
+        self.target = target
+        self.cfg = cfg
+        self.obstacles = list(obstacles)
+        self.p = tuple(start)
+        self.t = None
+
+    def _v(self, p, t):
+        tp = self.target.sample(t)[0]
+        return velocity(p, tp, self.cfg, self.obstacles)
+
+    def sample(self, t_s: float):
+        if self.t is not None and t_s > self.t:
+            h = t_s - self.t
+            p, t0 = self.p, self.t
+            k1 = self._v(p, t0)
+            k2 = self._v(tuple(p[i] + 0.5 * h * k1[i] for i in range(3)), t0 + 0.5 * h)
+            k3 = self._v(tuple(p[i] + 0.5 * h * k2[i] for i in range(3)), t0 + 0.5 * h)
+            k4 = self._v(tuple(p[i] + h * k3[i] for i in range(3)), t0 + h)
+            self.p = tuple(p[i] + h / 6.0 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(3))
+        self.t = t_s
+        tp, tv, _ta, yaw = self.target.sample(t_s)
+        v = velocity(self.p, tp, self.cfg, self.obstacles)
+        a = acceleration(self.p, tp, tv, v, self.cfg, self.obstacles)
+        return self.p, v, a, yaw
