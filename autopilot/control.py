@@ -241,7 +241,7 @@ def step(G, C, Y, R, W, D):
                     ylim = room
             yaw_part = sy * ylim
         for i, f in enumerate((g0 - yaw_part, g1 + yaw_part, g2 - yaw_part, g3 + yaw_part)):
-            if f < 0.0:
+            if not f >= 0.0:  # also NaN (inf - inf at absurd inputs): no thrust rather than NaN commands
                 f = 0.0
             elif f > fmax:
                 f = fmax

@@ -189,6 +189,21 @@ def test_rotor_torque_signs(model, P_free, hover_radps, vehicle):
     assert_allclose(ds[11] if model == PAPER else ds[12], u4 / vehicle.izz_kgm2, rtol=1e-12)
 
 
+def test_gyroscopic_rotor_term_follows_eqs_4_5(model, P_free, vehicle):
+    """Rotor momentum J_r Omega, Omega = W2 + W4 - W1 - W3 (no net thrust/roll/pitch torque: W1 = W3, W2 = W4):
+    phi'' = -(J_r/Ixx) theta' Omega and theta'' = +(J_r/Iyy) phi' Omega at level attitude (eqs 4-5)."""
+    s = dyn.initial_state(model, pos=(0.0, 0.0, 50.0))
+    rotors(model, s)[:] = (500.0, 300.0, 500.0, 300.0)
+    og = 300.0 + 300.0 - 500.0 - 500.0
+    jr = vehicle.jr_kgm2
+    for rates in ((0.0, 0.7, 0.0), (0.9, 0.0, 0.0)):
+        set_body_rates(model, s, rates)
+        ds = deriv(model, s, inputs(0.0), P_free)
+        ang = ds[9:11] if model == PAPER else ds[10:12]
+        assert_allclose(ang, (-jr / vehicle.ixx_kgm2 * rates[1] * og, jr / vehicle.iyy_kgm2 * rates[0] * og),
+                        rtol=1e-12, atol=1e-15)
+
+
 # ---------------------------------------------------------------- external wrench, drag, ground
 
 def test_external_force_and_torque(model, P_free, hover_radps, vehicle):
