@@ -15,8 +15,8 @@ from .reference import circle
 class CircleReference:
     """The paper's circle, parameterised by the vehicle clock from t = 0."""
 
-    def sample(self, t_s: float):
-        """(p_d, v_d, a_d, psi_d) at time t_s, Z-up."""
+    def sample(self, t_s: float, vehicle_pos=None):
+        """(p_d, v_d, a_d, psi_d) at time t_s, Z-up (the vehicle position is not needed)."""
         p, v, a = circle(t_s)
         return p, v, a, 0.0
 
@@ -57,7 +57,7 @@ class FlightCore:
         y[3:6] = vel
         y[6:9] = eta
         y[9:12] = eta_dot
-        p, v, a, yaw = self.reference.sample(t_s)
+        p, v, a, yaw = self.reference.sample(t_s, pos)
         r = self.R[0]
         r[0:3] = p
         r[3:6] = v

@@ -73,10 +73,12 @@ class GuidedReference:
         self.t = None
 
     def _v(self, p, t):
-        tp = self.target.sample(t)[0]
+        tp = self.target.sample(t, self._vehicle)[0]
         return velocity(p, tp, self.cfg, self.obstacles)
 
-    def sample(self, t_s: float):
+    def sample(self, t_s: float, vehicle_pos=None):
+        """(p_d, v_d, a_d, psi_d) of the guide point; the target sees the guide point as its 'vehicle'."""
+        self._vehicle = self.p
         if self.t is not None and t_s > self.t:
             h = t_s - self.t
             p, t0 = self.p, self.t
@@ -86,7 +88,7 @@ class GuidedReference:
             k4 = self._v(tuple(p[i] + h * k3[i] for i in range(3)), t0 + h)
             self.p = tuple(p[i] + h / 6.0 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(3))
         self.t = t_s
-        tp, tv, _ta, yaw = self.target.sample(t_s)
+        tp, tv, _ta, yaw = self.target.sample(t_s, self.p)
         v = velocity(self.p, tp, self.cfg, self.obstacles)
         a = acceleration(self.p, tp, tv, v, self.cfg, self.obstacles)
         return self.p, v, a, yaw

@@ -10,18 +10,21 @@ import time
 
 import numpy as np
 
+from autopilot.commander import Commander
 from autopilot.core import FlightCore
 from l1quad import telemetry
 from sitl import dynamics as dyn
 from sitl.sim import Simulation
+from .missions import configure_commander
 from .scenario import Scenario
 
 
 def run(scenario: Scenario, controller: str, progress=None):
     """Fly `scenario` with `controller`: returns (truth (N, 41), control (N, 70), summary dict)."""
     sim = Simulation(scenario.sim, scenario.vehicle)
-    core = FlightCore(dataclasses.replace(scenario.autopilot, controller=controller))
-    core.armed = True
+    commander = Commander(home=scenario.sim.home)
+    configure_commander(commander, scenario)
+    core = FlightCore(dataclasses.replace(scenario.autopilot, controller=controller), reference=commander)
     n = scenario.sim.steps
     truth = np.zeros((n, len(telemetry.TRUTH_FIELDS)))
     control = np.zeros((n, len(telemetry.CONTROL_FIELDS)))
@@ -35,6 +38,11 @@ def run(scenario: Scenario, controller: str, progress=None):
             break
         t = sim.truth()
         sim.fill_truth(truth[k])
+        commander.update(sim.time_s, t[dyn.T_POS:dyn.T_POS + 3], t[dyn.T_VEL:dyn.T_VEL + 3])
+        if k == 0:  # what the ground does over MAVLink before the first step: arm, start the mission
+            commander.arm(None)
+            commander.start_mission()
+        core.armed = commander.armed
         cmd = core.step(sim.time_s, t[dyn.T_POS:dyn.T_POS + 3], t[dyn.T_VEL:dyn.T_VEL + 3],
                         t[dyn.T_ETA:dyn.T_ETA + 3], t[dyn.T_ETAD:dyn.T_ETAD + 3])
         core.fill_control(control[k], sim.time_usec)

@@ -1,0 +1,364 @@
+"""Ground-station links of the autopilot: a MAVLink vehicle on UDP, as PX4 SITL is.
+
+Each link is a UDP socket bound on 127.0.0.1 that streams to a configured remote (QGroundControl's 14550, an API
+client's 14540) and answers whoever sends to it. MAVLink 2, system 1, component 1 (autopilot), HEARTBEAT with
+MAV_TYPE_QUADROTOR / MAV_AUTOPILOT_PX4 and PX4 custom modes. Streams are scheduled on the wall clock (they are for
+people and tools that run in wall time, also when the vehicle runs in lockstep faster than real time); their rates
+change with MAV_CMD_SET_MESSAGE_INTERVAL and any of them is sent once on MAV_CMD_REQUEST_MESSAGE.
+
+Protocol work is delegated: parameters to `ParamServer`, missions/fences/rally to `MissionServer`, flight logic to
+`Commander`. Malformed input is counted (`bad_packets`, published in SYS_STATUS drop counts), never raised.
+"""
+from __future__ import annotations
+
+import math
+import select
+import socket
+import sys
+import time
+
+from l1quad import frames, geo
+from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID, Endpoint
+from l1quad.mission import FENCE, MISSION, status_text
+from .commander import MODES, Commander, px4_custom_mode
+from .guidance import GuidanceConfig
+from .mission import MissionServer
+from .paramserver import ENCODING_CAPABILITY, INT32, ParamServer
+
+DEFAULT_RATES_HZ = {
+    "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "ATTITUDE": 10.0, "LOCAL_POSITION_NED": 10.0, "GLOBAL_POSITION_INT": 5.0,
+    "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 1.0, "MISSION_CURRENT": 1.0, "VFR_HUD": 4.0,
+}
+CAPABILITIES = (MAV.MAV_PROTOCOL_CAPABILITY_MISSION_INT | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+                | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | ENCODING_CAPABILITY | MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+MSG_IDS = {name: getattr(MAV, f"MAVLINK_MSG_ID_{name}") for name in
+           list(DEFAULT_RATES_HZ) + ["AUTOPILOT_VERSION"]}
+NAMES_BY_ID = {v: k for k, v in MSG_IDS.items()}
+FORCE_DISARM = 21196
+
+
+def parse_udp(spec: str, default_port: int):
+    """'udp:127.0.0.1:14550' or '127.0.0.1:14550' or '14550' -> (host, port)."""
+    parts = [p for p in spec.split(":") if p and p != "udp"]
+    if len(parts) == 1 and parts[0].isdigit():
+        return "127.0.0.1", int(parts[0])
+    host = parts[0] if parts else "127.0.0.1"
+    return host, int(parts[1]) if len(parts) > 1 else default_port
+
+
+class GcsLink:
+    """One UDP socket: streams to `remote`, answers every peer heard from."""
+
+    def __init__(self, remote, bind=("127.0.0.1", 0)):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(bind)
+        self.sock.setblocking(False)
+        self.remote = remote
+        self.peers = {remote}
+        self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT)
+
+    def send(self, data: bytes, to=None) -> None:
+        for addr in ([to] if to is not None else self.peers):
+            try:
+                self.sock.sendto(data, addr)
+            except OSError:
+                pass  # nobody listening there (ICMP port unreachable): a GCS may come later
+
+    def receive(self):
+        """[(message, sender address)] of what is waiting."""
+        out = []
+        for _ in range(256):
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break  # e.g. ICMP errors surfaced on Linux UDP sockets
+            self.peers.add(addr)
+            out.extend((m, addr) for m in self.endpoint.parse(data))
+        return out
+
+
+class GcsServer:
+    """All GCS links, the protocol servers and the commander. Driven by `autopilot.link.ControlLoop`."""
+
+    def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME):
+        self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.links = [GcsLink(r) for r in remotes]
+        self.core = core
+        self.commander = commander or Commander(home=home)
+        self.params = ParamServer(core.params, on_change=self._param_changed)
+        self._register_params()
+        self.missions = MissionServer(on_change=self._plan_changed)
+        self.rates = dict(DEFAULT_RATES_HZ)
+        self.next_due = {name: 0.0 for name in self.rates}
+        self.meas = None
+        self.time_usec = 0
+        self.home_known = False
+        self.last_tick = 0.0
+        self.boot = time.monotonic()
+        self.bad_commands = 0
+        self.seen_version = self.params.version
+
+    # ---- parameters owned here
+    def _register_params(self):
+        g = GuidanceConfig()
+        reg = self.params.register
+        reg("MIS_TIMED", 0, 0, 1, "", "mission as a timed reference from its first item (paper scenarios)", INT32)
+        reg("MIS_SPEED", 2.0, 0.1, 20.0, "m/s", "default mission speed")
+        reg("MIS_TAKEOFF_ALT", 2.5, 0.5, 100.0, "m", "takeoff altitude when none is given")
+        reg("GUID_ENABLE", 1, 0, 1, "", "potential-field guidance around exclusion fences", INT32)
+        reg("GUID_CS", g.c_s_mps, 0.01, 50.0, "m/s", "attractive gradient C_s")
+        reg("GUID_LS", g.l_s_m2, 1e-4, 100.0, "m^2", "attractive smoothing L_s")
+        reg("GUID_CR", g.c_r_m2ps, 0.0, 1000.0, "m^2/s", "repulsive magnitude C_r")
+        reg("GUID_LR", g.l_r_m2, 1e-3, 100.0, "m^2", "repulsive width L_r")
+        self._sync_commander()
+
+    def _sync_commander(self):
+        p = self.params.get
+        c = self.commander
+        c.timed = bool(p("MIS_TIMED"))
+        c.speed_mps = float(p("MIS_SPEED"))
+        c.takeoff_alt_m = float(p("MIS_TAKEOFF_ALT"))
+        c.guidance_enabled = bool(p("GUID_ENABLE"))
+        c.guidance_cfg = GuidanceConfig(float(p("GUID_CS")), float(p("GUID_LS")), float(p("GUID_CR")),
+                                        float(p("GUID_LR")))
+
+    def _param_changed(self, name, value):
+        if name.startswith(("MIS_", "GUID_")):
+            self._sync_commander()
+
+    def _plan_changed(self, mission_type, items):
+        self.commander.set_plan(mission_type, items)
+        what = {MISSION: "mission", FENCE: "fence"}.get(mission_type, "rally")
+        self.commander.say(MAV.MAV_SEVERITY_INFO, f"{what} of {len(items)} items stored")
+
+    # ---- loop hooks
+    def sockets(self):
+        return [l.sock for l in self.links]
+
+    def poll(self, sim_sock, timeout_s=0.02):
+        """Wait for the simulator or a GCS (at most timeout_s), serve the GCS links; returns the ready sockets."""
+        socks = [sim_sock] + self.sockets() if sim_sock is not None else self.sockets()
+        ready, _, _ = select.select(socks, [], [], timeout_s)
+        for link in self.links:
+            if link.sock in ready:
+                for msg, addr in link.receive():
+                    self.handle(link, msg, addr)
+        self.periodic()
+        return ready
+
+    def periodic(self):
+        now = time.monotonic()
+        if now - self.last_tick >= 0.05:
+            self.last_tick = now
+            for sender, msg in self.missions.tick(now):
+                link, addr = sender
+                link.send(msg.pack(link.endpoint.mav), addr)
+            self._flush_messages()
+        for name, rate in self.rates.items():
+            if rate > 0 and now >= self.next_due[name]:
+                self.next_due[name] = now + 1.0 / rate
+                msg = self.build(name)
+                if msg is not None:
+                    self.broadcast(msg)
+
+    def before_step(self, time_usec, meas):
+        """Called by the control loop before each control step: state to the commander, params to the core."""
+        self.time_usec = time_usec
+        self.meas = meas
+        pos, vel, eta, _ = meas
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(eta[0]) * math.cos(eta[1])))))
+        c = self.commander
+        was_armed = c.armed
+        c.update(time_usec * 1e-6, pos, vel, tilt)
+        if self.params.version != self.seen_version:
+            self.seen_version = self.params.version
+            self.core.set_params(self.params.params)
+        if c.armed and not self.core.armed:
+            self.core.reset()
+        self.core.armed = c.armed
+        if was_armed and not c.armed:
+            self.core.armed = False
+        if c.reached_events:
+            for seq in c.reached_events:
+                self.broadcast(MAV.MAVLink_mission_item_reached_message(seq))
+            c.reached_events.clear()
+            self.broadcast(self.build("MISSION_CURRENT"))
+
+    # ---- sending
+    def broadcast(self, msg):
+        for link in self.links:
+            link.send(msg.pack(link.endpoint.mav))
+
+    def _flush_messages(self):
+        c = self.commander
+        while c.messages:
+            sev, text = c.messages.pop(0)
+            self.log(f"autopilot: {text}")
+            for m in status_text(sev, text):
+                self.broadcast(m)
+
+    def build(self, name):
+        """The current value of a streamed message, or None when it has nothing to say yet."""
+        c = self.commander
+        t_ms = int(self.time_usec / 1000) & 0xFFFFFFFF
+        if name == "HEARTBEAT":
+            base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV.MAV_MODE_FLAG_AUTO_ENABLED | \
+                (MAV.MAV_MODE_FLAG_SAFETY_ARMED if c.armed else 0)
+            state = MAV.MAV_STATE_ACTIVE if c.armed else MAV.MAV_STATE_STANDBY
+            return MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4, base,
+                                                 px4_custom_mode(c.mode), state, 3)
+        if name == "AUTOPILOT_VERSION":
+            return MAV.MAVLink_autopilot_version_message(CAPABILITIES, (1 << 24) | (1 << 16), 0, 0, 0,
+                                                         [0] * 8, [0] * 8, [0] * 8, 0, 0, 1, [0] * 18)
+        if name == "MISSION_CURRENT":
+            seq, total, finished = c.mission_state()
+            state = (MAV.MISSION_STATE_COMPLETE if finished else MAV.MISSION_STATE_ACTIVE) if c.mode == "mission" \
+                else (MAV.MISSION_STATE_NOT_STARTED if total else MAV.MISSION_STATE_NO_MISSION)
+            return MAV.MAVLink_mission_current_message(seq, total if total else 65535, state, 0)
+        if name == "SYS_STATUS":
+            sensors = (MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO | MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL |
+                       MAV.MAV_SYS_STATUS_SENSOR_3D_MAG | MAV.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE |
+                       MAV.MAV_SYS_STATUS_SENSOR_GPS)
+            healthy = sensors if self.meas is not None else 0
+            drops = sum(l.endpoint.bad_packets for l in self.links)
+            return MAV.MAVLink_sys_status_message(sensors, sensors, healthy, 0, 16000, -1, -1, 0,
+                                                  min(drops, 65535), 0, 0, 0, 0)
+        if name == "HOME_POSITION":
+            lat, lon, alt = c.home
+            return MAV.MAVLink_home_position_message(int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 0.0, 0.0,
+                                                     0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0)
+        if name == "EXTENDED_SYS_STATE":
+            if c.landed:
+                ls = MAV.MAV_LANDED_STATE_ON_GROUND
+            elif c.mode == "takeoff":
+                ls = MAV.MAV_LANDED_STATE_TAKEOFF
+            elif c.mode in ("land", "rtl") and c.trajectory is not None and c.trajectory.landed is False and \
+                    self.meas is not None and self.meas[0][2] < 1.0:
+                ls = MAV.MAV_LANDED_STATE_LANDING
+            else:
+                ls = MAV.MAV_LANDED_STATE_IN_AIR
+            return MAV.MAVLink_extended_sys_state_message(MAV.MAV_VTOL_STATE_UNDEFINED, ls)
+        if self.meas is None:
+            return None
+        pos, vel, eta, eta_dot = self.meas
+        n, e, d = frames.zup_to_ned(pos)
+        vn, ve, vd = frames.zup_to_ned(vel)
+        if name == "ATTITUDE":
+            phi, th, psi = frames.euler_zup_to_ned(*eta)
+            rates = frames.zup_to_ned(frames.body_rates_from_euler_rates(eta, eta_dot))
+            return MAV.MAVLink_attitude_message(t_ms, phi, th, psi, rates[0], rates[1], rates[2])
+        if name == "LOCAL_POSITION_NED":
+            return MAV.MAVLink_local_position_ned_message(t_ms, n, e, d, vn, ve, vd)
+        if name == "GLOBAL_POSITION_INT":
+            lat, lon, alt = geo.ned_to_geodetic(n, e, d, c.home)
+            hdg = int(math.degrees(-eta[2]) % 360 * 100)
+            return MAV.MAVLink_global_position_int_message(t_ms, int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
+                                                           int(-d * 1000), _i16(vn * 100), _i16(ve * 100),
+                                                           _i16(vd * 100), hdg)
+        if name == "VFR_HUD":
+            speed = math.hypot(vn, ve)
+            return MAV.MAVLink_vfr_hud_message(speed, speed, int(math.degrees(-eta[2]) % 360),
+                                               int(min(100, self.core.D[0, 36] / (4 * 5e-5 * 800 ** 2) * 100)),
+                                               -d + c.home[2], -vd)
+        return None
+
+    # ---- receiving
+    def handle(self, link, msg, addr):
+        """One message from a GCS."""
+        t = msg.get_type()
+        try:
+            if t in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+                for reply in self.params.handle(msg, addr):
+                    link.send(reply.pack(link.endpoint.mav), addr)
+                return
+            if t.startswith("MISSION_"):
+                for reply in self.missions.handle(msg, time.monotonic(), (link, addr)):
+                    link.send(reply.pack(link.endpoint.mav), addr)
+                return
+            if t in ("COMMAND_LONG", "COMMAND_INT"):
+                if msg.target_system not in (0, SYSTEM_ID) or msg.target_component not in (0, AUTOPILOT_COMPONENT):
+                    return
+                result, reason = self.command(msg, t == "COMMAND_INT", link, addr)
+                link.send(MAV.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                          msg.get_srcComponent()).pack(link.endpoint.mav), addr)
+                if result not in (MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS) and reason:
+                    for m in status_text(MAV.MAV_SEVERITY_WARNING, f"command {msg.command}: {reason}"):
+                        link.send(m.pack(link.endpoint.mav), addr)
+                self._flush_messages()
+        except Exception as exc:  # never let one bad message stop the vehicle
+            self.bad_commands += 1
+            self.log(f"autopilot: error handling {t} from {addr}: {type(exc).__name__}: {exc}")
+
+    def ready_reason(self):
+        """Why arming is refused now, or None."""
+        if self.meas is None:
+            return "no vehicle state from the simulator yet"
+        if self.missions.busy:
+            return "a mission upload is in progress"
+        return None
+
+    def command(self, msg, is_int, link, addr):
+        """(MAV_RESULT, reason) of one COMMAND_LONG/COMMAND_INT."""
+        cmd = msg.command
+        p = [msg.param1, msg.param2, msg.param3, msg.param4]
+        p += [msg.x, msg.y, msg.z] if is_int else [msg.param5, msg.param6, msg.param7]
+        c = self.commander
+        C = MAV
+        if cmd == C.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] == 1:
+                return c.arm(self.ready_reason())
+            if p[0] == 0:
+                return c.disarm(force=int(p[1]) == FORCE_DISARM)
+            return C.MAV_RESULT_DENIED, "param1 must be 0 (disarm) or 1 (arm)"
+        if cmd == C.MAV_CMD_NAV_TAKEOFF:
+            alt = p[6] - c.home[2] if math.isfinite(p[6]) else None
+            return c.takeoff(alt)
+        if cmd == C.MAV_CMD_NAV_LAND:
+            return c.land()
+        if cmd == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return c.rtl()
+        if cmd == C.MAV_CMD_MISSION_START:
+            return c.start_mission()
+        if cmd == C.MAV_CMD_DO_SET_MODE:
+            if not int(p[0]) & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return C.MAV_RESULT_UNSUPPORTED, "only PX4 custom modes are supported"
+            return c.set_mode(p[1], p[2])
+        if cmd == C.MAV_CMD_DO_CHANGE_SPEED:
+            if not (math.isfinite(p[1]) and 0 < p[1] <= 20):
+                return C.MAV_RESULT_DENIED, "speed must be in (0, 20] m/s"
+            c.speed_mps = float(p[1])
+            return C.MAV_RESULT_ACCEPTED, ""
+        if cmd == C.MAV_CMD_DO_SET_MISSION_CURRENT:
+            ok = self.missions.set_current(int(p[0]))
+            return (C.MAV_RESULT_ACCEPTED, "") if ok else (C.MAV_RESULT_DENIED, "no such mission item")
+        if cmd in (C.MAV_CMD_REQUEST_MESSAGE, C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            mid = int(p[0]) if cmd == C.MAV_CMD_REQUEST_MESSAGE else MSG_IDS["AUTOPILOT_VERSION"]
+            name = NAMES_BY_ID.get(mid)
+            msg_out = self.build(name) if name else None
+            if msg_out is None:
+                return C.MAV_RESULT_UNSUPPORTED if name is None else C.MAV_RESULT_TEMPORARILY_REJECTED, \
+                    f"message {mid} is not available"
+            link.send(msg_out.pack(link.endpoint.mav), addr)
+            return C.MAV_RESULT_ACCEPTED, ""
+        if cmd == C.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = NAMES_BY_ID.get(int(p[0]))
+            if name is None or name not in self.rates:
+                return C.MAV_RESULT_UNSUPPORTED, f"message {int(p[0])} cannot be streamed"
+            us = p[1]
+            if not math.isfinite(us):
+                return C.MAV_RESULT_DENIED, "interval must be finite"
+            self.rates[name] = DEFAULT_RATES_HZ[name] if us == 0 else 0.0 if us < 0 else min(1e6 / us, 200.0)
+            self.next_due[name] = 0.0
+            return C.MAV_RESULT_ACCEPTED, ""
+        return C.MAV_RESULT_UNSUPPORTED, f"command {cmd} is not supported"
+
+    def close(self):
+        for l in self.links:
+            l.sock.close()
+
+
+def _i16(v):
+    return int(max(-32768, min(32767, round(v)))) if v == v else 0
