@@ -88,6 +88,7 @@ class MissionServer:
         self._upload: _Upload | None = None
         self._last_done: tuple | None = None  # (sender, mission_type, count) of the last completed upload
         self._downloads: dict[tuple, _Download] = {}
+        self.errors, self.last_error = 0, ""  # messages whose handling raised (a bug or a malformed message)
 
     # -- state ------------------------------------------------------------------------------------------------
     @property
@@ -119,7 +120,11 @@ class MissionServer:
             return False
         self.current_seq = seq
         if self.on_set_current is not None:
-            self.on_set_current(seq)
+            try:
+                self.on_set_current(seq)
+            except Exception as exc:
+                self.errors += 1
+                self.last_error = f"on_set_current: {type(exc).__name__}: {exc}"
         return True
 
     def mission_current_msg(self, mission_state: int = 0, mission_mode: int = 0):
@@ -132,9 +137,16 @@ class MissionServer:
         """Replies (to `sender`) to one received message; messages not for the mission protocol give []."""
         t = msg.get_type()
         handler = self._HANDLERS.get(t)
-        if handler is None or not self._for_us(msg):
+        if handler is None:
             return []
-        return handler(self, msg, now_s, sender)
+        try:
+            if not self._for_us(msg):
+                return []
+            return handler(self, msg, now_s, sender)
+        except Exception as exc:  # a malformed message must never take the vehicle's link loop down
+            self.errors += 1
+            self.last_error = f"{t}: {type(exc).__name__}: {exc}"
+            return []
 
     def tick(self, now_s: float) -> list:
         """Re-requests and timeouts: a list of (sender, msg) to send."""
@@ -180,7 +192,11 @@ class MissionServer:
         if mission_type == MISSION:
             self.current_seq = current if 0 <= current < len(items) else 0
         if self.on_change is not None:
-            self.on_change(mission_type, items)
+            try:
+                self.on_change(mission_type, items)
+            except Exception as exc:  # the commit stands and is acknowledged; the callback's bug is recorded
+                self.errors += 1
+                self.last_error = f"on_change: {type(exc).__name__}: {exc}"
 
     # -- upload -----------------------------------------------------------------------------------------------
     def _on_count(self, msg, now_s, sender):

@@ -37,7 +37,7 @@ from l1quad.config import ConfigError, check_ranges
 from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID
 from l1quad.mission import status_text
 
-from .params import CONTROLLERS, ControllerParams
+from .params import ControllerParams
 
 REAL32, INT32 = MAV.MAV_PARAM_TYPE_REAL32, MAV.MAV_PARAM_TYPE_INT32
 ENCODING_CAPABILITY = MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
@@ -110,6 +110,7 @@ class ParamServer:
         self._by_name: dict[str, ParamMeta] = {}
         self._extra: dict[str, float] = {}
         self.version = 0
+        self.errors, self.last_error = 0, ""  # messages whose handling raised (a bug or a malformed message)
         self._build_controller_table()
 
     # -- table ------------------------------------------------------------------------------------------------
@@ -246,7 +247,11 @@ class ParamServer:
         if value != old:
             self.version += 1
             if self.on_change is not None:
-                self.on_change(m.name, value)
+                try:
+                    self.on_change(m.name, value)
+                except Exception as exc:  # the value is set and announced; the callback's bug is recorded
+                    self.errors += 1
+                    self.last_error = f"on_change: {type(exc).__name__}: {exc}"
         return True, ""
 
     def _replaced(self, m: ParamMeta, value) -> ControllerParams:
@@ -287,13 +292,18 @@ class ParamServer:
         t = msg.get_type()
         if t not in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             return []
-        if msg.target_system not in (0, self.system_id) or msg.target_component not in (0, self.component_id):
+        try:
+            if msg.target_system not in (0, self.system_id) or msg.target_component not in (0, self.component_id):
+                return []
+            if t == "PARAM_REQUEST_LIST":
+                return list(self.iter_values())
+            if t == "PARAM_REQUEST_READ":
+                return self._on_read(msg)
+            return self._on_set(msg)
+        except Exception as exc:  # a malformed message must never take the vehicle's link loop down
+            self.errors += 1
+            self.last_error = f"{t}: {type(exc).__name__}: {exc}"
             return []
-        if t == "PARAM_REQUEST_LIST":
-            return list(self.iter_values())
-        if t == "PARAM_REQUEST_READ":
-            return self._on_read(msg)
-        return self._on_set(msg)
 
     def _lookup(self, name: str) -> ParamMeta | None:
         m = self._by_name.get(name)

@@ -276,6 +276,11 @@ class MavClient:
     def _texts_since(self, t0: float) -> list[str]:
         return [text for (t, _sev, text) in self.statustexts if t >= t0]
 
+    def _texts_about(self, t0: float, name: str) -> list[str]:
+        """STATUSTEXTs since `t0` that mention `name` (all of them if none does)."""
+        texts = self._texts_since(t0)
+        return [t for t in texts if name.upper() in t.upper()] or texts
+
     # -- missions ---------------------------------------------------------------------------------------------
     def _for_me(self, m) -> bool:
         return getattr(m, "target_system", 0) in (0, self.system_id)
@@ -305,10 +310,13 @@ class MavClient:
             if now >= end:
                 raise MissionError(f"{kind} upload timed out after {timeout:g} s (last item requested: "
                                    f"{last_req})", None, self._texts_since(t0))
-            wait = min(end - now, max(ACK_TIMEOUT_S - (now - last_activity), 0.01))
+            # waiting for the first request or the final ACK: resend after 1.5 s; mid-upload the vehicle drives
+            # the retries (0.25 s re-requests, cancel after ~1.5 s), so 3 s of silence means it gave up
+            limit = 2 * ACK_TIMEOUT_S if 0 <= last_req < n - 1 else ACK_TIMEOUT_S
+            wait = min(end - now, max(limit - (now - last_activity), 0.01))
             msg = self.recv_match(want, wait, lambda m: m.mission_type == mission_type and self._for_me(m))
             if msg is None:
-                if time.monotonic() - last_activity < ACK_TIMEOUT_S:
+                if time.monotonic() - last_activity < limit:
                     continue
                 last_activity = time.monotonic()
                 if last_req < 0:
@@ -317,9 +325,15 @@ class MavClient:
                                            f"({sends} sent)", None, self._texts_since(t0))
                     self.send(count)
                     sends += 1
-                elif last_req == n - 1 and tail_resends < MAX_RETRIES:
+                elif last_req == n - 1:
+                    if tail_resends >= MAX_RETRIES:
+                        raise MissionError(f"{kind} upload failed: no final MISSION_ACK after the last item",
+                                           None, self._texts_since(t0))
                     self.send(items[-1].to_msg(self.target_system, self.target_component))  # final ACK lost?
                     tail_resends += 1
+                else:
+                    raise MissionError(f"{kind} upload failed: the vehicle stopped requesting items after item "
+                                       f"{last_req}", None, self._texts_since(t0))
                 continue
             last_activity = time.monotonic()
             if msg.get_type() == "MISSION_ACK":
@@ -442,7 +456,7 @@ class MavClient:
         m = self._exchange(req, "PARAM_VALUE", lambda m: _pname(m.param_id) == name, PARAM_RETRY_S,
                            t0 + timeout, retries=max(int(timeout / PARAM_RETRY_S) - 1, 0))
         if m is None:
-            texts = self._texts_since(t0)
+            texts = [t for t in self._texts_since(t0) if name.upper() in t.upper()]
             if texts:
                 raise ParamRefused(f"{name}: {'; '.join(texts)}", name, None, "; ".join(texts))
             raise ParamError(f"{name}: no PARAM_VALUE from the vehicle within {timeout:g} s")
@@ -473,10 +487,10 @@ class MavClient:
         reported = self._decode(m)[1]
         if reported == want:
             return reported
-        texts = self._texts_since(t0)
+        texts = self._texts_about(t0, name)
         if not texts:  # the reason may still be in flight
             self._pump(0.2)
-            texts = self._texts_since(t0)
+            texts = self._texts_about(t0, name)
         reason = "; ".join(texts) if texts else "no reason given"
         raise ParamRefused(f"{name}={value} refused, still {reported}: {reason}", name, reported, reason)
 

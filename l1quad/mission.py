@@ -6,6 +6,8 @@ A `MissionItem` is exactly what one MISSION_ITEM_INT carries, nothing decoded aw
   `_INT` variants) they are latitude / longitude in degE7 -- also for the two non-INT global frames, as PX4 and
   QGroundControl do on MISSION_ITEM_INT. For `MAV_FRAME_LOCAL_NED` they are north / east in metres * 1e4 (the
   MISSION_ITEM_INT spec), z is metres down. For `MAV_FRAME_MISSION` they are plain integers (param5 / param6).
+  (QGroundControl decodes x/y of every frame but MAV_FRAME_MISSION as degE7, so local-frame plans are for our own
+  tools; QGC plans use MAV_FRAME_GLOBAL_RELATIVE_ALT.)
   `x == y == INT32_MAX` on a takeoff, land or loiter item means "at the current position" (the spec's default
   marker); `lat_deg` / `lon_deg` are then None.
 * `param1..param4` and `z` are float32 on the wire; the constructor rounds them to float32 so that an item
@@ -37,7 +39,9 @@ MISSION_TYPE_NAMES = {MISSION: "mission", FENCE: "fence", RALLY: "rally"}
 
 GLOBAL_FRAMES = frozenset({MAV.MAV_FRAME_GLOBAL, MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV.MAV_FRAME_GLOBAL_INT,
                            MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
-LOCAL_FRAMES = frozenset({MAV.MAV_FRAME_LOCAL_NED})
+LOCAL_FRAMES = frozenset({MAV.MAV_FRAME_LOCAL_NED})  # the local frame this autopilot flies
+SCALED_LOCAL_FRAMES = frozenset({MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_LOCAL_ENU, MAV.MAV_FRAME_LOCAL_OFFSET_NED,
+                                 MAV.MAV_FRAME_LOCAL_FRD, MAV.MAV_FRAME_LOCAL_FLU})  # x/y in metres * 1e4 on the wire
 POSITION_FRAMES = GLOBAL_FRAMES | LOCAL_FRAMES
 LOCAL_SCALE = 1e4  # MISSION_ITEM_INT: local x/y in metres * 1e4
 DEG_SCALE = 1e7
@@ -53,7 +57,8 @@ COMMANDS = {
                       C.MAV_CMD_NAV_FENCE_RETURN_POINT}),
     RALLY: frozenset({C.MAV_CMD_NAV_RALLY_POINT}),
 }
-POLYGON_VERTICES = frozenset({C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION})
+POLYGON_VERTICES = frozenset({C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                              C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION})
 CIRCLES = frozenset({C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION})
 # Commands whose x/y may be INT32_MAX ("here"), and commands that carry no position at all.
 HERE_ALLOWED = frozenset({C.MAV_CMD_NAV_TAKEOFF, C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_LOITER_TURNS,
@@ -186,7 +191,8 @@ class MissionItem:
                                           (msg.y, 180, MAV.MAV_MISSION_INVALID_PARAM6_Y, "longitude")):
                     if math.isinf(v) or abs(v) > lim:
                         raise ItemError(res, f"item {msg.seq}: {what} {v:g} deg is outside [-{lim}, {lim}]")
-            scale = DEG_SCALE if msg.frame in GLOBAL_FRAMES else LOCAL_SCALE if msg.frame in LOCAL_FRAMES else 1.0
+            scale = DEG_SCALE if msg.frame in GLOBAL_FRAMES else \
+                LOCAL_SCALE if msg.frame in SCALED_LOCAL_FRAMES else 1.0
             try:
                 x = _encode_float_coord(msg.x, scale)
             except ValueError as exc:
@@ -220,7 +226,7 @@ class MissionItem:
         p = [math.nan if v is None else float(v) for v in params]
         if frame in GLOBAL_FRAMES:
             x, y = _encode_float_coord(p[4], DEG_SCALE), _encode_float_coord(p[5], DEG_SCALE)
-        elif frame in LOCAL_FRAMES:
+        elif frame in SCALED_LOCAL_FRAMES:
             x, y = _encode_float_coord(p[4], LOCAL_SCALE), _encode_float_coord(p[5], LOCAL_SCALE)
         else:
             x, y = _encode_float_coord(p[4], 1.0), _encode_float_coord(p[5], 1.0)
@@ -262,8 +268,8 @@ class MissionItem:
         """The 7 params in human units (inverse of `from_params`; "here" gives NaN, NaN)."""
         if self.frame in GLOBAL_FRAMES:
             p5, p6 = (math.nan, math.nan) if self.is_here else (self.x / DEG_SCALE, self.y / DEG_SCALE)
-        elif self.frame in LOCAL_FRAMES:
-            p5, p6 = self.x / LOCAL_SCALE, self.y / LOCAL_SCALE
+        elif self.frame in SCALED_LOCAL_FRAMES:
+            p5, p6 = (math.nan, math.nan) if self.is_here else (self.x / LOCAL_SCALE, self.y / LOCAL_SCALE)
         else:
             p5, p6 = float(self.x), float(self.y)
         return (self.param1, self.param2, self.param3, self.param4, p5, p6, self.z)
@@ -443,6 +449,8 @@ def status_text(severity: int, text: str) -> list:
 class StatusTextAssembler:
     """Reassembles chunked STATUSTEXT (same id, increasing chunk_seq; a chunk shorter than 50 bytes ends it)."""
 
+    MAX_PENDING = 64
+
     def __init__(self):
         self._parts: dict = {}
 
@@ -454,11 +462,11 @@ class StatusTextAssembler:
         if ident == 0:
             return text
         key = (source, ident)
+        if key not in self._parts and len(self._parts) >= self.MAX_PENDING:
+            self._parts.clear()  # unfinished texts from a lossy or broken link: drop them
         parts = self._parts.setdefault(key, {})
         parts[getattr(msg, "chunk_seq", 0)] = text
         if len(text.encode("utf-8")) < STATUSTEXT_LEN:
             del self._parts[key]
-            if len(self._parts) > 32:
-                self._parts.clear()
             return "".join(parts[k] for k in sorted(parts))
         return None
