@@ -1,0 +1,75 @@
+"""Mission trajectories: the timed plan reproduces the paper's circle; normal plans are smooth and reach items."""
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.reference import circle
+from autopilot.trajectory import MissionTrajectory, item_position
+from ground.missions import circle_plan
+from l1quad.mav import MAV
+from l1quad.mission import MissionItem
+
+HOME = (47.397742, 8.545594, 488.0)
+L = MAV.MAV_FRAME_LOCAL_NED
+
+
+def test_timed_circle_plan_is_the_papers_circle():
+    tr = MissionTrajectory(circle_plan(5.0, 30.0, 5.0, 90.0), HOME, (0, 0, 0), 0.0, timed=True)
+    for k in range(0, 9000, 7):
+        t = k * 0.01
+        p, v, a, _ = tr.sample(t)
+        pp, vv, aa = circle(t)
+        np.testing.assert_allclose(p + v + a, pp + vv + aa, atol=1e-6)  # speed travels as float32
+
+
+def _items():
+    return [MissionItem.from_params(0, MAV.MAV_CMD_NAV_TAKEOFF, L, [0, 0, 0, 0, 0, 0, -5]),
+            MissionItem.from_params(1, MAV.MAV_CMD_NAV_WAYPOINT, L, [1, 0, 0, 0, 10, 0, -5]),
+            MissionItem.from_params(2, MAV.MAV_CMD_NAV_LOITER_TURNS, L, [1, 0, 3, 0, 10, 5, -5]),
+            MissionItem.from_params(3, MAV.MAV_CMD_NAV_LAND, L, [0, 0, 0, 0, 0, 0, 0])]
+
+
+def test_normal_mission_is_continuous_in_position_velocity_acceleration():
+    tr = MissionTrajectory(_items(), HOME, (0, 0, 0), 0.0, speed_mps=2.0)
+    h = 0.01
+    rows = np.array([sum(tr.sample(k * h)[:3], ()) for k in range(8000)])
+    jumps = np.abs(np.diff(rows, axis=0)).max(axis=0)
+    # bounded change per step: no step in p, v or a (a jump would show as O(1) in one step)
+    assert jumps[0:3].max() < 2.5 * h * 1.01
+    assert jumps[3:6].max() < 0.1
+    assert jumps[6:9].max() < 0.25
+    assert tr.finished and tr.landed
+    assert tr.reached == [0, 1, 2, 3]
+    np.testing.assert_allclose(rows[-1, 0:3], (0, 0, 0), atol=1e-9)
+
+
+def test_velocity_is_the_derivative_of_position():
+    tr = MissionTrajectory(_items(), HOME, (0, 0, 0), 0.0, speed_mps=2.0)
+    h = 1e-3
+    ps = [tr.sample(k * h) for k in range(20000)]
+    p = np.array([s[0] for s in ps])
+    v = np.array([s[1] for s in ps])
+    a = np.array([s[2] for s in ps])
+    np.testing.assert_allclose(np.gradient(p, h, axis=0)[1:-1], v[1:-1], atol=2e-3)
+    np.testing.assert_allclose(np.gradient(v, h, axis=0)[1:-1], a[1:-1], atol=5e-2)
+
+
+def test_segment_waits_for_the_vehicle_outside_the_acceptance_radius():
+    tr = MissionTrajectory(_items()[:2], HOME, (0, 0, 0), 0.0, speed_mps=2.0)
+    far = (0.0, 0.0, 0.0)  # the vehicle never leaves the ground
+    for k in range(3000):
+        p, v, a, _ = tr.sample(k * 0.01, far)
+    assert tr.reached == [] and not tr.finished
+    np.testing.assert_allclose(p, (0, 0, 5), atol=1e-9)  # the reference waits at the takeoff point
+
+
+def test_global_items_convert_about_home():
+    it = MissionItem.from_params(0, MAV.MAV_CMD_NAV_WAYPOINT, MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                 [0, 0, 0, 0, HOME[0] + 1e-4, HOME[1], 10.0])
+    x, y, z = item_position(it, HOME, (0, 0, 0))
+    assert x == pytest.approx(11.13, abs=0.02) and y == pytest.approx(0.0, abs=1e-6) and z == pytest.approx(10.0)
+    it = MissionItem.from_params(0, MAV.MAV_CMD_NAV_WAYPOINT, MAV.MAV_FRAME_GLOBAL_INT,
+                                 [0, 0, 0, 0, HOME[0], HOME[1] + 1e-4, HOME[2] + 3.0])
+    x, y, z = item_position(it, HOME, (0, 0, 0))
+    assert y == pytest.approx(-7.5, abs=0.05) and z == pytest.approx(3.0, abs=1e-4)  # east is -Y in NWU
