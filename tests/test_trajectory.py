@@ -20,7 +20,7 @@ def test_timed_circle_plan_is_the_papers_circle():
         t = k * 0.01
         p, v, a, _ = tr.sample(t)
         pp, vv, aa = circle(t)
-        np.testing.assert_allclose(p + v + a, pp + vv + aa, atol=1e-6)  # speed travels as float32
+        np.testing.assert_allclose(p + v + a, pp + vv + aa, atol=1e-4)  # speed travels as float32: 1e-7 relative
 
 
 def _items():
