@@ -117,6 +117,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.add_argument("--no-plots", action="store_true", help="write no figures")
     r.set_defaults(func=cmd_run)
+    rp = sub.add_parser("report", help="fly the paper's scenarios and write the reproduction report")
+    rp.add_argument("--out", default="docs", help="folder of reproduction.md and its figures (default docs)")
+    rp.add_argument("--seeds", type=int, default=10, help="seeds for the scenario-1 statistics (default 10)")
+    rp.add_argument("--in-process", action="store_true", help="fly scenario 1's default seed in-process too")
+    rp.set_defaults(func=lambda a: __import__("ground.report", fromlist=["main_report"]).main_report(a))
     return p
 
 
