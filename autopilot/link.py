@@ -11,10 +11,11 @@ from __future__ import annotations
 import math
 import select
 import socket
+import struct
 import sys
 import time
 
-from l1quad import frames
+from l1quad import frames, mav
 from l1quad.mav import AUTOPILOT_COMPONENT, HIL_ACTUATOR_LOCKSTEP, MAV, MODE_ARMED, SYSTEM_ID, Endpoint
 from .core import FlightCore
 
@@ -38,11 +39,17 @@ def parse_address(spec: str, default_port: int = 4560):
 
 
 class SimClient:
-    """Connection to the simulator with MAVLink framing."""
+    """Connection to the simulator with MAVLink framing.
 
-    def __init__(self, spec: str, timeout_s: float = 30.0):
+    Only the messages in `WANTED` (those `ControlLoop.handle` uses) are decoded; the rest (HIL_STATE_QUATERNION,
+    HIL_GPS, HEARTBEAT) are CRC-checked and counted in `endpoint.ignored_packets` (see `l1quad.mav`)."""
+
+    WANTED = (MAV.MAVLINK_MSG_ID_ODOMETRY, MAV.MAVLINK_MSG_ID_HIL_SENSOR)
+
+    def __init__(self, spec: str, timeout_s: float = 30.0, wanted=None):
         self.transport, self.host, self.port = parse_address(spec)
-        self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT)
+        self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT, wanted=self.WANTED if wanted is None else wanted)
+        self._poller = None
         deadline = time.monotonic() + timeout_s
         if self.transport == "tcp":
             while True:
@@ -59,8 +66,8 @@ class SimClient:
         else:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.bind(("127.0.0.1", 0))
-        self.send(MAV.MAVLink_heartbeat_message(
-            MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_GENERIC, 0, 0, MAV.MAV_STATE_STANDBY, 3).pack(self.endpoint.mav))
+        self.send(self.endpoint.pack(MAV.MAVLink_heartbeat_message(
+            MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_GENERIC, 0, 0, MAV.MAV_STATE_STANDBY, 3)))
 
     def send(self, data: bytes) -> None:
         try:
@@ -73,11 +80,15 @@ class SimClient:
 
     def receive(self, timeout_s):
         """Messages within timeout_s (None = block). Returns None when the simulator closed the link."""
-        r, _, _ = select.select([self.sock], [], [], timeout_s)
-        if not r:
-            return []
+        if timeout_s is not None:
+            poller = self._poller
+            if poller is None:
+                poller = self._poller = select.poll()
+                poller.register(self.sock, select.POLLIN)
+            if not poller.poll(max(timeout_s, 0.0) * 1000.0):
+                return []
         try:
-            data = self.sock.recv(65536)
+            data = self.sock.recv(65536)  # blocking socket: with no timeout this is the wait itself
         except OSError:
             return None
         if not data:
@@ -90,25 +101,43 @@ class SimClient:
 
 def measurement_from_odometry(msg):
     """Z-up (pos, vel, eta, eta_dot) from an ODOMETRY message (pose in local NED, twist in body FRD)."""
-    q_zup = frames.quat_ned_to_zup(msg.q)
-    n = math.sqrt(sum(c * c for c in q_zup))
-    if not n > 0.0 or not math.isfinite(n):
+    w, x, y, z = frames.quat_ned_to_zup(msg.q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (n > 0.0 and math.isfinite(n)):
         raise ValueError("ODOMETRY quaternion is zero or not finite")
-    q_zup = tuple(c / n for c in q_zup)
-    eta = frames.euler_from_quat(q_zup)
+    n = 1.0 / n
+    w, x, y, z = w * n, x * n, y * n, z * n
+    eta = frames.euler_from_quat((w, x, y, z))
     pos = frames.ned_to_zup((msg.x, msg.y, msg.z))
-    vel_flu = frames.ned_to_zup((msg.vx, msg.vy, msg.vz))  # FRD -> FLU: the same C
-    w, x, y, z = q_zup
-    vx, vy, vz = vel_flu
+    vx, vy, vz = frames.ned_to_zup((msg.vx, msg.vy, msg.vz))  # FRD -> FLU: the same C
     vel = ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
            2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
            2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
     rates = frames.ned_to_zup((msg.rollspeed, msg.pitchspeed, msg.yawspeed))
     eta_dot = frames.euler_rates_from_body_rates(eta, rates)
-    values = pos + vel + eta + eta_dot
-    if not all(math.isfinite(v) for v in values):
+    # one sum is finite exactly when all terms are (inputs are float32, far from float64 overflow)
+    if not math.isfinite(sum(pos) + sum(vel) + sum(eta) + sum(eta_dot)):
         raise ValueError("ODOMETRY holds a non-finite value")
     return pos, vel, eta, eta_dot
+
+
+# HIL_ACTUATOR_CONTROLS wire layout (pymavlink's struct "<QQ16fB"): time_usec, flags, controls[16], mode. We send
+# four rotor commands; the other twelve controls are zero, packed once with the mode byte.
+_ACT = mav.codec(MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+if _ACT.struct.format not in ("<QQ16fB", b"<QQ16fB"):  # pragma: no cover - a dialect change must be noticed
+    raise ImportError(f"unexpected HIL_ACTUATOR_CONTROLS layout {_ACT.struct.format!r}")
+_MODE_DISARMED = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+_MODE_ARMED = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MODE_ARMED
+_ACT_HEAD = struct.Struct("<QQ4f")
+_ACT_TAIL = {m: bytes(48) + bytes((m,)) for m in (_MODE_DISARMED, _MODE_ARMED)}
+
+
+def actuator_payload(time_usec: int, cmd, mode: int, flags: int = HIL_ACTUATOR_LOCKSTEP) -> bytes:
+    """HIL_ACTUATOR_CONTROLS payload: controls[0:4] = cmd, the rest zero (frame it with Endpoint.frame)."""
+    tail = _ACT_TAIL.get(mode)
+    if tail is None:
+        tail = bytes(48) + bytes((mode,))
+    return _ACT_HEAD.pack(time_usec, flags, cmd[0], cmd[1], cmd[2], cmd[3]) + tail
 
 
 class ControlLoop:
@@ -127,6 +156,7 @@ class ControlLoop:
         self.bad_state = 0
         self.control_steps = 0
         self.time_usec = 0
+        self._frame = sim.endpoint.frame
 
     def handle(self, msg) -> None:
         """Process one message from the simulator."""
@@ -154,10 +184,8 @@ class ControlLoop:
         if self.gcs is not None:
             self.gcs.before_step(time_usec, self.meas)
         cmd = core.step(time_usec * 1e-6, *self.meas)
-        mode = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MODE_ARMED if core.armed else 0)
-        controls = list(cmd) + [0.0] * 12
-        self.sim.send(MAV.MAVLink_hil_actuator_controls_message(
-            time_usec, controls, mode, HIL_ACTUATOR_LOCKSTEP).pack(self.sim.endpoint.mav))
+        mode = _MODE_ARMED if core.armed else _MODE_DISARMED
+        self.sim.send(self._frame(_ACT, actuator_payload(time_usec, cmd, mode)))
         self.control_steps += 1
         if self.pub is not None:
             core.fill_control(self.pub.buffer, time_usec)

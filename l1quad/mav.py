@@ -1,16 +1,48 @@
 """pymavlink, pinned: MAVLink 2 with the `common` dialect, and the framing helpers every link module uses.
 
 Every process talks MAVLink through this module only (`sitl.link`, `autopilot.link`, `ground.mavclient`), so the
-dialect and protocol version are decided once. `Endpoint` wraps one pymavlink codec with counters of what could
+dialect and protocol version are decided once. `Endpoint` frames and parses MAVLink with counters of what could
 not be parsed, so that bad input is counted, never raised.
+
+Fast path (the lockstep link runs ~10^4 round trips per simulated minute, so per-message cost matters):
+
+* `Endpoint.parse` splits the received bytes into frames itself (MAVLink 2, 0xFD, and MAVLink 1, 0xFE), checks
+  each frame's CRC (X.25 / CRC-16-MCRF4XX with the message's crc_extra, via `fastcrc`, the C routine pymavlink
+  itself uses) and keeps a partial frame for the next call, so frames split across TCP reads are reassembled.
+  Messages outside the endpoint's `wanted` set are skipped after the CRC check without being decoded (counted in
+  `ignored_packets`); ids the dialect does not know are skipped too (`unknown_packets`). Garbage, bad CRCs,
+  undecodable frames count in `bad_packets` (one per corrupt stretch, not per byte) and the splitter resyncs on
+  the next start marker.
+* The hot messages (`FAST_MESSAGES`: ODOMETRY, HIL_SENSOR, HIL_ACTUATOR_CONTROLS) are decoded by `FastCodec`,
+  generated from pymavlink's own per-message metadata (wire struct, field order, array lengths, crc_extra): the
+  result has the pymavlink message's attribute names (arrays as lists) and `get_msgId()`, `get_type()`,
+  `get_srcSystem()`, ... . Truncated MAVLink 2 payloads are zero-padded as the spec says. Everything else is
+  decoded by pymavlink (`MAVLink.decode`), so its objects are the usual pymavlink messages.
+* `Endpoint.frame(codec, payload)` frames a payload packed with `FastCodec.struct` / `FastCodec.packer`
+  (MAVLink 2, trailing zeros truncated, next sequence number); `Endpoint.pack(msg)` does the same for any
+  pymavlink message object. Both share one sequence counter (`mav.seq`), incremented per frame.
+
+A partial frame waiting for more bytes is kept in `mav.buf` (from `mav.buf_index`), where pymavlink keeps it, so a
+datagram user can see and drop it.
 """
 from __future__ import annotations
 
 import os
+import re
+import struct
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402  (MAVLINK20 must be set first)
+
+try:  # the C CRC pymavlink itself uses when available (a dependency of l1quad)
+    from fastcrc.crc16 import mcrf4xx as _crc16
+except ImportError:  # pragma: no cover - fall back to pymavlink's own (pure Python) implementation
+    def _crc16(data, initial=0xFFFF):
+        c = mavlink.x25crc()
+        c.crc = initial
+        c.accumulate(bytes(data))
+        return c.crc
 
 MAV = mavlink
 SYSTEM_ID = 1
@@ -23,37 +55,463 @@ HIL_SENSOR_ALL = 0x1FF | (1 << 9) | (1 << 11) | (1 << 12)
 HIL_ACTUATOR_LOCKSTEP = 1
 MODE_ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 
+STX_V2 = 0xFD
+STX_V1 = 0xFE
+HEADER_LEN_V2 = 10
+HEADER_LEN_V1 = 6
+SIGNATURE_LEN = 13
+IFLAG_SIGNED = 1
+
+FAST_MESSAGES = (mavlink.MAVLINK_MSG_ID_ODOMETRY, mavlink.MAVLINK_MSG_ID_HIL_SENSOR,
+                 mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+
+LAZY_ARRAY_MIN = 20  # arrays at least this long are decoded on first access (ODOMETRY's 21-float covariances)
+_STX = re.compile(b"[\xfd\xfe]")
+_CRC = struct.Struct("<H")
+_HDR = struct.Struct("<BBxxB")  # STX, payload length, incompat and compat flags 0, sequence
+_MAP = mavlink.mavlink_map
+_CRC_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in _MAP.items()}
+_PYMAVLINK = object()  # decoder marker: decode with pymavlink
+
+
+def crc_x25(data, crc_extra: int) -> int:
+    """The MAVLink checksum of `data` (a frame without its start marker and CRC) with `crc_extra`."""
+    return _crc16(bytes((crc_extra,)), _crc16(data))
+
+
+class FastMessage:
+    """Base of the messages `FastCodec` decodes: pymavlink's accessors over plain attributes."""
+
+    __slots__ = ("_seq", "_src_system", "_src_component")
+    _msgid = -1
+    _msgname = ""
+    fieldnames: list = []
+
+    def get_msgId(self) -> int:
+        return self._msgid
+
+    def get_type(self) -> str:
+        return self._msgname
+
+    def get_srcSystem(self) -> int:
+        return self._src_system
+
+    def get_srcComponent(self) -> int:
+        return self._src_component
+
+    def get_seq(self) -> int:
+        return self._seq
+
+    def get_fieldnames(self) -> list:
+        return self.fieldnames
+
+    def pymavlink_message(self):
+        """The same message as a pymavlink object (header fields not carried over)."""
+        args = []
+        for n in self.fieldnames:
+            raw = getattr(self, f"_{n}_raw", None)  # char arrays: the bytes, as pymavlink's constructor takes
+            args.append(getattr(self, n) if raw is None else raw)
+        return _MAP[self._msgid](*args)
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        """Frame it again with pymavlink (as pymavlink's `msg.pack(mav)`)."""
+        return self.pymavlink_message().pack(mav, force_mavlink1=force_mavlink1)
+
+    def to_dict(self) -> dict:
+        d = {"mavpackettype": self._msgname}
+        for name in self.fieldnames:
+            d[name] = getattr(self, name)
+        return d
+
+    def __eq__(self, other) -> bool:
+        try:
+            return self.get_msgId() == other.get_msgId() and all(
+                getattr(self, n) == getattr(other, n) for n in self.fieldnames)
+        except AttributeError:
+            return NotImplemented
+
+    __hash__ = None
+
+    def __repr__(self) -> str:
+        return f"{self._msgname} {{" + ", ".join(f"{n} : {getattr(self, n)!r}" for n in self.fieldnames) + "}"
+
+
+class FastCodec:
+    """Struct-level encoder and decoder of one message type, generated from pymavlink's metadata of `cls`.
+
+    * `struct`: the wire-order `struct.Struct` (pymavlink's `unpacker`); `struct.pack(*values)` takes the fields in
+      wire order (`ordered_fieldnames`, i.e. sorted by type size), arrays flattened.
+    * `packer(**fixed)`: a faster pack for a message whose `fixed` fields are constant: it takes the remaining
+      fields only (wire order, arrays flattened); constant stretches are packed once.
+    * `decode(buf, offset, length, seq, sysid, compid)`: the message in buf[offset:offset+length] (zero-padded
+      when truncated), an object with the pymavlink attribute names and values: arrays as lists, char arrays as
+      this pymavlink gives them (str, with the bytes in `_<name>_raw`). Arrays of `LAZY_ARRAY_MIN` or more
+      elements (ODOMETRY's covariances) are unpacked on first access, from a copy of the payload.
+    """
+
+    def __init__(self, cls):
+        self.cls = cls
+        self.msgid = cls.id
+        self.name = cls.msgname
+        self.crc_extra = cls.crc_extra
+        self.struct = cls.unpacker
+        self.size = cls.unpacker.size
+        types = dict(zip(cls.fieldnames, cls.fieldtypes))
+        # (name, items in the unpacked tuple, is an array, is a char array) in wire order
+        self.wire = []
+        for name, n, alen in zip(cls.ordered_fieldnames, cls.lengths, cls.array_lengths):
+            char = types[name] == "char"
+            self.wire.append((name, n, bool(alen) and not char and n > 1, char))
+        fmt = cls.unpacker.format
+        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+        self._codes = re.findall(r"(\d*)([a-zA-Z?])", fmt[1:] if fmt[0] in "<>=!@" else fmt)
+        if len(self._codes) != len(self.wire):
+            raise ValueError(f"{self.name}: cannot map {fmt} onto {cls.ordered_fieldnames}")
+        # large arrays (ODOMETRY's covariances) are decoded on first access only: the eager struct skips them
+        self._lazy = []  # (name, byte offset, struct of the array)
+        eager, offset = "<", 0
+        for (name, n, array, char), (count, code) in zip(self.wire, self._codes):
+            sub = struct.Struct("<" + count + code)
+            if array and n >= LAZY_ARRAY_MIN:
+                self._lazy.append((name, offset, sub))
+                eager += f"{sub.size}x"
+            else:
+                eager += count + code
+            offset += sub.size
+        self._eager = struct.Struct(eager) if self._lazy else self.struct
+        # char arrays: pymavlink (2.4.4x) turns them into str and keeps the bytes as _<name>_raw; older versions
+        # kept bytes. Ask this pymavlink how its constructor treats them.
+        self._char_str, self._char_raw = set(), set()
+        chars = [w[0] for w in self.wire if w[3]]
+        if chars:
+            alens = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+            probe = cls(*(b"" if types[n] == "char" else [0] * alens[n] if alens[n] else 0 for n in cls.fieldnames))
+            for n in chars:
+                if isinstance(getattr(probe, n), str):
+                    self._char_str.add(n)
+                if hasattr(probe, f"_{n}_raw"):
+                    self._char_raw.add(n)
+        self.message_class = self._make_class()
+        self._decode_tuple = self._make_decoder()
+
+    def _make_class(self):
+        cls = self.cls
+        lazy = {name for name, _, _ in self._lazy}
+        slots = tuple(n for n in cls.fieldnames if n not in lazy) + tuple(f"_{n}_raw" for n in sorted(self._char_raw))
+        if lazy:
+            slots += ("_raw",) + tuple(f"_c_{n}" for n in sorted(lazy))
+        ns = {"__slots__": slots, "_msgid": cls.id, "_msgname": cls.msgname,
+              "fieldnames": list(cls.fieldnames), "__doc__": f"{cls.msgname}, decoded by l1quad.mav.FastCodec"}
+        for attr, value in (("id", cls.id), ("msgname", cls.msgname)):  # as on pymavlink's classes, unless a
+            if attr not in cls.fieldnames:                                  # field has that name (HIL_SENSOR.id)
+                ns[attr] = value
+        for name, off, sub in self._lazy:
+            ns[name] = _lazy_array(name, off, sub)
+        return type(f"Fast_{cls.msgname.lower()}", (FastMessage,), ns)
+
+    def _make_decoder(self):
+        lines = ["def decode(t, raw, seq, sysid, compid):", "    m = new(C)"]
+        lazy = {name for name, _, _ in self._lazy}
+        k = 0
+        for name, n, array, char in self.wire:
+            if name in lazy:
+                continue
+            if char:
+                lines.append(f"    b = t[{k}].rstrip(b'\\x00')")
+                if name in self._char_raw:
+                    lines.append(f"    m._{name}_raw = b")
+                if name in self._char_str:
+                    lines.append(f"    m.{name} = b.split(b'\\x00', 1)[0].decode('ascii', errors='replace')")
+                else:
+                    lines.append(f"    m.{name} = b")
+            elif array:
+                lines.append(f"    m.{name} = list(t[{k}:{k + n}])")
+            else:
+                lines.append(f"    m.{name} = t[{k}]")
+            k += n
+        if lazy:
+            lines.append("    m._raw = raw")
+        lines += ["    m._seq = seq", "    m._src_system = sysid", "    m._src_component = compid", "    return m"]
+        ns = {"new": object.__new__, "C": self.message_class}
+        exec("\n".join(lines), ns)  # noqa: S102  (generated from the dialect's metadata, no outside input)
+        return ns["decode"]
+
+    def decode(self, buf, offset: int, length: int, seq: int = 0, sysid: int = 0, compid: int = 0):
+        """Decode a payload (see the class docstring); struct.error on a malformed payload."""
+        size = self.size
+        if self._lazy:  # keep a copy of the payload for the arrays decoded later
+            raw = bytes(buf[offset:offset + size]) if length >= size else \
+                bytes(buf[offset:offset + length]) + bytes(size - length)
+            return self._decode_tuple(self._eager.unpack(raw), raw, seq, sysid, compid)
+        if length >= size:
+            t = self.struct.unpack_from(buf, offset)
+        else:  # MAVLink 2 truncated trailing zeros (or a MAVLink 1 frame without extension fields)
+            t = self.struct.unpack(bytes(buf[offset:offset + length]) + bytes(size - length))
+        return self._decode_tuple(t, None, seq, sysid, compid)
+
+    def decode_frame(self, frame: bytes):
+        """Decode one whole frame (no CRC check): a convenience for tests and tools."""
+        if frame[0] == STX_V2:
+            msgid = frame[7] | frame[8] << 8 | frame[9] << 16
+            off, seq, sysid, compid = HEADER_LEN_V2, frame[4], frame[5], frame[6]
+        else:
+            msgid, off, seq, sysid, compid = frame[5], HEADER_LEN_V1, frame[2], frame[3], frame[4]
+        if msgid != self.msgid:
+            raise ValueError(f"frame holds message id {msgid}, not {self.name}")
+        return self.decode(frame, off, frame[1], seq, sysid, compid)
+
+    def packer(self, **fixed):
+        """A pack function over the non-fixed fields (wire order, arrays flattened); see the class docstring."""
+        unknown = set(fixed) - {w[0] for w in self.wire}
+        if unknown:
+            raise ValueError(f"{self.name} has no field {', '.join(sorted(unknown))}")
+        segments = []  # [is_fixed, codes, values or arg count]
+        for (name, n, array, char), (count, code) in zip(self.wire, self._codes):
+            is_fixed = name in fixed
+            if is_fixed:
+                v = fixed[name]
+                vals = list(v) if array else [v]
+                if len(vals) != n:
+                    raise ValueError(f"{self.name}.{name} needs {n} values, got {len(vals)}")
+            else:
+                vals = n
+            if segments and segments[-1][0] == is_fixed:
+                segments[-1][1] += count + code
+                segments[-1][2] += vals  # values (fixed) or argument count
+            else:
+                segments.append([is_fixed, count + code, vals])
+        ns, parts, args, k = {}, [], [], 0
+        for i, (is_fixed, codes, vals) in enumerate(segments):
+            s = struct.Struct("<" + codes)
+            if is_fixed:
+                ns[f"C{i}"] = s.pack(*vals)
+                parts.append(f"C{i}")
+            else:
+                names = [f"a{k + j}" for j in range(vals)]
+                k += vals
+                args += names
+                ns[f"S{i}"] = s.pack
+                parts.append(f"S{i}({', '.join(names)})")
+        if not args:
+            const = b"".join(ns[p] for p in parts)
+            return lambda: const
+        src = f"def pack({', '.join(args)}):\n    return {' + '.join(parts)}\n"
+        exec(src, ns)  # noqa: S102  (generated from the dialect's metadata)
+        return ns["pack"]
+
+
+def _lazy_array(name: str, offset: int, sub: struct.Struct) -> property:
+    """A message attribute decoded from the kept payload on first access (then the same list every time)."""
+    cache = f"_c_{name}"
+
+    def get(self):
+        try:
+            return getattr(self, cache)
+        except AttributeError:
+            value = list(sub.unpack_from(self._raw, offset))
+            setattr(self, cache, value)
+            return value
+
+    def put(self, value):
+        setattr(self, cache, value)
+
+    return property(get, put, doc=f"{name} (decoded on first access)")
+
+
+_CODECS: dict = {}
+
+
+def codec(msgid: int) -> FastCodec:
+    """The (cached) FastCodec of a message id of the dialect."""
+    c = _CODECS.get(msgid)
+    if c is None:
+        c = _CODECS[msgid] = FastCodec(_MAP[msgid])
+    return c
+
 
 class Endpoint:
     """One MAVLink codec (our system/component ids) with parse-error counters.
 
-    `parse(data)` returns the well-formed messages in `data` and counts the rest; `pack(msg)` frames a message.
+    `parse(data)` returns the well-formed messages in `data` and counts the rest; `pack(msg)` and
+    `frame(codec, payload)` frame a message. `wanted`: the message ids `parse` returns (None = all); others are
+    CRC-checked and skipped. `fast`: the ids decoded by `FastCodec` instead of pymavlink.
     """
 
-    def __init__(self, system_id: int = SYSTEM_ID, component_id: int = AUTOPILOT_COMPONENT):
+    def __init__(self, system_id: int = SYSTEM_ID, component_id: int = AUTOPILOT_COMPONENT, *,
+                 wanted=None, fast=FAST_MESSAGES):
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
+        self.system_id = system_id
+        self.component_id = component_id
         self.bad_packets = 0
         self.good_packets = 0
+        self.ignored_packets = 0
+        self.unknown_packets = 0
+        self.wanted = None if wanted is None else frozenset(wanted)
+        fast = {mid: codec(mid).decode for mid in fast}
+        # msgid -> (crc_extra byte, decoder: a FastCodec's, _PYMAVLINK, or None = not wanted)
+        self._table = {mid: (extra, None if self.wanted is not None and mid not in self.wanted else
+                             fast.get(mid, _PYMAVLINK)) for mid, extra in _CRC_EXTRA.items()}
+        self._ids = bytes((system_id, component_id))
+        self._tails: dict = {}  # msgid -> the header's last 5 bytes (sysid, compid, msgid)
+        self._resync = False  # inside a corrupt stretch: do not count it twice
 
-    def parse(self, data: bytes) -> list:
-        """Messages decoded from `data`; malformed or unknown frames are counted in `bad_packets`."""
+    # -- receiving ------------------------------------------------------------------------------------------
+    def parse(self, data) -> list:
+        """Messages decoded from `data` (plus any partial frame kept from before); bad input is counted."""
         try:
-            msgs = self.mav.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some corrupt frames even in robust mode
+            return self._parse(data)
+        except Exception:  # a bug or a pathological input must not take a process down: count and drop
             self.bad_packets += 1
             self.mav.buf = bytearray()
             self.mav.buf_index = 0
             return []
-        good = []
-        for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                self.bad_packets += 1
+
+    def _parse(self, data) -> list:
+        mav = self.mav
+        if len(mav.buf) > mav.buf_index:
+            buf = mav.buf[mav.buf_index:]
+            buf += data
+        else:
+            buf = data
+        n = len(buf)
+        out = []
+        i = 0
+        table = self._table
+        crc16 = _crc16
+        resync = self._resync
+        bad = good = ignored = 0
+        # literals on purpose in this loop: 0xFD / 0xFE start markers, 10 / 6 header bytes, 13 signature bytes
+        while i < n:
+            c = buf[i]
+            if c == 0xFD:
+                if n - i < 10:
+                    break
+                mlen = buf[i + 1]
+                flags = buf[i + 2]
+                if flags > 1:  # an incompatibility flag we do not know (only 1 = signed is): the spec says drop
+                    if not resync:
+                        bad += 1
+                        resync = True
+                    i += 1
+                    continue
+                h = i + 4  # seq, sysid, compid
+                crc_at = i + 10 + mlen
+                end = crc_at + 15 if flags else crc_at + 2
+                msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+            elif c == 0xFE:
+                if n - i < 6:
+                    break
+                mlen = buf[i + 1]
+                h = i + 2
+                crc_at = i + 6 + mlen
+                end = crc_at + 2
+                msgid = buf[i + 5]
+            else:  # garbage up to the next start marker
+                m = _STX.search(buf, i)
+                if not resync:
+                    bad += 1
+                    resync = True
+                i = m.start() if m else n
+                continue
+            if end > n:  # incomplete: wait for more, unless a complete valid frame follows (then this is junk)
+                if self._valid_frame_after(buf, i + 1, n):
+                    if not resync:
+                        bad += 1
+                        resync = True
+                    i += 1
+                    continue
+                break
+            info = table.get(msgid)
+            if info is None:  # an id the dialect does not know: no crc_extra to check it with
+                if end == n or buf[end] == 0xFD or buf[end] == 0xFE:
+                    self.unknown_packets += 1
+                    resync = False
+                    i = end
+                else:
+                    if not resync:
+                        bad += 1
+                        resync = True
+                    i += 1
+                continue
+            extra, dec = info
+            if crc16(extra, crc16(buf[i + 1:crc_at])) != buf[crc_at] | buf[crc_at + 1] << 8:
+                if not resync:
+                    bad += 1
+                    resync = True
+                # a real frame with a corrupt payload ends where the next one starts: skip it whole
+                i = end if (end < n and (buf[end] == 0xFD or buf[end] == 0xFE)) else i + 1
+                continue
+            resync = False
+            if dec is None:  # not wanted: skipped undecoded
+                ignored += 1
             else:
-                good.append(m)
-        self.good_packets += len(good)
-        return good
+                try:
+                    if dec is _PYMAVLINK:
+                        out.append(mav.decode(bytearray(buf[i:end])))
+                    else:
+                        out.append(dec(buf, h + (6 if c == 0xFD else 4), mlen, buf[h], buf[h + 1], buf[h + 2]))
+                    good += 1
+                except Exception:  # noqa: BLE001  (pymavlink raises MAVError, struct.error, ...)
+                    bad += 1
+            i = end
+        if i < n:
+            mav.buf = bytearray(buf[i:])
+        elif mav.buf:
+            mav.buf = bytearray()
+        mav.buf_index = 0
+        self._resync = resync
+        self.bad_packets += bad
+        self.good_packets += good
+        self.ignored_packets += ignored
+        return out
+
+    @staticmethod
+    def _valid_frame_after(buf, start: int, n: int) -> bool:
+        """True when a complete frame with a valid CRC starts in buf[start:n]."""
+        while True:
+            m = _STX.search(buf, start)
+            if m is None:
+                return False
+            i = m.start()
+            start = i + 1
+            if buf[i] == STX_V2:
+                if n - i < HEADER_LEN_V2 or buf[i + 2] & ~IFLAG_SIGNED:
+                    continue
+                crc_at = i + HEADER_LEN_V2 + buf[i + 1]
+                end = crc_at + 2 + (SIGNATURE_LEN if buf[i + 2] & IFLAG_SIGNED else 0)
+                msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+            else:
+                if n - i < HEADER_LEN_V1:
+                    continue
+                crc_at = i + HEADER_LEN_V1 + buf[i + 1]
+                end = crc_at + 2
+                msgid = buf[i + 5]
+            extra = _CRC_EXTRA.get(msgid)
+            if end > n or extra is None:
+                continue
+            if _crc16(extra, _crc16(buf[i + 1:crc_at])) == buf[crc_at] | buf[crc_at + 1] << 8:
+                return True
+
+    # -- sending --------------------------------------------------------------------------------------------
+    def frame(self, codec_: FastCodec, payload: bytes) -> bytes:
+        """The MAVLink 2 frame of a packed payload, with our ids and the next sequence number.
+
+        Trailing zero bytes are truncated (MAVLink 2; at least one byte stays), as pymavlink does."""
+        p = payload.rstrip(b"\x00") or b"\x00"
+        mav = self.mav
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        mid = codec_.msgid
+        tail = self._tails.get(mid)
+        if tail is None:
+            tail = self._tails[mid] = self._ids + bytes((mid & 0xFF, (mid >> 8) & 0xFF, mid >> 16))
+        f = _HDR.pack(STX_V2, len(p), seq) + tail + p
+        return f + _CRC.pack(_crc16(_CRC_EXTRA[mid], _crc16(f[1:])))
 
     def pack(self, msg) -> bytes:
-        """The MAVLink 2 frame of `msg`, with our ids and the next sequence number."""
-        return msg.pack(self.mav)
+        """The MAVLink 2 frame of a pymavlink message, with our ids and the next sequence number."""
+        mav = self.mav
+        data = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        return data

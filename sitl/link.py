@@ -21,11 +21,16 @@ import time
 
 import numpy as np
 
-from l1quad import frames, telemetry
+from l1quad import geo, mav, telemetry
 from l1quad.mav import HIL_ACTUATOR_LOCKSTEP, HIL_SENSOR_ALL, MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint
 from . import dynamics as dyn
 from . import sensors
 from .sim import Simulation
+
+T_ACC = dyn.T_ACC
+if (dyn.T_POS, dyn.T_VEL, dyn.T_QUAT, dyn.T_RATES) != (0, 3, 9, 13):  # MessageBuilder unpacks n[:16] by position
+    raise ImportError("sitl.dynamics truth layout changed: update MessageBuilder.sensor_frames")
+_MG_PER_MPS2 = 1000 / 9.80665  # HIL_STATE_QUATERNION accelerations are in mG
 
 
 class LinkError(RuntimeError):
@@ -33,11 +38,16 @@ class LinkError(RuntimeError):
 
 
 class SimLink:
-    """Socket to the autopilot (TCP server or UDP), MAVLink framing and counters."""
+    """Socket to the autopilot (TCP server or UDP), MAVLink framing and counters.
+
+    Only the messages in `WANTED` are decoded; the rest are CRC-checked and counted in
+    `endpoint.ignored_packets` (see `l1quad.mav`)."""
+
+    WANTED = (MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS,)
 
     def __init__(self, transport: str = "tcp", host: str = "127.0.0.1", port: int = 4560):
         self.transport = transport
-        self.endpoint = Endpoint(SYSTEM_ID, SIM_COMPONENT)
+        self.endpoint = Endpoint(SYSTEM_ID, SIM_COMPONENT, wanted=self.WANTED)
         self.peer = None
         self.sock = None
         if transport == "tcp":
@@ -53,6 +63,7 @@ class SimLink:
             raise ValueError(f"unknown sim transport {transport!r}; use tcp or udp")
         self.port = (self.server or self.sock).getsockname()[1]
         self.pending: list = []
+        self._poller = None
 
     def accept(self, timeout_s: float) -> None:
         """Wait for the autopilot: a TCP connection, or the first UDP datagram (whose source becomes the peer)."""
@@ -86,8 +97,11 @@ class SimLink:
         if self.pending:
             out, self.pending = self.pending, []
             return out
-        r, _, _ = select.select([self.sock], [], [], timeout_s)
-        if not r:
+        poller = self._poller
+        if poller is None:
+            poller = self._poller = select.poll()
+            poller.register(self.sock, select.POLLIN)
+        if not poller.poll(max(timeout_s, 0.0) * 1000.0):
             return []
         try:
             data = self.sock.recv(65536) if self.transport == "tcp" else self.sock.recvfrom(65536)[0]
@@ -104,7 +118,14 @@ class SimLink:
 
 
 class MessageBuilder:
-    """Encodes the simulator's outgoing messages from a truth row (conversion to NED/FRD here, via frames)."""
+    """Encodes the simulator's outgoing messages from a truth row (conversion to NED/FRD here, via frames).
+
+    Hot path: the truth row is converted to NED/FRD in one multiply by `sensors.ned_signs()` (the sign pattern of
+    the `l1quad.frames` conversions) and read once as Python floats (numpy scalars are several times slower in
+    scalar math); every message is packed with a precomputed `l1quad.mav.FastCodec` struct (constant fields packed
+    once) and framed by `Endpoint.frame`. The bytes equal pymavlink's encoding of the same values
+    (tests/test_mavlink.py).
+    """
 
     def __init__(self, sim: Simulation, endpoint: Endpoint):
         self.sim = sim
@@ -112,60 +133,78 @@ class MessageBuilder:
         self.g = sim.vehicle.gravity_mps2
         self.home = sim.cfg.home
         self.zero_cov = [float("nan")] + [0.0] * 20  # NaN first element: covariance unknown (MAVLink spec)
+        self._odo = mav.codec(MAV.MAVLINK_MSG_ID_ODOMETRY)
+        self._hsq = mav.codec(MAV.MAVLINK_MSG_ID_HIL_STATE_QUATERNION)
+        self._gps = mav.codec(MAV.MAVLINK_MSG_ID_HIL_GPS)
+        self._sensor = mav.codec(MAV.MAVLINK_MSG_ID_HIL_SENSOR)
+        self._hb = mav.codec(MAV.MAVLINK_MSG_ID_HEARTBEAT)
+        # ODOMETRY: time_usec, x, y, z, q[4], vx, vy, vz, rollspeed, pitchspeed, yawspeed (wire order)
+        self._pack_odo = self._odo.packer(
+            pose_covariance=self.zero_cov, velocity_covariance=self.zero_cov, frame_id=MAV.MAV_FRAME_LOCAL_NED,
+            child_frame_id=MAV.MAV_FRAME_BODY_FRD, reset_counter=0, estimator_type=MAV.MAV_ESTIMATOR_TYPE_NAIVE,
+            quality=100)
+        self._pack_hsq = self._hsq.struct.pack
+        self._pack_gps = self._gps.struct.pack
+        # HIL_SENSOR: time_usec, acc[3], gyro[3], mag[3], abs_pressure, pressure_alt, temperature (wire order)
+        self._pack_sensor = self._sensor.packer(diff_pressure=0.0, fields_updated=HIL_SENSOR_ALL, id=0)
+        # HEARTBEAT wire order: custom_mode, type, autopilot, base_mode, system_status, mavlink_version
+        self._hb_payload = self._hb.struct.pack(0, MAV.MAV_TYPE_GENERIC, MAV.MAV_AUTOPILOT_INVALID, 0,
+                                                MAV.MAV_STATE_ACTIVE, 3)
+        self._signs = sensors.ned_signs()
+        self._ned = np.empty(dyn.NT)
 
     def sensor_frames(self, with_gps: bool) -> bytes:
         """ODOMETRY + HIL_STATE_QUATERNION (+ HIL_GPS) + HIL_SENSOR of the current instant."""
         sim = self.sim
-        t = sim.truth()
         tu = sim.time_usec
-        q_ned = frames.quat_zup_to_ned(t[dyn.T_QUAT:dyn.T_QUAT + 4])
-        pos_ned = frames.zup_to_ned(t[dyn.T_POS:dyn.T_POS + 3])
-        vel_ned = frames.zup_to_ned(t[dyn.T_VEL:dyn.T_VEL + 3])
-        vel_frd = _ned_to_body(q_ned, vel_ned)
-        acc_frd, gyro_frd, mag_frd = sensors.imu(t, self.g)
-        out = [MAV.MAVLink_odometry_message(
-            tu, MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_BODY_FRD, pos_ned[0], pos_ned[1], pos_ned[2], q_ned,
-            vel_frd[0], vel_frd[1], vel_frd[2], gyro_frd[0], gyro_frd[1], gyro_frd[2], self.zero_cov,
-            self.zero_cov, 0, MAV.MAV_ESTIMATOR_TYPE_NAIVE, 100).pack(self.ep.mav)]
-        lat, lon, alt, _ = sensors.gps(t, self.home)
-        acc_ned = frames.zup_to_ned(t[dyn.T_ACC:dyn.T_ACC + 3])
-        out.append(MAV.MAVLink_hil_state_quaternion_message(
-            tu, q_ned, gyro_frd[0], gyro_frd[1], gyro_frd[2], int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
-            _i16(vel_ned[0] * 100), _i16(vel_ned[1] * 100), _i16(vel_ned[2] * 100),
-            _u16(math.sqrt(vel_ned[0] ** 2 + vel_ned[1] ** 2 + vel_ned[2] ** 2) * 100), 0,
-            _i16(acc_ned[0] / 9.80665 * 1000), _i16(acc_ned[1] / 9.80665 * 1000),
-            _i16((acc_ned[2] - self.g) / 9.80665 * 1000)).pack(self.ep.mav))
+        g = self.g
+        # the truth row in NED / body FRD (signs from l1quad.frames, sensors.ned_signs), as Python floats
+        n = np.multiply(sim.truth(), self._signs, out=self._ned).tolist()
+        pn, pe, pd, vn, ve, vd, _, _, _, qw, qx, qy, qz, gx, gy, gz = n[:16]
+        an, ae, ad = n[T_ACC:T_ACC + 3]
+        bx, by, bz, ax, ay, az, mx, my, mz = sensors.body_frd(qw, qx, qy, qz, vn, ve, vd, an, ae, ad, g)
+        lat, lon, alt = geo.ned_to_geodetic(pn, pe, pd, self.home)
+        ilat, ilon, ialt = int(lat * 1e7), int(lon * 1e7), int(alt * 1000)
+        vn_cm, ve_cm, vd_cm = _i16(vn * 100), _i16(ve * 100), _i16(vd * 100)
+        frame = self.ep.frame
+        out = [
+            frame(self._odo, self._pack_odo(tu, pn, pe, pd, qw, qx, qy, qz, bx, by, bz, gx, gy, gz)),
+            frame(self._hsq, self._pack_hsq(
+                tu, qw, qx, qy, qz, gx, gy, gz, ilat, ilon, ialt, vn_cm, ve_cm, vd_cm,
+                _u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100), 0,
+                _i16(an * _MG_PER_MPS2), _i16(ae * _MG_PER_MPS2), _i16((ad - g) * _MG_PER_MPS2))),
+        ]
         if with_gps:
-            speed, cog = sensors.ground_speed_course(vel_ned)
-            out.append(MAV.MAVLink_hil_gps_message(
-                tu, 3, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 30, 50, _u16(speed * 100),
-                _i16(vel_ned[0] * 100), _i16(vel_ned[1] * 100), _i16(vel_ned[2] * 100), _u16(cog * 100), 12,
-                0, 0).pack(self.ep.mav))
-        p_hpa, p_alt, temp = sensors.baro(t, self.home[2])
-        out.append(MAV.MAVLink_hil_sensor_message(
-            tu, acc_frd[0], acc_frd[1], acc_frd[2], gyro_frd[0], gyro_frd[1], gyro_frd[2],
-            mag_frd[0], mag_frd[1], mag_frd[2], p_hpa, 0.0, p_alt, temp, HIL_SENSOR_ALL, 0).pack(self.ep.mav))
+            speed, cog = sensors.ground_speed_course((vn, ve, vd))
+            # wire order: time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix_type, satellites, id, yaw
+            out.append(frame(self._gps, self._pack_gps(
+                tu, ilat, ilon, ialt, 30, 50, _u16(speed * 100), vn_cm, ve_cm, vd_cm, _u16(cog * 100), 3, 12,
+                0, 0)))
+        p_hpa, p_alt, temp = sensors.baro_at(alt)
+        out.append(frame(self._sensor, self._pack_sensor(tu, ax, ay, az, gx, gy, gz, mx, my, mz, p_hpa, p_alt,
+                                                         temp)))
         return b"".join(out)
 
     def heartbeat(self) -> bytes:
-        return MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_GENERIC, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
-                                             MAV.MAV_STATE_ACTIVE, 3).pack(self.ep.mav)
-
-
-def _ned_to_body(q, v):
-    w, x, y, z = q
-    vx, vy, vz = v
-    return ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + w * z) * vy + 2 * (x * z - w * y) * vz,
-            2 * (x * y - w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + w * x) * vz,
-            2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
+        return self.ep.frame(self._hb, self._hb_payload)
 
 
 def _i16(v: float) -> int:
-    return int(max(-32768, min(32767, round(v)))) if v == v else 0
+    """Rounded and clamped to int16 (NaN -> 0)."""
+    if v >= 32767.0:
+        return 32767
+    if v <= -32768.0:
+        return -32768
+    return round(v) if v == v else 0
 
 
 def _u16(v: float) -> int:
-    return int(max(0, min(65535, round(v)))) if v == v else 0
+    """Rounded and clamped to uint16 (NaN -> 0)."""
+    if v >= 65535.0:
+        return 65535
+    if v <= 0.0:
+        return 0
+    return round(v) if v == v else 0
 
 
 class ActuatorInput:
@@ -181,17 +220,26 @@ class ActuatorInput:
 
     def apply(self, msg, sim: Simulation) -> bool:
         """Set sim's command from msg; False (and counted) when a control value is not finite."""
-        c = msg.controls[:4]
-        if not all(math.isfinite(x) for x in c):
+        c = msg.controls
+        c0, c1, c2, c3 = c[0], c[1], c[2], c[3]
+        isfinite = math.isfinite
+        if not (isfinite(c0) and isfinite(c1) and isfinite(c2) and isfinite(c3)):
             self.bad_values += 1
             return False
-        self.armed = bool(msg.mode & MODE_ARMED)
-        cmd = []
-        for x in c:
-            if x < 0.0 or x > 1.0:
-                self.clipped += 1
-                x = min(1.0, max(0.0, x))
-            cmd.append(x * self.omega_max if self.armed else 0.0)
+        self.armed = armed = bool(msg.mode & MODE_ARMED)
+        if armed:
+            w = self.omega_max
+            cmd = []
+            for x in (c0, c1, c2, c3):
+                if x < 0.0 or x > 1.0:
+                    self.clipped += 1
+                    x = 1.0 if x > 1.0 else 0.0
+                cmd.append(x * w)
+        else:
+            for x in (c0, c1, c2, c3):
+                if x < 0.0 or x > 1.0:
+                    self.clipped += 1
+            cmd = (0.0, 0.0, 0.0, 0.0)
         sim.command(cmd)
         self.last_time_usec = msg.time_usec
         return True
@@ -208,7 +256,10 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
     hb_every = max(1, int(round(1.0 / sim.cfg.ts_s)))
     buf = pub.buffer if pub is not None else np.zeros(len(telemetry.TRUTH_FIELDS))
     watchdog_events = 0
-    wall0 = time.perf_counter()
+    act_id = MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+    perf = time.perf_counter
+    receive = link.receive
+    wall0 = perf()
     status = "done"
     while steps == 0 or sim.k < steps:
         k = sim.k
@@ -216,19 +267,20 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
             status = "diverged"
             log(f"sim: vehicle state diverged at t = {sim.time_s:.2f} s; stopping")
             break
-        out = builder.sensor_frames(gps_every and k % gps_every == 0)
-        if k % hb_every == 0:
-            out = builder.heartbeat() + out
+        if k % hb_every == 0:  # the heartbeat first, in sequence-number order too
+            out = builder.heartbeat() + builder.sensor_frames(gps_every and k % gps_every == 0)
+        else:
+            out = builder.sensor_frames(gps_every and k % gps_every == 0)
         link.send(out)
         if pub is not None:
             sim.fill_truth(buf)
             pub.put(buf)
         tu = sim.time_usec
         if lockstep:
-            deadline = time.perf_counter() + watchdog_s
+            deadline = perf() + watchdog_s
             answered = False
             while not answered:
-                remaining = deadline - time.perf_counter()
+                remaining = deadline - perf()
                 if remaining <= 0:
                     watchdog_events += 1
                     log(f"sim: watchdog: no HIL_ACTUATOR_CONTROLS for t = {tu} us within {watchdog_s:g} s "
@@ -241,8 +293,8 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
                     if watchdog_action == "fall":
                         sim.command((0.0, 0.0, 0.0, 0.0))
                     break
-                for msg in link.receive(remaining):
-                    if msg.get_msgId() == MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                for msg in receive(remaining):
+                    if msg.get_msgId() == act_id:
                         if msg.time_usec == tu:
                             answered = act.apply(msg, sim) or answered
                         else:

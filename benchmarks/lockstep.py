@@ -1,0 +1,301 @@
+"""Lockstep speed across the two processes (simulator and autopilot over MAVLink on TCP loopback), and the
+per-call cost of the hot MAVLink encode/decode functions.
+
+Run: .venv/bin/python benchmarks/lockstep.py            (90 s circle: without Zenoh, with Zenoh, `l1quad run`)
+     .venv/bin/python benchmarks/lockstep.py --quick    (per-call costs and one run without Zenoh)
+     options: --duration S, --repeat N (best of N), --only calls|plain|zenoh|cli, --json FILE
+
+Figures:
+* per call (µs, best of several batches after a warm-up): the simulator's encoding of one step (ODOMETRY,
+  HIL_STATE_QUATERNION, HIL_SENSOR, + HIL_GPS at 10 Hz), the autopilot's parse of it, the actuator message both
+  ways, and pymavlink's own encode/decode of the same messages for comparison.
+* lockstep runs: `loop` is the simulator's own step-loop wall time ("simulated in"), which includes the
+  autopilot's first control step (numba loading its cached kernel, ~0.5-1 s, outside the link); `steady` is the
+  µs per step between the simulator's progress reports at step 500 and the last one, i.e. the per-step round trip
+  once warm; RTF = simulated time / wall time of each.
+* `l1quad run circle --controller l1-nftstc` (Zenoh telemetry to a scoring subscriber): the RTF it prints, whose
+  wall time runs from starting the processes to the last sample, so it includes their start-up (imports, numba
+  cache loads, Zenoh sessions) as well.
+The machine has 2 cores: the two processes and Zenoh's threads share them, so other load skews every figure, and
+so does the hypervisor: "CPU steal" is the share of CPU time given to other virtual machines during the run (from
+/proc/stat); figures taken at more than a few percent of steal are slower than the code. Use --repeat.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import resource
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+PY = sys.executable
+
+
+def per_call_us(fn, n: int = 2000, repeat: int = 5) -> float:
+    """Best-of-`repeat` mean µs per call of fn over n calls."""
+    fn()
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best * 1e6
+
+
+def call_costs() -> dict:
+    """Per-call cost (µs) of the hot encode/decode functions, ours and pymavlink's."""
+    from autopilot import link as al
+    from l1quad import mav
+    from l1quad.mav import MAV, Endpoint, SIM_COMPONENT, SYSTEM_ID
+    from sitl import link as sl
+    from sitl.sim import SimConfig, Simulation
+    from sitl.vehicle import load_vehicle
+
+    sim = Simulation(SimConfig(), load_vehicle())
+    sim.command([500.0, 520.0, 480.0, 505.0])
+    for _ in range(120):
+        sim.advance()
+    sim_ep = Endpoint(SYSTEM_ID, SIM_COMPONENT, wanted=sl.SimLink.WANTED)
+    ap_ep = Endpoint(SYSTEM_ID, mav.AUTOPILOT_COMPONENT, wanted=al.SimClient.WANTED)
+    builder = sl.MessageBuilder(sim, sim_ep)
+    step = builder.sensor_frames(False)
+    step_gps = builder.sensor_frames(True)
+    msgs = {m.get_type(): m for m in Endpoint().parse(step_gps)}
+    odo = ap_ep.parse(step)[0]
+    act_codec = mav.codec(MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+    cmd = (0.51, 0.52, 0.49, 0.5)
+    act_frame = ap_ep.frame(act_codec, al.actuator_payload(1234567, cmd, 129))
+    act = sl.ActuatorInput(sim.vehicle.omega_max_radps)
+    act_msg = sim_ep.parse(act_frame)[0]
+
+    pm = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
+    pm.robust_parsing = True
+    frames_by_type = {}
+    rest = bytearray(step_gps)
+    while rest:
+        n = 12 + rest[1] + (13 if rest[2] & 1 else 0)
+        frames_by_type[Endpoint().parse(bytes(rest[:n]))[0].get_type()] = bytes(rest[:n])
+        rest = rest[n:]
+    pm_act = MAV.MAVLink_hil_actuator_controls_message(1234567, list(cmd) + [0.0] * 12, 129, 1)
+
+    out = {
+        "sim: sensor_frames (one step, no GPS)": per_call_us(lambda: builder.sensor_frames(False)),
+        "sim: sensor_frames (one step, with HIL_GPS)": per_call_us(lambda: builder.sensor_frames(True)),
+        "sim: heartbeat frame": per_call_us(builder.heartbeat),
+        "ap: Endpoint.parse of one step (ODOMETRY+HIL_SENSOR decoded, HSQ skipped)":
+            per_call_us(lambda: ap_ep.parse(step)),
+        "ap: Endpoint.parse of one step with HIL_GPS": per_call_us(lambda: ap_ep.parse(step_gps)),
+        "ap: measurement_from_odometry": per_call_us(lambda: al.measurement_from_odometry(odo)),
+        "ap: HIL_ACTUATOR_CONTROLS payload + frame":
+            per_call_us(lambda: ap_ep.frame(act_codec, al.actuator_payload(1234567, cmd, 129))),
+        "sim: Endpoint.parse of HIL_ACTUATOR_CONTROLS": per_call_us(lambda: sim_ep.parse(act_frame)),
+        "sim: ActuatorInput.apply": per_call_us(lambda: act.apply(act_msg, sim)),
+    }
+    crc_data = step[1:10 + step[1]]
+    out["CRC of one ODOMETRY frame: pymavlink x25crc (+ crc_extra)"] = per_call_us(
+        lambda: MAV.x25crc(crc_data + b"\x5b").crc)
+    out["CRC of one ODOMETRY frame: fastcrc mcrf4xx (+ crc_extra)"] = per_call_us(
+        lambda: mav.crc_x25(crc_data, 91))
+    ref_ep = Endpoint()
+    for name in ("ODOMETRY", "HIL_SENSOR", "HIL_STATE_QUATERNION", "HIL_GPS"):
+        fr = frames_by_type[name]
+        out[f"Endpoint.parse one {name} frame"] = per_call_us(lambda fr=fr: ref_ep.parse(fr))
+        out[f"pymavlink parse_buffer one {name} frame"] = per_call_us(lambda fr=fr: pm.parse_buffer(fr))
+    out["pymavlink: ODOMETRY pack"] = per_call_us(lambda: msgs["ODOMETRY"].pack(pm))
+    out["pymavlink: HIL_ACTUATOR_CONTROLS pack"] = per_call_us(lambda: pm_act.pack(pm))
+    out["pymavlink: parse_buffer of one step (all decoded)"] = per_call_us(lambda: pm.parse_buffer(step))
+    return out
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cpu_times():
+    """(steal, total) jiffies of all CPUs from /proc/stat, or None where there is none."""
+    try:
+        with open("/proc/stat") as fh:
+            vals = [int(v) for v in fh.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return vals[7] if len(vals) > 7 else 0, sum(vals[:8])
+
+
+def _steal_pct(t0, t1):
+    """Share of CPU time the hypervisor gave to others between two _cpu_times() (noisy-neighbour indicator)."""
+    if t0 is None or t1 is None or t1[1] == t0[1]:
+        return None
+    return 100.0 * (t1[0] - t0[0]) / (t1[1] - t0[1])
+
+
+def _children_cpu_s() -> float:
+    """User + system CPU seconds of the waited-for children so far."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def lockstep_run(duration_s: float, zenoh: bool) -> dict:
+    """One lockstep run of the circle across the two processes; figures as in the module docstring."""
+    port = _free_port()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    zargs = ["--no-zenoh"]
+    session = sink = None
+    if zenoh:
+        import zenoh as z
+
+        from ground.telemetry_sink import TelemetrySink
+        from l1quad import telemetry
+
+        ep = telemetry.endpoint(_free_port())
+        session = z.open(telemetry.session_config([ep], []))
+        sink = TelemetrySink(session)
+        zargs = ["--zenoh-connect", ep, "--zenoh-wait", "15"]
+    sim_cmd = [PY, "-m", "sitl", "--duration", str(duration_s), "--port", str(port), "--progress",
+               "--watchdog", "20"] + zargs
+    ap_cmd = [PY, "-m", "autopilot", "--sim", f"tcp:127.0.0.1:{port}", "--arm",
+              "--controller", "l1-nftstc"] + zargs
+    marks: list[tuple[int, float]] = []
+    lines: list[str] = []
+    cpu0 = _children_cpu_s()
+    st0 = _cpu_times()
+    try:
+        sim_p = subprocess.Popen(sim_cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                 text=True)
+        ap_p = subprocess.Popen(ap_cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                text=True)
+        ap_err: list[str] = []
+        reader = threading.Thread(target=lambda: ap_err.extend(ap_p.stderr), daemon=True)
+        reader.start()
+        for line in sim_p.stderr:
+            now = time.perf_counter()
+            lines.append(line.rstrip())
+            m = re.match(r"sim: (\d+)/\d+ steps", line)
+            if m:
+                marks.append((int(m.group(1)), now))
+        sim_p.wait(60)
+        ap_p.wait(60)
+        reader.join(5)
+        cpu = _children_cpu_s() - cpu0
+        steal = _steal_pct(st0, _cpu_times())
+    finally:
+        for p in (locals().get("sim_p"), locals().get("ap_p")):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    done = [ln for ln in lines if "simulated in" in ln]
+    if sim_p.returncode != 0 or not done:
+        raise RuntimeError("lockstep run failed:\n" + "\n".join(lines[-10:] + ap_err[-10:]))
+    m = re.search(r"(\d+) steps, ([\d.]+) s simulated in ([\d.]+) s", done[-1])
+    steps, sim_s, loop_s = int(m.group(1)), float(m.group(2)), float(m.group(3))
+    row = {"zenoh": zenoh, "steps": steps, "sim_time_s": sim_s, "loop_wall_s": loop_s, "loop_rtf": sim_s / loop_s,
+           "loop_us_per_step": loop_s / steps * 1e6, "cpu_s": cpu, "steal_pct": steal}
+    warm = [mk for mk in marks if mk[0] >= 500]
+    if len(warm) >= 2:
+        (k0, t0), (k1, t1) = warm[0], warm[-1]
+        us = (t1 - t0) / (k1 - k0) * 1e6
+        row.update(steady_us_per_step=us, steady_rtf=sim_s / steps / (us * 1e-6))
+    if sink is not None:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and (len(sink.truth) < steps or len(sink.control) < steps):
+            time.sleep(0.05)
+        row.update(truth_samples=len(sink.truth), control_samples=len(sink.control))
+        sink.close()
+        session.close()
+    return row
+
+
+def cli_run(duration_s: float) -> dict:
+    """`l1quad run circle --controller l1-nftstc`: its RTF (wall time includes process start-up)."""
+    with tempfile.TemporaryDirectory(prefix="l1quad-bench-") as out:
+        # `l1quad run ...`, importing from ROOT (so a copy of the tree benchmarks its own code)
+        cmd = [PY, "-c", "import sys; from ground.cli import main; sys.exit(main(sys.argv[1:]))", "run", "circle",
+               "--controller", "l1-nftstc", "--out", out, "--quiet"]
+        if duration_s != 90.0:
+            cmd += ["--duration", str(duration_s)]
+        st0 = _cpu_times()
+        p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+        steal = _steal_pct(st0, _cpu_times())
+        if p.returncode != 0:
+            raise RuntimeError(f"l1quad run failed ({p.returncode}):\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}")
+        row = json.loads((Path(out) / "results.json").read_text())["runs"][0]
+        logs = {f.name: f.read_text() for f in Path(out).rglob("*.log")}
+    m = re.search(r"simulated in ([\d.]+) s", logs.get("sim.log", ""))
+    return {"rtf": row["real_time_factor"], "wall_time_s": row["wall_time_s"], "sim_time_s": row["sim_time_s"],
+            "sim_loop_wall_s": float(m.group(1)) if m else None, "bad_packets": row.get("bad_packets"),
+            "steal_pct": steal}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=90.0, help="simulated seconds per run (default 90)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs of each kind; the best is reported")
+    ap.add_argument("--only", choices=("calls", "plain", "zenoh", "cli"), action="append",
+                    help="run only these parts (repeatable)")
+    ap.add_argument("--quick", action="store_true", help="per-call costs and one run without Zenoh")
+    ap.add_argument("--json", help="write the figures to this file")
+    ap.add_argument("--cpu", action="store_true",
+                    help="also CPU time per step of both processes (a short extra run measures start-up)")
+    ap.add_argument("--root", help="benchmark the processes of another copy of the tree (default: this one)")
+    args = ap.parse_args(argv)
+    if args.root:
+        global ROOT
+        ROOT = Path(args.root).resolve()
+    parts = args.only or (["calls", "plain"] if args.quick else ["calls", "plain", "zenoh", "cli"])
+    result: dict = {}
+    if "calls" in parts:
+        costs = call_costs()
+        result["per_call_us"] = costs
+        print("per call (µs)")
+        for name, us in costs.items():
+            print(f"  {name:74s} {us:8.2f}")
+    for kind in ("plain", "zenoh"):
+        if kind not in parts:
+            continue
+        rows = [lockstep_run(args.duration, zenoh=(kind == "zenoh")) for _ in range(args.repeat)]
+        best = min(rows, key=lambda r: r.get("steady_us_per_step", r["loop_us_per_step"]))
+        if args.cpu:  # CPU per step of both processes, net of start-up (a 1-step run's CPU)
+            base = min(lockstep_run(0.01, zenoh=(kind == "zenoh"))["cpu_s"] for _ in range(2))
+            for r in rows:
+                r["cpu_us_per_step"] = (r["cpu_s"] - base) / r["steps"] * 1e6
+            best["startup_cpu_s"] = base
+        result[f"lockstep_{kind}"] = {"best": best, "runs": rows}
+        label = "with Zenoh telemetry" if kind == "zenoh" else "without Zenoh"
+        print(f"lockstep {args.duration:g} s circle, {label} (best of {len(rows)}):")
+        steal = f"  (CPU steal {best['steal_pct']:.0f} %)" if best.get("steal_pct") is not None else ""
+        print(f"  loop   {best['loop_wall_s']:7.2f} s  {best['loop_us_per_step']:7.1f} µs/step  RTF "
+              f"{best['loop_rtf']:6.1f}x{steal}")
+        if "steady_us_per_step" in best:
+            print(f"  steady {best['steady_us_per_step']:7.1f} µs/step  RTF {best['steady_rtf']:6.1f}x")
+        if "cpu_us_per_step" in best:
+            print(f"  CPU    {best['cpu_us_per_step']:7.1f} µs/step (both processes, net of "
+                  f"{best['startup_cpu_s']:.2f} s start-up CPU)")
+        if "truth_samples" in best:
+            print(f"  telemetry received: {best['truth_samples']} truth, {best['control_samples']} control samples")
+    if "cli" in parts:
+        rows = [cli_run(args.duration) for _ in range(args.repeat)]
+        best = max(rows, key=lambda r: r["rtf"])
+        result["l1quad_run"] = {"best": best, "runs": rows}
+        print(f"l1quad run circle --controller l1-nftstc (best of {len(rows)}): RTF {best['rtf']:.1f}x, wall "
+              f"{best['wall_time_s']:.2f} s incl. start-up (sim loop {best['sim_loop_wall_s']} s), "
+              f"bad packets {best['bad_packets']}"
+              + (f" (CPU steal {best['steal_pct']:.0f} %)" if best.get("steal_pct") is not None else ""))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
