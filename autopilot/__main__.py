@@ -1,15 +1,27 @@
-"""`l1quad-autopilot`: the autopilot process (STC, NFTSTC, L1-STC, L1-NFTSTC at 100 Hz)."""
+"""`l1quad-autopilot`: the autopilot process (STC, NFTSTC, L1-STC, L1-NFTSTC at 100 Hz), a MAVLink vehicle."""
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import sys
 
-from l1quad import procs, telemetry
+from l1quad import geo, procs, telemetry
 from l1quad.config import ConfigError, build
+from .commander import Commander
 from .core import FlightCore
+from .gcs import GcsServer, parse_udp
 from .link import ControlLoop, SimClient, SimLinkError
 from .params import CONTROLLERS, ControllerParams
+
+
+def parse_home(text: str):
+    try:
+        lat, lon, alt = (float(x) for x in text.split(","))
+    except ValueError:
+        raise ConfigError(f"--home {text!r}: expected LAT,LON,ALT in degrees and metres AMSL") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise ConfigError(f"--home {text!r}: latitude or longitude out of range")
+    return lat, lon, alt
 
 
 def parse_args(argv=None):
@@ -18,6 +30,11 @@ def parse_args(argv=None):
     p.add_argument("--controller", choices=CONTROLLERS, help="control law (default l1-nftstc)")
     p.add_argument("--config", help="resolved scenario (.json) or TOML with an [autopilot] table")
     p.add_argument("--arm", action="store_true", help="armed from the first step, flying the built-in circle")
+    p.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
+                   help="stream to a ground station there and answer it (repeatable), e.g. udp:127.0.0.1:14550")
+    p.add_argument("--start-gate", action="store_true",
+                   help="answer the simulator's first sensor message only once a ground station started a mode")
+    p.add_argument("--home", help="home LAT,LON,ALT (default: PX4 SITL's home in Zurich)")
     p.add_argument("--connect-timeout", type=float, default=30.0)
     procs.add_zenoh_args(p)
     return p.parse_args(argv)
@@ -32,13 +49,23 @@ def main(argv=None) -> int:
                        prefix="autopilot.")
         if args.controller:
             params = dataclasses.replace(params, controller=args.controller)
-    except ConfigError as exc:
+        home = parse_home(args.home) if args.home else tuple(data.get("sim", {}).get("home", geo.DEFAULT_HOME))
+        remotes = [parse_udp(g, 14550) for g in args.gcs]
+    except (ConfigError, ValueError) as exc:
         return procs.fail("l1quad-autopilot", str(exc))
-    core = FlightCore(params)
-    core.armed = args.arm
-    session = sim = None
+    commander = Commander(home=home)
+    core = FlightCore(params, reference=commander)
+    core.warm_up()
+    if args.arm:
+        commander.armed = True
+        commander.landed = False
+        commander.demo()
+        core.armed = True
+    session = sim = gcs = None
     pub = None
     try:
+        if remotes:
+            gcs = GcsServer(remotes, core, commander)
         if not args.no_zenoh:
             import zenoh
             session = zenoh.open(telemetry.session_config(args.zenoh_listen, args.zenoh_connect))
@@ -48,7 +75,8 @@ def main(argv=None) -> int:
         sim = SimClient(args.sim, args.connect_timeout)
         if pub is not None:
             pub.event("started", controller=params.controller)
-        loop = ControlLoop(core, sim, pub)
+        gate = (lambda: commander.armed and commander.mode != "hold") if args.start_gate else None
+        loop = ControlLoop(core, sim, pub, gcs=gcs, gate=gate)
         reason = loop.run()
         if pub is not None:
             pub.event("done", reason=reason, steps=loop.control_steps, samples=pub.sent,
@@ -58,11 +86,15 @@ def main(argv=None) -> int:
         return 0
     except SimLinkError as exc:
         return procs.fail("l1quad-autopilot", str(exc), 4)
+    except OSError as exc:
+        return procs.fail("l1quad-autopilot", f"cannot open a ground-station link: {exc}", 4)
     except KeyboardInterrupt:
         return 130
     finally:
         if sim is not None:
             sim.close()
+        if gcs is not None:
+            gcs.close()
         if session is not None:
             session.close()
 

@@ -46,6 +46,11 @@ class FlightCore:
         if old is not None and old.controller != params.controller:
             self.C[:] = 0.0
 
+    def warm_up(self) -> None:
+        """Run the compiled kernel once on scratch arrays, so that loading numba's cache (0.3-0.9 s) happens before
+        the simulator is connected rather than inside its lockstep watchdog."""
+        ctl.step(self.G, self.C.copy(), self.Y.copy(), self.R.copy(), self.W.copy(), self.D.copy())
+
     def reset(self) -> None:
         """Forget the controller's memory (integrals, predictors): used on arming."""
         self.C[:] = 0.0

@@ -155,7 +155,7 @@ class GcsServer:
             self.last_tick = now
             for sender, msg in self.missions.tick(now):
                 link, addr = sender
-                link.send(msg.pack(link.endpoint.mav), addr)
+                link.send(link.endpoint.pack(msg), addr)
             self._flush_messages()
         for name, rate in self.rates.items():
             if rate > 0 and now >= self.next_due[name]:
@@ -163,6 +163,13 @@ class GcsServer:
                 msg = self.build(name)
                 if msg is not None:
                     self.broadcast(msg)
+
+    def observe(self, time_usec, meas):
+        """The vehicle state without a control step (while the start gate holds the loop)."""
+        self.time_usec = time_usec
+        self.meas = meas
+        pos, vel, _, _ = meas
+        self.commander.update(time_usec * 1e-6, pos, vel)
 
     def before_step(self, time_usec, meas):
         """Called by the control loop before each control step: state to the commander, params to the core."""
@@ -190,7 +197,7 @@ class GcsServer:
     # ---- sending
     def broadcast(self, msg):
         for link in self.links:
-            link.send(msg.pack(link.endpoint.mav))
+            link.send(link.endpoint.pack(msg))
 
     def _flush_messages(self):
         c = self.commander
@@ -272,21 +279,22 @@ class GcsServer:
         try:
             if t in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
                 for reply in self.params.handle(msg, addr):
-                    link.send(reply.pack(link.endpoint.mav), addr)
+                    link.send(link.endpoint.pack(reply), addr)
                 return
             if t.startswith("MISSION_"):
                 for reply in self.missions.handle(msg, time.monotonic(), (link, addr)):
-                    link.send(reply.pack(link.endpoint.mav), addr)
+                    link.send(link.endpoint.pack(reply), addr)
                 return
             if t in ("COMMAND_LONG", "COMMAND_INT"):
                 if msg.target_system not in (0, SYSTEM_ID) or msg.target_component not in (0, AUTOPILOT_COMPONENT):
                     return
                 result, reason = self.command(msg, t == "COMMAND_INT", link, addr)
-                link.send(MAV.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
-                                                          msg.get_srcComponent()).pack(link.endpoint.mav), addr)
+                ack = MAV.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                      msg.get_srcComponent())
+                link.send(link.endpoint.pack(ack), addr)
                 if result not in (MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS) and reason:
                     for m in status_text(MAV.MAV_SEVERITY_WARNING, f"command {msg.command}: {reason}"):
-                        link.send(m.pack(link.endpoint.mav), addr)
+                        link.send(link.endpoint.pack(m), addr)
                 self._flush_messages()
         except Exception as exc:  # never let one bad message stop the vehicle
             self.bad_commands += 1
@@ -341,7 +349,7 @@ class GcsServer:
             if msg_out is None:
                 return C.MAV_RESULT_UNSUPPORTED if name is None else C.MAV_RESULT_TEMPORARILY_REJECTED, \
                     f"message {mid} is not available"
-            link.send(msg_out.pack(link.endpoint.mav), addr)
+            link.send(link.endpoint.pack(msg_out), addr)
             return C.MAV_RESULT_ACCEPTED, ""
         if cmd == C.MAV_CMD_SET_MESSAGE_INTERVAL:
             name = NAMES_BY_ID.get(int(p[0]))

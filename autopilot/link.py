@@ -143,8 +143,13 @@ def actuator_payload(time_usec: int, cmd, mode: int, flags: int = HIL_ACTUATOR_L
 class ControlLoop:
     """Turns the simulator's message stream into control steps and actuator messages."""
 
-    def __init__(self, core: FlightCore, sim: SimClient, pub=None, gcs=None, log=None):
+    def __init__(self, core: FlightCore, sim: SimClient, pub=None, gcs=None, log=None, gate=None):
+        """`gate()`, when given, must be true before the loop answers the simulator: while it is false the first
+        sensor message waits unanswered (the simulator's lockstep waits with it) and the GCS links are served, so
+        a ground station can upload a plan, arm and start before the vehicle clock moves (l1quad run)."""
         self.core = core
+        self.gate = gate
+        self.pending_us = None
         self.sim = sim
         self.pub = pub
         self.gcs = gcs
@@ -179,6 +184,14 @@ class ControlLoop:
             self.next_tick_us = time_usec
         if time_usec < self.next_tick_us or self.meas is None:
             return
+        if self.gate is not None:
+            if not self.gate():
+                self.pending_us = time_usec
+                if self.gcs is not None:
+                    self.gcs.observe(time_usec, self.meas)
+                return
+            self.gate = None
+            self.pending_us = None
         self.next_tick_us = time_usec - (time_usec % self.ts_us) + self.ts_us
         core = self.core
         if self.gcs is not None:
@@ -197,6 +210,8 @@ class ControlLoop:
         while True:
             if self.gcs is not None:
                 ready = self.gcs.poll(sim_sock)
+                if self.pending_us is not None and self.gate is not None and self.gate():
+                    self.on_sensor(self.pending_us)
                 if sim_sock not in ready:
                     continue
             msgs = self.sim.receive(None)

@@ -119,8 +119,7 @@ class MavClient:
         except OSError:
             pass
         if local is None:
-            host = self.remote[0]
-            local = ("127.0.0.1", 0) if host.startswith("127.") or host == "localhost" else ("0.0.0.0", 0)
+            local = ("127.0.0.1", 0)  # loopback only, as every socket of the project by default
         self.local = tuple(local)
         try:
             self.sock.bind(self.local)

@@ -67,3 +67,25 @@ def configure_commander(commander, sc):
     commander.timed = bool(params["MIS_TIMED"])
     commander.guidance_enabled = bool(params["GUID_ENABLE"])
     commander.guidance_cfg = dataclasses.replace(guidance_config(sc))
+
+
+def deliver(client, sc, timeout_s: float = 20.0, log=None) -> None:
+    """Over MAVLink, as any ground station would: parameters, mission, fence, arm, start (l1quad run)."""
+    import time
+
+    mission, fence, params = scenario_plans(sc)
+    for name, value in params.items():
+        client.param_set(name, value)
+    client.upload(mission, MISSION)
+    client.upload(fence, FENCE) if fence else client.clear(FENCE)
+    deadline = time.monotonic() + timeout_s
+    while True:  # arming waits until the vehicle has its first state from the simulator
+        res = client.command_long(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        if res == MAV.MAV_RESULT_ACCEPTED:
+            break
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the vehicle refused to arm (MAV_RESULT {res}): {list(client.statustexts)[-3:]}")
+        time.sleep(0.05)
+    res = client.command_long(MAV.MAV_CMD_MISSION_START, 0, 0)
+    if res != MAV.MAV_RESULT_ACCEPTED:
+        raise RuntimeError(f"the vehicle refused to start the mission (MAV_RESULT {res})")

@@ -17,6 +17,8 @@ import numpy as np
 from autopilot.reference import circle
 from l1quad import telemetry
 from . import scoring
+from .mavclient import MavClient, MavError
+from .missions import deliver
 from .scenario import Scenario, write_json
 from .telemetry_sink import TelemetrySink
 
@@ -75,7 +77,9 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                "--watchdog", "10"] + zargs
     if speed > 0:
         sim_cmd += ["--speed", str(speed)]
-    ap_cmd = [py, "-m", "autopilot", "--config", str(cfg_path), "--controller", controller, "--arm",
+    gcs = MavClient(local=("127.0.0.1", 0))  # the autopilot streams to us as to QGroundControl
+    ap_cmd = [py, "-m", "autopilot", "--config", str(cfg_path), "--controller", controller, "--start-gate",
+              "--gcs", f"udp:127.0.0.1:{gcs.local_address[1]}",
               "--sim", f"{sim_transport}:127.0.0.1:{sim_port}"] + zargs
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with zenoh.open(telemetry.session_config(listen, connect)) as session:
@@ -88,6 +92,12 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             procs.append(sim_p)
             ap_p = subprocess.Popen(ap_cmd, stdout=logs["autopilot"], stderr=subprocess.STDOUT, env=env)
             procs.append(ap_p)
+            try:
+                gcs.wait_heartbeat(30.0)
+                deliver(gcs, sc)
+            except (MavError, RuntimeError) as exc:
+                raise RunError(f"could not deliver the scenario over MAVLink: {exc}\n"
+                               f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}") from None
             steps = sc.sim.steps
             last = 0.0
             while sim_p.poll() is None or ap_p.poll() is None:
@@ -114,13 +124,16 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             raise
         finally:
             _stop(procs)
+            gcs.close()
             for f in logs.values():
                 f.close()
         truth, control = sink.arrays()
         sink.close()
     np.savez_compressed(run_dir / "telemetry.npz", truth=truth, control=control)
     row = score_run(sc, controller, truth, control, sim_status=done.get("status", "done"))
-    row.update(wall_time_s=wall, real_time_factor=row["sim_time_s"] / wall if wall > 0 else None,
+    loop_wall = float(done.get("wall_time_s") or wall)  # the simulator's step loop, without process start-up
+    row.update(wall_time_s=wall, loop_wall_time_s=loop_wall,
+               real_time_factor=row["sim_time_s"] / loop_wall if loop_wall > 0 else None,
                mode="processes", watchdog_events=done.get("watchdog_events", 0),
                bad_packets=done.get("bad_packets", 0))
     return row, truth, control

@@ -4,6 +4,7 @@ control period at a time. No sockets, clocks or printing: `sitl.link` drives it,
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -121,7 +122,10 @@ class Simulation:
     def diverged(self) -> bool:
         """True when the state is not finite or the vehicle left the region of interest."""
         s = self.S[0]
-        return not np.isfinite(s).all() or float(np.abs(s[0:3]).max()) > self.cfg.diverge_pos_m
+        x, y, z = float(s[0]), float(s[1]), float(s[2])
+        lim = self.cfg.diverge_pos_m
+        # plain float checks: numpy's per-call overhead on a 16-element array costs ~10 us on the hot path
+        return not (abs(x) <= lim and abs(y) <= lim and abs(z) <= lim and math.isfinite(float(s.sum())))
 
     def fill_truth(self, buf: np.ndarray) -> None:
         """Write the `l1quad.telemetry.TRUTH_FIELDS` sample of the current instant into buf."""
