@@ -8,7 +8,7 @@ from pathlib import Path
 
 from autopilot.params import CONTROLLERS
 from l1quad.config import ConfigError
-from . import inprocess, plots, scenario as scen
+from . import inprocess, plots, scenario as scen, sitl_cmd
 from .run import RunError, print_table, run_processes, score_run, write_results
 
 
@@ -117,6 +117,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.add_argument("--no-plots", action="store_true", help="write no figures")
     r.set_defaults(func=cmd_run)
+    sitl_cmd.add_parser(sub)
+    try:
+        from . import sweep as sweep_cmd
+    except ImportError:  # pragma: no cover - the sweep's optional pieces are missing
+        sweep_cmd = None
+    if sweep_cmd is not None and hasattr(sweep_cmd, "add_parser"):
+        sweep_cmd.add_parser(sub)
     rp = sub.add_parser("report", help="fly the paper's scenarios and write the reproduction report")
     rp.add_argument("--out", default="docs", help="folder of reproduction.md and its figures (default docs)")
     rp.add_argument("--seeds", type=int, default=10, help="seeds for the scenario-1 statistics (default 10)")

@@ -1,0 +1,104 @@
+"""`l1quad sitl`: the simulator and the autopilot for ground stations, as PX4's `make px4_sitl` is.
+
+The vehicle starts disarmed on the ground at home, in real time (`--speed X` for faster), and waits for ground
+stations until Ctrl-C: it streams to QGroundControl on udp 127.0.0.1:14550 and to an API client (MAVSDK) on
+udp 127.0.0.1:14540, and answers whoever talks to it there. Telemetry is on Zenoh at tcp/127.0.0.1:7447
+(the simulator listens; connect a subscriber there).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from l1quad import geo, telemetry
+from .run import free_port
+
+
+def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
+    py = sys.executable
+    ep = telemetry.endpoint(zenoh_port)
+    sim = [py, "-m", "sitl", "--config", cfg_path, "--port", str(sim_port), "--speed", str(args.speed),
+           "--connect-timeout", "60", "--zenoh-listen", ep]
+    if args.vehicle:
+        sim += ["--vehicle", args.vehicle]
+    ap = [py, "-m", "autopilot", "--sim", f"tcp:127.0.0.1:{sim_port}", "--config", cfg_path,
+          "--controller", args.controller, "--zenoh-connect", ep]
+    for g in args.gcs:
+        ap += ["--gcs", g]
+    return sim, ap
+
+
+def main_sitl(args) -> int:
+    home = geo.DEFAULT_HOME
+    if args.home:
+        try:
+            lat, lon, alt = (float(x) for x in args.home.split(","))
+        except ValueError:
+            print("l1quad sitl: error: --home expects LAT,LON,ALT", file=sys.stderr)
+            return 2
+        home = (lat, lon, alt)
+    if args.speed <= 0:
+        print("l1quad sitl: error: --speed must be > 0 (1 = real time)", file=sys.stderr)
+        return 2
+    cfg = {"sim": {"model": args.model, "duration_s": 0.0, "home": list(home),
+                   "initial": {"pos_m": [0.0, 0.0, 0.0], "rotors": "stopped"}}}
+    tmp = tempfile.NamedTemporaryFile("w", suffix=".json", delete=False, prefix="l1quad-sitl-")
+    json.dump(cfg, tmp)
+    tmp.close()
+    sim_port = args.sim_port or free_port()
+    sim_cmd, ap_cmd = build_commands(args, tmp.name, sim_port, args.zenoh_port)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    procs = []
+    try:
+        procs.append(subprocess.Popen(sim_cmd, env=env))
+        time.sleep(0.2)
+        procs.append(subprocess.Popen(ap_cmd, env=env))
+        print(f"l1quad sitl: {args.controller} on the {args.model} plant at {args.speed:g}x real time; "
+              f"ground stations: {', '.join(args.gcs)}; Zenoh telemetry at tcp/127.0.0.1:{args.zenoh_port}. "
+              "Ctrl-C stops.", file=sys.stderr, flush=True)
+        while all(p.poll() is None for p in procs):
+            time.sleep(0.2)
+        failed = [p for p in procs if p.poll() not in (None, 0)]
+        if failed:
+            print(f"l1quad sitl: a process stopped (exit {failed[0].returncode}); stopping", file=sys.stderr)
+            return 1
+        return 0
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        Path(tmp.name).unlink(missing_ok=True)
+
+
+def add_parser(sub) -> None:
+    s = sub.add_parser("sitl", help="run the vehicle for ground stations (QGroundControl, MAVSDK, MAVProxy)")
+    s.add_argument("--speed", type=float, default=1.0, help="real-time factor (default 1)")
+    s.add_argument("--controller", default="l1-nftstc", choices=("stc", "nftstc", "l1-stc", "l1-nftstc"))
+    s.add_argument("--vehicle", help="vehicle TOML (default: the paper's Table 1)")
+    s.add_argument("--model", default="rigid-body", choices=("paper", "rigid-body"),
+                   help="plant (default rigid-body: the higher-fidelity model for free flight)")
+    s.add_argument("--home", help="home LAT,LON,ALT (default 47.397742,8.545594,488)")
+    s.add_argument("--gcs", action="append", default=None, metavar="udp:HOST:PORT",
+                   help="ground-station links (default udp:127.0.0.1:14550 and udp:127.0.0.1:14540)")
+    s.add_argument("--sim-port", type=int, default=0, help="simulator TCP port (default: a free one)")
+    s.add_argument("--zenoh-port", type=int, default=telemetry.DEFAULT_PORT, help="Zenoh listen port (7447)")
+    s.set_defaults(func=lambda a: main_sitl(_defaults(a)))
+
+
+def _defaults(args):
+    if not args.gcs:
+        args.gcs = ["udp:127.0.0.1:14550", "udp:127.0.0.1:14540"]
+    return args
