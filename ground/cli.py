@@ -45,6 +45,33 @@ def cmd_run(args) -> int:
                                    else None, duration_s=args.duration))
     out = Path(args.out or f"out/{scenarios[0].name}")
     rows = []
+    planned = len(scenarios) * len(controllers)
+    try:
+        _fly_all(args, scenarios, controllers, out, rows, planned)
+    except (KeyboardInterrupt, RunError) as exc:
+        # keep what finished: an honest results file that says the campaign did not complete
+        why = "interrupted" if isinstance(exc, KeyboardInterrupt) else f"failed: {str(exc).splitlines()[0]}"
+        path = write_results(out, rows, {"complete": False, "status": why, "planned_runs": planned})
+        print(f"\nl1quad: {why}; {len(rows)}/{planned} runs kept in {path}", file=sys.stderr)
+        raise
+    print_table(rows)
+    summary = {}
+    if len(seeds) > 1:
+        summary = summarize(rows)
+        print("\nmean +- std over seeds " + args.seeds)
+        for c, s in summary.items():
+            print(f"  {c:10s} ISE {s['ise_mean']:9.2f} +- {s['ise_std']:7.2f}   IAE {s['iae_mean']:8.2f} +- "
+                  f"{s['iae_std']:6.2f}   diverged {s['diverged']}/{s['runs']}")
+    extra = {"complete": True, "status": "done", "planned_runs": planned}
+    if summary:
+        extra["summary"] = summary
+    path = write_results(out, rows, extra)
+    print(f"\nresults: {path}")
+    return 0
+
+
+def _fly_all(args, scenarios, controllers, out, rows, planned) -> None:
+    """Fly every (scenario, controller); rows are appended as runs finish, results.json rewritten each time."""
     for sc in scenarios:
         telemetry_by_controller = {}
         for c in controllers:
@@ -65,23 +92,13 @@ def cmd_run(args) -> int:
                 print("", file=sys.stderr)
             row["parameters"] = sc.resolved()
             rows.append(row)
+            write_results(out, rows, {"complete": False, "status": "running", "planned_runs": planned})
         if not args.no_plots and sc is scenarios[0]:
             files = plots.figures(telemetry_by_controller, out, sc.name,
                                   obstacles=[(o.center_m, o.radius_m) for o in sc.obstacles],
                                   mass_kg=sc.vehicle.mass_kg,
                                   inertia=(sc.vehicle.ixx_kgm2, sc.vehicle.iyy_kgm2, sc.vehicle.izz_kgm2))
             print(f"figures: {len(files)} PNG files in {out}/", file=sys.stderr)
-    print_table(rows)
-    summary = {}
-    if len(seeds) > 1:
-        summary = summarize(rows)
-        print("\nmean +- std over seeds " + args.seeds)
-        for c, s in summary.items():
-            print(f"  {c:10s} ISE {s['ise_mean']:9.2f} +- {s['ise_std']:7.2f}   IAE {s['iae_mean']:8.2f} +- "
-                  f"{s['iae_std']:6.2f}   diverged {s['diverged']}/{s['runs']}")
-    path = write_results(out, rows, {"summary": summary} if summary else None)
-    print(f"\nresults: {path}")
-    return 0
 
 
 def summarize(rows: list[dict]) -> dict:

@@ -29,7 +29,7 @@ def _pct(ours, paper):
     return f"{100.0 * (ours - paper) / paper:+.1f} %"
 
 
-def build(out: Path, seeds: int = 10, sens_w20=(15.4, 23.1, 27.0, 30.5, 34.0), sens_seeds: int = 3,
+def build(out: Path, seeds: int = 10, sens_w20=(15.4, 23.1, 27.0, 30.5, 33.5, 36.0), sens_seeds: int = 3,
           processes: bool = True, log=print) -> Path:
     """Run everything and write out/reproduction.md; returns its path."""
     out.mkdir(parents=True, exist_ok=True)
@@ -149,9 +149,12 @@ def _order(rows):
 
 def _discussion():
     return ["## Where and why we differ", "",
-            "* **The wind intensity is ours.** The paper does not give it. W20 was set to the value that brings the "
-            "rows *without* L1 near the paper's (the sensitivity table shows the whole dependence); the L1 rows "
-            "barely move with the wind, so they are not what was fitted. The undisturbed circle alone gives "
+            "* **The wind intensity is ours.** The paper does not give it. W20 = 33.5 m/s (65 kt at 20 ft, beyond "
+            "MIL-F-8785C's 'severe' 45 kt) is the value whose 10-seed mean brings the rows *without* L1 nearest "
+            "the paper's ISE (we tried 15.4 to 36 m/s; the sensitivity table shows the whole dependence); the L1 "
+            "rows barely move with the wind, so they are not what was fitted. A Dryden intensity this high with a "
+            "5 kg vehicle suggests the paper's wind model or its force model differs from ours (the paper names "
+            "neither the drag model nor the intensity). The undisturbed circle alone gives "
             "L1-STC 84.99 / 17.65 and L1-NFTSTC 61.75 / 13.02: the L1 rows are dominated by the fully specified "
             "7.07 m initial transient, which is why they land close to the paper's.",
             "* **One seed is not a result.** The paper ran one realisation; the seed spread above shows how much a "

@@ -98,3 +98,23 @@ def test_failing_child_fails_the_run_with_its_message(tmp_path, monkeypatch):
     monkeypatch.setattr(type(sc), "process_config", lambda self, c=None: bad)
     with pytest.raises(grun.RunError, match="autopilot.ts_s"):
         grun.run_processes(sc, "l1-nftstc", tmp_path / "run")
+
+
+def test_interrupted_campaign_keeps_an_honest_results_file(tmp_path):
+    import signal
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "ground.cli", "run", "circle", "--controller", "all",
+                          "--duration", "20", "--out", str(out), "--no-plots", "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    results = out / "results.json"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not results.exists():
+        time.sleep(0.1)
+    assert results.exists(), "the first run never finished"
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130
+    doc = json.loads(results.read_text())
+    assert doc["complete"] is False and doc["status"] == "interrupted"
+    assert 1 <= len(doc["runs"]) < doc["planned_runs"] == 4
+    assert "interrupted" in err
