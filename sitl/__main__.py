@@ -47,6 +47,7 @@ def main(argv=None) -> int:
     except ConfigError as exc:
         return procs.fail("l1quad-sim", str(exc))
     sim = Simulation(cfg, vehicle)
+    sim.warm_up()
     session = None
     link = None
     try:

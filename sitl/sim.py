@@ -96,6 +96,11 @@ class Simulation:
         u[dyn.U_WIND:dyn.U_WIND + 3] = self.wind.step(self.cfg.ts_s, float(s[2]), airspeed)
         dyn.observe(self.model, self.S, self.P, self.U, self.T)
 
+    def warm_up(self) -> None:
+        """Run the compiled integrator once on a scratch copy (loads or compiles numba's cache before the link
+        opens, so the first lockstep step is not seconds long)."""
+        dyn.step(self.model, self.S.copy(), self.P, self.U.copy(), self.cfg.ts_s, 1)
+
     def truth(self) -> np.ndarray:
         """Ground truth (NT,) at the current instant, Z-up (see `sitl.dynamics` T_* indices)."""
         return self.T[0]

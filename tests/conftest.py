@@ -6,6 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# Wall-clock deadlines fail on a loaded 2-core CI machine (first numba load, other processes): no deadlines.
+settings.register_profile("l1quad", deadline=None)
+settings.load_profile("l1quad")
 
 from autopilot import control as ctl
 from autopilot import params as prm

@@ -44,7 +44,7 @@ def _free_port():
 
 def _silent_autopilot(port):
     """Connects to the simulator, says hello, never sends controls."""
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 90  # a fresh clone compiles the numba kernels first
     while True:
         try:
             return socket.create_connection(("127.0.0.1", port), timeout=1)
