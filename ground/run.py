@@ -74,7 +74,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
     py = sys.executable
     zargs = sum((["--zenoh-connect", e] for e in child_connect), []) + ["--zenoh-wait", "15"]
     sim_cmd = [py, "-m", "sitl", "--config", str(cfg_path), "--port", str(sim_port), "--transport", sim_transport,
-               "--watchdog", "10"] + zargs
+               "--watchdog", "10", "--tlog", str(run_dir / "sim.tlog")] + zargs
     if speed > 0:
         sim_cmd += ["--speed", str(speed)]
     gcs = MavClient(local=("127.0.0.1", 0))  # the autopilot streams to us as to QGroundControl

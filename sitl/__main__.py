@@ -6,6 +6,7 @@ import sys
 
 from l1quad import procs, telemetry
 from l1quad.config import ConfigError, build
+from l1quad.tlog import TlogWriter
 from .link import LinkError, SimLink, run
 from .sim import SimConfig, Simulation
 from .vehicle import load_vehicle
@@ -28,6 +29,7 @@ def parse_args(argv=None):
     p.add_argument("--watchdog-action", choices=("stop", "hold", "fall"), default="stop",
                    help="when the autopilot does not answer: stop with an error, hold the last command, cut rotors")
     p.add_argument("--progress", action="store_true", help="print progress to stderr")
+    p.add_argument("--tlog", help="write every MAVLink frame of the autopilot link to this .tlog file")
     procs.add_zenoh_args(p)
     return p.parse_args(argv)
 
@@ -56,6 +58,8 @@ def main(argv=None) -> int:
         except OSError as exc:
             return procs.fail("l1quad-sim", f"cannot listen on {args.transport} {args.host}:{args.port}: {exc}; "
                                             "is another simulator running? choose --port")
+        if args.tlog:
+            link.tlog = TlogWriter(args.tlog)
         print(f"l1quad-sim: listening on {args.transport} {args.host}:{link.port} ({cfg.model} plant, "
               f"{'lockstep' if args.speed <= 0 else f'real time x{args.speed:g}'})", file=sys.stderr, flush=True)
         pub = None

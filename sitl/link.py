@@ -63,6 +63,7 @@ class SimLink:
             raise ValueError(f"unknown sim transport {transport!r}; use tcp or udp")
         self.port = (self.server or self.sock).getsockname()[1]
         self.pending: list = []
+        self.tlog = None  # an l1quad.tlog.TlogWriter: every frame in both directions, when set
         self._poller = None
 
     def accept(self, timeout_s: float) -> None:
@@ -84,6 +85,8 @@ class SimLink:
 
     def send(self, data: bytes) -> None:
         """Send framed bytes to the autopilot; a vanished peer is a LinkError."""
+        if self.tlog is not None:
+            self.tlog.write(data)
         try:
             if self.transport == "tcp":
                 self.sock.sendall(data)
@@ -109,9 +112,13 @@ class SimLink:
             raise LinkError(f"autopilot link lost: {exc}") from None
         if self.transport == "tcp" and not data:
             raise LinkError("the autopilot closed the simulator link")
+        if self.tlog is not None:
+            self.tlog.write(data)
         return self.endpoint.parse(data)
 
     def close(self) -> None:
+        if self.tlog is not None:
+            self.tlog.close()
         for s in (self.sock, self.server):
             if s is not None:
                 s.close()

@@ -24,6 +24,14 @@ def test_circle_across_processes_matches_in_process(tmp_path):
     assert row["ise"] == pytest.approx(ref["ise"], rel=0.01)
     assert row["iae"] == pytest.approx(ref["iae"], rel=0.01)
     assert row["real_time_factor"] > 1.0
+    # the simulator link's MAVLink log holds every step in both directions
+    from collections import Counter
+    from pymavlink import mavutil
+    log = mavutil.mavlink_connection(str(tmp_path / "run" / "sim.tlog"))
+    counts = Counter()
+    while (m := log.recv_match()) is not None:
+        counts[m.get_type()] += 1
+    assert counts["HIL_SENSOR"] == counts["HIL_ACTUATOR_CONTROLS"] == counts["ODOMETRY"] == sc.sim.steps
 
 
 def test_lockstep_is_deterministic_for_a_seed(tmp_path):

@@ -1,0 +1,64 @@
+"""MAVLink telemetry logs (.tlog), the format of QGroundControl, MAVProxy and pymavlink's `mavlogdump.py`.
+
+A .tlog is a sequence of records: an 8-byte big-endian timestamp (microseconds since the Unix epoch) followed by
+one raw MAVLink frame. `TlogWriter.write(data)` takes raw link bytes (any number of frames, possibly split across
+calls, as TCP delivers them), cuts them into frames and writes one record per frame; bytes that do not start a
+frame are skipped (they are counted by the link's parser, not logged).
+"""
+from __future__ import annotations
+
+import struct
+import time
+
+_TS = struct.Struct(">Q")
+
+
+class TlogWriter:
+    """Appends frames to a .tlog file; `close()` (or the context manager) flushes everything written."""
+
+    def __init__(self, path: str, clock=time.time):
+        self.path = path
+        self._fh = open(path, "wb")
+        self._buf = bytearray()
+        self._clock = clock
+        self.frames = 0
+
+    def write(self, data: bytes) -> None:
+        buf = self._buf
+        buf += data
+        ts = _TS.pack(int(self._clock() * 1e6))
+        i, n = 0, len(buf)
+        out = []
+        while i < n:
+            b = buf[i]
+            if b == 0xFD:
+                if i + 3 > n:
+                    break
+                size = 12 + buf[i + 1] + (13 if buf[i + 2] & 1 else 0)
+            elif b == 0xFE:
+                if i + 2 > n:
+                    break
+                size = 8 + buf[i + 1]
+            else:
+                i += 1
+                continue
+            if i + size > n:
+                break
+            out.append(ts)
+            out.append(bytes(buf[i:i + size]))
+            self.frames += 1
+            i += size
+        del buf[:i]
+        if out:
+            self._fh.write(b"".join(out))
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.flush()
+            self._fh.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
