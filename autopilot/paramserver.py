@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from typing import Callable, Hashable, Iterator
 
 from l1quad.config import ConfigError, check_ranges
-from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID
+from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID, decode_int32, encode_int32, to_float32
 from l1quad.mission import status_text
 
 from .params import ControllerParams
@@ -59,21 +59,7 @@ _DOC = {"mass_kg": "mass", "arm_m": "arm length, centre to rotor", "ixx_kgm2": "
         "gravity_mps2": "gravity"}
 
 
-def encode_int32(v: int) -> float:
-    """The float whose bytes are int32 `v` (bytewise parameter encoding)."""
-    return struct.unpack("<f", struct.pack("<i", int(v)))[0]
-
-
-def decode_int32(f: float) -> int:
-    """The int32 whose bytes are float `f` (inverse of `encode_int32`)."""
-    return struct.unpack("<i", struct.pack("<f", f))[0]
-
-
-def _f32(v: float) -> float:
-    try:
-        return struct.unpack("<f", struct.pack("<f", v))[0]
-    except OverflowError:
-        return math.copysign(math.inf, v)
+_f32 = to_float32
 
 
 def _name(raw) -> str:

@@ -27,6 +27,7 @@ datagram user can see and drop it.
 """
 from __future__ import annotations
 
+import math
 import os
 import re
 import struct
@@ -515,3 +516,21 @@ class Endpoint:
         data = msg.pack(mav)
         mav.seq = (mav.seq + 1) & 0xFF
         return data
+
+
+def encode_int32(v: int) -> float:
+    """Bytewise INT32 parameter encoding (PX4's): the float whose four bytes are those of int32 `v`."""
+    return struct.unpack("<f", struct.pack("<i", int(v)))[0]
+
+
+def decode_int32(f: float) -> int:
+    """The int32 whose bytes are float `f` (inverse of `encode_int32`)."""
+    return struct.unpack("<i", struct.pack("<f", f))[0]
+
+
+def to_float32(v: float) -> float:
+    """`v` rounded to the nearest float32 (what a MAVLink float field carries); overflow gives +-inf."""
+    try:
+        return struct.unpack("<f", struct.pack("<f", v))[0]
+    except (OverflowError, struct.error):
+        return math.copysign(math.inf, v)
