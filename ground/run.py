@@ -42,6 +42,20 @@ def _tail(path: Path, n: int = 8) -> str:
     return "\n".join(lines[-n:])
 
 
+def _wait_vehicle(gcs, ap_p, sim_p, timeout_s: float) -> None:
+    """Wait for the autopilot's first HEARTBEAT, giving up early when a child has exited."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            gcs.wait_heartbeat(1.0)
+            return
+        except MavError:
+            if ap_p.poll() is not None or sim_p.poll() is not None:
+                raise MavError("a process exited before the vehicle was heard") from None
+            if time.monotonic() > deadline:
+                raise
+
+
 def _stop(procs) -> None:
     for p in procs:
         if p.poll() is None:
@@ -93,7 +107,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             ap_p = subprocess.Popen(ap_cmd, stdout=logs["autopilot"], stderr=subprocess.STDOUT, env=env)
             procs.append(ap_p)
             try:
-                gcs.wait_heartbeat(30.0)
+                _wait_vehicle(gcs, ap_p, sim_p, 180.0)  # a fresh clone compiles the numba kernels first
                 deliver(gcs, sc)
             except (MavError, RuntimeError) as exc:
                 raise RunError(f"could not deliver the scenario over MAVLink: {exc}\n"
