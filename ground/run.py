@@ -111,6 +111,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                 deliver(gcs, sc)
             except (MavError, RuntimeError) as exc:
                 raise RunError(f"could not deliver the scenario over MAVLink: {exc}\n"
+                               f"simulator log:\n{_tail(run_dir / 'sim.log')}\n"
                                f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}") from None
             steps = sc.sim.steps
             last = 0.0
