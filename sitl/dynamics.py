@@ -49,9 +49,44 @@ def state_size(model: int) -> int:
     return NS_PAPER if model == MODEL_PAPER else NS_RIGID
 
 
+# The per-vehicle helpers below return their results as tuples of floats: scratch arrays allocated inside them
+# (as they were) cost an allocation and NRT reference-count calls per RK4 stage, which used to be most of the
+# plant's time; with plain values LLVM inlines them into the kernels. The paper model's sines and cosines are
+# computed once per stage (`_trig`, shared by the rotation matrix and the translational dynamics). The
+# arithmetic, and so every result, is unchanged bit for bit.
+
+@njit(cache=True)
+def _trig(s):
+    """(sin phi, cos phi, sin theta, cos theta, sin psi, cos psi) of a paper-model state."""
+    return math.sin(s[3]), math.cos(s[3]), math.sin(s[4]), math.cos(s[4]), math.sin(s[5]), math.cos(s[5])
+
+
+@njit(cache=True)
+def _rot(model, s, trig):
+    """Row-major body(FLU)->world(NWU) rotation matrix of state s as a 9-tuple (`trig`: `_trig(s)`, paper model)."""
+    if model == MODEL_PAPER:
+        sf, cf, st, ct, sp, cp = trig
+        return (cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf,
+                sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf,
+                -st, ct * sf, ct * cf)
+    w, x, y, z = s[6], s[7], s[8], s[9]
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
+@njit(cache=True)
+def _rotation(model, s, R):
+    """Row-major body(FLU)->world(NWU) rotation matrix of state s into R (9,)."""
+    r = _rot(model, s, _trig(s) if model == MODEL_PAPER else (0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    for i in range(9):
+        R[i] = r[i]
+
+
 @njit(cache=True, fastmath=False)
-def _forces(model, s, u, P, out):
-    """Rotor wrench and disturbance wrench. out: [U1, U2, U3, U4, Omega_gyro, Fd(3 world), Td(3 body)]."""
+def _forces(model, s, u, P, trig):
+    """Rotor wrench and disturbance wrench: (U1, U2, U3, U4, Omega_gyro, Fd (3, world), Td (3, body)), and the
+    rotation matrix of s (9-tuple) that the drag torque needed (`trig`: `_trig(s)`, paper model)."""
     b = P[P_B]
     if model == MODEL_PAPER:
         w1, w2, w3, w4 = s[12], s[13], s[14], s[15]
@@ -62,12 +97,12 @@ def _forces(model, s, u, P, out):
     f3 = u[U_EFF + 2] * b * w3 * w3
     f4 = u[U_EFF + 3] * b * w4 * w4
     L = P[P_L]
-    out[0] = f1 + f2 + f3 + f4
-    out[1] = L * (f4 - f2)
-    out[2] = L * (f3 - f1)
-    out[3] = P[P_D] * (u[U_EFFD + 1] * w2 * w2 + u[U_EFFD + 3] * w4 * w4
-                       - u[U_EFFD + 0] * w1 * w1 - u[U_EFFD + 2] * w3 * w3)
-    out[4] = w2 + w4 - w1 - w3
+    o0 = f1 + f2 + f3 + f4
+    o1 = L * (f4 - f2)
+    o2 = L * (f3 - f1)
+    o3 = P[P_D] * (u[U_EFFD + 1] * w2 * w2 + u[U_EFFD + 3] * w4 * w4
+                   - u[U_EFFD + 0] * w1 * w1 - u[U_EFFD + 2] * w3 * w3)
+    o4 = w2 + w4 - w1 - w3
     # quadratic drag on the air-relative velocity (world), applied at a centre of pressure above the CG
     if model == MODEL_PAPER:
         vx, vy, vz = s[6], s[7], s[8]
@@ -75,62 +110,34 @@ def _forces(model, s, u, P, out):
         vx, vy, vz = s[3], s[4], s[5]
     rx, ry, rz = vx - u[U_WIND], vy - u[U_WIND + 1], vz - u[U_WIND + 2]
     k = P[P_KDRAG] * math.sqrt(rx * rx + ry * ry + rz * rz)
-    out[5] = -k * rx + u[U_FEXT]
-    out[6] = -k * ry + u[U_FEXT + 1]
-    out[7] = -k * rz + u[U_FEXT + 2]
+    o5 = -k * rx + u[U_FEXT]
+    o6 = -k * ry + u[U_FEXT + 1]
+    o7 = -k * rz + u[U_FEXT + 2]
     # drag force in body axes for its torque r_cp x F, r_cp = (0, 0, z_cp)
-    R = np.empty(9)
-    _rotation(model, s, R)
+    R = _rot(model, s, trig)
     fbx = R[0] * (-k * rx) + R[3] * (-k * ry) + R[6] * (-k * rz)
     fby = R[1] * (-k * rx) + R[4] * (-k * ry) + R[7] * (-k * rz)
     zcp = P[P_ZCP]
-    out[8] = -zcp * fby + u[U_TEXT]
-    out[9] = zcp * fbx + u[U_TEXT + 1]
-    out[10] = u[U_TEXT + 2]
+    o8 = -zcp * fby + u[U_TEXT]
+    o9 = zcp * fbx + u[U_TEXT + 1]
+    o10 = u[U_TEXT + 2]
+    return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10), R
 
 
 @njit(cache=True)
-def _rotation(model, s, R):
-    """Row-major body(FLU)->world(NWU) rotation matrix of state s into R (9,)."""
+def _rhs(model, s, u, P, ds):
+    """State derivative ds of one vehicle; returns the `_forces` wrench (11-tuple)."""
     if model == MODEL_PAPER:
-        sf, cf = math.sin(s[3]), math.cos(s[3])
-        st, ct = math.sin(s[4]), math.cos(s[4])
-        sp, cp = math.sin(s[5]), math.cos(s[5])
-        R[0] = cp * ct
-        R[1] = cp * st * sf - sp * cf
-        R[2] = cp * st * cf + sp * sf
-        R[3] = sp * ct
-        R[4] = sp * st * sf + cp * cf
-        R[5] = sp * st * cf - cp * sf
-        R[6] = -st
-        R[7] = ct * sf
-        R[8] = ct * cf
+        trig = _trig(s)
     else:
-        w, x, y, z = s[6], s[7], s[8], s[9]
-        R[0] = 1 - 2 * (y * y + z * z)
-        R[1] = 2 * (x * y - w * z)
-        R[2] = 2 * (x * z + w * y)
-        R[3] = 2 * (x * y + w * z)
-        R[4] = 1 - 2 * (x * x + z * z)
-        R[5] = 2 * (y * z - w * x)
-        R[6] = 2 * (x * z - w * y)
-        R[7] = 2 * (y * z + w * x)
-        R[8] = 1 - 2 * (x * x + y * y)
-
-
-@njit(cache=True)
-def rhs(model, s, u, P, ds):
-    """State derivative ds of one vehicle (see module docstring for layouts)."""
-    w = np.empty(11)
-    _forces(model, s, u, P, w)
+        trig = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    w, R = _forces(model, s, u, P, trig)
     U1, U2, U3, U4, Og = w[0], w[1], w[2], w[3], w[4]
     m, g = P[P_M], P[P_G]
     Ixx, Iyy, Izz, Jr = P[P_IXX], P[P_IYY], P[P_IZZ], P[P_JR]
     omax, tc = P[P_OMAX], P[P_TC]
     if model == MODEL_PAPER:
-        sf, cf = math.sin(s[3]), math.cos(s[3])
-        st, ct = math.sin(s[4]), math.cos(s[4])
-        sp, cp = math.sin(s[5]), math.cos(s[5])
+        sf, cf, st, ct, sp, cp = trig
         ds[0], ds[1], ds[2] = s[6], s[7], s[8]
         ds[3], ds[4], ds[5] = s[9], s[10], s[11]
         ds[6] = (cf * st * cp + sf * sp) * U1 / m + w[5] / m
@@ -141,9 +148,7 @@ def rhs(model, s, u, P, ds):
         ds[10] = pd * yd * (Izz - Ixx) / Iyy + (Jr / Iyy) * pd * Og + U3 / Iyy + w[9] / Iyy
         ds[11] = td * pd * (Ixx - Iyy) / Izz + U4 / Izz + w[10] / Izz
         k0 = 12
-    else:
-        R = np.empty(9)
-        _rotation(model, s, R)
+    else:  # R: the rotation matrix of s, from _forces
         ds[0], ds[1], ds[2] = s[3], s[4], s[5]
         ds[3] = R[2] * U1 / m + w[5] / m
         ds[4] = R[5] * U1 / m + w[6] / m
@@ -164,6 +169,13 @@ def rhs(model, s, u, P, ds):
         c = u[U_CMD + i]
         c = 0.0 if c < 0.0 else (omax if c > omax else c)
         ds[k0 + i] = (c - s[k0 + i]) / tc
+    return w
+
+
+@njit(cache=True)
+def rhs(model, s, u, P, ds):
+    """State derivative ds of one vehicle (see module docstring for layouts)."""
+    _rhs(model, s, u, P, ds)
 
 
 @njit(cache=True)
@@ -197,16 +209,16 @@ def step(model, S, P, U, dt, nsub):
         s = S[v]
         u = U[v]
         for _ in range(nsub):
-            rhs(model, s, u, P, k1)
+            _rhs(model, s, u, P, k1)
             for i in range(ns):
                 tmp[i] = s[i] + 0.5 * h * k1[i]
-            rhs(model, tmp, u, P, k2)
+            _rhs(model, tmp, u, P, k2)
             for i in range(ns):
                 tmp[i] = s[i] + 0.5 * h * k2[i]
-            rhs(model, tmp, u, P, k3)
+            _rhs(model, tmp, u, P, k3)
             for i in range(ns):
                 tmp[i] = s[i] + h * k3[i]
-            rhs(model, tmp, u, P, k4)
+            _rhs(model, tmp, u, P, k4)
             for i in range(ns):
                 s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
             if model == MODEL_RIGID:
@@ -222,12 +234,10 @@ def observe(model, S, P, U, T):
     rotor speeds, world acceleration, disturbance force (world, N) and torque (body, N m); Z-up frames."""
     n = S.shape[0]
     ds = np.empty(S.shape[1])
-    w = np.empty(11)
     for v in range(n):
         s = S[v]
         t = T[v]
-        rhs(model, s, U[v], P, ds)
-        _forces(model, s, U[v], P, w)
+        w = _rhs(model, s, U[v], P, ds)  # also the _forces wrench of s
         if model == MODEL_PAPER:
             phi, th, psi = s[3], s[4], s[5]
             for i in range(3):

@@ -1,5 +1,11 @@
 """The simulated vehicle as one pure object: plant, wind, periodic disturbance and propeller damage, stepped one
 control period at a time. No sockets, clocks or printing: `sitl.link` drives it, and so can an in-process run.
+
+`SimBatch` is n vehicles of one configuration, each with its own seed (a Monte Carlo sweep, `ground.sweep`): the
+same kernels over a leading batch axis (`sitl.dynamics`, `sitl.wind`), the periodic disturbance and the damage
+computed once per period for all. `Simulation` is the batch of one vehicle with the single-vehicle interface the
+simulator process and the in-process run use, so a sweep's vehicle on seed s is the very same computation as a
+`Simulation` on seed s.
 """
 from __future__ import annotations
 
@@ -8,12 +14,14 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from l1quad.config import ConfigError, param
 from . import dynamics as dyn
+from . import wind as dryden
 from .disturbances import DamageConfig, PeriodicConfig, periodic_wrench, rotor_effectiveness
 from .vehicle import VehicleConfig
-from .wind import DrydenWind, WindConfig
+from .wind import DrydenWindBatch, WindConfig
 
 
 @dataclass(frozen=True)
@@ -51,21 +59,43 @@ class SimConfig:
         return int(round(self.duration_s / self.ts_s))
 
 
-class Simulation:
-    """One vehicle. `truth()` describes the current instant; `command(omega)` sets the rotor-speed commands held
-    over the next period; `advance()` integrates that period. `time_usec` is the vehicle clock."""
+@njit(cache=True)
+def wind_inputs(model, S, U, WP, W, N, dt):
+    """Wind of the period starting now into U[:, U_WIND:U_WIND + 3] for every vehicle: the Dryden model
+    (`sitl.wind.advance`, state rows W, noise rows N) at the vehicle's altitude and at its airspeed against the
+    last period's wind (the airspeed that sets the frozen-turbulence V)."""
+    iv = 6 if model == dyn.MODEL_PAPER else 3
+    for v in range(S.shape[0]):
+        s = S[v]
+        u = U[v]
+        rx = s[iv] - u[dyn.U_WIND]
+        ry = s[iv + 1] - u[dyn.U_WIND + 1]
+        rz = s[iv + 2] - u[dyn.U_WIND + 2]
+        airspeed = math.sqrt(rx * rx + ry * ry + rz * rz)
+        dryden.advance(WP, W[v], N[v], dt, s[2], airspeed, u[dyn.U_WIND:dyn.U_WIND + 3])
 
-    def __init__(self, cfg: SimConfig, vehicle: VehicleConfig):
+
+class SimBatch:
+    """n vehicles of one configuration, one seed each (`seeds`; `cfg.seed` is not used). Arrays with a leading
+    batch axis: S (n, NS) state, U (n, NU) inputs of the current period, T (n, NT) truth of the current instant.
+    `command_all(W)` sets the rotor-speed commands (n, 4) held over the next period; `advance()` integrates it.
+    Every vehicle's wind draws from its own Generator, `numpy.random.default_rng(seed)`, `wind_block` steps ahead
+    (the numbers, and so the runs, do not depend on the block)."""
+
+    def __init__(self, cfg: SimConfig, vehicle: VehicleConfig, seeds, wind_block: int = 256):
         self.cfg = cfg
         self.vehicle = vehicle
         self.model = dyn.MODELS[cfg.model]
         self.P = vehicle.to_array()
+        self.seeds = [int(s) for s in seeds]
+        self.n = n = len(self.seeds)
         rotor = vehicle.hover_radps() if cfg.initial.rotors == "hover" else 0.0
-        self.S = dyn.initial_state(self.model, cfg.initial.pos_m, cfg.initial.yaw_rad, rotor)[None, :].copy()
-        self.U = dyn.healthy_inputs(1)
-        self.T = np.zeros((1, dyn.NT))
-        self.rng = np.random.default_rng(cfg.seed)
-        self.wind = DrydenWind(cfg.wind, self.rng)
+        self.S0 = dyn.initial_state(self.model, cfg.initial.pos_m, cfg.initial.yaw_rad, rotor)
+        self.S = np.repeat(self.S0[None, :], n, axis=0)
+        self.U = dyn.healthy_inputs(n)
+        self.T = np.zeros((n, dyn.NT))
+        self.rngs = [np.random.default_rng(s) for s in self.seeds]
+        self.wind = DrydenWindBatch(cfg.wind, self.rngs, block=wind_block)
         self.k = 0
         self.ts_us = int(round(cfg.ts_s * 1e6))
         self._inertia = (vehicle.ixx_kgm2, vehicle.iyy_kgm2, vehicle.izz_kgm2)
@@ -82,24 +112,48 @@ class Simulation:
     def _prepare(self) -> None:
         """Disturbance inputs for the period starting now, held over it (zero-order hold at the control rate)."""
         t = self.time_s
-        u = self.U[0]
+        U = self.U
         eff, effd = rotor_effectiveness(self.cfg.damage, t)
-        u[dyn.U_EFF:dyn.U_EFF + 4] = eff
-        u[dyn.U_EFFD:dyn.U_EFFD + 4] = effd
+        U[:, dyn.U_EFF:dyn.U_EFF + 4] = eff
+        U[:, dyn.U_EFFD:dyn.U_EFFD + 4] = effd
         force, torque = periodic_wrench(self.cfg.periodic, t, self.vehicle.mass_kg, self._inertia)
-        u[dyn.U_FEXT:dyn.U_FEXT + 3] = force
-        u[dyn.U_TEXT:dyn.U_TEXT + 3] = torque
-        s = self.S[0]
-        vel = s[6:9] if self.model == dyn.MODEL_PAPER else s[3:6]
-        w = u[dyn.U_WIND:dyn.U_WIND + 3]  # last period's wind: the airspeed that sets the frozen-turbulence V
-        airspeed = float(np.sqrt((vel[0] - w[0]) ** 2 + (vel[1] - w[1]) ** 2 + (vel[2] - w[2]) ** 2))
-        u[dyn.U_WIND:dyn.U_WIND + 3] = self.wind.step(self.cfg.ts_s, float(s[2]), airspeed)
-        dyn.observe(self.model, self.S, self.P, self.U, self.T)
+        U[:, dyn.U_FEXT:dyn.U_FEXT + 3] = force
+        U[:, dyn.U_TEXT:dyn.U_TEXT + 3] = torque
+        w = self.wind
+        wind_inputs(self.model, self.S, U, w.P, w.W, w.noise(), self.cfg.ts_s)
+        dyn.observe(self.model, self.S, self.P, U, self.T)
 
     def warm_up(self) -> None:
         """Run the compiled integrator once on a scratch copy (loads or compiles numba's cache before the link
         opens, so the first lockstep step is not seconds long)."""
         dyn.step(self.model, self.S.copy(), self.P, self.U.copy(), self.cfg.ts_s, 1)
+
+    def command_all(self, omega_cmd_radps: np.ndarray) -> None:
+        """Rotor-speed commands (n, 4), rad/s, for the current period."""
+        self.U[:, dyn.U_CMD:dyn.U_CMD + 4] = omega_cmd_radps
+
+    def advance(self) -> None:
+        """Integrate one control period and prepare the next one."""
+        dyn.step(self.model, self.S, self.P, self.U, self.cfg.ts_s, self.cfg.substeps)
+        self.k += 1
+        self._prepare()
+
+    def diverged_mask(self) -> np.ndarray:
+        """(n,) True where the state is not finite or the vehicle left the region of interest (`diverged`)."""
+        S = self.S
+        lim = self.cfg.diverge_pos_m
+        inside = (np.abs(S[:, 0]) <= lim) & (np.abs(S[:, 1]) <= lim) & (np.abs(S[:, 2]) <= lim)
+        return ~(inside & np.isfinite(S.sum(axis=1)))
+
+
+class Simulation(SimBatch):
+    """One vehicle (a batch of one, seed `cfg.seed`). `truth()` describes the current instant; `command(omega)`
+    sets the rotor-speed commands held over the next period; `advance()` integrates that period. `time_usec` is
+    the vehicle clock. The wind draws its 5 normals per step from `rng` when the step is taken."""
+
+    def __init__(self, cfg: SimConfig, vehicle: VehicleConfig):
+        super().__init__(cfg, vehicle, (cfg.seed,), wind_block=1)
+        self.rng = self.rngs[0]
 
     def truth(self) -> np.ndarray:
         """Ground truth (NT,) at the current instant, Z-up (see `sitl.dynamics` T_* indices)."""
@@ -117,12 +171,6 @@ class Simulation:
             w = float(omega_cmd_radps[i])
             if w == w:  # not NaN
                 u[dyn.U_CMD + i] = w
-
-    def advance(self) -> None:
-        """Integrate one control period and prepare the next one."""
-        dyn.step(self.model, self.S, self.P, self.U, self.cfg.ts_s, self.cfg.substeps)
-        self.k += 1
-        self._prepare()
 
     def diverged(self) -> bool:
         """True when the state is not finite or the vehicle left the region of interest."""

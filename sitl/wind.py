@@ -43,6 +43,16 @@ Caching. The discretization (M, N, the AR(1) coefficients and the sigmas) depend
 recomputed only when dt changes, or V or h (after the floors) moves by more than `RECOMPUTE_RTOL` (1 %)
 relative to the values it was last computed for; in between, the cached one is used (at most a 1 % error in a
 length scale or time constant, and a smaller one in sigma). Five standard normals are drawn per step.
+
+One implementation, one vehicle or many. The model is a numba kernel over explicit arrays, `advance` for one
+vehicle and `step` over a leading batch axis (n vehicles), like `sitl.dynamics`: the configuration is packed once
+into `P` (NWP,) by `wind_params`, each vehicle's filter state, cached discretization and last gust live in a row
+of `W` (n, NWS) (indices WS_* below), and each step reads one row of five standard normals per vehicle. The
+classes only own the arrays and the random numbers: `DrydenWind` is one vehicle with one Generator (5 normals per
+step, drawn when the step is taken: a Generator shared with other code sees exactly the documented draws), and
+`DrydenWindBatch` is n vehicles with one Generator each, drawing ahead in blocks from each vehicle's own
+Generator (a Generator fills an array in order, so every vehicle gets the very numbers that a `DrydenWind` on
+the same seed would get, and the batch's wind equals the single vehicle's bit for bit).
 """
 from __future__ import annotations
 
@@ -51,6 +61,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from l1quad.config import ConfigError, param
 
@@ -62,6 +73,16 @@ H_MAX_FT = 1000.0                  # top of the MIL-F-8785C low-altitude forms
 RECOMPUTE_RTOL = 0.01              # relative change of V or h that triggers a new discretization
 
 _SQRT3 = math.sqrt(3.0)
+
+# configuration array P (NWP,): switches (1.0 / 0.0), W20, mean speed, floors, mean wind and gust axes (NWU)
+WP_ON, WP_TURB, WP_W20, WP_MEAN_SPEED, WP_MIN_AIRSPEED, WP_MIN_ALT, WP_MEAN, WP_EU, WP_EV = 0, 1, 2, 3, 4, 5, 6, 9, 11
+NWP = 13
+# per-vehicle state row W (NWS,): normalized filter states (zu, zv1, zv2, zw1, zw2), the (dt, V, h) of the cached
+# discretization (dt = 0: none yet), the u filter's AR(1) coefficients, the v and w filters' (M, N) as returned by
+# `second_order_discrete`, the scales (L_u, L_v, L_w, sigma_u, sigma_v, sigma_w), the last gust (u, v, w) on the
+# gust axes and the last gust in the world frame (NWU)
+WS_Z, WS_KEY, WS_AU, WS_BU, WS_MV, WS_MW, WS_SCALES, WS_GUST, WS_GUST_WORLD = 0, 5, 8, 9, 10, 17, 24, 30, 33
+NWS = 36
 
 
 @dataclass(frozen=True)
@@ -92,7 +113,13 @@ class WindConfig:
             return float(self.w20_mps)
         return PRESETS_W20_MPS.get(self.preset, 0.0)
 
+    @property
+    def turbulent(self) -> bool:
+        """True when gusts are simulated (and so random numbers drawn): enabled, turbulence on and W20 > 0."""
+        return bool(self.enabled) and bool(self.turbulence) and self.w20_effective_mps > 0.0
 
+
+@njit(cache=True)
 def dryden_scales(altitude_m: float, w20_mps: float) -> tuple[float, float, float, float, float, float]:
     """MIL-F-8785C low-altitude scales at `altitude_m` (m, used as is, clamped to (0, 1000 ft]).
 
@@ -106,6 +133,7 @@ def dryden_scales(altitude_m: float, w20_mps: float) -> tuple[float, float, floa
     return l_uv, l_uv, l_w, s_uv, s_uv, s_w
 
 
+@njit(cache=True)
 def _jk(x: float) -> tuple[float, float, float]:
     """J_k(x) = int_0^1 s^k exp(-x s) ds for k = 0, 1, 2 (x >= 0), accurate also for small x."""
     if x < 0.5:
@@ -124,6 +152,7 @@ def _jk(x: float) -> tuple[float, float, float]:
             (2.0 - e * (2.0 + x * (2.0 + x))) / (x * x * x))
 
 
+@njit(cache=True)
 def second_order_discrete(eps: float) -> tuple[float, float, float, float, float, float, float]:
     """Exact discretization of the normalized MIL-F-8785C second-order (v, w) filter over eps = V dt / L.
 
@@ -144,48 +173,179 @@ def second_order_discrete(eps: float) -> tuple[float, float, float, float, float
     return e * (1.0 + eps), e * eps, -e * eps, e * (1.0 - eps), n11, n21, n22
 
 
+def wind_params(cfg: WindConfig) -> np.ndarray:
+    """The configuration array P (NWP,) of the kernels (indices WP_*)."""
+    P = np.zeros(NWP)
+    on = bool(cfg.enabled)
+    speed = float(cfg.mean_speed_mps) if on else 0.0
+    th = math.radians(cfg.mean_from_deg)
+    # blows FROM th (clockwise from north) -> TO th + 180; NED (N, E) = -W (cos th, sin th); NWU Y = -E
+    mean = (-speed * math.cos(th), speed * math.sin(th), 0.0)
+    eu = (-math.cos(th), math.sin(th)) if speed > 0.0 else (1.0, 0.0)
+    ev = (-eu[1], eu[0])                                 # z x u
+    P[WP_ON] = 1.0 if on else 0.0
+    P[WP_TURB] = 1.0 if cfg.turbulent else 0.0
+    P[WP_W20] = cfg.w20_effective_mps
+    P[WP_MEAN_SPEED] = speed
+    P[WP_MIN_AIRSPEED] = cfg.min_airspeed_mps
+    P[WP_MIN_ALT] = cfg.min_altitude_m
+    P[WP_MEAN:WP_MEAN + 3] = mean
+    P[WP_EU:WP_EU + 2] = eu
+    P[WP_EV:WP_EV + 2] = ev
+    return P
+
+
+def initial_states(P: np.ndarray, z0: np.ndarray) -> np.ndarray:
+    """State rows W (n, NWS) with normalized filter states z0 (n, 5) (a standard normal draw: stationary)."""
+    z0 = np.atleast_2d(z0)
+    W = np.zeros((len(z0), NWS))
+    W[:, WS_Z:WS_Z + 5] = z0
+    W[:, WS_SCALES:WS_SCALES + 6] = dryden_scales(max(P[WP_MIN_ALT], 0.0), P[WP_W20])
+    return W
+
+
+@njit(cache=True)
+def _discretize(P, w, dt, v, h):
+    """Recompute vehicle w's discretization for step dt, speed v and altitude h (after the floors)."""
+    lu, lv, lw, su, sv, sw = dryden_scales(h, P[WP_W20])
+    w[WS_SCALES], w[WS_SCALES + 1], w[WS_SCALES + 2] = lu, lv, lw
+    w[WS_SCALES + 3], w[WS_SCALES + 4], w[WS_SCALES + 5] = su, sv, sw
+    eu = v * dt / lu
+    w[WS_AU] = math.exp(-eu)
+    w[WS_BU] = math.sqrt(-math.expm1(-2.0 * eu))
+    mv = second_order_discrete(v * dt / lv)
+    mw = second_order_discrete(v * dt / lw)
+    for i in range(7):
+        w[WS_MV + i] = mv[i]
+        w[WS_MW + i] = mw[i]
+    w[WS_KEY], w[WS_KEY + 1], w[WS_KEY + 2] = dt, v, h
+
+
+@njit(cache=True)
+def advance(P, w, noise, dt, altitude, airspeed, out):
+    """One vehicle: advance state row w (NWS,) by dt (s, > 0) at `altitude` (m above ground) and `airspeed` (m/s,
+    relative to the air) with the five standard normals `noise` (5,), and write the total wind velocity (mean +
+    gust, m/s, NWU) into out (3,). Disabled: zero; without turbulence: the mean wind (noise unused)."""
+    if P[WP_ON] == 0.0:
+        out[0], out[1], out[2] = 0.0, 0.0, 0.0
+        return
+    if P[WP_TURB] == 0.0:
+        out[0], out[1], out[2] = P[WP_MEAN], P[WP_MEAN + 1], P[WP_MEAN + 2]
+        return
+    mean_speed = P[WP_MEAN_SPEED]
+    v = airspeed if airspeed > mean_speed else mean_speed
+    if v < P[WP_MIN_AIRSPEED]:
+        v = P[WP_MIN_AIRSPEED]
+    h = altitude if altitude > P[WP_MIN_ALT] else P[WP_MIN_ALT]
+    kdt, kv, kh = w[WS_KEY], w[WS_KEY + 1], w[WS_KEY + 2]
+    if (kdt == 0.0 or dt != kdt or abs(v - kv) > RECOMPUTE_RTOL * kv
+            or abs(h - kh) > RECOMPUTE_RTOL * kh):
+        _discretize(P, w, dt, v, h)
+    n0, n1, n2, n3, n4 = noise[0], noise[1], noise[2], noise[3], noise[4]
+    zu = w[WS_AU] * w[WS_Z] + w[WS_BU] * n0
+    o = WS_MV
+    z1, z2 = w[WS_Z + 1], w[WS_Z + 2]
+    zv1 = w[o] * z1 + w[o + 1] * z2 + w[o + 4] * n1
+    zv2 = w[o + 2] * z1 + w[o + 3] * z2 + w[o + 5] * n1 + w[o + 6] * n2
+    o = WS_MW
+    z1, z2 = w[WS_Z + 3], w[WS_Z + 4]
+    zw1 = w[o] * z1 + w[o + 1] * z2 + w[o + 4] * n3
+    zw2 = w[o + 2] * z1 + w[o + 3] * z2 + w[o + 5] * n3 + w[o + 6] * n4
+    w[WS_Z], w[WS_Z + 1], w[WS_Z + 2], w[WS_Z + 3], w[WS_Z + 4] = zu, zv1, zv2, zw1, zw2
+    gu = w[WS_SCALES + 3] * zu
+    gv = w[WS_SCALES + 4] * 0.5 * (zv1 + _SQRT3 * zv2)
+    gw = w[WS_SCALES + 5] * 0.5 * (zw1 + _SQRT3 * zw2)
+    w[WS_GUST], w[WS_GUST + 1], w[WS_GUST + 2] = gu, gv, gw
+    ux, uy, vx, vy = P[WP_EU], P[WP_EU + 1], P[WP_EV], P[WP_EV + 1]
+    gx = gu * ux + gv * vx
+    gy = gu * uy + gv * vy
+    w[WS_GUST_WORLD], w[WS_GUST_WORLD + 1], w[WS_GUST_WORLD + 2] = gx, gy, gw
+    out[0], out[1], out[2] = P[WP_MEAN] + gx, P[WP_MEAN + 1] + gy, gw
+
+
+@njit(cache=True)
+def step(P, W, N, dt, altitude, airspeed, out):
+    """Every vehicle: `advance` row v of W (n, NWS) with noise N[v] (n, 5), altitude[v] and airspeed[v] (n,),
+    total wind into out[v] (n, 3)."""
+    for v in range(W.shape[0]):
+        advance(P, W[v], N[v], dt, altitude[v], airspeed[v], out[v])
+
+
+class DrydenWindBatch:
+    """n vehicles under one wind configuration, each with its own Generator (see the module docstring)."""
+
+    def __init__(self, cfg: WindConfig, rngs, block: int = 256):
+        """`rngs`: one `numpy.random.Generator` per vehicle (5 normals from each at construction, when turbulent,
+        then 5 per step, drawn `block` steps ahead; block = 1 draws each step's numbers when it is taken)."""
+        self.cfg = cfg
+        self.rngs = list(rngs)
+        self.n = len(self.rngs)
+        self.P = wind_params(cfg)
+        self.turbulent = cfg.turbulent
+        z0 = np.zeros((self.n, 5))
+        if self.turbulent:
+            for i, g in enumerate(self.rngs):
+                g.standard_normal(out=z0[i])
+        self.W = initial_states(self.P, z0)
+        self.block = max(1, int(block))
+        self._buf = np.zeros((self.n, self.block, 5))
+        self._used = self.block                          # the buffer is empty
+        self.out = np.zeros((self.n, 3))
+        self._noise0 = self._buf[:, 0, :]
+
+    def noise(self) -> np.ndarray:
+        """The (n, 5) standard normals of the next step (zeros, and nothing drawn, without turbulence)."""
+        if not self.turbulent:
+            return self._noise0
+        if self._used == self.block:
+            buf = self._buf
+            for i, g in enumerate(self.rngs):
+                g.standard_normal(out=buf[i])
+            self._used = 0
+        j = self._used
+        self._used = j + 1
+        return self._buf[:, j, :]
+
+    def step(self, dt_s: float, altitude_m, airspeed_mps, out=None) -> np.ndarray:
+        """Advance every vehicle by dt_s at altitude_m[v] and airspeed_mps[v] (n,); returns the total wind (n, 3)
+        (into `out` when given, else into an internal buffer)."""
+        if not dt_s > 0.0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        out = self.out if out is None else out
+        step(self.P, self.W, self.noise(), float(dt_s), np.asarray(altitude_m, dtype=float),
+             np.asarray(airspeed_mps, dtype=float), out)
+        return out
+
+
 class DrydenWind:
-    """Mean wind plus Dryden gusts; `step` advances the turbulence by dt and returns the NWU wind velocity."""
+    """Mean wind plus Dryden gusts of one vehicle; `step` advances the turbulence by dt and returns the NWU wind
+    velocity. The arrays and kernels are those of the batch (`P`, `W` with n = 1, `advance`)."""
 
     def __init__(self, cfg: WindConfig, rng: np.random.Generator):
         """`cfg` the wind configuration; `rng` the only source of random numbers (5 normals at construction to
         draw the stationary initial state, 5 per step; none when disabled or without turbulence)."""
         self.cfg = cfg
         self._rng = rng
+        self.P = wind_params(cfg)
         self._on = bool(cfg.enabled)
-        self._turb = self._on and bool(cfg.turbulence) and cfg.w20_effective_mps > 0.0
-        self._w20 = cfg.w20_effective_mps
-        speed = float(cfg.mean_speed_mps) if self._on else 0.0
-        th = math.radians(cfg.mean_from_deg)
-        # blows FROM th (clockwise from north) -> TO th + 180; NED (N, E) = -W (cos th, sin th); NWU Y = -E
-        self._mean = (-speed * math.cos(th), speed * math.sin(th), 0.0)
-        self._mean_speed = speed
-        if speed > 0.0:
-            self._eu = (-math.cos(th), math.sin(th))
-        else:
-            self._eu = (1.0, 0.0)
-        self._ev = (-self._eu[1], self._eu[0])          # z x u
-        # normalized filter states (stationary covariance I)
-        if self._turb:
-            z = rng.standard_normal(5).tolist()
-        else:
-            z = [0.0] * 5
-        self._zu, self._zv1, self._zv2, self._zw1, self._zw2 = z
-        self._gust = (0.0, 0.0, 0.0)
-        self._gust_world = (0.0, 0.0, 0.0)
-        self._key = None                                 # (dt, V, h) of the cached discretization
-        self._scales = dryden_scales(max(cfg.min_altitude_m, 0.0), self._w20)
+        self._turb = cfg.turbulent
+        self._mean = (float(self.P[WP_MEAN]), float(self.P[WP_MEAN + 1]), 0.0)
+        z0 = rng.standard_normal(5) if self._turb else np.zeros(5)
+        self.W = initial_states(self.P, z0)
+        self._w = self.W[0]
+        self._noise = np.zeros(5)
+        self._out = np.zeros(3)
 
     # -- telemetry -------------------------------------------------------------------------------------------
     @property
     def gust(self) -> tuple[float, float, float]:
         """Last gust (u, v, w) in m/s along the gust axes (u downwind, v = w x u, w up); zeros before a step."""
-        return self._gust
+        return tuple(self._w[WS_GUST:WS_GUST + 3].tolist())
 
     @property
     def gust_world(self) -> tuple[float, float, float]:
         """Last gust velocity in m/s in the NWU world frame (3,)."""
-        return self._gust_world
+        return tuple(self._w[WS_GUST_WORLD:WS_GUST_WORLD + 3].tolist())
 
     @property
     def mean_world(self) -> tuple[float, float, float]:
@@ -195,19 +355,9 @@ class DrydenWind:
     @property
     def scales(self) -> tuple[float, float, float, float, float, float]:
         """(L_u, L_v, L_w) in m and (sigma_u, sigma_v, sigma_w) in m/s at the last step's altitude."""
-        return self._scales
+        return tuple(self._w[WS_SCALES:WS_SCALES + 6].tolist())
 
     # -- simulation ------------------------------------------------------------------------------------------
-    def _discretize(self, dt: float, v: float, h: float) -> None:
-        lu, lv, lw, su, sv, sw = self._scales = dryden_scales(h, self._w20)
-        eu = v * dt / lu
-        self._au = math.exp(-eu)
-        self._bu = math.sqrt(-math.expm1(-2.0 * eu))
-        self._mv = second_order_discrete(v * dt / lv)
-        self._mw = second_order_discrete(v * dt / lw)
-        self._su, self._sv, self._sw = su, sv, sw
-        self._key = (dt, v, h)
-
     def step(self, dt_s: float, altitude_m: float, airspeed_mps: float) -> tuple[float, float, float]:
         """Advance by `dt_s` (s, > 0) at `altitude_m` (m above ground) and `airspeed_mps` (m/s, the vehicle's
         speed relative to the air). Returns the total wind velocity (mean + gust) in m/s, NWU world frame (3,)."""
@@ -217,33 +367,7 @@ class DrydenWind:
             return self._mean
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
-        cfg = self.cfg
-        v = airspeed_mps if airspeed_mps > self._mean_speed else self._mean_speed
-        if v < cfg.min_airspeed_mps:
-            v = cfg.min_airspeed_mps
-        h = altitude_m if altitude_m > cfg.min_altitude_m else cfg.min_altitude_m
-        key = self._key
-        if (key is None or dt_s != key[0] or abs(v - key[1]) > RECOMPUTE_RTOL * key[1]
-                or abs(h - key[2]) > RECOMPUTE_RTOL * key[2]):
-            self._discretize(dt_s, v, h)
-        n0, n1, n2, n3, n4 = self._rng.standard_normal(5).tolist()
-        zu = self._au * self._zu + self._bu * n0
-        m11, m12, m21, m22, q11, q21, q22 = self._mv
-        z1, z2 = self._zv1, self._zv2
-        zv1 = m11 * z1 + m12 * z2 + q11 * n1
-        zv2 = m21 * z1 + m22 * z2 + q21 * n1 + q22 * n2
-        m11, m12, m21, m22, q11, q21, q22 = self._mw
-        z1, z2 = self._zw1, self._zw2
-        zw1 = m11 * z1 + m12 * z2 + q11 * n3
-        zw2 = m21 * z1 + m22 * z2 + q21 * n3 + q22 * n4
-        self._zu, self._zv1, self._zv2, self._zw1, self._zw2 = zu, zv1, zv2, zw1, zw2
-        gu = self._su * zu
-        gv = self._sv * 0.5 * (zv1 + _SQRT3 * zv2)
-        gw = self._sw * 0.5 * (zw1 + _SQRT3 * zw2)
-        self._gust = (gu, gv, gw)
-        (ux, uy), (vx, vy) = self._eu, self._ev
-        gx = gu * ux + gv * vx
-        gy = gu * uy + gv * vy
-        self._gust_world = (gx, gy, gw)
-        mx, my, _ = self._mean
-        return (mx + gx, my + gy, gw)
+        self._rng.standard_normal(out=self._noise)
+        advance(self.P, self._w, self._noise, float(dt_s), float(altitude_m), float(airspeed_mps), self._out)
+        o = self._out
+        return (o[0].item(), o[1].item(), o[2].item())

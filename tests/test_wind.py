@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from l1quad.config import ConfigError, build
-from sitl.wind import (FT_M, KT_MPS, PRESETS_W20_MPS, DrydenWind, WindConfig, dryden_scales,
-                       second_order_discrete)
+from sitl.wind import (FT_M, KT_MPS, PRESETS_W20_MPS, WS_GUST, DrydenWind, DrydenWindBatch, WindConfig,
+                       dryden_scales, second_order_discrete)
 
 SEED = 20250878
 
@@ -228,6 +228,53 @@ def test_bad_step_rejected(rng):
     wind = DrydenWind(WindConfig(enabled=True, w20_mps=5.0), rng)
     with pytest.raises(ValueError):
         wind.step(0.0, 5.0, 1.0)
+
+
+# -- one implementation for one vehicle and for a batch ------------------------------------------------------------
+
+@pytest.mark.parametrize("block", [1, 7, 256])
+def test_batch_equals_single_vehicles_bit_for_bit(block):
+    """n vehicles, one Generator each, drawing ahead in blocks: each equals a DrydenWind on its seed exactly,
+    also when the altitude and airspeed (and so the cached discretization) differ per vehicle and step."""
+    cfg = WindConfig(enabled=True, preset="moderate", mean_speed_mps=4.0, mean_from_deg=30.0)
+    seeds = [3, 4, 5, 6, 7]
+    singles = [DrydenWind(cfg, np.random.default_rng(s)) for s in seeds]
+    batch = DrydenWindBatch(cfg, [np.random.default_rng(s) for s in seeds], block=block)
+    drive = np.random.default_rng(0)
+    for k in range(300):
+        alt = 2.0 + 8.0 * drive.random(len(seeds))
+        air = 12.0 * drive.random(len(seeds))
+        dt = 0.01 if k % 50 else 0.02
+        out = batch.step(dt, alt, air)
+        for i, w in enumerate(singles):
+            assert tuple(out[i]) == w.step(dt, float(alt[i]), float(air[i]))
+            assert tuple(batch.W[i, WS_GUST:WS_GUST + 3]) == w.gust
+
+
+def test_batch_without_turbulence_draws_nothing():
+    rngs = [np.random.default_rng(s) for s in (1, 2)]
+    before = [g.bit_generator.state for g in rngs]
+    batch = DrydenWindBatch(WindConfig(enabled=True, turbulence=False, mean_speed_mps=10.0), rngs)
+    out = batch.step(0.01, np.full(2, 5.0), np.zeros(2))
+    assert out == pytest.approx(np.array([[-10.0, 0.0, 0.0]] * 2), abs=1e-12)
+    assert [g.bit_generator.state for g in rngs] == before
+    with pytest.raises(ValueError):
+        batch.step(0.0, np.full(2, 5.0), np.zeros(2))
+
+
+def test_single_vehicle_step_is_fast():
+    """The simulator's per-step budget: one step of one vehicle well under 20 us (best of several batches)."""
+    import time
+    wind = DrydenWind(WindConfig(enabled=True, w20_mps=15.0), np.random.default_rng(1))
+    step = wind.step
+    step(0.01, 5.0, 1.0)
+    best = math.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for i in range(2000):
+            step(0.01, 5.0, 1.0 + 0.001 * (i % 3))
+        best = min(best, (time.perf_counter() - t0) / 2000)
+    assert best < 20e-6, f"{best * 1e6:.1f} us per step"
 
 
 # -- configuration ------------------------------------------------------------------------------------------------

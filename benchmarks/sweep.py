@@ -1,0 +1,122 @@
+"""Sweep throughput: simulated vehicle-seconds per wall second of `l1quad sweep`, and where a batch spends its time.
+
+Run: .venv/bin/python benchmarks/sweep.py            (200 seeds of the 90 s wind scenario on 2 local workers)
+     options: --seeds A-B, --duration S, --workers N, --controller NAME, --no-profile, --json FILE
+
+Figures:
+* campaign: `ground.sweep.sweep` over the seeds (the work of `l1quad sweep` without its start-up, results file and
+  figures): wall time, vehicle-seconds per wall second (target >= 1000 on two cores: 200 seeds of the 90 s wind
+  scenario in under 18 s), and the same per process;
+* profile (one process, one batch of 100 vehicles over 10 s of the scenario): µs per vehicle-step of each part
+  of a batch step (plant `dyn.step`, controller `ctl.step`, wind `sim.wind_inputs`, `dyn.observe`, the rest:
+  reference, recording, numpy glue), timed by wrapping the kernels;
+* batch size: single-process throughput at 1, 10 and 100 vehicles per batch (the vectorization's gain).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+
+def campaign(seeds, duration_s, workers, controller) -> dict:
+    from ground import scenario as scen, sweep
+    sc = scen.load("wind", [], duration_s=duration_s)
+    sweep.warm_up(sc, controller)
+    t0 = time.perf_counter()
+    rows, info = sweep.sweep(sc, [controller], seeds, workers=workers)
+    wall = time.perf_counter() - t0
+    vs = sum(r["sim_time_s"] for r in rows)
+    return {"scenario": "wind", "controller": controller, "seeds": len(seeds), "duration_s": duration_s,
+            "workers": workers, "batches": info["batches"], "wall_s": wall, "vehicle_s": vs,
+            "vehicle_s_per_wall_s": vs / wall, "vehicle_s_per_wall_s_per_worker": vs / wall / workers,
+            "diverged": sum(1 for r in rows if r["diverged"])}
+
+
+def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc") -> dict:
+    """µs per vehicle-step of each part of `run_batch` (kernels wrapped with timers)."""
+    from autopilot import control as ctl
+    from ground import scenario as scen, sweep
+    from sitl import dynamics as dyn
+    from sitl import sim as simmod
+
+    sc = scen.load("wind", [], duration_s=duration_s)
+    sweep.run_batch(sc, controller, [1])
+    acc = {"plant dyn.step": 0.0, "controller ctl.step": 0.0, "wind sim.wind_inputs": 0.0,
+           "truth dyn.observe": 0.0}
+    saved = (dyn.step, ctl.step, simmod.wind_inputs, dyn.observe)
+
+    def timed(name, fn):
+        def wrapper(*a):
+            t0 = time.perf_counter()
+            fn(*a)
+            acc[name] += time.perf_counter() - t0
+        return wrapper
+
+    dyn.step = timed("plant dyn.step", saved[0])
+    ctl.step = timed("controller ctl.step", saved[1])
+    simmod.wind_inputs = timed("wind sim.wind_inputs", saved[2])
+    dyn.observe = timed("truth dyn.observe", saved[3])
+    try:
+        t0 = time.perf_counter()
+        sweep.run_batch(sc, controller, list(range(1, n + 1)))
+        total = time.perf_counter() - t0
+    finally:
+        dyn.step, ctl.step, simmod.wind_inputs, dyn.observe = saved
+    vsteps = n * sc.sim.steps
+    out = {k: v / vsteps * 1e6 for k, v in acc.items()}
+    out["rest (reference, recording, numpy glue, scoring)"] = (total - sum(acc.values())) / vsteps * 1e6
+    out["total"] = total / vsteps * 1e6
+    return {"batch": n, "duration_s": duration_s, "us_per_vehicle_step": out}
+
+
+def batch_scaling(duration_s: float = 5.0, controller: str = "l1-nftstc") -> dict:
+    from ground import scenario as scen, sweep
+    sc = scen.load("wind", [], duration_s=duration_s)
+    sweep.run_batch(sc, controller, [1])
+    out = {}
+    for n in (1, 10, 100):
+        t0 = time.perf_counter()
+        sweep.run_batch(sc, controller, list(range(1, n + 1)))
+        wall = time.perf_counter() - t0
+        out[str(n)] = n * duration_s / wall
+    return {"duration_s": duration_s, "vehicle_s_per_wall_s_one_process": out}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", default="1-200", help="seeds of the campaign (default 1-200)")
+    ap.add_argument("--duration", type=float, default=90.0, help="simulated seconds per run (default 90)")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local worker processes")
+    ap.add_argument("--controller", default="l1-nftstc")
+    ap.add_argument("--no-profile", action="store_true", help="only the campaign")
+    ap.add_argument("--json", help="write the figures to this file")
+    args = ap.parse_args(argv)
+    from ground.sweep import parse_seeds
+    seeds = parse_seeds(args.seeds)
+    result = {}
+    c = result["campaign"] = campaign(seeds, args.duration, args.workers, args.controller)
+    print(f"sweep {c['scenario']} {c['controller']}: {c['seeds']} seeds x {c['duration_s']:g} s on {c['workers']} "
+          f"workers ({c['batches']} batches): {c['wall_s']:.2f} s wall, {c['vehicle_s_per_wall_s']:.0f} "
+          f"vehicle-s per s ({c['vehicle_s_per_wall_s_per_worker']:.0f} per worker), {c['diverged']} diverged")
+    if not args.no_profile:
+        p = result["profile"] = profile(controller=args.controller)
+        print(f"one batch of {p['batch']} vehicles, µs per vehicle-step:")
+        for k, v in p["us_per_vehicle_step"].items():
+            print(f"  {k:52s} {v:7.2f}")
+        s = result["batch_scaling"] = batch_scaling(controller=args.controller)
+        print("one process, vehicle-s per s by batch size: " +
+              ", ".join(f"{n}: {v:.0f}" for n, v in s["vehicle_s_per_wall_s_one_process"].items()))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,196 @@
+"""ground.sweep: the vectorized Monte Carlo campaign equals single runs, on local workers and on a Dask cluster."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from ground import cli, inprocess, scenario as scen, sweep
+from ground.run import score_run
+
+FIELDS = ("samples", "ise", "iae", "max_error_m", "diverged", "diverged_at_s", "max_tilt_deg",
+          "rotor_saturation_pct", "final_error_m", "min_obstacle_distance_m", "collided")
+
+
+def single_row(name, seed, controller, duration, sets=()):
+    sc = scen.load(name, list(sets), seed=seed, duration_s=duration)
+    truth, control, summ = inprocess.run(sc, controller)
+    return score_run(sc, controller, truth, control, summ["status"])
+
+
+def assert_rows_agree(batch_row, single):
+    assert batch_row["ise"] == pytest.approx(single["ise"], rel=0.01)  # the contract: ISE within 1 %
+    for k in FIELDS:                                                    # in fact: the same computation
+        assert batch_row[k] == single[k], k
+
+
+@pytest.mark.parametrize("controller", ["l1-nftstc", "stc"])
+def test_sweep_rows_equal_single_in_process_runs(controller):
+    """Wind scenario, short: a batch of seeds flown at once gives each seed's single in-process row."""
+    sc = scen.load("wind", [], seed=1, duration_s=3.0)
+    rows = sweep.run_batch(sc, controller, [1, 2])
+    assert [r["seed"] for r in rows] == [1, 2]
+    for r in rows:
+        assert_rows_agree(r, single_row("wind", r["seed"], controller, 3.0))
+    assert rows[0]["ise"] != rows[1]["ise"]                            # the seeds do differ
+
+
+def test_guided_reference_and_clearance_agree():
+    """Avoidance: the guidance's reference is vehicle-independent, so one reference serves the whole batch."""
+    sc = scen.load("avoidance", [], duration_s=4.0)
+    (row,) = sweep.run_batch(sc, "l1-nftstc", [sc.seed])
+    assert row["min_obstacle_distance_m"] is not None
+    assert_rows_agree(row, single_row("avoidance", sc.seed, "l1-nftstc", 4.0))
+
+
+def test_diverging_vehicles_stop_recording_like_a_single_run():
+    """A vehicle leaving the region of interest stops at that step (status diverged), as the simulator does."""
+    sets = ["sim.diverge_pos_m=2.0"]
+    sc = scen.load("wind", sets, seed=1, duration_s=4.0)
+    seen = []
+    rows = sweep.run_batch(sc, "stc", [1, 2, 3], progress=seen.append)
+    for r in rows:
+        single = single_row("wind", r["seed"], "stc", 4.0, sets)
+        assert single["diverged"] and single["samples"] < sc.sim.steps
+        assert_rows_agree(r, single)
+    assert sum(seen) == sum(r["samples"] for r in rows)               # progress counts what was flown
+
+
+@pytest.mark.parametrize("model", ["paper", "rigid-body"])
+def test_sim_batch_equals_single_simulations(model):
+    """SimBatch (n vehicles, wind drawn ahead in blocks) is the Simulation of each seed, bit for bit."""
+    import dataclasses
+
+    import numpy as np
+
+    from sitl.sim import SimBatch, Simulation
+    sc = scen.load("wind", [f"model={model!r}", "periodic.enabled=true", "damage.enabled=true",
+                            "damage.time_s=0.2"], duration_s=1.0)
+    seeds = [4, 5, 6]
+    batch = SimBatch(sc.sim, sc.vehicle, seeds, wind_block=16)
+    singles = [Simulation(dataclasses.replace(sc.sim, seed=s), sc.vehicle) for s in seeds]
+    rng = np.random.default_rng(0)
+    hover = sc.vehicle.hover_radps()
+    for _ in range(60):
+        cmd = hover + rng.uniform(-30, 30, (len(seeds), 4))
+        batch.command_all(cmd)
+        for i, sim in enumerate(singles):
+            sim.command(cmd[i])
+            sim.advance()
+        batch.advance()
+    assert np.array_equal(batch.S, np.vstack([sim.S for sim in singles]))
+    assert np.array_equal(batch.U, np.vstack([sim.U for sim in singles]))
+    assert np.array_equal(batch.T, np.vstack([sim.T for sim in singles]))
+
+
+def test_seed_copy_resolves_like_loading_the_seed():
+    sc = scen.load("wind", ["wind.w20_mps=12.0"], seed=1, duration_s=2.0)
+    assert sweep.with_seed(sc, 7).resolved() == scen.load("wind", ["wind.w20_mps=12.0"], seed=7,
+                                                          duration_s=2.0).resolved()
+
+
+def test_local_workers_match_one_process():
+    sc = scen.load("wind", [], duration_s=1.0)
+    one, _ = sweep.sweep(sc, ["l1-nftstc"], [1, 2, 3], workers=1)
+    two, info = sweep.sweep(sc, ["l1-nftstc"], [1, 2, 3], workers=2, batch=2)
+    assert info["batches"] == 2 and info["runs"] == 3
+    assert [(r["seed"], r["ise"]) for r in one] == [(r["seed"], r["ise"]) for r in two]
+
+
+def _listening_addresses():
+    import psutil
+    me = psutil.Process()
+    out = []
+    for p in [me] + me.children(recursive=True):
+        try:
+            out += [c.laddr.ip for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+        except psutil.Error:
+            pass
+    return out
+
+
+def test_dask_local_cluster_on_loopback():
+    """The campaign on a Dask LocalCluster (2 worker processes, loopback only) gives the local rows."""
+    distributed = pytest.importorskip("distributed")
+    sc = scen.load("wind", [], duration_s=1.0)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        done = []
+        rows, info = sweep.sweep(sc, ["l1-nftstc", "stc"], [1, 2], scheduler=cluster.scheduler_address,
+                                 progress=done.append)
+        with distributed.Client(cluster.scheduler_address) as client:
+            workers = list(client.scheduler_info()["workers"])
+        addresses = _listening_addresses()
+    assert len(workers) == 2 and all(w.startswith("tcp://127.0.0.1:") for w in workers)
+    assert addresses and all(a in ("127.0.0.1", "::1") for a in addresses), addresses
+    assert info["workers"].startswith("dask tcp://127.0.0.1:")
+    assert sum(done) == 4 * sc.sim.steps
+    local = {(r["controller"], r["seed"]): r["ise"] for c in ("l1-nftstc", "stc")
+             for r in sweep.run_batch(sc, c, [1, 2])}
+    assert {(r["controller"], r["seed"]): r["ise"] for r in rows} == local
+
+
+def test_cli_writes_results_in_the_run_schema(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert cli.main(["sweep", "wind", "--controller", "all", "--seeds", "1-3", "--duration", "1", "--workers", "2",
+                     "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "results:" in captured.out and "%" in captured.err          # table on stdout, progress bar on stderr
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["schema"] == "l1quad.results.v1"
+    assert len(doc["runs"]) == 12
+    assert {(r["controller"], r["seed"]) for r in doc["runs"]} == {(c, s) for c in sweep.CONTROLLERS
+                                                                   for s in (1, 2, 3)}
+    # every key of an `l1quad run --in-process` row is in a sweep row, with the same meaning
+    run_out = tmp_path / "run"
+    assert cli.main(["run", "wind", "--in-process", "--duration", "1", "--seed", "2", "--out", str(run_out),
+                     "--quiet", "--no-plots"]) == 0
+    run_row = json.loads((run_out / "results.json").read_text())["runs"][0]
+    sweep_row = next(r for r in doc["runs"] if r["controller"] == "l1-nftstc" and r["seed"] == 2)
+    assert set(run_row) <= set(sweep_row)
+    for k in FIELDS + ("scenario", "controller", "seed", "sim_time_s", "parameters"):
+        assert sweep_row[k] == run_row[k], k
+    s = doc["summary"]["l1-nftstc"]
+    assert s["runs"] == 3 and s["ise_ci95"][0] < s["ise_mean"] < s["ise_ci95"][1]
+    assert s["divergence_rate"] == 0.0 and s["clearance_mean_m"] is None
+    assert doc["sweep"]["simulated_vehicle_s"] == pytest.approx(12.0)
+    assert sorted(p.name for p in out.glob("*.png")) == ["wind_sweep_box.png", "wind_sweep_hist.png"]
+
+
+def test_summary_statistics_from_known_numbers():
+    rows = [{"controller": "stc", "seed": i, "ise": v, "iae": 2 * v, "diverged": i == 0,
+             "min_obstacle_distance_m": 1.0 + v / 10, "collided": False}
+            for i, v in enumerate([1.0, 2.0, 3.0, 4.0, 5.0])]
+    s = sweep.summarize(rows)["stc"]
+    half = 2.7764451051977987 * math.sqrt(2.5) / math.sqrt(5)   # t(0.975, 4) s / sqrt(n)
+    assert s["runs"] == 5
+    assert s["ise_mean"] == pytest.approx(3.0) and s["ise_std"] == pytest.approx(math.sqrt(2.5))
+    assert s["ise_ci95"] == pytest.approx([3.0 - half, 3.0 + half])
+    assert s["ise_ci95"] == pytest.approx([1.0367, 4.9633], abs=1e-4)
+    assert s["iae_mean"] == pytest.approx(6.0) and s["iae_ci95"] == pytest.approx([6.0 - 2 * half, 6.0 + 2 * half])
+    assert s["diverged"] == 1 and s["divergence_rate"] == pytest.approx(0.2)
+    assert s["divergence_rate_ci95"] == pytest.approx([0.0362, 0.6245], abs=1e-4)   # Wilson, 1 of 5
+    assert s["clearance_mean_m"] == pytest.approx(1.3) and s["clearance_min_m"] == pytest.approx(1.1)
+    assert s["clearance_ci95_m"] == pytest.approx([1.3 - half / 10, 1.3 + half / 10])
+    one = sweep.summarize(rows[:1])["stc"]
+    assert one["ise_std"] == 0.0 and one["ise_ci95"] is None
+    assert sweep.wilson(0, 10)[0] == 0.0 and sweep.wilson(0, 0) is None
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--seeds", "one-ten"], ["--seeds", "A-B"]),
+    (["--seeds", "5-3"], ["--seeds", "no seed"]),
+    (["--seeds", "1,1"], ["seed 1", "twice"]),
+    (["--seeds", "4294967296"], ["outside"]),
+    (["--seeds", "1-2", "--workers", "0"], ["--workers", ">= 1"]),
+    (["--seeds", "1-2", "--workers", "two"], ["--workers", "whole number"]),
+    (["--seeds", "1-2", "--batch", "0"], ["--batch"]),
+])
+def test_bad_arguments_fail_with_a_clear_error(args, words, capsys):
+    assert cli.main(["sweep", "wind", "--duration", "1", "--quiet", "--no-plots"] + args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("l1quad: error:")
+    for w in words:
+        assert w in err
