@@ -45,7 +45,7 @@ def build(out: Path, seeds: int = 10, sens_w20=(15.4, 23.1, 27.0, 30.5, 33.5, 36
     rows, runs = {}, {}
     for c in CONTROLLERS:
         if processes:
-            row, truth, control = run_processes(wind, c, out / "runs" / f"wind-{c}")
+            row, truth, control = run_processes(wind, c, Path("out") / "report-runs" / f"wind-{c}")
             runs[c] = (truth, control)
         else:
             row, runs[c] = _fly(wind, c)
