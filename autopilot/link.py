@@ -140,6 +140,9 @@ def actuator_payload(time_usec: int, cmd, mode: int, flags: int = HIL_ACTUATOR_L
     return _ACT_HEAD.pack(time_usec, flags, cmd[0], cmd[1], cmd[2], cmd[3]) + tail
 
 
+GCS_PERIOD_S = 0.005
+
+
 class ControlLoop:
     """Turns the simulator's message stream into control steps and actuator messages."""
 
@@ -207,13 +210,21 @@ class ControlLoop:
     def run(self) -> str:
         """Until the simulator closes the link: returns 'sim-closed'."""
         sim_sock = self.sim.sock
+        next_gcs = 0.0
         while True:
             if self.gcs is not None:
-                ready = self.gcs.poll(sim_sock)
-                if self.pending_us is not None and self.gate is not None and self.gate():
-                    self.on_sensor(self.pending_us)
-                if sim_sock not in ready:
-                    continue
+                # the GCS links are served at most every GCS_PERIOD_S between sensor messages (a select over all
+                # sockets on every lockstep step costs more than the step itself); while the start gate holds the
+                # loop, nothing comes from the simulator, so then we wait on the GCS links alone
+                now = time.monotonic()
+                if self.pending_us is not None or now >= next_gcs:
+                    next_gcs = now + GCS_PERIOD_S
+                    ready = self.gcs.poll(sim_sock, 0.02 if self.pending_us is not None else 0.0)
+                    if self.pending_us is not None:
+                        if self.gate is not None and self.gate():
+                            self.on_sensor(self.pending_us)
+                        if sim_sock not in ready:
+                            continue
             msgs = self.sim.receive(None)
             if msgs is None:
                 return "sim-closed"
