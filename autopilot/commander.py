@@ -6,9 +6,17 @@ streams the state; `FlightCore` asks `sample(t, vehicle_pos)` for the reference 
 Modes (PX4 custom modes, so QGroundControl and MAVSDK show and set them): AUTO.LOITER (hold), AUTO.MISSION,
 AUTO.TAKEOFF, AUTO.LAND, AUTO.RTL, and a DEMO mode flying the paper's built-in circle (`--arm` on the command line).
 With exclusion fences loaded the mission reference goes through the potential-field guidance (`GUID_ENABLE`).
+
+Fence circles of any size: the repulsion of `autopilot.guidance` has no radius in it (its length scale is
+sqrt(L_r)), so `GUID_CR` / `GUID_LR` are taken as the values for a 1 m circle (the paper's obstacle) and scaled with
+the largest exclusion radius r > 1 m (C_r * r, L_r * r^2: the same repulsive speed profile stretched by r, so the
+guide point keeps about 1.46 r from a centre head-on instead of 1.46 m). Normal missions also route their straight
+legs around each circle at r + that length scale (`MissionTrajectory(obstacles=...)`), so the target never sits
+behind an obstacle on the line the guide point would stall on.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from l1quad import frames, geo
@@ -41,6 +49,35 @@ def fence_obstacles(fence_items, home):
             c = item_position(it.replace(z=0.0), home, (0.0, 0.0, 0.0))
             out.append(((c[0], c[1], 0.0), float(it.param1)))
     return out
+
+
+def obstacle_scale(obstacles) -> float:
+    """Length scale (m) of the guidance around `obstacles`: the largest radius, at least 1 m."""
+    return max([1.0] + [float(r) for _, r in obstacles])
+
+
+def scaled_guidance(cfg: GuidanceConfig, obstacles) -> GuidanceConfig:
+    """`cfg` (repulsion tuned for a 1 m circle) stretched to the obstacles' size (module docstring)."""
+    s = obstacle_scale(obstacles)
+    if s == 1.0:
+        return cfg
+    return dataclasses.replace(cfg, c_r_m2ps=cfg.c_r_m2ps * s, l_r_m2=cfg.l_r_m2 * s * s)
+
+
+class _VehicleGated:
+    """A mission trajectory whose segment ends wait for the vehicle, also under guidance.
+
+    `GuidedReference` shows its target the guide point as the vehicle, so a guided mission would report items
+    reached (and finish, and "land") wherever the real vehicle is, e.g. after a crash; this wrapper gates on the
+    commander's latest measured position instead, as PX4 does."""
+
+    def __init__(self, trajectory, commander):
+        self.trajectory = trajectory
+        self.commander = commander
+
+    def sample(self, t, pos=None):
+        vehicle = self.commander.pos
+        return self.trajectory.sample(t, vehicle if vehicle is not None else pos)
 
 
 class _HoldAt:
@@ -95,6 +132,9 @@ class Commander:
             if tr.reached:
                 self.reached_events.extend(tr.reached)
                 tr.reached.clear()
+            if self.mode == "takeoff" and tr.finished:  # as PX4: AUTO.TAKEOFF hands over to AUTO.LOITER at the top
+                self.mode = "hold"
+                self.say(MAV.MAV_SEVERITY_INFO, "takeoff complete, holding")
             if tr.landed and pos[2] < 0.15 and speed < LANDED_SPEED_MPS:
                 self.say(MAV.MAV_SEVERITY_INFO, "landed, disarming")
                 self.armed = False
@@ -147,12 +187,16 @@ class Commander:
             return MAV.MAV_RESULT_DENIED, "no mission uploaded"
         if not self.armed:
             return MAV.MAV_RESULT_DENIED, "arm first"
-        start = self._pos() if not self.timed else self._pos()
-        tr = MissionTrajectory(self.plans[MISSION], self.home, start, self.t, timed=self.timed,
-                               speed_mps=self.speed_mps, on_ground=self.landed and not self.timed)
-        self.trajectory = tr
+        start = self._pos()
         obstacles = self.obstacles()
-        self.ref = GuidedReference(tr, self.guidance_cfg, obstacles, start=start) if obstacles else tr
+        scale = obstacle_scale(obstacles)
+        tr = MissionTrajectory(self.plans[MISSION], self.home, start, self.t, timed=self.timed,
+                               speed_mps=self.speed_mps, on_ground=self.landed and not self.timed,
+                               obstacles=[(c, r + scale) for c, r in obstacles])
+        self.trajectory = tr
+        target = tr if self.timed else _VehicleGated(tr, self)
+        self.ref = GuidedReference(target, scaled_guidance(self.guidance_cfg, obstacles), obstacles, start=start) \
+            if obstacles else tr
         self.mode = "mission"
         self.mission_started_at = self.t
         self.say(MAV.MAV_SEVERITY_INFO, f"mission started ({len(self.plans[MISSION])} items"
@@ -207,9 +251,11 @@ class Commander:
         return MAV.MAV_RESULT_ACCEPTED, "flying the built-in circle"
 
     def set_mode(self, main, sub):
+        if not (math.isfinite(main) and math.isfinite(sub)):
+            return MAV.MAV_RESULT_DENIED, "main and sub mode must be numbers"
         mode = MODE_BY_PX4.get((int(main), int(sub)))
         if mode is None:
-            return MAV.MAV_RESULT_UNSUPPORTED, f"mode main {main} sub {sub} is not supported"
+            return MAV.MAV_RESULT_UNSUPPORTED, f"PX4 mode {int(main)}.{int(sub)} is not supported"
         return {"hold": self.hold, "mission": self.start_mission, "takeoff": self.takeoff, "land": self.land,
                 "rtl": self.rtl, "demo": self.demo}[mode]()
 

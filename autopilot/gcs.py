@@ -100,6 +100,7 @@ class GcsServer:
         self.boot = time.monotonic()
         self.bad_commands = 0
         self.seen_version = self.params.version
+        self._after_ack = []
 
     # ---- parameters owned here
     def _register_params(self):
@@ -159,7 +160,8 @@ class GcsServer:
             self._flush_messages()
         for name, rate in self.rates.items():
             if rate > 0 and now >= self.next_due[name]:
-                self.next_due[name] = now + 1.0 / rate
+                nxt = self.next_due[name] + 1.0 / rate  # keep the cadence (a late send does not slow the stream)
+                self.next_due[name] = nxt if nxt > now else now + 1.0 / rate
                 msg = self.build(name)
                 if msg is not None:
                     self.broadcast(msg)
@@ -230,6 +232,10 @@ class GcsServer:
                        MAV.MAV_SYS_STATUS_SENSOR_3D_MAG | MAV.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE |
                        MAV.MAV_SYS_STATUS_SENSOR_GPS)
             healthy = sensors if self.meas is not None else 0
+            # pre-arm checks as PX4 reports them (MAVSDK's health.is_armable, QGC's "Ready To Fly")
+            sensors |= MAV.MAV_SYS_STATUS_PREARM_CHECK
+            if c.armed or self.ready_reason() is None:  # "always healthy when armed" (the spec)
+                healthy |= MAV.MAV_SYS_STATUS_PREARM_CHECK
             drops = sum(l.endpoint.bad_packets for l in self.links)
             return MAV.MAVLink_sys_status_message(sensors, sensors, healthy, 0, 16000, -1, -1, 0,
                                                   min(drops, 65535), 0, 0, 0, 0)
@@ -285,13 +291,21 @@ class GcsServer:
                 for reply in self.missions.handle(msg, time.monotonic(), (link, addr)):
                     link.send(link.endpoint.pack(reply), addr)
                 return
+            if t == "PING":  # a ping request (target 0/0) is answered to its sender (MAVSDK, QGC measure latency)
+                if msg.target_system == 0 and msg.target_component == 0:
+                    link.send(link.endpoint.pack(MAV.MAVLink_ping_message(
+                        msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())), addr)
+                return
             if t in ("COMMAND_LONG", "COMMAND_INT"):
                 if msg.target_system not in (0, SYSTEM_ID) or msg.target_component not in (0, AUTOPILOT_COMPONENT):
                     return
+                self._after_ack = []
                 result, reason = self.command(msg, t == "COMMAND_INT", link, addr)
                 ack = MAV.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
                                                       msg.get_srcComponent())
                 link.send(link.endpoint.pack(ack), addr)
+                for m in self._after_ack:  # a requested message follows its command's ACK
+                    link.send(link.endpoint.pack(m), addr)
                 if result not in (MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS) and reason:
                     for m in status_text(MAV.MAV_SEVERITY_WARNING, f"command {msg.command}: {reason}"):
                         link.send(link.endpoint.pack(m), addr)
@@ -322,7 +336,16 @@ class GcsServer:
                 return c.disarm(force=int(p[1]) == FORCE_DISARM)
             return C.MAV_RESULT_DENIED, "param1 must be 0 (disarm) or 1 (arm)"
         if cmd == C.MAV_CMD_NAV_TAKEOFF:
-            alt = p[6] - c.home[2] if math.isfinite(p[6]) else None
+            if not math.isfinite(p[6]):
+                return c.takeoff(None)
+            if not is_int or msg.frame in (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT):
+                alt = p[6] - c.home[2]  # COMMAND_LONG: param7 is AMSL (as PX4)
+            elif msg.frame in (C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+                alt = p[6]
+            elif msg.frame == C.MAV_FRAME_LOCAL_NED:
+                alt = -p[6]
+            else:
+                return C.MAV_RESULT_DENIED, f"takeoff: frame {msg.frame} not supported (use a global or LOCAL_NED)"
             return c.takeoff(alt)
         if cmd == C.MAV_CMD_NAV_LAND:
             return c.land()
@@ -349,7 +372,7 @@ class GcsServer:
             if msg_out is None:
                 return C.MAV_RESULT_UNSUPPORTED if name is None else C.MAV_RESULT_TEMPORARILY_REJECTED, \
                     f"message {mid} is not available"
-            link.send(link.endpoint.pack(msg_out), addr)
+            self._after_ack.append(msg_out)
             return C.MAV_RESULT_ACCEPTED, ""
         if cmd == C.MAV_CMD_SET_MESSAGE_INTERVAL:
             name = NAMES_BY_ID.get(int(p[0]))

@@ -14,6 +14,14 @@ Two modes (parameter MIS_TIMED):
 
 Item geometry: global frames via `l1quad.geo` about the home point (relative or AMSL altitude), local NED metres
 otherwise; converted to Z-up here through `l1quad.frames`.
+
+Obstacles (normal mode only): `obstacles=[(centre Z-up, detour radius m)]` are vertical cylinders the straight legs
+must not cross. A leg whose horizontal path passes closer than the detour radius to a centre goes around it on the
+shorter side instead: a line to the tangent point, an arc at the detour radius, a line from the far tangent point
+(all at rest at their joints, so the reference stays smooth). Without this a potential field alone stalls in front
+of an obstacle that sits on the line to a waypoint the target waits at (the attraction and the repulsion cancel on
+the line). Only the last piece of a leg waits for the vehicle (the item's acceptance radius); the pieces of a
+detour run on time. Timed missions (the paper's) are never re-routed.
 """
 from __future__ import annotations
 
@@ -105,6 +113,19 @@ class Arc:
         return self._point(th), (vn, -ve, 0.0), (an, -ae, 0.0)
 
 
+def _hdist(a, b):
+    return math.hypot(a[0] - b[0], a[1] - b[1])
+
+
+def _bearing(c, p):
+    """Angle of p about c, from north towards east (the Arc convention; Z-up y is west)."""
+    return math.atan2(-(p[1] - c[1]), p[0] - c[0])
+
+
+def _on_circle(c, r, th, z):
+    return (c[0] + r * math.cos(th), c[1] - r * math.sin(th), z)
+
+
 def item_position(item: MissionItem, home, current):
     """Z-up position of an item (metres from the local origin); "here" and NaN coordinates keep `current`."""
     if item.is_here:
@@ -132,8 +153,10 @@ class MissionTrajectory:
     vehicle is on the ground after a landing: `landed`).
     """
 
-    def __init__(self, items, home, start_pos, t0_s, timed=False, speed_mps=DEFAULT_SPEED_MPS, on_ground=False):
+    def __init__(self, items, home, start_pos, t0_s, timed=False, speed_mps=DEFAULT_SPEED_MPS, on_ground=False,
+                 obstacles=()):
         self.items = [it for it in items]
+        self.obstacles = [] if timed else [(tuple(c), float(r)) for c, r in obstacles if r > 0]
         self.home = home
         self.timed = timed
         self.speed = speed_mps
@@ -174,13 +197,13 @@ class MissionTrajectory:
         if cmd == MAV.MAV_CMD_NAV_WAYPOINT:
             tgt = item_position(it, self.home, p)
             acc = it.param2 if it.param2 > 0 else acc
-            out = [(Line(p, tgt, self.speed), i, acc)]
+            out = self._leg(p, tgt, i, acc)
             if it.param1 > 0:
                 out.append((Hold(tgt, float(it.param1)), i, acc))
             return out
         if cmd == MAV.MAV_CMD_NAV_LOITER_TIME:
             tgt = item_position(it, self.home, p)
-            return [(Line(p, tgt, self.speed), i, acc), (Hold(tgt, max(0.0, float(it.param1))), i, acc)]
+            return self._leg(p, tgt, i, acc) + [(Hold(tgt, max(0.0, float(it.param1))), i, acc)]
         if cmd == MAV.MAV_CMD_NAV_LOITER_TURNS:
             c = item_position(it, self.home, p)
             r = abs(it.param3) if it.param3 and not math.isnan(it.param3) else 5.0
@@ -190,7 +213,7 @@ class MissionTrajectory:
             entry = (c[0] + r * math.cos(th0), c[1] - r * math.sin(th0), c[2])
             out = []
             if math.dist(entry, p) > 1e-6:
-                out.append((Line(p, entry, self.speed), i, acc))
+                out.extend(self._leg(p, entry, i, acc))
             ramp = 0.0 if self.timed else RAMP_S
             out.append((Arc(c, r, c[2], th0, 2 * math.pi * max(it.param1, 0.0), direction, self.speed, ramp),
                         i, max(acc, 1.0)))
@@ -201,9 +224,51 @@ class MissionTrajectory:
             else:
                 tgt = (0.0, 0.0, p[2])
             over = (tgt[0], tgt[1], p[2])
-            return [(Line(p, over, self.speed), i, acc), (Line(over, (over[0], over[1], 0.0), LAND_SPEED_MPS), i,
-                                                          acc)]
+            return self._leg(p, over, i, acc) + [(Line(over, (over[0], over[1], 0.0), LAND_SPEED_MPS), i, acc)]
         return []
+
+    def _leg(self, p, q, i, acc, depth=0):
+        """Segments of a straight leg p -> q of item i, around the obstacles in its way (module docstring)."""
+        hit = self._first_obstacle(p, q) if depth < 8 else None
+        if hit is None:
+            return [(Line(p, q, self.speed), i, acc)]
+        c, r, frac = hit
+        best = None
+        for direction in (1.0, -1.0):  # +1: clockwise seen from above (the Arc convention)
+            th1 = _bearing(c, p) + direction * math.acos(r / _hdist(c, p))
+            th2 = _bearing(c, q) - direction * math.acos(r / _hdist(c, q))
+            angle = (direction * (th2 - th1)) % (2 * math.pi)
+            z = p[2] + (q[2] - p[2]) * frac
+            t1, t2 = _on_circle(c, r, th1, z), _on_circle(c, r, th2, z)
+            length = _hdist(p, t1) + r * angle + _hdist(t2, q)
+            if best is None or length < best[0] - 1e-6:
+                best = (length, direction, th1, angle, t1, t2)
+        _, direction, th1, angle, t1, t2 = best
+        out = self._leg(p, t1, i, math.inf, depth + 1)
+        if angle > 1e-6:
+            out.append((Arc(c, r, z, th1, angle, direction, self.speed, RAMP_S), i, math.inf))
+        return out + self._leg(t2, q, i, acc, depth + 1)
+
+    def _first_obstacle(self, p, q):
+        """(centre, detour radius, fraction along p -> q) of the first obstacle the leg passes too close, or None.
+
+        Obstacles whose detour circle holds p or q are left to the guidance (no tangent exists)."""
+        dx, dy = q[0] - p[0], q[1] - p[1]
+        length = math.hypot(dx, dy)
+        if length < 1e-6:
+            return None
+        ux, uy = dx / length, dy / length
+        best = None
+        for c, r in self.obstacles:
+            wx, wy = c[0] - p[0], c[1] - p[1]
+            along = wx * ux + wy * uy
+            if not 0.0 < along < length or abs(wx * uy - wy * ux) >= r:
+                continue
+            if _hdist(c, p) <= r * (1 + 1e-9) or _hdist(c, q) <= r * (1 + 1e-9):
+                continue
+            if best is None or along < best[2] * length:
+                best = (c, r, along / length)
+        return best
 
     def _next(self):
         while not self._queue and self._idx < len(self.items):

@@ -10,13 +10,14 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from l1quad import geo, telemetry
+from l1quad import geo, procs as l1procs, telemetry
 from .run import free_port
 
 
@@ -35,6 +36,7 @@ def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
 
 
 def main_sitl(args) -> int:
+    l1procs.install_signal_handlers()  # SIGTERM unwinds like Ctrl-C, so the children are stopped, not orphaned
     home = geo.DEFAULT_HOME
     if args.home:
         try:
@@ -102,3 +104,73 @@ def _defaults(args):
     if not args.gcs:
         args.gcs = ["udp:127.0.0.1:14550", "udp:127.0.0.1:14540"]
     return args
+
+
+def free_udp_port() -> int:
+    """A free UDP port on 127.0.0.1 (bound and released), e.g. for a ground station to listen on."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class SitlProcess:
+    """`l1quad sitl` as a background process, for scripts and tests: the vehicle streams to each of `gcs_ports`
+    (udp 127.0.0.1) and answers there; the simulator and Zenoh get free ports.
+
+    It runs in its own process group, so `stop()` ends the simulator and the autopilot with it even if the
+    `l1quad sitl` parent has to be killed. Use as a context manager. `log` is a file (path) for its output."""
+
+    def __init__(self, gcs_ports, speed: float = 1.0, controller: str = "l1-nftstc", log=None, extra=()):
+        self.gcs_ports = list(gcs_ports)
+        self.speed = speed
+        self.controller = controller
+        self.log = log
+        self.extra = list(extra)
+        self.proc = None
+        self._log_fh = None
+
+    def command(self) -> list:
+        cmd = [sys.executable, "-m", "ground.cli", "sitl", "--speed", str(self.speed), "--controller",
+               self.controller, "--sim-port", str(free_port()), "--zenoh-port", str(free_port())]
+        for p in self.gcs_ports:
+            cmd += ["--gcs", f"udp:127.0.0.1:{p}"]
+        return cmd + self.extra
+
+    def start(self) -> "SitlProcess":
+        out = subprocess.DEVNULL
+        if self.log is not None:
+            self._log_fh = out = open(self.log, "w")
+        self.proc = subprocess.Popen(self.command(), stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                     env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
+        return self
+
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, timeout_s: float = 10.0) -> int | None:
+        """SIGTERM (the parent stops its children), then SIGKILL to the whole group if needed; the exit code."""
+        p = self.proc
+        if p is None:
+            return None
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                pass
+        if p.returncode != 0:  # killed, failed or hanging: end whatever of its group is left (ours alone)
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+            p.wait(5)
+        if self._log_fh is not None:
+            self._log_fh.close()
+            self._log_fh = None
+        return p.returncode
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
