@@ -1,6 +1,7 @@
 """`l1quad-ground`: a terminal ground station over MAVLink (against `l1quad sitl` or anything that speaks MAVLink).
 
-    l1quad-ground mission upload FILE      # QGroundControl .plan (with its geofence) or our TOML waypoint file
+    l1quad-ground mission upload FILE      # QGroundControl .plan or our TOML file: its mission and its fence
+                                           # (a plan without a fence clears the vehicle's)
     l1quad-ground mission download [--out FILE]
     l1quad-ground mission clear
     l1quad-ground fence upload FILE        # only the fence of FILE
@@ -49,12 +50,18 @@ def cmd_mission(args) -> int:
             if args.what in ("mission", "both") and mission:
                 c.upload(mission, MISSION)
                 print(f"mission: {len(mission)} items uploaded")
-            if args.what in ("fence", "both") and fence:
-                c.upload(fence, FENCE)
-                print(f"fence: {len(fence)} items uploaded")
             if not (mission or fence):
                 print(f"{args.file}: nothing to upload", file=sys.stderr)
                 return 1
+            if args.what == "fence" and not fence:
+                print(f"{args.file}: no geofence in the file", file=sys.stderr)
+                return 1
+            if fence and args.what in ("fence", "both"):
+                c.upload(fence, FENCE)
+                print(f"fence: {len(fence)} items uploaded")
+            elif args.what == "both":  # the file is the whole plan: a fence left from an earlier plan must go
+                c.clear(FENCE)
+                print("fence: none in the file, cleared")
             return 0
         if args.action == "download":
             mtype = FENCE if args.what == "fence" else MISSION
@@ -62,7 +69,13 @@ def cmd_mission(args) -> int:
             for it in items:
                 print(f"{it.seq:3d} {command_name(it.command):32s} {it.params7()}")
             if args.out:
-                doc = planfile.to_qgc_plan(items if mtype == MISSION else [], items if mtype == FENCE else [])
+                try:  # QGroundControl places the plan's home from plannedHomePosition
+                    h = c.request_message(MAV.MAVLINK_MSG_ID_HOME_POSITION)
+                    home = (h.latitude / 1e7, h.longitude / 1e7, h.altitude / 1000.0)
+                except MavError:
+                    home = None
+                doc = planfile.to_qgc_plan(items if mtype == MISSION else [], items if mtype == FENCE else [],
+                                           home=home)
                 with open(args.out, "w") as fh:
                     json.dump(doc, fh, indent=2)
                 print(f"written {args.out}")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import os
 import select
+import struct
 import time
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -289,7 +290,7 @@ def test_set_message_interval_changes_the_measured_rate(gcs):
     assert 6 <= _rate(gcs, "ATTITUDE", 1.0) <= 13  # the default 10 Hz
     try:
         assert gcs.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 20000) == M.MAV_RESULT_ACCEPTED  # 50 Hz
-        assert 35 <= _rate(gcs, "ATTITUDE", 1.0) <= 60
+        assert 40 <= _rate(gcs, "ATTITUDE", 1.0) <= 60
         assert gcs.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1) == M.MAV_RESULT_ACCEPTED  # off
         assert _rate(gcs, "ATTITUDE", 0.7) == 0
     finally:
@@ -348,7 +349,6 @@ def test_parameter_list_is_complete_and_consistent(gcs):
     assert values["TR_K1"].param_type == M.MAV_PARAM_TYPE_REAL32
     law = values["CTRL_LAW"]
     assert law.param_type == M.MAV_PARAM_TYPE_INT32
-    import struct
     assert struct.unpack("<i", struct.pack("<f", law.param_value))[0] == 3  # bytewise INT32: l1-nftstc
     # read back one by index and one by name
     gcs.send(M.MAVLink_param_request_read_message(1, 1, b"", 0))
