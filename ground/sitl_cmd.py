@@ -25,7 +25,9 @@ def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
     py = sys.executable
     ep = telemetry.endpoint(zenoh_port)
     sim = [py, "-m", "sitl", "--config", cfg_path, "--port", str(sim_port), "--speed", str(args.speed),
-           "--connect-timeout", "60", "--zenoh-listen", ep]
+           "--connect-timeout", "60", "--zenoh-listen", ep, "--watchdog", "10"]
+    if not getattr(args, "free_running", False):
+        sim.append("--lockstep")  # PX4 SITL's default: lockstep paced to the wall clock
     if args.vehicle:
         sim += ["--vehicle", args.vehicle]
     ap = [py, "-m", "autopilot", "--sim", f"tcp:127.0.0.1:{sim_port}", "--config", cfg_path,
@@ -95,6 +97,8 @@ def add_parser(sub) -> None:
     s.add_argument("--home", help="home LAT,LON,ALT (default 47.397742,8.545594,488)")
     s.add_argument("--gcs", action="append", default=None, metavar="udp:HOST:PORT",
                    help="ground-station links (default udp:127.0.0.1:14550 and udp:127.0.0.1:14540)")
+    s.add_argument("--free-running", action="store_true",
+                   help="real time without lockstep (the simulator does not wait for the autopilot)")
     s.add_argument("--sim-port", type=int, default=0, help="simulator TCP port (default: a free one)")
     s.add_argument("--zenoh-port", type=int, default=telemetry.DEFAULT_PORT, help="Zenoh listen port (7447)")
     s.set_defaults(func=lambda a: main_sitl(_defaults(a)))

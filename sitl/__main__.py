@@ -24,6 +24,8 @@ def parse_args(argv=None):
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--speed", type=float, default=0.0,
                    help="real time at this factor (1 = wall clock); default 0 = lockstep, as fast as possible")
+    p.add_argument("--lockstep", action="store_true",
+                   help="with --speed: lockstep paced to the wall clock times the speed (PX4 SITL's behaviour)")
     p.add_argument("--connect-timeout", type=float, default=30.0, help="seconds to wait for the autopilot")
     p.add_argument("--watchdog", type=float, default=2.0, help="lockstep: seconds to wait for controls")
     p.add_argument("--watchdog-action", choices=("stop", "hold", "fall"), default="stop",
@@ -61,7 +63,7 @@ def main(argv=None) -> int:
         if args.tlog:
             link.tlog = TlogWriter(args.tlog)
         print(f"l1quad-sim: listening on {args.transport} {args.host}:{link.port} ({cfg.model} plant, "
-              f"{'lockstep' if args.speed <= 0 else f'real time x{args.speed:g}'})", file=sys.stderr, flush=True)
+              f"{'lockstep' if args.speed <= 0 else (f'lockstep paced at x{args.speed:g}' if args.lockstep else f'real time x{args.speed:g}')})", file=sys.stderr, flush=True)
         pub = None
         if not args.no_zenoh:
             import zenoh
@@ -76,7 +78,8 @@ def main(argv=None) -> int:
         progress = None
         if args.progress:
             progress = lambda k, n: print(f"sim: {k}/{n} steps", file=sys.stderr, flush=True)  # noqa: E731
-        summary = run(sim, link, pub, lockstep=args.speed <= 0, speed=args.speed or 1.0,
+        summary = run(sim, link, pub, lockstep=args.speed <= 0 or args.lockstep, speed=args.speed or 1.0,
+                      paced=args.speed > 0 and args.lockstep,
                       watchdog_s=args.watchdog, watchdog_action=args.watchdog_action, progress=progress)
         if pub is not None:
             pub.event("done", time_usec=sim.time_usec, samples=pub.sent, **summary)

@@ -253,8 +253,13 @@ class ActuatorInput:
 
 
 def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: float = 1.0,
-        watchdog_s: float = 2.0, watchdog_action: str = "stop", progress=None, log=None) -> dict:
-    """The step loop. Returns a summary dict; raises LinkError on an unrecoverable link failure."""
+        watchdog_s: float = 2.0, watchdog_action: str = "stop", progress=None, log=None,
+        paced: bool = False) -> dict:
+    """The step loop. Returns a summary dict; raises LinkError on an unrecoverable link failure.
+
+    lockstep and not paced: as fast as possible. lockstep and paced: lockstep, and no faster than `speed` times
+    the wall clock (PX4 SITL's lockstep with a speed factor): a stalled autopilot pauses the vehicle clock instead
+    of letting the vehicle fly on stale commands. Not lockstep: real time, the latest controls applied."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     builder = MessageBuilder(sim, link.endpoint)
     act = ActuatorInput(sim.vehicle.omega_max_radps)
@@ -316,6 +321,10 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
                         act.apply(msg, sim)
                 if time.perf_counter() >= target:
                     break
+        if lockstep and paced:
+            ahead = wall0 + (k + 1) * sim.cfg.ts_s / speed - time.perf_counter()
+            if ahead > 0:
+                time.sleep(ahead)  # sleeping, not spinning: the two cores are shared with the autopilot
         sim.advance()
         if progress is not None and sim.k % 500 == 0:
             progress(sim.k, steps)
