@@ -25,7 +25,7 @@ import struct
 import time
 from typing import Callable, Iterable, Sequence
 
-from l1quad.mav import AUTOPILOT_COMPONENT, GCS_SYSTEM_ID, MAV, Endpoint
+from l1quad.mav import AUTOPILOT_COMPONENT, GCS_SYSTEM_ID, MAV, Endpoint, decode_int32, encode_int32, to_float32
 from l1quad.mission import (MISSION, MISSION_TYPE_NAMES, MissionItem, StatusTextAssembler, command_name,
                             result_name, validate_all)
 
@@ -71,21 +71,7 @@ class ParamRefused(ParamError):
         self.name, self.value, self.reason = name, value, reason
 
 
-def encode_int32(v: int) -> float:
-    """Bytewise INT32 parameter encoding: the float with the int32's bytes."""
-    return struct.unpack("<f", struct.pack("<i", int(v)))[0]
-
-
-def decode_int32(f: float) -> int:
-    """Inverse of `encode_int32`."""
-    return struct.unpack("<i", struct.pack("<f", f))[0]
-
-
-def _f32(v: float) -> float:
-    try:
-        return struct.unpack("<f", struct.pack("<f", v))[0]
-    except (OverflowError, struct.error):
-        return math.copysign(math.inf, v)
+_f32 = to_float32
 
 
 def _pname(raw) -> str:
