@@ -45,21 +45,8 @@ sys.path.insert(0, str(ROOT))
 PY = sys.executable
 
 
-def _cpu_times():
-    """(steal, total) jiffies of all CPUs from /proc/stat, or None where there is none."""
-    try:
-        with open("/proc/stat") as fh:
-            vals = [int(v) for v in fh.readline().split()[1:]]
-    except (OSError, ValueError):
-        return None
-    return vals[7] if len(vals) > 7 else 0, sum(vals[:8])
-
-
-def _free_port() -> int:
-    import socket
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+# shared with the lockstep benchmark (this folder is on sys.path when a benchmark runs as a script)
+from lockstep import _cpu_times, _free_port, _steal_pct  # noqa: E402
 
 
 # ------------------------------------------------------------------------------------------- the simulator child
@@ -300,7 +287,7 @@ def measure(duration_s: float, zenoh: bool = True, speed: float = 1.0, warmup_s:
         "sim_period_error_us": _pct(np.abs(sim_period - ts / speed) * 1e6),
         "sim_step_us": _pct(np.asarray(simd["step_s"])[skip:] * 1e6),
         "stale_actuator_messages": simd["summary"].get("stale_actuator_messages"),
-        "steal_pct": (100.0 * (st1[0] - st0[0]) / (st1[1] - st0[1])) if st0 and st1 and st1[1] > st0[1] else None,
+        "steal_pct": _steal_pct(st0, st1),
     }
     result.update(split)
     if sink is not None:

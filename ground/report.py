@@ -25,6 +25,14 @@ def _fly(sc, c):
     return score_run(sc, c, truth, control, summ["status"]), (truth, control)
 
 
+def _fly_controllers(sc):
+    """(rows, telemetry) per controller, in-process."""
+    rows, runs = {}, {}
+    for c in CONTROLLERS:
+        rows[c], runs[c] = _fly(sc, c)
+    return rows, runs
+
+
 def _pct(ours, paper):
     return f"{100.0 * (ours - paper) / paper:+.1f} %"
 
@@ -95,9 +103,7 @@ def build(out: Path, seeds: int = 10, sens_w20=(15.4, 23.1, 27.0, 30.5, 33.5, 36
     # ---------------- scenario 2
     log("scenario 2 (avoidance)")
     av = scen.load("avoidance")
-    av_rows, av_runs = {}, {}
-    for c in CONTROLLERS:
-        av_rows[c], av_runs[c] = _fly(av, c)
+    av_rows, av_runs = _fly_controllers(av)
     figs2 = plots.figures(av_runs, fig_dir, "avoidance", obstacles=[(o.center_m, o.radius_m) for o in av.obstacles])
     lines += ["## Scenario 2: collision avoidance under periodic disturbance", "",
               "30 s, d_p = d_eta = [sin t, sin t, cos t] (amplitude 1, as printed), a 1 m obstacle at (0, -5, 5) "
@@ -114,9 +120,7 @@ def build(out: Path, seeds: int = 10, sens_w20=(15.4, 23.1, 27.0, 30.5, 33.5, 36
     # ---------------- scenario 3
     log("scenario 3 (damage)")
     dm = scen.load("damage")
-    dm_rows, dm_runs = {}, {}
-    for c in CONTROLLERS:
-        dm_rows[c], dm_runs[c] = _fly(dm, c)
+    dm_rows, dm_runs = _fly_controllers(dm)
     figs3 = plots.figures(dm_runs, fig_dir, "damage")
     lines += ["## Scenario 3: propeller damage", "",
               f"30 s of the circle; at t = {dm.sim.damage.time_s:g} s rotor {dm.sim.damage.rotor} keeps "
