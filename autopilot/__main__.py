@@ -8,6 +8,7 @@ import sys
 from l1quad import geo, procs, telemetry
 from l1quad.config import ConfigError, build
 from .commander import Commander
+from .failsafe import Failsafes
 from .core import FlightCore
 from .gcs import GcsServer, parse_udp
 from .link import ControlLoop, SimClient, SimLinkError
@@ -54,6 +55,7 @@ def main(argv=None) -> int:
     except (ConfigError, ValueError) as exc:
         return procs.fail("l1quad-autopilot", str(exc))
     commander = Commander(home=home)
+    failsafes = Failsafes(commander)
     core = FlightCore(params, reference=commander)
     core.warm_up()
     if args.arm:
@@ -65,7 +67,7 @@ def main(argv=None) -> int:
     pub = None
     try:
         if remotes:
-            gcs = GcsServer(remotes, core, commander)
+            gcs = GcsServer(remotes, core, commander, failsafes=failsafes)
         if not args.no_zenoh:
             import zenoh
             session = zenoh.open(telemetry.session_config(args.zenoh_listen, args.zenoh_connect))
@@ -76,12 +78,13 @@ def main(argv=None) -> int:
         if pub is not None:
             pub.event("started", controller=params.controller)
         gate = (lambda: commander.armed and commander.mode != "hold") if args.start_gate else None
-        loop = ControlLoop(core, sim, pub, gcs=gcs, gate=gate)
+        loop = ControlLoop(core, sim, pub, gcs=gcs, gate=gate, failsafes=failsafes)
         reason = loop.run()
         if pub is not None:
             pub.event("done", reason=reason, steps=loop.control_steps, samples=pub.sent,
                       saturated_steps=core.saturated_steps, bad_state=loop.bad_state,
-                      bad_packets=sim.endpoint.bad_packets)
+                      bad_packets=sim.endpoint.bad_packets, dead_reckoned_steps=loop.dead_reckoned_steps,
+                      failsafes=[list(f) for f in failsafes.triggered])
         print(f"l1quad-autopilot: {reason} after {loop.control_steps} control steps", file=sys.stderr, flush=True)
         return 0
     except SimLinkError as exc:

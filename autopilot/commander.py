@@ -173,6 +173,14 @@ class Commander:
         self.say(MAV.MAV_SEVERITY_INFO, "disarmed")
         return MAV.MAV_RESULT_ACCEPTED, "disarmed"
 
+    def terminate(self):
+        """Flight termination: rotors off at once, in the air or not (the failsafes' last resort)."""
+        self.armed = False
+        self.mode = "hold"
+        self.trajectory = None
+        self.say(MAV.MAV_SEVERITY_EMERGENCY, "flight terminated: rotors off")
+        return MAV.MAV_RESULT_ACCEPTED, "terminated"
+
     def _pos(self):
         return self.pos if self.pos is not None else (0.0, 0.0, 0.0)
 

@@ -11,6 +11,7 @@ Protocol work is delegated: parameters to `ParamServer`, missions/fences/rally t
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import select
 import socket
@@ -21,9 +22,10 @@ from l1quad import frames, geo
 from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID, Endpoint
 from l1quad.mission import FENCE, MISSION, status_text
 from .commander import MODES, Commander, px4_custom_mode
+from .failsafe import PARAMS as FAILSAFE_PARAMS, FailsafeConfig, Failsafes
 from .guidance import GuidanceConfig
 from .mission import MissionServer
-from .paramserver import ENCODING_CAPABILITY, INT32, ParamServer
+from .paramserver import ENCODING_CAPABILITY, INT32, REAL32, ParamServer
 
 DEFAULT_RATES_HZ = {
     "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "ATTITUDE": 10.0, "LOCAL_POSITION_NED": 10.0, "GLOBAL_POSITION_INT": 5.0,
@@ -83,8 +85,11 @@ class GcsLink:
 class GcsServer:
     """All GCS links, the protocol servers and the commander. Driven by `autopilot.link.ControlLoop`."""
 
-    def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME):
+    def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME,
+                 failsafes: Failsafes | None = None):
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.failsafes = failsafes
+        self.last_gcs_heartbeat = None  # monotonic time of the last HEARTBEAT heard from a ground station
         self.links = [GcsLink(r) for r in remotes]
         self.core = core
         self.commander = commander or Commander(home=home)
@@ -114,6 +119,10 @@ class GcsServer:
         reg("GUID_LS", g.l_s_m2, 1e-4, 100.0, "m^2", "attractive smoothing L_s")
         reg("GUID_CR", g.c_r_m2ps, 0.0, 1000.0, "m^2/s", "repulsive magnitude C_r")
         reg("GUID_LR", g.l_r_m2, 1e-3, 100.0, "m^2", "repulsive width L_r")
+        cfg = self.failsafes.cfg if self.failsafes is not None else FailsafeConfig()
+        for name, (fname, is_int) in FAILSAFE_PARAMS.items():
+            md = {f.name: f.metadata for f in dataclasses.fields(FailsafeConfig)}[fname]
+            reg(name, getattr(cfg, fname), md["lo"], md["hi"], md["unit"], md["doc"], INT32 if is_int else REAL32)
         self._sync_commander()
 
     def _sync_commander(self):
@@ -129,6 +138,15 @@ class GcsServer:
     def _param_changed(self, name, value):
         if name.startswith(("MIS_", "GUID_")):
             self._sync_commander()
+        if name in FAILSAFE_PARAMS and self.failsafes is not None:
+            fname, is_int = FAILSAFE_PARAMS[name]
+            self.failsafes.cfg = dataclasses.replace(self.failsafes.cfg, **{fname: int(value) if is_int
+                                                                            else float(value)})
+
+    def gcs_silence_s(self):
+        """Wall seconds since a ground station's last HEARTBEAT, or None if none was ever heard."""
+        t = self.last_gcs_heartbeat
+        return None if t is None else time.monotonic() - t
 
     def _plan_changed(self, mission_type, items):
         self.commander.set_plan(mission_type, items)
@@ -177,11 +195,10 @@ class GcsServer:
         """Called by the control loop before each control step: state to the commander, params to the core."""
         self.time_usec = time_usec
         self.meas = meas
-        pos, vel, eta, _ = meas
-        tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(eta[0]) * math.cos(eta[1])))))
+        pos, vel, _, _ = meas
         c = self.commander
         was_armed = c.armed
-        c.update(time_usec * 1e-6, pos, vel, tilt)
+        c.update(time_usec * 1e-6, pos, vel)
         if self.params.version != self.seen_version:
             self.seen_version = self.params.version
             self.core.set_params(self.params.params)
@@ -290,6 +307,10 @@ class GcsServer:
             if t.startswith("MISSION_"):
                 for reply in self.missions.handle(msg, time.monotonic(), (link, addr)):
                     link.send(link.endpoint.pack(reply), addr)
+                return
+            if t == "HEARTBEAT":
+                if msg.type == MAV.MAV_TYPE_GCS:
+                    self.last_gcs_heartbeat = time.monotonic()
                 return
             if t == "PING":  # a ping request (target 0/0) is answered to its sender (MAVSDK, QGC measure latency)
                 if msg.target_system == 0 and msg.target_component == 0:

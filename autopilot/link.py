@@ -18,6 +18,7 @@ import time
 from l1quad import frames, mav
 from l1quad.mav import AUTOPILOT_COMPONENT, HIL_ACTUATOR_LOCKSTEP, MAV, MODE_ARMED, SYSTEM_ID, Endpoint
 from .core import FlightCore
+from .deadreckon import DeadReckoning
 
 
 class SimLinkError(RuntimeError):
@@ -100,7 +101,10 @@ class SimClient:
 
 
 def measurement_from_odometry(msg):
-    """Z-up (pos, vel, eta, eta_dot) from an ODOMETRY message (pose in local NED, twist in body FRD)."""
+    """Z-up (pos, vel, eta, eta_dot) from an ODOMETRY message (pose in local NED, twist in body FRD).
+
+    pos is None when x, y and z are all NaN: the estimator has no absolute position (GPS lost), which is not an
+    error; any other non-finite value is (ValueError)."""
     w, x, y, z = frames.quat_ned_to_zup(msg.q)
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not (n > 0.0 and math.isfinite(n)):
@@ -108,7 +112,8 @@ def measurement_from_odometry(msg):
     n = 1.0 / n
     w, x, y, z = w * n, x * n, y * n, z * n
     eta = frames.euler_from_quat((w, x, y, z))
-    pos = frames.ned_to_zup((msg.x, msg.y, msg.z))
+    px, py, pz = msg.x, msg.y, msg.z
+    pos = None if px != px and py != py and pz != pz else frames.ned_to_zup((px, py, pz))
     vx, vy, vz = frames.ned_to_zup((msg.vx, msg.vy, msg.vz))  # FRD -> FLU: the same C
     vel = ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
            2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
@@ -116,7 +121,7 @@ def measurement_from_odometry(msg):
     rates = frames.ned_to_zup((msg.rollspeed, msg.pitchspeed, msg.yawspeed))
     eta_dot = frames.euler_rates_from_body_rates(eta, rates)
     # one sum is finite exactly when all terms are (inputs are float32, far from float64 overflow)
-    if not math.isfinite(sum(pos) + sum(vel) + sum(eta) + sum(eta_dot)):
+    if not math.isfinite((sum(pos) if pos is not None else 0.0) + sum(vel) + sum(eta) + sum(eta_dot)):
         raise ValueError("ODOMETRY holds a non-finite value")
     return pos, vel, eta, eta_dot
 
@@ -141,17 +146,26 @@ def actuator_payload(time_usec: int, cmd, mode: int, flags: int = HIL_ACTUATOR_L
 
 
 GCS_PERIOD_S = 0.005
+SIM_SILENCE_S = 1.0  # wall time without a simulator message, armed, before the loop announces the stream lost
+
+
+def tilt_deg(eta) -> float:
+    """Angle (deg) between the body z axis and the vertical, from ZYX Euler angles."""
+    return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(eta[0]) * math.cos(eta[1])))))
 
 
 class ControlLoop:
     """Turns the simulator's message stream into control steps and actuator messages."""
 
-    def __init__(self, core: FlightCore, sim: SimClient, pub=None, gcs=None, log=None, gate=None):
+    def __init__(self, core: FlightCore, sim: SimClient, pub=None, gcs=None, log=None, gate=None, failsafes=None):
         """`gate()`, when given, must be true before the loop answers the simulator: while it is false the first
         sensor message waits unanswered (the simulator's lockstep waits with it) and the GCS links are served, so
-        a ground station can upload a plan, arm and start before the vehicle clock moves (l1quad run)."""
+        a ground station can upload a plan, arm and start before the vehicle clock moves (l1quad run).
+        `failsafes` (an `autopilot.failsafe.Failsafes`) is updated every control step; without ODOMETRY of the
+        current instant the core flies on `autopilot.deadreckon.DeadReckoning`."""
         self.core = core
         self.gate = gate
+        self.failsafes = failsafes
         self.pending_us = None
         self.sim = sim
         self.pub = pub
@@ -161,9 +175,13 @@ class ControlLoop:
         self.next_tick_us = None
         self.meas = None
         self.meas_time_us = -1
+        self.position_valid = True
+        self.dead = DeadReckoning(core.params.vehicle.gravity_mps2)
+        self.dead_reckoned_steps = 0
         self.bad_state = 0
         self.control_steps = 0
         self.time_usec = 0
+        self.sim_silent = False
         self._frame = sim.endpoint.frame
 
     def handle(self, msg) -> None:
@@ -171,16 +189,27 @@ class ControlLoop:
         mid = msg.get_msgId()
         if mid == MAV.MAVLINK_MSG_ID_ODOMETRY:
             try:
-                self.meas = measurement_from_odometry(msg)
-                self.meas_time_us = msg.time_usec
+                meas = measurement_from_odometry(msg)
             except ValueError as exc:
                 self.bad_state += 1
                 if self.bad_state < 5:
                     self.log(f"autopilot: dropped ODOMETRY: {exc}")
+                return
+            t = msg.time_usec
+            if meas[0] is None:
+                meas = self.dead.without_position(meas, t)
+                self.position_valid = False
+                if meas is None:  # no fix ever: nothing to fly on yet
+                    return
+            else:
+                self.dead.fix(meas, t)
+                self.position_valid = True
+            self.meas = meas
+            self.meas_time_us = t
         elif mid == MAV.MAVLINK_MSG_ID_HIL_SENSOR:
-            self.on_sensor(msg.time_usec)
+            self.on_sensor(msg.time_usec, msg)
 
-    def on_sensor(self, time_usec: int) -> None:
+    def on_sensor(self, time_usec: int, sensor=None) -> None:
         """Run the control step when the vehicle clock reaches the next tick, and answer the simulator."""
         self.time_usec = time_usec
         if self.next_tick_us is None:
@@ -197,9 +226,23 @@ class ControlLoop:
             self.pending_us = None
         self.next_tick_us = time_usec - (time_usec % self.ts_us) + self.ts_us
         core = self.core
+        meas = self.meas
+        if self.meas_time_us != time_usec and sensor is not None:
+            # no ODOMETRY of this instant: the strapdown propagation of the last state with this IMU sample
+            meas = self.dead.from_imu((sensor.xacc, sensor.yacc, sensor.zacc),
+                                      (sensor.xgyro, sensor.ygyro, sensor.zgyro), time_usec) or meas
+            self.dead_reckoned_steps += 1
         if self.gcs is not None:
-            self.gcs.before_step(time_usec, self.meas)
-        cmd = core.step(time_usec * 1e-6, *self.meas)
+            self.gcs.before_step(time_usec, meas)
+        fs = self.failsafes
+        if fs is not None:
+            fs.update(time_usec * 1e-6, state_age_s=(time_usec - self.meas_time_us) * 1e-6,
+                      position_valid=self.position_valid,
+                      gcs_silence_s=self.gcs.gcs_silence_s() if self.gcs is not None else None,
+                      pos=meas[0], tilt_deg=tilt_deg(meas[2]))
+            if not fs.commander.armed:
+                core.armed = False  # a terminate acts in this very step
+        cmd = core.step(time_usec * 1e-6, *meas)
         mode = _MODE_ARMED if core.armed else _MODE_DISARMED
         self.sim.send(self._frame(_ACT, actuator_payload(time_usec, cmd, mode)))
         self.control_steps += 1
@@ -207,26 +250,53 @@ class ControlLoop:
             core.fill_control(self.pub.buffer, time_usec)
             self.pub.put()
 
+    def _check_silence(self, last_msg_s: float) -> None:
+        """Announce (once) that the simulator went silent while armed, and when it comes back."""
+        silent = time.monotonic() - last_msg_s > SIM_SILENCE_S
+        if silent != self.sim_silent:
+            self.sim_silent = silent
+            fs = self.failsafes
+            text = "no data from the simulator: vehicle state stream lost" if silent else \
+                "simulator stream back"
+            self.log(f"autopilot: {text}")
+            if fs is not None and (fs.commander.armed or not silent):
+                fs.commander.say(MAV.MAV_SEVERITY_CRITICAL if silent else MAV.MAV_SEVERITY_INFO, text)
+
     def run(self) -> str:
         """Until the simulator closes the link: returns 'sim-closed'."""
         sim_sock = self.sim.sock
         next_gcs = 0.0
+        last_msg = time.monotonic()
+        idle = False
+        if self.gcs is None:
+            while True:
+                msgs = self.sim.receive(None)
+                if msgs is None:
+                    return "sim-closed"
+                for m in msgs:
+                    self.handle(m)
         while True:
-            if self.gcs is not None:
-                # the GCS links are served at most every GCS_PERIOD_S between sensor messages (a select over all
-                # sockets on every lockstep step costs more than the step itself); while the start gate holds the
-                # loop, nothing comes from the simulator, so then we wait on the GCS links alone
-                now = time.monotonic()
-                if self.pending_us is not None or now >= next_gcs:
-                    next_gcs = now + GCS_PERIOD_S
-                    ready = self.gcs.poll(sim_sock, 0.02 if self.pending_us is not None else 0.0)
-                    if self.pending_us is not None:
-                        if self.gate is not None and self.gate():
-                            self.on_sensor(self.pending_us)
-                        if sim_sock not in ready:
-                            continue
-            msgs = self.sim.receive(None)
+            # the GCS links are served at most every GCS_PERIOD_S between sensor messages (a select over all
+            # sockets on every lockstep step costs more than the step itself); while the start gate holds the
+            # loop or the simulator is silent, we wait on all sockets together
+            now = time.monotonic()
+            waiting = self.pending_us is not None or idle
+            if waiting or now >= next_gcs:
+                next_gcs = now + GCS_PERIOD_S
+                ready = self.gcs.poll(sim_sock, 0.02 if waiting else 0.0)
+                if self.pending_us is not None and self.gate is not None and self.gate():
+                    self.on_sensor(self.pending_us)
+                if waiting and sim_sock not in ready:
+                    if idle:
+                        self._check_silence(last_msg)
+                    continue
+            msgs = self.sim.receive(GCS_PERIOD_S)
             if msgs is None:
                 return "sim-closed"
+            idle = not msgs
+            if msgs:
+                last_msg = time.monotonic()
+                if self.sim_silent:
+                    self._check_silence(last_msg)
             for m in msgs:
                 self.handle(m)

@@ -69,6 +69,30 @@ def _stop(procs) -> None:
             p.wait()
 
 
+def describe_exit(code) -> str:
+    """'exit 4' / 'killed by SIGKILL' for a Popen return code."""
+    if code is not None and code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit {code}"
+
+
+def _save_partial(run_dir: Path, sink):
+    """Save the telemetry that arrived before a failure (telemetry.npz with complete = False).
+
+    Returns (vehicle time of the last sample in s, a sentence saying where the logs are)."""
+    try:
+        truth, control = sink.arrays()
+    except Exception:  # noqa: BLE001 - a failing run must still report its own cause
+        return 0.0, ""
+    np.savez_compressed(run_dir / "telemetry.npz", truth=truth, control=control, complete=np.array(False))
+    t = float(truth[-1, 0]) * 1e-6 if len(truth) else 0.0
+    return t, (f"; the {len(truth)} samples up to t = {t:.2f} s are kept in {run_dir / 'telemetry.npz'}, "
+               f"the MAVLink log in {run_dir / 'sim.tlog'}")
+
+
 def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float = 0.0, zenoh_connect=None,
                   progress=None, sim_transport: str = "tcp"):
     """One run of `sc` with `controller` across the processes: (result row, truth array, control array).
@@ -122,14 +146,22 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                 if progress is not None and time.monotonic() - last > 0.5:
                     last = time.monotonic()
                     progress(len(sink.truth), steps)
+            ap_died = ap_p.poll() not in (None, 0) and sim_p.poll() is None
             _stop(procs)
             wall = time.perf_counter() - wall0
             done = sink.event("sim", "done")
+            if ap_died:
+                t, kept = _save_partial(run_dir, sink)
+                raise RunError(f"the autopilot died mid-flight ({describe_exit(ap_p.returncode)}) at vehicle time "
+                               f"{t:.2f} s; the run is void{kept}\n"
+                               f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
             if sim_p.returncode not in (0, 3) or done is None:
-                raise RunError(f"the simulator failed (exit {sim_p.returncode}):\n{_tail(run_dir / 'sim.log')}\n"
+                raise RunError(f"the simulator failed ({describe_exit(sim_p.returncode)}){_save_partial(run_dir, sink)[1]}"
+                               f":\n{_tail(run_dir / 'sim.log')}\n"
                                f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
             if ap_p.returncode not in (0, None):
-                raise RunError(f"the autopilot failed (exit {ap_p.returncode}):\n{_tail(run_dir / 'autopilot.log')}")
+                raise RunError(f"the autopilot failed ({describe_exit(ap_p.returncode)}):\n"
+                               f"{_tail(run_dir / 'autopilot.log')}")
             n = int(done.get("samples", 0))
             if not sink.wait_samples(n, n, 10.0):
                 raise RunError(f"telemetry incomplete: {len(sink.truth)}/{n} truth and {len(sink.control)}/{n} "

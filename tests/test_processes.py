@@ -1,10 +1,12 @@
 """The real processes over loopback: MAVLink lockstep, Zenoh telemetry, scoring, watchdog, failures."""
 import json
+import os
 import socket
 import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from ground import inprocess, run as grun, scenario as scen
@@ -126,3 +128,63 @@ def test_interrupted_campaign_keeps_an_honest_results_file(tmp_path):
     assert doc["complete"] is False and doc["status"] == "interrupted"
     assert 1 <= len(doc["runs"]) < doc["planned_runs"] == 4
     assert "interrupted" in err
+
+
+def _pids_with(text: str) -> list[int]:
+    """Pids of live processes whose command line contains `text`."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/cmdline", "rb") as fh:
+                    cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
+                with open(f"/proc/{d}/stat") as fh:
+                    zombie = fh.read().rsplit(")", 1)[1].split()[0] == "Z"
+            except OSError:
+                continue
+            if text in cmd and not zombie:
+                out.append(int(d))
+    return out
+
+
+def test_autopilot_killed_mid_flight_fails_the_run_and_keeps_the_logs(tmp_path):
+    import signal
+    from pymavlink import mavutil
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "ground.cli", "run", "circle", "--controller", "l1-nftstc",
+                          "--duration", "60", "--speed", "4", "--out", str(out), "--no-plots", "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run_dir = out / "circle-l1-nftstc-s1"
+    try:
+        deadline = time.monotonic() + 120
+        ap = []
+        while time.monotonic() < deadline:  # flying: the autopilot process exists and the tlog grows
+            ap = [pid for pid in _pids_with(str(run_dir)) if " -m autopilot" in open(f"/proc/{pid}/cmdline").read()
+                  .replace("\0", " ")]
+            if ap and (run_dir / "sim.tlog").exists() and (run_dir / "sim.tlog").stat().st_size > 200_000:
+                break
+            time.sleep(0.1)
+        assert ap, "the autopilot never started"
+        os.kill(ap[0], signal.SIGKILL)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode != 0
+    assert "the autopilot died mid-flight (killed by SIGKILL) at vehicle time" in err, err
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["complete"] is False and doc["status"].startswith("failed: ") and doc["runs"] == []
+    assert not _pids_with(str(run_dir)), "a child of the run outlived it"
+    tel = np.load(run_dir / "telemetry.npz")
+    assert not tel["complete"] and len(tel["truth"]) > 100
+    # the simulator's .tlog is complete: every frame parses, up to the end of the file
+    log = mavutil.mavlink_connection(str(run_dir / "sim.tlog"), dialect="common")
+    n = bad = 0
+    while True:
+        m = log.recv_match()
+        if m is None:
+            break
+        n += 1
+        bad += m.get_type() == "BAD_DATA"
+    assert n > 1000 and bad == 0
+    assert log.mav.total_receive_errors == 0
