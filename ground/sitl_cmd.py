@@ -18,14 +18,15 @@ import time
 from pathlib import Path
 
 from l1quad import geo, procs as l1procs, telemetry
-from .run import free_port
+from .run import describe_exit, free_port
 
 
 def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
     py = sys.executable
     ep = telemetry.endpoint(zenoh_port)
     sim = [py, "-m", "sitl", "--config", cfg_path, "--port", str(sim_port), "--speed", str(args.speed),
-           "--connect-timeout", "60", "--zenoh-listen", ep, "--watchdog", "10"]
+           "--connect-timeout", "60", "--zenoh-listen", ep, "--watchdog", "10", "--reconnect",
+           "--watchdog-action", "fall"]
     if not getattr(args, "free_running", False):
         sim.append("--lockstep")  # PX4 SITL's default: lockstep paced to the wall clock
     if args.vehicle:
@@ -60,17 +61,34 @@ def main_sitl(args) -> int:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     procs = []
     try:
-        procs.append(subprocess.Popen(sim_cmd, env=env))
+        sim_p = subprocess.Popen(sim_cmd, env=env)
+        procs.append(sim_p)
         time.sleep(0.2)
-        procs.append(subprocess.Popen(ap_cmd, env=env))
+        ap_p = subprocess.Popen(ap_cmd, env=env)
+        procs.append(ap_p)
         print(f"l1quad sitl: {args.controller} on the {args.model} plant at {args.speed:g}x real time; "
               f"ground stations: {', '.join(args.gcs)}; Zenoh telemetry at tcp/127.0.0.1:{args.zenoh_port}. "
               "Ctrl-C stops.", file=sys.stderr, flush=True)
-        while all(p.poll() is None for p in procs):
+        while sim_p.poll() is None:
             time.sleep(0.2)
-        failed = [p for p in procs if p.poll() not in (None, 0)]
-        if failed:
-            print(f"l1quad sitl: a process stopped (exit {failed[0].returncode}); stopping", file=sys.stderr)
+            if ap_p.poll() is not None:
+                # as with PX4 SITL, the simulator outlives its autopilot: the vehicle falls (watchdog), and a
+                # restarted autopilot reconnects to it
+                print(f"l1quad sitl: the autopilot stopped ({describe_exit(ap_p.returncode)}); the simulator keeps "
+                      f"running on tcp 127.0.0.1:{sim_port}. "
+                      + ("Restarting it." if args.respawn else "restart it with:\n  " + " ".join(ap_cmd)),
+                      file=sys.stderr, flush=True)
+                procs.remove(ap_p)
+                if not args.respawn:
+                    while sim_p.poll() is None:
+                        time.sleep(0.2)
+                    break
+                time.sleep(1.0)
+                ap_p = subprocess.Popen(ap_cmd, env=env)
+                procs.append(ap_p)
+        if sim_p.returncode not in (None, 0):
+            print(f"l1quad sitl: the simulator stopped ({describe_exit(sim_p.returncode)}); stopping",
+                  file=sys.stderr)
             return 1
         return 0
     except KeyboardInterrupt:
@@ -99,6 +117,8 @@ def add_parser(sub) -> None:
                    help="ground-station links (default udp:127.0.0.1:14550 and udp:127.0.0.1:14540)")
     s.add_argument("--free-running", action="store_true",
                    help="real time without lockstep (the simulator does not wait for the autopilot)")
+    s.add_argument("--respawn", action="store_true",
+                   help="restart the autopilot when it stops (default: say how to restart it by hand)")
     s.add_argument("--sim-port", type=int, default=0, help="simulator TCP port (default: a free one)")
     s.add_argument("--zenoh-port", type=int, default=telemetry.DEFAULT_PORT, help="Zenoh listen port (7447)")
     s.set_defaults(func=lambda a: main_sitl(_defaults(a)))

@@ -27,9 +27,12 @@ def parse_args(argv=None):
     p.add_argument("--lockstep", action="store_true",
                    help="with --speed: lockstep paced to the wall clock times the speed (PX4 SITL's behaviour)")
     p.add_argument("--connect-timeout", type=float, default=30.0, help="seconds to wait for the autopilot")
-    p.add_argument("--watchdog", type=float, default=2.0, help="lockstep: seconds to wait for controls")
+    p.add_argument("--watchdog", type=float, default=2.0,
+                   help="seconds without controls (lockstep: without the answer to a step) before the watchdog fires")
     p.add_argument("--watchdog-action", choices=("stop", "hold", "fall"), default="stop",
                    help="when the autopilot does not answer: stop with an error, hold the last command, cut rotors")
+    p.add_argument("--reconnect", action="store_true",
+                   help="tcp: when the autopilot disconnects, fire the watchdog and wait for a new one (l1quad sitl)")
     p.add_argument("--progress", action="store_true", help="print progress to stderr")
     p.add_argument("--tlog", help="write every MAVLink frame of the autopilot link to this .tlog file")
     procs.add_zenoh_args(p)
@@ -80,7 +83,8 @@ def main(argv=None) -> int:
             progress = lambda k, n: print(f"sim: {k}/{n} steps", file=sys.stderr, flush=True)  # noqa: E731
         summary = run(sim, link, pub, lockstep=args.speed <= 0 or args.lockstep, speed=args.speed or 1.0,
                       paced=args.speed > 0 and args.lockstep,
-                      watchdog_s=args.watchdog, watchdog_action=args.watchdog_action, progress=progress)
+                      watchdog_s=args.watchdog, watchdog_action=args.watchdog_action, progress=progress,
+                      reconnect=args.reconnect)
         if pub is not None:
             pub.event("done", time_usec=sim.time_usec, samples=pub.sent, **summary)
         print(f"l1quad-sim: {summary['status']}: {summary['steps']} steps, {summary['sim_time_s']:.2f} s simulated "

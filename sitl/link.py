@@ -83,6 +83,30 @@ class SimLink:
             data, self.peer = self.sock.recvfrom(65536)
             self.pending.extend(self.endpoint.parse(data))
 
+    @property
+    def connected(self) -> bool:
+        return self.sock is not None
+
+    def disconnect(self) -> None:
+        """Forget a TCP autopilot that went away (its half-received frame too); the server keeps listening."""
+        if self.transport == "tcp" and self.sock is not None:
+            self.sock.close()
+            self.sock = None
+            self._poller = None
+            self.pending = []
+            self.endpoint = Endpoint(SYSTEM_ID, SIM_COMPONENT, wanted=self.WANTED)
+
+    def try_accept(self) -> bool:
+        """A new autopilot connection if one is waiting (TCP, non-blocking); True once connected."""
+        if self.sock is not None:
+            return True
+        r, _, _ = select.select([self.server], [], [], 0.0)
+        if r:
+            self.sock, self.peer = self.server.accept()
+            self.sock.setblocking(True)
+            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return self.sock is not None
+
     def send(self, data: bytes) -> None:
         """Send framed bytes to the autopilot; a vanished peer is a LinkError."""
         if self.tlog is not None:
@@ -252,14 +276,51 @@ class ActuatorInput:
         return True
 
 
+class Watchdog:
+    """What the step loop does when the autopilot stops answering or disconnects (module docstring)."""
+
+    def __init__(self, sim, pub, log, timeout_s: float, action: str):
+        self.sim, self.pub, self.log = sim, pub, log
+        self.timeout_s = timeout_s
+        self.action = action
+        self.events = 0
+        self.disconnects = 0
+        self.tripped = False  # real time: fired, and not re-armed by a new actuator message yet
+
+    def fire(self, what: str, **info) -> None:
+        """Report, then stop (LinkError), hold the last command or cut the rotors, as configured."""
+        self.events += 1
+        self.log(f"sim: watchdog: {what} (action: {self.action})")
+        if self.pub is not None:
+            self.pub.event("watchdog", time_usec=self.sim.time_usec, action=self.action, what=what, **info)
+        if self.action == "stop":
+            raise LinkError(f"watchdog: {what}")
+        if self.action == "fall":
+            self.sim.command((0.0, 0.0, 0.0, 0.0))  # the rotors spin down with their lag; the vehicle falls
+
+    def lost(self, link, exc: LinkError, reconnect: bool) -> None:
+        """The autopilot link broke: without `reconnect` that ends the run; with it, report and keep listening."""
+        if not reconnect or link.transport != "tcp":
+            raise exc
+        self.disconnects += 1
+        link.disconnect()
+        self.fire(f"the autopilot disconnected at t = {self.sim.time_s:.2f} s ({exc}); waiting for it to "
+                  f"reconnect on tcp 127.0.0.1:{link.port}")
+
+
 def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: float = 1.0,
         watchdog_s: float = 2.0, watchdog_action: str = "stop", progress=None, log=None,
-        paced: bool = False) -> dict:
+        paced: bool = False, reconnect: bool = False) -> dict:
     """The step loop. Returns a summary dict; raises LinkError on an unrecoverable link failure.
 
     lockstep and not paced: as fast as possible. lockstep and paced: lockstep, and no faster than `speed` times
     the wall clock (PX4 SITL's lockstep with a speed factor): a stalled autopilot pauses the vehicle clock instead
-    of letting the vehicle fly on stale commands. Not lockstep: real time, the latest controls applied."""
+    of letting the vehicle fly on stale commands. Not lockstep: real time, the latest controls applied.
+
+    Watchdog: in lockstep, no answer within `watchdog_s` fires it (and, unless the action is stop, the clock goes
+    on without waiting until the autopilot answers again); in real time, no actuator message for `watchdog_s`.
+    `reconnect` (TCP): a disconnected autopilot fires the watchdog instead of ending the run, the vehicle flies on
+    (falls, with action fall) and a restarted autopilot that connects takes over, in lockstep again."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     builder = MessageBuilder(sim, link.endpoint)
     act = ActuatorInput(sim.vehicle.omega_max_radps)
@@ -267,7 +328,9 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
     gps_every = max(1, int(round(1.0 / (sim.cfg.gps_rate_hz * sim.cfg.ts_s)))) if sim.cfg.gps_rate_hz > 0 else 0
     hb_every = max(1, int(round(1.0 / sim.cfg.ts_s)))
     buf = pub.buffer if pub is not None else np.zeros(len(telemetry.TRUTH_FIELDS))
-    watchdog_events = 0
+    dog = Watchdog(sim, pub, log, watchdog_s, watchdog_action)
+    waiting = True  # lockstep: wait for answers (false after the watchdog fired, until the autopilot answers)
+    last_answer = time.perf_counter()
     act_id = MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
     perf = time.perf_counter
     receive = link.receive
@@ -283,44 +346,68 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
             out = builder.heartbeat() + builder.sensor_frames(gps_every and k % gps_every == 0)
         else:
             out = builder.sensor_frames(gps_every and k % gps_every == 0)
-        link.send(out)
+        connected = link.sock is not None
+        if not connected and link.try_accept():
+            connected = True
+            log(f"sim: an autopilot reconnected at t = {sim.time_s:.2f} s; lockstep resumes")
+            if pub is not None:
+                pub.event("autopilot-connected", time_usec=sim.time_usec)
+        if connected:
+            try:
+                link.send(out)
+            except LinkError as exc:
+                dog.lost(link, exc, reconnect)
+                connected = False
         if pub is not None:
             sim.fill_truth(buf)
             pub.put(buf)
         tu = sim.time_usec
-        if lockstep:
-            deadline = perf() + watchdog_s
+        if lockstep and connected:
+            deadline = perf() + (watchdog_s if waiting else 0.0)
             answered = False
-            while not answered:
-                remaining = deadline - perf()
-                if remaining <= 0:
-                    watchdog_events += 1
-                    log(f"sim: watchdog: no HIL_ACTUATOR_CONTROLS for t = {tu} us within {watchdog_s:g} s "
-                        f"(action: {watchdog_action})")
-                    if pub is not None:
-                        pub.event("watchdog", time_usec=tu, waited_s=watchdog_s, action=watchdog_action)
-                    if watchdog_action == "stop":
-                        raise LinkError(f"lockstep watchdog: the autopilot did not answer the sensor message of "
-                                        f"t = {tu / 1e6:.3f} s within {watchdog_s:g} s")
-                    if watchdog_action == "fall":
-                        sim.command((0.0, 0.0, 0.0, 0.0))
-                    break
-                for msg in receive(remaining):
-                    if msg.get_msgId() == act_id:
-                        if msg.time_usec == tu:
-                            answered = act.apply(msg, sim) or answered
-                        else:
-                            act.stale += 1
+            try:
+                while not answered:
+                    remaining = deadline - perf()
+                    if remaining <= 0:
+                        if waiting:
+                            dog.fire(f"no HIL_ACTUATOR_CONTROLS for t = {tu} us within {watchdog_s:g} s: the "
+                                     f"autopilot did not answer the sensor message of t = {tu / 1e6:.3f} s",
+                                     waited_s=watchdog_s)
+                            waiting = False  # go on without waiting until it answers again
+                        break
+                    for msg in receive(remaining):
+                        if msg.get_msgId() == act_id:
+                            if msg.time_usec == tu:
+                                answered = act.apply(msg, sim) or answered
+                            else:
+                                act.stale += 1
+                if answered:
+                    waiting = True
+            except LinkError as exc:
+                dog.lost(link, exc, reconnect)
+        elif lockstep:
+            pass  # no autopilot connected (reconnect): the vehicle flies on its last command, or falls
         else:
             target = wall0 + (k + 1) * sim.cfg.ts_s / speed
             while True:
                 now = time.perf_counter()
                 wait = target - now
-                for msg in link.receive(max(0.0, wait - 0.001) if wait > 0.002 else 0.0):
-                    if msg.get_msgId() == MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-                        act.apply(msg, sim)
+                try:
+                    msgs = link.receive(max(0.0, wait - 0.001) if wait > 0.002 else 0.0) if connected else ()
+                except LinkError as exc:
+                    dog.lost(link, exc, reconnect)
+                    connected, msgs = False, ()
+                for msg in msgs:
+                    if msg.get_msgId() == MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS and act.apply(msg, sim):
+                        last_answer = time.perf_counter()
+                        dog.tripped = False
+                if not connected and wait > 0.002:
+                    time.sleep(min(wait - 0.001, 0.005))
                 if time.perf_counter() >= target:
                     break
+            if not dog.tripped and time.perf_counter() - last_answer > watchdog_s:
+                dog.tripped = True
+                dog.fire(f"no HIL_ACTUATOR_CONTROLS for {watchdog_s:g} s of wall time", waited_s=watchdog_s)
         if lockstep and paced:
             ahead = wall0 + (k + 1) * sim.cfg.ts_s / speed - time.perf_counter()
             if ahead > 0:
@@ -332,5 +419,5 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
     summary = {"status": status, "steps": sim.k, "sim_time_s": sim.time_s, "wall_time_s": wall,
                "bad_packets": link.endpoint.bad_packets, "bad_actuator_values": act.bad_values,
                "clipped_actuator_values": act.clipped, "stale_actuator_messages": act.stale,
-               "watchdog_events": watchdog_events}
+               "watchdog_events": dog.events, "autopilot_disconnects": dog.disconnects}
     return summary

@@ -88,7 +88,7 @@ def test_watchdog_hold_reports_and_continues():
     finally:
         s.close()
     assert p.returncode == 0, err
-    assert err.count("watchdog: no HIL_ACTUATOR_CONTROLS") == 5
+    assert err.count("watchdog: no HIL_ACTUATOR_CONTROLS") == 1  # then the clock goes on without waiting
     assert "done: 5 steps" in err
 
 
