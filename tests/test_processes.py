@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from proclist import live_processes
 
 from ground import inprocess, run as grun, scenario as scen
 from l1quad.mav import MAV, Endpoint
@@ -130,23 +131,6 @@ def test_interrupted_campaign_keeps_an_honest_results_file(tmp_path):
     assert "interrupted" in err
 
 
-def _pids_with(text: str) -> list[int]:
-    """Pids of live processes whose command line contains `text`."""
-    out = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                with open(f"/proc/{d}/cmdline", "rb") as fh:
-                    cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
-                with open(f"/proc/{d}/stat") as fh:
-                    zombie = fh.read().rsplit(")", 1)[1].split()[0] == "Z"
-            except OSError:
-                continue
-            if text in cmd and not zombie:
-                out.append(int(d))
-    return out
-
-
 def test_autopilot_killed_mid_flight_fails_the_run_and_keeps_the_logs(tmp_path):
     import signal
     from pymavlink import mavutil
@@ -159,8 +143,7 @@ def test_autopilot_killed_mid_flight_fails_the_run_and_keeps_the_logs(tmp_path):
         deadline = time.monotonic() + 120
         ap = []
         while time.monotonic() < deadline:  # flying: the autopilot process exists and the tlog grows
-            ap = [pid for pid in _pids_with(str(run_dir)) if " -m autopilot" in open(f"/proc/{pid}/cmdline").read()
-                  .replace("\0", " ")]
+            ap = [pid for pid, cmd in live_processes(str(run_dir)) if " -m autopilot " in cmd]
             if ap and (run_dir / "sim.tlog").exists() and (run_dir / "sim.tlog").stat().st_size > 200_000:
                 break
             time.sleep(0.1)
@@ -174,7 +157,7 @@ def test_autopilot_killed_mid_flight_fails_the_run_and_keeps_the_logs(tmp_path):
     assert "the autopilot died mid-flight (killed by SIGKILL) at vehicle time" in err, err
     doc = json.loads((out / "results.json").read_text())
     assert doc["complete"] is False and doc["status"].startswith("failed: ") and doc["runs"] == []
-    assert not _pids_with(str(run_dir)), "a child of the run outlived it"
+    assert not live_processes(str(run_dir)), "a child of the run outlived it"
     tel = np.load(run_dir / "telemetry.npz")
     assert not tel["complete"] and len(tel["truth"]) > 100
     # the simulator's .tlog is complete: every frame parses, up to the end of the file

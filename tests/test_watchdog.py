@@ -19,6 +19,7 @@ import threading
 import time
 
 import pytest
+from proclist import live_processes
 
 from l1quad.mav import MAV, MODE_ARMED, Endpoint
 
@@ -132,23 +133,6 @@ def test_reconnect_keeps_the_run_and_a_new_autopilot_takes_over(tmp_path):
     assert all(abs(z - 5.0) < 0.05 for _, z in first + second)  # held its hover throughout (action hold)
 
 
-def _pids(text):
-    out = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                with open(f"/proc/{d}/cmdline", "rb") as fh:
-                    cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
-                with open(f"/proc/{d}/stat") as fh:
-                    if fh.read().rsplit(")", 1)[1].split()[0] == "Z":
-                        continue
-            except OSError:
-                continue
-            if text in cmd:
-                out.append((int(d), cmd))
-    return out
-
-
 def test_restarted_autopilot_reconnects_to_a_running_l1quad_sitl(tmp_path):
     from ground.sitl_cmd import SitlProcess, free_udp_port
     from test_gcs import Gcs
@@ -159,7 +143,7 @@ def test_restarted_autopilot_reconnects_to_a_running_l1quad_sitl(tmp_path):
     new_ap = None
     try:
         assert g.recv("HEARTBEAT", 90.0) is not None, log.read_text()[-2000:]
-        ap = [(pid, cmd) for pid, cmd in _pids(" -m autopilot ") if f"udp:127.0.0.1:{gport}" in cmd]
+        ap = [(pid, cmd) for pid, cmd in live_processes(" -m autopilot ") if f"udp:127.0.0.1:{gport}" in cmd]
         assert len(ap) == 1
         pid, cmd = ap[0]
         os.kill(pid, signal.SIGKILL)
