@@ -5,13 +5,15 @@ import argparse
 import dataclasses
 import sys
 
+from l1quad import procs as _deps
+_deps.require("l1quad-autopilot", ("numpy", "numba", "pymavlink", "zenoh"))  # before the imports below need them: a clear error, not a traceback
 from l1quad import geo, procs, telemetry
 from l1quad.config import ConfigError, build
 from .commander import Commander
 from .failsafe import Failsafes
 from .core import FlightCore
 from .gcs import GcsServer, parse_udp
-from .link import ControlLoop, SimClient, SimLinkError
+from .link import ControlLoop, SimClient, SimLinkError, parse_address
 from .params import CONTROLLERS, ControllerParams
 
 
@@ -52,6 +54,7 @@ def main(argv=None) -> int:
             params = dataclasses.replace(params, controller=args.controller)
         home = parse_home(args.home) if args.home else tuple(data.get("sim", {}).get("home", geo.DEFAULT_HOME))
         remotes = [parse_udp(g, 14550) for g in args.gcs]
+        parse_address(args.sim)  # a bad --sim is a usage error now, not a traceback later
     except (ConfigError, ValueError) as exc:
         return procs.fail("l1quad-autopilot", str(exc))
     commander = Commander(home=home)

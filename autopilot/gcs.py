@@ -46,7 +46,14 @@ def parse_udp(spec: str, default_port: int):
     if len(parts) == 1 and parts[0].isdigit():
         return "127.0.0.1", int(parts[0])
     host = parts[0] if parts else "127.0.0.1"
-    return host, int(parts[1]) if len(parts) > 1 else default_port
+    try:
+        port = int(parts[1]) if len(parts) > 1 else default_port
+    except ValueError:
+        raise ValueError(f"bad ground-station address {spec!r}; expected udp:HOST:PORT, e.g. udp:127.0.0.1:14550") \
+            from None
+    if not 0 < port < 65536:
+        raise ValueError(f"bad ground-station address {spec!r}: port {port} is not in 1..65535")
+    return host, port
 
 
 class GcsLink:

@@ -20,6 +20,8 @@ import math
 import sys
 import time
 
+from l1quad import procs as _deps
+_deps.require("l1quad-ground", ("pymavlink",))  # before the imports below need them: a clear error, not a traceback
 from l1quad.mav import MAV
 from l1quad.mission import FENCE, MISSION, command_name
 from . import planfile

@@ -6,6 +6,8 @@ import statistics
 import sys
 from pathlib import Path
 
+from l1quad import procs as _deps
+_deps.require("l1quad")  # before the imports below need them: a clear error, not a traceback
 from autopilot.params import CONTROLLERS
 from l1quad.config import ConfigError
 from . import inprocess, plots, scenario as scen, sitl_cmd

@@ -35,6 +35,26 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--vehicle-id", default="v1", help="vehicle name in the Zenoh key space (default v1)")
 
 
+# import name -> the distribution that provides it (pyproject.toml's dependencies)
+DEPENDENCIES = {"numpy": "numpy", "scipy": "scipy", "numba": "numba", "pymavlink": "pymavlink",
+                "zenoh": "eclipse-zenoh"}
+
+
+def missing_dependencies(names=tuple(DEPENDENCIES)) -> list[str]:
+    """The distributions of `names` that cannot be imported here (checked without importing them)."""
+    import importlib.util
+    return [DEPENDENCIES.get(n, n) for n in names if importlib.util.find_spec(n) is None]
+
+
+def require(prog: str, names=tuple(DEPENDENCIES)) -> None:
+    """Exit with an error naming the missing packages and how to install them, before anything starts."""
+    missing = missing_dependencies(names)
+    if missing:
+        fail(prog, f"missing Python packages: {', '.join(missing)}. Install the project with `make test` (which "
+                   f"bootstraps .venv) or `pip install -e .`, and run the .venv/bin/ commands")
+        sys.exit(2)
+
+
 def install_signal_handlers() -> None:
     """SIGTERM raises KeyboardInterrupt, so that a terminated child unwinds like Ctrl-C (finally blocks run)."""
     def _raise(signum, frame):

@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from l1quad import procs as _deps
+_deps.require("l1quad-sim", ("numpy", "numba", "pymavlink", "zenoh"))  # before the imports below need them: a clear error, not a traceback
 from l1quad import procs, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.tlog import TlogWriter

@@ -171,3 +171,24 @@ def test_autopilot_killed_mid_flight_fails_the_run_and_keeps_the_logs(tmp_path):
         bad += m.get_type() == "BAD_DATA"
     assert n > 1000 and bad == 0
     assert log.mav.total_receive_errors == 0
+
+
+def test_missing_dependency_is_named_with_the_install_command(capsys):
+    from l1quad import procs
+    assert procs.missing_dependencies(("numpy", "no_such_module_l1quad")) == ["no_such_module_l1quad"]
+    with pytest.raises(SystemExit) as exc:
+        procs.require("l1quad-sim", ("no_such_module_l1quad",))
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "missing Python packages: no_such_module_l1quad" in err and "make test" in err
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["-m", "autopilot", "--sim", "tcp:127.0.0.1:x"], "bad simulator address"),
+    (["-m", "autopilot", "--gcs", "udp:127.0.0.1:abc"], "bad ground-station address"),
+    (["-m", "sitl", "--speed", "fast"], "invalid float value"),
+    (["-m", "ground.cli", "run", "circle", "--duration", "-5"], "outside its valid range"),
+])
+def test_bad_command_line_values_name_what_to_fix(argv, text):
+    p = subprocess.run([sys.executable, *argv], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and text in p.stderr and "Traceback" not in p.stderr, p.stderr
