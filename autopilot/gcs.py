@@ -357,11 +357,14 @@ class GcsServer:
         p += [msg.x, msg.y, msg.z] if is_int else [msg.param5, msg.param6, msg.param7]
         c = self.commander
         C = MAV
+        i0 = _as_int(p[0])  # integer params (message ids, mode flags, sequence numbers); None if not finite
+        if cmd in INT_PARAM1_COMMANDS and i0 is None:
+            return C.MAV_RESULT_DENIED, f"param1 must be a finite number, got {p[0]}"
         if cmd == C.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1:
                 return c.arm(self.ready_reason())
             if p[0] == 0:
-                return c.disarm(force=int(p[1]) == FORCE_DISARM)
+                return c.disarm(force=_as_int(p[1]) == FORCE_DISARM)
             return C.MAV_RESULT_DENIED, "param1 must be 0 (disarm) or 1 (arm)"
         if cmd == C.MAV_CMD_NAV_TAKEOFF:
             if not math.isfinite(p[6]):
@@ -382,7 +385,7 @@ class GcsServer:
         if cmd == C.MAV_CMD_MISSION_START:
             return c.start_mission()
         if cmd == C.MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            if not i0 & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return C.MAV_RESULT_UNSUPPORTED, "only PX4 custom modes are supported"
             return c.set_mode(p[1], p[2])
         if cmd == C.MAV_CMD_DO_CHANGE_SPEED:
@@ -391,10 +394,10 @@ class GcsServer:
             c.speed_mps = float(p[1])
             return C.MAV_RESULT_ACCEPTED, ""
         if cmd == C.MAV_CMD_DO_SET_MISSION_CURRENT:
-            ok = self.missions.set_current(int(p[0]))
+            ok = self.missions.set_current(i0)
             return (C.MAV_RESULT_ACCEPTED, "") if ok else (C.MAV_RESULT_DENIED, "no such mission item")
         if cmd in (C.MAV_CMD_REQUEST_MESSAGE, C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            mid = int(p[0]) if cmd == C.MAV_CMD_REQUEST_MESSAGE else MSG_IDS["AUTOPILOT_VERSION"]
+            mid = i0 if cmd == C.MAV_CMD_REQUEST_MESSAGE else MSG_IDS["AUTOPILOT_VERSION"]
             name = NAMES_BY_ID.get(mid)
             msg_out = self.build(name) if name else None
             if msg_out is None:
@@ -403,9 +406,9 @@ class GcsServer:
             self._after_ack.append(msg_out)
             return C.MAV_RESULT_ACCEPTED, ""
         if cmd == C.MAV_CMD_SET_MESSAGE_INTERVAL:
-            name = NAMES_BY_ID.get(int(p[0]))
+            name = NAMES_BY_ID.get(i0)
             if name is None or name not in self.rates:
-                return C.MAV_RESULT_UNSUPPORTED, f"message {int(p[0])} cannot be streamed"
+                return C.MAV_RESULT_UNSUPPORTED, f"message {i0} cannot be streamed"
             us = p[1]
             if not math.isfinite(us):
                 return C.MAV_RESULT_DENIED, "interval must be finite"
@@ -417,6 +420,15 @@ class GcsServer:
     def close(self):
         for l in self.links:
             l.sock.close()
+
+
+INT_PARAM1_COMMANDS = frozenset({MAV.MAV_CMD_DO_SET_MODE, MAV.MAV_CMD_DO_SET_MISSION_CURRENT,
+                                 MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAV_CMD_SET_MESSAGE_INTERVAL})
+
+
+def _as_int(v):
+    """A float command parameter as an int, or None when it is NaN, infinite or beyond int32."""
+    return int(v) if math.isfinite(v) and abs(v) < 2**31 else None
 
 
 def _i16(v):

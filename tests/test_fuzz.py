@@ -108,3 +108,17 @@ def test_gcs_messages_with_absurd_fields_never_raise(kind, p, n, xy):
         gcs.handle(link, m, ("127.0.0.1", 9))
     assert gcs.bad_commands == 0  # handled (answered or refused), not crashed into the catch-all
     assert math.isfinite(gcs.core.G.sum())  # no NaN reached the controller's gains
+
+
+@given(st.sampled_from([MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAV_CMD_DO_SET_MODE,
+                        MAV.MAV_CMD_DO_SET_MISSION_CURRENT, MAV.MAV_CMD_COMPONENT_ARM_DISARM]),
+       st.sampled_from([math.nan, math.inf, -math.inf, 1e30]), st.sampled_from([math.nan, 0.0, 21196.0]))
+@settings(max_examples=60)
+def test_integer_command_params_that_are_not_numbers_are_denied(cmd, p1, p2):
+    """Found by benchmarks/fuzz.py (atheris): REQUEST_MESSAGE with param1 = NaN reached the handler's catch-all."""
+    gcs = _gcs()
+    link = gcs.links[0]
+    frame = Endpoint(255, 190).pack(MAV.MAVLink_command_long_message(1, 1, cmd, 0, p1, p2, 0, 0, 0, 0, 0))
+    for m in link.endpoint.parse(frame):
+        gcs.handle(link, m, ("127.0.0.1", 9))
+    assert gcs.bad_commands == 0
