@@ -24,6 +24,12 @@ Fast path (the lockstep link runs ~10^4 round trips per simulated minute, so per
 
 A partial frame waiting for more bytes is kept in `mav.buf` (from `mav.buf_index`), where pymavlink keeps it, so a
 datagram user can see and drop it.
+
+Signing (`attach_signing(l1quad.signing.Signing, link_id)`, for the GCS links): every frame sent is signed and every
+frame received is verified before it is decoded; unsigned, badly signed and replayed frames are dropped and counted
+(`unsigned_refused`, `bad_signature`, `replayed`; a new stream too old counts as replayed). Without it an endpoint
+works as before, at the same cost (the sim link's hot path pays one local `is None` test per accepted frame) and
+accepts signed frames without checking them, as the spec says a system without signing does.
 """
 from __future__ import annotations
 
@@ -35,6 +41,8 @@ import struct
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402  (MAVLINK20 must be set first)
+
+from .signing import BAD_SIGNATURE, UNSIGNED  # noqa: E402
 
 try:  # the C CRC pymavlink itself uses when available (a dependency of l1quad)
     from fastcrc.crc16 import mcrf4xx as _crc16
@@ -62,6 +70,10 @@ HEADER_LEN_V2 = 10
 HEADER_LEN_V1 = 6
 SIGNATURE_LEN = 13
 IFLAG_SIGNED = 1
+
+# accepted unsigned when signing is on: what SiK-style radios inject on the link themselves (PX4 and ArduPilot let
+# it through as well); nothing acts on it here
+SIGNING_UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 
 FAST_MESSAGES = (mavlink.MAVLINK_MSG_ID_ODOMETRY, mavlink.MAVLINK_MSG_ID_HIL_SENSOR,
                  mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
@@ -356,6 +368,43 @@ class Endpoint:
         self._ids = bytes((system_id, component_id))
         self._tails: dict = {}  # msgid -> the header's last 5 bytes (sysid, compid, msgid)
         self._resync = False  # inside a corrupt stretch: do not count it twice
+        self.signing = None  # an l1quad.signing.Signing once attach_signing() was called
+        self._verify = None  # its verify(), looked up once per parse() call
+        self.link_id = 0
+        self.unsigned_refused = 0
+        self.bad_signature = 0
+        self.replayed = 0  # replayed timestamps and new streams older than 60 s
+
+    def attach_signing(self, signing, link_id: int = 0) -> None:
+        """Sign every frame sent with `signing` (an `l1quad.signing.Signing`) as link `link_id`, and refuse
+        received frames that are unsigned, badly signed or replayed (see the module docstring)."""
+        if not 0 <= link_id <= 255:
+            raise ValueError(f"link id {link_id} is not in 0..255")
+        self.signing = signing
+        self._verify = signing.verify
+        self.link_id = link_id
+        # instance attributes shadow the unsigned methods: the unsigned endpoint's frame() and pack() stay as they
+        # were, without even a test of whether signing is on
+        unsigned_frame, unsigned_pack = Endpoint.frame.__get__(self), Endpoint.pack.__get__(self)
+        self.frame = lambda codec_, payload: self._signed(unsigned_frame(codec_, payload))
+        self.pack = lambda msg: self._signed(unsigned_pack(msg))
+
+    def _signed(self, frame: bytes) -> bytes:
+        """An unsigned MAVLink 2 frame with the signed flag set, its CRC redone over it and the signature added."""
+        f = bytearray(frame[:-2])
+        f[2] |= IFLAG_SIGNED
+        f += _CRC.pack(_crc16(_CRC_EXTRA[f[7] | f[8] << 8 | f[9] << 16], _crc16(f[1:])))
+        f += self.signing.signature(f, self.link_id)
+        return bytes(f)
+
+    def _refuse(self, why: int) -> None:
+        """Count a frame the signing check refused (`why`: an l1quad.signing result)."""
+        if why == UNSIGNED:
+            self.unsigned_refused += 1
+        elif why == BAD_SIGNATURE:
+            self.bad_signature += 1
+        else:
+            self.replayed += 1
 
     # -- receiving ------------------------------------------------------------------------------------------
     def parse(self, data) -> list:
@@ -381,6 +430,7 @@ class Endpoint:
         table = self._table
         crc16 = _crc16
         resync = self._resync
+        verify = self._verify
         bad = good = ignored = 0
         # literals on purpose in this loop: 0xFD / 0xFE start markers, 10 / 6 header bytes, 13 signature bytes
         while i < n:
@@ -446,6 +496,8 @@ class Endpoint:
             resync = False
             if dec is None:  # not wanted: skipped undecoded
                 ignored += 1
+            elif verify is not None and (why := verify(buf, i, end, msgid)):  # signing on: refused, undecoded
+                self._refuse(why)
             else:
                 try:
                     if dec is _PYMAVLINK:
