@@ -5,8 +5,9 @@ import argparse
 import dataclasses
 import sys
 
-from l1quad import geo, procs, telemetry
+from l1quad import geo, procs, signing, telemetry
 from l1quad.config import ConfigError, build
+from l1quad.mav import SIGNING_UNSIGNED_OK
 from .commander import Commander
 from .core import FlightCore
 from .gcs import GcsServer, parse_udp
@@ -35,6 +36,10 @@ def parse_args(argv=None):
     p.add_argument("--start-gate", action="store_true",
                    help="answer the simulator's first sensor message only once a ground station started a mode")
     p.add_argument("--home", help="home LAT,LON,ALT (default: PX4 SITL's home in Zurich)")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing on the ground-station links with the key in FILE (64 hex characters, "
+                        "or a passphrase: its SHA-256, as MAVProxy's `signing setup`); unsigned, badly signed and "
+                        "replayed messages are refused")
     p.add_argument("--connect-timeout", type=float, default=30.0)
     procs.add_zenoh_args(p)
     return p.parse_args(argv)
@@ -51,6 +56,11 @@ def main(argv=None) -> int:
             params = dataclasses.replace(params, controller=args.controller)
         home = parse_home(args.home) if args.home else tuple(data.get("sim", {}).get("home", geo.DEFAULT_HOME))
         remotes = [parse_udp(g, 14550) for g in args.gcs]
+        sign = None
+        if args.signing_key:
+            if not remotes:
+                raise ConfigError("--signing-key needs a ground-station link (--gcs)")
+            sign = signing.Signing(signing.load_key(args.signing_key), allow_unsigned=SIGNING_UNSIGNED_OK)
     except (ConfigError, ValueError) as exc:
         return procs.fail("l1quad-autopilot", str(exc))
     commander = Commander(home=home)
@@ -65,7 +75,10 @@ def main(argv=None) -> int:
     pub = None
     try:
         if remotes:
-            gcs = GcsServer(remotes, core, commander)
+            gcs = GcsServer(remotes, core, commander, signing=sign)
+            if sign is not None:  # the file's name only, never its content
+                print(f"l1quad-autopilot: MAVLink signing on the ground-station links (key from {args.signing_key})",
+                      file=sys.stderr, flush=True)
         if not args.no_zenoh:
             import zenoh
             session = zenoh.open(telemetry.session_config(args.zenoh_listen, args.zenoh_connect))
@@ -79,9 +92,10 @@ def main(argv=None) -> int:
         loop = ControlLoop(core, sim, pub, gcs=gcs, gate=gate)
         reason = loop.run()
         if pub is not None:
+            extra = {"gcs_refused": gcs.refused()} if sign is not None else {}  # counts only
             pub.event("done", reason=reason, steps=loop.control_steps, samples=pub.sent,
                       saturated_steps=core.saturated_steps, bad_state=loop.bad_state,
-                      bad_packets=sim.endpoint.bad_packets)
+                      bad_packets=sim.endpoint.bad_packets, **extra)
         print(f"l1quad-autopilot: {reason} after {loop.control_steps} control steps", file=sys.stderr, flush=True)
         return 0
     except SimLinkError as exc:
@@ -94,6 +108,10 @@ def main(argv=None) -> int:
         if sim is not None:
             sim.close()
         if gcs is not None:
+            if sign is not None:  # also on Ctrl-C: what the signing check refused during the session
+                r = gcs.refused()
+                print(f"l1quad-autopilot: signing refused {r['unsigned_refused']} unsigned, {r['bad_signature']} "
+                      f"badly signed, {r['replayed']} replayed messages", file=sys.stderr, flush=True)
             gcs.close()
         if session is not None:
             session.close()

@@ -8,6 +8,15 @@ change with MAV_CMD_SET_MESSAGE_INTERVAL and any of them is sent once on MAV_CMD
 
 Protocol work is delegated: parameters to `ParamServer`, missions/fences/rally to `MissionServer`, flight logic to
 `Commander`. Malformed input is counted (`bad_packets`, published in SYS_STATUS drop counts), never raised.
+
+Signing (`GcsServer(..., signing=l1quad.signing.Signing)`, `l1quad-autopilot --signing-key FILE`): every frame we
+send is signed (link id = the link's index) and every frame received must carry a valid signature with a fresh
+timestamp; the rest is dropped in `Endpoint.parse`, before any handler (commands, PARAM_SET, MISSION_*, PING,
+HEARTBEAT alike). The only exception is what the Signing allows unsigned: `l1quad-autopilot` allows RADIO_STATUS
+(`mav.SIGNING_UNSIGNED_OK`, which radios inject unsigned; no handler acts on it). A sender becomes a peer (gets
+the streams) only with a verified frame. Refusals count in the SYS_STATUS drop counts, and a STATUSTEXT tells
+the sender why, at most once per `REFUSAL_TEXT_PERIOD_S` per link, so an operator whose GCS does not sign sees
+why nothing happens.
 """
 from __future__ import annotations
 
@@ -36,6 +45,10 @@ MSG_IDS = {name: getattr(MAV, f"MAVLINK_MSG_ID_{name}") for name in
            list(DEFAULT_RATES_HZ) + ["AUTOPILOT_VERSION"]}
 NAMES_BY_ID = {v: k for k, v in MSG_IDS.items()}
 FORCE_DISARM = 21196
+REFUSAL_TEXT_PERIOD_S = 5.0  # at most one "refused" STATUSTEXT per link in this period (never a flood back)
+REFUSAL_TEXTS = {"unsigned_refused": "unsigned message refused: signing is enabled",
+                 "bad_signature": "badly signed message refused: wrong signing key?",
+                 "replayed": "replayed message refused: old signing timestamp"}
 
 
 def parse_udp(spec: str, default_port: int):
@@ -50,13 +63,29 @@ def parse_udp(spec: str, default_port: int):
 class GcsLink:
     """One UDP socket: streams to `remote`, answers every peer heard from."""
 
-    def __init__(self, remote, bind=("127.0.0.1", 0)):
+    def __init__(self, remote, bind=("127.0.0.1", 0), signing=None, link_id: int = 0):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(bind)
         self.sock.setblocking(False)
         self.remote = remote
         self.peers = {remote}
         self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT)
+        self.signing = signing
+        if signing is not None:
+            self.endpoint.attach_signing(signing, link_id)
+        self.refusal = None  # (counter name, sender address) of the last refused frame, for GcsServer to report
+        self.last_refusal_text = -math.inf
+
+    def refused(self) -> dict:
+        """Frames refused by the signing check, by reason (counts only)."""
+        e = self.endpoint
+        return {"unsigned_refused": e.unsigned_refused, "bad_signature": e.bad_signature, "replayed": e.replayed}
+
+    @property
+    def dropped(self) -> int:
+        """Frames received and dropped: malformed ones and those the signing check refused."""
+        e = self.endpoint
+        return e.bad_packets + e.unsigned_refused + e.bad_signature + e.replayed
 
     def send(self, data: bytes, to=None) -> None:
         for addr in ([to] if to is not None else self.peers):
@@ -75,17 +104,30 @@ class GcsLink:
                 break
             except OSError:
                 break  # e.g. ICMP errors surfaced on Linux UDP sockets
-            self.peers.add(addr)
-            out.extend((m, addr) for m in self.endpoint.parse(data))
+            if self.signing is None:
+                self.peers.add(addr)
+                out.extend((m, addr) for m in self.endpoint.parse(data))
+                continue
+            before = self.refused()
+            msgs = self.endpoint.parse(data)
+            if any(m.get_msgId() not in self.signing.allow_unsigned for m in msgs):  # verified: a real GCS
+                self.peers.add(addr)
+            after = self.refused()
+            for name in after:
+                if after[name] > before[name]:
+                    self.refusal = (name, addr)
+            out.extend((m, addr) for m in msgs)
         return out
 
 
 class GcsServer:
     """All GCS links, the protocol servers and the commander. Driven by `autopilot.link.ControlLoop`."""
 
-    def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME):
+    def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME,
+                 signing=None):
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
-        self.links = [GcsLink(r) for r in remotes]
+        self.signing = signing
+        self.links = [GcsLink(r, signing=signing, link_id=i) for i, r in enumerate(remotes)]
         self.core = core
         self.commander = commander or Commander(home=home)
         self.params = ParamServer(core.params, on_change=self._param_changed)
@@ -147,8 +189,31 @@ class GcsServer:
             if link.sock in ready:
                 for msg, addr in link.receive():
                     self.handle(link, msg, addr)
+                if link.refusal is not None:
+                    self._report_refusal(link)
         self.periodic()
         return ready
+
+    def _report_refusal(self, link):
+        """Tell the sender of a refused frame why (STATUSTEXT, rate-limited per link) and log it."""
+        name, addr = link.refusal
+        link.refusal = None
+        now = time.monotonic()
+        if now - link.last_refusal_text < REFUSAL_TEXT_PERIOD_S:
+            return
+        link.last_refusal_text = now
+        text = REFUSAL_TEXTS[name]
+        self.log(f"autopilot: {text} (from udp {addr[0]}:{addr[1]})")
+        for m in status_text(MAV.MAV_SEVERITY_WARNING, text):
+            link.send(link.endpoint.pack(m), addr)
+
+    def refused(self) -> dict:
+        """Frames refused by the signing check on all links, by reason (counts only; zeros without signing)."""
+        total = {name: 0 for name in REFUSAL_TEXTS}
+        for link in self.links:
+            for name, n in link.refused().items():
+                total[name] += n
+        return total
 
     def periodic(self):
         now = time.monotonic()
@@ -236,7 +301,7 @@ class GcsServer:
             sensors |= MAV.MAV_SYS_STATUS_PREARM_CHECK
             if c.armed or self.ready_reason() is None:  # "always healthy when armed" (the spec)
                 healthy |= MAV.MAV_SYS_STATUS_PREARM_CHECK
-            drops = sum(l.endpoint.bad_packets for l in self.links)
+            drops = sum(l.dropped for l in self.links)
             return MAV.MAVLink_sys_status_message(sensors, sensors, healthy, 0, 16000, -1, -1, 0,
                                                   min(drops, 65535), 0, 0, 0, 0)
         if name == "HOME_POSITION":

@@ -11,6 +11,7 @@
 
 By default it listens on udp 127.0.0.1:14550 as QGroundControl does (the vehicle streams there); `--listen PORT`
 picks another port (14540 is the API port of `l1quad sitl`), `--connect HOST:PORT` sends to a vehicle that listens.
+`--signing-key FILE` signs what it sends with the key in FILE (as `l1quad sitl --signing-key FILE`).
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import math
 import sys
 import time
 
+from l1quad import signing
 from l1quad.mav import MAV
 from l1quad.mission import FENCE, MISSION, command_name
 from . import planfile
@@ -27,11 +29,12 @@ from .mavclient import MavClient, MavError, MissionError, ParamRefused
 
 
 def client(args) -> MavClient:
+    key = signing.load_key(args.signing_key) if args.signing_key else None
     if args.connect:
         host, port = args.connect.rsplit(":", 1)
-        c = MavClient(local=None, remote=(host, int(port)))
+        c = MavClient(local=None, remote=(host, int(port)), signing_key=key)
     else:
-        c = MavClient(local=("127.0.0.1", args.listen))
+        c = MavClient(local=("127.0.0.1", args.listen), signing_key=key)
     c.wait_heartbeat(args.timeout)
     return c
 
@@ -156,6 +159,8 @@ def build_parser():
     p.add_argument("--listen", type=int, default=14550, help="UDP port to listen on (default 14550, as QGC)")
     p.add_argument("--connect", metavar="HOST:PORT", help="send to a vehicle listening there instead")
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the vehicle's heartbeat")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="sign with the MAVLink 2 key in FILE (64 hex characters or a passphrase)")
     sub = p.add_subparsers(dest="command", required=True)
     m = sub.add_parser("mission", help="upload, download or clear the mission")
     m.add_argument("action", choices=("upload", "download", "clear"))
@@ -194,7 +199,7 @@ def main(argv=None) -> int:
         args.name, args.value = args.names
     try:
         return args.func(args)
-    except (MavError, planfile.PlanError) as exc:
+    except (MavError, planfile.PlanError, signing.SigningKeyError) as exc:
         print(f"l1quad-ground: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

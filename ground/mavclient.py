@@ -14,6 +14,11 @@ STATUSTEXTs. `param_set` raises `ParamRefused` with the vehicle's STATUSTEXT whe
 INT32 parameters travel bytewise in `param_value` (PX4 convention, as `autopilot.paramserver`).
 
 Bad input never raises: undecodable datagrams are counted (`bad_packets`), messages from other systems are ignored.
+
+`MavClient(..., signing_key=KEY)` (32 bytes, `l1quad.signing.load_key`) signs everything it sends and accepts only
+the vehicle's validly signed, fresh frames (RADIO_STATUS excepted, as the vehicle does); without a key it accepts
+signed and unsigned frames alike (the spec). A vehicle that cannot be heard because of signing says so in the
+NoVehicle error.
 """
 from __future__ import annotations
 
@@ -25,9 +30,11 @@ import struct
 import time
 from typing import Callable, Iterable, Sequence
 
-from l1quad.mav import AUTOPILOT_COMPONENT, GCS_SYSTEM_ID, MAV, Endpoint, decode_int32, encode_int32, to_float32
+from l1quad.mav import (AUTOPILOT_COMPONENT, GCS_SYSTEM_ID, MAV, SIGNING_UNSIGNED_OK, Endpoint, decode_int32,
+                        encode_int32, to_float32)
 from l1quad.mission import (MISSION, MISSION_TYPE_NAMES, MissionItem, StatusTextAssembler, command_name,
                             result_name, validate_all)
+from l1quad.signing import Signing
 
 GCS_COMPONENT = MAV.MAV_COMP_ID_MISSIONPLANNER  # 190, as QGroundControl
 ACK_TIMEOUT_S = 1.5     # the spec's default timeout
@@ -89,10 +96,13 @@ class MavClient:
 
     def __init__(self, local: tuple | None = ("127.0.0.1", 14550), remote: tuple | None = None, *,
                  system_id: int = GCS_SYSTEM_ID, component_id: int = GCS_COMPONENT,
-                 target_component: int = AUTOPILOT_COMPONENT, heartbeat_period_s: float = 1.0):
+                 target_component: int = AUTOPILOT_COMPONENT, heartbeat_period_s: float = 1.0,
+                 signing_key: bytes | None = None, link_id: int = 0):
         if local is None and remote is None:
             raise ValueError("give local=(host, port) to listen or remote=(host, port) to send to")
         self.ep = Endpoint(system_id, component_id)
+        if signing_key is not None:
+            self.ep.attach_signing(Signing(signing_key, allow_unsigned=SIGNING_UNSIGNED_OK), link_id)
         self.system_id, self.component_id = system_id, component_id
         self.target_system: int | None = None
         self.target_component = target_component
@@ -252,7 +262,19 @@ class MavClient:
             if time.monotonic() >= end:
                 where = (f"no vehicle answered from {_fmt(self.remote)}" if self.remote is not None
                          else f"no vehicle heard on {_fmt(self.local_address)}")
-                raise NoVehicle(f"{where} within {timeout:g} s: is `l1quad sitl` running?")
+                raise NoVehicle(f"{where} within {timeout:g} s: {self._why_unheard()}")
+
+    def _why_unheard(self) -> str:
+        """The likely reason no heartbeat got through, signing first (what was refused says it)."""
+        ep = self.ep
+        if ep.bad_signature:
+            return f"{ep.bad_signature} messages were signed with another key (check --signing-key)"
+        if ep.unsigned_refused:
+            return (f"{ep.unsigned_refused} unsigned messages refused: is the vehicle started with "
+                    "--signing-key?")
+        if ep.replayed:
+            return f"{ep.replayed} messages refused as replayed (old signing timestamps)"
+        return "is `l1quad sitl` running?"
 
     def _need_vehicle(self) -> None:
         if self.target_system is None:

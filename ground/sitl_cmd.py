@@ -3,7 +3,8 @@
 The vehicle starts disarmed on the ground at home, in real time (`--speed X` for faster), and waits for ground
 stations until Ctrl-C: it streams to QGroundControl on udp 127.0.0.1:14550 and to an API client (MAVSDK) on
 udp 127.0.0.1:14540, and answers whoever talks to it there. Telemetry is on Zenoh at tcp/127.0.0.1:7447
-(the simulator listens; connect a subscriber there).
+(the simulator listens; connect a subscriber there). `--signing-key FILE` turns MAVLink 2 signing on for the
+ground-station links (the autopilot gets the file's path, never the key; see `l1quad.signing`).
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from l1quad import geo, procs as l1procs, telemetry
+from l1quad import geo, procs as l1procs, signing, telemetry
 from .run import free_port
 
 
@@ -34,7 +35,15 @@ def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
           "--controller", args.controller, "--zenoh-connect", ep]
     for g in args.gcs:
         ap += ["--gcs", g]
+    if getattr(args, "signing_key", None):
+        ap += ["--signing-key", args.signing_key]  # the path: the key stays in the file
     return sim, ap
+
+
+def sitl_config(model: str, home) -> dict:
+    """The resolved configuration of `l1quad sitl`: no end time, disarmed on the ground at `home` (lat, lon, alt)."""
+    return {"sim": {"model": model, "duration_s": 0.0, "home": list(home),
+                    "initial": {"pos_m": [0.0, 0.0, 0.0], "rotors": "stopped"}}}
 
 
 def main_sitl(args) -> int:
@@ -50,8 +59,13 @@ def main_sitl(args) -> int:
     if args.speed <= 0:
         print("l1quad sitl: error: --speed must be > 0 (1 = real time)", file=sys.stderr)
         return 2
-    cfg = {"sim": {"model": args.model, "duration_s": 0.0, "home": list(home),
-                   "initial": {"pos_m": [0.0, 0.0, 0.0], "rotors": "stopped"}}}
+    if getattr(args, "signing_key", None):
+        try:  # fail here, before anything starts, with the autopilot's own message
+            signing.load_key(args.signing_key)
+        except signing.SigningKeyError as exc:
+            print(f"l1quad sitl: error: {exc}", file=sys.stderr)
+            return 2
+    cfg = sitl_config(args.model, home)
     tmp = tempfile.NamedTemporaryFile("w", suffix=".json", delete=False, prefix="l1quad-sitl-")
     json.dump(cfg, tmp)
     tmp.close()
@@ -64,7 +78,9 @@ def main_sitl(args) -> int:
         time.sleep(0.2)
         procs.append(subprocess.Popen(ap_cmd, env=env))
         print(f"l1quad sitl: {args.controller} on the {args.model} plant at {args.speed:g}x real time; "
-              f"ground stations: {', '.join(args.gcs)}; Zenoh telemetry at tcp/127.0.0.1:{args.zenoh_port}. "
+              f"ground stations: {', '.join(args.gcs)}"
+              f"{' (MAVLink signing on)' if getattr(args, 'signing_key', None) else ''}; "
+              f"Zenoh telemetry at tcp/127.0.0.1:{args.zenoh_port}. "
               "Ctrl-C stops.", file=sys.stderr, flush=True)
         while all(p.poll() is None for p in procs):
             time.sleep(0.2)
@@ -101,6 +117,9 @@ def add_parser(sub) -> None:
                    help="real time without lockstep (the simulator does not wait for the autopilot)")
     s.add_argument("--sim-port", type=int, default=0, help="simulator TCP port (default: a free one)")
     s.add_argument("--zenoh-port", type=int, default=telemetry.DEFAULT_PORT, help="Zenoh listen port (7447)")
+    s.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing on the ground-station links, key in FILE (64 hex characters or a "
+                        "passphrase); unsigned, badly signed and replayed messages are refused")
     s.set_defaults(func=lambda a: main_sitl(_defaults(a)))
 
 
