@@ -11,6 +11,8 @@ A scenario is a TOML file (scenarios/*.toml, docs/scenarios.md):
     [reference]  type = "circle" (radius_m, period_s, altitude_m) or "guided" (the potential-field guidance)
     [[obstacles]] center_m = [x, y, z] (paper frame, Z up), radius_m
     [scoring]    ground.scoring.ScoringConfig keys
+    [faults]     l1quad.faults.FaultsConfig: sim_link, gcs_link (loss, latency_ms, jitter_ms, outage_s), noise,
+                 bias (per-axis sigma / offset per message field), gps_loss_s = [t0, t1]
 
 Every key is checked: an unknown key, a wrong type or a value out of range is a ConfigError naming the key and the
 file, raised before anything starts. Positions in scenarios are in the paper's frame (X north, Y west, Z up).
@@ -25,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from l1quad.config import ConfigError, build, load_toml, param
+from l1quad.faults import FaultsConfig
 from autopilot.params import ControllerParams
 from sitl.sim import SimConfig
 from sitl.vehicle import VehicleConfig
@@ -36,7 +39,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 TOP_KEYS = ("name", "description", "duration_s", "seed", "sim", "vehicle", "autopilot", "reference", "obstacles",
-            "scoring", "guidance")
+            "scoring", "guidance", "faults")
 
 
 @dataclass(frozen=True)
@@ -70,14 +73,18 @@ class Scenario:
     obstacles: tuple
     scoring: ScoringConfig
     raw: dict
+    faults: FaultsConfig = FaultsConfig()
 
     def process_config(self, controller: str | None = None) -> dict:
-        """The JSON document the simulator and autopilot processes read (--config)."""
+        """The JSON document the simulator and autopilot processes read (--config); `faults` holds the whole
+        [faults] table: the simulator applies its sim_link, noise, bias and gps_loss_s, the autopilot its
+        gcs_link."""
         ap = self.autopilot if controller is None else dataclasses.replace(self.autopilot, controller=controller)
         return {"scenario": self.name, "sim": dataclasses.asdict(self.sim),
                 "vehicle": dataclasses.asdict(self.vehicle), "autopilot": dataclasses.asdict(ap),
                 "reference": dataclasses.asdict(self.reference),
-                "obstacles": [dataclasses.asdict(o) for o in self.obstacles]}
+                "obstacles": [dataclasses.asdict(o) for o in self.obstacles],
+                "faults": dataclasses.asdict(self.faults)}
 
     def resolved(self) -> dict:
         """Every parameter of the scenario after defaults and overrides (for results.json)."""
@@ -159,6 +166,10 @@ def from_mapping(raw: dict, source: str) -> Scenario:
     autopilot = build(ControllerParams, raw.get("autopilot", {}), source, prefix="autopilot.")
     reference = build(ReferenceConfig, raw.get("reference", {}), source, prefix="reference.")
     scoring = build(ScoringConfig, raw.get("scoring", {}), source, prefix="scoring.")
+    faults = raw.get("faults", {})
+    if not isinstance(faults, dict):
+        raise ConfigError(f"{source}: faults must be a table (faults.sim_link, faults.noise, ...)")
+    faults = build(FaultsConfig, faults, source, prefix="faults.")
     obstacles = []
     for i, o in enumerate(raw.get("obstacles", [])):
         if not isinstance(o, dict):
@@ -168,7 +179,7 @@ def from_mapping(raw: dict, source: str) -> Scenario:
         raise ConfigError(f"{source}: guidance must be a table")
     return Scenario(name=str(name), description=str(raw.get("description", "")), path=source,
                     duration_s=float(duration), seed=int(seed), sim=sim, vehicle=vehicle, autopilot=autopilot,
-                    reference=reference, obstacles=tuple(obstacles), scoring=scoring, raw=raw)
+                    reference=reference, obstacles=tuple(obstacles), scoring=scoring, raw=raw, faults=faults)
 
 
 def load(name_or_path: str, sets: list[str] | None = None, seed: int | None = None,

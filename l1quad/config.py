@@ -97,8 +97,8 @@ def build(cls: type, mapping: Mapping[str, Any], source: str = "<config>", prefi
     if post is not None:
         try:
             post()
-        except ConfigError as exc:
-            raise ConfigError(f"{source}: {exc}") from None
+        except ConfigError as exc:  # validate() messages start with the field's name: prefix it to the full key
+            raise ConfigError(f"{source}: {prefix}{exc}") from None
     return obj
 
 

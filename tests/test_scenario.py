@@ -26,6 +26,15 @@ def test_set_overrides_nested_values():
     ("bogus=1", ["unknown key bogus"]),
     ("damage.factor=\"x\"", ["sim.damage.factor", "number"]),
     ("model=\"warp\"", ["sim.model"]),
+    ("faults.sim_link.los=0.1", ["unknown key faults.sim_link.los"]),
+    ("faults.sim_link.loss=1.5", ["faults.sim_link.loss", "range"]),
+    ("faults.gcs_link.latency_ms=-1", ["faults.gcs_link.latency_ms", "range"]),
+    ("faults.noise.gyro_radps=[-0.1,0,0]", ["faults.noise.gyro_radps", "standard deviation"]),
+    ("faults.noise.odometry_pos_m=[0.1,0.1]", ["faults.noise.odometry_pos_m", "3 elements"]),
+    ("faults.gps_loss_s=[5,2]", ["faults.gps_loss_s", "t0 < t1"]),
+    ("faults.sim_link.outage_s=[1,2]", ["faults.sim_link.outage_s", "windows"]),
+    ("faults.bogus=1", ["unknown key faults.bogus"]),
+    ("faults=3", ["faults must be a table"]),
 ])
 def test_bad_values_name_key_and_file(item, words):
     with pytest.raises(ConfigError) as exc:
