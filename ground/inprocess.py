@@ -2,6 +2,10 @@
 
 It produces the same telemetry arrays as a run across the processes (schemas of `l1quad.telemetry`), so the same
 scoring applies; tests compare the two to show that the MAVLink link adds no quantization or lag.
+
+Faults (`[faults]`, `l1quad.faults`) are not modelled here: they act on the links and on the messages between the
+processes, which this path does not have, so a scenario with faults is refused (`require_no_faults`, also used by
+`l1quad sweep`) rather than flown without them. Fly it across the processes.
 """
 from __future__ import annotations
 
@@ -15,12 +19,22 @@ from autopilot.core import FlightCore
 from l1quad import telemetry
 from sitl import dynamics as dyn
 from sitl.sim import Simulation
+from l1quad.config import ConfigError
 from .missions import configure_commander
 from .scenario import Scenario
 
 
+def require_no_faults(scenario: Scenario, what: str = "--in-process") -> None:
+    """ConfigError when the scenario injects faults, which only the processes model (module docstring)."""
+    if scenario.faults.active:
+        raise ConfigError(f"{scenario.path}: {what} does not model faults ({scenario.faults.describe()}); they act on "
+                          "the links and messages between the processes: fly it across the processes (l1quad run "
+                          "without --in-process)")
+
+
 def run(scenario: Scenario, controller: str, progress=None):
     """Fly `scenario` with `controller`: returns (truth (N, 41), control (N, 70), summary dict)."""
+    require_no_faults(scenario)
     sim = Simulation(scenario.sim, scenario.vehicle)
     commander = Commander(home=scenario.sim.home)
     configure_commander(commander, scenario)

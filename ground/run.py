@@ -131,8 +131,10 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             if ap_p.returncode not in (0, None):
                 raise RunError(f"the autopilot failed (exit {ap_p.returncode}):\n{_tail(run_dir / 'autopilot.log')}")
             n = int(done.get("samples", 0))
-            if not sink.wait_samples(n, n, 10.0):
-                raise RunError(f"telemetry incomplete: {len(sink.truth)}/{n} truth and {len(sink.control)}/{n} "
+            # with sim-link faults the autopilot runs one control step per bundle it received
+            nc = int(done["sim_link"]["up"]["sent"]) if "sim_link" in done else n
+            if not sink.wait_samples(n, nc, 10.0):
+                raise RunError(f"telemetry incomplete: {len(sink.truth)}/{n} truth and {len(sink.control)}/{nc} "
                                "control samples arrived over Zenoh")
         except KeyboardInterrupt:
             _stop(procs)
@@ -151,6 +153,8 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                real_time_factor=row["sim_time_s"] / loop_wall if loop_wall > 0 else None,
                mode="processes", watchdog_events=done.get("watchdog_events", 0),
                bad_packets=done.get("bad_packets", 0))
+    if "sim_link" in done:
+        row["sim_link"] = done["sim_link"]
     return row, truth, control
 
 

@@ -25,13 +25,26 @@ class ScoringConfig:
 
 
 def join(truth: np.ndarray, control: np.ndarray):
-    """Rows of truth and control with the same time_usec, in time order: (truth_rows, control_rows)."""
+    """Rows of truth and control with the same time_usec, in time order: (truth_rows, control_rows).
+
+    A truth row between the first and the last control sample that has no control sample of its own (the
+    autopilot never saw that step: its sensor bundle was lost on an impaired simulator link, `l1quad.faults`)
+    gets a control row interpolated linearly in time between its neighbours, so that every step of the vehicle
+    is scored; truth rows outside the span of the control samples (bundles still in flight at the end) are left
+    out. Without gaps the rows are exactly the common ones."""
     if len(truth) == 0 or len(control) == 0:
         return truth[:0], control[:0]
     tt = truth[:, 0].astype(np.int64)
     tc = control[:, 0].astype(np.int64)
     common, it, ic = np.intersect1d(tt, tc, assume_unique=False, return_indices=True)
-    return truth[it], control[ic]
+    inside = np.unique(tt[(tt >= common[0]) & (tt <= common[-1])]) if len(common) else common
+    if len(inside) == len(common):
+        return truth[it], control[ic]
+    _, it = np.unique(tt, return_index=True)
+    t = truth[it[np.isin(tt[it], inside)]]
+    c = control[ic]
+    cols = [np.interp(t[:, 0], c[:, 0], c[:, j]) for j in range(c.shape[1])]
+    return t, np.stack(cols, axis=1)
 
 
 def tilt_deg(truth: np.ndarray) -> np.ndarray:
@@ -47,6 +60,8 @@ def score(truth: np.ndarray, control: np.ndarray, ts_s: float, cfg: ScoringConfi
     t, c = join(truth, control)
     n = len(t)
     out = {"samples": n}
+    if n:  # steps the autopilot never saw (an impaired simulator link): their reference is interpolated
+        out["interpolated_samples"] = n - int(np.isin(t[:, 0].astype(np.int64), control[:, 0].astype(np.int64)).sum())
     if n == 0:
         out.update(ise=None, iae=None, max_error_m=None, diverged=True, diverged_at_s=None)
         return out

@@ -50,6 +50,7 @@ from l1quad.telemetry import CONTROL_FIELDS, CONTROL_INDEX as CI, TRUTH_FIELDS, 
 from sitl import dynamics as dyn
 from sitl.sim import SimBatch
 from . import scenario as scen
+from .inprocess import require_no_faults
 from .missions import configure_commander
 from .run import RunError, write_results, score_run
 
@@ -348,6 +349,7 @@ def sweep(sc: scen.Scenario, controllers, seeds, *, workers: int | None = None, 
           batch: int | None = None, progress=None) -> tuple[list[dict], dict]:
     """Fly every (controller, seed) of the campaign on `workers` local processes (default: the CPU count) or on
     the Dask scheduler at `scheduler`; returns (rows ordered by controller then seed, info)."""
+    require_no_faults(sc, "l1quad sweep")
     seeds = [int(s) for s in seeds]
     controllers = list(controllers)
     for c in controllers:

@@ -6,6 +6,7 @@ import sys
 
 from l1quad import procs, telemetry
 from l1quad.config import ConfigError, build
+from l1quad.faults import FaultsConfig
 from l1quad.tlog import TlogWriter
 from .link import LinkError, SimLink, run
 from .sim import SimConfig, Simulation
@@ -48,6 +49,7 @@ def main(argv=None) -> int:
                 sim_map[key] = val
         cfg = build(SimConfig, sim_map, source, prefix="sim.")
         vehicle = load_vehicle(args.vehicle, data.get("vehicle"))
+        faults = build(FaultsConfig, data.get("faults", {}), source, prefix="faults.")
     except ConfigError as exc:
         return procs.fail("l1quad-sim", str(exc))
     sim = Simulation(cfg, vehicle)
@@ -62,6 +64,8 @@ def main(argv=None) -> int:
                                             "is another simulator running? choose --port")
         if args.tlog:
             link.tlog = TlogWriter(args.tlog)
+        if faults.sim_active:
+            print(f"l1quad-sim: faults: {faults.describe(('sim_link', 'sensors'))}", file=sys.stderr, flush=True)
         print(f"l1quad-sim: listening on {args.transport} {args.host}:{link.port} ({cfg.model} plant, "
               f"{'lockstep' if args.speed <= 0 else (f'lockstep paced at x{args.speed:g}' if args.lockstep else f'real time x{args.speed:g}')})", file=sys.stderr, flush=True)
         pub = None
@@ -80,11 +84,14 @@ def main(argv=None) -> int:
             progress = lambda k, n: print(f"sim: {k}/{n} steps", file=sys.stderr, flush=True)  # noqa: E731
         summary = run(sim, link, pub, lockstep=args.speed <= 0 or args.lockstep, speed=args.speed or 1.0,
                       paced=args.speed > 0 and args.lockstep,
-                      watchdog_s=args.watchdog, watchdog_action=args.watchdog_action, progress=progress)
+                      watchdog_s=args.watchdog, watchdog_action=args.watchdog_action, progress=progress,
+                      faults=faults if faults.sim_active else None)
         if pub is not None:
             pub.event("done", time_usec=sim.time_usec, samples=pub.sent, **summary)
         print(f"l1quad-sim: {summary['status']}: {summary['steps']} steps, {summary['sim_time_s']:.2f} s simulated "
               f"in {summary['wall_time_s']:.2f} s", file=sys.stderr, flush=True)
+        if "sim_link" in summary:
+            print(f"l1quad-sim: sim link: {summary['sim_link']}", file=sys.stderr, flush=True)
         return 0 if summary["status"] == "done" else 3
     except LinkError as exc:
         if session is not None and pub is not None:

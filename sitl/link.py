@@ -24,6 +24,7 @@ import numpy as np
 from l1quad import geo, mav, telemetry
 from l1quad.mav import HIL_ACTUATOR_LOCKSTEP, HIL_SENSOR_ALL, MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint
 from . import dynamics as dyn
+from . import faults as sim_faults
 from . import sensors
 from .sim import Simulation
 
@@ -254,15 +255,17 @@ class ActuatorInput:
 
 def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: float = 1.0,
         watchdog_s: float = 2.0, watchdog_action: str = "stop", progress=None, log=None,
-        paced: bool = False) -> dict:
+        paced: bool = False, faults=None) -> dict:
     """The step loop. Returns a summary dict; raises LinkError on an unrecoverable link failure.
 
     lockstep and not paced: as fast as possible. lockstep and paced: lockstep, and no faster than `speed` times
     the wall clock (PX4 SITL's lockstep with a speed factor): a stalled autopilot pauses the vehicle clock instead
-    of letting the vehicle fly on stale commands. Not lockstep: real time, the latest controls applied."""
+    of letting the vehicle fly on stale commands. Not lockstep: real time, the latest controls applied.
+    `faults` (an `l1quad.faults.FaultsConfig`): sensor faults and the link's impairment (`sitl.faults`)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     builder = MessageBuilder(sim, link.endpoint)
     act = ActuatorInput(sim.vehicle.omega_max_radps)
+    shaper = sim_faults.setup(faults, builder, sim.cfg.seed, sim.cfg.ts_s)  # None: the link is not impaired
     steps = sim.cfg.steps
     gps_every = max(1, int(round(1.0 / (sim.cfg.gps_rate_hz * sim.cfg.ts_s)))) if sim.cfg.gps_rate_hz > 0 else 0
     hb_every = max(1, int(round(1.0 / sim.cfg.ts_s)))
@@ -283,14 +286,19 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
             out = builder.heartbeat() + builder.sensor_frames(gps_every and k % gps_every == 0)
         else:
             out = builder.sensor_frames(gps_every and k % gps_every == 0)
-        link.send(out)
+        if shaper is None:
+            link.send(out)
+        else:  # the bundles due now
+            shaper.send(k, sim.time_usec, out, link)
         if pub is not None:
             sim.fill_truth(buf)
             pub.put(buf)
         tu = sim.time_usec
+        if shaper is not None:  # held-back commands due now (after the truth sample, which shows the last period's)
+            shaper.settle(act, sim)
         if lockstep:
             deadline = perf() + watchdog_s
-            answered = False
+            answered = shaper is not None and not shaper.awaited  # nothing sent this step: nothing to await
             while not answered:
                 remaining = deadline - perf()
                 if remaining <= 0:
@@ -307,7 +315,9 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
                     break
                 for msg in receive(remaining):
                     if msg.get_msgId() == act_id:
-                        if msg.time_usec == tu:
+                        if shaper is not None:
+                            answered = shaper.answer(msg, act, sim)
+                        elif msg.time_usec == tu:
                             answered = act.apply(msg, sim) or answered
                         else:
                             act.stale += 1
@@ -318,7 +328,10 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
                 wait = target - now
                 for msg in link.receive(max(0.0, wait - 0.001) if wait > 0.002 else 0.0):
                     if msg.get_msgId() == MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-                        act.apply(msg, sim)
+                        if shaper is None:
+                            act.apply(msg, sim)
+                        else:
+                            shaper.downlink(msg, act, sim)
                 if time.perf_counter() >= target:
                     break
         if lockstep and paced:
@@ -333,4 +346,6 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
                "bad_packets": link.endpoint.bad_packets, "bad_actuator_values": act.bad_values,
                "clipped_actuator_values": act.clipped, "stale_actuator_messages": act.stale,
                "watchdog_events": watchdog_events}
+    if shaper is not None:
+        summary["sim_link"] = shaper.counters()
     return summary
