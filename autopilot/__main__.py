@@ -7,6 +7,7 @@ import sys
 
 from l1quad import geo, procs, telemetry
 from l1quad.config import ConfigError, build
+from l1quad.faults import FaultsConfig, seed_of
 from .commander import Commander
 from .core import FlightCore
 from .gcs import GcsServer, parse_udp
@@ -51,6 +52,7 @@ def main(argv=None) -> int:
             params = dataclasses.replace(params, controller=args.controller)
         home = parse_home(args.home) if args.home else tuple(data.get("sim", {}).get("home", geo.DEFAULT_HOME))
         remotes = [parse_udp(g, 14550) for g in args.gcs]
+        faults = build(FaultsConfig, data.get("faults", {}), args.config or "<defaults>", prefix="faults.")
     except (ConfigError, ValueError) as exc:
         return procs.fail("l1quad-autopilot", str(exc))
     commander = Commander(home=home)
@@ -65,7 +67,10 @@ def main(argv=None) -> int:
     pub = None
     try:
         if remotes:
-            gcs = GcsServer(remotes, core, commander)
+            gcs = GcsServer(remotes, core, commander, faults=faults.gcs_link, seed=seed_of(data))
+            if faults.gcs_link.active:
+                print(f"l1quad-autopilot: faults: {faults.describe(('gcs_link',))}", file=sys.stderr,
+                      flush=True)
         if not args.no_zenoh:
             import zenoh
             session = zenoh.open(telemetry.session_config(args.zenoh_listen, args.zenoh_connect))

@@ -17,7 +17,7 @@ import socket
 import sys
 import time
 
-from l1quad import frames, geo
+from l1quad import frames, geo, netem
 from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID, Endpoint
 from l1quad.mission import FENCE, MISSION, status_text
 from .commander import MODES, Commander, px4_custom_mode
@@ -48,22 +48,34 @@ def parse_udp(spec: str, default_port: int):
 
 
 class GcsLink:
-    """One UDP socket: streams to `remote`, answers every peer heard from."""
+    """One UDP socket: streams to `remote`, answers every peer heard from.
 
-    def __init__(self, remote, bind=("127.0.0.1", 0)):
+    `faults` (an `l1quad.netem.LinkFaults`, with `seed` and `name` its random stream): datagrams both ways go
+    through `l1quad.netem.DatagramLink` on the wall clock; `flush()` (the server's periodic tick) sends the queued
+    outgoing ones and returns the incoming ones that became due."""
+
+    def __init__(self, remote, bind=("127.0.0.1", 0), faults=None, seed: int = 1, name: str = "gcs_link"):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(bind)
         self.sock.setblocking(False)
         self.remote = remote
         self.peers = {remote}
         self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT)
+        self.netem = netem.DatagramLink(faults, seed, name, self._sendto) if faults is not None and faults.active \
+            else None
 
     def send(self, data: bytes, to=None) -> None:
         for addr in ([to] if to is not None else self.peers):
-            try:
-                self.sock.sendto(data, addr)
-            except OSError:
-                pass  # nobody listening there (ICMP port unreachable): a GCS may come later
+            if self.netem is not None:
+                self.netem.send(data, addr)  # now, later (flush) or never
+                continue
+            self._sendto(data, addr)
+
+    def _sendto(self, data: bytes, addr) -> None:
+        try:
+            self.sock.sendto(data, addr)
+        except OSError:
+            pass  # nobody listening there (ICMP port unreachable): a GCS may come later
 
     def receive(self):
         """[(message, sender address)] of what is waiting."""
@@ -75,17 +87,36 @@ class GcsLink:
                 break
             except OSError:
                 break  # e.g. ICMP errors surfaced on Linux UDP sockets
-            self.peers.add(addr)
-            out.extend((m, addr) for m in self.endpoint.parse(data))
+            if self.netem is not None:
+                self.netem.arrive(data, addr)  # delivered when due (flush)
+                continue
+            out.extend(self._deliver(data, addr))
+        return out + self.flush() if self.netem is not None else out
+
+    def _deliver(self, data: bytes, addr) -> list:
+        """[(message, sender)] of one received datagram; its sender becomes a peer."""
+        self.peers.add(addr)
+        return [(m, addr) for m in self.endpoint.parse(data)]
+
+    def flush(self):
+        """With faults: send the queued datagrams that are due; [(message, sender)] of those received and due."""
+        if self.netem is None:
+            return []
+        self.netem.flush()
+        out = []
+        for data, addr in self.netem.due_in():
+            out.extend(self._deliver(data, addr))
         return out
 
 
 class GcsServer:
     """All GCS links, the protocol servers and the commander. Driven by `autopilot.link.ControlLoop`."""
 
-    def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME):
+    def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME,
+                 faults=None, seed: int = 1):
+        """`faults`: an `l1quad.netem.LinkFaults` for every link (link i draws from stream gcs_link.i)."""
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
-        self.links = [GcsLink(r) for r in remotes]
+        self.links = [GcsLink(r, faults=faults, seed=seed, name=f"gcs_link.{i}") for i, r in enumerate(remotes)]
         self.core = core
         self.commander = commander or Commander(home=home)
         self.params = ParamServer(core.params, on_change=self._param_changed)
@@ -151,6 +182,10 @@ class GcsServer:
         return ready
 
     def periodic(self):
+        for link in self.links:  # link faults: queued datagrams that became due (l1quad.netem)
+            if link.netem is not None:
+                for msg, addr in link.flush():
+                    self.handle(link, msg, addr)
         now = time.monotonic()
         if now - self.last_tick >= 0.05:
             self.last_tick = now

@@ -18,7 +18,26 @@ import time
 from pathlib import Path
 
 from l1quad import geo, procs as l1procs, telemetry
+from l1quad.config import ConfigError, build
+from l1quad.faults import FaultsConfig
+from sitl.sim import SimConfig
 from .run import free_port
+from .scenario import apply_sets
+
+SET_TABLES = ("sim", "faults")
+
+
+def with_sets(cfg: dict, sets) -> dict:
+    """The process configuration with `--set KEY=VALUE` overrides (sim.* and its short forms, faults.*),
+    validated here so that a bad key fails before anything starts."""
+    out = apply_sets(cfg, sets)
+    unknown = sorted(set(out) - set(SET_TABLES))
+    if unknown:
+        raise ConfigError(f"--set {unknown[0]}...: l1quad sitl takes sim.* and faults.* keys (e.g. --set "
+                          "faults.gcs_link.latency_ms=50)")
+    build(SimConfig, out["sim"], "--set", prefix="sim.")
+    build(FaultsConfig, out.get("faults", {}), "--set", prefix="faults.")
+    return out
 
 
 def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
@@ -52,6 +71,11 @@ def main_sitl(args) -> int:
         return 2
     cfg = {"sim": {"model": args.model, "duration_s": 0.0, "home": list(home),
                    "initial": {"pos_m": [0.0, 0.0, 0.0], "rotors": "stopped"}}}
+    try:
+        cfg = with_sets(cfg, args.set)
+    except ConfigError as exc:
+        print(f"l1quad sitl: error: {exc}", file=sys.stderr)
+        return 2
     tmp = tempfile.NamedTemporaryFile("w", suffix=".json", delete=False, prefix="l1quad-sitl-")
     json.dump(cfg, tmp)
     tmp.close()
@@ -101,6 +125,8 @@ def add_parser(sub) -> None:
                    help="real time without lockstep (the simulator does not wait for the autopilot)")
     s.add_argument("--sim-port", type=int, default=0, help="simulator TCP port (default: a free one)")
     s.add_argument("--zenoh-port", type=int, default=telemetry.DEFAULT_PORT, help="Zenoh listen port (7447)")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a simulator or fault value, e.g. --set faults.sim_link.loss=0.05 (repeatable)")
     s.set_defaults(func=lambda a: main_sitl(_defaults(a)))
 
 
