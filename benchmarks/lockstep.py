@@ -3,7 +3,8 @@ per-call cost of the hot MAVLink encode/decode functions.
 
 Run: .venv/bin/python benchmarks/lockstep.py            (90 s circle: without Zenoh, with Zenoh, `l1quad run`)
      .venv/bin/python benchmarks/lockstep.py --quick    (per-call costs and one run without Zenoh)
-     options: --duration S, --repeat N (best of N), --only calls|plain|zenoh|cli, --json FILE
+     options: --duration S, --repeat N (best of N), --only calls|plain|zenoh|cli, --json FILE,
+              --set faults.KEY=VALUE (repeatable: the lockstep runs with injected faults, l1quad.faults)
 
 Figures:
 * per call (µs, best of several batches after a warm-up): the simulator's encoding of one step (ODOMETRY,
@@ -147,8 +148,9 @@ def _children_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def lockstep_run(duration_s: float, zenoh: bool) -> dict:
-    """One lockstep run of the circle across the two processes; figures as in the module docstring."""
+def lockstep_run(duration_s: float, zenoh: bool, config: str | None = None) -> dict:
+    """One lockstep run of the circle across the two processes; figures as in the module docstring.
+    `config`: a JSON file both processes read (--config), e.g. with a faults table."""
     port = _free_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     zargs = ["--no-zenoh"]
@@ -167,6 +169,9 @@ def lockstep_run(duration_s: float, zenoh: bool) -> dict:
                "--watchdog", "20"] + zargs
     ap_cmd = [PY, "-m", "autopilot", "--sim", f"tcp:127.0.0.1:{port}", "--arm",
               "--controller", "l1-nftstc"] + zargs
+    if config:
+        sim_cmd += ["--config", config]
+        ap_cmd += ["--config", config]
     marks: list[tuple[int, float]] = []
     lines: list[str] = []
     cpu0 = _children_cpu_s()
@@ -217,6 +222,23 @@ def lockstep_run(duration_s: float, zenoh: bool) -> dict:
     return row
 
 
+def faults_config(sets) -> str:
+    """A temporary JSON process configuration holding the faults of `--set faults.KEY=VALUE` (validated)."""
+    from ground.scenario import apply_sets
+    from l1quad.config import build
+    from l1quad.faults import FaultsConfig
+
+    doc = apply_sets({}, sets)
+    if set(doc) - {"faults"}:
+        raise SystemExit("benchmarks/lockstep.py: --set takes faults.* keys only")
+    build(FaultsConfig, doc.get("faults", {}), "--set", prefix="faults.")
+    fh = tempfile.NamedTemporaryFile("w", suffix=".json", prefix="l1quad-bench-", delete=False)
+    json.dump(doc, fh)
+    fh.close()
+    print(f"faults: {doc['faults']}")
+    return fh.name
+
+
 def cli_run(duration_s: float) -> dict:
     """`l1quad run circle --controller l1-nftstc`: its RTF (wall time includes process start-up)."""
     with tempfile.TemporaryDirectory(prefix="l1quad-bench-") as out:
@@ -249,7 +271,10 @@ def main(argv=None) -> int:
     ap.add_argument("--cpu", action="store_true",
                     help="also CPU time per step of both processes (a short extra run measures start-up)")
     ap.add_argument("--root", help="benchmark the processes of another copy of the tree (default: this one)")
+    ap.add_argument("--set", action="append", default=[], metavar="faults.KEY=VALUE",
+                    help="lockstep runs with this fault injected, e.g. --set faults.sim_link.loss=0.05")
     args = ap.parse_args(argv)
+    config = faults_config(args.set) if args.set else None
     if args.root:
         global ROOT
         ROOT = Path(args.root).resolve()
@@ -264,7 +289,7 @@ def main(argv=None) -> int:
     for kind in ("plain", "zenoh"):
         if kind not in parts:
             continue
-        rows = [lockstep_run(args.duration, zenoh=(kind == "zenoh")) for _ in range(args.repeat)]
+        rows = [lockstep_run(args.duration, zenoh=(kind == "zenoh"), config=config) for _ in range(args.repeat)]
         best = min(rows, key=lambda r: r.get("steady_us_per_step", r["loop_us_per_step"]))
         if args.cpu:  # CPU per step of both processes, net of start-up (a 1-step run's CPU)
             base = min(lockstep_run(0.01, zenoh=(kind == "zenoh"))["cpu_s"] for _ in range(2))
@@ -294,6 +319,8 @@ def main(argv=None) -> int:
               + (f" (CPU steal {best['steal_pct']:.0f} %)" if best.get("steal_pct") is not None else ""))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
+    if config:
+        os.unlink(config)
     return 0
 
 
