@@ -10,6 +10,7 @@ _deps.require("l1quad-autopilot", ("numpy", "numba", "pymavlink", "zenoh"))  # b
 from l1quad import geo, procs, signing, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.mav import SIGNING_UNSIGNED_OK
+from l1quad.faults import FaultsConfig, seed_of
 from .commander import Commander
 from .failsafe import Failsafes
 from .core import FlightCore
@@ -65,6 +66,7 @@ def main(argv=None) -> int:
             if not remotes:
                 raise ConfigError("--signing-key needs a ground-station link (--gcs)")
             sign = signing.Signing(signing.load_key(args.signing_key), allow_unsigned=SIGNING_UNSIGNED_OK)
+        faults = build(FaultsConfig, data.get("faults", {}), args.config or "<defaults>", prefix="faults.")
     except (ConfigError, ValueError) as exc:
         return procs.fail("l1quad-autopilot", str(exc))
     commander = Commander(home=home)
@@ -80,10 +82,14 @@ def main(argv=None) -> int:
     pub = None
     try:
         if remotes:
-            gcs = GcsServer(remotes, core, commander, signing=sign, failsafes=failsafes)
+            gcs = GcsServer(remotes, core, commander, signing=sign, failsafes=failsafes, faults=faults.gcs_link,
+                            seed=seed_of(data))
             if sign is not None:  # the file's name only, never its content
                 print(f"l1quad-autopilot: MAVLink signing on the ground-station links (key from {args.signing_key})",
                       file=sys.stderr, flush=True)
+            if faults.gcs_link.active:
+                print(f"l1quad-autopilot: faults: {faults.describe(('gcs_link',))}", file=sys.stderr,
+                      flush=True)
         if not args.no_zenoh:
             import zenoh
             session = zenoh.open(telemetry.session_config(args.zenoh_listen, args.zenoh_connect))

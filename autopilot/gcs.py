@@ -27,7 +27,7 @@ import socket
 import sys
 import time
 
-from l1quad import frames, geo
+from l1quad import frames, geo, netem
 from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID, Endpoint
 from l1quad.mission import FENCE, MISSION, status_text
 from .commander import MODES, Commander, px4_custom_mode
@@ -70,9 +70,15 @@ def parse_udp(spec: str, default_port: int):
 
 
 class GcsLink:
-    """One UDP socket: streams to `remote`, answers every peer heard from."""
+    """One UDP socket: streams to `remote`, answers every peer heard from.
 
-    def __init__(self, remote, bind=("127.0.0.1", 0), signing=None, link_id: int = 0):
+    `faults` (an `l1quad.netem.LinkFaults`, with `seed` and `name` its random stream): datagrams both ways go
+    through `l1quad.netem.DatagramLink` on the wall clock; `flush()` (the server's periodic tick) sends the queued
+    outgoing ones and returns the incoming ones that became due. `signing` (an `l1quad.signing.Signing`): frames
+    are signed and verified with link id `link_id` (verification happens at delivery, after the impairment)."""
+
+    def __init__(self, remote, bind=("127.0.0.1", 0), signing=None, link_id: int = 0, faults=None, seed: int = 1,
+                 name: str = "gcs_link"):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(bind)
         self.sock.setblocking(False)
@@ -84,6 +90,8 @@ class GcsLink:
             self.endpoint.attach_signing(signing, link_id)
         self.refusal = None  # (counter name, sender address) of the last refused frame, for GcsServer to report
         self.last_refusal_text = -math.inf
+        self.netem = netem.DatagramLink(faults, seed, name, self._sendto) if faults is not None and faults.active \
+            else None
 
     def refused(self) -> dict:
         """Frames refused by the signing check, by reason (counts only)."""
@@ -98,10 +106,16 @@ class GcsLink:
 
     def send(self, data: bytes, to=None) -> None:
         for addr in ([to] if to is not None else self.peers):
-            try:
-                self.sock.sendto(data, addr)
-            except OSError:
-                pass  # nobody listening there (ICMP port unreachable): a GCS may come later
+            if self.netem is not None:
+                self.netem.send(data, addr)  # now, later (flush) or never
+                continue
+            self._sendto(data, addr)
+
+    def _sendto(self, data: bytes, addr) -> None:
+        try:
+            self.sock.sendto(data, addr)
+        except OSError:
+            pass  # nobody listening there (ICMP port unreachable): a GCS may come later
 
     def receive(self):
         """[(message, sender address)] of what is waiting."""
@@ -113,19 +127,35 @@ class GcsLink:
                 break
             except OSError:
                 break  # e.g. ICMP errors surfaced on Linux UDP sockets
-            if self.signing is None:
-                self.peers.add(addr)
-                out.extend((m, addr) for m in self.endpoint.parse(data))
+            if self.netem is not None:
+                self.netem.arrive(data, addr)  # delivered when due (flush)
                 continue
-            before = self.refused()
-            msgs = self.endpoint.parse(data)
-            if any(m.get_msgId() not in self.signing.allow_unsigned for m in msgs):  # verified: a real GCS
-                self.peers.add(addr)
-            after = self.refused()
-            for name in after:
-                if after[name] > before[name]:
-                    self.refusal = (name, addr)
-            out.extend((m, addr) for m in msgs)
+            out.extend(self._deliver(data, addr))
+        return out + self.flush() if self.netem is not None else out
+
+    def _deliver(self, data: bytes, addr) -> list:
+        """[(message, sender)] of one received datagram; its sender becomes a peer (with signing: once verified)."""
+        if self.signing is None:
+            self.peers.add(addr)
+            return [(m, addr) for m in self.endpoint.parse(data)]
+        before = self.refused()
+        msgs = self.endpoint.parse(data)
+        if any(m.get_msgId() not in self.signing.allow_unsigned for m in msgs):  # verified: a real GCS
+            self.peers.add(addr)
+        after = self.refused()
+        for name in after:
+            if after[name] > before[name]:
+                self.refusal = (name, addr)
+        return [(m, addr) for m in msgs]
+
+    def flush(self):
+        """With faults: send the queued datagrams that are due; [(message, sender)] of those received and due."""
+        if self.netem is None:
+            return []
+        self.netem.flush()
+        out = []
+        for data, addr in self.netem.due_in():
+            out.extend(self._deliver(data, addr))
         return out
 
 
@@ -133,12 +163,14 @@ class GcsServer:
     """All GCS links, the protocol servers and the commander. Driven by `autopilot.link.ControlLoop`."""
 
     def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME,
-                 failsafes: Failsafes | None = None, signing=None):
+                 failsafes: Failsafes | None = None, signing=None, faults=None, seed: int = 1):
+        """`faults`: an `l1quad.netem.LinkFaults` for every link (link i draws from stream gcs_link.i)."""
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.failsafes = failsafes
         self.last_gcs_heartbeat = None  # monotonic time of the last HEARTBEAT heard from a ground station
         self.signing = signing
-        self.links = [GcsLink(r, signing=signing, link_id=i) for i, r in enumerate(remotes)]
+        self.links = [GcsLink(r, signing=signing, link_id=i, faults=faults, seed=seed, name=f"gcs_link.{i}")
+                      for i, r in enumerate(remotes)]
         self.core = core
         self.commander = commander or Commander(home=home)
         self.params = ParamServer(core.params, on_change=self._param_changed)
@@ -240,6 +272,10 @@ class GcsServer:
         return total
 
     def periodic(self):
+        for link in self.links:  # link faults: queued datagrams that became due (l1quad.netem)
+            if link.netem is not None:
+                for msg, addr in link.flush():
+                    self.handle(link, msg, addr)
         now = time.monotonic()
         if now - self.last_tick >= 0.05:
             self.last_tick = now

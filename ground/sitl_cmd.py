@@ -19,7 +19,26 @@ import time
 from pathlib import Path
 
 from l1quad import geo, procs as l1procs, signing, telemetry
+from l1quad.config import ConfigError, build
+from l1quad.faults import FaultsConfig
+from sitl.sim import SimConfig
 from .run import describe_exit, free_port
+from .scenario import apply_sets
+
+SET_TABLES = ("sim", "faults")
+
+
+def with_sets(cfg: dict, sets) -> dict:
+    """The process configuration with `--set KEY=VALUE` overrides (sim.* and its short forms, faults.*),
+    validated here so that a bad key fails before anything starts."""
+    out = apply_sets(cfg, sets)
+    unknown = sorted(set(out) - set(SET_TABLES))
+    if unknown:
+        raise ConfigError(f"--set {unknown[0]}...: l1quad sitl takes sim.* and faults.* keys (e.g. --set "
+                          "faults.gcs_link.latency_ms=50)")
+    build(SimConfig, out["sim"], "--set", prefix="sim.")
+    build(FaultsConfig, out.get("faults", {}), "--set", prefix="faults.")
+    return out
 
 
 def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
@@ -67,6 +86,11 @@ def main_sitl(args) -> int:
             print(f"l1quad sitl: error: {exc}", file=sys.stderr)
             return 2
     cfg = sitl_config(args.model, home)
+    try:
+        cfg = with_sets(cfg, args.set)
+    except ConfigError as exc:
+        print(f"l1quad sitl: error: {exc}", file=sys.stderr)
+        return 2
     tmp = tempfile.NamedTemporaryFile("w", suffix=".json", delete=False, prefix="l1quad-sitl-")
     json.dump(cfg, tmp)
     tmp.close()
@@ -140,6 +164,8 @@ def add_parser(sub) -> None:
     s.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing on the ground-station links, key in FILE (64 hex characters or a "
                         "passphrase); unsigned, badly signed and replayed messages are refused")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a simulator or fault value, e.g. --set faults.sim_link.loss=0.05 (repeatable)")
     s.set_defaults(func=lambda a: main_sitl(_defaults(a)))
 
 

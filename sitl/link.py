@@ -24,6 +24,7 @@ import numpy as np
 from l1quad import geo, mav, telemetry
 from l1quad.mav import HIL_ACTUATOR_LOCKSTEP, HIL_SENSOR_ALL, MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint
 from . import dynamics as dyn
+from . import faults as sim_faults
 from . import sensors
 from .sim import Simulation
 
@@ -310,7 +311,7 @@ class Watchdog:
 
 def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: float = 1.0,
         watchdog_s: float = 2.0, watchdog_action: str = "stop", progress=None, log=None,
-        paced: bool = False, reconnect: bool = False) -> dict:
+        paced: bool = False, reconnect: bool = False, faults=None) -> dict:
     """The step loop. Returns a summary dict; raises LinkError on an unrecoverable link failure.
 
     lockstep and not paced: as fast as possible. lockstep and paced: lockstep, and no faster than `speed` times
@@ -320,10 +321,12 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
     Watchdog: in lockstep, no answer within `watchdog_s` fires it (and, unless the action is stop, the clock goes
     on without waiting until the autopilot answers again); in real time, no actuator message for `watchdog_s`.
     `reconnect` (TCP): a disconnected autopilot fires the watchdog instead of ending the run, the vehicle flies on
-    (falls, with action fall) and a restarted autopilot that connects takes over, in lockstep again."""
+    (falls, with action fall) and a restarted autopilot that connects takes over, in lockstep again.
+    `faults` (an `l1quad.faults.FaultsConfig`): sensor faults and the link's impairment (`sitl.faults`)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     builder = MessageBuilder(sim, link.endpoint)
     act = ActuatorInput(sim.vehicle.omega_max_radps)
+    shaper = sim_faults.setup(faults, builder, sim.cfg.seed, sim.cfg.ts_s)  # None: the link is not impaired
     steps = sim.cfg.steps
     gps_every = max(1, int(round(1.0 / (sim.cfg.gps_rate_hz * sim.cfg.ts_s)))) if sim.cfg.gps_rate_hz > 0 else 0
     hb_every = max(1, int(round(1.0 / sim.cfg.ts_s)))
@@ -354,7 +357,10 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
                 pub.event("autopilot-connected", time_usec=sim.time_usec)
         if connected:
             try:
-                link.send(out)
+                if shaper is None:
+                    link.send(out)
+                else:  # the bundles due now
+                    shaper.send(k, sim.time_usec, out, link)
             except LinkError as exc:
                 dog.lost(link, exc, reconnect)
                 connected = False
@@ -362,9 +368,11 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
             sim.fill_truth(buf)
             pub.put(buf)
         tu = sim.time_usec
+        if shaper is not None:  # held-back commands due now (after the truth sample, which shows the last period's)
+            shaper.settle(act, sim)
         if lockstep and connected:
             deadline = perf() + (watchdog_s if waiting else 0.0)
-            answered = False
+            answered = shaper is not None and not shaper.awaited  # nothing sent this step: nothing to await
             try:
                 while not answered:
                     remaining = deadline - perf()
@@ -377,7 +385,9 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
                         break
                     for msg in receive(remaining):
                         if msg.get_msgId() == act_id:
-                            if msg.time_usec == tu:
+                            if shaper is not None:
+                                answered = shaper.answer(msg, act, sim)
+                            elif msg.time_usec == tu:
                                 answered = act.apply(msg, sim) or answered
                             else:
                                 act.stale += 1
@@ -398,9 +408,13 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
                     dog.lost(link, exc, reconnect)
                     connected, msgs = False, ()
                 for msg in msgs:
-                    if msg.get_msgId() == MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS and act.apply(msg, sim):
+                    if msg.get_msgId() == MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
                         last_answer = time.perf_counter()
                         dog.tripped = False
+                        if shaper is None:
+                            act.apply(msg, sim)
+                        else:
+                            shaper.downlink(msg, act, sim)
                 if not connected and wait > 0.002:
                     time.sleep(min(wait - 0.001, 0.005))
                 if time.perf_counter() >= target:
@@ -420,4 +434,6 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
                "bad_packets": link.endpoint.bad_packets, "bad_actuator_values": act.bad_values,
                "clipped_actuator_values": act.clipped, "stale_actuator_messages": act.stale,
                "watchdog_events": dog.events, "autopilot_disconnects": dog.disconnects}
+    if shaper is not None:
+        summary["sim_link"] = shaper.counters()
     return summary

@@ -317,3 +317,23 @@ def test_geofence_breach_lands_with_a_statustext(vehicle):
         set_param(g, "GF_ACTION", 1, int32=True)
         g.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
         g.send(M.MAVLink_mission_clear_all_message(1, 1, M.MAV_MISSION_TYPE_FENCE))
+
+
+@pytest.mark.integration
+def test_gps_loss_across_the_processes_holds_on_dead_reckoning_then_regains(tmp_path):
+    """The simulator's GPS-loss window (ODOMETRY without position) -> the autopilot's estimate failsafe."""
+    import numpy as np
+    from ground import run as grun, scenario as scen
+    from l1quad import telemetry
+    sc = scen.load("circle", sets=["faults.gps_loss_s=[6.0, 8.0]"], duration_s=12.0)
+    row, truth, _ = grun.run_processes(sc, "l1-nftstc", tmp_path / "run")
+    log = (tmp_path / "run" / "autopilot.log").read_text()
+    assert "failsafe: position lost (GPS), flying on dead reckoning: hold" in log
+    assert "estimate regained; staying in hold" in log
+    assert "estimate still lost" not in log  # 2 s of loss < FS_LAND_DELAY (5 s): no landing
+    f = telemetry.TRUTH_FIELDS
+    t = truth[:, f.index("time_usec")] * 1e-6
+    z = truth[:, f.index("pos_m_z")]
+    during = (t > 6.0) & (t < 8.0)
+    assert during.sum() >= 190 and np.all(z[t > 6.0] > 4.0)  # held at the circle's 5 m, dead reckoning, no crash
+    assert row["samples"] == 1200
