@@ -104,6 +104,8 @@ def main(argv=None) -> int:
         reason = loop.run()
         if pub is not None:
             extra = {"gcs_refused": gcs.refused()} if sign is not None else {}  # counts only
+            if gcs is not None:
+                extra["gcs_links"] = gcs.link_counters()
             pub.event("done", reason=reason, steps=loop.control_steps, samples=pub.sent,
                       saturated_steps=core.saturated_steps, bad_state=loop.bad_state,
                       bad_packets=sim.endpoint.bad_packets, dead_reckoned_steps=loop.dead_reckoned_steps,

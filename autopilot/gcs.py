@@ -47,6 +47,8 @@ MSG_IDS = {name: getattr(MAV, f"MAVLINK_MSG_ID_{name}") for name in
            list(DEFAULT_RATES_HZ) + ["AUTOPILOT_VERSION"]}
 NAMES_BY_ID = {v: k for k, v in MSG_IDS.items()}
 FORCE_DISARM = 21196
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux's value; Python exposes it only on some builds
+_ANC_SIZE = socket.CMSG_SPACE(4)
 REFUSAL_TEXT_PERIOD_S = 5.0  # at most one "refused" STATUSTEXT per link in this period (never a flood back)
 REFUSAL_TEXTS = {"unsigned_refused": "unsigned message refused: signing is enabled",
                  "bad_signature": "badly signed message refused: wrong signing key?",
@@ -82,6 +84,15 @@ class GcsLink:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(bind)
         self.sock.setblocking(False)
+        try:  # the kernel's count of datagrams dropped for a full receive buffer, with each datagram (Linux)
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+            # room for a burst between two polls (5 ms); the kernel caps it at net.core.rmem_max
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        except OSError:
+            pass
+        self.datagrams = 0       # datagrams received
+        self.messages = 0        # messages decoded from them (after the signing check)
+        self.kernel_dropped = 0  # datagrams the kernel dropped before we read them (SO_RXQ_OVFL)
         self.remote = remote
         self.peers = {remote}
         self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT)
@@ -93,6 +104,13 @@ class GcsLink:
         self.netem = netem.DatagramLink(faults, seed, name, self._sendto) if faults is not None and faults.active \
             else None
 
+    def counters(self) -> dict:
+        """What this link received and what became of it (counts only): for the `done` event and the soak."""
+        e = self.endpoint
+        return {"remote": f"{self.remote[0]}:{self.remote[1]}", "datagrams": self.datagrams,
+                "kernel_dropped": self.kernel_dropped, "messages": self.messages, "bad_packets": e.bad_packets,
+                "unknown_packets": e.unknown_packets, **self.refused()}
+
     def refused(self) -> dict:
         """Frames refused by the signing check, by reason (counts only)."""
         e = self.endpoint
@@ -100,9 +118,11 @@ class GcsLink:
 
     @property
     def dropped(self) -> int:
-        """Frames received and dropped: malformed ones and those the signing check refused."""
+        """Frames received and dropped: malformed, of unknown ids, refused by the signing check, and the datagrams
+        the kernel dropped (published as SYS_STATUS errors_comm)."""
         e = self.endpoint
-        return e.bad_packets + e.unsigned_refused + e.bad_signature + e.replayed
+        return e.bad_packets + e.unknown_packets + e.unsigned_refused + e.bad_signature + e.replayed + \
+            self.kernel_dropped
 
     def send(self, data: bytes, to=None) -> None:
         for addr in ([to] if to is not None else self.peers):
@@ -120,13 +140,18 @@ class GcsLink:
     def receive(self):
         """[(message, sender address)] of what is waiting."""
         out = []
+        sock = self.sock
         for _ in range(256):
             try:
-                data, addr = self.sock.recvfrom(65536)
+                data, anc, _, addr = sock.recvmsg(65536, _ANC_SIZE)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
                 break  # e.g. ICMP errors surfaced on Linux UDP sockets
+            self.datagrams += 1
+            for level, kind, value in anc:  # the socket's running count of datagrams the kernel dropped
+                if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
+                    self.kernel_dropped = int.from_bytes(value[:4], "little")
             if self.netem is not None:
                 self.netem.arrive(data, addr)  # delivered when due (flush)
                 continue
@@ -137,9 +162,12 @@ class GcsLink:
         """[(message, sender)] of one received datagram; its sender becomes a peer (with signing: once verified)."""
         if self.signing is None:
             self.peers.add(addr)
-            return [(m, addr) for m in self.endpoint.parse(data)]
+            msgs = self.endpoint.parse_datagram(data)
+            self.messages += len(msgs)
+            return [(m, addr) for m in msgs]
         before = self.refused()
-        msgs = self.endpoint.parse(data)
+        msgs = self.endpoint.parse_datagram(data)
+        self.messages += len(msgs)
         if any(m.get_msgId() not in self.signing.allow_unsigned for m in msgs):  # verified: a real GCS
             self.peers.add(addr)
         after = self.refused()
@@ -262,6 +290,10 @@ class GcsServer:
         self.log(f"autopilot: {text} (from udp {addr[0]}:{addr[1]})")
         for m in status_text(MAV.MAV_SEVERITY_WARNING, text):
             link.send(link.endpoint.pack(m), addr)
+
+    def link_counters(self) -> list:
+        """Each link's `GcsLink.counters()`."""
+        return [link.counters() for link in self.links]
 
     def refused(self) -> dict:
         """Frames refused by the signing check on all links, by reason (counts only; zeros without signing)."""

@@ -94,10 +94,13 @@ def _save_partial(run_dir: Path, sink):
 
 
 def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float = 0.0, zenoh_connect=None,
-                  progress=None, sim_transport: str = "tcp"):
+                  progress=None, sim_transport: str = "tcp", paced: bool = False, extra_gcs=(), during=None):
     """One run of `sc` with `controller` across the processes: (result row, truth array, control array).
 
-    The telemetry arrays are also saved as run_dir/telemetry.npz (keys truth, control; columns: the schemas)."""
+    The telemetry arrays are also saved as run_dir/telemetry.npz (keys truth, control; columns: the schemas).
+    `speed` > 0: real time at that factor, or with `paced` lockstep no faster than that. `extra_gcs`: more
+    ground-station links of the autopilot (udp ports on 127.0.0.1, e.g. a second GCS or a fuzzer). `during()`,
+    when given, is called once the flight has started; what it returns, if callable, is called when it ends."""
     import zenoh
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -114,11 +117,14 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
     sim_cmd = [py, "-m", "sitl", "--config", str(cfg_path), "--port", str(sim_port), "--transport", sim_transport,
                "--watchdog", "10", "--tlog", str(run_dir / "sim.tlog")] + zargs
     if speed > 0:
-        sim_cmd += ["--speed", str(speed)]
+        sim_cmd += ["--speed", str(speed)] + (["--lockstep"] if paced else [])
     gcs = MavClient(local=("127.0.0.1", 0))  # the autopilot streams to us as to QGroundControl
     ap_cmd = [py, "-m", "autopilot", "--config", str(cfg_path), "--controller", controller, "--start-gate",
               "--gcs", f"udp:127.0.0.1:{gcs.local_address[1]}",
               "--sim", f"{sim_transport}:127.0.0.1:{sim_port}"] + zargs
+    for port in extra_gcs:
+        ap_cmd += ["--gcs", f"udp:127.0.0.1:{port}"]
+    stop_during = None
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with zenoh.open(telemetry.session_config(listen, connect)) as session:
         sink = TelemetrySink(session)
@@ -133,6 +139,8 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             try:
                 _wait_vehicle(gcs, ap_p, sim_p, 180.0)  # a fresh clone compiles the numba kernels first
                 deliver(gcs, sc)
+                if during is not None:
+                    stop_during = during()
             except (MavError, RuntimeError) as exc:
                 raise RunError(f"could not deliver the scenario over MAVLink: {exc}\n"
                                f"simulator log:\n{_tail(run_dir / 'sim.log')}\n"
@@ -147,6 +155,9 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                     last = time.monotonic()
                     progress(len(sink.truth), steps)
             ap_died = ap_p.poll() not in (None, 0) and sim_p.poll() is None
+            if callable(stop_during):
+                stop_during()
+                stop_during = None
             _stop(procs)
             wall = time.perf_counter() - wall0
             done = sink.event("sim", "done")
@@ -172,6 +183,8 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             _stop(procs)
             raise
         finally:
+            if callable(stop_during):
+                stop_during()
             _stop(procs)
             gcs.close()
             for f in logs.values():
@@ -187,6 +200,9 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                bad_packets=done.get("bad_packets", 0))
     if "sim_link" in done:
         row["sim_link"] = done["sim_link"]
+    ap_done = sink.event("autopilot", "done") or {}
+    if "gcs_links" in ap_done:
+        row["gcs_links"] = ap_done["gcs_links"]
     return row, truth, control
 
 

@@ -417,6 +417,19 @@ class Endpoint:
             self.mav.buf_index = 0
             return []
 
+    def parse_datagram(self, data) -> list:
+        """`parse` for a datagram transport (UDP): a datagram holds whole frames, so a frame cut at its end is
+        corrupt (counted), never the start of the next datagram's, and each datagram's corruption counts anew."""
+        self._resync = False
+        out = self.parse(data)
+        if self.mav.buf:
+            if not self._resync:
+                self.bad_packets += 1
+            self.mav.buf = bytearray()
+            self.mav.buf_index = 0
+        self._resync = False
+        return out
+
     def _parse(self, data) -> list:
         mav = self.mav
         if len(mav.buf) > mav.buf_index:
