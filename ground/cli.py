@@ -145,6 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", default="docs", help="folder of reproduction.md and its figures (default docs)")
     rp.add_argument("--seeds", type=int, default=10, help="seeds for the scenario-1 statistics (default 10)")
     rp.add_argument("--in-process", action="store_true", help="fly scenario 1's default seed in-process too")
+    rp.add_argument("--only", choices=("faults",),
+                    help="regenerate one section in the existing report: faults = ISE against latency and noise")
     rp.set_defaults(func=lambda a: __import__("ground.report", fromlist=["main_report"]).main_report(a))
     return p
 

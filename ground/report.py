@@ -3,6 +3,10 @@
 It flies the paper's scenarios (scenario 1 across the real processes for the default seed, and in-process for the
 seed statistics and the wind-intensity sensitivity: the two paths agree within 1 %, which a test checks), writes
 the figures next to the report and states plainly where our numbers differ from the paper's and why.
+
+The section "ISE against latency and noise" (`faults_section`) flies the undisturbed circle with each controller
+across the processes under injected faults (`l1quad.faults`: the simulator link's latency, ODOMETRY noise); it sits
+between markers in reproduction.md, so `l1quad report --only faults` regenerates it alone (`update_section`).
 """
 from __future__ import annotations
 
@@ -136,10 +140,108 @@ def build(out: Path, seeds: int = 10, sens_w20=(15.4, 23.1, 27.0, 30.5, 33.5, 36
                      f"{r['max_error_after_fault_m']:.2f} | {r['max_tilt_deg']:.1f} | "
                      f"{r['rotor_saturation_pct']:.1f} % |")
     lines += ["", "Figures: " + ", ".join(f"[{p.name}](figures/{p.name})" for p in figs3), ""]
+    # ---------------- faults
+    if processes:
+        log("faults: ISE against latency and noise")
+        lines += faults_section(log) + [""]
+    else:
+        lines += [FAULTS_BEGIN, "## ISE against latency and noise", "",
+                  "Not generated: faults need the processes (`l1quad report` without --in-process, or "
+                  "`--only faults`).", FAULTS_END, ""]
     lines += _discussion()
     lines += ["", f"Generated in {time.perf_counter() - t0:.0f} s: `.venv/bin/l1quad report --out {out}`.", ""]
     path = out / "reproduction.md"
     path.write_text("\n".join(lines))
+    return path
+
+
+FAULTS_BEGIN, FAULTS_END = "<!-- faults:begin -->", "<!-- faults:end -->"
+FAULT_LATENCIES_MS = (10, 20, 50)
+FAULT_SIGMA1 = {"odometry_pos_m": 0.02, "odometry_vel_mps": 0.05, "odometry_att_rad": 0.005,
+                "odometry_rates_radps": 0.01}  # per axis; sigma2 = 3 sigma1
+FAULT_NOISE_SCALES = (1.0, 3.0)
+
+
+def fault_conditions():
+    """[(label, --set items)] of the degradation table: none, each latency alone, each noise level alone."""
+    out = [("none", [])]
+    for ms in FAULT_LATENCIES_MS:
+        out.append((f"latency {ms:g} ms", [f"faults.sim_link.latency_ms={ms}"]))
+    for k in FAULT_NOISE_SCALES:
+        sets = [f"faults.noise.{key}=[{k * v:g}, {k * v:g}, {k * v:g}]" for key, v in FAULT_SIGMA1.items()]
+        out.append(("noise sigma1" if k == 1 else f"noise {k:g} x sigma1", sets))
+    return out
+
+
+def _cell(r):
+    if r["diverged"]:
+        return f"diverged at {r['diverged_at_s']:.1f} s"
+    return f"{r['ise']:.2f}"
+
+
+def _degradation(c, rows, labels):
+    """One generated sentence: how controller c's ISE moves with each condition against none."""
+    base = rows[("none", c)]["ise"]
+    parts = []
+    for lab in labels[1:]:
+        r = rows[(lab, c)]
+        parts.append(f"{lab}: diverges at {r['diverged_at_s']:.1f} s" if r["diverged"] else
+                     f"{lab}: {_pct(r['ise'], base)}")
+    return f"* **{NAMES[c]}** (ISE {base:.2f} without faults): " + "; ".join(parts) + "."
+
+
+def faults_section(log=print, duration_s: float | None = None) -> list[str]:
+    """The markdown lines of "ISE against latency and noise", between the section markers (flies 4 x 6 runs)."""
+    t0 = time.perf_counter()
+    conds = fault_conditions()
+    rows = {}
+    for label, sets in conds:
+        sc = scen.load("circle", sets, duration_s=duration_s)
+        for c in CONTROLLERS:
+            log(f"faults: {label}, {c}")
+            rows[(label, c)] = run_processes(sc, c, Path("out") / "report-runs" /
+                                             f"faults-{label.replace(' ', '-')}-{c}")[0]
+    labels = [lab for lab, _ in conds]
+    s1 = ", ".join(f"{k.replace('odometry_', '')} {v:g}" for k, v in FAULT_SIGMA1.items())
+    lines = [FAULTS_BEGIN, "## ISE against latency and noise", "",
+             f"The undisturbed circle ({sc.duration_s:g} s, paper plant, from rest at the origin) flown across the "
+             "processes (MAVLink lockstep) with each fault alone (`[faults]`, docs/scenarios.md). **Latency** is the "
+             "simulator link's one-way delay, applied to both directions (`faults.sim_link.latency_ms`): a command "
+             "acts 2 x latency after the state it answers, on top of the zero delay of plain lockstep. **Noise** is "
+             f"Gaussian on the ODOMETRY the controllers fly on, per axis and sample: sigma1 = {s1} (m, m/s, rad, "
+             "rad/s: position, body velocity, attitude, body rates); HIL_SENSOR and HIL_GPS stay exact (the "
+             "controllers do not read them). Seed 1; ISE in m^2 s; a run that diverges (tilt > 90 deg or error > "
+             "20 m) shows when.", "",
+             "| fault | " + " | ".join(NAMES[c] for c in CONTROLLERS) + " |",
+             "|---|" + "---|" * len(CONTROLLERS)]
+    for lab in labels:
+        lines.append(f"| {lab} | " + " | ".join(_cell(rows[(lab, c)]) for c in CONTROLLERS) + " |")
+    lines += ["", "How each degrades (generated from the table):", ""]
+    lines += [_degradation(c, rows, labels) for c in CONTROLLERS]
+    lines += ["", "Reading (an interpretation, not a separate measurement): the L1 laws' piecewise-constant "
+              "adaptation (`autopilot/control.py`) attributes the whole prediction error of each "
+              "period to a disturbance, with a gain of about 1/T_s, so a loop delay or measurement noise reaches "
+              "the estimate amplified and is fed back through the omega_c low-pass filter; the laws without L1 have "
+              "no such path and lose only tracking accuracy. A lower omega_c or a predictor that models the delay "
+              "would be the first things to try; neither is in the paper.", "",
+              f"This section: {len(conds) * len(CONTROLLERS)} runs in {time.perf_counter() - t0:.0f} s, regenerated "
+              "alone by `.venv/bin/l1quad report --only faults`.", FAULTS_END]
+    return lines
+
+
+def update_section(path: Path, lines: list[str]) -> Path:
+    """Replace the faults section of an existing report (or insert it before the discussion, or append it)."""
+    text = path.read_text() if path.exists() else "# Reproduction report\n"
+    block = "\n".join(lines)
+    if FAULTS_BEGIN in text and FAULTS_END in text:
+        head, rest = text.split(FAULTS_BEGIN, 1)
+        text = head + block + rest.split(FAULTS_END, 1)[1]
+    elif "## Where and why we differ" in text:
+        head, rest = text.split("## Where and why we differ", 1)
+        text = head + block + "\n\n## Where and why we differ" + rest
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    path.write_text(text)
     return path
 
 
@@ -175,7 +277,13 @@ def _discussion():
 
 
 def main_report(args) -> int:
-    path = build(Path(args.out), seeds=args.seeds, processes=not args.in_process,
-                 log=lambda s: print(s, file=sys.stderr, flush=True))
+    log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    if getattr(args, "only", None) == "faults":
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        path = update_section(out / "reproduction.md", faults_section(log))
+        print(f"report: {path} (section: ISE against latency and noise)")
+        return 0
+    path = build(Path(args.out), seeds=args.seeds, processes=not args.in_process, log=log)
     print(f"report: {path}")
     return 0

@@ -336,3 +336,16 @@ def test_sitl_set_delays_the_ground_station_link(tmp_path):
     gcs.close()
     assert min(rtts) >= 0.3  # a delay cannot be made shorter by a slow machine
     assert "faults: gcs_link loss 0, latency 150 ms" in (tmp_path / "sitl.log").read_text()
+
+
+def test_report_faults_section_is_replaced_in_place(tmp_path):
+    from ground import report
+    md = tmp_path / "reproduction.md"
+    md.write_text("# Reproduction report\n\n## Scenario 3\n\nrows\n\n## Where and why we differ\n\n* text\n")
+    report.update_section(md, [report.FAULTS_BEGIN, "first", report.FAULTS_END])
+    report.update_section(md, [report.FAULTS_BEGIN, "second", report.FAULTS_END])
+    text = md.read_text()
+    assert text.count(report.FAULTS_BEGIN) == 1 and "second" in text and "first" not in text
+    assert text.index("## Scenario 3") < text.index("second") < text.index("## Where and why we differ")
+    labels = [label for label, _ in report.fault_conditions()]
+    assert labels[0] == "none" and any("latency" in x for x in labels) and any("noise" in x for x in labels)
