@@ -87,8 +87,11 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
     sim_port = free_port()
     py = sys.executable
     zargs = sum((["--zenoh-connect", e] for e in child_connect), []) + ["--zenoh-wait", "15"]
+    # the first sensor message waits at the start gate while we deliver the scenario: over an impaired GCS link
+    # the MAVLink protocols' retries take longer
+    watchdog_s = 60 if sc.faults.gcs_link.active else 10
     sim_cmd = [py, "-m", "sitl", "--config", str(cfg_path), "--port", str(sim_port), "--transport", sim_transport,
-               "--watchdog", "10", "--tlog", str(run_dir / "sim.tlog")] + zargs
+               "--watchdog", str(watchdog_s), "--tlog", str(run_dir / "sim.tlog")] + zargs
     if speed > 0:
         sim_cmd += ["--speed", str(speed)]
     gcs = MavClient(local=("127.0.0.1", 0))  # the autopilot streams to us as to QGroundControl

@@ -10,6 +10,9 @@ the periods to the wall clock (times a speed factor) and applies the latest cont
 Robustness: malformed frames and non-finite or out-of-range controls are counted, never raised; a watchdog reports
 a missing answer after `watchdog_s` (log and a `watchdog` status event) and then holds the last command, cuts the
 rotors ("fall") or stops the run with an error, as configured.
+
+Injected faults (the scenario's `[faults]`, `sitl.faults`): noise, bias and GPS loss on the messages, loss and delay
+on this link in vehicle time; without them the loop takes the plain path.
 """
 from __future__ import annotations
 
