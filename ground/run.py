@@ -134,8 +134,11 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             if ap_p.returncode not in (0, None):
                 raise RunError(f"the autopilot failed (exit {ap_p.returncode}):\n{_tail(run_dir / 'autopilot.log')}")
             n = int(done.get("samples", 0))
-            # with sim-link faults the autopilot runs one control step per bundle it received
-            nc = int(done["sim_link"]["up"]["sent"]) if "sim_link" in done else n
+            # the control samples the autopilot published (its done event): fewer than the steps in real time or
+            # when the sim link loses packets (one control step per bundle received)
+            ap_done = sink.event("autopilot", "done")
+            nc = int(ap_done["samples"]) if ap_done and "samples" in ap_done else \
+                int(done["sim_link"]["up"]["sent"]) if "sim_link" in done else n
             if not sink.wait_samples(n, nc, 10.0):
                 raise RunError(f"telemetry incomplete: {len(sink.truth)}/{n} truth and {len(sink.control)}/{nc} "
                                "control samples arrived over Zenoh")
