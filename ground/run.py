@@ -114,8 +114,11 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
     sim_port = free_port()
     py = sys.executable
     zargs = sum((["--zenoh-connect", e] for e in child_connect), []) + ["--zenoh-wait", "15"]
+    # the first sensor message waits at the start gate while we deliver the scenario: over an impaired GCS link
+    # the MAVLink protocols' retries take longer
+    watchdog_s = 60 if sc.faults.gcs_link.active else 10
     sim_cmd = [py, "-m", "sitl", "--config", str(cfg_path), "--port", str(sim_port), "--transport", sim_transport,
-               "--watchdog", "10", "--tlog", str(run_dir / "sim.tlog")] + zargs
+               "--watchdog", str(watchdog_s), "--tlog", str(run_dir / "sim.tlog")] + zargs
     if speed > 0:
         sim_cmd += ["--speed", str(speed)] + (["--lockstep"] if paced else [])
     gcs = MavClient(local=("127.0.0.1", 0))  # the autopilot streams to us as to QGroundControl
@@ -174,8 +177,11 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                 raise RunError(f"the autopilot failed ({describe_exit(ap_p.returncode)}):\n"
                                f"{_tail(run_dir / 'autopilot.log')}")
             n = int(done.get("samples", 0))
-            # with sim-link faults the autopilot runs one control step per bundle it received
-            nc = int(done["sim_link"]["up"]["sent"]) if "sim_link" in done else n
+            # the control samples the autopilot published (its done event): fewer than the steps in real time or
+            # when the sim link loses packets (one control step per bundle received)
+            ap_done = sink.event("autopilot", "done")
+            nc = int(ap_done["samples"]) if ap_done and "samples" in ap_done else \
+                int(done["sim_link"]["up"]["sent"]) if "sim_link" in done else n
             if not sink.wait_samples(n, nc, 10.0):
                 raise RunError(f"telemetry incomplete: {len(sink.truth)}/{n} truth and {len(sink.control)}/{nc} "
                                "control samples arrived over Zenoh")
