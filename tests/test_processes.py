@@ -119,9 +119,14 @@ def test_interrupted_campaign_keeps_an_honest_results_file(tmp_path):
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     results = out / "results.json"
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not results.exists():
-        time.sleep(0.1)
-    assert results.exists(), "the first run never finished"
+
+    def second_run_flying():  # the first run is done and the second one's simulator is logging
+        tlogs = [t for t in out.glob("*/sim.tlog") if "-stc-" not in str(t)]
+        return results.exists() and tlogs and tlogs[0].stat().st_size > 20_000
+
+    while time.monotonic() < deadline and not second_run_flying():
+        time.sleep(0.02)
+    assert second_run_flying(), "the second run never started"
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130
@@ -129,11 +134,27 @@ def test_interrupted_campaign_keeps_an_honest_results_file(tmp_path):
     assert doc["complete"] is False and doc["status"] == "interrupted"
     assert 1 <= len(doc["runs"]) < doc["planned_runs"] == 4
     assert "interrupted" in err
+    # every run's .tlog, the interrupted one's too, is complete: each frame parses, up to the end of the file
+    tlogs = sorted(out.glob("*/sim.tlog"))
+    assert len(tlogs) == len(doc["runs"]) + 1  # the runs kept and the one interrupted
+    for path in tlogs:
+        assert _tlog_frames(path) > 100
+
+
+def _tlog_frames(path) -> int:
+    """Frames in a .tlog read by pymavlink (as mavlogdump.py does); fails on any corrupt or cut frame."""
+    from pymavlink import mavutil
+    log = mavutil.mavlink_connection(str(path), dialect="common")
+    n = 0
+    while (m := log.recv_match()) is not None:
+        assert m.get_type() != "BAD_DATA", f"{path}: corrupt frame after {n}"
+        n += 1
+    assert log.mav.total_receive_errors == 0
+    return n
 
 
 def test_autopilot_killed_mid_flight_fails_the_run_and_keeps_the_logs(tmp_path):
     import signal
-    from pymavlink import mavutil
     out = tmp_path / "out"
     p = subprocess.Popen([sys.executable, "-m", "ground.cli", "run", "circle", "--controller", "l1-nftstc",
                           "--duration", "60", "--speed", "4", "--out", str(out), "--no-plots", "--quiet"],
@@ -160,17 +181,7 @@ def test_autopilot_killed_mid_flight_fails_the_run_and_keeps_the_logs(tmp_path):
     assert not live_processes(str(run_dir)), "a child of the run outlived it"
     tel = np.load(run_dir / "telemetry.npz")
     assert not tel["complete"] and len(tel["truth"]) > 100
-    # the simulator's .tlog is complete: every frame parses, up to the end of the file
-    log = mavutil.mavlink_connection(str(run_dir / "sim.tlog"), dialect="common")
-    n = bad = 0
-    while True:
-        m = log.recv_match()
-        if m is None:
-            break
-        n += 1
-        bad += m.get_type() == "BAD_DATA"
-    assert n > 1000 and bad == 0
-    assert log.mav.total_receive_errors == 0
+    assert _tlog_frames(run_dir / "sim.tlog") > 1000  # the simulator's .tlog is complete up to the kill
 
 
 def test_missing_dependency_is_named_with_the_install_command(capsys):
