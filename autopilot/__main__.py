@@ -96,6 +96,8 @@ def main(argv=None) -> int:
         if gcs is not None:
             gcs.close()
         if session is not None:
+            if pub is not None:
+                pub.flush()  # the samples held for batching (l1quad.telemetry)
             session.close()
 
 

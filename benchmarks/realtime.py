@@ -125,6 +125,7 @@ def sim_child(args) -> int:
     finally:
         link.close()
         if session is not None:
+            pub.flush()
             session.close()
     tu = [k * sim.ts_us for k in range(len(link.send_t))]
     latency = [link.act_t[t] - s if t in link.act_t else float("nan") for t, s in zip(tu, link.send_t)]
@@ -194,6 +195,7 @@ def autopilot_child(args) -> int:
     finally:
         sim.close()
         if session is not None:
+            pub.flush()
             session.close()
     Path(args.out).write_text(json.dumps({"reason": reason, "steps": sim.steps_t,
                                           "ts_s": core.params.ts_s}))

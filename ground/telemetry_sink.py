@@ -10,32 +10,68 @@ import numpy as np
 from l1quad import telemetry
 
 
+class SampleStore:
+    """The samples of one key in arrival order, as the payloads came (one or more samples each, see
+    `l1quad.telemetry`); `len()` is the number of samples."""
+
+    def __init__(self, schema: str):
+        self.schema = schema
+        self.width = len(telemetry.SCHEMAS[schema])
+        self.chunks: list[np.ndarray] = []
+        self.malformed = 0
+        self._n = 0
+
+    def add(self, payload: bytes) -> None:
+        try:
+            rows = telemetry.decode(payload, self.schema)
+        except ValueError:
+            self.malformed += 1
+            return
+        self.chunks.append(rows)
+        self._n += len(rows)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def array(self) -> np.ndarray:
+        """(N, width) float64, every sample in arrival order."""
+        chunks = list(self.chunks)
+        return np.concatenate(chunks) if chunks else np.zeros((0, self.width))
+
+
 class TelemetrySink:
     """Subscribes to one vehicle's truth, control and status keys on an open Zenoh session."""
 
     def __init__(self, session, vehicle: str = telemetry.DEFAULT_VEHICLE):
         self._lock = threading.Lock()
-        self.truth: list[bytes] = []
-        self.control: list[bytes] = []
+        self.truth = SampleStore("truth")
+        self.control = SampleStore("control")
         self.events: list[dict] = []
-        self.malformed = 0
+        self._malformed_events = 0
         self._subs = [
             session.declare_subscriber(telemetry.key(vehicle, "sim/truth"), self._on(self.truth)),
             session.declare_subscriber(telemetry.key(vehicle, "autopilot/control"), self._on(self.control)),
             session.declare_subscriber(telemetry.key(vehicle, "*/status"), self._on_status),
         ]
 
-    def _on(self, store):
+    @property
+    def malformed(self) -> int:
+        """Payloads that were not whole samples, and status events that were not JSON objects."""
+        return self.truth.malformed + self.control.malformed + self._malformed_events
+
+    def _on(self, store: SampleStore):
+        add = store.add
+
         def cb(sample):
-            store.append(sample.payload.to_bytes())
+            add(sample.payload.to_bytes())
         return cb
 
     def _on_status(self, sample):
         try:
             ev = json.loads(sample.payload.to_bytes())
             ev["source"] = str(sample.key_expr).split("/")[-2]
-        except (ValueError, UnicodeDecodeError):
-            self.malformed += 1
+        except (ValueError, UnicodeDecodeError, TypeError):
+            self._malformed_events += 1
             return
         with self._lock:
             self.events.append(ev)
@@ -58,18 +94,9 @@ class TelemetrySink:
         return False
 
     def arrays(self):
-        """(truth (N, 41), control (M, 70)) decoded; malformed samples are counted and skipped."""
-        out = []
-        for store, schema in ((self.truth, "truth"), (self.control, "control")):
-            rows = []
-            for payload in list(store):
-                try:
-                    rows.append(telemetry.decode(payload, schema))
-                except ValueError:
-                    self.malformed += 1
-            n = len(telemetry.SCHEMAS[schema])
-            out.append(np.array(rows).reshape(-1, n))
-        return out[0], out[1]
+        """(truth (N, 41), control (M, 70)): every sample in arrival order (malformed payloads were counted and
+        skipped on arrival)."""
+        return self.truth.array(), self.control.array()
 
     def close(self) -> None:
         for s in self._subs:

@@ -2,8 +2,9 @@
 
 Key space (`<vehicle>` defaults to `v1`):
 
-* `l1quad/<vehicle>/sim/truth`       ground truth, one sample per control step (schema TRUTH_FIELDS)
-* `l1quad/<vehicle>/autopilot/control` controller internals, one sample per control step (CONTROL_FIELDS)
+* `l1quad/<vehicle>/sim/truth`       ground truth, one sample per control step (schema TRUTH_FIELDS), batched
+* `l1quad/<vehicle>/autopilot/control` controller internals, one sample per control step (CONTROL_FIELDS),
+  batched as below
 * `l1quad/<vehicle>/sim/status`, `l1quad/<vehicle>/autopilot/status`  events as UTF-8 JSON objects
   (`{"event": "started"|"watchdog"|"done"|"error"|..., "time_usec": ..., ...}`)
 
@@ -12,6 +13,13 @@ Sample payloads are little-endian IEEE-754 float64 arrays whose field order is t
 decodes them as an array of doubles; the Zenoh encoding carries the schema name, e.g.
 `application/octet-stream;l1quad.truth.v1`. Frames are the paper's Z-up frames (world NWU, body FLU).
 
+One payload carries one or more consecutive samples, concatenated (k * len(schema) doubles, oldest first; decode
+with `decode`, or `np.frombuffer(payload, "<f8").reshape(-1, len(fields))`). A publisher sends a payload when
+`MAX_DELAY_S` of wall time has passed since its last one (so samples that come at most that often, real time at
+1x, go one per payload, as live tools expect) or when it holds `MAX_BATCH` samples (lockstep at tens of times real
+time, where a put per control step would cost more than the step); held samples also go out before a status event
+and on `flush()`. Batching keeps the order and loses nothing.
+
 Sessions are peers on loopback with multicast scouting off: the scoring side listens on one TCP endpoint, the
 publishers connect to it (or to a user's router with `connect`). Telemetry that scoring needs is published
 reliable with CongestionControl.BLOCK, so a slow subscriber slows the publisher instead of losing samples.
@@ -19,12 +27,15 @@ reliable with CongestionControl.BLOCK, so a slow subscriber slows the publisher 
 from __future__ import annotations
 
 import json
+import math
 import time
 
 import numpy as np
 
 DEFAULT_VEHICLE = "v1"
 DEFAULT_PORT = 7447
+MAX_BATCH = 64       # samples per payload at most
+MAX_DELAY_S = 0.005  # wall time between payloads below which samples are batched
 
 
 def _vec(name: str, n: int, suffixes=("x", "y", "z")) -> tuple:
@@ -77,9 +88,13 @@ def endpoint(port: int, host: str = "127.0.0.1") -> str:
 
 
 class Publisher:
-    """Publishes float64 samples of one schema and JSON events, reliable and blocking (no sample is dropped)."""
+    """Publishes float64 samples of one schema and JSON events, reliable and blocking (no sample is dropped).
 
-    def __init__(self, session, vehicle: str, role: str, schema: str):
+    Samples are batched as the module docstring says; `flush()` sends what is held (events flush first, so a
+    status event follows the samples before it; call it before closing the session)."""
+
+    def __init__(self, session, vehicle: str, role: str, schema: str, max_batch: int = MAX_BATCH,
+                 max_delay_s: float = MAX_DELAY_S):
         import zenoh
 
         self.fields = SCHEMAS[schema]
@@ -91,15 +106,38 @@ class Publisher:
             key(vehicle, f"{role}/status"), encoding=zenoh.Encoding.APPLICATION_JSON,
             congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
         self.buffer = np.zeros(len(self.fields))
-        self.sent = 0
+        self.sent = 0  # samples put (sent or held for the next payload)
+        self.payloads = 0
+        self._batch = np.zeros((max(1, int(max_batch)), len(self.fields)))
+        self._held = 0
+        self._max_delay = max_delay_s
+        self._last_flush = -math.inf
+        self._clock = time.perf_counter
 
     def put(self, buffer: np.ndarray | None = None) -> None:
-        """Send `buffer` (default: self.buffer, filled by the caller) as one sample."""
-        self._pub.put((self.buffer if buffer is None else buffer).tobytes())
+        """Publish `buffer` (default: self.buffer, filled by the caller) as the next sample (copied)."""
+        n = self._held
+        self._batch[n] = self.buffer if buffer is None else buffer
+        self._held = n = n + 1
         self.sent += 1
+        now = self._clock()
+        if n == len(self._batch) or now - self._last_flush >= self._max_delay:
+            self._pub.put(self._batch[:n].tobytes())
+            self.payloads += 1
+            self._held = 0
+            self._last_flush = now
+
+    def flush(self) -> None:
+        """Send the samples held for batching, if any."""
+        if self._held:
+            self._pub.put(self._batch[:self._held].tobytes())
+            self.payloads += 1
+            self._held = 0
+        self._last_flush = self._clock()
 
     def event(self, event: str, **fields) -> None:
-        """Send a JSON status event."""
+        """Send a JSON status event (after the samples held)."""
+        self.flush()
         self._status.put(json.dumps({"event": event, **fields}))
 
     def wait_for_subscriber(self, timeout_s: float) -> bool:
@@ -113,8 +151,9 @@ class Publisher:
 
 
 def decode(payload: bytes, schema: str) -> np.ndarray:
-    """The float64 array of one sample; raises ValueError when the size does not match the schema."""
+    """The (k, len(schema)) float64 samples of one payload (k >= 1, oldest first); ValueError when its size is
+    not a whole number of samples."""
     n = len(SCHEMAS[schema])
-    if len(payload) != 8 * n:
-        raise ValueError(f"{schema} sample of {len(payload)} bytes, expected {8 * n}")
-    return np.frombuffer(payload, dtype="<f8")
+    if len(payload) == 0 or len(payload) % (8 * n):
+        raise ValueError(f"{schema} payload of {len(payload)} bytes is not a whole number of {8 * n}-byte samples")
+    return np.frombuffer(payload, dtype="<f8").reshape(-1, n)

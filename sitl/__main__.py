@@ -98,6 +98,8 @@ def main(argv=None) -> int:
         if link is not None:
             link.close()
         if session is not None:
+            if pub is not None:
+                pub.flush()  # the samples held for batching (l1quad.telemetry)
             session.close()
 
 
