@@ -76,6 +76,7 @@ def session_config(listen: list[str] | None = None, connect: list[str] | None = 
     conf = {
         "mode": mode,
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+        "open": {"return_conditions": {"connect_scouted": False}},
         "listen": {"endpoints": list(listen or [])},
         "connect": {"endpoints": list(connect or [])},
     }
