@@ -1,6 +1,10 @@
 """`l1quad-autopilot`: the autopilot process (STC, NFTSTC, L1-STC, L1-NFTSTC at 100 Hz), a MAVLink vehicle."""
 from __future__ import annotations
 
+import gc
+
+gc.disable()  # for the start-up (imports, numba cache loads): l1quad.procs.startup_done
+
 import argparse
 import dataclasses
 import sys
@@ -72,6 +76,7 @@ def main(argv=None) -> int:
             pub = telemetry.Publisher(session, args.vehicle_id, "autopilot", "control")
             if args.zenoh_wait > 0 and not pub.wait_for_subscriber(args.zenoh_wait):
                 return procs.fail("l1quad-autopilot", f"no telemetry subscriber within {args.zenoh_wait:g} s")
+        procs.startup_done()
         sim = SimClient(args.sim, args.connect_timeout)
         if pub is not None:
             pub.event("started", controller=params.controller)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import signal
 import sys
@@ -33,6 +34,15 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
                    help="wait up to S seconds for a telemetry subscriber before starting (so none is lost)")
     g.add_argument("--no-zenoh", action="store_true", help="publish no telemetry")
     g.add_argument("--vehicle-id", default="v1", help="vehicle name in the Zenoh key space (default v1)")
+
+
+def startup_done() -> None:
+    """End of a process's start-up, whose entry module switched the cyclic GC off before its imports (numpy,
+    numba, pymavlink and numba's cache loads allocate ~10^5 objects and no garbage worth collecting: the
+    collections they trigger cost ~0.2 s of CPU): what is alive now is frozen (never scanned again) and the GC
+    is back on for the loop."""
+    gc.freeze()
+    gc.enable()
 
 
 def install_signal_handlers() -> None:

@@ -1,6 +1,10 @@
 """`l1quad-sim`: the simulated vehicle process (PX4 simulator API on TCP/UDP, Zenoh ground truth)."""
 from __future__ import annotations
 
+import gc
+
+gc.disable()  # for the start-up (imports, numba cache loads): l1quad.procs.startup_done
+
 import argparse
 import sys
 
@@ -72,6 +76,7 @@ def main(argv=None) -> int:
             if args.zenoh_wait > 0 and not pub.wait_for_subscriber(args.zenoh_wait):
                 return procs.fail("l1quad-sim", f"no telemetry subscriber within {args.zenoh_wait:g} s on "
                                                 f"{args.zenoh_connect or args.zenoh_listen}")
+        procs.startup_done()
         link.accept(args.connect_timeout)
         if pub is not None:
             pub.event("started", model=cfg.model, steps=cfg.steps, ts_s=cfg.ts_s, seed=cfg.seed)
