@@ -20,13 +20,15 @@ class TlogWriter:
         self.path = path
         self._fh = open(path, "wb")
         self._buf = bytearray()
-        self._clock = clock
+        self.clock = clock  # the records' time stamps (Unix seconds)
         self.frames = 0
 
-    def write(self, data: bytes) -> None:
+    def write(self, data: bytes, t_s: float | None = None) -> None:
+        """Log the frames of `data` (with what a previous call left unfinished), stamped `t_s` (Unix time in
+        seconds; default: now)."""
         buf = self._buf
         buf += data
-        ts = _TS.pack(int(self._clock() * 1e6))
+        ts = _TS.pack(int((self.clock() if t_s is None else t_s) * 1e6))
         i, n = 0, len(buf)
         out = []
         while i < n:

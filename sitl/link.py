@@ -64,6 +64,7 @@ class SimLink:
         self.port = (self.server or self.sock).getsockname()[1]
         self.pending: list = []
         self.tlog = None  # an l1quad.tlog.TlogWriter: every frame in both directions, when set
+        self._received: list = []  # (time, bytes) received and not logged yet
         self._poller = None
 
     def accept(self, timeout_s: float) -> None:
@@ -85,8 +86,6 @@ class SimLink:
 
     def send(self, data: bytes) -> None:
         """Send framed bytes to the autopilot; a vanished peer is a LinkError."""
-        if self.tlog is not None:
-            self.tlog.write(data)
         try:
             if self.transport == "tcp":
                 self.sock.sendall(data)
@@ -94,6 +93,21 @@ class SimLink:
                 self.sock.sendto(data, self.peer)
         except OSError as exc:
             raise LinkError(f"autopilot link lost while sending: {exc}") from None
+        if self.tlog is not None:
+            self._log(data)
+
+    def _log(self, sent) -> None:
+        """The .tlog records of what was received since the last send (stamped when it came), then of `sent`.
+
+        Logging happens after sending, while the autopilot works on the message, not on the lockstep's
+        round trip; the records keep the order of the link."""
+        tlog = self.tlog
+        if self._received:
+            for t_s, data in self._received:
+                tlog.write(data, t_s)
+            self._received.clear()
+        if sent is not None:
+            tlog.write(sent)
 
     def receive(self, timeout_s: float) -> list:
         """Messages that arrive within timeout_s (0 = poll). A closed TCP connection is a LinkError."""
@@ -113,11 +127,12 @@ class SimLink:
         if self.transport == "tcp" and not data:
             raise LinkError("the autopilot closed the simulator link")
         if self.tlog is not None:
-            self.tlog.write(data)
+            self._received.append((self.tlog.clock(), data))  # logged at the next send (_log)
         return self.endpoint.parse(data)
 
     def close(self) -> None:
         if self.tlog is not None:
+            self._log(None)
             self.tlog.close()
         for s in (self.sock, self.server):
             if s is not None:
