@@ -9,7 +9,7 @@ import argparse
 import dataclasses
 import sys
 
-from l1quad import geo, procs, telemetry
+from l1quad import geo, procs, sched, telemetry
 from l1quad.config import ConfigError, build
 from .commander import Commander
 from .core import FlightCore
@@ -41,12 +41,15 @@ def parse_args(argv=None):
     p.add_argument("--home", help="home LAT,LON,ALT (default: PX4 SITL's home in Zurich)")
     p.add_argument("--connect-timeout", type=float, default=30.0)
     procs.add_zenoh_args(p)
+    sched.add_args(p)
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     procs.install_signal_handlers()
+    if args.cpu is not None:
+        sched.pin_self(args.cpu)
     try:
         data = procs.load_config_file(args.config) if args.config else {}
         params = build(ControllerParams, dict(data.get("autopilot", {})), args.config or "<defaults>",
@@ -77,6 +80,8 @@ def main(argv=None) -> int:
             if args.zenoh_wait > 0 and not pub.wait_for_subscriber(args.zenoh_wait):
                 return procs.fail("l1quad-autopilot", f"no telemetry subscriber within {args.zenoh_wait:g} s")
         procs.startup_done()
+        if args.realtime:
+            print(f"l1quad-autopilot: scheduling: {sched.realtime()}", file=sys.stderr, flush=True)
         sim = SimClient(args.sim, args.connect_timeout)
         if pub is not None:
             pub.event("started", controller=params.controller)

@@ -86,7 +86,7 @@ def _fly_all(args, scenarios, controllers, out, rows, planned) -> None:
             else:
                 row, truth, control = run_processes(sc, c, out / f"{sc.name}-{c}-s{sc.seed}",
                                                     speed=args.speed or 0.0, zenoh_connect=args.zenoh_connect,
-                                                    progress=progress)
+                                                    progress=progress, pin=not args.no_pin)
                 telemetry_by_controller[c] = (truth, control)
             if progress is not None:
                 print("", file=sys.stderr)
@@ -129,6 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default out/SCENARIO)")
     r.add_argument("--speed", type=float, help="real time at this factor instead of lockstep")
     r.add_argument("--in-process", action="store_true", help="compose the pure parts in this process (fast path)")
+    r.add_argument("--no-pin", action="store_true",
+                   help="leave the CPU placement of the simulator and the autopilot to the OS (default: one CPU each)")
     r.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
                    help="use your Zenoh router instead of our loopback peer, e.g. tcp/127.0.0.1:7447")
     r.add_argument("--quiet", action="store_true", help="no progress output")

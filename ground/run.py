@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.reference import circle
-from l1quad import telemetry
+from l1quad import sched, telemetry
 from . import scoring
 from .mavclient import MavClient, MavError
 from .missions import deliver
@@ -70,9 +70,11 @@ def _stop(procs) -> None:
 
 
 def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float = 0.0, zenoh_connect=None,
-                  progress=None, sim_transport: str = "tcp"):
+                  progress=None, sim_transport: str = "tcp", pin: bool = True):
     """One run of `sc` with `controller` across the processes: (result row, truth array, control array).
 
+    With `pin` the simulator and the autopilot run on two CPUs (`l1quad.sched`); real time (speed > 0) also
+    gives them real-time priority where permitted.
     The telemetry arrays are also saved as run_dir/telemetry.npz (keys truth, control; columns: the schemas)."""
     import zenoh
 
@@ -91,10 +93,12 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                "--watchdog", "10", "--tlog", str(run_dir / "sim.tlog")] + zargs
     if speed > 0:
         sim_cmd += ["--speed", str(speed)]
+    pair = sched.cpu_pair() if pin else ()  # the simulator and the autopilot on two CPUs (l1quad.sched)
+    sim_cmd += sched.child_args(0, speed > 0, pair)
     gcs = MavClient(local=("127.0.0.1", 0))  # the autopilot streams to us as to QGroundControl
     ap_cmd = [py, "-m", "autopilot", "--config", str(cfg_path), "--controller", controller, "--start-gate",
               "--gcs", f"udp:127.0.0.1:{gcs.local_address[1]}",
-              "--sim", f"{sim_transport}:127.0.0.1:{sim_port}"] + zargs
+              "--sim", f"{sim_transport}:127.0.0.1:{sim_port}"] + zargs + sched.child_args(1, speed > 0, pair)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with zenoh.open(telemetry.session_config(listen, connect)) as session:
         sink = TelemetrySink(session)

@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from l1quad import geo, procs as l1procs, telemetry
+from l1quad import geo, procs as l1procs, sched, telemetry
 from .run import free_port
 
 
@@ -34,7 +34,8 @@ def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
           "--controller", args.controller, "--zenoh-connect", ep]
     for g in args.gcs:
         ap += ["--gcs", g]
-    return sim, ap
+    pair = sched.cpu_pair()  # real time: two CPUs and real-time priority where permitted (l1quad.sched)
+    return sim + sched.child_args(0, True, pair), ap + sched.child_args(1, True, pair)
 
 
 def main_sitl(args) -> int:

@@ -8,7 +8,7 @@ gc.disable()  # for the start-up (imports, numba cache loads): l1quad.procs.star
 import argparse
 import sys
 
-from l1quad import procs, telemetry
+from l1quad import procs, sched, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.tlog import TlogWriter
 from .link import LinkError, SimLink, run
@@ -37,12 +37,15 @@ def parse_args(argv=None):
     p.add_argument("--progress", action="store_true", help="print progress to stderr")
     p.add_argument("--tlog", help="write every MAVLink frame of the autopilot link to this .tlog file")
     procs.add_zenoh_args(p)
+    sched.add_args(p)
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     procs.install_signal_handlers()
+    if args.cpu is not None:
+        sched.pin_self(args.cpu)
     try:
         data = procs.load_config_file(args.config) if args.config else {}
         source = args.config or "<defaults>"
@@ -77,6 +80,8 @@ def main(argv=None) -> int:
                 return procs.fail("l1quad-sim", f"no telemetry subscriber within {args.zenoh_wait:g} s on "
                                                 f"{args.zenoh_connect or args.zenoh_listen}")
         procs.startup_done()
+        if args.realtime:
+            print(f"l1quad-sim: scheduling: {sched.realtime()}", file=sys.stderr, flush=True)
         link.accept(args.connect_timeout)
         if pub is not None:
             pub.event("started", model=cfg.model, steps=cfg.steps, ts_s=cfg.ts_s, seed=cfg.seed)

@@ -1,0 +1,72 @@
+"""Where and how the simulator and the autopilot run: CPU pinning and real-time priority (Linux; elsewhere, or
+without the permission, each call does nothing and says so).
+
+* `pin_self(cpu)`: the calling process (and the threads it starts afterwards, e.g. Zenoh's) on one CPU. Lockstep
+  runs pin the simulator and the autopilot to two different CPUs (`cpu_pair`): each keeps its caches and
+  neither is moved around by the scheduler's wake-up balancing, while the other's half of the round trip and its
+  own telemetry and logging overlap on the other core (`l1quad run`, `l1quad sitl`).
+* `realtime()`: SCHED_FIFO for the calling thread when permitted (root or CAP_SYS_NICE, or an RLIMIT_RTPRIO),
+  else the lowest nice value permitted: what flight software does on Linux so that other load on the machine
+  does not delay the 100 Hz loop. Call it after the helper threads are started (Zenoh's stay in the normal
+  class). Real-time runs only: a lockstep run as fast as possible must not take the machine from everyone else.
+"""
+from __future__ import annotations
+
+import os
+
+FIFO_PRIORITY = 10  # low among real-time priorities: above every normal task, below the kernel's own threads
+
+
+def cpu_pair(seed: int | None = None):
+    """Two different CPUs of this process's allowed set for (simulator, autopilot), or None when there are fewer
+    than two. Chosen by `seed` (default: our process id), so that parallel runs spread over a larger machine."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return None
+    if len(cpus) < 2:
+        return None
+    i = (os.getpid() if seed is None else seed) * 2 % len(cpus)
+    return cpus[i], cpus[(i + 1) % len(cpus)]
+
+
+def pin_self(cpu: int) -> bool:
+    """Run this process on `cpu` from now on; False (and nothing changed) where that is not possible."""
+    try:
+        os.sched_setaffinity(0, {int(cpu)})
+        return True
+    except (AttributeError, OSError, ValueError):
+        return False
+
+
+def realtime(priority: int = FIFO_PRIORITY) -> str:
+    """Raise the calling thread's scheduling class as far as permitted; returns what it got ('SCHED_FIFO 10',
+    'nice -10', 'normal')."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (AttributeError, OSError, ValueError):
+        pass
+    for nice in (-10, -5, -1):
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+            return f"nice {nice}"
+        except (AttributeError, OSError):
+            continue
+    return "normal"
+
+
+def add_args(p) -> None:
+    """--cpu and --realtime of the simulator and the autopilot (an argparse parser)."""
+    g = p.add_argument_group("scheduling")
+    g.add_argument("--cpu", type=int, metavar="N", help="run on CPU N only (l1quad run: two CPUs, one each)")
+    g.add_argument("--realtime", action="store_true",
+                   help="real-time priority for the loop (SCHED_FIFO where permitted, else a lower nice value)")
+
+
+def child_args(process: int, realtime_: bool = False, pair=None) -> list[str]:
+    """The scheduling arguments of the simulator (process 0) or the autopilot (process 1) of one run: the
+    CPU of `pair` (default `cpu_pair()`; an empty pair pins nothing), and --realtime when asked."""
+    pair = cpu_pair() if pair is None else pair
+    out = ["--cpu", str(pair[process])] if pair else []
+    return out + (["--realtime"] if realtime_ else [])
