@@ -125,13 +125,21 @@ def _free_port() -> int:
 
 
 def _cpu_times():
-    """(steal, total) jiffies of all CPUs from /proc/stat, or None where there is none."""
+    """(steal, total, busy) jiffies of all CPUs from /proc/stat, or None where there is none (busy: user, nice,
+    system, irq, softirq)."""
     try:
         with open("/proc/stat") as fh:
             vals = [int(v) for v in fh.readline().split()[1:]]
     except (OSError, ValueError):
         return None
-    return vals[7] if len(vals) > 7 else 0, sum(vals[:8])
+    return vals[7] if len(vals) > 7 else 0, sum(vals[:8]), sum(vals[:3]) + sum(vals[5:7])
+
+
+def _busy_pct(t0, t1):
+    """Share of all CPUs' time spent running something (anyone's) between two _cpu_times()."""
+    if t0 is None or t1 is None or t1[1] == t0[1]:
+        return None
+    return 100.0 * (t1[2] - t0[2]) / (t1[1] - t0[1])
 
 
 def _steal_pct(t0, t1):

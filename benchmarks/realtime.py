@@ -3,14 +3,18 @@ deadlines, sensor-to-actuator latency, the simulator's own pacing and step times
 
 Run: .venv/bin/python benchmarks/realtime.py                 (90 s of the circle in real time, Zenoh telemetry on)
      options: --duration S, --no-zenoh, --speed X, --warmup S (seconds left out of the statistics, default 1),
-              --json FILE
+              --json FILE, --load N (N CPU hogs `while 1: pass` run beside, as other load on the machine),
+              --no-rt (no real-time priority), --no-pin (no CPU pinning)
 
 How it measures without touching the protocol or the processes' code: both processes are this script's children
 (`--role sim` / `--role autopilot`), which run the product's own loops, `sitl.link.run(..., lockstep=False)` and
 `autopilot.link.ControlLoop.run()`, with the product's `Simulation`, `SimLink`, `SimClient` and `ControlLoop`
 subclassed only to take `time.perf_counter()` stamps around the calls the loops already make (the same bytes go
 over the same TCP loopback link; with Zenoh on, both publish their telemetry to a subscriber in this process,
-as `l1quad run` does). The autopilot is armed on the built-in circle from the first step (as `--arm`).
+as `l1quad run` does). The autopilot is armed on the built-in circle from the first step (as `--arm`). As
+`l1quad sitl` starts them, both children are pinned to two CPUs and take real-time priority (`l1quad.sched`:
+SCHED_FIFO where permitted, else a lower nice value; the table says which) after a start-up without cyclic GC
+(`l1quad.procs.startup_done`).
 
 Figures (after the warm-up, µs unless noted):
 * autopilot loop period error: |t_k - t_(k-1) - T_s| of the autopilot's actuator sends (the 100 Hz loop as it
@@ -46,7 +50,27 @@ PY = sys.executable
 
 
 # shared with the lockstep benchmark (this folder is on sys.path when a benchmark runs as a script)
-from lockstep import _cpu_times, _free_port, _steal_pct  # noqa: E402
+from lockstep import _busy_pct, _cpu_times, _free_port, _steal_pct  # noqa: E402
+
+
+# ------------------------------------------------------------------------------------------- both children
+
+def _startup(args, process: int) -> None:
+    """As the product's mains start: no cyclic GC until the loop, pinned to its CPU of the pair."""
+    import gc
+    gc.disable()
+    if args.cpu is not None:
+        from l1quad import sched
+        sched.pin_self(args.cpu)
+
+
+def _loop_ready(args) -> str:
+    """Start-up done (GC frozen and on again), real-time priority unless --no-rt; returns the scheduling."""
+    import os
+    from l1quad import procs, sched
+    procs.startup_done()
+    got = sched.realtime() if args.rt else "normal"
+    return got + (f", CPU {args.cpu}" if args.cpu is not None else "") + f", nice {os.getpriority(os.PRIO_PROCESS, 0)}"
 
 
 # ------------------------------------------------------------------------------------------- the simulator child
@@ -107,6 +131,7 @@ def sim_child(args) -> int:
             super().advance()
             self.step_s.append(perf() - t0)
 
+    _startup(args, 0)
     cfg = SimConfig(duration_s=args.duration)
     sim = TimedSim(cfg, load_vehicle())
     sim.warm_up()
@@ -118,7 +143,8 @@ def sim_child(args) -> int:
         session = zenoh.open(telemetry.session_config([], [args.zenoh]))
         pub = telemetry.Publisher(session, "v1", "sim", "truth")
         pub.wait_for_subscriber(15.0)
-    print("sim: ready", file=sys.stderr, flush=True)
+    scheduling = _loop_ready(args)
+    print(f"sim: ready ({scheduling})", file=sys.stderr, flush=True)
     link.accept(60.0)
     try:
         summary = sl.run(sim, link, pub, lockstep=False, speed=args.speed, watchdog_s=2.0)
@@ -130,7 +156,7 @@ def sim_child(args) -> int:
     tu = [k * sim.ts_us for k in range(len(link.send_t))]
     latency = [link.act_t[t] - s if t in link.act_t else float("nan") for t, s in zip(tu, link.send_t)]
     Path(args.out).write_text(json.dumps({
-        "summary": summary, "send_t": link.send_t, "latency_s": latency, "on_time": sim.on_time,
+        "summary": summary, "scheduling": scheduling, "send_t": link.send_t, "latency_s": latency, "on_time": sim.on_time,
         "step_s": sim.step_s, "ts_s": cfg.ts_s}))
     return 0
 
@@ -175,6 +201,7 @@ def autopilot_child(args) -> int:
             super().on_sensor(time_usec)
             self.sim.current_tu = None
 
+    _startup(args, 1)
     commander = Commander()
     core = FlightCore(ControllerParams(), reference=commander)
     core.warm_up()
@@ -188,6 +215,7 @@ def autopilot_child(args) -> int:
         session = zenoh.open(telemetry.session_config([], [args.zenoh]))
         pub = telemetry.Publisher(session, "v1", "autopilot", "control")
         pub.wait_for_subscriber(15.0)
+    scheduling = _loop_ready(args)
     sim = TimedClient(f"tcp:127.0.0.1:{args.port}", 60.0)
     loop = TimedLoop(core, sim, pub)
     try:
@@ -197,7 +225,7 @@ def autopilot_child(args) -> int:
         if session is not None:
             pub.flush()
             session.close()
-    Path(args.out).write_text(json.dumps({"reason": reason, "steps": sim.steps_t,
+    Path(args.out).write_text(json.dumps({"reason": reason, "scheduling": scheduling, "steps": sim.steps_t,
                                           "ts_s": core.params.ts_s}))
     return 0
 
@@ -212,8 +240,11 @@ def _pct(x) -> dict:
             "n": int(len(x))}
 
 
-def measure(duration_s: float, zenoh: bool = True, speed: float = 1.0, warmup_s: float = 1.0) -> dict:
-    """One real-time run of both processes; the figures of the module docstring (µs)."""
+def measure(duration_s: float, zenoh: bool = True, speed: float = 1.0, warmup_s: float = 1.0, rt: bool = True,
+            pin: bool = True, load: int = 0) -> dict:
+    """One real-time run of both processes (real-time priority with `rt`, on two CPUs with `pin`, beside `load`
+    CPU hogs); the figures of the module docstring (µs)."""
+    from l1quad import sched
     port = _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="l1quad-rt-"))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -232,8 +263,16 @@ def measure(duration_s: float, zenoh: bool = True, speed: float = 1.0, warmup_s:
     sim_cmd = me + ["--role", "sim", "--port", str(port), "--duration", str(duration_s), "--speed", str(speed),
                     "--out", str(tmp / "sim.json")] + zargs
     ap_cmd = me + ["--role", "autopilot", "--port", str(port), "--out", str(tmp / "ap.json")] + zargs
-    st0 = _cpu_times()
+    pair = sched.cpu_pair() if pin else None
+    if pair:
+        sim_cmd += ["--cpu", str(pair[0])]
+        ap_cmd += ["--cpu", str(pair[1])]
+    if rt:
+        sim_cmd.append("--rt")
+        ap_cmd.append("--rt")
     procs = []
+    hogs = [subprocess.Popen([PY, "-c", "while 1: pass"]) for _ in range(load)]
+    st0 = _cpu_times()
     try:
         sim_p = subprocess.Popen(sim_cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
         procs.append(sim_p)
@@ -247,11 +286,11 @@ def measure(duration_s: float, zenoh: bool = True, speed: float = 1.0, warmup_s:
         sim_p.wait(duration_s / speed + 120)
         ap_p.wait(60)
     finally:
-        for p in procs:
+        st1 = _cpu_times()
+        for p in procs + hogs:
             if p.poll() is None:
                 p.kill()
                 p.wait()
-    st1 = _cpu_times()
     if sim_p.returncode != 0 or ap_p.returncode != 0:
         raise RuntimeError(f"real-time run failed (sim {sim_p.returncode}, autopilot {ap_p.returncode}):\n"
                            f"{sim_err[-2000:]}")
@@ -289,7 +328,8 @@ def measure(duration_s: float, zenoh: bool = True, speed: float = 1.0, warmup_s:
         "sim_period_error_us": _pct(np.abs(sim_period - ts / speed) * 1e6),
         "sim_step_us": _pct(np.asarray(simd["step_s"])[skip:] * 1e6),
         "stale_actuator_messages": simd["summary"].get("stale_actuator_messages"),
-        "steal_pct": _steal_pct(st0, st1),
+        "steal_pct": _steal_pct(st0, st1), "busy_pct": _busy_pct(st0, st1), "cpu_hogs": load,
+        "scheduling": {"sim": simd.get("scheduling"), "autopilot": apd.get("scheduling")},
     }
     result.update(split)
     if sink is not None:
@@ -311,7 +351,11 @@ def print_table(r: dict, file=sys.stdout) -> None:
         print(f"  {name:44s} {d['p50']:9.1f} {d['p99']:9.1f} {d['max']:9.1f}  {unit}", file=file)
     print(f"real time x{r['speed']:g}, {r['duration_s']:g} s, Zenoh {'on' if r['zenoh'] else 'off'} "
           f"(first {r['warmup_s']:g} s left out)" +
-          (f", CPU steal {r['steal_pct']:.0f} %" if r.get("steal_pct") is not None else ""), file=file)
+          (f", CPU steal {r['steal_pct']:.0f} %" if r.get("steal_pct") is not None else "") +
+          (f", CPUs {r['busy_pct']:.0f} % busy" if r.get("busy_pct") is not None else "") +
+          f", {r.get('cpu_hogs', 0)} CPU hogs beside", file=file)
+    sch = r.get("scheduling") or {}
+    print(f"  scheduling: simulator {sch.get('sim')}; autopilot {sch.get('autopilot')}", file=file)
     print(f"  {'':44s} {'p50':>9s} {'p99':>9s} {'max':>9s}", file=file)
     row("autopilot 100 Hz loop period error", r["autopilot_period_error_us"])
     row("autopilot step (sensor in -> actuator out)", r["autopilot_step_latency_us"])
@@ -339,7 +383,12 @@ def main(argv=None) -> int:
     ap.add_argument("--role", choices=("sim", "autopilot"), help=argparse.SUPPRESS)
     ap.add_argument("--port", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
+    ap.add_argument("--load", type=int, default=0, metavar="N", help="run N CPU hogs beside (default 0)")
+    ap.add_argument("--no-rt", action="store_true", help="no real-time priority for the two processes")
+    ap.add_argument("--no-pin", action="store_true", help="do not pin the two processes to two CPUs")
     ap.add_argument("--zenoh", help=argparse.SUPPRESS)
+    ap.add_argument("--cpu", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--rt", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.role == "sim":
         return sim_child(args)
@@ -347,7 +396,8 @@ def main(argv=None) -> int:
         return autopilot_child(args)
     if args.duration <= 0 or args.speed <= 0:
         ap.error("--duration and --speed must be > 0")
-    r = measure(args.duration, zenoh=not args.no_zenoh, speed=args.speed, warmup_s=args.warmup)
+    r = measure(args.duration, zenoh=not args.no_zenoh, speed=args.speed, warmup_s=args.warmup, rt=not args.no_rt,
+                pin=not args.no_pin, load=args.load)
     print_table(r)
     if args.json:
         Path(args.json).write_text(json.dumps({"realtime": r}, indent=2))

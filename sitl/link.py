@@ -267,6 +267,26 @@ class ActuatorInput:
         return True
 
 
+POLL_RESOLUTION_S = 0.001  # poll() waits in whole milliseconds
+
+
+def receive_until(link: SimLink, target: float):
+    """The messages that arrive until the wall clock (`time.perf_counter`) reaches `target`, yielded as they come,
+    without spinning: the link is polled until about a millisecond before (poll's resolution), the rest is slept
+    (nanosecond resolution), then what came meanwhile is taken. A busy wait would take a core from the autopilot
+    and, under other load, get the simulator descheduled right at its deadline."""
+    perf = time.perf_counter
+    while True:
+        wait = target - perf()
+        if wait <= 2 * POLL_RESOLUTION_S:
+            break
+        yield from link.receive(wait - POLL_RESOLUTION_S)
+    wait = target - perf()
+    if wait > 0:
+        time.sleep(wait)
+    yield from link.receive(0.0)
+
+
 def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: float = 1.0,
         watchdog_s: float = 2.0, watchdog_action: str = "stop", progress=None, log=None,
         paced: bool = False) -> dict:
@@ -327,15 +347,9 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
                         else:
                             act.stale += 1
         else:
-            target = wall0 + (k + 1) * sim.cfg.ts_s / speed
-            while True:
-                now = time.perf_counter()
-                wait = target - now
-                for msg in link.receive(max(0.0, wait - 0.001) if wait > 0.002 else 0.0):
-                    if msg.get_msgId() == MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-                        act.apply(msg, sim)
-                if time.perf_counter() >= target:
-                    break
+            for msg in receive_until(link, wall0 + (k + 1) * sim.cfg.ts_s / speed):
+                if msg.get_msgId() == act_id:
+                    act.apply(msg, sim)
         if lockstep and paced:
             ahead = wall0 + (k + 1) * sim.cfg.ts_s / speed - time.perf_counter()
             if ahead > 0:
