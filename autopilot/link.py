@@ -49,6 +49,7 @@ class SimClient:
     def __init__(self, spec: str, timeout_s: float = 30.0, wanted=None):
         self.transport, self.host, self.port = parse_address(spec)
         self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT, wanted=self.WANTED if wanted is None else wanted)
+        self.spin = None  # an l1quad.sched.SpinWait: with a CPU of its own (autopilot.__main__)
         self._poller = None
         deadline = time.monotonic() + timeout_s
         if self.transport == "tcp":
@@ -80,12 +81,14 @@ class SimClient:
 
     def receive(self, timeout_s):
         """Messages within timeout_s (None = block). Returns None when the simulator closed the link."""
-        if timeout_s is not None:
+        spin = self.spin
+        if timeout_s is not None or spin is not None:
             poller = self._poller
             if poller is None:
                 poller = self._poller = select.poll()
                 poller.register(self.sock, select.POLLIN)
-            if not poller.poll(max(timeout_s, 0.0) * 1000.0):
+            if not (spin.wait(poller, timeout_s) if spin is not None else
+                    poller.poll(max(timeout_s, 0.0) * 1000.0)):
                 return []
         try:
             data = self.sock.recv(65536)  # blocking socket: with no timeout this is the wait itself

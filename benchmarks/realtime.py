@@ -217,6 +217,9 @@ def autopilot_child(args) -> int:
         pub.wait_for_subscriber(15.0)
     scheduling = _loop_ready(args)
     sim = TimedClient(f"tcp:127.0.0.1:{args.port}", 60.0)
+    if args.cpu is not None:  # as autopilot.__main__ on a CPU of its own (adaptive: it stops spinning at 1x)
+        from l1quad import sched
+        sim.spin = sched.SpinWait()
     loop = TimedLoop(core, sim, pub)
     try:
         reason = loop.run()

@@ -13,6 +13,7 @@ without the permission, each call does nothing and says so).
 from __future__ import annotations
 
 import os
+import time
 
 FIFO_PRIORITY = 10  # low among real-time priorities: above every normal task, below the kernel's own threads
 
@@ -70,3 +71,43 @@ def child_args(process: int, realtime_: bool = False, pair=None) -> list[str]:
     pair = cpu_pair() if pair is None else pair
     out = ["--cpu", str(pair[process])] if pair else []
     return out + (["--realtime"] if realtime_ else [])
+
+
+SPIN_S = 0.001  # lockstep: the peer's answer comes within ~100-300 us of work
+
+
+class SpinWait:
+    """Wait for a socket by polling it without blocking for up to `limit_s` first, then blocking (adaptive).
+
+    In lockstep each process waits ~100 us per step for the other; blocking, the waiting vCPU halts and waking
+    it costs more than the wait itself on a virtual machine (~140 us a hop measured here, against ~20 us
+    spinning). Spinning only pays when the two processes have a CPU each (pinned): on a shared CPU it would
+    take the time the peer needs to answer, so the processes use it only with --cpu. Disarms when the data
+    took longer than `limit_s` (a peer on a slower cadence: real time, a start gate) and re-arms when a
+    blocking wait was that short again."""
+
+    def __init__(self, limit_s: float = SPIN_S):
+        self.limit = limit_s
+        self.armed = True
+        self.spins = 0  # waits answered while spinning
+
+    def wait(self, poller, timeout_s: float | None) -> bool:
+        """`poller.poll` (a select.poll of one socket) within timeout_s seconds (None: no limit): True when ready."""
+        perf = time.perf_counter
+        t0 = perf()
+        if self.armed:
+            end = t0 + (self.limit if timeout_s is None else min(self.limit, timeout_s))
+            poll = poller.poll
+            while True:
+                if poll(0):
+                    self.spins += 1
+                    return True
+                if perf() >= end:
+                    break
+        if timeout_s is None:
+            ready = bool(poller.poll())
+        else:
+            left = timeout_s - (perf() - t0)
+            ready = bool(poller.poll(max(left, 0.0) * 1000.0))
+        self.armed = ready and perf() - t0 < self.limit
+        return ready

@@ -65,6 +65,7 @@ class SimLink:
         self.pending: list = []
         self.tlog = None  # an l1quad.tlog.TlogWriter: every frame in both directions, when set
         self._received: list = []  # (time, bytes) received and not logged yet
+        self.spin = None  # an l1quad.sched.SpinWait: lockstep with a CPU of its own (sitl.__main__)
         self._poller = None
 
     def accept(self, timeout_s: float) -> None:
@@ -118,7 +119,9 @@ class SimLink:
         if poller is None:
             poller = self._poller = select.poll()
             poller.register(self.sock, select.POLLIN)
-        if not poller.poll(max(timeout_s, 0.0) * 1000.0):
+        spin = self.spin
+        if not (spin.wait(poller, timeout_s) if spin is not None and timeout_s > 0 else
+                poller.poll(max(timeout_s, 0.0) * 1000.0)):
             return []
         try:
             data = self.sock.recv(65536) if self.transport == "tcp" else self.sock.recvfrom(65536)[0]

@@ -1,0 +1,71 @@
+"""Process placement and waiting: CPU pairs, pinning, the adaptive spin-then-block wait."""
+import os
+import select
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from l1quad import sched
+
+
+def test_cpu_pair_is_two_allowed_cpus_or_none():
+    cpus = sorted(os.sched_getaffinity(0))
+    for seed in range(5):
+        pair = sched.cpu_pair(seed)
+        if len(cpus) < 2:
+            assert pair is None
+        else:
+            assert pair[0] != pair[1] and set(pair) <= set(cpus)
+    assert sched.child_args(1, True, ()) == ["--realtime"]
+    assert sched.child_args(0, False, (3, 5)) == ["--cpu", "3"]
+
+
+def test_pin_self_and_realtime_in_a_child():
+    cpu = sorted(os.sched_getaffinity(0))[0]
+    code = ("import os; from l1quad import sched; ok = sched.pin_self(%d); got = sched.realtime(); "
+            "print(ok, os.sched_getaffinity(0) == {%d}, got)" % (cpu, cpu))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60).stdout.split()
+    assert out[:2] == ["True", "True"]
+    assert out[2] in ("SCHED_FIFO", "nice", "normal")
+    assert sched.pin_self(10 ** 6) is False  # no such CPU: nothing changes, nothing raised
+
+
+def test_spin_wait_spins_for_fast_answers_and_blocks_for_slow_ones():
+    a, b = socket.socketpair()
+    try:
+        p = select.poll()
+        p.register(a, select.POLLIN)
+        w = sched.SpinWait(0.01)
+        assert w.wait(p, 0.0) is False                 # nothing there: not ready, and now disarmed (too slow)
+        assert not w.armed
+        b.send(b"x")
+        assert w.wait(p, 1.0) is True and w.armed      # a short blocking wait re-arms
+        a.recv(10)
+        t0 = time.perf_counter()
+        b.send(b"y")
+        assert w.wait(p, None) is True and w.spins == 1  # armed: answered while spinning
+        a.recv(10)
+        assert w.wait(p, 0.05) is False and not w.armed  # 10 ms of spinning, then blocking until the timeout
+        assert time.perf_counter() - t0 >= 0.05
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.parametrize("timeout", [0.02, None])
+def test_spin_wait_returns_data_that_comes_after_the_spin(timeout):
+    a, b = socket.socketpair()
+    try:
+        p = select.poll()
+        p.register(a, select.POLLIN)
+        w = sched.SpinWait(0.001)
+        import threading
+        threading.Timer(0.005, lambda: b.send(b"z")).start()
+        assert w.wait(p, timeout) is True and a.recv(10) == b"z"
+        assert not w.armed  # it took longer than the spin
+    finally:
+        a.close()
+        b.close()
