@@ -148,7 +148,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                 f.close()
         truth, control = sink.arrays()
         sink.close()
-    np.savez_compressed(run_dir / "telemetry.npz", truth=truth, control=control)
+    np.savez(run_dir / "telemetry.npz", truth=truth, control=control)  # float64 noise: deflate saves 16 % in 0.7 s
     row = score_run(sc, controller, truth, control, sim_status=done.get("status", "done"))
     loop_wall = float(done.get("wall_time_s") or wall)  # the simulator's step loop, without process start-up
     row.update(wall_time_s=wall, loop_wall_time_s=loop_wall,
