@@ -1,13 +1,17 @@
 """`l1quad-autopilot`: the autopilot process (STC, NFTSTC, L1-STC, L1-NFTSTC at 100 Hz), a MAVLink vehicle."""
 from __future__ import annotations
 
+import gc
+
+gc.disable()  # for the start-up (imports, numba cache loads): l1quad.procs.startup_done
+
 import argparse
 import dataclasses
 import sys
 
 from l1quad import procs as _deps
 _deps.require("l1quad-autopilot", ("numpy", "numba", "pymavlink", "zenoh"))  # before the imports below need them: a clear error, not a traceback
-from l1quad import geo, procs, signing, telemetry
+from l1quad import geo, procs, sched, signing, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.mav import SIGNING_UNSIGNED_OK
 from l1quad.faults import FaultsConfig, seed_of
@@ -46,12 +50,15 @@ def parse_args(argv=None):
                         "replayed messages are refused")
     p.add_argument("--connect-timeout", type=float, default=30.0)
     procs.add_zenoh_args(p)
+    sched.add_args(p)
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     procs.install_signal_handlers()
+    if args.cpu is not None:
+        sched.pin_self(args.cpu)
     try:
         data = procs.load_config_file(args.config) if args.config else {}
         params = build(ControllerParams, dict(data.get("autopilot", {})), args.config or "<defaults>",
@@ -96,7 +103,12 @@ def main(argv=None) -> int:
             pub = telemetry.Publisher(session, args.vehicle_id, "autopilot", "control")
             if args.zenoh_wait > 0 and not pub.wait_for_subscriber(args.zenoh_wait):
                 return procs.fail("l1quad-autopilot", f"no telemetry subscriber within {args.zenoh_wait:g} s")
+        procs.startup_done()
+        if args.realtime:
+            print(f"l1quad-autopilot: scheduling: {sched.realtime()}", file=sys.stderr, flush=True)
         sim = SimClient(args.sim, args.connect_timeout)
+        if args.cpu is not None:  # on a CPU of its own: spin for the next sensor message (adaptive, l1quad.sched)
+            sim.spin = sched.SpinWait()
         if pub is not None:
             pub.event("started", controller=params.controller)
         gate = (lambda: commander.armed and commander.mode != "hold") if args.start_gate else None
@@ -128,6 +140,8 @@ def main(argv=None) -> int:
                       f"badly signed, {r['replayed']} replayed messages", file=sys.stderr, flush=True)
             gcs.close()
         if session is not None:
+            if pub is not None:
+                pub.flush()  # the samples held for batching (l1quad.telemetry)
             session.close()
 
 

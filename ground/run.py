@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.reference import circle
-from l1quad import telemetry
+from l1quad import sched, telemetry
 from . import scoring
 from .mavclient import MavClient, MavError
 from .missions import deliver
@@ -94,13 +94,16 @@ def _save_partial(run_dir: Path, sink):
 
 
 def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float = 0.0, zenoh_connect=None,
-                  progress=None, sim_transport: str = "tcp", paced: bool = False, extra_gcs=(), during=None):
+                  progress=None, sim_transport: str = "tcp", paced: bool = False, extra_gcs=(), during=None,
+                  pin: bool = True):
     """One run of `sc` with `controller` across the processes: (result row, truth array, control array).
 
     The telemetry arrays are also saved as run_dir/telemetry.npz (keys truth, control; columns: the schemas).
     `speed` > 0: real time at that factor, or with `paced` lockstep no faster than that. `extra_gcs`: more
     ground-station links of the autopilot (udp ports on 127.0.0.1, e.g. a second GCS or a fuzzer). `during()`,
-    when given, is called once the flight has started; what it returns, if callable, is called when it ends."""
+    when given, is called once the flight has started; what it returns, if callable, is called when it ends.
+    With `pin` the simulator and the autopilot run on two CPUs (`l1quad.sched`); real time (speed > 0, not
+    paced) also gives them real-time priority where permitted."""
     import zenoh
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -121,10 +124,13 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                "--watchdog", str(watchdog_s), "--tlog", str(run_dir / "sim.tlog")] + zargs
     if speed > 0:
         sim_cmd += ["--speed", str(speed)] + (["--lockstep"] if paced else [])
+    realtime = speed > 0 and not paced
+    pair = sched.cpu_pair() if pin else ()  # the simulator and the autopilot on two CPUs (l1quad.sched)
+    sim_cmd += sched.child_args(0, realtime, pair)
     gcs = MavClient(local=("127.0.0.1", 0))  # the autopilot streams to us as to QGroundControl
     ap_cmd = [py, "-m", "autopilot", "--config", str(cfg_path), "--controller", controller, "--start-gate",
               "--gcs", f"udp:127.0.0.1:{gcs.local_address[1]}",
-              "--sim", f"{sim_transport}:127.0.0.1:{sim_port}"] + zargs
+              "--sim", f"{sim_transport}:127.0.0.1:{sim_port}"] + zargs + sched.child_args(1, realtime, pair)
     for port in extra_gcs:
         ap_cmd += ["--gcs", f"udp:127.0.0.1:{port}"]
     stop_during = None
@@ -197,7 +203,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                 f.close()
         truth, control = sink.arrays()
         sink.close()
-    np.savez_compressed(run_dir / "telemetry.npz", truth=truth, control=control)
+    np.savez(run_dir / "telemetry.npz", truth=truth, control=control)  # float64 noise: deflate saves 16 % in 0.7 s
     row = score_run(sc, controller, truth, control, sim_status=done.get("status", "done"))
     loop_wall = float(done.get("wall_time_s") or wall)  # the simulator's step loop, without process start-up
     row.update(wall_time_s=wall, loop_wall_time_s=loop_wall,

@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from l1quad import geo, procs as l1procs, signing, telemetry
+from l1quad import geo, procs as l1procs, sched, signing, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.faults import FaultsConfig
 from sitl.sim import SimConfig
@@ -57,7 +57,8 @@ def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
         ap += ["--gcs", g]
     if getattr(args, "signing_key", None):
         ap += ["--signing-key", args.signing_key]  # the path: the key stays in the file
-    return sim, ap
+    pair = sched.cpu_pair()  # real time: two CPUs and real-time priority where permitted (l1quad.sched)
+    return sim + sched.child_args(0, True, pair), ap + sched.child_args(1, True, pair)
 
 
 def sitl_config(model: str, home) -> dict:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import signal
 import sys
@@ -53,6 +54,15 @@ def require(prog: str, names=tuple(DEPENDENCIES)) -> None:
         fail(prog, f"missing Python packages: {', '.join(missing)}. Install the project with `make test` (which "
                    f"bootstraps .venv) or `pip install -e .`, and run the .venv/bin/ commands")
         sys.exit(2)
+
+
+def startup_done() -> None:
+    """End of a process's start-up, whose entry module switched the cyclic GC off before its imports (numpy,
+    numba, pymavlink and numba's cache loads allocate ~10^5 objects and no garbage worth collecting: the
+    collections they trigger cost ~0.2 s of CPU): what is alive now is frozen (never scanned again) and the GC
+    is back on for the loop."""
+    gc.freeze()
+    gc.enable()
 
 
 def install_signal_handlers() -> None:

@@ -1,12 +1,16 @@
 """`l1quad-sim`: the simulated vehicle process (PX4 simulator API on TCP/UDP, Zenoh ground truth)."""
 from __future__ import annotations
 
+import gc
+
+gc.disable()  # for the start-up (imports, numba cache loads): l1quad.procs.startup_done
+
 import argparse
 import sys
 
 from l1quad import procs as _deps
 _deps.require("l1quad-sim", ("numpy", "numba", "pymavlink", "zenoh"))  # before the imports below need them: a clear error, not a traceback
-from l1quad import procs, telemetry
+from l1quad import procs, sched, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.faults import FaultsConfig
 from l1quad.tlog import TlogWriter
@@ -39,12 +43,15 @@ def parse_args(argv=None):
     p.add_argument("--progress", action="store_true", help="print progress to stderr")
     p.add_argument("--tlog", help="write every MAVLink frame of the autopilot link to this .tlog file")
     procs.add_zenoh_args(p)
+    sched.add_args(p)
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     procs.install_signal_handlers()
+    if args.cpu is not None:
+        sched.pin_self(args.cpu)
     try:
         data = procs.load_config_file(args.config) if args.config else {}
         source = args.config or "<defaults>"
@@ -71,6 +78,8 @@ def main(argv=None) -> int:
             link.tlog = TlogWriter(args.tlog)
         if faults.sim_active:
             print(f"l1quad-sim: faults: {faults.describe(('sim_link', 'sensors'))}", file=sys.stderr, flush=True)
+        if args.cpu is not None and args.speed <= 0:  # lockstep on a CPU of its own: spin for the answers
+            link.spin = sched.SpinWait()
         print(f"l1quad-sim: listening on {args.transport} {args.host}:{link.port} ({cfg.model} plant, "
               f"{'lockstep' if args.speed <= 0 else (f'lockstep paced at x{args.speed:g}' if args.lockstep else f'real time x{args.speed:g}')})", file=sys.stderr, flush=True)
         pub = None
@@ -81,6 +90,9 @@ def main(argv=None) -> int:
             if args.zenoh_wait > 0 and not pub.wait_for_subscriber(args.zenoh_wait):
                 return procs.fail("l1quad-sim", f"no telemetry subscriber within {args.zenoh_wait:g} s on "
                                                 f"{args.zenoh_connect or args.zenoh_listen}")
+        procs.startup_done()
+        if args.realtime:
+            print(f"l1quad-sim: scheduling: {sched.realtime()}", file=sys.stderr, flush=True)
         link.accept(args.connect_timeout)
         if pub is not None:
             pub.event("started", model=cfg.model, steps=cfg.steps, ts_s=cfg.ts_s, seed=cfg.seed)
@@ -110,6 +122,8 @@ def main(argv=None) -> int:
         if link is not None:
             link.close()
         if session is not None:
+            if pub is not None:
+                pub.flush()  # the samples held for batching (l1quad.telemetry)
             session.close()
 
 

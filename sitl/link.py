@@ -68,6 +68,8 @@ class SimLink:
         self.port = (self.server or self.sock).getsockname()[1]
         self.pending: list = []
         self.tlog = None  # an l1quad.tlog.TlogWriter: every frame in both directions, when set
+        self._received: list = []  # (time, bytes) received and not logged yet
+        self.spin = None  # an l1quad.sched.SpinWait: lockstep with a CPU of its own (sitl.__main__)
         self._poller = None
 
     def accept(self, timeout_s: float) -> None:
@@ -113,8 +115,6 @@ class SimLink:
 
     def send(self, data: bytes) -> None:
         """Send framed bytes to the autopilot; a vanished peer is a LinkError."""
-        if self.tlog is not None:
-            self.tlog.write(data)
         try:
             if self.transport == "tcp":
                 self.sock.sendall(data)
@@ -122,6 +122,21 @@ class SimLink:
                 self.sock.sendto(data, self.peer)
         except OSError as exc:
             raise LinkError(f"autopilot link lost while sending: {exc}") from None
+        if self.tlog is not None:
+            self._log(data)
+
+    def _log(self, sent) -> None:
+        """The .tlog records of what was received since the last send (stamped when it came), then of `sent`.
+
+        Logging happens after sending, while the autopilot works on the message, not on the lockstep's
+        round trip; the records keep the order of the link."""
+        tlog = self.tlog
+        if self._received:
+            for t_s, data in self._received:
+                tlog.write(data, t_s)
+            self._received.clear()
+        if sent is not None:
+            tlog.write(sent)
 
     def receive(self, timeout_s: float) -> list:
         """Messages that arrive within timeout_s (0 = poll). A closed TCP connection is a LinkError."""
@@ -132,7 +147,9 @@ class SimLink:
         if poller is None:
             poller = self._poller = select.poll()
             poller.register(self.sock, select.POLLIN)
-        if not poller.poll(max(timeout_s, 0.0) * 1000.0):
+        spin = self.spin
+        if not (spin.wait(poller, timeout_s) if spin is not None and timeout_s > 0 else
+                poller.poll(max(timeout_s, 0.0) * 1000.0)):
             return []
         try:
             data = self.sock.recv(65536) if self.transport == "tcp" else self.sock.recvfrom(65536)[0]
@@ -141,11 +158,12 @@ class SimLink:
         if self.transport == "tcp" and not data:
             raise LinkError("the autopilot closed the simulator link")
         if self.tlog is not None:
-            self.tlog.write(data)
+            self._received.append((self.tlog.clock(), data))  # logged at the next send (_log)
         return self.endpoint.parse(data)
 
     def close(self) -> None:
         if self.tlog is not None:
+            self._log(None)
             self.tlog.close()
         for s in (self.sock, self.server):
             if s is not None:
@@ -312,6 +330,26 @@ class Watchdog:
                   f"reconnect on tcp 127.0.0.1:{link.port}")
 
 
+POLL_RESOLUTION_S = 0.001  # poll() waits in whole milliseconds
+
+
+def receive_until(link: SimLink, target: float):
+    """The messages that arrive until the wall clock (`time.perf_counter`) reaches `target`, yielded as they come,
+    without spinning: the link is polled until about a millisecond before (poll's resolution), the rest is slept
+    (nanosecond resolution), then what came meanwhile is taken. A busy wait would take a core from the autopilot
+    and, under other load, get the simulator descheduled right at its deadline."""
+    perf = time.perf_counter
+    while True:
+        wait = target - perf()
+        if wait <= 2 * POLL_RESOLUTION_S:
+            break
+        yield from link.receive(wait - POLL_RESOLUTION_S)
+    wait = target - perf()
+    if wait > 0:
+        time.sleep(wait)
+    yield from link.receive(0.0)
+
+
 def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: float = 1.0,
         watchdog_s: float = 2.0, watchdog_action: str = "stop", progress=None, log=None,
         paced: bool = False, reconnect: bool = False, faults=None) -> dict:
@@ -402,26 +440,23 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
             pass  # no autopilot connected (reconnect): the vehicle flies on its last command, or falls
         else:
             target = wall0 + (k + 1) * sim.cfg.ts_s / speed
-            while True:
-                now = time.perf_counter()
-                wait = target - now
-                try:
-                    msgs = link.receive(max(0.0, wait - 0.001) if wait > 0.002 else 0.0) if connected else ()
-                except LinkError as exc:
-                    dog.lost(link, exc, reconnect)
-                    connected, msgs = False, ()
+            try:
+                msgs = receive_until(link, target) if connected else ()
                 for msg in msgs:
-                    if msg.get_msgId() == MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                    if msg.get_msgId() == act_id:
                         last_answer = time.perf_counter()
                         dog.tripped = False
                         if shaper is None:
                             act.apply(msg, sim)
                         else:
                             shaper.downlink(msg, act, sim)
-                if not connected and wait > 0.002:
-                    time.sleep(min(wait - 0.001, 0.005))
-                if time.perf_counter() >= target:
-                    break
+            except LinkError as exc:
+                dog.lost(link, exc, reconnect)
+                connected = False
+            if not connected:  # nobody to listen to (reconnect): keep the period
+                wait = target - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
             if not dog.tripped and time.perf_counter() - last_answer > watchdog_s:
                 dog.tripped = True
                 dog.fire(f"no HIL_ACTUATOR_CONTROLS for {watchdog_s:g} s of wall time", waited_s=watchdog_s)
