@@ -1,24 +1,37 @@
-"""Lockstep speed across the two processes (simulator and autopilot over MAVLink on TCP loopback), and the
-per-call cost of the hot MAVLink encode/decode functions.
+"""Lockstep speed across the processes (simulator and autopilot over MAVLink on TCP loopback; `l1quad run` with
+its ground station and scoring), and the per-call cost of the hot MAVLink encode/decode functions.
 
-Run: .venv/bin/python benchmarks/lockstep.py            (90 s circle: without Zenoh, with Zenoh, `l1quad run`)
+Run: .venv/bin/python benchmarks/lockstep.py            (90 s wind: without Zenoh, with Zenoh, `l1quad run wind`
+                                                         and `l1quad run circle`)
      .venv/bin/python benchmarks/lockstep.py --quick    (per-call costs and one run without Zenoh)
-     options: --duration S, --repeat N (best of N), --only calls|plain|zenoh|cli, --json FILE
+     options: --duration S, --repeat N (best of N), --only calls|plain|zenoh|cli, --scenario NAME (repeatable;
+              default wind and circle: the first one for the plain and Zenoh runs), --no-pin, --cpu, --json FILE
 
 Figures:
 * per call (µs, best of several batches after a warm-up): the simulator's encoding of one step (ODOMETRY,
   HIL_STATE_QUATERNION, HIL_SENSOR, + HIL_GPS at 10 Hz), the autopilot's parse of it, the actuator message both
   ways, and pymavlink's own encode/decode of the same messages for comparison.
-* lockstep runs: `loop` is the simulator's own step-loop wall time ("simulated in"), which includes the
-  autopilot's first control step (numba loading its cached kernel, ~0.5-1 s, outside the link); `steady` is the
-  µs per step between the simulator's progress reports at step 500 and the last one, i.e. the per-step round trip
-  once warm; RTF = simulated time / wall time of each.
-* `l1quad run circle --controller l1-nftstc` (Zenoh telemetry to a scoring subscriber): the RTF it prints, whose
-  wall time runs from starting the processes to the last sample, so it includes their start-up (imports, numba
-  cache loads, Zenoh sessions) as well.
-The machine has 2 cores: the two processes and Zenoh's threads share them, so other load skews every figure, and
-so does the hypervisor: "CPU steal" is the share of CPU time given to other virtual machines during the run (from
-/proc/stat); figures taken at more than a few percent of steal are slower than the code. Use --repeat.
+* plain / Zenoh runs (`python -m sitl --config SCENARIO` and `python -m autopilot --config SCENARIO --arm`: the
+  scenario's plant, wind and gains, the built-in circle, no ground station, no .tlog; pinned to two CPUs as
+  `l1quad run` pins them unless --no-pin): `loop` is the simulator's own step-loop wall time ("simulated in"),
+  from its first sensor message to its last step; `steady` is the µs per step between the simulator's progress
+  reports at step 500 and the last one, i.e. the per-step round trip once warm; RTF = simulated time / wall time
+  of each. With --cpu: the CPU time per step of both processes (net of a 1-step run's CPU).
+* `l1quad run SCENARIO --controller l1-nftstc --no-plots` (the product: ground station over MAVLink, start gate,
+  .tlog, Zenoh telemetry to the scoring subscriber), three wall times and their RTF (90 s / wall):
+  - flight: the simulator's step loop (the RTF `l1quad run` prints): from its first sensor message, which waits
+    at the start gate while the ground delivers parameters, mission and arming (~10-30 ms), to its last step;
+    no start-up in it, i.e. the steady-state RTF of the flight;
+  - run: `wall_time_s` of results.json, from spawning the simulator and the autopilot to both having exited
+    (their start-up: interpreter, imports, numba cache loads, Zenoh sessions; the delivery; the flight; their
+    exit);
+  - command: the whole `l1quad run` process from exec to exit (also the ground's own imports and Zenoh session,
+    the scoring and writing telemetry.npz and results.json), the end-to-end figure a user waits for;
+  plus the CPU seconds of all three processes and the share of the machine others used meanwhile.
+The machine has 2 cores: the processes and Zenoh's threads share them, so other load skews every figure, and so
+does the hypervisor: "CPU steal" is the share of CPU time given to other virtual machines during the run, "others"
+the share of both CPUs busy with processes not ours (from /proc/stat); figures taken while others use more than
+a few percent are slower than the code. Use --repeat (the best is reported, all are in the JSON).
 """
 from __future__ import annotations
 
@@ -155,8 +168,27 @@ def _children_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def lockstep_run(duration_s: float, zenoh: bool) -> dict:
-    """One lockstep run of the circle across the two processes; figures as in the module docstring."""
+def _scenario_config(scenario: str, duration_s: float, folder: str) -> str:
+    """The resolved scenario as the processes take it (`--config`), written into folder; its path."""
+    from ground import scenario as scen
+
+    sc = scen.load(scenario, duration_s=duration_s)
+    path = Path(folder) / f"{scenario}.json"
+    scen.write_json(path, sc.process_config("l1-nftstc"))
+    return str(path)
+
+
+def _sched_args(process: int, pin: bool) -> list[str]:
+    """The CPU placement `l1quad run` gives the simulator (0) / autopilot (1), unless pin is off."""
+    if not pin:
+        return []
+    from l1quad import sched
+
+    return sched.child_args(process, False, sched.cpu_pair(seed=0))
+
+
+def lockstep_run(duration_s: float, zenoh: bool, scenario: str = "wind", pin: bool = True) -> dict:
+    """One lockstep run of `scenario` across the two processes; figures as in the module docstring."""
     port = _free_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     zargs = ["--no-zenoh"]
@@ -171,10 +203,12 @@ def lockstep_run(duration_s: float, zenoh: bool) -> dict:
         session = z.open(telemetry.session_config([ep], []))
         sink = TelemetrySink(session)
         zargs = ["--zenoh-connect", ep, "--zenoh-wait", "15"]
-    sim_cmd = [PY, "-m", "sitl", "--duration", str(duration_s), "--port", str(port), "--progress",
-               "--watchdog", "20"] + zargs
-    ap_cmd = [PY, "-m", "autopilot", "--sim", f"tcp:127.0.0.1:{port}", "--arm",
-              "--controller", "l1-nftstc"] + zargs
+    cfg_dir = tempfile.TemporaryDirectory(prefix="l1quad-bench-")
+    cfg = _scenario_config(scenario, duration_s, cfg_dir.name)
+    sim_cmd = [PY, "-m", "sitl", "--config", cfg, "--port", str(port), "--progress",
+               "--watchdog", "20"] + zargs + _sched_args(0, pin)
+    ap_cmd = [PY, "-m", "autopilot", "--config", cfg, "--sim", f"tcp:127.0.0.1:{port}", "--arm",
+              "--controller", "l1-nftstc"] + zargs + _sched_args(1, pin)
     marks: list[tuple[int, float]] = []
     lines: list[str] = []
     cpu0 = _children_cpu_s()
@@ -203,12 +237,14 @@ def lockstep_run(duration_s: float, zenoh: bool) -> dict:
             if p is not None and p.poll() is None:
                 p.kill()
                 p.wait()
+    cfg_dir.cleanup()
     done = [ln for ln in lines if "simulated in" in ln]
     if sim_p.returncode != 0 or not done:
         raise RuntimeError("lockstep run failed:\n" + "\n".join(lines[-10:] + ap_err[-10:]))
     m = re.search(r"(\d+) steps, ([\d.]+) s simulated in ([\d.]+) s", done[-1])
     steps, sim_s, loop_s = int(m.group(1)), float(m.group(2)), float(m.group(3))
-    row = {"zenoh": zenoh, "steps": steps, "sim_time_s": sim_s, "loop_wall_s": loop_s, "loop_rtf": sim_s / loop_s,
+    row = {"scenario": scenario, "zenoh": zenoh, "pinned": pin, "steps": steps, "sim_time_s": sim_s,
+           "loop_wall_s": loop_s, "loop_rtf": sim_s / loop_s if loop_s > 0 else None,
            "loop_us_per_step": loop_s / steps * 1e6, "cpu_s": cpu, "steal_pct": steal}
     warm = [mk for mk in marks if mk[0] >= 500]
     if len(warm) >= 2:
@@ -225,25 +261,41 @@ def lockstep_run(duration_s: float, zenoh: bool) -> dict:
     return row
 
 
-def cli_run(duration_s: float) -> dict:
-    """`l1quad run circle --controller l1-nftstc`: its RTF (wall time includes process start-up)."""
+def cli_run(duration_s: float, scenario: str = "wind") -> dict:
+    """`l1quad run SCENARIO --controller l1-nftstc --no-plots`: its flight, run and command wall times (module
+    docstring)."""
     with tempfile.TemporaryDirectory(prefix="l1quad-bench-") as out:
         # `l1quad run ...`, importing from ROOT (so a copy of the tree benchmarks its own code)
-        cmd = [PY, "-c", "import sys; from ground.cli import main; sys.exit(main(sys.argv[1:]))", "run", "circle",
-               "--controller", "l1-nftstc", "--out", out, "--quiet"]
+        cmd = [PY, "-c", "import sys; from ground.cli import main; sys.exit(main(sys.argv[1:]))", "run", scenario,
+               "--controller", "l1-nftstc", "--out", out, "--quiet", "--no-plots"]
         if duration_s != 90.0:
             cmd += ["--duration", str(duration_s)]
         st0 = _cpu_times()
+        cpu0 = _children_cpu_s()
+        t0 = time.perf_counter()
         p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
-        steal = _steal_pct(st0, _cpu_times())
+        command_s = time.perf_counter() - t0
+        cpu = _children_cpu_s() - cpu0
+        st1 = _cpu_times()
         if p.returncode != 0:
             raise RuntimeError(f"l1quad run failed ({p.returncode}):\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}")
         row = json.loads((Path(out) / "results.json").read_text())["runs"][0]
-        logs = {f.name: f.read_text() for f in Path(out).rglob("*.log")}
-    m = re.search(r"simulated in ([\d.]+) s", logs.get("sim.log", ""))
-    return {"rtf": row["real_time_factor"], "wall_time_s": row["wall_time_s"], "sim_time_s": row["sim_time_s"],
-            "sim_loop_wall_s": float(m.group(1)) if m else None, "bad_packets": row.get("bad_packets"),
-            "steal_pct": steal}
+    sim_s = row["sim_time_s"]
+    flight = row.get("loop_wall_time_s") or sim_s / row["real_time_factor"]
+    return {"scenario": scenario, "ise": row["ise"], "iae": row["iae"], "sim_time_s": sim_s,
+            "flight_wall_s": flight, "flight_rtf": sim_s / flight, "rtf": row["real_time_factor"],
+            "run_wall_s": row["wall_time_s"], "run_rtf": sim_s / row["wall_time_s"],
+            "command_wall_s": command_s, "command_rtf": sim_s / command_s, "cpu_s": cpu,
+            "bad_packets": row.get("bad_packets"), "steal_pct": _steal_pct(st0, st1),
+            "others_pct": _others_pct(st0, st1, cpu)}
+
+
+def _others_pct(t0, t1, own_cpu_s: float):
+    """Share of both CPUs busy with processes other than ours (own_cpu_s of CPU) between two _cpu_times()."""
+    if t0 is None or t1 is None or t1[1] == t0[1]:
+        return None
+    hz = os.sysconf("SC_CLK_TCK")
+    return max(0.0, 100.0 * ((t1[2] - t0[2]) - own_cpu_s * hz) / (t1[1] - t0[1]))
 
 
 def main(argv=None) -> int:
@@ -257,10 +309,15 @@ def main(argv=None) -> int:
     ap.add_argument("--cpu", action="store_true",
                     help="also CPU time per step of both processes (a short extra run measures start-up)")
     ap.add_argument("--root", help="benchmark the processes of another copy of the tree (default: this one)")
+    ap.add_argument("--scenario", action="append", help="scenario of the cross-process runs (repeatable; default "
+                    "wind and circle for `l1quad run`, the first for the plain and Zenoh runs)")
+    ap.add_argument("--no-pin", action="store_true", help="plain and Zenoh runs: leave the CPU placement to the OS")
     args = ap.parse_args(argv)
     if args.root:
         global ROOT
         ROOT = Path(args.root).resolve()
+    scenarios = args.scenario or ["wind", "circle"]
+    pin = not args.no_pin
     parts = args.only or (["calls", "plain"] if args.quick else ["calls", "plain", "zenoh", "cli"])
     result: dict = {}
     if "calls" in parts:
@@ -272,16 +329,18 @@ def main(argv=None) -> int:
     for kind in ("plain", "zenoh"):
         if kind not in parts:
             continue
-        rows = [lockstep_run(args.duration, zenoh=(kind == "zenoh")) for _ in range(args.repeat)]
+        zen = kind == "zenoh"
+        rows = [lockstep_run(args.duration, zen, scenarios[0], pin) for _ in range(args.repeat)]
         best = min(rows, key=lambda r: r.get("steady_us_per_step", r["loop_us_per_step"]))
         if args.cpu:  # CPU per step of both processes, net of start-up (a 1-step run's CPU)
-            base = min(lockstep_run(0.01, zenoh=(kind == "zenoh"))["cpu_s"] for _ in range(2))
+            base = min(lockstep_run(0.01, zen, scenarios[0], pin)["cpu_s"] for _ in range(2))
             for r in rows:
                 r["cpu_us_per_step"] = (r["cpu_s"] - base) / r["steps"] * 1e6
             best["startup_cpu_s"] = base
         result[f"lockstep_{kind}"] = {"best": best, "runs": rows}
-        label = "with Zenoh telemetry" if kind == "zenoh" else "without Zenoh"
-        print(f"lockstep {args.duration:g} s circle, {label} (best of {len(rows)}):")
+        label = "with Zenoh telemetry" if zen else "without Zenoh"
+        print(f"lockstep {args.duration:g} s {scenarios[0]}, simulator + autopilot {label}"
+              f"{', pinned to 2 CPUs' if pin else ''} (best of {len(rows)}):")
         steal = f"  (CPU steal {best['steal_pct']:.0f} %)" if best.get("steal_pct") is not None else ""
         print(f"  loop   {best['loop_wall_s']:7.2f} s  {best['loop_us_per_step']:7.1f} µs/step  RTF "
               f"{best['loop_rtf']:6.1f}x{steal}")
@@ -293,13 +352,20 @@ def main(argv=None) -> int:
         if "truth_samples" in best:
             print(f"  telemetry received: {best['truth_samples']} truth, {best['control_samples']} control samples")
     if "cli" in parts:
-        rows = [cli_run(args.duration) for _ in range(args.repeat)]
-        best = max(rows, key=lambda r: r["rtf"])
-        result["l1quad_run"] = {"best": best, "runs": rows}
-        print(f"l1quad run circle --controller l1-nftstc (best of {len(rows)}): RTF {best['rtf']:.1f}x, wall "
-              f"{best['wall_time_s']:.2f} s incl. start-up (sim loop {best['sim_loop_wall_s']} s), "
-              f"bad packets {best['bad_packets']}"
-              + (f" (CPU steal {best['steal_pct']:.0f} %)" if best.get("steal_pct") is not None else ""))
+        result["l1quad_run"] = {}
+        for k, scenario in enumerate(scenarios):
+            rows = [cli_run(args.duration, scenario) for _ in range(args.repeat if k == 0 else 1)]
+            best = max(rows, key=lambda r: r["flight_rtf"])
+            result["l1quad_run"][scenario] = {"best": best, "runs": rows}
+            print(f"l1quad run {scenario} --controller l1-nftstc (best of {len(rows)}; ISE {best['ise']:.2f}, "
+                  f"IAE {best['iae']:.2f}, bad packets {best['bad_packets']}):")
+            print(f"  flight   {best['flight_wall_s']:6.2f} s  RTF {best['flight_rtf']:5.1f}x  (the simulator's step "
+                  "loop: steady state, no start-up)")
+            print(f"  run      {best['run_wall_s']:6.2f} s  RTF {best['run_rtf']:5.1f}x  (processes spawned -> exited)")
+            print(f"  command  {best['command_wall_s']:6.2f} s  RTF {best['command_rtf']:5.1f}x  (l1quad run, exec -> "
+                  f"exit); CPU {best['cpu_s']:.2f} s" +
+                  (f"; CPU steal {best['steal_pct']:.0f} %" if best.get("steal_pct") is not None else "") +
+                  (f", others {best['others_pct']:.0f} %" if best.get("others_pct") is not None else ""))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     return 0

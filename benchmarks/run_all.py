@@ -63,14 +63,17 @@ def rows_of(name: str, fig: dict) -> list[tuple[str, str, float | None, str]]:
             best = fig.get(f"lockstep_{kind}", {}).get("best")
             if best:
                 label = "with Zenoh" if kind == "zenoh" else "without Zenoh"
-                rows.append((name, f"lockstep 90 s circle {label}: loop RTF", best["loop_rtf"], "x"))
+                rows.append((name, f"lockstep 90 s {best.get('scenario', 'circle')} {label}: loop RTF",
+                             best["loop_rtf"], "x"))
                 rows.append((name, f"lockstep {label}: loop time per step", best["loop_us_per_step"], "µs"))
                 if "steady_us_per_step" in best:
                     rows.append((name, f"lockstep {label}: steady time per step", best["steady_us_per_step"],
                                  "µs"))
-        cli = fig.get("l1quad_run", {}).get("best")
-        if cli:
-            rows.append((name, "l1quad run circle (incl. start-up): RTF", cli["rtf"], "x"))
+        for scenario, runs in fig.get("l1quad_run", {}).items():
+            cli = runs["best"]
+            rows.append((name, f"l1quad run {scenario}: flight RTF (steady state)", cli["flight_rtf"], "x"))
+            rows.append((name, f"l1quad run {scenario}: run RTF (processes spawned -> exited)", cli["run_rtf"], "x"))
+            rows.append((name, f"l1quad run {scenario}: command wall (exec -> exit)", cli["command_wall_s"], "s"))
     elif name == "realtime":
         r = fig.get("realtime", {})
         for key, label in (("autopilot_period_error_us", "autopilot 100 Hz loop period error"),
