@@ -74,6 +74,7 @@ def child_args(process: int, realtime_: bool = False, pair=None) -> list[str]:
 
 
 SPIN_S = 0.001  # lockstep: the peer's answer comes within ~100-300 us of work
+SPIN_BACKOFF_MAX = 1024  # waits
 
 
 class SpinWait:
@@ -82,32 +83,37 @@ class SpinWait:
     In lockstep each process waits ~100 us per step for the other; blocking, the waiting vCPU halts and waking
     it costs more than the wait itself on a virtual machine (~140 us a hop measured here, against ~20 us
     spinning). Spinning only pays when the two processes have a CPU each (pinned): on a shared CPU it would
-    take the time the peer needs to answer, so the processes use it only with --cpu. Disarms when the data
-    took longer than `limit_s` (a peer on a slower cadence: real time, a start gate) and re-arms when a
-    blocking wait was that short again."""
+    take the time the peer needs to answer, so the processes use it only with --cpu. A spin that ends without
+    data (a peer on a slower cadence: real time, the start gate; or other load taking the peer's CPU, when a
+    sleeping waiter gets the CPU back sooner than a spinning one) makes the next waits block, twice as many
+    after each such spin up to SPIN_BACKOFF_MAX, half as many after each spin that got its data."""
 
     def __init__(self, limit_s: float = SPIN_S):
         self.limit = limit_s
-        self.armed = True
-        self.spins = 0  # waits answered while spinning
+        self.spins = 0       # waits answered while spinning
+        self.misses = 0      # spins that ended without data
+        self._skip = 0       # waits to block before spinning again
+        self._penalty = 1
 
     def wait(self, poller, timeout_s: float | None) -> bool:
         """`poller.poll` (a select.poll of one socket) within timeout_s seconds (None: no limit): True when ready."""
         perf = time.perf_counter
         t0 = perf()
-        if self.armed:
+        if self._skip:
+            self._skip -= 1
+        else:
             end = t0 + (self.limit if timeout_s is None else min(self.limit, timeout_s))
             poll = poller.poll
             while True:
                 if poll(0):
                     self.spins += 1
+                    self._penalty = max(1, self._penalty >> 1)
                     return True
                 if perf() >= end:
                     break
+            self.misses += 1
+            self._skip = self._penalty
+            self._penalty = min(2 * self._penalty, SPIN_BACKOFF_MAX)
         if timeout_s is None:
-            ready = bool(poller.poll())
-        else:
-            left = timeout_s - (perf() - t0)
-            ready = bool(poller.poll(max(left, 0.0) * 1000.0))
-        self.armed = ready and perf() - t0 < self.limit
-        return ready
+            return bool(poller.poll())
+        return bool(poller.poll(max(timeout_s - (perf() - t0), 0.0) * 1000.0))

@@ -33,23 +33,29 @@ def test_pin_self_and_realtime_in_a_child():
     assert sched.pin_self(10 ** 6) is False  # no such CPU: nothing changes, nothing raised
 
 
-def test_spin_wait_spins_for_fast_answers_and_blocks_for_slow_ones():
+def test_spin_wait_spins_for_fast_answers_and_backs_off_after_misses():
     a, b = socket.socketpair()
     try:
         p = select.poll()
         p.register(a, select.POLLIN)
-        w = sched.SpinWait(0.01)
-        assert w.wait(p, 0.0) is False                 # nothing there: not ready, and now disarmed (too slow)
-        assert not w.armed
+        w = sched.SpinWait(0.005)
         b.send(b"x")
-        assert w.wait(p, 1.0) is True and w.armed      # a short blocking wait re-arms
+        assert w.wait(p, None) is True and (w.spins, w.misses) == (1, 0)  # answered while spinning
         a.recv(10)
         t0 = time.perf_counter()
-        b.send(b"y")
-        assert w.wait(p, None) is True and w.spins == 1  # armed: answered while spinning
-        a.recv(10)
-        assert w.wait(p, 0.05) is False and not w.armed  # 10 ms of spinning, then blocking until the timeout
-        assert time.perf_counter() - t0 >= 0.05
+        assert w.wait(p, 0.03) is False and w.misses == 1   # 5 ms of spinning, then blocking until the timeout
+        assert time.perf_counter() - t0 >= 0.03
+        for k in range(1):                                  # the next wait blocks (penalty 1) ...
+            b.send(b"y")
+            assert w.wait(p, 1.0) is True and w.spins == 1
+            a.recv(10)
+        assert w.wait(p, 0.0) is False and w.misses == 2    # ... then it spins again: another miss, 2 to block
+        for k in range(2):
+            b.send(b"z")
+            assert w.wait(p, 1.0) is True and w.spins == 1
+            a.recv(10)
+        b.send(b"w")
+        assert w.wait(p, 1.0) is True and w.spins == 2      # spinning again, answered
     finally:
         a.close()
         b.close()
@@ -65,7 +71,7 @@ def test_spin_wait_returns_data_that_comes_after_the_spin(timeout):
         import threading
         threading.Timer(0.005, lambda: b.send(b"z")).start()
         assert w.wait(p, timeout) is True and a.recv(10) == b"z"
-        assert not w.armed  # it took longer than the spin
+        assert w.misses == 1  # it came after the spin
     finally:
         a.close()
         b.close()
