@@ -120,7 +120,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             steps = sc.sim.steps
             last = 0.0
             while sim_p.poll() is None or ap_p.poll() is None:
-                time.sleep(0.05)
+                time.sleep(0.01)  # also how late the end of the run is noticed
                 if ap_p.poll() not in (None, 0) and sim_p.poll() is None:
                     break  # the autopilot died: stop the simulator below
                 if progress is not None and time.monotonic() - last > 0.5:
