@@ -270,24 +270,23 @@ class ActuatorInput:
         return True
 
 
-POLL_RESOLUTION_S = 0.001  # poll() waits in whole milliseconds
+SPIN_BEFORE_S = 0.001  # real time: the last stretch before a deadline is spun
 
 
 def receive_until(link: SimLink, target: float):
-    """The messages that arrive until the wall clock (`time.perf_counter`) reaches `target`, yielded as they come,
-    without spinning: the link is polled until about a millisecond before (poll's resolution), the rest is slept
-    (nanosecond resolution), then what came meanwhile is taken. A busy wait would take a core from the autopilot
-    and, under other load, get the simulator descheduled right at its deadline."""
+    """The messages that arrive until the wall clock (`time.perf_counter`) reaches `target`, yielded as they come:
+    the link is polled, blocking, in whole milliseconds (poll's resolution, rounded down so it never overshoots)
+    until about SPIN_BEFORE_S before the deadline, and polled without blocking for the rest. A vCPU that slept
+    wakes ~0.1-1 ms late on a virtual machine, so the deadline itself is met spinning; sleeping up to it would
+    make that latency the simulator's period error (90 s at 1x: p99 0.83 ms sleeping, 0.09 ms spinning)."""
     perf = time.perf_counter
     while True:
-        wait = target - perf()
-        if wait <= 2 * POLL_RESOLUTION_S:
+        ms = int((target - perf() - SPIN_BEFORE_S) * 1000.0)
+        if ms < 1:
             break
-        yield from link.receive(wait - POLL_RESOLUTION_S)
-    wait = target - perf()
-    if wait > 0:
-        time.sleep(wait)
-    yield from link.receive(0.0)
+        yield from link.receive((ms - 0.5) / 1000.0)  # poll rounds its timeout up to whole milliseconds
+    while perf() < target:
+        yield from link.receive(0.0)
 
 
 def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: float = 1.0,
