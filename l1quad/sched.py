@@ -9,6 +9,9 @@ without the permission, each call does nothing and says so).
   else the lowest nice value permitted: what flight software does on Linux so that other load on the machine
   does not delay the 100 Hz loop. Call it after the helper threads are started (Zenoh's stay in the normal
   class). Real-time runs only: a lockstep run as fast as possible must not take the machine from everyone else.
+* `SpinWait`: how a pinned process waits for its peer's message in lockstep: polling without blocking for up to
+  a millisecond, then blocking, with a backoff when spinning does not pay (see the class).
+Measured effects are in benchmarks/lockstep.py and benchmarks/realtime.py (--no-pin, --no-rt compare).
 """
 from __future__ import annotations
 
