@@ -84,7 +84,7 @@ def main(argv=None) -> int:
             print(f"l1quad-autopilot: scheduling: {sched.realtime()}", file=sys.stderr, flush=True)
         sim = SimClient(args.sim, args.connect_timeout)
         if args.cpu is not None:  # on a CPU of its own: spin for the next sensor message (adaptive, l1quad.sched)
-            sim.spin = sched.SpinWait()
+            sim.spin = sched.SpinWait(log=lambda s: print(f"l1quad-autopilot: {s}", file=sys.stderr, flush=True))
         if pub is not None:
             pub.event("started", controller=params.controller)
         gate = (lambda: commander.armed and commander.mode != "hold") if args.start_gate else None

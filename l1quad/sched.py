@@ -34,13 +34,39 @@ def cpu_pair(seed: int | None = None):
     return cpus[i], cpus[(i + 1) % len(cpus)]
 
 
+_UNPINNED: set | None = None  # the CPUs allowed before pin_self
+
+
 def pin_self(cpu: int) -> bool:
     """Run this process on `cpu` from now on; False (and nothing changed) where that is not possible."""
+    global _UNPINNED
     try:
+        before = os.sched_getaffinity(0)
         os.sched_setaffinity(0, {int(cpu)})
-        return True
     except (AttributeError, OSError, ValueError):
         return False
+    _UNPINNED = _UNPINNED or before
+    return True
+
+
+def unpin_self() -> bool:
+    """The calling thread back on the CPUs it had before pin_self; False when it was not pinned."""
+    if not _UNPINNED:
+        return False
+    try:
+        os.sched_setaffinity(0, _UNPINNED)
+        return True
+    except OSError:
+        return False
+
+
+def run_delay_ns() -> int | None:
+    """Nanoseconds the calling thread has spent runnable but waiting for a CPU (Linux schedstat), or None."""
+    try:
+        with open("/proc/thread-self/schedstat") as fh:
+            return int(fh.read().split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def realtime(priority: int = FIFO_PRIORITY) -> str:
@@ -78,6 +104,8 @@ def child_args(process: int, realtime_: bool = False, pair=None) -> list[str]:
 
 SPIN_S = 0.001  # lockstep: the peer's answer comes within ~100-300 us of work
 SPIN_BACKOFF_MAX = 1024  # waits
+CONTENTION_CHECK = 256   # waits between two looks at the run-queue delay
+CONTENDED_SHARE = 0.2    # of the wall time spent waiting for our CPU: another task shares it
 
 
 class SpinWait:
@@ -89,21 +117,46 @@ class SpinWait:
     take the time the peer needs to answer, so the processes use it only with --cpu. A spin that ends without
     data (a peer on a slower cadence: real time, the start gate; or other load taking the peer's CPU, when a
     sleeping waiter gets the CPU back sooner than a spinning one) makes the next waits block, twice as many
-    after each such spin up to SPIN_BACKOFF_MAX, half as many after each spin that got its data."""
+    after each such spin up to SPIN_BACKOFF_MAX, half as many after each spin that got its data.
 
-    def __init__(self, limit_s: float = SPIN_S):
+    Every CONTENTION_CHECK waits it looks at how long this thread waited for its CPU: beyond CONTENDED_SHARE of
+    the time, some other task shares the pinned CPU (with one CPU hog on a 2-core machine, the process pinned
+    beside it runs at half speed while both unpinned processes would take turns on the free core), so it
+    unpins the process (`unpin_self`) and never spins again: from then on it waits as an unpinned process does.
+    `log`, when given, is told so."""
+
+    def __init__(self, limit_s: float = SPIN_S, log=None):
         self.limit = limit_s
+        self.log = log
         self.spins = 0       # waits answered while spinning
         self.misses = 0      # spins that ended without data
+        self.unpinned = False
         self._skip = 0       # waits to block before spinning again
         self._penalty = 1
+        self._waits = 0
+        self._mark = None    # (perf_counter_ns, run delay ns) at the last check
+
+    def _check_contention(self) -> None:
+        now, delay = time.perf_counter_ns(), run_delay_ns()
+        if delay is None:
+            return
+        if self._mark is not None and delay - self._mark[1] > CONTENDED_SHARE * (now - self._mark[0]):
+            self.unpinned = True
+            unpin_self()
+            if self.log is not None:
+                self.log(f"{100 * (delay - self._mark[1]) / (now - self._mark[0]):.0f} % of the time waiting for "
+                         "the CPU: another task shares it; unpinned, no more spinning")
+        self._mark = (now, delay)
 
     def wait(self, poller, timeout_s: float | None) -> bool:
         """`poller.poll` (a select.poll of one socket) within timeout_s seconds (None: no limit): True when ready."""
         perf = time.perf_counter
         t0 = perf()
-        if self._skip:
-            self._skip -= 1
+        self._waits += 1
+        if self._waits % CONTENTION_CHECK == 0 and not self.unpinned:
+            self._check_contention()
+        if self._skip or self.unpinned:
+            self._skip = max(0, self._skip - 1)
         else:
             end = t0 + (self.limit if timeout_s is None else min(self.limit, timeout_s))
             poll = poller.poll

@@ -70,7 +70,7 @@ def main(argv=None) -> int:
         if args.tlog:
             link.tlog = TlogWriter(args.tlog)
         if args.cpu is not None and args.speed <= 0:  # lockstep on a CPU of its own: spin for the answers
-            link.spin = sched.SpinWait()
+            link.spin = sched.SpinWait(log=lambda s: print(f"l1quad-sim: {s}", file=sys.stderr, flush=True))
         print(f"l1quad-sim: listening on {args.transport} {args.host}:{link.port} ({cfg.model} plant, "
               f"{'lockstep' if args.speed <= 0 else (f'lockstep paced at x{args.speed:g}' if args.lockstep else f'real time x{args.speed:g}')})", file=sys.stderr, flush=True)
         pub = None

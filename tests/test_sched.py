@@ -75,3 +75,27 @@ def test_spin_wait_returns_data_that_comes_after_the_spin(timeout):
     finally:
         a.close()
         b.close()
+
+
+def test_spin_wait_unpins_and_stops_spinning_when_another_task_shares_its_cpu(monkeypatch):
+    delays = iter([0, 10 ** 6, 10 ** 6 + 10 ** 9])  # ns waited for the CPU at three checks
+    monkeypatch.setattr(sched, "run_delay_ns", lambda: next(delays))
+    calls = []
+    monkeypatch.setattr(sched, "unpin_self", lambda: calls.append("unpin") or True)
+    said = []
+    w = sched.SpinWait(0.001, log=said.append)
+    w._check_contention()                    # first mark
+    time.sleep(0.01)
+    w._check_contention()                    # 1 ms of 10 ms waiting: 10 %, not contended
+    assert not w.unpinned and calls == []
+    w._check_contention()                    # 1 s waited within microseconds: contended
+    assert w.unpinned and calls == ["unpin"] and "unpinned" in said[0]
+    a, b = socket.socketpair()
+    try:
+        p = select.poll()
+        p.register(a, select.POLLIN)
+        b.send(b"x")
+        assert w.wait(p, 1.0) is True and w.spins == 0  # blocks, never spins again
+    finally:
+        a.close()
+        b.close()
