@@ -79,7 +79,7 @@ def main(argv=None) -> int:
         if faults.sim_active:
             print(f"l1quad-sim: faults: {faults.describe(('sim_link', 'sensors'))}", file=sys.stderr, flush=True)
         if args.cpu is not None and args.speed <= 0:  # lockstep on a CPU of its own: spin for the answers
-            link.spin = sched.SpinWait()
+            link.spin = sched.SpinWait(log=lambda s: print(f"l1quad-sim: {s}", file=sys.stderr, flush=True))
         print(f"l1quad-sim: listening on {args.transport} {args.host}:{link.port} ({cfg.model} plant, "
               f"{'lockstep' if args.speed <= 0 else (f'lockstep paced at x{args.speed:g}' if args.lockstep else f'real time x{args.speed:g}')})", file=sys.stderr, flush=True)
         pub = None
