@@ -55,6 +55,16 @@ from lockstep import _busy_pct, _cpu_times, _free_port, _steal_pct  # noqa: E402
 
 # ------------------------------------------------------------------------------------------- both children
 
+
+def _stamp_arrivals(link) -> None:
+    """Make `link.endpoint.parse` record `link.arrival` (perf_counter) as the bytes come in, before decoding."""
+    parse = link.endpoint.parse
+
+    def stamped_parse(data):
+        link.arrival = time.perf_counter()
+        return parse(data)
+    link.endpoint.parse = stamped_parse
+
 def _startup(args, process: int) -> None:
     """As the product's mains start: no cyclic GC until the loop, pinned to its CPU of the pair."""
     import gc
@@ -94,12 +104,7 @@ def sim_child(args) -> int:
             self.act_t = {}
             self.latest_tu = -1
             self.arrival = 0.0
-            parse = self.endpoint.parse
-
-            def stamped_parse(data):  # the bytes are in: stamp before decoding them
-                self.arrival = perf()
-                return parse(data)
-            self.endpoint.parse = stamped_parse
+            _stamp_arrivals(self)
 
         def send(self, data):
             self.send_t.append(perf())
@@ -180,12 +185,7 @@ def autopilot_child(args) -> int:
         def __init__(self, *a, **kw):
             self.steps_t = []      # (time_usec, sensor arrival, actuator sent)
             super().__init__(*a, **kw)
-            parse = self.endpoint.parse
-
-            def stamped_parse(data):  # the bytes are in: stamp before decoding them
-                self.arrival = perf()
-                return parse(data)
-            self.endpoint.parse = stamped_parse
+            _stamp_arrivals(self)
 
         def send(self, data):
             super().send(data)
