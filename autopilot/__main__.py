@@ -10,7 +10,8 @@ import dataclasses
 import sys
 
 from l1quad import procs as _deps
-_deps.require("l1quad-autopilot", ("numpy", "numba", "pymavlink", "zenoh"))  # before the imports below need them: a clear error, not a traceback
+# before the imports below need them: a clear error, not a traceback
+_deps.require("l1quad-autopilot", ("numpy", "numba", "pymavlink", "zenoh"))
 from l1quad import geo, procs, sched, signing, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.mav import SIGNING_UNSIGNED_OK

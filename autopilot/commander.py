@@ -100,7 +100,7 @@ class _HoldAt:
 class Commander:
     """Arming state, mode, the reference of the mode, mission progress events."""
 
-    def __init__(self, home=geo.DEFAULT_HOME, guidance=GuidanceConfig()):
+    def __init__(self, home=geo.DEFAULT_HOME, guidance: GuidanceConfig | None = None):
         self.home = home
         self.armed = False
         self.mode = "hold"
@@ -108,7 +108,7 @@ class Commander:
         self.ref = None
         self.last_ref = (0.0, 0.0, 0.0)
         self.plans = {MISSION: (), FENCE: ()}
-        self.guidance_cfg = guidance
+        self.guidance_cfg = guidance if guidance is not None else GuidanceConfig()
         self.guidance_enabled = True
         self.timed = False
         self.speed_mps = 2.0

@@ -39,7 +39,8 @@ SURFACE_LINEAR = 0
 SURFACE_NFT = 1
 
 # controller state
-C_XHAT_P, C_XHAT_E, C_NU_P, C_NU_E, C_LPF_P, C_LPF_E, C_ETAD, C_ETADD, C_INIT, C_WPREV = 0, 6, 12, 15, 18, 21, 24, 27, 30, 31
+(C_XHAT_P, C_XHAT_E, C_NU_P, C_NU_E, C_LPF_P, C_LPF_E, C_ETAD, C_ETADD, C_INIT,
+ C_WPREV) = 0, 6, 12, 15, 18, 21, 24, 27, 30, 31
 NC = 35
 
 # diagnostics

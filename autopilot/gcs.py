@@ -30,7 +30,7 @@ import time
 from l1quad import frames, geo, netem
 from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID, Endpoint
 from l1quad.mission import FENCE, MISSION, status_text
-from .commander import MODES, Commander, px4_custom_mode
+from .commander import Commander, px4_custom_mode
 from .failsafe import PARAMS as FAILSAFE_PARAMS, FailsafeConfig, Failsafes
 from .guidance import GuidanceConfig
 from .mission import MissionServer
@@ -263,7 +263,7 @@ class GcsServer:
 
     # ---- loop hooks
     def sockets(self):
-        return [l.sock for l in self.links]
+        return [link.sock for link in self.links]
 
     def poll(self, sim_sock, timeout_s=0.02):
         """Wait for the simulator or a GCS (at most timeout_s), serve the GCS links; returns the ready sockets."""
@@ -392,7 +392,7 @@ class GcsServer:
             sensors |= MAV.MAV_SYS_STATUS_PREARM_CHECK
             if c.armed or self.ready_reason() is None:  # "always healthy when armed" (the spec)
                 healthy |= MAV.MAV_SYS_STATUS_PREARM_CHECK
-            drops = sum(l.dropped for l in self.links)
+            drops = sum(link.dropped for link in self.links)
             return MAV.MAVLink_sys_status_message(sensors, sensors, healthy, 0, 16000, -1, -1, 0,
                                                   min(drops, 65535), 0, 0, 0, 0)
         if name == "HOME_POSITION":
@@ -470,7 +470,7 @@ class GcsServer:
                     for m in status_text(MAV.MAV_SEVERITY_WARNING, f"command {msg.command}: {reason}"):
                         link.send(link.endpoint.pack(m), addr)
                 self._flush_messages()
-        except Exception as exc:  # never let one bad message stop the vehicle
+        except Exception as exc:  # noqa: BLE001 - a handler bug must not stop the vehicle: counted, logged
             self.bad_commands += 1
             self.log(f"autopilot: error handling {t} from {addr}: {type(exc).__name__}: {exc}")
 
@@ -550,8 +550,8 @@ class GcsServer:
         return C.MAV_RESULT_UNSUPPORTED, f"command {cmd} is not supported"
 
     def close(self):
-        for l in self.links:
-            l.sock.close()
+        for link in self.links:
+            link.sock.close()
 
 
 INT_PARAM1_COMMANDS = frozenset({MAV.MAV_CMD_DO_SET_MODE, MAV.MAV_CMD_DO_SET_MISSION_CURRENT,

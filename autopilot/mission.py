@@ -122,7 +122,7 @@ class MissionServer:
         if self.on_set_current is not None:
             try:
                 self.on_set_current(seq)
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001 - a callback bug is counted, not raised
                 self.errors += 1
                 self.last_error = f"on_set_current: {type(exc).__name__}: {exc}"
         return True
@@ -143,7 +143,7 @@ class MissionServer:
             if not self._for_us(msg):
                 return []
             return handler(self, msg, now_s, sender)
-        except Exception as exc:  # a malformed message must never take the vehicle's link loop down
+        except Exception as exc:  # noqa: BLE001 - a malformed message must never take the vehicle's link loop down
             self.errors += 1
             self.last_error = f"{t}: {type(exc).__name__}: {exc}"
             return []
@@ -194,7 +194,7 @@ class MissionServer:
         if self.on_change is not None:
             try:
                 self.on_change(mission_type, items)
-            except Exception as exc:  # the commit stands and is acknowledged; the callback's bug is recorded
+            except Exception as exc:  # noqa: BLE001 - the commit stands and is acknowledged; the callback's bug is recorded
                 self.errors += 1
                 self.last_error = f"on_change: {type(exc).__name__}: {exc}"
 

@@ -29,7 +29,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-import struct
 from dataclasses import dataclass
 from typing import Callable, Hashable, Iterator
 
@@ -235,7 +234,7 @@ class ParamServer:
             if self.on_change is not None:
                 try:
                     self.on_change(m.name, value)
-                except Exception as exc:  # the value is set and announced; the callback's bug is recorded
+                except Exception as exc:  # noqa: BLE001 - the value is set and announced; the callback's bug is recorded
                     self.errors += 1
                     self.last_error = f"on_change: {type(exc).__name__}: {exc}"
         return True, ""
@@ -286,7 +285,7 @@ class ParamServer:
             if t == "PARAM_REQUEST_READ":
                 return self._on_read(msg)
             return self._on_set(msg)
-        except Exception as exc:  # a malformed message must never take the vehicle's link loop down
+        except Exception as exc:  # noqa: BLE001 - a malformed message must never take the vehicle's link loop down
             self.errors += 1
             self.last_error = f"{t}: {type(exc).__name__}: {exc}"
             return []

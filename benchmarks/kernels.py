@@ -41,13 +41,15 @@ def main() -> None:
             R[:, 2] = 1.0
             W = np.zeros((nveh, 4))
             D = np.zeros((nveh, ctl.ND))
-            us = per_call_us(lambda: ctl.step(G, C, Y, R, W, D), 20000 if nveh == 1 else 200)
+            us = per_call_us(lambda G=G, C=C, Y=Y, R=R, W=W, D=D: ctl.step(G, C, Y, R, W, D),
+                             20000 if nveh == 1 else 200)
             rows[f"controller {name} step, n={nveh}"] = us
         for model_name, model in dyn.MODELS.items():
             S = np.repeat(dyn.initial_state(model, (0, 0, 5), 0, veh.hover_radps())[None, :], nveh, axis=0)
             U = dyn.healthy_inputs(nveh)
             U[:, 0:4] = veh.hover_radps()
-            us = per_call_us(lambda: dyn.step(model, S, P, U, 0.01, 10), 5000 if nveh == 1 else 50)
+            us = per_call_us(lambda model=model, S=S, U=U: dyn.step(model, S, P, U, 0.01, 10),
+                             5000 if nveh == 1 else 50)
             rows[f"plant {model_name} step (10 RK4 substeps), n={nveh}"] = us
     width = max(len(k) for k in rows)
     print(f"{'kernel':{width}s}  {'us/call':>10s}  {'us/vehicle':>10s}")

@@ -161,8 +161,8 @@ def sim_child(args) -> int:
     tu = [k * sim.ts_us for k in range(len(link.send_t))]
     latency = [link.act_t[t] - s if t in link.act_t else float("nan") for t, s in zip(tu, link.send_t)]
     Path(args.out).write_text(json.dumps({
-        "summary": summary, "scheduling": scheduling, "send_t": link.send_t, "latency_s": latency, "on_time": sim.on_time,
-        "step_s": sim.step_s, "ts_s": cfg.ts_s}))
+        "summary": summary, "scheduling": scheduling, "send_t": link.send_t, "latency_s": latency,
+        "on_time": sim.on_time, "step_s": sim.step_s, "ts_s": cfg.ts_s}))
     return 0
 
 

@@ -32,7 +32,8 @@ def main(argv=None) -> int:
     fig, _ = run_soak(out, controller=args.controller, datagrams=args.datagrams, rate_hz=args.rate,
                       speed=args.speed)
     acc = fig["counted_bad"] + fig["counted_unknown"] + fig["counted_messages"]
-    print(f"soak: {fig['scenario']} with {fig['controller']}, sim link {', '.join(fig['sets'])}, lockstep x{fig['speed']:g}")
+    print(f"soak: {fig['scenario']} with {fig['controller']}, sim link {', '.join(fig['sets'])}, "
+          f"lockstep x{fig['speed']:g}")
     print(f"  hostile datagrams sent {fig['hostile_sent']} in {fig['hostile_send_wall_s']:.1f} s "
           f"({', '.join(f'{k} {v}' for k, v in fig['hostile_sent_by_kind'].items())})")
     print(f"  vehicle: received {fig['received']}, kernel-dropped {fig['kernel_dropped']}; counted bad "

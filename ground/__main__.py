@@ -27,7 +27,7 @@ from l1quad import signing
 from l1quad.mav import MAV
 from l1quad.mission import FENCE, MISSION, command_name
 from . import planfile
-from .mavclient import MavClient, MavError, MissionError, ParamRefused
+from .mavclient import MavClient, MavError, ParamRefused
 
 
 def client(args) -> MavClient:

@@ -8,10 +8,10 @@ from pathlib import Path
 
 from l1quad import procs as _deps
 _deps.require("l1quad")  # before the imports below need them: a clear error, not a traceback
-from autopilot.params import CONTROLLERS
-from l1quad.config import ConfigError
-from . import inprocess, plots, scenario as scen, sitl_cmd
-from .run import RunError, print_table, run_processes, score_run, write_results
+from autopilot.params import CONTROLLERS  # noqa: E402
+from l1quad.config import ConfigError  # noqa: E402
+from . import inprocess, plots, scenario as scen, sitl_cmd  # noqa: E402
+from .run import RunError, print_table, run_processes, score_run, write_results  # noqa: E402
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -26,7 +26,6 @@ import collections
 import math
 import select
 import socket
-import struct
 import time
 from typing import Callable, Iterable, Sequence
 
@@ -214,7 +213,7 @@ class MavClient:
                                 self.statustexts.append((time.monotonic(), msg.severity, text))
                         self._inbox.append(msg)
                         got = True
-                    except Exception:  # a malformed field must not take the client down
+                    except Exception:  # noqa: BLE001 - a malformed field must not take the client down
                         self.ep.bad_packets += 1
                 mav = self.ep.mav
                 if len(getattr(mav, "buf", b"")) - getattr(mav, "buf_index", 0) > 0:  # truncated frame: one
@@ -240,7 +239,7 @@ class MavClient:
                 try:
                     if condition is not None and not condition(msg):
                         continue
-                except Exception:
+                except Exception:  # noqa: BLE001 - a caller's condition that fails on a field means no match
                     continue
                 return msg
             left = end - time.monotonic()
@@ -362,7 +361,8 @@ class MavClient:
         kind = MISSION_TYPE_NAMES.get(mission_type, str(mission_type))
         t0 = time.monotonic()
         end = t0 + timeout
-        cond = (lambda m: getattr(m, "mission_type", 0) == mission_type and self._for_me(m))
+        def cond(m):
+            return getattr(m, "mission_type", 0) == mission_type and self._for_me(m)
         req = MAV.MAVLink_mission_request_list_message(self.target_system, self.target_component, mission_type)
         msg = self._exchange(req, ("MISSION_COUNT", "MISSION_ACK"), cond, ACK_TIMEOUT_S, end)
         if msg is None:

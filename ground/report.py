@@ -74,7 +74,8 @@ def build(out: Path, seeds: int = 10, sens_w20=(15.4, 23.1, 27.0, 30.5, 33.5, 36
               f"90 s of the paper's circle from rest at the origin under Dryden turbulence (MIL-F-8785C low altitude),"
               f" W20 = {w20:g} m/s, no mean wind, quadratic drag 0.5 rho CdA |v_rel| v_rel with CdA = "
               f"{wind.vehicle.drag_cda_m2:g} m^2, paper plant, Table 2 gains. Default seed "
-              f"{wind.seed} flown {'across the processes (MAVLink lockstep, Zenoh telemetry)' if processes else 'in-process'};"
+              f"{wind.seed} flown "
+              f"{'across the processes (MAVLink lockstep, Zenoh telemetry)' if processes else 'in-process'};"
               f" mean +- std over seeds 1-{seeds} in-process.", "",
               "| controller | ISE (ours) | ISE (paper) | diff | IAE (ours) | IAE (paper) | diff | "
               f"ISE mean +- std ({seeds} seeds) | IAE mean +- std |",

@@ -176,8 +176,9 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                                f"{t:.2f} s; the run is void{kept}\n"
                                f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
             if sim_p.returncode not in (0, 3) or done is None:
-                raise RunError(f"the simulator failed ({describe_exit(sim_p.returncode)}){_save_partial(run_dir, sink)[1]}"
-                               f":\n{_tail(run_dir / 'sim.log')}\n"
+                kept = _save_partial(run_dir, sink)[1]
+                raise RunError(f"the simulator failed ({describe_exit(sim_p.returncode)}){kept}:\n"
+                               f"{_tail(run_dir / 'sim.log')}\n"
                                f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
             if ap_p.returncode not in (0, None):
                 raise RunError(f"the autopilot failed ({describe_exit(ap_p.returncode)}):\n"

@@ -29,7 +29,7 @@ def run_soak(out_dir: Path, *, scenario: str = "wind", controller: str = "nftstc
     finally:
         fuzzer.stop()
     wall = time.perf_counter() - t0
-    link = next(l for l in row.get("gcs_links", []) if l["remote"].endswith(f":{fuzzer.port}"))
+    link = next(g for g in row.get("gcs_links", []) if g["remote"].endswith(f":{fuzzer.port}"))
     sent_corrupt = sum(fuzzer.sent[k] for k in CORRUPT)
     figures = {
         "scenario": sc.name, "controller": controller, "sets": list(sets), "speed": speed,

@@ -183,7 +183,7 @@ class FastCodec:
         # large arrays (ODOMETRY's covariances) are decoded on first access only: the eager struct skips them
         self._lazy = []  # (name, byte offset, struct of the array)
         eager, offset = "<", 0
-        for (name, n, array, char), (count, code) in zip(self.wire, self._codes):
+        for (name, n, array, _char), (count, code) in zip(self.wire, self._codes):
             sub = struct.Struct("<" + count + code)
             if array and n >= LAZY_ARRAY_MIN:
                 self._lazy.append((name, offset, sub))
@@ -279,7 +279,7 @@ class FastCodec:
         if unknown:
             raise ValueError(f"{self.name} has no field {', '.join(sorted(unknown))}")
         segments = []  # [is_fixed, codes, values or arg count]
-        for (name, n, array, char), (count, code) in zip(self.wire, self._codes):
+        for (name, n, array, _char), (count, code) in zip(self.wire, self._codes):
             is_fixed = name in fixed
             if is_fixed:
                 v = fixed[name]
@@ -357,6 +357,8 @@ class Endpoint:
         self.system_id = system_id
         self.component_id = component_id
         self.bad_packets = 0
+        self.internal_errors = 0  # exceptions inside the splitter: bugs, never bad input (tests assert zero)
+        self.last_internal_error = ""
         self.good_packets = 0
         self.ignored_packets = 0
         self.unknown_packets = 0
@@ -411,8 +413,9 @@ class Endpoint:
         """Messages decoded from `data` (plus any partial frame kept from before); bad input is counted."""
         try:
             return self._parse(data)
-        except Exception:  # a bug or a pathological input must not take a process down: count and drop
-            self.bad_packets += 1
+        except Exception as exc:  # noqa: BLE001 - a bug here must not take a process down, nor pass for bad input
+            self.internal_errors += 1
+            self.last_internal_error = f"{type(exc).__name__}: {exc}"
             self.mav.buf = bytearray()
             self.mav.buf_index = 0
             return []
@@ -518,7 +521,7 @@ class Endpoint:
                     else:
                         out.append(dec(buf, h + (6 if c == 0xFD else 4), mlen, buf[h], buf[h + 1], buf[h + 2]))
                     good += 1
-                except Exception:  # noqa: BLE001  (pymavlink raises MAVError, struct.error, ...)
+                except (mavlink.MAVError, struct.error):  # a CRC-valid frame whose payload does not decode
                     bad += 1
             i = end
         if i < n:

@@ -83,7 +83,8 @@ def wall_ticks(now_s: float | None = None) -> int:
 class Signing:
     """One key, our outgoing timestamp clock and the replay state of the streams we receive.
 
-    `signature(frame, link_id)` returns the 13 bytes that sign a frame; `verify(buf, start, end, msgid)` checks the frame buf[start:end] and returns OK or the refusal reason. `allow_unsigned`: message ids
+    `signature(frame, link_id)` returns the 13 bytes that sign a frame; `verify(buf, start, end, msgid)` checks
+    the frame buf[start:end] and returns OK or the refusal reason. `allow_unsigned`: message ids
     accepted without (or with a bad) signature, as the spec's "accept unsigned" callback allows (default none).
     `clock`: Unix time in seconds (tests inject one). One object may serve several links: a shared clock keeps
     every outgoing timestamp unique, a shared stream table refuses a frame replayed onto another link.

@@ -9,7 +9,8 @@ import argparse
 import sys
 
 from l1quad import procs as _deps
-_deps.require("l1quad-sim", ("numpy", "numba", "pymavlink", "zenoh"))  # before the imports below need them: a clear error, not a traceback
+# before the imports below need them: a clear error, not a traceback
+_deps.require("l1quad-sim", ("numpy", "numba", "pymavlink", "zenoh"))
 from l1quad import procs, sched, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.faults import FaultsConfig
@@ -80,8 +81,10 @@ def main(argv=None) -> int:
             print(f"l1quad-sim: faults: {faults.describe(('sim_link', 'sensors'))}", file=sys.stderr, flush=True)
         if args.cpu is not None and args.speed <= 0:  # lockstep on a CPU of its own: spin for the answers
             link.spin = sched.SpinWait(log=lambda s: print(f"l1quad-sim: {s}", file=sys.stderr, flush=True))
-        print(f"l1quad-sim: listening on {args.transport} {args.host}:{link.port} ({cfg.model} plant, "
-              f"{'lockstep' if args.speed <= 0 else (f'lockstep paced at x{args.speed:g}' if args.lockstep else f'real time x{args.speed:g}')})", file=sys.stderr, flush=True)
+        pacing = "lockstep" if args.speed <= 0 else (f"lockstep paced at x{args.speed:g}" if args.lockstep
+                                                      else f"real time x{args.speed:g}")
+        print(f"l1quad-sim: listening on {args.transport} {args.host}:{link.port} ({cfg.model} plant, {pacing})",
+              file=sys.stderr, flush=True)
         pub = None
         if not args.no_zenoh:
             import zenoh

@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from l1quad import geo, mav, telemetry
-from l1quad.mav import HIL_ACTUATOR_LOCKSTEP, HIL_SENSOR_ALL, MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint
+from l1quad.mav import HIL_SENSOR_ALL, MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint
 from . import dynamics as dyn
 from . import faults as sim_faults
 from . import sensors

@@ -12,10 +12,10 @@ from hypothesis import settings
 settings.register_profile("l1quad", deadline=None)
 settings.load_profile("l1quad")
 
-from autopilot import control as ctl
-from autopilot import params as prm
-from sitl import dynamics as dyn
-from sitl.vehicle import load_vehicle
+from autopilot import control as ctl  # noqa: E402
+from autopilot import params as prm  # noqa: E402
+from sitl import dynamics as dyn  # noqa: E402
+from sitl.vehicle import load_vehicle  # noqa: E402
 
 MODEL_NAMES = tuple(dyn.MODELS)  # ("paper", "rigid-body")
 

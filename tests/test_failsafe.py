@@ -241,9 +241,7 @@ def test_control_loop_dead_reckons_the_position_while_gps_is_lost():
 from test_gcs import gcs as vehicle_gcs  # noqa: E402,F401 - the same live vehicle fixture, a module of its own
 
 
-@pytest.fixture(scope="module")
-def vehicle(vehicle_gcs):
-    return vehicle_gcs
+vehicle = vehicle_gcs  # the fixture under the name this module's tests use
 
 
 def set_param(gcs, name, value, int32=False):

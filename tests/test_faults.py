@@ -106,8 +106,8 @@ def test_datagram_link_delays_and_drops_on_its_clock():
 
 # ------------------------------------------------------------------------------------------- sensor noise
 
-def _builder(faults=None, seed=1, cfg=SimConfig()):
-    sim = Simulation(cfg, load_vehicle())
+def _builder(faults=None, seed=1, cfg=None):
+    sim = Simulation(cfg if cfg is not None else SimConfig(), load_vehicle())
     b = slink.MessageBuilder(sim, Endpoint())
     if faults is not None:
         sfaults.SensorFaults(faults, seed).install(b)

@@ -34,13 +34,25 @@ def test_parser_survives_random_and_corrupted_bytes(noise, seed):
         flipped[rnd.randrange(len(flipped))] ^= 1 << rnd.randrange(8)
     ep = Endpoint(1, 1)
     for chunk in (noise, bytes(flipped), good[: rnd.randrange(len(good))], noise + good):
-        msgs = ep.parse(chunk)
-        assert isinstance(msgs, list)
+        ep.parse(chunk)
+        assert ep.internal_errors == 0, ep.last_internal_error  # bad input is counted as such, never as a bug
     # after all that the parser still decodes a clean frame
     ep2 = Endpoint(1, 1)
     ep2.parse(noise)
+    assert ep2.internal_errors == 0
     assert [m.get_type() for m in ep2.parse(b"\x00" * 300 + good)][-3:] == \
         ["HIL_ACTUATOR_CONTROLS", "HEARTBEAT", "MISSION_COUNT"]
+
+
+def test_an_internal_error_of_the_splitter_is_counted_apart_from_bad_input(monkeypatch):
+    ep = Endpoint(1, 1)
+
+    def broken(data):
+        raise KeyError("a bug")
+
+    monkeypatch.setattr(ep, "_parse", broken)
+    assert ep.parse(b"\xfd\x00") == []
+    assert (ep.internal_errors, ep.bad_packets) == (1, 0) and "KeyError" in ep.last_internal_error
 
 
 @settings(max_examples=200)

@@ -159,7 +159,8 @@ class Gcs:
         for seq in range(count.count):
             for _ in range(5):
                 self.send(M.MAVLink_mission_request_int_message(1, 1, seq, mission_type))
-                it = self.recv("MISSION_ITEM_INT", 1.0, lambda m: m.seq == seq and m.mission_type == mission_type)
+                it = self.recv("MISSION_ITEM_INT", 1.0,
+                               lambda m, seq=seq: m.seq == seq and m.mission_type == mission_type)
                 if it is not None:
                     break
             assert it is not None, f"item {seq} never came"

@@ -177,7 +177,7 @@ def test_generic_codec_matches_pymavlink_on_the_whole_dialect(rng):
         # and the wire-order struct packs what pymavlink packs
         c = mav.codec(mid)
         flat = []
-        for name, n, array, char in c.wire:
+        for name, _n, array, char in c.wire:
             v = getattr(ref, f"_{name}_raw") if char and hasattr(ref, f"_{name}_raw") else getattr(ref, name)
             flat.extend(v if array else [v])
         payload = c.struct.pack(*flat)

@@ -45,12 +45,12 @@ def test_spin_wait_spins_for_fast_answers_and_backs_off_after_misses():
         t0 = time.perf_counter()
         assert w.wait(p, 0.03) is False and w.misses == 1   # 5 ms of spinning, then blocking until the timeout
         assert time.perf_counter() - t0 >= 0.03
-        for k in range(1):                                  # the next wait blocks (penalty 1) ...
+        for _ in range(1):                                  # the next wait blocks (penalty 1) ...
             b.send(b"y")
             assert w.wait(p, 1.0) is True and w.spins == 1
             a.recv(10)
         assert w.wait(p, 0.0) is False and w.misses == 2    # ... then it spins again: another miss, 2 to block
-        for k in range(2):
+        for _ in range(2):
             b.send(b"z")
             assert w.wait(p, 1.0) is True and w.spins == 1
             a.recv(10)

@@ -16,7 +16,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from l1quad import mav, signing, telemetry  # noqa: E402
+from l1quad import mav, telemetry  # noqa: E402
 from l1quad.mav import Endpoint  # noqa: E402
 from l1quad.signing import (BAD_SIGNATURE, OK, REPLAYED, STALE, TICKS_PER_S, UNSIGNED, Signing,  # noqa: E402
                             SigningKeyError, load_key, wall_ticks)

@@ -59,7 +59,7 @@ def test_slow_samples_go_one_per_payload(sessions):
     for k in range(5):
         pub.buffer[:] = _sample(k, "control")
         pub.put()
-        assert len(sink.control) == k or sink.wait_samples(0, k + 1, 5.0)  # sent at once, not held
+        assert sink.wait_samples(0, k + 1, 5.0)  # sent at once, not held for a batch
         time.sleep(0.003)
     assert pub.payloads == 5
     _, control = sink.arrays()

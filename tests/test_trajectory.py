@@ -1,5 +1,4 @@
 """Mission trajectories: the timed plan reproduces the paper's circle; normal plans are smooth and reach items."""
-import math
 
 import numpy as np
 import pytest

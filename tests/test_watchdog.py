@@ -87,7 +87,6 @@ def test_watchdog_fall_drops_the_vehicle_to_the_ground(tmp_path):
     t.join(5)
     assert p.returncode == 0, err
     assert err.count("watchdog: no HIL_ACTUATOR_CONTROLS") == 1 and "action: fall" in err
-    ts = [a for a, _ in samples]
     alt = [z for _, z in samples]
     assert alt[0] == pytest.approx(10.0) and alt[-1] == pytest.approx(0.0, abs=1e-3)  # on the ground, not below
     landed = next(t_ for t_, z in samples if z < 1e-3)
