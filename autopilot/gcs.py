@@ -28,7 +28,7 @@ import sys
 import time
 
 from l1quad import frames, geo, netem
-from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID, Endpoint
+from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID, Endpoint, clamp_i16
 from l1quad.mission import FENCE, MISSION, status_text
 from .commander import Commander, px4_custom_mode
 from .failsafe import PARAMS as FAILSAFE_PARAMS, FailsafeConfig, Failsafes
@@ -425,8 +425,8 @@ class GcsServer:
             lat, lon, alt = geo.ned_to_geodetic(n, e, d, c.home)
             hdg = int(math.degrees(-eta[2]) % 360 * 100)
             return MAV.MAVLink_global_position_int_message(t_ms, int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
-                                                           int(-d * 1000), _i16(vn * 100), _i16(ve * 100),
-                                                           _i16(vd * 100), hdg)
+                                                           int(-d * 1000), clamp_i16(vn * 100), clamp_i16(ve * 100),
+                                                           clamp_i16(vd * 100), hdg)
         if name == "VFR_HUD":
             speed = math.hypot(vn, ve)
             return MAV.MAVLink_vfr_hud_message(speed, speed, int(math.degrees(-eta[2]) % 360),
@@ -562,6 +562,3 @@ def _as_int(v):
     """A float command parameter as an int, or None when it is NaN, infinite or beyond int32."""
     return int(v) if math.isfinite(v) and abs(v) < 2**31 else None
 
-
-def _i16(v):
-    return int(max(-32768, min(32767, round(v)))) if v == v else 0

@@ -602,3 +602,21 @@ def to_float32(v: float) -> float:
         return struct.unpack("<f", struct.pack("<f", v))[0]
     except (OverflowError, struct.error):
         return math.copysign(math.inf, v)
+
+
+def clamp_i16(v: float) -> int:
+    """Rounded and clamped to int16 (NaN -> 0)."""
+    if v >= 32767.0:
+        return 32767
+    if v <= -32768.0:
+        return -32768
+    return round(v) if v == v else 0
+
+
+def clamp_u16(v: float) -> int:
+    """Rounded and clamped to uint16 (NaN -> 0)."""
+    if v >= 65535.0:
+        return 65535
+    if v <= 0.0:
+        return 0
+    return round(v) if v == v else 0

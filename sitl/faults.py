@@ -35,6 +35,7 @@ from collections import deque
 
 from l1quad import geo
 from l1quad.faults import FaultsConfig, SensorErrors
+from l1quad.mav import clamp_i16, clamp_u16
 from l1quad.netem import Impairment, LinkFaults, stream
 from . import sensors
 
@@ -182,7 +183,6 @@ class SensorFaults:
 
     def gps(self, pack):
         """HIL_GPS packer with noise and bias (NED offsets on lat/lon/alt; speed and course recomputed)."""
-        from .link import _i16, _u16
         err = self._perturb("HIL_GPS")
 
         def packed(tu, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, *rest):
@@ -190,8 +190,8 @@ class SensorFaults:
             la, lo, al = geo.ned_to_geodetic(e[0], e[1], e[2], (lat * 1e-7, lon * 1e-7, alt * 1e-3))
             wn, we, wd = vn * 0.01 + e[3], ve * 0.01 + e[4], vd * 0.01 + e[5]
             speed, course = sensors.ground_speed_course((wn, we, wd))
-            return pack(tu, round(la * 1e7), round(lo * 1e7), round(al * 1e3), eph, epv, _u16(speed * 100),
-                        _i16(wn * 100), _i16(we * 100), _i16(wd * 100), _u16(course * 100), *rest)
+            return pack(tu, round(la * 1e7), round(lo * 1e7), round(al * 1e3), eph, epv, clamp_u16(speed * 100),
+                        clamp_i16(wn * 100), clamp_i16(we * 100), clamp_i16(wd * 100), clamp_u16(course * 100), *rest)
         return packed
 
 

@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from l1quad import geo, mav, telemetry
-from l1quad.mav import HIL_SENSOR_ALL, MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint
+from l1quad.mav import HIL_SENSOR_ALL, MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint, clamp_i16, clamp_u16
 from . import dynamics as dyn
 from . import faults as sim_faults
 from . import sensors
@@ -218,20 +218,20 @@ class MessageBuilder:
         bx, by, bz, ax, ay, az, mx, my, mz = sensors.body_frd(qw, qx, qy, qz, vn, ve, vd, an, ae, ad, g)
         lat, lon, alt = geo.ned_to_geodetic(pn, pe, pd, self.home)
         ilat, ilon, ialt = int(lat * 1e7), int(lon * 1e7), int(alt * 1000)
-        vn_cm, ve_cm, vd_cm = _i16(vn * 100), _i16(ve * 100), _i16(vd * 100)
+        vn_cm, ve_cm, vd_cm = clamp_i16(vn * 100), clamp_i16(ve * 100), clamp_i16(vd * 100)
         frame = self.ep.frame
         out = [
             frame(self._odo, self._pack_odo(tu, pn, pe, pd, qw, qx, qy, qz, bx, by, bz, gx, gy, gz)),
             frame(self._hsq, self._pack_hsq(
                 tu, qw, qx, qy, qz, gx, gy, gz, ilat, ilon, ialt, vn_cm, ve_cm, vd_cm,
-                _u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100), 0,
-                _i16(an * _MG_PER_MPS2), _i16(ae * _MG_PER_MPS2), _i16((ad - g) * _MG_PER_MPS2))),
+                clamp_u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100), 0,
+                clamp_i16(an * _MG_PER_MPS2), clamp_i16(ae * _MG_PER_MPS2), clamp_i16((ad - g) * _MG_PER_MPS2))),
         ]
         if with_gps:
             speed, cog = sensors.ground_speed_course((vn, ve, vd))
             # wire order: time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix_type, satellites, id, yaw
             out.append(frame(self._gps, self._pack_gps(
-                tu, ilat, ilon, ialt, 30, 50, _u16(speed * 100), vn_cm, ve_cm, vd_cm, _u16(cog * 100), 3, 12,
+                tu, ilat, ilon, ialt, 30, 50, clamp_u16(speed * 100), vn_cm, ve_cm, vd_cm, clamp_u16(cog * 100), 3, 12,
                 0, 0)))
         p_hpa, p_alt, temp = sensors.baro_at(alt)
         out.append(frame(self._sensor, self._pack_sensor(tu, ax, ay, az, gx, gy, gz, mx, my, mz, p_hpa, p_alt,
@@ -240,24 +240,6 @@ class MessageBuilder:
 
     def heartbeat(self) -> bytes:
         return self.ep.frame(self._hb, self._hb_payload)
-
-
-def _i16(v: float) -> int:
-    """Rounded and clamped to int16 (NaN -> 0)."""
-    if v >= 32767.0:
-        return 32767
-    if v <= -32768.0:
-        return -32768
-    return round(v) if v == v else 0
-
-
-def _u16(v: float) -> int:
-    """Rounded and clamped to uint16 (NaN -> 0)."""
-    if v >= 65535.0:
-        return 65535
-    if v <= 0.0:
-        return 0
-    return round(v) if v == v else 0
 
 
 class ActuatorInput:

@@ -456,6 +456,7 @@ def test_lockstep_answer_drives_the_simulator():
 
 
 def test_int16_and_uint16_helpers_clamp_and_survive_non_finite():
-    assert sl._i16(12.4) == 12 and sl._i16(-12.6) == -13 and sl._i16(1e9) == 32767 and sl._i16(-1e9) == -32768
-    assert sl._i16(float("nan")) == 0 and sl._i16(float("inf")) == 32767 and sl._i16(float("-inf")) == -32768
-    assert sl._u16(-3.0) == 0 and sl._u16(70000.0) == 65535 and sl._u16(float("nan")) == 0 and sl._u16(7.5) == 8
+    i16, u16 = mav.clamp_i16, mav.clamp_u16
+    assert i16(12.4) == 12 and i16(-12.6) == -13 and i16(1e9) == 32767 and i16(-1e9) == -32768
+    assert i16(float("nan")) == 0 and i16(float("inf")) == 32767 and i16(float("-inf")) == -32768
+    assert u16(-3.0) == 0 and u16(70000.0) == 65535 and u16(float("nan")) == 0 and u16(7.5) == 8
