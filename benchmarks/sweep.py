@@ -26,9 +26,9 @@ sys.path.insert(0, str(ROOT))
 
 
 def campaign(seeds, duration_s, workers, controller) -> dict:
-    from ground import scenario as scen, sweep
+    from ground import executors, scenario as scen, sweep
     sc = scen.load("wind", [], duration_s=duration_s)
-    sweep.warm_up(sc, controller)
+    executors.warm_up(sc, controller)
     t0 = time.perf_counter()
     rows, info = sweep.sweep(sc, [controller], seeds, workers=workers)
     wall = time.perf_counter() - t0
@@ -42,12 +42,12 @@ def campaign(seeds, duration_s, workers, controller) -> dict:
 def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc") -> dict:
     """µs per vehicle-step of each part of `run_batch` (kernels wrapped with timers)."""
     from autopilot import control as ctl
-    from ground import scenario as scen, sweep
+    from ground import batch, scenario as scen
     from sitl import dynamics as dyn
     from sitl import sim as simmod
 
     sc = scen.load("wind", [], duration_s=duration_s)
-    sweep.run_batch(sc, controller, [1])
+    batch.run_batch(sc, controller, [1])
     acc = {"plant dyn.step": 0.0, "controller ctl.step": 0.0, "wind sim.wind_inputs": 0.0,
            "truth dyn.observe": 0.0}
     saved = (dyn.step, ctl.step, simmod.wind_inputs, dyn.observe)
@@ -65,7 +65,7 @@ def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc
     dyn.observe = timed("truth dyn.observe", saved[3])
     try:
         t0 = time.perf_counter()
-        sweep.run_batch(sc, controller, list(range(1, n + 1)))
+        batch.run_batch(sc, controller, list(range(1, n + 1)))
         total = time.perf_counter() - t0
     finally:
         dyn.step, ctl.step, simmod.wind_inputs, dyn.observe = saved
@@ -77,13 +77,13 @@ def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc
 
 
 def batch_scaling(duration_s: float = 5.0, controller: str = "l1-nftstc") -> dict:
-    from ground import scenario as scen, sweep
+    from ground import batch, scenario as scen
     sc = scen.load("wind", [], duration_s=duration_s)
-    sweep.run_batch(sc, controller, [1])
+    batch.run_batch(sc, controller, [1])
     out = {}
     for n in (1, 10, 100):
         t0 = time.perf_counter()
-        sweep.run_batch(sc, controller, list(range(1, n + 1)))
+        batch.run_batch(sc, controller, list(range(1, n + 1)))
         wall = time.perf_counter() - t0
         out[str(n)] = n * duration_s / wall
     return {"duration_s": duration_s, "vehicle_s_per_wall_s_one_process": out}
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-profile", action="store_true", help="only the campaign")
     ap.add_argument("--json", help="write the figures to this file")
     args = ap.parse_args(argv)
-    from ground.sweep import parse_seeds
+    from ground.scenario import parse_seeds
     seeds = parse_seeds(args.seeds)
     result = {}
     c = result["campaign"] = campaign(seeds, args.duration, args.workers, args.controller)

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 from pathlib import Path
 
@@ -11,36 +10,20 @@ _deps.require("l1quad")  # before the imports below need them: a clear error, no
 from autopilot.params import CONTROLLERS  # noqa: E402
 from l1quad.config import ConfigError  # noqa: E402
 from . import inprocess, plots, scenario as scen, sitl_cmd  # noqa: E402
+from .progress import Progress  # noqa: E402
 from .run import RunError, print_table, run_processes, score_run, write_results  # noqa: E402
+from .stats import print_summary, summarize  # noqa: E402
 
 
-def parse_seeds(text: str) -> list[int]:
-    """'3' -> [3]; '1-10' -> [1..10]; '1,4,7' -> [1, 4, 7]."""
-    out: list[int] = []
-    try:
-        for part in text.split(","):
-            if "-" in part:
-                a, b = part.split("-", 1)
-                out.extend(range(int(a), int(b) + 1))
-            else:
-                out.append(int(part))
-    except ValueError:
-        raise ConfigError(f"--seeds {text!r}: expected N, A-B or a comma list, e.g. --seeds 1-10") from None
-    if not out:
-        raise ConfigError(f"--seeds {text!r}: no seed")
-    return out
-
-
-def _progress_printer(label: str):
-    def show(k, n):
-        pct = 100.0 * k / n if n else 0.0
-        print(f"\r  {label}: {k}/{n} steps ({pct:5.1f} %)", end="", file=sys.stderr, flush=True)
-    return show
+def _progress(label: str):
+    """A progress bar over the control steps of one run (`ground.progress`), and its closer."""
+    bar = Progress(1, label)
+    return bar.update_to, bar.close
 
 
 def cmd_run(args) -> int:
     controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
-    seeds = parse_seeds(args.seeds) if args.seeds else [args.seed]
+    seeds = scen.parse_seeds(args.seeds) if args.seeds else [args.seed]
     scenarios = []
     for seed in seeds:
         scenarios.append(scen.load(args.scenario, args.set, seed=seed if (args.seeds or args.seed is not None)
@@ -60,10 +43,8 @@ def cmd_run(args) -> int:
     summary = {}
     if len(seeds) > 1:
         summary = summarize(rows)
-        print("\nmean +- std over seeds " + args.seeds)
-        for c, s in summary.items():
-            print(f"  {c:10s} ISE {s['ise_mean']:9.2f} +- {s['ise_std']:7.2f}   IAE {s['iae_mean']:8.2f} +- "
-                  f"{s['iae_std']:6.2f}   diverged {s['diverged']}/{s['runs']}")
+        print(f"\nover seeds {args.seeds}:")
+        print_summary(summary)
     extra = {"complete": True, "status": "done", "planned_runs": planned}
     if summary:
         extra["summary"] = summary
@@ -78,7 +59,7 @@ def _fly_all(args, scenarios, controllers, out, rows, planned) -> None:
         telemetry_by_controller = {}
         for c in controllers:
             label = f"{sc.name} {c} seed {sc.seed}"
-            progress = _progress_printer(label) if not args.quiet else None
+            progress, done = _progress(label) if not args.quiet else (None, None)
             if args.in_process:
                 truth, control, summ = inprocess.run(sc, c, progress=progress)
                 telemetry_by_controller[c] = (truth, control)
@@ -90,8 +71,8 @@ def _fly_all(args, scenarios, controllers, out, rows, planned) -> None:
                                                     speed=args.speed or 0.0, zenoh_connect=args.zenoh_connect,
                                                     progress=progress, pin=not args.no_pin)
                 telemetry_by_controller[c] = (truth, control)
-            if progress is not None:
-                print("", file=sys.stderr)
+            if done is not None:
+                done()
             row["parameters"] = sc.resolved()
             rows.append(row)
             write_results(out, rows, {"complete": False, "status": "running", "planned_runs": planned})
@@ -101,20 +82,6 @@ def _fly_all(args, scenarios, controllers, out, rows, planned) -> None:
                                   mass_kg=sc.vehicle.mass_kg,
                                   inertia=(sc.vehicle.ixx_kgm2, sc.vehicle.iyy_kgm2, sc.vehicle.izz_kgm2))
             print(f"figures: {len(files)} PNG files in {out}/", file=sys.stderr)
-
-
-def summarize(rows: list[dict]) -> dict:
-    """Mean and standard deviation of ISE and IAE per controller."""
-    out = {}
-    for c in dict.fromkeys(r["controller"] for r in rows):
-        rs = [r for r in rows if r["controller"] == c and r.get("ise") is not None]
-        ise = [r["ise"] for r in rs]
-        iae = [r["iae"] for r in rs]
-        out[c] = {"runs": len(rs), "ise_mean": statistics.fmean(ise), "iae_mean": statistics.fmean(iae),
-                  "ise_std": statistics.stdev(ise) if len(ise) > 1 else 0.0,
-                  "iae_std": statistics.stdev(iae) if len(iae) > 1 else 0.0,
-                  "diverged": sum(1 for r in rs if r["diverged"])}
-    return out
 
 
 def build_parser() -> argparse.ArgumentParser:

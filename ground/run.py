@@ -233,8 +233,9 @@ def score_run(sc: Scenario, controller: str, truth, control, sim_status: str = "
     return row
 
 
-def print_table(rows: list[dict], file=sys.stdout) -> None:
+def print_table(rows: list[dict], file=None) -> None:
     """A plain text table of the main metrics."""
+    file = file if file is not None else sys.stdout
     head = f"{'scenario':10s} {'controller':10s} {'seed':>4s} {'ISE':>9s} {'IAE':>8s} {'max err':>8s} " \
            f"{'diverged':>9s} {'RTF':>6s}"
     print(head, file=file)

@@ -200,3 +200,34 @@ def write_json(path: Path, doc: dict) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(doc, indent=2, default=float))
     tmp.replace(path)
+
+
+SEED_MAX = 2 ** 32 - 1
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'3', 'A-B' or a comma list of those -> the seeds, each in 0..2^32-1 and given once; ConfigError otherwise."""
+    seeds: list[int] = []
+    try:
+        for part in str(text).split(","):
+            a, dash, b = part.strip().partition("-")
+            seeds.extend(range(int(a), int(b) + 1) if dash else [int(a)])
+    except ValueError:
+        raise ConfigError(f"--seeds {text!r}: expected N, A-B or a comma list, e.g. --seeds 1-10") from None
+    if not seeds:
+        raise ConfigError(f"--seeds {text!r}: no seed (A-B needs A <= B)")
+    seen = set()
+    for s in seeds:
+        if not 0 <= s <= SEED_MAX:
+            raise ConfigError(f"--seeds {text!r}: seed {s} is outside 0..{SEED_MAX}")
+        if s in seen:
+            raise ConfigError(f"--seeds {text!r}: seed {s} is given twice")
+        seen.add(s)
+    return seeds
+
+
+def with_seed(sc: Scenario, seed: int) -> Scenario:
+    """`sc` flown on `seed`: what `load(..., seed=seed)` resolves to (the seed of every random source)."""
+    raw = dict(sc.raw)
+    raw["seed"] = int(seed)
+    return dataclasses.replace(sc, seed=int(seed), sim=dataclasses.replace(sc.sim, seed=int(seed)), raw=raw)

@@ -1,12 +1,14 @@
 """ground.sweep: the vectorized Monte Carlo campaign equals single runs, on local workers and on a Dask cluster."""
 from __future__ import annotations
 
+import io
 import json
 import math
 
 import pytest
 
-from ground import cli, inprocess, scenario as scen, sweep
+from ground import batch, cli, inprocess, scenario as scen, stats, sweep
+from ground.progress import Progress
 from ground.run import score_run
 
 FIELDS = ("samples", "ise", "iae", "max_error_m", "diverged", "diverged_at_s", "max_tilt_deg",
@@ -29,7 +31,7 @@ def assert_rows_agree(batch_row, single):
 def test_sweep_rows_equal_single_in_process_runs(controller):
     """Wind scenario, short: a batch of seeds flown at once gives each seed's single in-process row."""
     sc = scen.load("wind", [], seed=1, duration_s=3.0)
-    rows = sweep.run_batch(sc, controller, [1, 2])
+    rows = batch.run_batch(sc, controller, [1, 2])
     assert [r["seed"] for r in rows] == [1, 2]
     for r in rows:
         assert_rows_agree(r, single_row("wind", r["seed"], controller, 3.0))
@@ -39,7 +41,7 @@ def test_sweep_rows_equal_single_in_process_runs(controller):
 def test_guided_reference_and_clearance_agree():
     """Avoidance: the guidance's reference is vehicle-independent, so one reference serves the whole batch."""
     sc = scen.load("avoidance", [], duration_s=4.0)
-    (row,) = sweep.run_batch(sc, "l1-nftstc", [sc.seed])
+    (row,) = batch.run_batch(sc, "l1-nftstc", [sc.seed])
     assert row["min_obstacle_distance_m"] is not None
     assert_rows_agree(row, single_row("avoidance", sc.seed, "l1-nftstc", 4.0))
 
@@ -49,7 +51,7 @@ def test_diverging_vehicles_stop_recording_like_a_single_run():
     sets = ["sim.diverge_pos_m=2.0"]
     sc = scen.load("wind", sets, seed=1, duration_s=4.0)
     seen = []
-    rows = sweep.run_batch(sc, "stc", [1, 2, 3], progress=seen.append)
+    rows = batch.run_batch(sc, "stc", [1, 2, 3], progress=seen.append)
     for r in rows:
         single = single_row("wind", r["seed"], "stc", 4.0, sets)
         assert single["diverged"] and single["samples"] < sc.sim.steps
@@ -86,7 +88,7 @@ def test_sim_batch_equals_single_simulations(model):
 
 def test_seed_copy_resolves_like_loading_the_seed():
     sc = scen.load("wind", ["wind.w20_mps=12.0"], seed=1, duration_s=2.0)
-    assert sweep.with_seed(sc, 7).resolved() == scen.load("wind", ["wind.w20_mps=12.0"], seed=7,
+    assert scen.with_seed(sc, 7).resolved() == scen.load("wind", ["wind.w20_mps=12.0"], seed=7,
                                                           duration_s=2.0).resolved()
 
 
@@ -128,7 +130,7 @@ def test_dask_local_cluster_on_loopback():
     assert info["workers"].startswith("dask tcp://127.0.0.1:")
     assert sum(done) == 4 * sc.sim.steps
     local = {(r["controller"], r["seed"]): r["ise"] for c in ("l1-nftstc", "stc")
-             for r in sweep.run_batch(sc, c, [1, 2])}
+             for r in batch.run_batch(sc, c, [1, 2])}
     assert {(r["controller"], r["seed"]): r["ise"] for r in rows} == local
 
 
@@ -137,7 +139,8 @@ def test_cli_writes_results_in_the_run_schema(tmp_path, capsys):
     assert cli.main(["sweep", "wind", "--controller", "all", "--seeds", "1-3", "--duration", "1", "--workers", "2",
                      "--out", str(out)]) == 0
     captured = capsys.readouterr()
-    assert "results:" in captured.out and "%" in captured.err          # table on stdout, progress bar on stderr
+    assert "results:" in captured.out and "ISE mean" in captured.out  # the summary table on stdout
+    assert "%" not in captured.err                                     # stderr is no terminal here: no bar
     doc = json.loads((out / "results.json").read_text())
     assert doc["schema"] == "l1quad.results.v1"
     assert len(doc["runs"]) == 12
@@ -163,7 +166,7 @@ def test_summary_statistics_from_known_numbers():
     rows = [{"controller": "stc", "seed": i, "ise": v, "iae": 2 * v, "diverged": i == 0,
              "min_obstacle_distance_m": 1.0 + v / 10, "collided": False}
             for i, v in enumerate([1.0, 2.0, 3.0, 4.0, 5.0])]
-    s = sweep.summarize(rows)["stc"]
+    s = stats.summarize(rows)["stc"]
     half = 2.7764451051977987 * math.sqrt(2.5) / math.sqrt(5)   # t(0.975, 4) s / sqrt(n)
     assert s["runs"] == 5
     assert s["ise_mean"] == pytest.approx(3.0) and s["ise_std"] == pytest.approx(math.sqrt(2.5))
@@ -174,9 +177,9 @@ def test_summary_statistics_from_known_numbers():
     assert s["divergence_rate_ci95"] == pytest.approx([0.0362, 0.6245], abs=1e-4)   # Wilson, 1 of 5
     assert s["clearance_mean_m"] == pytest.approx(1.3) and s["clearance_min_m"] == pytest.approx(1.1)
     assert s["clearance_ci95_m"] == pytest.approx([1.3 - half / 10, 1.3 + half / 10])
-    one = sweep.summarize(rows[:1])["stc"]
+    one = stats.summarize(rows[:1])["stc"]
     assert one["ise_std"] == 0.0 and one["ise_ci95"] is None
-    assert sweep.wilson(0, 10)[0] == 0.0 and sweep.wilson(0, 0) is None
+    assert stats.wilson(0, 10)[0] == 0.0 and stats.wilson(0, 0) is None
 
 
 @pytest.mark.parametrize("args, words", [
@@ -194,3 +197,21 @@ def test_bad_arguments_fail_with_a_clear_error(args, words, capsys):
     assert err.startswith("l1quad: error:")
     for w in words:
         assert w in err
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_progress_bar_is_drawn_on_a_terminal_and_ends_at_the_total():
+    term = _Terminal()
+    bar = Progress(1000, "sweep", unit="vehicle-step", file=term)
+    for _ in range(4):
+        bar(250)
+    bar.close()
+    assert "100%" in term.getvalue() and "1.00k/1.00k" in term.getvalue()
+    run = Progress(1, "run", file=term)
+    run.update_to(9000, 9000)  # l1quad run: the total is the run's steps, known once it starts
+    run.close()
+    assert "9.00k/9.00k" in term.getvalue()

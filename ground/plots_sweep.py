@@ -1,0 +1,69 @@
+"""Figures of a campaign: box plots of ISE, IAE (and clearance) per controller and ISE/IAE histograms (PNG, Agg)."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .plots import COLORS, LABELS, _plt
+
+
+def figures(rows: list[dict], out_dir: Path, scenario: str) -> list[Path]:
+    """Box plots of ISE, IAE (and clearance) per controller and ISE histograms (PNG, Agg); the files written."""
+    plt = _plt()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    metrics = [("ise", "ISE (m^2 s)"), ("iae", "IAE (m s)")]
+    if any(r.get("min_obstacle_distance_m") is not None for r in rows):
+        metrics.append(("min_obstacle_distance_m", "clearance (m)"))
+
+    def values(c, key):
+        return [r[key] for r in rows if r["controller"] == c and r.get(key) is not None
+                and math.isfinite(r[key])]
+
+    written = []
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 4.2))
+    axes = np.atleast_1d(axes)
+    for ax, (key, label) in zip(axes, metrics):
+        data = [values(c, key) for c in controllers]
+        keep = [i for i, d in enumerate(data) if d]
+        if keep:
+            bp = ax.boxplot([data[i] for i in keep], patch_artist=True)
+            ax.set_xticks(range(1, len(keep) + 1), [LABELS.get(controllers[i], controllers[i]) for i in keep])
+            for patch, i in zip(bp["boxes"], keep):
+                patch.set_facecolor(COLORS.get(controllers[i], "tab:gray"))
+                patch.set_alpha(0.6)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    n = len({r["seed"] for r in rows})
+    fig.suptitle(f"{scenario}: {n} seeds")
+    fig.tight_layout()
+    path = out_dir / f"{scenario}_sweep_box.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    written.append(path)
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, (key, label) in zip(axes, metrics[:2]):
+        every = [x for c in controllers for x in values(c, key)]
+        if not every:
+            continue
+        most = max(len(values(c, key)) for c in controllers)
+        bins = np.histogram_bin_edges(every, bins=max(5, min(40, 2 * int(math.sqrt(most)))))
+        for c in controllers:
+            v = values(c, key)
+            if v:
+                ax.hist(v, bins=bins, alpha=0.5, color=COLORS.get(c, "tab:gray"), label=LABELS.get(c, c))
+        ax.set_xlabel(label)
+        ax.set_ylabel("runs")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"{scenario}: distribution over {n} seeds")
+    fig.tight_layout()
+    path = out_dir / f"{scenario}_sweep_hist.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    written.append(path)
+    return written
