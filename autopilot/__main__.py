@@ -16,9 +16,7 @@ from l1quad import geo, procs, sched, signing, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.mav import SIGNING_UNSIGNED_OK
 from l1quad.faults import FaultsConfig, seed_of
-from .commander import Commander
-from .failsafe import Failsafes
-from .core import FlightCore
+from .flight import Autopilot
 from .gcs import GcsServer, parse_udp
 from .link import ControlLoop, SimClient, SimLinkError, parse_address
 from .params import CONTROLLERS, ControllerParams
@@ -77,21 +75,18 @@ def main(argv=None) -> int:
         faults = build(FaultsConfig, data.get("faults", {}), args.config or "<defaults>", prefix="faults.")
     except (ConfigError, ValueError) as exc:
         return procs.fail("l1quad-autopilot", str(exc))
-    commander = Commander(home=home)
-    failsafes = Failsafes(commander)
-    core = FlightCore(params, reference=commander)
-    core.warm_up()
+    autopilot = Autopilot(params, home=home)
+    autopilot.warm_up()
+    commander = autopilot.commander
     if args.arm:
         commander.armed = True
         commander.landed = False
         commander.demo()
-        core.armed = True
     session = sim = gcs = None
     pub = None
     try:
         if remotes:
-            gcs = GcsServer(remotes, core, commander, signing=sign, failsafes=failsafes, faults=faults.gcs_link,
-                            seed=seed_of(data))
+            gcs = GcsServer(remotes, autopilot, signing=sign, faults=faults.gcs_link, seed=seed_of(data))
             if sign is not None:  # the file's name only, never its content
                 print(f"l1quad-autopilot: MAVLink signing on the ground-station links (key from {args.signing_key})",
                       file=sys.stderr, flush=True)
@@ -113,16 +108,16 @@ def main(argv=None) -> int:
         if pub is not None:
             pub.event("started", controller=params.controller)
         gate = (lambda: commander.armed and commander.mode != "hold") if args.start_gate else None
-        loop = ControlLoop(core, sim, pub, gcs=gcs, gate=gate, failsafes=failsafes)
+        loop = ControlLoop(autopilot, sim, pub, gcs=gcs, gate=gate)
         reason = loop.run()
         if pub is not None:
             extra = {"gcs_refused": gcs.refused()} if sign is not None else {}  # counts only
             if gcs is not None:
                 extra["gcs_links"] = gcs.link_counters()
             pub.event("done", reason=reason, steps=loop.control_steps, samples=pub.sent,
-                      saturated_steps=core.saturated_steps, bad_state=loop.bad_state,
+                      saturated_steps=autopilot.vehicles[0].saturated_steps, bad_state=loop.bad_state,
                       bad_packets=sim.endpoint.bad_packets, dead_reckoned_steps=loop.dead_reckoned_steps,
-                      failsafes=[list(f) for f in failsafes.triggered], **extra)
+                      failsafes=[list(f) for f in autopilot.failsafes.triggered], **extra)
         print(f"l1quad-autopilot: {reason} after {loop.control_steps} control steps", file=sys.stderr, flush=True)
         return 0
     except SimLinkError as exc:

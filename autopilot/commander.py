@@ -1,7 +1,7 @@
 """The autopilot's commander: arming, flight modes (PX4's), the reference each mode flies, landing detection.
 
 Pure: time is the vehicle clock passed in; no sockets. `autopilot.gcs` turns MAVLink commands into calls here and
-streams the state; `FlightCore` asks `sample(t, vehicle_pos)` for the reference of the current mode.
+streams the state; `autopilot.flight.Autopilot` asks `sample(t, vehicle_pos)` for the reference of the current mode.
 
 Modes (PX4 custom modes, so QGroundControl and MAVSDK show and set them): AUTO.LOITER (hold), AUTO.MISSION,
 AUTO.TAKEOFF, AUTO.LAND, AUTO.RTL, and a DEMO mode flying the paper's built-in circle (`--arm` on the command line).
@@ -22,7 +22,7 @@ import math
 from l1quad import frames, geo
 from l1quad.mav import MAV
 from l1quad.mission import FENCE, MISSION, MissionItem
-from .core import CircleReference
+from .reference import CircleReference
 from .guidance import GuidanceConfig, GuidedReference
 from .trajectory import Hold, Line, MissionTrajectory, item_position
 
@@ -64,6 +64,23 @@ def scaled_guidance(cfg: GuidanceConfig, obstacles) -> GuidanceConfig:
     return dataclasses.replace(cfg, c_r_m2ps=cfg.c_r_m2ps * s, l_r_m2=cfg.l_r_m2 * s * s)
 
 
+class SharedReferences:
+    """Timed mission references shared by the commanders of one batch (`autopilot.flight.Autopilot`). A timed mission
+    never looks at the vehicle (`autopilot.trajectory`, `autopilot.guidance` on its own guide point), so commanders
+    that start the same plan at the same instant from the same point fly the very same reference: it is built
+    once, and sampled once per step (the references remember their last sample)."""
+
+    def __init__(self):
+        self._refs: dict = {}
+
+    def get(self, key, build):
+        """The (trajectory, reference) of `key`, made by `build()` the first time."""
+        ref = self._refs.get(key)
+        if ref is None:
+            ref = self._refs[key] = build()
+        return ref
+
+
 class _VehicleGated:
     """A mission trajectory whose segment ends wait for the vehicle, also under guidance.
 
@@ -100,8 +117,12 @@ class _HoldAt:
 class Commander:
     """Arming state, mode, the reference of the mode, mission progress events."""
 
-    def __init__(self, home=geo.DEFAULT_HOME, guidance: GuidanceConfig | None = None):
+    def __init__(self, home=geo.DEFAULT_HOME, guidance: GuidanceConfig | None = None,
+                 shared: SharedReferences | None = None):
+        """`shared`: the timed references this commander may share with others (`SharedReferences`)."""
         self.home = home
+        self.shared = shared
+        self._reached_seen = 0  # items of the trajectory's `reached` already turned into events
         self.armed = False
         self.mode = "hold"
         self.landed = True
@@ -126,16 +147,15 @@ class Commander:
     def update(self, t_s, pos, vel, tilt_deg=0.0):
         """New measurement (Z-up) at vehicle time t_s: landing detection, mission events."""
         self.t, self.pos, self.vel, self.tilt_deg = t_s, tuple(pos), tuple(vel), tilt_deg
-        speed = math.sqrt(sum(v * v for v in vel))
         if self.armed and self.trajectory is not None:
             tr = self.trajectory
-            if tr.reached:
-                self.reached_events.extend(tr.reached)
-                tr.reached.clear()
+            if len(tr.reached) > self._reached_seen:  # (a shared trajectory's list is read, never cleared)
+                self.reached_events.extend(tr.reached[self._reached_seen:])
+                self._reached_seen = len(tr.reached)
             if self.mode == "takeoff" and tr.finished:  # as PX4: AUTO.TAKEOFF hands over to AUTO.LOITER at the top
                 self.mode = "hold"
                 self.say(MAV.MAV_SEVERITY_INFO, "takeoff complete, holding")
-            if tr.landed and pos[2] < 0.15 and speed < LANDED_SPEED_MPS:
+            if tr.landed and pos[2] < 0.15 and math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2) < LANDED_SPEED_MPS:
                 self.say(MAV.MAV_SEVERITY_INFO, "landed, disarming")
                 self.armed = False
                 self.landed = True
@@ -198,13 +218,21 @@ class Commander:
         start = self._pos()
         obstacles = self.obstacles()
         scale = obstacle_scale(obstacles)
-        tr = MissionTrajectory(self.plans[MISSION], self.home, start, self.t, timed=self.timed,
-                               speed_mps=self.speed_mps, on_ground=self.landed and not self.timed,
-                               obstacles=[(c, r + scale) for c, r in obstacles])
-        self.trajectory = tr
-        target = tr if self.timed else _VehicleGated(tr, self)
-        self.ref = GuidedReference(target, scaled_guidance(self.guidance_cfg, obstacles), obstacles, start=start) \
-            if obstacles else tr
+        cfg = scaled_guidance(self.guidance_cfg, obstacles)
+
+        def build():
+            tr = MissionTrajectory(self.plans[MISSION], self.home, start, self.t, timed=self.timed,
+                                   speed_mps=self.speed_mps, on_ground=self.landed and not self.timed,
+                                   obstacles=[(c, r + scale) for c, r in obstacles])
+            target = tr if self.timed else _VehicleGated(tr, self)
+            return tr, (GuidedReference(target, cfg, obstacles, start=start) if obstacles else tr)
+
+        if self.timed and self.shared is not None:  # a timed reference never looks at the vehicle: shareable
+            key = (self.plans[MISSION], tuple(obstacles), cfg, self.home, self.t, tuple(start), self.speed_mps)
+            self.trajectory, self.ref = self.shared.get(key, build)
+        else:
+            self.trajectory, self.ref = build()
+        self._reached_seen = 0
         self.mode = "mission"
         self.mission_started_at = self.t
         self.say(MAV.MAV_SEVERITY_INFO, f"mission started ({len(self.plans[MISSION])} items"
@@ -216,6 +244,7 @@ class Commander:
         p = self._pos()
         tr = MissionTrajectory(items, self.home, p, self.t, speed_mps=self.speed_mps)
         self.trajectory = tr
+        self._reached_seen = 0
         self.ref = tr
         self.mode = mode
 
@@ -267,7 +296,7 @@ class Commander:
         return {"hold": self.hold, "mission": self.start_mission, "takeoff": self.takeoff, "land": self.land,
                 "rtl": self.rtl, "demo": self.demo}[mode]()
 
-    # ---- the reference for FlightCore
+    # ---- the reference for the autopilot's step
     def sample(self, t_s, pos=None):
         if self.ref is None:
             p = self._pos()

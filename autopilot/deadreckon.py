@@ -10,19 +10,7 @@ Pure (explicit state, Z-up frames, no I/O). Two cases, as a flight stack's estim
 """
 from __future__ import annotations
 
-import math
-
 from l1quad import frames
-
-
-def _rotate_body_to_world(eta, v):
-    """v (body FLU) in the Z-up world by R = Rz(psi) Ry(theta) Rx(phi)."""
-    phi, th, psi = eta
-    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
-    x, y, z = v
-    return (cp * ct * x + (cp * st * sf - sp * cf) * y + (cp * st * cf + sp * sf) * z,
-            sp * ct * x + (sp * st * sf + cp * cf) * y + (sp * st * cf - cp * sf) * z,
-            -st * x + ct * sf * y + ct * cf * z)
 
 
 class DeadReckoning:
@@ -62,7 +50,7 @@ class DeadReckoning:
         f = frames.ned_to_zup(accel_frd_mps2)            # specific force, body FLU
         eta_dot = frames.euler_rates_from_body_rates(eta, rates)
         eta = (eta[0] + eta_dot[0] * dt, eta[1] + eta_dot[1] * dt, frames.wrap_pi(eta[2] + eta_dot[2] * dt))
-        a = _rotate_body_to_world(eta, f)
+        a = frames.quat_rotate(frames.quat_from_euler(eta[0], eta[1], eta[2]), f)
         vel_new = (vel[0] + a[0] * dt, vel[1] + a[1] * dt, vel[2] + (a[2] - self.g) * dt)
         pos = tuple(p + 0.5 * (v0 + v1) * dt for p, v0, v1 in zip(pos, vel, vel_new))
         self.meas = (pos, vel_new, eta, eta_dot)

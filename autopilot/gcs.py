@@ -192,15 +192,17 @@ class GcsServer:
 
     def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME,
                  failsafes: Failsafes | None = None, signing=None, faults=None, seed: int = 1):
+        """`core`: the `autopilot.flight.Autopilot` (vehicle 0) whose parameters, commander and failsafes the
+        links serve."""
         """`faults`: an `l1quad.netem.LinkFaults` for every link (link i draws from stream gcs_link.i)."""
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
-        self.failsafes = failsafes
+        self.failsafes = failsafes if failsafes is not None else core.failsafes
         self.last_gcs_heartbeat = None  # monotonic time of the last HEARTBEAT heard from a ground station
         self.signing = signing
         self.links = [GcsLink(r, signing=signing, link_id=i, faults=faults, seed=seed, name=f"gcs_link.{i}")
                       for i, r in enumerate(remotes)]
         self.core = core
-        self.commander = commander or Commander(home=home)
+        self.commander = commander if commander is not None else core.commander
         self.params = ParamServer(core.params, on_change=self._param_changed)
         self._register_params()
         self.missions = MissionServer(on_change=self._plan_changed)
@@ -323,29 +325,22 @@ class GcsServer:
                 if msg is not None:
                     self.broadcast(msg)
 
-    def observe(self, time_usec, meas):
+    def observe(self, time_usec):
         """The vehicle state without a control step (while the start gate holds the loop)."""
         self.time_usec = time_usec
-        self.meas = meas
-        pos, vel, _, _ = meas
-        self.commander.update(time_usec * 1e-6, pos, vel)
+        self.meas = self.core.measurement
 
-    def before_step(self, time_usec, meas):
-        """Called by the control loop before each control step: state to the commander, params to the core."""
+    def before_step(self, time_usec):
+        """Called by the control loop before each control step: parameter changes act from this step."""
         self.time_usec = time_usec
-        self.meas = meas
-        pos, vel, _, _ = meas
-        c = self.commander
-        was_armed = c.armed
-        c.update(time_usec * 1e-6, pos, vel)
         if self.params.version != self.seen_version:
             self.seen_version = self.params.version
             self.core.set_params(self.params.params)
-        if c.armed and not self.core.armed:
-            self.core.reset()
-        self.core.armed = c.armed
-        if was_armed and not c.armed:
-            self.core.armed = False
+
+    def after_step(self, time_usec):
+        """Called by the control loop after each control step: the state for the streams, mission events."""
+        self.meas = self.core.measurement
+        c = self.commander
         if c.reached_events:
             for seq in c.reached_events:
                 self.broadcast(MAV.MAVLink_mission_item_reached_message(seq))
@@ -430,7 +425,7 @@ class GcsServer:
         if name == "VFR_HUD":
             speed = math.hypot(vn, ve)
             return MAV.MAVLink_vfr_hud_message(speed, speed, int(math.degrees(-eta[2]) % 360),
-                                               int(min(100, self.core.D[0, 36] / (4 * 5e-5 * 800 ** 2) * 100)),
+                                               int(min(100, self.core.thrust_fraction() * 100)),
                                                -d + c.home[2], -vd)
         return None
 

@@ -71,13 +71,18 @@ class GuidedReference:
         self.obstacles = list(obstacles)
         self.p = tuple(start)
         self.t = None
+        self._last = None
 
     def _v(self, p, t):
         tp = self.target.sample(t, self._vehicle)[0]
         return velocity(p, tp, self.cfg, self.obstacles)
 
     def sample(self, t_s: float, vehicle_pos=None):
-        """(p_d, v_d, a_d, psi_d) of the guide point; the target sees the guide point as its 'vehicle'."""
+        """(p_d, v_d, a_d, psi_d) of the guide point; the target sees the guide point as its 'vehicle'. Over a timed
+        target the last sample is remembered (a reference shared by many vehicles is asked once per vehicle at the
+        same t; it depends on t alone)."""
+        if t_s == self.t and self._last is not None:
+            return self._last
         self._vehicle = self.p
         if self.t is not None and t_s > self.t:
             h = t_s - self.t
@@ -91,4 +96,6 @@ class GuidedReference:
         tp, tv, _ta, yaw = self.target.sample(t_s, self.p)
         v = velocity(self.p, tp, self.cfg, self.obstacles)
         a = acceleration(self.p, tp, tv, v, self.cfg, self.obstacles)
-        return self.p, v, a, yaw
+        out = (self.p, v, a, yaw)
+        self._last = out if getattr(self.target, "timed", False) else None
+        return out

@@ -1,24 +1,24 @@
 """The autopilot's I/O: the simulator link (PX4's simulator API, client side), Zenoh internals, the 100 Hz loop.
 
 The loop is driven by HIL_SENSOR timestamps: whenever the vehicle clock reaches the next control tick (every
-T_s), the core runs once on the latest ground truth (ODOMETRY of the same time) and HIL_ACTUATOR_CONTROLS goes
-back with the sensor's `time_usec`, which is what the simulator's lockstep waits for. The same code follows a
-real-time simulator, which simply sends sensors at the wall-clock pace. Conversions from NED/FRD happen here,
-through `l1quad.frames`, and nowhere else in the autopilot.
+T_s), the autopilot's step (`autopilot.flight.Autopilot`) runs once on the latest ODOMETRY (of the same time) and
+HIL_ACTUATOR_CONTROLS goes back with the sensor's `time_usec`, which is what the simulator's lockstep waits for.
+The same code follows a real-time simulator, which simply sends sensors at the wall-clock pace. This module only
+moves the messages' fields in and out; their frames are converted by `l1quad.frames`.
 """
 from __future__ import annotations
 
-import math
 import select
 import socket
 import struct
 import sys
 import time
 
+import numpy as np
+
 from l1quad import frames, mav
 from l1quad.mav import AUTOPILOT_COMPONENT, HIL_ACTUATOR_LOCKSTEP, MAV, MODE_ARMED, SYSTEM_ID, Endpoint
-from .core import FlightCore
-from .deadreckon import DeadReckoning
+from .flight import Autopilot
 
 
 class SimLinkError(RuntimeError):
@@ -103,30 +103,29 @@ class SimClient:
         self.sock.close()
 
 
-def measurement_from_odometry(msg):
-    """Z-up (pos, vel, eta, eta_dot) from an ODOMETRY message (pose in local NED, twist in body FRD).
+def odometry_row(msg, out) -> None:
+    """The `l1quad.frames.ODOMETRY_FIELDS` values of an ODOMETRY message into `out` (13,)."""
+    q = msg.q
+    out[0], out[1], out[2] = msg.x, msg.y, msg.z
+    out[3], out[4], out[5], out[6] = q[0], q[1], q[2], q[3]
+    out[7], out[8], out[9] = msg.vx, msg.vy, msg.vz
+    out[10], out[11], out[12] = msg.rollspeed, msg.pitchspeed, msg.yawspeed
 
-    pos is None when x, y and z are all NaN: the estimator has no absolute position (GPS lost), which is not an
-    error; any other non-finite value is (ValueError)."""
-    w, x, y, z = frames.quat_ned_to_zup(msg.q)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not (n > 0.0 and math.isfinite(n)):
-        raise ValueError("ODOMETRY quaternion is zero or not finite")
-    n = 1.0 / n
-    w, x, y, z = w * n, x * n, y * n, z * n
-    eta = frames.euler_from_quat((w, x, y, z))
-    px, py, pz = msg.x, msg.y, msg.z
-    pos = None if px != px and py != py and pz != pz else frames.ned_to_zup((px, py, pz))
-    vx, vy, vz = frames.ned_to_zup((msg.vx, msg.vy, msg.vz))  # FRD -> FLU: the same C
-    vel = ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
-           2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
-           2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
-    rates = frames.ned_to_zup((msg.rollspeed, msg.pitchspeed, msg.yawspeed))
-    eta_dot = frames.euler_rates_from_body_rates(eta, rates)
-    # one sum is finite exactly when all terms are (inputs are float32, far from float64 overflow)
-    if not math.isfinite((sum(pos) if pos is not None else 0.0) + sum(vel) + sum(eta) + sum(eta_dot)):
-        raise ValueError("ODOMETRY holds a non-finite value")
-    return pos, vel, eta, eta_dot
+
+def measurement_from_odometry(msg):
+    """Z-up (pos, vel, eta, eta_dot) from an ODOMETRY message (pose in local NED, twist in body FRD), through
+    `l1quad.frames.odometry_to_zup`. pos is None when x, y and z are all NaN (the estimator has no absolute
+    position, GPS lost: not an error); any other non-finite value, or a zero quaternion, is a ValueError."""
+    odo = np.empty((1, 13))
+    odometry_row(msg, odo[0])
+    y = np.empty((1, 12))
+    status = np.empty(1, dtype=np.int64)
+    frames.odometry_to_zup(odo, y, status)
+    if status[0] == frames.ODOMETRY_INVALID:
+        raise ValueError("ODOMETRY holds a non-finite value or a zero quaternion")
+    v = [float(x) for x in y[0]]
+    pos = None if status[0] == frames.ODOMETRY_NO_POSITION else tuple(v[0:3])
+    return pos, tuple(v[3:6]), tuple(v[6:9]), tuple(v[9:12])
 
 
 # HIL_ACTUATOR_CONTROLS wire layout (pymavlink's struct "<QQ16fB"): time_usec, flags, controls[16], mode. We send
@@ -152,63 +151,52 @@ GCS_PERIOD_S = 0.005
 SIM_SILENCE_S = 1.0  # wall time without a simulator message, armed, before the loop announces the stream lost
 
 
-def tilt_deg(eta) -> float:
-    """Angle (deg) between the body z axis and the vertical, from ZYX Euler angles."""
-    return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(eta[0]) * math.cos(eta[1])))))
-
-
 class ControlLoop:
-    """Turns the simulator's message stream into control steps and actuator messages."""
+    """Turns the simulator's message stream into control steps of the `autopilot.flight.Autopilot` and actuator
+    messages."""
 
-    def __init__(self, core: FlightCore, sim: SimClient, pub=None, gcs=None, log=None, gate=None, failsafes=None):
+    def __init__(self, autopilot: Autopilot, sim: SimClient, pub=None, gcs=None, log=None, gate=None):
         """`gate()`, when given, must be true before the loop answers the simulator: while it is false the first
         sensor message waits unanswered (the simulator's lockstep waits with it) and the GCS links are served, so
-        a ground station can upload a plan, arm and start before the vehicle clock moves (l1quad run).
-        `failsafes` (an `autopilot.failsafe.Failsafes`) is updated every control step; without ODOMETRY of the
-        current instant the core flies on `autopilot.deadreckon.DeadReckoning`."""
-        self.core = core
+        a ground station can upload a plan, arm and start before the vehicle clock moves (l1quad run)."""
+        self.autopilot = autopilot
         self.gate = gate
-        self.failsafes = failsafes
         self.pending_us = None
         self.sim = sim
         self.pub = pub
         self.gcs = gcs
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
-        self.ts_us = int(round(core.params.ts_s * 1e6))
+        self.ts_us = autopilot.ts_us
         self.next_tick_us = None
-        self.meas = None
-        self.meas_time_us = -1
-        self.position_valid = True
-        self.dead = DeadReckoning(core.params.vehicle.gravity_mps2)
-        self.dead_reckoned_steps = 0
-        self.bad_state = 0
         self.control_steps = 0
         self.time_usec = 0
         self.sim_silent = False
         self._frame = sim.endpoint.frame
+        self._odo = np.zeros((1, 13))
+        self._vehicle = autopilot.vehicles[0]
+
+    @property
+    def bad_state(self) -> int:
+        """ODOMETRY messages refused (non-finite values, zero quaternion)."""
+        return self._vehicle.bad_state
+
+    @property
+    def dead_reckoned_steps(self) -> int:
+        return self._vehicle.dead_reckoned_steps
+
+    @property
+    def position_valid(self) -> bool:
+        return bool(self.autopilot.position_valid[0])
 
     def handle(self, msg) -> None:
         """Process one message from the simulator."""
         mid = msg.get_msgId()
         if mid == MAV.MAVLINK_MSG_ID_ODOMETRY:
-            try:
-                meas = measurement_from_odometry(msg)
-            except ValueError as exc:
-                self.bad_state += 1
-                if self.bad_state < 5:
-                    self.log(f"autopilot: dropped ODOMETRY: {exc}")
-                return
-            t = msg.time_usec
-            if meas[0] is None:
-                meas = self.dead.without_position(meas, t)
-                self.position_valid = False
-                if meas is None:  # no fix ever: nothing to fly on yet
-                    return
-            else:
-                self.dead.fix(meas, t)
-                self.position_valid = True
-            self.meas = meas
-            self.meas_time_us = t
+            odometry_row(msg, self._odo[0])
+            before = self._vehicle.bad_state
+            self.autopilot.odometry(msg.time_usec, self._odo)
+            if self._vehicle.bad_state != before and before < 4:
+                self.log("autopilot: dropped ODOMETRY: a non-finite value or a zero quaternion")
         elif mid == MAV.MAVLINK_MSG_ID_HIL_SENSOR:
             self.on_sensor(msg.time_usec, msg)
 
@@ -217,40 +205,32 @@ class ControlLoop:
         self.time_usec = time_usec
         if self.next_tick_us is None:
             self.next_tick_us = time_usec
-        if time_usec < self.next_tick_us or self.meas is None:
+        ap = self.autopilot
+        if time_usec < self.next_tick_us or not ap.ready():
             return
         if self.gate is not None:
             if not self.gate():
                 self.pending_us = time_usec
+                ap.observe(time_usec)
                 if self.gcs is not None:
-                    self.gcs.observe(time_usec, self.meas)
+                    self.gcs.observe(time_usec)
                 return
             self.gate = None
             self.pending_us = None
         self.next_tick_us = time_usec - (time_usec % self.ts_us) + self.ts_us
-        core = self.core
-        meas = self.meas
-        if self.meas_time_us != time_usec and sensor is not None:
-            # no ODOMETRY of this instant: the strapdown propagation of the last state with this IMU sample
-            meas = self.dead.from_imu((sensor.xacc, sensor.yacc, sensor.zacc),
-                                      (sensor.xgyro, sensor.ygyro, sensor.zgyro), time_usec) or meas
-            self.dead_reckoned_steps += 1
-        if self.gcs is not None:
-            self.gcs.before_step(time_usec, meas)
-        fs = self.failsafes
-        if fs is not None:
-            fs.update(time_usec * 1e-6, state_age_s=(time_usec - self.meas_time_us) * 1e-6,
-                      position_valid=self.position_valid,
-                      gcs_silence_s=self.gcs.gcs_silence_s() if self.gcs is not None else None,
-                      pos=meas[0], tilt_deg=tilt_deg(meas[2]))
-            if not fs.commander.armed:
-                core.armed = False  # a terminate acts in this very step
-        cmd = core.step(time_usec * 1e-6, *meas)
-        mode = _MODE_ARMED if core.armed else _MODE_DISARMED
+        gcs = self.gcs
+        if gcs is not None:
+            gcs.before_step(time_usec)
+        imu = ((sensor.xacc, sensor.yacc, sensor.zacc), (sensor.xgyro, sensor.ygyro, sensor.zgyro)) \
+            if sensor is not None else None
+        cmd = ap.step(time_usec, imu=imu, gcs_silence_s=gcs.gcs_silence_s() if gcs is not None else None)[0]
+        mode = _MODE_ARMED if ap.armed else _MODE_DISARMED
         self.sim.send(self._frame(_ACT, actuator_payload(time_usec, cmd, mode)))
         self.control_steps += 1
+        if gcs is not None:
+            gcs.after_step(time_usec)
         if self.pub is not None:
-            core.fill_control(self.pub.buffer, time_usec)
+            ap.fill_control(self.pub.buffer, time_usec)
             self.pub.put()
 
     def _check_silence(self, last_msg_s: float) -> None:
@@ -258,12 +238,12 @@ class ControlLoop:
         silent = time.monotonic() - last_msg_s > SIM_SILENCE_S
         if silent != self.sim_silent:
             self.sim_silent = silent
-            fs = self.failsafes
+            c = self.autopilot.commander
             text = "no data from the simulator: vehicle state stream lost" if silent else \
                 "simulator stream back"
             self.log(f"autopilot: {text}")
-            if fs is not None and (fs.commander.armed or not silent):
-                fs.commander.say(MAV.MAV_SEVERITY_CRITICAL if silent else MAV.MAV_SEVERITY_INFO, text)
+            if c.armed or not silent:
+                c.say(MAV.MAV_SEVERITY_CRITICAL if silent else MAV.MAV_SEVERITY_INFO, text)
 
     def run(self) -> str:
         """Until the simulator closes the link: returns 'sim-closed'."""

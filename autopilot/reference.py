@@ -11,3 +11,12 @@ def circle(t: float, radius_m: float = 5.0, period_s: float = 30.0, altitude_m: 
     return ((radius_m * s, radius_m * c, altitude_m),
             (radius_m * w * c, -radius_m * w * s, 0.0),
             (-radius_m * w * w * s, -radius_m * w * w * c, 0.0))
+
+
+class CircleReference:
+    """The paper's circle as a reference source, parameterised by the vehicle clock from t = 0."""
+
+    def sample(self, t_s: float, vehicle_pos=None):
+        """(p_d, v_d, a_d, psi_d) at time t_s, Z-up (the vehicle position is not needed)."""
+        p, v, a = circle(t_s)
+        return p, v, a, 0.0

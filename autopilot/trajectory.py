@@ -179,6 +179,7 @@ class MissionTrajectory:
                 self.pos = item_position(first, home, self.pos)
         self._seg = None
         self._seg_item = None
+        self._last_t, self._last = None, None
         self._next()
 
     def _expand(self, i):
@@ -286,7 +287,16 @@ class MissionTrajectory:
             self.current = self._seg_item
 
     def sample(self, t_s: float, vehicle_pos=None):
-        """(p_d, v_d, a_d, psi_d) at time t_s; vehicle_pos (Z-up) gates segment ends in normal mode."""
+        """(p_d, v_d, a_d, psi_d) at time t_s; vehicle_pos (Z-up) gates segment ends in normal mode. A timed
+        trajectory remembers its last sample (a shared one is asked once per vehicle at the same t)."""
+        if self.timed and t_s == self._last_t:
+            return self._last
+        out = self._sample(t_s, vehicle_pos)
+        if self.timed:
+            self._last_t, self._last = t_s, out
+        return out
+
+    def _sample(self, t_s: float, vehicle_pos):
         while True:
             tau = t_s - self.t_seg
             if tau < self._seg.duration or self.finished:

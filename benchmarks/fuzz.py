@@ -35,9 +35,9 @@ os.environ.setdefault("MAVLINK20", "1")
 
 def _import_targets():
     """Our modules under test (imported late, so that atheris can instrument them and only them)."""
-    global FlightCore, GcsServer, measurement_from_odometry, ControllerParams, MAV, Endpoint, ActuatorInput
+    global Autopilot, GcsServer, measurement_from_odometry, ControllerParams, MAV, Endpoint, ActuatorInput
     global SimConfig, Simulation, load_vehicle
-    from autopilot.core import FlightCore
+    from autopilot.flight import Autopilot
     from autopilot.gcs import GcsServer
     from autopilot.link import measurement_from_odometry
     from autopilot.params import ControllerParams
@@ -55,7 +55,7 @@ class Targets:
     """The three inputs, with the state they keep between inputs (as a running process would)."""
 
     def __init__(self):
-        self.gcs = GcsServer([("127.0.0.1", 9)], FlightCore(ControllerParams()), log=lambda s: None)
+        self.gcs = GcsServer([("127.0.0.1", 9)], Autopilot(ControllerParams()), log=lambda s: None)
         self.link = self.gcs.links[0]
         self.sim = Simulation(SimConfig(duration_s=1.0), load_vehicle())
         self.act = ActuatorInput(800.0)

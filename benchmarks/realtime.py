@@ -170,8 +170,7 @@ def sim_child(args) -> int:
 
 def autopilot_child(args) -> int:
     from autopilot import link as al
-    from autopilot.commander import Commander
-    from autopilot.core import FlightCore
+    from autopilot.flight import Autopilot
     from autopilot.params import ControllerParams
     from l1quad import telemetry
 
@@ -202,13 +201,12 @@ def autopilot_child(args) -> int:
             self.sim.current_tu = None
 
     _startup(args, 1)
-    commander = Commander()
-    core = FlightCore(ControllerParams(), reference=commander)
+    core = Autopilot(ControllerParams())
     core.warm_up()
+    commander = core.commander
     commander.armed = True
     commander.landed = False
     commander.demo()
-    core.armed = True
     session = pub = None
     if args.zenoh:
         import zenoh

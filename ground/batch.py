@@ -1,20 +1,31 @@
-"""One batch of a Monte Carlo campaign: many vehicles of one scenario and controller flown at once.
+"""Vehicles flown in this process: the simulator's pure parts, the simulator link's model and the autopilot's step,
+composed for n vehicles of one scenario and controller (a sweep's batch; the in-process run is a batch of one).
 
-Many vehicles fly in one batch through the same pure kernels as a single run: `sitl.sim.SimBatch` (plant
-`sitl.dynamics.step`/`observe`, Dryden wind `sitl.wind`, the periodic disturbance and the damage, one seed per
-vehicle) and `autopilot.control.step` on n vehicles; no law has a second implementation here. What is the same for
-every vehicle of a scenario is computed once per step:
+Every part is the one the processes run, over a batch axis: `sitl.sim.SimBatch` (plant, Dryden wind, periodic
+disturbance, damage; one seed per vehicle), the ODOMETRY it sends (`SimBatch.odometry`) and its sensor faults
+(`sitl.faults.OdometryFaults`), the simulator link in vehicle time (`l1quad.netem.VehicleTimeLink`), and the
+autopilot (`autopilot.flight.Autopilot`: estimate, commander, failsafes, arming, reference, law). Nothing here
+computes a law, a plant or a fault itself. One control period k, in the processes' order (`sitl.link.run`,
+`autopilot.link.ControlLoop`):
 
-* the reference: the scenario's timed mission (`ground.missions`, flown by `autopilot.commander.Commander` as in
-  `ground.inprocess`). A timed mission never waits for the vehicle and the potential-field guidance runs on its
-  own guide point (`autopilot.guidance`), so the reference depends on the plan only; `reference_plan` samples it
-  once per control step, exactly as `FlightCore` would (`ConfigError` for a mission that is not timed);
-* the periodic disturbance and the damage (`sitl.disturbances`, inside `SimBatch`).
+1. the truth of instant k is recorded and its ODOMETRY built, perturbed by the scenario's sensor faults;
+2. the link: the held-back commands due at k act, and the bundles delivered at k come out (none when lost or still
+   delayed, several when delayed ones catch up; without link faults, this instant's bundle);
+3. at a vehicle's first delivered bundle, what the ground does over MAVLink before the start gate opens: the
+   scenario's plan and parameters (`ground.missions.configure_commander`, beforehand), arm, start the mission;
+4. the autopilot steps once per delivered bundle, in order, at the bundle's time;
+5. each command goes down the link (acts now, later or never); the plant integrates the period.
 
-A vehicle whose state leaves the region of interest stops recording at that step, as the single run stops
-(status "diverged"); its batch slot then idles on the initial state. Each run is scored by `ground.run.score_run`
-on telemetry arrays of the `l1quad.telemetry` schemas holding the columns scoring reads, so a sweep row equals the
-`l1quad run --in-process` row of the same seed and configuration (tests/test_sweep.py).
+The rotors hold the last command that acted (a zero-order hold). The messages' float32 fields are rounded as the
+wire rounds them (ODOMETRY's pose and twist, HIL_ACTUATOR_CONTROLS' commands; the plan's items are held in their
+wire form, `l1quad.mission.MissionItem`), so a flight here is the flight across the processes, step for step
+(tests/test_inprocess.py). GCS-link faults act on the wall clock between processes and are refused here
+(`require_vehicle_time_faults`).
+
+A vehicle whose state leaves the region of interest stops at that step, as the simulator stops (status
+"diverged"); its slot then idles on the initial state. Each run is scored by `ground.run.score_run` on telemetry
+arrays of the `l1quad.telemetry` schemas: all columns (`full`, the in-process run: its figures), or only those
+scoring reads (a sweep: 80 bytes a vehicle and step).
 """
 from __future__ import annotations
 
@@ -23,110 +34,133 @@ import time
 
 import numpy as np
 
-from autopilot import control as ctl
-from autopilot.commander import Commander
-from autopilot.params import gain_vector
+from autopilot.flight import Autopilot
 from l1quad.config import ConfigError
+from l1quad.mav import wire_float32
+from l1quad.netem import VehicleTimeLink
 from l1quad.telemetry import CONTROL_FIELDS, CONTROL_INDEX as CI, TRUTH_FIELDS, TRUTH_INDEX as TI
-from sitl import dynamics as dyn
+from sitl.faults import OdometryFaults
 from sitl.sim import SimBatch
 from . import scenario as scen
 from .missions import configure_commander
 from .run import score_run
 
 PROGRESS_EVERY = 250               # steps between progress reports of a batch
-
-# the measurement is truth[0:9] (pos, vel, eta) and truth[T_ETAD:T_ETAD+3]
-if (dyn.T_POS, dyn.T_VEL, dyn.T_ETA) != (0, 3, 6):  # pragma: no cover - a layout change must be noticed
-    raise ImportError("sitl.dynamics truth layout changed: update ground.batch.run_batch")
-
-# recorded per vehicle and step: what scoring reads (position, tilt, saturation)
-_REC_POS, _REC_QXY, _REC_SAT, _NREC = 0, 3, 5, 6
-REC_BYTES_PER_STEP = _NREC * 8     # bytes of recording per vehicle and step
+TRUTH_SCORED = [TI[f] for f in ("pos_m_x", "pos_m_y", "pos_m_z", "quat_x", "quat_y")]
+CONTROL_SCORED = [CI[f] for f in ("ref_pos_m_x", "ref_pos_m_y", "ref_pos_m_z", "saturated_rotors")]
+REC_BYTES_PER_STEP = 8 * (len(TRUTH_SCORED) + len(CONTROL_SCORED) + 1)  # a sweep's recording, vehicle and step
 
 
-def reference_plan(sc: scen.Scenario, pos0, vel0):
-    """The scenario's reference at every control step, as `FlightCore` samples it from the Commander in
-    `ground.inprocess`: (R (steps, 10): p_d, v_d, a_d, psi_d; armed (steps,) bool). `pos0`, `vel0`: the vehicles'
-    (common) position and velocity at t = 0, where the mission starts."""
-    steps, ts = sc.sim.steps, sc.sim.ts_s
-    commander = Commander(home=sc.sim.home)
-    configure_commander(commander, sc)
-    if not commander.timed:
-        raise ConfigError(f"{sc.name}: a sweep needs a timed mission (its reference must not wait for the vehicle)")
-    R = np.zeros((steps, 10))
-    armed = np.zeros(steps, dtype=bool)
-    for k in range(steps):
-        t = k * ts
-        if k == 0:  # what the in-process run (and the ground over MAVLink) does before the first step
-            commander.update(t, tuple(pos0), tuple(vel0))
-            commander.arm(None)
-            commander.start_mission()
-        armed[k] = commander.armed
-        p, v, a, yaw = commander.sample(t, None)  # timed mission, guidance on its guide point: no vehicle input
-        r = R[k]
-        r[0:3] = p
-        r[3:6] = v
-        r[6:9] = a
-        r[9] = yaw
-    tr = commander.trajectory
-    if tr is not None and tr.landed:
-        raise ConfigError(f"{sc.name}: a sweep cannot fly a mission that lands (the commander then follows the "
-                          "vehicle)")
-    return R, armed
+def require_vehicle_time_faults(sc: scen.Scenario, what: str = "this in-process flight") -> None:
+    """ConfigError when the scenario impairs the ground-station links: they run on the wall clock between the
+    processes, which a flight in this process does not have."""
+    if sc.faults.gcs_link.active:
+        raise ConfigError(f"{sc.path}: {what} does not model faults.gcs_link (it acts on the wall clock between the "
+                          "processes); fly it across the processes (l1quad run without --in-process)")
 
 
-def run_batch(sc: scen.Scenario, controller: str, seeds, progress=None) -> list[dict]:
-    """Fly `sc` with `controller` on every seed of `seeds` at once; returns one `score_run` row per seed.
+class Recorder:
+    """The telemetry of a batch: truth per step, control per control sample (indexed by its step), per vehicle;
+    all schema columns (`full`) or those scoring reads."""
 
-    `progress(vehicle_steps)`, when given, is called every PROGRESS_EVERY steps with the vehicle-steps done since
-    the last call."""
-    wall0 = time.perf_counter()
+    def __init__(self, n: int, steps: int, ts_us: int, full: bool):
+        self.ts_us = ts_us
+        self.tcols = list(range(1, len(TRUTH_FIELDS))) if full else TRUTH_SCORED
+        self.ccols = list(range(1, len(CONTROL_FIELDS))) if full else CONTROL_SCORED
+        self.truth = np.zeros((steps, n, len(self.tcols)))
+        self.control = np.zeros((steps, n, len(self.ccols)))
+        self.present = np.zeros((steps, n), dtype=bool)
+        self._tbuf = np.zeros((n, len(TRUTH_FIELDS)))
+        self._cbuf = np.zeros((n, len(CONTROL_FIELDS)))
+
+    def record_truth(self, k: int, sim: SimBatch) -> None:
+        sim.fill_truth_rows(self._tbuf)
+        self.truth[k] = self._tbuf[:, self.tcols]
+
+    def record_control(self, ap: Autopilot, rows, times_us) -> None:
+        buf = self._cbuf[:len(rows)]
+        ap.fill_control_rows(buf, rows, times_us)
+        ks = np.asarray(times_us, dtype=np.int64) // self.ts_us
+        r = np.asarray(rows, dtype=np.int64)
+        self.control[ks, r] = buf[:, self.ccols]
+        self.present[ks, r] = True
+
+    def arrays(self, i: int, end: int):
+        """(truth (end, len TRUTH_FIELDS), control (m, len CONTROL_FIELDS)) of vehicle i's first `end` steps."""
+        times = np.arange(end, dtype=np.int64) * self.ts_us
+        truth = np.zeros((end, len(TRUTH_FIELDS)))
+        truth[:, 0] = times
+        truth[:, self.tcols] = self.truth[:end, i]
+        keep = self.present[:end, i]
+        control = np.zeros((int(keep.sum()), len(CONTROL_FIELDS)))
+        control[:, 0] = times[keep]
+        control[:, self.ccols] = self.control[:end, i][keep]
+        return truth, control
+
+
+def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None):
+    """Fly `sc` with `controller` on every seed of `seeds` at once (module docstring). Returns (recorder, end,
+    link counters): vehicle i's telemetry is `recorder.arrays(i, end[i])`, it diverged when end[i] < the scenario's
+    steps; the link counters are per vehicle (None without link faults). `progress(vehicle_steps)`, when given,
+    is called every PROGRESS_EVERY steps with the vehicle-steps flown since the last call."""
+    require_vehicle_time_faults(sc)
     seeds = [int(s) for s in seeds]
     n = len(seeds)
     steps = sc.sim.steps
     sim = SimBatch(sc.sim, sc.vehicle, seeds)
-    params = dataclasses.replace(sc.autopilot, controller=controller)
-    G = gain_vector(params)
-    C = ctl.new_state(n)
-    Y = np.zeros((n, 12))
-    Rk = np.zeros((n, 10))
-    W = np.zeros((n, 4))
-    D = np.zeros((n, ctl.ND))
+    ap = Autopilot(dataclasses.replace(sc.autopilot, controller=controller), n, home=sc.sim.home)
+    for v in ap.vehicles:
+        configure_commander(v.commander, sc)
+    faults = sc.faults
+    odo_faults = OdometryFaults(faults, seeds) if OdometryFaults.needed(faults) else None
+    links = [VehicleTimeLink(faults.sim_link, s, sc.sim.ts_s) for s in seeds] if faults.sim_link.active else None
+    rec = Recorder(n, steps, sim.ts_us, full)
+    odo = np.empty((n, 13))
     cmd = np.zeros((n, 4))
-    omax_nominal = params.vehicle.omega_max_radps     # FlightCore's normalisation of the commands
-    omax_plant = sc.vehicle.omega_max_radps           # and the simulator's scale back to rad/s
-    T = sim.T
-    ref, armed = reference_plan(sc, T[0, dyn.T_POS:dyn.T_POS + 3].copy(), T[0, dyn.T_VEL:dyn.T_VEL + 3].copy())
-    rec = np.empty((steps, n, _NREC))
-    end = np.full(n, steps)
+    omax = sc.vehicle.omega_max_radps  # the simulator's scale of the normalised commands
+    started = np.zeros(n, dtype=bool)
     alive = np.ones(n, dtype=bool)
+    end = np.full(n, steps)
+    rows = list(range(n))
     reported = 0
-    etad = slice(dyn.T_ETAD, dyn.T_ETAD + 3)
-    qxy = slice(dyn.T_QUAT + 1, dyn.T_QUAT + 3)
     for k in range(steps):
         dead = sim.diverged_mask()
         if dead.any():
-            newly = dead & alive
-            end[newly] = k
+            end[dead & alive] = k
             alive &= ~dead
             if not alive.any():
                 break
-            sim.S[dead] = sim.S0        # idle the lost vehicles on a finite state; nothing of them is recorded
-            C[dead] = 0.0
-        r = rec[k]
-        r[:, _REC_POS:_REC_POS + 3] = T[:, 0:3]
-        r[:, _REC_QXY:_REC_QXY + 2] = T[:, qxy]
-        Y[:, 0:9] = T[:, 0:9]
-        Y[:, 9:12] = T[:, etad]
-        Rk[:] = ref[k]
-        ctl.step(G, C, Y, Rk, W, D)
-        r[:, _REC_SAT] = D[:, ctl.D_SAT]
-        if armed[k]:
-            np.divide(W, omax_nominal, out=cmd)
-            np.multiply(cmd, omax_plant, out=cmd)
+            sim.S[dead] = sim.S0  # idle the lost vehicles on a finite state; nothing of them is recorded
+            rows = np.flatnonzero(alive).tolist()
+        tu = sim.time_usec
+        rec.record_truth(k, sim)
+        sim.odometry(odo)
+        if odo_faults is not None:
+            odo_faults.apply(tu, odo)
+        wire_float32(odo)
+        if links is None:
+            _deliver(ap, rec, sc, started, rows, [tu] * len(rows), odo[rows] if len(rows) < n else odo)
+            cmd[rows] = wire_float32(ap.out[rows]) * omax
         else:
-            cmd[:] = 0.0
+            due = []
+            for i in rows:
+                link = links[i]
+                for c in link.due_down(k):
+                    cmd[i] = c
+                due.append(link.up(k, tu, odo[i].copy()))
+            r = 0
+            while True:  # round r: every vehicle's r-th bundle delivered at this step
+                sel = [j for j, d in enumerate(due) if len(d) > r]
+                if not sel:
+                    break
+                vr = [rows[j] for j in sel]
+                _deliver(ap, rec, sc, started, vr, [due[j][r][0] for j in sel],
+                         np.array([due[j][r][1] for j in sel]))
+                for i in vr:
+                    c = links[i].down(k, wire_float32(ap.out[i].copy()) * omax)
+                    if c is not None:
+                        cmd[i] = c
+                r += 1
         sim.command_all(cmd)
         sim.advance()
         if progress is not None and (k + 1) % PROGRESS_EVERY == 0:
@@ -135,35 +169,40 @@ def run_batch(sc: scen.Scenario, controller: str, seeds, progress=None) -> list[
             reported = done
     if progress is not None:
         progress(int(end.sum()) - reported)
-    wall = time.perf_counter() - wall0
-    return _score(sc, controller, seeds, ref, rec, end, wall)
+    counters = [link.counters() for link in links] if links is not None else None
+    return rec, end, counters
 
 
-def _score(sc, controller, seeds, ref, rec, end, wall) -> list[dict]:
-    """One `score_run` row per vehicle from the recorded columns, in the telemetry schemas."""
-    steps = sc.sim.steps
-    ts_us = int(round(sc.sim.ts_s * 1e6))
-    truth = np.zeros((steps, len(TRUTH_FIELDS)))
-    control = np.zeros((steps, len(CONTROL_FIELDS)))
-    times = np.arange(steps, dtype=np.int64) * ts_us
-    truth[:, 0] = times
-    control[:, 0] = times
-    ip, iq, ir, isat = TI["pos_m_x"], TI["quat_x"], CI["ref_pos_m_x"], CI["saturated_rotors"]
-    if (TI["quat_y"], TI["pos_m_z"]) != (iq + 1, ip + 2):  # pragma: no cover
-        raise ImportError("l1quad.telemetry layout changed: update ground.batch._score")
-    control[:, ir:ir + 3] = ref[:, 0:3]
+def _deliver(ap: Autopilot, rec: Recorder, sc, started, rows, times, odo) -> None:
+    """One bundle for each vehicle of `rows` (its time and ODOMETRY rows): the autopilot's step, recorded."""
+    ap.odometry(times, odo, rows)
+    for i, t in zip(rows, times):
+        if not started[i]:  # the start gate: the ground arms and starts the mission at the first bundle
+            started[i] = True
+            ap.observe(t, i)
+            c = ap.vehicles[i].commander
+            c.arm(None)
+            c.start_mission()
+    ap.step(times, rows)
+    rec.record_control(ap, rows, times)
+
+
+def run_batch(sc: scen.Scenario, controller: str, seeds, progress=None) -> list[dict]:
+    """Fly `sc` with `controller` on every seed of `seeds` at once; returns one `score_run` row per seed (the
+    sweep's rows: `mode` "sweep", the batch's wall time shared out among its vehicles)."""
+    wall0 = time.perf_counter()
+    seeds = [int(s) for s in seeds]
+    rec, end, counters = fly(sc, controller, seeds, progress=progress)
+    share = (time.perf_counter() - wall0) / len(seeds)
     rows = []
-    n = len(seeds)
     for i, seed in enumerate(seeds):
-        m = int(end[i])
-        truth[:, ip:ip + 3] = rec[:, i, _REC_POS:_REC_POS + 3]
-        truth[:, iq:iq + 2] = rec[:, i, _REC_QXY:_REC_QXY + 2]
-        control[:, isat] = rec[:, i, _REC_SAT]
         sci = scen.with_seed(sc, seed)
-        row = score_run(sci, controller, truth[:m], control[:m], "diverged" if m < steps else "done")
-        share = wall / n
-        row.update(wall_time_s=share, mode="sweep", batch_size=n,
+        truth, control = rec.arrays(i, int(end[i]))
+        row = score_run(sci, controller, truth, control, "diverged" if end[i] < sc.sim.steps else "done")
+        row.update(wall_time_s=share, mode="sweep", batch_size=len(seeds),
                    real_time_factor=row["sim_time_s"] / share if share > 0 else None)
+        if counters is not None:
+            row["sim_link"] = counters[i]
         row["parameters"] = sci.resolved()
         rows.append(row)
     return rows

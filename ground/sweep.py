@@ -18,7 +18,7 @@ from pathlib import Path
 from autopilot.params import CONTROLLERS
 from l1quad.config import ConfigError
 from . import executors, scenario as scen
-from .inprocess import require_no_faults
+from .batch import require_vehicle_time_faults
 from .plots_sweep import figures
 from .progress import Progress
 from .run import write_results
@@ -40,7 +40,7 @@ def sweep(sc: scen.Scenario, controllers, seeds, *, workers: int | None = None, 
           batch: int | None = None, progress=None) -> tuple[list[dict], dict]:
     """Fly every (controller, seed) of the campaign on `workers` local processes (default: the CPU count) or on
     the Dask scheduler at `scheduler`; returns (rows ordered by controller then seed, info)."""
-    require_no_faults(sc, "l1quad sweep")
+    require_vehicle_time_faults(sc, "l1quad sweep")
     seeds = [int(s) for s in seeds]
     controllers = list(controllers)
     for c in controllers:

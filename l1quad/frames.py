@@ -9,16 +9,28 @@ rotation C = diag(1, -1, -1) (180 deg about the x axis), so:
 * quaternions (w, x, y, z), body to world:                        q_ned = (w, x, -y, -z)_zup
 
 C is its own inverse, so every conversion here is also its own inverse. Yaw 0 points north in both.
-Plain float math on purpose: these run once per message, where numpy's per-call overhead would dominate.
+
+Two kinds of function:
+
+* the sign flips (`zup_to_ned`, ...): plain float math on purpose, they run once per message, where numpy's
+  per-call overhead would dominate;
+* the rotations (quaternions, Euler angles and rates) and the ODOMETRY conversions: numba-compiled, so that the
+  same code runs inside the batch kernels (`odometry_from_zup`, `odometry_to_zup`: the simulator's ODOMETRY
+  fields from its truth, and the autopilot's measurement from ODOMETRY, over a leading batch axis) and from plain
+  Python (scalars and tuples, or arrays: they index their arguments). Quaternions are (w, x, y, z), body to world;
+  Euler angles ZYX (phi, theta, psi), R = Rz(psi) Ry(theta) Rx(phi).
 """
 from __future__ import annotations
 
 import math
 
+from numba import njit
+
 __all__ = [
     "zup_to_ned", "ned_to_zup", "euler_zup_to_ned", "euler_ned_to_zup", "quat_zup_to_ned", "quat_ned_to_zup",
     "quat_from_euler", "euler_from_quat", "body_rates_from_euler_rates", "euler_rates_from_body_rates",
-    "wrap_pi",
+    "wrap_pi", "quat_rotate", "quat_rotate_inverse", "quat_multiply", "quat_turned_body", "odometry_from_zup",
+    "odometry_to_zup", "ODOMETRY_FIELDS", "ODOMETRY_OK", "ODOMETRY_NO_POSITION", "ODOMETRY_INVALID",
 ]
 
 
@@ -46,6 +58,7 @@ def quat_zup_to_ned(q):
 quat_ned_to_zup = quat_zup_to_ned
 
 
+@njit(cache=True)
 def quat_from_euler(phi: float, theta: float, psi: float):
     """Quaternion (w, x, y, z) of R = Rz(psi) Ry(theta) Rx(phi)."""
     cr, sr = math.cos(phi / 2), math.sin(phi / 2)
@@ -57,9 +70,10 @@ def quat_from_euler(phi: float, theta: float, psi: float):
             cr * cp * sy - sr * sp * cy)
 
 
+@njit(cache=True)
 def euler_from_quat(q):
     """ZYX Euler angles (phi, theta, psi) in rad of a unit quaternion (w, x, y, z); theta in [-pi/2, pi/2]."""
-    w, x, y, z = q
+    w, x, y, z = q[0], q[1], q[2], q[3]
     phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     s = 2 * (w * y - z * x)
     theta = math.asin(1.0 if s > 1 else -1.0 if s < -1 else s)
@@ -67,19 +81,21 @@ def euler_from_quat(q):
     return (phi, theta, psi)
 
 
+@njit(cache=True)
 def body_rates_from_euler_rates(eta, eta_dot):
     """Body rates (p, q, r) in rad/s from ZYX Euler angles and their rates: omega = W(eta) eta_dot."""
     phi, theta = eta[0], eta[1]
-    dphi, dth, dpsi = eta_dot
+    dphi, dth, dpsi = eta_dot[0], eta_dot[1], eta_dot[2]
     sf, cf = math.sin(phi), math.cos(phi)
     st, ct = math.sin(theta), math.cos(theta)
     return (dphi - st * dpsi, cf * dth + sf * ct * dpsi, -sf * dth + cf * ct * dpsi)
 
 
+@njit(cache=True)
 def euler_rates_from_body_rates(eta, omega):
     """ZYX Euler-angle rates from body rates: eta_dot = W(eta)^-1 omega (singular at theta = +-90 deg)."""
     phi, theta = eta[0], eta[1]
-    p, q, r = omega
+    p, q, r = omega[0], omega[1], omega[2]
     sf, cf = math.sin(phi), math.cos(phi)
     ct = math.cos(theta)
     ct = ct if abs(ct) > 1e-6 else math.copysign(1e-6, ct)
@@ -87,6 +103,100 @@ def euler_rates_from_body_rates(eta, omega):
     return (p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct)
 
 
+@njit(cache=True)
+def quat_rotate(q, v):
+    """R(q) v: the body vector v in the world frame (q body to world)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    vx, vy, vz = v[0], v[1], v[2]
+    return ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
+            2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
+            2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
+
+
+@njit(cache=True)
+def quat_rotate_inverse(q, v):
+    """R(q)^T v: the world vector v in the body frame (q body to world)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    vx, vy, vz = v[0], v[1], v[2]
+    return ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + w * z) * vy + 2 * (x * z - w * y) * vz,
+            2 * (x * y - w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + w * x) * vz,
+            2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
+
+
+@njit(cache=True)
+def quat_multiply(a, b):
+    """The Hamilton product a b of two quaternions (w, x, y, z)."""
+    w, x, y, z = a[0], a[1], a[2], a[3]
+    dw, dx, dy, dz = b[0], b[1], b[2], b[3]
+    return (w * dw - x * dx - y * dy - z * dz, w * dx + x * dw + y * dz - z * dy,
+            w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)
+
+
+@njit(cache=True)
+def quat_turned_body(q, theta):
+    """q exp(theta / 2): the attitude q turned by the rotation vector theta (rad) about its own body axes."""
+    ax, ay, az = theta[0], theta[1], theta[2]
+    a = math.sqrt(ax * ax + ay * ay + az * az)
+    if a == 0.0:
+        return (q[0], q[1], q[2], q[3])
+    s = math.sin(0.5 * a) / a
+    return quat_multiply(q, (math.cos(0.5 * a), ax * s, ay * s, az * s))
+
+
+# ODOMETRY as the simulator link carries it (the message's fields after time_usec, in wire order): position local
+# NED (m), attitude FRD -> NED, velocity body FRD (m/s), body rates FRD (rad/s)
+ODOMETRY_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed")
+ODOMETRY_OK, ODOMETRY_NO_POSITION, ODOMETRY_INVALID = 0, 1, 2
+
+
+@njit(cache=True)
+def odometry_from_zup(states, ipos, ivel, iquat, irates, out):
+    """ODOMETRY fields (n, 13), `ODOMETRY_FIELDS` order, of n Z-up state rows `states` (n, m) holding, from column
+    ipos, the position (m) and from ivel the velocity (m/s), both in the world NWU frame, from iquat the quaternion
+    body FLU -> world, and from irates the body rates (rad/s, FLU)."""
+    for i in range(out.shape[0]):
+        s = states[i]
+        o = out[i]
+        qn = (s[iquat], s[iquat + 1], -s[iquat + 2], -s[iquat + 3])  # quat_zup_to_ned
+        vb = quat_rotate_inverse(qn, (s[ivel], -s[ivel + 1], -s[ivel + 2]))
+        o[0], o[1], o[2] = s[ipos], -s[ipos + 1], -s[ipos + 2]
+        o[3], o[4], o[5], o[6] = qn
+        o[7], o[8], o[9] = vb
+        o[10], o[11], o[12] = s[irates], -s[irates + 1], -s[irates + 2]
+
+
+@njit(cache=True)
+def odometry_to_zup(odo, out, status):
+    """The Z-up measurement (n, 12) of n ODOMETRY rows (n, 13): position (m), world velocity (m/s), ZYX Euler angles
+    (rad) and their rates (rad/s). status[i]: ODOMETRY_OK; ODOMETRY_NO_POSITION when x, y and z are all NaN (no
+    absolute position, e.g. GPS lost: not an error; the position columns are NaN, the rest valid); ODOMETRY_INVALID
+    when the quaternion is zero or any other value is not finite (the row's output is then meaningless)."""
+    for i in range(odo.shape[0]):
+        o = odo[i]
+        y = out[i]
+        w, x, qy, qz = o[3], o[4], -o[5], -o[6]                      # quat_ned_to_zup
+        nq = math.sqrt(w * w + x * x + qy * qy + qz * qz)
+        if not (nq > 0.0 and math.isfinite(nq)):
+            status[i] = ODOMETRY_INVALID
+            continue
+        q = (w / nq, x / nq, qy / nq, qz / nq)
+        eta = euler_from_quat(q)
+        no_pos = o[0] != o[0] and o[1] != o[1] and o[2] != o[2]
+        v = quat_rotate(q, (o[7], -o[8], -o[9]))                     # body FRD -> FLU -> world
+        rates = (o[10], -o[11], -o[12])
+        eta_dot = euler_rates_from_body_rates(eta, rates)
+        y[0], y[1], y[2] = o[0], -o[1], -o[2]
+        y[3], y[4], y[5] = v
+        y[6], y[7], y[8] = eta
+        y[9], y[10], y[11] = eta_dot
+        total = v[0] + v[1] + v[2] + eta[0] + eta[1] + eta[2] + eta_dot[0] + eta_dot[1] + eta_dot[2]
+        if not no_pos:
+            total += o[0] + o[1] + o[2]
+        status[i] = ODOMETRY_INVALID if not math.isfinite(total) else (ODOMETRY_NO_POSITION if no_pos
+                                                                        else ODOMETRY_OK)
+
+
+@njit(cache=True)
 def wrap_pi(a: float) -> float:
     """Angle wrapped to [-pi, pi)."""
     return (a + math.pi) % (2 * math.pi) - math.pi

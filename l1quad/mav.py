@@ -620,3 +620,9 @@ def clamp_u16(v: float) -> int:
     if v <= 0.0:
         return 0
     return round(v) if v == v else 0
+
+
+def wire_float32(a):
+    """The float64 array `a` rounded in place to what a MAVLink float field carries (IEEE float32); returns it."""
+    a[...] = a.astype("<f4")
+    return a

@@ -16,7 +16,10 @@ not move when the latency changes and vice versa. The Generator comes from `stre
 `default_rng(seed)` (the wind's), so that switching faults on does not change the wind.
 
 `DatagramLink` puts one Impairment on each direction of a datagram socket on the wall clock (the autopilot's
-ground-station links, `autopilot.gcs.GcsLink`).
+ground-station links, `autopilot.gcs.GcsLink`). `VehicleTimeLink` is the simulator link on the vehicle clock, one
+control period a step, whatever its packets carry: the simulator process moves MAVLink bytes through it
+(`sitl.faults.SimLinkShaper`), the in-process path and the sweep move the same measurements and commands as
+arrays (`ground.batch`), so a seed loses and delays the same packets at the same steps in all three.
 """
 from __future__ import annotations
 
@@ -170,3 +173,72 @@ class DatagramLink:
 
     def counters(self) -> dict:
         return {"out": self.out.counters(), "in": self.inn.counters()}
+
+
+class VehicleTimeLink:
+    """Both directions of the simulator link on the vehicle clock, for payloads of any kind (module docstring).
+
+    Step k is the control period that starts at vehicle time k T_s. Up (simulator -> autopilot): `up(k, t_us,
+    payload)` offers step k's packet (the sensor bundle of time t_us) and returns the packets delivered at step k,
+    [(t_us, payload)] oldest first (none when it was lost or is delayed; several when delayed ones catch up). Down
+    (autopilot -> simulator): `due_down(k)` returns the answers held back that act at step k (call it first, they
+    are older); `down(k, payload)` offers an answer at step k and returns it when it acts at once, None when it is
+    lost or held back. A delivery time becomes the first step that reaches it (`due_step`): delays are quantized
+    up to whole periods. The Generators: `stream(seed, "sim_link.up")` and `"sim_link.down"`."""
+
+    def __init__(self, cfg: LinkFaults, seed: int, ts_s: float):
+        self.up_link = Impairment(cfg, stream(seed, "sim_link.up"))
+        self.down_link = Impairment(cfg, stream(seed, "sim_link.down"))
+        self.ts_s = ts_s
+        self._up: deque = deque()    # (due step, t_us, payload)
+        self._down: deque = deque()  # (due step, payload)
+        self.sent = self.up_late = self.down_late = 0
+
+    def due_step(self, t_s: float) -> int:
+        """The first step whose time reaches t_s."""
+        return math.ceil(t_s / self.ts_s - 1e-6)
+
+    def up(self, k: int, t_us: int, payload) -> list:
+        """Offer step k's packet; the packets delivered at step k (class docstring)."""
+        d = self.up_link.offer(t_us * 1e-6)
+        if d is not None:
+            due = self.due_step(d)
+            if due > k:
+                self.up_late += 1
+            self._up.append((due, t_us, payload))
+        q = self._up
+        out = []
+        while q and q[0][0] <= k:
+            _, t, p = q.popleft()
+            out.append((t, p))
+        self.sent += len(out)
+        return out
+
+    def due_down(self, k: int) -> list:
+        """The held-back answers that act at step k, oldest first."""
+        q = self._down
+        out = []
+        while q and q[0][0] <= k:
+            out.append(q.popleft()[1])
+        return out
+
+    def down(self, k: int, payload):
+        """Offer an answer at step k: the payload when it acts now, None when lost or held back (FIFO: nothing
+        held back is due before it, so acting now never overtakes)."""
+        d = self.down_link.offer(k * self.ts_s)
+        if d is None:
+            return None
+        due = self.due_step(d)
+        if due > k:
+            self.down_late += 1
+            self._down.append((due, payload))
+            return None
+        return payload
+
+    def counters(self) -> dict:
+        """Counters of both directions (for the run summary and the simulator's `done` status event)."""
+        up, down = self.up_link, self.down_link
+        return {"up": {"offered": up.offered, "dropped": up.dropped, "delayed": self.up_late, "sent": self.sent,
+                       "in_flight_at_end": len(self._up)},
+                "down": {"offered": down.offered, "dropped": down.dropped, "delayed": self.down_late,
+                         "in_flight_at_end": len(self._down)}}

@@ -173,6 +173,11 @@ class SimLink:
 class MessageBuilder:
     """Encodes the simulator's outgoing messages from a truth row (conversion to NED/FRD here, via frames).
 
+    ODOMETRY's fields come from `Simulation.odometry` (`l1quad.frames.odometry_from_zup`, the kernel the in-process
+    path and the sweep use too) and go through `sitl.faults.OdometryFaults` when the scenario perturbs them;
+    HIL_SENSOR and HIL_GPS values through the hooks of `sitl.faults.SensorFaults` (`faults`: the scenario's
+    `l1quad.faults.FaultsConfig`, drawn from the simulator's seed).
+
     Hot path: the truth row is converted to NED/FRD in one multiply by `sensors.ned_signs()` (the sign pattern of
     the `l1quad.frames` conversions) and read once as Python floats (numpy scalars are several times slower in
     scalar math); every message is packed with a precomputed `l1quad.mav.FastCodec` struct (constant fields packed
@@ -180,7 +185,7 @@ class MessageBuilder:
     (tests/test_mavlink.py).
     """
 
-    def __init__(self, sim: Simulation, endpoint: Endpoint):
+    def __init__(self, sim: Simulation, endpoint: Endpoint, faults=None):
         self.sim = sim
         self.ep = endpoint
         self.g = sim.vehicle.gravity_mps2
@@ -205,37 +210,53 @@ class MessageBuilder:
                                                 MAV.MAV_STATE_ACTIVE, 3)
         self._signs = sensors.ned_signs()
         self._ned = np.empty(dyn.NT)
+        self._odo_rows = np.empty((1, 13))
+        seed = sim.cfg.seed
+        self.odometry_faults = sim_faults.OdometryFaults(faults, [seed]) \
+            if sim_faults.OdometryFaults.needed(faults) else None
+        sf = sim_faults.SensorFaults(faults, seed) if sim_faults.SensorFaults.needed(faults) else None
+        self.sensor_faults = sf
+        self._gps_faults = sf is not None and "HIL_GPS" in sf.draws
 
     def sensor_frames(self, with_gps: bool) -> bytes:
         """ODOMETRY + HIL_STATE_QUATERNION (+ HIL_GPS) + HIL_SENSOR of the current instant."""
         sim = self.sim
         tu = sim.time_usec
         g = self.g
+        odo = self._odo_rows
+        sim.odometry(odo)
+        if self.odometry_faults is not None:
+            self.odometry_faults.apply(tu, odo)
         # the truth row in NED / body FRD (signs from l1quad.frames, sensors.ned_signs), as Python floats
         n = np.multiply(sim.truth(), self._signs, out=self._ned).tolist()
         pn, pe, pd, vn, ve, vd, _, _, _, qw, qx, qy, qz, gx, gy, gz = n[:16]
         an, ae, ad = n[T_ACC:T_ACC + 3]
-        bx, by, bz, ax, ay, az, mx, my, mz = sensors.body_frd(qw, qx, qy, qz, vn, ve, vd, an, ae, ad, g)
+        ax, ay, az, mx, my, mz = sensors.body_frd(qw, qx, qy, qz, an, ae, ad, g)
         lat, lon, alt = geo.ned_to_geodetic(pn, pe, pd, self.home)
         ilat, ilon, ialt = int(lat * 1e7), int(lon * 1e7), int(alt * 1000)
         vn_cm, ve_cm, vd_cm = clamp_i16(vn * 100), clamp_i16(ve * 100), clamp_i16(vd * 100)
         frame = self.ep.frame
+        sf = self.sensor_faults
         out = [
-            frame(self._odo, self._pack_odo(tu, pn, pe, pd, qw, qx, qy, qz, bx, by, bz, gx, gy, gz)),
+            frame(self._odo, self._pack_odo(tu, *odo[0].tolist())),
             frame(self._hsq, self._pack_hsq(
                 tu, qw, qx, qy, qz, gx, gy, gz, ilat, ilon, ialt, vn_cm, ve_cm, vd_cm,
                 clamp_u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100), 0,
                 clamp_i16(an * _MG_PER_MPS2), clamp_i16(ae * _MG_PER_MPS2), clamp_i16((ad - g) * _MG_PER_MPS2))),
         ]
-        if with_gps:
-            speed, cog = sensors.ground_speed_course((vn, ve, vd))
+        if with_gps and not (sf is not None and sf.gps_lost(tu)):
+            if self._gps_faults:
+                la, lo, al, vel, gn, ge, gd, cog = sf.gps(ilat, ilon, ialt, vn_cm, ve_cm, vd_cm)
+            else:
+                speed, course = sensors.ground_speed_course((vn, ve, vd))
+                la, lo, al, vel, gn, ge, gd, cog = (ilat, ilon, ialt, clamp_u16(speed * 100), vn_cm, ve_cm, vd_cm,
+                                                    clamp_u16(course * 100))
             # wire order: time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix_type, satellites, id, yaw
-            out.append(frame(self._gps, self._pack_gps(
-                tu, ilat, ilon, ialt, 30, 50, clamp_u16(speed * 100), vn_cm, ve_cm, vd_cm, clamp_u16(cog * 100), 3, 12,
-                0, 0)))
-        p_hpa, p_alt, temp = sensors.baro_at(alt)
-        out.append(frame(self._sensor, self._pack_sensor(tu, ax, ay, az, gx, gy, gz, mx, my, mz, p_hpa, p_alt,
-                                                         temp)))
+            out.append(frame(self._gps, self._pack_gps(tu, la, lo, al, 30, 50, vel, gn, ge, gd, cog, 3, 12, 0, 0)))
+        values = (ax, ay, az, gx, gy, gz, mx, my, mz) + sensors.baro_at(alt)
+        if sf is not None:
+            values = sf.sensor(*values)
+        out.append(frame(self._sensor, self._pack_sensor(tu, *values)))
         return b"".join(out)
 
     def heartbeat(self) -> bytes:
@@ -346,9 +367,10 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
     (falls, with action fall) and a restarted autopilot that connects takes over, in lockstep again.
     `faults` (an `l1quad.faults.FaultsConfig`): sensor faults and the link's impairment (`sitl.faults`)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
-    builder = MessageBuilder(sim, link.endpoint)
+    builder = MessageBuilder(sim, link.endpoint, faults)
     act = ActuatorInput(sim.vehicle.omega_max_radps)
-    shaper = sim_faults.setup(faults, builder, sim.cfg.seed, sim.cfg.ts_s)  # None: the link is not impaired
+    shaper = sim_faults.SimLinkShaper(faults.sim_link, sim.cfg.seed, sim.cfg.ts_s) \
+        if faults is not None and faults.sim_link.active else None  # None: the link is not impaired
     steps = sim.cfg.steps
     gps_every = max(1, int(round(1.0 / (sim.cfg.gps_rate_hz * sim.cfg.ts_s)))) if sim.cfg.gps_rate_hz > 0 else 0
     hb_every = max(1, int(round(1.0 / sim.cfg.ts_s)))

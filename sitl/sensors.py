@@ -5,14 +5,15 @@ units (m/s^2, rad/s, gauss, hPa, degC, m), converted through `l1quad.frames` onl
 
 Fast path (the simulator's per-step encoder): `ned_signs()` is the whole truth row's Z-up -> NED/FRD conversion
 as one sign vector, built from `l1quad.frames` (every conversion there is a diagonal +-1 map), so a row converts
-with one numpy multiply; `body_frd` then gives the body-frame vectors from the converted row in plain float math.
-`imu` is the same model on a Z-up row (tests check that both agree).
+with one numpy multiply; `body_frd` then gives the body-frame vectors from the converted row (rotations:
+`l1quad.frames`). `imu` is the same model on a Z-up row (tests check that both agree).
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from numba import njit
 
 from l1quad import frames, geo
 from . import dynamics as dyn
@@ -25,30 +26,6 @@ ISA_T0_K = 288.15
 ISA_LAPSE_KPM = 0.0065
 
 
-def world_to_body_matrix(q):
-    """R^T, row-major 9-tuple, of the body->world quaternion q = (w, x, y, z): world vectors -> body frame."""
-    w, x, y, z = q
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    return (1 - 2 * (yy + zz), 2 * (xy + wz), 2 * (xz - wy),
-            2 * (xy - wz), 1 - 2 * (xx + zz), 2 * (yz + wx),
-            2 * (xz + wy), 2 * (yz - wx), 1 - 2 * (xx + yy))
-
-
-def to_body(rt, v):
-    """rt (from `world_to_body_matrix`) times the world vector v: a 3-tuple in the body frame."""
-    vx, vy, vz = v
-    return (rt[0] * vx + rt[1] * vy + rt[2] * vz,
-            rt[3] * vx + rt[4] * vy + rt[5] * vz,
-            rt[6] * vx + rt[7] * vy + rt[8] * vz)
-
-
-def _world_to_body(q, v):
-    """Rotate world vector v into the body frame: R^T v for body->world quaternion q = (w, x, y, z)."""
-    return to_body(world_to_body_matrix(q), v)
-
-
 def isa(alt_amsl_m: float):
     """International Standard Atmosphere below 11 km: (pressure hPa, temperature degC)."""
     t = ISA_T0_K - ISA_LAPSE_KPM * alt_amsl_m
@@ -58,11 +35,11 @@ def isa(alt_amsl_m: float):
 
 def imu(t_row, gravity_mps2: float):
     """(accel FRD m/s^2 specific force, gyro FRD rad/s, mag FRD gauss) of one Z-up truth row."""
-    rt = world_to_body_matrix(t_row[dyn.T_QUAT:dyn.T_QUAT + 4])
+    q = t_row[dyn.T_QUAT:dyn.T_QUAT + 4]
     a = t_row[dyn.T_ACC:dyn.T_ACC + 3]
-    f_flu = to_body(rt, (a[0], a[1], a[2] + gravity_mps2))
+    f_flu = frames.quat_rotate_inverse(q, (a[0], a[1], a[2] + gravity_mps2))
     gyro_flu = t_row[dyn.T_RATES:dyn.T_RATES + 3]
-    mag_flu = to_body(rt, MAG_ZUP_GAUSS)
+    mag_flu = frames.quat_rotate_inverse(q, MAG_ZUP_GAUSS)
     return frames.zup_to_ned(f_flu), frames.zup_to_ned(gyro_flu), frames.zup_to_ned(mag_flu)
 
 
@@ -78,20 +55,14 @@ def ned_signs() -> np.ndarray:
     return s
 
 
-def body_frd(qw, qx, qy, qz, vn, ve, vd, an, ae, ad, gravity_mps2: float):
-    """Body FRD (velocity, specific force, magnetic field) as a flat 9-tuple, from the FRD-in-NED quaternion, the
-    NED velocity and the NED acceleration: R^T v, R^T (a - g e_down), R^T mag (R^T computed once)."""
-    xx, yy, zz = qx * qx, qy * qy, qz * qz
-    xy, xz, yz = qx * qy, qx * qz, qy * qz
-    wx, wy, wz = qw * qx, qw * qy, qw * qz
-    r0, r1, r2 = 1 - 2 * (yy + zz), 2 * (xy + wz), 2 * (xz - wy)
-    r3, r4, r5 = 2 * (xy - wz), 1 - 2 * (xx + zz), 2 * (yz + wx)
-    r6, r7, r8 = 2 * (xz + wy), 2 * (yz - wx), 1 - 2 * (xx + yy)
-    fd = ad - gravity_mps2
-    mn, me, md = MAG_NED_GAUSS
-    return (r0 * vn + r1 * ve + r2 * vd, r3 * vn + r4 * ve + r5 * vd, r6 * vn + r7 * ve + r8 * vd,
-            r0 * an + r1 * ae + r2 * fd, r3 * an + r4 * ae + r5 * fd, r6 * an + r7 * ae + r8 * fd,
-            r0 * mn + r1 * me + r2 * md, r3 * mn + r4 * me + r5 * md, r6 * mn + r7 * me + r8 * md)
+@njit(cache=True)
+def body_frd(qw, qx, qy, qz, an, ae, ad, gravity_mps2: float):
+    """Body FRD (specific force, magnetic field) as a flat 6-tuple, from the FRD-in-NED quaternion and the NED
+    acceleration: R^T (a - g e_down) and R^T mag."""
+    q = (qw, qx, qy, qz)
+    f = frames.quat_rotate_inverse(q, (an, ae, ad - gravity_mps2))
+    m = frames.quat_rotate_inverse(q, (MAG_NED_GAUSS[0], MAG_NED_GAUSS[1], MAG_NED_GAUSS[2]))
+    return f[0], f[1], f[2], m[0], m[1], m[2]
 
 
 def baro(t_row, home_alt_m: float):

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from l1quad import frames
 from l1quad.config import ConfigError, param
 from . import dynamics as dyn
 from . import wind as dryden
@@ -138,6 +139,22 @@ class SimBatch:
         self.k += 1
         self._prepare()
 
+    def odometry(self, out: np.ndarray) -> None:
+        """The ODOMETRY fields (n, 13) of the current instant, from the truth (`l1quad.frames.odometry_from_zup`):
+        what the simulator process sends and what the in-process path and the sweep fly on."""
+        frames.odometry_from_zup(self.T, dyn.T_POS, dyn.T_VEL, dyn.T_QUAT, dyn.T_RATES, out)
+
+    def fill_truth_rows(self, out: np.ndarray) -> None:
+        """Every vehicle's `l1quad.telemetry.TRUTH_FIELDS` sample of the current instant into out (n, 41)."""
+        T, U = self.T, self.U
+        out[:, 0] = self.time_usec
+        out[:, 1:17] = T[:, 0:16]
+        out[:, 17:21] = T[:, dyn.T_OMEGA:dyn.T_OMEGA + 4]
+        out[:, 21:30] = T[:, dyn.T_ACC:dyn.T_ACC + 9]
+        out[:, 30:33] = U[:, dyn.U_WIND:dyn.U_WIND + 3]
+        out[:, 33:37] = U[:, dyn.U_CMD:dyn.U_CMD + 4]
+        out[:, 37:41] = U[:, dyn.U_EFF:dyn.U_EFF + 4]
+
     def diverged_mask(self) -> np.ndarray:
         """(n,) True where the state is not finite or the vehicle left the region of interest (`diverged`)."""
         S = self.S
@@ -172,6 +189,10 @@ class Simulation(SimBatch):
             if w == w:  # not NaN
                 u[dyn.U_CMD + i] = w
 
+    def fill_truth(self, buf: np.ndarray) -> None:
+        """Write the `l1quad.telemetry.TRUTH_FIELDS` sample of the current instant into buf (41,)."""
+        self.fill_truth_rows(buf.reshape(1, -1))
+
     def diverged(self) -> bool:
         """True when the state is not finite or the vehicle left the region of interest."""
         s = self.S[0]
@@ -179,18 +200,6 @@ class Simulation(SimBatch):
         lim = self.cfg.diverge_pos_m
         # plain float checks: numpy's per-call overhead on a 16-element array costs ~10 us on the hot path
         return not (abs(x) <= lim and abs(y) <= lim and abs(z) <= lim and math.isfinite(float(s.sum())))
-
-    def fill_truth(self, buf: np.ndarray) -> None:
-        """Write the `l1quad.telemetry.TRUTH_FIELDS` sample of the current instant into buf."""
-        t = self.T[0]
-        u = self.U[0]
-        buf[0] = self.time_usec
-        buf[1:17] = t[0:16]
-        buf[17:21] = t[dyn.T_OMEGA:dyn.T_OMEGA + 4]
-        buf[21:30] = t[dyn.T_ACC:dyn.T_ACC + 9]
-        buf[30:33] = u[dyn.U_WIND:dyn.U_WIND + 3]
-        buf[33:37] = u[dyn.U_CMD:dyn.U_CMD + 4]
-        buf[37:41] = u[dyn.U_EFF:dyn.U_EFF + 4]
 
 
 def replace(cfg: SimConfig, **changes) -> SimConfig:

@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from autopilot.commander import Commander
-from autopilot.core import FlightCore
+from autopilot.flight import Autopilot
 from autopilot.deadreckon import DeadReckoning
 from autopilot.failsafe import FailsafeConfig, Failsafes, Geofence
 from autopilot.link import ControlLoop
@@ -190,11 +190,13 @@ def hil_sensor(t_us):
 
 
 def make_loop(cfg):
-    c = flying_commander()
-    core = FlightCore(ControllerParams(), reference=c)
-    core.armed = True
-    fs = Failsafes(c, cfg)
-    return ControlLoop(core, FakeSim(), failsafes=fs, log=lambda s: None), c, fs
+    ap = Autopilot(ControllerParams(), failsafe_cfg=cfg)
+    c = ap.commander
+    c.update(0.0, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0))
+    c.armed, c.landed = True, False
+    c.hold()
+    c.messages.clear()
+    return ControlLoop(ap, FakeSim(), log=lambda s: None), c, ap.failsafes
 
 
 def test_control_loop_flies_on_the_imu_when_odometry_stops_then_lands():
@@ -212,7 +214,7 @@ def test_control_loop_flies_on_the_imu_when_odometry_stops_then_lands():
     # last ODOMETRY at 0.50 s: lost once older than 0.1 s (0.61 s), land 0.5 s after that (one step of rounding)
     assert [a for _, _, a in fs.triggered] == ["hold", "land"]
     assert [ts for ts, _, _ in fs.triggered] == pytest.approx([0.61, 1.11], abs=0.0101)
-    assert loop.dead.meas[0] == pytest.approx((0.0, 0.0, 5.0), abs=1e-6)  # hover IMU: no drift
+    assert loop.autopilot.vehicles[0].dead.meas[0] == pytest.approx((0.0, 0.0, 5.0), abs=1e-6)  # hover: no drift
     loop.handle(odometry(t + 10_000))
     loop.handle(hil_sensor(t + 10_000))
     assert "estimate regained" in texts(c) and loop.dead_reckoned_steps == 100
@@ -229,7 +231,7 @@ def test_control_loop_dead_reckons_the_position_while_gps_is_lost():
         t += 10_000
         loop.handle(odometry(t, vn=1.0, position=False))
         loop.handle(hil_sensor(t))
-    assert loop.meas[0] == pytest.approx((3.0, 0.0, 5.0), abs=1e-9)  # Z-up x is north
+    assert loop.autopilot.measurement[0] == pytest.approx((3.0, 0.0, 5.0), abs=1e-9)  # Z-up x is north
     assert c.mode == "hold" and "position lost (GPS)" in texts(c) and loop.bad_state == 0
     loop.handle(odometry(t + 10_000, north=3.0))
     loop.handle(hil_sensor(t + 10_000))

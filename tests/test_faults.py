@@ -2,6 +2,7 @@
 the simulator link impaired across the real processes (loss, latency, determinism, counters, `--set`)."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -18,7 +19,7 @@ from l1quad.faults import BiasConfig, FaultsConfig, NoiseConfig
 from l1quad.mav import Endpoint
 from l1quad.netem import DatagramLink, Impairment, LinkFaults
 from l1quad.telemetry import CONTROL_FIELDS, CONTROL_INDEX as CI, TRUTH_FIELDS, TRUTH_INDEX as TI
-from sitl import faults as sfaults, link as slink
+from sitl import link as slink
 from sitl.sim import SimConfig, Simulation
 from sitl.vehicle import load_vehicle
 
@@ -108,10 +109,9 @@ def test_datagram_link_delays_and_drops_on_its_clock():
 
 def _builder(faults=None, seed=1, cfg=None):
     sim = Simulation(cfg if cfg is not None else SimConfig(), load_vehicle())
-    b = slink.MessageBuilder(sim, Endpoint())
     if faults is not None:
-        sfaults.SensorFaults(faults, seed).install(b)
-    return sim, b
+        sim.cfg = dataclasses.replace(sim.cfg, seed=seed)  # the builder's streams are the simulator's seed
+    return sim, slink.MessageBuilder(sim, Endpoint(), faults)
 
 
 def _messages(b, n):
@@ -159,8 +159,7 @@ def test_noise_variance_and_bias_match_the_configuration():
     for _ in range(50):  # moving and turning a little, so no field is trivially zero
         sim.advance()
     ref = _messages(exact, 1)
-    noisy = slink.MessageBuilder(sim, Endpoint())
-    sfaults.SensorFaults(FaultsConfig(noise=noise, bias=bias), seed=5).install(noisy)
+    noisy = slink.MessageBuilder(sim, Endpoint(), FaultsConfig(noise=noise, bias=bias))
     got = _messages(noisy, n)  # the same instant n times: the spread is the noise alone
     o0, s0, g0 = ref["ODOMETRY"][0], ref["HIL_SENSOR"][0], ref["HIL_GPS"][0]
     odo = got["ODOMETRY"]
@@ -224,17 +223,17 @@ def test_gps_loss_window_no_gps_and_nan_position_inside_only():
 # ------------------------------------------------------------------------------------------- schema
 # (bad [faults] keys and values: tests/test_scenario.py::test_bad_values_name_key_and_file)
 
-def test_faults_reach_the_process_config_and_the_fast_paths_refuse_them():
+def test_faults_reach_the_process_config_and_the_fast_paths_refuse_only_the_wall_clock_ones():
     sc = scen.load("circle", ["faults.sim_link.loss=0.05", "faults.sim_link.latency_ms=20",
                               "faults.gcs_link.jitter_ms=5", "faults.gps_loss_s=[10, 12]"])
     doc = json.loads(json.dumps(sc.process_config("stc")))
     assert doc["faults"]["sim_link"] == {"loss": 0.05, "latency_ms": 20.0, "jitter_ms": 0.0, "outage_s": []}
     assert doc["faults"]["gcs_link"]["jitter_ms"] == 5.0 and doc["faults"]["gps_loss_s"] == [10.0, 12.0]
     assert not scen.load("circle").faults.active
-    with pytest.raises(ConfigError, match="--in-process does not model faults"):
+    with pytest.raises(ConfigError, match="does not model faults.gcs_link"):
         inprocess.run(sc, "stc")
     from ground import sweep
-    with pytest.raises(ConfigError, match="sweep does not model faults"):
+    with pytest.raises(ConfigError, match="l1quad sweep does not model faults.gcs_link"):
         sweep.sweep(sc, ["stc"], [1], workers=1)
 
 

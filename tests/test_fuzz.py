@@ -5,7 +5,7 @@ import random
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from autopilot.core import FlightCore
+from autopilot.flight import Autopilot
 from autopilot.gcs import GcsServer
 from autopilot.link import measurement_from_odometry
 from autopilot.params import ControllerParams
@@ -88,7 +88,7 @@ _GCS = None
 def _gcs():
     global _GCS
     if _GCS is None:
-        _GCS = GcsServer([("127.0.0.1", 9)], FlightCore(ControllerParams()))  # discard port: nothing listens
+        _GCS = GcsServer([("127.0.0.1", 9)], Autopilot(ControllerParams()))  # discard port: nothing listens
     return _GCS
 
 

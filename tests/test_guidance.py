@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.core import CircleReference
+from autopilot.reference import CircleReference
 from autopilot.guidance import GuidanceConfig, GuidedReference, acceleration, velocity
 
 CFG = GuidanceConfig()

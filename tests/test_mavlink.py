@@ -396,7 +396,7 @@ def test_every_message_of_a_step_carries_ned_frd_values(model):
     assert (odo.frame_id, odo.child_frame_id) == (MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_BODY_FRD)
     assert odo.q == pytest.approx(q_ned, **f32)
     assert (odo.x, odo.y, odo.z) == pytest.approx(frames.zup_to_ned(t[dyn.T_POS:dyn.T_POS + 3]), **f32)
-    vel_frd = frames.zup_to_ned(sensors._world_to_body(t[dyn.T_QUAT:dyn.T_QUAT + 4], t[dyn.T_VEL:dyn.T_VEL + 3]))
+    vel_frd = frames.zup_to_ned(frames.quat_rotate_inverse(t[dyn.T_QUAT:dyn.T_QUAT + 4], t[dyn.T_VEL:dyn.T_VEL + 3]))
     assert (odo.vx, odo.vy, odo.vz) == pytest.approx(vel_frd, **f32)
     rates_frd = frames.zup_to_ned(t[dyn.T_RATES:dyn.T_RATES + 3])
     assert (odo.rollspeed, odo.pitchspeed, odo.yawspeed) == pytest.approx(rates_frd, **f32)

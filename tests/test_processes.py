@@ -17,15 +17,16 @@ pytestmark = pytest.mark.integration
 
 
 def test_circle_across_processes_matches_in_process(tmp_path):
-    """90 s of the circle with L1-NFTSTC: the link adds no quantization or lag (ISE within 1 %)."""
+    """90 s of the circle with L1-NFTSTC: the in-process flight is the flight across the processes, step for step
+    (it rounds the messages' float32 fields as the wire does: tests/test_inprocess.py)."""
     sc = scen.load("circle")
-    row, _, _ = grun.run_processes(sc, "l1-nftstc", tmp_path / "run")
+    row, ptruth, pcontrol = grun.run_processes(sc, "l1-nftstc", tmp_path / "run")
     truth, control, _ = inprocess.run(sc, "l1-nftstc")
     ref = grun.score_run(sc, "l1-nftstc", truth, control)
     assert row["samples"] == sc.sim.steps == ref["samples"]
     assert not row["diverged"]
-    assert row["ise"] == pytest.approx(ref["ise"], rel=0.01)
-    assert row["iae"] == pytest.approx(ref["iae"], rel=0.01)
+    assert (row["ise"], row["iae"]) == (ref["ise"], ref["iae"])
+    np.testing.assert_array_equal(ptruth, truth)
     assert row["real_time_factor"] > 1.0
     # the simulator link's MAVLink log holds every step in both directions
     from collections import Counter

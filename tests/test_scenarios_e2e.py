@@ -1,5 +1,5 @@
 """The paper's three scenarios end to end: short runs across the processes, and the paper's claims in-process
-(the in-process path equals the processes within 1 %, see test_processes.py)."""
+(the in-process path is the flight across the processes, see tests/test_inprocess.py)."""
 import statistics
 
 import pytest
@@ -22,7 +22,7 @@ def test_short_run_across_the_processes(tmp_path, name, duration):
     row, truth, control = grun.run_processes(sc, "l1-nftstc", tmp_path / name)
     ref = _fly(sc, "l1-nftstc")
     assert row["samples"] == sc.sim.steps
-    assert row["ise"] == pytest.approx(ref["ise"], rel=0.01)
+    assert (row["ise"], row["iae"]) == (ref["ise"], ref["iae"])
     assert not row["diverged"]
     if name == "avoidance":
         assert row["min_obstacle_distance_m"] > 1.0 and not row["collided"]

@@ -1,0 +1,329 @@
+"""The autopilot's step: from a measurement to the rotor commands, for n vehicles of one configuration.
+
+Pure (no sockets, clocks or printing): time comes in with the measurement (the vehicle clock, in µs), so the same
+step follows lockstep and real time. The autopilot process (`autopilot.link`, n = 1), the in-process path and the
+sweep (`ground.batch`, n vehicles) all fly this object; nothing of it is written twice.
+
+One control period of a vehicle, in order (`Autopilot.step`):
+
+1. estimate: the ODOMETRY of this instant (`odometry`, converted to the paper's Z-up frames by
+   `l1quad.frames.odometry_to_zup`), or, without it, dead reckoning (`autopilot.deadreckon`): the velocity
+   integrated while ODOMETRY has no position (GPS lost), a strapdown propagation from the IMU sample when no
+   ODOMETRY came at all;
+2. the commander (`autopilot.commander`): landing detection, mode logic, mission events;
+3. the failsafes (`autopilot.failsafe`): estimate lost, data link lost, geofence, tilt; they act through the
+   commander (hold, return, land, terminate), within this very step;
+4. arming: `Commander.armed` is the one arming state; a vehicle that arms starts its law from a blank memory;
+5. the reference of the commander's mode (p_d, v_d, a_d, psi_d) at the measurement's time;
+6. the control law (`autopilot.control.step`), one kernel call for every vehicle that steps;
+7. the rotor commands normalised to the nominal vehicle's omega_max (zeros while disarmed), and the diagnostics
+   (`fill_control`: the `l1quad.telemetry.CONTROL_FIELDS` sample).
+
+Arrays (float64, Z-up): `Y` (n, 12) measurement (position m, velocity m/s, Euler angles rad, their rates rad/s),
+`R` (n, 10) reference (p_d m, v_d m/s, a_d m/s^2, psi_d rad), `W` (n, 4) rotor speeds (rad/s), `D` (n, ND)
+diagnostics, `out` (n, 4) the normalised commands in [0, 1]; indices of `autopilot.control`.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from l1quad import frames, geo
+from . import control as ctl
+from .commander import Commander, SharedReferences
+from .deadreckon import DeadReckoning
+from .failsafe import FailsafeConfig, Failsafes
+from .params import CONTROLLERS, ControllerParams, gain_vector
+
+
+@njit(cache=True)
+def _gather(rows, times, E, odo_time, Y, out):
+    """The estimates of `rows` become their law inputs Y; out[j] = (pos, vel, ODOMETRY age s, tilt deg, time us)."""
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        for c in range(12):
+            Y[i, c] = E[i, c]
+        for c in range(6):
+            out[j, c] = E[i, c]
+        out[j, 6] = (times[j] - odo_time[i]) * 1e-6
+        ct = math.cos(E[i, 6]) * math.cos(E[i, 7])  # the body z axis against the vertical
+        out[j, 7] = math.degrees(math.acos(-1.0 if ct < -1.0 else (1.0 if ct > 1.0 else ct)))
+        out[j, 8] = times[j]
+
+
+@njit(cache=True)
+def _accept(rows, times, meas, status, E, E_time, odo_time, has_estimate, position_valid):
+    """The full measurements (status 0) of `rows` become their estimates; True when other rows are left."""
+    left = False
+    for j in range(rows.shape[0]):
+        if status[j] != 0:
+            left = True
+            continue
+        i = rows[j]
+        for c in range(12):
+            E[i, c] = meas[j, c]
+        E_time[i] = odo_time[i] = times[j]
+        has_estimate[i] = position_valid[i] = True
+    return left
+
+
+@njit(cache=True)
+def _take(rows, src, dst):
+    for j in range(rows.shape[0]):
+        dst[j] = src[rows[j]]
+
+
+@njit(cache=True)
+def _put(rows, src, dst):
+    for j in range(rows.shape[0]):
+        dst[rows[j]] = src[j]
+
+
+@njit(cache=True)
+def _commands(rows, W, D, armed, omax, out, saturated):
+    """Normalised commands of `rows` (zeros while disarmed) into out; saturated[j]: a rotor was out of range.
+    Returns True when any was."""
+    anysat = False
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        for c in range(4):
+            out[i, c] = W[i, c] / omax if armed[j] else 0.0
+        saturated[j] = D[i, ctl.D_SAT] > 0.0
+        anysat = anysat or saturated[j]
+    return anysat
+
+
+@njit(cache=True)
+def _control_samples(rows, times, R, D, W, armed, code, out):
+    """`l1quad.telemetry.CONTROL_FIELDS` rows of the last steps of `rows` into out."""
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        o = out[j]
+        o[0] = times[j]
+        for c in range(9):
+            o[1 + c] = R[i, c]
+        for c in range(D.shape[1]):
+            o[10 + c] = D[i, c]
+        for c in range(4):
+            o[10 + D.shape[1] + c] = W[i, c] if armed[j] else 0.0
+        o[14 + D.shape[1]] = code
+        o[15 + D.shape[1]] = 1.0 if armed[j] else 0.0
+
+
+class VehicleState:
+    """What the autopilot keeps of one vehicle besides its rows of the batch arrays: its commander and failsafes,
+    its dead reckoning, counters."""
+
+    def __init__(self, home, gravity_mps2: float, failsafe_cfg: FailsafeConfig, shared: SharedReferences):
+        self.commander = Commander(home=home, shared=shared)
+        self.failsafes = Failsafes(self.commander, failsafe_cfg)
+        self.dead = DeadReckoning(gravity_mps2)  # seeded from the estimate when it is needed
+        self.law_armed = False      # the commander's arming state at the last step (a change resets the law)
+        self.steps = 0
+        self.saturated_steps = 0
+        self.dead_reckoned_steps = 0
+        self.bad_state = 0          # ODOMETRY refused (non-finite values, zero quaternion)
+
+
+class Autopilot:
+    """n vehicles flying one configuration (module docstring). For one vehicle (the process), `commander`,
+    `failsafes` and the counters' properties refer to vehicle 0."""
+
+    def __init__(self, params: ControllerParams, n: int = 1, home=geo.DEFAULT_HOME,
+                 failsafe_cfg: FailsafeConfig | None = None):
+        self.n = n
+        self.home = home
+        cfg = failsafe_cfg if failsafe_cfg is not None else FailsafeConfig()
+        shared = SharedReferences()  # timed references of vehicles that start alike are built and sampled once
+        self.vehicles = [VehicleState(home, params.vehicle.gravity_mps2, cfg, shared) for _ in range(n)]
+        self.C = ctl.new_state(n)
+        self.Y = np.zeros((n, 12))
+        self.R = np.zeros((n, 10))
+        self.W = np.zeros((n, 4))
+        self.D = np.zeros((n, ctl.ND))
+        self.out = np.zeros((n, 4))
+        self.E = np.zeros((n, 12))       # the estimate each vehicle flies on (the Y of its next step)
+        self.E_time_us = np.zeros(n, dtype=np.int64)  # vehicle time of the estimate
+        self.odo_time_us = np.zeros(n, dtype=np.int64)  # vehicle time of the last ODOMETRY (the estimate's age)
+        self.has_estimate = np.zeros(n, dtype=np.bool_)  # an estimate to fly on (after the first valid ODOMETRY)
+        self.position_valid = np.ones(n, dtype=np.bool_)  # false while ODOMETRY carries no position
+        self._meas = np.zeros((n, 12))
+        self._status = np.zeros(n, dtype=np.int64)
+        self._all_rows = np.arange(n, dtype=np.int64)
+        self._times = np.zeros(n, dtype=np.int64)
+        self._scratch = np.zeros((n, 9))
+        self._armed = np.zeros(n, dtype=np.bool_)
+        self._sat = np.zeros(n, dtype=np.bool_)
+        self._law_scratch = (np.zeros((n, ctl.NC)), np.zeros((n, 12)), np.zeros((n, 10)), np.zeros((n, 4)),
+                             np.zeros((n, ctl.ND)))
+        self.set_params(params)
+
+    # ---- configuration
+    def set_params(self, params: ControllerParams) -> None:
+        """Take new parameters; they act from the next step. Changing the control law resets its memory."""
+        old = getattr(self, "params", None)
+        self.params = params
+        self.G = gain_vector(params)
+        self.omega_max = params.vehicle.omega_max_radps
+        self.ts_us = int(round(params.ts_s * 1e6))
+        self.controller_code = float(CONTROLLERS.index(params.controller))
+        if old is not None and old.controller != params.controller:
+            self.C[:] = 0.0
+
+    def warm_up(self) -> None:
+        """Run the compiled kernels once on scratch arrays, so that loading numba's cache (0.3-0.9 s) happens before
+        the simulator is connected rather than inside its lockstep watchdog."""
+        ctl.step(self.G, self.C[:1].copy(), self.Y[:1].copy(), self.R[:1].copy(), self.W[:1].copy(),
+                 self.D[:1].copy())
+        odo = np.zeros((1, 13))
+        odo[0, 3] = 1.0
+        frames.odometry_to_zup(odo, np.zeros((1, 12)), np.zeros(1, dtype=np.int64))
+
+    # ---- vehicle 0 (the autopilot process flies one)
+    @property
+    def commander(self) -> Commander:
+        return self.vehicles[0].commander
+
+    @property
+    def failsafes(self) -> Failsafes:
+        return self.vehicles[0].failsafes
+
+    @property
+    def armed(self) -> bool:
+        """Vehicle 0's arming state (the commander's)."""
+        return self.vehicles[0].commander.armed
+
+    @property
+    def measurement(self):
+        """Vehicle 0's latest estimate (pos, vel, eta, eta_dot), Z-up, or None before the first ODOMETRY."""
+        if not self.has_estimate[0]:
+            return None
+        e = self.E[0].tolist()
+        return tuple(e[0:3]), tuple(e[3:6]), tuple(e[6:9]), tuple(e[9:12])
+
+    # ---- inputs
+    def odometry(self, time_usec, odo, rows=None) -> None:
+        """ODOMETRY of `rows` (default all vehicles): `odo` (len(rows), 13) in `l1quad.frames.ODOMETRY_FIELDS` order
+        (MAVLink's frames and units) at vehicle time `time_usec` (an int, or one per row)."""
+        idx = self._rows(rows)
+        m = len(idx)
+        out, status = self._meas[:m], self._status[:m]
+        times = self._times[:m]
+        times[:] = time_usec
+        frames.odometry_to_zup(odo, out, status)
+        if not _accept(idx, times, out, status, self.E, self.E_time_us, self.odo_time_us, self.has_estimate,
+                       self.position_valid):
+            return
+        for j in np.flatnonzero(status).tolist():  # the rows the kernel left: invalid, or without a position
+            i, t = int(idx[j]), int(times[j])
+            if status[j] == frames.ODOMETRY_INVALID:
+                self.vehicles[i].bad_state += 1
+                continue
+            self.position_valid[i] = False
+            if not self.has_estimate[i]:  # no fix ever: nothing to fly on yet
+                continue
+            y = out[j].tolist()
+            meas = self._dead(i).without_position((None, tuple(y[3:6]), tuple(y[6:9]), tuple(y[9:12])), t)
+            self.E[i] = (*meas[0], *meas[1], *meas[2], *meas[3])
+            self.E_time_us[i] = self.odo_time_us[i] = t
+
+    def _dead(self, i: int) -> DeadReckoning:
+        """Vehicle i's dead reckoning, seeded with its estimate (the last measurement carried forward)."""
+        e = self.E[i].tolist()
+        dead = self.vehicles[i].dead
+        dead.fix((tuple(e[0:3]), tuple(e[3:6]), tuple(e[6:9]), tuple(e[9:12])), int(self.E_time_us[i]))
+        return dead
+
+    def observe(self, time_usec: int, i: int = 0) -> None:
+        """Vehicle i's state to its commander without a control step (the start gate holds the loop)."""
+        if self.has_estimate[i]:
+            e = self.E[i].tolist()
+            self.vehicles[i].commander.update(time_usec * 1e-6, tuple(e[0:3]), tuple(e[3:6]))
+
+    # ---- the step
+    def ready(self, i: int = 0) -> bool:
+        """True once vehicle i has an estimate to fly on."""
+        return bool(self.has_estimate[i])
+
+    def _rows(self, rows) -> np.ndarray:
+        """`rows` (None: all vehicles) as an int64 array."""
+        if rows is None:
+            return self._all_rows
+        return np.asarray(rows, dtype=np.int64)
+
+    def step(self, time_usec, rows=None, imu=None, gcs_silence_s=None) -> np.ndarray:
+        """One control period of `rows` (default all vehicles; each must be `ready`) at vehicle time `time_usec` (an
+        int, or one per row): the module docstring's steps 1-7. `imu` (vehicle 0 only): (accel, gyro) body FRD of
+        this instant, for the strapdown estimate when no ODOMETRY of this instant came. `gcs_silence_s`: wall
+        seconds since the last ground-station HEARTBEAT (None: none heard). Returns `out` (n, 4); rows that did not
+        step keep their last commands."""
+        idx = self._rows(rows)
+        m = len(idx)
+        times = self._times[:m]
+        times[:] = time_usec
+        if imu is not None:  # no ODOMETRY of this instant (vehicle 0): the strapdown propagation of the estimate
+            for j, i in enumerate(idx.tolist()):
+                t = int(times[j])
+                if self.E_time_us[i] != t:
+                    e = self._dead(i).from_imu(imu[0], imu[1], t)
+                    self.E[i] = (*e[0], *e[1], *e[2], *e[3])
+                    self.vehicles[i].dead_reckoned_steps += 1
+                    self.E_time_us[i] = t  # the estimate is of this instant now; the ODOMETRY's age keeps growing
+        scratch = self._scratch[:m]
+        _gather(idx, times, self.E, self.odo_time_us, self.Y, scratch)
+        vals = scratch.tolist()
+        valid = self.position_valid[idx]
+        armed = self._armed[:m]
+        R, C = self.R, self.C
+        for j, i in enumerate(idx.tolist()):
+            v = self.vehicles[i]
+            x, y, z, vx, vy, vz, age, tilt, t_us = vals[j]
+            pos = (x, y, z)
+            t = t_us * 1e-6
+            c = v.commander
+            c.update(t, pos, (vx, vy, vz))
+            v.failsafes.update(t, state_age_s=age, position_valid=bool(valid[j]), gcs_silence_s=gcs_silence_s,
+                               pos=pos, tilt_deg=tilt)
+            if c.armed and not v.law_armed:
+                C[i] = 0.0  # a fresh start of the law's memory (integrals, predictors) on arming
+            v.law_armed = armed[j] = c.armed
+            p, vd, a, yaw = c.sample(t, pos)
+            R[i] = (*p, *vd, *a, yaw)
+            v.steps += 1
+        if m == self.n:
+            ctl.step(self.G, C, self.Y, R, self.W, self.D)
+        else:  # the law on the rows that step, gathered and scattered back
+            Cs, Ys, Rs, Ws, Ds = (a[:m] for a in self._law_scratch)
+            _take(idx, C, Cs)
+            _take(idx, self.Y, Ys)
+            _take(idx, R, Rs)
+            ctl.step(self.G, Cs, Ys, Rs, Ws, Ds)
+            _put(idx, Cs, C)
+            _put(idx, Ws, self.W)
+            _put(idx, Ds, self.D)
+        if _commands(idx, self.W, self.D, armed, self.omega_max, self.out, self._sat):
+            for i in idx[self._sat[:m]].tolist():
+                self.vehicles[i].saturated_steps += 1
+        return self.out
+
+    # ---- outputs
+    def fill_control(self, buf: np.ndarray, time_usec: int, i: int = 0) -> None:
+        """Write vehicle i's `l1quad.telemetry.CONTROL_FIELDS` sample of its last step into buf (70,)."""
+        self.fill_control_rows(buf.reshape(1, -1), (i,), (time_usec,))
+
+    def fill_control_rows(self, out: np.ndarray, rows, times_us) -> None:
+        """The `l1quad.telemetry.CONTROL_FIELDS` samples of the last steps of `rows`, at `times_us`, into out."""
+        idx = self._rows(rows)
+        times = self._times[:len(idx)]
+        times[:] = times_us
+        armed = self._armed[:len(idx)]
+        for j, i in enumerate(idx.tolist()):
+            armed[j] = self.vehicles[i].law_armed
+        _control_samples(idx, times, self.R, self.D, self.W, armed, self.controller_code, out)
+
+    def thrust_fraction(self, i: int = 0) -> float:
+        """Vehicle i's commanded collective thrust U1 as a fraction of the nominal vehicle's maximum (0..1)."""
+        v = self.params.vehicle
+        return float(self.D[i, ctl.D_UWRENCH]) / (4.0 * v.lift_coeff * v.omega_max_radps ** 2)
