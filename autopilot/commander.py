@@ -24,7 +24,7 @@ from l1quad.mav import MAV
 from l1quad.mission import FENCE, MISSION, MissionItem
 from .reference import CircleReference
 from .guidance import GuidanceConfig, GuidedReference
-from .trajectory import Hold, Line, MissionTrajectory, item_position
+from .trajectory import POSITIONED, Hold, Line, MissionTrajectory, item_position
 
 # PX4 main modes and AUTO sub modes
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD = 1, 2, 3, 4, 5, 6
@@ -228,7 +228,10 @@ class Commander:
             return tr, (GuidedReference(target, cfg, obstacles, start=start) if obstacles else tr)
 
         if self.timed and self.shared is not None:  # a timed reference never looks at the vehicle: shareable
-            key = (self.plans[MISSION], tuple(obstacles), cfg, self.home, self.t, tuple(start), self.speed_mps)
+            # it starts from the vehicle's position only when the guide point starts there, or nothing is positioned
+            from_start = bool(obstacles) or not any(it.command in POSITIONED for it in self.plans[MISSION])
+            key = (self.plans[MISSION], tuple(obstacles), cfg, self.home, self.t, self.speed_mps,
+                   tuple(start) if from_start else None)
             self.trajectory, self.ref = self.shared.get(key, build)
         else:
             self.trajectory, self.ref = build()

@@ -90,6 +90,7 @@ class Geofence:
                     else:
                         self.inclusions.setdefault(group, []).append(shape)
                     poly = []
+        self.shapes = bool(self.exclusions or self.inclusions)  # a fence with nothing in it is never breached
 
     @staticmethod
     def _inside(shape, x, y) -> bool:
@@ -180,7 +181,7 @@ class Failsafes:
         if items is not self._fence_items:
             self._fence_items = items
             self.fence = Geofence(items, c.home)
-        if cfg.gf_action and pos is not None:
+        if cfg.gf_action and pos is not None and (self.fence.shapes or self.in_breach):
             why = self.fence.breach(pos)
             if why and not self.in_breach and flying:  # a breach on the ground acts once in the air
                 self.in_breach = True

@@ -274,7 +274,7 @@ class Autopilot:
         scratch = self._scratch[:m]
         _gather(idx, times, self.E, self.odo_time_us, self.Y, scratch)
         vals = scratch.tolist()
-        valid = self.position_valid[idx]
+        valid = self.position_valid[idx].tolist()
         armed = self._armed[:m]
         R, C = self.R, self.C
         for j, i in enumerate(idx.tolist()):
@@ -284,7 +284,7 @@ class Autopilot:
             t = t_us * 1e-6
             c = v.commander
             c.update(t, pos, (vx, vy, vz))
-            v.failsafes.update(t, state_age_s=age, position_valid=bool(valid[j]), gcs_silence_s=gcs_silence_s,
+            v.failsafes.update(t, state_age_s=age, position_valid=valid[j], gcs_silence_s=gcs_silence_s,
                                pos=pos, tilt_deg=tilt)
             if c.armed and not v.law_armed:
                 C[i] = 0.0  # a fresh start of the law's memory (integrals, predictors) on arming

@@ -113,7 +113,10 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
         configure_commander(v.commander, sc)
     faults = sc.faults
     odo_faults = OdometryFaults(faults, seeds) if OdometryFaults.needed(faults) else None
-    links = [VehicleTimeLink(faults.sim_link, s, sc.sim.ts_s) for s in seeds] if faults.sim_link.active else None
+    link = VehicleTimeLink(faults.sim_link, seeds, sc.sim.ts_s) if faults.sim_link.active else None
+    if link is not None:  # the packets in flight, in the link's slots: ODOMETRY rows and their times, commands
+        up_odo, up_t = np.zeros((n, link.depth, 13)), np.zeros((n, link.depth), dtype=np.int64)
+        down_cmd = np.zeros((n, link.depth, 4))
     rec = Recorder(n, steps, sim.ts_us, full)
     odo = np.empty((n, 13))
     cmd = np.zeros((n, 4))
@@ -138,29 +141,27 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
         if odo_faults is not None:
             odo_faults.apply(tu, odo)
         wire_float32(odo)
-        if links is None:
+        if link is None:
             _deliver(ap, rec, sc, started, rows, [tu] * len(rows), odo[rows] if len(rows) < n else odo)
             cmd[rows] = wire_float32(ap.out[rows]) * omax
         else:
-            due = []
-            for i in rows:
-                link = links[i]
-                for c in link.due_down(k):
-                    cmd[i] = c
-                due.append(link.up(k, tu, odo[i].copy()))
-            r = 0
-            while True:  # round r: every vehicle's r-th bundle delivered at this step
-                sel = [j for j, d in enumerate(due) if len(d) > r]
-                if not sel:
-                    break
-                vr = [rows[j] for j in sel]
-                _deliver(ap, rec, sc, started, vr, [due[j][r][0] for j in sel],
-                         np.array([due[j][r][1] for j in sel]))
-                for i in vr:
-                    c = links[i].down(k, wire_float32(ap.out[i].copy()) * omax)
-                    if c is not None:
-                        cmd[i] = c
-                r += 1
+            r_all = np.asarray(rows, dtype=np.int64)
+            slot = link.offer_up(k, tu, r_all)
+            kept = slot >= 0
+            up_odo[r_all[kept], slot[kept]] = odo[r_all[kept]]
+            up_t[r_all[kept], slot[kept]] = tu
+            counts, slots = link.deliver_up(k, r_all)
+            counts, slots = counts.copy(), slots.copy()
+            for rnd in range(int(counts.max(initial=0))):  # round r: every vehicle's r-th bundle delivered now
+                sel = counts > rnd
+                vr, sr = r_all[sel], slots[sel, rnd]
+                _deliver(ap, rec, sc, started, vr.tolist(), up_t[vr, sr].tolist(), up_odo[vr, sr])
+                answer = link.offer_down(k, vr)
+                ok = answer >= 0
+                down_cmd[vr[ok], answer[ok]] = wire_float32(ap.out[vr[ok]]) * omax
+            dcounts, dslots = link.deliver_down(k, r_all)
+            acted = dcounts > 0  # the rotors take the last command that acted (FIFO: the newest)
+            cmd[r_all[acted]] = down_cmd[r_all[acted], dslots[acted, dcounts[acted] - 1]]
         sim.command_all(cmd)
         sim.advance()
         if progress is not None and (k + 1) % PROGRESS_EVERY == 0:
@@ -169,7 +170,7 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
             reported = done
     if progress is not None:
         progress(int(end.sum()) - reported)
-    counters = [link.counters() for link in links] if links is not None else None
+    counters = [link.counters(i) for i in range(n)] if link is not None else None
     return rec, end, counters
 
 

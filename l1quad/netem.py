@@ -13,13 +13,15 @@ delivered:
 Every packet consumes exactly two uniforms of its Generator, whatever the configuration, so the loss pattern does
 not move when the latency changes and vice versa. The Generator comes from `stream(seed, name)`: a
 `numpy.random.SeedSequence` of the scenario seed with a spawn key of its own per named stream, independent of
-`default_rng(seed)` (the wind's), so that switching faults on does not change the wind.
+`default_rng(seed)` (the wind's), so that switching faults on does not change the wind. An Impairment serves n
+independent endpoints at once (one Generator each: the vehicles of a batch), in one compiled kernel.
 
 `DatagramLink` puts one Impairment on each direction of a datagram socket on the wall clock (the autopilot's
 ground-station links, `autopilot.gcs.GcsLink`). `VehicleTimeLink` is the simulator link on the vehicle clock, one
-control period a step, whatever its packets carry: the simulator process moves MAVLink bytes through it
-(`sitl.faults.SimLinkShaper`), the in-process path and the sweep move the same measurements and commands as
-arrays (`ground.batch`), so a seed loses and delays the same packets at the same steps in all three.
+control period a step, for n vehicles, whatever its packets carry: it hands out ring slots, and its caller keeps
+the payloads in them (the simulator process MAVLink bytes, `sitl.faults.SimLinkShaper`; the in-process path and
+the sweep measurements and commands as arrays, `ground.batch`), so a seed loses and delays the same packets at
+the same steps in all three.
 """
 from __future__ import annotations
 
@@ -30,10 +32,12 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .config import ConfigError, param
 
 _NAMESPACE = zlib.crc32(b"l1quad.faults")
+BLOCK = 1024  # packets' uniforms drawn at a time per endpoint (the numbers do not depend on it)
 
 
 @dataclass(frozen=True)
@@ -65,57 +69,91 @@ def stream(seed: int, name: str) -> np.random.Generator:
                                                                               zlib.crc32(name.encode()))))
 
 
-class Impairment:
-    """One direction of an impaired link: `offer(t_s)` -> delivery time (s) or None (lost). Counters: offered,
-    dropped, delayed (delivered later than offered)."""
+@njit(cache=True)
+def _offer(t, rows, U, used, loss, latency, jitter, outages, last, out, counts):
+    """Delivery times (NaN: lost) into out of one packet offered at t[j] by each endpoint rows[j]; counts[r] +=
+    (offered, dropped, delayed) of row r (module docstring)."""
+    for j in range(rows.shape[0]):
+        r = rows[j]
+        k = used[r]
+        used[r] = k + 1
+        u_loss, u_jit = U[r, k, 0], U[r, k, 1]
+        tj = t[j]
+        counts[r, 0] += 1
+        lost = u_loss < loss
+        for w in range(outages.shape[0]):
+            if outages[w, 0] <= tj < outages[w, 1]:
+                lost = True
+        if lost:
+            counts[r, 1] += 1
+            out[j] = math.nan
+            continue
+        d = tj + latency + jitter * u_jit
+        if d < last[r]:
+            d = last[r]
+        last[r] = d
+        if d > tj:
+            counts[r, 2] += 1
+        out[j] = d
 
-    def __init__(self, cfg: LinkFaults, rng: np.random.Generator, block: int = 1024):
+
+class Impairment:
+    """One direction of an impaired link for n endpoints, one Generator each (`rngs`; a single Generator: n = 1).
+    `offer(t_s)` (one endpoint) -> delivery time (s, same clock) or None when lost; `offer_rows(t_s, rows)` -> the
+    delivery times (NaN: lost) of one packet from each endpoint of `rows`. Counters per endpoint: `counts` (n, 3)
+    offered, dropped, delayed (delivered later than offered); `offered`, `dropped`, `delayed` sum them."""
+
+    def __init__(self, cfg: LinkFaults, rngs, block: int = BLOCK):
         self.cfg = cfg
-        self.rng = rng
+        self.rngs = [rngs] if isinstance(rngs, np.random.Generator) else list(rngs)
+        n = len(self.rngs)
         self.block = block
         self.latency_s = cfg.latency_ms * 1e-3
         self.jitter_s = cfg.jitter_ms * 1e-3
-        self.outages = tuple(cfg.outage_s)
-        self.last_s = -math.inf
-        self.offered = self.dropped = self.delayed = 0
-        self._u: list = []
-        self._i = 0
+        self.outages = np.array(cfg.outage_s, dtype=float).reshape(-1, 2)
+        self.last_s = np.full(n, -math.inf)
+        self.counts = np.zeros((n, 3), dtype=np.int64)
+        self._U = np.empty((n, block, 2))
+        self._used = np.full(n, block, dtype=np.int64)
+        self._one = (np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros(1))
 
-    def _uniforms(self):
-        """The next packet's (loss draw, jitter draw), drawn `block` packets at a time (the same numbers)."""
-        i = self._i
-        if i >= len(self._u):
-            self._u = self.rng.random((self.block, 2)).tolist()
-            i = 0
-        self._i = i + 1
-        return self._u[i]
-
-    def lost(self, t_s: float, u_loss: float) -> bool:
-        """Whether a packet offered at t_s with loss draw u_loss is lost."""
-        if u_loss < self.cfg.loss:
-            return True
-        for t0, t1 in self.outages:
-            if t0 <= t_s < t1:
-                return True
-        return False
+    def offer_rows(self, t_s, rows: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Delivery times (NaN: lost) of one packet offered at t_s (one time, or one per row) by each of `rows`."""
+        used = self._used
+        for r in rows[used[rows] >= self.block].tolist():  # the next block of uniforms, where one ran out
+            self._U[r] = self.rngs[r].random((self.block, 2))
+            used[r] = 0
+        m = len(rows)
+        t = np.broadcast_to(np.asarray(t_s, dtype=float), (m,))
+        out = np.empty(m) if out is None else out
+        _offer(t, rows, self._U, used, self.cfg.loss, self.latency_s, self.jitter_s, self.outages, self.last_s,
+               out, self.counts)
+        return out
 
     def offer(self, t_s: float):
-        """Delivery time (s, same clock as t_s) of a packet offered at t_s, or None when it is lost."""
-        u_loss, u_jit = self._uniforms()
-        self.offered += 1
-        if self.lost(t_s, u_loss):
-            self.dropped += 1
-            return None
-        d = t_s + self.latency_s + self.jitter_s * u_jit
-        if d < self.last_s:
-            d = self.last_s
-        self.last_s = d
-        if d > t_s:
-            self.delayed += 1
-        return d
+        """Delivery time (s, same clock as t_s) of a packet offered at t_s by endpoint 0, or None when it is lost."""
+        t, rows, out = self._one
+        t[0] = t_s
+        self.offer_rows(t, rows, out)
+        d = float(out[0])
+        return None if d != d else d
 
-    def counters(self) -> dict:
-        return {"offered": self.offered, "dropped": self.dropped, "delayed": self.delayed}
+    @property
+    def offered(self) -> int:
+        return int(self.counts[:, 0].sum())
+
+    @property
+    def dropped(self) -> int:
+        return int(self.counts[:, 1].sum())
+
+    @property
+    def delayed(self) -> int:
+        return int(self.counts[:, 2].sum())
+
+    def counters(self, i: int | None = None) -> dict:
+        """offered, dropped, delayed (of endpoint i, or of all)."""
+        c = self.counts[i] if i is not None else self.counts.sum(axis=0)
+        return {"offered": int(c[0]), "dropped": int(c[1]), "delayed": int(c[2])}
 
 
 class DatagramLink:
@@ -175,70 +213,112 @@ class DatagramLink:
         return {"out": self.out.counters(), "in": self.inn.counters()}
 
 
+@njit(cache=True)
+def _push(rows, due, ring, head, tail):
+    """Queue one packet of each of `rows` with its due step (-1: lost); the ring slot of each, or -1 when lost."""
+    q = ring.shape[1]
+    slots = np.empty(rows.shape[0], dtype=np.int64)
+    for j in range(rows.shape[0]):
+        r = rows[j]
+        if due[j] < 0:
+            slots[j] = -1
+            continue
+        s = tail[r] % q
+        ring[r, s] = due[j]
+        tail[r] += 1
+        slots[j] = s
+    return slots
+
+
+@njit(cache=True)
+def _pop(k, rows, ring, head, tail, slots, counts):
+    """The queued packets of each of `rows` due at step k, oldest first: counts[j] of them in slots[j, :]."""
+    q = ring.shape[1]
+    for j in range(rows.shape[0]):
+        r = rows[j]
+        c = 0
+        while head[r] < tail[r] and ring[r, head[r] % q] <= k:
+            slots[j, c] = head[r] % q
+            head[r] += 1
+            c += 1
+        counts[j] = c
+
+
 class VehicleTimeLink:
-    """Both directions of the simulator link on the vehicle clock, for payloads of any kind (module docstring).
+    """Both directions of the simulator link on the vehicle clock for n vehicles (module docstring), one seed each.
 
-    Step k is the control period that starts at vehicle time k T_s. Up (simulator -> autopilot): `up(k, t_us,
-    payload)` offers step k's packet (the sensor bundle of time t_us) and returns the packets delivered at step k,
-    [(t_us, payload)] oldest first (none when it was lost or is delayed; several when delayed ones catch up). Down
-    (autopilot -> simulator): `due_down(k)` returns the answers held back that act at step k (call it first, they
-    are older); `down(k, payload)` offers an answer at step k and returns it when it acts at once, None when it is
-    lost or held back. A delivery time becomes the first step that reaches it (`due_step`): delays are quantized
-    up to whole periods. The Generators: `stream(seed, "sim_link.up")` and `"sim_link.down"`."""
+    Step k is the control period that starts at vehicle time k T_s. Up (simulator -> autopilot): `offer_up(k, t_us,
+    rows)` offers each vehicle's packet of step k (its sensor bundle of time t_us) and returns the ring slot the
+    caller keeps its payload in (-1 when lost); `deliver_up(k, rows)` returns (counts, slots): the packets delivered
+    at step k, oldest first (none when lost or still delayed, several when delayed ones catch up). Down (autopilot
+    -> simulator): `offer_down(k, rows)` offers one answer of each vehicle at step k and returns its slot (-1: lost),
+    `deliver_down(k, rows)` the answers that act at step k. A delivery time becomes the first step that reaches it
+    (`due_step`): delays are quantized up to whole periods. A slot stays the payload's until it is delivered;
+    `depth` slots per vehicle and direction hold every packet in flight (latency and jitter bound the delay). The
+    Generators: `stream(seed, "sim_link.up")` and `"sim_link.down"` of each vehicle's seed."""
 
-    def __init__(self, cfg: LinkFaults, seed: int, ts_s: float):
-        self.up_link = Impairment(cfg, stream(seed, "sim_link.up"))
-        self.down_link = Impairment(cfg, stream(seed, "sim_link.down"))
+    def __init__(self, cfg: LinkFaults, seeds, ts_s: float):
+        seeds = [int(s) for s in seeds]
+        self.n = n = len(seeds)
         self.ts_s = ts_s
-        self._up: deque = deque()    # (due step, t_us, payload)
-        self._down: deque = deque()  # (due step, payload)
-        self.sent = self.up_late = self.down_late = 0
+        self.up = Impairment(cfg, [stream(s, "sim_link.up") for s in seeds])
+        self.down = Impairment(cfg, [stream(s, "sim_link.down") for s in seeds])
+        # packets in flight: an up packet waits at most D = (latency + jitter) / T_s periods; answers follow the
+        # deliveries, which FIFO can bunch (those of up to 2 D + 1 periods in D + 1): room for all of them
+        self.depth = 2 * int(math.ceil((cfg.latency_ms + cfg.jitter_ms) * 1e-3 / ts_s)) + 4
+        self._rings = {d: (np.zeros((n, self.depth), dtype=np.int64), np.zeros(n, dtype=np.int64),
+                           np.zeros(n, dtype=np.int64)) for d in ("up", "down")}
+        self._late = {"up": np.zeros(n, dtype=np.int64), "down": np.zeros(n, dtype=np.int64)}
+        self.sent = np.zeros(n, dtype=np.int64)  # up packets delivered
+        self._slots = np.zeros((n, self.depth), dtype=np.int64)
+        self._counts = np.zeros(n, dtype=np.int64)
+        self.all_rows = np.arange(n, dtype=np.int64)
 
-    def due_step(self, t_s: float) -> int:
-        """The first step whose time reaches t_s."""
-        return math.ceil(t_s / self.ts_s - 1e-6)
+    def due_step(self, t_s):
+        """The first step whose time reaches t_s (an array: -1 where NaN, a lost packet)."""
+        d = np.ceil(np.asarray(t_s) / self.ts_s - 1e-6)
+        return np.where(np.isnan(d), -1, d).astype(np.int64)
 
-    def up(self, k: int, t_us: int, payload) -> list:
-        """Offer step k's packet; the packets delivered at step k (class docstring)."""
-        d = self.up_link.offer(t_us * 1e-6)
-        if d is not None:
-            due = self.due_step(d)
-            if due > k:
-                self.up_late += 1
-            self._up.append((due, t_us, payload))
-        q = self._up
-        out = []
-        while q and q[0][0] <= k:
-            _, t, p = q.popleft()
-            out.append((t, p))
-        self.sent += len(out)
-        return out
+    def _offer(self, direction: str, k: int, t_s, rows) -> np.ndarray:
+        imp = self.up if direction == "up" else self.down
+        due = self.due_step(imp.offer_rows(t_s, rows))
+        late = (due > k)
+        self._late[direction][rows[late]] += 1
+        ring, head, tail = self._rings[direction]
+        if np.any(tail[rows] - head[rows] >= self.depth):  # pragma: no cover - the depth bounds the flight
+            raise RuntimeError("VehicleTimeLink: more packets in flight than its ring holds")
+        return _push(rows, due, ring, head, tail)
 
-    def due_down(self, k: int) -> list:
-        """The held-back answers that act at step k, oldest first."""
-        q = self._down
-        out = []
-        while q and q[0][0] <= k:
-            out.append(q.popleft()[1])
-        return out
+    def offer_up(self, k: int, t_us: int, rows=None) -> np.ndarray:
+        """Offer each vehicle's packet of step k (time t_us); its ring slot, -1 when lost (class docstring)."""
+        return self._offer("up", k, t_us * 1e-6, self.all_rows if rows is None else rows)
 
-    def down(self, k: int, payload):
-        """Offer an answer at step k: the payload when it acts now, None when lost or held back (FIFO: nothing
-        held back is due before it, so acting now never overtakes)."""
-        d = self.down_link.offer(k * self.ts_s)
-        if d is None:
-            return None
-        due = self.due_step(d)
-        if due > k:
-            self.down_late += 1
-            self._down.append((due, payload))
-            return None
-        return payload
+    def offer_down(self, k: int, rows) -> np.ndarray:
+        """Offer one answer of each vehicle of `rows` at step k; its ring slot, -1 when lost."""
+        return self._offer("down", k, k * self.ts_s, rows)
 
-    def counters(self) -> dict:
-        """Counters of both directions (for the run summary and the simulator's `done` status event)."""
-        up, down = self.up_link, self.down_link
-        return {"up": {"offered": up.offered, "dropped": up.dropped, "delayed": self.up_late, "sent": self.sent,
-                       "in_flight_at_end": len(self._up)},
-                "down": {"offered": down.offered, "dropped": down.dropped, "delayed": self.down_late,
-                         "in_flight_at_end": len(self._down)}}
+    def _deliver(self, direction: str, k: int, rows):
+        ring, head, tail = self._rings[direction]
+        m = len(rows)
+        counts, slots = self._counts[:m], self._slots[:m]
+        _pop(k, rows, ring, head, tail, slots, counts)
+        if direction == "up":
+            self.sent[rows] += counts
+        return counts, slots
+
+    def deliver_up(self, k: int, rows=None):
+        """(counts (m,), slots (m, depth)) of the up packets delivered at step k, oldest first."""
+        return self._deliver("up", k, self.all_rows if rows is None else rows)
+
+    def deliver_down(self, k: int, rows=None):
+        """(counts (m,), slots (m, depth)) of the answers that act at step k, oldest first."""
+        return self._deliver("down", k, self.all_rows if rows is None else rows)
+
+    def counters(self, i: int = 0) -> dict:
+        """Counters of both directions of vehicle i (for the run summary and the simulator's `done` event)."""
+        up, down = self.up.counters(i), self.down.counters(i)
+        flight = {d: int(tail[i] - head[i]) for d, (_, head, tail) in self._rings.items()}
+        return {"up": {"offered": up["offered"], "dropped": up["dropped"], "delayed": int(self._late["up"][i]),
+                       "sent": int(self.sent[i]), "in_flight_at_end": flight["up"]},
+                "down": {"offered": down["offered"], "dropped": down["dropped"],
+                         "delayed": int(self._late["down"][i]), "in_flight_at_end": flight["down"]}}

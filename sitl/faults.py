@@ -23,7 +23,7 @@ HIL_STATE_QUATERNION stays exact (PX4's ground-truth message; the autopilot does
 truth that scoring reads.
 
 Link (`SimLinkShaper`, driven by `sitl.link.run`): the simulator link's `l1quad.netem.VehicleTimeLink` with MAVLink
-bytes in it, so a lockstep run stays deterministic and as fast as without faults. Up: all messages of one step
+bytes in its slots, so a lockstep run stays deterministic and as fast as without faults. Up: all messages of one step
 travel as one packet (the bundle); a lost bundle is never sent and no answer is awaited for it (the rotors hold the
 last command, a zero-order hold as ESCs do); a delayed bundle is sent at the first step whose time reaches its
 delivery time, and in lockstep the simulator then waits for the HIL_ACTUATOR_CONTROLS answering that bundle's
@@ -198,25 +198,37 @@ class SensorFaults:
 class SimLinkShaper:
     """The simulator link's impairment on the vehicle clock (module docstring), driven by `sitl.link.run`: each
     step `send` (after the bundle is built) and `settle` (after the truth sample is published), then `answer` for
-    each actuator message in lockstep or `downlink` for each in real time."""
+    each actuator message in lockstep or `downlink` for each in real time. The decisions are a
+    `l1quad.netem.VehicleTimeLink` of one vehicle; this keeps the MAVLink bytes and messages in its slots."""
 
     def __init__(self, cfg: LinkFaults, seed: int, ts_s: float):
-        self.link = VehicleTimeLink(cfg, seed, ts_s)
+        self.link = VehicleTimeLink(cfg, [seed], ts_s)
         self.k = 0
         self.awaited: set = set()  # time_usec of the bundles sent this step and not answered yet
+        self._bundles: dict = {}   # up slot -> (time_usec, bytes)
+        self._answers: dict = {}   # down slot -> HIL_ACTUATOR_CONTROLS
+        self._row = self.link.all_rows
 
     def send(self, k: int, time_usec: int, bundle: bytes, link) -> None:
         """Step k: offer this step's bundle, send the bundles due now (one write)."""
         self.k = k
-        due = self.link.up(k, time_usec, bundle)
+        slot = int(self.link.offer_up(k, time_usec)[0])
+        if slot >= 0:
+            self._bundles[slot] = (time_usec, bundle)
+        counts, slots = self.link.deliver_up(k)
+        due = [self._bundles.pop(int(s)) for s in slots[0, :counts[0]]]
         self.awaited = {t for t, _ in due}
         if due:
             link.send(b"".join(b for _, b in due))
 
     def settle(self, act, sim) -> None:
         """Apply the held-back commands due at this step (before this step's answers: FIFO)."""
-        for msg in self.link.due_down(self.k):
-            act.apply(msg, sim)
+        self._apply_due(act, sim)
+
+    def _apply_due(self, act, sim) -> None:
+        counts, slots = self.link.deliver_down(self.k)
+        for s in slots[0, :counts[0]]:
+            act.apply(self._answers.pop(int(s)), sim)
 
     def answer(self, msg, act, sim) -> bool:
         """Lockstep: an actuator message arrived; True once every bundle sent this step is answered."""
@@ -230,9 +242,11 @@ class SimLinkShaper:
 
     def downlink(self, msg, act, sim) -> None:
         """An actuator message through the down direction: lost, applied now, or held back."""
-        if self.link.down(self.k, msg) is not None:
-            act.apply(msg, sim)
+        slot = int(self.link.offer_down(self.k, self._row)[0])
+        if slot >= 0:
+            self._answers[slot] = msg
+            self._apply_due(act, sim)  # it acts now unless its delivery time is later (FIFO: nothing older is due)
 
     def counters(self) -> dict:
         """Counters of both directions (for the summary and the `done` status event)."""
-        return self.link.counters()
+        return self.link.counters(0)

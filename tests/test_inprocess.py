@@ -3,7 +3,6 @@ vehicle time, the wire's float32 rounding. Oracles: the real processes over loop
 analytic delivery times."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
@@ -69,19 +68,34 @@ def test_wall_clock_faults_are_refused_with_a_clear_error():
         inprocess.run(sc, "stc")
 
 
+def _delivered(link, k):
+    counts, slots = link.deliver_up(k)
+    return [slots[i, :counts[i]].tolist() for i in range(link.n)]
+
+
 def test_the_link_model_delivers_at_whole_periods_in_order():
-    """latency L: a packet offered at step k arrives at the first step reaching k Ts + L; FIFO; losses counted."""
-    ts = 0.01
-    link = VehicleTimeLink(LinkFaults(latency_ms=25.0), seed=1, ts_s=ts)
-    arrivals = {}
+    """latency L: a packet offered at step k arrives at the first step reaching k Ts + L, in order; losses are
+    counted and never delivered; a ring slot is the payload's until its delivery."""
+    link = VehicleTimeLink(LinkFaults(latency_ms=25.0), [1, 2], ts_s=0.01)
+    payload, arrivals = {}, {}
     for k in range(20):
-        for t_us, payload in link.up(k, k * 10_000, k):
-            arrivals[payload] = k
-    assert all(arrivals[j] == j + math.ceil(2.5) for j in arrivals)     # 25 ms -> 3 periods later
-    assert sorted(arrivals) == list(arrivals)                            # in order
-    assert link.counters()["up"]["in_flight_at_end"] == 3
-    down = VehicleTimeLink(LinkFaults(latency_ms=10.0), seed=1, ts_s=ts)
-    assert down.down(4, "a") is None and down.due_down(4) == [] and down.due_down(5) == ["a"]  # one period later
-    lossy = VehicleTimeLink(LinkFaults(loss=1.0), seed=1, ts_s=ts)
-    assert lossy.up(0, 0, "x") == [] and lossy.down(0, "y") is None
-    assert lossy.counters()["up"]["dropped"] == lossy.counters()["down"]["dropped"] == 1
+        slots = link.offer_up(k, k * 10_000)
+        for i in range(2):
+            payload[(i, int(slots[i]))] = k
+        for i, got in enumerate(_delivered(link, k)):
+            for s in got:
+                arrivals.setdefault(i, []).append((payload.pop((i, s)), k))
+    for i in range(2):
+        assert arrivals[i] == [(j, j + 3) for j in range(17)]  # 25 ms -> 3 periods later (rounded up), in order
+        assert link.counters(i)["up"] == {"offered": 20, "dropped": 0, "delayed": 20, "sent": 17,
+                                          "in_flight_at_end": 3}
+    down = VehicleTimeLink(LinkFaults(latency_ms=10.0), [1], ts_s=0.01)
+    slot = down.offer_down(4, down.all_rows)
+    assert slot[0] >= 0 and down.deliver_down(4)[0][0] == 0  # held back one period
+    counts, slots = down.deliver_down(5)
+    assert counts[0] == 1 and slots[0, 0] == slot[0]
+    lossy = VehicleTimeLink(LinkFaults(loss=1.0), [1], ts_s=0.01)
+    assert lossy.offer_up(0, 0)[0] == -1 and lossy.offer_down(0, lossy.all_rows)[0] == -1
+    assert _delivered(lossy, 5) == [[]]
+    c = lossy.counters(0)
+    assert c["up"]["dropped"] == c["down"]["dropped"] == 1 and c["up"]["sent"] == 0
