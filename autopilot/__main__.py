@@ -18,7 +18,9 @@ from l1quad.mav import SIGNING_UNSIGNED_OK
 from l1quad.faults import FaultsConfig, seed_of
 from .flight import Autopilot
 from .gcs import GcsServer, parse_udp
-from .link import ControlLoop, SimClient, SimLinkError, parse_address
+from l1quad.transport import parse_address
+
+from .link import ControlLoop, SimClient, SimLinkError
 from .params import CONTROLLERS, ControllerParams
 
 

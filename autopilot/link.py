@@ -8,7 +8,6 @@ moves the messages' fields in and out; their frames are converted by `l1quad.fra
 """
 from __future__ import annotations
 
-import select
 import socket
 import struct
 import sys
@@ -17,6 +16,7 @@ import time
 import numpy as np
 
 from l1quad import frames, mav
+from l1quad.transport import Channel, parse_address
 from l1quad.mav import AUTOPILOT_COMPONENT, HIL_ACTUATOR_LOCKSTEP, MAV, MODE_ARMED, SYSTEM_ID, Endpoint
 from .flight import Autopilot
 
@@ -25,21 +25,7 @@ class SimLinkError(RuntimeError):
     """The simulator could not be reached or went away."""
 
 
-def parse_address(spec: str, default_port: int = 4560):
-    """'tcp:127.0.0.1:4560' / 'udp:127.0.0.1:4560' / '127.0.0.1:4560' -> (transport, host, port)."""
-    parts = spec.split(":")
-    transport = "tcp"
-    if parts[0] in ("tcp", "udp"):
-        transport, parts = parts[0], parts[1:]
-    host = parts[0] if parts and parts[0] else "127.0.0.1"
-    try:
-        port = int(parts[1]) if len(parts) > 1 else default_port
-    except ValueError:
-        raise ValueError(f"bad simulator address {spec!r}; expected tcp:HOST:PORT or udp:HOST:PORT") from None
-    return transport, host, port
-
-
-class SimClient:
+class SimClient(Channel):
     """Connection to the simulator with MAVLink framing.
 
     Only the messages in `WANTED` (those `ControlLoop.handle` uses) are decoded; the rest (HIL_STATE_QUATERNION,
@@ -50,8 +36,7 @@ class SimClient:
     def __init__(self, spec: str, timeout_s: float = 30.0, wanted=None):
         self.transport, self.host, self.port = parse_address(spec)
         self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT, wanted=self.WANTED if wanted is None else wanted)
-        self.spin = None  # an l1quad.sched.SpinWait: with a CPU of its own (autopilot.__main__)
-        self._poller = None
+        # spin: an l1quad.sched.SpinWait, set when the autopilot has a CPU of its own (autopilot.__main__)
         deadline = time.monotonic() + timeout_s
         if self.transport == "tcp":
             while True:
@@ -68,31 +53,22 @@ class SimClient:
         else:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.bind(("127.0.0.1", 0))
+            self.peer = (self.host, self.port)
         self.send(self.endpoint.pack(MAV.MAVLink_heartbeat_message(
             MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_GENERIC, 0, 0, MAV.MAV_STATE_STANDBY, 3)))
 
     def send(self, data: bytes) -> None:
         try:
-            if self.transport == "tcp":
-                self.sock.sendall(data)
-            else:
-                self.sock.sendto(data, (self.host, self.port))
+            self.send_bytes(data)
         except OSError as exc:
             raise SimLinkError(f"simulator link lost: {exc}") from None
 
     def receive(self, timeout_s):
         """Messages within timeout_s (None = block). Returns None when the simulator closed the link."""
-        spin = self.spin
-        if timeout_s is not None or spin is not None:
-            poller = self._poller
-            if poller is None:
-                poller = self._poller = select.poll()
-                poller.register(self.sock, select.POLLIN)
-            if not (spin.wait(poller, timeout_s) if spin is not None else
-                    poller.poll(max(timeout_s, 0.0) * 1000.0)):
-                return []
+        if (timeout_s is not None or self.spin is not None) and not self.readable(timeout_s):
+            return []
         try:
-            data = self.sock.recv(65536)  # blocking socket: with no timeout this is the wait itself
+            data = self.recv_bytes()  # blocking socket: with no timeout this is the wait itself
         except OSError:
             return None
         if not data:

@@ -41,13 +41,13 @@ import json
 import os
 import re
 import resource
-import socket
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
+from l1quad.transport import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -132,10 +132,6 @@ def call_costs() -> dict:
     return out
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _cpu_times():
@@ -193,7 +189,7 @@ def _sched_args(process: int, pin: bool) -> list[str]:
 
 def lockstep_run(duration_s: float, zenoh: bool, scenario: str = "wind", pin: bool = True) -> dict:
     """One lockstep run of `scenario` across the two processes; figures as in the module docstring."""
-    port = _free_port()
+    port = free_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     zargs = ["--no-zenoh"]
     session = sink = None
@@ -203,7 +199,7 @@ def lockstep_run(duration_s: float, zenoh: bool, scenario: str = "wind", pin: bo
         from ground.telemetry_sink import TelemetrySink
         from l1quad import telemetry
 
-        ep = telemetry.endpoint(_free_port())
+        ep = telemetry.endpoint(free_port())
         session = z.open(telemetry.session_config([ep], []))
         sink = TelemetrySink(session)
         zargs = ["--zenoh-connect", ep, "--zenoh-wait", "15"]

@@ -50,7 +50,8 @@ PY = sys.executable
 
 
 # shared with the lockstep benchmark (this folder is on sys.path when a benchmark runs as a script)
-from lockstep import _busy_pct, _cpu_times, _free_port, _steal_pct  # noqa: E402
+from lockstep import _busy_pct, _cpu_times, _steal_pct  # noqa: E402
+from l1quad.transport import free_port  # noqa: E402
 
 
 # ------------------------------------------------------------------------------------------- both children
@@ -246,7 +247,7 @@ def measure(duration_s: float, zenoh: bool = True, speed: float = 1.0, warmup_s:
     """One real-time run of both processes (real-time priority with `rt`, on two CPUs with `pin`, beside `load`
     CPU hogs); the figures of the module docstring (µs)."""
     from l1quad import sched
-    port = _free_port()
+    port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="l1quad-rt-"))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     session = sink = None
@@ -256,7 +257,7 @@ def measure(duration_s: float, zenoh: bool = True, speed: float = 1.0, warmup_s:
 
         from ground.telemetry_sink import TelemetrySink
         from l1quad import telemetry
-        ep = telemetry.endpoint(_free_port())
+        ep = telemetry.endpoint(free_port())
         session = z.open(telemetry.session_config([ep], []))
         sink = TelemetrySink(session)
         zargs = ["--zenoh", ep]

@@ -43,17 +43,12 @@ from __future__ import annotations
 import json
 import math
 import os
-import sys
 from typing import Any, NamedTuple
 
+from l1quad.config import tomllib
 from l1quad.mav import MAV
 from l1quad.mission import (FENCE, MISSION, RALLY, MissionItem, command_name, validate_item,
                             validate_sequence)
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 REL, AMSL, LOCAL = MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, MAV.MAV_FRAME_GLOBAL_INT, MAV.MAV_FRAME_LOCAL_NED
 NAN = math.nan

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -16,6 +15,7 @@ import numpy as np
 
 from autopilot.reference import circle
 from l1quad import sched, telemetry
+from l1quad.transport import free_port
 from . import scoring
 from .mavclient import MavClient, MavError
 from .missions import deliver
@@ -25,13 +25,6 @@ from .telemetry_sink import TelemetrySink
 
 class RunError(RuntimeError):
     """A run could not complete; the message says why and what to do."""
-
-
-def free_port() -> int:
-    """A free TCP port on 127.0.0.1 (bound and released)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _tail(path: Path, n: int = 8) -> str:

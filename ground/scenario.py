@@ -22,21 +22,16 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from l1quad.config import ConfigError, build, load_toml, param
+from l1quad.config import ConfigError, build, load_toml, param, tomllib
 from l1quad.faults import FaultsConfig
 from autopilot.params import ControllerParams
 from sitl.sim import SimConfig
 from sitl.vehicle import VehicleConfig
 from .scoring import ScoringConfig
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 TOP_KEYS = ("name", "description", "duration_s", "seed", "sim", "vehicle", "autopilot", "reference", "obstacles",
             "scoring", "guidance", "faults")

@@ -21,8 +21,9 @@ from pathlib import Path
 from l1quad import geo, procs as l1procs, sched, signing, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.faults import FaultsConfig
+from l1quad.transport import free_port
 from sitl.sim import SimConfig
-from .run import describe_exit, free_port
+from .run import describe_exit
 from .scenario import apply_sets
 
 SET_TABLES = ("sim", "faults")

@@ -25,6 +25,7 @@ import time
 import numpy as np
 
 from l1quad import geo, mav, telemetry
+from l1quad.transport import Channel
 from l1quad.mav import HIL_SENSOR_ALL, MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint, clamp_i16, clamp_u16
 from . import dynamics as dyn
 from . import faults as sim_faults
@@ -41,7 +42,7 @@ class LinkError(RuntimeError):
     """The autopilot link failed in a way the run cannot continue from."""
 
 
-class SimLink:
+class SimLink(Channel):
     """Socket to the autopilot (TCP server or UDP), MAVLink framing and counters.
 
     Only the messages in `WANTED` are decoded; the rest are CRC-checked and counted in
@@ -52,8 +53,6 @@ class SimLink:
     def __init__(self, transport: str = "tcp", host: str = "127.0.0.1", port: int = 4560):
         self.transport = transport
         self.endpoint = Endpoint(SYSTEM_ID, SIM_COMPONENT, wanted=self.WANTED)
-        self.peer = None
-        self.sock = None
         if transport == "tcp":
             self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -69,8 +68,7 @@ class SimLink:
         self.pending: list = []
         self.tlog = None  # an l1quad.tlog.TlogWriter: every frame in both directions, when set
         self._received: list = []  # (time, bytes) received and not logged yet
-        self.spin = None  # an l1quad.sched.SpinWait: lockstep with a CPU of its own (sitl.__main__)
-        self._poller = None
+        # spin: an l1quad.sched.SpinWait, set when lockstep has a CPU of its own (sitl.__main__)
 
     def accept(self, timeout_s: float) -> None:
         """Wait for the autopilot: a TCP connection, or the first UDP datagram (whose source becomes the peer)."""
@@ -98,7 +96,7 @@ class SimLink:
         if self.transport == "tcp" and self.sock is not None:
             self.sock.close()
             self.sock = None
-            self._poller = None
+            self.forget_poller()
             self.pending = []
             self.endpoint = Endpoint(SYSTEM_ID, SIM_COMPONENT, wanted=self.WANTED)
 
@@ -116,10 +114,7 @@ class SimLink:
     def send(self, data: bytes) -> None:
         """Send framed bytes to the autopilot; a vanished peer is a LinkError."""
         try:
-            if self.transport == "tcp":
-                self.sock.sendall(data)
-            else:
-                self.sock.sendto(data, self.peer)
+            self.send_bytes(data)
         except OSError as exc:
             raise LinkError(f"autopilot link lost while sending: {exc}") from None
         if self.tlog is not None:
@@ -143,16 +138,10 @@ class SimLink:
         if self.pending:
             out, self.pending = self.pending, []
             return out
-        poller = self._poller
-        if poller is None:
-            poller = self._poller = select.poll()
-            poller.register(self.sock, select.POLLIN)
-        spin = self.spin
-        if not (spin.wait(poller, timeout_s) if spin is not None and timeout_s > 0 else
-                poller.poll(max(timeout_s, 0.0) * 1000.0)):
+        if not self.readable(timeout_s):
             return []
         try:
-            data = self.sock.recv(65536) if self.transport == "tcp" else self.sock.recvfrom(65536)[0]
+            data = self.recv_bytes()
         except OSError as exc:
             raise LinkError(f"autopilot link lost: {exc}") from None
         if self.transport == "tcp" and not data:

@@ -12,6 +12,7 @@ from proclist import live_processes
 
 from ground import inprocess, run as grun, scenario as scen
 from l1quad.mav import MAV, Endpoint
+from l1quad.transport import free_port
 
 pytestmark = pytest.mark.integration
 
@@ -48,10 +49,6 @@ def test_lockstep_is_deterministic_for_a_seed(tmp_path):
     assert c["ise"] != a["ise"]  # another seed, another turbulence
 
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _silent_autopilot(port):
@@ -67,7 +64,7 @@ def _silent_autopilot(port):
 
 
 def test_watchdog_stops_with_a_clear_error():
-    port = _free_port()
+    port = free_port()
     p = subprocess.Popen([sys.executable, "-m", "sitl", "--no-zenoh", "--port", str(port), "--duration", "5",
                           "--watchdog", "0.3"], stderr=subprocess.PIPE, text=True)
     s = _silent_autopilot(port)
@@ -81,7 +78,7 @@ def test_watchdog_stops_with_a_clear_error():
 
 
 def test_watchdog_hold_reports_and_continues():
-    port = _free_port()
+    port = free_port()
     p = subprocess.Popen([sys.executable, "-m", "sitl", "--no-zenoh", "--port", str(port), "--duration", "0.05",
                           "--watchdog", "0.1", "--watchdog-action", "hold"], stderr=subprocess.PIPE, text=True)
     s = _silent_autopilot(port)

@@ -253,7 +253,7 @@ class Vehicle:
     def __init__(self, tmp, keyfile):
         import zenoh
         from ground import sitl_cmd
-        from ground.run import free_port
+        from l1quad.transport import free_port
         self.ports = [sitl_cmd.free_udp_port() for _ in range(4)]  # signed, unsigned, wrong key; MavClient
         self.tmp = tmp
         ep = telemetry.endpoint(free_port())

@@ -22,15 +22,12 @@ import pytest
 from proclist import live_processes
 
 from l1quad.mav import MAV, MODE_ARMED, Endpoint
+from l1quad.transport import free_port
 
 pytestmark = pytest.mark.integration
 G = 9.81
 
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _connect(port, timeout=90.0):
@@ -74,7 +71,7 @@ def _read_odometry(sock, ep, out, answer=None, stop_after=None):
 
 
 def test_watchdog_fall_drops_the_vehicle_to_the_ground(tmp_path):
-    port = _free_port()
+    port = free_port()
     p = _sim(tmp_path, port, "--watchdog", "0.2", "--watchdog-action", "fall", initial=(0.0, 0.0, 10.0))
     s = _connect(port)
     samples = []
@@ -105,7 +102,7 @@ def _hover_answer(ep):
 
 
 def test_reconnect_keeps_the_run_and_a_new_autopilot_takes_over(tmp_path):
-    port = _free_port()
+    port = free_port()
     p = _sim(tmp_path, port, "--watchdog", "0.3", "--watchdog-action", "hold", "--reconnect", "--speed", "2",
              "--lockstep", initial=(0.0, 0.0, 5.0), duration=4.0)
     first = []

@@ -1,0 +1,71 @@
+"""The simulator link's byte transport, for both of its ends: a TCP stream or UDP datagrams on loopback.
+
+`Channel` is what the simulator (`sitl.link.SimLink`, the listening end) and the autopilot (`autopilot.link.SimClient`,
+the connecting end) share: sending framed bytes to the peer, waiting for bytes (blocking or spinning, `l1quad.sched`)
+and reading them. `parse_address` reads the `tcp:HOST:PORT` / `udp:HOST:PORT` specs of the command lines and
+`free_port` finds a free loopback port (the processes, the ground and the tests).
+"""
+from __future__ import annotations
+
+import select
+import socket
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A free port on 127.0.0.1 (bound and released), TCP by default."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def parse_address(spec: str, default_port: int = 4560):
+    """'tcp:127.0.0.1:4560' / 'udp:127.0.0.1:4560' / '127.0.0.1:4560' -> (transport, host, port)."""
+    parts = spec.split(":")
+    transport = "tcp"
+    if parts[0] in ("tcp", "udp"):
+        transport, parts = parts[0], parts[1:]
+    host = parts[0] if parts and parts[0] else "127.0.0.1"
+    try:
+        port = int(parts[1]) if len(parts) > 1 else default_port
+    except ValueError:
+        raise ValueError(f"bad simulator address {spec!r}; expected tcp:HOST:PORT or udp:HOST:PORT") from None
+    if not 0 < port < 65536:
+        raise ValueError(f"bad simulator address {spec!r}: port {port} is not in 1..65535")
+    return transport, host, port
+
+
+class Channel:
+    """One end of the link: `sock` (connected TCP, or UDP with the peer's address in `peer`), `transport` ("tcp" or
+    "udp"), `spin` (an `l1quad.sched.SpinWait` when the process has a CPU of its own, else None)."""
+
+    transport = "tcp"
+    sock = None
+    peer = None
+    spin = None
+    _poller = None
+
+    def send_bytes(self, data: bytes) -> None:
+        """Send to the peer; OSError when it went away."""
+        if self.transport == "tcp":
+            self.sock.sendall(data)
+        else:
+            self.sock.sendto(data, self.peer)
+
+    def readable(self, timeout_s) -> bool:
+        """True once bytes wait to be read, within timeout_s (0: poll now; None: block)."""
+        poller = self._poller
+        if poller is None:
+            poller = self._poller = select.poll()
+            poller.register(self.sock, select.POLLIN)
+        spin = self.spin
+        if spin is not None and (timeout_s is None or timeout_s > 0):
+            return bool(spin.wait(poller, timeout_s))
+        return bool(poller.poll(None if timeout_s is None else max(timeout_s, 0.0) * 1000.0))
+
+    def recv_bytes(self) -> bytes:
+        """What waits (b"" when a TCP peer closed); OSError when the socket failed."""
+        return self.sock.recv(65536) if self.transport == "tcp" else self.sock.recvfrom(65536)[0]
+
+    def forget_poller(self) -> None:
+        """The socket changed (a reconnect): the next wait registers the new one."""
+        self._poller = None
