@@ -73,6 +73,7 @@ def call_costs() -> dict:
     from l1quad import mav
     from l1quad.mav import MAV, Endpoint, SIM_COMPONENT, SYSTEM_ID
     from sitl import link as sl
+    from sitl import messages
     from sitl.sim import SimConfig, Simulation
     from sitl.vehicle import load_vehicle
 
@@ -82,7 +83,7 @@ def call_costs() -> dict:
         sim.advance()
     sim_ep = Endpoint(SYSTEM_ID, SIM_COMPONENT, wanted=sl.SimLink.WANTED)
     ap_ep = Endpoint(SYSTEM_ID, mav.AUTOPILOT_COMPONENT, wanted=al.SimClient.WANTED)
-    builder = sl.MessageBuilder(sim, sim_ep)
+    builder = messages.MessageBuilder(sim, sim_ep)
     step = builder.sensor_frames(False)
     step_gps = builder.sensor_frames(True)
     msgs = {m.get_type(): m for m in Endpoint().parse(step_gps)}

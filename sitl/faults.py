@@ -2,7 +2,7 @@
 the messages to the autopilot, and the simulator link's impairment in vehicle time.
 
 Sensors: the perturbation acts on the very field values the messages carry, in their frames and units, after the
-simulator computed them from the exact truth (`sitl.link.MessageBuilder` calls the hooks below); each message
+simulator computed them from the exact truth (`sitl.messages.MessageBuilder` calls the hooks below); each message
 draws its own Gaussian samples (one Generator per message and vehicle, `l1quad.netem.stream(seed,
 "noise.<message>")`), a fixed number per message whatever is configured, so enabling one field's noise does not
 change another's. sigma is per sample (per message instance): ODOMETRY and HIL_SENSOR every period, HIL_GPS at
@@ -145,7 +145,7 @@ class _Draws:
 
 class SensorFaults:
     """Noise, bias and GPS loss on the simulator's HIL_SENSOR and HIL_GPS of one vehicle (module docstring): hooks
-    `sitl.link.MessageBuilder` calls on the values it packs."""
+    `sitl.messages.MessageBuilder` calls on the values it packs."""
 
     def __init__(self, faults: FaultsConfig, seed: int):
         self.loss_us = _window_us(faults.gps_loss_s)

@@ -19,7 +19,7 @@ from l1quad.faults import BiasConfig, FaultsConfig, NoiseConfig
 from l1quad.mav import Endpoint
 from l1quad.netem import DatagramLink, Impairment, LinkFaults
 from l1quad.telemetry import CONTROL_FIELDS, CONTROL_INDEX as CI, TRUTH_FIELDS, TRUTH_INDEX as TI
-from sitl import link as slink
+from sitl import messages
 from sitl.sim import SimConfig, Simulation
 from sitl.vehicle import load_vehicle
 
@@ -111,7 +111,7 @@ def _builder(faults=None, seed=1, cfg=None):
     sim = Simulation(cfg if cfg is not None else SimConfig(), load_vehicle())
     if faults is not None:
         sim.cfg = dataclasses.replace(sim.cfg, seed=seed)  # the builder's streams are the simulator's seed
-    return sim, slink.MessageBuilder(sim, Endpoint(), faults)
+    return sim, messages.MessageBuilder(sim, Endpoint(), faults)
 
 
 def _messages(b, n):
@@ -159,7 +159,7 @@ def test_noise_variance_and_bias_match_the_configuration():
     for _ in range(50):  # moving and turning a little, so no field is trivially zero
         sim.advance()
     ref = _messages(exact, 1)
-    noisy = slink.MessageBuilder(sim, Endpoint(), FaultsConfig(noise=noise, bias=bias))
+    noisy = messages.MessageBuilder(sim, Endpoint(), FaultsConfig(noise=noise, bias=bias))
     got = _messages(noisy, n)  # the same instant n times: the spread is the noise alone
     o0, s0, g0 = ref["ODOMETRY"][0], ref["HIL_SENSOR"][0], ref["HIL_GPS"][0]
     odo = got["ODOMETRY"]

@@ -12,6 +12,7 @@ from l1quad import frames, geo, mav
 from l1quad.mav import MAV, Endpoint
 from sitl import dynamics as dyn
 from sitl import link as sl
+from sitl import messages
 from sitl import sensors
 from sitl.sim import SimConfig, Simulation
 from sitl.vehicle import load_vehicle
@@ -367,7 +368,7 @@ def _tilted_sim(model: str) -> Simulation:
 def test_conversions_round_trip_to_z_up_truth(model):
     sim = _tilted_sim(model)
     t = sim.truth().copy()
-    builder = sl.MessageBuilder(sim, Endpoint(mav.SYSTEM_ID, mav.SIM_COMPONENT))
+    builder = messages.MessageBuilder(sim, Endpoint(mav.SYSTEM_ID, mav.SIM_COMPONENT))
     wire = builder.heartbeat() + builder.sensor_frames(with_gps=True)
     ap = Endpoint(mav.SYSTEM_ID, mav.AUTOPILOT_COMPONENT, wanted=al.SimClient.WANTED)
     msgs = ap.parse(wire)
@@ -386,7 +387,7 @@ def test_every_message_of_a_step_carries_ned_frd_values(model):
     sim = _tilted_sim(model)
     t = sim.truth()
     g = sim.vehicle.gravity_mps2
-    builder = sl.MessageBuilder(sim, Endpoint(mav.SYSTEM_ID, mav.SIM_COMPONENT))
+    builder = messages.MessageBuilder(sim, Endpoint(mav.SYSTEM_ID, mav.SIM_COMPONENT))
     wire = builder.sensor_frames(with_gps=True)
     ref = {m.get_type(): m for m in pym().parse_buffer(wire)}  # pymavlink reads what we wrote
     assert set(ref) == {"ODOMETRY", "HIL_STATE_QUATERNION", "HIL_GPS", "HIL_SENSOR"}
