@@ -108,7 +108,7 @@ def main(argv=None) -> int:
         if args.cpu is not None:  # on a CPU of its own: spin for the next sensor message (adaptive, l1quad.sched)
             sim.spin = sched.SpinWait(log=lambda s: print(f"l1quad-autopilot: {s}", file=sys.stderr, flush=True))
         if pub is not None:
-            pub.event("started", controller=params.controller)
+            pub.event(telemetry.AutopilotStarted(controller=params.controller))
         gate = (lambda: commander.armed and commander.mode != "hold") if args.start_gate else None
         loop = ControlLoop(autopilot, sim, pub, gcs=gcs, gate=gate)
         reason = loop.run()
@@ -116,10 +116,11 @@ def main(argv=None) -> int:
             extra = {"gcs_refused": gcs.refused()} if sign is not None else {}  # counts only
             if gcs is not None:
                 extra["gcs_links"] = gcs.link_counters()
-            pub.event("done", reason=reason, steps=loop.control_steps, samples=pub.sent,
-                      saturated_steps=autopilot.vehicles[0].saturated_steps, bad_state=loop.bad_state,
-                      bad_packets=sim.endpoint.bad_packets, dead_reckoned_steps=loop.dead_reckoned_steps,
-                      failsafes=[list(f) for f in autopilot.failsafes.triggered], **extra)
+            pub.event(telemetry.event_from_dict(telemetry.AutopilotDone, dict(
+                reason=reason, steps=loop.control_steps, samples=pub.sent,
+                saturated_steps=autopilot.vehicles[0].saturated_steps, bad_state=loop.bad_state,
+                bad_packets=sim.endpoint.bad_packets, dead_reckoned_steps=loop.dead_reckoned_steps,
+                failsafes=[list(f) for f in autopilot.failsafes.triggered], **extra)))
         print(f"l1quad-autopilot: {reason} after {loop.control_steps} control steps", file=sys.stderr, flush=True)
         return 0
     except SimLinkError as exc:

@@ -3,6 +3,7 @@ between them, Zenoh telemetry to us), score every run, print a table and write r
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -168,7 +169,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                 raise RunError(f"the autopilot died mid-flight ({describe_exit(ap_p.returncode)}) at vehicle time "
                                f"{t:.2f} s; the run is void{kept}\n"
                                f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
-            if sim_p.returncode not in (0, 3) or done is None:
+            if sim_p.returncode not in (0, 3) or done is None:  # (done: an l1quad.telemetry.SimDone)
                 kept = _save_partial(run_dir, sink)[1]
                 raise RunError(f"the simulator failed ({describe_exit(sim_p.returncode)}){kept}:\n"
                                f"{_tail(run_dir / 'sim.log')}\n"
@@ -176,12 +177,12 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             if ap_p.returncode not in (0, None):
                 raise RunError(f"the autopilot failed ({describe_exit(ap_p.returncode)}):\n"
                                f"{_tail(run_dir / 'autopilot.log')}")
-            n = int(done.get("samples", 0))
+            n = done.samples
             # the control samples the autopilot published (its done event): fewer than the steps in real time or
             # when the sim link loses packets (one control step per bundle received)
             ap_done = sink.event("autopilot", "done")
-            nc = int(ap_done["samples"]) if ap_done and "samples" in ap_done else \
-                int(done["sim_link"]["up"]["sent"]) if "sim_link" in done else n
+            nc = ap_done.samples if ap_done is not None else \
+                done.sim_link.up.sent if done.sim_link is not None else n
             if not sink.wait_samples(n, nc, 10.0):
                 raise RunError(f"telemetry incomplete: {len(sink.truth)}/{n} truth and {len(sink.control)}/{nc} "
                                "control samples arrived over Zenoh")
@@ -198,17 +199,16 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
         truth, control = sink.arrays()
         sink.close()
     np.savez(run_dir / "telemetry.npz", truth=truth, control=control)  # float64 noise: deflate saves 16 % in 0.7 s
-    row = score_run(sc, controller, truth, control, sim_status=done.get("status", "done"))
-    loop_wall = float(done.get("wall_time_s") or wall)  # the simulator's step loop, without process start-up
+    row = score_run(sc, controller, truth, control, sim_status=done.status)
+    loop_wall = done.wall_time_s or wall  # the simulator's step loop, without process start-up
     row.update(wall_time_s=wall, loop_wall_time_s=loop_wall,
                real_time_factor=row["sim_time_s"] / loop_wall if loop_wall > 0 else None,
-               mode="processes", watchdog_events=done.get("watchdog_events", 0),
-               bad_packets=done.get("bad_packets", 0))
-    if "sim_link" in done:
-        row["sim_link"] = done["sim_link"]
-    ap_done = sink.event("autopilot", "done") or {}
-    if "gcs_links" in ap_done:
-        row["gcs_links"] = ap_done["gcs_links"]
+               mode="processes", watchdog_events=done.watchdog_events, bad_packets=done.bad_packets)
+    if done.sim_link is not None:
+        row["sim_link"] = dataclasses.asdict(done.sim_link)
+    ap_done = sink.event("autopilot", "done")
+    if ap_done is not None and ap_done.gcs_links is not None:
+        row["gcs_links"] = [dataclasses.asdict(g) for g in ap_done.gcs_links]
     return row, truth, control
 
 

@@ -1,7 +1,6 @@
 """Collects the telemetry of one run from Zenoh: truth and control samples, status events."""
 from __future__ import annotations
 
-import json
 import threading
 import time
 
@@ -46,7 +45,7 @@ class TelemetrySink:
         self._lock = threading.Lock()
         self.truth = SampleStore("truth")
         self.control = SampleStore("control")
-        self.events: list[dict] = []
+        self.events: list = []  # (source, typed status event) in arrival order
         self._malformed_events = 0
         self._subs = [
             session.declare_subscriber(telemetry.key(vehicle, "sim/truth"), self._on(self.truth)),
@@ -67,20 +66,20 @@ class TelemetrySink:
         return cb
 
     def _on_status(self, sample):
+        source = str(sample.key_expr).split("/")[-2]
         try:
-            ev = json.loads(sample.payload.to_bytes())
-            ev["source"] = str(sample.key_expr).split("/")[-2]
-        except (ValueError, UnicodeDecodeError, TypeError):
+            ev = telemetry.decode_event(source, sample.payload.to_bytes())
+        except ValueError:  # not one of the schemas of l1quad.telemetry: counted, never raised into Zenoh
             self._malformed_events += 1
             return
         with self._lock:
-            self.events.append(ev)
+            self.events.append((source, ev))
 
     def event(self, source: str, name: str):
-        """The last event `name` from `source` ('sim' or 'autopilot'), or None."""
+        """The last status event `name` from `source` ('sim' or 'autopilot'), typed (`l1quad.telemetry`), or None."""
         with self._lock:
-            for ev in reversed(self.events):
-                if ev.get("source") == source and ev.get("event") == name:
+            for src, ev in reversed(self.events):
+                if src == source and ev.EVENT == name:
                     return ev
         return None
 

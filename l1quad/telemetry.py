@@ -6,7 +6,8 @@ Key space (`<vehicle>` defaults to `v1`):
 * `l1quad/<vehicle>/autopilot/control` controller internals, one sample per control step (CONTROL_FIELDS),
   batched as below
 * `l1quad/<vehicle>/sim/status`, `l1quad/<vehicle>/autopilot/status`  events as UTF-8 JSON objects
-  (`{"event": "started"|"watchdog"|"done"|"error"|..., "time_usec": ..., ...}`)
+  (`{"event": "started"|"watchdog"|"done"|"error"|..., ...}`), each with a schema of its own (`SimDone`,
+  `AutopilotDone`, ... at the end of this module: `encode_event`, `decode_event`)
 
 Sample payloads are little-endian IEEE-754 float64 arrays whose field order is the schema tuple below
 (documented in docs/telemetry.md); field 0 is the vehicle clock in microseconds (exact in a double). Any language
@@ -26,9 +27,12 @@ reliable with CongestionControl.BLOCK, so a slow subscriber slows the publisher 
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -136,10 +140,10 @@ class Publisher:
             self._held = 0
         self._last_flush = self._clock()
 
-    def event(self, event: str, **fields) -> None:
-        """Send a JSON status event (after the samples held)."""
+    def event(self, event) -> None:
+        """Send a status event (one of the schemas below, e.g. `SimDone(...)`) as JSON, after the samples held."""
         self.flush()
-        self._status.put(json.dumps({"event": event, **fields}))
+        self._status.put(encode_event(event))
 
     def wait_for_subscriber(self, timeout_s: float) -> bool:
         """Block until a subscriber matches the sample key (so the first samples are not lost); False on timeout."""
@@ -158,3 +162,180 @@ def decode(payload: bytes, schema: str) -> np.ndarray:
     if len(payload) == 0 or len(payload) % (8 * n):
         raise ValueError(f"{schema} payload of {len(payload)} bytes is not a whole number of {8 * n}-byte samples")
     return np.frombuffer(payload, dtype="<f8").reshape(-1, n)
+
+
+# ---------------------------------------------------------------------------------------------- status events
+# The JSON events on `l1quad/<vehicle>/<role>/status`: {"event": NAME, field: value, ...}, one schema each below.
+# Publishers build them (`Publisher.event(SimDone(...))`), the ground decodes them (`decode_event`); a payload that
+# is not one of them (unknown event or field, missing field, wrong type) is refused by `decode_event`.
+
+@dataclass(frozen=True)
+class LinkDown:
+    """The simulator link's impairment, autopilot to simulator: packets offered, dropped, delayed (acting at a later
+    step than offered), in flight when the run ended."""
+    offered: int
+    dropped: int
+    delayed: int
+    in_flight_at_end: int
+
+
+@dataclass(frozen=True)
+class LinkUp(LinkDown):
+    """Simulator to autopilot, as `LinkDown`, and `sent`: the bundles delivered to the autopilot."""
+    sent: int = 0
+
+
+@dataclass(frozen=True)
+class LinkCounters:
+    """The simulator link's impairment counters, both directions."""
+    up: LinkUp
+    down: LinkDown
+
+
+@dataclass(frozen=True)
+class GcsLinkCounters:
+    """What one ground-station link of the autopilot received and what became of it (counts only)."""
+    remote: str
+    datagrams: int
+    kernel_dropped: int
+    messages: int
+    bad_packets: int
+    unknown_packets: int
+    unsigned_refused: int
+    bad_signature: int
+    replayed: int
+
+
+@dataclass(frozen=True)
+class SimStarted:
+    """The simulator accepted its autopilot and starts stepping."""
+    EVENT: ClassVar[str] = "started"
+    model: str
+    steps: int
+    ts_s: float
+    seed: int
+
+
+@dataclass(frozen=True)
+class SimDone:
+    """The simulator's step loop ended (`status` "done" or "diverged"): its summary."""
+    EVENT: ClassVar[str] = "done"
+    time_usec: int
+    samples: int
+    status: str
+    steps: int
+    sim_time_s: float
+    wall_time_s: float
+    bad_packets: int
+    bad_actuator_values: int
+    clipped_actuator_values: int
+    stale_actuator_messages: int
+    watchdog_events: int
+    autopilot_disconnects: int
+    sim_link: LinkCounters | None = None
+
+
+@dataclass(frozen=True)
+class SimError:
+    """The simulator stopped on a link failure."""
+    EVENT: ClassVar[str] = "error"
+    message: str
+    time_usec: int
+    samples: int
+
+
+@dataclass(frozen=True)
+class SimInterrupted:
+    """The simulator was interrupted (Ctrl-C, SIGTERM)."""
+    EVENT: ClassVar[str] = "interrupted"
+    time_usec: int
+    samples: int
+
+
+@dataclass(frozen=True)
+class Watchdog:
+    """The simulator's watchdog fired: `what` happened, `action` is what it does about it."""
+    EVENT: ClassVar[str] = "watchdog"
+    time_usec: int
+    action: str
+    what: str
+    waited_s: float | None = None
+
+
+@dataclass(frozen=True)
+class AutopilotConnected:
+    """An autopilot (re)connected to the simulator."""
+    EVENT: ClassVar[str] = "autopilot-connected"
+    time_usec: int
+
+
+@dataclass(frozen=True)
+class AutopilotStarted:
+    """The autopilot reached the simulator and flies `controller`."""
+    EVENT: ClassVar[str] = "started"
+    controller: str
+
+
+@dataclass(frozen=True)
+class AutopilotDone:
+    """The autopilot's loop ended (`reason`): its counters. `failsafes`: [t_s, failsafe, action] triggered."""
+    EVENT: ClassVar[str] = "done"
+    reason: str
+    steps: int
+    samples: int
+    saturated_steps: int
+    bad_state: int
+    bad_packets: int
+    dead_reckoned_steps: int
+    failsafes: list
+    gcs_links: list | None = None     # of GcsLinkCounters
+    gcs_refused: dict | None = None   # signing refusals by reason (with --signing-key)
+
+
+EVENTS = {("sim", cls.EVENT): cls for cls in (SimStarted, SimDone, SimError, SimInterrupted, Watchdog,
+                                                 AutopilotConnected)}
+EVENTS.update({("autopilot", cls.EVENT): cls for cls in (AutopilotStarted, AutopilotDone)})
+_NESTED = {"sim_link": LinkCounters, "up": LinkUp, "down": LinkDown}
+
+
+def encode_event(event) -> str:
+    """The JSON payload of a status event."""
+    return json.dumps({"event": event.EVENT, **dataclasses.asdict(event)})
+
+
+def event_from_dict(cls, doc: dict):
+    """A `cls` status event from its fields (nested objects as dicts too); ValueError when they do not fit."""
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(doc) - set(names)
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown field {sorted(unknown)[0]}")
+    kw = {}
+    for name, value in doc.items():
+        sub = _NESTED.get(name)
+        if sub is not None and value is not None:
+            if not isinstance(value, dict):
+                raise ValueError(f"{cls.__name__}.{name} must be an object")
+            value = event_from_dict(sub, value)
+        elif name == "gcs_links" and value is not None:
+            value = [event_from_dict(GcsLinkCounters, v) for v in value]
+        kw[name] = value
+    try:
+        return cls(**kw)
+    except TypeError as exc:  # a missing field
+        raise ValueError(f"{cls.__name__}: {exc}") from None
+
+
+def decode_event(source: str, payload: bytes):
+    """The typed status event of a payload published by `source` ("sim" or "autopilot"); ValueError when it is not
+    one of the schemas above."""
+    try:
+        doc = json.loads(payload)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"status event is not JSON: {exc}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("event"), str):
+        raise ValueError("status event is not an object with an 'event' name")
+    name = doc.pop("event")
+    cls = EVENTS.get((source, name))
+    if cls is None:
+        raise ValueError(f"unknown {source} status event {name!r}")
+    return event_from_dict(cls, doc)

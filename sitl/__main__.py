@@ -98,7 +98,7 @@ def main(argv=None) -> int:
             print(f"l1quad-sim: scheduling: {sched.realtime()}", file=sys.stderr, flush=True)
         link.accept(args.connect_timeout)
         if pub is not None:
-            pub.event("started", model=cfg.model, steps=cfg.steps, ts_s=cfg.ts_s, seed=cfg.seed)
+            pub.event(telemetry.SimStarted(model=cfg.model, steps=cfg.steps, ts_s=cfg.ts_s, seed=cfg.seed))
         progress = None
         if args.progress:
             progress = lambda k, n: print(f"sim: {k}/{n} steps", file=sys.stderr, flush=True)  # noqa: E731
@@ -107,7 +107,8 @@ def main(argv=None) -> int:
                       watchdog_s=args.watchdog, watchdog_action=args.watchdog_action, progress=progress,
                       reconnect=args.reconnect, faults=faults if faults.sim_active else None)
         if pub is not None:
-            pub.event("done", time_usec=sim.time_usec, samples=pub.sent, **summary)
+            pub.event(telemetry.event_from_dict(telemetry.SimDone, dict(summary, time_usec=sim.time_usec,
+                                                                        samples=pub.sent)))
         print(f"l1quad-sim: {summary['status']}: {summary['steps']} steps, {summary['sim_time_s']:.2f} s simulated "
               f"in {summary['wall_time_s']:.2f} s", file=sys.stderr, flush=True)
         if "sim_link" in summary:
@@ -115,11 +116,11 @@ def main(argv=None) -> int:
         return 0 if summary["status"] == "done" else 3
     except LinkError as exc:
         if session is not None and pub is not None:
-            pub.event("error", message=str(exc), time_usec=sim.time_usec, samples=pub.sent)
+            pub.event(telemetry.SimError(message=str(exc), time_usec=sim.time_usec, samples=pub.sent))
         return procs.fail("l1quad-sim", str(exc), 4)
     except KeyboardInterrupt:
         if session is not None and pub is not None:
-            pub.event("interrupted", time_usec=sim.time_usec, samples=pub.sent)
+            pub.event(telemetry.SimInterrupted(time_usec=sim.time_usec, samples=pub.sent))
         return 130
     finally:
         if link is not None:

@@ -208,7 +208,7 @@ class Watchdog:
         self.events += 1
         self.log(f"sim: watchdog: {what} (action: {self.action})")
         if self.pub is not None:
-            self.pub.event("watchdog", time_usec=self.sim.time_usec, action=self.action, what=what, **info)
+            self.pub.event(telemetry.Watchdog(time_usec=self.sim.time_usec, action=self.action, what=what, **info))
         if self.action == "stop":
             raise LinkError(f"watchdog: {what}")
         if self.action == "fall":
@@ -289,7 +289,7 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
             connected = True
             log(f"sim: an autopilot reconnected at t = {sim.time_s:.2f} s; lockstep resumes")
             if pub is not None:
-                pub.event("autopilot-connected", time_usec=sim.time_usec)
+                pub.event(telemetry.AutopilotConnected(time_usec=sim.time_usec))
         if connected:
             try:
                 if shaper is None:

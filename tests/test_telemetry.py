@@ -38,16 +38,16 @@ def test_fast_samples_are_batched_in_order_and_complete(sessions):
     n = 1000
     for k in range(n):
         pub.put(_sample(k))
-    pub.event("done", samples=pub.sent)  # flushes the held samples first
+    pub.event(telemetry.SimInterrupted(time_usec=0, samples=pub.sent))  # flushes the held samples first
     assert sink.wait_samples(n, 0, 10.0)
     truth, control = sink.arrays()
     assert truth.shape == (n, len(telemetry.TRUTH_FIELDS)) and control.shape == (0, len(telemetry.CONTROL_FIELDS))
     np.testing.assert_array_equal(truth, np.array([_sample(k) for k in range(n)]))
     assert pub.sent == n and pub.payloads == 1 + -(-(n - 1) // telemetry.MAX_BATCH)  # the first goes at once
     deadline = time.monotonic() + 5
-    while sink.event("sim", "done") is None and time.monotonic() < deadline:
+    while sink.event("sim", "interrupted") is None and time.monotonic() < deadline:
         time.sleep(0.01)
-    assert sink.event("sim", "done")["samples"] == n
+    assert sink.event("sim", "interrupted").samples == n
     sink.close()
 
 
@@ -79,3 +79,33 @@ def test_decode_and_malformed_payloads():
     store.add(two.tobytes())
     store.add(b"\x01\x02")
     assert len(store) == 2 and store.malformed == 1
+
+
+def test_status_events_round_trip_through_their_schemas():
+    done = telemetry.event_from_dict(telemetry.SimDone, dict(
+        time_usec=9_000_000, samples=900, status="done", steps=900, sim_time_s=9.0, wall_time_s=0.2, bad_packets=0,
+        bad_actuator_values=0, clipped_actuator_values=0, stale_actuator_messages=1, watchdog_events=0,
+        autopilot_disconnects=0, sim_link={"up": {"offered": 900, "dropped": 3, "delayed": 0, "sent": 897,
+                                                  "in_flight_at_end": 0},
+                                           "down": {"offered": 897, "dropped": 2, "delayed": 0,
+                                                    "in_flight_at_end": 0}}))
+    assert done.sim_link.up.sent == 897 and done.sim_link.down.dropped == 2
+    back = telemetry.decode_event("sim", telemetry.encode_event(done).encode())
+    assert back == done
+    ap = telemetry.AutopilotDone(reason="sim-closed", steps=5, samples=5, saturated_steps=0, bad_state=0,
+                                 bad_packets=0, dead_reckoned_steps=0, failsafes=[[1.0, "tilt", "warning"]])
+    assert telemetry.decode_event("autopilot", telemetry.encode_event(ap).encode()) == ap
+
+
+@pytest.mark.parametrize("source, payload, why", [
+    ("sim", b"not json", "not JSON"),
+    ("sim", b'["done"]', "not an object"),
+    ("sim", b'{"event": "landed"}', "unknown sim status event"),
+    ("autopilot", b'{"event": "watchdog", "time_usec": 0, "action": "stop", "what": "x"}', "unknown autopilot"),
+    ("sim", b'{"event": "interrupted", "time_usec": 0, "samples": 1, "extra": 2}', "unknown field extra"),
+    ("sim", b'{"event": "interrupted", "time_usec": 0}', "samples"),
+])
+def test_status_events_outside_the_schemas_are_refused(source, payload, why):
+    with pytest.raises(ValueError, match=why):
+        telemetry.decode_event(source, payload)
+
