@@ -1,4 +1,4 @@
-"""STC, NFTSTC, L1-STC and L1-NFTSTC with the paper's feedback linearization and rotor mixing (EQUATIONS.md).
+"""STC, NFTSTC, L1-STC and L1-NFTSTC with the paper's feedback linearization and rotor mixing (docs/equations.md).
 
 One numba-compiled step over a leading batch axis (n vehicles); the autopilot process calls it with n = 1 and
 the sweeps with thousands. Pure: the whole memory of the controller is the explicit state array `C`.
@@ -13,7 +13,7 @@ Arrays (float64, Z-up frames: world NWU, body FLU, ZYX Euler angles):
 * `W` output rotor-speed commands, shape (n, 4), rad/s, within [0, omega_max].
 * `D` diagnostics, shape (n, ND), indices D_* (errors, sliding variables, control parts, L1 estimates, wrench).
 
-Choices where the paper is silent (EQUATIONS.md "open"): nu of the super-twisting term by explicit Euler at T_s;
+Choices where the paper is silent (docs/equations.md): nu of the super-twisting term by explicit Euler at T_s;
 the attitude-command rates by backward differences (G_FF: 0 none, 1 rate only, 2 rate and acceleration);
 U_Z floored at G_UZMIN * m g so that the attitude command stays defined; rotor forces clipped to
 [0, b omega_max^2] with yaw given the lowest priority (a yaw demand beyond the rotors' headroom is reduced

@@ -266,7 +266,7 @@ def _discussion():
             "7.07 m initial transient, which is why they land close to the paper's.",
             "* **One seed is not a result.** The paper ran one realisation; the seed spread above shows how much a "
             "single run can move the rows without L1.",
-            "* **Open choices** (EQUATIONS.md): rotor saturation (800 rad/s, thrust-to-weight 2.6; yaw has the lowest "
+            "* **Open choices** (docs/equations.md): rotor saturation (800 rad/s, thrust-to-weight 2.6; yaw has the lowest "
             "priority in the mixer), attitude-command rates by backward difference, super-twisting integral by "
             "explicit Euler, the drag model, the guidance parameters, the disturbance amplitude. Each is documented "
             "in the code and the scenario files; none of them was tuned to the paper's numbers except W20.",

@@ -1,6 +1,6 @@
 """The one place where the paper's Z-up frames meet MAVLink's NED/FRD frames.
 
-Decision (documented in docs/frames.md): the paper's inertial frame O-XYZ is North-West-Up (X north, Y west,
+Decision (docs/frames.md): the paper's inertial frame O-XYZ is North-West-Up (X north, Y west,
 Z up) and its body frame is Forward-Left-Up. Both differ from MAVLink's local NED and body FRD by the same proper
 rotation C = diag(1, -1, -1) (180 deg about the x axis), so:
 

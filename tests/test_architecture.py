@@ -1,0 +1,114 @@
+"""The architecture's rules, checked on the source tree: layers, no import cycles, focused modules, docs that exist."""
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("l1quad", "sitl", "autopilot", "ground")
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for pkg in PACKAGES:
+        for p in (ROOT / pkg).rglob("*.py"):
+            parts = p.relative_to(ROOT).with_suffix("").parts
+            name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+            out[name] = p
+    return out
+
+
+MODULES = _modules()
+
+
+def _imports(name: str, path: Path) -> set[str]:
+    """Project modules that `name` imports anywhere in its file (inside functions too)."""
+    pkg = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names if a.name in MODULES}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = pkg.split(".")[: len(pkg.split(".")) - node.level + 1]
+                base = ".".join(parts + ([base] if base else []))
+            if base in MODULES:
+                found.add(base)
+            found |= {f"{base}.{a.name}" for a in node.names if f"{base}.{a.name}" in MODULES}
+    found.discard(name)
+    return found
+
+
+GRAPH = {name: _imports(name, path) for name, path in MODULES.items()}
+
+
+def test_ground_composes_the_step_and_never_calls_the_kernels():
+    """The in-process path and the sweep fly `autopilot.flight.Autopilot` and `sitl.sim.SimBatch`: no law or plant
+    kernel is called from ground/ (`control.step`, `dynamics.step`)."""
+    pattern = re.compile(r"\b(ctl|control|dyn|dynamics)\.step\(")
+    calls = sorted(name for name, path in MODULES.items() if name.startswith("ground.")
+                   and pattern.search(path.read_text()))
+    assert calls == []
+
+
+def test_the_import_graph_is_read():
+    assert "l1quad.mav" in GRAPH["sitl.link"] and "autopilot.control" in GRAPH["autopilot.params"]
+
+
+def test_no_import_cycle():
+    cycles = []
+    state: dict[str, int] = {}
+
+    def visit(m, stack):
+        state[m] = 1
+        for n in sorted(GRAPH[m]):
+            if state.get(n) == 1:
+                cycles.append(" -> ".join(stack[stack.index(n):] + [n]))
+            elif n not in state:
+                visit(n, stack + [n])
+        state[m] = 2
+
+    for m in sorted(GRAPH):
+        if m not in state:
+            visit(m, [m])
+    assert cycles == []
+
+
+@pytest.mark.parametrize("a, b", [("sitl", "autopilot"), ("autopilot", "sitl"), ("l1quad", "sitl"),
+                                  ("l1quad", "autopilot"), ("l1quad", "ground"), ("sitl", "ground"),
+                                  ("autopilot", "ground")])
+def test_layers(a, b):
+    """sitl and autopilot never import each other; l1quad (the contracts) imports no process package."""
+    crossing = sorted(f"{m} -> {n}" for m, deps in GRAPH.items() if m.split(".")[0] == a
+                      for n in deps if n.split(".")[0] == b)
+    assert crossing == []
+
+
+SPLITTING = {"autopilot.gcs", "ground.mavclient"}  # being split along their seams (the GCS link, streams, commands)
+
+
+def test_modules_stay_focused():
+    long = sorted(f"{name} ({n} lines)" for name, path in MODULES.items()
+                  if (n := len(path.read_text().splitlines())) > 500 and name not in SPLITTING)
+    assert long == []
+
+
+def _cited_docs():
+    texts = [p.read_text() for p in list(ROOT.glob("*.md")) + list((ROOT / "docs").glob("*.md"))]
+    texts += [p.read_text() for p in MODULES.values()]
+    return sorted({m for t in texts for m in re.findall(r"\bdocs/[\w./-]+\.md\b", t)})
+
+
+def test_every_cited_document_is_in_the_repository():
+    missing = [d for d in _cited_docs() if not (ROOT / d).exists()]
+    assert missing == []
+
+
+def test_nothing_outside_the_repository_is_cited():
+    pattern = re.compile(r"EQUATIONS\.md|MAVLINK-NOTES|\.\./shared")
+    files = list(MODULES.values()) + list(ROOT.glob("*.md")) + list((ROOT / "docs").glob("*.md"))
+    assert sorted(str(p.relative_to(ROOT)) for p in files if pattern.search(p.read_text())) == []
