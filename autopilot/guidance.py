@@ -4,11 +4,12 @@
     U_r = C_r exp(-|e_o|^2 / L_r)            e_o = p - p_obstacle    (repulsive, one per obstacle)
     v_d = -grad U_s - sum grad U_r,          p_d = integral of v_d dt
 
-Decisions (the paper leaves them open; docs/equations.md, docs/reproduction.md): the target is the moving reference point; the
-gradient is evaluated at the guide point p_d itself, so p_d is a smooth kinematic reference that the vehicle's
-disturbances do not feed back into (the controllers' tracking of it is what ISE measures); obstacles are vertical
-cylinders (fence exclusion circles), so e_o is horizontal; p_d is integrated with classical RK4 over T_s using the
-target's motion, and a_d = dv_d/dt is the exact derivative along the motion, so p_d, v_d, a_d are continuous.
+Decisions (the paper leaves them open; docs/equations.md, docs/reproduction.md): the target is the moving reference
+point; the gradient is evaluated at the guide point p_d itself, so p_d is a smooth kinematic reference that the
+vehicle's disturbances do not feed back into (the controllers' tracking of it is what ISE measures); obstacles are
+vertical cylinders (fence exclusion circles), so e_o is horizontal; p_d is integrated with classical RK4 over T_s
+using the target's motion, and a_d = dv_d/dt is the exact derivative along the motion, so p_d, v_d, a_d are
+continuous.
 """
 from __future__ import annotations
 

@@ -266,8 +266,8 @@ def _discussion():
             "7.07 m initial transient, which is why they land close to the paper's.",
             "* **One seed is not a result.** The paper ran one realisation; the seed spread above shows how much a "
             "single run can move the rows without L1.",
-            "* **Open choices** (docs/equations.md): rotor saturation (800 rad/s, thrust-to-weight 2.6; yaw has the lowest "
-            "priority in the mixer), attitude-command rates by backward difference, super-twisting integral by "
+            "* **Open choices** (docs/equations.md): rotor saturation (800 rad/s, thrust-to-weight 2.6; yaw has the "
+            "lowest priority in the mixer), attitude-command rates by backward difference, super-twisting integral by "
             "explicit Euler, the drag model, the guidance parameters, the disturbance amplitude. Each is documented "
             "in the code and the scenario files; none of them was tuned to the paper's numbers except W20.",
             "* **Scenario 2**: our non-L1 controllers oscillate around the guide point but, with amplitude 1, do not "
