@@ -12,6 +12,7 @@ import dataclasses
 import math
 
 from autopilot.guidance import GuidanceConfig
+from autopilot.trajectory import MissionTrajectory
 from l1quad import frames
 from l1quad.mav import MAV
 from l1quad.mission import FENCE, MISSION, MissionItem
@@ -30,6 +31,15 @@ def circle_plan(radius_m: float, period_s: float, altitude_m: float, duration_s:
         MissionItem.from_params(1, MAV.MAV_CMD_NAV_WAYPOINT, LOCAL, [0, 0, 0, 0, n0, e0, d0]),
         MissionItem.from_params(2, MAV.MAV_CMD_NAV_LOITER_TURNS, LOCAL, [turns, 0, radius_m, 0, 0.0, 0.0, -altitude_m]),
     ]
+
+
+def reference_end(sc):
+    """Where the scenario's reference ends (Z-up, m): its timed mission's target at the end of the run, from the
+    plan the autopilot flies (`autopilot.trajectory`), before any guidance bends it around an obstacle."""
+    r = sc.reference
+    items = circle_plan(r.radius_m, r.period_s, r.altitude_m, sc.duration_s)
+    target = MissionTrajectory(items, sc.sim.home, (0.0, 0.0, 0.0), 0.0, timed=True)
+    return target.sample(sc.duration_s)[0]
 
 
 def fence_plan(obstacles):

@@ -14,12 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.reference import circle
 from l1quad import sched, telemetry
 from l1quad.transport import free_port
 from . import scoring
 from .mavclient import MavClient, MavError
-from .missions import deliver
+from .missions import deliver, reference_end
 from .scenario import Scenario, write_json
 from .telemetry_sink import TelemetrySink
 
@@ -216,8 +215,7 @@ def score_run(sc: Scenario, controller: str, truth, control, sim_status: str = "
     """The result row of one run from its telemetry arrays."""
     obstacles = [(o.center_m, o.radius_m) for o in sc.obstacles]
     fault_t = sc.sim.damage.time_s if sc.sim.damage.enabled else None
-    r = sc.reference
-    goal = circle(sc.duration_s, r.radius_m, r.period_s, r.altitude_m)[0]  # where the reference ends
+    goal = reference_end(sc)
     metrics = scoring.score(truth, control, sc.sim.ts_s, sc.scoring, obstacles=obstacles, fault_time_s=fault_t,
                             goal_m=goal, sim_status=sim_status)
     row = {"scenario": sc.name, "controller": controller, "seed": sc.seed,
