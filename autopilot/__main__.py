@@ -14,7 +14,7 @@ from l1quad import procs as _deps
 _deps.require("l1quad-autopilot", ("numpy", "numba", "pymavlink", "zenoh"))
 from l1quad import geo, procs, sched, signing, telemetry
 from l1quad.config import ConfigError, build
-from l1quad.mav import SIGNING_UNSIGNED_OK
+from l1quad.mav import SIGNING_UNSIGNED_OK, SYSTEM_ID
 from l1quad.faults import FaultsConfig, seed_of
 from .commander import Commander
 from .failsafe import Failsafes
@@ -49,15 +49,27 @@ def parse_args(argv=None):
                    help="MAVLink 2 signing on the ground-station links with the key in FILE (64 hex characters, "
                         "or a passphrase: its SHA-256, as MAVProxy's `signing setup`); unsigned, badly signed and "
                         "replayed messages are refused")
-    p.add_argument("--connect-timeout", type=float, default=30.0)
+    p.add_argument("--system-id", type=int, default=SYSTEM_ID, metavar="N",
+                   help="MAVLink system id towards the ground stations, 1-254 (PX4's MAV_SYS_ID; default 1)")
+    p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
+                   help="seconds to wait for the simulator and the Zenoh router (default 30)")
     procs.add_zenoh_args(p)
     sched.add_args(p)
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
+    """The process's entry point: its exit status (0 done, 2 bad input, 4 link failure, 130 interrupted); a
+    SIGINT or SIGTERM ends it cleanly, without a traceback."""
     args = parse_args(argv)
     procs.install_signal_handlers()
+    try:
+        return _main(args)
+    except KeyboardInterrupt:  # before or after the loop's own handling (start-up, shutdown)
+        return 130
+
+
+def _main(args) -> int:
     if args.cpu is not None:
         sched.pin_self(args.cpu)
     try:
@@ -67,6 +79,8 @@ def main(argv=None) -> int:
         if args.controller:
             params = dataclasses.replace(params, controller=args.controller)
         home = parse_home(args.home) if args.home else tuple(data.get("sim", {}).get("home", geo.DEFAULT_HOME))
+        if not 1 <= args.system_id <= 254:
+            raise ConfigError(f"--system-id {args.system_id}: a vehicle's MAVLink system id is 1-254")
         remotes = [parse_udp(g, 14550) for g in args.gcs]
         parse_address(args.sim)  # a bad --sim is a usage error now, not a traceback later
         sign = None
@@ -91,7 +105,7 @@ def main(argv=None) -> int:
     try:
         if remotes:
             gcs = GcsServer(remotes, core, commander, signing=sign, failsafes=failsafes, faults=faults.gcs_link,
-                            seed=seed_of(data))
+                            seed=seed_of(data), system_id=args.system_id)
             if sign is not None:  # the file's name only, never its content
                 print(f"l1quad-autopilot: MAVLink signing on the ground-station links (key from {args.signing_key})",
                       file=sys.stderr, flush=True)
@@ -99,8 +113,11 @@ def main(argv=None) -> int:
                 print(f"l1quad-autopilot: faults: {faults.describe(('gcs_link',))}", file=sys.stderr,
                       flush=True)
         if not args.no_zenoh:
-            import zenoh
-            session = zenoh.open(telemetry.session_config(args.zenoh_listen, args.zenoh_connect))
+            try:
+                session = telemetry.open_session(args.zenoh_listen, args.zenoh_connect,
+                                                 connect_timeout_s=args.connect_timeout)
+            except telemetry.SessionError as exc:
+                return procs.fail("l1quad-autopilot", str(exc))
             pub = telemetry.Publisher(session, args.vehicle_id, "autopilot", "control")
             if args.zenoh_wait > 0 and not pub.wait_for_subscriber(args.zenoh_wait):
                 return procs.fail("l1quad-autopilot", f"no telemetry subscriber within {args.zenoh_wait:g} s")

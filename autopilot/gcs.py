@@ -80,7 +80,7 @@ class GcsLink:
     are signed and verified with link id `link_id` (verification happens at delivery, after the impairment)."""
 
     def __init__(self, remote, bind=("127.0.0.1", 0), signing=None, link_id: int = 0, faults=None, seed: int = 1,
-                 name: str = "gcs_link"):
+                 name: str = "gcs_link", system_id: int = SYSTEM_ID):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(bind)
         self.sock.setblocking(False)
@@ -95,7 +95,7 @@ class GcsLink:
         self.kernel_dropped = 0  # datagrams the kernel dropped before we read them (SO_RXQ_OVFL)
         self.remote = remote
         self.peers = {remote}
-        self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT)
+        self.endpoint = Endpoint(system_id, AUTOPILOT_COMPONENT)
         self.signing = signing
         if signing is not None:
             self.endpoint.attach_signing(signing, link_id)
@@ -191,19 +191,23 @@ class GcsServer:
     """All GCS links, the protocol servers and the commander. Driven by `autopilot.link.ControlLoop`."""
 
     def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME,
-                 failsafes: Failsafes | None = None, signing=None, faults=None, seed: int = 1):
-        """`faults`: an `l1quad.netem.LinkFaults` for every link (link i draws from stream gcs_link.i)."""
+                 failsafes: Failsafes | None = None, signing=None, faults=None, seed: int = 1,
+                 system_id: int = SYSTEM_ID):
+        """`faults`: an `l1quad.netem.LinkFaults` for every link (link i draws from stream gcs_link.i);
+        `system_id`: the vehicle's MAVLink system id (PX4's MAV_SYS_ID; `l1quad sitl --instance N` gives N + 1)."""
+        self.system_id = system_id
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.failsafes = failsafes
         self.last_gcs_heartbeat = None  # monotonic time of the last HEARTBEAT heard from a ground station
         self.signing = signing
-        self.links = [GcsLink(r, signing=signing, link_id=i, faults=faults, seed=seed, name=f"gcs_link.{i}")
+        self.links = [GcsLink(r, signing=signing, link_id=i, faults=faults, seed=seed, name=f"gcs_link.{i}",
+                              system_id=system_id)
                       for i, r in enumerate(remotes)]
         self.core = core
         self.commander = commander or Commander(home=home)
-        self.params = ParamServer(core.params, on_change=self._param_changed)
+        self.params = ParamServer(core.params, system_id=system_id, on_change=self._param_changed)
         self._register_params()
-        self.missions = MissionServer(on_change=self._plan_changed)
+        self.missions = MissionServer(system_id=system_id, on_change=self._plan_changed)
         self.rates = dict(DEFAULT_RATES_HZ)
         self.next_due = {name: 0.0 for name in self.rates}
         self.meas = None
@@ -457,7 +461,7 @@ class GcsServer:
                         msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())), addr)
                 return
             if t in ("COMMAND_LONG", "COMMAND_INT"):
-                if msg.target_system not in (0, SYSTEM_ID) or msg.target_component not in (0, AUTOPILOT_COMPONENT):
+                if msg.target_system not in (0, self.system_id) or msg.target_component not in (0, AUTOPILOT_COMPONENT):
                     return
                 self._after_ack = []
                 result, reason = self.command(msg, t == "COMMAND_INT", link, addr)

@@ -1,4 +1,6 @@
-"""`l1quad`: the product's front door. `l1quad run SCENARIO` flies and scores a scenario across the processes."""
+"""`l1quad`: the product's front door. `l1quad run SCENARIO` flies and scores a scenario across the processes;
+`l1quad sitl` runs the vehicle for ground stations; `l1quad sweep` flies Monte Carlo campaigns; `l1quad report`
+writes the reproduction report."""
 from __future__ import annotations
 
 import argparse
@@ -8,100 +10,174 @@ from pathlib import Path
 from l1quad import procs as _deps
 _deps.require("l1quad")  # before the imports below need them: a clear error, not a traceback
 from autopilot.params import CONTROLLERS  # noqa: E402
+from l1quad import telemetry  # noqa: E402
 from l1quad.config import ConfigError  # noqa: E402
 from . import inprocess, plots, scenario as scen, sitl_cmd  # noqa: E402
 from .progress import Progress  # noqa: E402
 from .run import RunError, print_table, run_processes, score_run, write_results  # noqa: E402
 from .stats import print_summary, summarize  # noqa: E402
 
+CONTROLLER_HELP = "control law: stc, nftstc, l1-stc, l1-nftstc (the paper's), or all four (default l1-nftstc)"
+# options that only the processes have: (attribute, flag, what it is about)
+PROCESS_ONLY = (("speed", "--speed", "real time"), ("zenoh_connect", "--zenoh-connect", "telemetry over Zenoh"),
+                ("zenoh_port", "--zenoh-port", "telemetry over Zenoh"), ("watchdog", "--watchdog", "the link"))
 
-def _progress(label: str):
-    """A progress bar over the control steps of one run (`ground.progress`), and its closer."""
-    bar = Progress(1, label)
-    return bar.update_to, bar.close
+
+def check_run_args(args) -> None:
+    """ConfigError for a command line that cannot do what it says (before anything flies)."""
+    if args.seed is not None and args.seeds:
+        raise ConfigError(f"--seed {args.seed} and --seeds {args.seeds}: give one of them (--seeds {args.seed} "
+                          "flies that seed alone)")
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"--duration {args.duration:g}: must be > 0 s (leave it out for the scenario's own)")
+    if args.speed is not None and not args.speed > 0:
+        raise ConfigError(f"--speed {args.speed:g}: must be > 0 (1 = real time, 2 = twice as fast); leave it out "
+                          "for lockstep as fast as the processes go")
+    if args.watchdog is not None and not args.watchdog > 0:
+        raise ConfigError(f"--watchdog {args.watchdog:g}: must be > 0 s")
+    if args.in_process:
+        for attr, flag, what in PROCESS_ONLY:
+            if getattr(args, attr) is not None:
+                raise ConfigError(f"{flag} is about {what} between the processes; --in-process composes the pure "
+                                  "parts in one process as fast as it can: leave out one of the two")
+
+
+def resolved_parameters(sc: scen.Scenario, controller: str) -> dict:
+    """results.json's `parameters` of one run: the resolved scenario with the controller that flew it (the
+    autopilot table of the run's own scenario.json)."""
+    d = sc.resolved()
+    d["autopilot"] = sc.process_config(controller)["autopilot"]
+    return d
 
 
 def cmd_run(args) -> int:
+    check_run_args(args)
     controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
     seeds = scen.parse_seeds(args.seeds) if args.seeds else [args.seed]
-    scenarios = []
-    for seed in seeds:
-        scenarios.append(scen.load(args.scenario, args.set, seed=seed if (args.seeds or args.seed is not None)
-                                   else None, duration_s=args.duration))
+    scenarios = [scen.load(args.scenario, args.set, seed=seed, duration_s=args.duration) for seed in seeds]
+    if not scenarios[0].duration_s > 0:
+        raise ConfigError(f"{scenarios[0].path}: duration_s = {scenarios[0].duration_s:g}: l1quad run needs an end "
+                          "(--duration S); l1quad sitl flies until Ctrl-C")
+    if args.in_process:
+        inprocess.require_no_faults(scenarios[0])
     out = Path(args.out or f"out/{scenarios[0].name}")
-    rows = []
+    rows, telemetry_runs = [], {}
     planned = len(scenarios) * len(controllers)
+    if args.zenoh_port and not args.quiet:
+        print(f"l1quad: telemetry on a Zenoh router at {telemetry.endpoint(args.zenoh_port)} during each run "
+              f"(keys l1quad/{telemetry.DEFAULT_VEHICLE}/**)", file=sys.stderr)
     try:
-        _fly_all(args, scenarios, controllers, out, rows, planned)
-    except (KeyboardInterrupt, RunError) as exc:
-        # keep what finished: an honest results file that says the campaign did not complete
-        why = "interrupted" if isinstance(exc, KeyboardInterrupt) else f"failed: {str(exc).splitlines()[0]}"
-        path = write_results(out, rows, {"complete": False, "status": why, "planned_runs": planned})
-        print(f"\nl1quad: {why}; {len(rows)}/{planned} runs kept in {path}", file=sys.stderr)
-        raise
-    print_table(rows)
-    summary = {}
-    if len(seeds) > 1:
-        summary = summarize(rows)
-        print(f"\nover seeds {args.seeds}:")
-        print_summary(summary)
+        _fly_all(args, scenarios, controllers, out, rows, telemetry_runs, planned)
+    except KeyboardInterrupt as exc:
+        extra = {"complete": False, "status": "interrupted", "planned_runs": planned}
+        partial = ""
+        if getattr(exc, "run_dir", None) is not None:
+            extra["interrupted_run"] = {"dir": str(exc.run_dir), "samples": exc.samples, "vehicle_time_s": exc.time_s}
+            partial = (f"; the interrupted run's logs and its {exc.samples} samples up to t = {exc.time_s:.2f} s "
+                       f"are in {exc.run_dir}/")
+        path = write_results(out, rows, extra)
+        print(f"\nl1quad: interrupted; {len(rows)}/{planned} runs kept in {path}{partial}", file=sys.stderr)
+        return 130
+    except RunError as exc:
+        why = str(exc).splitlines()[0]
+        path = write_results(out, rows, {"complete": False, "status": f"failed: {why}", "planned_runs": planned})
+        print(f"\nl1quad: run failed: {exc}\nl1quad: {len(rows)}/{planned} runs kept in {path}", file=sys.stderr)
+        return 1
+    summary = summarize(rows) if len(seeds) > 1 else {}
     extra = {"complete": True, "status": "done", "planned_runs": planned}
     if summary:
         extra["summary"] = summary
-    path = write_results(out, rows, extra)
+    path = write_results(out, rows, extra)  # before the figures: the results stand whatever the plotting does
+    print_table(rows)
+    if summary:
+        print(f"\nover seeds {args.seeds}:")
+        print_summary(summary)
+    if not args.no_plots:
+        _figures(scenarios, telemetry_runs, out, args.seeds)
     print(f"\nresults: {path}")
     return 0
 
 
-def _fly_all(args, scenarios, controllers, out, rows, planned) -> None:
-    """Fly every (scenario, controller); rows are appended as runs finish, results.json rewritten each time."""
+def _fly_one(args, sc, c, run_dir):
+    """(row, truth, control) of one run, in-process or across the processes, with its progress bar."""
+    bar = None if args.quiet else Progress(1, f"{sc.name} {c} seed {sc.seed}")
+    progress = bar.update_to if bar is not None else None
+    truth = None
+    try:
+        if args.in_process:
+            truth, control, summ = inprocess.run(sc, c, progress=progress)
+            row = score_run(sc, c, truth, control, summ["status"])
+            row.update(wall_time_s=summ["wall_time_s"], mode="in-process",
+                       real_time_factor=row["sim_time_s"] / summ["wall_time_s"])
+        else:
+            row, truth, control = run_processes(
+                sc, c, run_dir, speed=args.speed or 0.0, zenoh_connect=args.zenoh_connect, progress=progress,
+                pin=not args.no_pin, zenoh_port=args.zenoh_port, watchdog_s=args.watchdog,
+                watchdog_action=args.watchdog_action)
+    finally:
+        if bar is not None:
+            bar.close(len(truth) if truth is not None else None, sc.sim.steps)
+    row["parameters"] = resolved_parameters(sc, c)
+    return row, truth, control
+
+
+def _fly_all(args, scenarios, controllers, out, rows, telemetry_runs, planned) -> None:
+    """Fly every (scenario, controller); rows are appended as runs finish, results.json rewritten each time.
+    `telemetry_runs[(seed, controller)]`: the first seed's telemetry, and the position error of every run."""
     for sc in scenarios:
-        telemetry_by_controller = {}
         for c in controllers:
-            label = f"{sc.name} {c} seed {sc.seed}"
-            progress, done = _progress(label) if not args.quiet else (None, None)
-            if args.in_process:
-                truth, control, summ = inprocess.run(sc, c, progress=progress)
-                telemetry_by_controller[c] = (truth, control)
-                row = score_run(sc, c, truth, control, summ["status"])
-                row.update(wall_time_s=summ["wall_time_s"], mode="in-process",
-                           real_time_factor=row["sim_time_s"] / summ["wall_time_s"])
-            else:
-                row, truth, control = run_processes(sc, c, out / f"{sc.name}-{c}-s{sc.seed}",
-                                                    speed=args.speed or 0.0, zenoh_connect=args.zenoh_connect,
-                                                    progress=progress, pin=not args.no_pin)
-                telemetry_by_controller[c] = (truth, control)
-            if done is not None:
-                done()
-            row["parameters"] = sc.resolved()
+            row, truth, control = _fly_one(args, sc, c, out / f"{sc.name}-{c}-s{sc.seed}")
             rows.append(row)
+            keep = (truth, control) if sc is scenarios[0] else None
+            telemetry_runs[(sc.seed, c)] = (keep, plots.position_error(truth, control))
             write_results(out, rows, {"complete": False, "status": "running", "planned_runs": planned})
-        if not args.no_plots and sc is scenarios[0]:
-            files = plots.figures(telemetry_by_controller, out, sc.name,
-                                  obstacles=[(o.center_m, o.radius_m) for o in sc.obstacles],
-                                  mass_kg=sc.vehicle.mass_kg,
-                                  inertia=(sc.vehicle.ixx_kgm2, sc.vehicle.iyy_kgm2, sc.vehicle.izz_kgm2))
-            print(f"figures: {len(files)} PNG files in {out}/", file=sys.stderr)
+
+
+def _figures(scenarios, telemetry_runs, out, seeds_label) -> None:
+    """The figure set of the first seed, and with several seeds the spread of the position error over them."""
+    first = scenarios[0]
+    runs = {c: v[0] for (seed, c), v in telemetry_runs.items() if seed == first.seed}
+    files = plots.scenario_figures(first, runs, out)
+    what = f"{len(files)} PNG files of seed {first.seed}"
+    if len(scenarios) > 1:
+        curves = {}
+        for (_, c), (_, err) in telemetry_runs.items():
+            curves.setdefault(c, []).append(err)
+        files.append(plots.error_spread(curves, out, first.name, seeds_label))
+        what += f" and the position error over seeds {seeds_label} ({files[-1].name})"
+    print(f"figures: {what} in {out}/")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="l1quad", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="fly a scenario across the processes and score it")
+    r = sub.add_parser("run", help="fly a scenario across the processes and score it",
+                       description="Fly a scenario with one or all controllers across the processes (simulator and "
+                       "autopilot over MAVLink, lockstep unless --speed), score every run from the Zenoh telemetry, "
+                       "print a table and write OUT/results.json, each run's logs, telemetry.npz and sim.tlog, and "
+                       "the figures.")
     r.add_argument("scenario", help="a name from scenarios/ (circle, wind, avoidance, damage) or a .toml path")
-    r.add_argument("--controller", default="l1-nftstc", choices=list(CONTROLLERS) + ["all"])
-    r.add_argument("--duration", type=float, help="override the scenario's duration (s)")
+    r.add_argument("--controller", default="l1-nftstc", choices=list(CONTROLLERS) + ["all"], help=CONTROLLER_HELP)
+    r.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration (s, > 0)")
     r.add_argument("--seed", type=int, help="override the scenario's seed")
-    r.add_argument("--seeds", help="several seeds: A-B or a comma list; reports mean and std")
+    r.add_argument("--seeds", help="several seeds: A-B or a comma list; reports mean and std (not with --seed)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario value, e.g. --set wind.w20_mps=15.4 (repeatable)")
     r.add_argument("--out", help="output folder (default out/SCENARIO)")
-    r.add_argument("--speed", type=float, help="real time at this factor instead of lockstep")
+    r.add_argument("--speed", type=float, metavar="X",
+                   help="real time at X times the wall clock (> 0) instead of lockstep as fast as possible")
     r.add_argument("--in-process", action="store_true", help="compose the pure parts in this process (fast path)")
     r.add_argument("--no-pin", action="store_true",
                    help="leave the CPU placement of the simulator and the autopilot to the OS (default: one CPU each)")
+    r.add_argument("--zenoh-port", type=int, metavar="PORT",
+                   help="our Zenoh router listens on tcp/127.0.0.1:PORT during each run, so you can subscribe "
+                        "(default: a free port)")
     r.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
-                   help="use your Zenoh router instead of our loopback peer, e.g. tcp/127.0.0.1:7447")
+                   help="use your Zenoh router instead of ours, e.g. tcp/127.0.0.1:7447")
+    r.add_argument("--watchdog", type=float, metavar="S",
+                   help="the simulator's watchdog: seconds without the autopilot's answer (default 10)")
+    r.add_argument("--watchdog-action", choices=("stop", "hold", "fall"), default="stop",
+                   help="when it fires: stop the run with an error (default), hold the last command, cut the rotors")
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.add_argument("--no-plots", action="store_true", help="write no figures")
     r.set_defaults(func=cmd_run)
@@ -112,7 +188,11 @@ def build_parser() -> argparse.ArgumentParser:
         sweep_cmd = None
     if sweep_cmd is not None and hasattr(sweep_cmd, "add_parser"):
         sweep_cmd.add_parser(sub)
-    rp = sub.add_parser("report", help="fly the paper's scenarios and write the reproduction report")
+    rp = sub.add_parser("report", help="fly the paper's scenarios and write the reproduction report",
+                        description="Fly the paper's three scenarios with the four controllers (scenario 1 across "
+                        "the processes and over seeds in-process, the wind-intensity sensitivity, the faults table) "
+                        "and write OUT/reproduction.md with our Table 3 beside the paper's and the figures in "
+                        "OUT/figures/. Takes several minutes.")
     rp.add_argument("--out", default="docs", help="folder of reproduction.md and its figures (default docs)")
     rp.add_argument("--seeds", type=int, default=10, help="seeds for the scenario-1 statistics (default 10)")
     rp.add_argument("--in-process", action="store_true", help="fly scenario 1's default seed in-process too")
@@ -124,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    old = _deps.install_signal_handlers()  # Ctrl-C and SIGTERM once: a clean stop, exit 130, no traceback
     try:
         return args.func(args)
     except ConfigError as exc:
@@ -135,6 +216,8 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("\nl1quad: interrupted", file=sys.stderr)
         return 130
+    finally:
+        _deps.restore_signal_handlers(old)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""Figures of a campaign: box plots of ISE, IAE (and clearance) per controller and ISE/IAE histograms (PNG, Agg)."""
+"""Figures of a campaign: box plots of ISE, IAE (and clearance) per controller and ISE/IAE histograms, one row per
+controller on a shared axis (PNG, Agg)."""
 from __future__ import annotations
 
 import math
@@ -45,22 +46,24 @@ def figures(rows: list[dict], out_dir: Path, scenario: str) -> list[Path]:
     plt.close(fig)
     written.append(path)
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for ax, (key, label) in zip(axes, metrics[:2]):
-        every = [x for c in controllers for x in values(c, key)]
-        if not every:
-            continue
-        most = max(len(values(c, key)) for c in controllers)
-        bins = np.histogram_bin_edges(every, bins=max(5, min(40, 2 * int(math.sqrt(most)))))
-        for c in controllers:
+    # one row per controller, each on its own scale (the box plot compares them): overlaid translucent bars of
+    # distributions that differ by a factor of three cannot be told apart
+    fig, axes = plt.subplots(len(controllers), 2, figsize=(10, 1.2 + 1.6 * len(controllers)), squeeze=False)
+    for j, (key, label) in enumerate(metrics[:2]):
+        for i, c in enumerate(controllers):
+            ax = axes[i, j]
             v = values(c, key)
             if v:
-                ax.hist(v, bins=bins, alpha=0.5, color=COLORS.get(c, "tab:gray"), label=LABELS.get(c, c))
-        ax.set_xlabel(label)
-        ax.set_ylabel("runs")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle(f"{scenario}: distribution over {n} seeds")
+                ax.hist(v, bins=max(5, min(40, 2 * int(math.sqrt(len(v))))), color=COLORS.get(c, "tab:gray"),
+                        edgecolor="white", lw=0.5)
+                med = float(np.median(v))
+                ax.axvline(med, color="k", lw=1.0, ls="--")
+                ax.annotate(f"median {med:.4g}", (med, 1.0), xycoords=("data", "axes fraction"), xytext=(4, -12),
+                            textcoords="offset points", fontsize=8)
+            ax.set_ylabel(f"{LABELS.get(c, c)}\nruns", fontsize=9)
+            ax.grid(alpha=0.3)
+        axes[-1, j].set_xlabel(label)
+    fig.suptitle(f"{scenario}: distribution over {n} seeds (each row on its own scale)")
     fig.tight_layout()
     path = out_dir / f"{scenario}_sweep_hist.png"
     fig.savefig(path, dpi=110)

@@ -1,7 +1,7 @@
 """Progress bars of long runs and campaigns (tqdm), on stderr.
 
 A bar is drawn only when stderr is a terminal (tqdm's `disable=None`), so logs and pipes get no carriage-return
-updates; `close()` completes it to the total it reached.
+updates; `close(done)` moves it to the count finally reached before it closes (100 % when the run completed).
 """
 from __future__ import annotations
 
@@ -27,5 +27,9 @@ class Progress:
             self.bar.total = total
         self.bar.update(max(0, int(done) - self.bar.n))
 
-    def close(self) -> None:
+    def close(self, done: int | None = None, total: int | None = None) -> None:
+        """Close the bar, first moved to `done` of `total` when given (the last update of a run comes before its
+        end: a run that completed ends at 100 %, one that diverged where it stopped)."""
+        if done is not None:
+            self.update_to(done, total)
         self.bar.close()

@@ -12,15 +12,15 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 from autopilot.reference import circle
 from l1quad import sched, telemetry
+from l1quad.procs import spawn
 from . import scoring
 from .mavclient import MavClient, MavError
 from .missions import deliver
 from .scenario import Scenario, write_json
-from .telemetry_sink import TelemetrySink
+from .telemetry_sink import TelemetrySink, save_telemetry
 
 
 class RunError(RuntimeError):
@@ -56,7 +56,9 @@ def _wait_vehicle(gcs, ap_p, sim_p, timeout_s: float) -> None:
                 raise
 
 
-def _stop(procs) -> None:
+def stop_processes(procs) -> None:
+    """SIGTERM to each child still running (they unwind and flush their logs, `l1quad.procs`), SIGKILL to those
+    still running after 5 s."""
     for p in procs:
         if p.poll() is None:
             p.send_signal(signal.SIGTERM)
@@ -79,49 +81,71 @@ def describe_exit(code) -> str:
     return f"exit {code}"
 
 
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM) during a run across the processes: the processes were stopped and what they logged is
+    kept; `run_dir`, the number of truth `samples` kept in its telemetry.npz and the vehicle time they reach."""
+
+    def __init__(self, run_dir: Path, samples: int, time_s: float):
+        super().__init__(f"interrupted at vehicle time {time_s:.2f} s")
+        self.run_dir, self.samples, self.time_s = run_dir, samples, time_s
+
+
 def _save_partial(run_dir: Path, sink):
     """Save the telemetry that arrived before a failure (telemetry.npz with complete = False).
 
-    Returns (vehicle time of the last sample in s, a sentence saying where the logs are)."""
+    Returns (number of truth samples, vehicle time of the last one in s, a sentence saying where the logs are)."""
     try:
         truth, control = sink.arrays()
     except Exception:  # noqa: BLE001 - a failing run must still report its own cause
-        return 0.0, ""
-    np.savez_compressed(run_dir / "telemetry.npz", truth=truth, control=control, complete=np.array(False))
+        return 0, 0.0, ""
+    save_telemetry(run_dir / "telemetry.npz", truth, control, complete=False)
     t = float(truth[-1, 0]) * 1e-6 if len(truth) else 0.0
-    return t, (f"; the {len(truth)} samples up to t = {t:.2f} s are kept in {run_dir / 'telemetry.npz'}, "
-               f"the MAVLink log in {run_dir / 'sim.tlog'}")
+    return len(truth), t, (f"; the {len(truth)} samples up to t = {t:.2f} s are kept in "
+                           f"{run_dir / 'telemetry.npz'}, the MAVLink log in {run_dir / 'sim.tlog'}")
+
+
+def _open_session(listen, connect):
+    """The ground's Zenoh session: a router on our loopback endpoint, or a client of the user's router."""
+    try:
+        return telemetry.open_session(listen, connect, connect_timeout_s=5.0)
+    except telemetry.SessionError as exc:
+        hint = " (--zenoh-connect)" if connect else " (--zenoh-port)"
+        raise RunError(f"{exc}{hint}") from None
 
 
 def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float = 0.0, zenoh_connect=None,
                   progress=None, sim_transport: str = "tcp", paced: bool = False, extra_gcs=(), during=None,
-                  pin: bool = True):
+                  pin: bool = True, zenoh_port: int | None = None, watchdog_s: float | None = None,
+                  watchdog_action: str = "stop"):
     """One run of `sc` with `controller` across the processes: (result row, truth array, control array).
 
-    The telemetry arrays are also saved as run_dir/telemetry.npz (keys truth, control; columns: the schemas).
-    `speed` > 0: real time at that factor, or with `paced` lockstep no faster than that. `extra_gcs`: more
-    ground-station links of the autopilot (udp ports on 127.0.0.1, e.g. a second GCS or a fuzzer). `during()`,
-    when given, is called once the flight has started; what it returns, if callable, is called when it ends.
-    With `pin` the simulator and the autopilot run on two CPUs (`l1quad.sched`); real time (speed > 0, not
-    paced) also gives them real-time priority where permitted."""
-    import zenoh
-
+    The telemetry arrays are also saved as run_dir/telemetry.npz (`save_telemetry`). `speed` > 0: real time at
+    that factor, or with `paced` lockstep no faster than that. `extra_gcs`: more ground-station links of the
+    autopilot (udp ports on 127.0.0.1, e.g. a second GCS or a fuzzer). `during()`, when given, is called once the
+    flight has started; what it returns, if callable, is called when it ends. With `pin` the simulator and the
+    autopilot run on two CPUs (`l1quad.sched`); real time (speed > 0, not paced) also gives them real-time
+    priority where permitted. Telemetry: our Zenoh router listens on tcp/127.0.0.1:`zenoh_port` (default: a free
+    port), where any subscriber gets every key; with `zenoh_connect` every session is a client of that router
+    instead. The simulator's watchdog: `watchdog_s` (default 10 s, 60 s over an impaired GCS link) and
+    `watchdog_action` (stop, hold, fall). Ctrl-C: the processes are stopped, their logs and the telemetry so far
+    kept, and RunInterrupted raised."""
     run_dir.mkdir(parents=True, exist_ok=True)
     cfg_path = run_dir / "scenario.json"
     write_json(cfg_path, sc.process_config(controller))
-    zport = free_port()
-    ep = telemetry.endpoint(zport)
+    ep = telemetry.endpoint(zenoh_port or free_port())
     listen = [] if zenoh_connect else [ep]
     connect = list(zenoh_connect or [])
     child_connect = connect or [ep]
     sim_port = free_port()
     py = sys.executable
     zargs = sum((["--zenoh-connect", e] for e in child_connect), []) + ["--zenoh-wait", "15"]
-    # the first sensor message waits at the start gate while we deliver the scenario: over an impaired GCS link
-    # the MAVLink protocols' retries take longer
-    watchdog_s = 60 if sc.faults.gcs_link.active else 10
+    if watchdog_s is None:
+        # the first sensor message waits at the start gate while we deliver the scenario: over an impaired GCS
+        # link the MAVLink protocols' retries take longer
+        watchdog_s = 60 if sc.faults.gcs_link.active else 10
     sim_cmd = [py, "-m", "sitl", "--config", str(cfg_path), "--port", str(sim_port), "--transport", sim_transport,
-               "--watchdog", str(watchdog_s), "--tlog", str(run_dir / "sim.tlog")] + zargs
+               "--watchdog", f"{watchdog_s:g}", "--watchdog-action", watchdog_action,
+               "--tlog", str(run_dir / "sim.tlog")] + zargs
     if speed > 0:
         sim_cmd += ["--speed", str(speed)] + (["--lockstep"] if paced else [])
     realtime = speed > 0 and not paced
@@ -135,15 +159,20 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
         ap_cmd += ["--gcs", f"udp:127.0.0.1:{port}"]
     stop_during = None
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    with zenoh.open(telemetry.session_config(listen, connect)) as session:
+    try:
+        session = _open_session(listen, connect)
+    except RunError:
+        gcs.close()
+        raise
+    with session:
         sink = TelemetrySink(session)
         logs = {name: open(run_dir / f"{name}.log", "w") for name in ("sim", "autopilot")}
         procs = []
         wall0 = time.perf_counter()
         try:
-            sim_p = subprocess.Popen(sim_cmd, stdout=logs["sim"], stderr=subprocess.STDOUT, env=env)
+            sim_p = spawn(sim_cmd, stdout=logs["sim"], stderr=subprocess.STDOUT, env=env)
             procs.append(sim_p)
-            ap_p = subprocess.Popen(ap_cmd, stdout=logs["autopilot"], stderr=subprocess.STDOUT, env=env)
+            ap_p = spawn(ap_cmd, stdout=logs["autopilot"], stderr=subprocess.STDOUT, env=env)
             procs.append(ap_p)
             try:
                 _wait_vehicle(gcs, ap_p, sim_p, 180.0)  # a fresh clone compiles the numba kernels first
@@ -167,16 +196,16 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             if callable(stop_during):
                 stop_during()
                 stop_during = None
-            _stop(procs)
+            stop_processes(procs)
             wall = time.perf_counter() - wall0
             done = sink.event("sim", "done")
             if ap_died:
-                t, kept = _save_partial(run_dir, sink)
+                _, t, kept = _save_partial(run_dir, sink)
                 raise RunError(f"the autopilot died mid-flight ({describe_exit(ap_p.returncode)}) at vehicle time "
                                f"{t:.2f} s; the run is void{kept}\n"
                                f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
             if sim_p.returncode not in (0, 3) or done is None:
-                kept = _save_partial(run_dir, sink)[1]
+                kept = _save_partial(run_dir, sink)[2]
                 raise RunError(f"the simulator failed ({describe_exit(sim_p.returncode)}){kept}:\n"
                                f"{_tail(run_dir / 'sim.log')}\n"
                                f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
@@ -193,18 +222,21 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                 raise RunError(f"telemetry incomplete: {len(sink.truth)}/{n} truth and {len(sink.control)}/{nc} "
                                "control samples arrived over Zenoh")
         except KeyboardInterrupt:
-            _stop(procs)
-            raise
+            stop_processes(procs)  # they unwind on SIGTERM and flush their logs (l1quad.procs)
+            for f in logs.values():
+                f.flush()
+            n, t, _ = _save_partial(run_dir, sink)
+            raise RunInterrupted(run_dir, n, t) from None
         finally:
             if callable(stop_during):
                 stop_during()
-            _stop(procs)
+            stop_processes(procs)
             gcs.close()
             for f in logs.values():
                 f.close()
         truth, control = sink.arrays()
         sink.close()
-    np.savez(run_dir / "telemetry.npz", truth=truth, control=control)  # float64 noise: deflate saves 16 % in 0.7 s
+    save_telemetry(run_dir / "telemetry.npz", truth, control, complete=True)
     row = score_run(sc, controller, truth, control, sim_status=done.get("status", "done"))
     loop_wall = float(done.get("wall_time_s") or wall)  # the simulator's step loop, without process start-up
     row.update(wall_time_s=wall, loop_wall_time_s=loop_wall,
@@ -233,22 +265,52 @@ def score_run(sc: Scenario, controller: str, truth, control, sim_status: str = "
     return row
 
 
+def _num(key: str, fmt: str):
+    return lambda r: format(r[key], fmt) if r.get(key) is not None else "-"
+
+
+def _diverged(r) -> str:
+    if not r.get("diverged"):
+        return "no"
+    return f"at {r['diverged_at_s']:.1f} s" if r.get("diverged_at_s") is not None else "yes"
+
+
+# (header, width, cell, shown when): the table's columns, each with its unit
+_COLUMNS = (
+    ("scenario", -10, lambda r: r["scenario"], lambda rows: True),
+    ("controller", -10, lambda r: r["controller"], lambda rows: True),
+    ("seed", 4, lambda r: str(r["seed"]), lambda rows: True),
+    ("ISE (m^2 s)", 11, _num("ise", ".2f"), lambda rows: True),
+    ("IAE (m s)", 9, _num("iae", ".2f"), lambda rows: True),
+    ("max err t>={T} s (m)", 16, _num("max_error_after_transient_m", ".3f"), lambda rows: True),
+    ("max err after fault (m)", 23, _num("max_error_after_fault_m", ".2f"),
+     lambda rows: any(r.get("max_error_after_fault_m") is not None for r in rows)),
+    ("clearance (m)", 13, _num("min_obstacle_distance_m", ".2f"),
+     lambda rows: any(r.get("min_obstacle_distance_m") is not None for r in rows)),
+    ("collided", 8, lambda r: "yes" if r.get("collided") else "no",
+     lambda rows: any(r.get("min_obstacle_distance_m") is not None for r in rows)),
+    ("diverged", 10, _diverged, lambda rows: True),
+    ("RTF", 6, lambda r: f"{r['real_time_factor']:.1f}x" if r.get("real_time_factor") else "-", lambda rows: True),
+)
+
+
 def print_table(rows: list[dict], file=None) -> None:
-    """A plain text table of the main metrics."""
+    """A plain text table of the main metrics, every column with its unit (docs/results.md defines them):
+    clearance (the closest approach to an obstacle centre) and collision with obstacles, the largest error after
+    the fault with a damage; RTF = simulated time / wall time of the step loop."""
     file = file if file is not None else sys.stdout
-    head = f"{'scenario':10s} {'controller':10s} {'seed':>4s} {'ISE':>9s} {'IAE':>8s} {'max err':>8s} " \
-           f"{'diverged':>9s} {'RTF':>6s}"
+    transient = next((r["transient_s"] for r in rows if r.get("transient_s") is not None), 10.0)
+    cols = [(h.replace("{T}", f"{transient:g}"), w, cell) for h, w, cell, shown in _COLUMNS if shown(rows)]
+    cols = [(h, max(abs(w), len(h)) * (1 if w > 0 else -1), cell) for h, w, cell in cols]
+
+    def line(cells):
+        return " ".join(f"{c:<{-w}}" if w < 0 else f"{c:>{w}}" for c, (_, w, _) in zip(cells, cols))
+
+    head = line([h for h, _, _ in cols])
     print(head, file=file)
     print("-" * len(head), file=file)
     for r in rows:
-        ise = f"{r['ise']:9.2f}" if r.get("ise") is not None else f"{'-':>9s}"
-        iae = f"{r['iae']:8.2f}" if r.get("iae") is not None else f"{'-':>8s}"
-        mx = f"{r['max_error_m']:8.2f}" if r.get("max_error_m") is not None else f"{'-':>8s}"
-        dv = f"{r['diverged_at_s']:.1f} s" if r.get("diverged") and r.get("diverged_at_s") is not None else (
-            "yes" if r.get("diverged") else "no")
-        rtf = f"{r['real_time_factor']:5.1f}x" if r.get("real_time_factor") else f"{'-':>6s}"
-        print(f"{r['scenario']:10s} {r['controller']:10s} {r['seed']:4d} {ise} {iae} {mx} {dv:>9s} {rtf}",
-              file=file)
+        print(line([cell(r) for _, _, cell in cols]), file=file)
 
 
 def write_results(out_dir: Path, rows: list[dict], extra: dict | None = None) -> Path:

@@ -4,7 +4,9 @@ Pure functions over the sample arrays of `l1quad.telemetry` (rows = control step
 Definitions (docs/results.md): e_p(t_k) = p(t_k) - p_d(t_k) at every control step k of the run;
 ISE = sum_k |e_p|^2 T_s and IAE = sum_k |e_p| T_s (rectangle rule at the control rate, the paper's T_s).
 A run diverges at the first step where the tilt exceeds `diverge_tilt_deg` or |e_p| exceeds `diverge_error_m`,
-or when the simulator stopped on a non-finite state.
+or when the simulator stopped on a non-finite state. `max_error_m` is the largest |e_p| of the run (on the circle,
+the 7.07 m initial offset); `max_error_after_transient_m` the largest from `transient_s` on, which measures the
+tracking rather than the start.
 """
 from __future__ import annotations
 
@@ -22,6 +24,8 @@ class ScoringConfig:
     """Divergence criteria."""
     diverge_tilt_deg: float = param(90.0, 1.0, 180.0, "deg", "tilt beyond which the run counts as lost")
     diverge_error_m: float = param(20.0, 0.1, 1e6, "m", "position error beyond which the run counts as lost")
+    transient_s: float = param(10.0, 0.0, 1e6, "s", "start of max_error_after_transient_m: the initial transient "
+                               "(the circle's 7.07 m initial offset decays within 5 s with every law) is left out")
 
 
 def join(truth: np.ndarray, control: np.ndarray):
@@ -54,16 +58,23 @@ def tilt_deg(truth: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(cos_tilt))
 
 
+def _max_from(err: np.ndarray, time_s: np.ndarray, t0_s: float):
+    """The largest finite error at or after t0_s (s), or None when no step is that late (or none is finite)."""
+    e = err[(time_s >= t0_s) & np.isfinite(err)]
+    return float(np.max(e)) if len(e) else None
+
+
 def score(truth: np.ndarray, control: np.ndarray, ts_s: float, cfg: ScoringConfig = ScoringConfig(),
           obstacles=(), fault_time_s: float | None = None, goal_m=None, sim_status: str = "done") -> dict:
     """Metrics of one run from its joined telemetry (see module docstring)."""
     t, c = join(truth, control)
     n = len(t)
-    out = {"samples": n}
+    out = {"samples": n, "transient_s": cfg.transient_s}
     if n:  # steps the autopilot never saw (an impaired simulator link): their reference is interpolated
         out["interpolated_samples"] = n - int(np.isin(t[:, 0].astype(np.int64), control[:, 0].astype(np.int64)).sum())
     if n == 0:
-        out.update(ise=None, iae=None, max_error_m=None, diverged=True, diverged_at_s=None)
+        out.update(ise=None, iae=None, max_error_m=None, max_error_after_transient_m=None, diverged=True,
+                   diverged_at_s=None)
         return out
     time_s = t[:, 0] * 1e-6
     pos = t[:, TI["pos_m_x"]:TI["pos_m_x"] + 3]
@@ -78,6 +89,7 @@ def score(truth: np.ndarray, control: np.ndarray, ts_s: float, cfg: ScoringConfi
         ise=float(np.sum(err[finite] ** 2) * ts_s),
         iae=float(np.sum(err[finite]) * ts_s),
         max_error_m=float(np.max(err[finite])) if finite.any() else None,
+        max_error_after_transient_m=_max_from(err, time_s, cfg.transient_s),
         diverged=bool(diverged),
         diverged_at_s=float(time_s[first]) if first is not None else (float(time_s[-1]) if diverged else None),
         max_tilt_deg=float(np.nanmax(tilt)),
@@ -99,8 +111,7 @@ def score(truth: np.ndarray, control: np.ndarray, ts_s: float, cfg: ScoringConfi
     else:
         out["final_goal_distance_m"] = None
     if fault_time_s is not None:
-        after = time_s >= fault_time_s
-        out["max_error_after_fault_m"] = float(np.nanmax(err[after])) if after.any() else None
+        out["max_error_after_fault_m"] = _max_from(err, time_s, fault_time_s)
     else:
         out["max_error_after_fault_m"] = None
     return out

@@ -2,9 +2,11 @@
 
 The vehicle starts disarmed on the ground at home, in real time (`--speed X` for faster), and waits for ground
 stations until Ctrl-C: it streams to QGroundControl on udp 127.0.0.1:14550 and to an API client (MAVSDK) on
-udp 127.0.0.1:14540, and answers whoever talks to it there. Telemetry is on Zenoh at tcp/127.0.0.1:7447
-(the simulator listens; connect a subscriber there). `--signing-key FILE` turns MAVLink 2 signing on for the
-ground-station links (the autopilot gets the file's path, never the key; see `l1quad.signing`).
+udp 127.0.0.1:14540, and answers whoever talks to it there. Telemetry is on Zenoh at tcp/127.0.0.1:7447 (the
+simulator listens there as a Zenoh router: any subscriber connected there, peer or client, gets every key).
+`--instance N` runs a further vehicle beside the first, as PX4 SITL's `-i N`: MAVLink system id N + 1 and every
+port offset by N (`Instance`). `--signing-key FILE` turns MAVLink 2 signing on for the ground-station links (the
+autopilot gets the file's path, never the key; see `l1quad.signing`).
 """
 from __future__ import annotations
 
@@ -16,16 +18,49 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
+from autopilot.params import CONTROLLERS
 from l1quad import geo, procs as l1procs, sched, signing, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.faults import FaultsConfig
 from sitl.sim import SimConfig
-from .run import describe_exit, free_port
+from .run import describe_exit, free_port, stop_processes
 from .scenario import apply_sets
 
 SET_TABLES = ("sim", "faults")
+MAX_INSTANCE = 9  # 14540 + 10 would be instance 0's ground-station port
+
+
+@dataclass(frozen=True)
+class Instance:
+    """The identity and ports of vehicle number `n` (PX4 SITL's instance: `px4 -i N`): system id N + 1, and every
+    port offset by N from instance 0's (the simulator link 4560, the ground stations 14550 and the API 14540 (PX4
+    sends every instance's GCS stream to 14550 and tells them apart by system id; here each vehicle has its own
+    ports, so one `l1quad-ground --listen 14550+N` talks to one vehicle), the Zenoh router 7447); its Zenoh key
+    space is `l1quad/v<N+1>/...`."""
+    n: int = 0
+
+    @property
+    def system_id(self) -> int:
+        return self.n + 1
+
+    @property
+    def sim_port(self) -> int:
+        return 4560 + self.n
+
+    @property
+    def gcs(self) -> list:
+        return [f"udp:127.0.0.1:{14550 + self.n}", f"udp:127.0.0.1:{14540 + self.n}"]
+
+    @property
+    def zenoh_port(self) -> int:
+        return telemetry.DEFAULT_PORT + self.n
+
+    @property
+    def vehicle_id(self) -> str:
+        return f"v{self.n + 1}"
 
 
 def with_sets(cfg: dict, sets) -> dict:
@@ -42,17 +77,21 @@ def with_sets(cfg: dict, sets) -> dict:
 
 
 def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
+    """The simulator's and the autopilot's command lines of `l1quad sitl` (the simulator listens for Zenoh on
+    `zenoh_port`; `args.instance` sets the system id and the key space)."""
     py = sys.executable
+    inst = Instance(getattr(args, "instance", 0) or 0)
     ep = telemetry.endpoint(zenoh_port)
+    vid = ["--vehicle-id", inst.vehicle_id]
     sim = [py, "-m", "sitl", "--config", cfg_path, "--port", str(sim_port), "--speed", str(args.speed),
            "--connect-timeout", "60", "--zenoh-listen", ep, "--watchdog", "10", "--reconnect",
-           "--watchdog-action", "fall"]
+           "--watchdog-action", "fall"] + vid
     if not getattr(args, "free_running", False):
         sim.append("--lockstep")  # PX4 SITL's default: lockstep paced to the wall clock
     if args.vehicle:
         sim += ["--vehicle", args.vehicle]
     ap = [py, "-m", "autopilot", "--sim", f"tcp:127.0.0.1:{sim_port}", "--config", cfg_path,
-          "--controller", args.controller, "--zenoh-connect", ep]
+          "--controller", args.controller, "--zenoh-connect", ep, "--system-id", str(inst.system_id)] + vid
     for g in args.gcs:
         ap += ["--gcs", g]
     if getattr(args, "signing_key", None):
@@ -67,113 +106,144 @@ def sitl_config(model: str, home) -> dict:
                     "initial": {"pos_m": [0.0, 0.0, 0.0], "rotors": "stopped"}}}
 
 
-def main_sitl(args) -> int:
-    l1procs.install_signal_handlers()  # SIGTERM unwinds like Ctrl-C, so the children are stopped, not orphaned
+def tcp_port_in_use(port: int, host: str = "127.0.0.1") -> bool:
+    """True when something listens on tcp HOST:PORT (a bind with SO_REUSEADDR fails only then)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return True
+    return False
+
+
+def _check(args) -> tuple:
+    """Validate the command line before anything starts: (home, process configuration); ConfigError otherwise."""
     home = geo.DEFAULT_HOME
     if args.home:
         try:
-            lat, lon, alt = (float(x) for x in args.home.split(","))
+            home = tuple(float(x) for x in args.home.split(","))
+            if len(home) != 3:
+                raise ValueError
         except ValueError:
-            print("l1quad sitl: error: --home expects LAT,LON,ALT", file=sys.stderr)
-            return 2
-        home = (lat, lon, alt)
-    if args.speed <= 0:
-        print("l1quad sitl: error: --speed must be > 0 (1 = real time)", file=sys.stderr)
-        return 2
+            raise ConfigError(f"--home {args.home!r}: expected LAT,LON,ALT (degrees, degrees, metres AMSL)") \
+                from None
+    if not args.speed > 0:
+        raise ConfigError(f"--speed {args.speed:g}: must be > 0 (1 = real time, 5 = five times faster)")
+    if not 0 <= args.instance <= MAX_INSTANCE:
+        raise ConfigError(f"--instance {args.instance}: 0-{MAX_INSTANCE} (give --sim-port, --zenoh-port and --gcs "
+                          "for more vehicles)")
     if getattr(args, "signing_key", None):
         try:  # fail here, before anything starts, with the autopilot's own message
             signing.load_key(args.signing_key)
         except signing.SigningKeyError as exc:
-            print(f"l1quad sitl: error: {exc}", file=sys.stderr)
-            return 2
-    cfg = sitl_config(args.model, home)
+            raise ConfigError(str(exc)) from None
+    busy = [f"tcp 127.0.0.1:{port} ({what})" for port, what in ((args.zenoh_port, "Zenoh"),
+                                                               (args.sim_port, "simulator link")) if
+            tcp_port_in_use(port)]
+    if busy:
+        nxt = args.instance + 1
+        raise ConfigError(f"{' and '.join(busy)} in use: is another l1quad sitl running? Stop it, or fly a second "
+                          f"vehicle beside it with --instance {nxt} (system id {nxt + 1}, every port + {nxt})")
+    return home, with_sets(sitl_config(args.model, home), args.set)
+
+
+def main_sitl(args) -> int:
+    """`l1quad sitl`: start the two processes, keep the simulator running until Ctrl-C (exit 130) or SIGTERM."""
+    inst = Instance(getattr(args, "instance", 0) or 0)
+    args.instance = inst.n
+    args.sim_port = args.sim_port or inst.sim_port
+    args.zenoh_port = args.zenoh_port or inst.zenoh_port
+    args.gcs = args.gcs or inst.gcs
     try:
-        cfg = with_sets(cfg, args.set)
+        _, cfg = _check(args)
     except ConfigError as exc:
         print(f"l1quad sitl: error: {exc}", file=sys.stderr)
         return 2
+    old_handlers = l1procs.install_signal_handlers()  # SIGTERM unwinds like Ctrl-C: the children are stopped
     tmp = tempfile.NamedTemporaryFile("w", suffix=".json", delete=False, prefix="l1quad-sitl-")
     json.dump(cfg, tmp)
     tmp.close()
-    sim_port = args.sim_port or free_port()
-    sim_cmd, ap_cmd = build_commands(args, tmp.name, sim_port, args.zenoh_port)
+    sim_cmd, ap_cmd = build_commands(args, tmp.name, args.sim_port, args.zenoh_port)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     procs = []
     try:
-        sim_p = subprocess.Popen(sim_cmd, env=env)
+        sim_p = l1procs.spawn(sim_cmd, env=env)
         procs.append(sim_p)
         time.sleep(0.2)
-        ap_p = subprocess.Popen(ap_cmd, env=env)
+        ap_p = l1procs.spawn(ap_cmd, env=env)
         procs.append(ap_p)
-        print(f"l1quad sitl: {args.controller} on the {args.model} plant at {args.speed:g}x real time; "
-              f"ground stations: {', '.join(args.gcs)}"
+        print(f"l1quad sitl: instance {inst.n} (MAVLink system id {inst.system_id}): {args.controller} on the "
+              f"{args.model} plant at {args.speed:g}x real time; ground stations: {', '.join(args.gcs)}"
               f"{' (MAVLink signing on)' if getattr(args, 'signing_key', None) else ''}; "
-              f"Zenoh telemetry at tcp/127.0.0.1:{args.zenoh_port}. "
+              f"Zenoh telemetry at tcp/127.0.0.1:{args.zenoh_port} (l1quad/{inst.vehicle_id}/**). "
               "Ctrl-C stops.", file=sys.stderr, flush=True)
-        while sim_p.poll() is None:
-            time.sleep(0.2)
-            if ap_p.poll() is not None:
-                # as with PX4 SITL, the simulator outlives its autopilot: the vehicle falls (watchdog), and a
-                # restarted autopilot reconnects to it
-                print(f"l1quad sitl: the autopilot stopped ({describe_exit(ap_p.returncode)}); the simulator keeps "
-                      f"running on tcp 127.0.0.1:{sim_port}. "
-                      + ("Restarting it." if args.respawn else "restart it with:\n  " + " ".join(ap_cmd)),
-                      file=sys.stderr, flush=True)
-                procs.remove(ap_p)
-                if not args.respawn:
-                    while sim_p.poll() is None:
-                        time.sleep(0.2)
-                    break
-                time.sleep(1.0)
-                ap_p = subprocess.Popen(ap_cmd, env=env)
-                procs.append(ap_p)
-        if sim_p.returncode not in (None, 0):
-            print(f"l1quad sitl: the simulator stopped ({describe_exit(sim_p.returncode)}); stopping",
-                  file=sys.stderr)
-            return 1
-        return 0
+        return _supervise(args, sim_p, ap_p, ap_cmd, procs, env)
     except KeyboardInterrupt:
-        return 0
+        print("\nl1quad sitl: stopping", file=sys.stderr, flush=True)
+        return 130
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(5)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
         Path(tmp.name).unlink(missing_ok=True)
+        l1procs.restore_signal_handlers(old_handlers)
+
+
+def _supervise(args, sim_p, ap_p, ap_cmd, procs, env) -> int:
+    """Wait on the simulator; as with PX4 SITL it outlives its autopilot (the vehicle falls: watchdog), and a
+    restarted autopilot reconnects to it."""
+    while sim_p.poll() is None:
+        time.sleep(0.2)
+        if ap_p.poll() is None:
+            continue
+        print(f"l1quad sitl: the autopilot stopped ({describe_exit(ap_p.returncode)}); the simulator keeps "
+              f"running on tcp 127.0.0.1:{args.sim_port}. "
+              + ("Restarting it." if args.respawn else "restart it with:\n  " + " ".join(ap_cmd)),
+              file=sys.stderr, flush=True)
+        procs.remove(ap_p)
+        if not args.respawn:
+            sim_p.wait()
+            break
+        time.sleep(1.0)
+        ap_p = l1procs.spawn(ap_cmd, env=env)
+        procs.append(ap_p)
+    if sim_p.returncode not in (None, 0, 130):
+        print(f"l1quad sitl: the simulator stopped ({describe_exit(sim_p.returncode)}); stopping", file=sys.stderr)
+        return 1
+    return 0
 
 
 def add_parser(sub) -> None:
-    s = sub.add_parser("sitl", help="run the vehicle for ground stations (QGroundControl, MAVSDK, MAVProxy)")
-    s.add_argument("--speed", type=float, default=1.0, help="real-time factor (default 1)")
-    s.add_argument("--controller", default="l1-nftstc", choices=("stc", "nftstc", "l1-stc", "l1-nftstc"))
+    s = sub.add_parser("sitl", help="run the vehicle for ground stations (QGroundControl, MAVSDK, MAVProxy)",
+                       description="Run the simulated vehicle and its autopilot for ground stations, as PX4's "
+                       "`make px4_sitl`: disarmed on the ground at home, in real time, until Ctrl-C. It streams "
+                       "MAVLink to udp 127.0.0.1:14550 (QGroundControl, MAVProxy, l1quad-ground) and 14540 "
+                       "(MAVSDK) and answers there; telemetry on Zenoh at tcp/127.0.0.1:7447.")
+    s.add_argument("--speed", type=float, default=1.0, help="real-time factor, > 0 (default 1)")
+    s.add_argument("--controller", default="l1-nftstc", choices=CONTROLLERS,
+                   help="control law (default l1-nftstc; the CTRL_LAW parameter)")
+    s.add_argument("--instance", type=int, default=0, metavar="N",
+                   help=f"vehicle number 0-{MAX_INSTANCE}, as PX4 SITL's -i N: system id N+1, simulator port "
+                        "4560+N, ground stations udp 14550+N and 14540+N, Zenoh 7447+N, keys l1quad/vN+1 "
+                        "(default 0)")
     s.add_argument("--vehicle", help="vehicle TOML (default: the paper's Table 1)")
     s.add_argument("--model", default="rigid-body", choices=("paper", "rigid-body"),
                    help="plant (default rigid-body: the higher-fidelity model for free flight)")
-    s.add_argument("--home", help="home LAT,LON,ALT (default 47.397742,8.545594,488)")
+    s.add_argument("--home", metavar="LAT,LON,ALT", help="home in degrees and metres AMSL "
+                   "(default 47.397742,8.545594,488: PX4 SITL's)")
     s.add_argument("--gcs", action="append", default=None, metavar="udp:HOST:PORT",
-                   help="ground-station links (default udp:127.0.0.1:14550 and udp:127.0.0.1:14540)")
+                   help="ground-station links, repeatable (default udp:127.0.0.1:14550+N and udp:127.0.0.1:14540+N)")
     s.add_argument("--free-running", action="store_true",
                    help="real time without lockstep (the simulator does not wait for the autopilot)")
     s.add_argument("--respawn", action="store_true",
                    help="restart the autopilot when it stops (default: say how to restart it by hand)")
-    s.add_argument("--sim-port", type=int, default=0, help="simulator TCP port (default: a free one)")
-    s.add_argument("--zenoh-port", type=int, default=telemetry.DEFAULT_PORT, help="Zenoh listen port (7447)")
+    s.add_argument("--sim-port", type=int, default=0, help="simulator TCP port (default 4560+N)")
+    s.add_argument("--zenoh-port", type=int, default=0, help="Zenoh router port (default 7447+N)")
     s.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing on the ground-station links, key in FILE (64 hex characters or a "
                         "passphrase); unsigned, badly signed and replayed messages are refused")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a simulator or fault value, e.g. --set faults.sim_link.loss=0.05 (repeatable)")
-    s.set_defaults(func=lambda a: main_sitl(_defaults(a)))
-
-
-def _defaults(args):
-    if not args.gcs:
-        args.gcs = ["udp:127.0.0.1:14550", "udp:127.0.0.1:14540"]
-    return args
+    s.set_defaults(func=main_sitl)
 
 
 def free_udp_port() -> int:

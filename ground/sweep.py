@@ -111,7 +111,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                        description=__doc__.split("\n\n")[0],
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scenario", help="a name from scenarios/ (circle, wind, avoidance, damage) or a .toml path")
-    p.add_argument("--controller", default="l1-nftstc", choices=list(CONTROLLERS) + ["all"])
+    p.add_argument("--controller", default="l1-nftstc", choices=list(CONTROLLERS) + ["all"],
+                   help="control law: stc, nftstc, l1-stc, l1-nftstc (the paper's), or all four (default l1-nftstc)")
     p.add_argument("--seeds", required=True, help="seeds: A-B, N or a comma list of those, e.g. 1-200")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario value, e.g. --set wind.w20_mps=15.4 (repeatable)")

@@ -1,4 +1,5 @@
-"""Collects the telemetry of one run from Zenoh: truth and control samples, status events."""
+"""Collects the telemetry of one run from Zenoh (truth and control samples, status events) and keeps it in a
+run's telemetry.npz (`save_telemetry`, `load_telemetry`)."""
 from __future__ import annotations
 
 import json
@@ -101,3 +102,28 @@ class TelemetrySink:
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
+
+
+NPZ_SCHEMA = "l1quad.telemetry-npz.v1"
+
+
+def save_telemetry(path, truth: np.ndarray, control: np.ndarray, complete: bool = True) -> None:
+    """A run's telemetry.npz (numpy's .npz, readable without pickle): `truth` (N, 41) and `control` (M, 70)
+    float64 in arrival order, their column names `truth_fields` and `control_fields` (the schemas of
+    `l1quad.telemetry`: column 0 `time_usec`, the vehicle clock in µs; Z-up frames), `complete` (False: a failed
+    or interrupted run) and `schema`. Uncompressed: float64 noise deflates by ~16 % only, for ~0.7 s a run."""
+    np.savez(path, truth=truth, control=control,
+             truth_fields=np.array(telemetry.TRUTH_FIELDS), control_fields=np.array(telemetry.CONTROL_FIELDS),
+             complete=np.array(bool(complete)), schema=np.array(NPZ_SCHEMA))
+
+
+def load_telemetry(path) -> dict:
+    """A telemetry.npz as {"truth": {field: column}, "control": {field: column}, "complete": bool}; a file
+    without field names (written before they were stored) gets the current schemas' names."""
+    with np.load(path, allow_pickle=False) as z:
+        out = {"complete": bool(z["complete"]) if "complete" in z else True}
+        for name, fields in (("truth", telemetry.TRUTH_FIELDS), ("control", telemetry.CONTROL_FIELDS)):
+            names = [str(f) for f in z[f"{name}_fields"]] if f"{name}_fields" in z else list(fields)
+            a = z[name]
+            out[name] = {f: a[:, i] for i, f in enumerate(names)}
+    return out

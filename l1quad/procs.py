@@ -5,7 +5,9 @@ import argparse
 import gc
 import json
 import signal
+import subprocess
 import sys
+import threading
 
 from .config import ConfigError, load_toml
 
@@ -65,11 +67,49 @@ def startup_done() -> None:
     gc.enable()
 
 
-def install_signal_handlers() -> None:
-    """SIGTERM raises KeyboardInterrupt, so that a terminated child unwinds like Ctrl-C (finally blocks run)."""
-    def _raise(signum, frame):
-        raise KeyboardInterrupt
-    signal.signal(signal.SIGTERM, _raise)
+def _interrupt_once(signum, frame):
+    """Raise KeyboardInterrupt for the first SIGINT/SIGTERM; ignore both from then on, so that the cleanup the
+    first one started (stopping children, flushing logs, closing sessions) is not itself interrupted (the second
+    traceback of a double Ctrl-C)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is _interrupt_once:
+            signal.signal(sig, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def install_signal_handlers() -> dict:
+    """SIGTERM, and SIGINT unless it is ignored (a child of `spawn`), raise KeyboardInterrupt once, so that a
+    terminated process unwinds like Ctrl-C (finally blocks run) and a second signal does not interrupt that.
+    Returns the previous handlers (for `restore_signal_handlers`); outside the main thread, where Python cannot
+    set handlers, it does nothing and returns {}."""
+    old = {}
+    if threading.current_thread() is not threading.main_thread():
+        return old
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        prev = signal.getsignal(sig)
+        old[sig] = prev
+        if not (sig == signal.SIGINT and prev == signal.SIG_IGN):
+            signal.signal(sig, _interrupt_once)
+    return old
+
+
+def restore_signal_handlers(old: dict) -> None:
+    """Put back the handlers `install_signal_handlers` replaced."""
+    for sig, handler in old.items():
+        signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+
+
+def spawn(cmd, **popen_kwargs) -> subprocess.Popen:
+    """Start a child process that ignores SIGINT: Ctrl-C in a terminal goes to the whole foreground process group,
+    and the parent stops its children itself (SIGTERM, in order, `install_signal_handlers` in the child) instead of
+    every process unwinding at once. The disposition is set around the fork (main thread) and inherited."""
+    if threading.current_thread() is not threading.main_thread():
+        return subprocess.Popen(cmd, **popen_kwargs)
+    prev = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        return subprocess.Popen(cmd, **popen_kwargs)
+    finally:
+        signal.signal(signal.SIGINT, prev)
 
 
 def fail(prog: str, message: str, code: int = 2) -> int:

@@ -20,9 +20,11 @@ with `decode`, or `np.frombuffer(payload, "<f8").reshape(-1, len(fields))`). A p
 time, where a put per control step would cost more than the step); held samples also go out before a status event
 and on `flush()`. Batching keeps the order and loses nothing.
 
-Sessions are peers on loopback with multicast scouting off: the scoring side listens on one TCP endpoint, the
-publishers connect to it (or to a user's router with `connect`). Telemetry that scoring needs is published
-reliable with CongestionControl.BLOCK, so a slow subscriber slows the publisher instead of losing samples.
+Sessions are on loopback with multicast scouting off (`session_config`): the process that listens on the one TCP
+endpoint (the scoring side of `l1quad run`, the simulator of `l1quad sitl`) is a Zenoh router, the others connect
+to it as clients (or to a user's router with `connect`), so any subscriber connected there gets every key.
+Telemetry that scoring needs is published reliable with CongestionControl.BLOCK, so a slow subscriber slows the
+publisher instead of losing samples.
 """
 from __future__ import annotations
 
@@ -69,18 +71,57 @@ def key(vehicle: str, topic: str) -> str:
     return f"l1quad/{vehicle}/{topic}"
 
 
-def session_config(listen: list[str] | None = None, connect: list[str] | None = None, mode: str = "peer"):
-    """A zenoh.Config: `mode`, multicast scouting off, explicit listen/connect endpoints (empty list = none)."""
+def session_config(listen: list[str] | None = None, connect: list[str] | None = None, mode: str | None = None,
+                   connect_timeout_s: float = 10.0):
+    """A zenoh.Config with multicast scouting off and explicit endpoints (an empty list: none).
+
+    `mode` (default from the endpoints): a session that listens is a "router", so that every subscriber
+    connected to it, peer or client, in any language, gets every key: Zenoh peers do not forward for other
+    peers, and a router does not broker between peers that cannot reach each other; a session that only connects
+    is a "client" of whatever it connects to (our router, or a user's zenohd), which routes for it. A client waits
+    up to `connect_timeout_s` for its endpoint to come up (the process that listens may still be starting); then
+    `zenoh.open` raises `zenoh.ZError`."""
     import zenoh
 
+    listen, connect = list(listen or []), list(connect or [])
+    if mode is None:
+        mode = "router" if listen else "client"
     conf = {
         "mode": mode,
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
-        "open": {"return_conditions": {"connect_scouted": False}},
-        "listen": {"endpoints": list(listen or [])},
-        "connect": {"endpoints": list(connect or [])},
+        "listen": {"endpoints": listen},
+        "connect": {"endpoints": connect},
     }
+    if connect:
+        conf["connect"]["timeout_ms"] = int(connect_timeout_s * 1000)
+        conf["connect"]["exit_on_failure"] = True
+    if mode == "peer":
+        conf["open"] = {"return_conditions": {"connect_scouted": False}}
     return zenoh.Config.from_json5(json.dumps(conf))
+
+
+class SessionError(RuntimeError):
+    """A Zenoh session could not be opened; the message says which endpoint and what to do (one line)."""
+
+
+def open_session(listen: list[str] | None = None, connect: list[str] | None = None, mode: str | None = None,
+                 connect_timeout_s: float = 10.0):
+    """`zenoh.open(session_config(...))`, with Zenoh's errors (a port in use, no router) turned into a one-line
+    SessionError naming the endpoint."""
+    import zenoh
+
+    try:
+        return zenoh.open(session_config(listen, connect, mode, connect_timeout_s))
+    except zenoh.ZError as exc:
+        text = str(exc)
+        if "Address already in use" in text:
+            raise SessionError(f"cannot listen for Zenoh on {', '.join(listen or [])}: the port is in use "
+                               "(another l1quad process?)") from None
+        if "Unable to connect" in text:
+            raise SessionError(f"no Zenoh router answered on {', '.join(connect or [])} within "
+                               f"{connect_timeout_s:g} s: start it, or check the endpoint") from None
+        raise SessionError(f"cannot open a Zenoh session (listen {listen or []}, connect {connect or []}): "
+                           f"{text.split(' at /')[0]}") from None
 
 
 def endpoint(port: int, host: str = "127.0.0.1") -> str:

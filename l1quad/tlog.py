@@ -1,8 +1,12 @@
 """MAVLink telemetry logs (.tlog), the format of QGroundControl, MAVProxy and pymavlink's `mavlogdump.py`.
 
 A .tlog is a sequence of records: an 8-byte big-endian timestamp (microseconds since the Unix epoch) followed by
-one raw MAVLink frame. `TlogWriter.write(data)` takes raw link bytes (any number of frames, possibly split across
-calls, as TCP delivers them), cuts them into frames and writes one record per frame; bytes that do not start a
+one raw MAVLink frame. The stamps are the writer's `clock`: wall time by default; the simulator stamps with the
+vehicle clock (`vehicle_clock`), as PX4 logs vehicle time, so that a lockstep run that flew 90 s in one second of
+wall time spans 90 s in the log and replays at its own pace in MAVExplorer or `mavlogdump.py`.
+
+`TlogWriter.write(data)` takes raw link bytes (any number of frames, possibly split across calls, as TCP delivers
+them), cuts them into frames and writes one record per frame; bytes that do not start a
 frame are skipped (they are counted by the link's parser, not logged).
 """
 from __future__ import annotations
@@ -11,6 +15,13 @@ import struct
 import time
 
 _TS = struct.Struct(">Q")
+
+
+def vehicle_clock(time_usec, epoch_s: float | None = None):
+    """A `TlogWriter` clock on the vehicle clock: `epoch_s` (Unix seconds; default: now) plus `time_usec()`, the
+    vehicle time in microseconds (a callable, read at every record)."""
+    epoch = time.time() if epoch_s is None else float(epoch_s)
+    return lambda: epoch + time_usec() * 1e-6
 
 
 class TlogWriter:

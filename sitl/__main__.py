@@ -14,7 +14,7 @@ _deps.require("l1quad-sim", ("numpy", "numba", "pymavlink", "zenoh"))
 from l1quad import procs, sched, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.faults import FaultsConfig
-from l1quad.tlog import TlogWriter
+from l1quad.tlog import TlogWriter, vehicle_clock
 from .link import LinkError, SimLink, run
 from .sim import SimConfig, Simulation
 from .vehicle import load_vehicle
@@ -49,8 +49,17 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
+    """The process's entry point: its exit status (0 done, 2 bad input, 3 diverged, 4 link failure, 130
+    interrupted); a SIGINT or SIGTERM ends it cleanly, without a traceback."""
     args = parse_args(argv)
     procs.install_signal_handlers()
+    try:
+        return _main(args)
+    except KeyboardInterrupt:  # before or after the loop's own handling (start-up, shutdown)
+        return 130
+
+
+def _main(args) -> int:
     if args.cpu is not None:
         sched.pin_self(args.cpu)
     try:
@@ -75,8 +84,8 @@ def main(argv=None) -> int:
         except OSError as exc:
             return procs.fail("l1quad-sim", f"cannot listen on {args.transport} {args.host}:{args.port}: {exc}; "
                                             "is another simulator running? choose --port")
-        if args.tlog:
-            link.tlog = TlogWriter(args.tlog)
+        if args.tlog:  # stamped with the vehicle clock, as PX4 logs: a lockstep run replays at its own pace
+            link.tlog = TlogWriter(args.tlog, clock=vehicle_clock(lambda: sim.time_usec))
         if faults.sim_active:
             print(f"l1quad-sim: faults: {faults.describe(('sim_link', 'sensors'))}", file=sys.stderr, flush=True)
         if args.cpu is not None and args.speed <= 0:  # lockstep on a CPU of its own: spin for the answers
@@ -87,8 +96,11 @@ def main(argv=None) -> int:
               file=sys.stderr, flush=True)
         pub = None
         if not args.no_zenoh:
-            import zenoh
-            session = zenoh.open(telemetry.session_config(args.zenoh_listen, args.zenoh_connect))
+            try:
+                session = telemetry.open_session(args.zenoh_listen, args.zenoh_connect,
+                                                 connect_timeout_s=args.connect_timeout)
+            except telemetry.SessionError as exc:
+                return procs.fail("l1quad-sim", str(exc))
             pub = telemetry.Publisher(session, args.vehicle_id, "sim", "truth")
             if args.zenoh_wait > 0 and not pub.wait_for_subscriber(args.zenoh_wait):
                 return procs.fail("l1quad-sim", f"no telemetry subscriber within {args.zenoh_wait:g} s on "

@@ -5,6 +5,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -112,11 +113,13 @@ def test_failing_child_fails_the_run_with_its_message(tmp_path, monkeypatch):
 
 
 def test_interrupted_campaign_keeps_an_honest_results_file(tmp_path):
+    """Ctrl-C in a terminal (SIGINT to the whole foreground process group): exit 130, one line saying so, no
+    traceback anywhere, the finished runs in results.json, the interrupted run's logs and telemetry kept."""
     import signal
     out = tmp_path / "out"
     p = subprocess.Popen([sys.executable, "-m", "ground.cli", "run", "circle", "--controller", "all",
                           "--duration", "20", "--out", str(out), "--no-plots", "--quiet"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     results = out / "results.json"
     deadline = time.monotonic() + 120
 
@@ -127,13 +130,18 @@ def test_interrupted_campaign_keeps_an_honest_results_file(tmp_path):
     while time.monotonic() < deadline and not second_run_flying():
         time.sleep(0.02)
     assert second_run_flying(), "the second run never started"
-    p.send_signal(signal.SIGINT)
+    os.killpg(p.pid, signal.SIGINT)  # as the terminal does: the parent and its children
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130
     doc = json.loads(results.read_text())
     assert doc["complete"] is False and doc["status"] == "interrupted"
     assert 1 <= len(doc["runs"]) < doc["planned_runs"] == 4
-    assert "interrupted" in err
+    assert err.count("l1quad: interrupted") == 1 and "Traceback" not in err, err
+    run_dir = Path(doc["interrupted_run"]["dir"])
+    for log in ("sim.log", "autopilot.log"):
+        assert "Traceback" not in (run_dir / log).read_text(), (run_dir / log).read_text()
+    tel = np.load(run_dir / "telemetry.npz")
+    assert not tel["complete"] and len(tel["truth"]) == doc["interrupted_run"]["samples"] > 0
     # every run's .tlog, the interrupted one's too, is complete: each frame parses, up to the end of the file
     tlogs = sorted(out.glob("*/sim.tlog"))
     assert len(tlogs) == len(doc["runs"]) + 1  # the runs kept and the one interrupted
@@ -198,7 +206,7 @@ def test_missing_dependency_is_named_with_the_install_command(capsys):
     (["-m", "autopilot", "--sim", "tcp:127.0.0.1:x"], "bad simulator address"),
     (["-m", "autopilot", "--gcs", "udp:127.0.0.1:abc"], "bad ground-station address"),
     (["-m", "sitl", "--speed", "fast"], "invalid float value"),
-    (["-m", "ground.cli", "run", "circle", "--duration", "-5"], "outside its valid range"),
+    (["-m", "ground.cli", "run", "circle", "--duration", "-5"], "--duration -5: must be > 0 s"),
 ])
 def test_bad_command_line_values_name_what_to_fix(argv, text):
     p = subprocess.run([sys.executable, *argv], capture_output=True, text=True, timeout=60)
