@@ -148,13 +148,19 @@ def _check(args) -> tuple:
     return home, with_sets(sitl_config(args.model, home), args.set)
 
 
-def main_sitl(args) -> int:
-    """`l1quad sitl`: start the two processes, keep the simulator running until Ctrl-C (exit 130) or SIGTERM."""
+def resolve_instance(args) -> Instance:
+    """Fill the ports that the command line left out with `--instance`'s (explicit ones win)."""
     inst = Instance(getattr(args, "instance", 0) or 0)
     args.instance = inst.n
     args.sim_port = args.sim_port or inst.sim_port
     args.zenoh_port = args.zenoh_port or inst.zenoh_port
     args.gcs = args.gcs or inst.gcs
+    return inst
+
+
+def main_sitl(args) -> int:
+    """`l1quad sitl`: start the two processes, keep the simulator running until Ctrl-C (exit 130) or SIGTERM."""
+    inst = resolve_instance(args)
     try:
         _, cfg = _check(args)
     except ConfigError as exc:
@@ -255,13 +261,17 @@ def free_udp_port() -> int:
 
 class SitlProcess:
     """`l1quad sitl` as a background process, for scripts and tests: the vehicle streams to each of `gcs_ports`
-    (udp 127.0.0.1) and answers there; the simulator and Zenoh get free ports.
+    (udp 127.0.0.1) and answers there; the simulator and Zenoh get free ports; `instance` sets its system id
+    (instance + 1) and Zenoh key space (`Instance`).
 
     It runs in its own process group, so `stop()` ends the simulator and the autopilot with it even if the
     `l1quad sitl` parent has to be killed. Use as a context manager. `log` is a file (path) for its output."""
 
-    def __init__(self, gcs_ports, speed: float = 1.0, controller: str = "l1-nftstc", log=None, extra=()):
+    def __init__(self, gcs_ports, speed: float = 1.0, controller: str = "l1-nftstc", log=None, extra=(),
+                 instance: int = 0):
         self.gcs_ports = list(gcs_ports)
+        self.instance = Instance(instance)
+        self.sim_port = self.zenoh_port = None  # chosen (free) at start
         self.speed = speed
         self.controller = controller
         self.log = log
@@ -270,8 +280,12 @@ class SitlProcess:
         self._log_fh = None
 
     def command(self) -> list:
+        """Its `l1quad sitl` command line: the instance's system id and key space, free simulator and Zenoh ports
+        (`sim_port`, `zenoh_port`), the ground stations on `gcs_ports`."""
+        self.sim_port, self.zenoh_port = free_port(), free_port()
         cmd = [sys.executable, "-m", "ground.cli", "sitl", "--speed", str(self.speed), "--controller",
-               self.controller, "--sim-port", str(free_port()), "--zenoh-port", str(free_port())]
+               self.controller, "--instance", str(self.instance.n), "--sim-port", str(self.sim_port),
+               "--zenoh-port", str(self.zenoh_port)]
         for p in self.gcs_ports:
             cmd += ["--gcs", f"udp:127.0.0.1:{p}"]
         return cmd + self.extra
