@@ -158,32 +158,41 @@ def cmd_watch(args) -> int:
 def build_parser():
     p = argparse.ArgumentParser(prog="l1quad-ground", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--listen", type=int, default=14550, help="UDP port to listen on (default 14550, as QGC)")
-    p.add_argument("--connect", metavar="HOST:PORT", help="send to a vehicle listening there instead")
-    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the vehicle's heartbeat")
+    p.add_argument("--listen", type=int, default=14550,
+                   help="UDP port to listen on for the vehicle's stream (default 14550, as QGC; 14540 is the API "
+                        "port of `l1quad sitl`, 14550+N that of its --instance N)")
+    p.add_argument("--connect", metavar="HOST:PORT",
+                   help="send to a vehicle that listens at HOST:PORT instead of listening for one")
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the vehicle's heartbeat (default 5)")
     p.add_argument("--signing-key", metavar="FILE",
                    help="sign with the MAVLink 2 key in FILE (64 hex characters or a passphrase)")
     sub = p.add_subparsers(dest="command", required=True)
     m = sub.add_parser("mission", help="upload, download or clear the mission")
-    m.add_argument("action", choices=("upload", "download", "clear"))
-    m.add_argument("file", nargs="?")
-    m.add_argument("--out", help="download: write a QGroundControl .plan")
+    m.add_argument("action", choices=("upload", "download", "clear"),
+                   help="upload FILE (its mission and fence), download (print the items), clear")
+    m.add_argument("file", nargs="?", help="upload: a QGroundControl .plan or a TOML plan")
+    m.add_argument("--out", metavar="FILE", help="download: also write the plan to FILE as a QGroundControl .plan")
     m.set_defaults(func=cmd_mission, what="both")
     f = sub.add_parser("fence", help="upload, download or clear the geofence")
-    f.add_argument("action", choices=("upload", "download", "clear"))
-    f.add_argument("file", nargs="?")
-    f.add_argument("--out")
+    f.add_argument("action", choices=("upload", "download", "clear"),
+                   help="upload the fence of FILE, download (print the items), clear")
+    f.add_argument("file", nargs="?", help="upload: a QGroundControl .plan or a TOML plan")
+    f.add_argument("--out", metavar="FILE", help="download: also write the fence to FILE as a QGroundControl .plan")
     f.set_defaults(func=cmd_mission, what="fence")
-    for name in ("arm", "disarm", "start", "land", "rtl"):
-        sub.add_parser(name, help=f"{name} the vehicle").set_defaults(func=cmd_simple)
-    t = sub.add_parser("takeoff", help="take off")
-    t.add_argument("--alt", type=float, default=2.5, help="metres above home")
+    simple = {"arm": "arm the motors (refused until the vehicle has its first state)",
+              "disarm": "disarm the motors (refused in flight)",
+              "start": "fly the uploaded mission from its first item (MAV_CMD_MISSION_START, PX4's Mission mode)",
+              "land": "land where the vehicle is", "rtl": "return to home and land"}
+    for name, text in simple.items():
+        sub.add_parser(name, help=text).set_defaults(func=cmd_simple)
+    t = sub.add_parser("takeoff", help="take off over home and hold")
+    t.add_argument("--alt", type=float, default=2.5, metavar="M", help="metres above home (default 2.5)")
     t.set_defaults(func=cmd_simple)
     pr = sub.add_parser("params", help="get or set parameters")
-    pr.add_argument("action", choices=("get", "set"))
-    pr.add_argument("names", nargs="*")
+    pr.add_argument("action", choices=("get", "set"), help="get [NAME ...] (all without a name) or set NAME VALUE")
+    pr.add_argument("names", nargs="*", metavar="NAME|VALUE", help="parameter names; for set: NAME VALUE")
     pr.set_defaults(func=cmd_params)
-    w = sub.add_parser("watch", help="live telemetry line")
+    w = sub.add_parser("watch", help="a live telemetry line: armed, mode, position, attitude, mission item")
     w.add_argument("--seconds", type=float, default=0.0, help="stop after S seconds (default: until Ctrl-C)")
     w.set_defaults(func=cmd_watch)
     return p

@@ -1,0 +1,79 @@
+"""What a person meets at the command line: every option explained (with its default), every mistake one line
+and exit 2 (or 1 for a run that cannot happen), no traceback."""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+import pytest
+
+from ground import __main__ as ground_main, cli
+from ground.run import free_port
+
+
+def _subparsers(parser):
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            yield from action.choices.items()
+
+
+def _options(parser):
+    return [a for a in parser._actions if not isinstance(a, (argparse._HelpAction, argparse._SubParsersAction))]
+
+
+@pytest.mark.parametrize("prog, parser", [("l1quad", cli.build_parser()),
+                                          ("l1quad-ground", ground_main.build_parser())])
+def test_every_option_says_what_it_does_and_its_default(prog, parser):
+    undocumented, no_default = [], []
+    for name, sub in _subparsers(parser):
+        for a in _options(sub):
+            label = f"{prog} {name} {'/'.join(a.option_strings) or a.dest}"
+            if not a.help:
+                undocumented.append(label)
+            elif a.default not in (None, False, [], argparse.SUPPRESS) and "default" not in a.help:
+                no_default.append(f"{label} (default {a.default!r})")
+    for a in _options(parser):
+        label = f"{prog} {'/'.join(a.option_strings)}"
+        if not a.help:
+            undocumented.append(label)
+        elif a.default not in (None, False, [], argparse.SUPPRESS) and "default" not in a.help:
+            no_default.append(label)
+    assert not undocumented, undocumented
+    assert not no_default, no_default
+
+
+def test_every_l1quad_command_has_a_description():
+    for name, sub in _subparsers(cli.build_parser()):
+        assert sub.description and len(sub.description) > 40, name
+
+
+def _l1quad(*argv, timeout=120):
+    return subprocess.run([sys.executable, "-m", "ground.cli", *argv], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["run", "circle", "--duration", "0"], "--duration 0: must be > 0 s"),
+    (["run", "circle", "--speed", "0"], "--speed 0: must be > 0"),
+    (["run", "circle", "--speed", "-1"], "--speed -1: must be > 0"),
+    (["run", "circle", "--in-process", "--speed", "1"], "--speed is about real time between the processes"),
+    (["run", "circle", "--in-process", "--zenoh-port", "9"], "--zenoh-port is about telemetry over Zenoh"),
+    (["run", "circle", "--seeds", "1-3", "--seed", "5"], "--seed 5 and --seeds 1-3: give one of them"),
+    (["run", "circle", "--watchdog", "0"], "--watchdog 0: must be > 0 s"),
+    (["run", "circle", "--set", "duration_s=0"], "l1quad run needs an end"),
+    (["sitl", "--speed", "0"], "--speed 0: must be > 0"),
+])
+def test_mistakes_get_one_line_and_exit_2(argv, text):
+    p = _l1quad(*argv)
+    assert p.returncode == 2 and text in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.strip().count("\n") == 0, p.stderr  # one line
+
+
+@pytest.mark.integration
+def test_a_missing_zenoh_router_is_named_as_such(tmp_path):
+    """--zenoh-connect to a router that is not there: said in those words (not as a MAVLink delivery failure)."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    p = _l1quad("run", "circle", "--duration", "1", "--zenoh-connect", ep, "--out", str(tmp_path), "--quiet")
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
+    assert f"no Zenoh router answered on {ep}" in p.stderr and "MAVLink" not in p.stderr, p.stderr
