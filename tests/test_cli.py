@@ -3,12 +3,14 @@ and exit 2 (or 1 for a run that cannot happen), no traceback."""
 from __future__ import annotations
 
 import argparse
+import io
 import subprocess
 import sys
 
 import pytest
 
 from ground import __main__ as ground_main, cli
+from ground.progress import Progress
 from ground.run import free_port
 
 
@@ -77,3 +79,21 @@ def test_a_missing_zenoh_router_is_named_as_such(tmp_path):
     p = _l1quad("run", "circle", "--duration", "1", "--zenoh-connect", ep, "--out", str(tmp_path), "--quiet")
     assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
     assert f"no Zenoh router answered on {ep}" in p.stderr and "MAVLink" not in p.stderr, p.stderr
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_a_run_progress_bar_ends_at_100_percent(tmp_path, monkeypatch):
+    """The bar of each run ends where the run did: 100 % for a complete run, although its last update came earlier
+    (in-process: every 1000 steps; across the processes: every 0.5 s)."""
+    term = _Terminal()
+    monkeypatch.setattr(cli, "Progress", lambda total, label: Progress(total, label, file=term))
+    assert cli.main(["run", "circle", "--in-process", "--duration", "1.5", "--out", str(tmp_path), "--no-plots"]) == 0
+    last = term.getvalue().replace("\r", "\n").strip().splitlines()[-1]
+    assert "100%" in last and "150/150" in last, last
+    bar = Progress(1, "diverged", file=term)
+    bar.close(4000, 9000)  # a run that stopped early ends where it stopped
+    assert "4.00k/9.00k" in term.getvalue().replace("\r", "\n").strip().splitlines()[-1]
