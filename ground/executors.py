@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import multiprocessing
+import signal
 import queue as queue_mod
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
@@ -25,7 +26,11 @@ _progress_queue = None
 
 
 def _init_worker(q) -> None:
+    """A worker ignores Ctrl-C (the terminal sends it to the whole process group: the parent stops the workers,
+    `_terminate`) and ends on SIGTERM without unwinding (a forked worker inherits the parent's handlers)."""
     global _progress_queue
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _progress_queue = q
 
 

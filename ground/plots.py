@@ -240,7 +240,8 @@ def _disturbance(plt, runs, name, mass_kg, inertia, smooth_n, note, mark_events,
             mark_events(axes[i, j])
     axes[0, 0].legend(fontsize=7, loc="upper right", framealpha=0.85)
     axes[0, 0].set_title(f"{name}: force D_p and the L1 estimate -m U_L1,p", fontsize=10)
-    axes[0, 1].set_title("torque D_eta and the L1 estimate -J U_L1,eta (which also takes up a rotor damage)", fontsize=10)
+    axes[0, 1].set_title("torque D_eta and the L1 estimate -J U_L1,eta (which also takes up a rotor damage)",
+                         fontsize=10)
     axes[-1, 0].set_xlabel(f"time (s)   ({note})")
     axes[-1, 1].set_xlabel("time (s)")
     save(fig, "disturbance_l1")

@@ -97,3 +97,27 @@ def test_a_run_progress_bar_ends_at_100_percent(tmp_path, monkeypatch):
     bar = Progress(1, "diverged", file=term)
     bar.close(4000, 9000)  # a run that stopped early ends where it stopped
     assert "4.00k/9.00k" in term.getvalue().replace("\r", "\n").strip().splitlines()[-1]
+
+
+@pytest.mark.integration
+def test_ctrl_c_in_a_sweep_stops_its_workers_without_a_traceback():
+    """Ctrl-C (SIGINT to the foreground process group) while the local workers fly: exit 130, one line."""
+    import os
+    import signal
+    import time
+
+    psutil = pytest.importorskip("psutil")
+    p = subprocess.Popen([sys.executable, "-m", "ground.cli", "sweep", "wind", "--seeds", "1-200", "--workers", "2",
+                          "--controller", "all", "--no-plots", "--out", os.devnull + "-never"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        end = time.monotonic() + 120
+        while time.monotonic() < end and len(psutil.Process(p.pid).children()) < 2:  # the pool's workers
+            time.sleep(0.1)
+        time.sleep(1.0)  # flying
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130 and "Traceback" not in err and err.strip() == "l1quad: interrupted", err
