@@ -159,7 +159,8 @@ def resolve_instance(args) -> Instance:
 
 
 def main_sitl(args) -> int:
-    """`l1quad sitl`: start the two processes, keep the simulator running until Ctrl-C (exit 130) or SIGTERM."""
+    """`l1quad sitl`: start the two processes, keep the simulator running until Ctrl-C (exit 130) or SIGTERM
+    (exit 0: stopped as asked)."""
     inst = resolve_instance(args)
     try:
         _, cfg = _check(args)
@@ -185,9 +186,9 @@ def main_sitl(args) -> int:
               f"Zenoh telemetry at tcp/127.0.0.1:{args.zenoh_port} (l1quad/{inst.vehicle_id}/**). "
               "Ctrl-C stops.", file=sys.stderr, flush=True)
         return _supervise(args, sim_p, ap_p, ap_cmd, procs, env)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # Ctrl-C: 130; SIGTERM (a service manager, SitlProcess.stop): a clean stop
         print("\nl1quad sitl: stopping", file=sys.stderr, flush=True)
-        return 130
+        return 0 if isinstance(exc, l1procs.Terminated) else 130
     finally:
         stop_processes(procs)
         Path(tmp.name).unlink(missing_ok=True)

@@ -67,14 +67,19 @@ def startup_done() -> None:
     gc.enable()
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised as a KeyboardInterrupt (everything that unwinds on Ctrl-C unwinds on it), told apart where
+    the exit status differs: a service asked to stop exits 0, Ctrl-C 130."""
+
+
 def _interrupt_once(signum, frame):
-    """Raise KeyboardInterrupt for the first SIGINT/SIGTERM; ignore both from then on, so that the cleanup the
-    first one started (stopping children, flushing logs, closing sessions) is not itself interrupted (the second
-    traceback of a double Ctrl-C)."""
+    """Raise KeyboardInterrupt (Terminated for SIGTERM) for the first SIGINT/SIGTERM; ignore both from then on, so
+    that the cleanup the first one started (stopping children, flushing logs, closing sessions) is not itself
+    interrupted (the second traceback of a double Ctrl-C)."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         if signal.getsignal(sig) is _interrupt_once:
             signal.signal(sig, signal.SIG_IGN)
-    raise KeyboardInterrupt
+    raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
 
 def install_signal_handlers() -> dict:

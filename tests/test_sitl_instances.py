@@ -142,6 +142,6 @@ def test_two_instances_fly_at_once_each_its_own_system_and_ports(tmp_path):
         for c in clients:
             c.close()
         codes = [v.stop() for v in vehicles]
-    assert codes == [130, 130]  # SIGTERM: a clean stop
+    assert codes == [0, 0]  # SIGTERM: stopped as asked
     for v in vehicles:
         assert "Traceback" not in open(v.log).read()
