@@ -66,10 +66,12 @@ def _l1quad(*argv, timeout=120):
     (["run", "circle", "--set", "duration_s=0"], "l1quad run needs an end"),
     (["sitl", "--speed", "0"], "--speed 0: must be > 0"),
 ])
-def test_mistakes_get_one_line_and_exit_2(argv, text):
-    p = _l1quad(*argv)
-    assert p.returncode == 2 and text in p.stderr and "Traceback" not in p.stderr, p.stderr
-    assert p.stderr.strip().count("\n") == 0, p.stderr  # one line
+def test_mistakes_get_one_line_and_exit_2(argv, text, capsys, monkeypatch):
+    from l1quad import procs
+    monkeypatch.setattr(procs, "spawn", None)  # nothing may start
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert text in err and err.strip().count("\n") == 0, err  # one line
 
 
 @pytest.mark.integration

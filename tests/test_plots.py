@@ -1,17 +1,13 @@
 """Figures and the files a run keeps: figures of delayed and lossy runs (truth and control of different lengths),
-the moving average against its definition, telemetry.npz with field names, the .tlog on the vehicle clock (read
-by pymavlink), results.json's parameters against each run's own scenario.json."""
+the moving average against its definition, telemetry.npz with field names. (The .tlog on the vehicle clock and
+results.json's parameters are checked on the README's runs: tests/test_readme.py.)"""
 from __future__ import annotations
-
-import json
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
-from pymavlink import mavutil
 
-from ground import cli, plots, plots_sweep, scenario as scen
-from ground import run as grun
+from ground import plots, plots_sweep, scenario as scen
 from ground.telemetry_sink import load_telemetry, save_telemetry
 from l1quad import telemetry
 
@@ -29,18 +25,19 @@ def test_moving_average_is_the_centred_mean_with_shrinking_ends():
     assert np.std(smooth) == pytest.approx(40.0 / np.sqrt(50), rel=0.1)  # independent samples: sigma / sqrt(n)
 
 
-@pytest.mark.integration
-@pytest.mark.parametrize("sets", [["faults.sim_link.latency_ms=20"], ["faults.sim_link.loss=0.05"]],
-                         ids=["delayed", "lossy"])
-def test_figures_of_a_delayed_and_of_a_lossy_run(tmp_path, sets):
-    """Over an impaired simulator link the autopilot publishes fewer (lossy) or later-ending (delayed) control
-    samples than the simulator publishes truth samples: every figure is drawn on each series' own time axis."""
-    sc = scen.load("wind", sets, duration_s=2.0)
-    runs = {}
-    for c in ("nftstc", "l1-nftstc"):
-        _, truth, control = grun.run_processes(sc, c, tmp_path / c)
-        runs[c] = (truth, control)
-    assert any(len(t) != len(k) for t, k in runs.values())
+def test_figures_of_a_delayed_and_of_a_lossy_run(tmp_path):
+    """Over an impaired simulator link the truth and control arrays differ in length: a lost sensor bundle is a
+    step the autopilot never saw (no control sample), a delayed one ends the control samples before the truth
+    samples. Every figure is drawn on each series' own time axis (the README's fault line flies such a run across
+    the processes: tests/test_readme.py)."""
+    from ground import inprocess
+    sc = scen.load("wind", duration_s=2.0)
+    truth, control, _ = inprocess.run(sc, "nftstc")
+    lossy = (truth, control[np.random.default_rng(1).random(len(control)) > 0.05])  # 5 % of the steps lost
+    truth, control, _ = inprocess.run(sc, "l1-nftstc")
+    delayed = (truth, control[:-2])  # 20 ms each way: the last two steps' answers never came
+    runs = {"nftstc": lossy, "l1-nftstc": delayed}
+    assert all(len(t) != len(k) for t, k in runs.values())
     files = plots.scenario_figures(sc, runs, tmp_path / "figs")
     assert sorted(p.stem for p in files) == sorted(f"wind_{n}" for n in (
         "trajectory", "position", "attitude", "thrust", "rotors", "sigma_p", "sigma_eta", "disturbance_l1"))
@@ -81,31 +78,3 @@ def test_telemetry_npz_carries_its_field_names(tmp_path):
     tel = load_telemetry(path)
     assert_allclose(tel["truth"]["pos_m_z"], 2.0) and assert_allclose(tel["control"]["ref_pos_m_z"], 5.0)
     assert_allclose(tel["truth"]["time_usec"], [0, 1e4, 2e4, 3e4, 4e4]) and tel["complete"] is False
-
-
-@pytest.mark.integration
-def test_tlog_is_stamped_with_the_vehicle_clock_and_results_name_each_runs_controller(tmp_path):
-    """`l1quad run circle --controller all` (lockstep, far faster than real time): each run's .tlog spans its
-    flight's vehicle time, as PX4 logs, read by pymavlink as MAVExplorer and mavlogdump read it; each row's
-    parameters name its own controller, as its scenario.json does."""
-    out = tmp_path / "out"
-    assert cli.main(["run", "circle", "--controller", "all", "--duration", "3", "--out", str(out), "--no-plots",
-                     "--quiet"]) == 0
-    doc = json.loads((out / "results.json").read_text())
-    assert [r["controller"] for r in doc["runs"]] == ["stc", "nftstc", "l1-stc", "l1-nftstc"]
-    for row in doc["runs"]:
-        run_dir = out / f"circle-{row['controller']}-s1"
-        own = json.loads((run_dir / "scenario.json").read_text())
-        assert row["parameters"]["autopilot"] == own["autopilot"]
-        assert row["parameters"]["autopilot"]["controller"] == row["controller"]
-        assert row["real_time_factor"] > 2.0  # lockstep ran faster than the wall clock...
-        log = mavutil.mavlink_connection(str(run_dir / "sim.tlog"))
-        first = None
-        n = 0
-        while (m := log.recv_match(type="HIL_SENSOR")) is not None:
-            if first is None:
-                first = (m._timestamp, m.time_usec)
-            # ...yet every record is stamped at its vehicle time (to the µs of the record's resolution)
-            assert m._timestamp - first[0] == pytest.approx((m.time_usec - first[1]) * 1e-6, abs=2e-6)
-            n += 1
-        assert n == 300

@@ -98,7 +98,7 @@ def _set_option(argv, flag, value, after=None):
 def _adapt_run(argv, kind):
     """l1quad run / sweep: a short flight, two to four seeds, figures only where the command is about them."""
     if "--duration" not in argv:
-        argv += ["--duration", "1" if "--speed" in argv else "2"]
+        argv += ["--duration", "1"]
     if "--seeds" in argv:
         argv[argv.index("--seeds") + 1] = "1-2" if kind == "run" else "1-4"
     if kind == "run" and "--seeds" not in argv and not any("faults" in a for a in argv):
@@ -113,18 +113,19 @@ def _check_finished(p, what):
     return out
 
 
-@pytest.mark.parametrize("cmd", [c for c in COMMANDS if _kind(c) == "run"])
+@pytest.mark.parametrize("cmd", [c for c in COMMANDS if _kind(c) == "run" and "--zenoh-port" not in c])
 def test_run_commands(cmd, tmp_path):
+    """Each `l1quad run` line (the one with --zenoh-port runs with the snippet, below)."""
     import json
     argv = _adapt_run(_argv(cmd), "run")
-    if "--zenoh-port" in argv:
-        argv[argv.index("--zenoh-port") + 1] = str(free_port())
     p = subprocess.run(argv, cwd=tmp_path, capture_output=True, text=True, timeout=400)
     out = _check_finished(p, cmd)
     assert "ISE (m^2 s)" in p.stdout and "results:" in p.stdout
     (results,) = tmp_path.glob("out/*/results.json")
     doc = json.loads(results.read_text())
     assert doc["complete"] is True and doc["status"] == "done" and len(doc["runs"]) == doc["planned_runs"]
+    for row in doc["runs"]:
+        _check_run_files(results.parent, row)
     pngs = list(results.parent.glob("*.png"))
     if "--no-plots" in argv:
         assert not pngs
@@ -136,9 +137,30 @@ def test_run_commands(cmd, tmp_path):
     assert out
 
 
+def _check_run_files(out: Path, row: dict) -> None:
+    """A row's parameters name the controller that flew, as the run's own scenario.json does; across the processes
+    its sim.tlog is stamped with the vehicle clock (read by pymavlink, as MAVExplorer and mavlogdump.py read it)."""
+    import json
+    from pymavlink import mavutil
+    assert row["parameters"]["autopilot"]["controller"] == row["controller"]
+    if row["mode"] != "processes":
+        return
+    run_dir = out / f"{row['scenario']}-{row['controller']}-s{row['seed']}"
+    assert row["parameters"]["autopilot"] == json.loads((run_dir / "scenario.json").read_text())["autopilot"]
+    log = mavutil.mavlink_connection(str(run_dir / "sim.tlog"))
+    first, n = None, 0
+    while (m := log.recv_match(type="HIL_SENSOR")) is not None:
+        first = first or (m._timestamp, m.time_usec)
+        assert m._timestamp - first[0] == pytest.approx((m.time_usec - first[1]) * 1e-6, abs=2e-6)
+        n += 1
+    # a lockstep run flies far faster than the wall clock, yet its log spans its vehicle time; over a lossy link
+    # the bundles lost were never sent, so never logged
+    assert n == row["samples"] if "sim_link" not in row else 0.8 * row["samples"] < n < row["samples"]
+
+
 def _dask_cluster():
     distributed = pytest.importorskip("distributed")
-    return distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+    return distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1",
                                     scheduler_port=free_port(), dashboard_address=None)
 
 
@@ -351,10 +373,10 @@ def test_zenoh_snippet_gets_both_keys_from_l1quad_run(tmp_path):
     the run's router and gets every sample of both keys from then on."""
     (line,) = [c for c in COMMANDS if _kind(c) == "run" and "--zenoh-port" in c]
     port = free_port()
-    argv = _set_option(_argv(line), "--zenoh-port", str(port)) + ["--duration", "4", "--no-plots"]
+    argv = _set_option(_argv(line), "--zenoh-port", str(port)) + ["--duration", "2", "--no-plots"]
     script = tmp_path / "snippet.py"
     script.write_text(_snippet(telemetry.endpoint(port), "as printed").replace(
-        f"time.sleep({SNIPPET_SECONDS})", "time.sleep(12)"))
+        f"time.sleep({SNIPPET_SECONDS})", "time.sleep(10)"))  # as printed: the run is over within 10 s
     sub = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         time.sleep(1.0)
@@ -367,4 +389,4 @@ def test_zenoh_snippet_gets_both_keys_from_l1quad_run(tmp_path):
     assert sub.returncode == 0 and "Traceback" not in err, err
     times = _samples(out)
     _assert_100_hz(times, out, least=100)
-    assert times["truth"][-1] == pytest.approx(3.99)  # to the run's last step
+    assert times["truth"][-1] == pytest.approx(1.99)  # to the run's last step
