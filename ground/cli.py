@@ -12,7 +12,7 @@ _deps.require("l1quad")  # before the imports below need them: a clear error, no
 from autopilot.params import CONTROLLERS  # noqa: E402
 from l1quad import telemetry  # noqa: E402
 from l1quad.config import ConfigError  # noqa: E402
-from . import inprocess, plots, scenario as scen, sitl_cmd  # noqa: E402
+from . import batch, inprocess, plots, scenario as scen, sitl_cmd  # noqa: E402
 from .progress import Progress  # noqa: E402
 from .run import RunError, print_table, run_processes, score_run, write_results  # noqa: E402
 from .stats import print_summary, summarize  # noqa: E402
@@ -59,7 +59,7 @@ def cmd_run(args) -> int:
         raise ConfigError(f"{scenarios[0].path}: duration_s = {scenarios[0].duration_s:g}: l1quad run needs an end "
                           "(--duration S); l1quad sitl flies until Ctrl-C")
     if args.in_process:
-        inprocess.require_no_faults(scenarios[0])
+        batch.require_vehicle_time_faults(scenarios[0], "--in-process")
     out = Path(args.out or f"out/{scenarios[0].name}")
     rows, telemetry_runs = [], {}
     planned = len(scenarios) * len(controllers)

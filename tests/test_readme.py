@@ -154,8 +154,14 @@ def _check_run_files(out: Path, row: dict) -> None:
         assert m._timestamp - first[0] == pytest.approx((m.time_usec - first[1]) * 1e-6, abs=2e-6)
         n += 1
     # a lockstep run flies far faster than the wall clock, yet its log spans its vehicle time; over a lossy link
-    # the bundles lost were never sent, so never logged
-    assert n == row["samples"] if "sim_link" not in row else 0.8 * row["samples"] < n < row["samples"]
+    # the bundles lost were never sent, so never logged; in real time the first steps fly on while the ground
+    # delivers the plan at the start gate, unanswered and so not scored
+    if "sim_link" in row:
+        assert 0.8 * row["samples"] < n < row["samples"]
+    elif row.get("real_time_factor") and row["real_time_factor"] < 2.0:
+        assert row["samples"] <= n <= row["samples"] + 50
+    else:
+        assert n == row["samples"]
 
 
 def _dask_cluster():
