@@ -5,7 +5,7 @@ import statistics
 import pytest
 
 from autopilot.params import CONTROLLERS
-from ground import inprocess, run as grun, scenario as scen
+from ground import batch, inprocess, run as grun, scenario as scen
 
 PAPER_L1 = {"l1-stc": (86.01, 19.01), "l1-nftstc": (61.48, 14.58)}
 
@@ -43,8 +43,8 @@ def test_scenario1_ranking_and_l1_rows_near_the_paper():
 @pytest.mark.slow
 def test_scenario1_ranking_holds_for_the_mean_over_ten_seeds():
     means = {}
-    for c in CONTROLLERS:
-        rs = [_fly(scen.load("wind", seed=s), c) for s in range(1, 11)]
+    for c in CONTROLLERS:  # the ten seeds in one batch: the same flights as ten in-process runs
+        rs = batch.run_batch(scen.load("wind"), c, range(1, 11))
         means[c] = {k: statistics.fmean(r[k] for r in rs) for k in ("ise", "iae")}
     for k in ("ise", "iae"):
         assert means["l1-nftstc"][k] < means["l1-stc"][k] < means["nftstc"][k] < means["stc"][k]
