@@ -20,6 +20,28 @@ U_Z floored at G_UZMIN * m g so that the attitude command stays defined; rotor f
 before any rotor is clipped, so that thrust, roll and pitch keep their authority), and the rotors whose demanded
 force was out of range counted in D_SAT; the L1 state predictor integrated exactly over T_s
 with the measurement held (zero-order hold), the adaptation law evaluated at each sample.
+
+Robust elements (off in the paper profile, whose arithmetic is untouched; `autopilot.params` packs them; the
+design and its analysis are in docs/robustness.md and `autopilot.margins`):
+
+* G_RATE_TAU > 0: the attitude-command rate is the backward difference low-passed with that time constant (s),
+  instead of the raw difference, which divides measurement noise by T_s;
+* G_L1IN_P, G_L1IN_E: what the translation and rotation L1 state predictors are fed with (L1_INPUT_*):
+  this period's command (the paper), the command that acted on the measured state (`delay` periods old: the
+  link delay leaves the adaptation's loop), or that command through the nominal rotor lag G_TC (rotation) and
+  the acceleration that the measured attitude gives with the lagged thrust (translation: the attitude loop's lag
+  leaves it too), to which G_BLEND_WB > 0 adds the difference to the command that acted low-passed at that
+  bandwidth (rad/s), so that the adaptation still makes up for the attitude loop's lag below it. Each period the achieved pseudo-inputs (u_p, U1/m, and u_eta less what the clipping of the
+  rotor forces took) go into a ring buffer of NBUF periods;
+* G_L1ORD_P = 2: the translation loop's L1 filter C(s) is (omega_c / (s + omega_c))^2, two stages, instead of one;
+* G_SMITH (SMITH_*): the sliding terms and the feedback linearization act on the state predicted `delay` periods
+  ahead (the time the command will act) from the measurement, the buffered inputs (double integrators, or the
+  rotor lag and the attitude) and the filtered L1 estimates, against the reference extrapolated to that time
+  (second order in v_d, a_d).
+
+`delay` is the compensated loop delay in control periods: D_up + D_down, a command acting that many periods after
+the state it answers. It is G_DELAY when G_DELAY >= 0 (configured), else the input C[:, C_DELAY] the caller
+writes each step (measured on the link, e.g. `autopilot.delay`); rounded and clipped to 0..NBUF - 1.
 """
 from __future__ import annotations
 
@@ -33,15 +55,23 @@ G_SL, G_ALPHA, G_BETA, G_LAM, G_MU, G_K1, G_K2, G_AS, G_WC = range(9)
 G_ROT = 9
 G_M, G_L, G_IXX, G_IYY, G_IZZ, G_JR, G_B, G_D, G_G, G_OMAX, G_TS = range(18, 29)
 G_SURFACE, G_L1, G_FF, G_UZMIN = range(29, 33)
-NG = 33
+G_RATE_TAU, G_L1IN_P, G_L1IN_E, G_SMITH, G_TC, G_DELAY, G_L1ORD_P, G_BLEND_WB = range(33, 41)
+NG = 41
+
+L1_INPUT_COMMAND, L1_INPUT_DELAYED, L1_INPUT_ACTUATOR = 0, 1, 2
+SMITH_OFF, SMITH_INTEGRATOR, SMITH_ACTUATOR = 0, 1, 2
 
 SURFACE_LINEAR = 0
 SURFACE_NFT = 1
 
-# controller state
+# controller state (C_DELAY is an input: the measured loop delay, periods)
 (C_XHAT_P, C_XHAT_E, C_NU_P, C_NU_E, C_LPF_P, C_LPF_E, C_ETAD, C_ETADD, C_INIT,
  C_WPREV) = 0, 6, 12, 15, 18, 21, 24, 27, 30, 31
-NC = 35
+C_DELAY, C_LAG, C_BIDX, C_LPF2_P, C_BLEND, C_BUF = 35, 36, 40, 41, 44, 47
+NBUF = 32  # periods of achieved-wrench history: compensates loop delays up to NBUF - 1 periods
+BUF_W = 7  # per period: u_p (m/s^2, 3), thrust acceleration U1/m (m/s^2), achieved u_eta (rad/s^2, 3)
+B_UP, B_T, B_UE = 0, 3, 4
+NC = C_BUF + NBUF * BUF_W
 
 # diagnostics
 (D_EP, D_EV, D_SIGP, D_SIGE, D_UEQP, D_USTP, D_UL1P, D_UEQE, D_USTE, D_UL1E, D_DHP, D_DHE, D_UWRENCH, D_ETAD,
@@ -112,6 +142,139 @@ def _l1_predict(G, o, c, ix, pos, vel, u, dh, ts):
         c[ix + 3 + i] = ea * c[ix + 3 + i] + phi * wv
 
 
+@njit(cache=True, inline="always")
+def _lag(a0, u, el, mv, mp):
+    """First-order lag from a0 towards u held over one period (constants of `_lag_constants`): (value at the end,
+    mean over the period (what a rate gains), 2/T^2 int (T - t) a dt (what an angle gains))."""
+    du = a0 - u
+    return u + du * el, u + du * mv, u + du * mp
+
+
+@njit(cache=True)
+def _lag_constants(ts, tc):
+    el = math.exp(-ts / tc)
+    return el, tc / ts * (1.0 - el), 2.0 * (tc * ts - tc * tc * (1.0 - el)) / (ts * ts)
+
+
+@njit(cache=True, inline="always")
+def _thrust_acc(thrust, ph, th, ps, g):
+    """World acceleration (m/s^2) of the thrust acceleration `thrust` along body z at Euler angles ph, th, ps, with
+    gravity: the paper's translational equations (1)-(3) without disturbance."""
+    cf, sf, ct, st, cp, sp = math.cos(ph), math.sin(ph), math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+    return (cf * st * cp + sf * sp) * thrust, (cf * st * sp - sf * cp) * thrust, cf * ct * thrust - g
+
+
+@njit(cache=True)
+def _delay_periods(G, c):
+    """The compensated loop delay (periods): G_DELAY when configured (>= 0), else the input C_DELAY."""
+    d = G[G_DELAY] if G[G_DELAY] >= 0.0 else c[C_DELAY]
+    if not d > 0.0:  # also NaN
+        return 0
+    nd = int(d + 0.5)
+    return nd if nd < NBUF else NBUF - 1
+
+
+@njit(cache=True)
+def _carry(G, c, y, nd, model, xs):
+    """The measured state y carried nd periods ahead into xs (12) with the nd newest buffered inputs (oldest
+    first) and the filtered L1 disturbance estimates as constant accelerations (also for the laws without L1,
+    which do not cancel the disturbance but need it to predict the state). `model`
+    SMITH_INTEGRATOR: double integrators driven by u_p and the achieved u_eta; SMITH_ACTUATOR: u_eta through the
+    rotor lag G_TC, and the lagged thrust along the attitude at both ends of each period (trapezoid for the
+    velocity, 2:1 for the position)."""
+    ts, g = G[G_TS], G[G_G]
+    el, mv, mp = _lag_constants(ts, G[G_TC])
+    for i in range(12):
+        xs[i] = y[i]
+    a0, a1, a2, a3 = c[C_LAG], c[C_LAG + 1], c[C_LAG + 2], c[C_LAG + 3]
+    dp = np.empty(3)
+    de = np.empty(3)
+    ip = C_LPF2_P if G[G_L1ORD_P] > 1.5 else C_LPF_P
+    for i in range(3):
+        dp[i] = c[ip + i]
+        de[i] = c[C_LPF_E + i]
+    lagged = model == SMITH_ACTUATOR
+    idx = int(c[C_BIDX])
+    h2 = 0.5 * ts * ts
+    for k in range(nd, 0, -1):
+        b = C_BUF + ((idx - k) % NBUF) * BUF_W
+        ph0, th0, ps0 = xs[6], xs[7], xs[8]
+        if lagged:
+            a0, tv, tp = _lag(a0, c[b + B_T], el, mv, mp)
+            a1, v1, p1 = _lag(a1, c[b + B_UE], el, mv, mp)
+            a2, v2, p2 = _lag(a2, c[b + B_UE + 1], el, mv, mp)
+            a3, v3, p3 = _lag(a3, c[b + B_UE + 2], el, mv, mp)
+        else:
+            v1 = p1 = c[b + B_UE]
+            v2 = p2 = c[b + B_UE + 1]
+            v3 = p3 = c[b + B_UE + 2]
+        xs[6] = ph0 + xs[9] * ts + (p1 + de[0]) * h2
+        xs[7] = th0 + xs[10] * ts + (p2 + de[1]) * h2
+        xs[8] = ps0 + xs[11] * ts + (p3 + de[2]) * h2
+        xs[9] += (v1 + de[0]) * ts
+        xs[10] += (v2 + de[1]) * ts
+        xs[11] += (v3 + de[2]) * ts
+        if lagged:
+            vx0, vy0, vz0 = _thrust_acc(tv, ph0, th0, ps0, g)
+            vx1, vy1, vz1 = _thrust_acc(tv, xs[6], xs[7], xs[8], g)
+            px0, py0, pz0 = _thrust_acc(tp, ph0, th0, ps0, g)
+            px1, py1, pz1 = _thrust_acc(tp, xs[6], xs[7], xs[8], g)
+            ax, ay, az = 0.5 * (vx0 + vx1), 0.5 * (vy0 + vy1), 0.5 * (vz0 + vz1)
+            bx, by, bz = (2.0 * px0 + px1) / 3.0, (2.0 * py0 + py1) / 3.0, (2.0 * pz0 + pz1) / 3.0
+        else:
+            ax = bx = c[b + B_UP]
+            ay = by = c[b + B_UP + 1]
+            az = bz = c[b + B_UP + 2]
+        xs[0] += xs[3] * ts + (bx + dp[0]) * h2
+        xs[1] += xs[4] * ts + (by + dp[1]) * h2
+        xs[2] += xs[5] * ts + (bz + dp[2]) * h2
+        xs[3] += (ax + dp[0]) * ts
+        xs[4] += (ay + dp[1]) * ts
+        xs[5] += (az + dp[2]) * ts
+
+
+@njit(cache=True)
+def _actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e):
+    """After the mixing: this period's achieved inputs into the ring buffer, the rotor-lag model advanced with the
+    inputs that acted on the measured state (nd periods old), and the L1 predictors fed as G_L1IN_P / G_L1IN_E say
+    (y: the measurement; l1p, l1e: this step's translation and rotation d_hat)."""
+    ts, m, L = G[G_TS], G[G_M], G[G_L]
+    f0, f1, f2, f3 = d[D_F], d[D_F + 1], d[D_F + 2], d[D_F + 3]
+    idx = int(c[C_BIDX])
+    b = C_BUF + idx * BUF_W
+    bo = C_BUF + ((idx - nd) % NBUF) * BUF_W  # the acting entry: this one when nd = 0
+    for i in range(3):
+        c[b + B_UP + i] = up[i]
+    c[b + B_T] = (f0 + f1 + f2 + f3) / m
+    # what clipping took from each demanded torque is what the plant does not get
+    c[b + B_UE] = ue[0] + (L * (f3 - f1) - U2) / G[G_IXX]
+    c[b + B_UE + 1] = ue[1] + (L * (f2 - f0) - U3) / G[G_IYY]
+    c[b + B_UE + 2] = ue[2] + (G[G_D] / G[G_B] * (f1 + f3 - f0 - f2) - U4) / G[G_IZZ]
+    c[C_BIDX] = float((idx + 1) % NBUF)
+    el, mv, mp = _lag_constants(ts, G[G_TC])
+    c[C_LAG], tv, _ = _lag(c[C_LAG], c[bo + B_T], el, mv, mp)
+    w = np.empty(3)
+    for i in range(3):
+        c[C_LAG + 1 + i], w[i], _ = _lag(c[C_LAG + 1 + i], c[bo + B_UE + i], el, mv, mp)
+    mode_p, mode_e = int(G[G_L1IN_P]), int(G[G_L1IN_E])
+    if mode_p == L1_INPUT_DELAYED:
+        _l1_predict(G, 0, c, C_XHAT_P, y[0:3], y[3:6], c[bo + B_UP:bo + B_UP + 3], l1p, ts)
+    elif mode_p == L1_INPUT_ACTUATOR:
+        h = 0.5 * ts
+        acc = np.empty(3)
+        acc[0], acc[1], acc[2] = _thrust_acc(tv, y[6] + h * y[9], y[7] + h * y[10], y[8] + h * y[11], G[G_G])
+        if G[G_BLEND_WB] > 0.0:  # below the blend bandwidth the predictor sees the command (the paper's L1)
+            eb = math.exp(-G[G_BLEND_WB] * ts)
+            for i in range(3):
+                c[C_BLEND + i] = eb * c[C_BLEND + i] + (1.0 - eb) * (c[bo + B_UP + i] - acc[i])
+                acc[i] += c[C_BLEND + i]
+        _l1_predict(G, 0, c, C_XHAT_P, y[0:3], y[3:6], acc, l1p, ts)
+    if mode_e == L1_INPUT_DELAYED:
+        _l1_predict(G, G_ROT, c, C_XHAT_E, y[6:9], y[9:12], c[bo + B_UE:bo + B_UE + 3], l1e, ts)
+    elif mode_e == L1_INPUT_ACTUATOR:
+        _l1_predict(G, G_ROT, c, C_XHAT_E, y[6:9], y[9:12], w, l1e, ts)
+
+
 @njit(cache=True)
 def step(G, C, Y, R, W, D):
     """One control period for every vehicle: measurement Y and reference R -> rotor commands W, diagnostics D."""
@@ -123,28 +286,62 @@ def step(G, C, Y, R, W, D):
     m, g, L, b, dcoef = G[G_M], G[G_G], G[G_L], G[G_B], G[G_D]
     Ixx, Iyy, Izz, Jr = G[G_IXX], G[G_IYY], G[G_IZZ], G[G_JR]
     fmax = b * G[G_OMAX] * G[G_OMAX]
+    in_p = int(G[G_L1IN_P])
+    in_e = int(G[G_L1IN_E])
+    smith = int(G[G_SMITH])
+    buffered = in_p != L1_INPUT_COMMAND or in_e != L1_INPUT_COMMAND or smith != SMITH_OFF
+    ef = math.exp(-ts / G[G_RATE_TAU]) if G[G_RATE_TAU] > 0.0 else 0.0
     dh = np.empty(9)
+    dhp = np.empty(9)
     up = np.empty(3)
     ue = np.empty(3)
     eta_d = np.empty(3)
+    xs = np.empty(12)
+    rr = np.empty(10)
     for v in range(n):
         c = C[v]
         y = Y[v]
         r = R[v]
         d = D[v]
-        pos = y[0:3]
-        vel = y[3:6]
-        eta = y[6:9]
-        etad = y[9:12]
+        nd = _delay_periods(G, c) if buffered else 0
+        x, rx = y, r  # the state and the reference the sliding terms and the linearization act on
+        if smith != SMITH_OFF and nd > 0 and c[C_INIT] > 0.5:
+            # the state and the reference at the time this step's command will act
+            _carry(G, c, y, nd, smith, xs)
+            tau = nd * ts
+            for i in range(3):
+                rr[i] = r[i] + tau * r[3 + i] + 0.5 * tau * tau * r[6 + i]
+                rr[3 + i] = r[3 + i] + tau * r[6 + i]
+                rr[6 + i] = r[6 + i]
+            rr[9] = r[9]
+            x, rx = xs, rr
+        pos = x[0:3]
+        vel = x[3:6]
+        eta = x[6:9]
+        etad = x[9:12]
+        mpos = y[0:3]  # the L1 loops compare their predictors with the measurement itself
+        mvel = y[3:6]
         if c[C_INIT] < 0.5:
             for i in range(6):
                 c[C_XHAT_P + i] = y[i]
                 c[C_XHAT_E + i] = y[6 + i]
+            if buffered:  # hover: the thrust that holds the weight, no angular acceleration
+                for k in range(NBUF):
+                    for i in range(BUF_W):
+                        c[C_BUF + k * BUF_W + i] = 0.0
+                    c[C_BUF + k * BUF_W + B_T] = g
+                c[C_LAG] = g
+                for i in range(1, 4):
+                    c[C_LAG + i] = 0.0
+                c[C_BIDX] = 0.0
+            for i in range(3):
+                c[C_LPF2_P + i] = 0.0
+                c[C_BLEND + i] = 0.0
         # ---- translation loop
         for i in range(3):
-            e = pos[i] - r[i]
-            ed = vel[i] - r[3 + i]
-            sig, ueq, ust, nun = sliding_axis(surface, G, 0, e, ed, r[6 + i], c[C_NU_P + i], ts)
+            e = pos[i] - rx[i]
+            ed = vel[i] - rx[3 + i]
+            sig, ueq, ust, nun = sliding_axis(surface, G, 0, e, ed, rx[6 + i], c[C_NU_P + i], ts)
             c[C_NU_P + i] = nun
             d[D_EP + i] = e
             d[D_EV + i] = ed
@@ -152,12 +349,21 @@ def step(G, C, Y, R, W, D):
             d[D_UEQP + i] = ueq
             d[D_USTP + i] = ust
             up[i] = ueq + ust
-        _l1_loop(G, 0, c, C_XHAT_P, C_LPF_P, pos, vel, up, l1_on, ts, dh)
+        _l1_loop(G, 0, c, C_XHAT_P, C_LPF_P, mpos, mvel, up, l1_on, ts, dh)
+        if G[G_L1ORD_P] > 1.5:  # a second filter stage
+            el2 = math.exp(-G[G_WC] * ts)
+            for i in range(3):
+                c[C_LPF2_P + i] = el2 * c[C_LPF2_P + i] + (1.0 - el2) * c[C_LPF_P + i]
+                dh[6 + i] = -c[C_LPF2_P + i] if l1_on else 0.0
         for i in range(3):
             up[i] += dh[6 + i]
             d[D_UL1P + i] = dh[6 + i]
             d[D_DHP + i] = dh[i]
-        _l1_predict(G, 0, c, C_XHAT_P, pos, vel, up, dh, ts)
+        if in_p != L1_INPUT_COMMAND:  # advanced after the mixing, with the input that acted
+            for i in range(9):
+                dhp[i] = dh[i]
+        else:
+            _l1_predict(G, 0, c, C_XHAT_P, mpos, mvel, up, dh, ts)
         # ---- feedback linearization: thrust and attitude command
         ux, uy = m * up[0], m * up[1]
         uz = m * (up[2] + g)
@@ -169,7 +375,7 @@ def step(G, C, Y, R, W, D):
         cps, sps = math.cos(psi), math.sin(psi)
         th_d = math.atan((ux * cps + uy * sps) / uz)
         ph_d = math.atan(math.cos(th_d) * (ux * sps - uy * cps) / uz)
-        eta_d[0], eta_d[1], eta_d[2] = ph_d, th_d, r[9]
+        eta_d[0], eta_d[1], eta_d[2] = ph_d, th_d, rx[9]
         if c[C_INIT] < 0.5:
             for i in range(3):
                 c[C_ETAD + i] = eta_d[i]
@@ -181,6 +387,8 @@ def step(G, C, Y, R, W, D):
                 dpsi = eta_d[2] - c[C_ETAD + 2]
                 dpsi = (dpsi + math.pi) % (2.0 * math.pi) - math.pi
                 rate_d = dpsi / ts if ff >= 1 else 0.0
+            if ef > 0.0:  # the backward difference low-passed (its state: the last rate, C_ETADD)
+                rate_d = ef * c[C_ETADD + i] + (1.0 - ef) * rate_d
             acc_d = (rate_d - c[C_ETADD + i]) / ts if ff >= 2 else 0.0
             e = eta[i] - eta_d[i]
             if i == 2:
@@ -198,12 +406,13 @@ def step(G, C, Y, R, W, D):
             d[D_EE + i] = e
             ue[i] = ueq + ust
         # the rotation predictor works on unwrapped yaw relative to the measurement: use eta as measured
-        _l1_loop(G, G_ROT, c, C_XHAT_E, C_LPF_E, eta, etad, ue, l1_on, ts, dh)
+        _l1_loop(G, G_ROT, c, C_XHAT_E, C_LPF_E, y[6:9], y[9:12], ue, l1_on, ts, dh)
         for i in range(3):
             ue[i] += dh[6 + i]
             d[D_UL1E + i] = dh[6 + i]
             d[D_DHE + i] = dh[i]
-        _l1_predict(G, G_ROT, c, C_XHAT_E, eta, etad, ue, dh, ts)
+        if in_e == L1_INPUT_COMMAND:
+            _l1_predict(G, G_ROT, c, C_XHAT_E, y[6:9], y[9:12], ue, dh, ts)
         c[C_INIT] = 1.0
         og = c[C_WPREV + 1] + c[C_WPREV + 3] - c[C_WPREV] - c[C_WPREV + 2]
         pd, td, yd = etad[0], etad[1], etad[2]
@@ -251,6 +460,8 @@ def step(G, C, Y, R, W, D):
             W[v, i] = w
             c[C_WPREV + i] = w
         d[D_SAT] = sat
+        if buffered:
+            _actuated(G, c, d, up, ue, U2, U3, U4, nd, y, dhp, dh)
 
 
 def new_state(n: int = 1) -> np.ndarray:

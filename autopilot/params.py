@@ -14,6 +14,7 @@ from l1quad.config import ConfigError, param
 from . import control as ctl
 
 CONTROLLERS = ("stc", "nftstc", "l1-stc", "l1-nftstc")
+PROFILES = ("paper", "robust")
 
 
 @dataclass(frozen=True)
@@ -51,22 +52,49 @@ class NominalVehicle:
     drag_coeff: float = param(1.0e-6, 1e-12, 1.0, "N m s^2", "tau = d Omega^2")
     gravity_mps2: float = param(9.81, 0.0, 30.0, "m/s^2")
     omega_max_radps: float = param(800.0, 1.0, 1e5, "rad/s", "rotor speed at a command of 1.0")
+    rotor_tc_s: float = param(0.01, 1e-4, 1.0, "s", "rotor-speed lag T_c (the robust profile models it)")
+
+
+@dataclass(frozen=True)
+class RobustParams:
+    """The robust profile's elements (docs/robustness.md, designed with `autopilot.margins`): each acts only with
+    `profile = "robust"`, and each can be switched off alone (the ablation). The rotation loop keeps its Table 2
+    L1 bandwidth; the translation loop's two-stage filter has its own (`translation_omega_c`)."""
+    rate_tau_s: float = param(0.02, 0.0, 1.0, "s", "time constant of the filtered attitude-command rate (0: raw)")
+    l1_input_translation: int = param(2, 0, 2, "", "translation L1 predictor input: 0 this period's command, "
+                                      "1 the command that acted, 2 the measured attitude's acceleration")
+    l1_input_rotation: int = param(2, 0, 2, "", "rotation L1 predictor input: 0 this period's command, "
+                                   "1 the command that acted, 2 that command through the rotor lag")
+    l1_blend_radps: float = param(8.0, 0.0, 100.0, "rad/s", "with l1_input_translation 2: below this bandwidth "
+                                  "the translation predictor sees the command that acted (0: never)")
+    l1_filter_order: int = param(2, 1, 2, "", "order of the translation loop's L1 filter (omega_c/(s+omega_c))^n")
+    delay_compensation: int = param(2, 0, 2, "", "sliding terms on the state predicted to the time the command "
+                                    "acts: 0 off, 1 double integrators, 2 rotor lag and attitude")
+    delay_periods: float = param(-1.0, -1.0, ctl.NBUF - 1, "periods",
+                                 "compensated loop delay D_up + D_down; -1: the one measured on the link")
+    translation_omega_c: float = param(25.0, 0.1, 1000.0, "rad/s", "L1 filter bandwidth of the translation loop "
+                                       "(each stage)")
 
 
 @dataclass(frozen=True)
 class ControllerParams:
     """Everything `control.step` needs."""
     controller: str = field(default="l1-nftstc", metadata={"choices": CONTROLLERS, "doc": "control law"})
+    profile: str = field(default="paper", metadata={
+        "choices": PROFILES, "doc": "paper: Table 2 and the laws as printed; robust: docs/robustness.md"})
     translation: LoopGains = TRANSLATION_TABLE2
     rotation: LoopGains = ROTATION_TABLE2
     vehicle: NominalVehicle = NominalVehicle()
     ts_s: float = param(0.01, 1e-4, 0.1, "s", "control period T_s")
     ff_mode: int = param(1, 0, 2, "", "attitude-command feed-forward: 0 none, 1 rate, 2 rate and acceleration")
     uz_min_frac: float = param(0.1, 0.01, 1.0, "", "floor of U_Z as a fraction of m g")
+    robust: RobustParams = RobustParams()
 
     def validate(self) -> None:
         if self.controller not in CONTROLLERS:
             raise ConfigError(f"controller = {self.controller!r} is not one of {', '.join(CONTROLLERS)}")
+        if self.profile not in PROFILES:
+            raise ConfigError(f"profile = {self.profile!r} is not one of {', '.join(PROFILES)}")
 
 
 def gain_vector(p: ControllerParams) -> np.ndarray:
@@ -84,6 +112,19 @@ def gain_vector(p: ControllerParams) -> np.ndarray:
     G[ctl.G_L1] = 1.0 if p.controller.startswith("l1-") else 0.0
     G[ctl.G_FF] = p.ff_mode
     G[ctl.G_UZMIN] = p.uz_min_frac
+    G[ctl.G_TC] = v.rotor_tc_s
+    G[ctl.G_DELAY] = -1.0
+    G[ctl.G_L1ORD_P] = 1.0
+    if p.profile == "robust":
+        rb = p.robust
+        G[ctl.G_RATE_TAU] = rb.rate_tau_s
+        G[ctl.G_L1IN_P] = rb.l1_input_translation
+        G[ctl.G_L1IN_E] = rb.l1_input_rotation
+        G[ctl.G_SMITH] = rb.delay_compensation
+        G[ctl.G_BLEND_WB] = rb.l1_blend_radps
+        G[ctl.G_L1ORD_P] = rb.l1_filter_order
+        G[ctl.G_DELAY] = rb.delay_periods
+        G[ctl.G_WC] = rb.translation_omega_c
     return G
 
 

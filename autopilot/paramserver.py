@@ -3,8 +3,9 @@
 Parameter table (derived from the dataclass fields of `autopilot.params`, so ranges, units and docs live in one
 place): the Table 2 gains of both loops, `TR_SL TR_ALPHA TR_BETA TR_LAMBDA TR_MU TR_K1 TR_K2 TR_L1_AS TR_L1_WC`
 and the same with `RT_`; the nominal vehicle `VEH_MASS VEH_ARM VEH_IXX VEH_IYY VEH_IZZ VEH_JR VEH_LIFT_B
-VEH_DRAG_D VEH_GRAVITY VEH_OMEGA_MAX`; the options `CTRL_TS` (read-only: the loop period is fixed at start-up)
-`CTRL_FF_MODE CTRL_UZ_MIN`; and the control law `CTRL_LAW` (INT32 enum: 0 stc, 1 nftstc, 2 l1-stc, 3 l1-nftstc).
+VEH_DRAG_D VEH_GRAVITY VEH_OMEGA_MAX VEH_ROTOR_TC`; the options `CTRL_TS` (read-only: the loop period is fixed at start-up)
+`CTRL_FF_MODE CTRL_UZ_MIN`; the control law `CTRL_LAW` (INT32 enum: 0 stc, 1 nftstc, 2 l1-stc, 3 l1-nftstc), the
+profile `CTRL_PROFILE` (0 paper, 1 robust) and the robust profile's elements `RB_*` (docs/robustness.md).
 Other modules add theirs with `register(...)` before the first GCS connects (the protocol needs a fixed table).
 
 Encoding. Floats are MAV_PARAM_TYPE_REAL32. Integers are MAV_PARAM_TYPE_INT32, **bytewise**: the int32's four
@@ -47,10 +48,13 @@ _LOOP = {"s_l": "SL", "alpha": "ALPHA", "beta": "BETA", "lam": "LAMBDA", "mu": "
          "a_s": "L1_AS", "omega_c": "L1_WC"}
 _VEHICLE = {"mass_kg": "MASS", "arm_m": "ARM", "ixx_kgm2": "IXX", "iyy_kgm2": "IYY", "izz_kgm2": "IZZ",
             "jr_kgm2": "JR", "lift_coeff": "LIFT_B", "drag_coeff": "DRAG_D", "gravity_mps2": "GRAVITY",
-            "omega_max_radps": "OMEGA_MAX"}
+            "omega_max_radps": "OMEGA_MAX", "rotor_tc_s": "ROTOR_TC"}
 _TOP = {"controller": "LAW", "ts_s": "TS", "ff_mode": "FF_MODE", "uz_min_frac": "UZ_MIN"}
+_ROBUST = {"rate_tau_s": "RATE_TAU", "l1_input_translation": "L1IN_TR", "l1_input_rotation": "L1IN_RT",
+           "l1_blend_radps": "BLEND_WB", "l1_filter_order": "L1_ORDER", "delay_compensation": "DELAY_CMP",
+           "delay_periods": "DELAY", "translation_omega_c": "TR_WC"}
 _PREFIX = {"translation": ("TR_", _LOOP, "translation "), "rotation": ("RT_", _LOOP, "rotation "),
-           "vehicle": ("VEH_", _VEHICLE, "nominal ")}
+           "vehicle": ("VEH_", _VEHICLE, "nominal "), "robust": ("RB_", _ROBUST, "robust profile: ")}
 READONLY_FIELDS = {("ts_s",)}
 _DOC = {"mass_kg": "mass", "arm_m": "arm length, centre to rotor", "ixx_kgm2": "inertia about body x",
         "iyy_kgm2": "inertia about body y", "izz_kgm2": "inertia about body z", "jr_kgm2": "rotor inertia",
