@@ -31,8 +31,9 @@ design and its analysis are in docs/robustness.md and `autopilot.margins`):
   link delay leaves the adaptation's loop), or that command through the nominal rotor lag G_TC (rotation) and
   the acceleration that the measured attitude gives with the lagged thrust (translation: the attitude loop's lag
   leaves it too), to which G_BLEND_WB > 0 adds the difference to the command that acted low-passed at that
-  bandwidth (rad/s), so that the adaptation still makes up for the attitude loop's lag below it. Each period the achieved pseudo-inputs (u_p, U1/m, and u_eta less what the clipping of the
-  rotor forces took) go into a ring buffer of NBUF periods;
+  bandwidth (rad/s), so that the adaptation still makes up for the attitude loop's lag below it. Each period
+  the achieved pseudo-inputs (u_p, U1/m, and u_eta less what the clipping of the rotor forces took) go into a
+  ring buffer of NBUF periods;
 * G_L1ORD_P = 2: the translation loop's L1 filter C(s) is (omega_c / (s + omega_c))^2, two stages, instead of one;
 * G_SMITH (SMITH_*): the sliding terms and the feedback linearization act on the state predicted `delay` periods
   ahead (the time the command will act) from the measurement, the buffered inputs (double integrators, or the
@@ -190,8 +191,10 @@ def _carry(G, c, y, nd, model, xs):
     dp = np.empty(3)
     de = np.empty(3)
     ip = C_LPF2_P if G[G_L1ORD_P] > 1.5 else C_LPF_P
+    # the blended predictor input took its share of the acceleration out of the translation estimate: add it back
+    blend = G[G_BLEND_WB] > 0.0 and int(G[G_L1IN_P]) == L1_INPUT_ACTUATOR
     for i in range(3):
-        dp[i] = c[ip + i]
+        dp[i] = c[ip + i] + (c[C_BLEND + i] if blend else 0.0)
         de[i] = c[C_LPF_E + i]
     lagged = model == SMITH_ACTUATOR
     idx = int(c[C_BIDX])

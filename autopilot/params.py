@@ -65,7 +65,7 @@ class RobustParams:
                                       "1 the command that acted, 2 the measured attitude's acceleration")
     l1_input_rotation: int = param(2, 0, 2, "", "rotation L1 predictor input: 0 this period's command, "
                                    "1 the command that acted, 2 that command through the rotor lag")
-    l1_blend_radps: float = param(8.0, 0.0, 100.0, "rad/s", "with l1_input_translation 2: below this bandwidth "
+    l1_blend_radps: float = param(3.0, 0.0, 100.0, "rad/s", "with l1_input_translation 2: below this bandwidth "
                                   "the translation predictor sees the command that acted (0: never)")
     l1_filter_order: int = param(2, 1, 2, "", "order of the translation loop's L1 filter (omega_c/(s+omega_c))^n")
     delay_compensation: int = param(2, 0, 2, "", "sliding terms on the state predicted to the time the command "

@@ -3,9 +3,10 @@
 Parameter table (derived from the dataclass fields of `autopilot.params`, so ranges, units and docs live in one
 place): the Table 2 gains of both loops, `TR_SL TR_ALPHA TR_BETA TR_LAMBDA TR_MU TR_K1 TR_K2 TR_L1_AS TR_L1_WC`
 and the same with `RT_`; the nominal vehicle `VEH_MASS VEH_ARM VEH_IXX VEH_IYY VEH_IZZ VEH_JR VEH_LIFT_B
-VEH_DRAG_D VEH_GRAVITY VEH_OMEGA_MAX VEH_ROTOR_TC`; the options `CTRL_TS` (read-only: the loop period is fixed at start-up)
-`CTRL_FF_MODE CTRL_UZ_MIN`; the control law `CTRL_LAW` (INT32 enum: 0 stc, 1 nftstc, 2 l1-stc, 3 l1-nftstc), the
-profile `CTRL_PROFILE` (0 paper, 1 robust) and the robust profile's elements `RB_*` (docs/robustness.md).
+VEH_DRAG_D VEH_GRAVITY VEH_OMEGA_MAX VEH_ROTOR_TC`; the options `CTRL_TS` (read-only: the loop period is fixed at
+start-up) `CTRL_FF_MODE CTRL_UZ_MIN`; the control law `CTRL_LAW` (INT32 enum: 0 stc, 1 nftstc, 2 l1-stc,
+3 l1-nftstc), the profile `CTRL_PROFILE` (0 paper, 1 robust) and the robust profile's elements `RB_*`
+(docs/robustness.md).
 Other modules add theirs with `register(...)` before the first GCS connects (the protocol needs a fixed table).
 
 Encoding. Floats are MAV_PARAM_TYPE_REAL32. Integers are MAV_PARAM_TYPE_INT32, **bytewise**: the int32's four

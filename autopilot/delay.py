@@ -1,0 +1,60 @@
+"""The loop delay of the simulator link, measured: the compensated delay the robust profile needs (`C_DELAY`).
+
+The robust profile predicts the state to the time its command will act, D_up + D_down control periods after the
+measurement it answers (`autopilot.control`). That delay is measured on the link with MAVLink's time
+synchronization (TIMESYNC, as PX4 does): the autopilot sends a request with `tc1 = 0` and its own time in `ts1`;
+the simulator answers with its time in `tc1` and `ts1` echoed; the round trip is the autopilot's time when the
+answer arrives minus the echoed `ts1`. On the autopilot's vehicle clock (the time of the latest sensor message it
+handled), a request sent while answering the measurement of step k reaches the simulator D_down periods later and
+its answer comes back with the sensor message of that step, which the autopilot sees D_up periods later still: in
+lockstep the round trip is exactly (D_up + D_down) T_s, whatever the simulator's speed.
+
+`LoopDelayEstimator` keeps the last `window` round trips and reports their median in whole periods (jitter makes
+single round trips longer or shorter by a period; losses only make samples fewer); pure, no clocks or sockets.
+"""
+from __future__ import annotations
+
+import statistics
+from collections import deque
+
+from .control import NBUF
+
+
+class LoopDelayEstimator:
+    """D_up + D_down in control periods from TIMESYNC round trips timed on the autopilot's clock (us)."""
+
+    def __init__(self, ts_s: float, window: int = 15, max_periods: int = NBUF - 1):
+        if not ts_s > 0.0:
+            raise ValueError(f"ts_s = {ts_s}: the control period must be positive")
+        if window < 1:
+            raise ValueError(f"window = {window}: keep at least one round trip")
+        self.ts_us = ts_s * 1e6
+        self.max_periods = max_periods
+        self.rtts_us: deque = deque(maxlen=window)
+        self.answers = self.ignored = 0
+
+    @staticmethod
+    def request(now_us: int) -> tuple[int, int]:
+        """(tc1, ts1) of a TIMESYNC request sent at now_us: tc1 = 0, ts1 the time in nanoseconds."""
+        return 0, int(now_us) * 1000
+
+    def on_timesync(self, tc1: int, ts1: int, now_us: int) -> bool:
+        """A TIMESYNC received at now_us (autopilot clock): an answer (tc1 != 0) to one of our requests adds a round
+        trip; requests from the other side and answers from the future are ignored. True when a sample was added."""
+        if tc1 == 0:
+            return False
+        rtt_us = now_us - ts1 / 1000.0
+        if rtt_us < 0.0:
+            self.ignored += 1
+            return False
+        self.rtts_us.append(rtt_us)
+        self.answers += 1
+        return True
+
+    @property
+    def periods(self) -> int | None:
+        """The median round trip in whole control periods, at most max_periods; None before the first answer."""
+        if not self.rtts_us:
+            return None
+        n = int(statistics.median(self.rtts_us) / self.ts_us + 0.5)
+        return min(max(n, 0), self.max_periods)

@@ -1,0 +1,140 @@
+"""The robust profile in autopilot.control: it reduces exactly to the paper with its elements off, flies a
+compensated loop delay that the paper profile does not survive, predicts the state the command will act on, and
+autopilot.delay measures that delay from TIMESYNC round trips."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from autopilot import control as ctl
+from autopilot.delay import LoopDelayEstimator
+from autopilot.params import ControllerParams, RobustParams, gain_vector, with_controller
+from sitl import dynamics as dyn
+
+from conftest import controller_buffers, measurement_from_truth
+
+TS = 0.01
+
+
+def params(law, profile="paper", **robust):
+    p = with_controller(ControllerParams(), law)
+    return dataclasses.replace(p, profile=profile, robust=dataclasses.replace(p.robust, **robust))
+
+
+def fly(G, P, hover, n, delay=0, p0=(0.0, 0.0, 5.0), ref=(0.0, 0.0, 5.0), F=None, comp=None):
+    """The kernels in closed loop on the paper plant, commands delayed `delay` periods (C_DELAY = comp, default
+    the delay); returns the truth positions and the diagnostics per step."""
+    S = dyn.initial_state(dyn.MODEL_PAPER, pos=p0, rotor_radps=hover)[None, :].copy()
+    U = dyn.healthy_inputs(1)
+    U[0, 0:4] = hover
+    if F is not None:
+        U[0, dyn.U_FEXT:dyn.U_FEXT + 3] = F
+    T = np.zeros((1, dyn.NT))
+    C, Y, R, W, D = controller_buffers()
+    R[0, 0:3] = ref
+    queue = [np.full(4, hover)] * delay
+    pos, diag = np.empty((n, 3)), np.empty((n, ctl.ND))
+    for k in range(n):
+        C[0, ctl.C_DELAY] = delay if comp is None else comp
+        dyn.observe(dyn.MODEL_PAPER, S, P, U, T)
+        measurement_from_truth(T, Y)
+        pos[k] = T[0, 0:3]
+        ctl.step(G, C, Y, R, W, D)
+        diag[k] = D[0]
+        queue.append(W[0].copy())
+        U[0, 0:4] = queue.pop(0)
+        dyn.step(dyn.MODEL_PAPER, S, P, U, TS, 10)
+    return pos, diag
+
+
+@pytest.mark.parametrize("law", ["stc", "nftstc", "l1-stc", "l1-nftstc"])
+def test_robust_with_every_element_off_is_the_paper_bit_for_bit(P, hover_radps, law):
+    """profile robust with the filter, predictor inputs, second filter stage, blend and compensation off and
+    Table 2's omega_c: the same rotor commands and diagnostics as the paper profile, exactly, over 5 s from 2 m
+    away with a disturbance (the paper's arithmetic is untouched by the robust code)."""
+    off = dict(rate_tau_s=0.0, l1_input_translation=0, l1_input_rotation=0, l1_filter_order=1,
+               l1_blend_radps=0.0, delay_compensation=0, translation_omega_c=10.0)
+    paper = fly(gain_vector(params(law)), P, hover_radps, 500, p0=(2.0, -1.0, 4.0), F=np.array([2.0, 1.0, 0.0]))
+    robust = fly(gain_vector(params(law, "robust", **off)), P, hover_radps, 500, p0=(2.0, -1.0, 4.0),
+                 F=np.array([2.0, 1.0, 0.0]))
+    assert np.array_equal(paper[0], robust[0]) and np.array_equal(paper[1], robust[1])
+
+
+def test_paper_profile_packs_no_robust_element():
+    G = gain_vector(params("l1-nftstc", "paper", rate_tau_s=0.5, delay_periods=3.0))
+    for i in (ctl.G_RATE_TAU, ctl.G_L1IN_P, ctl.G_L1IN_E, ctl.G_SMITH, ctl.G_BLEND_WB):
+        assert G[i] == 0.0
+    assert G[ctl.G_L1ORD_P] == 1.0 and G[ctl.G_DELAY] == -1.0 and G[ctl.G_WC] == 10.0
+
+
+@pytest.mark.parametrize("law", ["l1-stc", "l1-nftstc"])
+def test_robust_l1_holds_a_disturbance_through_a_loop_delay(P, hover_radps, vehicle, law):
+    """12 periods of loop delay (a 60 ms one-way link) and a constant 4 N push: the robust profile, told the
+    delay, holds the position within 2 cm and estimates the push (d_hat -> F/m, e^(-a_s T_s) of it as the
+    discrete law settles); the paper profile loses the vehicle."""
+    F = np.array([4.0, -2.0, 0.0])
+    pos, diag = fly(gain_vector(params(law, "robust")), P, hover_radps, 2000, delay=12, F=F)
+    assert np.abs(pos[-500:] - [0.0, 0.0, 5.0]).max() < 0.02
+    k = np.exp(-5.0 * TS)
+    assert_allclose(diag[-500:, ctl.D_DHP:ctl.D_DHP + 2].mean(axis=0), k * F[:2] / vehicle.mass_kg, rtol=0.05)
+    paper, _ = fly(gain_vector(params(law)), P, hover_radps, 2000, delay=12, F=F)
+    assert not np.all(np.abs(paper - [0.0, 0.0, 5.0]) < 1.0)
+
+
+def test_prediction_is_the_state_the_command_acts_on(P, hover_radps):
+    """With the compensation on, the error the sliding terms see at step k is that of the state at k + D (the
+    command's time): over a 1 m move with D = 10, within 3 % of how far the vehicle moves in those D periods."""
+    d = 10
+    pos, diag = fly(gain_vector(params("l1-nftstc", "robust")), P, hover_radps, 600, delay=d, p0=(1.0, 0.0, 5.0))
+    predicted = diag[:-d, ctl.D_EP]  # the reference is X = 0: the predicted X
+    actual = pos[d:, 0]
+    moved = np.abs(pos[d:, 0] - pos[:-d, 0])
+    k = slice(50, 400)  # after the first buffered periods, while it moves
+    assert moved[k].max() > 0.05
+    assert np.abs(predicted[k] - actual[k]).max() < 0.03 * moved[k].max()
+    # without the compensation the sliding terms see the measurement itself
+    pos0, diag0 = fly(gain_vector(params("l1-nftstc", "robust", delay_compensation=0)), P, hover_radps, 600,
+                      delay=d, p0=(1.0, 0.0, 5.0))
+    assert np.array_equal(diag0[:, ctl.D_EP], pos0[:, 0])
+
+
+# ---------------------------------------------------------------- the loop delay, measured
+
+def test_delay_estimator_reads_the_round_trip_in_periods():
+    """Round trips of exactly D periods on the autopilot's clock give D; jitter of a period on a minority of them
+    does not move the median; requests from the other side and answers from the future are ignored."""
+    est = LoopDelayEstimator(TS, window=9)
+    assert est.periods is None
+    for k in range(20):
+        tc1, ts1 = est.request(k * 10_000)
+        assert tc1 == 0 and ts1 == k * 10_000_000
+        assert est.on_timesync(7, ts1, k * 10_000 + 120_000)
+    assert est.periods == 12
+    for k in range(4):  # a third of the window one period longer
+        est.on_timesync(7, k * 10_000_000, k * 10_000 + 130_000)
+    assert est.periods == 12
+    assert not est.on_timesync(0, 5, 10_000)  # a request, not an answer
+    assert not est.on_timesync(7, 10**12, 10_000)  # an answer from the future
+    assert est.ignored == 1
+
+
+def test_delay_estimator_caps_at_the_buffer_and_checks_its_inputs():
+    est = LoopDelayEstimator(TS)
+    est.on_timesync(1, 0, 10_000_000)
+    assert est.periods == ctl.NBUF - 1
+    with pytest.raises(ValueError):
+        LoopDelayEstimator(0.0)
+    with pytest.raises(ValueError):
+        LoopDelayEstimator(TS, window=0)
+
+
+def test_robust_params_validate_through_the_config_loader():
+    from l1quad.config import ConfigError, build
+    with pytest.raises(ConfigError):
+        build(ControllerParams, {"profile": "fast"}, "test")
+    p = build(ControllerParams, {"profile": "robust", "robust": {"delay_periods": 12.0}}, "test")
+    assert p.profile == "robust" and p.robust == dataclasses.replace(RobustParams(), delay_periods=12.0)
+    assert gain_vector(p)[ctl.G_DELAY] == 12.0
