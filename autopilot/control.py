@@ -7,7 +7,9 @@ Arrays (float64, Z-up frames: world NWU, body FLU, ZYX Euler angles):
 
 * `G` gains and nominal vehicle, shape (NG,), indices G_* (built by `autopilot.params.ControllerParams`).
 * `C` controller state, shape (n, NC): L1 predictors, super-twisting integrals, L1 filters, previous attitude
-  command (for its finite-difference rates) and the previous rotor commands (for the gyroscopic term).
+  command (for its finite-difference rates) and the previous rotor commands (for the gyroscopic term); the robust
+  profile's memory (rotor-lag model, ring buffer of achieved inputs, second filter stage, blend); and one input,
+  C[:, C_DELAY], the measured loop delay (periods), which the caller writes before each step.
 * `Y` measurement, shape (n, 12): position (m), velocity (m/s), Euler angles (rad), Euler-angle rates (rad/s).
 * `R` reference, shape (n, 10): p_d (m), v_d (m/s), a_d (m/s^2), psi_d (rad).
 * `W` output rotor-speed commands, shape (n, 4), rad/s, within [0, omega_max].
@@ -38,7 +40,7 @@ design and its analysis are in docs/robustness.md and `autopilot.margins`):
 * G_SMITH (SMITH_*): the sliding terms and the feedback linearization act on the state predicted `delay` periods
   ahead (the time the command will act) from the measurement, the buffered inputs (double integrators, or the
   rotor lag and the attitude) and the filtered L1 estimates, against the reference extrapolated to that time
-  (second order in v_d, a_d).
+  (second order in v_d, a_d); D_EP, D_EV, D_EE then hold the errors of that predicted state.
 
 `delay` is the compensated loop delay in control periods: D_up + D_down, a command acting that many periods after
 the state it answers. It is G_DELAY when G_DELAY >= 0 (configured), else the input C[:, C_DELAY] the caller
@@ -68,7 +70,7 @@ SURFACE_NFT = 1
 # controller state (C_DELAY is an input: the measured loop delay, periods)
 (C_XHAT_P, C_XHAT_E, C_NU_P, C_NU_E, C_LPF_P, C_LPF_E, C_ETAD, C_ETADD, C_INIT,
  C_WPREV) = 0, 6, 12, 15, 18, 21, 24, 27, 30, 31
-C_DELAY, C_LAG, C_BIDX, C_LPF2_P, C_BLEND, C_BUF = 35, 36, 40, 41, 44, 47
+C_RINIT, C_DELAY, C_LAG, C_BIDX, C_LPF2_P, C_BLEND, C_BUF = 35, 36, 37, 41, 42, 45, 48
 NBUF = 32  # periods of achieved-wrench history: compensates loop delays up to NBUF - 1 periods
 BUF_W = 7  # per period: u_p (m/s^2, 3), thrust acceleration U1/m (m/s^2), achieved u_eta (rad/s^2, 3)
 B_UP, B_T, B_UE = 0, 3, 4
@@ -158,11 +160,11 @@ def _lag_constants(ts, tc):
 
 
 @njit(cache=True, inline="always")
-def _thrust_acc(thrust, ph, th, ps, g):
-    """World acceleration (m/s^2) of the thrust acceleration `thrust` along body z at Euler angles ph, th, ps, with
-    gravity: the paper's translational equations (1)-(3) without disturbance."""
+def _thrust_dir(ph, th, ps):
+    """The body z axis in the world at Euler angles ph, th, ps: a thrust acceleration T along it accelerates the
+    vehicle by T times this, less gravity (the paper's translational equations (1)-(3))."""
     cf, sf, ct, st, cp, sp = math.cos(ph), math.sin(ph), math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
-    return (cf * st * cp + sf * sp) * thrust, (cf * st * sp - sf * cp) * thrust, cf * ct * thrust - g
+    return cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct
 
 
 @njit(cache=True)
@@ -173,6 +175,17 @@ def _delay_periods(G, c):
         return 0
     nd = int(d + 0.5)
     return nd if nd < NBUF else NBUF - 1
+
+
+@njit(cache=True, inline="always")
+def _advance(xs, i, p0, p1, p2, v0, v1, v2, ts, h2):
+    """One period of three axes: xs[i:i+3] += rate ts + p h2 (rates xs[i+3:i+6]), then the rates += v ts."""
+    xs[i] += xs[i + 3] * ts + p0 * h2
+    xs[i + 1] += xs[i + 4] * ts + p1 * h2
+    xs[i + 2] += xs[i + 5] * ts + p2 * h2
+    xs[i + 3] += v0 * ts
+    xs[i + 4] += v1 * ts
+    xs[i + 5] += v2 * ts
 
 
 @njit(cache=True)
@@ -188,20 +201,17 @@ def _carry(G, c, y, nd, model, xs):
     for i in range(12):
         xs[i] = y[i]
     a0, a1, a2, a3 = c[C_LAG], c[C_LAG + 1], c[C_LAG + 2], c[C_LAG + 3]
-    dp = np.empty(3)
-    de = np.empty(3)
     ip = C_LPF2_P if G[G_L1ORD_P] > 1.5 else C_LPF_P
     # the blended predictor input took its share of the acceleration out of the translation estimate: add it back
-    blend = G[G_BLEND_WB] > 0.0 and int(G[G_L1IN_P]) == L1_INPUT_ACTUATOR
-    for i in range(3):
-        dp[i] = c[ip + i] + (c[C_BLEND + i] if blend else 0.0)
-        de[i] = c[C_LPF_E + i]
+    bl = 1.0 if G[G_BLEND_WB] > 0.0 and int(G[G_L1IN_P]) == L1_INPUT_ACTUATOR else 0.0
+    dpx, dpy, dpz = c[ip] + bl * c[C_BLEND], c[ip + 1] + bl * c[C_BLEND + 1], c[ip + 2] + bl * c[C_BLEND + 2]
+    de0, de1, de2 = c[C_LPF_E], c[C_LPF_E + 1], c[C_LPF_E + 2]
     lagged = model == SMITH_ACTUATOR
     idx = int(c[C_BIDX])
     h2 = 0.5 * ts * ts
+    nx0, ny0, nz0 = _thrust_dir(xs[6], xs[7], xs[8])
     for k in range(nd, 0, -1):
         b = C_BUF + ((idx - k) % NBUF) * BUF_W
-        ph0, th0, ps0 = xs[6], xs[7], xs[8]
         if lagged:
             a0, tv, tp = _lag(a0, c[b + B_T], el, mv, mp)
             a1, v1, p1 = _lag(a1, c[b + B_UE], el, mv, mp)
@@ -211,36 +221,25 @@ def _carry(G, c, y, nd, model, xs):
             v1 = p1 = c[b + B_UE]
             v2 = p2 = c[b + B_UE + 1]
             v3 = p3 = c[b + B_UE + 2]
-        xs[6] = ph0 + xs[9] * ts + (p1 + de[0]) * h2
-        xs[7] = th0 + xs[10] * ts + (p2 + de[1]) * h2
-        xs[8] = ps0 + xs[11] * ts + (p3 + de[2]) * h2
-        xs[9] += (v1 + de[0]) * ts
-        xs[10] += (v2 + de[1]) * ts
-        xs[11] += (v3 + de[2]) * ts
-        if lagged:
-            vx0, vy0, vz0 = _thrust_acc(tv, ph0, th0, ps0, g)
-            vx1, vy1, vz1 = _thrust_acc(tv, xs[6], xs[7], xs[8], g)
-            px0, py0, pz0 = _thrust_acc(tp, ph0, th0, ps0, g)
-            px1, py1, pz1 = _thrust_acc(tp, xs[6], xs[7], xs[8], g)
-            ax, ay, az = 0.5 * (vx0 + vx1), 0.5 * (vy0 + vy1), 0.5 * (vz0 + vz1)
-            bx, by, bz = (2.0 * px0 + px1) / 3.0, (2.0 * py0 + py1) / 3.0, (2.0 * pz0 + pz1) / 3.0
+        _advance(xs, 6, p1 + de0, p2 + de1, p3 + de2, v1 + de0, v2 + de1, v3 + de2, ts, h2)
+        if lagged:  # the thrust along the attitude at both ends of the period
+            nx1, ny1, nz1 = _thrust_dir(xs[6], xs[7], xs[8])
+            ax, ay, az = 0.5 * tv * (nx0 + nx1), 0.5 * tv * (ny0 + ny1), 0.5 * tv * (nz0 + nz1) - g
+            bx, by = tp * (2.0 * nx0 + nx1) / 3.0, tp * (2.0 * ny0 + ny1) / 3.0
+            bz = tp * (2.0 * nz0 + nz1) / 3.0 - g
+            nx0, ny0, nz0 = nx1, ny1, nz1
         else:
             ax = bx = c[b + B_UP]
             ay = by = c[b + B_UP + 1]
             az = bz = c[b + B_UP + 2]
-        xs[0] += xs[3] * ts + (bx + dp[0]) * h2
-        xs[1] += xs[4] * ts + (by + dp[1]) * h2
-        xs[2] += xs[5] * ts + (bz + dp[2]) * h2
-        xs[3] += (ax + dp[0]) * ts
-        xs[4] += (ay + dp[1]) * ts
-        xs[5] += (az + dp[2]) * ts
+        _advance(xs, 0, bx + dpx, by + dpy, bz + dpz, ax + dpx, ay + dpy, az + dpz, ts, h2)
 
 
 @njit(cache=True)
-def _actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e):
+def _actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e, w):
     """After the mixing: this period's achieved inputs into the ring buffer, the rotor-lag model advanced with the
     inputs that acted on the measured state (nd periods old), and the L1 predictors fed as G_L1IN_P / G_L1IN_E say
-    (y: the measurement; l1p, l1e: this step's translation and rotation d_hat)."""
+    (y: the measurement; l1p, l1e: this step's translation and rotation d_hat; w: scratch (3,))."""
     ts, m, L = G[G_TS], G[G_M], G[G_L]
     f0, f1, f2, f3 = d[D_F], d[D_F + 1], d[D_F + 2], d[D_F + 3]
     idx = int(c[C_BIDX])
@@ -256,22 +255,21 @@ def _actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e):
     c[C_BIDX] = float((idx + 1) % NBUF)
     el, mv, mp = _lag_constants(ts, G[G_TC])
     c[C_LAG], tv, _ = _lag(c[C_LAG], c[bo + B_T], el, mv, mp)
-    w = np.empty(3)
-    for i in range(3):
-        c[C_LAG + 1 + i], w[i], _ = _lag(c[C_LAG + 1 + i], c[bo + B_UE + i], el, mv, mp)
     mode_p, mode_e = int(G[G_L1IN_P]), int(G[G_L1IN_E])
     if mode_p == L1_INPUT_DELAYED:
         _l1_predict(G, 0, c, C_XHAT_P, y[0:3], y[3:6], c[bo + B_UP:bo + B_UP + 3], l1p, ts)
     elif mode_p == L1_INPUT_ACTUATOR:
         h = 0.5 * ts
-        acc = np.empty(3)
-        acc[0], acc[1], acc[2] = _thrust_acc(tv, y[6] + h * y[9], y[7] + h * y[10], y[8] + h * y[11], G[G_G])
+        nx, ny, nz = _thrust_dir(y[6] + h * y[9], y[7] + h * y[10], y[8] + h * y[11])
+        w[0], w[1], w[2] = tv * nx, tv * ny, tv * nz - G[G_G]
         if G[G_BLEND_WB] > 0.0:  # below the blend bandwidth the predictor sees the command (the paper's L1)
             eb = math.exp(-G[G_BLEND_WB] * ts)
             for i in range(3):
-                c[C_BLEND + i] = eb * c[C_BLEND + i] + (1.0 - eb) * (c[bo + B_UP + i] - acc[i])
-                acc[i] += c[C_BLEND + i]
-        _l1_predict(G, 0, c, C_XHAT_P, y[0:3], y[3:6], acc, l1p, ts)
+                c[C_BLEND + i] = eb * c[C_BLEND + i] + (1.0 - eb) * (c[bo + B_UP + i] - w[i])
+                w[i] += c[C_BLEND + i]
+        _l1_predict(G, 0, c, C_XHAT_P, y[0:3], y[3:6], w, l1p, ts)
+    for i in range(3):
+        c[C_LAG + 1 + i], w[i], _ = _lag(c[C_LAG + 1 + i], c[bo + B_UE + i], el, mv, mp)
     if mode_e == L1_INPUT_DELAYED:
         _l1_predict(G, G_ROT, c, C_XHAT_E, y[6:9], y[9:12], c[bo + B_UE:bo + B_UE + 3], l1e, ts)
     elif mode_e == L1_INPUT_ACTUATOR:
@@ -294,19 +292,39 @@ def step(G, C, Y, R, W, D):
     smith = int(G[G_SMITH])
     buffered = in_p != L1_INPUT_COMMAND or in_e != L1_INPUT_COMMAND or smith != SMITH_OFF
     ef = math.exp(-ts / G[G_RATE_TAU]) if G[G_RATE_TAU] > 0.0 else 0.0
-    dh = np.empty(9)
-    dhp = np.empty(9)
-    up = np.empty(3)
-    ue = np.empty(3)
-    eta_d = np.empty(3)
-    xs = np.empty(12)
-    rr = np.empty(10)
+    scratch = np.empty(52)  # one allocation per call for every work array (views of it)
+    dh = scratch[0:9]
+    dhp = scratch[9:18]
+    up = scratch[18:21]
+    ue = scratch[21:24]
+    eta_d = scratch[24:27]
+    xs = scratch[27:39]
+    rr = scratch[39:49]
+    sc3 = scratch[49:52]
     for v in range(n):
         c = C[v]
         y = Y[v]
         r = R[v]
         d = D[v]
         nd = _delay_periods(G, c) if buffered else 0
+        if not (buffered or G[G_L1ORD_P] > 1.5):
+            if c[C_RINIT] != 0.0:
+                c[C_RINIT] = 0.0  # so that switching the robust profile on again starts its memory afresh
+        elif c[C_RINIT] < 0.5:
+            # the robust profile's memory starts at hover (the thrust that holds the weight, no angular
+            # acceleration), also when the profile is switched on in flight
+            for k in range(NBUF):
+                for i in range(BUF_W):
+                    c[C_BUF + k * BUF_W + i] = 0.0
+                c[C_BUF + k * BUF_W + B_T] = g
+            c[C_LAG] = g
+            for i in range(1, 4):
+                c[C_LAG + i] = 0.0
+            c[C_BIDX] = 0.0
+            for i in range(3):
+                c[C_LPF2_P + i] = c[C_LPF_P + i]
+                c[C_BLEND + i] = 0.0
+            c[C_RINIT] = 1.0
         x, rx = y, r  # the state and the reference the sliding terms and the linearization act on
         if smith != SMITH_OFF and nd > 0 and c[C_INIT] > 0.5:
             # the state and the reference at the time this step's command will act
@@ -328,18 +346,6 @@ def step(G, C, Y, R, W, D):
             for i in range(6):
                 c[C_XHAT_P + i] = y[i]
                 c[C_XHAT_E + i] = y[6 + i]
-            if buffered:  # hover: the thrust that holds the weight, no angular acceleration
-                for k in range(NBUF):
-                    for i in range(BUF_W):
-                        c[C_BUF + k * BUF_W + i] = 0.0
-                    c[C_BUF + k * BUF_W + B_T] = g
-                c[C_LAG] = g
-                for i in range(1, 4):
-                    c[C_LAG + i] = 0.0
-                c[C_BIDX] = 0.0
-            for i in range(3):
-                c[C_LPF2_P + i] = 0.0
-                c[C_BLEND + i] = 0.0
         # ---- translation loop
         for i in range(3):
             e = pos[i] - rx[i]
@@ -464,7 +470,7 @@ def step(G, C, Y, R, W, D):
             c[C_WPREV + i] = w
         d[D_SAT] = sat
         if buffered:
-            _actuated(G, c, d, up, ue, U2, U3, U4, nd, y, dhp, dh)
+            _actuated(G, c, d, up, ue, U2, U3, U4, nd, y, dhp, dh, sc3)
 
 
 def new_state(n: int = 1) -> np.ndarray:

@@ -13,7 +13,8 @@ x'' = g theta, the rotor lag T_c on the commanded pseudo-acceleration) discretiz
 Being linear, each step is turned into matrices by applying it to unit vectors. The link delays D_up periods on
 the measurement and D_down on the command; only their sum matters for the eigenvalues.
 
-Units: pseudo-accelerations in m/s^2 (translation) and rad/s^2 (rotation); T_s, tc in s.
+Units: pseudo-accelerations in m/s^2 (translation) and rad/s^2 (rotation); T_s, tc in s. The steps are applied to
+many probe vectors at once (each value a numpy row): no value is ever updated in place.
 """
 from __future__ import annotations
 
@@ -187,7 +188,7 @@ class ChannelModel:
         a = s["lag"]
         d_t = _estimate(self.translation, s, "t")
         if "blend" in s.ix:
-            d_t += s["blend"]
+            d_t = d_t + s["blend"]
         d_r = _estimate(self.rotation, s, "r")
         lagged = self.smith == 2
         h2 = 0.5 * ts * ts
@@ -231,7 +232,7 @@ class ChannelModel:
             o["etad"], o["etadd"] = eta_d, rate_d
             u = _smc(ro, ts, s, o, "r", ang - eta_d, rate - rate_d, acc_d)
             r_dm, r_dum, ul1 = _l1(ro, ts, s, o, "r", y[2], y[3])
-            u += ul1
+            u = u + ul1
         # the predictors advance over the period the measurement starts, with the input that acted in it
         acting, acting_t, lag_mv = u, u_t, 0.0
         if self.buffered:
@@ -254,7 +255,7 @@ class ChannelModel:
                 if self.blend_radps > 0.0:
                     eb = math.exp(-self.blend_radps * ts)
                     o["blend"] = eb * s["blend"] + (1.0 - eb) * (acting_t - t_in)
-                    t_in += o["blend"]
+                    t_in = t_in + o["blend"]
             _l1_advance(tr, ts, s, o, "t", y[0], y[1], t_in, t_dm, t_dum)
         if ro is not None:
             r_in = (u, acting, lag_mv)[self.l1_input_rotation]
@@ -265,19 +266,20 @@ class ChannelModel:
     def closed_loop(self, d_up: int, d_down: int = 0):
         """(names, A, Bn, Cu, Du) of the closed loop with d_up periods of delay on the measurement and d_down on the
         command: z(k+1) = A z(k) + Bn n(k), u(k) = Cu z(k) + Du n(k), z = [plant, controller, measurement buffer,
-        command buffer], n the noise on the measurement (p, v, angle, rate), u the command computed."""
+        command buffer], n the noise on the measurement (p, v, angle, rate), u the command computed. The step is
+        linear, so it is applied to every unit vector at once (the columns of an identity)."""
         pn, Ad, Bd, measured = self.plant()
         yb = tuple(f"y{j}_{i}" for j in range(d_up) for i in range(4))
         ub = tuple(f"u{j}" for j in range(d_down))
         names = tuple(pn) + self.controller_states() + yb + ub
         n, npl = len(names), len(pn)
 
-        def step(z, noise):
-            s, o = _Vec(names, z), _Vec(names, z.copy())
+        def step(Z, noise):
+            s, o = _Vec(names, Z), _Vec(names, Z.copy())
             meas = [(s[m] if m is not None else 0.0) + noise[i] for i, m in enumerate(measured)]
             y = [s[f"y{d_up - 1}_{i}"] for i in range(4)] if d_up else meas
             u = self.control(s, o, y)
-            o.v[:npl] = Ad @ z[:npl] + Bd * (s[f"u{d_down - 1}"] if d_down else u)
+            o.v[:npl] = Ad @ Z[:npl] + np.outer(Bd, s[f"u{d_down - 1}"] if d_down else u)
             for j in range(d_up - 1, -1, -1):
                 for i in range(4):
                     o[f"y{j}_{i}"] = s[f"y{j - 1}_{i}"] if j else meas[i]
@@ -285,13 +287,9 @@ class ChannelModel:
                 o[f"u{j}"] = s[f"u{j - 1}"] if j else u
             return o.v, u
 
-        A, Bn, Cu, Du = np.empty((n, n)), np.empty((n, 4)), np.empty(n), np.empty(4)
-        eye, zero4 = np.eye(n), np.zeros(4)
-        for i in range(n):
-            A[:, i], Cu[i] = step(eye[i].copy(), zero4)
-        for i in range(4):
-            Bn[:, i], Du[i] = step(np.zeros(n), np.eye(4)[i])
-        return names, A, Bn, Cu, Du
+        A, Cu = step(np.eye(n), np.zeros((4, n)))
+        Bn, Du = step(np.zeros((n, 4)), np.eye(4))
+        return names, A, Bn, np.asarray(Cu, dtype=float) + np.zeros(n), np.asarray(Du, dtype=float) + np.zeros(4)
 
     def open_loop(self):
         """(A, B, C, D) of the loop broken at the plant input: input the applied command, output the command the
@@ -300,15 +298,12 @@ class ChannelModel:
         names = tuple(pn) + self.controller_states()
         n, npl = len(names), len(pn)
 
-        def step(z, ua):
-            s, o = _Vec(names, z), _Vec(names, z.copy())
+        def step(Z, ua):
+            s, o = _Vec(names, Z), _Vec(names, Z.copy())
             u = self.control(s, o, [s[m] if m is not None else 0.0 for m in measured])
-            o.v[:npl] = Ad @ z[:npl] + Bd * ua
-            return o.v, u
+            o.v[:npl] = Ad @ Z[:npl] + np.outer(Bd, ua)
+            return o.v, np.asarray(u, dtype=float) + np.zeros(Z.shape[1])
 
-        A, C = np.empty((n, n)), np.empty(n)
-        eye = np.eye(n)
-        for i in range(n):
-            A[:, i], C[i] = step(eye[i].copy(), 0.0)
-        B, D = step(np.zeros(n), 1.0)
-        return A, B[:, None], C[None, :], np.array([[D]])
+        A, C = step(np.eye(n), np.zeros(n))
+        B, D = step(np.zeros((n, 1)), np.ones(1))
+        return A, B, C[None, :], D[None, :]

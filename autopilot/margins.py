@@ -139,19 +139,19 @@ def spectral_radius(model: ChannelModel, total_delay: int) -> float:
     """Largest eigenvalue modulus of the closed loop with `total_delay` periods of link delay. Eigenvalues at 1
     exactly (within 1e-9) are integrators that no feedback reaches (a position without position feedback, a
     super-twisting integral with k2 = 0): neutral whatever the delay, they are left out."""
-    ev = np.linalg.eigvals(model.closed_loop(total_delay)[1])
+    ev = np.linalg.eigvals(model.closed_loop(0, total_delay)[1])  # the delay on the command: fewer states
     ev = ev[np.abs(ev - 1.0) > 1e-9]
     return float(np.max(np.abs(ev))) if ev.size else 0.0
 
 
 def _with_delay(model: ChannelModel, d: int, matched: bool) -> ChannelModel:
-    return dataclasses.replace(model, comp_delay=d) if matched else model
+    return dataclasses.replace(model, comp_delay=min(d, ctl.NBUF - 1)) if matched else model
 
 
 def delay_margin(model: ChannelModel, max_delay: int = 40, matched: bool = False, tol: float = 1e-9) -> int:
     """Largest total delay D (periods) such that the loop is stable (spectral radius < 1) for every delay 0..D;
     -1 when unstable without delay, max_delay when stable up to there. `matched`: the compensated delay follows
-    the link delay (a delay measured exactly), else it stays the model's comp_delay."""
+    the link delay (a delay measured exactly) up to the kernel's NBUF - 1, else it stays the model's comp_delay."""
     for d in range(max_delay + 1):
         if spectral_radius(_with_delay(model, d, matched), d) >= 1.0 - tol:
             return d - 1
@@ -166,6 +166,8 @@ def bounded_margin(G, channel: str, amp_translation: Amplitudes, amp_rotation: A
     for st in scales:
         for sr in scales:
             m = channel_model(G, channel, amp_translation.scaled(st), amp_rotation.scaled(sr), tc_s=tc_s)
+            if best >= 0 and spectral_radius(m, best + 1) >= 1.0 - 1e-9:
+                continue  # its margin is at most the best so far
             best = max(best, delay_margin(m, max_delay))
     return best
 
@@ -201,7 +203,7 @@ def noise_response(model: ChannelModel, total_delay: int, sigma) -> dict:
     """Steady-state standard deviations that white measurement noise of standard deviation sigma = (p, v, angle,
     rate) per sample causes: of the command 'u' (pseudo-acceleration) and of every state of the closed loop by
     name (`ChannelModel.closed_loop`). The loop must be stable."""
-    names, A, Bn, Cu, Du = model.closed_loop(total_delay)
+    names, A, Bn, Cu, Du = model.closed_loop(0, total_delay)
     S = np.diag(np.square(np.asarray(sigma, dtype=float)))
     X = solve_discrete_lyapunov(A, Bn @ S @ Bn.T)
     out = {nm: float(math.sqrt(max(X[i, i], 0.0))) for i, nm in enumerate(names)}

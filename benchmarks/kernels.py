@@ -1,4 +1,5 @@
-"""Per-call cost of the hot kernels at one vehicle and on a batch: controller step, plant step (10 RK4 substeps).
+"""Per-call cost of the hot kernels at one vehicle and on a batch: controller step (the paper profile, and the
+robust profile compensating a 12-period loop delay), plant step (10 RK4 substeps).
 
 Run: .venv/bin/python benchmarks/kernels.py   (prints a table; --json FILE writes the figures)
 Measured with time.perf_counter over many calls after a warm-up call (numba compiled and cached).
@@ -6,6 +7,7 @@ Measured with time.perf_counter over many calls after a warm-up call (numba comp
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -33,9 +35,11 @@ def main() -> None:
     P = veh.to_array()
     rows = {}
     for nveh in (1, 1000):
-        for name in ("l1-nftstc", "stc"):
-            G = gain_vector(with_controller(ControllerParams(), name))
+        for name, profile in (("l1-nftstc", "paper"), ("stc", "paper"), ("l1-nftstc", "robust")):
+            p = dataclasses.replace(with_controller(ControllerParams(), name), profile=profile)
+            G = gain_vector(p)
             C = ctl.new_state(nveh)
+            C[:, ctl.C_DELAY] = 12.0
             Y = np.zeros((nveh, 12))
             R = np.zeros((nveh, 10))
             R[:, 2] = 1.0
@@ -43,7 +47,7 @@ def main() -> None:
             D = np.zeros((nveh, ctl.ND))
             us = per_call_us(lambda G=G, C=C, Y=Y, R=R, W=W, D=D: ctl.step(G, C, Y, R, W, D),
                              20000 if nveh == 1 else 200)
-            rows[f"controller {name} step, n={nveh}"] = us
+            rows[f"controller {name} {profile} step, n={nveh}"] = us
         for model_name, model in dyn.MODELS.items():
             S = np.repeat(dyn.initial_state(model, (0, 0, 5), 0, veh.hover_radps())[None, :], nveh, axis=0)
             U = dyn.healthy_inputs(nveh)

@@ -138,3 +138,25 @@ def test_robust_params_validate_through_the_config_loader():
     p = build(ControllerParams, {"profile": "robust", "robust": {"delay_periods": 12.0}}, "test")
     assert p.profile == "robust" and p.robust == dataclasses.replace(RobustParams(), delay_periods=12.0)
     assert gain_vector(p)[ctl.G_DELAY] == 12.0
+
+
+def test_switching_to_the_robust_profile_in_flight_is_bumpless(P, hover_radps):
+    """A GCS may switch CTRL_PROFILE in flight without a reset: the robust memory (wrench history, lag model,
+    second filter stage) starts from hover and the vehicle, holding under a push, moves by less than 5 mm."""
+    S = dyn.initial_state(dyn.MODEL_PAPER, pos=(0.0, 0.0, 5.0), rotor_radps=hover_radps)[None, :].copy()
+    U = dyn.healthy_inputs(1)
+    U[0, dyn.U_FEXT:dyn.U_FEXT + 3] = (3.0, 0.0, 0.0)
+    T = np.zeros((1, dyn.NT))
+    C, Y, R, W, D = controller_buffers()
+    R[0, 2] = 5.0
+    paper, robust = gain_vector(params("l1-nftstc")), gain_vector(params("l1-nftstc", "robust"))
+    pos = []
+    for k in range(1500):
+        dyn.observe(dyn.MODEL_PAPER, S, P, U, T)
+        measurement_from_truth(T, Y)
+        pos.append(T[0, 0:3].copy())
+        ctl.step(paper if k < 1000 else robust, C, Y, R, W, D)
+        U[0, 0:4] = W[0]
+        dyn.step(dyn.MODEL_PAPER, S, P, U, TS, 10)
+    pos = np.array(pos)
+    assert np.abs(pos[1000:] - pos[999]).max() < 5e-3
