@@ -10,7 +10,10 @@ its answer comes back with the sensor message of that step, which the autopilot 
 lockstep the round trip is exactly (D_up + D_down) T_s, whatever the simulator's speed.
 
 `LoopDelayEstimator` keeps the last `window` round trips and reports their median in whole periods (jitter makes
-single round trips longer or shorter by a period; losses only make samples fewer); pure, no clocks or sockets.
+single round trips longer or shorter by a period; losses only make samples fewer), less `reply_lag_periods`: on
+our simulator link the answer rides in the sensor bundle after the step at which the request arrived (a request
+that arrives with the command of step k, which acts over period k, is answered in bundle k + 1: one period of round
+trip with no delay at all; `autopilot.flight` says 1). Pure, no clocks or sockets.
 """
 from __future__ import annotations
 
@@ -23,13 +26,14 @@ from .control import NBUF
 class LoopDelayEstimator:
     """D_up + D_down in control periods from TIMESYNC round trips timed on the autopilot's clock (us)."""
 
-    def __init__(self, ts_s: float, window: int = 15, max_periods: int = NBUF - 1):
+    def __init__(self, ts_s: float, window: int = 15, max_periods: int = NBUF - 1, reply_lag_periods: int = 0):
         if not ts_s > 0.0:
             raise ValueError(f"ts_s = {ts_s}: the control period must be positive")
         if window < 1:
             raise ValueError(f"window = {window}: keep at least one round trip")
         self.ts_us = ts_s * 1e6
         self.max_periods = max_periods
+        self.reply_lag = reply_lag_periods
         self.rtts_us: deque = deque(maxlen=window)
         self.answers = self.ignored = 0
 
@@ -53,8 +57,9 @@ class LoopDelayEstimator:
 
     @property
     def periods(self) -> int | None:
-        """The median round trip in whole control periods, at most max_periods; None before the first answer."""
+        """The median round trip in whole control periods less the reply's lag, within [0, max_periods]; None before
+        the first answer."""
         if not self.rtts_us:
             return None
-        n = int(statistics.median(self.rtts_us) / self.ts_us + 0.5)
+        n = int(statistics.median(self.rtts_us) / self.ts_us + 0.5) - self.reply_lag
         return min(max(n, 0), self.max_periods)

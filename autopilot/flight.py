@@ -34,6 +34,7 @@ from l1quad import frames, geo
 from . import control as ctl
 from .commander import Commander, SharedReferences
 from .deadreckon import DeadReckoning
+from .delay import LoopDelayEstimator
 from .failsafe import FailsafeConfig, Failsafes
 from .params import CONTROLLERS, ControllerParams, gain_vector
 
@@ -116,8 +117,10 @@ class VehicleState:
     """What the autopilot keeps of one vehicle besides its rows of the batch arrays: its commander and failsafes,
     its dead reckoning, counters."""
 
-    def __init__(self, home, gravity_mps2: float, failsafe_cfg: FailsafeConfig, shared: SharedReferences):
+    def __init__(self, home, gravity_mps2: float, failsafe_cfg: FailsafeConfig, shared: SharedReferences,
+                 ts_s: float):
         self.commander = Commander(home=home, shared=shared)
+        self.delay = LoopDelayEstimator(ts_s, reply_lag_periods=1)  # the link's loop delay, from TIMESYNC
         self.failsafes = Failsafes(self.commander, failsafe_cfg)
         self.dead = DeadReckoning(gravity_mps2)  # seeded from the estimate when it is needed
         self.law_armed = False      # the commander's arming state at the last step (a change resets the law)
@@ -137,7 +140,7 @@ class Autopilot:
         self.home = home
         cfg = failsafe_cfg if failsafe_cfg is not None else FailsafeConfig()
         shared = SharedReferences()  # timed references of vehicles that start alike are built and sampled once
-        self.vehicles = [VehicleState(home, params.vehicle.gravity_mps2, cfg, shared) for _ in range(n)]
+        self.vehicles = [VehicleState(home, params.vehicle.gravity_mps2, cfg, shared, params.ts_s) for _ in range(n)]
         self.C = ctl.new_state(n)
         self.Y = np.zeros((n, 12))
         self.R = np.zeros((n, 10))
@@ -169,6 +172,8 @@ class Autopilot:
         self.omega_max = params.vehicle.omega_max_radps
         self.ts_us = int(round(params.ts_s * 1e6))
         self.controller_code = float(CONTROLLERS.index(params.controller))
+        # the robust profile compensates the loop delay the link measures (TIMESYNC), unless it is configured
+        self.measures_delay = params.profile == "robust" and params.robust.delay_periods < 0
         if old is not None and old.controller != params.controller:
             self.C[:] = 0.0
 
@@ -242,6 +247,16 @@ class Autopilot:
             e = self.E[i].tolist()
             self.vehicles[i].commander.update(time_usec * 1e-6, tuple(e[0:3]), tuple(e[3:6]))
 
+    def timesync(self, tc1: int, ts1: int, now_us: int, i: int = 0) -> None:
+        """A TIMESYNC answer (tc1 the simulator's time, ts1 our request's) handled at vehicle time now_us: a round
+        trip of vehicle i's loop delay (`autopilot.delay`)."""
+        self.vehicles[i].delay.on_timesync(tc1, ts1, now_us)
+
+    @staticmethod
+    def timesync_request(time_usec: int) -> tuple[int, int]:
+        """(tc1, ts1) of the TIMESYNC request that goes with the command answering the bundle of time_usec."""
+        return LoopDelayEstimator.request(time_usec)
+
     # ---- the step
     def ready(self, i: int = 0) -> bool:
         """True once vehicle i has an estimate to fly on."""
@@ -288,6 +303,8 @@ class Autopilot:
                                pos=pos, tilt_deg=tilt)
             if c.armed and not v.law_armed:
                 C[i] = 0.0  # a fresh start of the law's memory (integrals, predictors) on arming
+            if self.measures_delay:
+                C[i, ctl.C_DELAY] = v.delay.periods or 0
             v.law_armed = armed[j] = c.armed
             p, vd, a, yaw = c.sample(t, pos)
             R[i] = (*p, *vd, *a, yaw)

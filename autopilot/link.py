@@ -31,7 +31,7 @@ class SimClient(Channel):
     Only the messages in `WANTED` (those `ControlLoop.handle` uses) are decoded; the rest (HIL_STATE_QUATERNION,
     HIL_GPS, HEARTBEAT) are CRC-checked and counted in `endpoint.ignored_packets` (see `l1quad.mav`)."""
 
-    WANTED = (MAV.MAVLINK_MSG_ID_ODOMETRY, MAV.MAVLINK_MSG_ID_HIL_SENSOR)
+    WANTED = (MAV.MAVLINK_MSG_ID_ODOMETRY, MAV.MAVLINK_MSG_ID_HIL_SENSOR, MAV.MAVLINK_MSG_ID_TIMESYNC)
 
     def __init__(self, spec: str, timeout_s: float = 30.0, wanted=None):
         self.transport, self.host, self.port = parse_address(spec)
@@ -112,6 +112,7 @@ if _ACT.struct.format not in ("<QQ16fB", b"<QQ16fB"):  # pragma: no cover - a di
 _MODE_DISARMED = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 _MODE_ARMED = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MODE_ARMED
 _ACT_HEAD = struct.Struct("<QQ4f")
+_SYNC = mav.codec(MAV.MAVLINK_MSG_ID_TIMESYNC)
 _ACT_TAIL = {m: bytes(48) + bytes((m,)) for m in (_MODE_DISARMED, _MODE_ARMED)}
 
 
@@ -150,6 +151,7 @@ class ControlLoop:
         self._frame = sim.endpoint.frame
         self._odo = np.zeros((1, 13))
         self._vehicle = autopilot.vehicles[0]
+        self._timesync: list = []  # TIMESYNC answers of this bundle, handled at its HIL_SENSOR (its time)
 
     @property
     def bad_state(self) -> int:
@@ -175,6 +177,8 @@ class ControlLoop:
                 self.log("autopilot: dropped ODOMETRY: a non-finite value or a zero quaternion")
         elif mid == MAV.MAVLINK_MSG_ID_HIL_SENSOR:
             self.on_sensor(msg.time_usec, msg)
+        elif mid == MAV.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 != 0:  # an answer to one of our requests
+            self._timesync.append((msg.tc1, msg.ts1))
 
     def on_sensor(self, time_usec: int, sensor=None) -> None:
         """Run the control step when the vehicle clock reaches the next tick, and answer the simulator."""
@@ -194,6 +198,10 @@ class ControlLoop:
             self.gate = None
             self.pending_us = None
         self.next_tick_us = time_usec - (time_usec % self.ts_us) + self.ts_us
+        if self._timesync:
+            for tc1, ts1 in self._timesync:
+                ap.timesync(tc1, ts1, time_usec)
+            self._timesync.clear()
         gcs = self.gcs
         if gcs is not None:
             gcs.before_step(time_usec)
@@ -201,7 +209,10 @@ class ControlLoop:
             if sensor is not None else None
         cmd = ap.step(time_usec, imu=imu, gcs_silence_s=gcs.gcs_silence_s() if gcs is not None else None)[0]
         mode = _MODE_ARMED if ap.armed else _MODE_DISARMED
-        self.sim.send(self._frame(_ACT, actuator_payload(time_usec, cmd, mode)))
+        out = self._frame(_ACT, actuator_payload(time_usec, cmd, mode))
+        if ap.measures_delay:  # the link's loop delay: a TIMESYNC request rides with the command (one packet)
+            out += self._frame(_SYNC, _SYNC.struct.pack(*ap.timesync_request(time_usec)))
+        self.sim.send(out)
         self.control_steps += 1
         if gcs is not None:
             gcs.after_step(time_usec)

@@ -16,6 +16,9 @@ computes a law, a plant or a fault itself. One control period k, in the processe
 4. the autopilot steps once per delivered bundle, in order, at the bundle's time;
 5. each command goes down the link (acts now, later or never); the plant integrates the period.
 
+With the robust profile measuring the loop delay, each command carries a TIMESYNC request (the same packet) and the
+simulator answers it in the bundle after the step the command acted (`_Timesync`), as `sitl.link.run` does.
+
 The rotors hold the last command that acted (a zero-order hold). The messages' float32 fields are rounded as the
 wire rounds them (ODOMETRY's pose and twist, HIL_ACTUATOR_CONTROLS' commands; the plan's items are held in their
 wire form, `l1quad.mission.MissionItem`), so a flight here is the flight across the processes, step for step
@@ -117,6 +120,7 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
     if link is not None:  # the packets in flight, in the link's slots: ODOMETRY rows and their times, commands
         up_odo, up_t = np.zeros((n, link.depth, 13)), np.zeros((n, link.depth), dtype=np.int64)
         down_cmd = np.zeros((n, link.depth, 4))
+        down_t = np.zeros((n, link.depth), dtype=np.int64)
     rec = Recorder(n, steps, sim.ts_us, full)
     odo = np.empty((n, 13))
     cmd = np.zeros((n, 4))
@@ -125,6 +129,7 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
     alive = np.ones(n, dtype=bool)
     end = np.full(n, steps)
     rows = list(range(n))
+    sync = _Timesync(n) if ap.measures_delay else None
     reported = 0
     for k in range(steps):
         dead = sim.diverged_mask()
@@ -142,26 +147,41 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
             odo_faults.apply(tu, odo)
         wire_float32(odo)
         if link is None:
+            if sync is not None:
+                sync.deliver(ap, rows, None, tu)
             _deliver(ap, rec, sc, started, rows, [tu] * len(rows), odo[rows] if len(rows) < n else odo)
             cmd[rows] = wire_float32(ap.out[rows]) * omax
+            if sync is not None:  # each command acts at once: its request is answered in the next bundle
+                sync.acted(rows, [tu] * len(rows))
         else:
             r_all = np.asarray(rows, dtype=np.int64)
             slot = link.offer_up(k, tu, r_all)
             kept = slot >= 0
             up_odo[r_all[kept], slot[kept]] = odo[r_all[kept]]
             up_t[r_all[kept], slot[kept]] = tu
+            if sync is not None:
+                sync.bundled(r_all, slot)
             counts, slots = link.deliver_up(k, r_all)
             counts, slots = counts.copy(), slots.copy()
             for rnd in range(int(counts.max(initial=0))):  # round r: every vehicle's r-th bundle delivered now
                 sel = counts > rnd
                 vr, sr = r_all[sel], slots[sel, rnd]
-                _deliver(ap, rec, sc, started, vr.tolist(), up_t[vr, sr].tolist(), up_odo[vr, sr])
+                t_r = up_t[vr, sr].tolist()
+                if sync is not None:
+                    sync.deliver(ap, vr.tolist(), sr.tolist(), t_r)
+                _deliver(ap, rec, sc, started, vr.tolist(), t_r, up_odo[vr, sr])
                 answer = link.offer_down(k, vr)
                 ok = answer >= 0
                 down_cmd[vr[ok], answer[ok]] = wire_float32(ap.out[vr[ok]]) * omax
+                if sync is not None:
+                    down_t[vr[ok], answer[ok]] = up_t[vr, sr][ok]  # the request's ts1: the bundle's time
             dcounts, dslots = link.deliver_down(k, r_all)
             acted = dcounts > 0  # the rotors take the last command that acted (FIFO: the newest)
             cmd[r_all[acted]] = down_cmd[r_all[acted], dslots[acted, dcounts[acted] - 1]]
+            if sync is not None:
+                for j in np.flatnonzero(acted).tolist():
+                    i = int(r_all[j])
+                    sync.acted([i] * int(dcounts[j]), down_t[i, dslots[j, :dcounts[j]]].tolist())
         sim.command_all(cmd)
         sim.advance()
         if progress is not None and (k + 1) % PROGRESS_EVERY == 0:
@@ -172,6 +192,42 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
         progress(int(end.sum()) - reported)
     counters = [link.counters(i) for i in range(n)] if link is not None else None
     return rec, end, counters
+
+
+class _Timesync:
+    """The TIMESYNC exchange of the robust profile's delay measurement (`autopilot.delay`), per vehicle: a request
+    rides with each command (ts1 = the time of the bundle it answers) and arrives when that command acts; the
+    simulator answers it (tc1 = that step's time, in ns) in its next bundle, which the link loses, delays or
+    delivers like any bundle; the autopilot reads the answer when the bundle arrives, before its step."""
+
+    def __init__(self, n: int):
+        self.next = [[] for _ in range(n)]  # the ts1 (ns) answered in each vehicle's next bundle
+        self.in_bundle: dict = {}           # (vehicle, up slot) -> the ts1 answered in that bundle
+
+    def acted(self, rows, ts1_us) -> None:
+        """The commands of `rows` acted this step (one request each, ts1_us the time of the bundle it answered)."""
+        for i, ts1 in zip(rows, ts1_us):
+            self.next[i].append(int(ts1) * 1000)
+
+    def bundled(self, rows, slots) -> None:
+        """This step's bundles were offered in these up slots (-1: lost): the pending answers go with them."""
+        for i, s in zip(rows.tolist(), slots.tolist()):
+            if self.next[i]:
+                if s >= 0:
+                    self.in_bundle[(i, s)] = self.next[i]
+                self.next[i] = []
+
+    def deliver(self, ap, rows, slots, times) -> None:
+        """Bundles delivered now (in these up slots; None: no link, this instant's bundle): their answers read."""
+        for j, i in enumerate(rows):
+            if slots is None:
+                answers, self.next[i] = self.next[i], []
+                t = times
+            else:
+                answers = self.in_bundle.pop((i, slots[j]), ())
+                t = times[j]
+            for ts1 in answers:  # tc1: the time of the bundle that carries the answer (ns; 0 is a request)
+                ap.timesync(max(1, int(t) * 1000), ts1, t, i)
 
 
 def _deliver(ap: Autopilot, rec: Recorder, sc, started, rows, times, odo) -> None:

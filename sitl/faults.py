@@ -206,8 +206,10 @@ class SimLinkShaper:
         self.k = 0
         self.awaited: set = set()  # time_usec of the bundles sent this step and not answered yet
         self._bundles: dict = {}   # up slot -> (time_usec, bytes)
-        self._answers: dict = {}   # down slot -> HIL_ACTUATOR_CONTROLS
+        self._answers: dict = {}   # down slot -> (HIL_ACTUATOR_CONTROLS, [the ts1 of TIMESYNC requests with it])
         self._row = self.link.all_rows
+        self._last = None          # the slot of the last answer offered (None: lost), its TIMESYNC rides with it
+        self.arrived: list = []    # the ts1 of TIMESYNC requests whose answers acted: answered in the next bundle
 
     def send(self, k: int, time_usec: int, bundle: bytes, link) -> None:
         """Step k: offer this step's bundle, send the bundles due now (one write)."""
@@ -228,7 +230,9 @@ class SimLinkShaper:
     def _apply_due(self, act, sim) -> None:
         counts, slots = self.link.deliver_down(self.k)
         for s in slots[0, :counts[0]]:
-            act.apply(self._answers.pop(int(s)), sim)
+            msg, requests = self._answers.pop(int(s))
+            act.apply(msg, sim)
+            self.arrived += requests
 
     def answer(self, msg, act, sim) -> bool:
         """Lockstep: an actuator message arrived; True once every bundle sent this step is answered."""
@@ -243,9 +247,20 @@ class SimLinkShaper:
     def downlink(self, msg, act, sim) -> None:
         """An actuator message through the down direction: lost, applied now, or held back."""
         slot = int(self.link.offer_down(self.k, self._row)[0])
+        self._last = slot if slot >= 0 else None
         if slot >= 0:
-            self._answers[slot] = msg
+            self._answers[slot] = (msg, [])
             self._apply_due(act, sim)  # it acts now unless its delivery time is later (FIFO: nothing older is due)
+
+    def timesync(self, ts1: int) -> None:
+        """A TIMESYNC request that came with the last answer: it arrives when that answer acts, or never."""
+        s = self._last
+        if s is None:
+            return
+        if s in self._answers:
+            self._answers[s][1].append(ts1)
+        else:  # the answer already acted
+            self.arrived.append(ts1)
 
     def counters(self) -> dict:
         """Counters of both directions (for the summary and the `done` status event)."""

@@ -43,7 +43,7 @@ class SimLink(Channel):
     Only the messages in `WANTED` are decoded; the rest are CRC-checked and counted in
     `endpoint.ignored_packets` (see `l1quad.mav`)."""
 
-    WANTED = (MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS,)
+    WANTED = (MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, MAV.MAVLINK_MSG_ID_TIMESYNC)
 
     def __init__(self, transport: str = "tcp", host: str = "127.0.0.1", port: int = 4560):
         self.transport = transport
@@ -270,6 +270,17 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
     waiting = True  # lockstep: wait for answers (false after the watchdog fired, until the autopilot answers)
     last_answer = time.perf_counter()
     act_id = MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+    sync_id = MAV.MAVLINK_MSG_ID_TIMESYNC
+    sync = []  # the autopilot's TIMESYNC requests that arrived (their ts1): answered in the next bundle
+
+    def timesync(msg) -> None:
+        """A TIMESYNC request from the autopilot: it arrives with the command it rides with (now, later or never)."""
+        if msg.tc1 == 0:
+            if shaper is None:
+                sync.append(msg.ts1)
+            else:
+                shaper.timesync(msg.ts1)
+
     perf = time.perf_counter
     receive = link.receive
     wall0 = perf()
@@ -280,10 +291,13 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
             status = "diverged"
             log(f"sim: vehicle state diverged at t = {sim.time_s:.2f} s; stopping")
             break
+        if shaper is not None and shaper.arrived:  # the requests whose commands acted during the last step
+            sync += shaper.arrived
+            shaper.arrived.clear()
+        out = builder.sensor_frames(gps_every and k % gps_every == 0, sync)
+        sync.clear()
         if k % hb_every == 0:  # the heartbeat first, in sequence-number order too
-            out = builder.heartbeat() + builder.sensor_frames(gps_every and k % gps_every == 0)
-        else:
-            out = builder.sensor_frames(gps_every and k % gps_every == 0)
+            out = builder.heartbeat() + out
         connected = link.sock is not None
         if not connected and link.try_accept():
             connected = True
@@ -319,13 +333,16 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
                             waiting = False  # go on without waiting until it answers again
                         break
                     for msg in receive(remaining):
-                        if msg.get_msgId() == act_id:
+                        mid = msg.get_msgId()
+                        if mid == act_id:
                             if shaper is not None:
                                 answered = shaper.answer(msg, act, sim)
                             elif msg.time_usec == tu:
                                 answered = act.apply(msg, sim) or answered
                             else:
                                 act.stale += 1
+                        elif mid == sync_id:
+                            timesync(msg)
                 if answered:
                     waiting = True
             except LinkError as exc:
@@ -337,13 +354,16 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
             try:
                 msgs = receive_until(link, target) if connected else ()
                 for msg in msgs:
-                    if msg.get_msgId() == act_id:
+                    mid = msg.get_msgId()
+                    if mid == act_id:
                         last_answer = time.perf_counter()
                         dog.tripped = False
                         if shaper is None:
                             act.apply(msg, sim)
                         else:
                             shaper.downlink(msg, act, sim)
+                    elif mid == sync_id:
+                        timesync(msg)
             except LinkError as exc:
                 dog.lost(link, exc, reconnect)
                 connected = False

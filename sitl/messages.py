@@ -50,6 +50,7 @@ class MessageBuilder:
         self._gps = mav.codec(MAV.MAVLINK_MSG_ID_HIL_GPS)
         self._sensor = mav.codec(MAV.MAVLINK_MSG_ID_HIL_SENSOR)
         self._hb = mav.codec(MAV.MAVLINK_MSG_ID_HEARTBEAT)
+        self._sync = mav.codec(MAV.MAVLINK_MSG_ID_TIMESYNC)
         # ODOMETRY: time_usec, x, y, z, q[4], vx, vy, vz, rollspeed, pitchspeed, yawspeed (wire order)
         self._pack_odo = self._odo.packer(
             pose_covariance=self.zero_cov, velocity_covariance=self.zero_cov, frame_id=MAV.MAV_FRAME_LOCAL_NED,
@@ -72,8 +73,10 @@ class MessageBuilder:
         self.sensor_faults = sf
         self._gps_faults = sf is not None and "HIL_GPS" in sf.draws
 
-    def sensor_frames(self, with_gps: bool) -> bytes:
-        """ODOMETRY + HIL_STATE_QUATERNION (+ HIL_GPS) + HIL_SENSOR of the current instant."""
+    def sensor_frames(self, with_gps: bool, timesync=()) -> bytes:
+        """(TIMESYNC answers +) ODOMETRY + HIL_STATE_QUATERNION (+ HIL_GPS) + HIL_SENSOR of the current instant.
+        `timesync`: the ts1 of the autopilot's TIMESYNC requests that arrived since the last bundle, answered with
+        tc1 = this instant (ns; at least 1: 0 means a request)."""
         sim = self.sim
         tu = sim.time_usec
         g = self.g
@@ -111,6 +114,9 @@ class MessageBuilder:
         if sf is not None:
             values = sf.sensor(*values)
         out.append(frame(self._sensor, self._pack_sensor(tu, *values)))
+        if timesync:
+            tc1 = max(1, tu * 1000)
+            out[:0] = [frame(self._sync, self._sync.struct.pack(tc1, ts1)) for ts1 in timesync]
         return b"".join(out)
 
     def heartbeat(self) -> bytes:
