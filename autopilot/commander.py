@@ -258,6 +258,13 @@ class Commander:
         self.mode = "demo"
         return MAV.MAV_RESULT_ACCEPTED, "flying the built-in circle"
 
+    def change_speed(self, speed_type, speed):
+        """MAV_CMD_DO_CHANGE_SPEED as a command: the mission speed from now on."""
+        if not (math.isfinite(speed) and 0 < speed <= 20):
+            return MAV.MAV_RESULT_DENIED, "speed must be in (0, 20] m/s"
+        self.speed_mps = float(speed)
+        return MAV.MAV_RESULT_ACCEPTED, ""
+
     def set_mode(self, main, sub):
         if not (math.isfinite(main) and math.isfinite(sub)):
             return MAV.MAV_RESULT_DENIED, "main and sub mode must be numbers"

@@ -6,11 +6,8 @@ sends to a vehicle that listens, like MAVSDK's udpout (heartbeats go out while w
 It speaks MAVLink 2 through `l1quad.mav.Endpoint(GCS_SYSTEM_ID, 190)` and, once a vehicle is known, sends a GCS
 HEARTBEAT every second from inside every wait, so a vehicle's GCS-loss failsafe never fires because we block.
 
-Mission upload/download/clear follow https://mavlink.io/en/services/mission.html step by step (MISSION_COUNT is
-resent every 1.5 s, at most 5 times, until the first request; requests are answered with MISSION_ITEM_INT, legacy
-MISSION_REQUEST included; if the final ACK is lost the last item is resent; download requests an item every
-0.25 s until it comes). A refusal raises `MissionError` with the MAV_MISSION_RESULT name and the vehicle's
-STATUSTEXTs. `param_set` raises `ParamRefused` with the vehicle's STATUSTEXT when it answers with the old value.
+Mission upload/download/clear are `ground.mavmission.MissionTransfers` (inherited). `param_set` raises
+`ParamRefused` with the vehicle's STATUSTEXT when it answers with the old value.
 INT32 parameters travel bytewise in `param_value` (PX4 convention, as `autopilot.paramserver`).
 
 Bad input never raises: undecodable datagrams are counted (`bad_packets`), messages from other systems are ignored.
@@ -27,54 +24,21 @@ import math
 import select
 import socket
 import time
-from typing import Callable, Iterable, Sequence
+from typing import Callable, Iterable
 
 from l1quad.mav import (AUTOPILOT_COMPONENT, GCS_SYSTEM_ID, MAV, SIGNING_UNSIGNED_OK, Endpoint, decode_int32,
                         encode_int32, to_float32)
-from l1quad.mission import (MISSION, MISSION_TYPE_NAMES, MissionItem, StatusTextAssembler, command_name,
-                            result_name, validate_all)
+from l1quad.mission import StatusTextAssembler, command_name
 from l1quad.signing import Signing
+from .maverrors import MavError, MavTimeout, MissionError, NoVehicle, ParamError, ParamRefused
+from .mavmission import ACK_TIMEOUT_S, ITEM_TIMEOUT_S, MAX_RETRIES, MissionTransfers
+
+__all__ = ["MavClient", "MavError", "MavTimeout", "MissionError", "NoVehicle", "ParamError", "ParamRefused",
+           "ACK_TIMEOUT_S", "ITEM_TIMEOUT_S", "decode_int32", "encode_int32"]
 
 GCS_COMPONENT = MAV.MAV_COMP_ID_MISSIONPLANNER  # 190, as QGroundControl
-ACK_TIMEOUT_S = 1.5     # the spec's default timeout
-ITEM_TIMEOUT_S = 0.25   # the spec's mission-item timeout
-MAX_RETRIES = 5
 PARAM_RETRY_S = 1.0
 REAL32, INT32 = MAV.MAV_PARAM_TYPE_REAL32, MAV.MAV_PARAM_TYPE_INT32
-
-
-class MavError(Exception):
-    """Base class of the client's errors."""
-
-
-class NoVehicle(MavError):
-    """No vehicle heard (or none to talk to yet)."""
-
-
-class MavTimeout(MavError):
-    """The vehicle did not answer in time."""
-
-
-class MissionError(MavError):
-    """A mission transfer failed; `result` is the MAV_MISSION_RESULT (None for a timeout)."""
-
-    def __init__(self, message: str, result: int | None = None, statustexts: Sequence[str] = ()):
-        super().__init__(message)
-        self.result = result
-        self.result_name = result_name(result) if result is not None else None
-        self.statustexts = list(statustexts)
-
-
-class ParamError(MavError):
-    """A parameter operation failed."""
-
-
-class ParamRefused(ParamError):
-    """The vehicle refused a parameter (set: it answered with the old value `value`); `reason` is its STATUSTEXT."""
-
-    def __init__(self, message: str, name: str = "", value=None, reason: str = ""):
-        super().__init__(message)
-        self.name, self.value, self.reason = name, value, reason
 
 
 _f32 = to_float32
@@ -90,7 +54,7 @@ def _fmt(addr) -> str:
     return f"udp {addr[0]}:{addr[1]}"
 
 
-class MavClient:
+class MavClient(MissionTransfers):
     """A blocking MAVLink GCS over UDP (see the module docstring). Use as a context manager or call `close()`."""
 
     def __init__(self, local: tuple | None = ("127.0.0.1", 14550), remote: tuple | None = None, *,
@@ -202,7 +166,7 @@ class MavClient:
                     break
                 except OSError:  # e.g. ICMP port unreachable surfaced on the socket
                     break
-                for msg in self.ep.parse(data):
+                for msg in self.ep.parse_datagram(data):  # a frame cut at a datagram's end is counted bad
                     try:
                         if not self._accept(msg, addr):
                             self.ignored += 1
@@ -215,10 +179,6 @@ class MavClient:
                         got = True
                     except Exception:  # noqa: BLE001 - a malformed field must not take the client down
                         self.ep.bad_packets += 1
-                mav = self.ep.mav
-                if len(getattr(mav, "buf", b"")) - getattr(mav, "buf_index", 0) > 0:  # truncated frame: one
-                    self.ep.bad_packets += 1                                             # datagram, one chance
-                    mav.buf, mav.buf_index = bytearray(), 0
             if got or time.monotonic() >= end:
                 return
 
@@ -287,114 +247,8 @@ class MavClient:
         texts = self._texts_since(t0)
         return [t for t in texts if name.upper() in t.upper()] or texts
 
-    # -- missions ---------------------------------------------------------------------------------------------
     def _for_me(self, m) -> bool:
         return getattr(m, "target_system", 0) in (0, self.system_id)
-
-    def upload(self, items: Sequence[MissionItem], mission_type: int = MISSION, timeout: float = 15.0,
-               validate: bool = True) -> list[MissionItem]:
-        """Upload `items` as plan `mission_type` (renumbered 0..n-1, item 0 current); returns what was sent.
-
-        With `validate`, items this autopilot would refuse raise MissionError before anything is sent.
-        """
-        self._need_vehicle()
-        kind = MISSION_TYPE_NAMES.get(mission_type, str(mission_type))
-        items = [it.replace(seq=i, mission_type=mission_type, current=int(i == 0)) for i, it in enumerate(items)]
-        if validate:
-            v, _ = validate_all(items)
-            if not v.ok:
-                raise MissionError(f"{kind} not uploaded: {result_name(v.result)}: {v.reason}", v.result)
-        n, t0 = len(items), time.monotonic()
-        end = t0 + timeout
-        count = MAV.MAVLink_mission_count_message(self.target_system, self.target_component, n, mission_type)
-        self.send(count)
-        sends, last_req, last_activity = 1, -1, time.monotonic()
-        tail_resends = 0
-        want = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
-        while True:
-            now = time.monotonic()
-            if now >= end:
-                raise MissionError(f"{kind} upload timed out after {timeout:g} s (last item requested: "
-                                   f"{last_req})", None, self._texts_since(t0))
-            # waiting for the first request or the final ACK: resend after 1.5 s; mid-upload the vehicle drives
-            # the retries (0.25 s re-requests, cancel after ~1.5 s), so 3 s of silence means it gave up
-            limit = 2 * ACK_TIMEOUT_S if 0 <= last_req < n - 1 else ACK_TIMEOUT_S
-            wait = min(end - now, max(limit - (now - last_activity), 0.01))
-            msg = self.recv_match(want, wait, lambda m: m.mission_type == mission_type and self._for_me(m))
-            if msg is None:
-                if time.monotonic() - last_activity < limit:
-                    continue
-                last_activity = time.monotonic()
-                if last_req < 0:
-                    if sends > MAX_RETRIES:
-                        raise MissionError(f"{kind} upload failed: the vehicle did not answer MISSION_COUNT "
-                                           f"({sends} sent)", None, self._texts_since(t0))
-                    self.send(count)
-                    sends += 1
-                elif last_req == n - 1:
-                    if tail_resends >= MAX_RETRIES:
-                        raise MissionError(f"{kind} upload failed: no final MISSION_ACK after the last item",
-                                           None, self._texts_since(t0))
-                    self.send(items[-1].to_msg(self.target_system, self.target_component))  # final ACK lost?
-                    tail_resends += 1
-                else:
-                    raise MissionError(f"{kind} upload failed: the vehicle stopped requesting items after item "
-                                       f"{last_req}", None, self._texts_since(t0))
-                continue
-            last_activity = time.monotonic()
-            if msg.get_type() == "MISSION_ACK":
-                if msg.type == MAV.MAV_MISSION_ACCEPTED and (n == 0 or last_req == n - 1):
-                    return items
-                texts = self._texts_since(t0)
-                detail = f": {'; '.join(texts)}" if texts else ""
-                raise MissionError(f"{kind} upload refused: {result_name(msg.type)}{detail}", msg.type, texts)
-            seq = msg.seq
-            if seq >= n:
-                raise MissionError(f"{kind} upload failed: the vehicle requested item {seq} of {n}", None,
-                                   self._texts_since(t0))
-            self.send(items[seq].to_msg(self.target_system, self.target_component))
-            last_req = seq
-
-    def download(self, mission_type: int = MISSION, timeout: float = 15.0) -> list[MissionItem]:
-        """Download plan `mission_type` from the vehicle."""
-        self._need_vehicle()
-        kind = MISSION_TYPE_NAMES.get(mission_type, str(mission_type))
-        t0 = time.monotonic()
-        end = t0 + timeout
-        def cond(m):
-            return getattr(m, "mission_type", 0) == mission_type and self._for_me(m)
-        req = MAV.MAVLink_mission_request_list_message(self.target_system, self.target_component, mission_type)
-        msg = self._exchange(req, ("MISSION_COUNT", "MISSION_ACK"), cond, ACK_TIMEOUT_S, end)
-        if msg is None:
-            raise MissionError(f"{kind} download failed: no MISSION_COUNT from the vehicle", None,
-                               self._texts_since(t0))
-        self._raise_on_ack(msg, f"{kind} download", t0)
-        items = []
-        for seq in range(msg.count):
-            r = MAV.MAVLink_mission_request_int_message(self.target_system, self.target_component, seq, mission_type)
-            got = self._exchange(r, ("MISSION_ITEM_INT", "MISSION_ACK"),
-                                 lambda m, s=seq: cond(m) and (m.get_type() == "MISSION_ACK" or m.seq == s),
-                                 ITEM_TIMEOUT_S, end, retries=2 * MAX_RETRIES)
-            if got is None:
-                raise MissionError(f"{kind} download failed: item {seq} never came", None, self._texts_since(t0))
-            self._raise_on_ack(got, f"{kind} download", t0)
-            items.append(MissionItem.from_msg(got))
-        self.send(MAV.MAVLink_mission_ack_message(self.target_system, self.target_component,
-                                                  MAV.MAV_MISSION_ACCEPTED, mission_type))
-        return items
-
-    def clear(self, mission_type: int = MISSION, timeout: float = 10.0) -> None:
-        """Clear plan `mission_type` (MAV_MISSION_TYPE_ALL = 255 clears all) on the vehicle."""
-        self._need_vehicle()
-        kind = MISSION_TYPE_NAMES.get(mission_type, "all plans" if mission_type == 255 else str(mission_type))
-        t0 = time.monotonic()
-        req = MAV.MAVLink_mission_clear_all_message(self.target_system, self.target_component, mission_type)
-        msg = self._exchange(req, "MISSION_ACK", lambda m: m.mission_type == mission_type and self._for_me(m),
-                             ACK_TIMEOUT_S, t0 + timeout)
-        if msg is None:
-            raise MissionError(f"{kind} clear failed: no MISSION_ACK from the vehicle", None, self._texts_since(t0))
-        if msg.type != MAV.MAV_MISSION_ACCEPTED:
-            self._raise_on_ack(msg, f"{kind} clear", t0)
 
     def _exchange(self, msg, types, cond, every_s: float, end: float, retries: int = MAX_RETRIES):
         """Send `msg`, wait for a reply; resend every `every_s` up to `retries` times (not past `end`)."""
@@ -407,12 +261,6 @@ class MavClient:
             if got is not None:
                 return got
         return None
-
-    def _raise_on_ack(self, msg, what: str, t0: float) -> None:
-        if msg.get_type() == "MISSION_ACK":
-            texts = self._texts_since(t0)
-            detail = f": {'; '.join(texts)}" if texts else ""
-            raise MissionError(f"{what} refused: {result_name(msg.type)}{detail}", msg.type, texts)
 
     # -- parameters -------------------------------------------------------------------------------------------
     def _decode(self, m):

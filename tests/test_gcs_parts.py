@@ -1,0 +1,146 @@
+"""The GCS side of the autopilot in pieces, without processes: the stream table, the command table, the event-loop
+hooks (`sockets()` / `serve(ready)`), and the ground client's datagram parsing."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import select
+import socket
+import time
+
+import pytest
+
+from autopilot import control as ctl
+from autopilot import streams
+from autopilot.core import FlightCore
+from autopilot.gcs import GcsServer
+from autopilot.params import ControllerParams, NominalVehicle
+from ground.mavclient import MavClient
+from l1quad.mav import MAV, Endpoint
+
+
+def _server(params=None):
+    core = FlightCore(params or ControllerParams())
+    return GcsServer([("127.0.0.1", 9)], core, log=lambda s: None)
+
+
+@pytest.mark.parametrize("vehicle", [NominalVehicle(), NominalVehicle(lift_coeff=8e-5, omega_max_radps=1000.0)])
+def test_vfr_hud_throttle_is_the_thrust_over_the_configured_vehicles_maximum(vehicle):
+    s = _server(ControllerParams(vehicle=vehicle))
+    try:
+        s.meas = ((0.0, 0.0, 2.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        hover = vehicle.mass_kg * vehicle.gravity_mps2
+        s.core.D[0, ctl.D_UWRENCH] = hover
+        hud = s.build("VFR_HUD")
+        full = 4 * vehicle.lift_coeff * vehicle.omega_max_radps ** 2
+        assert hud.throttle == round(100 * hover / full)
+        s.core.D[0, ctl.D_UWRENCH] = 10 * full  # saturated
+        assert s.build("VFR_HUD").throttle == 100
+    finally:
+        s.close()
+
+
+def test_every_streamed_message_has_a_builder_and_none_before_the_first_state():
+    s = _server()
+    try:
+        assert set(streams.DEFAULT_RATES_HZ) <= set(streams.BUILDERS)
+        for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "VFR_HUD"):
+            assert s.build(name) is None  # no vehicle state yet
+        assert s.build("HEARTBEAT").autopilot == MAV.MAV_AUTOPILOT_PX4
+        assert s.build("NOPE") is None
+    finally:
+        s.close()
+
+
+def _command(s, cmd, *p, frame=None):
+    params = [float(x) for x in p] + [0.0] * (7 - len(p))
+    if frame is None:
+        msg = MAV.MAVLink_command_long_message(1, 1, cmd, 0, *params)
+        return s.command(msg, False)
+    msg = MAV.MAVLink_command_int_message(1, 1, frame, cmd, 0, 0, *params[:4], int(params[4]), int(params[5]),
+                                          params[6])
+    return s.command(msg, True)
+
+
+def test_command_table_answers_unknown_and_bad_integer_params():
+    s = _server()
+    try:
+        assert _command(s, 31337)[0] == MAV.MAV_RESULT_UNSUPPORTED
+        assert _command(s, MAV.MAV_CMD_REQUEST_MESSAGE, math.nan)[0] == MAV.MAV_RESULT_DENIED
+        assert _command(s, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == MAV.MAV_RESULT_TEMPORARILY_REJECTED
+        assert _command(s, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_VFR_HUD, 50000)[0] == \
+            MAV.MAV_RESULT_ACCEPTED
+        assert s.rates["VFR_HUD"] == pytest.approx(20.0)
+    finally:
+        s.close()
+
+
+def test_serve_handles_only_the_ready_sockets_and_poll_wraps_it():
+    s = _server()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    try:
+        (sock,) = s.sockets()
+        ep = Endpoint(255, 190)
+        gcs.sendto(ep.pack(MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_GCS, 8, 0, 0, 4, 3)), sock.getsockname())
+        select.select([sock], [], [], 1.0)
+        s.serve([])  # not ready for this call: nothing read
+        assert s.last_gcs_heartbeat is None
+        s.serve([sock])
+        assert s.last_gcs_heartbeat is not None
+        gcs.sendto(ep.pack(MAV.MAVLink_ping_message(7, 3, 0, 0)), sock.getsockname())
+        ready = s.poll(None, 1.0)
+        assert sock in ready
+        gcs.settimeout(2.0)
+        got = []
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end and "PING" not in got:
+            got += [m.get_type() for m in Endpoint(255, 190).parse(gcs.recv(65536))]
+        assert "PING" in got  # answered to its sender; the sender became a peer of the streams
+    finally:
+        gcs.close()
+        s.close()
+
+
+def test_ground_client_counts_a_frame_cut_at_a_datagrams_end_once_and_reads_the_next():
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    with MavClient(local=("127.0.0.1", 0)) as c:
+        ep = Endpoint(1, 1)
+        hb = ep.pack(MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_QUADROTOR, 12, 0, 0, 3, 3))
+        vehicle.sendto(hb[:-5], c.local_address)  # truncated: corrupt, never the start of the next datagram
+        vehicle.sendto(hb, c.local_address)
+        assert c.wait_heartbeat(2.0) is not None
+        assert c.bad_packets == 1
+    vehicle.close()
+
+
+def test_server_keeps_the_constructor_and_core_calls_it_had():
+    """The few calls on `core` the merge relies on: params, set_params, armed, reset, D."""
+    calls = []
+
+    @dataclasses.dataclass
+    class Core:
+        params: ControllerParams = ControllerParams()
+        armed: bool = False
+        D: object = None
+
+        def set_params(self, p):
+            calls.append("set_params")
+
+        def reset(self):
+            calls.append("reset")
+
+    import numpy as np
+    core = Core(D=np.zeros((1, ctl.ND)))
+    s = GcsServer([("127.0.0.1", 9)], core, log=lambda t: None)
+    try:
+        meas = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        s.before_step(10_000, meas)
+        assert _command(s, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == MAV.MAV_RESULT_ACCEPTED
+        s.params.set("TR_K1", 1.5)
+        s.before_step(20_000, meas)
+        assert core.armed and calls == ["set_params", "reset"]
+        assert s.build("VFR_HUD").throttle == 0
+    finally:
+        s.close()
