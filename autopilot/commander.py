@@ -24,7 +24,9 @@ from l1quad.mav import MAV
 from l1quad.mission import FENCE, MISSION, MissionItem
 from .core import CircleReference
 from .guidance import GuidanceConfig, GuidedReference
-from .trajectory import Hold, Line, MissionTrajectory, item_position
+from .payload import Payload
+from .profiles import Hold, Line
+from .trajectory import DEFAULT_SPEED_MPS, MissionTrajectory, NavConfig, item_position
 
 # PX4 main modes and AUTO sub modes
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD = 1, 2, 3, 4, 5, 6
@@ -33,6 +35,7 @@ MODES = {"hold": (MAIN_AUTO, SUB_LOITER), "mission": (MAIN_AUTO, SUB_MISSION), "
          "land": (MAIN_AUTO, SUB_LAND), "rtl": (MAIN_AUTO, SUB_RTL), "demo": (MAIN_OFFBOARD, 0)}
 MODE_BY_PX4 = {v: k for k, v in MODES.items()}
 LANDED_SPEED_MPS = 0.3
+GUIDE_SPEED_MARGIN = 1.5  # normal missions: the guide point's top speed (GUID_CS) at least this times the mission's
 
 
 def px4_custom_mode(mode: str) -> int:
@@ -81,12 +84,13 @@ class _VehicleGated:
 
 
 class _HoldAt:
-    """Reference holding a point (smoothly reached from where the reference was)."""
+    """Reference holding a point and a heading (the point smoothly reached from where the reference was)."""
 
-    def __init__(self, start, target, t0, speed):
+    def __init__(self, start, target, t0, speed, yaw=0.0):
         self.seg = Line(start, target, speed)
         self.hold = Hold(target, math.inf)
         self.t0 = t0
+        self.yaw = yaw
 
     def sample(self, t, pos=None):
         tau = t - self.t0
@@ -94,14 +98,15 @@ class _HoldAt:
             p, v, a = self.seg.sample(tau)
         else:
             p, v, a = self.hold.sample(0.0)
-        return p, v, a, 0.0
+        return p, v, a, self.yaw
 
 
 class Commander:
     """Arming state, mode, the reference of the mode, mission progress events."""
 
     def __init__(self, home=geo.DEFAULT_HOME, guidance: GuidanceConfig | None = None):
-        self.home = home
+        self.origin = tuple(home)  # the local frame's geodetic origin: never moves
+        self.home = tuple(home)    # the return point (DO_SET_HOME moves it)
         self.armed = False
         self.mode = "hold"
         self.landed = True
@@ -111,8 +116,12 @@ class Commander:
         self.guidance_cfg = guidance if guidance is not None else GuidanceConfig()
         self.guidance_enabled = True
         self.timed = False
-        self.speed_mps = 2.0
+        self.nav = NavConfig()
+        self.speed_mps = DEFAULT_SPEED_MPS  # the cruise speed (MPC_XY_CRUISE, DO_CHANGE_SPEED)
         self.takeoff_alt_m = 2.5
+        self.last_yaw = 0.0   # psi_d of the last reference (Z-up rad)
+        self.roi = None       # region of interest (Z-up point) set by command, or None
+        self.payload = Payload()
         self.trajectory = None
         self.reached_events: list[int] = []
         self.messages: list[tuple[int, str]] = []  # (severity, text) for STATUSTEXT
@@ -124,11 +133,15 @@ class Commander:
 
     # ---- state from the loop
     def update(self, t_s, pos, vel, tilt_deg=0.0):
-        """New measurement (Z-up) at vehicle time t_s: landing detection, mission events."""
+        """New measurement (Z-up) at vehicle time t_s: landing detection, mission events, the payload."""
         self.t, self.pos, self.vel, self.tilt_deg = t_s, tuple(pos), tuple(vel), tilt_deg
         speed = math.sqrt(sum(v * v for v in vel))
-        if self.armed and self.trajectory is not None:
-            tr = self.trajectory
+        tr = self.trajectory
+        if tr is not None and tr.actions:
+            for it in tr.actions:
+                self._mission_action(it)
+            tr.actions.clear()
+        if self.armed and tr is not None:
             if tr.reached:
                 self.reached_events.extend(tr.reached)
                 tr.reached.clear()
@@ -142,6 +155,7 @@ class Commander:
                 self.mode = "hold"
         if self.armed and pos[2] > 0.3:
             self.landed = False
+        self.payload.update(t_s, self.pos, self.last_yaw)
 
     def say(self, severity, text):
         self.messages.append((severity, text))
@@ -152,7 +166,7 @@ class Commander:
             self.plans[mission_type] = tuple(items)
 
     def obstacles(self):
-        return fence_obstacles(self.plans[FENCE], self.home) if self.guidance_enabled else []
+        return fence_obstacles(self.plans[FENCE], self.origin) if self.guidance_enabled else []
 
     # ---- commands (each returns (MAV_RESULT, reason))
     def arm(self, ready_reason: str | None):
@@ -187,8 +201,13 @@ class Commander:
     def _hold_here(self):
         p = self._pos()
         self.trajectory = None
-        self.ref = _HoldAt(p, p, self.t, self.speed_mps)
+        self.ref = _HoldAt(p, p, self.t, self.speed_mps, self.last_yaw)
         self.mode = "hold"
+
+    def _trajectory(self, items, start, **kw):
+        """A MissionTrajectory of `items` from `start` with this vehicle's navigation settings."""
+        return MissionTrajectory(items, self.home, start, self.t, speed_mps=self.speed_mps, nav=self.nav,
+                                 origin=self.origin, start_yaw=self.last_yaw, **kw)
 
     def start_mission(self):
         if not self.plans[MISSION]:
@@ -198,13 +217,17 @@ class Commander:
         start = self._pos()
         obstacles = self.obstacles()
         scale = obstacle_scale(obstacles)
-        tr = MissionTrajectory(self.plans[MISSION], self.home, start, self.t, timed=self.timed,
-                               speed_mps=self.speed_mps, on_ground=self.landed and not self.timed,
-                               obstacles=[(c, r + scale) for c, r in obstacles])
+        self.roi = None  # as PX4: a mission starts without the region of interest of an earlier one
+        self.payload.gimbal.point_at(None)
+        tr = self._trajectory(self.plans[MISSION], start, timed=self.timed,
+                              on_ground=self.landed and not self.timed,
+                              obstacles=[(c, r + scale) for c, r in obstacles])
         self.trajectory = tr
         target = tr if self.timed else _VehicleGated(tr, self)
-        self.ref = GuidedReference(target, scaled_guidance(self.guidance_cfg, obstacles), obstacles, start=start) \
-            if obstacles else tr
+        cfg = scaled_guidance(self.guidance_cfg, obstacles)
+        if not self.timed:  # the guide point must keep up with the mission's fastest leg, or it cuts the detours
+            cfg = dataclasses.replace(cfg, c_s_mps=max(cfg.c_s_mps, GUIDE_SPEED_MARGIN * self._plan_speed()))
+        self.ref = GuidedReference(target, cfg, obstacles, start=start) if obstacles else tr
         self.mode = "mission"
         self.mission_started_at = self.t
         self.say(MAV.MAV_SEVERITY_INFO, f"mission started ({len(self.plans[MISSION])} items"
@@ -212,9 +235,15 @@ class Commander:
                                         f"{f', avoiding {len(obstacles)} obstacles' if obstacles else ''})")
         return MAV.MAV_RESULT_ACCEPTED, "mission started"
 
+    def _plan_speed(self) -> float:
+        """The fastest horizontal speed the mission asks for (the cruise speed or a DO_CHANGE_SPEED)."""
+        speeds = [self.speed_mps] + [float(it.param2) for it in self.plans[MISSION]
+                                     if it.command == MAV.MAV_CMD_DO_CHANGE_SPEED and it.param1 in (0, 1)
+                                     and it.param2 > 0]
+        return max(speeds)
+
     def _simple(self, items, mode):
-        p = self._pos()
-        tr = MissionTrajectory(items, self.home, p, self.t, speed_mps=self.speed_mps)
+        tr = self._trajectory(items, self._pos(), roi=self.roi)
         self.trajectory = tr
         self.ref = tr
         self.mode = mode
@@ -225,7 +254,7 @@ class Commander:
         alt = self.takeoff_alt_m if alt_m is None or not math.isfinite(alt_m) or alt_m <= 0 else alt_m
         n, e, _ = frames.zup_to_ned(self._pos())
         item = MissionItem.from_params(0, MAV.MAV_CMD_NAV_TAKEOFF, MAV.MAV_FRAME_LOCAL_NED,
-                                       [0, 0, 0, 0, n, e, -alt])
+                                       [0, 0, 0, math.nan, n, e, -alt])
         self._simple([item], "takeoff")
         return MAV.MAV_RESULT_ACCEPTED, f"taking off to {alt:.1f} m"
 
@@ -234,7 +263,7 @@ class Commander:
             return MAV.MAV_RESULT_DENIED, "not armed"
         n, e, _ = frames.zup_to_ned(self._pos())
         self._simple([MissionItem.from_params(0, MAV.MAV_CMD_NAV_LAND, MAV.MAV_FRAME_LOCAL_NED,
-                                              [0, 0, 0, 0, n, e, 0])], "land")
+                                              [0, 0, 0, math.nan, n, e, 0])], "land")
         return MAV.MAV_RESULT_ACCEPTED, "landing"
 
     def rtl(self):
@@ -259,10 +288,25 @@ class Commander:
         return MAV.MAV_RESULT_ACCEPTED, "flying the built-in circle"
 
     def change_speed(self, speed_type, speed):
-        """MAV_CMD_DO_CHANGE_SPEED as a command: the mission speed from now on."""
+        """MAV_CMD_DO_CHANGE_SPEED as a command: the cruise speed from the next leg on (-2: MPC_XY_CRUISE)."""
+        if speed == -1:
+            return MAV.MAV_RESULT_ACCEPTED, ""
+        if speed == -2:
+            speed = self.nav.speed_mps
         if not (math.isfinite(speed) and 0 < speed <= 20):
-            return MAV.MAV_RESULT_DENIED, "speed must be in (0, 20] m/s"
+            return MAV.MAV_RESULT_DENIED, "speed must be in (0, 20] m/s, -1 (no change) or -2 (default)"
+        kind = int(speed_type) if math.isfinite(speed_type) else 1
+        tr = self.trajectory
+        if kind in (2, 3):
+            if tr is not None:
+                if kind == 2:
+                    tr.climb = float(speed)
+                else:
+                    tr.descent = float(speed)
+            return MAV.MAV_RESULT_ACCEPTED, ""
         self.speed_mps = float(speed)
+        if tr is not None:
+            tr.speed = float(speed)
         return MAV.MAV_RESULT_ACCEPTED, ""
 
     def set_mode(self, main, sub):
@@ -274,13 +318,66 @@ class Commander:
         return {"hold": self.hold, "mission": self.start_mission, "takeoff": self.takeoff, "land": self.land,
                 "rtl": self.rtl, "demo": self.demo}[mode]()
 
+    # ---- region of interest, home, payload (commands and mission items)
+    def home_point(self):
+        """Z-up position of home (on the ground at the home's altitude)."""
+        n, e, _ = geo.geodetic_to_ned(self.home[0], self.home[1], self.origin[2], self.origin)
+        return frames.ned_to_zup((n, e, -(self.home[2] - self.origin[2])))
+
+    def point_of(self, lat, lon, alt_amsl):
+        """Z-up position of a geodetic point (AMSL altitude)."""
+        n, e, _ = geo.geodetic_to_ned(lat, lon, self.origin[2], self.origin)
+        return frames.ned_to_zup((n, e, -(alt_amsl - self.origin[2])))
+
+    def set_roi(self, point):
+        """Face `point` (Z-up) from now on, and point the gimbal at it (None: no region of interest)."""
+        self.roi = tuple(point) if point is not None else None
+        if self.trajectory is not None:
+            self.trajectory.roi = self.roi
+        self.payload.gimbal.point_at(self.roi)
+        return MAV.MAV_RESULT_ACCEPTED, ""
+
+    def set_home(self, lat, lon, alt_amsl, announce=True):
+        """Move home (the return point) to a geodetic position."""
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt_amsl)):
+            return MAV.MAV_RESULT_DENIED, "home position out of range"
+        self.home = (float(lat), float(lon), float(alt_amsl))
+        if self.trajectory is not None:
+            self.trajectory.home = self.home
+        if announce:
+            self.say(MAV.MAV_SEVERITY_INFO, f"home set to {lat:.7f}, {lon:.7f}, {alt_amsl:.1f} m")
+        return MAV.MAV_RESULT_ACCEPTED, ""
+
+    def here(self):
+        """The vehicle's geodetic position (lat, lon, alt AMSL)."""
+        n, e, d = frames.zup_to_ned(self._pos())
+        return geo.ned_to_geodetic(n, e, d, self.origin)
+
+    def payload_command(self, command, p):
+        """A camera or gimbal command (seven params in human units): (MAV_RESULT, reason)."""
+        return self.payload.apply(command, p, self.t, self._pos(), roi=self.roi, home=self.home_point())
+
+    def _mission_action(self, it):
+        """A payload item the mission reached (autopilot.trajectory): camera, gimbal, ROI, home."""
+        cmd = it.command
+        if cmd in (MAV.MAV_CMD_DO_SET_ROI_LOCATION, MAV.MAV_CMD_DO_SET_ROI_NONE, MAV.MAV_CMD_DO_SET_ROI):
+            self.roi = self.trajectory.roi
+            self.payload.gimbal.point_at(self.roi)
+        elif cmd == MAV.MAV_CMD_DO_SET_HOME:
+            self.set_home(*self.trajectory.home)
+        else:
+            result, reason = self.payload_command(cmd, it.params7())
+            if result != MAV.MAV_RESULT_ACCEPTED:
+                self.say(MAV.MAV_SEVERITY_WARNING, f"mission item {it.seq}: {reason}")
+
     # ---- the reference for FlightCore
     def sample(self, t_s, pos=None):
         if self.ref is None:
             p = self._pos()
-            return p, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0
+            return p, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), self.last_yaw
         out = self.ref.sample(t_s, pos)
         self.last_ref = out[0]
+        self.last_yaw = out[3]
         return out
 
     def mission_state(self):

@@ -10,7 +10,9 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from l1quad import frames, geo
 from l1quad.mav import MAV
+from l1quad.mission import GLOBAL_FRAMES
 from .streams import DEFAULT_RATES_HZ, MSG_IDS, NAMES_BY_ID, build
 
 FORCE_DISARM = 21196
@@ -54,7 +56,7 @@ def _takeoff(s, c: Command):
     if not math.isfinite(alt):
         return cm.takeoff(None)
     if not c.is_int or c.frame in (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT):
-        return cm.takeoff(alt - cm.home[2])  # COMMAND_LONG: param7 is AMSL (as PX4)
+        return cm.takeoff(alt - cm.origin[2])  # COMMAND_LONG: param7 is AMSL (as PX4)
     if c.frame in (C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
         return cm.takeoff(alt)
     if c.frame == C.MAV_FRAME_LOCAL_NED:
@@ -100,6 +102,55 @@ def _set_message_interval(s, c: Command):
     return C.MAV_RESULT_ACCEPTED, ""
 
 
+def _position(s, c: Command):
+    """Z-up point of param5..7 (COMMAND_INT: x, y degE7 in `frame`; COMMAND_LONG: degrees, altitude AMSL as PX4),
+    or None when the command carries no usable position."""
+    cm = s.commander
+    if c.is_int:
+        if c.frame not in GLOBAL_FRAMES:
+            return None
+        lat, lon = c.p[4] / 1e7, c.p[5] / 1e7
+        alt = c.p[6] + cm.home[2] if c.frame in (C.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                                 C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) else c.p[6]
+    else:
+        lat, lon, alt = c.p[4], c.p[5], c.p[6]
+    if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
+        return None
+    if not math.isfinite(alt):
+        alt = cm.home[2]
+    return cm.point_of(lat, lon, alt)
+
+
+def _roi_location(s, c: Command):
+    point = _position(s, c)
+    if point is None:
+        return C.MAV_RESULT_DENIED, "the region of interest needs a latitude and longitude (param5, param6)"
+    return s.commander.set_roi(point)
+
+
+def _roi(s, c: Command):
+    if c.i0 == C.MAV_ROI_NONE:
+        return s.commander.set_roi(None)
+    if c.i0 == C.MAV_ROI_LOCATION:
+        return _roi_location(s, c)
+    return C.MAV_RESULT_UNSUPPORTED, f"ROI mode {c.p[0]:g} is not supported (0 none, 3 location)"
+
+
+def _set_home(s, c: Command):
+    cm = s.commander
+    if c.p[0] == 1:
+        return cm.set_home(*cm.here())
+    point = _position(s, c)
+    if point is None or not math.isfinite(c.p[6]):
+        return C.MAV_RESULT_DENIED, "DO_SET_HOME needs param1 = 1 (here) or a latitude, longitude and altitude"
+    n, e, d = frames.zup_to_ned(point)
+    return cm.set_home(*geo.ned_to_geodetic(n, e, d, cm.origin))
+
+
+def _payload(s, c: Command):
+    return s.commander.payload_command(c.command, c.p)
+
+
 HANDLERS = {
     C.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
     C.MAV_CMD_NAV_TAKEOFF: _takeoff,
@@ -112,10 +163,17 @@ HANDLERS = {
     C.MAV_CMD_REQUEST_MESSAGE: _request_message,
     C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _request_message,
     C.MAV_CMD_SET_MESSAGE_INTERVAL: _set_message_interval,
+    C.MAV_CMD_DO_SET_ROI_LOCATION: _roi_location,
+    C.MAV_CMD_DO_SET_ROI_NONE: lambda s, c: s.commander.set_roi(None),
+    C.MAV_CMD_DO_SET_ROI: _roi,
+    C.MAV_CMD_DO_SET_HOME: _set_home,
+    **{cmd: _payload for cmd in (C.MAV_CMD_DO_MOUNT_CONTROL, C.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
+                                 C.MAV_CMD_DO_SET_CAM_TRIGG_DIST, C.MAV_CMD_IMAGE_START_CAPTURE,
+                                 C.MAV_CMD_IMAGE_STOP_CAPTURE, C.MAV_CMD_DO_DIGICAM_CONTROL)},
 }
 # param1 of these is an integer (message ids, mode flags, sequence numbers): NaN or inf is refused up front
 INT_PARAM1_COMMANDS = frozenset({C.MAV_CMD_DO_SET_MODE, C.MAV_CMD_DO_SET_MISSION_CURRENT, C.MAV_CMD_REQUEST_MESSAGE,
-                                 C.MAV_CMD_SET_MESSAGE_INTERVAL})
+                                 C.MAV_CMD_SET_MESSAGE_INTERVAL, C.MAV_CMD_DO_SET_ROI})
 
 
 def dispatch(s, c: Command):

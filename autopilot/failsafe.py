@@ -179,7 +179,7 @@ class Failsafes:
         items = c.plans.get(FENCE, ())
         if items is not self._fence_items:
             self._fence_items = items
-            self.fence = Geofence(items, c.home)
+            self.fence = Geofence(items, c.origin)
         if cfg.gf_action and pos is not None:
             why = self.fence.breach(pos)
             if why and not self.in_breach and flying:  # a breach on the ground acts once in the air

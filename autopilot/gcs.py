@@ -35,12 +35,14 @@ from l1quad import geo
 from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID
 from l1quad.mission import FENCE, MISSION, status_text
 from . import commands, streams
+from .camera import CAMERA_COMPONENT, CameraComponent, capture_event
 from .commander import Commander
 from .failsafe import PARAMS as FAILSAFE_PARAMS, FailsafeConfig, Failsafes
 from .gcslink import REFUSAL_TEXTS, GcsLink, parse_udp
 from .guidance import GuidanceConfig
 from .mission import MissionServer
 from .paramserver import INT32, REAL32, ParamServer
+from .trajectory import NAV_PARAMS, NavConfig
 
 __all__ = ["GcsServer", "GcsLink", "parse_udp", "REFUSAL_TEXT_PERIOD_S"]
 
@@ -52,8 +54,9 @@ class GcsServer:
     """All GCS links, the protocol servers and the commander. Driven by the autopilot's event loop."""
 
     def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME,
-                 failsafes: Failsafes | None = None, signing=None, faults=None, seed: int = 1):
-        """`faults`: an `l1quad.netem.LinkFaults` for every link (link i draws from stream gcs_link.i)."""
+                 failsafes: Failsafes | None = None, signing=None, faults=None, seed: int = 1, on_capture=None):
+        """`faults`: an `l1quad.netem.LinkFaults` for every link (link i draws from stream gcs_link.i).
+        `on_capture(event)`: called with `autopilot.camera.capture_event` of every picture (the Zenoh publisher)."""
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.failsafes = failsafes
         self.last_gcs_heartbeat = None  # monotonic time of the last HEARTBEAT heard from a ground station
@@ -65,6 +68,8 @@ class GcsServer:
         self.params = ParamServer(core.params, on_change=self._param_changed)
         self._register_params()
         self.missions = MissionServer(on_change=self._plan_changed)
+        self.camera = CameraComponent(self)
+        self.on_capture = on_capture
         self.rates = dict(streams.DEFAULT_RATES_HZ)
         self.next_due = {name: 0.0 for name in self.rates}
         self.meas = None
@@ -83,13 +88,17 @@ class GcsServer:
         g = GuidanceConfig()
         reg = self.params.register
         reg("MIS_TIMED", 0, 0, 1, "", "mission as a timed reference from its first item (paper scenarios)", INT32)
-        reg("MIS_SPEED", 2.0, 0.1, 20.0, "m/s", "default mission speed")
         reg("MIS_TAKEOFF_ALT", 2.5, 0.5, 100.0, "m", "takeoff altitude when none is given")
         reg("GUID_ENABLE", 1, 0, 1, "", "potential-field guidance around exclusion fences", INT32)
         reg("GUID_CS", g.c_s_mps, 0.01, 50.0, "m/s", "attractive gradient C_s")
         reg("GUID_LS", g.l_s_m2, 1e-4, 100.0, "m^2", "attractive smoothing L_s")
         reg("GUID_CR", g.c_r_m2ps, 0.0, 1000.0, "m^2/s", "repulsive magnitude C_r")
         reg("GUID_LR", g.l_r_m2, 1e-3, 100.0, "m^2", "repulsive width L_r")
+        nav = self.commander.nav
+        meta = {f.name: f.metadata for f in dataclasses.fields(NavConfig)}
+        for name, fname in NAV_PARAMS.items():
+            md, value = meta[fname], getattr(nav, fname)
+            reg(name, value, md["lo"], md["hi"], md["unit"], md["doc"], INT32 if isinstance(value, int) else REAL32)
         cfg = self.failsafes.cfg if self.failsafes is not None else FailsafeConfig()
         meta = {f.name: f.metadata for f in dataclasses.fields(FailsafeConfig)}
         for name, (fname, is_int) in FAILSAFE_PARAMS.items():
@@ -97,19 +106,22 @@ class GcsServer:
             reg(name, getattr(cfg, fname), md["lo"], md["hi"], md["unit"], md["doc"], INT32 if is_int else REAL32)
         self._sync_commander()
 
-    def _sync_commander(self):
+    def _sync_commander(self, changed: str | None = None):
         p = self.params.get
         c = self.commander
         c.timed = bool(p("MIS_TIMED"))
-        c.speed_mps = float(p("MIS_SPEED"))
+        nav = {fname: p(name) for name, fname in NAV_PARAMS.items()}
+        c.nav = dataclasses.replace(c.nav, **nav)
+        if changed in (None, "MPC_XY_CRUISE"):
+            c.speed_mps = c.nav.speed_mps  # a new cruise speed replaces a DO_CHANGE_SPEED of before
         c.takeoff_alt_m = float(p("MIS_TAKEOFF_ALT"))
         c.guidance_enabled = bool(p("GUID_ENABLE"))
         c.guidance_cfg = GuidanceConfig(float(p("GUID_CS")), float(p("GUID_LS")), float(p("GUID_CR")),
                                         float(p("GUID_LR")))
 
     def _param_changed(self, name, value):
-        if name.startswith(("MIS_", "GUID_")):
-            self._sync_commander()
+        if name.startswith(("MIS_", "GUID_")) or name in NAV_PARAMS:
+            self._sync_commander(name)
         if name in FAILSAFE_PARAMS and self.failsafes is not None:
             fname, is_int = FAILSAFE_PARAMS[name]
             self.failsafes.cfg = dataclasses.replace(self.failsafes.cfg, **{fname: int(value) if is_int
@@ -191,6 +203,8 @@ class GcsServer:
                 msg = self.build(name)
                 if msg is not None:
                     self.broadcast(msg)
+                if name == "HEARTBEAT":  # the camera component beats with the autopilot
+                    self.broadcast(self.camera.heartbeat(), CAMERA_COMPONENT)
 
     def observe(self, time_usec, meas):
         """The vehicle state without a control step (while the start gate holds the loop)."""
@@ -198,6 +212,7 @@ class GcsServer:
         self.meas = meas
         pos, vel, _, _ = meas
         self.commander.update(time_usec * 1e-6, pos, vel)
+        self._send_captures()
 
     def before_step(self, time_usec, meas):
         """Called by the control loop before each control step: state to the commander, params to the core."""
@@ -220,6 +235,24 @@ class GcsServer:
                 self.broadcast(MAV.MAVLink_mission_item_reached_message(seq))
             c.reached_events.clear()
             self.broadcast(self.build("MISSION_CURRENT"))
+        self._send_captures()
+
+    def _send_captures(self):
+        """CAMERA_IMAGE_CAPTURED (camera) and CAMERA_TRIGGER (autopilot) of each new picture, and `on_capture`."""
+        c = self.commander
+        pending = c.payload.camera.pending
+        while pending:
+            cap = pending.popleft()
+            self.broadcast(self.camera.image_captured(cap), CAMERA_COMPONENT)
+            self.broadcast(MAV.MAVLink_camera_trigger_message(cap.time_usec, cap.index))
+            if self.on_capture is not None:
+                self.on_capture(capture_event(cap, c.origin, c.home))
+
+    def camera_summary(self) -> dict:
+        """Pictures of the flight: their count and geotags (for the `done` event and the run's results)."""
+        c = self.commander
+        caps = c.payload.camera.captures
+        return {"images": len(caps), "geotags": [capture_event(cap, c.origin, c.home) for cap in caps]}
 
     # ---- sending
     def broadcast(self, msg, component: int = AUTOPILOT_COMPONENT):
@@ -272,17 +305,28 @@ class GcsServer:
                                                          msg.get_srcComponent())), addr)
 
     def _on_command(self, link, msg, addr):
-        if msg.target_system not in (0, SYSTEM_ID) or msg.target_component not in (0, AUTOPILOT_COMPONENT):
+        if msg.target_system not in (0, SYSTEM_ID):
+            return
+        if msg.target_component in (0, AUTOPILOT_COMPONENT):
+            component = AUTOPILOT_COMPONENT
+        elif msg.target_component == CAMERA_COMPONENT:
+            component = CAMERA_COMPONENT
+        else:
             return
         self._after_ack = []
-        result, reason = self.command(msg, msg.get_type() == "COMMAND_INT", link, addr)
+        cmd = commands.parse(msg, msg.get_type() == "COMMAND_INT")
+        if component == CAMERA_COMPONENT:
+            result, reason = self.camera.command(cmd)
+        else:
+            result, reason = commands.dispatch(self, cmd)
         ack = MAV.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
-        link.send(link.pack(ack), addr)
+        link.send(link.pack(ack, component), addr)
         for m in self._after_ack:  # a requested message follows its command's ACK
-            link.send(link.pack(m), addr)
+            link.send(link.pack(m, component), addr)
         if result not in (MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS) and reason:
             for m in status_text(MAV.MAV_SEVERITY_WARNING, f"command {msg.command}: {reason}"):
-                link.send(link.pack(m), addr)
+                link.send(link.pack(m, component), addr)
+        self._send_captures()  # a picture taken by this command goes out now, not after the next step
         self._flush_messages()
 
     def ready_reason(self):

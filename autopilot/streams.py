@@ -17,11 +17,14 @@ from l1quad.mav import MAV, clamp_i16
 from . import control as ctl
 from .commander import px4_custom_mode
 from .paramserver import ENCODING_CAPABILITY
+from .payload import PITCH_RANGE_DEG, YAW_RANGE_DEG
 
 DEFAULT_RATES_HZ = {
     "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "ATTITUDE": 10.0, "LOCAL_POSITION_NED": 10.0, "GLOBAL_POSITION_INT": 5.0,
     "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 1.0, "MISSION_CURRENT": 1.0, "VFR_HUD": 4.0,
+    "GIMBAL_DEVICE_ATTITUDE_STATUS": 5.0, "GIMBAL_MANAGER_STATUS": 1.0,
 }
+GIMBAL_DEVICE_ID = 1  # the gimbal is the autopilot's own (gimbal manager and device in one component: ids 1..6)
 CAPABILITIES = (MAV.MAV_PROTOCOL_CAPABILITY_MISSION_INT | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
                 | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | ENCODING_CAPABILITY | MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
@@ -69,9 +72,11 @@ def sys_status(s):
 
 
 def home_position(s):
-    lat, lon, alt = s.commander.home
-    return MAV.MAVLink_home_position_message(int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 0.0, 0.0, 0.0,
-                                             [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0)
+    c = s.commander
+    lat, lon, alt = c.home
+    n, e, d = frames.zup_to_ned(c.home_point())
+    return MAV.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                                             n, e, d, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0)
 
 
 def extended_sys_state(s):
@@ -119,9 +124,11 @@ def global_position_int(s):
         return None
     eta = s.meas[2]
     n, e, d, vn, ve, vd = _ned(s)
-    lat, lon, alt = geo.ned_to_geodetic(n, e, d, s.commander.home)
+    c = s.commander
+    lat, lon, alt = geo.ned_to_geodetic(n, e, d, c.origin)
+    rel = alt - c.home[2]  # above home, as PX4
     return MAV.MAVLink_global_position_int_message(_t_ms(s), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
-                                                   int(-d * 1000), clamp_i16(vn * 100), clamp_i16(ve * 100),
+                                                   int(rel * 1000), clamp_i16(vn * 100), clamp_i16(ve * 100),
                                                    clamp_i16(vd * 100), heading_cdeg(eta))
 
 
@@ -142,14 +149,50 @@ def vfr_hud(s):
     pos, vel, eta, _ = s.meas
     speed = math.hypot(vel[0], vel[1])
     return MAV.MAVLink_vfr_hud_message(speed, speed, heading_cdeg(eta) // 100, throttle_percent(s.core),
-                                       pos[2] + s.commander.home[2], vel[2])
+                                       pos[2] + s.commander.origin[2], vel[2])
+
+
+def _gimbal_flags(g) -> int:
+    flags = MAV.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | MAV.GIMBAL_DEVICE_FLAGS_PITCH_LOCK
+    flags |= MAV.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
+    if g.mode == "neutral":
+        flags |= MAV.GIMBAL_DEVICE_FLAGS_NEUTRAL
+    return flags
+
+
+def gimbal_device_attitude_status(s):
+    """The mount's attitude: pitch and yaw relative to the vehicle (FRD), roll stabilised to 0."""
+    g = s.commander.payload.gimbal
+    pitch, yaw = math.radians(g.pitch), math.radians(g.yaw)
+    cp, sp, cy, sy = math.cos(pitch / 2), math.sin(pitch / 2), math.cos(yaw / 2), math.sin(yaw / 2)
+    nan = math.nan
+    return MAV.MAVLink_gimbal_device_attitude_status_message(0, 0, _t_ms(s), _gimbal_flags(g),
+                                                            [cp * cy, -sp * sy, sp * cy, cp * sy], nan, nan, nan, 0,
+                                                            nan, nan, GIMBAL_DEVICE_ID)
+
+
+def gimbal_manager_information(s):
+    caps = (MAV.GIMBAL_MANAGER_CAP_FLAGS_HAS_NEUTRAL | MAV.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_AXIS
+            | MAV.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_LOCK | MAV.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_AXIS
+            | MAV.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_FOLLOW | MAV.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_LOCK
+            | MAV.GIMBAL_MANAGER_CAP_FLAGS_CAN_POINT_LOCATION_GLOBAL)
+    r = math.radians
+    return MAV.MAVLink_gimbal_manager_information_message(_t_ms(s), caps, GIMBAL_DEVICE_ID, 0.0, 0.0,
+                                                         r(PITCH_RANGE_DEG[0]), r(PITCH_RANGE_DEG[1]),
+                                                         r(YAW_RANGE_DEG[0]), r(YAW_RANGE_DEG[1]))
+
+
+def gimbal_manager_status(s):
+    g = s.commander.payload.gimbal
+    return MAV.MAVLink_gimbal_manager_status_message(_t_ms(s), _gimbal_flags(g), GIMBAL_DEVICE_ID, 0, 0, 0, 0)
 
 
 BUILDERS = {
     "HEARTBEAT": heartbeat, "AUTOPILOT_VERSION": autopilot_version, "MISSION_CURRENT": mission_current,
     "SYS_STATUS": sys_status, "HOME_POSITION": home_position, "EXTENDED_SYS_STATE": extended_sys_state,
     "ATTITUDE": attitude, "LOCAL_POSITION_NED": local_position_ned, "GLOBAL_POSITION_INT": global_position_int,
-    "VFR_HUD": vfr_hud,
+    "VFR_HUD": vfr_hud, "GIMBAL_DEVICE_ATTITUDE_STATUS": gimbal_device_attitude_status,
+    "GIMBAL_MANAGER_INFORMATION": gimbal_manager_information, "GIMBAL_MANAGER_STATUS": gimbal_manager_status,
 }
 MSG_IDS = {name: getattr(MAV, f"MAVLINK_MSG_ID_{name}") for name in BUILDERS}
 NAMES_BY_ID = {v: k for k, v in MSG_IDS.items()}

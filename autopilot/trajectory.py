@@ -1,19 +1,35 @@
-"""Mission items -> a smooth reference p_d, v_d, a_d (Z-up, NWU), segment by segment.
+"""Mission items -> a smooth reference p_d, v_d, a_d, psi_d (Z-up, NWU), segment by segment.
 
-u_eq feeds the reference acceleration forward, so the reference must have continuous position, velocity and
-acceleration. Straight segments (takeoff, waypoints, landing, return) use minimum-jerk (quintic) time scaling, at
-rest at both ends; loiter circles ramp their speed up and down with a quintic smooth step, so the centripetal
-acceleration is continuous too. Holds keep the point. Speed is the mission speed (DO_CHANGE_SPEED, param2 > 0).
+The pieces and their time laws are `autopilot.profiles`. Speeds are PX4's (`NavConfig`, the parameters named as
+PX4 names them): legs at the cruise speed MPC_XY_CRUISE (DO_CHANGE_SPEED changes it from the next leg; -2 restores
+it), takeoff at MPC_TKO_SPEED, landing at MPC_Z_V_AUTO_DN down to MPC_LAND_ALT2 and at MPC_LAND_SPEED below.
 
 Two modes (parameter MIS_TIMED):
 * normal (PX4-like): the reference starts where the vehicle is, a segment ends only when its time is up and the
   vehicle is within the item's acceptance radius, and the vehicle takes off first if it is on the ground;
 * timed (the paper's scenarios): the reference starts at the first item when the mission starts, never waits for
   the vehicle and circles at constant speed from the first instant, so `NAV_WAYPOINT` at the circle's start
-  followed by `NAV_LOITER_TURNS` reproduces X = r sin(2 pi t/T), Y = r cos(2 pi t/T) exactly.
+  followed by `NAV_LOITER_TURNS` reproduces X = r sin(2 pi t/T), Y = r cos(2 pi t/T) exactly; psi_d stays 0.
 
-Item geometry: global frames via `l1quad.geo` about the home point (relative or AMSL altitude), local NED metres
-otherwise; converted to Z-up here through `l1quad.frames`.
+Items, with the semantics of the MAVLink spec and PX4's mission code:
+* NAV: TAKEOFF, WAYPOINT (param1 hold s, param2 acceptance m, param4 yaw deg), LOITER_TIME (param1 s, param4
+  yaw), LOITER_TURNS, LAND, RETURN_TO_LAUNCH (climb to RTL_RETURN_ALT above home if lower, fly home, descend to
+  RTL_DESCEND_ALT, land), DELAY (hold param1 s), CONDITION_GATE (flown as a waypoint at the gate).
+* DO_JUMP (param1 the item's seq, param2 the repeat count, -1 forever): as PX4, each pass over the jump jumps
+  until it has jumped `repeat` times, then the mission goes on past it; the jump itself is never "current".
+* Heading: a finite yaw (param4) turns the vehicle to it and the item is reached only when the heading is (PX4's
+  yaw acceptance); NaN follows MPC_YAW_MODE (0 towards the next waypoint, 1 towards home, 2 away from home, 3 along
+  the path, 4 keep); CONDITION_YAW (param1 deg, param2 deg/s, param3 direction -1 ccw / 0 shortest / 1 cw,
+  param4 1 relative) turns on the spot and waits; a region of interest (DO_SET_ROI_LOCATION, DO_SET_ROI mode 3)
+  makes the vehicle face it until DO_SET_ROI_NONE, except during takeoff and landing (PX4 multicopter).
+* DO_CHANGE_SPEED (param1 0/1 horizontal, 2 climb, 3 descent; param2 m/s, -1 no change, -2 default).
+* Payload items (camera, gimbal, ROI, DO_SET_HOME) are executed when the mission reaches them: they are appended
+  to `actions` for the commander (`autopilot.payload`). DO_SET_HOME also moves the home this trajectory uses
+  (relative altitudes of later items, the return point).
+* autocontinue 0: the vehicle holds at the item once reached (PX4 does not advance either).
+
+Item geometry: global frames via `l1quad.geo` about the local origin (the first home), relative altitudes above
+the current home, AMSL otherwise; local NED metres; converted to Z-up here through `l1quad.frames`.
 
 Obstacles (normal mode only): `obstacles=[(centre Z-up, detour radius m)]` are vertical cylinders the straight legs
 must not cross. A leg whose horizontal path passes closer than the detour radius to a centre goes around it on the
@@ -25,92 +41,78 @@ detour run on time. Timed missions (the paper's) are never re-routed.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import NamedTuple
 
 from l1quad import frames, geo
+from l1quad.config import param
 from l1quad.mav import MAV
 from l1quad.mission import GLOBAL_FRAMES, MissionItem
+from .profiles import Arc, Hold, HeadingTracker, Line, wrap_pi
 
-DEFAULT_SPEED_MPS = 2.0
+C = MAV
+DEFAULT_SPEED_MPS = 5.0   # PX4 MPC_XY_CRUISE
 DEFAULT_ACCEPT_M = 0.5
-LAND_SPEED_MPS = 0.7
 RAMP_S = 2.0
-POSITIONED = frozenset({MAV.MAV_CMD_NAV_WAYPOINT, MAV.MAV_CMD_NAV_LOITER_TIME, MAV.MAV_CMD_NAV_TAKEOFF,
-                        MAV.MAV_CMD_NAV_LAND})
+YAW_ACCEPT_RAD = math.radians(1.0)  # the reference's heading within this of the item's: the item's yaw is reached
+MAX_JUMPS_IN_A_ROW = 1000  # DO_JUMP chains with no motion in between: the mission ends there (a loop of jumps)
+POSITIONED = frozenset({C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_NAV_TAKEOFF,
+                        C.MAV_CMD_NAV_LAND})
+PAYLOAD = frozenset({C.MAV_CMD_IMAGE_START_CAPTURE, C.MAV_CMD_IMAGE_STOP_CAPTURE, C.MAV_CMD_DO_DIGICAM_CONTROL,
+                     C.MAV_CMD_DO_SET_CAM_TRIGG_DIST, C.MAV_CMD_DO_MOUNT_CONTROL,
+                     C.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, C.MAV_CMD_DO_SET_ROI_LOCATION, C.MAV_CMD_DO_SET_ROI_NONE,
+                     C.MAV_CMD_DO_SET_ROI, C.MAV_CMD_DO_SET_HOME})
+NO_ROI_HEADING = frozenset({C.MAV_CMD_NAV_TAKEOFF, C.MAV_CMD_NAV_LAND})
+YAW_GATED = frozenset({C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_CONDITION_YAW})
+YAW_TOWARDS_WAYPOINT, YAW_TOWARDS_HOME, YAW_AWAY_FROM_HOME, YAW_ALONG_PATH, YAW_FIXED = range(5)
 
 
-def _quintic(x):
-    """Smooth step s(x) on [0, 1] and its first two derivatives (zero slope and curvature at both ends)."""
-    x = 0.0 if x < 0 else 1.0 if x > 1 else x
-    return (x * x * x * (10 - 15 * x + 6 * x * x), 30 * x * x * (1 - x) ** 2, 60 * x * (1 - x) * (1 - 2 * x))
+@dataclasses.dataclass(frozen=True)
+class NavConfig:
+    """How missions are flown; the GCS parameter of each field, PX4's name, is in `NAV_PARAMS`."""
+    speed_mps: float = param(DEFAULT_SPEED_MPS, 0.1, 20.0, "m/s", "mission cruise speed")
+    accel_mps2: float = param(3.0, 0.5, 15.0, "m/s^2", "horizontal acceleration of the mission legs")
+    takeoff_speed_mps: float = param(1.5, 0.1, 5.0, "m/s", "takeoff climb speed")
+    climb_mps: float = param(3.0, 0.1, 8.0, "m/s", "climb speed of automatic legs (return)")
+    descent_mps: float = param(1.5, 0.1, 4.0, "m/s", "descent speed of automatic legs, landing above LAND_ALT2")
+    land_speed_mps: float = param(0.7, 0.1, 3.0, "m/s", "landing speed below MPC_LAND_ALT2")
+    land_alt2_m: float = param(5.0, 0.0, 100.0, "m", "height above ground below which the landing speed is used")
+    yaw_mode: int = param(YAW_TOWARDS_WAYPOINT, 0, 4, "",
+                          "heading where an item gives none: 0 towards waypoint, 1 towards home, "
+                          "2 away from home, 3 along the path, 4 keep")
+    yaw_rate_dps: float = param(45.0, 5.0, 360.0, "deg/s", "heading rate limit in missions")
+    rtl_return_alt_m: float = param(60.0, 0.0, 1000.0, "m", "return climbs to this height above home first")
+    rtl_descend_alt_m: float = param(30.0, 0.0, 1000.0, "m", "return descends to this height above home, then lands")
 
 
-class Hold:
-    def __init__(self, p, duration_s):
-        self.p, self.duration = tuple(p), duration_s
-        self.end = self.p
-
-    def sample(self, tau):
-        return self.p, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+# GCS parameter name (PX4's) -> NavConfig field
+NAV_PARAMS = {"MPC_XY_CRUISE": "speed_mps", "MPC_ACC_HOR": "accel_mps2", "MPC_TKO_SPEED": "takeoff_speed_mps",
+              "MPC_Z_V_AUTO_UP": "climb_mps", "MPC_Z_V_AUTO_DN": "descent_mps", "MPC_LAND_SPEED": "land_speed_mps",
+              "MPC_LAND_ALT2": "land_alt2_m", "MPC_YAW_MODE": "yaw_mode", "MPC_YAWRAUTO_MAX": "yaw_rate_dps",
+              "RTL_RETURN_ALT": "rtl_return_alt_m", "RTL_DESCEND_ALT": "rtl_descend_alt_m"}
 
 
-class Line:
-    """p0 -> p1, minimum-jerk profile whose peak speed is `speed`."""
-
-    def __init__(self, p0, p1, speed):
-        self.p0, self.end = tuple(p0), tuple(p1)
-        self.d = tuple(b - a for a, b in zip(p0, p1))
-        length = math.sqrt(sum(c * c for c in self.d))
-        self.duration = 1.875 * length / max(speed, 1e-3) if length > 1e-9 else 0.0
-
-    def sample(self, tau):
-        if self.duration <= 0:
-            return self.end, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-        s, ds, dds = _quintic(tau / self.duration)
-        T = self.duration
-        return (tuple(a + c * s for a, c in zip(self.p0, self.d)), tuple(c * ds / T for c in self.d),
-                tuple(c * dds / (T * T) for c in self.d))
+class Yaw(NamedTuple):
+    """Heading wanted during a segment: `kind` 'keep', 'fixed' (value: psi Z-up rad, reached the shortest way),
+    'turn' (value: an unwrapped psi, reached as given), 'toward' (value: a Z-up point), 'away' (from the point),
+    'along' (the path); `gate` true when the segment must end on that heading;
+    `rate` a rate limit (rad/s) of its own or None; `roi` false where a region of interest must not steer."""
+    kind: str = "keep"
+    value: object = None
+    gate: bool = False
+    rate: float | None = None
+    roi: bool = True
 
 
-class Arc:
-    """Circle about `centre` (Z-up) at height z, from angle theta0 (from north towards east), `angle_rad` long,
-    direction +1 clockwise seen from above (MAVLink: positive loiter radius); speed ramps over `ramp_s`."""
+KEEP = Yaw()
 
-    def __init__(self, centre, radius, z, theta0, angle_rad, direction, speed, ramp_s):
-        self.c, self.r, self.z, self.th0, self.dir = centre, radius, z, theta0, direction
-        self.v = max(speed, 1e-3)
-        length = radius * angle_rad
-        self.ramp = min(ramp_s, length / self.v) if ramp_s > 0 else 0.0
-        self.cruise = (length - self.v * self.ramp) / self.v
-        self.duration = 2 * self.ramp + self.cruise
-        self.length = length
-        self.end = self._point(self.th0 + self.dir * angle_rad)
 
-    def _point(self, th):
-        n, e = self.r * math.cos(th), self.r * math.sin(th)
-        return (self.c[0] + n, self.c[1] - e, self.z)
-
-    def _distance(self, tau):
-        v, T = self.v, self.ramp
-        if T > 0 and tau < T:
-            x = tau / T
-            h = x ** 3 * (10 - 15 * x + 6 * x * x)
-            return v * T * (2.5 * x ** 4 - 3 * x ** 5 + x ** 6), v * h, v * 30 * x * x * (1 - x) ** 2 / T
-        if tau < T + self.cruise:
-            return v * T / 2 + v * (tau - T), v, 0.0
-        x = min(1.0, (tau - T - self.cruise) / T) if T > 0 else 1.0
-        h = 1 - x ** 3 * (10 - 15 * x + 6 * x * x)
-        dist = v * T / 2 + v * self.cruise + v * T * (x - (2.5 * x ** 4 - 3 * x ** 5 + x ** 6))
-        return dist, v * h, (-v * 30 * x * x * (1 - x) ** 2 / T) if T > 0 else 0.0
-
-    def sample(self, tau):
-        s, ds, dds = self._distance(tau)
-        th = self.th0 + self.dir * s / self.r
-        c, sn = math.cos(th), math.sin(th)
-        vn, ve = -sn * ds * self.dir, c * ds * self.dir
-        an = -sn * dds * self.dir - c * ds * ds / self.r
-        ae = c * dds * self.dir - sn * ds * ds / self.r
-        return self._point(th), (vn, -ve, 0.0), (an, -ae, 0.0)
+class Seg(NamedTuple):
+    seg: object
+    item: int      # index into items; -1 auto-takeoff, -2 a hold after an item without autocontinue
+    accept: float  # acceptance radius (m), inf: runs on time
+    yaw: Yaw = KEEP
 
 
 def _hdist(a, b):
@@ -126,8 +128,14 @@ def _on_circle(c, r, th, z):
     return (c[0] + r * math.cos(th), c[1] - r * math.sin(th), z)
 
 
-def item_position(item: MissionItem, home, current):
-    """Z-up position of an item (metres from the local origin); "here" and NaN coordinates keep `current`."""
+def heading_to(p, q):
+    """Z-up yaw (rad) of the direction p -> q (0 north, positive towards west)."""
+    return math.atan2(q[1] - p[1], q[0] - p[0])
+
+
+def item_position(item: MissionItem, home, current, home_alt_m: float | None = None):
+    """Z-up position of an item (metres from the local origin `home`); "here" and NaN coordinates keep `current`.
+    `home_alt_m`: the AMSL altitude relative altitudes refer to (default: the origin's)."""
     if item.is_here:
         n, e = current[0], -current[1]
     elif item.frame in GLOBAL_FRAMES:
@@ -139,99 +147,251 @@ def item_position(item: MissionItem, home, current):
     elif item.frame in (MAV.MAV_FRAME_GLOBAL, MAV.MAV_FRAME_GLOBAL_INT):
         up = item.z - home[2]
     elif item.frame in GLOBAL_FRAMES:
-        up = item.z
+        up = item.z if home_alt_m is None else item.z + (home_alt_m - home[2])
     else:
         up = -item.z
     return frames.ned_to_zup((n, e, -up))
+
+
+def _yaw_param(v) -> float | None:
+    """Z-up yaw (rad) of a MAVLink yaw in degrees (compass, clockwise from north), None for NaN."""
+    return None if not math.isfinite(v) else -math.radians(v)
 
 
 class MissionTrajectory:
     """The reference of a mission; `sample(t, vehicle_pos)` advances through the items as their ends are reached.
 
     `current` is the index of the item being flown; `reached` collects item seqs as they complete (the link turns
-    them into MISSION_ITEM_REACHED); `finished` once the last item is done (then the last point is held, or the
-    vehicle is on the ground after a landing: `landed`).
+    them into MISSION_ITEM_REACHED); `actions` the payload items reached (for the commander); `finished` once the
+    last item is done (then the last point is held, or the vehicle is on the ground after a landing: `landed`).
+    `origin` is the local frame's geodetic origin, `home` the home the items' relative altitudes and the return
+    refer to (both (lat, lon, alt AMSL); `home` defaults to the origin, `origin` to `home`).
     """
 
-    def __init__(self, items, home, start_pos, t0_s, timed=False, speed_mps=DEFAULT_SPEED_MPS, on_ground=False,
-                 obstacles=()):
+    def __init__(self, items, home, start_pos, t0_s, timed=False, speed_mps=None, on_ground=False,
+                 obstacles=(), nav: NavConfig | None = None, origin=None, start_yaw: float = 0.0, roi=None):
+        self.nav = nav if nav is not None else NavConfig()
         self.items = [it for it in items]
         self.obstacles = [] if timed else [(tuple(c), float(r)) for c, r in obstacles if r > 0]
-        self.home = home
+        self.origin = tuple(origin) if origin is not None else tuple(home)
+        self.home = tuple(home)
         self.timed = timed
-        self.speed = speed_mps
-        self.segs = []  # (segment, item index, accept radius)
+        self.speed = float(speed_mps) if speed_mps is not None else self.nav.speed_mps
+        self.climb = self.nav.climb_mps
+        self.descent = self.nav.descent_mps
+        self.segs = []
         self.reached = []
+        self.actions: list[MissionItem] = []
         self.finished = not self.items
         self.landed = False
         self.current = 0
         self.t_seg = t0_s
         self.pos = tuple(start_pos)
-        self.k = -1
-        self._queue = []
-        if on_ground and not timed and self.items and self.items[0].command != MAV.MAV_CMD_NAV_TAKEOFF:
-            z = item_position(self.items[0], home, self.pos)[2]
-            self._queue.append((Line(self.pos, (self.pos[0], self.pos[1], max(z, 2.0)), 1.0), -1, 0.5))
+        self.roi = roi  # Z-up point the vehicle faces, or None
+        self.heading = HeadingTracker(start_yaw, math.radians(self.nav.yaw_rate_dps))
+        self.psi = float(start_yaw)
+        self._jumps: dict[int, int] = {}
+        self._index_of = {it.seq: k for k, it in enumerate(self.items)}
+        self._queue: list[Seg] = []
+        if on_ground and not timed and self.items and self.items[0].command != C.MAV_CMD_NAV_TAKEOFF:
+            z = self._position(self.items[0], self.pos)[2]
+            self._queue.append(Seg(Line(self.pos, (self.pos[0], self.pos[1], max(z, 2.0)), 1.0,
+                                        self.nav.accel_mps2), -1, 0.5, Yaw(roi=False)))
         self._idx = 0
         if timed:
             first = next((it for it in self.items if it.command in POSITIONED), None)
             if first is not None:
-                self.pos = item_position(first, home, self.pos)
+                self.pos = self._position(first, self.pos)
         self._seg = None
-        self._seg_item = None
         self._next()
 
-    def _expand(self, i):
-        """Segments of item i from the current reference point."""
+    # ---- geometry
+    def _position(self, item, current):
+        return item_position(item, self.origin, current, self.home[2])
+
+    def home_point(self):
+        """Z-up position of the current home (on the ground)."""
+        n, e, _ = geo.geodetic_to_ned(self.home[0], self.home[1], self.origin[2], self.origin)
+        return frames.ned_to_zup((n, e, -(self.home[2] - self.origin[2])))
+
+    def _line(self, p, q, speed=None):
+        return Line(p, q, self.speed if speed is None else speed, self.nav.accel_mps2)
+
+    def _nan_yaw(self, target) -> Yaw:
+        """The heading of a leg to `target` whose item leaves the yaw to the vehicle (MPC_YAW_MODE)."""
+        mode = self.nav.yaw_mode
+        if mode == YAW_TOWARDS_WAYPOINT:
+            return Yaw("toward", target)
+        if mode in (YAW_TOWARDS_HOME, YAW_AWAY_FROM_HOME):
+            return Yaw("toward" if mode == YAW_TOWARDS_HOME else "away", self.home_point())
+        if mode == YAW_ALONG_PATH:
+            return Yaw("along")
+        return KEEP
+
+    def _item_yaw(self, it, target) -> Yaw:
+        psi = _yaw_param(it.param4)
+        if psi is None:
+            return self._nan_yaw(target)
+        return Yaw("fixed", psi, gate=it.command in YAW_GATED)
+
+    # ---- expansion of items into segments
+    def _expand(self, i) -> list:
+        """Segments of item i from the current reference point (payload items go to `actions`)."""
         it = self.items[i]
         cmd = it.command
         p = self.pos
         acc = DEFAULT_ACCEPT_M
-        if cmd == MAV.MAV_CMD_DO_CHANGE_SPEED:
-            if it.param2 > 0:
-                self.speed = float(it.param2)
-            return []
-        if cmd == MAV.MAV_CMD_NAV_TAKEOFF:
-            tgt = item_position(it, self.home, p)
-            return [(Line(p, (p[0], p[1], tgt[2]), min(self.speed, 1.5)), i, acc)]
-        if cmd == MAV.MAV_CMD_NAV_WAYPOINT:
-            tgt = item_position(it, self.home, p)
-            acc = it.param2 if it.param2 > 0 else acc
-            out = self._leg(p, tgt, i, acc)
-            if it.param1 > 0:
-                out.append((Hold(tgt, float(it.param1)), i, acc))
-            return out
-        if cmd == MAV.MAV_CMD_NAV_LOITER_TIME:
-            tgt = item_position(it, self.home, p)
-            return self._leg(p, tgt, i, acc) + [(Hold(tgt, max(0.0, float(it.param1))), i, acc)]
-        if cmd == MAV.MAV_CMD_NAV_LOITER_TURNS:
-            c = item_position(it, self.home, p)
-            r = abs(it.param3) if it.param3 and not math.isnan(it.param3) else 5.0
-            direction = 1.0 if not it.param3 or it.param3 > 0 else -1.0
-            n, e = p[0] - c[0], -(p[1] - c[1])
-            th0 = math.atan2(e, n) if math.hypot(n, e) > 1e-6 else 0.0
-            entry = (c[0] + r * math.cos(th0), c[1] - r * math.sin(th0), c[2])
+        handler = self._EXPAND.get(cmd)
+        if handler is not None:
+            out = handler(self, i, it, p, acc)
+        elif cmd in PAYLOAD:
+            self._payload(it, p)
             out = []
-            if math.dist(entry, p) > 1e-6:
-                out.extend(self._leg(p, entry, i, acc))
-            ramp = 0.0 if self.timed else RAMP_S
-            out.append((Arc(c, r, c[2], th0, 2 * math.pi * max(it.param1, 0.0), direction, self.speed, ramp),
-                        i, max(acc, 1.0)))
-            return out
-        if cmd in (MAV.MAV_CMD_NAV_LAND, MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH):
-            if cmd == MAV.MAV_CMD_NAV_LAND:
-                tgt = item_position(it, self.home, p)
+        else:
+            out = []
+        if out and not it.autocontinue:
+            out.append(Seg(Hold(out[-1].seg.end, math.inf), -2, math.inf, out[-1].yaw))
+        return out
+
+    def _payload(self, it, p):
+        cmd = it.command
+        if cmd == C.MAV_CMD_DO_SET_ROI_LOCATION or (cmd == C.MAV_CMD_DO_SET_ROI and
+                                                    int(it.param1) == C.MAV_ROI_LOCATION):
+            self.roi = self._position(it, p)
+        elif cmd == C.MAV_CMD_DO_SET_ROI_NONE or cmd == C.MAV_CMD_DO_SET_ROI:
+            self.roi = None
+        elif cmd == C.MAV_CMD_DO_SET_HOME:
+            if it.param1 == 1 or it.is_here or not it.is_global:
+                n, e, d = frames.zup_to_ned(p)
+                lat, lon, alt = geo.ned_to_geodetic(n, e, d, self.origin)
+                self.home = (lat, lon, alt)
             else:
-                tgt = (0.0, 0.0, p[2])
-            over = (tgt[0], tgt[1], p[2])
-            return self._leg(p, over, i, acc) + [(Line(over, (over[0], over[1], 0.0), LAND_SPEED_MPS), i, acc)]
+                alt = it.z if it.frame in (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT) else it.z + self.home[2]
+                self.home = (it.lat_deg, it.lon_deg, alt)
+            it = it.replace(frame=C.MAV_FRAME_GLOBAL_INT, x=round(self.home[0] * 1e7), y=round(self.home[1] * 1e7),
+                            z=self.home[2], param1=0.0)
+        self.actions.append(it)
+
+    def _change_speed(self, i, it, p, acc):
+        kind = int(it.param1) if math.isfinite(it.param1) else 1
+        v = float(it.param2)
+        if v == -2:
+            v = {2: self.nav.climb_mps, 3: self.nav.descent_mps}.get(kind, self.nav.speed_mps)
+        if v > 0:
+            if kind == 2:
+                self.climb = v
+            elif kind == 3:
+                self.descent = v
+            else:
+                self.speed = v
         return []
 
-    def _leg(self, p, q, i, acc, depth=0):
+    def _takeoff(self, i, it, p, acc):
+        tgt = self._position(it, p)
+        psi = _yaw_param(it.param4)
+        yaw = Yaw("fixed", psi, roi=False) if psi is not None else Yaw(roi=False)
+        return [Seg(self._line(p, (p[0], p[1], tgt[2]), self.nav.takeoff_speed_mps), i, acc, yaw)]
+
+    def _waypoint(self, i, it, p, acc):
+        tgt = self._position(it, p)
+        acc = it.param2 if it.param2 > 0 else acc
+        yaw = self._item_yaw(it, tgt)
+        out = self._leg(p, tgt, i, acc, yaw)
+        if it.command == C.MAV_CMD_NAV_WAYPOINT and it.param1 > 0:
+            out.append(Seg(Hold(tgt, float(it.param1)), i, acc, yaw._replace(gate=False)))
+        return out
+
+    def _loiter_time(self, i, it, p, acc):
+        tgt = self._position(it, p)
+        yaw = self._item_yaw(it, tgt)
+        return self._leg(p, tgt, i, acc, yaw) + [Seg(Hold(tgt, max(0.0, float(it.param1))), i, acc,
+                                                       yaw._replace(gate=False))]
+
+    def _loiter_turns(self, i, it, p, acc):
+        c = self._position(it, p)
+        r = abs(it.param3) if it.param3 and not math.isnan(it.param3) else 5.0
+        direction = 1.0 if not it.param3 or it.param3 > 0 else -1.0
+        n, e = p[0] - c[0], -(p[1] - c[1])
+        th0 = math.atan2(e, n) if math.hypot(n, e) > 1e-6 else 0.0
+        entry = (c[0] + r * math.cos(th0), c[1] - r * math.sin(th0), c[2])
+        out = []
+        if math.dist(entry, p) > 1e-6:
+            out.extend(self._leg(p, entry, i, acc, self._nan_yaw(entry)))
+        ramp = 0.0 if self.timed else RAMP_S
+        along = Yaw("along") if self.nav.yaw_mode == YAW_ALONG_PATH else KEEP
+        out.append(Seg(Arc(c, r, c[2], th0, 2 * math.pi * max(it.param1, 0.0), direction, self.speed, ramp),
+                       i, max(acc, 1.0), along))
+        return out
+
+    def _descend(self, i, over, acc, ground_z=0.0):
+        """Straight down from `over` to the ground: at the descent speed to MPC_LAND_ALT2, then the landing speed."""
+        out = []
+        slow_from = ground_z + self.nav.land_alt2_m
+        top = over
+        if over[2] > slow_from + 0.5:
+            top = (over[0], over[1], slow_from)
+            out.append(Seg(self._line(over, top, self.descent), i, math.inf, Yaw(roi=False)))
+        out.append(Seg(self._line(top, (over[0], over[1], ground_z), self.nav.land_speed_mps), i, acc,
+                       Yaw(roi=False)))
+        return out
+
+    def _land(self, i, it, p, acc):
+        tgt = self._position(it, p)
+        over = (tgt[0], tgt[1], p[2])
+        return self._leg(p, over, i, acc, self._nan_yaw(over)) + self._descend(i, over, acc)
+
+    def _rtl(self, i, it, p, acc):
+        home = self.home_point()
+        nav = self.nav
+        out = []
+        cruise_z = max(p[2], home[2] + nav.rtl_return_alt_m)
+        q = p
+        if cruise_z > p[2] + 0.05:
+            q = (p[0], p[1], cruise_z)
+            out.append(Seg(self._line(p, q, self.climb), i, math.inf))
+        over = (home[0], home[1], q[2])
+        out += self._leg(q, over, i, math.inf, self._nan_yaw(over))
+        low = home[2] + nav.rtl_descend_alt_m
+        if over[2] > low + 0.05:
+            below = (over[0], over[1], low)
+            out.append(Seg(self._line(over, below, self.descent), i, math.inf))
+            over = below
+        if out:
+            last = out[-1]
+            out[-1] = last._replace(accept=acc)  # the vehicle must be over home before it descends to land
+        return out + self._descend(i, over, acc)
+
+    def _delay(self, i, it, p, acc):
+        return [Seg(Hold(p, max(0.0, float(it.param1))), i, math.inf)]
+
+    def _condition_yaw(self, i, it, p, acc):
+        psi0 = self.psi
+        angle = math.radians(float(it.param1))
+        direction = int(it.param3) if math.isfinite(it.param3) else 0
+        if it.param4 == 1:  # relative to the current heading; compass clockwise is -psi
+            delta = -angle if direction >= 0 else angle
+        else:
+            want = -angle
+            if direction > 0:    # clockwise: psi decreases
+                delta = -((psi0 - want) % (2 * math.pi))
+            elif direction < 0:  # counter-clockwise: psi increases
+                delta = (want - psi0) % (2 * math.pi)
+            else:
+                delta = wrap_pi(want - psi0)
+        rate = math.radians(it.param2) if math.isfinite(it.param2) and it.param2 > 0 else None
+        return [Seg(Hold(p, 0.0), i, math.inf, Yaw("turn", psi0 + delta, gate=True, rate=rate, roi=False))]
+
+    _EXPAND = {C.MAV_CMD_DO_CHANGE_SPEED: _change_speed, C.MAV_CMD_NAV_TAKEOFF: _takeoff,
+               C.MAV_CMD_NAV_WAYPOINT: _waypoint, C.MAV_CMD_CONDITION_GATE: _waypoint,
+               C.MAV_CMD_NAV_LOITER_TIME: _loiter_time, C.MAV_CMD_NAV_LOITER_TURNS: _loiter_turns,
+               C.MAV_CMD_NAV_LAND: _land, C.MAV_CMD_NAV_RETURN_TO_LAUNCH: _rtl, C.MAV_CMD_NAV_DELAY: _delay,
+               C.MAV_CMD_CONDITION_YAW: _condition_yaw}
+
+    def _leg(self, p, q, i, acc, yaw=KEEP, depth=0):
         """Segments of a straight leg p -> q of item i, around the obstacles in its way (module docstring)."""
         hit = self._first_obstacle(p, q) if depth < 8 else None
         if hit is None:
-            return [(Line(p, q, self.speed), i, acc)]
+            return [Seg(self._line(p, q), i, acc, yaw)]
         c, r, frac = hit
         best = None
         for direction in (1.0, -1.0):  # +1: clockwise seen from above (the Arc convention)
@@ -244,10 +404,11 @@ class MissionTrajectory:
             if best is None or length < best[0] - 1e-6:
                 best = (length, direction, th1, angle, t1, t2)
         _, direction, th1, angle, t1, t2 = best
-        out = self._leg(p, t1, i, math.inf, depth + 1)
+        piece = yaw._replace(gate=False)
+        out = self._leg(p, t1, i, math.inf, piece, depth + 1)
         if angle > 1e-6:
-            out.append((Arc(c, r, z, th1, angle, direction, self.speed, RAMP_S), i, math.inf))
-        return out + self._leg(t2, q, i, acc, depth + 1)
+            out.append(Seg(Arc(c, r, z, th1, angle, direction, self.speed, RAMP_S), i, math.inf, piece))
+        return out + self._leg(t2, q, i, acc, yaw, depth + 1)
 
     def _first_obstacle(self, p, q):
         """(centre, detour radius, fraction along p -> q) of the first obstacle the leg passes too close, or None.
@@ -270,40 +431,87 @@ class MissionTrajectory:
                 best = (c, r, along / length)
         return best
 
+    def _jump(self, i) -> int:
+        """Index of the item after DO_JUMP item i (its target while it has repeats left, as PX4)."""
+        it = self.items[i]
+        repeat = int(it.param2) if math.isfinite(it.param2) else 0
+        done = self._jumps.get(i, 0)
+        target = self._index_of.get(int(it.param1)) if math.isfinite(it.param1) else None
+        if target is None or not (repeat < 0 or done < repeat):
+            return i + 1
+        self._jumps[i] = done + 1
+        return target
+
     def _next(self):
-        while not self._queue and self._idx < len(self.items):
-            self._queue.extend(self._expand(self._idx))
-            if not self._queue:  # an item with no motion (DO_CHANGE_SPEED) is reached at once
-                self.reached.append(self.items[self._idx].seq)
+        steps = 0
+        while not self._queue and self._idx < len(self.items) and steps < MAX_JUMPS_IN_A_ROW:
+            steps += 1
+            i = self._idx
+            if self.items[i].command == C.MAV_CMD_DO_JUMP:
+                self._idx = self._jump(i)
+                continue
+            self._queue.extend(self._expand(i))
+            if not self._queue:  # an item with no motion (DO_CHANGE_SPEED, camera...) is reached at once
+                self.reached.append(self.items[i].seq)
             self._idx += 1
         if not self._queue:
-            self._seg = Hold(self.pos, math.inf)
-            self._seg_item = None
+            self._seg = Seg(Hold(self.pos, math.inf), -3, math.inf)
             self.finished = True
             return
-        self._seg, self._seg_item, self._accept = self._queue.pop(0)
-        if self._seg_item is not None and self._seg_item >= 0:
-            self.current = self._seg_item
+        self._seg = self._queue.pop(0)
+        if self._seg.item >= 0:
+            self.current = self._seg.item
+
+    # ---- the reference
+    def _heading_target(self, p, v):
+        """The unwrapped psi target of the current segment at reference point p (None: keep the heading)."""
+        y = self._seg.yaw
+        psi = self.heading.psi
+        if self.roi is not None and y.roi and _hdist(p, self.roi) > 1.0:
+            return psi + wrap_pi(heading_to(p, self.roi) - psi)
+        kind = y.kind
+        if kind == "turn":  # CONDITION_YAW: unwrapped already, in the direction it asked for
+            return y.value
+        if kind == "fixed":
+            return psi + wrap_pi(y.value - psi)
+        if kind in ("toward", "away") and _hdist(p, y.value) > 1.0:
+            b = heading_to(p, y.value) if kind == "toward" else heading_to(y.value, p)
+            return psi + wrap_pi(b - psi)
+        if kind == "along" and math.hypot(v[0], v[1]) > 0.5:
+            return psi + wrap_pi(math.atan2(v[1], v[0]) - psi)
+        return None
+
+    def _heading_done(self, seg) -> bool:
+        """True unless the segment must end on a heading the reference has not reached yet (at rest at its end)."""
+        y = self._seg.yaw
+        if not y.gate or self.timed:
+            return True
+        target = self._heading_target(seg.end, (0.0, 0.0, 0.0))
+        return target is None or (abs(target - self.heading.psi) <= YAW_ACCEPT_RAD and abs(self.heading.rate) < 0.05)
 
     def sample(self, t_s: float, vehicle_pos=None):
         """(p_d, v_d, a_d, psi_d) at time t_s; vehicle_pos (Z-up) gates segment ends in normal mode."""
         while True:
+            seg = self._seg.seg
             tau = t_s - self.t_seg
-            if tau < self._seg.duration or self.finished:
+            if tau < seg.duration or self.finished:
                 break
             close = (self.timed or vehicle_pos is None or
-                     math.dist(vehicle_pos, self._seg.end) <= self._accept)
-            if not close:
-                tau = self._seg.duration
+                     math.dist(vehicle_pos, seg.end) <= self._seg.accept)
+            if not close or not self._heading_done(seg):
+                tau = seg.duration
                 break
-            self.t_seg += self._seg.duration
-            self.pos = self._seg.end
-            item = self._seg_item
-            last_of_item = not self._queue or self._queue[0][1] != item
-            if item is not None and item >= 0 and last_of_item:
+            self.t_seg += seg.duration
+            self.pos = seg.end
+            item = self._seg.item
+            last_of_item = not self._queue or self._queue[0].item != item
+            if item >= 0 and last_of_item:
                 self.reached.append(self.items[item].seq)
-                if self.items[item].command in (MAV.MAV_CMD_NAV_LAND, MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+                if self.items[item].command in (C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_RETURN_TO_LAUNCH):
                     self.landed = True
             self._next()
-        p, v, a = self._seg.sample(min(tau, self._seg.duration))
-        return p, v, a, 0.0
+        p, v, a = self._seg.seg.sample(min(tau, self._seg.seg.duration))
+        if self.timed:
+            return p, v, a, 0.0
+        self.psi = self.heading.step(t_s, self._heading_target(p, v), self._seg.yaw.rate)
+        return p, v, a, self.psi

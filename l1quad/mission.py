@@ -51,7 +51,12 @@ C = MAV  # short alias for the command ids below
 COMMANDS = {
     MISSION: frozenset({C.MAV_CMD_NAV_TAKEOFF, C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TURNS,
                         C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_DO_CHANGE_SPEED, C.MAV_CMD_NAV_LAND,
-                        C.MAV_CMD_NAV_RETURN_TO_LAUNCH}),
+                        C.MAV_CMD_NAV_RETURN_TO_LAUNCH, C.MAV_CMD_DO_JUMP, C.MAV_CMD_NAV_DELAY,
+                        C.MAV_CMD_CONDITION_YAW, C.MAV_CMD_CONDITION_GATE, C.MAV_CMD_DO_SET_ROI_LOCATION,
+                        C.MAV_CMD_DO_SET_ROI_NONE, C.MAV_CMD_DO_SET_ROI, C.MAV_CMD_DO_MOUNT_CONTROL,
+                        C.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, C.MAV_CMD_DO_SET_CAM_TRIGG_DIST,
+                        C.MAV_CMD_IMAGE_START_CAPTURE, C.MAV_CMD_IMAGE_STOP_CAPTURE, C.MAV_CMD_DO_DIGICAM_CONTROL,
+                        C.MAV_CMD_DO_SET_HOME}),
     FENCE: frozenset({C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
                       C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION, C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
                       C.MAV_CMD_NAV_FENCE_RETURN_POINT}),
@@ -62,13 +67,22 @@ POLYGON_VERTICES = frozenset({C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
 CIRCLES = frozenset({C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION})
 # Commands whose x/y may be INT32_MAX ("here"), and commands that carry no position at all.
 HERE_ALLOWED = frozenset({C.MAV_CMD_NAV_TAKEOFF, C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_LOITER_TURNS,
-                          C.MAV_CMD_NAV_LOITER_TIME})
-NO_POSITION = frozenset({C.MAV_CMD_DO_CHANGE_SPEED, C.MAV_CMD_NAV_RETURN_TO_LAUNCH})
+                          C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_DO_SET_HOME})
+NO_POSITION = frozenset({C.MAV_CMD_DO_CHANGE_SPEED, C.MAV_CMD_NAV_RETURN_TO_LAUNCH, C.MAV_CMD_DO_JUMP,
+                         C.MAV_CMD_NAV_DELAY, C.MAV_CMD_CONDITION_YAW, C.MAV_CMD_DO_SET_ROI_NONE,
+                         C.MAV_CMD_DO_MOUNT_CONTROL, C.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
+                         C.MAV_CMD_DO_SET_CAM_TRIGG_DIST, C.MAV_CMD_IMAGE_START_CAPTURE,
+                         C.MAV_CMD_IMAGE_STOP_CAPTURE, C.MAV_CMD_DO_DIGICAM_CONTROL})
+# with a position in a position frame, without one in MAV_FRAME_MISSION
+OPTIONAL_POSITION = frozenset({C.MAV_CMD_DO_SET_HOME, C.MAV_CMD_DO_SET_ROI})
+TERRAIN_FRAMES = frozenset({C.MAV_FRAME_GLOBAL_TERRAIN_ALT, C.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT})
 
 # Per command, a rule for param1..4 and z (index 7): "any" finite, ">=0", ">0", "alt" (finite, plausible), "intA..B",
 # "int>=0", "vertices" (integer >= 3), "speed"/"throttle" (DO_CHANGE_SPEED, -1 / -2 special), "nan" (finite or NaN:
 # the spec's "NaN to use the default"), "...|nan" (the rule, or NaN), "empty" (an Empty/Reserved param: ignored,
-# 0, NaN or any finite value accepted, infinity refused). NaN is refused wherever the rule does not say "nan".
+# 0, NaN or any finite value accepted, infinity refused), "repeat" (an integer >= -1), "delay" (seconds >= 0; -1,
+# the time-of-day form, needs a UTC clock the vehicle has not got), "deg360" (0..360). NaN is refused wherever the
+# rule does not say "nan".
 _R = {
     C.MAV_CMD_NAV_WAYPOINT: {1: ">=0", 2: ">=0", 3: "any", 4: "nan", 7: "alt"},
     C.MAV_CMD_NAV_LOITER_TURNS: {1: ">=0", 2: "empty", 3: "any", 4: "nan", 7: "alt"},
@@ -77,6 +91,20 @@ _R = {
     C.MAV_CMD_NAV_LAND: {1: ">=0", 2: "int0..2|nan", 3: "empty", 4: "nan", 7: "alt"},
     C.MAV_CMD_NAV_TAKEOFF: {1: "any", 2: "empty", 3: "int>=0|nan", 4: "nan", 7: "alt"},
     C.MAV_CMD_DO_CHANGE_SPEED: {1: "int0..3", 2: "speed", 3: "throttle", 4: "empty", 7: "empty"},
+    C.MAV_CMD_DO_JUMP: {1: "int>=0", 2: "repeat", 3: "empty", 4: "empty", 7: "empty"},
+    C.MAV_CMD_NAV_DELAY: {1: "delay", 2: "empty", 3: "empty", 4: "empty", 7: "empty"},
+    C.MAV_CMD_CONDITION_YAW: {1: "deg360", 2: ">=0", 3: "int-1..1", 4: "int0..1", 7: "empty"},
+    C.MAV_CMD_CONDITION_GATE: {1: "empty", 2: "empty", 3: "empty", 4: "empty", 7: "alt"},
+    C.MAV_CMD_DO_SET_ROI_LOCATION: {1: "empty", 2: "empty", 3: "empty", 4: "empty", 7: "alt|nan"},
+    C.MAV_CMD_DO_SET_ROI_NONE: {1: "empty", 2: "empty", 3: "empty", 4: "empty", 7: "empty"},
+    C.MAV_CMD_DO_SET_ROI: {1: "roimode", 2: "empty", 3: "empty", 4: "empty", 7: "nan"},
+    C.MAV_CMD_DO_MOUNT_CONTROL: {1: "nan", 2: "nan", 3: "nan", 4: "empty", 7: "int0..7|nan"},
+    C.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: {1: "nan", 2: "nan", 3: "nan", 4: "nan", 7: "empty"},
+    C.MAV_CMD_DO_SET_CAM_TRIGG_DIST: {1: ">=0", 2: "empty", 3: "int0..1|nan", 4: "empty", 7: "empty"},
+    C.MAV_CMD_IMAGE_START_CAPTURE: {1: "empty", 2: ">=0|nan", 3: "int>=0|nan", 4: "empty", 7: "empty"},
+    C.MAV_CMD_IMAGE_STOP_CAPTURE: {1: "empty", 2: "empty", 3: "empty", 4: "empty", 7: "empty"},
+    C.MAV_CMD_DO_DIGICAM_CONTROL: {1: "empty", 2: "empty", 3: "empty", 4: "empty", 7: "empty"},
+    C.MAV_CMD_DO_SET_HOME: {1: "int0..1", 2: "empty", 3: "empty", 4: "empty", 7: "alt|nan"},
     C.MAV_CMD_NAV_FENCE_RETURN_POINT: {1: "empty", 2: "empty", 3: "empty", 4: "empty", 7: "alt"},
     C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION: {1: "vertices", 2: "int>=0", 3: "empty", 4: "empty", 7: "empty"},
     C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION: {1: "vertices", 2: "empty", 3: "empty", 4: "empty", 7: "empty"},
@@ -294,17 +322,23 @@ def _encode_float_coord(v: float, scale: float) -> int:
 
 
 class Validation(NamedTuple):
-    """Outcome of a check: `ok`, the MAV_MISSION_RESULT for the MISSION_ACK, and a human reason."""
+    """Outcome of a check: `ok`, the MAV_MISSION_RESULT for the MISSION_ACK, a human reason (naming the item by
+    its seq) and `detail`, the same reason without the item's name (for tools that number items their own way)."""
     ok: bool
     result: int
     reason: str
+    detail: str = ""
 
 
 OK = Validation(True, MAV.MAV_MISSION_ACCEPTED, "")
 
 
-def _bad(result: int, reason: str) -> Validation:
-    return Validation(False, result, reason)
+def _bad(result: int, reason: str, detail: str = "") -> Validation:
+    return Validation(False, result, reason, detail or reason)
+
+
+def _bad_item(item, result: int, detail: str) -> Validation:
+    return Validation(False, result, f"{item.describe()}: {detail}", detail)
 
 
 def _check_param(rule: str, v: float) -> str | None:
@@ -327,8 +361,19 @@ def _check_param(rule: str, v: float) -> str | None:
         return None if abs(v) <= MAX_ALT_M else f"= {v:g} m is not a plausible altitude"
     if rule == "int>=0":
         return None if v >= 0 and v.is_integer() else f"= {v:g} must be a non-negative integer"
+    if rule == "repeat":
+        return None if v >= -1 and v.is_integer() else f"= {v:g} must be a repeat count (an integer >= 0, -1 forever)"
+    if rule == "delay":
+        if v == -1:
+            return "= -1 asks for a UTC time of day, which the simulated vehicle has no clock for; give seconds"
+        return None if v >= 0 else f"= {v:g} s must be >= 0"
+    if rule == "deg360":
+        return None if 0 <= v <= 360 else f"= {v:g} deg must be in [0, 360]"
+    if rule == "roimode":
+        return None if v in (C.MAV_ROI_NONE, C.MAV_ROI_LOCATION) else \
+            f"= {v:g} must be MAV_ROI_NONE (0) or MAV_ROI_LOCATION (3)"
     if rule.startswith("int") and ".." in rule:
-        lo, hi = (int(s) for s in rule[3:].split(".."))
+        lo, hi = (int(s) for s in rule[3:].rsplit("..", 1))
         return None if v.is_integer() and lo <= v <= hi else f"= {v:g} must be an integer in {lo}..{hi}"
     if rule == "vertices":
         return None if v.is_integer() and v >= 3 else f"= {v:g} must be a vertex count >= 3"
@@ -341,39 +386,52 @@ def _check_param(rule: str, v: float) -> str | None:
 
 
 def validate_item(item: MissionItem) -> Validation:
-    """Is `item` acceptable to this autopilot? Returns (ok, MAV_MISSION_RESULT, reason)."""
-    what = item.describe()
+    """Is `item` acceptable to this autopilot? Returns (ok, MAV_MISSION_RESULT, reason, detail)."""
     if item.mission_type not in MISSION_TYPES:
-        return _bad(MAV.MAV_MISSION_UNSUPPORTED, f"{what}: mission type {item.mission_type} is not supported")
+        return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED, f"mission type {item.mission_type} is not supported")
     if item.command not in COMMANDS[item.mission_type]:
-        return _bad(MAV.MAV_MISSION_UNSUPPORTED,
-                    f"{what}: command not supported in a {MISSION_TYPE_NAMES[item.mission_type]} plan")
+        return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED,
+                         f"command not supported in a {MISSION_TYPE_NAMES[item.mission_type]} plan")
     cmd = item.command
+    if item.frame in TERRAIN_FRAMES:
+        return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED_FRAME,
+                         "altitude above terrain needs terrain heights, which this vehicle has not got (no terrain "
+                         "data offline); give the altitude relative to home or AMSL")
     if cmd in NO_POSITION:
         allowed = POSITION_FRAMES | {MAV.MAV_FRAME_MISSION}
+    elif cmd in OPTIONAL_POSITION:
+        allowed = GLOBAL_FRAMES | {MAV.MAV_FRAME_MISSION}
     else:
         allowed = POSITION_FRAMES
     if item.frame not in allowed:
-        return _bad(MAV.MAV_MISSION_UNSUPPORTED_FRAME, f"{what}: frame not supported (use "
-                    + ("MAV_FRAME_MISSION or a global frame" if cmd in NO_POSITION else
-                       "MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_FRAME_GLOBAL_INT or MAV_FRAME_LOCAL_NED") + ")")
+        return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED_FRAME, "frame not supported (use "
+                         + ("MAV_FRAME_MISSION or a global frame" if cmd in NO_POSITION | OPTIONAL_POSITION else
+                            "MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_FRAME_GLOBAL_INT or MAV_FRAME_LOCAL_NED") + ")")
     rules = _R[cmd]
     for idx in (1, 2, 3, 4, 7):
         v = item.z if idx == 7 else getattr(item, f"param{idx}")
         why = _check_param(rules[idx], v)
         if why is not None:
-            return _bad(_PARAM_RESULT[idx], f"{what}: param{idx} {why}")
-    if cmd not in NO_POSITION:
+            return _bad_item(item, _PARAM_RESULT[idx], f"param{idx} {why}")
+    if cmd == C.MAV_CMD_DO_JUMP and item.param1 == item.seq:
+        return _bad_item(item, MAV.MAV_MISSION_INVALID_PARAM1, "a DO_JUMP cannot jump to itself")
+    positioned = cmd not in NO_POSITION and not (cmd in OPTIONAL_POSITION and item.frame == MAV.MAV_FRAME_MISSION)
+    if cmd == C.MAV_CMD_DO_SET_HOME and item.frame == MAV.MAV_FRAME_MISSION and item.param1 != 1:
+        return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED_FRAME,
+                         "DO_SET_HOME to a location needs a global frame (or param1 = 1: the current position)")
+    if cmd == C.MAV_CMD_DO_SET_ROI and item.frame == MAV.MAV_FRAME_MISSION and item.param1 == C.MAV_ROI_LOCATION:
+        return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED_FRAME, "DO_SET_ROI to a location needs a global frame")
+    if positioned:
         if item.is_here:
             if cmd not in HERE_ALLOWED:
-                return _bad(MAV.MAV_MISSION_INVALID_PARAM5_X, f"{what}: a position is required (x/y = INT32_MAX)")
+                return _bad_item(item, MAV.MAV_MISSION_INVALID_PARAM5_X, "a position is required (x/y = INT32_MAX)")
         elif item.frame in GLOBAL_FRAMES:
             if not -90 * DEG_SCALE <= item.x <= 90 * DEG_SCALE:
-                return _bad(MAV.MAV_MISSION_INVALID_PARAM5_X,
-                            f"{what}: latitude {item.x / DEG_SCALE:g} deg is outside [-90, 90]")
+                return _bad_item(item, MAV.MAV_MISSION_INVALID_PARAM5_X,
+                                 f"latitude {item.x / DEG_SCALE:g} deg is outside [-90, 90]")
             if not -180 * DEG_SCALE <= item.y <= 180 * DEG_SCALE:
-                return _bad(MAV.MAV_MISSION_INVALID_PARAM6_Y,
-                            f"{what}: longitude {item.y / DEG_SCALE:g} deg is outside [-180, 180]")
+                return _bad_item(item, MAV.MAV_MISSION_INVALID_PARAM6_Y,
+                                 f"longitude {item.y / DEG_SCALE:g} deg is outside [-180, 180]")
     return OK
 
 
@@ -393,6 +451,9 @@ def validate_sequence(items: Sequence[MissionItem], complete: bool = True) -> tu
     for i, it in enumerate(items):
         if it.seq != i:
             return _bad(MAV.MAV_MISSION_INVALID_SEQUENCE, f"item at position {i} has seq {it.seq}"), i
+        if complete and it.command == C.MAV_CMD_DO_JUMP and not it.param1 < len(items):
+            return _bad_item(it, MAV.MAV_MISSION_INVALID_PARAM1,
+                             f"jumps to item {it.param1:g}, which is not in the {len(items)}-item mission"), i
         if it.command == MAV.MAV_CMD_NAV_FENCE_RETURN_POINT:
             returns += 1
             if returns > 1:

@@ -111,7 +111,8 @@ class Gcs:
         assert text in self.texts_since(since), self.texts_since(since)
 
     def heartbeat(self, cond=None, timeout=5.0):
-        hb = self.recv("HEARTBEAT", timeout, cond)
+        """The autopilot's next HEARTBEAT satisfying `cond` (the camera component heartbeats too)."""
+        hb = self.recv("HEARTBEAT", timeout, lambda m: m.get_srcComponent() == 1 and (cond is None or cond(m)))
         assert hb is not None, "no matching HEARTBEAT"
         return hb
 
@@ -216,7 +217,7 @@ def gcs(tmp_path_factory):
     sitl = SitlProcess([port], speed=SPEED, log=log).start()
     g = Gcs(port)
     try:
-        hb = g.recv("HEARTBEAT", 60.0)
+        hb = g.recv("HEARTBEAT", 60.0, lambda m: m.get_srcComponent() == 1)
         assert hb is not None, f"no HEARTBEAT from the vehicle: {log.read_text()[-2000:]}"
         g.arm_ready = g.recv("LOCAL_POSITION_NED", 30.0) is not None  # the simulator's state has arrived
         yield g
@@ -345,7 +346,7 @@ def test_parameter_list_is_complete_and_consistent(gcs):
     assert sorted(indices) == list(range(count))  # each index once
     for name in values:
         assert 1 <= len(name) <= 16 and name.replace("_", "").isalnum() and name == name.upper(), name
-    for name in ("TR_K1", "TR_K2", "RT_K1", "CTRL_LAW", "MIS_SPEED", "GUID_CR", "MIS_TIMED"):
+    for name in ("TR_K1", "TR_K2", "RT_K1", "CTRL_LAW", "MPC_XY_CRUISE", "GUID_CR", "MIS_TIMED"):
         assert name in values
     assert values["TR_K1"].param_type == M.MAV_PARAM_TYPE_REAL32
     law = values["CTRL_LAW"]
@@ -416,7 +417,7 @@ def test_unsupported_mission_item_is_refused_and_the_old_mission_kept(gcs):
     old = mission_items()
     assert gcs.upload(old, M.MAV_MISSION_TYPE_MISSION).type == M.MAV_MISSION_ACCEPTED
     bad = mission_items()
-    bad[2] = item(2, M.MAV_CMD_DO_JUMP, M.MAV_FRAME_MISSION, 1, 3)  # DO_JUMP: not supported here
+    bad[2] = item(2, M.MAV_CMD_NAV_VTOL_TAKEOFF, REL, lat=HOME[0], lon=HOME[1], z=5.0)  # not for a quadrotor
     n = len(gcs.texts)
     ack = gcs.upload(bad, M.MAV_MISSION_TYPE_MISSION)
     assert ack.type == M.MAV_MISSION_UNSUPPORTED and ack.mission_type == M.MAV_MISSION_TYPE_MISSION
@@ -471,7 +472,7 @@ def test_unsupported_commands_are_answered_unsupported(gcs):
                            int(HOME[0] * 1e7), int(HOME[1] * 1e7), 500.0) == M.MAV_RESULT_UNSUPPORTED
     # commands for another system or component are not ours to answer
     gcs.send(M.MAVLink_command_long_message(2, 1, M.MAV_CMD_DO_SET_SERVO, 0, 0, 0, 0, 0, 0, 0, 0))
-    gcs.send(M.MAVLink_command_long_message(1, 100, M.MAV_CMD_DO_SET_SERVO, 0, 0, 0, 0, 0, 0, 0, 0))
+    gcs.send(M.MAVLink_command_long_message(1, 42, M.MAV_CMD_DO_SET_SERVO, 0, 0, 0, 0, 0, 0, 0, 0))
     assert gcs.recv("COMMAND_ACK", 0.5) is None
 
 

@@ -95,8 +95,8 @@ def broken(mutate):
      r"mission item 3: params must be a list of 7"),
     (lambda d: d["mission"]["items"][2]["params"].__setitem__(4, 900.0),
      r"mission item 3 \(MAV_CMD_NAV_WAYPOINT\): .*latitude|mission item 3.*900"),
-    (lambda d: d["mission"]["items"][1].__setitem__("command", 206),
-     r"mission item 2 \(MAV_CMD_DO_SET_CAM_TRIGG_DIST\): .*not supported"),
+    (lambda d: d["mission"]["items"][1].__setitem__("command", 31),
+         r"mission item 2 \(MAV_CMD_NAV_LOITER_TO_ALT\): command not supported in a mission plan$"),
     (lambda d: d["mission"]["items"][2].__setitem__("frame", 4),
      r"mission item 3 .*frame not supported"),
     (lambda d: d["mission"]["items"][0].pop("command"), r"mission item 1: missing 'command'"),
@@ -107,7 +107,7 @@ def broken(mutate):
     (lambda d: d["geoFence"]["circles"][0]["circle"].__setitem__("center", [47.0, 200.0]),
      r"geofence circle 1: center: longitude 200"),
     (lambda d: d["mission"]["items"].append({"type": "ComplexItem", "complexItemType": "survey"}),
-     r"mission item 6: complex item 'survey'"),
+     r"mission item 6 \(survey\): complex item 'survey' has no generated items"),
     (lambda d: d.__setitem__("fileType", "GeoFence"), r"not a QGroundControl plan"),
 ])
 def test_bad_qgc_plans_name_file_and_item(tmp_path, mutate, expect):

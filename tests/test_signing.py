@@ -442,20 +442,20 @@ def test_mavclient_and_l1quad_ground_sign_with_the_key_file(sitl, capsys):
     with MavClient(local=where, signing_key=load_key(str(sitl.keyfile))) as c:
         c.wait_heartbeat(10.0)
         assert c.param_get("TR_K1") == pytest.approx(1.25)
-        assert c.param_set("MIS_SPEED", 3.5) == pytest.approx(3.5)
+        assert c.param_set("MPC_XY_CRUISE", 3.5) == pytest.approx(3.5)
         assert c.ep.signing is not None and c.ep.unsigned_refused == c.ep.bad_signature == 0
     assert ground_main.main(["--listen", str(where[1]), "--signing-key", str(sitl.keyfile), "params", "get",
-                             "MIS_SPEED"]) == 0
-    assert "MIS_SPEED = 3.5" in capsys.readouterr().out
+                             "MPC_XY_CRUISE"]) == 0
+    assert "MPC_XY_CRUISE = 3.5" in capsys.readouterr().out
     with MavClient(local=where) as c:  # no key: hears the signed vehicle, but nothing it sends is taken
         c.wait_heartbeat(5.0)
         with pytest.raises(ParamError):
-            c.param_set("MIS_SPEED", 4.0, timeout=1.0)
+            c.param_set("MPC_XY_CRUISE", 4.0, timeout=1.0)
     with MavClient(local=where, signing_key=WRONG_KEY) as c:  # another key: hears nothing, and says why
         with pytest.raises(NoVehicle, match="signed with another key"):
             c.wait_heartbeat(1.5)
     with MavClient(local=where, signing_key=KEY) as c:
-        assert c.param_get("MIS_SPEED") == pytest.approx(3.5)
+        assert c.param_get("MPC_XY_CRUISE") == pytest.approx(3.5)
 
 
 @pytest.mark.integration

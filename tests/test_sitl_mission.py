@@ -157,7 +157,7 @@ def test_vehicle_flies_the_plan_around_both_circles_and_lands(tmp_path):
                 texts.append(m.text)
             elif t == "EXTENDED_SYS_STATE":
                 state["landed"] = m.landed_state
-            elif t == "HEARTBEAT":
+            elif t == "HEARTBEAT" and m.get_srcComponent() == 1:  # the autopilot (the camera beats too)
                 armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
                 state["armed_seen"] |= armed
                 if state["armed_seen"] and not armed and reached and reached[-1] == len(mission) - 1:
