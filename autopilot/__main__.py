@@ -34,6 +34,17 @@ def parse_home(text: str):
     return lat, lon, alt
 
 
+def _camera_publisher(session, vehicle: str):
+    """put(event) of the camera's pictures on `l1quad/<vehicle>/camera/captured` (JSON, reliable, blocking)."""
+    import json
+
+    import zenoh
+    pub = session.declare_publisher(telemetry.key(vehicle, "camera/captured"), encoding=zenoh.Encoding.APPLICATION_JSON,
+                                    congestion_control=zenoh.CongestionControl.BLOCK,
+                                    reliability=zenoh.Reliability.RELIABLE)
+    return lambda event: pub.put(json.dumps(event))
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="l1quad-autopilot", description=__doc__)
     p.add_argument("--sim", default="tcp:127.0.0.1:4560", help="simulator address (default tcp:127.0.0.1:4560)")
@@ -88,10 +99,11 @@ def main(argv=None) -> int:
         core.armed = True
     session = sim = gcs = None
     pub = None
+    camera_events = []  # the camera's pictures, published once the Zenoh session is open (l1quad.telemetry keys)
     try:
         if remotes:
             gcs = GcsServer(remotes, core, commander, signing=sign, failsafes=failsafes, faults=faults.gcs_link,
-                            seed=seed_of(data))
+                            seed=seed_of(data), on_capture=lambda ev: [p(ev) for p in camera_events])
             if sign is not None:  # the file's name only, never its content
                 print(f"l1quad-autopilot: MAVLink signing on the ground-station links (key from {args.signing_key})",
                       file=sys.stderr, flush=True)
@@ -102,6 +114,7 @@ def main(argv=None) -> int:
             import zenoh
             session = zenoh.open(telemetry.session_config(args.zenoh_listen, args.zenoh_connect))
             pub = telemetry.Publisher(session, args.vehicle_id, "autopilot", "control")
+            camera_events.append(_camera_publisher(session, args.vehicle_id))
             if args.zenoh_wait > 0 and not pub.wait_for_subscriber(args.zenoh_wait):
                 return procs.fail("l1quad-autopilot", f"no telemetry subscriber within {args.zenoh_wait:g} s")
         procs.startup_done()
@@ -119,11 +132,14 @@ def main(argv=None) -> int:
             extra = {"gcs_refused": gcs.refused()} if sign is not None else {}  # counts only
             if gcs is not None:
                 extra["gcs_links"] = gcs.link_counters()
+                extra["camera"] = gcs.camera_summary()
             pub.event("done", reason=reason, steps=loop.control_steps, samples=pub.sent,
                       saturated_steps=core.saturated_steps, bad_state=loop.bad_state,
                       bad_packets=sim.endpoint.bad_packets, dead_reckoned_steps=loop.dead_reckoned_steps,
                       failsafes=[list(f) for f in failsafes.triggered], **extra)
-        print(f"l1quad-autopilot: {reason} after {loop.control_steps} control steps", file=sys.stderr, flush=True)
+        pictures = f", {commander.payload.camera.images} pictures" if commander.payload.camera.images else ""
+        print(f"l1quad-autopilot: {reason} after {loop.control_steps} control steps{pictures}", file=sys.stderr,
+              flush=True)
         return 0
     except SimLinkError as exc:
         return procs.fail("l1quad-autopilot", str(exc), 4)

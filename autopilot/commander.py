@@ -363,6 +363,11 @@ class Commander:
         if cmd in (MAV.MAV_CMD_DO_SET_ROI_LOCATION, MAV.MAV_CMD_DO_SET_ROI_NONE, MAV.MAV_CMD_DO_SET_ROI):
             self.roi = self.trajectory.roi
             self.payload.gimbal.point_at(self.roi)
+            if cmd == MAV.MAV_CMD_DO_SET_ROI_NONE:
+                self.payload.gimbal.neutral()
+        elif cmd == MAV.MAV_CMD_DO_SET_ROI_WPNEXT_OFFSET:  # the vehicle turns by the yaw offset, the mount pitches
+            self.roi = None
+            self.payload.gimbal.set_angles(float(it.params7()[4]), 0.0)
         elif cmd == MAV.MAV_CMD_DO_SET_HOME:
             self.set_home(*self.trajectory.home)
         else:

@@ -9,7 +9,9 @@ terminate) and is announced there as a STATUSTEXT. Each failsafe is a parameter 
   once and lands after FS_LAND_DELAY if the estimate has not come back. When it comes back, it says so and stays
   in the mode the failsafe chose (PX4 does not resume a mission on its own either).
 * data link lost (`NAV_DLL_ACT`, `COM_DL_LOSS_T`): armed, a ground station was heard, and no HEARTBEAT from any
-  for COM_DL_LOSS_T seconds of wall time: 0 continue (PX4's default, "disabled"), 1 hold, 2 return, 3 land.
+  for COM_DL_LOSS_T seconds of wall time: 0 continue (PX4's default, "disabled": not watched, no message), 1 hold,
+  2 return, 3 land. A ground station is what sends HEARTBEATs of MAV_TYPE_GCS (`l1quad-ground watch`, QGC, MAVSDK);
+  the one-shot commands of `l1quad-ground` do not, so running one command at a time is not a link that can be lost.
 * geofence (`GF_ACTION`): the vehicle inside an exclusion circle or polygon, or outside the inclusion fences:
   0 none, 1 warning, 2 hold, 3 return, 4 terminate, 5 land (PX4's numbering). Default warning: the paper's
   avoidance scenario measures the clearance and must not have the fence fly the vehicle for the controller.
@@ -166,8 +168,8 @@ class Failsafes:
         elif not lost and self.estimate_lost_at is not None:
             self.estimate_lost_at = None
             c.say(MAV.MAV_SEVERITY_INFO, f"estimate regained; staying in {c.mode}")
-        # -- data link
-        if gcs_silence_s is not None:
+        # -- data link (NAV_DLL_ACT 0, PX4's "disabled": not watched, nothing said)
+        if gcs_silence_s is not None and cfg.dl_action:
             if gcs_silence_s > cfg.dl_timeout_s and not self.dl_lost and flying:
                 self.dl_lost = True
                 self._act(t_s, "datalink", DLL_ACTIONS[cfg.dl_action],

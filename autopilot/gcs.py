@@ -50,6 +50,37 @@ REFUSAL_TEXT_PERIOD_S = 5.0  # at most one "refused" STATUSTEXT per link in this
 MISSION_TICK_S = 0.05
 
 
+def register_vehicle_params(params: ParamServer, nav: NavConfig | None = None,
+                            failsafe: FailsafeConfig | None = None) -> ParamServer:
+    """Register the parameters the GCS server owns (missions, guidance, navigation as PX4 names it, failsafes)
+    on `params`, with their defaults from `nav` and `failsafe`."""
+    g = GuidanceConfig()
+    nav = nav if nav is not None else NavConfig()
+    failsafe = failsafe if failsafe is not None else FailsafeConfig()
+    reg = params.register
+    reg("MIS_TIMED", 0, 0, 1, "", "mission as a timed reference from its first item (paper scenarios)", INT32)
+    reg("MIS_TAKEOFF_ALT", 2.5, 0.5, 100.0, "m", "takeoff altitude when none is given")
+    reg("GUID_ENABLE", 1, 0, 1, "", "potential-field guidance around exclusion fences", INT32)
+    reg("GUID_CS", g.c_s_mps, 0.01, 50.0, "m/s", "attractive gradient C_s")
+    reg("GUID_LS", g.l_s_m2, 1e-4, 100.0, "m^2", "attractive smoothing L_s")
+    reg("GUID_CR", g.c_r_m2ps, 0.0, 1000.0, "m^2/s", "repulsive magnitude C_r")
+    reg("GUID_LR", g.l_r_m2, 1e-3, 100.0, "m^2", "repulsive width L_r")
+    meta = {f.name: f.metadata for f in dataclasses.fields(NavConfig)}
+    for name, fname in NAV_PARAMS.items():
+        md, value = meta[fname], getattr(nav, fname)
+        reg(name, value, md["lo"], md["hi"], md["unit"], md["doc"], INT32 if isinstance(value, int) else REAL32)
+    meta = {f.name: f.metadata for f in dataclasses.fields(FailsafeConfig)}
+    for name, (fname, is_int) in FAILSAFE_PARAMS.items():
+        md = meta[fname]
+        reg(name, getattr(failsafe, fname), md["lo"], md["hi"], md["unit"], md["doc"], INT32 if is_int else REAL32)
+    return params
+
+
+def parameter_table() -> ParamServer:
+    """Every parameter of this vehicle with its defaults and metadata (for tools; no links, no core)."""
+    return register_vehicle_params(ParamServer())
+
+
 class GcsServer:
     """All GCS links, the protocol servers and the commander. Driven by the autopilot's event loop."""
 
@@ -60,6 +91,7 @@ class GcsServer:
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.failsafes = failsafes
         self.last_gcs_heartbeat = None  # monotonic time of the last HEARTBEAT heard from a ground station
+        self.armed_at = None  # monotonic time of the arming of this flight
         self.signing = signing
         self.links = [GcsLink(r, signing=signing, link_id=i, faults=faults, seed=seed, name=f"gcs_link.{i}")
                       for i, r in enumerate(remotes)]
@@ -85,25 +117,8 @@ class GcsServer:
 
     # ---- parameters owned here
     def _register_params(self):
-        g = GuidanceConfig()
-        reg = self.params.register
-        reg("MIS_TIMED", 0, 0, 1, "", "mission as a timed reference from its first item (paper scenarios)", INT32)
-        reg("MIS_TAKEOFF_ALT", 2.5, 0.5, 100.0, "m", "takeoff altitude when none is given")
-        reg("GUID_ENABLE", 1, 0, 1, "", "potential-field guidance around exclusion fences", INT32)
-        reg("GUID_CS", g.c_s_mps, 0.01, 50.0, "m/s", "attractive gradient C_s")
-        reg("GUID_LS", g.l_s_m2, 1e-4, 100.0, "m^2", "attractive smoothing L_s")
-        reg("GUID_CR", g.c_r_m2ps, 0.0, 1000.0, "m^2/s", "repulsive magnitude C_r")
-        reg("GUID_LR", g.l_r_m2, 1e-3, 100.0, "m^2", "repulsive width L_r")
-        nav = self.commander.nav
-        meta = {f.name: f.metadata for f in dataclasses.fields(NavConfig)}
-        for name, fname in NAV_PARAMS.items():
-            md, value = meta[fname], getattr(nav, fname)
-            reg(name, value, md["lo"], md["hi"], md["unit"], md["doc"], INT32 if isinstance(value, int) else REAL32)
         cfg = self.failsafes.cfg if self.failsafes is not None else FailsafeConfig()
-        meta = {f.name: f.metadata for f in dataclasses.fields(FailsafeConfig)}
-        for name, (fname, is_int) in FAILSAFE_PARAMS.items():
-            md = meta[fname]
-            reg(name, getattr(cfg, fname), md["lo"], md["hi"], md["unit"], md["doc"], INT32 if is_int else REAL32)
+        register_vehicle_params(self.params, self.commander.nav, cfg)
         self._sync_commander()
 
     def _sync_commander(self, changed: str | None = None):
@@ -128,9 +143,15 @@ class GcsServer:
                                                                             else float(value)})
 
     def gcs_silence_s(self):
-        """Wall seconds since a ground station's last HEARTBEAT, or None if none was ever heard."""
+        """Wall seconds since a ground station's last HEARTBEAT, or None when none was heard in this flight (since
+        arming, or up to a loss timeout before it): a link closed on the ground is no link lost in the air."""
         t = self.last_gcs_heartbeat
-        return None if t is None else time.monotonic() - t
+        if t is None:
+            return None
+        armed_at = self.armed_at
+        if armed_at is not None and self.failsafes is not None and t < armed_at - self.failsafes.cfg.dl_timeout_s:
+            return None
+        return time.monotonic() - t
 
     def _plan_changed(self, mission_type, items):
         self.commander.set_plan(mission_type, items)
@@ -222,6 +243,10 @@ class GcsServer:
         c = self.commander
         was_armed = c.armed
         c.update(time_usec * 1e-6, pos, vel)
+        if c.armed and self.armed_at is None:  # armed by a command since the last step
+            self.armed_at = time.monotonic()  # wall clock, as the ground stations' heartbeats
+        elif not c.armed:
+            self.armed_at = None
         if self.params.version != self.seen_version:
             self.seen_version = self.params.version
             self.core.set_params(self.params.params)

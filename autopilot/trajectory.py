@@ -21,7 +21,8 @@ Items, with the semantics of the MAVLink spec and PX4's mission code:
   yaw acceptance); NaN follows MPC_YAW_MODE (0 towards the next waypoint, 1 towards home, 2 away from home, 3 along
   the path, 4 keep); CONDITION_YAW (param1 deg, param2 deg/s, param3 direction -1 ccw / 0 shortest / 1 cw,
   param4 1 relative) turns on the spot and waits; a region of interest (DO_SET_ROI_LOCATION, DO_SET_ROI mode 3)
-  makes the vehicle face it until DO_SET_ROI_NONE, except during takeoff and landing (PX4 multicopter).
+  makes the vehicle face it until DO_SET_ROI_NONE, except during takeoff and landing (PX4 multicopter);
+  DO_SET_ROI_WPNEXT_OFFSET faces the next waypoint turned by its yaw offset (param7; a structure scan's 90 deg).
 * DO_CHANGE_SPEED (param1 0/1 horizontal, 2 climb, 3 descent; param2 m/s, -1 no change, -2 default).
 * Payload items (camera, gimbal, ROI, DO_SET_HOME) are executed when the mission reaches them: they are appended
   to `actions` for the commander (`autopilot.payload`). DO_SET_HOME also moves the home this trajectory uses
@@ -62,7 +63,7 @@ POSITIONED = frozenset({C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C.MAV
 PAYLOAD = frozenset({C.MAV_CMD_IMAGE_START_CAPTURE, C.MAV_CMD_IMAGE_STOP_CAPTURE, C.MAV_CMD_DO_DIGICAM_CONTROL,
                      C.MAV_CMD_DO_SET_CAM_TRIGG_DIST, C.MAV_CMD_DO_MOUNT_CONTROL,
                      C.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, C.MAV_CMD_DO_SET_ROI_LOCATION, C.MAV_CMD_DO_SET_ROI_NONE,
-                     C.MAV_CMD_DO_SET_ROI, C.MAV_CMD_DO_SET_HOME})
+                     C.MAV_CMD_DO_SET_ROI, C.MAV_CMD_DO_SET_ROI_WPNEXT_OFFSET, C.MAV_CMD_DO_SET_HOME})
 NO_ROI_HEADING = frozenset({C.MAV_CMD_NAV_TAKEOFF, C.MAV_CMD_NAV_LAND})
 YAW_GATED = frozenset({C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_CONDITION_YAW})
 YAW_TOWARDS_WAYPOINT, YAW_TOWARDS_HOME, YAW_AWAY_FROM_HOME, YAW_ALONG_PATH, YAW_FIXED = range(5)
@@ -188,6 +189,7 @@ class MissionTrajectory:
         self.t_seg = t0_s
         self.pos = tuple(start_pos)
         self.roi = roi  # Z-up point the vehicle faces, or None
+        self.roi_next_offset = None  # DO_SET_ROI_WPNEXT_OFFSET: face the next waypoint turned by this (psi, rad)
         self.heading = HeadingTracker(start_yaw, math.radians(self.nav.yaw_rate_dps))
         self.psi = float(start_yaw)
         self._jumps: dict[int, int] = {}
@@ -257,9 +259,12 @@ class MissionTrajectory:
         cmd = it.command
         if cmd == C.MAV_CMD_DO_SET_ROI_LOCATION or (cmd == C.MAV_CMD_DO_SET_ROI and
                                                     int(it.param1) == C.MAV_ROI_LOCATION):
-            self.roi = self._position(it, p)
-        elif cmd == C.MAV_CMD_DO_SET_ROI_NONE or cmd == C.MAV_CMD_DO_SET_ROI:
+            self.roi, self.roi_next_offset = self._position(it, p), None
+        elif cmd == C.MAV_CMD_DO_SET_ROI_WPNEXT_OFFSET:  # param7: yaw offset (deg, clockwise) from the next waypoint
             self.roi = None
+            self.roi_next_offset = -math.radians(it.z) if math.isfinite(it.z) else 0.0
+        elif cmd == C.MAV_CMD_DO_SET_ROI_NONE or cmd == C.MAV_CMD_DO_SET_ROI:
+            self.roi, self.roi_next_offset = None, None
         elif cmd == C.MAV_CMD_DO_SET_HOME:
             if it.param1 == 1 or it.is_here or not it.is_global:
                 n, e, d = frames.zup_to_ned(p)
@@ -469,6 +474,11 @@ class MissionTrajectory:
         psi = self.heading.psi
         if self.roi is not None and y.roi and _hdist(p, self.roi) > 1.0:
             return psi + wrap_pi(heading_to(p, self.roi) - psi)
+        if self.roi_next_offset is not None and y.roi:
+            end = self._seg.seg.end
+            if _hdist(p, end) > 1.0:
+                return psi + wrap_pi(heading_to(p, end) + self.roi_next_offset - psi)
+            return None
         kind = y.kind
         if kind == "turn":  # CONDITION_YAW: unwrapped already, in the direction it asked for
             return y.value

@@ -1,17 +1,23 @@
 """`l1quad-ground`: a terminal ground station over MAVLink (against `l1quad sitl` or anything that speaks MAVLink).
 
-    l1quad-ground mission upload FILE      # QGroundControl .plan or our TOML file: its mission and its fence
-                                           # (a plan without a fence clears the vehicle's)
-    l1quad-ground mission download [--out FILE]
+    l1quad-ground mission upload FILE      # QGroundControl .plan, our TOML waypoint file or a scenario file: its
+                                           # mission and its fence (a plan without a fence clears the vehicle's)
+    l1quad-ground mission download [--out FILE]   # --out: a QGroundControl .plan with the fence and rally points
     l1quad-ground mission clear
     l1quad-ground fence upload FILE        # only the fence of FILE
     l1quad-ground arm | disarm | start | land | rtl | takeoff [--alt M]
     l1quad-ground params get [NAME ...] | params set NAME VALUE
-    l1quad-ground watch [--seconds S]      # a live telemetry line
+    l1quad-ground watch [--seconds S]      # a live status line; it is also the ground station the vehicle's
+                                           # data-link failsafe watches (NAV_DLL_ACT)
 
 By default it listens on udp 127.0.0.1:14550 as QGroundControl does (the vehicle streams there); `--listen PORT`
-picks another port (14540 is the API port of `l1quad sitl`), `--connect HOST:PORT` sends to a vehicle that listens.
-`--signing-key FILE` signs what it sends with the key in FILE (as `l1quad sitl --signing-key FILE`).
+picks another port (14540 is the API port of `l1quad sitl`: use it while `watch` or QGroundControl holds 14550),
+`--connect HOST:PORT` sends to a vehicle that listens. `--signing-key FILE` signs what it sends with the key in FILE
+(as `l1quad sitl --signing-key FILE`).
+
+A one-shot command (all but `watch`) is not a ground-station link: it sends no GCS HEARTBEAT, so the vehicle's
+data-link-loss failsafe does not fire between commands typed one after another. Keep `watch` running in a
+terminal for a link the failsafe watches, as PX4 watches QGroundControl's.
 """
 from __future__ import annotations
 
@@ -19,48 +25,79 @@ import argparse
 import json
 import math
 import sys
-import time
 
 from l1quad import procs as _deps
 _deps.require("l1quad-ground", ("pymavlink",))  # before the imports below need them: a clear error, not a traceback
 from l1quad import signing
 from l1quad.mav import MAV
-from l1quad.mission import FENCE, MISSION, command_name
+from l1quad.mission import FENCE, MISSION, RALLY, command_name
 from . import planfile
-from .mavclient import MavClient, MavError, ParamRefused
+from .mavclient import MavClient, MavError, ParamRefused, ParamUnknown
+from .watch import watch
 
 
-def client(args) -> MavClient:
+class UsageError(ValueError):
+    """A command line that cannot run; the message says what to fix."""
+
+
+def parse_connect(spec: str) -> tuple[str, int]:
+    """'HOST:PORT' (or 'udp:HOST:PORT', 'PORT') -> (host, port)."""
+    parts = [p for p in spec.split(":") if p and p != "udp"]
+    host, port = ("127.0.0.1", parts[0]) if len(parts) == 1 else (parts[0], parts[-1]) if parts else ("", "")
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise UsageError(f"--connect {spec!r}: expected HOST:PORT with a port in 1..65535, e.g. 127.0.0.1:14540")
+    return host, int(port)
+
+
+def client(args, keepalive: bool = False) -> MavClient:
     key = signing.load_key(args.signing_key) if args.signing_key else None
     if args.connect:
-        host, port = args.connect.rsplit(":", 1)
-        c = MavClient(local=None, remote=(host, int(port)), signing_key=key)
+        c = MavClient(local=None, remote=parse_connect(args.connect), signing_key=key, keepalive=keepalive)
     else:
-        c = MavClient(local=("127.0.0.1", args.listen), signing_key=key)
-    c.wait_heartbeat(args.timeout)
+        c = MavClient(local=("127.0.0.1", args.listen), signing_key=key, keepalive=keepalive)
+    try:
+        c.wait_heartbeat(args.timeout)
+    except BaseException:
+        c.close()
+        raise
     return c
 
 
-def _result(name, res):
-    ok = res == MAV.MAV_RESULT_ACCEPTED
+def _result(name, res, texts=()):
+    ok = res in (MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS)
     label = MAV.enums["MAV_RESULT"][res].name if res in MAV.enums["MAV_RESULT"] else str(res)
-    print(f"{name}: {label}")
+    why = f": {'; '.join(texts)}" if texts and not ok else ""
+    print(f"{name}: {label}{why}", file=sys.stdout if ok else sys.stderr)
     return 0 if ok else 1
 
 
+def _command(c: MavClient, name: str, cmd: int, *params) -> int:
+    res = c.command_long(cmd, *params)
+    return _result(name, res, c.last_texts)  # a refusal with the vehicle's reason
+
+
+def _write_plan(path: str, doc: dict) -> None:
+    try:
+        with open(path, "w") as fh:
+            json.dump(doc, fh, indent=2)
+    except OSError as exc:
+        raise UsageError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
 def cmd_mission(args) -> int:
+    if args.action == "upload":
+        mission, fence = planfile.load(args.file)  # the file is checked before any vehicle is contacted
+        if args.what == "fence" and not fence:
+            print(f"l1quad-ground: error: {args.file}: no geofence in the file", file=sys.stderr)
+            return 1
+        if not (mission or fence):
+            print(f"l1quad-ground: error: {args.file}: nothing to upload", file=sys.stderr)
+            return 1
     with client(args) as c:
         if args.action == "upload":
-            mission, fence = planfile.load(args.file)
             if args.what in ("mission", "both") and mission:
                 c.upload(mission, MISSION)
                 print(f"mission: {len(mission)} items uploaded")
-            if not (mission or fence):
-                print(f"{args.file}: nothing to upload", file=sys.stderr)
-                return 1
-            if args.what == "fence" and not fence:
-                print(f"{args.file}: no geofence in the file", file=sys.stderr)
-                return 1
             if fence and args.what in ("fence", "both"):
                 c.upload(fence, FENCE)
                 print(f"fence: {len(fence)} items uploaded")
@@ -73,17 +110,18 @@ def cmd_mission(args) -> int:
             items = c.download(mtype)
             for it in items:
                 print(f"{it.seq:3d} {command_name(it.command):32s} {it.params7()}")
-            if args.out:
+            if args.out:  # a plan file is the whole plan: mission, fence and rally points, and the home
+                mission = items if mtype == MISSION else c.download(MISSION)
+                fence = items if mtype == FENCE else c.download(FENCE)
+                rally = c.download(RALLY)
                 try:  # QGroundControl places the plan's home from plannedHomePosition
                     h = c.request_message(MAV.MAVLINK_MSG_ID_HOME_POSITION)
                     home = (h.latitude / 1e7, h.longitude / 1e7, h.altitude / 1000.0)
                 except MavError:
                     home = None
-                doc = planfile.to_qgc_plan(items if mtype == MISSION else [], items if mtype == FENCE else [],
-                                           home=home)
-                with open(args.out, "w") as fh:
-                    json.dump(doc, fh, indent=2)
-                print(f"written {args.out}")
+                _write_plan(args.out, planfile.to_qgc_plan(mission, fence, rally, home=home))
+                print(f"written {args.out} ({len(mission)} mission items, {len(fence)} fence items, "
+                      f"{len(rally)} rally points)")
             return 0
         c.clear(FENCE if args.what == "fence" else MISSION)
         print("cleared")
@@ -98,92 +136,130 @@ def cmd_simple(args) -> int:
     with client(args) as c:
         if args.command == "takeoff":
             home = c.request_message(C.MAVLINK_MSG_ID_HOME_POSITION)
-            amsl = home.altitude / 1000.0 + args.alt if home is not None else math.nan
-            return _result("takeoff", c.command_long(C.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
-                                                     math.nan, amsl))
+            amsl = home.altitude / 1000.0 + args.alt
+            return _command(c, "takeoff", C.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, amsl)
         cmd, params = table[args.command]
-        return _result(args.command, c.command_long(cmd, *params))
+        return _command(c, args.command, cmd, *params)
+
+
+def _labels():
+    """{name: ParamMeta} of this vehicle's parameters (units and enum labels), or {} when unavailable."""
+    try:
+        from autopilot.gcs import parameter_table
+    except ImportError:  # pragma: no cover - a ground-only install talking to another vehicle
+        return {}
+    t = parameter_table()
+    return {n: t.meta(n) for n in t.names()}
+
+
+def format_value(name: str, value, metas=None) -> str:
+    """A parameter value as a person reads it: the shortest decimal that is the same float32 (no 0.00999999977),
+    integers as integers, an enum's label and a unit where this vehicle's table has them."""
+    import numpy as np
+
+    text = str(value) if isinstance(value, int) else str(np.float32(value))
+    meta = (metas or {}).get(name)
+    if meta is not None:
+        label = _enum_label(meta, value)
+        if label:
+            text += f" ({label})"
+        elif meta.unit:
+            text += f" {meta.unit}"
+    return text
+
+
+def _enum_label(meta, value) -> str:
+    if not isinstance(value, int):
+        return ""
+    if meta.choices:
+        return meta.choices[value] if 0 <= value < len(meta.choices) else ""
+    doc = meta.doc.split(":", 1)[-1]  # "what: 0 none, 1 warning, 2 hold"
+    for part in doc.split(","):
+        words = part.strip().split(" ", 1)
+        if len(words) == 2 and words[0].lstrip("-").isdigit() and int(words[0]) == value:
+            return words[1].strip()
+    return ""
+
+
+def parse_value(name: str, text: str):
+    """VALUE of `params set NAME VALUE`: an int, or a float (UsageError otherwise)."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        v = float(text)
+    except ValueError:
+        raise UsageError(f"params set {name} {text!r}: the value must be a number") from None
+    if not math.isfinite(v):
+        raise UsageError(f"params set {name} {text!r}: the value must be a finite number")
+    return v
 
 
 def cmd_params(args) -> int:
+    value = parse_value(args.name, args.value) if args.action == "set" else None
+    metas = _labels()
     with client(args) as c:
-        if args.action == "get":
-            if args.names:
-                for n in args.names:
-                    print(f"{n} = {c.param_get(n)}")
-            else:
-                for n, v in sorted(c.params_list().items()):
-                    print(f"{n:16s} = {v}")
-            return 0
-        value = float(args.value) if any(ch in args.value for ch in ".eE") else int(args.value)
         try:
-            print(f"{args.name} = {c.param_set(args.name, value)}")
+            if args.action == "get":
+                if args.names:
+                    for n in args.names:
+                        print(f"{n} = {format_value(n, c.param_get(n), metas)}")
+                else:
+                    for n, v in sorted(c.params_list().items()):
+                        print(f"{n:16s} = {format_value(n, v, metas)}")
+                return 0
+            print(f"{args.name} = {format_value(args.name, c.param_set(args.name, value), metas)}")
+        except ParamUnknown as exc:
+            import difflib
+            close = difflib.get_close_matches(exc.name.upper(), list(metas), n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else " (`params get` lists them all)"
+            print(f"l1quad-ground: error: the vehicle has no parameter {exc.name}{hint}", file=sys.stderr)
+            return 1
         except ParamRefused as exc:
-            print(f"refused: {exc.reason or exc}; {args.name} stays {exc.value}", file=sys.stderr)
+            stays = f"; {exc.name} stays {format_value(exc.name, exc.value, metas)}" if exc.value is not None else ""
+            print(f"l1quad-ground: refused: {exc.reason or exc}{stays}", file=sys.stderr)
             return 1
         return 0
 
 
 def cmd_watch(args) -> int:
-    with client(args) as c:
-        end = time.monotonic() + args.seconds if args.seconds else math.inf
-        state = {}
-        while time.monotonic() < end:
-            m = c.recv_match(("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "MISSION_CURRENT", "STATUSTEXT"), 0.5)
-            if m is None:
-                continue
-            t = m.get_type()
-            if t == "STATUSTEXT":
-                print(f"\n[{m.text}]")
-                continue
-            state[t] = m
-            hb, lp, at, mc = (state.get(k) for k in ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE",
-                                                    "MISSION_CURRENT"))
-            line = []
-            if hb is not None:
-                line.append("ARMED" if hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED else "disarmed")
-                line.append(f"mode {(hb.custom_mode >> 16) & 0xFF}.{hb.custom_mode >> 24}")
-            if lp is not None:
-                line.append(f"NED {lp.x:7.2f} {lp.y:7.2f} {lp.z:7.2f} m  v {math.hypot(lp.vx, lp.vy):4.1f} m/s")
-            if at is not None:
-                line.append(f"rpy {math.degrees(at.roll):5.1f} {math.degrees(at.pitch):5.1f} "
-                            f"{math.degrees(at.yaw):6.1f} deg")
-            if mc is not None:
-                line.append(f"item {mc.seq}/{mc.total}")
-            print("\r" + " | ".join(line), end="", flush=True)
-        print()
-    return 0
+    with client(args, keepalive=True) as c:
+        return watch(c, args.seconds, sys.stdout)
 
 
 def build_parser():
     p = argparse.ArgumentParser(prog="l1quad-ground", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--listen", type=int, default=14550, help="UDP port to listen on (default 14550, as QGC)")
+    p.add_argument("--listen", type=int, default=14550,
+                   help="UDP port to listen on (default 14550, as QGC; 14540 is the API port of l1quad sitl)")
     p.add_argument("--connect", metavar="HOST:PORT", help="send to a vehicle listening there instead")
-    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the vehicle's heartbeat")
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the vehicle's heartbeat (default 5)")
     p.add_argument("--signing-key", metavar="FILE",
                    help="sign with the MAVLink 2 key in FILE (64 hex characters or a passphrase)")
     sub = p.add_subparsers(dest="command", required=True)
-    m = sub.add_parser("mission", help="upload, download or clear the mission")
+    m = sub.add_parser("mission", help="upload, download or clear the mission (and the plan's fence)")
     m.add_argument("action", choices=("upload", "download", "clear"))
-    m.add_argument("file", nargs="?")
-    m.add_argument("--out", help="download: write a QGroundControl .plan")
+    m.add_argument("file", nargs="?", help="upload: a QGroundControl .plan, our .toml or a scenario .toml")
+    m.add_argument("--out", help="download: write a QGroundControl .plan (mission, fence, rally points, home)")
     m.set_defaults(func=cmd_mission, what="both")
     f = sub.add_parser("fence", help="upload, download or clear the geofence")
     f.add_argument("action", choices=("upload", "download", "clear"))
-    f.add_argument("file", nargs="?")
-    f.add_argument("--out")
+    f.add_argument("file", nargs="?", help="upload: a plan file whose fence is uploaded")
+    f.add_argument("--out", help="download: write a QGroundControl .plan")
     f.set_defaults(func=cmd_mission, what="fence")
-    for name in ("arm", "disarm", "start", "land", "rtl"):
-        sub.add_parser(name, help=f"{name} the vehicle").set_defaults(func=cmd_simple)
-    t = sub.add_parser("takeoff", help="take off")
-    t.add_argument("--alt", type=float, default=2.5, help="metres above home")
+    helps = {"arm": "arm the rotors", "disarm": "disarm (refused in the air)", "start": "start the uploaded mission",
+             "land": "land where the vehicle is", "rtl": "return to home and land (RTL_RETURN_ALT first)"}
+    for name, text in helps.items():
+        sub.add_parser(name, help=text).set_defaults(func=cmd_simple)
+    t = sub.add_parser("takeoff", help="take off and hold")
+    t.add_argument("--alt", type=float, default=2.5, help="metres above home (default 2.5)")
     t.set_defaults(func=cmd_simple)
     pr = sub.add_parser("params", help="get or set parameters")
-    pr.add_argument("action", choices=("get", "set"))
-    pr.add_argument("names", nargs="*")
+    pr.add_argument("action", choices=("get", "set"), help="get [NAME ...] (all without names) or set NAME VALUE")
+    pr.add_argument("names", nargs="*", metavar="NAME", help="parameter names; set: NAME VALUE")
     pr.set_defaults(func=cmd_params)
-    w = sub.add_parser("watch", help="live telemetry line")
+    w = sub.add_parser("watch", help="live status line; the ground station the data-link failsafe watches")
     w.add_argument("--seconds", type=float, default=0.0, help="stop after S seconds (default: until Ctrl-C)")
     w.set_defaults(func=cmd_watch)
     return p
@@ -201,10 +277,14 @@ def main(argv=None) -> int:
         args.name, args.value = args.names
     try:
         return args.func(args)
+    except UsageError as exc:
+        print(f"l1quad-ground: error: {exc}", file=sys.stderr)
+        return 2
     except (MavError, planfile.PlanError, signing.SigningKeyError) as exc:
         print(f"l1quad-ground: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        print(file=sys.stderr)
         return 130
 
 

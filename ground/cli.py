@@ -38,6 +38,18 @@ def _progress_printer(label: str):
     return show
 
 
+def writable_dir(path: Path, what: str) -> None:
+    """Create folder `path` if needed and check a file can be written there; ConfigError naming `what` if not."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".l1quad-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(f"{what} {path}: cannot write there ({exc.strerror or exc}); give a folder you can "
+                          "write to") from None
+
+
 def cmd_run(args) -> int:
     controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
     seeds = parse_seeds(args.seeds) if args.seeds else [args.seed]
@@ -46,6 +58,7 @@ def cmd_run(args) -> int:
         scenarios.append(scen.load(args.scenario, args.set, seed=seed if (args.seeds or args.seed is not None)
                                    else None, duration_s=args.duration))
     out = Path(args.out or f"out/{scenarios[0].name}")
+    writable_dir(out, "--out")  # before any flight: a one-line error, not a traceback after the first run
     rows = []
     planned = len(scenarios) * len(controllers)
     try:

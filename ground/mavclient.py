@@ -30,13 +30,15 @@ from l1quad.mav import (AUTOPILOT_COMPONENT, GCS_SYSTEM_ID, MAV, SIGNING_UNSIGNE
                         encode_int32, to_float32)
 from l1quad.mission import StatusTextAssembler, command_name
 from l1quad.signing import Signing
-from .maverrors import MavError, MavTimeout, MissionError, NoVehicle, ParamError, ParamRefused
+from .maverrors import MavError, MavTimeout, MissionError, NoVehicle, ParamError, ParamRefused, ParamUnknown
 from .mavmission import ACK_TIMEOUT_S, ITEM_TIMEOUT_S, MAX_RETRIES, MissionTransfers
 
 __all__ = ["MavClient", "MavError", "MavTimeout", "MissionError", "NoVehicle", "ParamError", "ParamRefused",
+           "ParamUnknown",
            "ACK_TIMEOUT_S", "ITEM_TIMEOUT_S", "decode_int32", "encode_int32"]
 
 GCS_COMPONENT = MAV.MAV_COMP_ID_MISSIONPLANNER  # 190, as QGroundControl
+API_PORT = 14540  # the second ground-station port of `l1quad sitl` (PX4 SITL's API/offboard port)
 PARAM_RETRY_S = 1.0
 REAL32, INT32 = MAV.MAV_PARAM_TYPE_REAL32, MAV.MAV_PARAM_TYPE_INT32
 
@@ -60,7 +62,10 @@ class MavClient(MissionTransfers):
     def __init__(self, local: tuple | None = ("127.0.0.1", 14550), remote: tuple | None = None, *,
                  system_id: int = GCS_SYSTEM_ID, component_id: int = GCS_COMPONENT,
                  target_component: int = AUTOPILOT_COMPONENT, heartbeat_period_s: float = 1.0,
-                 signing_key: bytes | None = None, link_id: int = 0):
+                 signing_key: bytes | None = None, link_id: int = 0, keepalive: bool = True):
+        """`keepalive`: send a GCS HEARTBEAT every `heartbeat_period_s` (a ground station whose loss the vehicle's
+        data-link failsafe watches); False for a one-shot command, which is no link to lose: it then sends PING
+        requests (not HEARTBEATs) while it waits for a listening vehicle to learn its address."""
         if local is None and remote is None:
             raise ValueError("give local=(host, port) to listen or remote=(host, port) to send to")
         self.ep = Endpoint(system_id, component_id)
@@ -70,6 +75,7 @@ class MavClient(MissionTransfers):
         self.target_system: int | None = None
         self.target_component = target_component
         self.heartbeat_period_s = heartbeat_period_s
+        self.keepalive = keepalive
         self.remote = tuple(remote) if remote is not None else None
         self.vehicle_address: tuple | None = self.remote
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -84,7 +90,8 @@ class MavClient(MissionTransfers):
             self.sock.bind(self.local)
         except OSError as exc:
             self.sock.close()
-            hint = " (is QGroundControl or another GCS already listening there?)" if self.local[1] else ""
+            hint = (f"; another ground station (QGroundControl, `l1quad-ground watch`) is listening there: use "
+                    f"--listen {API_PORT} (the vehicle streams there too) or stop it") if self.local[1] else ""
             raise MavError(f"cannot listen on {_fmt(self.local)}: {exc.strerror or exc}{hint}") from None
         self.sock.setblocking(False)
         self._inbox: collections.deque = collections.deque(maxlen=20000)
@@ -92,6 +99,7 @@ class MavClient(MissionTransfers):
         self._assembler = StatusTextAssembler()
         self._last_hb = -math.inf
         self.param_types: dict[str, int] = {}
+        self.last_texts: list[str] = []
         self.ignored = 0  # datagrams from other addresses/systems
 
     # -- plumbing ---------------------------------------------------------------------------------------------
@@ -124,12 +132,20 @@ class MavClient(MissionTransfers):
         except OSError as exc:
             raise MavError(f"cannot send to {_fmt(self.vehicle_address)}: {exc.strerror or exc}") from None
 
-    def _heartbeat(self, now: float) -> None:
+    def _heartbeat(self, now: float, announce: bool = False) -> None:
+        """A GCS HEARTBEAT when one is due (keepalive); `announce`: without keepalive, a PING request instead, so a
+        listening vehicle learns our address without counting us as a ground station."""
         if self.vehicle_address is not None and now - self._last_hb >= self.heartbeat_period_s:
+            if not self.keepalive and not announce:
+                return
             self._last_hb = now
+            if self.keepalive:
+                msg = MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                    MAV.MAV_STATE_ACTIVE, 3)
+            else:
+                msg = MAV.MAVLink_ping_message(int(time.time() * 1e6), 0, 0, 0)
             try:
-                self.send(MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                        MAV.MAV_STATE_ACTIVE, 3))
+                self.send(msg)
             except MavError:
                 pass
 
@@ -212,7 +228,7 @@ class MavClient(MissionTransfers):
         end = time.monotonic() + timeout
         while True:
             if self.remote is not None:
-                self._heartbeat(time.monotonic())  # a listening vehicle learns our address from these
+                self._heartbeat(time.monotonic(), announce=True)  # a listening vehicle learns our address
             msg = self.recv_match("HEARTBEAT", timeout=min(max(end - time.monotonic(), 0), 0.5),
                                   condition=lambda m: m.get_srcComponent() == self.target_component
                                   and m.type != MAV.MAV_TYPE_GCS)
@@ -240,7 +256,8 @@ class MavClient(MissionTransfers):
             self.wait_heartbeat()
 
     def _texts_since(self, t0: float) -> list[str]:
-        return [text for (t, _sev, text) in self.statustexts if t >= t0]
+        """The vehicle's STATUSTEXTs since `t0`, each text once (a retried request repeats its answer)."""
+        return list(dict.fromkeys(text for (t, _sev, text) in self.statustexts if t >= t0))
 
     def _texts_about(self, t0: float, name: str) -> list[str]:
         """STATUSTEXTs since `t0` that mention `name` (all of them if none does)."""
@@ -308,10 +325,17 @@ class MavClient(MissionTransfers):
         t0 = time.monotonic()
         req = MAV.MAVLink_param_request_read_message(self.target_system, self.target_component,
                                                      name.encode("ascii", "replace"), -1)
-        m = self._exchange(req, "PARAM_VALUE", lambda m: _pname(m.param_id) == name, PARAM_RETRY_S,
-                           t0 + timeout, retries=max(int(timeout / PARAM_RETRY_S) - 1, 0))
-        if m is None:
+        unknown = f"unknown parameter {name}"
+
+        def answer(m):  # its PARAM_VALUE, or the STATUSTEXT that says there is no such parameter
+            return _pname(m.param_id) == name if m.get_type() == "PARAM_VALUE" else \
+                any(t == unknown for t in self._texts_since(t0))
+        m = self._exchange(req, ("PARAM_VALUE", "STATUSTEXT"), answer, PARAM_RETRY_S, t0 + timeout,
+                           retries=max(int(timeout / PARAM_RETRY_S) - 1, 0))
+        if m is None or m.get_type() == "STATUSTEXT":
             texts = [t for t in self._texts_since(t0) if name.upper() in t.upper()]
+            if any(t.startswith("unknown parameter") for t in texts):
+                raise ParamUnknown(f"the vehicle has no parameter {name}", name)
             if texts:
                 raise ParamRefused(f"{name}: {'; '.join(texts)}", name, None, "; ".join(texts))
             raise ParamError(f"{name}: no PARAM_VALUE from the vehicle within {timeout:g} s")
@@ -351,8 +375,21 @@ class MavClient(MissionTransfers):
 
     # -- commands ---------------------------------------------------------------------------------------------
     def command_long(self, cmd: int, *params: float, timeout: float = 3.0, retries: int = 3) -> int:
-        """Send COMMAND_LONG `cmd` (up to 7 params) and return the MAV_RESULT of its COMMAND_ACK."""
+        """Send COMMAND_LONG `cmd` (up to 7 params) and return the MAV_RESULT of its COMMAND_ACK; the vehicle's
+        STATUSTEXTs since it was sent (the reason of a refusal) are in `last_texts` afterwards. MavTimeout without
+        an ACK names what the vehicle said meanwhile (e.g. that it refuses unsigned messages)."""
         self._need_vehicle()
+        t0 = time.monotonic()
+        result = None
+        try:
+            result = self._command_long(cmd, params, timeout, retries)
+            return result
+        finally:
+            if result not in (None, MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS) and not self._texts_since(t0):
+                self.recv_match("STATUSTEXT", 0.3)  # the reason of a refusal follows its ACK
+            self.last_texts = self._texts_since(t0)
+
+    def _command_long(self, cmd, params, timeout, retries) -> int:
         if len(params) > 7:
             raise ValueError("COMMAND_LONG has 7 params")
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
@@ -371,7 +408,20 @@ class MavClient(MissionTransfers):
                     wait_end = end  # a long-running command: wait for its final ACK
                     continue
                 return ack.result
-        raise MavTimeout(f"no COMMAND_ACK for {command_name(cmd)} within {timeout:g} s")
+        why = self._why_silent(end - timeout)
+        raise MavTimeout(f"no COMMAND_ACK for {command_name(cmd)} within {timeout:g} s{why}")
+
+    def _why_silent(self, t0: float) -> str:
+        """What the vehicle said since `t0` when it did not answer (signing refusals get the fix)."""
+        texts = self._texts_since(t0)
+        if not texts:
+            return ""
+        hint = ""
+        if any("unsigned message refused" in t for t in texts) and self.ep.signing is None:
+            hint = " (the vehicle signs its links: give --signing-key FILE with its key)"
+        elif any("badly signed" in t for t in texts):
+            hint = " (the signing keys differ: give --signing-key FILE with the vehicle's key)"
+        return f"; the vehicle said: {'; '.join(texts)}{hint}"
 
     def request_message(self, msg_id: int, timeout: float = 3.0):
         """Ask for one message with MAV_CMD_REQUEST_MESSAGE and return it (MavError if refused or absent)."""

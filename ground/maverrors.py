@@ -38,3 +38,11 @@ class ParamRefused(ParamError):
     def __init__(self, message: str, name: str = "", value=None, reason: str = ""):
         super().__init__(message)
         self.name, self.value, self.reason = name, value, reason
+
+
+class ParamUnknown(ParamError):
+    """The vehicle has no parameter of that name (`name`)."""
+
+    def __init__(self, message: str, name: str = ""):
+        super().__init__(message)
+        self.name = name

@@ -214,8 +214,9 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
     if "sim_link" in done:
         row["sim_link"] = done["sim_link"]
     ap_done = sink.event("autopilot", "done") or {}
-    if "gcs_links" in ap_done:
-        row["gcs_links"] = ap_done["gcs_links"]
+    for key in ("gcs_links", "camera"):  # camera: the pictures' count and geotags (autopilot.camera)
+        if key in ap_done:
+            row[key] = ap_done[key]
     return row, truth, control
 
 

@@ -56,7 +56,7 @@ COMMANDS = {
                         C.MAV_CMD_DO_SET_ROI_NONE, C.MAV_CMD_DO_SET_ROI, C.MAV_CMD_DO_MOUNT_CONTROL,
                         C.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, C.MAV_CMD_DO_SET_CAM_TRIGG_DIST,
                         C.MAV_CMD_IMAGE_START_CAPTURE, C.MAV_CMD_IMAGE_STOP_CAPTURE, C.MAV_CMD_DO_DIGICAM_CONTROL,
-                        C.MAV_CMD_DO_SET_HOME}),
+                        C.MAV_CMD_DO_SET_HOME, C.MAV_CMD_DO_SET_ROI_WPNEXT_OFFSET}),
     FENCE: frozenset({C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
                       C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION, C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
                       C.MAV_CMD_NAV_FENCE_RETURN_POINT}),
@@ -72,7 +72,8 @@ NO_POSITION = frozenset({C.MAV_CMD_DO_CHANGE_SPEED, C.MAV_CMD_NAV_RETURN_TO_LAUN
                          C.MAV_CMD_NAV_DELAY, C.MAV_CMD_CONDITION_YAW, C.MAV_CMD_DO_SET_ROI_NONE,
                          C.MAV_CMD_DO_MOUNT_CONTROL, C.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
                          C.MAV_CMD_DO_SET_CAM_TRIGG_DIST, C.MAV_CMD_IMAGE_START_CAPTURE,
-                         C.MAV_CMD_IMAGE_STOP_CAPTURE, C.MAV_CMD_DO_DIGICAM_CONTROL})
+                         C.MAV_CMD_IMAGE_STOP_CAPTURE, C.MAV_CMD_DO_DIGICAM_CONTROL,
+                         C.MAV_CMD_DO_SET_ROI_WPNEXT_OFFSET})
 # with a position in a position frame, without one in MAV_FRAME_MISSION
 OPTIONAL_POSITION = frozenset({C.MAV_CMD_DO_SET_HOME, C.MAV_CMD_DO_SET_ROI})
 TERRAIN_FRAMES = frozenset({C.MAV_FRAME_GLOBAL_TERRAIN_ALT, C.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT})
@@ -98,6 +99,7 @@ _R = {
     C.MAV_CMD_DO_SET_ROI_LOCATION: {1: "empty", 2: "empty", 3: "empty", 4: "empty", 7: "alt|nan"},
     C.MAV_CMD_DO_SET_ROI_NONE: {1: "empty", 2: "empty", 3: "empty", 4: "empty", 7: "empty"},
     C.MAV_CMD_DO_SET_ROI: {1: "roimode", 2: "empty", 3: "empty", 4: "empty", 7: "nan"},
+    C.MAV_CMD_DO_SET_ROI_WPNEXT_OFFSET: {1: "empty", 2: "empty", 3: "empty", 4: "empty", 7: "nan"},
     C.MAV_CMD_DO_MOUNT_CONTROL: {1: "nan", 2: "nan", 3: "nan", 4: "empty", 7: "int0..7|nan"},
     C.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: {1: "nan", 2: "nan", 3: "nan", 4: "nan", 7: "empty"},
     C.MAV_CMD_DO_SET_CAM_TRIGG_DIST: {1: ">=0", 2: "empty", 3: "int0..1|nan", 4: "empty", 7: "empty"},

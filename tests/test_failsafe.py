@@ -99,9 +99,11 @@ def test_data_link_loss_action(action, mode):
     assert c.mode == "demo"
     fs.update(3.0, gcs_silence_s=5.1, **kw)
     assert c.mode == ("demo" if action == 0 else mode)
-    assert "no ground station for 5 s" in texts(c)
     fs.update(4.0, gcs_silence_s=0.2, **kw)
-    assert "data link regained" in texts(c)
+    if action == 0:  # PX4's "disabled": not watched, so no warning between a terminal's one-shot commands
+        assert "ground station" not in texts(c) and fs.triggered == []
+    else:
+        assert "no ground station for 5 s" in texts(c) and "data link regained" in texts(c)
 
 
 @pytest.mark.parametrize("action, mode, armed", [(1, "demo", True), (2, "hold", True), (3, "rtl", True),

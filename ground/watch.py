@@ -1,0 +1,109 @@
+"""`l1quad-ground watch`: one status line of the vehicle, as a person reads it.
+
+    ARMED  Mission   item 3/7   N   12.3 m  E   -4.0 m  alt   5.0 m   speed  2.1 m/s   heading  90 deg   12 pictures
+
+Modes by PX4's names (as QGroundControl shows them), the altitude above home (up, not NED's down), no "-0.0". On a
+terminal the line is redrawn in place (cleared to its end, so a shorter line leaves nothing behind); into a pipe or
+a file one line a second. The vehicle's STATUSTEXTs print on lines of their own.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+from l1quad.mav import MAV
+
+# PX4 custom modes (main, sub) -> the name QGroundControl shows
+PX4_MODES = {(1, 0): "Manual", (2, 0): "Altitude", (3, 0): "Position", (4, 1): "Ready", (4, 2): "Takeoff",
+             (4, 3): "Hold", (4, 4): "Mission", (4, 5): "Return", (4, 6): "Land", (4, 8): "Follow Me",
+             (4, 9): "Precision Land", (5, 0): "Acro", (6, 0): "Offboard", (7, 0): "Stabilized"}
+CAMERA = MAV.MAV_COMP_ID_CAMERA
+STREAMED = ("HEARTBEAT", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "VFR_HUD", "MISSION_CURRENT", "STATUSTEXT",
+            "CAMERA_IMAGE_CAPTURED")
+
+
+def mode_name(custom_mode: int) -> str:
+    """PX4's name of a HEARTBEAT custom_mode (main << 16 | sub << 24)."""
+    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    return PX4_MODES.get((main, sub)) or PX4_MODES.get((main, 0)) or f"mode {main}.{sub}"
+
+
+def num(x: float, width: int, digits: int = 1) -> str:
+    """`x` right-aligned in `width` with `digits` decimals; never "-0.0"."""
+    s = f"{x:.{digits}f}"
+    if float(s) == 0.0:
+        s = s.lstrip("-")
+    return s.rjust(width)
+
+
+def status_line(state: dict) -> str:
+    """The line of the last messages (`state`: message type -> message)."""
+    hb, gp, lp, hud, mc = (state.get(k) for k in ("HEARTBEAT", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
+                                                  "VFR_HUD", "MISSION_CURRENT"))
+    parts = []
+    if hb is not None:
+        parts.append("ARMED   " if hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED else "disarmed")
+        parts.append(f"{mode_name(hb.custom_mode):<14s}")
+    if mc is not None:
+        if mc.total in (0, 65535):
+            parts.append("no mission ")
+        elif mc.seq >= mc.total:
+            parts.append("mission done".ljust(11))
+        else:
+            parts.append(f"item {mc.seq + 1}/{mc.total}".ljust(11))  # 1-based, as QGroundControl numbers them
+    if lp is not None:
+        parts.append(f"N {num(lp.x, 7)} m  E {num(lp.y, 7)} m")
+    if gp is not None:
+        parts.append(f"alt {num(gp.relative_alt / 1000.0, 6)} m")
+    elif lp is not None:
+        parts.append(f"alt {num(-lp.z, 6)} m")
+    if hud is not None:
+        parts.append(f"speed {num(hud.groundspeed, 5)} m/s")
+        parts.append(f"heading {hud.heading:3d} deg")
+    elif lp is not None:
+        parts.append(f"speed {num(math.hypot(lp.vx, lp.vy), 5)} m/s")
+    pics = state.get("pictures")
+    if pics:
+        parts.append(f"{pics} picture{'s' if pics != 1 else ''}")
+    return "   ".join(parts)
+
+
+def watch(client, seconds: float, out) -> int:
+    """Print the status line until `seconds` have passed (0: until Ctrl-C); returns 0."""
+    end = time.monotonic() + seconds if seconds else math.inf
+    tty = out.isatty()
+    state: dict = {}
+    last_print = -math.inf
+    last_text = time.monotonic()
+    drawn = False
+    while time.monotonic() < end:
+        m = client.recv_match(STREAMED, 0.5)
+        if m is not None:
+            t = m.get_type()
+            comp = m.get_srcComponent()
+            if t == "STATUSTEXT":  # reassembled by the client (long texts come in chunks)
+                for when, _sev, text in list(client.statustexts):
+                    if when > last_text:
+                        out.write(("\r\033[K" if tty and drawn else "") + f"[{text}]\n")
+                        drawn = False
+                        last_text = when
+            elif t == "CAMERA_IMAGE_CAPTURED":
+                state["pictures"] = max(state.get("pictures", 0), m.image_index + 1)
+            elif t == "HEARTBEAT" and comp != client.target_component:
+                pass  # the camera's heartbeat
+            else:
+                state[t] = m
+        now = time.monotonic()
+        line = status_line(state)
+        if not line:
+            continue
+        if tty:
+            out.write("\r" + line + "\033[K")
+            drawn = True
+        elif now - last_print >= 1.0:
+            out.write(line + "\n")
+            last_print = now
+        out.flush()
+    if drawn:
+        out.write("\n")
+    return 0
