@@ -137,9 +137,7 @@ def main(argv=None) -> int:
                       saturated_steps=core.saturated_steps, bad_state=loop.bad_state,
                       bad_packets=sim.endpoint.bad_packets, dead_reckoned_steps=loop.dead_reckoned_steps,
                       failsafes=[list(f) for f in failsafes.triggered], **extra)
-        pictures = f", {commander.payload.camera.images} pictures" if commander.payload.camera.images else ""
-        print(f"l1quad-autopilot: {reason} after {loop.control_steps} control steps{pictures}", file=sys.stderr,
-              flush=True)
+        print(f"l1quad-autopilot: {reason} after {loop.control_steps} control steps", file=sys.stderr, flush=True)
         return 0
     except SimLinkError as exc:
         return procs.fail("l1quad-autopilot", str(exc), 4)
@@ -156,6 +154,9 @@ def main(argv=None) -> int:
                 print(f"l1quad-autopilot: signing refused {r['unsigned_refused']} unsigned, {r['bad_signature']} "
                       f"badly signed, {r['replayed']} replayed messages", file=sys.stderr, flush=True)
             gcs.close()
+        if commander.payload.camera.images:  # also on Ctrl-C: the flight's pictures (geotags: the done event, Zenoh)
+            print(f"l1quad-autopilot: camera: {commander.payload.camera.images} pictures", file=sys.stderr,
+                  flush=True)
         if session is not None:
             if pub is not None:
                 pub.flush()  # the samples held for batching (l1quad.telemetry)
