@@ -221,11 +221,12 @@ class GcsServer:
             if rate > 0 and now >= self.next_due[name]:
                 nxt = self.next_due[name] + 1.0 / rate  # keep the cadence (a late send does not slow the stream)
                 self.next_due[name] = nxt if nxt > now else now + 1.0 / rate
+                if name == "HEARTBEAT":  # the camera component beats with the autopilot, just before it: tools
+                    # that keep the system's last HEARTBEAT (pymavlink's mavutil, MAVProxy) then see the autopilot's
+                    self.broadcast(self.camera.heartbeat(), CAMERA_COMPONENT)
                 msg = self.build(name)
                 if msg is not None:
                     self.broadcast(msg)
-                if name == "HEARTBEAT":  # the camera component beats with the autopilot
-                    self.broadcast(self.camera.heartbeat(), CAMERA_COMPONENT)
 
     def observe(self, time_usec, meas):
         """The vehicle state without a control step (while the start gate holds the loop)."""
