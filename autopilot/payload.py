@@ -224,6 +224,12 @@ class Payload:
         return C.MAV_RESULT_ACCEPTED, ""
 
     def update(self, t_s: float, pos, heading_zup: float) -> None:
-        """Gimbal motion and the camera's due pictures at vehicle time t_s."""
-        self.camera.gimbal_angles = self.gimbal.update(t_s, pos, heading_zup)
-        self.camera.update(t_s, pos)
+        """Gimbal motion and the camera's due pictures at vehicle time t_s (each step of the control loop: an idle
+        payload costs two tests)."""
+        g, cam = self.gimbal, self.camera
+        if g.mode in ("roi", "home") or g.yaw_lock or g.pitch != g.target[0] or g.yaw != g.target[1]:
+            cam.gimbal_angles = g.update(t_s, pos, heading_zup)
+        else:
+            g.t = t_s
+        if cam.distance_m > 0 or cam.interval_running:
+            cam.update(t_s, pos)

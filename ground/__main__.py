@@ -267,6 +267,9 @@ def build_parser():
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if not 0 <= args.listen < 65536:
+        print(f"l1quad-ground: error: --listen {args.listen}: a UDP port is in 1..65535", file=sys.stderr)
+        return 2
     if getattr(args, "func", None) is cmd_mission and args.action == "upload" and not args.file:
         print("l1quad-ground: error: upload needs a FILE (.plan or .toml)", file=sys.stderr)
         return 2

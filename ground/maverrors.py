@@ -40,9 +40,8 @@ class ParamRefused(ParamError):
         self.name, self.value, self.reason = name, value, reason
 
 
-class ParamUnknown(ParamError):
-    """The vehicle has no parameter of that name (`name`)."""
+class ParamUnknown(ParamRefused):
+    """The vehicle has no parameter of that name (`name`): it refused it with "unknown parameter NAME"."""
 
     def __init__(self, message: str, name: str = ""):
-        super().__init__(message)
-        self.name = name
+        super().__init__(message, name, None, f"unknown parameter {name}")

@@ -144,3 +144,71 @@ def test_server_keeps_the_constructor_and_core_calls_it_had():
         assert s.build("VFR_HUD").throttle == 0
     finally:
         s.close()
+
+
+def _camera_command(s, cmd, *p, target=100):
+    """COMMAND_LONG to the camera component through the server's own handler; (ACK, messages after it)."""
+    sent = []
+
+    class Link:
+        def pack(self, msg, component=1):
+            return (component, msg)
+
+        def send(self, data, addr=None):
+            sent.append(data)
+
+    s.broadcast = lambda msg, component=1: sent.append((component, msg))  # the pictures go to every link
+    params = [float(x) for x in p] + [0.0] * (7 - len(p))
+    msg = MAV.MAVLink_command_long_message(1, target, cmd, 0, *params)
+    msg._header = MAV.MAVLink_header(msg.id, srcSystem=255, srcComponent=190)
+    s.handle(Link(), msg, ("127.0.0.1", 9))
+    acks = [m for comp, m in sent if m.get_type() == "COMMAND_ACK"]
+    assert len(acks) == 1 and all(comp == target for comp, m in sent if m.get_type() == "COMMAND_ACK")
+    return acks[0].result, [m for comp, m in sent if m.get_type() != "COMMAND_ACK"]
+
+
+def test_camera_component_answers_the_camera_protocol_and_geotags_pictures():
+    from l1quad import geo
+    s = _server()
+    try:
+        s.before_step(10_000, ((3.0, -4.0, 12.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.5), (0.0, 0.0, 0.0)))
+        for mid in (MAV.MAVLINK_MSG_ID_CAMERA_INFORMATION, MAV.MAVLINK_MSG_ID_CAMERA_SETTINGS,
+                    MAV.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS, MAV.MAVLINK_MSG_ID_STORAGE_INFORMATION):
+            res, out = _camera_command(s, MAV.MAV_CMD_REQUEST_MESSAGE, mid)
+            assert res == MAV.MAV_RESULT_ACCEPTED and out[0].get_msgId() == mid
+        res, out = _camera_command(s, MAV.MAV_CMD_REQUEST_CAMERA_INFORMATION, 1)  # the older request (MAVSDK)
+        assert res == MAV.MAV_RESULT_ACCEPTED and out[0].flags & MAV.CAMERA_CAP_FLAGS_CAPTURE_IMAGE
+        res, _ = _camera_command(s, MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, 0)
+        assert res == MAV.MAV_RESULT_DENIED  # no picture yet
+        res, out = _camera_command(s, MAV.MAV_CMD_IMAGE_START_CAPTURE, 0, 0, 1, 1)  # one picture (MAVSDK)
+        assert res == MAV.MAV_RESULT_ACCEPTED
+        shot = next(m for m in out if m.get_type() == "CAMERA_IMAGE_CAPTURED")  # from the camera component
+        lat, lon, alt = geo.ned_to_geodetic(3.0, 4.0, -12.0, geo.DEFAULT_HOME)  # Z-up (3, -4, 12) is NED (3, 4, -12)
+        assert (shot.lat, shot.lon) == (round(lat * 1e7), round(lon * 1e7))
+        assert shot.relative_alt == 12000 and shot.image_index == 0 and shot.capture_result == 1
+        assert any(m.get_type() == "CAMERA_TRIGGER" and m.seq == 0 for m in out)
+        res, out = _camera_command(s, MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_CAMERA_IMAGE_CAPTURED, 0)
+        assert res == MAV.MAV_RESULT_ACCEPTED and out[0].image_index == 0  # a missed picture asked for again
+        assert _camera_command(s, MAV.MAV_CMD_VIDEO_START_CAPTURE)[0] == MAV.MAV_RESULT_UNSUPPORTED
+        assert s.camera_summary()["images"] == 1
+        assert s.build("HEARTBEAT").autopilot == MAV.MAV_AUTOPILOT_PX4
+        assert s.camera.heartbeat().type == MAV.MAV_TYPE_CAMERA
+    finally:
+        s.close()
+
+
+def test_gimbal_status_follows_mount_control():
+    s = _server()
+    try:
+        meas = ((0.0, 0.0, 5.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        s.before_step(0, meas)
+        assert _command(s, MAV.MAV_CMD_DO_MOUNT_CONTROL, -30, 0, 45, 0, 0, 0, 2)[0] == MAV.MAV_RESULT_ACCEPTED
+        for k in range(1, 200):
+            s.before_step(k * 10_000, meas)
+        q = s.build("GIMBAL_DEVICE_ATTITUDE_STATUS").q
+        w, x, y, z = q
+        pitch = math.degrees(math.asin(2 * (w * y - z * x)))
+        yaw = math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+        assert pitch == pytest.approx(-30.0, abs=1e-6) and yaw == pytest.approx(45.0, abs=1e-6)
+    finally:
+        s.close()

@@ -236,3 +236,12 @@ def test_a_misspelt_parameter_gets_the_close_names(capsys, monkeypatch):
     assert cli.main(["params", "set", "TR_SLL", "1"]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no parameter TR_SLL; did you mean TR_SL" in err
+
+
+def test_out_of_range_port_and_unwritable_run_folder_are_one_line_errors():
+    r = subprocess.run(ground_cmd() + ["--listen", "99999", "arm"], capture_output=True, text=True, timeout=60)
+    assert "--listen 99999" in one_line_error(r, 2)
+    r = subprocess.run([sys.executable, "-m", "ground.cli", "run", "circle", "--in-process", "--out", "/proc/x"],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    line = one_line_error(r, 2)
+    assert "--out /proc/x" in line and "cannot write" in line
