@@ -145,6 +145,11 @@ class GcsServer:
     def gcs_silence_s(self):
         """Wall seconds since a ground station's last HEARTBEAT, or None when none was heard in this flight (since
         arming, or up to a loss timeout before it): a link closed on the ground is no link lost in the air."""
+        armed = self.commander.armed  # the flight's start, noted here: the failsafes ask every step
+        if armed and self.armed_at is None:
+            self.armed_at = time.monotonic()  # wall clock, as the ground stations' heartbeats
+        elif not armed:
+            self.armed_at = None
         t = self.last_gcs_heartbeat
         if t is None:
             return None
@@ -207,6 +212,7 @@ class GcsServer:
         return total
 
     def periodic(self):
+        self._send_captures()  # the pictures of the steps since the last call (within GCS_PERIOD_S of the loop)
         for link in self.links:  # link faults: queued datagrams that became due (l1quad.netem)
             if link.netem is not None:
                 for msg, addr in link.flush():
@@ -234,7 +240,6 @@ class GcsServer:
         self.meas = meas
         pos, vel, _, _ = meas
         self.commander.update(time_usec * 1e-6, pos, vel)
-        self._send_captures()
 
     def before_step(self, time_usec, meas):
         """Called by the control loop before each control step: state to the commander, params to the core."""
@@ -244,10 +249,6 @@ class GcsServer:
         c = self.commander
         was_armed = c.armed
         c.update(time_usec * 1e-6, pos, vel)
-        if c.armed and self.armed_at is None:  # armed by a command since the last step
-            self.armed_at = time.monotonic()  # wall clock, as the ground stations' heartbeats
-        elif not c.armed:
-            self.armed_at = None
         if self.params.version != self.seen_version:
             self.seen_version = self.params.version
             self.core.set_params(self.params.params)
@@ -261,7 +262,6 @@ class GcsServer:
                 self.broadcast(MAV.MAVLink_mission_item_reached_message(seq))
             c.reached_events.clear()
             self.broadcast(self.build("MISSION_CURRENT"))
-        self._send_captures()
 
     def _send_captures(self):
         """CAMERA_IMAGE_CAPTURED (camera) and CAMERA_TRIGGER (autopilot) of each new picture, and `on_capture`."""
