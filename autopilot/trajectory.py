@@ -205,6 +205,7 @@ class MissionTrajectory:
             if first is not None:
                 self.pos = self._position(first, self.pos)
         self._seg = None
+        self._last_t, self._last = None, None
         self._next()
 
     # ---- geometry
@@ -500,7 +501,16 @@ class MissionTrajectory:
         return target is None or (abs(target - self.heading.psi) <= YAW_ACCEPT_RAD and abs(self.heading.rate) < 0.05)
 
     def sample(self, t_s: float, vehicle_pos=None):
-        """(p_d, v_d, a_d, psi_d) at time t_s; vehicle_pos (Z-up) gates segment ends in normal mode."""
+        """(p_d, v_d, a_d, psi_d) at time t_s; vehicle_pos (Z-up) gates segment ends in normal mode. A timed
+        trajectory remembers its last sample (a shared one is asked once per vehicle at the same t)."""
+        if self.timed and t_s == self._last_t:
+            return self._last
+        out = self._sample(t_s, vehicle_pos)
+        if self.timed:
+            self._last_t, self._last = t_s, out
+        return out
+
+    def _sample(self, t_s: float, vehicle_pos):
         while True:
             seg = self._seg.seg
             tau = t_s - self.t_seg

@@ -41,13 +41,13 @@ import json
 import os
 import re
 import resource
-import socket
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
+from l1quad.transport import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -73,6 +73,7 @@ def call_costs() -> dict:
     from l1quad import mav
     from l1quad.mav import MAV, Endpoint, SIM_COMPONENT, SYSTEM_ID
     from sitl import link as sl
+    from sitl import messages
     from sitl.sim import SimConfig, Simulation
     from sitl.vehicle import load_vehicle
 
@@ -82,7 +83,7 @@ def call_costs() -> dict:
         sim.advance()
     sim_ep = Endpoint(SYSTEM_ID, SIM_COMPONENT, wanted=sl.SimLink.WANTED)
     ap_ep = Endpoint(SYSTEM_ID, mav.AUTOPILOT_COMPONENT, wanted=al.SimClient.WANTED)
-    builder = sl.MessageBuilder(sim, sim_ep)
+    builder = messages.MessageBuilder(sim, sim_ep)
     step = builder.sensor_frames(False)
     step_gps = builder.sensor_frames(True)
     msgs = {m.get_type(): m for m in Endpoint().parse(step_gps)}
@@ -132,10 +133,6 @@ def call_costs() -> dict:
     return out
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _cpu_times():
@@ -193,7 +190,7 @@ def _sched_args(process: int, pin: bool) -> list[str]:
 
 def lockstep_run(duration_s: float, zenoh: bool, scenario: str = "wind", pin: bool = True) -> dict:
     """One lockstep run of `scenario` across the two processes; figures as in the module docstring."""
-    port = _free_port()
+    port = free_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     zargs = ["--no-zenoh"]
     session = sink = None
@@ -203,7 +200,7 @@ def lockstep_run(duration_s: float, zenoh: bool, scenario: str = "wind", pin: bo
         from ground.telemetry_sink import TelemetrySink
         from l1quad import telemetry
 
-        ep = telemetry.endpoint(_free_port())
+        ep = telemetry.endpoint(free_port())
         session = z.open(telemetry.session_config([ep], []))
         sink = TelemetrySink(session)
         zargs = ["--zenoh-connect", ep, "--zenoh-wait", "15"]

@@ -29,16 +29,10 @@ A scenario file of `scenarios/` (it has [reference], [sim], duration_s...) is re
 """
 from __future__ import annotations
 
-import sys
-
+from l1quad.config import tomllib
 from l1quad.mav import MAV
 from l1quad.mission import FENCE, MissionItem
 from .planfile import AMSL, LOCAL, NAN, REL, Plan, PlanError, _checked, _latlon, _number
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 SCENARIO_KEYS = {"reference", "sim", "duration_s", "autopilot", "obstacles", "guidance", "faults", "vehicle",
                  "description", "name", "seed"}

@@ -3,10 +3,10 @@ between them, Zenoh telemetry to us), score every run, print a table and write r
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -14,24 +14,17 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.reference import circle
 from l1quad import sched, telemetry
+from l1quad.transport import free_port
 from . import scoring
 from .mavclient import MavClient, MavError
-from .missions import deliver
+from .missions import deliver, reference_end
 from .scenario import Scenario, write_json
 from .telemetry_sink import TelemetrySink
 
 
 class RunError(RuntimeError):
     """A run could not complete; the message says why and what to do."""
-
-
-def free_port() -> int:
-    """A free TCP port on 127.0.0.1 (bound and released)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _tail(path: Path, n: int = 8) -> str:
@@ -175,7 +168,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                 raise RunError(f"the autopilot died mid-flight ({describe_exit(ap_p.returncode)}) at vehicle time "
                                f"{t:.2f} s; the run is void{kept}\n"
                                f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
-            if sim_p.returncode not in (0, 3) or done is None:
+            if sim_p.returncode not in (0, 3) or done is None:  # (done: an l1quad.telemetry.SimDone)
                 kept = _save_partial(run_dir, sink)[1]
                 raise RunError(f"the simulator failed ({describe_exit(sim_p.returncode)}){kept}:\n"
                                f"{_tail(run_dir / 'sim.log')}\n"
@@ -183,12 +176,12 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             if ap_p.returncode not in (0, None):
                 raise RunError(f"the autopilot failed ({describe_exit(ap_p.returncode)}):\n"
                                f"{_tail(run_dir / 'autopilot.log')}")
-            n = int(done.get("samples", 0))
+            n = done.samples
             # the control samples the autopilot published (its done event): fewer than the steps in real time or
             # when the sim link loses packets (one control step per bundle received)
             ap_done = sink.event("autopilot", "done")
-            nc = int(ap_done["samples"]) if ap_done and "samples" in ap_done else \
-                int(done["sim_link"]["up"]["sent"]) if "sim_link" in done else n
+            nc = ap_done.samples if ap_done is not None else \
+                done.sim_link.up.sent if done.sim_link is not None else n
             if not sink.wait_samples(n, nc, 10.0):
                 raise RunError(f"telemetry incomplete: {len(sink.truth)}/{n} truth and {len(sink.control)}/{nc} "
                                "control samples arrived over Zenoh")
@@ -205,18 +198,18 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
         truth, control = sink.arrays()
         sink.close()
     np.savez(run_dir / "telemetry.npz", truth=truth, control=control)  # float64 noise: deflate saves 16 % in 0.7 s
-    row = score_run(sc, controller, truth, control, sim_status=done.get("status", "done"))
-    loop_wall = float(done.get("wall_time_s") or wall)  # the simulator's step loop, without process start-up
+    row = score_run(sc, controller, truth, control, sim_status=done.status)
+    loop_wall = done.wall_time_s or wall  # the simulator's step loop, without process start-up
     row.update(wall_time_s=wall, loop_wall_time_s=loop_wall,
                real_time_factor=row["sim_time_s"] / loop_wall if loop_wall > 0 else None,
-               mode="processes", watchdog_events=done.get("watchdog_events", 0),
-               bad_packets=done.get("bad_packets", 0))
-    if "sim_link" in done:
-        row["sim_link"] = done["sim_link"]
-    ap_done = sink.event("autopilot", "done") or {}
-    for key in ("gcs_links", "camera"):  # camera: the pictures' count and geotags (autopilot.camera)
-        if key in ap_done:
-            row[key] = ap_done[key]
+               mode="processes", watchdog_events=done.watchdog_events, bad_packets=done.bad_packets)
+    if done.sim_link is not None:
+        row["sim_link"] = dataclasses.asdict(done.sim_link)
+    ap_done = sink.event("autopilot", "done")
+    if ap_done is not None and ap_done.gcs_links is not None:
+        row["gcs_links"] = [dataclasses.asdict(g) for g in ap_done.gcs_links]
+    if ap_done is not None and ap_done.camera is not None:  # the pictures' count and geotags (autopilot.camera)
+        row["camera"] = ap_done.camera
     return row, truth, control
 
 
@@ -224,8 +217,7 @@ def score_run(sc: Scenario, controller: str, truth, control, sim_status: str = "
     """The result row of one run from its telemetry arrays."""
     obstacles = [(o.center_m, o.radius_m) for o in sc.obstacles]
     fault_t = sc.sim.damage.time_s if sc.sim.damage.enabled else None
-    r = sc.reference
-    goal = circle(sc.duration_s, r.radius_m, r.period_s, r.altitude_m)[0]  # where the reference ends
+    goal = reference_end(sc)
     metrics = scoring.score(truth, control, sc.sim.ts_s, sc.scoring, obstacles=obstacles, fault_time_s=fault_t,
                             goal_m=goal, sim_status=sim_status)
     row = {"scenario": sc.name, "controller": controller, "seed": sc.seed,
@@ -234,8 +226,9 @@ def score_run(sc: Scenario, controller: str, truth, control, sim_status: str = "
     return row
 
 
-def print_table(rows: list[dict], file=sys.stdout) -> None:
+def print_table(rows: list[dict], file=None) -> None:
     """A plain text table of the main metrics."""
+    file = file if file is not None else sys.stdout
     head = f"{'scenario':10s} {'controller':10s} {'seed':>4s} {'ISE':>9s} {'IAE':>8s} {'max err':>8s} " \
            f"{'diverged':>9s} {'RTF':>6s}"
     print(head, file=file)

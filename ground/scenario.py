@@ -22,21 +22,16 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from l1quad.config import ConfigError, build, load_toml, param
+from l1quad.config import ConfigError, build, load_toml, param, tomllib
 from l1quad.faults import FaultsConfig
 from autopilot.params import ControllerParams
 from sitl.sim import SimConfig
 from sitl.vehicle import VehicleConfig
 from .scoring import ScoringConfig
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 TOP_KEYS = ("name", "description", "duration_s", "seed", "sim", "vehicle", "autopilot", "reference", "obstacles",
             "scoring", "guidance", "faults")
@@ -200,3 +195,34 @@ def write_json(path: Path, doc: dict) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(doc, indent=2, default=float))
     tmp.replace(path)
+
+
+SEED_MAX = 2 ** 32 - 1
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'3', 'A-B' or a comma list of those -> the seeds, each in 0..2^32-1 and given once; ConfigError otherwise."""
+    seeds: list[int] = []
+    try:
+        for part in str(text).split(","):
+            a, dash, b = part.strip().partition("-")
+            seeds.extend(range(int(a), int(b) + 1) if dash else [int(a)])
+    except ValueError:
+        raise ConfigError(f"--seeds {text!r}: expected N, A-B or a comma list, e.g. --seeds 1-10") from None
+    if not seeds:
+        raise ConfigError(f"--seeds {text!r}: no seed (A-B needs A <= B)")
+    seen = set()
+    for s in seeds:
+        if not 0 <= s <= SEED_MAX:
+            raise ConfigError(f"--seeds {text!r}: seed {s} is outside 0..{SEED_MAX}")
+        if s in seen:
+            raise ConfigError(f"--seeds {text!r}: seed {s} is given twice")
+        seen.add(s)
+    return seeds
+
+
+def with_seed(sc: Scenario, seed: int) -> Scenario:
+    """`sc` flown on `seed`: what `load(..., seed=seed)` resolves to (the seed of every random source)."""
+    raw = dict(sc.raw)
+    raw["seed"] = int(seed)
+    return dataclasses.replace(sc, seed=int(seed), sim=dataclasses.replace(sc.sim, seed=int(seed)), raw=raw)

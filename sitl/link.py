@@ -1,11 +1,12 @@
 """The simulator's I/O: PX4's simulator MAVLink API towards the autopilot, Zenoh ground truth, the step loop.
 
-Protocol (docs/sitl-protocol.md): the simulator listens (TCP 127.0.0.1:4560 by default, or UDP) and the autopilot
-connects and sends HEARTBEAT. Every control period the simulator sends ODOMETRY (float ground truth, local NED,
-twist in body FRD), HIL_STATE_QUATERNION, HIL_GPS (at its rate) and last HIL_SENSOR, whose `time_usec` is the
-vehicle clock. In lockstep it then waits for the HIL_ACTUATOR_CONTROLS whose `time_usec` equals that clock and only
-then integrates the period, so a run is deterministic and as fast as both processes allow. In real time it paces
-the periods to the wall clock (times a speed factor) and applies the latest controls it has.
+Protocol (docs/sitl-protocol.md; the messages: `sitl.messages`): the simulator listens (TCP 127.0.0.1:4560 by
+default, or UDP) and the autopilot connects and sends HEARTBEAT. Every control period the simulator sends ODOMETRY
+(float ground truth, local NED, twist in body FRD), HIL_STATE_QUATERNION, HIL_GPS (at its rate) and last HIL_SENSOR,
+whose `time_usec` is the vehicle clock. In lockstep it then waits for the HIL_ACTUATOR_CONTROLS whose `time_usec`
+equals that clock and only then integrates the period, so a run is deterministic and as fast as both processes
+allow. In real time it paces the periods to the wall clock (times a speed factor) and applies the latest controls it
+has.
 
 Robustness: malformed frames and non-finite or out-of-range controls are counted, never raised; a watchdog reports
 a missing answer after `watchdog_s` (log and a `watchdog` status event) and then holds the last command, cuts the
@@ -24,24 +25,19 @@ import time
 
 import numpy as np
 
-from l1quad import geo, mav, telemetry
-from l1quad.mav import HIL_SENSOR_ALL, MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint, clamp_i16, clamp_u16
-from . import dynamics as dyn
+from l1quad import telemetry
+from l1quad.mav import MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint
+from l1quad.transport import Channel
 from . import faults as sim_faults
-from . import sensors
+from .messages import MessageBuilder
 from .sim import Simulation
-
-T_ACC = dyn.T_ACC
-if (dyn.T_POS, dyn.T_VEL, dyn.T_QUAT, dyn.T_RATES) != (0, 3, 9, 13):  # MessageBuilder unpacks n[:16] by position
-    raise ImportError("sitl.dynamics truth layout changed: update MessageBuilder.sensor_frames")
-_MG_PER_MPS2 = 1000 / 9.80665  # HIL_STATE_QUATERNION accelerations are in mG
 
 
 class LinkError(RuntimeError):
     """The autopilot link failed in a way the run cannot continue from."""
 
 
-class SimLink:
+class SimLink(Channel):
     """Socket to the autopilot (TCP server or UDP), MAVLink framing and counters.
 
     Only the messages in `WANTED` are decoded; the rest are CRC-checked and counted in
@@ -52,8 +48,6 @@ class SimLink:
     def __init__(self, transport: str = "tcp", host: str = "127.0.0.1", port: int = 4560):
         self.transport = transport
         self.endpoint = Endpoint(SYSTEM_ID, SIM_COMPONENT, wanted=self.WANTED)
-        self.peer = None
-        self.sock = None
         if transport == "tcp":
             self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -69,8 +63,7 @@ class SimLink:
         self.pending: list = []
         self.tlog = None  # an l1quad.tlog.TlogWriter: every frame in both directions, when set
         self._received: list = []  # (time, bytes) received and not logged yet
-        self.spin = None  # an l1quad.sched.SpinWait: lockstep with a CPU of its own (sitl.__main__)
-        self._poller = None
+        # spin: an l1quad.sched.SpinWait, set when lockstep has a CPU of its own (sitl.__main__)
 
     def accept(self, timeout_s: float) -> None:
         """Wait for the autopilot: a TCP connection, or the first UDP datagram (whose source becomes the peer)."""
@@ -98,7 +91,7 @@ class SimLink:
         if self.transport == "tcp" and self.sock is not None:
             self.sock.close()
             self.sock = None
-            self._poller = None
+            self.forget_poller()
             self.pending = []
             self.endpoint = Endpoint(SYSTEM_ID, SIM_COMPONENT, wanted=self.WANTED)
 
@@ -116,10 +109,7 @@ class SimLink:
     def send(self, data: bytes) -> None:
         """Send framed bytes to the autopilot; a vanished peer is a LinkError."""
         try:
-            if self.transport == "tcp":
-                self.sock.sendall(data)
-            else:
-                self.sock.sendto(data, self.peer)
+            self.send_bytes(data)
         except OSError as exc:
             raise LinkError(f"autopilot link lost while sending: {exc}") from None
         if self.tlog is not None:
@@ -143,16 +133,10 @@ class SimLink:
         if self.pending:
             out, self.pending = self.pending, []
             return out
-        poller = self._poller
-        if poller is None:
-            poller = self._poller = select.poll()
-            poller.register(self.sock, select.POLLIN)
-        spin = self.spin
-        if not (spin.wait(poller, timeout_s) if spin is not None and timeout_s > 0 else
-                poller.poll(max(timeout_s, 0.0) * 1000.0)):
+        if not self.readable(timeout_s):
             return []
         try:
-            data = self.sock.recv(65536) if self.transport == "tcp" else self.sock.recvfrom(65536)[0]
+            data = self.recv_bytes()
         except OSError as exc:
             raise LinkError(f"autopilot link lost: {exc}") from None
         if self.transport == "tcp" and not data:
@@ -168,78 +152,6 @@ class SimLink:
         for s in (self.sock, self.server):
             if s is not None:
                 s.close()
-
-
-class MessageBuilder:
-    """Encodes the simulator's outgoing messages from a truth row (conversion to NED/FRD here, via frames).
-
-    Hot path: the truth row is converted to NED/FRD in one multiply by `sensors.ned_signs()` (the sign pattern of
-    the `l1quad.frames` conversions) and read once as Python floats (numpy scalars are several times slower in
-    scalar math); every message is packed with a precomputed `l1quad.mav.FastCodec` struct (constant fields packed
-    once) and framed by `Endpoint.frame`. The bytes equal pymavlink's encoding of the same values
-    (tests/test_mavlink.py).
-    """
-
-    def __init__(self, sim: Simulation, endpoint: Endpoint):
-        self.sim = sim
-        self.ep = endpoint
-        self.g = sim.vehicle.gravity_mps2
-        self.home = sim.cfg.home
-        self.zero_cov = [float("nan")] + [0.0] * 20  # NaN first element: covariance unknown (MAVLink spec)
-        self._odo = mav.codec(MAV.MAVLINK_MSG_ID_ODOMETRY)
-        self._hsq = mav.codec(MAV.MAVLINK_MSG_ID_HIL_STATE_QUATERNION)
-        self._gps = mav.codec(MAV.MAVLINK_MSG_ID_HIL_GPS)
-        self._sensor = mav.codec(MAV.MAVLINK_MSG_ID_HIL_SENSOR)
-        self._hb = mav.codec(MAV.MAVLINK_MSG_ID_HEARTBEAT)
-        # ODOMETRY: time_usec, x, y, z, q[4], vx, vy, vz, rollspeed, pitchspeed, yawspeed (wire order)
-        self._pack_odo = self._odo.packer(
-            pose_covariance=self.zero_cov, velocity_covariance=self.zero_cov, frame_id=MAV.MAV_FRAME_LOCAL_NED,
-            child_frame_id=MAV.MAV_FRAME_BODY_FRD, reset_counter=0, estimator_type=MAV.MAV_ESTIMATOR_TYPE_NAIVE,
-            quality=100)
-        self._pack_hsq = self._hsq.struct.pack
-        self._pack_gps = self._gps.struct.pack
-        # HIL_SENSOR: time_usec, acc[3], gyro[3], mag[3], abs_pressure, pressure_alt, temperature (wire order)
-        self._pack_sensor = self._sensor.packer(diff_pressure=0.0, fields_updated=HIL_SENSOR_ALL, id=0)
-        # HEARTBEAT wire order: custom_mode, type, autopilot, base_mode, system_status, mavlink_version
-        self._hb_payload = self._hb.struct.pack(0, MAV.MAV_TYPE_GENERIC, MAV.MAV_AUTOPILOT_INVALID, 0,
-                                                MAV.MAV_STATE_ACTIVE, 3)
-        self._signs = sensors.ned_signs()
-        self._ned = np.empty(dyn.NT)
-
-    def sensor_frames(self, with_gps: bool) -> bytes:
-        """ODOMETRY + HIL_STATE_QUATERNION (+ HIL_GPS) + HIL_SENSOR of the current instant."""
-        sim = self.sim
-        tu = sim.time_usec
-        g = self.g
-        # the truth row in NED / body FRD (signs from l1quad.frames, sensors.ned_signs), as Python floats
-        n = np.multiply(sim.truth(), self._signs, out=self._ned).tolist()
-        pn, pe, pd, vn, ve, vd, _, _, _, qw, qx, qy, qz, gx, gy, gz = n[:16]
-        an, ae, ad = n[T_ACC:T_ACC + 3]
-        bx, by, bz, ax, ay, az, mx, my, mz = sensors.body_frd(qw, qx, qy, qz, vn, ve, vd, an, ae, ad, g)
-        lat, lon, alt = geo.ned_to_geodetic(pn, pe, pd, self.home)
-        ilat, ilon, ialt = int(lat * 1e7), int(lon * 1e7), int(alt * 1000)
-        vn_cm, ve_cm, vd_cm = clamp_i16(vn * 100), clamp_i16(ve * 100), clamp_i16(vd * 100)
-        frame = self.ep.frame
-        out = [
-            frame(self._odo, self._pack_odo(tu, pn, pe, pd, qw, qx, qy, qz, bx, by, bz, gx, gy, gz)),
-            frame(self._hsq, self._pack_hsq(
-                tu, qw, qx, qy, qz, gx, gy, gz, ilat, ilon, ialt, vn_cm, ve_cm, vd_cm,
-                clamp_u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100), 0,
-                clamp_i16(an * _MG_PER_MPS2), clamp_i16(ae * _MG_PER_MPS2), clamp_i16((ad - g) * _MG_PER_MPS2))),
-        ]
-        if with_gps:
-            speed, cog = sensors.ground_speed_course((vn, ve, vd))
-            # wire order: time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix_type, satellites, id, yaw
-            out.append(frame(self._gps, self._pack_gps(
-                tu, ilat, ilon, ialt, 30, 50, clamp_u16(speed * 100), vn_cm, ve_cm, vd_cm, clamp_u16(cog * 100), 3, 12,
-                0, 0)))
-        p_hpa, p_alt, temp = sensors.baro_at(alt)
-        out.append(frame(self._sensor, self._pack_sensor(tu, ax, ay, az, gx, gy, gz, mx, my, mz, p_hpa, p_alt,
-                                                         temp)))
-        return b"".join(out)
-
-    def heartbeat(self) -> bytes:
-        return self.ep.frame(self._hb, self._hb_payload)
 
 
 class ActuatorInput:
@@ -296,7 +208,7 @@ class Watchdog:
         self.events += 1
         self.log(f"sim: watchdog: {what} (action: {self.action})")
         if self.pub is not None:
-            self.pub.event("watchdog", time_usec=self.sim.time_usec, action=self.action, what=what, **info)
+            self.pub.event(telemetry.Watchdog(time_usec=self.sim.time_usec, action=self.action, what=what, **info))
         if self.action == "stop":
             raise LinkError(f"watchdog: {what}")
         if self.action == "fall":
@@ -346,9 +258,10 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
     (falls, with action fall) and a restarted autopilot that connects takes over, in lockstep again.
     `faults` (an `l1quad.faults.FaultsConfig`): sensor faults and the link's impairment (`sitl.faults`)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
-    builder = MessageBuilder(sim, link.endpoint)
+    builder = MessageBuilder(sim, link.endpoint, faults)
     act = ActuatorInput(sim.vehicle.omega_max_radps)
-    shaper = sim_faults.setup(faults, builder, sim.cfg.seed, sim.cfg.ts_s)  # None: the link is not impaired
+    shaper = sim_faults.SimLinkShaper(faults.sim_link, sim.cfg.seed, sim.cfg.ts_s) \
+        if faults is not None and faults.sim_link.active else None  # None: the link is not impaired
     steps = sim.cfg.steps
     gps_every = max(1, int(round(1.0 / (sim.cfg.gps_rate_hz * sim.cfg.ts_s)))) if sim.cfg.gps_rate_hz > 0 else 0
     hb_every = max(1, int(round(1.0 / sim.cfg.ts_s)))
@@ -376,7 +289,7 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
             connected = True
             log(f"sim: an autopilot reconnected at t = {sim.time_s:.2f} s; lockstep resumes")
             if pub is not None:
-                pub.event("autopilot-connected", time_usec=sim.time_usec)
+                pub.event(telemetry.AutopilotConnected(time_usec=sim.time_usec))
         if connected:
             try:
                 if shaper is None:

@@ -2,7 +2,6 @@
 hooks (`sockets()` / `serve(ready)`), and the ground client's datagram parsing."""
 from __future__ import annotations
 
-import dataclasses
 import math
 import select
 import socket
@@ -12,7 +11,7 @@ import pytest
 
 from autopilot import control as ctl
 from autopilot import streams
-from autopilot.core import FlightCore
+from autopilot.flight import Autopilot
 from autopilot.gcs import GcsServer
 from autopilot.params import ControllerParams, NominalVehicle
 from ground.mavclient import MavClient
@@ -20,8 +19,14 @@ from l1quad.mav import MAV, Endpoint
 
 
 def _server(params=None):
-    core = FlightCore(params or ControllerParams())
-    return GcsServer([("127.0.0.1", 9)], core, log=lambda s: None)
+    return GcsServer([("127.0.0.1", 9)], Autopilot(params or ControllerParams()), log=lambda s: None)
+
+
+def _state(s, time_usec, meas):
+    """The vehicle state as the autopilot's step gives it to the commander and the links."""
+    s.meas = meas
+    s.time_usec = time_usec
+    s.commander.update(time_usec * 1e-6, meas[0], meas[1])
 
 
 @pytest.mark.parametrize("vehicle", [NominalVehicle(), NominalVehicle(lift_coeff=8e-5, omega_max_radps=1000.0)])
@@ -115,37 +120,6 @@ def test_ground_client_counts_a_frame_cut_at_a_datagrams_end_once_and_reads_the_
     vehicle.close()
 
 
-def test_server_keeps_the_constructor_and_core_calls_it_had():
-    """The few calls on `core` the merge relies on: params, set_params, armed, reset, D."""
-    calls = []
-
-    @dataclasses.dataclass
-    class Core:
-        params: ControllerParams = ControllerParams()
-        armed: bool = False
-        D: object = None
-
-        def set_params(self, p):
-            calls.append("set_params")
-
-        def reset(self):
-            calls.append("reset")
-
-    import numpy as np
-    core = Core(D=np.zeros((1, ctl.ND)))
-    s = GcsServer([("127.0.0.1", 9)], core, log=lambda t: None)
-    try:
-        meas = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-        s.before_step(10_000, meas)
-        assert _command(s, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == MAV.MAV_RESULT_ACCEPTED
-        s.params.set("TR_K1", 1.5)
-        s.before_step(20_000, meas)
-        assert core.armed and calls == ["set_params", "reset"]
-        assert s.build("VFR_HUD").throttle == 0
-    finally:
-        s.close()
-
-
 def _camera_command(s, cmd, *p, target=100):
     """COMMAND_LONG to the camera component through the server's own handler; (ACK, messages after it)."""
     sent = []
@@ -171,7 +145,7 @@ def test_camera_component_answers_the_camera_protocol_and_geotags_pictures():
     from l1quad import geo
     s = _server()
     try:
-        s.before_step(10_000, ((3.0, -4.0, 12.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.5), (0.0, 0.0, 0.0)))
+        _state(s, 10_000, ((3.0, -4.0, 12.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.5), (0.0, 0.0, 0.0)))
         for mid in (MAV.MAVLINK_MSG_ID_CAMERA_INFORMATION, MAV.MAVLINK_MSG_ID_CAMERA_SETTINGS,
                     MAV.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS, MAV.MAVLINK_MSG_ID_STORAGE_INFORMATION):
             res, out = _camera_command(s, MAV.MAV_CMD_REQUEST_MESSAGE, mid)
@@ -201,10 +175,10 @@ def test_gimbal_status_follows_mount_control():
     s = _server()
     try:
         meas = ((0.0, 0.0, 5.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-        s.before_step(0, meas)
+        _state(s, 0, meas)
         assert _command(s, MAV.MAV_CMD_DO_MOUNT_CONTROL, -30, 0, 45, 0, 0, 0, 2)[0] == MAV.MAV_RESULT_ACCEPTED
         for k in range(1, 200):
-            s.before_step(k * 10_000, meas)
+            _state(s, k * 10_000, meas)
         q = s.build("GIMBAL_DEVICE_ATTITUDE_STATUS").q
         w, x, y, z = q
         pitch = math.degrees(math.asin(2 * (w * y - z * x)))

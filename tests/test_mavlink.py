@@ -12,6 +12,7 @@ from l1quad import frames, geo, mav
 from l1quad.mav import MAV, Endpoint
 from sitl import dynamics as dyn
 from sitl import link as sl
+from sitl import messages
 from sitl import sensors
 from sitl.sim import SimConfig, Simulation
 from sitl.vehicle import load_vehicle
@@ -367,7 +368,7 @@ def _tilted_sim(model: str) -> Simulation:
 def test_conversions_round_trip_to_z_up_truth(model):
     sim = _tilted_sim(model)
     t = sim.truth().copy()
-    builder = sl.MessageBuilder(sim, Endpoint(mav.SYSTEM_ID, mav.SIM_COMPONENT))
+    builder = messages.MessageBuilder(sim, Endpoint(mav.SYSTEM_ID, mav.SIM_COMPONENT))
     wire = builder.heartbeat() + builder.sensor_frames(with_gps=True)
     ap = Endpoint(mav.SYSTEM_ID, mav.AUTOPILOT_COMPONENT, wanted=al.SimClient.WANTED)
     msgs = ap.parse(wire)
@@ -386,7 +387,7 @@ def test_every_message_of_a_step_carries_ned_frd_values(model):
     sim = _tilted_sim(model)
     t = sim.truth()
     g = sim.vehicle.gravity_mps2
-    builder = sl.MessageBuilder(sim, Endpoint(mav.SYSTEM_ID, mav.SIM_COMPONENT))
+    builder = messages.MessageBuilder(sim, Endpoint(mav.SYSTEM_ID, mav.SIM_COMPONENT))
     wire = builder.sensor_frames(with_gps=True)
     ref = {m.get_type(): m for m in pym().parse_buffer(wire)}  # pymavlink reads what we wrote
     assert set(ref) == {"ODOMETRY", "HIL_STATE_QUATERNION", "HIL_GPS", "HIL_SENSOR"}
@@ -396,7 +397,7 @@ def test_every_message_of_a_step_carries_ned_frd_values(model):
     assert (odo.frame_id, odo.child_frame_id) == (MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_BODY_FRD)
     assert odo.q == pytest.approx(q_ned, **f32)
     assert (odo.x, odo.y, odo.z) == pytest.approx(frames.zup_to_ned(t[dyn.T_POS:dyn.T_POS + 3]), **f32)
-    vel_frd = frames.zup_to_ned(sensors._world_to_body(t[dyn.T_QUAT:dyn.T_QUAT + 4], t[dyn.T_VEL:dyn.T_VEL + 3]))
+    vel_frd = frames.zup_to_ned(frames.quat_rotate_inverse(t[dyn.T_QUAT:dyn.T_QUAT + 4], t[dyn.T_VEL:dyn.T_VEL + 3]))
     assert (odo.vx, odo.vy, odo.vz) == pytest.approx(vel_frd, **f32)
     rates_frd = frames.zup_to_ned(t[dyn.T_RATES:dyn.T_RATES + 3])
     assert (odo.rollspeed, odo.pitchspeed, odo.yawspeed) == pytest.approx(rates_frd, **f32)

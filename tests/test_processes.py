@@ -12,20 +12,22 @@ from proclist import live_processes
 
 from ground import inprocess, run as grun, scenario as scen
 from l1quad.mav import MAV, Endpoint
+from l1quad.transport import free_port
 
 pytestmark = pytest.mark.integration
 
 
 def test_circle_across_processes_matches_in_process(tmp_path):
-    """90 s of the circle with L1-NFTSTC: the link adds no quantization or lag (ISE within 1 %)."""
+    """90 s of the circle with L1-NFTSTC: the in-process flight is the flight across the processes, step for step
+    (it rounds the messages' float32 fields as the wire does: tests/test_inprocess.py)."""
     sc = scen.load("circle")
-    row, _, _ = grun.run_processes(sc, "l1-nftstc", tmp_path / "run")
+    row, ptruth, pcontrol = grun.run_processes(sc, "l1-nftstc", tmp_path / "run")
     truth, control, _ = inprocess.run(sc, "l1-nftstc")
     ref = grun.score_run(sc, "l1-nftstc", truth, control)
     assert row["samples"] == sc.sim.steps == ref["samples"]
     assert not row["diverged"]
-    assert row["ise"] == pytest.approx(ref["ise"], rel=0.01)
-    assert row["iae"] == pytest.approx(ref["iae"], rel=0.01)
+    assert (row["ise"], row["iae"]) == (ref["ise"], ref["iae"])
+    np.testing.assert_array_equal(ptruth, truth)
     assert row["real_time_factor"] > 1.0
     # the simulator link's MAVLink log holds every step in both directions
     from collections import Counter
@@ -47,10 +49,6 @@ def test_lockstep_is_deterministic_for_a_seed(tmp_path):
     assert c["ise"] != a["ise"]  # another seed, another turbulence
 
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _silent_autopilot(port):
@@ -66,7 +64,7 @@ def _silent_autopilot(port):
 
 
 def test_watchdog_stops_with_a_clear_error():
-    port = _free_port()
+    port = free_port()
     p = subprocess.Popen([sys.executable, "-m", "sitl", "--no-zenoh", "--port", str(port), "--duration", "5",
                           "--watchdog", "0.3"], stderr=subprocess.PIPE, text=True)
     s = _silent_autopilot(port)
@@ -80,7 +78,7 @@ def test_watchdog_stops_with_a_clear_error():
 
 
 def test_watchdog_hold_reports_and_continues():
-    port = _free_port()
+    port = free_port()
     p = subprocess.Popen([sys.executable, "-m", "sitl", "--no-zenoh", "--port", str(port), "--duration", "0.05",
                           "--watchdog", "0.1", "--watchdog-action", "hold"], stderr=subprocess.PIPE, text=True)
     s = _silent_autopilot(port)
