@@ -26,7 +26,8 @@ from .reference import CircleReference
 from .guidance import GuidanceConfig, GuidedReference
 from .payload import Payload
 from .profiles import Hold, Line
-from .trajectory import DEFAULT_SPEED_MPS, POSITIONED, MissionTrajectory, NavConfig, item_position
+from .navigation import DEFAULT_SPEED_MPS, NavConfig
+from .trajectory import POSITIONED, MissionTrajectory, item_position
 
 # PX4 main modes and AUTO sub modes
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD = 1, 2, 3, 4, 5, 6

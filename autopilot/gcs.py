@@ -42,7 +42,7 @@ from .gcslink import REFUSAL_TEXTS, GcsLink, parse_udp
 from .guidance import GuidanceConfig
 from .mission import MissionServer
 from .paramserver import INT32, REAL32, ParamServer
-from .trajectory import NAV_PARAMS, NavConfig
+from .navigation import NAV_PARAMS, NavConfig
 
 __all__ = ["GcsServer", "GcsLink", "parse_udp", "REFUSAL_TEXT_PERIOD_S"]
 

@@ -42,20 +42,18 @@ detour run on time. Timed missions (the paper's) are never re-routed.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
-from typing import NamedTuple
 
 from l1quad import frames, geo
-from l1quad.config import param
 from l1quad.mav import MAV
 from l1quad.mission import GLOBAL_FRAMES, MissionItem
+from .detours import DetourLegs, _hdist
+from .navigation import (KEEP, RAMP_S, YAW_ALONG_PATH, YAW_AWAY_FROM_HOME, YAW_TOWARDS_HOME,
+                         YAW_TOWARDS_WAYPOINT, NavConfig, Seg, Yaw)
 from .profiles import Arc, Hold, HeadingTracker, Line, wrap_pi
 
 C = MAV
-DEFAULT_SPEED_MPS = 5.0   # PX4 MPC_XY_CRUISE
 DEFAULT_ACCEPT_M = 0.5
-RAMP_S = 2.0
 YAW_ACCEPT_RAD = math.radians(1.0)  # the reference's heading within this of the item's: the item's yaw is reached
 MAX_JUMPS_IN_A_ROW = 1000  # DO_JUMP chains with no motion in between: the mission ends there (a loop of jumps)
 POSITIONED = frozenset({C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_NAV_TAKEOFF,
@@ -66,67 +64,8 @@ PAYLOAD = frozenset({C.MAV_CMD_IMAGE_START_CAPTURE, C.MAV_CMD_IMAGE_STOP_CAPTURE
                      C.MAV_CMD_DO_SET_ROI, C.MAV_CMD_DO_SET_ROI_WPNEXT_OFFSET, C.MAV_CMD_DO_SET_HOME})
 NO_ROI_HEADING = frozenset({C.MAV_CMD_NAV_TAKEOFF, C.MAV_CMD_NAV_LAND})
 YAW_GATED = frozenset({C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_CONDITION_YAW})
-YAW_TOWARDS_WAYPOINT, YAW_TOWARDS_HOME, YAW_AWAY_FROM_HOME, YAW_ALONG_PATH, YAW_FIXED = range(5)
 
 
-@dataclasses.dataclass(frozen=True)
-class NavConfig:
-    """How missions are flown; the GCS parameter of each field, PX4's name, is in `NAV_PARAMS`."""
-    speed_mps: float = param(DEFAULT_SPEED_MPS, 0.1, 20.0, "m/s", "mission cruise speed")
-    accel_mps2: float = param(3.0, 0.5, 15.0, "m/s^2", "horizontal acceleration of the mission legs")
-    takeoff_speed_mps: float = param(1.5, 0.1, 5.0, "m/s", "takeoff climb speed")
-    climb_mps: float = param(3.0, 0.1, 8.0, "m/s", "climb speed of automatic legs (return)")
-    descent_mps: float = param(1.5, 0.1, 4.0, "m/s", "descent speed of automatic legs, landing above LAND_ALT2")
-    land_speed_mps: float = param(0.7, 0.1, 3.0, "m/s", "landing speed below MPC_LAND_ALT2")
-    land_alt2_m: float = param(5.0, 0.0, 100.0, "m", "height above ground below which the landing speed is used")
-    yaw_mode: int = param(YAW_TOWARDS_WAYPOINT, 0, 4, "",
-                          "heading where an item gives none: 0 towards waypoint, 1 towards home, "
-                          "2 away from home, 3 along the path, 4 keep")
-    yaw_rate_dps: float = param(45.0, 5.0, 360.0, "deg/s", "heading rate limit in missions")
-    rtl_return_alt_m: float = param(60.0, 0.0, 1000.0, "m", "return climbs to this height above home first")
-    rtl_descend_alt_m: float = param(30.0, 0.0, 1000.0, "m", "return descends to this height above home, then lands")
-
-
-# GCS parameter name (PX4's) -> NavConfig field
-NAV_PARAMS = {"MPC_XY_CRUISE": "speed_mps", "MPC_ACC_HOR": "accel_mps2", "MPC_TKO_SPEED": "takeoff_speed_mps",
-              "MPC_Z_V_AUTO_UP": "climb_mps", "MPC_Z_V_AUTO_DN": "descent_mps", "MPC_LAND_SPEED": "land_speed_mps",
-              "MPC_LAND_ALT2": "land_alt2_m", "MPC_YAW_MODE": "yaw_mode", "MPC_YAWRAUTO_MAX": "yaw_rate_dps",
-              "RTL_RETURN_ALT": "rtl_return_alt_m", "RTL_DESCEND_ALT": "rtl_descend_alt_m"}
-
-
-class Yaw(NamedTuple):
-    """Heading wanted during a segment: `kind` 'keep', 'fixed' (value: psi Z-up rad, reached the shortest way),
-    'turn' (value: an unwrapped psi, reached as given), 'toward' (value: a Z-up point), 'away' (from the point),
-    'along' (the path); `gate` true when the segment must end on that heading;
-    `rate` a rate limit (rad/s) of its own or None; `roi` false where a region of interest must not steer."""
-    kind: str = "keep"
-    value: object = None
-    gate: bool = False
-    rate: float | None = None
-    roi: bool = True
-
-
-KEEP = Yaw()
-
-
-class Seg(NamedTuple):
-    seg: object
-    item: int      # index into items; -1 auto-takeoff, -2 a hold after an item without autocontinue
-    accept: float  # acceptance radius (m), inf: runs on time
-    yaw: Yaw = KEEP
-
-
-def _hdist(a, b):
-    return math.hypot(a[0] - b[0], a[1] - b[1])
-
-
-def _bearing(c, p):
-    """Angle of p about c, from north towards east (the Arc convention; Z-up y is west)."""
-    return math.atan2(-(p[1] - c[1]), p[0] - c[0])
-
-
-def _on_circle(c, r, th, z):
-    return (c[0] + r * math.cos(th), c[1] - r * math.sin(th), z)
 
 
 def heading_to(p, q):
@@ -159,7 +98,7 @@ def _yaw_param(v) -> float | None:
     return None if not math.isfinite(v) else -math.radians(v)
 
 
-class MissionTrajectory:
+class MissionTrajectory(DetourLegs):
     """The reference of a mission; `sample(t, vehicle_pos)` advances through the items as their ends are reached.
 
     `current` is the index of the item being flown; `reached` collects item seqs as they complete (the link turns
@@ -392,50 +331,6 @@ class MissionTrajectory:
                C.MAV_CMD_NAV_LOITER_TIME: _loiter_time, C.MAV_CMD_NAV_LOITER_TURNS: _loiter_turns,
                C.MAV_CMD_NAV_LAND: _land, C.MAV_CMD_NAV_RETURN_TO_LAUNCH: _rtl, C.MAV_CMD_NAV_DELAY: _delay,
                C.MAV_CMD_CONDITION_YAW: _condition_yaw}
-
-    def _leg(self, p, q, i, acc, yaw=KEEP, depth=0):
-        """Segments of a straight leg p -> q of item i, around the obstacles in its way (module docstring)."""
-        hit = self._first_obstacle(p, q) if depth < 8 else None
-        if hit is None:
-            return [Seg(self._line(p, q), i, acc, yaw)]
-        c, r, frac = hit
-        best = None
-        for direction in (1.0, -1.0):  # +1: clockwise seen from above (the Arc convention)
-            th1 = _bearing(c, p) + direction * math.acos(r / _hdist(c, p))
-            th2 = _bearing(c, q) - direction * math.acos(r / _hdist(c, q))
-            angle = (direction * (th2 - th1)) % (2 * math.pi)
-            z = p[2] + (q[2] - p[2]) * frac
-            t1, t2 = _on_circle(c, r, th1, z), _on_circle(c, r, th2, z)
-            length = _hdist(p, t1) + r * angle + _hdist(t2, q)
-            if best is None or length < best[0] - 1e-6:
-                best = (length, direction, th1, angle, t1, t2)
-        _, direction, th1, angle, t1, t2 = best
-        piece = yaw._replace(gate=False)
-        out = self._leg(p, t1, i, math.inf, piece, depth + 1)
-        if angle > 1e-6:
-            out.append(Seg(Arc(c, r, z, th1, angle, direction, self.speed, RAMP_S), i, math.inf, piece))
-        return out + self._leg(t2, q, i, acc, yaw, depth + 1)
-
-    def _first_obstacle(self, p, q):
-        """(centre, detour radius, fraction along p -> q) of the first obstacle the leg passes too close, or None.
-
-        Obstacles whose detour circle holds p or q are left to the guidance (no tangent exists)."""
-        dx, dy = q[0] - p[0], q[1] - p[1]
-        length = math.hypot(dx, dy)
-        if length < 1e-6:
-            return None
-        ux, uy = dx / length, dy / length
-        best = None
-        for c, r in self.obstacles:
-            wx, wy = c[0] - p[0], c[1] - p[1]
-            along = wx * ux + wy * uy
-            if not 0.0 < along < length or abs(wx * uy - wy * ux) >= r:
-                continue
-            if _hdist(c, p) <= r * (1 + 1e-9) or _hdist(c, q) <= r * (1 + 1e-9):
-                continue
-            if best is None or along < best[2] * length:
-                best = (c, r, along / length)
-        return best
 
     def _jump(self, i) -> int:
         """Index of the item after DO_JUMP item i (its target while it has repeats left, as PX4)."""

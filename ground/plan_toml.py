@@ -32,7 +32,7 @@ from __future__ import annotations
 from l1quad.config import tomllib
 from l1quad.mav import MAV
 from l1quad.mission import FENCE, MissionItem
-from .planfile import AMSL, LOCAL, NAN, REL, Plan, PlanError, _checked, _latlon, _number
+from .plan_common import AMSL, LOCAL, NAN, REL, Plan, PlanError, _checked, _latlon, _number
 
 SCENARIO_KEYS = {"reference", "sim", "duration_s", "autopilot", "obstacles", "guidance", "faults", "vehicle",
                  "description", "name", "seed"}

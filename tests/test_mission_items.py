@@ -10,7 +10,7 @@ import pytest
 
 from autopilot.commander import Commander
 from autopilot.profiles import HeadingTracker, Line
-from autopilot.trajectory import NavConfig
+from autopilot.navigation import NavConfig
 from l1quad import geo
 from l1quad.mav import MAV
 from l1quad.mission import MISSION, MissionItem, validate_all
