@@ -85,22 +85,26 @@ class GcsServer:
     """All GCS links, the protocol servers and the commander. Driven by the autopilot's event loop."""
 
     def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME,
-                 failsafes: Failsafes | None = None, signing=None, faults=None, seed: int = 1, on_capture=None):
+                 failsafes: Failsafes | None = None, signing=None, faults=None, seed: int = 1, on_capture=None,
+                 system_id: int = SYSTEM_ID):
         """`core`: the `autopilot.flight.Autopilot` (vehicle 0) whose parameters, commander and failsafes the
-        links serve. `faults`: an `l1quad.netem.LinkFaults` for every link (link i draws from stream gcs_link.i).
-        `on_capture(event)`: called with `autopilot.camera.capture_event` of every picture (the Zenoh publisher)."""
+        links serve; `faults`: an `l1quad.netem.LinkFaults` for every link (link i draws from stream gcs_link.i);
+        `on_capture(event)`: called with `autopilot.camera.capture_event` of every picture (the Zenoh publisher);
+        `system_id`: the vehicle's MAVLink system id (PX4's MAV_SYS_ID; `l1quad sitl --instance N` gives N + 1)."""
+        self.system_id = system_id
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.failsafes = failsafes if failsafes is not None else core.failsafes
         self.last_gcs_heartbeat = None  # monotonic time of the last HEARTBEAT heard from a ground station
         self.armed_at = None  # monotonic time of the arming of this flight
         self.signing = signing
-        self.links = [GcsLink(r, signing=signing, link_id=i, faults=faults, seed=seed, name=f"gcs_link.{i}")
+        self.links = [GcsLink(r, signing=signing, link_id=i, faults=faults, seed=seed, name=f"gcs_link.{i}",
+                              system_id=system_id)
                       for i, r in enumerate(remotes)]
         self.core = core
         self.commander = commander if commander is not None else core.commander
-        self.params = ParamServer(core.params, on_change=self._param_changed)
+        self.params = ParamServer(core.params, system_id=system_id, on_change=self._param_changed)
         self._register_params()
-        self.missions = MissionServer(on_change=self._plan_changed)
+        self.missions = MissionServer(system_id=system_id, on_change=self._plan_changed)
         self.camera = CameraComponent(self)
         self.on_capture = on_capture
         self.rates = dict(streams.DEFAULT_RATES_HZ)
@@ -325,7 +329,7 @@ class GcsServer:
                                                          msg.get_srcComponent())), addr)
 
     def _on_command(self, link, msg, addr):
-        if msg.target_system not in (0, SYSTEM_ID):
+        if msg.target_system not in (0, self.system_id):
             return
         if msg.target_component in (0, AUTOPILOT_COMPONENT):
             component = AUTOPILOT_COMPONENT

@@ -46,7 +46,7 @@ class GcsLink:
     are signed and verified with link id `link_id` (verification happens at delivery, after the impairment)."""
 
     def __init__(self, remote, bind=("127.0.0.1", 0), signing=None, link_id: int = 0, faults=None, seed: int = 1,
-                 name: str = "gcs_link"):
+                 name: str = "gcs_link", system_id: int = SYSTEM_ID):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(bind)
         self.sock.setblocking(False)
@@ -61,7 +61,8 @@ class GcsLink:
         self.kernel_dropped = 0  # datagrams the kernel dropped before we read them (SO_RXQ_OVFL)
         self.remote = remote
         self.peers = {remote}
-        self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT)  # parses everything received on this link
+        self.endpoint = Endpoint(system_id, AUTOPILOT_COMPONENT)  # parses everything received on this link
+        self.system_id = system_id
         self._senders = {AUTOPILOT_COMPONENT: self.endpoint}  # component id -> the Endpoint that frames its messages
         self.signing = signing
         self.link_id = link_id
@@ -96,7 +97,7 @@ class GcsLink:
         """`msg` framed as sent by `component` of this system (the autopilot, or the camera on the same link)."""
         ep = self._senders.get(component)
         if ep is None:
-            ep = self._senders[component] = Endpoint(SYSTEM_ID, component)
+            ep = self._senders[component] = Endpoint(self.system_id, component)
             if self.signing is not None:
                 ep.attach_signing(self.signing, self.link_id)
         return ep.pack(msg)

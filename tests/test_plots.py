@@ -1,0 +1,80 @@
+"""Figures and the files a run keeps: figures of delayed and lossy runs (truth and control of different lengths),
+the moving average against its definition, telemetry.npz with field names. (The .tlog on the vehicle clock and
+results.json's parameters are checked on the README's runs: tests/test_readme.py.)"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from ground import plots, plots_sweep, scenario as scen
+from ground.telemetry_sink import load_telemetry, save_telemetry
+from l1quad import telemetry
+
+
+def test_moving_average_is_the_centred_mean_with_shrinking_ends():
+    x = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    assert_allclose(plots.moving_average(x, 3), [1.5, 2.0, 3.0, 4.0, 5.0, 5.5])
+    assert_allclose(plots.moving_average(x, 1), x)
+    y = np.array([1.0, np.nan, 3.0])  # a NaN is a gap, not a poison
+    assert_allclose(plots.moving_average(y, 3), [1.0, 2.0, 3.0])
+    rng = np.random.default_rng(3)
+    chatter = 500.0 + rng.choice([-40.0, 40.0], size=20000)  # +-40 rad/s at the control rate around 500
+    smooth = plots.moving_average(chatter, 50)[50:-50]
+    assert np.mean(smooth) == pytest.approx(500.0, abs=1.0)
+    assert np.std(smooth) == pytest.approx(40.0 / np.sqrt(50), rel=0.1)  # independent samples: sigma / sqrt(n)
+
+
+def test_figures_of_a_delayed_and_of_a_lossy_run(tmp_path):
+    """Over an impaired simulator link the truth and control arrays differ in length: a lost sensor bundle is a
+    step the autopilot never saw (no control sample), a delayed one ends the control samples before the truth
+    samples. Every figure is drawn on each series' own time axis (the README's fault line flies such a run across
+    the processes: tests/test_readme.py)."""
+    from ground import inprocess
+    sc = scen.load("wind", duration_s=2.0)
+    truth, control, _ = inprocess.run(sc, "nftstc")
+    lossy = (truth, control[np.random.default_rng(1).random(len(control)) > 0.05])  # 5 % of the steps lost
+    truth, control, _ = inprocess.run(sc, "l1-nftstc")
+    delayed = (truth, control[:-2])  # 20 ms each way: the last two steps' answers never came
+    runs = {"nftstc": lossy, "l1-nftstc": delayed}
+    assert all(len(t) != len(k) for t, k in runs.values())
+    files = plots.scenario_figures(sc, runs, tmp_path / "figs")
+    assert sorted(p.stem for p in files) == sorted(f"wind_{n}" for n in (
+        "trajectory", "position", "attitude", "thrust", "rotors", "sigma_p", "sigma_eta", "disturbance_l1"))
+    for p in files:
+        assert p.stat().st_size > 10_000
+
+
+def _synthetic(n: int, z: float):
+    truth = np.zeros((n, len(telemetry.TRUTH_FIELDS)))
+    control = np.zeros((n, len(telemetry.CONTROL_FIELDS)))
+    truth[:, 0] = control[:, 0] = np.arange(n) * 10_000
+    truth[:, telemetry.TRUTH_INDEX["quat_w"]] = 1.0
+    truth[:, telemetry.TRUTH_INDEX["pos_m_z"]] = z
+    control[:, telemetry.CONTROL_INDEX["ref_pos_m_z"]] = 5.0
+    return truth, control
+
+
+def test_error_spread_over_seeds_and_the_sweep_histograms(tmp_path):
+    curves = {"stc": [plots.position_error(*_synthetic(300, z)) for z in (4.0, 4.5, 4.9)]}
+    t, e = curves["stc"][0]
+    assert_allclose(e, 1.0) and assert_allclose(t[-1], 2.99)
+    path = plots.error_spread(curves, tmp_path, "wind", "1-3")
+    assert path.name == "wind_error_seeds.png" and path.stat().st_size > 10_000
+    rows = [{"controller": c, "seed": s, "ise": 10.0 * (i + 1) + s, "iae": 2.0 * (i + 1) + s,
+             "min_obstacle_distance_m": None} for i, c in enumerate(("stc", "l1-nftstc")) for s in range(1, 21)]
+    names = [p.name for p in plots_sweep.figures(rows, tmp_path, "wind")]
+    assert names == ["wind_sweep_box.png", "wind_sweep_hist.png"]
+
+
+def test_telemetry_npz_carries_its_field_names(tmp_path):
+    truth, control = _synthetic(5, 2.0)
+    path = tmp_path / "telemetry.npz"
+    save_telemetry(path, truth, control, complete=False)
+    with np.load(path, allow_pickle=False) as z:  # no pickle needed: plain string arrays
+        assert tuple(z["truth_fields"]) == telemetry.TRUTH_FIELDS
+        assert tuple(z["control_fields"]) == telemetry.CONTROL_FIELDS
+        assert not z["complete"] and str(z["schema"]) == "l1quad.telemetry-npz.v1"
+    tel = load_telemetry(path)
+    assert_allclose(tel["truth"]["pos_m_z"], 2.0) and assert_allclose(tel["control"]["ref_pos_m_z"], 5.0)
+    assert_allclose(tel["truth"]["time_usec"], [0, 1e4, 2e4, 3e4, 4e4]) and tel["complete"] is False
