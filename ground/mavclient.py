@@ -74,6 +74,7 @@ class MavClient(MissionTransfers):
         self.system_id, self.component_id = system_id, component_id
         self.target_system: int | None = None
         self.target_component = target_component
+        self.last_heartbeat = None
         self.heartbeat_period_s = heartbeat_period_s
         self.keepalive = keepalive
         self.remote = tuple(remote) if remote is not None else None
@@ -159,6 +160,7 @@ class MavClient(MissionTransfers):
             if self.remote is None or addr == self.vehicle_address or self.vehicle_address is None:
                 self.vehicle_address = addr  # learn (or follow a restarted vehicle to its new port)
             self.target_system = src
+            self.last_heartbeat = msg  # the vehicle's state, whoever consumes the message
             return True
         return self.target_system is not None and src == self.target_system and \
             (self.vehicle_address is None or addr == self.vehicle_address)

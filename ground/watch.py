@@ -72,7 +72,7 @@ def watch(client, seconds: float, out) -> int:
     """Print the status line until `seconds` have passed (0: until Ctrl-C); returns 0."""
     end = time.monotonic() + seconds if seconds else math.inf
     tty = out.isatty()
-    state: dict = {}
+    state: dict = {"HEARTBEAT": client.last_heartbeat} if getattr(client, "last_heartbeat", None) else {}
     last_print = -math.inf
     last_text = time.monotonic()
     drawn = False

@@ -73,6 +73,25 @@ def test_status_line_is_readable_offline():
     assert len(short) < len(long)  # the terminal line is cleared to its end on redraw (\033[K): tested below
 
 
+def test_watch_names_the_mode_from_its_first_line():
+    """The heartbeat the connection waited for is the mode of the first line, before the next one (1 Hz) arrives."""
+    import io
+    from types import SimpleNamespace as N
+    from ground.watch import watch
+    lp = N(x=0.0, y=0.0, z=-3.0, vx=0.0, vy=0.0, get_type=lambda: "LOCAL_POSITION_NED", get_srcComponent=lambda: 1)
+    queue = [lp]
+
+    class Client:
+        last_heartbeat = N(base_mode=0, custom_mode=(4 << 16) | (3 << 24))
+
+        def recv_match(self, types, timeout):
+            return queue.pop() if queue else None
+
+    out = io.StringIO()
+    assert watch(Client(), 0.2, out) == 0
+    assert out.getvalue().splitlines()[0].split()[:2] == ["disarmed", "Hold"], out.getvalue()
+
+
 def test_params_mistakes_get_one_line(sitl):
     port, _ = sitl
     line = one_line_error(ground(port, "params", "set", "TR_SL", "abc"), 2)
