@@ -34,6 +34,17 @@ def parse_home(text: str):
     return lat, lon, alt
 
 
+def _camera_publisher(session, vehicle: str):
+    """put(event) of the camera's pictures on `l1quad/<vehicle>/camera/captured` (JSON, reliable, blocking)."""
+    import json
+
+    import zenoh
+    pub = session.declare_publisher(telemetry.key(vehicle, "camera/captured"), encoding=zenoh.Encoding.APPLICATION_JSON,
+                                    congestion_control=zenoh.CongestionControl.BLOCK,
+                                    reliability=zenoh.Reliability.RELIABLE)
+    return lambda event: pub.put(json.dumps(event))
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="l1quad-autopilot", description=__doc__)
     p.add_argument("--sim", default="tcp:127.0.0.1:4560", help="simulator address (default tcp:127.0.0.1:4560)")
@@ -100,10 +111,11 @@ def _main(args) -> int:
         commander.demo()
     session = sim = gcs = None
     pub = None
+    camera_events = []  # the camera's pictures, published once the Zenoh session is open (l1quad.telemetry keys)
     try:
         if remotes:
             gcs = GcsServer(remotes, autopilot, signing=sign, faults=faults.gcs_link, seed=seed_of(data),
-                            system_id=args.system_id)
+                            on_capture=lambda ev: [p(ev) for p in camera_events], system_id=args.system_id)
             if sign is not None:  # the file's name only, never its content
                 print(f"l1quad-autopilot: MAVLink signing on the ground-station links (key from {args.signing_key})",
                       file=sys.stderr, flush=True)
@@ -117,6 +129,7 @@ def _main(args) -> int:
             except telemetry.SessionError as exc:
                 return procs.fail("l1quad-autopilot", str(exc))
             pub = telemetry.Publisher(session, args.vehicle_id, "autopilot", "control")
+            camera_events.append(_camera_publisher(session, args.vehicle_id))
             if args.zenoh_wait > 0 and not pub.wait_for_subscriber(args.zenoh_wait):
                 return procs.fail("l1quad-autopilot", f"no telemetry subscriber within {args.zenoh_wait:g} s")
         procs.startup_done()
@@ -134,6 +147,7 @@ def _main(args) -> int:
             extra = {"gcs_refused": gcs.refused()} if sign is not None else {}  # counts only
             if gcs is not None:
                 extra["gcs_links"] = gcs.link_counters()
+                extra["camera"] = gcs.camera_summary()
             pub.event(telemetry.event_from_dict(telemetry.AutopilotDone, dict(
                 reason=reason, steps=loop.control_steps, samples=pub.sent,
                 saturated_steps=autopilot.vehicles[0].saturated_steps, bad_state=loop.bad_state,
@@ -156,6 +170,9 @@ def _main(args) -> int:
                 print(f"l1quad-autopilot: signing refused {r['unsigned_refused']} unsigned, {r['bad_signature']} "
                       f"badly signed, {r['replayed']} replayed messages", file=sys.stderr, flush=True)
             gcs.close()
+        if commander.payload.camera.images:  # also on Ctrl-C: the flight's pictures (geotags: the done event, Zenoh)
+            print(f"l1quad-autopilot: camera: {commander.payload.camera.images} pictures", file=sys.stderr,
+                  flush=True)
         if session is not None:
             if pub is not None:
                 pub.flush()  # the samples held for batching (l1quad.telemetry)

@@ -8,6 +8,7 @@ moves the messages' fields in and out; their frames are converted by `l1quad.fra
 """
 from __future__ import annotations
 
+import select
 import socket
 import struct
 import sys
@@ -245,6 +246,7 @@ class ControlLoop:
                     return "sim-closed"
                 for m in msgs:
                     self.handle(m)
+        socks = [sim_sock] + self.gcs.sockets()
         while True:
             # the GCS links are served at most every GCS_PERIOD_S between sensor messages (a select over all
             # sockets on every lockstep step costs more than the step itself); while the start gate holds the
@@ -253,7 +255,8 @@ class ControlLoop:
             waiting = self.pending_us is not None or idle
             if waiting or now >= next_gcs:
                 next_gcs = now + GCS_PERIOD_S
-                ready = self.gcs.poll(sim_sock, 0.02 if waiting else 0.0)
+                ready, _, _ = select.select(socks, [], [], 0.02 if waiting else 0.0)
+                self.gcs.serve(ready)
                 if self.pending_us is not None and self.gate is not None and self.gate():
                     self.on_sensor(self.pending_us)
                 if waiting and sim_sock not in ready:

@@ -50,6 +50,18 @@ def resolved_parameters(sc: scen.Scenario, controller: str) -> dict:
     return d
 
 
+def writable_dir(path: Path, what: str) -> None:
+    """Create folder `path` if needed and check a file can be written there; ConfigError naming `what` if not."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".l1quad-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(f"{what} {path}: cannot write there ({exc.strerror or exc}); give a folder you can "
+                          "write to") from None
+
+
 def cmd_run(args) -> int:
     check_run_args(args)
     controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
@@ -61,6 +73,7 @@ def cmd_run(args) -> int:
     if args.in_process:
         batch.require_vehicle_time_faults(scenarios[0], "--in-process")
     out = Path(args.out or f"out/{scenarios[0].name}")
+    writable_dir(out, "--out")  # before any flight: a one-line error, not a traceback after the first run
     rows, telemetry_runs = [], {}
     planned = len(scenarios) * len(controllers)
     if args.zenoh_port and not args.quiet:

@@ -6,11 +6,8 @@ sends to a vehicle that listens, like MAVSDK's udpout (heartbeats go out while w
 It speaks MAVLink 2 through `l1quad.mav.Endpoint(GCS_SYSTEM_ID, 190)` and, once a vehicle is known, sends a GCS
 HEARTBEAT every second from inside every wait, so a vehicle's GCS-loss failsafe never fires because we block.
 
-Mission upload/download/clear follow https://mavlink.io/en/services/mission.html step by step (MISSION_COUNT is
-resent every 1.5 s, at most 5 times, until the first request; requests are answered with MISSION_ITEM_INT, legacy
-MISSION_REQUEST included; if the final ACK is lost the last item is resent; download requests an item every
-0.25 s until it comes). A refusal raises `MissionError` with the MAV_MISSION_RESULT name and the vehicle's
-STATUSTEXTs. `param_set` raises `ParamRefused` with the vehicle's STATUSTEXT when it answers with the old value.
+Mission upload/download/clear are `ground.mavmission.MissionTransfers` (inherited). `param_set` raises
+`ParamRefused` with the vehicle's STATUSTEXT when it answers with the old value.
 INT32 parameters travel bytewise in `param_value` (PX4 convention, as `autopilot.paramserver`).
 
 Bad input never raises: undecodable datagrams are counted (`bad_packets`), messages from other systems are ignored.
@@ -27,54 +24,23 @@ import math
 import select
 import socket
 import time
-from typing import Callable, Iterable, Sequence
+from typing import Callable, Iterable
 
 from l1quad.mav import (AUTOPILOT_COMPONENT, GCS_SYSTEM_ID, MAV, SIGNING_UNSIGNED_OK, Endpoint, decode_int32,
                         encode_int32, to_float32)
-from l1quad.mission import (MISSION, MISSION_TYPE_NAMES, MissionItem, StatusTextAssembler, command_name,
-                            result_name, validate_all)
+from l1quad.mission import StatusTextAssembler, command_name
 from l1quad.signing import Signing
+from .maverrors import MavError, MavTimeout, MissionError, NoVehicle, ParamError, ParamRefused, ParamUnknown
+from .mavmission import ACK_TIMEOUT_S, ITEM_TIMEOUT_S, MAX_RETRIES, MissionTransfers
+
+__all__ = ["MavClient", "MavError", "MavTimeout", "MissionError", "NoVehicle", "ParamError", "ParamRefused",
+           "ParamUnknown",
+           "ACK_TIMEOUT_S", "ITEM_TIMEOUT_S", "decode_int32", "encode_int32"]
 
 GCS_COMPONENT = MAV.MAV_COMP_ID_MISSIONPLANNER  # 190, as QGroundControl
-ACK_TIMEOUT_S = 1.5     # the spec's default timeout
-ITEM_TIMEOUT_S = 0.25   # the spec's mission-item timeout
-MAX_RETRIES = 5
+API_PORT = 14540  # the second ground-station port of `l1quad sitl` (PX4 SITL's API/offboard port)
 PARAM_RETRY_S = 1.0
 REAL32, INT32 = MAV.MAV_PARAM_TYPE_REAL32, MAV.MAV_PARAM_TYPE_INT32
-
-
-class MavError(Exception):
-    """Base class of the client's errors."""
-
-
-class NoVehicle(MavError):
-    """No vehicle heard (or none to talk to yet)."""
-
-
-class MavTimeout(MavError):
-    """The vehicle did not answer in time."""
-
-
-class MissionError(MavError):
-    """A mission transfer failed; `result` is the MAV_MISSION_RESULT (None for a timeout)."""
-
-    def __init__(self, message: str, result: int | None = None, statustexts: Sequence[str] = ()):
-        super().__init__(message)
-        self.result = result
-        self.result_name = result_name(result) if result is not None else None
-        self.statustexts = list(statustexts)
-
-
-class ParamError(MavError):
-    """A parameter operation failed."""
-
-
-class ParamRefused(ParamError):
-    """The vehicle refused a parameter (set: it answered with the old value `value`); `reason` is its STATUSTEXT."""
-
-    def __init__(self, message: str, name: str = "", value=None, reason: str = ""):
-        super().__init__(message)
-        self.name, self.value, self.reason = name, value, reason
 
 
 _f32 = to_float32
@@ -90,13 +56,16 @@ def _fmt(addr) -> str:
     return f"udp {addr[0]}:{addr[1]}"
 
 
-class MavClient:
+class MavClient(MissionTransfers):
     """A blocking MAVLink GCS over UDP (see the module docstring). Use as a context manager or call `close()`."""
 
     def __init__(self, local: tuple | None = ("127.0.0.1", 14550), remote: tuple | None = None, *,
                  system_id: int = GCS_SYSTEM_ID, component_id: int = GCS_COMPONENT,
                  target_component: int = AUTOPILOT_COMPONENT, heartbeat_period_s: float = 1.0,
-                 signing_key: bytes | None = None, link_id: int = 0):
+                 signing_key: bytes | None = None, link_id: int = 0, keepalive: bool = True):
+        """`keepalive`: send a GCS HEARTBEAT every `heartbeat_period_s` (a ground station whose loss the vehicle's
+        data-link failsafe watches); False for a one-shot command, which is no link to lose: it then sends PING
+        requests (not HEARTBEATs) while it waits for a listening vehicle to learn its address."""
         if local is None and remote is None:
             raise ValueError("give local=(host, port) to listen or remote=(host, port) to send to")
         self.ep = Endpoint(system_id, component_id)
@@ -105,7 +74,9 @@ class MavClient:
         self.system_id, self.component_id = system_id, component_id
         self.target_system: int | None = None
         self.target_component = target_component
+        self.last_heartbeat = None
         self.heartbeat_period_s = heartbeat_period_s
+        self.keepalive = keepalive
         self.remote = tuple(remote) if remote is not None else None
         self.vehicle_address: tuple | None = self.remote
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -120,7 +91,8 @@ class MavClient:
             self.sock.bind(self.local)
         except OSError as exc:
             self.sock.close()
-            hint = " (is QGroundControl or another GCS already listening there?)" if self.local[1] else ""
+            hint = (f"; another ground station (QGroundControl, `l1quad-ground watch`) is listening there: use "
+                    f"--listen {API_PORT} (the vehicle streams there too) or stop it") if self.local[1] else ""
             raise MavError(f"cannot listen on {_fmt(self.local)}: {exc.strerror or exc}{hint}") from None
         self.sock.setblocking(False)
         self._inbox: collections.deque = collections.deque(maxlen=20000)
@@ -128,6 +100,7 @@ class MavClient:
         self._assembler = StatusTextAssembler()
         self._last_hb = -math.inf
         self.param_types: dict[str, int] = {}
+        self.last_texts: list[str] = []
         self.ignored = 0  # datagrams from other addresses/systems
 
     # -- plumbing ---------------------------------------------------------------------------------------------
@@ -160,12 +133,20 @@ class MavClient:
         except OSError as exc:
             raise MavError(f"cannot send to {_fmt(self.vehicle_address)}: {exc.strerror or exc}") from None
 
-    def _heartbeat(self, now: float) -> None:
+    def _heartbeat(self, now: float, announce: bool = False) -> None:
+        """A GCS HEARTBEAT when one is due (keepalive); `announce`: without keepalive, a PING request instead, so a
+        listening vehicle learns our address without counting us as a ground station."""
         if self.vehicle_address is not None and now - self._last_hb >= self.heartbeat_period_s:
+            if not self.keepalive and not announce:
+                return
             self._last_hb = now
+            if self.keepalive:
+                msg = MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                    MAV.MAV_STATE_ACTIVE, 3)
+            else:
+                msg = MAV.MAVLink_ping_message(int(time.time() * 1e6), 0, 0, 0)
             try:
-                self.send(MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                        MAV.MAV_STATE_ACTIVE, 3))
+                self.send(msg)
             except MavError:
                 pass
 
@@ -179,6 +160,7 @@ class MavClient:
             if self.remote is None or addr == self.vehicle_address or self.vehicle_address is None:
                 self.vehicle_address = addr  # learn (or follow a restarted vehicle to its new port)
             self.target_system = src
+            self.last_heartbeat = msg  # the vehicle's state, whoever consumes the message
             return True
         return self.target_system is not None and src == self.target_system and \
             (self.vehicle_address is None or addr == self.vehicle_address)
@@ -202,7 +184,7 @@ class MavClient:
                     break
                 except OSError:  # e.g. ICMP port unreachable surfaced on the socket
                     break
-                for msg in self.ep.parse(data):
+                for msg in self.ep.parse_datagram(data):  # a frame cut at a datagram's end is counted bad
                     try:
                         if not self._accept(msg, addr):
                             self.ignored += 1
@@ -215,10 +197,6 @@ class MavClient:
                         got = True
                     except Exception:  # noqa: BLE001 - a malformed field must not take the client down
                         self.ep.bad_packets += 1
-                mav = self.ep.mav
-                if len(getattr(mav, "buf", b"")) - getattr(mav, "buf_index", 0) > 0:  # truncated frame: one
-                    self.ep.bad_packets += 1                                             # datagram, one chance
-                    mav.buf, mav.buf_index = bytearray(), 0
             if got or time.monotonic() >= end:
                 return
 
@@ -252,7 +230,7 @@ class MavClient:
         end = time.monotonic() + timeout
         while True:
             if self.remote is not None:
-                self._heartbeat(time.monotonic())  # a listening vehicle learns our address from these
+                self._heartbeat(time.monotonic(), announce=True)  # a listening vehicle learns our address
             msg = self.recv_match("HEARTBEAT", timeout=min(max(end - time.monotonic(), 0), 0.5),
                                   condition=lambda m: m.get_srcComponent() == self.target_component
                                   and m.type != MAV.MAV_TYPE_GCS)
@@ -280,121 +258,16 @@ class MavClient:
             self.wait_heartbeat()
 
     def _texts_since(self, t0: float) -> list[str]:
-        return [text for (t, _sev, text) in self.statustexts if t >= t0]
+        """The vehicle's STATUSTEXTs since `t0`, each text once (a retried request repeats its answer)."""
+        return list(dict.fromkeys(text for (t, _sev, text) in self.statustexts if t >= t0))
 
     def _texts_about(self, t0: float, name: str) -> list[str]:
         """STATUSTEXTs since `t0` that mention `name` (all of them if none does)."""
         texts = self._texts_since(t0)
         return [t for t in texts if name.upper() in t.upper()] or texts
 
-    # -- missions ---------------------------------------------------------------------------------------------
     def _for_me(self, m) -> bool:
         return getattr(m, "target_system", 0) in (0, self.system_id)
-
-    def upload(self, items: Sequence[MissionItem], mission_type: int = MISSION, timeout: float = 15.0,
-               validate: bool = True) -> list[MissionItem]:
-        """Upload `items` as plan `mission_type` (renumbered 0..n-1, item 0 current); returns what was sent.
-
-        With `validate`, items this autopilot would refuse raise MissionError before anything is sent.
-        """
-        self._need_vehicle()
-        kind = MISSION_TYPE_NAMES.get(mission_type, str(mission_type))
-        items = [it.replace(seq=i, mission_type=mission_type, current=int(i == 0)) for i, it in enumerate(items)]
-        if validate:
-            v, _ = validate_all(items)
-            if not v.ok:
-                raise MissionError(f"{kind} not uploaded: {result_name(v.result)}: {v.reason}", v.result)
-        n, t0 = len(items), time.monotonic()
-        end = t0 + timeout
-        count = MAV.MAVLink_mission_count_message(self.target_system, self.target_component, n, mission_type)
-        self.send(count)
-        sends, last_req, last_activity = 1, -1, time.monotonic()
-        tail_resends = 0
-        want = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
-        while True:
-            now = time.monotonic()
-            if now >= end:
-                raise MissionError(f"{kind} upload timed out after {timeout:g} s (last item requested: "
-                                   f"{last_req})", None, self._texts_since(t0))
-            # waiting for the first request or the final ACK: resend after 1.5 s; mid-upload the vehicle drives
-            # the retries (0.25 s re-requests, cancel after ~1.5 s), so 3 s of silence means it gave up
-            limit = 2 * ACK_TIMEOUT_S if 0 <= last_req < n - 1 else ACK_TIMEOUT_S
-            wait = min(end - now, max(limit - (now - last_activity), 0.01))
-            msg = self.recv_match(want, wait, lambda m: m.mission_type == mission_type and self._for_me(m))
-            if msg is None:
-                if time.monotonic() - last_activity < limit:
-                    continue
-                last_activity = time.monotonic()
-                if last_req < 0:
-                    if sends > MAX_RETRIES:
-                        raise MissionError(f"{kind} upload failed: the vehicle did not answer MISSION_COUNT "
-                                           f"({sends} sent)", None, self._texts_since(t0))
-                    self.send(count)
-                    sends += 1
-                elif last_req == n - 1:
-                    if tail_resends >= MAX_RETRIES:
-                        raise MissionError(f"{kind} upload failed: no final MISSION_ACK after the last item",
-                                           None, self._texts_since(t0))
-                    self.send(items[-1].to_msg(self.target_system, self.target_component))  # final ACK lost?
-                    tail_resends += 1
-                else:
-                    raise MissionError(f"{kind} upload failed: the vehicle stopped requesting items after item "
-                                       f"{last_req}", None, self._texts_since(t0))
-                continue
-            last_activity = time.monotonic()
-            if msg.get_type() == "MISSION_ACK":
-                if msg.type == MAV.MAV_MISSION_ACCEPTED and (n == 0 or last_req == n - 1):
-                    return items
-                texts = self._texts_since(t0)
-                detail = f": {'; '.join(texts)}" if texts else ""
-                raise MissionError(f"{kind} upload refused: {result_name(msg.type)}{detail}", msg.type, texts)
-            seq = msg.seq
-            if seq >= n:
-                raise MissionError(f"{kind} upload failed: the vehicle requested item {seq} of {n}", None,
-                                   self._texts_since(t0))
-            self.send(items[seq].to_msg(self.target_system, self.target_component))
-            last_req = seq
-
-    def download(self, mission_type: int = MISSION, timeout: float = 15.0) -> list[MissionItem]:
-        """Download plan `mission_type` from the vehicle."""
-        self._need_vehicle()
-        kind = MISSION_TYPE_NAMES.get(mission_type, str(mission_type))
-        t0 = time.monotonic()
-        end = t0 + timeout
-        def cond(m):
-            return getattr(m, "mission_type", 0) == mission_type and self._for_me(m)
-        req = MAV.MAVLink_mission_request_list_message(self.target_system, self.target_component, mission_type)
-        msg = self._exchange(req, ("MISSION_COUNT", "MISSION_ACK"), cond, ACK_TIMEOUT_S, end)
-        if msg is None:
-            raise MissionError(f"{kind} download failed: no MISSION_COUNT from the vehicle", None,
-                               self._texts_since(t0))
-        self._raise_on_ack(msg, f"{kind} download", t0)
-        items = []
-        for seq in range(msg.count):
-            r = MAV.MAVLink_mission_request_int_message(self.target_system, self.target_component, seq, mission_type)
-            got = self._exchange(r, ("MISSION_ITEM_INT", "MISSION_ACK"),
-                                 lambda m, s=seq: cond(m) and (m.get_type() == "MISSION_ACK" or m.seq == s),
-                                 ITEM_TIMEOUT_S, end, retries=2 * MAX_RETRIES)
-            if got is None:
-                raise MissionError(f"{kind} download failed: item {seq} never came", None, self._texts_since(t0))
-            self._raise_on_ack(got, f"{kind} download", t0)
-            items.append(MissionItem.from_msg(got))
-        self.send(MAV.MAVLink_mission_ack_message(self.target_system, self.target_component,
-                                                  MAV.MAV_MISSION_ACCEPTED, mission_type))
-        return items
-
-    def clear(self, mission_type: int = MISSION, timeout: float = 10.0) -> None:
-        """Clear plan `mission_type` (MAV_MISSION_TYPE_ALL = 255 clears all) on the vehicle."""
-        self._need_vehicle()
-        kind = MISSION_TYPE_NAMES.get(mission_type, "all plans" if mission_type == 255 else str(mission_type))
-        t0 = time.monotonic()
-        req = MAV.MAVLink_mission_clear_all_message(self.target_system, self.target_component, mission_type)
-        msg = self._exchange(req, "MISSION_ACK", lambda m: m.mission_type == mission_type and self._for_me(m),
-                             ACK_TIMEOUT_S, t0 + timeout)
-        if msg is None:
-            raise MissionError(f"{kind} clear failed: no MISSION_ACK from the vehicle", None, self._texts_since(t0))
-        if msg.type != MAV.MAV_MISSION_ACCEPTED:
-            self._raise_on_ack(msg, f"{kind} clear", t0)
 
     def _exchange(self, msg, types, cond, every_s: float, end: float, retries: int = MAX_RETRIES):
         """Send `msg`, wait for a reply; resend every `every_s` up to `retries` times (not past `end`)."""
@@ -407,12 +280,6 @@ class MavClient:
             if got is not None:
                 return got
         return None
-
-    def _raise_on_ack(self, msg, what: str, t0: float) -> None:
-        if msg.get_type() == "MISSION_ACK":
-            texts = self._texts_since(t0)
-            detail = f": {'; '.join(texts)}" if texts else ""
-            raise MissionError(f"{what} refused: {result_name(msg.type)}{detail}", msg.type, texts)
 
     # -- parameters -------------------------------------------------------------------------------------------
     def _decode(self, m):
@@ -460,10 +327,17 @@ class MavClient:
         t0 = time.monotonic()
         req = MAV.MAVLink_param_request_read_message(self.target_system, self.target_component,
                                                      name.encode("ascii", "replace"), -1)
-        m = self._exchange(req, "PARAM_VALUE", lambda m: _pname(m.param_id) == name, PARAM_RETRY_S,
-                           t0 + timeout, retries=max(int(timeout / PARAM_RETRY_S) - 1, 0))
-        if m is None:
+        unknown = f"unknown parameter {name}"
+
+        def answer(m):  # its PARAM_VALUE, or the STATUSTEXT that says there is no such parameter
+            return _pname(m.param_id) == name if m.get_type() == "PARAM_VALUE" else \
+                any(t == unknown for t in self._texts_since(t0))
+        m = self._exchange(req, ("PARAM_VALUE", "STATUSTEXT"), answer, PARAM_RETRY_S, t0 + timeout,
+                           retries=max(int(timeout / PARAM_RETRY_S) - 1, 0))
+        if m is None or m.get_type() == "STATUSTEXT":
             texts = [t for t in self._texts_since(t0) if name.upper() in t.upper()]
+            if any(t.startswith("unknown parameter") for t in texts):
+                raise ParamUnknown(f"the vehicle has no parameter {name}", name)
             if texts:
                 raise ParamRefused(f"{name}: {'; '.join(texts)}", name, None, "; ".join(texts))
             raise ParamError(f"{name}: no PARAM_VALUE from the vehicle within {timeout:g} s")
@@ -503,8 +377,21 @@ class MavClient:
 
     # -- commands ---------------------------------------------------------------------------------------------
     def command_long(self, cmd: int, *params: float, timeout: float = 3.0, retries: int = 3) -> int:
-        """Send COMMAND_LONG `cmd` (up to 7 params) and return the MAV_RESULT of its COMMAND_ACK."""
+        """Send COMMAND_LONG `cmd` (up to 7 params) and return the MAV_RESULT of its COMMAND_ACK; the vehicle's
+        STATUSTEXTs since it was sent (the reason of a refusal) are in `last_texts` afterwards. MavTimeout without
+        an ACK names what the vehicle said meanwhile (e.g. that it refuses unsigned messages)."""
         self._need_vehicle()
+        t0 = time.monotonic()
+        result = None
+        try:
+            result = self._command_long(cmd, params, timeout, retries)
+            return result
+        finally:
+            if result not in (None, MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS) and not self._texts_since(t0):
+                self.recv_match("STATUSTEXT", 0.3)  # the reason of a refusal follows its ACK
+            self.last_texts = self._texts_since(t0)
+
+    def _command_long(self, cmd, params, timeout, retries) -> int:
         if len(params) > 7:
             raise ValueError("COMMAND_LONG has 7 params")
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
@@ -523,7 +410,20 @@ class MavClient:
                     wait_end = end  # a long-running command: wait for its final ACK
                     continue
                 return ack.result
-        raise MavTimeout(f"no COMMAND_ACK for {command_name(cmd)} within {timeout:g} s")
+        why = self._why_silent(end - timeout)
+        raise MavTimeout(f"no COMMAND_ACK for {command_name(cmd)} within {timeout:g} s{why}")
+
+    def _why_silent(self, t0: float) -> str:
+        """What the vehicle said since `t0` when it did not answer (signing refusals get the fix)."""
+        texts = self._texts_since(t0)
+        if not texts:
+            return ""
+        hint = ""
+        if any("unsigned message refused" in t for t in texts) and self.ep.signing is None:
+            hint = " (the vehicle signs its links: give --signing-key FILE with its key)"
+        elif any("badly signed" in t for t in texts):
+            hint = " (the signing keys differ: give --signing-key FILE with the vehicle's key)"
+        return f"; the vehicle said: {'; '.join(texts)}{hint}"
 
     def request_message(self, msg_id: int, timeout: float = 3.0):
         """Ask for one message with MAV_CMD_REQUEST_MESSAGE and return it (MavError if refused or absent)."""

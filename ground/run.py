@@ -239,6 +239,8 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
     ap_done = sink.event("autopilot", "done")
     if ap_done is not None and ap_done.gcs_links is not None:
         row["gcs_links"] = [dataclasses.asdict(g) for g in ap_done.gcs_links]
+    if ap_done is not None and ap_done.camera is not None:  # the pictures' count and geotags (autopilot.camera)
+        row["camera"] = ap_done.camera
     return row, truth, control
 
 

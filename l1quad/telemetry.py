@@ -331,6 +331,7 @@ class AutopilotDone:
     failsafes: list
     gcs_links: list | None = None     # of GcsLinkCounters
     gcs_refused: dict | None = None   # signing refusals by reason (with --signing-key)
+    camera: dict | None = None        # {"images": n, "geotags": [autopilot.camera.capture_event, ...]}
 
 
 EVENTS = {("sim", cls.EVENT): cls for cls in (SimStarted, SimDone, SimError, SimInterrupted, Watchdog,

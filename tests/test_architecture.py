@@ -88,7 +88,7 @@ def test_layers(a, b):
     assert crossing == []
 
 
-SPLITTING = {"autopilot.gcs", "ground.mavclient"}  # being split along their seams (the GCS link, streams, commands)
+SPLITTING: set = set()  # modules being split along their seams (none now)
 
 
 def test_modules_stay_focused():
