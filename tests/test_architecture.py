@@ -88,12 +88,9 @@ def test_layers(a, b):
     assert crossing == []
 
 
-SPLITTING: set = set()  # modules being split along their seams (none now)
-
-
 def test_modules_stay_focused():
     long = sorted(f"{name} ({n} lines)" for name, path in MODULES.items()
-                  if (n := len(path.read_text().splitlines())) > 500 and name not in SPLITTING)
+                  if (n := len(path.read_text().splitlines())) > 500)
     assert long == []
 
 
