@@ -76,6 +76,18 @@ class Session:
             self.p.wait(5)
 
 
+def vehicle_param_count() -> int:
+    """The size of the parameter table `l1quad sitl`'s autopilot serves (its GcsServer's)."""
+    from autopilot.flight import Autopilot
+    from autopilot.gcs import GcsServer
+    from autopilot.params import ControllerParams
+    gcs = GcsServer([], Autopilot(ControllerParams()), log=lambda s: None)
+    try:
+        return gcs.params.count
+    finally:
+        gcs.close()
+
+
 def test_mavproxy_loads_lists_fetches_and_changes_modes(tmp_path):
     p_proxy, p_monitor = free_udp_port(), free_udp_port()
     log = tmp_path / "sitl.log"
@@ -109,7 +121,7 @@ def test_mavproxy_loads_lists_fetches_and_changes_modes(tmp_path):
             for a, b in zip(got, want):  # the vehicle holds the file, item for item (degE7, float32 altitude)
                 assert a[:2] == b[:2] and a[2:] == pytest.approx(b[2:], abs=1e-6)
             mp.type("param fetch")
-            mp.wait_for("Received 58 parameters")
+            mp.wait_for(f"Received {vehicle_param_count()} parameters")
             mp.type("param show MPC_XY_CRUISE")
             mp.wait_for("MPC_XY_CRUISE    5.0")
             for _ in range(20):  # arming waits for the simulator's first state
@@ -124,7 +136,11 @@ def test_mavproxy_loads_lists_fetches_and_changes_modes(tmp_path):
             deadline = time.monotonic() + 40
             while not (modes and modes[-1] == px4_mode(4, 3) and not armed[-1]) and time.monotonic() < deadline:
                 time.sleep(0.3)  # lands, disarms, back in Hold
-            assert px4_mode(4, 6) in modes and not armed[-1], mp.text()[-2000:]
+            # AUTO.LAND took (ACCEPTED), the vehicle landed and disarmed; at --speed 6 the landing lasts under a wall
+            # second, so the 1 Hz HEARTBEAT may not show AUTO.LAND itself: the vehicle's own words do
+            assert "DO_SET_MODE: ACCEPTED" in mp.text().split("AP: takeoff complete")[-1], mp.text()[-2000:]
+            mp.wait_for("AP: landed, disarming")
+            assert not armed[-1] and modes[-1] == px4_mode(4, 3), mp.text()[-2000:]
         finally:
             stop.set()
             t.join(2.0)
