@@ -18,6 +18,7 @@ from numba import njit
 
 from l1quad.config import ConfigError, param
 from . import dynamics as dyn
+from . import gusts
 from . import wind as dryden
 from .disturbances import DamageConfig, PeriodicConfig, periodic_wrench, rotor_effectiveness
 from .vehicle import VehicleConfig
@@ -60,19 +61,29 @@ class SimConfig:
 
 
 @njit(cache=True)
-def wind_inputs(model, S, U, WP, W, N, dt):
-    """Wind of the period starting now into U[:, U_WIND:U_WIND + 3] for every vehicle: the Dryden model
-    (`sitl.wind.advance`, state rows W, noise rows N) at the vehicle's altitude and at its airspeed against the
-    last period's wind (the airspeed that sets the frozen-turbulence V)."""
+def wind_inputs(model, S, U, PP, WP, W, N, WA, NA, WIND, dt):
+    """Wind of the period starting now for every vehicle: the Dryden model (`sitl.wind`, state rows W, noise rows
+    N; with the angular gusts `sitl.gusts`, rows WA, noise NA) at the vehicle's altitude and at its airspeed
+    against the last period's wind WIND[v] (the airspeed that sets the frozen-turbulence V); the total wind into
+    WIND (n, 3). Coupling "drag": that wind into U[:, U_WIND:U_WIND + 3]; "channels": `gusts.channel_wrench`
+    (the mean wind into U_WIND, the gusts added to U_FEXT and U_TEXT, which hold the periodic wrench already).
+    PP: the plant parameters (mass and inertia)."""
     iv = 6 if model == dyn.MODEL_PAPER else 3
+    channels = WP[dryden.WP_CHANNELS] != 0.0
     for v in range(S.shape[0]):
         s = S[v]
         u = U[v]
-        rx = s[iv] - u[dyn.U_WIND]
-        ry = s[iv + 1] - u[dyn.U_WIND + 1]
-        rz = s[iv + 2] - u[dyn.U_WIND + 2]
+        wind = WIND[v]
+        rx = s[iv] - wind[0]
+        ry = s[iv + 1] - wind[1]
+        rz = s[iv + 2] - wind[2]
         airspeed = math.sqrt(rx * rx + ry * ry + rz * rz)
-        dryden.advance(WP, W[v], N[v], dt, s[2], airspeed, u[dyn.U_WIND:dyn.U_WIND + 3])
+        if channels:
+            gusts.advance(WP, W[v], WA[v], N[v], NA[v], dt, s[2], airspeed, wind)
+            gusts.channel_wrench(model, s, u, PP, WP, W[v], WA[v])
+        else:
+            dryden.advance(WP, W[v], N[v], dt, s[2], airspeed, wind)
+            u[dyn.U_WIND], u[dyn.U_WIND + 1], u[dyn.U_WIND + 2] = wind[0], wind[1], wind[2]
 
 
 class SimBatch:
@@ -80,7 +91,8 @@ class SimBatch:
     batch axis: S (n, NS) state, U (n, NU) inputs of the current period, T (n, NT) truth of the current instant.
     `command_all(W)` sets the rotor-speed commands (n, 4) held over the next period; `advance()` integrates it.
     Every vehicle's wind draws from its own Generator, `numpy.random.default_rng(seed)`, `wind_block` steps ahead
-    (the numbers, and so the runs, do not depend on the block)."""
+    (the numbers, and so the runs, do not depend on the block); the angular gusts of the channels coupling from
+    one of their own (`sitl.gusts.AngularGusts`). `wind_mps` (n, 3): the current period's wind (NWU, m/s)."""
 
     def __init__(self, cfg: SimConfig, vehicle: VehicleConfig, seeds, wind_block: int = 256):
         self.cfg = cfg
@@ -96,6 +108,8 @@ class SimBatch:
         self.T = np.zeros((n, dyn.NT))
         self.rngs = [np.random.default_rng(s) for s in self.seeds]
         self.wind = DrydenWindBatch(cfg.wind, self.rngs, block=wind_block)
+        self.gusts = gusts.AngularGusts(cfg.wind, self.seeds, block=wind_block)
+        self.wind_mps = np.zeros((n, 3))
         self.k = 0
         self.ts_us = int(round(cfg.ts_s * 1e6))
         self._inertia = (vehicle.ixx_kgm2, vehicle.iyy_kgm2, vehicle.izz_kgm2)
@@ -119,8 +133,8 @@ class SimBatch:
         force, torque = periodic_wrench(self.cfg.periodic, t, self.vehicle.mass_kg, self._inertia)
         U[:, dyn.U_FEXT:dyn.U_FEXT + 3] = force
         U[:, dyn.U_TEXT:dyn.U_TEXT + 3] = torque
-        w = self.wind
-        wind_inputs(self.model, self.S, U, w.P, w.W, w.noise(), self.cfg.ts_s)
+        w, g = self.wind, self.gusts
+        wind_inputs(self.model, self.S, U, self.P, w.P, w.W, w.noise(), g.WA, g.noise(), self.wind_mps, self.cfg.ts_s)
         dyn.observe(self.model, self.S, self.P, U, self.T)
 
     def warm_up(self) -> None:
@@ -188,7 +202,7 @@ class Simulation(SimBatch):
         buf[1:17] = t[0:16]
         buf[17:21] = t[dyn.T_OMEGA:dyn.T_OMEGA + 4]
         buf[21:30] = t[dyn.T_ACC:dyn.T_ACC + 9]
-        buf[30:33] = u[dyn.U_WIND:dyn.U_WIND + 3]
+        buf[30:33] = self.wind_mps[0]
         buf[33:37] = u[dyn.U_CMD:dyn.U_CMD + 4]
         buf[37:41] = u[dyn.U_EFF:dyn.U_EFF + 4]
 

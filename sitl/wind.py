@@ -1,58 +1,52 @@
-"""Wind for the plant: a constant mean wind plus Dryden turbulence (MIL-F-8785C, low-altitude forms).
+"""Wind for the plant: a mean wind plus Dryden turbulence (MIL-F-8785C, low-altitude forms). docs/wind.md has the
+equations, the conventions and the tests that check them.
 
 Pure: all randomness comes from the `numpy.random.Generator` passed in; there is no I/O, clock or printing.
 
-Frames and units. The output is the total wind velocity (mean + gust, m/s) in the paper's Z-up world frame NWU
-(X north, Y west, Z up). Gust axes (u, v, w) are right-handed with w up: u horizontal along the direction the
-mean wind blows TO (north when the mean wind is zero), w vertical (up), v = w x u horizontal (to the left of
-the downwind direction). The gusts are zero-mean and symmetric, so these sign choices do not change statistics.
+Frames and units. The output is the total wind velocity (mean + gust, m/s) in the paper's Z-up world frame NWU.
+Gust axes (u, v, w), right-handed: u horizontal along the direction the mean wind blows TO (north without mean
+wind), w up, v = w x u (to the left of downwind). The gusts are zero-mean and symmetric, so these sign choices do
+not change statistics. `mean_from_deg` is where the wind blows FROM, clockwise from north: from north (0 deg) is a
+velocity to the south (-X in NWU), from east (90 deg) one to the west (+Y).
 
-Mean wind. `mean_speed_mps` is the mean wind at the vehicle's altitude: constant in time and space, no shear
-model (the paper flies at a constant 5 m). `mean_from_deg` is the direction the wind blows FROM, clockwise
-from north (meteorological): from north (0 deg) gives a velocity to the south, i.e. -X in NWU; from east
-(90 deg) gives +Y (west).
+Mean wind: with `mean_profile = "constant"`, `mean_speed_mps` at every altitude (no shear); with "log" it is the
+wind at 20 ft, and at altitude h MIL-F-8785C's W(h) = W_20ft ln(h / z0) / ln(20 ft / z0) (z0 = `roughness_m`),
+at the floored altitude max(h, `min_altitude_m`) and never below zero.
 
-Turbulence, MIL-F-8785C low altitude (h < 1000 ft), h and lengths in ft inside the formulas:
+Turbulence, MIL-F-8785C low altitude (h < 1000 ft; h and the lengths in ft inside the formulas):
 
     L_w = h,  L_u = L_v = h / (0.177 + 0.000823 h)^1.2
     sigma_w = 0.1 W20,  sigma_u = sigma_v = sigma_w / (0.177 + 0.000823 h)^0.4
     H_u(s) = sigma_u sqrt(2 L_u / (pi V)) / (1 + (L_u/V) s)
     H_v(s) = sigma_v sqrt(L_v / (pi V)) (1 + sqrt(3) (L_v/V) s) / (1 + (L_v/V) s)^2,  H_w likewise (L_w, sigma_w)
 
-W20 is the wind speed at 20 ft (m/s); a preset sets it to 15/30/45 kt (light/moderate/severe) but only when
-`w20_mps` is 0 (an explicit `w20_mps` wins). The altitude used is max(altitude, `min_altitude_m`) (L_w = h -> 0
-at the ground), clamped to 1000 ft (the top of the low-altitude forms; the MIL-HDBK-1797 medium/high-altitude
-lengths are deliberately not mixed in). The frozen-turbulence speed is
-V = max(airspeed, mean_speed_mps, min_airspeed_mps) (V -> 0 at hover otherwise).
+W20 (m/s) is the wind at 20 ft; a preset sets it to 15/30/45 kt (light/moderate/severe) when `w20_mps` is 0.
+The altitude used is max(altitude, `min_altitude_m`), clamped to 1000 ft (MIL-HDBK-1797's other lengths are not
+mixed in). The frozen-turbulence speed is V = max(airspeed, mean wind speed, `min_airspeed_mps`).
 
-Exact discretization (independent of the step dt). Every filter is kept in coordinates in which its stationary
-state covariance is the identity, so the output variance is exactly sigma^2 for any dt, V and L, the state is
-initialised from the stationary distribution (a standard normal draw, no warm-up) and stays stationary when V
-or h change. With eps = V dt / L:
+How the wind acts (`coupling`, applied by `sitl.sim`): "drag" feeds the total wind to the plant's quadratic drag
+on the air-relative velocity; "channels" feeds the mean wind to that drag and the gusts to the model's own
+disturbance channels d_p and d_eta, with MIL-F-8785C's angular gusts p, q, r (`sitl.gusts`).
 
-* u (first order, correlation time L/V): z+ = exp(-eps) z + sqrt(1 - exp(-2 eps)) n, u = sigma_u z.
-* v, w (second order): the Jordan realisation x1' = -a x1 + x2, x2' = -a x2 + q^(1/2) white, a = V/L,
-  y = a^2 (1 - sqrt(3)) x1 + sqrt(3) a x2 with q = sigma^2 / a, is exactly H(s) (the MIL-F-8785C one-sided PSD).
-  Its stationary covariance P = S S^T has S = [[1/(2a^2), 0], [1/(2a), 1/(2a)]] (sigma = 1); in z = S^-1 x the
-  transition is exp(A dt) mapped, M = exp(-eps) [[1 + eps, eps], [-eps, 1 - eps]], the process noise is the
-  exact integral Q = S^-1 (int_0^dt e^(A t) B B^T e^(A^T t) q dt) S^-T (closed form in eps, with a series for
-  small eps to avoid cancellation), factored by Cholesky, N N^T = Q, so that M M^T + N N^T = I, and the output
-  is y = sigma (z1 + sqrt(3) z2) / 2.
+Exact discretization (independent of dt): every filter is kept in coordinates in which its stationary covariance
+is the identity, so the output variance is sigma^2 for any dt, V and L, the state starts stationary (a standard
+normal draw) and stays so when V or h change. With eps = V dt / L: u (first order) z+ = exp(-eps) z +
+sqrt(1 - exp(-2 eps)) n, u = sigma_u z. v, w (second order): the Jordan realisation x1' = -a x1 + x2,
+x2' = -a x2 + q^(1/2) white (a = V/L, q = sigma^2 / a), y = a^2 (1 - sqrt(3)) x1 + sqrt(3) a x2, is exactly H(s);
+its stationary covariance is S S^T with S = [[1/(2a^2), 0], [1/(2a), 1/(2a)]] (sigma = 1); in z = S^-1 x the
+transition is M = exp(-eps) [[1 + eps, eps], [-eps, 1 - eps]], the exact process noise Q (closed form in eps,
+a series for small eps) is factored N N^T = Q, so M M^T + N N^T = I, and y = sigma (z1 + sqrt(3) z2) / 2.
 
-Caching. The discretization (M, N, the AR(1) coefficients and the sigmas) depends on dt, V and h. It is
-recomputed only when dt changes, or V or h (after the floors) moves by more than `RECOMPUTE_RTOL` (1 %)
-relative to the values it was last computed for; in between, the cached one is used (at most a 1 % error in a
-length scale or time constant, and a smaller one in sigma). Five standard normals are drawn per step.
+Caching. The discretization depends on dt, V and h; it is recomputed only when dt changes, or V or h (after the
+floors) moves by more than `RECOMPUTE_RTOL` (1 %) from the values it was computed for. Five standard normals are
+drawn per step.
 
-One implementation, one vehicle or many. The model is a numba kernel over explicit arrays, `advance` for one
-vehicle and `step` over a leading batch axis (n vehicles), like `sitl.dynamics`: the configuration is packed once
-into `P` (NWP,) by `wind_params`, each vehicle's filter state, cached discretization and last gust live in a row
-of `W` (n, NWS) (indices WS_* below), and each step reads one row of five standard normals per vehicle. The
-classes only own the arrays and the random numbers: `DrydenWind` is one vehicle with one Generator (5 normals per
-step, drawn when the step is taken: a Generator shared with other code sees exactly the documented draws), and
-`DrydenWindBatch` is n vehicles with one Generator each, drawing ahead in blocks from each vehicle's own
-Generator (a Generator fills an array in order, so every vehicle gets the very numbers that a `DrydenWind` on
-the same seed would get, and the batch's wind equals the single vehicle's bit for bit).
+One implementation, one vehicle or many: numba kernels over explicit arrays, `advance` for one vehicle and `step`
+over a leading batch axis, like `sitl.dynamics`. The configuration is packed into `P` (NWP,) by `wind_params`;
+each vehicle's filter state, cached discretization and last gust live in a row of `W` (n, NWS) (WS_* below).
+`DrydenWind` is one vehicle with one Generator (5 normals drawn when each step is taken); `DrydenWindBatch` is n
+vehicles, one Generator each, drawn ahead in blocks (`sitl.normals.NormalBlocks`: the same numbers, so the
+batch's wind equals the single vehicle's bit for bit).
 """
 from __future__ import annotations
 
@@ -64,6 +58,7 @@ import numpy as np
 from numba import njit
 
 from l1quad.config import ConfigError, param
+from .normals import NormalBlocks
 
 FT_M = 0.3048                      # metres per foot
 KT_MPS = 1852.0 / 3600.0           # metres per second per knot
@@ -71,12 +66,17 @@ PRESETS_W20_MPS = {"light": 15.0 * KT_MPS, "moderate": 30.0 * KT_MPS, "severe": 
 PRESET_CHOICES = ("", "light", "moderate", "severe")
 H_MAX_FT = 1000.0                  # top of the MIL-F-8785C low-altitude forms
 RECOMPUTE_RTOL = 0.01              # relative change of V or h that triggers a new discretization
+COUPLINGS = ("drag", "channels")
+PROFILES = ("constant", "log")
+Z0_TERMINAL_M = 0.15 * FT_M        # MIL-F-8785C surface roughness z0 for the terminal (category C) flight phases
 
 _SQRT3 = math.sqrt(3.0)
 
-# configuration array P (NWP,): switches (1.0 / 0.0), W20, mean speed, floors, mean wind and gust axes (NWU)
+# configuration array P (NWP,): switches (1.0 / 0.0), W20, mean speed, floors, mean wind and gust axes (NWU); the
+# log profile (switch, z0, 1 / ln(20 ft / z0)); the channels coupling (switch, gain k, angular switch, span b)
 WP_ON, WP_TURB, WP_W20, WP_MEAN_SPEED, WP_MIN_AIRSPEED, WP_MIN_ALT, WP_MEAN, WP_EU, WP_EV = 0, 1, 2, 3, 4, 5, 6, 9, 11
-NWP = 13
+WP_LOG, WP_Z0, WP_LOGDEN, WP_CHANNELS, WP_GAIN, WP_ANGULAR, WP_SPAN = 13, 14, 15, 16, 17, 18, 19
+NWP = 20
 # per-vehicle state row W (NWS,): normalized filter states (zu, zv1, zv2, zw1, zw2), the (dt, V, h) of the cached
 # discretization (dt = 0: none yet), the u filter's AR(1) coefficients, the v and w filters' (M, N) as returned by
 # `second_order_discrete`, the scales (L_u, L_v, L_w, sigma_u, sigma_v, sigma_w), the last gust (u, v, w) on the
@@ -85,26 +85,45 @@ WS_Z, WS_KEY, WS_AU, WS_BU, WS_MV, WS_MW, WS_SCALES, WS_GUST, WS_GUST_WORLD = 0,
 NWS = 36
 
 
+def _choice(default: str, choices: tuple, doc: str):
+    """A string field restricted to `choices` (checked by `l1quad.config.build` and `validate`)."""
+    return dataclasses.field(default=default, metadata={"choices": choices, "unit": "", "lo": None, "hi": None,
+                                                        "doc": doc})
+
+
 @dataclass(frozen=True)
 class WindConfig:
     """Mean wind and Dryden turbulence (MIL-F-8785C low altitude). Disabled by default."""
     enabled: bool = param(False, doc="wind on; when off the wind is zero and no random numbers are drawn")
     w20_mps: float = param(0.0, 0.0, 60.0, "m/s", "wind speed at 20 ft setting the turbulence intensity; "
                            "wins over preset when non-zero")
-    preset: str = dataclasses.field(default="", metadata={
-        "choices": PRESET_CHOICES, "unit": "", "lo": None, "hi": None,
-        "doc": "turbulence intensity preset: W20 = 15/30/45 kt (light/moderate/severe); used only when "
-               "w20_mps is 0"})
-    mean_speed_mps: float = param(0.0, 0.0, 60.0, "m/s", "mean wind at the vehicle altitude (constant, no shear)")
+    preset: str = _choice("", PRESET_CHOICES, "turbulence intensity preset: W20 = 15/30/45 kt (light/moderate/"
+                          "severe); used only when w20_mps is 0")
+    mean_speed_mps: float = param(0.0, 0.0, 60.0, "m/s", "mean wind at the vehicle altitude (constant profile) or "
+                                  "at 20 ft (log profile)")
     mean_from_deg: float = param(0.0, 0.0, 360.0, "deg", "direction the mean wind blows FROM, clockwise from north")
     min_airspeed_mps: float = param(1.0, 0.1, 50.0, "m/s", "floor of the frozen-turbulence speed V of the filters")
     turbulence: bool = param(True, doc="Dryden gusts on top of the mean wind")
     min_altitude_m: float = param(3.0, 0.1, 300.0, "m", "floor of the altitude used for the length scales")
+    mean_profile: str = _choice("constant", PROFILES, "constant: mean_speed_mps at every altitude; log: "
+                                "MIL-F-8785C's W(h) = mean_speed_mps ln(h/z0) / ln(20 ft/z0)")
+    roughness_m: float = param(Z0_TERMINAL_M, 1e-4, 1.0, "m", "surface roughness z0 of the log profile "
+                               "(MIL-F-8785C: 0.15 ft terminal flight phases, 2.0 ft the others)")
+    coupling: str = _choice("drag", COUPLINGS, "drag: the total wind through the plant's quadratic drag; "
+                            "channels: the mean wind through the drag, the gusts as the model's disturbances "
+                            "d_p = k v_gust, d_eta = k omega_gust (sitl.gusts)")
+    gain_per_s: float = param(1.0, 0.0, 100.0, "1/s", "channels: k of d_p = k v_gust (m/s^2) and "
+                              "d_eta = k omega_gust (rad/s^2); 1 feeds the Dryden outputs in as they are")
+    angular: bool = param(True, doc="channels: MIL-F-8785C's angular gusts p, q, r in d_eta")
+    span_m: float = param(1.0, 0.01, 100.0, "m", "span b of the angular gusts (the rotor-to-rotor span 2 L "
+                          "of Table 1)")
 
     def validate(self) -> None:
-        """Raise ConfigError on a preset that is not one of PRESET_CHOICES."""
-        if self.preset not in PRESET_CHOICES:
-            raise ConfigError(f"preset = {self.preset!r} is not one of {', '.join(map(repr, PRESET_CHOICES))}")
+        """Raise ConfigError on a preset, profile or coupling that is not one of its choices."""
+        for name, choices in (("preset", PRESET_CHOICES), ("mean_profile", PROFILES), ("coupling", COUPLINGS)):
+            if getattr(self, name) not in choices:
+                raise ConfigError(f"{name} = {getattr(self, name)!r} is not one of "
+                                  f"{', '.join(map(repr, choices))}")
 
     @property
     def w20_effective_mps(self) -> float:
@@ -117,6 +136,16 @@ class WindConfig:
     def turbulent(self) -> bool:
         """True when gusts are simulated (and so random numbers drawn): enabled, turbulence on and W20 > 0."""
         return bool(self.enabled) and bool(self.turbulence) and self.w20_effective_mps > 0.0
+
+    @property
+    def channels(self) -> bool:
+        """True when the wind acts through the disturbance channels (enabled, coupling "channels")."""
+        return bool(self.enabled) and self.coupling == "channels"
+
+    @property
+    def angular_gusts(self) -> bool:
+        """True when the angular gusts p, q, r are simulated (channels, angular on, turbulent)."""
+        return self.channels and bool(self.angular) and self.turbulent
 
 
 @njit(cache=True)
@@ -192,6 +221,13 @@ def wind_params(cfg: WindConfig) -> np.ndarray:
     P[WP_MEAN:WP_MEAN + 3] = mean
     P[WP_EU:WP_EU + 2] = eu
     P[WP_EV:WP_EV + 2] = ev
+    P[WP_LOG] = 1.0 if cfg.mean_profile == "log" else 0.0
+    P[WP_Z0] = cfg.roughness_m
+    P[WP_LOGDEN] = 1.0 / math.log(20.0 * FT_M / cfg.roughness_m)
+    P[WP_CHANNELS] = 1.0 if cfg.channels else 0.0
+    P[WP_GAIN] = cfg.gain_per_s
+    P[WP_ANGULAR] = 1.0 if cfg.angular_gusts else 0.0
+    P[WP_SPAN] = cfg.span_m
     return P
 
 
@@ -222,6 +258,18 @@ def _discretize(P, w, dt, v, h):
 
 
 @njit(cache=True)
+def mean_wind(P, altitude):
+    """(speed, x, y) of the mean wind (m/s, NWU; its z is 0) at `altitude` (m): the constant one, or the log
+    profile at the floored altitude (module docstring)."""
+    if P[WP_LOG] == 0.0:
+        return P[WP_MEAN_SPEED], P[WP_MEAN], P[WP_MEAN + 1]
+    h = altitude if altitude > P[WP_MIN_ALT] else P[WP_MIN_ALT]
+    f = math.log(h / P[WP_Z0]) * P[WP_LOGDEN]
+    f = f if f > 0.0 else 0.0
+    return P[WP_MEAN_SPEED] * f, P[WP_MEAN] * f, P[WP_MEAN + 1] * f
+
+
+@njit(cache=True)
 def advance(P, w, noise, dt, altitude, airspeed, out):
     """One vehicle: advance state row w (NWS,) by dt (s, > 0) at `altitude` (m above ground) and `airspeed` (m/s,
     relative to the air) with the five standard normals `noise` (5,), and write the total wind velocity (mean +
@@ -229,10 +277,10 @@ def advance(P, w, noise, dt, altitude, airspeed, out):
     if P[WP_ON] == 0.0:
         out[0], out[1], out[2] = 0.0, 0.0, 0.0
         return
+    mean_speed, mean_x, mean_y = mean_wind(P, altitude)
     if P[WP_TURB] == 0.0:
-        out[0], out[1], out[2] = P[WP_MEAN], P[WP_MEAN + 1], P[WP_MEAN + 2]
+        out[0], out[1], out[2] = mean_x, mean_y, P[WP_MEAN + 2]
         return
-    mean_speed = P[WP_MEAN_SPEED]
     v = airspeed if airspeed > mean_speed else mean_speed
     if v < P[WP_MIN_AIRSPEED]:
         v = P[WP_MIN_AIRSPEED]
@@ -260,7 +308,7 @@ def advance(P, w, noise, dt, altitude, airspeed, out):
     gx = gu * ux + gv * vx
     gy = gu * uy + gv * vy
     w[WS_GUST_WORLD], w[WS_GUST_WORLD + 1], w[WS_GUST_WORLD + 2] = gx, gy, gw
-    out[0], out[1], out[2] = P[WP_MEAN] + gx, P[WP_MEAN + 1] + gy, gw
+    out[0], out[1], out[2] = mean_x + gx, mean_y + gy, gw
 
 
 @njit(cache=True)
@@ -282,29 +330,14 @@ class DrydenWindBatch:
         self.n = len(self.rngs)
         self.P = wind_params(cfg)
         self.turbulent = cfg.turbulent
-        z0 = np.zeros((self.n, 5))
-        if self.turbulent:
-            for i, g in enumerate(self.rngs):
-                g.standard_normal(out=z0[i])
-        self.W = initial_states(self.P, z0)
-        self.block = max(1, int(block))
-        self._buf = np.zeros((self.n, self.block, 5))
-        self._used = self.block                          # the buffer is empty
+        self._normals = NormalBlocks(self.rngs, 5, block, self.turbulent)
+        self.block = self._normals.block
+        self.W = initial_states(self.P, self._normals.initial())
         self.out = np.zeros((self.n, 3))
-        self._noise0 = self._buf[:, 0, :]
 
     def noise(self) -> np.ndarray:
         """The (n, 5) standard normals of the next step (zeros, and nothing drawn, without turbulence)."""
-        if not self.turbulent:
-            return self._noise0
-        if self._used == self.block:
-            buf = self._buf
-            for i, g in enumerate(self.rngs):
-                g.standard_normal(out=buf[i])
-            self._used = 0
-        j = self._used
-        self._used = j + 1
-        return self._buf[:, j, :]
+        return self._normals.next()
 
     def step(self, dt_s: float, altitude_m, airspeed_mps, out=None) -> np.ndarray:
         """Advance every vehicle by dt_s at altitude_m[v] and airspeed_mps[v] (n,); returns the total wind (n, 3)
@@ -329,7 +362,9 @@ class DrydenWind:
         self.P = wind_params(cfg)
         self._on = bool(cfg.enabled)
         self._turb = cfg.turbulent
+        self._shear = cfg.mean_profile != "constant"
         self._mean = (float(self.P[WP_MEAN]), float(self.P[WP_MEAN + 1]), 0.0)
+        self._alt = cfg.min_altitude_m
         z0 = rng.standard_normal(5) if self._turb else np.zeros(5)
         self.W = initial_states(self.P, z0)
         self._w = self.W[0]
@@ -349,8 +384,11 @@ class DrydenWind:
 
     @property
     def mean_world(self) -> tuple[float, float, float]:
-        """Mean wind velocity in m/s in the NWU world frame (3,)."""
-        return self._mean
+        """Mean wind velocity in m/s in the NWU world frame (3,) at the last step's altitude."""
+        if not self._shear:
+            return self._mean
+        _, x, y = mean_wind(self.P, float(self._alt))
+        return (x, y, 0.0)
 
     @property
     def scales(self) -> tuple[float, float, float, float, float, float]:
@@ -363,8 +401,9 @@ class DrydenWind:
         speed relative to the air). Returns the total wind velocity (mean + gust) in m/s, NWU world frame (3,)."""
         if not self._on:
             return (0.0, 0.0, 0.0)
+        self._alt = altitude_m
         if not self._turb:
-            return self._mean
+            return self.mean_world
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
         self._rng.standard_normal(out=self._noise)

@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from l1quad.config import ConfigError, build
-from sitl.wind import (FT_M, KT_MPS, PRESETS_W20_MPS, WS_GUST, DrydenWind, DrydenWindBatch, WindConfig,
-                       dryden_scales, second_order_discrete)
+from sitl.wind import (FT_M, KT_MPS, PRESETS_W20_MPS, WS_GUST, WS_KEY, Z0_TERMINAL_M, DrydenWind, DrydenWindBatch,
+                       WindConfig, dryden_scales, mean_wind, second_order_discrete, wind_params)
 
 SEED = 20250878
 
@@ -230,6 +230,48 @@ def test_bad_step_rejected(rng):
         wind.step(0.0, 5.0, 1.0)
 
 
+# -- MIL-F-8785C mean wind profile -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("h_m, z0_m", [(20 * FT_M, Z0_TERMINAL_M), (5.0, Z0_TERMINAL_M), (50.0, 2.0 * FT_M)])
+def test_log_profile(h_m, z0_m):
+    """W(h) = W_20ft ln(h / z0) / ln(20 ft / z0), along the mean-wind direction; the 20-ft value is the setting."""
+    cfg = WindConfig(enabled=True, turbulence=False, mean_speed_mps=10.0, mean_from_deg=90.0, mean_profile="log",
+                     roughness_m=z0_m)
+    want = 10.0 * math.log(h_m / z0_m) / math.log(20 * FT_M / z0_m)
+    speed, x, y = mean_wind(wind_params(cfg), h_m)
+    assert (speed, x, y) == pytest.approx((want, 0.0, want), abs=1e-12)             # from east: to +Y
+    w = DrydenWind(cfg, np.random.default_rng(0))
+    assert w.step(0.01, h_m, 0.0) == pytest.approx((0.0, want, 0.0), abs=1e-12)
+    assert w.mean_world == pytest.approx((0.0, want, 0.0), abs=1e-12)
+
+
+def test_log_profile_floor_and_constant_profile():
+    """Below min_altitude_m the profile holds its value there; the constant profile ignores the altitude."""
+    log = wind_params(WindConfig(enabled=True, mean_speed_mps=8.0, mean_profile="log", min_altitude_m=3.0))
+    assert mean_wind(log, 0.0) == mean_wind(log, 3.0)
+    assert mean_wind(log, 3.0)[0] == pytest.approx(8.0 * math.log(3.0 / Z0_TERMINAL_M)
+                                                   / math.log(20 * FT_M / Z0_TERMINAL_M))
+    const = wind_params(WindConfig(enabled=True, mean_speed_mps=8.0))
+    assert mean_wind(const, 0.5) == mean_wind(const, 90.0) == pytest.approx((8.0, -8.0, 0.0))
+
+
+def test_log_profile_sets_the_frozen_turbulence_speed(rng):
+    """With the profile the mean speed at the altitude, not the 20-ft value, is the floor of V."""
+    cfg = WindConfig(enabled=True, w20_mps=10.0, mean_speed_mps=10.0, mean_profile="log")
+    wind = DrydenWind(cfg, rng)
+    wind.step(0.01, 5.0, 0.0)
+    assert wind.W[0, WS_KEY + 1] == pytest.approx(mean_wind(wind.P, 5.0)[0])
+    assert wind.W[0, WS_KEY + 1] < 10.0
+
+
+@pytest.mark.parametrize("preset, knots", [("light", 15.0), ("moderate", 30.0), ("severe", 45.0)])
+def test_preset_intensities(preset, knots):
+    """MIL-F-8785C low altitude: sigma_w = 0.1 W20 with W20 = 15 / 30 / 45 kt."""
+    cfg = WindConfig(enabled=True, preset=preset)
+    sw = dryden_scales(5.0, cfg.w20_effective_mps)[5]
+    assert sw == pytest.approx(0.1 * knots * KT_MPS, rel=1e-12)
+
+
 # -- one implementation for one vehicle and for a batch ------------------------------------------------------------
 
 @pytest.mark.parametrize("block", [1, 7, 256])
@@ -299,3 +341,9 @@ def test_config_validation():
         build(WindConfig, {"min_airspeed_mps": 0.0}, "test.toml")
     with pytest.raises(ConfigError, match="unknown key"):
         build(WindConfig, {"gusty": True}, "test.toml")
+    with pytest.raises(ConfigError, match="coupling"):
+        build(WindConfig, {"coupling": "magic"}, "test.toml")
+    with pytest.raises(ConfigError, match="mean_profile"):
+        build(WindConfig, {"mean_profile": "power"}, "test.toml")
+    with pytest.raises(ConfigError, match="coupling"):
+        WindConfig(coupling="magic").validate()
