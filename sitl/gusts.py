@@ -33,10 +33,10 @@ The stationary cross-covariance of (z, l) solves (A - rho I) p = -rho h^T: p = r
 ((2 + rho + sqrt 3) / 2, (rho sqrt 3 - 1) / 2), E[l^2] = h p = rho (1 + 2 rho) / (2 (1 + rho)^2), so
 l = p z + d z3 with d^2 = h p - |p|^2 and z3 ~ N(0, 1) independent of z: the joint state (z1, z2, z3) has unit
 covariance, as in `sitl.wind`. Over a step eps = V dt / L, z3+ = m3 . (z1, z2, z3) + l3 . (n_1, n_2, n_own),
-with m3 the third row of T^-1 expm(eps A3) T (T the map to (z, l), A3 the 3 x 3 system) and l3 the third row of
-the Cholesky factor of I - M M^T whose leading block is the w filter's own N: the first two rows are exactly the
-w filter's update, untouched. p is a first-order filter like u. The discretization follows the w filter's cache
-(`sitl.wind` key (dt, V, h)).
+with m3 the third row of T^-1 exp(eps A3) T (T the map to (z, l), A3 the 3 x 3 system; closed form) and l3 the
+third row of the Cholesky factor of I - M M^T whose leading block is the w filter's own N: the first two rows are
+exactly the w filter's update, untouched. p is a first-order filter like u. The discretization follows the w
+filter's cache (`sitl.wind` key (dt, V, h)).
 
 Random numbers: the angular gusts draw 3 normals per step (p, q's and r's own innovations), and 3 for the
 stationary initial state, from a Generator of their own (`AngularGusts`: stream "wind.angular" of the seed), so
@@ -65,35 +65,31 @@ NWA = 35
 
 
 @njit(cache=True)
-def _mm3(A, B):
-    """3 x 3 matrix product."""
-    C = np.zeros((3, 3))
-    for i in range(3):
-        for j in range(3):
-            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
-    return C
+def _j01(x):
+    """(J0, J1)(x) = int_0^1 s^k exp(-x s) ds, k = 0, 1, for any real x (a series near 0)."""
+    if abs(x) < 0.5:
+        j0 = j1 = 0.0
+        term = 1.0                      # (-x)^n / n!
+        n = 0
+        while abs(term) > 1e-18:        # |term| <= 0.5^n / n!: at most 16 terms
+            j0 += term / (n + 1)
+            j1 += term / (n + 2)
+            n += 1
+            term *= -x / n
+        return j0, j1
+    e = math.exp(-x)
+    return -math.expm1(-x) / x, (1.0 - e * (1.0 + x)) / (x * x)
 
 
 @njit(cache=True)
-def expm3(A):
-    """exp(A) of a 3 x 3 matrix: scaling and squaring with an 18-term Taylor series (norm <= 1/4 after scaling:
-    truncation below 1e-25)."""
-    nrm = 0.0
-    for i in range(3):
-        nrm = max(nrm, abs(A[i, 0]) + abs(A[i, 1]) + abs(A[i, 2]))
-    s = 0
-    while nrm > 0.25:
-        nrm *= 0.5
-        s += 1
-    X = A * 0.5 ** s
-    E = np.eye(3)
-    T = np.eye(3)
-    for k in range(1, 19):
-        T = _mm3(T, X) / k
-        E += T
-    for _ in range(s):
-        E = _mm3(E, E)
-    return E
+def lag_transition(eps, rho):
+    """Third row (F31, F32, F33) of exp(eps A3), A3 = [[0, 1, 0], [-1, -2, 0], [rho h, -rho]]: with the w filter's
+    transition M(s) = exp(-s) [[1 + s, s], [-s, 1 - s]], F3j = int_0^eps exp(-rho (eps - s)) rho (h M(s))_j ds and
+    h M(s) = exp(-s) (1/2 + c s, sqrt(3)/2 + c s), c = (1 - sqrt 3) / 2, in closed form."""
+    j0, j1 = _j01((rho - 1.0) * eps)
+    k = rho * math.exp(-eps) * eps
+    ramp = 0.5 * (1.0 - _SQRT3) * eps * (j0 - j1)
+    return k * (0.5 * j0 + ramp), k * (0.5 * _SQRT3 * j0 + ramp), math.exp(-rho * eps)
 
 
 @njit(cache=True)
@@ -111,14 +107,9 @@ def lag_row(eps, rho, m11, m12, m21, m22, n11, n21, n22):
     """(m31, m32, m33, l31, l32, l33, p1, p2, d): the normalized lag state's update over eps = V dt / L given the
     second-order filter's (M, N) of `sitl.wind.second_order_discrete` (module docstring)."""
     p1, p2, d = lag_stationary(rho)
-    A = np.zeros((3, 3))
-    A[0, 1] = eps
-    A[1, 0], A[1, 1] = -eps, -2.0 * eps
-    A[2, 0], A[2, 1], A[2, 2] = 0.5 * rho * eps, 0.5 * _SQRT3 * rho * eps, -rho * eps
-    F = expm3(A)
-    m33 = F[2, 2]
-    m31 = (F[2, 0] + m33 * p1 - (p1 * m11 + p2 * m21)) / d
-    m32 = (F[2, 1] + m33 * p2 - (p1 * m12 + p2 * m22)) / d
+    f31, f32, m33 = lag_transition(eps, rho)
+    m31 = (f31 + m33 * p1 - (p1 * m11 + p2 * m21)) / d
+    m32 = (f32 + m33 * p2 - (p1 * m12 + p2 * m22)) / d
     q02 = -(m11 * m31 + m12 * m32)
     q12 = -(m21 * m31 + m22 * m32)
     q22 = 1.0 - (m31 * m31 + m32 * m32 + m33 * m33)

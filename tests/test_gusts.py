@@ -39,7 +39,8 @@ def test_lag_stationary_solves_lyapunov(rho):
     assert_allclose([p1, p2, p1 * p1 + p2 * p2 + d * d], [P[0, 2], P[1, 2], P[2, 2]], rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.parametrize("eps, rho", [(1e-4, 3.9), (2e-3, 0.3), (0.02, 3.9), (0.02, 38.0), (0.3, 1.0), (1.5, 8.0)])
+@pytest.mark.parametrize("eps, rho", [(1e-4, 3.9), (2e-3, 0.3), (0.02, 3.9), (0.02, 38.0), (0.3, 1.0), (0.3, 1.2),
+                                      (1.5, 8.0), (0.4, 0.01), (2.0, 0.2), (0.05, 400.0)])
 def test_lag_row_is_the_exact_discretization(eps, rho):
     """Transition and noise of the normalized lag state against expm and a Van Loan integral (scipy), and the
     joint state stays at unit covariance (M M^T + L L^T = I)."""
@@ -48,7 +49,7 @@ def test_lag_row_is_the_exact_discretization(eps, rho):
     p1, p2, d = gusts.lag_stationary(rho)
     T = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [p1, p2, d]])
     F = linalg.expm(A3(rho) * eps)
-    assert_allclose(gusts.expm3(A3(rho) * eps), F, rtol=1e-12, atol=1e-14)
+    assert_allclose(gusts.lag_transition(eps, rho), F[2], rtol=1e-12, atol=1e-15)
     assert_allclose(row[0:3], np.linalg.solve(T, F @ T)[2], rtol=1e-9, atol=1e-13)
     E = linalg.expm(np.block([[-A3(rho), B3 @ B3.T], [np.zeros((3, 3)), A3(rho).T]]) * eps)
     Q = np.linalg.solve(T, np.linalg.solve(T, E[3:, 3:].T @ E[:3, 3:]).T)   # T^-1 Q T^-T
@@ -56,13 +57,6 @@ def test_lag_row_is_the_exact_discretization(eps, rho):
     L = np.array([[m[4], 0.0, 0.0], [m[5], m[6], 0.0], row[3:6]])
     assert_allclose(L @ L.T, Q, atol=1e-10)
     assert_allclose(M @ M.T + L @ L.T, np.eye(3), atol=1e-12)
-
-
-def test_expm3_on_random_matrices():
-    rng = np.random.default_rng(SEED)
-    for scale in (1e-3, 0.3, 5.0, 60.0):
-        A = rng.standard_normal((3, 3)) * scale
-        assert_allclose(gusts.expm3(A), linalg.expm(A), rtol=1e-11, atol=1e-14 * max(1.0, np.abs(linalg.expm(A)).max()))
 
 
 # -- the spec's spectra --------------------------------------------------------------------------------------------
