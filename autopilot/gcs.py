@@ -227,6 +227,8 @@ class GcsServer:
         reg("GUID_LS", g.l_s_m2, 1e-4, 100.0, "m^2", "attractive smoothing L_s")
         reg("GUID_CR", g.c_r_m2ps, 0.0, 1000.0, "m^2/s", "repulsive magnitude C_r")
         reg("GUID_LR", g.l_r_m2, 1e-3, 100.0, "m^2", "repulsive width L_r")
+        reg("GUID_AT_VEH", int(g.gradient_at == "vehicle"), 0, 1, "", "potential gradients at the vehicle's position "
+            "(1, the paper's words) or at the guide point (0)", INT32)
         cfg = self.failsafes.cfg if self.failsafes is not None else FailsafeConfig()
         for name, (fname, is_int) in FAILSAFE_PARAMS.items():
             md = {f.name: f.metadata for f in dataclasses.fields(FailsafeConfig)}[fname]
@@ -241,7 +243,7 @@ class GcsServer:
         c.takeoff_alt_m = float(p("MIS_TAKEOFF_ALT"))
         c.guidance_enabled = bool(p("GUID_ENABLE"))
         c.guidance_cfg = GuidanceConfig(float(p("GUID_CS")), float(p("GUID_LS")), float(p("GUID_CR")),
-                                        float(p("GUID_LR")))
+                                        float(p("GUID_LR")), "vehicle" if p("GUID_AT_VEH") else "guide")
 
     def _param_changed(self, name, value):
         if name.startswith(("MIS_", "GUID_")):

@@ -4,18 +4,32 @@
     U_r = C_r exp(-|e_o|^2 / L_r)            e_o = p - p_obstacle    (repulsive, one per obstacle)
     v_d = -grad U_s - sum grad U_r,          p_d = integral of v_d dt
 
-Decisions (EQUATIONS.md leaves them open; docs/reproduction.md): the target is the moving reference point; the
-gradient is evaluated at the guide point p_d itself, so p_d is a smooth kinematic reference that the vehicle's
-disturbances do not feed back into (the controllers' tracking of it is what ISE measures); obstacles are vertical
-cylinders (fence exclusion circles), so e_o is horizontal; p_d is integrated with classical RK4 over T_s using the
-target's motion, and a_d = dv_d/dt is the exact derivative along the motion, so p_d, v_d, a_d are continuous.
+Where the gradients are evaluated (`GuidanceConfig.gradient_at`, open in the paper's equations; docs/scenarios.md):
+
+* "guide" (default): at the guide point p_d itself, so p_d is a smooth kinematic reference that the vehicle's
+  disturbances do not feed back into (the controllers' tracking of it is what ISE measures); p_d is integrated
+  with classical RK4 over T_s using the target's motion, and a_d = dv_d/dt is the exact derivative along the
+  guide point's motion, so p_d, v_d, a_d are continuous.
+* "vehicle": at the vehicle's current position, as the paper's words have it (e_p and e_o are the distances
+  "between the target / the obstacle and current positions"): v_d = -grad U(p_vehicle), p_d = integral of v_d.
+  Over a step the last measured position is held (the target moves, Simpson's rule, exact for the held
+  position); a_d is the same Jacobian form along the vehicle's motion, its velocity the backward difference of
+  the measured positions. The reference now depends on the vehicle, so it needs the position at every sample
+  (a ConfigError otherwise: one shared reference for many vehicles cannot fly it).
+
+Other decisions: the target is the moving reference point; obstacles are vertical cylinders (fence exclusion
+circles), so e_o is horizontal.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
-from l1quad.config import param
+import dataclasses
+
+from l1quad.config import ConfigError, param
+
+GRADIENT_AT = ("guide", "vehicle")
 
 
 @dataclass(frozen=True)
@@ -25,6 +39,15 @@ class GuidanceConfig:
     l_s_m2: float = param(1.0, 1e-4, 100.0, "m^2", "attractive smoothing near the target")
     c_r_m2ps: float = param(4.0, 0.0, 1000.0, "m^2/s", "repulsive magnitude C_r")
     l_r_m2: float = param(2.0, 1e-3, 100.0, "m^2", "repulsive width L_r")
+    gradient_at: str = dataclasses.field(default="guide", metadata={
+        "choices": GRADIENT_AT, "unit": "", "lo": None, "hi": None,
+        "doc": "where the potential's gradients are evaluated: guide (the guide point p_d) or vehicle (the "
+               "vehicle's current position, the paper's words)"})
+
+    def validate(self) -> None:
+        """Raise ConfigError when gradient_at is not one of GRADIENT_AT."""
+        if self.gradient_at not in GRADIENT_AT:
+            raise ConfigError(f"gradient_at = {self.gradient_at!r} is not one of {', '.join(GRADIENT_AT)}")
 
 
 def velocity(p, target, cfg: GuidanceConfig, obstacles) -> tuple:
@@ -71,24 +94,45 @@ class GuidedReference:
         self.obstacles = list(obstacles)
         self.p = tuple(start)
         self.t = None
+        self.at_vehicle = cfg.gradient_at == "vehicle"
+        self._last_vehicle = None
 
     def _v(self, p, t):
         tp = self.target.sample(t, self._vehicle)[0]
         return velocity(p, tp, self.cfg, self.obstacles)
 
     def sample(self, t_s: float, vehicle_pos=None):
-        """(p_d, v_d, a_d, psi_d) of the guide point; the target sees the guide point as its 'vehicle'."""
+        """(p_d, v_d, a_d, psi_d) of the guide point; the target sees the guide point as its 'vehicle'.
+        `vehicle_pos` (Z-up, m): the measured position, needed by gradient_at = "vehicle" (module docstring)."""
+        if self.at_vehicle and vehicle_pos is None:
+            raise ConfigError("guidance.gradient_at = \"vehicle\" evaluates the potential at each vehicle's own "
+                              "position, so its reference needs that vehicle's position at every step; a reference "
+                              "shared by many vehicles (l1quad sweep) cannot fly it: fly the scenario with "
+                              "l1quad run (--in-process or across the processes)")
         self._vehicle = self.p
-        if self.t is not None and t_s > self.t:
-            h = t_s - self.t
-            p, t0 = self.p, self.t
-            k1 = self._v(p, t0)
-            k2 = self._v(tuple(p[i] + 0.5 * h * k1[i] for i in range(3)), t0 + 0.5 * h)
-            k3 = self._v(tuple(p[i] + 0.5 * h * k2[i] for i in range(3)), t0 + 0.5 * h)
-            k4 = self._v(tuple(p[i] + h * k3[i] for i in range(3)), t0 + h)
-            self.p = tuple(p[i] + h / 6.0 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(3))
+        prev = self.t
+        if prev is not None and t_s > prev:
+            h = t_s - prev
+            p = self.p
+            if self.at_vehicle:     # gradient at the last measured position, held over the step
+                x = self._last_vehicle
+                k1, k2, k4 = self._v(x, prev), self._v(x, prev + 0.5 * h), self._v(x, prev + h)
+                self.p = tuple(p[i] + h / 6.0 * (k1[i] + 4 * k2[i] + k4[i]) for i in range(3))
+            else:
+                k1 = self._v(p, prev)
+                k2 = self._v(tuple(p[i] + 0.5 * h * k1[i] for i in range(3)), prev + 0.5 * h)
+                k3 = self._v(tuple(p[i] + 0.5 * h * k2[i] for i in range(3)), prev + 0.5 * h)
+                k4 = self._v(tuple(p[i] + h * k3[i] for i in range(3)), prev + h)
+                self.p = tuple(p[i] + h / 6.0 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(3))
         self.t = t_s
         tp, tv, _ta, yaw = self.target.sample(t_s, self.p)
-        v = velocity(self.p, tp, self.cfg, self.obstacles)
-        a = acceleration(self.p, tp, tv, v, self.cfg, self.obstacles)
-        return self.p, v, a, yaw
+        if not self.at_vehicle:
+            v = velocity(self.p, tp, self.cfg, self.obstacles)
+            return self.p, v, acceleration(self.p, tp, tv, v, self.cfg, self.obstacles), yaw
+        x = tuple(float(c) for c in vehicle_pos)
+        last = self._last_vehicle
+        moving = tuple((x[i] - last[i]) / (t_s - prev) for i in range(3)) if (
+            last is not None and prev is not None and t_s > prev) else (0.0, 0.0, 0.0)
+        self._last_vehicle = x
+        v = velocity(x, tp, self.cfg, self.obstacles)
+        return self.p, v, acceleration(x, tp, tv, moving, self.cfg, self.obstacles), yaw

@@ -55,7 +55,7 @@ def scenario_plans(sc):
     fence = fence_plan(sc.obstacles)
     g = guidance_config(sc)
     params = {"MIS_TIMED": 1, "GUID_ENABLE": 1, "GUID_CS": g.c_s_mps, "GUID_LS": g.l_s_m2, "GUID_CR": g.c_r_m2ps,
-              "GUID_LR": g.l_r_m2}
+              "GUID_LR": g.l_r_m2, "GUID_AT_VEH": int(g.gradient_at == "vehicle")}
     return mission, fence, params
 
 

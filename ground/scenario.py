@@ -28,6 +28,7 @@ from pathlib import Path
 
 from l1quad.config import ConfigError, build, load_toml, param
 from l1quad.faults import FaultsConfig
+from autopilot.guidance import GuidanceConfig
 from autopilot.params import ControllerParams
 from sitl.sim import SimConfig
 from sitl.vehicle import VehicleConfig
@@ -177,6 +178,7 @@ def from_mapping(raw: dict, source: str) -> Scenario:
         obstacles.append(build(Obstacle, o, source, prefix=f"obstacles[{i}]."))
     if raw.get("guidance") is not None and not isinstance(raw["guidance"], dict):
         raise ConfigError(f"{source}: guidance must be a table")
+    build(GuidanceConfig, raw.get("guidance") or {}, source, prefix="guidance.")  # checked now, used by the plans
     return Scenario(name=str(name), description=str(raw.get("description", "")), path=source,
                     duration_s=float(duration), seed=int(seed), sim=sim, vehicle=vehicle, autopilot=autopilot,
                     reference=reference, obstacles=tuple(obstacles), scoring=scoring, raw=raw, faults=faults)
