@@ -145,6 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
         sweep_cmd = None
     if sweep_cmd is not None and hasattr(sweep_cmd, "add_parser"):
         sweep_cmd.add_parser(sub)
+        from . import calibrate as calibrate_cmd
+        calibrate_cmd.add_parser(sub)
     rp = sub.add_parser("report", help="fly the paper's scenarios and write the reproduction report")
     rp.add_argument("--out", default="docs", help="folder of reproduction.md and its figures (default docs)")
     rp.add_argument("--seeds", type=int, default=10, help="seeds for the scenario-1 statistics (default 10)")
