@@ -11,9 +11,11 @@ wind acts on the vehicle. The protocol:
    a candidate touches is set by every candidate (`BASE`), so the fit does not depend on what
    scenarios/wind.toml ships.
 2. Fit: the free parameters minimize the sum of squared log ratios of our 10-seed means to the paper's four cells
-   WITHOUT L1 (STC and NFTSTC, ISE and IAE), with scipy.optimize (bounded Brent for one parameter, bounded
-   Nelder-Mead in the unit square for two) on `ground.sweep.sweep` of those two controllers. Every evaluation
-   flies the same seeds (common random numbers), so the objective is a smooth function of the parameters.
+   WITHOUT L1 (STC and NFTSTC, ISE and IAE), with scipy.optimize on `ground.sweep.sweep` of those two
+   controllers: one parameter, an 8-point grid over its range brackets the best region and bounded Brent refines
+   it; two, a 3 x 3 grid picks the start of a bounded Nelder-Mead in the unit square. A point where a run
+   diverges costs FAILED_COST. Every evaluation flies the same seeds (common random numbers), so the objective is
+   a smooth function of the parameters where nothing diverges.
 3. Predict: at each candidate's optimum the four controllers fly the same seeds; the L1 rows are predictions,
    never fitted, and the per-seed rankings are counted.
 4. Choose: among the physically sane optima (`sanity`: W20 within MIL-F-8785C's low-altitude intensities, up
@@ -47,17 +49,17 @@ from .paper import METRICS, NAMES, ORDER, TABLE3, WITHOUT_L1
 SEVERE_W20_MPS = PRESETS_W20_MPS["severe"]
 K_MAX = 2.0                        # 1/s: a linear-drag relaxation time of at least 0.5 s
 FAILED_COST = 100.0                # a candidate point where a run diverges
+GRID_1D = 8                        # grid points that bracket a one-parameter fit
 BASE = {"enabled": True, "turbulence": True, "preset": "", "w20_mps": 0.0, "mean_speed_mps": 0.0,
         "mean_from_deg": 0.0, "mean_profile": "constant", "coupling": "drag", "gain_per_s": 1.0, "angular": True}
 
 
 @dataclass(frozen=True)
 class Free:
-    """A fitted [sim.wind] key: bounds, starting point, unit."""
+    """A fitted [sim.wind] key: bounds and unit."""
     key: str
     lo: float
     hi: float
-    start: float
     unit: str
 
 
@@ -88,21 +90,21 @@ class Model:
 
 MODELS = (
     Model("drag", "quadratic drag on the air-relative velocity, turbulence only (the previous calibration)",
-          {"coupling": "drag"}, (Free("w20_mps", 10.0, 45.0, 33.0, "m/s"),)),
+          {"coupling": "drag"}, (Free("w20_mps", 10.0, 45.0, "m/s"),)),
     Model("drag-mean", "quadratic drag, turbulence and a constant mean wind", {"coupling": "drag"},
-          (Free("w20_mps", 10.0, 45.0, 25.0, "m/s"), Free("mean_speed_mps", 0.0, 20.0, 6.0, "m/s"))),
+          (Free("w20_mps", 10.0, 45.0, "m/s"), Free("mean_speed_mps", 0.0, 20.0, "m/s"))),
     Model("drag-mil", "quadratic drag, MIL-F-8785C wind: log-profile mean with the 20-ft wind W20",
-          {"coupling": "drag"}, (Free("w20_mps", 3.0, 45.0, 15.0, "m/s"),), mil_mean=True),
+          {"coupling": "drag"}, (Free("w20_mps", 3.0, 45.0, "m/s"),), mil_mean=True),
     Model("channels", "Dryden outputs as d_p, d_eta as they are (k = 1 1/s), no mean wind",
-          {"coupling": "channels"}, (Free("w20_mps", 1.0, 15.0, 5.5, "m/s"),)),
+          {"coupling": "channels"}, (Free("w20_mps", 1.0, 15.0, "m/s"),)),
     Model("channels-mean", "channels (k = 1 1/s), turbulence and a constant mean wind", {"coupling": "channels"},
-          (Free("w20_mps", 1.0, 15.0, 5.0, "m/s"), Free("mean_speed_mps", 0.0, 20.0, 5.0, "m/s"))),
+          (Free("w20_mps", 1.0, 15.0, "m/s"), Free("mean_speed_mps", 0.0, 20.0, "m/s"))),
     Model("channels-mil", "channels, MIL-F-8785C wind (log-profile mean, 20-ft wind W20), one scale k",
-          {"coupling": "channels"}, (Free("w20_mps", 2.0, 30.0, 8.0, "m/s"), Free("gain_per_s", 0.02, 3.0, 0.6, "1/s")),
+          {"coupling": "channels"}, (Free("w20_mps", 2.0, 30.0, "m/s"), Free("gain_per_s", 0.02, 3.0, "1/s")),
           mil_mean=True),
 ) + tuple(
     Model(f"channels-mil-{p}", f"channels, MIL-F-8785C {p} wind (W20 = {kt} kt, log-profile mean), one scale k",
-          {"coupling": "channels", "preset": p}, (Free("gain_per_s", 0.02, 3.0, 0.5, "1/s"),), mil_mean=True)
+          {"coupling": "channels", "preset": p}, (Free("gain_per_s", 0.02, 3.0, "1/s"),), mil_mean=True)
     for p, kt in (("light", 15), ("moderate", 30), ("severe", 45)))
 CALM = Model("calm", "no wind (the undisturbed circle of the same scenario)", {"enabled": False})
 
@@ -192,22 +194,31 @@ def fit(model: Model, ev: Evaluator, log=print) -> dict:
         log(f"  {model.name}: " + ", ".join(f"{f.key} {v:.4g}" for f, v in zip(free, x)) + f" -> cost {c:.5f}")
         return c
 
-    if len(free) == 1:
-        f = free[0]
-        r = optimize.minimize_scalar(lambda v: cost_at([v]), bounds=(f.lo, f.hi), method="bounded",
-                                     options={"xatol": 2e-3 * (f.hi - f.lo), "maxiter": 30})
-        x = [float(r.x)]
-    elif len(free) == 2:
-        lo = [f.lo for f in free]
-        span = [f.hi - f.lo for f in free]
-        u0 = [(f.start - f.lo) / (f.hi - f.lo) for f in free]
-        simplex = [u0, [u0[0] + 0.1, u0[1]], [u0[0], u0[1] + 0.1]]
-        r = optimize.minimize(lambda u: cost_at([lo[i] + span[i] * u[i] for i in range(2)]), u0,
-                              method="Nelder-Mead", bounds=[(0.0, 1.0)] * 2,
+    lo = [f.lo for f in free]
+    span = [f.hi - f.lo for f in free]
+
+    def at(u):
+        return [lo[i] + span[i] * float(u[i]) for i in range(len(free))]
+    x = []
+    if len(free) == 1:      # a grid brackets the best region (a diverging range is a flat plateau), then Brent
+        grid = [i / (GRID_1D - 1) for i in range(GRID_1D)]
+        costs = [cost_at(at([u])) for u in grid]
+        i = min(range(GRID_1D), key=costs.__getitem__)
+        x = at([grid[i]])
+        if costs[i] < FAILED_COST:
+            a, b = grid[max(i - 1, 0)], grid[min(i + 1, GRID_1D - 1)]
+            r = optimize.minimize_scalar(lambda u: cost_at(at([u])), bounds=(a, b), method="bounded",
+                                         options={"xatol": 2e-3, "maxiter": 25})
+            if r.fun <= costs[i]:
+                x = at([r.x])
+    elif len(free) == 2:    # a 3 x 3 grid picks the start, then Nelder-Mead in the unit square
+        grid = [(a / 2, b / 2) for a in range(3) for b in range(3)]
+        u0 = min(grid, key=lambda u: cost_at(at(u)))
+        d = [-0.1 if c > 0.5 else 0.1 for c in u0]
+        simplex = [u0, (u0[0] + d[0], u0[1]), (u0[0], u0[1] + d[1])]
+        r = optimize.minimize(lambda u: cost_at(at(u)), u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * 2,
                               options={"initial_simplex": simplex, "xatol": 2e-3, "fatol": 1e-5, "maxfev": 45})
-        x = [lo[i] + span[i] * float(r.x[i]) for i in range(2)]
-    else:
-        x = []
+        x = at(r.x)
     res = ev(model, x, CONTROLLERS)
     m = means(res)
     return {"name": model.name, "description": model.description,
@@ -217,7 +228,9 @@ def fit(model: Model, ev: Evaluator, log=print) -> dict:
             "rows": {c: {"ise": m[c][0], "iae": m[c][1], "ise_seeds": res[c]["ise"], "iae_seeds": res[c]["iae"],
                          "diverged": res[c]["diverged"]} for c in CONTROLLERS},
             "residual_pct": {c: [100.0 * (m[c][j] / TABLE3[c][j] - 1.0) for j in range(2)] for c in CONTROLLERS},
-            "rankings": rankings(res), "seeds": len(ev.seeds), "insane": sanity(model, x)}
+            "rankings": rankings(res), "seeds": len(ev.seeds),
+            "insane": sanity(model, x) + (["runs diverge at every point tried"] if fit_cost(res) >= FAILED_COST
+                                          else [])}
 
 
 def choose(results: list[dict]) -> tuple[dict | None, str]:

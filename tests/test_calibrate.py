@@ -24,7 +24,7 @@ def synthetic(scale: dict, n: int = 4) -> dict:
 def test_every_candidate_sets_every_calibrated_key():
     """The fit must not depend on what scenarios/wind.toml ships: each candidate sets all of BASE."""
     for m in cal.MODELS:
-        x = [f.start for f in m.free]
+        x = [0.5 * (f.lo + f.hi) for f in m.free]
         w = m.wind(x)
         assert set(cal.BASE) <= set(w)
         assert len(m.free) <= 3
