@@ -13,7 +13,8 @@ wind acts on the vehicle. The protocol:
 2. Fit: the free parameters minimize the sum of squared log ratios of our 10-seed means to the paper's four cells
    WITHOUT L1 (STC and NFTSTC, ISE and IAE), with scipy.optimize on `ground.sweep.sweep` of those two
    controllers: one parameter, an 8-point grid over its range brackets the best region and bounded Brent refines
-   it; two, a 3 x 3 grid picks the start of a bounded Nelder-Mead in the unit square. A point where a run
+   it; two, a 4 x 4 grid picks the start of a bounded Nelder-Mead, restarted once from its result. A positive
+   scale (W20, k) is searched on a logarithmic axis, a mean wind from 0 on a linear one. A point where a run
    diverges costs FAILED_COST. Every evaluation flies the same seeds (common random numbers), so the objective is
    a smooth function of the parameters where nothing diverges.
 3. Predict: at each candidate's optimum the four controllers fly the same seeds; the L1 rows are predictions,
@@ -50,6 +51,7 @@ SEVERE_W20_MPS = PRESETS_W20_MPS["severe"]
 K_MAX = 2.0                        # 1/s: a linear-drag relaxation time of at least 0.5 s
 FAILED_COST = 100.0                # a candidate point where a run diverges
 GRID_1D = 8                        # grid points that bracket a one-parameter fit
+GRID_2D = 4                        # grid points per axis that start a two-parameter fit
 BASE = {"enabled": True, "turbulence": True, "preset": "", "w20_mps": 0.0, "mean_speed_mps": 0.0,
         "mean_from_deg": 0.0, "mean_profile": "constant", "coupling": "drag", "gain_per_s": 1.0, "angular": True}
 
@@ -194,11 +196,9 @@ def fit(model: Model, ev: Evaluator, log=print) -> dict:
         log(f"  {model.name}: " + ", ".join(f"{f.key} {v:.4g}" for f, v in zip(free, x)) + f" -> cost {c:.5f}")
         return c
 
-    lo = [f.lo for f in free]
-    span = [f.hi - f.lo for f in free]
-
-    def at(u):
-        return [lo[i] + span[i] * float(u[i]) for i in range(len(free))]
+    def at(u):          # the unit cube onto the bounds: logarithmic for a positive scale, linear from 0
+        return [f.lo * (f.hi / f.lo) ** float(v) if f.lo > 0 else f.lo + (f.hi - f.lo) * float(v)
+                for f, v in zip(free, u)]
     x = []
     if len(free) == 1:      # a grid brackets the best region (a diverging range is a flat plateau), then Brent
         grid = [i / (GRID_1D - 1) for i in range(GRID_1D)]
@@ -211,14 +211,16 @@ def fit(model: Model, ev: Evaluator, log=print) -> dict:
                                          options={"xatol": 2e-3, "maxiter": 25})
             if r.fun <= costs[i]:
                 x = at([r.x])
-    elif len(free) == 2:    # a 3 x 3 grid picks the start, then Nelder-Mead in the unit square
-        grid = [(a / 2, b / 2) for a in range(3) for b in range(3)]
-        u0 = min(grid, key=lambda u: cost_at(at(u)))
-        d = [-0.1 if c > 0.5 else 0.1 for c in u0]
-        simplex = [u0, (u0[0] + d[0], u0[1]), (u0[0], u0[1] + d[1])]
-        r = optimize.minimize(lambda u: cost_at(at(u)), u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * 2,
-                              options={"initial_simplex": simplex, "xatol": 2e-3, "fatol": 1e-5, "maxfev": 45})
-        x = at(r.x)
+    elif len(free) == 2:    # a grid picks the start, then Nelder-Mead in the unit square, restarted once
+        n = GRID_2D - 1
+        u = min(((a / n, b / n) for a in range(GRID_2D) for b in range(GRID_2D)), key=lambda u: cost_at(at(u)))
+        for size, fev in ((0.12, 40), (0.05, 20)):
+            d = [-size if c > 0.5 else size for c in u]
+            r = optimize.minimize(lambda v: cost_at(at(v)), u, method="Nelder-Mead", bounds=[(0.0, 1.0)] * 2,
+                                  options={"initial_simplex": [u, (u[0] + d[0], u[1]), (u[0], u[1] + d[1])],
+                                           "xatol": 2e-3, "fatol": 1e-5, "maxfev": fev})
+            u = tuple(float(v) for v in r.x)
+        x = at(u)
     res = ev(model, x, CONTROLLERS)
     m = means(res)
     return {"name": model.name, "description": model.description,
