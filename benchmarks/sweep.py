@@ -1,7 +1,8 @@
 """Sweep throughput: simulated vehicle-seconds per wall second of `l1quad sweep`, and where a batch spends its time.
 
 Run: .venv/bin/python benchmarks/sweep.py            (200 seeds of the 90 s wind scenario on 2 local workers)
-     options: --seeds A-B, --duration S, --workers N, --controller NAME, --no-profile, --json FILE
+     options: --seeds A-B, --duration S, --workers N, --controller NAME, --set KEY=VALUE (the scenario, e.g.
+              another wind model), --no-profile, --json FILE
 
 Figures:
 * campaign: `ground.sweep.sweep` over the seeds (the work of `l1quad sweep` without its start-up, results file and
@@ -25,9 +26,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
-def campaign(seeds, duration_s, workers, controller) -> dict:
+def campaign(seeds, duration_s, workers, controller, sets=()) -> dict:
     from ground import scenario as scen, sweep
-    sc = scen.load("wind", [], duration_s=duration_s)
+    sc = scen.load("wind", list(sets), duration_s=duration_s)
     sweep.warm_up(sc, controller)
     t0 = time.perf_counter()
     rows, info = sweep.sweep(sc, [controller], seeds, workers=workers)
@@ -39,14 +40,14 @@ def campaign(seeds, duration_s, workers, controller) -> dict:
             "diverged": sum(1 for r in rows if r["diverged"])}
 
 
-def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc") -> dict:
+def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc", sets=()) -> dict:
     """µs per vehicle-step of each part of `run_batch` (kernels wrapped with timers)."""
     from autopilot import control as ctl
     from ground import scenario as scen, sweep
     from sitl import dynamics as dyn
     from sitl import sim as simmod
 
-    sc = scen.load("wind", [], duration_s=duration_s)
+    sc = scen.load("wind", list(sets), duration_s=duration_s)
     sweep.run_batch(sc, controller, [1])
     acc = {"plant dyn.step": 0.0, "controller ctl.step": 0.0, "wind sim.wind_inputs": 0.0,
            "truth dyn.observe": 0.0}
@@ -76,9 +77,9 @@ def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc
     return {"batch": n, "duration_s": duration_s, "us_per_vehicle_step": out}
 
 
-def batch_scaling(duration_s: float = 5.0, controller: str = "l1-nftstc") -> dict:
+def batch_scaling(duration_s: float = 5.0, controller: str = "l1-nftstc", sets=()) -> dict:
     from ground import scenario as scen, sweep
-    sc = scen.load("wind", [], duration_s=duration_s)
+    sc = scen.load("wind", list(sets), duration_s=duration_s)
     sweep.run_batch(sc, controller, [1])
     out = {}
     for n in (1, 10, 100):
@@ -95,22 +96,24 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=90.0, help="simulated seconds per run (default 90)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local worker processes")
     ap.add_argument("--controller", default="l1-nftstc")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a value of the wind scenario, e.g. --set wind.coupling='\"drag\"'")
     ap.add_argument("--no-profile", action="store_true", help="only the campaign")
     ap.add_argument("--json", help="write the figures to this file")
     args = ap.parse_args(argv)
     from ground.sweep import parse_seeds
     seeds = parse_seeds(args.seeds)
     result = {}
-    c = result["campaign"] = campaign(seeds, args.duration, args.workers, args.controller)
+    c = result["campaign"] = campaign(seeds, args.duration, args.workers, args.controller, args.set)
     print(f"sweep {c['scenario']} {c['controller']}: {c['seeds']} seeds x {c['duration_s']:g} s on {c['workers']} "
           f"workers ({c['batches']} batches): {c['wall_s']:.2f} s wall, {c['vehicle_s_per_wall_s']:.0f} "
           f"vehicle-s per s ({c['vehicle_s_per_wall_s_per_worker']:.0f} per worker), {c['diverged']} diverged")
     if not args.no_profile:
-        p = result["profile"] = profile(controller=args.controller)
+        p = result["profile"] = profile(controller=args.controller, sets=args.set)
         print(f"one batch of {p['batch']} vehicles, µs per vehicle-step:")
         for k, v in p["us_per_vehicle_step"].items():
             print(f"  {k:52s} {v:7.2f}")
-        s = result["batch_scaling"] = batch_scaling(controller=args.controller)
+        s = result["batch_scaling"] = batch_scaling(controller=args.controller, sets=args.set)
         print("one process, vehicle-s per s by batch size: " +
               ", ".join(f"{n}: {v:.0f}" for n, v in s["vehicle_s_per_wall_s_one_process"].items()))
     if args.json:
