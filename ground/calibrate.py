@@ -13,9 +13,10 @@ wind acts on the vehicle. The protocol:
 2. Fit: the free parameters minimize the sum of squared log ratios of our 10-seed means to the paper's four cells
    WITHOUT L1 (STC and NFTSTC, ISE and IAE), with scipy.optimize on `ground.sweep.sweep` of those two
    controllers: one parameter, an 8-point grid over its range brackets the best region and bounded Brent refines
-   it; two, a 4 x 4 grid picks the start of a bounded Nelder-Mead, restarted once from its result. A positive
-   scale (W20, k) is searched on a logarithmic axis, a mean wind from 0 on a linear one. A point where a run
-   diverges costs FAILED_COST. Every evaluation flies the same seeds (common random numbers), so the objective is
+   it; two, the same line search (6 points) for the second parameter at each of 6 values of the first (the
+   profile, robust in the long valleys where intensity and scale trade off), then Nelder-Mead polishes the best.
+   A positive scale (W20, k) is searched on a logarithmic axis, a mean wind from 0 on a linear one. A point where
+   a run diverges costs FAILED_COST. Every evaluation flies the same seeds (common random numbers), so the objective is
    a smooth function of the parameters where nothing diverges.
 3. Predict: at each candidate's optimum the four controllers fly the same seeds; the L1 rows are predictions,
    never fitted, and the per-seed rankings are counted.
@@ -51,7 +52,7 @@ SEVERE_W20_MPS = PRESETS_W20_MPS["severe"]
 K_MAX = 2.0                        # 1/s: a linear-drag relaxation time of at least 0.5 s
 FAILED_COST = 100.0                # a candidate point where a run diverges
 GRID_1D = 8                        # grid points that bracket a one-parameter fit
-GRID_2D = 4                        # grid points per axis that start a two-parameter fit
+GRID_2D = 6                        # grid points of each axis of a two-parameter fit's profile
 BASE = {"enabled": True, "turbulence": True, "preset": "", "w20_mps": 0.0, "mean_speed_mps": 0.0,
         "mean_from_deg": 0.0, "mean_profile": "constant", "coupling": "drag", "gain_per_s": 1.0, "angular": True}
 
@@ -199,28 +200,22 @@ def fit(model: Model, ev: Evaluator, log=print) -> dict:
     def at(u):          # the unit cube onto the bounds: logarithmic for a positive scale, linear from 0
         return [f.lo * (f.hi / f.lo) ** float(v) if f.lo > 0 else f.lo + (f.hi - f.lo) * float(v)
                 for f, v in zip(free, u)]
-    x = []
-    if len(free) == 1:      # a grid brackets the best region (a diverging range is a flat plateau), then Brent
-        grid = [i / (GRID_1D - 1) for i in range(GRID_1D)]
-        costs = [cost_at(at([u])) for u in grid]
-        i = min(range(GRID_1D), key=costs.__getitem__)
-        x = at([grid[i]])
-        if costs[i] < FAILED_COST:
-            a, b = grid[max(i - 1, 0)], grid[min(i + 1, GRID_1D - 1)]
-            r = optimize.minimize_scalar(lambda u: cost_at(at([u])), bounds=(a, b), method="bounded",
-                                         options={"xatol": 2e-3, "maxiter": 25})
-            if r.fun <= costs[i]:
-                x = at([r.x])
-    elif len(free) == 2:    # a grid picks the start, then Nelder-Mead in the unit square, restarted once
-        n = GRID_2D - 1
-        u = min(((a / n, b / n) for a in range(GRID_2D) for b in range(GRID_2D)), key=lambda u: cost_at(at(u)))
-        for size, fev in ((0.12, 40), (0.05, 20)):
-            d = [-size if c > 0.5 else size for c in u]
+    if len(free) == 1:
+        x = at([_line_search(lambda u: cost_at(at([u])), GRID_1D)[0]])
+    elif len(free) == 2:    # the profile: the best second parameter for each first one on a grid, then polished
+        def best_second(u0):
+            u1, c = _line_search(lambda u: cost_at(at([u0, u])), GRID_2D)
+            return c, (u0, u1)
+        c, u = min(best_second(i / (GRID_2D - 1)) for i in range(GRID_2D))
+        if c < FAILED_COST:
+            d = [-0.05 if v > 0.5 else 0.05 for v in u]
             r = optimize.minimize(lambda v: cost_at(at(v)), u, method="Nelder-Mead", bounds=[(0.0, 1.0)] * 2,
                                   options={"initial_simplex": [u, (u[0] + d[0], u[1]), (u[0], u[1] + d[1])],
-                                           "xatol": 2e-3, "fatol": 1e-5, "maxfev": fev})
-            u = tuple(float(v) for v in r.x)
+                                           "xatol": 2e-3, "fatol": 1e-5, "maxfev": 20})
+            u = tuple(float(v) for v in r.x) if r.fun <= c else u
         x = at(u)
+    else:
+        x = []
     res = ev(model, x, CONTROLLERS)
     m = means(res)
     return {"name": model.name, "description": model.description,
@@ -233,6 +228,21 @@ def fit(model: Model, ev: Evaluator, log=print) -> dict:
             "rankings": rankings(res), "seeds": len(ev.seeds),
             "insane": sanity(model, x) + (["runs diverge at every point tried"] if fit_cost(res) >= FAILED_COST
                                           else [])}
+
+
+def _line_search(cost, n: int) -> tuple[float, float]:
+    """(u, cost) minimizing cost over [0, 1]: an n-point grid brackets the best region (a diverging range is a
+    flat plateau at FAILED_COST), bounded Brent refines it."""
+    from scipy import optimize
+
+    grid = [i / (n - 1) for i in range(n)]
+    costs = [cost(u) for u in grid]
+    i = min(range(n), key=costs.__getitem__)
+    if costs[i] >= FAILED_COST:
+        return grid[i], costs[i]
+    r = optimize.minimize_scalar(cost, bounds=(grid[max(i - 1, 0)], grid[min(i + 1, n - 1)]), method="bounded",
+                                 options={"xatol": 2e-3, "maxiter": 12})
+    return (float(r.x), float(r.fun)) if r.fun <= costs[i] else (grid[i], costs[i])
 
 
 def choose(results: list[dict]) -> tuple[dict | None, str]:
