@@ -18,8 +18,9 @@ wind acts on the vehicle. The protocol:
    A positive scale (W20, k) is searched on a logarithmic axis, a mean wind from 0 on a linear one. A point where
    a run diverges costs FAILED_COST. Every evaluation flies the same seeds (common random numbers), so the objective is
    a smooth function of the parameters where nothing diverges.
-3. Predict: at each candidate's optimum the four controllers fly the same seeds; the L1 rows are predictions,
-   never fitted, and the per-seed rankings are counted.
+3. Predict: at each candidate's optimum, rounded to 4 significant digits (what the scenario file ships), the four
+   controllers fly the same seeds; the L1 rows are predictions, never fitted, and the per-seed rankings are
+   counted.
 4. Choose: among the physically sane optima (`sanity`: W20 within MIL-F-8785C's low-altitude intensities, up
    to "severe" 45 kt; k at most `K_MAX`; a free mean wind not above W20), the smallest fit cost; the L1 rows do
    not enter the choice. Within 1 % of the best cost, fewer free parameters win.
@@ -53,6 +54,7 @@ K_MAX = 2.0                        # 1/s: a linear-drag relaxation time of at le
 FAILED_COST = 100.0                # a candidate point where a run diverges
 GRID_1D = 8                        # grid points that bracket a one-parameter fit
 GRID_2D = 6                        # grid points of each axis of a two-parameter fit's profile
+DIGITS = 4                         # significant digits of a fitted value (the optimum is evaluated rounded)
 BASE = {"enabled": True, "turbulence": True, "preset": "", "w20_mps": 0.0, "mean_speed_mps": 0.0,
         "mean_from_deg": 0.0, "mean_profile": "constant", "coupling": "drag", "gain_per_s": 1.0, "angular": True}
 
@@ -216,6 +218,7 @@ def fit(model: Model, ev: Evaluator, log=print) -> dict:
         x = at(u)
     else:
         x = []
+    x = [float(f"{v:.{DIGITS}g}") for v in x]      # what the scenario file ships, exactly
     res = ev(model, x, CONTROLLERS)
     m = means(res)
     return {"name": model.name, "description": model.description,
@@ -292,11 +295,11 @@ def scenario_block(doc: dict) -> str:
     r = next(m for m in doc["models"] if m["name"] == doc["chosen"])
     fitted = ", ".join(f"{k} = {v:.4g}" for k, v in r["x"].items()) or "nothing"
     lines = ["[sim.wind]",
-             f"# calibrated by `{doc['command']}` (docs/calibration.json, docs/reproduction.md): candidate "
-             f"\"{r['name']}\"",
-             f"# ({r['description']}); fitted {fitted} to the 10-seed means of the rows WITHOUT L1 only",
-             "# (STC and NFTSTC, ISE and IAE); the L1 rows are predictions."]
-    lines += [f"{k} = {_toml(v) if not isinstance(v, float) else format(v, '.6g')}" for k, v in r["wind"].items()]
+             f"# calibrated by `{doc['command']}` (docs/calibration.json, docs/reproduction.md):",
+             f"# candidate \"{r['name']}\", {r['description']};",
+             f"# fitted {fitted} to the {len(doc['seeds'])}-seed means of the rows WITHOUT L1 only (STC and NFTSTC,",
+             "# ISE and IAE); the L1 rows are predictions."]
+    lines += [f"{k} = {_toml(v) if not isinstance(v, float) else repr(v)}" for k, v in r["wind"].items()]
     return "\n".join(lines) + "\n"
 
 

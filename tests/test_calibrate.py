@@ -109,7 +109,8 @@ def test_write_scenario_replaces_the_wind_table(tmp_path):
     model = next(m for m in cal.MODELS if m.name == "channels-mil")
     r = {"name": model.name, "description": model.description, "x": {"w20_mps": 7.5, "gain_per_s": 0.62},
          "wind": model.wind([7.5, 0.62])}
-    doc = {"models": [r], "chosen": model.name, "command": "l1quad calibrate --seeds 1-10 --workers 2"}
+    doc = {"models": [r], "chosen": model.name, "command": "l1quad calibrate --seeds 1-10 --workers 2",
+           "seeds": list(range(1, 11))}
     cal.write_scenario(doc, path)
     text = path.read_text()
     assert text.count("[sim.wind]") == 1 and "channels-mil" in text and "[reference]" in text
