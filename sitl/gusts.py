@@ -65,28 +65,11 @@ NWA = 35
 
 
 @njit(cache=True)
-def _j01(x):
-    """(J0, J1)(x) = int_0^1 s^k exp(-x s) ds, k = 0, 1, for any real x (a series near 0)."""
-    if abs(x) < 0.5:
-        j0 = j1 = 0.0
-        term = 1.0                      # (-x)^n / n!
-        n = 0
-        while abs(term) > 1e-18:        # |term| <= 0.5^n / n!: at most 16 terms
-            j0 += term / (n + 1)
-            j1 += term / (n + 2)
-            n += 1
-            term *= -x / n
-        return j0, j1
-    e = math.exp(-x)
-    return -math.expm1(-x) / x, (1.0 - e * (1.0 + x)) / (x * x)
-
-
-@njit(cache=True)
 def lag_transition(eps, rho):
     """Third row (F31, F32, F33) of exp(eps A3), A3 = [[0, 1, 0], [-1, -2, 0], [rho h, -rho]]: with the w filter's
     transition M(s) = exp(-s) [[1 + s, s], [-s, 1 - s]], F3j = int_0^eps exp(-rho (eps - s)) rho (h M(s))_j ds and
     h M(s) = exp(-s) (1/2 + c s, sqrt(3)/2 + c s), c = (1 - sqrt 3) / 2, in closed form."""
-    j0, j1 = _j01((rho - 1.0) * eps)
+    j0, j1, _ = dryden.jk((rho - 1.0) * eps)
     k = rho * math.exp(-eps) * eps
     ramp = 0.5 * (1.0 - _SQRT3) * eps * (j0 - j1)
     return k * (0.5 * j0 + ramp), k * (0.5 * _SQRT3 * j0 + ramp), math.exp(-rho * eps)

@@ -163,9 +163,9 @@ def dryden_scales(altitude_m: float, w20_mps: float) -> tuple[float, float, floa
 
 
 @njit(cache=True)
-def _jk(x: float) -> tuple[float, float, float]:
-    """J_k(x) = int_0^1 s^k exp(-x s) ds for k = 0, 1, 2 (x >= 0), accurate also for small x."""
-    if x < 0.5:
+def jk(x: float) -> tuple[float, float, float]:
+    """J_k(x) = int_0^1 s^k exp(-x s) ds for k = 0, 1, 2 and any real x, accurate also for small |x| (a series)."""
+    if abs(x) < 0.5:
         j0 = j1 = j2 = 0.0
         term = 1.0                      # (-x)^n / n!
         n = 0
@@ -190,7 +190,7 @@ def second_order_discrete(eps: float) -> tuple[float, float, float, float, float
     if eps <= 0.0:
         return 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0
     e = math.exp(-eps)
-    j0, j1, j2 = _jk(2.0 * eps)
+    j0, j1, j2 = jk(2.0 * eps)
     e2 = eps * eps
     e3 = e2 * eps
     q11 = 4.0 * e3 * j2
