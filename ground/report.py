@@ -49,8 +49,8 @@ def _pct(ours, paper):
     return f"{100.0 * (ours - paper) / paper:+.1f} %"
 
 
-def build(out: Path, seeds: int = 10, sens_factors=(0.5, 0.75, 1.0, 1.25, 1.5), sens_seeds: int = 5,
-          processes: bool = True, log=print) -> Path:
+def build(out: Path, seeds: int = 10, sens_factors=(0.5, 0.75, 1.0, 1.25, 1.5), processes: bool = True,
+          log=print) -> Path:
     """Run everything and write out/reproduction.md; returns its path."""
     out.mkdir(parents=True, exist_ok=True)
     fig_dir = out / "figures"
@@ -79,7 +79,7 @@ def build(out: Path, seeds: int = 10, sens_factors=(0.5, 0.75, 1.0, 1.25, 1.5), 
         log("scenario 1: without the angular gusts")
         lines += _without_angular(wind, seed_rows)
     log("scenario 1: sensitivity to the disturbance level")
-    lines += _sensitivity(wind, sens_factors, sens_seeds)
+    lines += _sensitivity(wind, sens_factors, seeds)
     lines += ["", "Figures: " + ", ".join(f"[{p.name}](figures/{p.name})" for p in figs), ""]
     cal_path = out / CALIBRATION_FILE
     cal = json.loads(cal_path.read_text()) if cal_path.exists() else None
@@ -305,7 +305,8 @@ def _avoidance(fig_dir) -> tuple[list[str], dict, str]:
              "paper gives none). Flown in-process under both readings of where the potential's gradients are "
              "evaluated (`guidance.gradient_at`, GCS parameter GUID_AT_VEH): " + "; ".join(
                  f"{k}: {v}" for k, v in READINGS.items()) + ". The vehicle reading makes the reference depend on "
-             "the vehicle, so `l1quad sweep` refuses it.", "",
+             "the vehicle (each controller flies its own; the dashed reference in its figures is STC's), so "
+             "`l1quad sweep` refuses it.", "",
              "| reading | controller | closest approach to the obstacle centre (m) | inside the radius | guide-point "
              "clearance (m) | largest error near the closest approach (m) | final distance to the goal (m) | ISE vs "
              "guide point | IAE |", "|---|---|---|---|---|---|---|---|---|"]
@@ -398,7 +399,7 @@ def _discussion(wind, calm, means, cal, avoidance, dm_rows) -> list[str]:
             "super-twisting integral by explicit Euler, the guidance parameters and where its gradients are "
             "evaluated, the disturbance amplitude. Each is documented in the code and the scenario files; none "
             "was tuned to the paper's numbers except the wind, by the disclosed calibration.",
-            f"* **Scenario 2** under both readings ({s2}): {verdict.split('. ')[0]}. "
+            f"* **Scenario 2**: {verdict.split('. ')[0][0].lower()}{verdict.split('. ')[0][1:]} ({s2}). "
             "We report the printed amplitude and our potential parameters rather than raise them until the "
             "paper's picture appears.",
             f"* **Scenario 3** {s3}."]
