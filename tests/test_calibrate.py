@@ -113,7 +113,7 @@ def test_write_scenario_replaces_the_wind_table(tmp_path):
            "seeds": list(range(1, 11))}
     cal.write_scenario(doc, path)
     text = path.read_text()
-    assert text.count("[sim.wind]") == 1 and "channels-mil" in text and "[reference]" in text
+    assert text.splitlines().count("[sim.wind]") == 1 and "channels-mil" in text and "[reference]" in text
     sc = scen.load(str(path))
     for k, v in r["wind"].items():
         assert getattr(sc.sim.wind, k) == v
