@@ -253,7 +253,8 @@ class Commander:
             target = tr if self.timed else _VehicleGated(tr, self)
             return tr, (GuidedReference(target, cfg, obstacles, start=start) if obstacles else tr)
 
-        if self.timed and self.shared is not None:  # a timed reference never looks at the vehicle: shareable
+        if self.timed and self.shared is not None and cfg.gradient_at != "vehicle":
+            # a timed reference at the guide point never looks at the vehicle: shareable
             # it starts from the vehicle's position only when the guide point starts there, or nothing is positioned
             from_start = bool(obstacles) or not any(it.command in POSITIONED for it in self.plans[MISSION])
             key = (self.plans[MISSION], tuple(obstacles), cfg, self.home, self.origin, self.t, self.speed_mps,

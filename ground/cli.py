@@ -201,16 +201,21 @@ def build_parser() -> argparse.ArgumentParser:
         sweep_cmd = None
     if sweep_cmd is not None and hasattr(sweep_cmd, "add_parser"):
         sweep_cmd.add_parser(sub)
+        from . import calibrate as calibrate_cmd
+        calibrate_cmd.add_parser(sub)
     rp = sub.add_parser("report", help="fly the paper's scenarios and write the reproduction report",
                         description="Fly the paper's three scenarios with the four controllers (scenario 1 across "
-                        "the processes and over seeds in-process, the wind-intensity sensitivity, the faults table) "
-                        "and write OUT/reproduction.md with our Table 3 beside the paper's and the figures in "
-                        "OUT/figures/. Takes several minutes.")
+                        "the processes and over seeds, the calibration of its wind, scenario 2 under both readings "
+                        "of the guidance, scenario 3) and the robustness study, and write OUT/reproduction.md with "
+                        "our Table 3 beside the paper's and the figures in OUT/figures/. Takes several minutes.")
     rp.add_argument("--out", default="docs", help="folder of reproduction.md and its figures (default docs)")
     rp.add_argument("--seeds", type=int, default=10, help="seeds for the scenario-1 statistics (default 10)")
     rp.add_argument("--in-process", action="store_true", help="fly scenario 1's default seed in-process too")
-    rp.add_argument("--only", choices=("faults",),
-                    help="regenerate one section in the existing report: faults = ISE against latency and noise")
+    rp.add_argument("--only", choices=("robustness",),
+                    help="regenerate one section in the existing report: robustness = Robustness beyond the paper "
+                         "(delay margins, noise tolerance, fault cases, ablation)")
+    rp.add_argument("--robustness-seeds", type=int, default=100, metavar="N",
+                    help="seeds of the robustness study (default 100: about half an hour on two cores)")
     rp.set_defaults(func=lambda a: __import__("ground.report", fromlist=["main_report"]).main_report(a))
     return p
 
