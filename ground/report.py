@@ -336,9 +336,9 @@ def _discussion(wind, calm, means, cal, avoidance, dm_rows) -> list[str]:
             "single run can move the rows without L1.",
             f"* **Open choices** (docs/equations.md, docs/scenarios.md): rotor saturation ({v.omega_max_radps:g} "
             f"rad/s, thrust-to-weight {t2w:.2f}; yaw has the lowest priority in the mixer), attitude-command rates "
-            "by backward difference, super-twisting integral by explicit Euler, the guidance parameters and where its gradients are "
-            "evaluated, the disturbance amplitude. Each is documented in the code and the scenario files; none "
-            "was tuned to the paper's numbers except the wind, by the disclosed calibration.",
+            "by backward difference, super-twisting integral by explicit Euler, the guidance parameters and where "
+            "its gradients are evaluated, the disturbance amplitude. Each is documented in the code and the "
+            "scenario files; none was tuned to the paper's numbers except the wind, by the disclosed calibration.",
             f"* **Scenario 2**: {verdict.split('. ')[0][0].lower()}{verdict.split('. ')[0][1:]} ({s2}). "
             "We report the printed amplitude and our potential parameters rather than raise them until the "
             "paper's picture appears.",
