@@ -327,8 +327,7 @@ def print_summary(doc: dict, file=sys.stdout) -> None:
 
 
 def cmd_calibrate(args) -> int:
-    from .cli import parse_seeds
-    seeds = parse_seeds(args.seeds)
+    seeds = scen.parse_seeds(args.seeds)
     if len(seeds) < 2:
         raise ConfigError(f"--seeds {args.seeds!r}: the fit needs seed means, give at least two seeds")
     names = [m.name for m in MODELS]

@@ -98,12 +98,16 @@ def test_vehicle_reading_needs_the_position():
         g.sample(0.0, None)
 
 
-def test_sweep_refuses_the_vehicle_reading():
-    """One reference shared by the vehicles of a sweep cannot depend on each of them: a clear ConfigError."""
-    from ground import scenario as scen, sweep
-    sc = scen.load("avoidance", ['guidance.gradient_at="vehicle"'], duration_s=0.1)
-    with pytest.raises(ConfigError, match="gradient_at"):
-        sweep.sweep(sc, ["stc"], [1], workers=1)
+def test_the_sweep_flies_the_vehicle_reading_each_vehicle_on_its_own_reference():
+    """The vehicle reading makes the reference depend on the vehicle: each vehicle of a batch gets its own (no
+    shared reference), and a sweep row equals the in-process run of its seed."""
+    from ground import batch, inprocess, run as grun, scenario as scen
+    sc = scen.load("avoidance", ['guidance.gradient_at="vehicle"', "periodic.enabled=true"], duration_s=3.0)
+    rows = batch.run_batch(sc, "stc", [1, 2])
+    for r in rows:
+        sci = scen.with_seed(sc, r["seed"])
+        truth, control, summ = inprocess.run(sci, "stc")
+        assert r["ise"] == grun.score_run(sci, "stc", truth, control, summ["status"])["ise"]
     with pytest.raises(ConfigError, match="gradient_at"):
         scen.load("avoidance", ['guidance.gradient_at="everywhere"'])
 
@@ -122,12 +126,12 @@ def test_in_process_flies_both_readings_and_they_differ():
 
 def test_gcs_parameter_carries_the_reading():
     """GUID_AT_VEH (0 guide point, 1 vehicle), set like any GUID_* parameter, reaches the commander's config."""
-    from autopilot.core import FlightCore
+    from autopilot.flight import Autopilot
     from autopilot.gcs import GcsServer
     from autopilot.params import ControllerParams
     from ground.missions import scenario_plans
     from ground import scenario as scen
-    srv = GcsServer([], FlightCore(ControllerParams()))
+    srv = GcsServer([], Autopilot(ControllerParams()))
     try:
         assert srv.params.get("GUID_AT_VEH") == 0 and srv.commander.guidance_cfg.gradient_at == "guide"
         ok, why = srv.params.set("GUID_AT_VEH", 1)
