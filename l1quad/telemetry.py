@@ -99,6 +99,9 @@ def session_config(listen: list[str] | None = None, connect: list[str] | None = 
     if connect:
         conf["connect"]["timeout_ms"] = int(connect_timeout_s * 1000)
         conf["connect"]["exit_on_failure"] = True
+        # Zenoh's default retry backs off 1, 2, 4 s: a subscriber started before a short `l1quad run` can sleep
+        # through the whole of its router's life. Retry every 0.25-0.5 s instead (loopback: cheap).
+        conf["connect"]["retry"] = {"period_init_ms": 250, "period_max_ms": 500, "period_increase_factor": 1.5}
     if mode == "peer":
         conf["open"] = {"return_conditions": {"connect_scouted": False}}
     return zenoh.Config.from_json5(json.dumps(conf))

@@ -73,7 +73,7 @@ def _kind(cmd: str) -> str:
 def test_the_readme_has_the_commands_this_test_knows():
     """A new kind of command in the README needs a way to run it here."""
     kinds = {_kind(c) for c in COMMANDS}
-    assert kinds <= {"make", "run", "sweep", "report", "sitl", "ground", "benchmark", "printf"}, kinds
+    assert kinds <= {"make", "run", "sweep", "report", "calibrate", "sitl", "ground", "benchmark", "printf"}, kinds
     assert {"run", "sweep", "sitl", "ground"} <= kinds
 
 
@@ -186,15 +186,16 @@ def test_sweep_commands(cmd, tmp_path):
     assert "ISE mean" in p.stdout and list(tmp_path.glob("out/*/results.json"))
 
 
-@pytest.mark.parametrize("cmd", [c for c in COMMANDS if _kind(c) in ("report", "benchmark", "make")])
+@pytest.mark.parametrize("cmd", [c for c in COMMANDS if _kind(c) in ("report", "calibrate", "benchmark", "make")])
 def test_long_commands_parse_as_printed(cmd):
-    """`l1quad report` and the benchmarks take minutes by design: their command lines are checked to parse (the
-    report's arguments by our parser, each benchmark script by itself with --help); make targets to exist."""
+    """`l1quad report`, `l1quad calibrate` and the benchmarks take minutes by design: their command lines are checked
+    to parse (the CLI's arguments by our parser, each benchmark script by itself with --help); make targets to
+    exist."""
     argv = _argv(cmd)
     kind = _kind(cmd)
-    if kind == "report":
+    if kind in ("report", "calibrate"):
         args = cli.build_parser().parse_args(argv[1:])
-        assert args.command == "report"
+        assert args.command == kind
         return
     if kind == "make":
         p = subprocess.run(["make", "-n", *argv[1:]], cwd=ROOT, capture_output=True, text=True, timeout=60)
