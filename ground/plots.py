@@ -35,6 +35,15 @@ def _plt():
     return plt
 
 
+def save(fig, path: Path, tight: bool = False, **savefig_kw) -> Path:
+    """Write `fig` to `path` (PNG, 110 dpi unless `savefig_kw` says otherwise), close it and return the path."""
+    if tight:
+        fig.tight_layout()
+    fig.savefig(path, **{"dpi": 110, **savefig_kw})
+    _plt().close(fig)
+    return path
+
+
 def _cols(a, index, name, n=3, suffixes=("x", "y", "z")):
     return [a[:, index[f"{name}_{s}"]] for s in suffixes[:n]]
 
@@ -104,12 +113,8 @@ def figures(runs: dict, out_dir: Path, scenario: str, obstacles=(), mass_kg=5.0,
     same_ref = _same_reference(runs)
     note = f"lines: {SMOOTH_S:g} s moving average; faint: every sample"
 
-    def save(fig, fname):
-        path = out_dir / f"{scenario}_{fname}.png"
-        fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
+    def save_as(fig, fname):
+        written.append(save(fig, out_dir / f"{scenario}_{fname}.png", tight=True))
 
     def mark_events(ax):
         for t_ev, lab in events:
@@ -117,7 +122,7 @@ def figures(runs: dict, out_dir: Path, scenario: str, obstacles=(), mass_kg=5.0,
             ax.annotate(lab, (t_ev, 0.0), xycoords=("data", "axes fraction"), xytext=(3, 4),
                         textcoords="offset points", fontsize=7, color="tab:red")
 
-    _trajectory(plt, runs, obstacles, name, same_ref, save)
+    _trajectory(plt, runs, obstacles, name, same_ref, save_as)
 
     def panels(title, fname, series, ylabels, smooth=False, refs=None, ref_label="reference", per_run=False,
                min_span=None, fig_h=2.2):
@@ -142,7 +147,7 @@ def figures(runs: dict, out_dir: Path, scenario: str, obstacles=(), mass_kg=5.0,
         axes[0].legend(fontsize=8, ncol=5, loc="upper right", framealpha=0.85)
         axes[0].set_title(f"{name}: {title}" + (f"  ({note})" if smooth else ""), fontsize=10)
         axes[-1].set_xlabel("time (s)")
-        save(fig, fname)
+        save_as(fig, fname)
 
     def ctl(k, col, n=3, suffixes=("x", "y", "z")):
         return [(_time(k), a) for a in _cols(k, CI, col, n, suffixes)]
@@ -171,7 +176,7 @@ def figures(runs: dict, out_dir: Path, scenario: str, obstacles=(), mass_kg=5.0,
            lambda t, k: ctl(k, "sigma_p"), ["sigma_X", "sigma_Y", "sigma_Z"], smooth=True)
     panels("rotational sliding variable sigma_eta (STC laws in rad/s, NFTSTC laws in rad)", "sigma_eta",
            lambda t, k: ctl(k, "sigma_eta"), ["sigma_phi", "sigma_theta", "sigma_psi"], smooth=True)
-    _disturbance(plt, runs, name, mass_kg, inertia, smooth_n, note, mark_events, save)
+    _disturbance(plt, runs, name, mass_kg, inertia, smooth_n, note, mark_events, save_as)
     if obstacles:
         radius = min(r for _, r in obstacles)
 
@@ -282,10 +287,7 @@ def error_spread(curves: dict, out_dir: Path, scenario: str, seeds_label: str) -
     fig.tight_layout()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{scenario}_error_seeds.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, out_dir / f"{scenario}_error_seeds.png")
 
 
 def scenario_figures(sc, runs: dict, out_dir: Path) -> list:

@@ -9,7 +9,7 @@ import numpy as np
 
 from autopilot import margins as mg
 from autopilot.params import CONTROLLERS, PROFILES, gain_vector
-from .plots import _plt
+from .plots import _plt, save
 from .robustness import operating_amplitudes, params_of
 
 
@@ -43,10 +43,7 @@ def figures(out_dir: Path) -> list[Path]:
     fig.suptitle("paper L1-NFTSTC: predicted loop-delay margin (periods; the other loop at Table 2; Table 2: "
                  "omega_c 10, a_s 5 / 10)")
     fig.colorbar(im, ax=axes, label="largest stable D_up + D_down (periods)")
-    p = out_dir / "margins_wc_as.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(save(fig, out_dir / "margins_wc_as.png"))
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     for ax, prof in zip(axes, PROFILES):
         for law in CONTROLLERS:
@@ -62,10 +59,7 @@ def figures(out_dir: Path) -> list[Path]:
         ax.grid(alpha=0.3)
         ax.legend()
     axes[0].set_ylabel("spectral radius of the linearized closed loop")
-    p = out_dir / "margins_rho.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(save(fig, out_dir / "margins_rho.png"))
     return paths
 
 
@@ -92,7 +86,4 @@ def faults_figure(table: dict, out_dir: Path) -> Path:
     ax.set_title("wind scenario under the fault cases: paper profile (pale) and robust profile (solid)")
     ax.legend(ncol=2, fontsize=8)
     ax.grid(axis="y", alpha=0.3)
-    p = out_dir / "margins_faults.png"
-    fig.savefig(p, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return p
+    return save(fig, out_dir / "margins_faults.png", bbox_inches="tight")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .plots import COLORS, LABELS, _plt
+from .plots import COLORS, LABELS, _plt, save
 
 
 def figures(rows: list[dict], out_dir: Path, scenario: str) -> list[Path]:
@@ -40,11 +40,7 @@ def figures(rows: list[dict], out_dir: Path, scenario: str) -> list[Path]:
         ax.grid(alpha=0.3)
     n = len({r["seed"] for r in rows})
     fig.suptitle(f"{scenario}: {n} seeds")
-    fig.tight_layout()
-    path = out_dir / f"{scenario}_sweep_box.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    written.append(path)
+    written.append(save(fig, out_dir / f"{scenario}_sweep_box.png", tight=True))
 
     # one row per controller, each on its own scale (the box plot compares them): overlaid translucent bars of
     # distributions that differ by a factor of three cannot be told apart
@@ -64,9 +60,5 @@ def figures(rows: list[dict], out_dir: Path, scenario: str) -> list[Path]:
             ax.grid(alpha=0.3)
         axes[-1, j].set_xlabel(label)
     fig.suptitle(f"{scenario}: distribution over {n} seeds (each row on its own scale)")
-    fig.tight_layout()
-    path = out_dir / f"{scenario}_sweep_hist.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    written.append(path)
+    written.append(save(fig, out_dir / f"{scenario}_sweep_hist.png", tight=True))
     return written

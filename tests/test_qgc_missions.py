@@ -24,14 +24,14 @@ from ground.sitl_cmd import SitlProcess, free_udp_port  # noqa: E402
 from l1quad import geo, telemetry  # noqa: E402
 from ground.run import free_port  # noqa: E402
 from plan_oracle import walk  # noqa: E402
-from test_sitl_mission import ground  # noqa: E402
+from test_sitl_mission import arm_and_start, ground  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 M = mavutil.mavlink
 ROOT = Path(__file__).resolve().parents[1]
 HOME = geo.DEFAULT_HOME
-SPEED = 8.0
+SPEED = 16.0
 
 
 class Monitor:
@@ -124,13 +124,7 @@ def test_camera_mission_flies_to_the_end_through_l1quad_ground(tmp_path):
         session, sub, events = zenoh_collector(zp)
         up = ground(p_ground, "mission", "upload", str(plan))
         assert up.returncode == 0 and f"mission: {len(mission)} items uploaded" in up.stdout, up.stdout + up.stderr
-        for action in ("arm", "start"):
-            for _ in range(20):  # arming waits for the simulator's first state
-                r = ground(p_ground, action)
-                if r.returncode == 0:
-                    break
-                time.sleep(0.3)
-            assert r.returncode == 0, r.stdout + r.stderr
+        arm_and_start(p_ground)
         assert mon.disarmed_after_flight.wait(120.0), f"no landing: {mon.reached[-5:]} {mon.texts[-5:]}"
         time.sleep(1.0)
     finally:

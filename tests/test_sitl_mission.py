@@ -41,6 +41,19 @@ def ground(port, *args, timeout=60):
                           text=True, timeout=timeout, cwd=ROOT)
 
 
+def arm_and_start(port):
+    """`l1quad-ground arm`, then `start` (the mission), each retried while the vehicle waits for the simulator's
+    first state; the result of `start`."""
+    for action in ("arm", "start"):
+        for _ in range(20):
+            r = ground(port, action)
+            if r.returncode == 0:
+                break
+            time.sleep(0.3)
+        assert r.returncode == 0 and "MAV_RESULT_ACCEPTED" in r.stdout, f"{action}: {r.stdout}{r.stderr}"
+    return r
+
+
 def segment_distance(c, a, b):
     """Horizontal distance from point c to the segment a-b (NE metres)."""
     ax, ay, bx, by = a[0], a[1], b[0], b[1]
@@ -178,13 +191,7 @@ def test_vehicle_flies_the_plan_around_both_circles_and_lands(tmp_path):
         up = ground(p_ground, "mission", "upload", str(PLAN))
         assert up.returncode == 0, up.stdout + up.stderr
         assert "mission: 7 items uploaded" in up.stdout and "fence: 2 items uploaded" in up.stdout
-        for action in ("arm", "start"):
-            for _ in range(20):  # arming waits for the simulator's first state
-                r = ground(p_ground, action)
-                if r.returncode == 0:
-                    break
-                time.sleep(0.3)
-            assert r.returncode == 0 and "MAV_RESULT_ACCEPTED" in r.stdout, r.stdout + r.stderr
+        arm_and_start(p_ground)
         assert finished.wait(90.0), f"mission did not finish: reached {reached}, last {local[-1:]}, {texts[-5:]}"
         time.sleep(0.5)  # the last samples on the ground
         # the ground script reads back what the vehicle flew: the same plan, home included for QGroundControl
