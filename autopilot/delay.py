@@ -36,6 +36,7 @@ class LoopDelayEstimator:
         self.reply_lag = reply_lag_periods
         self.rtts_us: deque = deque(maxlen=window)
         self.answers = self.ignored = 0
+        self._periods = None  # `periods` of the round trips held (read every control period, changed per answer)
 
     @staticmethod
     def request(now_us: int) -> tuple[int, int]:
@@ -51,15 +52,17 @@ class LoopDelayEstimator:
         if rtt_us < 0.0:
             self.ignored += 1
             return False
-        self.rtts_us.append(rtt_us)
+        q = self.rtts_us
+        unchanged = len(q) == q.maxlen and q[0] == rtt_us and self._periods is not None  # the same sample replaced
+        q.append(rtt_us)
         self.answers += 1
+        if not unchanged:  # in lockstep every round trip is the same: the median is taken once
+            n = int(statistics.median(q) / self.ts_us + 0.5) - self.reply_lag
+            self._periods = min(max(n, 0), self.max_periods)
         return True
 
     @property
     def periods(self) -> int | None:
         """The median round trip in whole control periods less the reply's lag, within [0, max_periods]; None before
         the first answer."""
-        if not self.rtts_us:
-            return None
-        n = int(statistics.median(self.rtts_us) / self.ts_us + 0.5) - self.reply_lag
-        return min(max(n, 0), self.max_periods)
+        return self._periods

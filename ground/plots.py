@@ -229,9 +229,9 @@ def _disturbance(plt, runs, name, mass_kg, inertia, smooth_n, note, mark_events,
         fd, td = _cols(t, TI, "dist_force_n"), _cols(t, TI, "dist_torque_nm")
         ul1p, ul1e = _cols(k, CI, "ul1_p"), _cols(k, CI, "ul1_eta")
         for i in range(3):
-            if first:
-                axes[i, 0].plot(_time(t), fd[i], color="k", lw=0.8, label="true disturbance")
-                axes[i, 1].plot(_time(t), td[i], color="k", lw=0.8, label="true disturbance")
+            if first:  # the truth smoothed as the estimates are: a raw gust trace would hide them
+                _trace(axes[i, 0], _time(t), fd[i], "k", "true disturbance", smooth_n, lw=1.0)
+                _trace(axes[i, 1], _time(t), td[i], "k", "true disturbance", smooth_n, lw=1.0)
             _trace(axes[i, 0], _time(k), -mass_kg * ul1p[i], COLORS.get(c), f"{LABELS.get(c, c)} estimate",
                    smooth_n)
             _trace(axes[i, 1], _time(k), -inertia[i] * ul1e[i], COLORS.get(c), f"{LABELS.get(c, c)} estimate",
@@ -245,8 +245,7 @@ def _disturbance(plt, runs, name, mass_kg, inertia, smooth_n, note, mark_events,
             mark_events(axes[i, j])
     axes[0, 0].legend(fontsize=7, loc="upper right", framealpha=0.85)
     axes[0, 0].set_title(f"{name}: force D_p and the L1 estimate -m U_L1,p", fontsize=10)
-    axes[0, 1].set_title("torque D_eta and the L1 estimate -J U_L1,eta (which also takes up a rotor damage)",
-                         fontsize=10)
+    axes[0, 1].set_title("torque D_eta and the L1 estimate -J U_L1,eta (a rotor damage shows here)", fontsize=10)
     axes[-1, 0].set_xlabel(f"time (s)   ({note})")
     axes[-1, 1].set_xlabel("time (s)")
     save(fig, "disturbance_l1")

@@ -9,7 +9,7 @@ import numpy as np
 
 from autopilot import margins as mg
 from autopilot.params import CONTROLLERS, PROFILES, gain_vector
-from .plots import _plt, save
+from .plots import COLORS, LABELS, _plt, save
 from .robustness import operating_amplitudes, params_of
 
 
@@ -52,7 +52,7 @@ def figures(out_dir: Path) -> list[Path]:
             d = np.arange(0, 25)
             rho = [max(mg.spectral_radius(mg.channel_model(G, ch, at, ar, comp_delay=int(k) if prof == "robust"
                                                            else 0), int(k)) for ch in mg.CHANNELS) for k in d]
-            ax.plot(d, rho, marker=".", label=law)
+            ax.plot(d, rho, marker=".", label=LABELS.get(law, law), color=COLORS.get(law))
         ax.axhline(1.0, color="k", lw=0.8)
         ax.set_xlabel("loop delay D_up + D_down (periods of 10 ms)")
         ax.set_title(f"{prof} profile" + (" (delay compensated)" if prof == "robust" else ""))
@@ -75,7 +75,7 @@ def faults_figure(table: dict, out_dir: Path) -> Path:
         x = np.arange(len(cases)) + (i - (len(laws) * len(profiles) - 1) / 2) * width
         ise = [table[c][prof][law]["ise"] for c in cases]
         div = [table[c][prof][law]["diverged"] > 0 for c in cases]
-        bars = ax.bar(x, ise, width, label=f"{prof} {law}", color=f"C{laws.index(law)}",
+        bars = ax.bar(x, ise, width, label=f"{LABELS.get(law, law)}, {prof} profile", color=COLORS.get(law),
                       alpha=0.45 if prof == "paper" else 1.0)
         for b, d in zip(bars, div):
             if d:

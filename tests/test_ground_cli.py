@@ -218,7 +218,9 @@ def test_in_air_disarm_is_denied_with_the_reason_and_one_shot_commands_are_no_li
         time.sleep(2.5)
         p.send_signal(signal.SIGINT)
         p.communicate(timeout=10)
-        time.sleep(4.0)
+        deadline = time.monotonic() + 8.0  # 2.5 s of wall time after `watch` went away, with room for a slow machine
+        while "no ground station for 2.5 s: return" not in log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.1)
     assert "no ground station for 2.5 s: return" in log.read_text()
 
 

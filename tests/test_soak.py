@@ -4,13 +4,14 @@ and 20 ms latency, while 100,000 hostile datagrams hit a GCS link of the vehicle
 Properties: the flight completes (every step, no process dies, not diverged); every hostile datagram is accounted
 for exactly (received + dropped by the kernel = sent; each received one counted once as bad, unknown or a refused
 message); and the flood changes nothing in the flight: lockstep makes the run deterministic, so its ISE equals
-the same run without the flood to the last digit.
+the same flight without the flood to the last digit (flown in-process: the processes' flight, bit for bit, as
+tests/test_inprocess.py checks with the same faults).
 """
 from __future__ import annotations
 
 import pytest
 
-from ground import run as grun, scenario as scen
+from ground import inprocess, run as grun, scenario as scen
 from ground.soak import run_soak
 
 pytestmark = pytest.mark.integration
@@ -32,5 +33,7 @@ def test_soak_flood_and_lossy_sim_link(tmp_path):
     assert fig["counted_messages"] <= fig["sent_absurd"]
     assert fig["received"] > 0  # how many the kernel drops depends on the load of the machine; all are counted
     # and none of it touched the flight
-    quiet, _, _ = grun.run_processes(scen.load("wind", sets=list(SETS)), fig["controller"], tmp_path / "quiet")
+    sc = scen.load("wind", sets=list(SETS))
+    truth, control, summ = inprocess.run(sc, fig["controller"])
+    quiet = grun.score_run(sc, fig["controller"], truth, control, summ["status"])
     assert row["ise"] == quiet["ise"] and row["iae"] == quiet["iae"]
