@@ -24,7 +24,7 @@ from ground.sitl_cmd import SitlProcess, free_udp_port  # noqa: E402
 from l1quad import geo, telemetry  # noqa: E402
 from ground.run import free_port  # noqa: E402
 from plan_oracle import walk  # noqa: E402
-from test_sitl_mission import arm_and_start, ground  # noqa: E402
+from test_sitl_mission import arm_and_start, ground, segment_distance  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -106,7 +106,8 @@ def check_pictures(images, triggers, shots, track):
     assert abs(len(images) - len(shots)) <= 1, (len(images), len(shots))
     for m in images:
         n, e, _ = geo.geodetic_to_ned(m.lat / 1e7, m.lon / 1e7, HOME[2], HOME)
-        d = min(math.hypot(n - p[0], e - p[1]) for p in track)
+        # to the flown path between the monitor's samples (a 50 Hz stream at 16x is one sample per 0.32 s of flight)
+        d = min(segment_distance((n, e), a, b) for a, b in zip(track, track[1:]))
         assert d < 1.0 and m.capture_result == 1, (m.image_index, d)
         assert abs(m.alt / 1000.0 - HOME[2] - m.relative_alt / 1000.0) < 0.01
 

@@ -121,6 +121,20 @@ def test_delay_estimator_reads_the_round_trip_in_periods():
     assert est.ignored == 1
 
 
+def test_delay_estimator_is_the_median_of_its_window_after_every_answer(rng):
+    """The estimate kept between answers is the definition's: the rounded median of the last `window` round trips
+    (oracle: numpy over the same window), through runs of repeated samples (the lockstep case) and changes."""
+    import statistics
+    est = LoopDelayEstimator(TS, window=7)
+    rtts = []
+    for _ in range(300):
+        rtt = 10_000 * int(rng.choice([3, 3, 3, 4, 12, 13])) + int(rng.choice([0, 0, 2_500]))
+        assert est.on_timesync(1, 0, rtt)
+        rtts.append(rtt)
+        want = int(statistics.median(rtts[-7:]) / 10_000 + 0.5)
+        assert est.periods == min(want, ctl.NBUF - 1) == int(np.median(rtts[-7:]) / 10_000 + 0.5)
+
+
 def test_delay_estimator_caps_at_the_buffer_and_checks_its_inputs():
     est = LoopDelayEstimator(TS)
     est.on_timesync(1, 0, 10_000_000)
