@@ -17,6 +17,7 @@ import math
 from l1quad import frames, geo
 from l1quad.mav import MAV
 from .commands import Command, as_int
+from .payload import camera_quaternion
 
 C = MAV
 CAMERA_COMPONENT = MAV.MAV_COMP_ID_CAMERA
@@ -29,15 +30,6 @@ LEGACY_REQUESTS = {C.MAV_CMD_REQUEST_CAMERA_INFORMATION: C.MAVLINK_MSG_ID_CAMERA
                    C.MAV_CMD_REQUEST_CAMERA_SETTINGS: C.MAVLINK_MSG_ID_CAMERA_SETTINGS,
                    C.MAV_CMD_REQUEST_STORAGE_INFORMATION: C.MAVLINK_MSG_ID_STORAGE_INFORMATION,
                    C.MAV_CMD_REQUEST_CAMERA_CAPTURE_STATUS: C.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS}
-
-
-def camera_quaternion(heading_zup: float, gimbal) -> list:
-    """NED quaternion (w, x, y, z) of the camera: the vehicle's heading plus the gimbal's yaw, the gimbal's pitch,
-    no roll (a stabilised mount)."""
-    pitch = math.radians(gimbal[0])
-    yaw = -heading_zup + math.radians(gimbal[1])
-    cp, sp, cy, sy = math.cos(pitch / 2), math.sin(pitch / 2), math.cos(yaw / 2), math.sin(yaw / 2)
-    return [cp * cy, -sp * sy, sp * cy, cp * sy]
 
 
 def geotag(cap, origin, home) -> dict:

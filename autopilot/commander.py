@@ -357,8 +357,7 @@ class Commander:
     # ---- region of interest, home, payload (commands and mission items)
     def home_point(self):
         """Z-up position of home (on the ground at the home's altitude)."""
-        n, e, _ = geo.geodetic_to_ned(self.home[0], self.home[1], self.origin[2], self.origin)
-        return frames.ned_to_zup((n, e, -(self.home[2] - self.origin[2])))
+        return self.point_of(*self.home)
 
     def point_of(self, lat, lon, alt_amsl):
         """Z-up position of a geodetic point (AMSL altitude)."""

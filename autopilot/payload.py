@@ -31,6 +31,15 @@ YAW_RANGE_DEG = (-180.0, 180.0)
 RATE_DPS = 90.0
 
 
+def camera_quaternion(heading_zup: float, gimbal) -> list:
+    """NED quaternion (w, x, y, z) of the camera: the vehicle's heading plus the gimbal's yaw, the gimbal's pitch,
+    no roll (a stabilised mount)."""
+    pitch = math.radians(gimbal[0])
+    yaw = -heading_zup + math.radians(gimbal[1])
+    cp, sp, cy, sy = math.cos(pitch / 2), math.sin(pitch / 2), math.cos(yaw / 2), math.sin(yaw / 2)
+    return [cp * cy, -sp * sy, sp * cy, cp * sy]
+
+
 class Capture(NamedTuple):
     """One picture: `index` (0-based, CAMERA_IMAGE_CAPTURED.image_index), `time_usec` (vehicle clock), `pos`
     (Z-up m), `gimbal` ((pitch, yaw relative to the vehicle) deg), `by` (what took it)."""

@@ -23,12 +23,6 @@ YAW_ACCEL_MAX_RADPS2 = math.radians(30.0)  # what the paper's vehicle gives in y
 ZERO3 = (0.0, 0.0, 0.0)
 
 
-def quintic(x):
-    """Smooth step s(x) on [0, 1] and its first two derivatives (zero slope and curvature at both ends)."""
-    x = 0.0 if x < 0 else 1.0 if x > 1 else x
-    return (x * x * x * (10 - 15 * x + 6 * x * x), 30 * x * x * (1 - x) ** 2, 60 * x * (1 - x) * (1 - 2 * x))
-
-
 class Hold:
     def __init__(self, p, duration_s):
         self.p, self.duration = tuple(p), duration_s
@@ -83,9 +77,9 @@ class Line:
     def sample(self, tau):
         if self.duration <= 0:
             return self.end, ZERO3, ZERO3
-        s, ds, dds = self.law.at(min(max(tau, 0.0), self.duration))
-        if tau >= self.duration:
+        if tau >= self.duration:  # waiting at the end (for the vehicle or the heading): nothing to evaluate
             return self.end, ZERO3, ZERO3
+        s, ds, dds = self.law.at(max(tau, 0.0))
         u = self.u
         return (tuple(a + c * s for a, c in zip(self.p0, u)), tuple(c * ds for c in u), tuple(c * dds for c in u))
 
@@ -114,11 +108,6 @@ class Arc:
         an = -sn * dds * self.dir - c * ds * ds / self.r
         ae = c * dds * self.dir - sn * ds * ds / self.r
         return self._point(th), (vn, -ve, 0.0), (an, -ae, 0.0)
-
-
-def wrap_pi(a: float) -> float:
-    """`a` wrapped to [-pi, pi)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 class HeadingTracker:

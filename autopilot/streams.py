@@ -17,7 +17,7 @@ from l1quad.mav import MAV, clamp_i16
 from . import control as ctl
 from .commander import px4_custom_mode
 from .paramserver import ENCODING_CAPABILITY
-from .payload import PITCH_RANGE_DEG, YAW_RANGE_DEG
+from .payload import PITCH_RANGE_DEG, YAW_RANGE_DEG, camera_quaternion
 
 DEFAULT_RATES_HZ = {
     "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "ATTITUDE": 10.0, "LOCAL_POSITION_NED": 10.0, "GLOBAL_POSITION_INT": 5.0,
@@ -163,12 +163,10 @@ def _gimbal_flags(g) -> int:
 def gimbal_device_attitude_status(s):
     """The mount's attitude: pitch and yaw relative to the vehicle (FRD), roll stabilised to 0."""
     g = s.commander.payload.gimbal
-    pitch, yaw = math.radians(g.pitch), math.radians(g.yaw)
-    cp, sp, cy, sy = math.cos(pitch / 2), math.sin(pitch / 2), math.cos(yaw / 2), math.sin(yaw / 2)
     nan = math.nan
     return MAV.MAVLink_gimbal_device_attitude_status_message(0, 0, _t_ms(s), _gimbal_flags(g),
-                                                            [cp * cy, -sp * sy, sp * cy, cp * sy], nan, nan, nan, 0,
-                                                            nan, nan, GIMBAL_DEVICE_ID)
+                                                            camera_quaternion(0.0, (g.pitch, g.yaw)), nan, nan, nan,
+                                                            0, nan, nan, GIMBAL_DEVICE_ID)
 
 
 def gimbal_manager_information(s):

@@ -50,7 +50,7 @@ from l1quad.mission import GLOBAL_FRAMES, MissionItem
 from .detours import DetourLegs, _hdist
 from .navigation import (KEEP, RAMP_S, YAW_ALONG_PATH, YAW_AWAY_FROM_HOME, YAW_TOWARDS_HOME,
                          YAW_TOWARDS_WAYPOINT, NavConfig, Seg, Yaw)
-from .profiles import Arc, Hold, HeadingTracker, Line, wrap_pi
+from .profiles import Arc, Hold, HeadingTracker, Line
 
 C = MAV
 DEFAULT_ACCEPT_M = 0.5
@@ -322,7 +322,7 @@ class MissionTrajectory(DetourLegs):
             elif direction < 0:  # counter-clockwise: psi increases
                 delta = (want - psi0) % (2 * math.pi)
             else:
-                delta = wrap_pi(want - psi0)
+                delta = frames.wrap_pi(want - psi0)
         rate = math.radians(it.param2) if math.isfinite(it.param2) and it.param2 > 0 else None
         return [Seg(Hold(p, 0.0), i, math.inf, Yaw("turn", psi0 + delta, gate=True, rate=rate, roi=False))]
 
@@ -369,22 +369,22 @@ class MissionTrajectory(DetourLegs):
         y = self._seg.yaw
         psi = self.heading.psi
         if self.roi is not None and y.roi and _hdist(p, self.roi) > 1.0:
-            return psi + wrap_pi(heading_to(p, self.roi) - psi)
+            return psi + frames.wrap_pi(heading_to(p, self.roi) - psi)
         if self.roi_next_offset is not None and y.roi:
             end = self._seg.seg.end
             if _hdist(p, end) > 1.0:
-                return psi + wrap_pi(heading_to(p, end) + self.roi_next_offset - psi)
+                return psi + frames.wrap_pi(heading_to(p, end) + self.roi_next_offset - psi)
             return None
         kind = y.kind
         if kind == "turn":  # CONDITION_YAW: unwrapped already, in the direction it asked for
             return y.value
         if kind == "fixed":
-            return psi + wrap_pi(y.value - psi)
+            return psi + frames.wrap_pi(y.value - psi)
         if kind in ("toward", "away") and _hdist(p, y.value) > 1.0:
             b = heading_to(p, y.value) if kind == "toward" else heading_to(y.value, p)
-            return psi + wrap_pi(b - psi)
+            return psi + frames.wrap_pi(b - psi)
         if kind == "along" and math.hypot(v[0], v[1]) > 0.5:
-            return psi + wrap_pi(math.atan2(v[1], v[0]) - psi)
+            return psi + frames.wrap_pi(math.atan2(v[1], v[0]) - psi)
         return None
 
     def _heading_done(self, seg) -> bool:

@@ -20,9 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from l1quad.telemetry import CONTROL_INDEX as CI, TRUTH_INDEX as TI
+from .paper import NAMES
 
 COLORS = {"stc": "tab:purple", "nftstc": "tab:blue", "l1-stc": "tab:orange", "l1-nftstc": "tab:green"}
-LABELS = {"stc": "STC", "nftstc": "NFTSTC", "l1-stc": "L1-STC", "l1-nftstc": "L1-NFTSTC"}
+LABELS = NAMES
 SMOOTH_S = 0.5        # moving-average window of the chattering signals (s)
 MIN_ANGLE_SPAN_DEG = 2.0
 REF_STYLE = {"color": "k", "ls": "--", "lw": 0.9}

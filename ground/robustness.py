@@ -21,6 +21,7 @@ writes the section "Robustness beyond the paper" from `measure`'s document (`sec
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import subprocess
@@ -34,6 +35,7 @@ from autopilot import margins as mg
 from autopilot.params import CONTROLLERS, PROFILES, gain_vector
 from l1quad.telemetry import CONTROL_INDEX as CI, TRUTH_INDEX as TI
 from . import inprocess, scenario, sweep
+from .paper import NAMES
 
 SCENARIO = "wind"
 SIGMA1 = {"odometry_pos_m": 0.02, "odometry_vel_mps": 0.05, "odometry_att_rad": 0.005, "odometry_rates_radps": 0.01}
@@ -98,8 +100,10 @@ def flies(runner, sets, controller, seeds) -> tuple[bool, list]:
 
 
 
+@functools.lru_cache(maxsize=None)
 def operating_amplitudes(controller: str, profile: str):
-    """(translation, rotation) `Amplitudes` of the nominal wind flight (seed 1, t >= 20 s, in-process)."""
+    """(translation, rotation) `Amplitudes` of the nominal wind flight (seed 1, t >= 20 s, in-process; flown once
+    per law and profile: the prediction and the figures both need them)."""
     sc = scenario.load(SCENARIO, case_sets(profile=profile))
     truth, control, _ = inprocess.run(sc, controller)
     k = truth[:, 0] >= 20e6
@@ -271,7 +275,6 @@ def measure(seeds, runner=sweep_runner, laws=CONTROLLERS, profiles=PROFILES,
     return doc
 
 
-NAMES = {"stc": "STC", "nftstc": "NFTSTC", "l1-stc": "L1-STC", "l1-nftstc": "L1-NFTSTC"}
 BEGIN, END = "<!-- robustness:begin -->", "<!-- robustness:end -->"
 
 
