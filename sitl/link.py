@@ -294,10 +294,9 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
         if shaper is not None and shaper.arrived:  # the requests whose commands acted during the last step
             sync += shaper.arrived
             shaper.arrived.clear()
-        out = builder.sensor_frames(gps_every and k % gps_every == 0, sync)
+        hb = builder.heartbeat() if k % hb_every == 0 else b""  # first, in sequence-number order too
+        out = hb + builder.sensor_frames(gps_every and k % gps_every == 0, sync)
         sync.clear()
-        if k % hb_every == 0:  # the heartbeat first, in sequence-number order too
-            out = builder.heartbeat() + out
         connected = link.sock is not None
         if not connected and link.try_accept():
             connected = True

@@ -94,7 +94,9 @@ class MessageBuilder:
         vn_cm, ve_cm, vd_cm = clamp_i16(vn * 100), clamp_i16(ve * 100), clamp_i16(vd * 100)
         frame = self.ep.frame
         sf = self.sensor_faults
-        out = [
+        # built in the order sent: each frame takes the next sequence number as it is built
+        out = [frame(self._sync, self._sync.struct.pack(max(1, tu * 1000), ts1)) for ts1 in timesync]
+        out += [
             frame(self._odo, self._pack_odo(tu, *odo[0].tolist())),
             frame(self._hsq, self._pack_hsq(
                 tu, qw, qx, qy, qz, gx, gy, gz, ilat, ilon, ialt, vn_cm, ve_cm, vd_cm,
@@ -114,9 +116,6 @@ class MessageBuilder:
         if sf is not None:
             values = sf.sensor(*values)
         out.append(frame(self._sensor, self._pack_sensor(tu, *values)))
-        if timesync:
-            tc1 = max(1, tu * 1000)
-            out[:0] = [frame(self._sync, self._sync.struct.pack(tc1, ts1)) for ts1 in timesync]
         return b"".join(out)
 
     def heartbeat(self) -> bytes:

@@ -382,6 +382,16 @@ def test_conversions_round_trip_to_z_up_truth(model):
     assert msgs[0].time_usec == msgs[1].time_usec == sim.time_usec
 
 
+def test_a_bundle_is_framed_in_the_order_it_is_sent():
+    """Heartbeat, TIMESYNC answers, then the sensor messages: pymavlink reads consecutive sequence numbers."""
+    sim = _tilted_sim("paper")
+    builder = messages.MessageBuilder(sim, Endpoint(mav.SYSTEM_ID, mav.SIM_COMPONENT))
+    wire = builder.heartbeat() + builder.sensor_frames(with_gps=True, timesync=[5_000, 6_000])
+    got = pym().parse_buffer(wire)
+    assert [m.get_type() for m in got][:3] == ["HEARTBEAT", "TIMESYNC", "TIMESYNC"]
+    assert [m.get_seq() for m in got] == list(range(len(got)))
+
+
 @pytest.mark.parametrize("model", ["paper", "rigid-body"])
 def test_every_message_of_a_step_carries_ned_frd_values(model):
     sim = _tilted_sim(model)

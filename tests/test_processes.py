@@ -151,9 +151,13 @@ def _tlog_frames(path) -> int:
     """Frames in a .tlog read by pymavlink (as mavlogdump.py does); fails on any corrupt or cut frame."""
     from pymavlink import mavutil
     log = mavutil.mavlink_connection(str(path), dialect="common")
-    n = 0
+    n, last = 0, {}
     while (m := log.recv_match()) is not None:
         assert m.get_type() != "BAD_DATA", f"{path}: corrupt frame after {n}"
+        # each sender's sequence numbers count up by one (a MAVLink client reads a jump as lost packets)
+        src, seq = (m.get_srcSystem(), m.get_srcComponent()), m.get_seq()
+        assert src not in last or seq == (last[src] + 1) % 256, f"{path}: {m.get_type()} seq {seq} after {last[src]}"
+        last[src] = seq
         n += 1
     assert log.mav.total_receive_errors == 0
     return n
