@@ -166,15 +166,17 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
             for rnd in range(int(counts.max(initial=0))):  # round r: every vehicle's r-th bundle delivered now
                 sel = counts > rnd
                 vr, sr = r_all[sel], slots[sel, rnd]
-                t_r = up_t[vr, sr].tolist()
+                tv = up_t[vr, sr]
+                t_r, vl = tv.tolist(), vr.tolist()
                 if sync is not None:
-                    sync.deliver(ap, vr.tolist(), sr.tolist(), t_r)
-                _deliver(ap, rec, sc, started, vr.tolist(), t_r, up_odo[vr, sr])
+                    sync.deliver(ap, vl, sr.tolist(), t_r)
+                _deliver(ap, rec, sc, started, vl, t_r, up_odo[vr, sr])
                 answer = link.offer_down(k, vr)
                 ok = answer >= 0
-                down_cmd[vr[ok], answer[ok]] = wire_float32(ap.out[vr[ok]]) * omax
+                vo, ao = vr[ok], answer[ok]
+                down_cmd[vo, ao] = wire_float32(ap.out[vo]) * omax
                 if sync is not None:
-                    down_t[vr[ok], answer[ok]] = up_t[vr, sr][ok]  # the request's ts1: the bundle's time
+                    down_t[vo, ao] = tv[ok]  # the request's ts1: the bundle's time
             dcounts, dslots = link.deliver_down(k, r_all)
             acted = dcounts > 0  # the rotors take the last command that acted (FIFO: the newest)
             cmd[r_all[acted]] = down_cmd[r_all[acted], dslots[acted, dcounts[acted] - 1]]
