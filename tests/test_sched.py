@@ -68,9 +68,14 @@ def test_spin_wait_returns_data_that_comes_after_the_spin(timeout):
         p = select.poll()
         p.register(a, select.POLLIN)
         w = sched.SpinWait(0.001)
-        import threading
-        threading.Timer(0.005, lambda: b.send(b"z")).start()
-        assert w.wait(p, timeout) is True and a.recv(10) == b"z"
+
+        class ArrivesWhenItBlocks:  # the data comes once the spin is over, however the machine schedules the test
+            def poll(self, *ms):
+                if not (ms and type(ms[0]) is int):  # the spin polls with an int 0; blocking: a float or nothing
+                    b.send(b"z")
+                return p.poll(*ms)
+
+        assert w.wait(ArrivesWhenItBlocks(), timeout) is True and a.recv(10) == b"z"
         assert w.misses == 1  # it came after the spin
     finally:
         a.close()
