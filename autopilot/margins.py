@@ -32,7 +32,7 @@ from scipy.special import gamma
 from . import control as ctl
 from .linmodel import CHANNELS, ChannelModel, LoopModel, SlidingLinear
 
-__all__ = ["CHANNELS", "Amplitudes", "df_coefficient", "describing_gain", "operating_amplitudes",
+__all__ = ["CHANNELS", "AMPLITUDE_SCALES", "Amplitudes", "df_coefficient", "describing_gain", "operating_amplitudes",
            "equivalent_sliding", "tangent_sliding", "channel_model", "spectral_radius", "delay_margin",
            "bounded_margin", "loop_frequency_response", "phase_delay_margin", "noise_response"]
 
@@ -158,14 +158,24 @@ def delay_margin(model: ChannelModel, max_delay: int = 40, matched: bool = False
     return max_delay
 
 
+AMPLITUDE_SCALES = tuple(10.0 ** (k / 10.0) for k in range(31))
+"""The scales `bounded_margin` tries on each loop's amplitudes: 1 to 1000 in tenths of a decade (a finer grid,
+twentieths, gives the same margins for every law and profile of the report)."""
+
+
 def bounded_margin(G, channel: str, amp_translation: Amplitudes, amp_rotation: Amplitudes,
-                   scales=(1.0, 3.0, 10.0, 30.0, 100.0, 1000.0), max_delay: int = 40, tc_s: float = 0.01) -> int:
-    """The largest `delay_margin` over the loops' amplitudes scaled by `scales` (each loop on its own): beyond it
-    no amplitude of the oscillation is stable, so the sliding terms' falling gains cannot bound it."""
+                   scales=AMPLITUDE_SCALES, max_delay: int = 40, tc_s: float = 0.01,
+                   limits=(math.inf, math.inf)) -> int:
+    """The largest `delay_margin` over the loops' amplitudes scaled by `scales` (each loop on its own; a loop the
+    channel does not have is not scanned): beyond it no amplitude of the oscillation is stable, so the sliding
+    terms' falling gains cannot bound it. limits = (m, rad): the largest error amplitude of the translation and
+    the rotation loop to try (beyond, a run counts as lost)."""
+    st = [s for s in scales if s * amp_translation.e <= limits[0]] if channel != "yaw" else []
+    sr = [s for s in scales if s * amp_rotation.e <= limits[1]] if channel != "vertical" else []
     best = -1
-    for st in scales:
-        for sr in scales:
-            m = channel_model(G, channel, amp_translation.scaled(st), amp_rotation.scaled(sr), tc_s=tc_s)
+    for a in st or [1.0]:
+        for b in sr or [1.0]:
+            m = channel_model(G, channel, amp_translation.scaled(a), amp_rotation.scaled(b), tc_s=tc_s)
             if best >= 0 and spectral_radius(m, best + 1) >= 1.0 - 1e-9:
                 continue  # its margin is at most the best so far
             best = max(best, delay_margin(m, max_delay))

@@ -35,6 +35,7 @@ from autopilot import margins as mg
 from autopilot.params import CONTROLLERS, PROFILES, gain_vector
 from l1quad.telemetry import CONTROL_INDEX as CI, TRUTH_INDEX as TI
 from . import inprocess, scenario, sweep
+from .scoring import ScoringConfig
 from .paper import NAMES
 
 SCENARIO = "wind"
@@ -122,18 +123,10 @@ def params_of(controller: str, profile: str, robust=None):
 
 
 def _bounded(G, ch, at, ar, tc_s):
-    """`mg.bounded_margin` over the amplitudes the run can reach before it counts as lost (20 m of error, 90 deg
-    of tilt): the loss of the loop when its falling sliding gains cannot stop the oscillation."""
-    sr = [s for s in (1, 3, 10, 30, 100, 300) if s * ar.e <= math.pi / 2] or [1]
-    st = [s for s in (1, 3, 10, 30, 100, 300, 1000) if s * at.e <= 20.0] or [1]
-    best = -1
-    for a in st:
-        for b in sr:
-            m = mg.channel_model(G, ch, at.scaled(a), ar.scaled(b), tc_s=tc_s)
-            if best >= 0 and mg.spectral_radius(m, best + 1) >= 1.0 - 1e-9:
-                continue
-            best = max(best, mg.delay_margin(m, 40))
-    return best
+    """`mg.bounded_margin` over the amplitudes the run can reach before it counts as lost (the scoring's error and
+    tilt limits): the loss of the loop when its falling sliding gains cannot stop the oscillation."""
+    sc = ScoringConfig()
+    return mg.bounded_margin(G, ch, at, ar, tc_s=tc_s, limits=(sc.diverge_error_m, math.radians(sc.diverge_tilt_deg)))
 
 
 def predict(controller: str, profile: str, tc_s: float = 0.01) -> dict:

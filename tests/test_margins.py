@@ -210,3 +210,19 @@ def test_paper_l1_laws_lose_stability_at_a_few_periods_and_robust_do_not():
         assert 1 <= paper <= 3
         robust = mg.channel_model(gains(law, "robust"), "lateral", at, ar)
         assert mg.delay_margin(robust, ctl.NBUF - 1, matched=True) == ctl.NBUF - 1
+
+
+def test_bounded_margin_is_converged_in_its_amplitude_grid():
+    """NFTSTC's yaw loop (one loop: cheap) at the wind flight's amplitudes: the bound over amplitudes is at least
+    the operating point's margin (scale 1 is tried) and exceeds it (the sliding gains fall with the amplitude);
+    the grid twice as fine gives the same bound, a subset of the grid (the old factors of ~3) no more; a limit
+    that admits only the operating amplitude gives the operating point's margin."""
+    G = gains("nftstc")
+    at, ar = mg.Amplitudes(0.41, 0.24, 0.80), mg.Amplitudes(0.0135, 0.140, 0.154)
+    at_point = mg.delay_margin(mg.channel_model(G, "yaw", at, ar))
+    bound = mg.bounded_margin(G, "yaw", at, ar)
+    assert bound > at_point
+    finer = tuple(10.0 ** (k / 20.0) for k in range(61))
+    assert mg.bounded_margin(G, "yaw", at, ar, scales=finer) == bound
+    assert mg.bounded_margin(G, "yaw", at, ar, scales=mg.AMPLITUDE_SCALES[::5]) <= bound
+    assert mg.bounded_margin(G, "yaw", at, ar, limits=(math.inf, 1.1 * ar.e)) == at_point
