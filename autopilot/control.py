@@ -37,6 +37,10 @@ design and its analysis are in docs/robustness.md and `autopilot.margins`):
   the achieved pseudo-inputs (u_p, U1/m, and u_eta less what the clipping of the rotor forces took) go into a
   ring buffer of NBUF periods;
 * G_L1ORD_P = 2: the translation loop's L1 filter C(s) is (omega_c / (s + omega_c))^2, two stages, instead of one;
+  G_LEAD_P > 0 (s) then leads it, u_L1 = -(1 + lead s) C(s) d_hat (2 / omega_c: no lag at low frequency), the
+  lead's derivative being the second stage's own, omega_c (first stage - second stage). The lead multiplies the
+  estimate's measurement noise, so it fades out as the velocity noise, estimated from the second differences of
+  the measured velocity (`_velocity_noise`), grows to G_LEAD_NOISE (m/s per axis and sample);
 * G_SMITH (SMITH_*): the sliding terms and the feedback linearization act on the state predicted `delay` periods
   ahead (the time the command will act) from the measurement, the buffered inputs (double integrators, or the
   rotor lag and the attitude) and the filtered L1 estimates, against the reference extrapolated to that time
@@ -58,8 +62,8 @@ G_SL, G_ALPHA, G_BETA, G_LAM, G_MU, G_K1, G_K2, G_AS, G_WC = range(9)
 G_ROT = 9
 G_M, G_L, G_IXX, G_IYY, G_IZZ, G_JR, G_B, G_D, G_G, G_OMAX, G_TS = range(18, 29)
 G_SURFACE, G_L1, G_FF, G_UZMIN = range(29, 33)
-G_RATE_TAU, G_L1IN_P, G_L1IN_E, G_SMITH, G_TC, G_DELAY, G_L1ORD_P, G_BLEND_WB = range(33, 41)
-NG = 41
+G_RATE_TAU, G_L1IN_P, G_L1IN_E, G_SMITH, G_TC, G_DELAY, G_L1ORD_P, G_BLEND_WB, G_LEAD_P, G_LEAD_NOISE = range(33, 43)
+NG = 43
 
 L1_INPUT_COMMAND, L1_INPUT_DELAYED, L1_INPUT_ACTUATOR = 0, 1, 2
 SMITH_OFF, SMITH_INTEGRATOR, SMITH_ACTUATOR = 0, 1, 2
@@ -70,7 +74,7 @@ SURFACE_NFT = 1
 # controller state (C_DELAY is an input: the measured loop delay, periods)
 (C_XHAT_P, C_XHAT_E, C_NU_P, C_NU_E, C_LPF_P, C_LPF_E, C_ETAD, C_ETADD, C_INIT,
  C_WPREV) = 0, 6, 12, 15, 18, 21, 24, 27, 30, 31
-C_RINIT, C_DELAY, C_LAG, C_BIDX, C_LPF2_P, C_BLEND, C_BUF = 35, 36, 37, 41, 42, 45, 48
+C_RINIT, C_DELAY, C_LAG, C_BIDX, C_LPF2_P, C_BLEND, C_VNOISE, C_BUF = 35, 36, 37, 41, 42, 45, 48, 55
 NBUF = 32  # periods of achieved-wrench history: compensates loop delays up to NBUF - 1 periods
 BUF_W = 7  # per period: u_p (m/s^2, 3), thrust acceleration U1/m (m/s^2), achieved u_eta (rad/s^2, 3)
 B_UP, B_T, B_UE = 0, 3, 4
@@ -143,6 +147,26 @@ def _l1_predict(G, o, c, ix, pos, vel, u, dh, ts):
         wv = u[i] + dh[i] + a * vel[i]
         c[ix + i] = ea * c[ix + i] + phi * wp
         c[ix + 3 + i] = ea * c[ix + 3 + i] + phi * wv
+
+
+@njit(cache=True)
+def _velocity_noise(c, vel, ts):
+    """The velocity measurement's noise (m/s, per axis and sample), from the second differences of the measured
+    velocity: for white noise n, n_k - 2 n_(k-1) + n_(k-2) has variance 6 sigma^2, while a flown velocity changes
+    it by T_s^2 times the jerk (1e-4 of it). Pooled over the axes, averaged over 1 s, and rising within 50 ms (a
+    noise that starts is answered at once, one that stops is trusted slowly)."""
+    r2 = 0.0
+    for i in range(3):
+        r = vel[i] - 2.0 * c[C_VNOISE + i] + c[C_VNOISE + 3 + i]
+        r2 += r * r
+        c[C_VNOISE + 3 + i] = c[C_VNOISE + i]
+        c[C_VNOISE + i] = vel[i]
+    var = r2 / 18.0
+    est = c[C_VNOISE + 6]
+    a = 1.0 - math.exp(-ts / (0.05 if var > est else 1.0))
+    est += a * (var - est)
+    c[C_VNOISE + 6] = est
+    return math.sqrt(est)
 
 
 @njit(cache=True, inline="always")
@@ -324,6 +348,9 @@ def step(G, C, Y, R, W, D):
             for i in range(3):
                 c[C_LPF2_P + i] = c[C_LPF_P + i]
                 c[C_BLEND + i] = 0.0
+                c[C_VNOISE + i] = y[3 + i]
+                c[C_VNOISE + 3 + i] = y[3 + i]
+            c[C_VNOISE + 6] = 0.0
             c[C_RINIT] = 1.0
         x, rx = y, r  # the state and the reference the sliding terms and the linearization act on
         if smith != SMITH_OFF and nd > 0 and c[C_INIT] > 0.5:
@@ -359,11 +386,15 @@ def step(G, C, Y, R, W, D):
             d[D_USTP + i] = ust
             up[i] = ueq + ust
         _l1_loop(G, 0, c, C_XHAT_P, C_LPF_P, mpos, mvel, up, l1_on, ts, dh)
-        if G[G_L1ORD_P] > 1.5:  # a second filter stage
+        if G[G_L1ORD_P] > 1.5:  # a second filter stage, led as far as the velocity noise allows
             el2 = math.exp(-G[G_WC] * ts)
+            lead = 0.0
+            if G[G_LEAD_P] > 0.0:
+                share = 1.0 - _velocity_noise(c, mvel, ts) / G[G_LEAD_NOISE]
+                lead = G[G_LEAD_P] * G[G_WC] * (share if share > 0.0 else 0.0)
             for i in range(3):
                 c[C_LPF2_P + i] = el2 * c[C_LPF2_P + i] + (1.0 - el2) * c[C_LPF_P + i]
-                dh[6 + i] = -c[C_LPF2_P + i] if l1_on else 0.0
+                dh[6 + i] = -(c[C_LPF2_P + i] + lead * (c[C_LPF_P + i] - c[C_LPF2_P + i])) if l1_on else 0.0
         for i in range(3):
             up[i] += dh[6 + i]
             d[D_UL1P + i] = dh[6 + i]

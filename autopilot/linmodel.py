@@ -42,12 +42,14 @@ class SlidingLinear:
 @dataclass(frozen=True)
 class LoopModel:
     """One loop axis as linear gains: the sliding surrogate, the L1 predictor pole a_s (1/s), the filter
-    bandwidth omega_c (rad/s) and order (stages), and whether u_L1 acts (`l1`; the estimate runs regardless)."""
+    bandwidth omega_c (rad/s) and order (stages), whether u_L1 acts (`l1`; the estimate runs regardless), and the
+    lead of the two-stage filter (s; `G_LEAD_P` times the share the velocity noise leaves it)."""
     sliding: SlidingLinear
     a_s: float
     omega_c: float
     l1: bool
     order: int = 1
+    lead_s: float = 0.0
 
 
 class _Vec:
@@ -83,8 +85,10 @@ def _l1(lm: LoopModel, ts: float, s: _Vec, o: _Vec, pre: str, pos, vel):
     lpf = el * s[pre + "lpf"] + (1.0 - el) * dm
     o[pre + "lpf"] = lpf
     if lm.order == 2:
-        lpf = el * s[pre + "lpf2"] + (1.0 - el) * lpf
+        first = lpf
+        lpf = el * s[pre + "lpf2"] + (1.0 - el) * first
         o[pre + "lpf2"] = lpf
+        lpf = lpf + lm.lead_s * lm.omega_c * (first - lpf)
     return dm, dum, (-lpf if lm.l1 else 0.0)
 
 

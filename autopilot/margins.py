@@ -33,7 +33,7 @@ from . import control as ctl
 from .linmodel import CHANNELS, ChannelModel, LoopModel, SlidingLinear
 
 __all__ = ["CHANNELS", "AMPLITUDE_SCALES", "Amplitudes", "df_coefficient", "describing_gain", "operating_amplitudes",
-           "equivalent_sliding", "tangent_sliding", "channel_model", "spectral_radius", "delay_margin",
+           "equivalent_sliding", "tangent_sliding", "lead_share", "channel_model", "spectral_radius", "delay_margin",
            "bounded_margin", "loop_frequency_response", "phase_delay_margin", "noise_response"]
 
 
@@ -113,11 +113,11 @@ def tangent_sliding(G, o: int, e0: float, ed0: float) -> SlidingLinear:
 
 def channel_model(G, channel: str, amp_translation: Amplitudes | None = None,
                   amp_rotation: Amplitudes | None = None, comp_delay: int = 0, tc_s: float = 0.01,
-                  sliding=None) -> ChannelModel:
+                  sliding=None, velocity_noise_mps: float = 0.0) -> ChannelModel:
     """The `ChannelModel` of gain vector G (a law and profile as `gain_vector` packs them) in `channel`: its
     sliding terms at the given operating amplitudes (or `sliding` = (translation, rotation) `SlidingLinear`
     given directly), the robust elements G selects with comp_delay periods compensated, the plant's rotor lag
-    tc_s (s)."""
+    tc_s (s); the translation filter's lead as the kernel sets it for that velocity noise (m/s per sample)."""
     if channel not in CHANNELS:
         raise ValueError(f"channel {channel!r} is not one of {', '.join(CHANNELS)}")
     l1 = G[ctl.G_L1] > 0.5
@@ -128,11 +128,20 @@ def channel_model(G, channel: str, amp_translation: Amplitudes | None = None,
             loops.append(None)
             continue
         sl = sliding[0 if o == 0 else 1] if sliding is not None else equivalent_sliding(G, o, amp)
-        loops.append(LoopModel(sl, float(G[o + ctl.G_AS]), float(G[o + ctl.G_WC]), l1, max(order, 1)))
+        lead = lead_share(G, velocity_noise_mps) * float(G[ctl.G_LEAD_P]) if o == 0 and order == 2 else 0.0
+        loops.append(LoopModel(sl, float(G[o + ctl.G_AS]), float(G[o + ctl.G_WC]), l1, max(order, 1), lead))
     return ChannelModel(channel, loops[0], loops[1], ff=int(G[ctl.G_FF]), rate_tau_s=float(G[ctl.G_RATE_TAU]),
                         l1_input_translation=int(G[ctl.G_L1IN_P]), l1_input_rotation=int(G[ctl.G_L1IN_E]),
                         blend_radps=float(G[ctl.G_BLEND_WB]), smith=int(G[ctl.G_SMITH]), comp_delay=comp_delay,
                         tc_model_s=float(G[ctl.G_TC]), tc_s=tc_s, g=float(G[ctl.G_G]), ts_s=float(G[ctl.G_TS]))
+
+
+def lead_share(G, velocity_noise_mps: float) -> float:
+    """The share of its lead `G_LEAD_P` the kernel's translation filter keeps at a velocity noise (m/s per axis
+    and sample): 1 on a clean measurement, falling linearly to 0 at `G_LEAD_NOISE`."""
+    if G[ctl.G_LEAD_P] <= 0.0:
+        return 0.0
+    return min(max(1.0 - velocity_noise_mps / float(G[ctl.G_LEAD_NOISE]), 0.0), 1.0)
 
 
 def spectral_radius(model: ChannelModel, total_delay: int) -> float:

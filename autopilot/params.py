@@ -74,6 +74,10 @@ class RobustParams:
                                  "compensated loop delay D_up + D_down; -1: the one measured on the link")
     translation_omega_c: float = param(25.0, 0.1, 1000.0, "rad/s", "L1 filter bandwidth of the translation loop "
                                        "(each stage)")
+    l1_lead_s: float = param(0.08, 0.0, 1.0, "s", "with l1_filter_order 2: the translation L1 filter led by this "
+                             "time, (1 + lead s) C(s), where the velocity measurement is clean (0: no lead)")
+    lead_noise_mps: float = param(0.03, 1e-6, 10.0, "m/s", "velocity noise (per axis and sample) at which the "
+                                  "lead has faded out")
 
 
 @dataclass(frozen=True)
@@ -125,6 +129,8 @@ def gain_vector(p: ControllerParams) -> np.ndarray:
         G[ctl.G_L1ORD_P] = rb.l1_filter_order
         G[ctl.G_DELAY] = rb.delay_periods
         G[ctl.G_WC] = rb.translation_omega_c
+        G[ctl.G_LEAD_P] = rb.l1_lead_s
+        G[ctl.G_LEAD_NOISE] = rb.lead_noise_mps
     return G
 
 

@@ -53,7 +53,8 @@ _VEHICLE = {"mass_kg": "MASS", "arm_m": "ARM", "ixx_kgm2": "IXX", "iyy_kgm2": "I
 _TOP = {"controller": "LAW", "ts_s": "TS", "ff_mode": "FF_MODE", "uz_min_frac": "UZ_MIN"}
 _ROBUST = {"rate_tau_s": "RATE_TAU", "l1_input_translation": "L1IN_TR", "l1_input_rotation": "L1IN_RT",
            "l1_blend_radps": "BLEND_WB", "l1_filter_order": "L1_ORDER", "delay_compensation": "DELAY_CMP",
-           "delay_periods": "DELAY", "translation_omega_c": "TR_WC"}
+           "delay_periods": "DELAY", "translation_omega_c": "TR_WC", "l1_lead_s": "L1_LEAD",
+           "lead_noise_mps": "LEAD_NOISE"}
 _PREFIX = {"translation": ("TR_", _LOOP, "translation "), "rotation": ("RT_", _LOOP, "rotation "),
            "vehicle": ("VEH_", _VEHICLE, "nominal "), "robust": ("RB_", _ROBUST, "robust profile: ")}
 READONLY_FIELDS = {("ts_s",)}

@@ -48,6 +48,7 @@ ABLATION = {"robust": {}, "raw rate (rate_tau_s 0)": {"rate_tau_s": 0.0},
             "translation predictor: no blend (l1_blend_radps 0)": {"l1_blend_radps": 0.0},
             "rotation predictor: command (l1_input_rotation 0)": {"l1_input_rotation": 0},
             "one-stage filter at 10 rad/s": {"l1_filter_order": 1, "translation_omega_c": 10.0},
+            "no lead (l1_lead_s 0)": {"l1_lead_s": 0.0},
             "no delay compensation (delay_compensation 0)": {"delay_compensation": 0}}
 
 
