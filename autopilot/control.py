@@ -40,7 +40,7 @@ design and its analysis are in docs/robustness.md and `autopilot.margins`):
   G_LEAD_P > 0 (s) then leads it, u_L1 = -(1 + lead s) C(s) d_hat (2 / omega_c: no lag at low frequency), the
   lead's derivative being the second stage's own, omega_c (first stage - second stage). The lead multiplies the
   estimate's measurement noise, so it fades out as the velocity noise, estimated from the second differences of
-  the measured velocity (`_velocity_noise`), grows to G_LEAD_NOISE (m/s per axis and sample);
+  the measured velocity (`autopilot.noiseest`), grows to G_LEAD_NOISE (m/s per axis and sample);
 * G_SMITH (SMITH_*): the sliding terms and the feedback linearization act on the state predicted `delay` periods
   ahead (the time the command will act) from the measurement, the buffered inputs (double integrators, or the
   rotor lag and the attitude) and the filtered L1 estimates, against the reference extrapolated to that time
@@ -56,6 +56,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from .noiseest import NOISE_STATE, velocity_noise
 
 # gains: translation loop 0..8, rotation loop 9..17 (same layout), then the nominal vehicle, then options
 G_SL, G_ALPHA, G_BETA, G_LAM, G_MU, G_K1, G_K2, G_AS, G_WC = range(9)
@@ -147,26 +149,6 @@ def _l1_predict(G, o, c, ix, pos, vel, u, dh, ts):
         wv = u[i] + dh[i] + a * vel[i]
         c[ix + i] = ea * c[ix + i] + phi * wp
         c[ix + 3 + i] = ea * c[ix + 3 + i] + phi * wv
-
-
-@njit(cache=True)
-def _velocity_noise(c, vel, ts):
-    """The velocity measurement's noise (m/s, per axis and sample), from the second differences of the measured
-    velocity: for white noise n, n_k - 2 n_(k-1) + n_(k-2) has variance 6 sigma^2, while a flown velocity changes
-    it by T_s^2 times the jerk (1e-4 of it). Pooled over the axes, averaged over 1 s, and rising within 50 ms (a
-    noise that starts is answered at once, one that stops is trusted slowly)."""
-    r2 = 0.0
-    for i in range(3):
-        r = vel[i] - 2.0 * c[C_VNOISE + i] + c[C_VNOISE + 3 + i]
-        r2 += r * r
-        c[C_VNOISE + 3 + i] = c[C_VNOISE + i]
-        c[C_VNOISE + i] = vel[i]
-    var = r2 / 18.0
-    est = c[C_VNOISE + 6]
-    a = 1.0 - math.exp(-ts / (0.05 if var > est else 1.0))
-    est += a * (var - est)
-    c[C_VNOISE + 6] = est
-    return math.sqrt(est)
 
 
 @njit(cache=True, inline="always")
@@ -390,7 +372,7 @@ def step(G, C, Y, R, W, D):
             el2 = math.exp(-G[G_WC] * ts)
             lead = 0.0
             if G[G_LEAD_P] > 0.0:
-                share = 1.0 - _velocity_noise(c, mvel, ts) / G[G_LEAD_NOISE]
+                share = 1.0 - velocity_noise(c[C_VNOISE:C_VNOISE + NOISE_STATE], mvel, ts) / G[G_LEAD_NOISE]
                 lead = G[G_LEAD_P] * G[G_WC] * (share if share > 0.0 else 0.0)
             for i in range(3):
                 c[C_LPF2_P + i] = el2 * c[C_LPF2_P + i] + (1.0 - el2) * c[C_LPF_P + i]

@@ -226,3 +226,27 @@ def test_bounded_margin_is_converged_in_its_amplitude_grid():
     assert mg.bounded_margin(G, "yaw", at, ar, scales=finer) == bound
     assert mg.bounded_margin(G, "yaw", at, ar, scales=mg.AMPLITUDE_SCALES[::5]) <= bound
     assert mg.bounded_margin(G, "yaw", at, ar, limits=(math.inf, 1.1 * ar.e)) == at_point
+
+
+def test_lead_keeps_the_command_noise_within_the_unled_filters_at_sigma1():
+    """The robust profile's lead fades with the velocity noise so that, at every noise level up to sigma1, the
+    model's command noise is no more than the unled filter's at sigma1 (the budget the profile flies 4 sigma1
+    with): the default fade-out lead_noise_mps keeps it for both L1 laws; one 1.5 times as late does not. With
+    the delay compensated the lead leaves the loop stable to the end of the buffer."""
+    sigma1 = np.array([0.02, 0.05, 0.005, 0.01])
+    amp = {"l1-stc": (mg.Amplitudes(0.017, 0.058, 0.060), mg.Amplitudes(0.037, 0.33, 0.53)),
+           "l1-nftstc": (mg.Amplitudes(0.023, 0.095, 0.077), mg.Amplitudes(0.051, 0.35, 0.50))}
+    limit = ControllerParams().robust.lead_noise_mps
+
+    def worst(G, at, ar):
+        return max(mg.noise_response(mg.channel_model(G, "lateral", at, ar, velocity_noise_mps=k * sigma1[1]), 0,
+                                     k * sigma1)["u"] for k in np.linspace(0.0, 1.0, 21))
+    late = []
+    for law, (at, ar) in amp.items():
+        budget = mg.noise_response(mg.channel_model(gains(law, "robust", l1_lead_s=0.0), "lateral", at, ar), 0,
+                                   sigma1)["u"]
+        assert worst(gains(law, "robust"), at, ar) <= budget * (1.0 + 1e-9)
+        late.append(worst(gains(law, "robust", lead_noise_mps=1.5 * limit), at, ar) / budget)
+        m = mg.channel_model(gains(law, "robust"), "lateral", at, ar)
+        assert mg.delay_margin(m, ctl.NBUF - 1, matched=True) == ctl.NBUF - 1
+    assert max(late) > 1.05

@@ -1,6 +1,7 @@
 """The robust profile in autopilot.control: it reduces exactly to the paper with its elements off, flies a
-compensated loop delay that the paper profile does not survive, predicts the state the command will act on, and
-autopilot.delay measures that delay from TIMESYNC round trips."""
+compensated loop delay that the paper profile does not survive, predicts the state the command will act on, leads
+its translation filter only on a clean velocity measurement, and autopilot.delay measures that delay from TIMESYNC
+round trips."""
 from __future__ import annotations
 
 import dataclasses
@@ -11,6 +12,7 @@ from numpy.testing import assert_allclose
 
 from autopilot import control as ctl
 from autopilot.delay import LoopDelayEstimator
+from autopilot.noiseest import NOISE_STATE, velocity_noise
 from autopilot.params import ControllerParams, RobustParams, gain_vector, with_controller
 from sitl import dynamics as dyn
 
@@ -56,7 +58,7 @@ def test_robust_with_every_element_off_is_the_paper_bit_for_bit(P, hover_radps, 
     Table 2's omega_c: the same rotor commands and diagnostics as the paper profile, exactly, over 5 s from 2 m
     away with a disturbance (the paper's arithmetic is untouched by the robust code)."""
     off = dict(rate_tau_s=0.0, l1_input_translation=0, l1_input_rotation=0, l1_filter_order=1,
-               l1_blend_radps=0.0, delay_compensation=0, translation_omega_c=10.0)
+               l1_blend_radps=0.0, delay_compensation=0, translation_omega_c=10.0, l1_lead_s=0.0)
     paper = fly(gain_vector(params(law)), P, hover_radps, 500, p0=(2.0, -1.0, 4.0), F=np.array([2.0, 1.0, 0.0]))
     robust = fly(gain_vector(params(law, "robust", **off)), P, hover_radps, 500, p0=(2.0, -1.0, 4.0),
                  F=np.array([2.0, 1.0, 0.0]))
@@ -65,7 +67,7 @@ def test_robust_with_every_element_off_is_the_paper_bit_for_bit(P, hover_radps, 
 
 def test_paper_profile_packs_no_robust_element():
     G = gain_vector(params("l1-nftstc", "paper", rate_tau_s=0.5, delay_periods=3.0))
-    for i in (ctl.G_RATE_TAU, ctl.G_L1IN_P, ctl.G_L1IN_E, ctl.G_SMITH, ctl.G_BLEND_WB):
+    for i in (ctl.G_RATE_TAU, ctl.G_L1IN_P, ctl.G_L1IN_E, ctl.G_SMITH, ctl.G_BLEND_WB, ctl.G_LEAD_P):
         assert G[i] == 0.0
     assert G[ctl.G_L1ORD_P] == 1.0 and G[ctl.G_DELAY] == -1.0 and G[ctl.G_WC] == 10.0
 
@@ -174,3 +176,44 @@ def test_switching_to_the_robust_profile_in_flight_is_bumpless(P, hover_radps):
         dyn.step(dyn.MODEL_PAPER, S, P, U, TS, 10)
     pos = np.array(pos)
     assert np.abs(pos[1000:] - pos[999]).max() < 5e-3
+
+
+def test_velocity_noise_is_read_from_second_differences(rng):
+    """`autopilot.noiseest.velocity_noise`: one step from a zero estimate is (1 - e^(-T_s / 50 ms)) r^2 / 18, r
+    the second difference pooled over the axes; a velocity at constant acceleration reads 0 (its second
+    difference vanishes); white noise of sigma reads no less than sigma and less than twice it (the estimate rises
+    within 50 ms and falls over 1 s, so it rides on the noise's peaks: conservative)."""
+    st = np.zeros(NOISE_STATE)
+    st[0:6] = [1.0, 2.0, 3.0, 0.5, 1.0, 1.0]
+    r2 = (2.0 - 2.0 + 0.5) ** 2 + (1.0 - 4.0 + 1.0) ** 2 + (4.0 - 6.0 + 1.0) ** 2
+    est = velocity_noise(st, np.array([2.0, 1.0, 4.0]), TS)
+    assert_allclose(est ** 2, (1.0 - np.exp(-TS / 0.05)) * r2 / 18.0, rtol=1e-12)
+    assert_allclose(st[0:6], [2.0, 1.0, 4.0, 1.0, 2.0, 3.0])
+    accel = np.array([0.3, -0.2, 0.1])
+    st = np.zeros(NOISE_STATE)
+    st[0:3], st[3:6] = 1.0 - accel * TS, 1.0 - 2.0 * accel * TS
+    assert max(velocity_noise(st, accel * k * TS + 1.0, TS) for k in range(300)) < 1e-12
+    sigma = 0.05
+    st = np.zeros(NOISE_STATE)
+    reads = np.array([velocity_noise(st, rng.normal(0.0, sigma, 3), TS) for k in range(1000)])
+    assert sigma <= np.median(reads[500:]) < 2.0 * sigma
+
+
+def test_lead_acts_on_a_clean_measurement_and_fades_with_the_noise():
+    """u_L1 of the translation loop is -(s2 + lead omega_c (s1 - s2)) of the filter stages s1, s2 after the
+    step, the lead l1_lead_s times 1 - noise / lead_noise_mps: whole on a clean measurement (the estimate 0),
+    half at half the limit, none beyond it."""
+    rb = RobustParams()
+    G = gain_vector(params("l1-nftstc", "robust"))
+    for noise, share in ((0.0, 1.0), (0.5 * rb.lead_noise_mps, 0.5), (2.0 * rb.lead_noise_mps, 0.0)):
+        C, Y, R, W, D = controller_buffers()
+        C[0, ctl.C_INIT] = C[0, ctl.C_RINIT] = 1.0
+        C[0, ctl.C_LPF_P:ctl.C_LPF_P + 3] = [0.3, -0.2, 0.1]  # filter stages apart: the lead shows
+        C[0, ctl.C_LPF2_P:ctl.C_LPF2_P + 3] = [0.1, 0.1, -0.1]
+        Y[0, 2], R[0, 2] = 5.0, 5.0
+        C[0, ctl.C_VNOISE:ctl.C_VNOISE + 6] = 0.0  # a still vehicle: this step's second difference is 0
+        C[0, ctl.C_VNOISE + 6] = noise ** 2 / np.exp(-TS / 1.0)  # falls to noise^2 in this step
+        ctl.step(G, C, Y, R, W, D)
+        s1, s2 = C[0, ctl.C_LPF_P:ctl.C_LPF_P + 3], C[0, ctl.C_LPF2_P:ctl.C_LPF2_P + 3]
+        lead = rb.l1_lead_s * rb.translation_omega_c * share
+        assert_allclose(D[0, ctl.D_UL1P:ctl.D_UL1P + 3], -(s2 + lead * (s1 - s2)), rtol=1e-9, atol=1e-12)

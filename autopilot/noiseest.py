@@ -1,0 +1,37 @@
+"""The noise of a velocity measurement, estimated on line from its second differences (numba; pure over its state).
+
+For white noise n of standard deviation sigma, n_k - 2 n_(k-1) + n_(k-2) has variance 6 sigma^2, while a velocity
+the vehicle actually flies changes that second difference by T_s^2 times its jerk (1e-4 of it at 100 Hz): the two
+are orders of magnitude apart. The robust profile's translation filter leads its estimate only as far as this
+noise allows (`autopilot.control`, G_LEAD_P).
+
+State, shape (NOISE_STATE,): the last two velocities (m/s, 3 each, newest first) and the variance estimate
+((m/s)^2 per axis and sample).
+"""
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+NOISE_STATE = 7
+RISE_S, FALL_S = 0.05, 1.0  # a noise that starts is answered at once, one that stops is trusted slowly
+
+
+@njit(cache=True)
+def velocity_noise(state, vel, ts):
+    """Update `state` with the velocity vel (m/s, 3) measured after ts (s); return the noise estimate (m/s per
+    axis and sample): the second differences' variance / 6, pooled over the axes, low-passed rising within
+    RISE_S and falling over FALL_S (so it rides on the noise's peaks: conservative)."""
+    r2 = 0.0
+    for i in range(3):
+        r = vel[i] - 2.0 * state[i] + state[3 + i]
+        r2 += r * r
+        state[3 + i] = state[i]
+        state[i] = vel[i]
+    var = r2 / 18.0
+    est = state[6]
+    a = 1.0 - math.exp(-ts / (RISE_S if var > est else FALL_S))
+    est += a * (var - est)
+    state[6] = est
+    return math.sqrt(est)
