@@ -57,7 +57,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .noiseest import NOISE_STATE, velocity_noise
+from .noiseest import NOISE_STATE, noise_gains, velocity_noise
 
 # gains: translation loop 0..8, rotation loop 9..17 (same layout), then the nominal vehicle, then options
 G_SL, G_ALPHA, G_BETA, G_LAM, G_MU, G_K1, G_K2, G_AS, G_WC = range(9)
@@ -298,6 +298,7 @@ def step(G, C, Y, R, W, D):
     smith = int(G[G_SMITH])
     buffered = in_p != L1_INPUT_COMMAND or in_e != L1_INPUT_COMMAND or smith != SMITH_OFF
     ef = math.exp(-ts / G[G_RATE_TAU]) if G[G_RATE_TAU] > 0.0 else 0.0
+    ngains = noise_gains(ts)
     scratch = np.empty(52)  # one allocation per call for every work array (views of it)
     dh = scratch[0:9]
     dhp = scratch[9:18]
@@ -372,7 +373,7 @@ def step(G, C, Y, R, W, D):
             el2 = math.exp(-G[G_WC] * ts)
             lead = 0.0
             if G[G_LEAD_P] > 0.0:
-                share = 1.0 - velocity_noise(c[C_VNOISE:C_VNOISE + NOISE_STATE], mvel, ts) / G[G_LEAD_NOISE]
+                share = 1.0 - velocity_noise(c[C_VNOISE:C_VNOISE + NOISE_STATE], mvel, ngains) / G[G_LEAD_NOISE]
                 lead = G[G_LEAD_P] * G[G_WC] * (share if share > 0.0 else 0.0)
             for i in range(3):
                 c[C_LPF2_P + i] = el2 * c[C_LPF2_P + i] + (1.0 - el2) * c[C_LPF_P + i]

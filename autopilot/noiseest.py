@@ -19,10 +19,16 @@ RISE_S, FALL_S = 0.05, 1.0  # a noise that starts is answered at once, one that 
 
 
 @njit(cache=True)
-def velocity_noise(state, vel, ts):
-    """Update `state` with the velocity vel (m/s, 3) measured after ts (s); return the noise estimate (m/s per
-    axis and sample): the second differences' variance / 6, pooled over the axes, low-passed rising within
-    RISE_S and falling over FALL_S (so it rides on the noise's peaks: conservative)."""
+def noise_gains(ts):
+    """(rising, falling) smoothing gains of `velocity_noise` for a sample period ts (s)."""
+    return 1.0 - math.exp(-ts / RISE_S), 1.0 - math.exp(-ts / FALL_S)
+
+
+@njit(cache=True)
+def velocity_noise(state, vel, gains):
+    """Update `state` with the next measured velocity vel (m/s, 3); return the noise estimate (m/s per axis and
+    sample): the second differences' variance / 6, pooled over the axes, low-passed with `noise_gains` (rising
+    within RISE_S, falling over FALL_S: it rides on the noise's peaks, which is conservative)."""
     r2 = 0.0
     for i in range(3):
         r = vel[i] - 2.0 * state[i] + state[3 + i]
@@ -31,7 +37,6 @@ def velocity_noise(state, vel, ts):
         state[i] = vel[i]
     var = r2 / 18.0
     est = state[6]
-    a = 1.0 - math.exp(-ts / (RISE_S if var > est else FALL_S))
-    est += a * (var - est)
+    est += (gains[0] if var > est else gains[1]) * (var - est)
     state[6] = est
     return math.sqrt(est)

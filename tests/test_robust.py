@@ -12,7 +12,7 @@ from numpy.testing import assert_allclose
 
 from autopilot import control as ctl
 from autopilot.delay import LoopDelayEstimator
-from autopilot.noiseest import NOISE_STATE, velocity_noise
+from autopilot.noiseest import NOISE_STATE, noise_gains, velocity_noise
 from autopilot.params import ControllerParams, RobustParams, gain_vector, with_controller
 from sitl import dynamics as dyn
 
@@ -186,16 +186,16 @@ def test_velocity_noise_is_read_from_second_differences(rng):
     st = np.zeros(NOISE_STATE)
     st[0:6] = [1.0, 2.0, 3.0, 0.5, 1.0, 1.0]
     r2 = (2.0 - 2.0 + 0.5) ** 2 + (1.0 - 4.0 + 1.0) ** 2 + (4.0 - 6.0 + 1.0) ** 2
-    est = velocity_noise(st, np.array([2.0, 1.0, 4.0]), TS)
+    est = velocity_noise(st, np.array([2.0, 1.0, 4.0]), noise_gains(TS))
     assert_allclose(est ** 2, (1.0 - np.exp(-TS / 0.05)) * r2 / 18.0, rtol=1e-12)
     assert_allclose(st[0:6], [2.0, 1.0, 4.0, 1.0, 2.0, 3.0])
     accel = np.array([0.3, -0.2, 0.1])
     st = np.zeros(NOISE_STATE)
     st[0:3], st[3:6] = 1.0 - accel * TS, 1.0 - 2.0 * accel * TS
-    assert max(velocity_noise(st, accel * k * TS + 1.0, TS) for k in range(300)) < 1e-12
+    assert max(velocity_noise(st, accel * k * TS + 1.0, noise_gains(TS)) for k in range(300)) < 1e-12
     sigma = 0.05
     st = np.zeros(NOISE_STATE)
-    reads = np.array([velocity_noise(st, rng.normal(0.0, sigma, 3), TS) for k in range(1000)])
+    reads = np.array([velocity_noise(st, rng.normal(0.0, sigma, 3), noise_gains(TS)) for k in range(1000)])
     assert sigma <= np.median(reads[500:]) < 2.0 * sigma
 
 
