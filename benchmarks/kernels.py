@@ -1,5 +1,6 @@
 """Per-call cost of the hot kernels at one vehicle and on a batch: controller step (the paper profile, and the
-robust profile compensating a 12-period loop delay), plant step (10 RK4 substeps).
+robust profile compensating a 12-period loop delay), plant step (10 RK4 substeps); and the Dryden wind's step of
+one vehicle (the simulator's per-step budget: well under 20 us).
 
 Run: .venv/bin/python benchmarks/kernels.py   (prints a table; --json FILE writes the figures)
 Measured with time.perf_counter over many calls after a warm-up call (numba compiled and cached).
@@ -17,6 +18,7 @@ from autopilot import control as ctl
 from autopilot.params import ControllerParams, gain_vector, with_controller
 from sitl import dynamics as dyn
 from sitl.vehicle import load_vehicle
+from sitl.wind import DrydenWind, WindConfig
 
 
 def per_call_us(fn, n: int) -> float:
@@ -55,6 +57,10 @@ def main() -> None:
             us = per_call_us(lambda model=model, S=S, U=U: dyn.step(model, S, P, U, 0.01, 10),
                              5000 if nveh == 1 else 50)
             rows[f"plant {model_name} step (10 RK4 substeps), n={nveh}"] = us
+    wind = DrydenWind(WindConfig(enabled=True, w20_mps=15.0), np.random.default_rng(1))
+    ticks = iter(range(10 ** 9))  # the airspeed varies from call to call, as in flight
+    rows["Dryden wind step, n=1"] = min(per_call_us(lambda: wind.step(0.01, 5.0, 1.0 + 0.001 * (next(ticks) % 3)),
+                                                    2000) for _ in range(5))
     width = max(len(k) for k in rows)
     print(f"{'kernel':{width}s}  {'us/call':>10s}  {'us/vehicle':>10s}")
     for k, v in rows.items():

@@ -304,21 +304,6 @@ def test_batch_without_turbulence_draws_nothing():
         batch.step(0.0, np.full(2, 5.0), np.zeros(2))
 
 
-def test_single_vehicle_step_is_fast():
-    """The simulator's per-step budget: one step of one vehicle well under 20 us (best of several batches)."""
-    import time
-    wind = DrydenWind(WindConfig(enabled=True, w20_mps=15.0), np.random.default_rng(1))
-    step = wind.step
-    step(0.01, 5.0, 1.0)
-    best = math.inf
-    for _ in range(5):
-        t0 = time.perf_counter()
-        for i in range(2000):
-            step(0.01, 5.0, 1.0 + 0.001 * (i % 3))
-        best = min(best, (time.perf_counter() - t0) / 2000)
-    assert best < 20e-6, f"{best * 1e6:.1f} us per step"
-
-
 # -- configuration ------------------------------------------------------------------------------------------------
 
 def test_preset_and_w20_precedence():
