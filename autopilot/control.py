@@ -76,7 +76,8 @@ SURFACE_NFT = 1
 # controller state (C_DELAY is an input: the measured loop delay, periods)
 (C_XHAT_P, C_XHAT_E, C_NU_P, C_NU_E, C_LPF_P, C_LPF_E, C_ETAD, C_ETADD, C_INIT,
  C_WPREV) = 0, 6, 12, 15, 18, 21, 24, 27, 30, 31
-C_RINIT, C_DELAY, C_LAG, C_BIDX, C_LPF2_P, C_BLEND, C_VNOISE, C_BUF = 35, 36, 37, 41, 42, 45, 48, 55
+C_RINIT, C_DELAY, C_LAG, C_BIDX, C_LPF2_P, C_BLEND, C_VNOISE = 35, 36, 37, 41, 42, 45, 48
+C_BUF = C_VNOISE + NOISE_STATE  # the ring buffer follows the noise estimate's state
 NBUF = 32  # periods of achieved-wrench history: compensates loop delays up to NBUF - 1 periods
 BUF_W = 7  # per period: u_p (m/s^2, 3), thrust acceleration U1/m (m/s^2), achieved u_eta (rad/s^2, 3)
 B_UP, B_T, B_UE = 0, 3, 4
