@@ -7,6 +7,7 @@ gc.disable()  # for the start-up (imports, numba cache loads): l1quad.procs.star
 
 import argparse
 import dataclasses
+import os
 import sys
 
 from l1quad import procs as _deps
@@ -18,6 +19,8 @@ from l1quad.mav import SIGNING_UNSIGNED_OK, SYSTEM_ID
 from l1quad.faults import FaultsConfig, seed_of
 from .flight import Autopilot
 from .gcs import GcsServer, parse_udp
+from .groundphase import AIRBORNE_START, with_params
+from .paramserver import apply_startup_params, startup_params
 from l1quad.transport import parse_address
 
 from .link import ControlLoop, SimClient, SimLinkError
@@ -62,6 +65,9 @@ def parse_args(argv=None):
                         "replayed messages are refused")
     p.add_argument("--system-id", type=int, default=SYSTEM_ID, metavar="N",
                    help="MAVLink system id towards the ground stations, 1-254 (PX4's MAV_SYS_ID; default 1)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a vehicle parameter at start-up (repeatable), as PX4 SITL's PX4_PARAM_NAME=VALUE "
+                        "environment variables, which are read too")
     p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
                    help="seconds to wait for the simulator and the Zenoh router (default 30)")
     procs.add_zenoh_args(p)
@@ -100,14 +106,17 @@ def _main(args) -> int:
                 raise ConfigError("--signing-key needs a ground-station link (--gcs)")
             sign = signing.Signing(signing.load_key(args.signing_key), allow_unsigned=SIGNING_UNSIGNED_OK)
         faults = build(FaultsConfig, data.get("faults", {}), args.config or "<defaults>", prefix="faults.")
+        start_params = startup_params(args.param, os.environ)  # PX4_PARAM_* too
+        if start_params and not remotes:
+            raise ConfigError("--param needs a ground-station link (--gcs): the parameters are the GCS table's")
     except (ConfigError, ValueError) as exc:
         return procs.fail("l1quad-autopilot", str(exc))
     autopilot = Autopilot(params, home=home)
     autopilot.warm_up()
     commander = autopilot.commander
-    if args.arm:
+    if args.arm:  # the paper's start: the rotors at hover, the circle above, no spool-up and no ramp
+        commander.ground.cfg = with_params(commander.ground.cfg, AIRBORNE_START)
         commander.armed = True
-        commander.landed = False
         commander.demo()
     session = sim = gcs = None
     pub = None
@@ -116,6 +125,10 @@ def _main(args) -> int:
         if remotes:
             gcs = GcsServer(remotes, autopilot, signing=sign, faults=faults.gcs_link, seed=seed_of(data),
                             on_capture=lambda ev: [p(ev) for p in camera_events], system_id=args.system_id)
+            try:
+                apply_startup_params(gcs.params, start_params)
+            except ConfigError as exc:
+                return procs.fail("l1quad-autopilot", str(exc))
             if sign is not None:  # the file's name only, never its content
                 print(f"l1quad-autopilot: MAVLink signing on the ground-station links (key from {args.signing_key})",
                       file=sys.stderr, flush=True)

@@ -1,4 +1,4 @@
-"""The autopilot's commander: arming, flight modes (PX4's), the reference each mode flies, landing detection.
+"""The autopilot's commander: arming, flight modes (PX4's), the reference each mode flies; its ground phase.
 
 Pure: time is the vehicle clock passed in; no sockets. `autopilot.gcs` turns MAVLink commands into calls here and
 streams the state; `autopilot.flight.Autopilot` asks `sample(t, vehicle_pos)` for the reference of the current mode.
@@ -23,6 +23,7 @@ from l1quad import frames, geo
 from l1quad.mav import MAV
 from l1quad.mission import FENCE, MISSION, MissionItem
 from .reference import CircleReference
+from .groundphase import GroundPhase
 from .guidance import GuidanceConfig, GuidedReference
 from .payload import Payload
 from .profiles import Hold, Line
@@ -35,7 +36,6 @@ SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4,
 MODES = {"hold": (MAIN_AUTO, SUB_LOITER), "mission": (MAIN_AUTO, SUB_MISSION), "takeoff": (MAIN_AUTO, SUB_TAKEOFF),
          "land": (MAIN_AUTO, SUB_LAND), "rtl": (MAIN_AUTO, SUB_RTL), "demo": (MAIN_OFFBOARD, 0)}
 MODE_BY_PX4 = {v: k for k, v in MODES.items()}
-LANDED_SPEED_MPS = 0.3
 GUIDE_SPEED_MARGIN = 1.5  # normal missions: the guide point's top speed (GUID_CS) at least this times the mission's
 
 
@@ -132,7 +132,8 @@ class Commander:
         self._actions_seen = 0  # and of its `actions` already run (a shared trajectory's lists are never cleared)
         self.armed = False
         self.mode = "hold"
-        self.landed = True
+        self.landed = True  # the ground phase's (`autopilot.groundphase`): on the ground, armed or not
+        self.ground = GroundPhase()
         self.ref = None
         self.last_ref = (0.0, 0.0, 0.0)
         self.plans = {MISSION: (), FENCE: ()}
@@ -156,7 +157,7 @@ class Commander:
 
     # ---- state from the loop
     def update(self, t_s, pos, vel, tilt_deg=0.0):
-        """New measurement (Z-up) at vehicle time t_s: landing detection, mission events, the payload."""
+        """New measurement (Z-up) at vehicle time t_s: mission events, the payload (landing: `self.ground`)."""
         self.t, self.pos, self.vel, self.tilt_deg = t_s, tuple(pos), tuple(vel), tilt_deg
         tr = self.trajectory
         if tr is not None and len(tr.actions) > self._actions_seen:
@@ -171,13 +172,6 @@ class Commander:
             if self.mode == "takeoff" and tr.finished:  # as PX4: AUTO.TAKEOFF hands over to AUTO.LOITER at the top
                 self.mode = "hold"
                 self.say(MAV.MAV_SEVERITY_INFO, "takeoff complete, holding")
-            if tr.landed and pos[2] < 0.15 and math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2) < LANDED_SPEED_MPS:
-                self.say(MAV.MAV_SEVERITY_INFO, "landed, disarming")
-                self.armed = False
-                self.landed = True
-                self.mode = "hold"
-        if self.armed and pos[2] > 0.3:
-            self.landed = False
         self.payload.update(t_s, self.pos, self.last_yaw)
 
     def say(self, severity, text):
@@ -202,12 +196,13 @@ class Commander:
         self._hold_here()
         return MAV.MAV_RESULT_ACCEPTED, "armed"
 
-    def disarm(self, force=False):
+    def disarm(self, force=False, reason: str = "disarmed"):
+        """Disarm on the ground (or anywhere with `force`); `reason` is the STATUSTEXT said."""
         if self.armed and not self.landed and not force:
             return MAV.MAV_RESULT_DENIED, "disarm refused in flight (land first, or force with param2 = 21196)"
         self.armed = False
         self.mode = "hold"
-        self.say(MAV.MAV_SEVERITY_INFO, "disarmed")
+        self.say(MAV.MAV_SEVERITY_INFO, reason)
         return MAV.MAV_RESULT_ACCEPTED, "disarmed"
 
     def terminate(self):

@@ -14,9 +14,11 @@ One control period of a vehicle, in order (`Autopilot.step`):
 3. the failsafes (`autopilot.failsafe`): estimate lost, data link lost, geofence, tilt; they act through the
    commander (hold, return, land, terminate), within this very step;
 4. arming: `Commander.armed` is the one arming state; a vehicle that arms starts its law from a blank memory;
-5. the reference of the commander's mode (p_d, v_d, a_d, psi_d) at the measurement's time;
+5. the reference of the commander's mode (p_d, v_d, a_d, psi_d) at the measurement's time, through the ground
+   phase (`autopilot.groundphase`: spool-up, idle, the takeoff ramp, the land detector, auto-disarm);
 6. the control law (`autopilot.control.step`), one kernel call for every vehicle that steps;
-7. the rotor commands normalised to the nominal vehicle's omega_max (zeros while disarmed), and the diagnostics
+7. the rotor commands normalised to the nominal vehicle's omega_max (zeros while disarmed; the ground phase's
+   speed on the ground, where the law's memory is held at rest), and the diagnostics
    (`fill_control`: the `l1quad.telemetry.CONTROL_FIELDS` sample).
 
 Arrays (float64, Z-up): `Y` (n, 12) measurement (position m, velocity m/s, Euler angles rad, their rates rad/s),
@@ -83,15 +85,20 @@ def _put(rows, src, dst):
 
 
 @njit(cache=True)
-def _commands(rows, W, D, armed, omax, out, saturated):
+def _commands(rows, W, D, C, armed, set_frac, omax, out, saturated):
     """Normalised commands of `rows` (zeros while disarmed) into out; saturated[j]: a rotor was out of range.
-    Returns True when any was."""
+    Returns True when any was. set_frac[j] >= 0 (the ground phase): that speed on every rotor (W too), and the law's
+    memory C held at rest, so that it starts from rest when the law is released (as on arming)."""
     anysat = False
     for j in range(rows.shape[0]):
         i = rows[j]
+        if set_frac[j] >= 0.0:
+            for c in range(4):
+                W[i, c] = set_frac[j] * omax
+            C[i, :] = 0.0
         for c in range(4):
             out[i, c] = W[i, c] / omax if armed[j] else 0.0
-        saturated[j] = D[i, ctl.D_SAT] > 0.0
+        saturated[j] = D[i, ctl.D_SAT] > 0.0 and set_frac[j] < 0.0
         anysat = anysat or saturated[j]
     return anysat
 
@@ -158,6 +165,7 @@ class Autopilot:
         self._times = np.zeros(n, dtype=np.int64)
         self._scratch = np.zeros((n, 9))
         self._armed = np.zeros(n, dtype=np.bool_)
+        self._set_frac = np.full(n, -1.0)  # rotor speeds the ground phase sets (fraction of omega_max; < 0: the law's)
         self._sat = np.zeros(n, dtype=np.bool_)
         self._law_scratch = (np.zeros((n, ctl.NC)), np.zeros((n, 12)), np.zeros((n, 10)), np.zeros((n, 4)),
                              np.zeros((n, ctl.ND)))
@@ -170,6 +178,9 @@ class Autopilot:
         self.params = params
         self.G = gain_vector(params)
         self.omega_max = params.vehicle.omega_max_radps
+        v = params.vehicle
+        self.thrust_max_n = 4.0 * v.lift_coeff * v.omega_max_radps ** 2
+        self.hover_frac = v.mass_kg * v.gravity_mps2 / self.thrust_max_n  # the ground phase's hover thrust
         self.ts_us = int(round(params.ts_s * 1e6))
         self.controller_code = float(CONTROLLERS.index(params.controller))
         # the robust profile compensates the loop delay the link measures (TIMESYNC), unless it is configured
@@ -291,7 +302,8 @@ class Autopilot:
         vals = scratch.tolist()
         valid = self.position_valid[idx].tolist()
         armed = self._armed[:m]
-        R, C = self.R, self.C
+        set_frac = self._set_frac[:m]
+        R, C, E, D = self.R, self.C, self.E, self.D
         for j, i in enumerate(idx.tolist()):
             v = self.vehicles[i]
             x, y, z, vx, vy, vz, age, tilt, t_us = vals[j]
@@ -305,8 +317,12 @@ class Autopilot:
                 C[i] = 0.0  # a fresh start of the law's memory (integrals, predictors) on arming
             if self.measures_delay:
                 C[i, ctl.C_DELAY] = v.delay.periods or 0
+            ref = c.sample(t, pos)
+            rates_xy = math.hypot(E[i, 9], E[i, 10])
+            thrust = float(D[i, ctl.D_UWRENCH]) / self.thrust_max_n
+            (p, vd, a, yaw), frac = c.ground.step(c, t, pos, (vx, vy, vz), rates_xy, thrust, self.hover_frac, ref)
+            set_frac[j] = -1.0 if frac is None else frac
             v.law_armed = armed[j] = c.armed
-            p, vd, a, yaw = c.sample(t, pos)
             R[i] = (*p, *vd, *a, yaw)
             v.steps += 1
         if m == self.n:
@@ -320,7 +336,7 @@ class Autopilot:
             _put(idx, Cs, C)
             _put(idx, Ws, self.W)
             _put(idx, Ds, self.D)
-        if _commands(idx, self.W, self.D, armed, self.omega_max, self.out, self._sat):
+        if _commands(idx, self.W, self.D, self.C, armed, set_frac, self.omega_max, self.out, self._sat):
             for i in idx[self._sat[:m]].tolist():
                 self.vehicles[i].saturated_steps += 1
         return self.out
@@ -339,8 +355,3 @@ class Autopilot:
         for j, i in enumerate(idx.tolist()):
             armed[j] = self.vehicles[i].law_armed
         _control_samples(idx, times, self.R, self.D, self.W, armed, self.controller_code, out)
-
-    def thrust_fraction(self, i: int = 0) -> float:
-        """Vehicle i's commanded collective thrust U1 as a fraction of the nominal vehicle's maximum (0..1)."""
-        v = self.params.vehicle
-        return float(self.D[i, ctl.D_UWRENCH]) / (4.0 * v.lift_coeff * v.omega_max_radps ** 2)

@@ -37,6 +37,7 @@ from . import commands, streams
 from .camera import CAMERA_COMPONENT, CameraComponent, capture_event
 from .commander import Commander
 from .failsafe import PARAMS as FAILSAFE_PARAMS, FailsafeConfig, Failsafes
+from .groundphase import PARAMS as GROUND_PARAMS, GroundConfig, with_params
 from .gcslink import REFUSAL_TEXTS, GcsLink, parse_udp
 from .guidance import GuidanceConfig
 from .mission import MissionServer
@@ -50,12 +51,13 @@ MISSION_TICK_S = 0.05
 
 
 def register_vehicle_params(params: ParamServer, nav: NavConfig | None = None,
-                            failsafe: FailsafeConfig | None = None) -> ParamServer:
-    """Register the parameters the GCS server owns (missions, guidance, navigation as PX4 names it, failsafes)
-    on `params`, with their defaults from `nav` and `failsafe`."""
+                            failsafe: FailsafeConfig | None = None, ground: GroundConfig | None = None) -> ParamServer:
+    """Register the parameters the GCS server owns (missions, guidance, navigation as PX4 names it, failsafes, the
+    ground phase) on `params`, with their defaults from `nav`, `failsafe` and `ground`."""
     g = GuidanceConfig()
     nav = nav if nav is not None else NavConfig()
     failsafe = failsafe if failsafe is not None else FailsafeConfig()
+    ground = ground if ground is not None else GroundConfig()
     reg = params.register
     reg("MIS_TIMED", 0, 0, 1, "", "mission as a timed reference from its first item (paper scenarios)", INT32)
     reg("MIS_TAKEOFF_ALT", 2.5, 0.5, 100.0, "m", "takeoff altitude when none is given")
@@ -74,6 +76,10 @@ def register_vehicle_params(params: ParamServer, nav: NavConfig | None = None,
     for name, (fname, is_int) in FAILSAFE_PARAMS.items():
         md = meta[fname]
         reg(name, getattr(failsafe, fname), md["lo"], md["hi"], md["unit"], md["doc"], INT32 if is_int else REAL32)
+    meta = {f.name: f.metadata for f in dataclasses.fields(GroundConfig)}
+    for name, fname in GROUND_PARAMS.items():
+        md = meta[fname]
+        reg(name, getattr(ground, fname), md["lo"], md["hi"], md["unit"], md["doc"], REAL32)
     return params
 
 
@@ -124,7 +130,7 @@ class GcsServer:
     # ---- parameters owned here
     def _register_params(self):
         cfg = self.failsafes.cfg if self.failsafes is not None else FailsafeConfig()
-        register_vehicle_params(self.params, self.commander.nav, cfg)
+        register_vehicle_params(self.params, self.commander.nav, cfg, self.commander.ground.cfg)
         self._sync_commander()
 
     def _sync_commander(self, changed: str | None = None):
@@ -143,6 +149,9 @@ class GcsServer:
     def _param_changed(self, name, value):
         if name.startswith(("MIS_", "GUID_")) or name in NAV_PARAMS:
             self._sync_commander(name)
+        if name in GROUND_PARAMS:
+            g = self.commander.ground
+            g.cfg = with_params(g.cfg, {name: value})
         if name in FAILSAFE_PARAMS and self.failsafes is not None:
             fname, is_int = FAILSAFE_PARAMS[name]
             self.failsafes.cfg = dataclasses.replace(self.failsafes.cfg, **{fname: int(value) if is_int

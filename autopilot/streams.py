@@ -81,15 +81,7 @@ def home_position(s):
 
 def extended_sys_state(s):
     c = s.commander
-    if c.landed:
-        ls = MAV.MAV_LANDED_STATE_ON_GROUND
-    elif c.mode == "takeoff":
-        ls = MAV.MAV_LANDED_STATE_TAKEOFF
-    elif c.mode in ("land", "rtl") and c.trajectory is not None and c.trajectory.landed is False and \
-            s.meas is not None and s.meas[0][2] < 1.0:
-        ls = MAV.MAV_LANDED_STATE_LANDING
-    else:
-        ls = MAV.MAV_LANDED_STATE_IN_AIR
+    ls = c.ground.landed_state(c, s.meas[0][2] if s.meas is not None else None)
     return MAV.MAVLink_extended_sys_state_message(MAV.MAV_VTOL_STATE_UNDEFINED, ls)
 
 

@@ -172,6 +172,7 @@ def sim_child(args) -> int:
 def autopilot_child(args) -> int:
     from autopilot import link as al
     from autopilot.flight import Autopilot
+    from autopilot.groundphase import AIRBORNE_START, with_params
     from autopilot.params import ControllerParams
     from l1quad import telemetry
 
@@ -205,8 +206,8 @@ def autopilot_child(args) -> int:
     core = Autopilot(ControllerParams())
     core.warm_up()
     commander = core.commander
+    commander.ground.cfg = with_params(commander.ground.cfg, AIRBORNE_START)  # the paper's start, as --arm
     commander.armed = True
-    commander.landed = False
     commander.demo()
     session = pub = None
     if args.zenoh:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from autopilot.groundphase import AIRBORNE_START, with_params
 from autopilot.guidance import GuidanceConfig
 from autopilot.trajectory import MissionTrajectory
 from l1quad import frames
@@ -66,7 +67,14 @@ def scenario_plans(sc):
     g = guidance_config(sc)
     params = {"MIS_TIMED": 1, "GUID_ENABLE": 1, "GUID_CS": g.c_s_mps, "GUID_LS": g.l_s_m2, "GUID_CR": g.c_r_m2ps,
               "GUID_LR": g.l_r_m2, "GUID_AT_VEH": int(g.gradient_at == "vehicle")}
+    params.update(ground_params(sc))
     return mission, fence, params
+
+
+def ground_params(sc) -> dict:
+    """The ground phase's parameters a scenario implies: a vehicle that starts with its rotors at hover (the paper's
+    start) is past spool-up and takes off without a ramp (`autopilot.groundphase.AIRBORNE_START`)."""
+    return dict(AIRBORNE_START) if sc.sim.initial.rotors == "hover" else {}
 
 
 def configure_commander(commander, sc):
@@ -77,6 +85,7 @@ def configure_commander(commander, sc):
     commander.timed = bool(params["MIS_TIMED"])
     commander.guidance_enabled = bool(params["GUID_ENABLE"])
     commander.guidance_cfg = dataclasses.replace(guidance_config(sc))
+    commander.ground.cfg = with_params(commander.ground.cfg, ground_params(sc))
 
 
 def deliver(client, sc, timeout_s: float = 20.0, log=None) -> None:

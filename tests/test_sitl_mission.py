@@ -88,7 +88,7 @@ def test_plan_is_what_the_example_promises():
 
 def fly_reference(mission, fence, t_end=400.0, dt=0.01):
     """The commander's mission reference with a perfectly tracking vehicle (no processes): (track Z-up, reached
-    seqs, disarm time or None)."""
+    seqs, the time the landing's last point was reached or None)."""
     from autopilot.commander import Commander
     from l1quad.mission import FENCE, MISSION
 
@@ -105,7 +105,7 @@ def fly_reference(mission, fence, t_end=400.0, dt=0.01):
         track.append(pos)
         reached += c.reached_events
         c.reached_events.clear()
-        if not c.armed:
+        if c.trajectory is not None and c.trajectory.landed:  # the landing's last point: the reference's end
             return track, reached, t
         t += dt
     return track, reached, None
