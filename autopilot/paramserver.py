@@ -338,3 +338,26 @@ class ParamServer:
         out = [] if ok else self._warn(reason)
         out.append(self.value_msg(m.name))
         return out
+
+
+def startup_params(items, environ) -> dict:
+    """{NAME: value} from `--param NAME=VALUE` items and PX4 SITL's PX4_PARAM_NAME=VALUE environment variables (the
+    command line wins); ConfigError naming the item that is not NAME=number."""
+    env = [(k[len("PX4_PARAM_"):], v, f"{k}={v}") for k, v in sorted(environ.items()) if k.startswith("PX4_PARAM_")]
+    cli = [(*item.split("=", 1), f"--param {item}") if "=" in item else (item, None, f"--param {item}")
+           for item in items]
+    out = {}
+    for name, value, where in env + cli:
+        try:
+            out[name.strip().upper()] = float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: expected NAME=VALUE with a number, e.g. COM_DISARM_PRFLT=-1") from None
+    return out
+
+
+def apply_startup_params(params: ParamServer, values: dict) -> None:
+    """Set `values` on the table with PARAM_SET's checks; ConfigError naming the first one refused."""
+    for name, value in values.items():
+        ok, reason = params.set(name, value)
+        if not ok:
+            raise ConfigError(f"--param {name}={value:g}: {reason}")

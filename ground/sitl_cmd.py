@@ -95,6 +95,8 @@ def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
           "--controller", args.controller, "--zenoh-connect", ep, "--system-id", str(inst.system_id)] + vid
     for g in args.gcs:
         ap += ["--gcs", g]
+    for item in getattr(args, "param", None) or ():
+        ap += ["--param", item]
     if getattr(args, "signing_key", None):
         ap += ["--signing-key", args.signing_key]  # the path: the key stays in the file
     pair = sched.cpu_pair()  # real time: two CPUs and real-time priority where permitted (l1quad.sched)
@@ -139,6 +141,9 @@ def _check(args) -> tuple:
             signing.load_key(args.signing_key)
         except signing.SigningKeyError as exc:
             raise ConfigError(str(exc)) from None
+    from autopilot.gcs import parameter_table
+    from autopilot.paramserver import apply_startup_params, startup_params
+    apply_startup_params(parameter_table(), startup_params(getattr(args, "param", None) or (), os.environ))
     busy = [f"tcp 127.0.0.1:{port} ({what})" for port, what in ((args.zenoh_port, "Zenoh"),
                                                                (args.sim_port, "simulator link")) if
             tcp_port_in_use(port)]
@@ -251,6 +256,9 @@ def add_parser(sub) -> None:
                         "passphrase); unsigned, badly signed and replayed messages are refused")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a simulator or fault value, e.g. --set faults.sim_link.loss=0.05 (repeatable)")
+    s.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a vehicle parameter at start-up, e.g. --param COM_DISARM_PRFLT=-1 (repeatable; "
+                        "PX4_PARAM_NAME=VALUE in the environment as PX4 SITL)")
     s.set_defaults(func=main_sitl)
 
 
@@ -267,10 +275,16 @@ class SitlProcess:
     (instance + 1) and Zenoh key space (`Instance`).
 
     It runs in its own process group, so `stop()` ends the simulator and the autopilot with it even if the
-    `l1quad sitl` parent has to be killed. Use as a context manager. `log` is a file (path) for its output."""
+    `l1quad sitl` parent has to be killed. Use as a context manager. `log` is a file (path) for its output.
+    `params`: start-up parameters (`--param`); by default the preflight auto-disarm is off (COM_DISARM_PRFLT -1),
+    because scripts run the vehicle many times faster than real time, where its 10 s of vehicle time pass
+    between two ground-station commands (`PX4_DEFAULTS` keeps PX4's)."""
+
+    SCRIPT_PARAMS = {"COM_DISARM_PRFLT": -1}
+    PX4_DEFAULTS: dict = {}
 
     def __init__(self, gcs_ports, speed: float = 1.0, controller: str = "l1-nftstc", log=None, extra=(),
-                 instance: int = 0):
+                 instance: int = 0, params: dict | None = None):
         self.gcs_ports = list(gcs_ports)
         self.instance = Instance(instance)
         self.sim_port = self.zenoh_port = None  # chosen (free) at start
@@ -278,6 +292,7 @@ class SitlProcess:
         self.controller = controller
         self.log = log
         self.extra = list(extra)
+        self.params = dict(self.SCRIPT_PARAMS if params is None else params)
         self.proc = None
         self._log_fh = None
 
@@ -290,6 +305,8 @@ class SitlProcess:
                "--zenoh-port", str(self.zenoh_port)]
         for p in self.gcs_ports:
             cmd += ["--gcs", f"udp:127.0.0.1:{p}"]
+        for name, value in self.params.items():
+            cmd += ["--param", f"{name}={value:g}"]
         return cmd + self.extra
 
     def start(self) -> "SitlProcess":
