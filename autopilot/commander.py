@@ -131,6 +131,7 @@ class Commander:
         self._reached_seen = 0  # items of the trajectory's `reached` already turned into events
         self._actions_seen = 0  # and of its `actions` already run (a shared trajectory's lists are never cleared)
         self.armed = False
+        self.armings = 0    # times armed: the ground phase sees an arming even between two of its steps
         self.mode = "hold"
         self.landed = True  # the ground phase's (`autopilot.groundphase`): on the ground, armed or not
         self.ground = GroundPhase()
@@ -192,6 +193,7 @@ class Commander:
         if ready_reason:
             return MAV.MAV_RESULT_TEMPORARILY_REJECTED, ready_reason
         self.armed = True
+        self.armings += 1
         self.say(MAV.MAV_SEVERITY_INFO, "armed")
         self._hold_here()
         return MAV.MAV_RESULT_ACCEPTED, "armed"

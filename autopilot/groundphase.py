@@ -140,9 +140,11 @@ class GroundPhase:
         self.t_takeoff = 0.0
         self.z_takeoff = 0.0
         self.t_landed = None       # vehicle time of the last landing (None: none since arming)
+        self.last_landing_s = None  # and of the last landing ever
         self.flew = False          # took off since arming
         self.push = None           # (t, z) where the landing's push below its last point began
         self.rotor_frac = 0.0      # the rotor speed this phase set at the last step (None: the law's)
+        self.armings = 0           # the commander's arming count at the last arming seen
 
     @property
     def on_ground(self) -> bool:
@@ -166,8 +168,10 @@ class GroundPhase:
                 self.detector.reset()
             c.landed = True
             return ref, 0.0
-        if self.state == DISARMED:
-            self.state, self.t_armed, self.flew = SPOOLUP, t_s, False
+        if self.state == DISARMED or c.armings != self.armings:  # armed (again, maybe since the last step)
+            self.state, self.t_armed, self.flew, self.t_landed, self.push = SPOOLUP, t_s, False, None, None
+            self.armings = c.armings
+            self.detector.reset()
         if self.state == SPOOLUP:
             if not elapsed(t_s, self.t_armed, cfg.spoolup_s):
                 return ref, cfg.idle_frac * (t_s - self.t_armed) / cfg.spoolup_s
@@ -217,6 +221,7 @@ class GroundPhase:
         _, maybe, landed = self.detector.update(self.cfg, t_s, vel, rates_xy_radps, thrust, hover, descending)
         if landed:
             self.state, self.t_landed, self.push = READY, t_s, None
+            self.last_landing_s = t_s
             c.landed = True
             c.say(MAV.MAV_SEVERITY_INFO, "landing detected")
             return ref, self._idle_or_disarm(c, t_s)

@@ -101,11 +101,13 @@ class Recorder:
         return truth, control
 
 
-def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None):
+def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None, script=None):
     """Fly `sc` with `controller` on every seed of `seeds` at once (module docstring). Returns (recorder, end,
     link counters): vehicle i's telemetry is `recorder.arrays(i, end[i])`, it diverged when end[i] < the scenario's
     steps; the link counters are per vehicle (None without link faults). `progress(vehicle_steps)`, when given,
-    is called every PROGRESS_EVERY steps with the vehicle-steps flown since the last call."""
+    is called every PROGRESS_EVERY steps with the vehicle-steps flown since the last call. `script(k, sim, ap)`,
+    when given, plays the ground station instead of the start gate (no mission is started): it is called at the
+    start of every period k and commands the vehicles through their commanders."""
     require_vehicle_time_faults(sc)
     seeds = [int(s) for s in seeds]
     n = len(seeds)
@@ -125,7 +127,7 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
     odo = np.empty((n, 13))
     cmd = np.zeros((n, 4))
     omax = sc.vehicle.omega_max_radps  # the simulator's scale of the normalised commands
-    started = np.zeros(n, dtype=bool)
+    started = np.full(n, script is not None)  # the start gate is the ground's, or the script's
     alive = np.ones(n, dtype=bool)
     end = np.full(n, steps)
     rows = list(range(n))
@@ -141,6 +143,8 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
             sim.S[dead] = sim.S0  # idle the lost vehicles on a finite state; nothing of them is recorded
             rows = np.flatnonzero(alive).tolist()
         tu = sim.time_usec
+        if script is not None:
+            script(k, sim, ap)
         rec.record_truth(k, sim)
         sim.odometry(odo)
         if odo_faults is not None:

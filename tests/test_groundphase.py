@@ -296,3 +296,17 @@ def test_release_at_takeoff_is_the_fresh_start_of_arming():
     assert a.commander.ground.state == b.commander.ground.state == gp.FLIGHT
     assert_allclose(a.W, b.W, rtol=0, atol=0)  # bit for bit
     assert_allclose(a.C[:, :ctl.C_BUF], b.C[:, :ctl.C_BUF], rtol=0, atol=0)
+
+
+def test_re_armed_right_after_an_auto_disarm_spools_up_and_times_again():
+    """A ground station may arm again before the ground phase's next step: that arming is seen all the same."""
+    cfg = gp.GroundConfig(spoolup_s=1.0, disarm_preflight_s=10.0)
+    c = armed_commander(cfg)
+    run_ground(c, 0.0, 10.01)
+    assert not c.armed
+    c.arm(None)  # at once, between two steps
+    out = run_ground(c, 10.01, 19.0)
+    assert c.armed and c.ground.state == gp.READY
+    assert out[0][1] == 0.0 and out[50][1] == pytest.approx(0.05)  # a new spool-up from 0 at the new arming
+    run_ground(c, 19.0, 20.02)
+    assert not c.armed  # ten seconds after the new arming
