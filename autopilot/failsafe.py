@@ -70,14 +70,18 @@ class Geofence:
     """The horizontal geometry of a fence plan (Z-up metres from the local origin), and breach tests."""
 
     def __init__(self, items=(), home=(0.0, 0.0, 0.0)):
-        self.exclusions = []          # ("circle", (cx, cy), r) or ("polygon", [(x, y), ...])
+        # ("circle", (cx, cy), r, n) or ("polygon", [(x, y), ...], n): n numbers the circles and the polygons
+        # from 1 in the plan's order, as QGroundControl's plan file does ("geofence circle 2")
+        self.exclusions = []
         self.inclusions = {}          # group -> list of shapes; the vehicle must be inside one shape of each group
         poly, poly_cmd, group = [], None, 0
+        count = {"circle": 0, "polygon": 0}
         for it in items:
             c = it.command
             x, y, _ = item_position(it.replace(z=0.0), home, (0.0, 0.0, 0.0))
             if c in (MAV.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, MAV.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION):
-                shape = ("circle", (x, y), float(it.param1))
+                count["circle"] += 1
+                shape = ("circle", (x, y), float(it.param1), count["circle"])
                 if c == MAV.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION:
                     self.exclusions.append(shape)
                 else:
@@ -86,7 +90,8 @@ class Geofence:
                 poly.append((x, y))
                 poly_cmd, group = c, int(it.param2) if c == MAV.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION else 0
                 if len(poly) == int(it.param1):  # the validated plan guarantees complete vertex runs
-                    shape = ("polygon", poly)
+                    count["polygon"] += 1
+                    shape = ("polygon", poly, count["polygon"])
                     if poly_cmd == MAV.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION:
                         self.exclusions.append(shape)
                     else:
@@ -95,22 +100,51 @@ class Geofence:
         self.shapes = bool(self.exclusions or self.inclusions)  # a fence with nothing in it is never breached
 
     @staticmethod
-    def _inside(shape, x, y) -> bool:
+    def inside(shape, x, y) -> bool:
+        """Is (x, y) strictly inside `shape`?"""
         if shape[0] == "circle":
             (cx, cy), r = shape[1], shape[2]
             return (x - cx) ** 2 + (y - cy) ** 2 < r * r
         return _inside_polygon(x, y, shape[1])
 
-    def breach(self, pos) -> str | None:
-        """Why `pos` (Z-up) breaks the fence, or None."""
+    @staticmethod
+    def nearest_edge_point(shape, x, y):
+        """The point of `shape`'s boundary nearest to (x, y)."""
+        if shape[0] == "circle":
+            (cx, cy), r = shape[1], shape[2]
+            d = math.hypot(x - cx, y - cy)
+            return (cx + r, cy) if d == 0 else (cx + r * (x - cx) / d, cy + r * (y - cy) / d)
+        best, best_d2 = None, math.inf
+        pts = shape[1]
+        for (x1, y1), (x2, y2) in zip(pts, pts[1:] + pts[:1]):
+            ex, ey = x2 - x1, y2 - y1
+            e2 = ex * ex + ey * ey
+            t = 0.0 if e2 == 0 else min(1.0, max(0.0, ((x - x1) * ex + (y - y1) * ey) / e2))
+            px, py = x1 + t * ex, y1 + t * ey
+            d2 = (px - x) ** 2 + (py - y) ** 2
+            if d2 < best_d2:
+                best, best_d2 = (px, py), d2
+        return best
+
+    def violation(self, pos):
+        """What `pos` (Z-up) breaks: ("exclusion", index, shape) inside an exclusion, ("inclusion", group,
+        shapes) outside every shape of an inclusion group, or None."""
         x, y = pos[0], pos[1]
         for i, s in enumerate(self.exclusions):
-            if self._inside(s, x, y):
-                return f"inside exclusion {s[0]} {i}"
+            if self.inside(s, x, y):
+                return "exclusion", i, s
         for g, shapes in self.inclusions.items():
-            if not any(self._inside(s, x, y) for s in shapes):
-                return f"outside inclusion fence (group {g})"
+            if not any(self.inside(s, x, y) for s in shapes):
+                return "inclusion", g, shapes
         return None
+
+    def breach(self, pos) -> str | None:
+        """Why `pos` (Z-up) breaks the fence, or None."""
+        v = self.violation(pos)
+        if v is None:
+            return None
+        kind, k, what = v
+        return f"inside exclusion {what[0]} {k}" if kind == "exclusion" else f"outside inclusion fence (group {k})"
 
 
 class Failsafes:

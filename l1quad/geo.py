@@ -25,3 +25,12 @@ def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_amsl_m: float, home=DEFA
     north = math.radians(lat_deg - lat0) * EARTH_RADIUS_M
     east = math.radians(lon_deg - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
     return north, east, alt0 - alt_amsl_m
+
+
+def distance_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: float) -> float:
+    """Great-circle distance (m) between two WGS-84 points on the sphere of EARTH_RADIUS_M (haversine, as PX4's
+    get_distance_to_next_waypoint; the radius of the local frame above, so it agrees with it near home)."""
+    p1, p2 = math.radians(lat1_deg), math.radians(lat2_deg)
+    dlon = math.radians(lon2_deg - lon1_deg)
+    a = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dlon / 2) ** 2
+    return 2 * EARTH_RADIUS_M * math.atan2(math.sqrt(a), math.sqrt(max(0.0, 1 - a)))
