@@ -22,6 +22,7 @@ import math
 from l1quad import frames, geo
 from l1quad.mav import MAV
 from l1quad.mission import FENCE, MISSION, MissionItem
+from . import feasibility
 from .reference import CircleReference
 from .guidance import GuidanceConfig, GuidedReference
 from .payload import Payload
@@ -237,6 +238,11 @@ class Commander:
             return MAV.MAV_RESULT_DENIED, "no mission uploaded"
         if not self.armed:
             return MAV.MAV_RESULT_DENIED, "arm first"
+        infeasible = feasibility.of_commander(self).errors  # as PX4: each reason said, critical; nothing flies
+        if infeasible:
+            for text in infeasible:
+                self.say(MAV.MAV_SEVERITY_CRITICAL, feasibility.INFEASIBLE + text)
+            return MAV.MAV_RESULT_DENIED, ""
         start = self._pos()
         obstacles = self.obstacles()
         scale = obstacle_scale(obstacles)

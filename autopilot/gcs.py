@@ -33,7 +33,7 @@ import time
 from l1quad import geo
 from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID
 from l1quad.mission import FENCE, MISSION, status_text
-from . import commands, streams
+from . import commands, feasibility, streams
 from .camera import CAMERA_COMPONENT, CameraComponent, capture_event
 from .commander import Commander
 from .failsafe import PARAMS as FAILSAFE_PARAMS, FailsafeConfig, Failsafes
@@ -165,9 +165,13 @@ class GcsServer:
         return time.monotonic() - t
 
     def _plan_changed(self, mission_type, items):
-        self.commander.set_plan(mission_type, items)
+        c = self.commander
+        c.set_plan(mission_type, items)
         what = {MISSION: "mission", FENCE: "fence"}.get(mission_type, "rally")
-        self.commander.say(MAV.MAV_SEVERITY_INFO, f"{what} of {len(items)} items stored")
+        c.say(MAV.MAV_SEVERITY_INFO, f"{what} of {len(items)} items stored")
+        if mission_type in (MISSION, FENCE):  # stored and acknowledged as PX4 does, the infeasible said as it does
+            for severity, text in feasibility.statustexts(feasibility.of_commander(c)):
+                c.say(severity, text)
 
     # ---- event-loop hooks
     def sockets(self) -> list:
@@ -303,7 +307,9 @@ class GcsServer:
             if handler is not None:
                 handler(link, msg, addr)
             elif t.startswith("MISSION_"):
-                for reply in self.missions.handle(msg, time.monotonic(), (link, addr)):
+                replies = self.missions.handle(msg, time.monotonic(), (link, addr))
+                self._flush_messages()  # what a completed upload made the vehicle say comes before its MISSION_ACK
+                for reply in replies:
                     link.send(link.pack(reply), addr)
         except Exception as exc:  # noqa: BLE001 - a handler bug must not stop the vehicle: counted, logged
             self.bad_commands += 1
