@@ -11,11 +11,10 @@ import math
 from typing import NamedTuple
 
 from l1quad import frames, geo
-from l1quad.mav import MAV
+from l1quad.mav import FORCE_DISARM, MAV
 from l1quad.mission import GLOBAL_FRAMES
 from .streams import DEFAULT_RATES_HZ, MSG_IDS, NAMES_BY_ID, build
 
-FORCE_DISARM = 21196
 C = MAV
 
 

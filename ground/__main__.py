@@ -5,7 +5,7 @@
     l1quad-ground mission download [--out FILE]   # --out: a QGroundControl .plan with the fence and rally points
     l1quad-ground mission clear
     l1quad-ground fence upload FILE        # only the fence of FILE
-    l1quad-ground arm | disarm | start | land | rtl | takeoff [--alt M]
+    l1quad-ground arm | disarm [--force] | start | land | rtl | takeoff [--alt M]
     l1quad-ground params get [NAME ...] | params set NAME VALUE
     l1quad-ground watch [--seconds S]      # a live status line; it is also the ground station the vehicle's
                                            # data-link failsafe watches (NAV_DLL_ACT)
@@ -25,11 +25,12 @@ import argparse
 import json
 import math
 import sys
+import time
 
 from l1quad import procs as _deps
 _deps.require("l1quad-ground", ("pymavlink",))  # before the imports below need them: a clear error, not a traceback
 from l1quad import signing
-from l1quad.mav import MAV
+from l1quad.mav import FORCE_DISARM, MAV
 from l1quad.mission import FENCE, MISSION, RALLY, command_name
 from . import planfile
 from .mavclient import MavClient, MavError, ParamRefused, ParamUnknown
@@ -95,15 +96,19 @@ def cmd_mission(args) -> int:
             return 1
     with client(args) as c:
         if args.action == "upload":
+            t0 = time.monotonic()
             if args.what in ("mission", "both") and mission:
                 c.upload(mission, MISSION)
                 print(f"mission: {len(mission)} items uploaded")
+            t0 = time.monotonic() if args.what == "both" else t0  # the fence's transfer ends the plan: its check counts
             if fence and args.what in ("fence", "both"):
                 c.upload(fence, FENCE)
                 print(f"fence: {len(fence)} items uploaded")
             elif args.what == "both":  # the file is the whole plan: a fence left from an earlier plan must go
                 c.clear(FENCE)
                 print("fence: none in the file, cleared")
+            for text in c.warnings_since(t0):  # stored, but the vehicle says it cannot fly it (PX4's feasibility)
+                print(f"vehicle: {text}", file=sys.stderr)
             return 0
         if args.action == "download":
             mtype = FENCE if args.what == "fence" else MISSION
@@ -139,6 +144,8 @@ def cmd_simple(args) -> int:
             amsl = home.altitude / 1000.0 + args.alt
             return _command(c, "takeoff", C.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, amsl)
         cmd, params = table[args.command]
+        if args.command == "disarm" and args.force:  # the spec's magic number: disarm even in the air
+            params = [0, FORCE_DISARM]
         return _command(c, args.command, cmd, *params)
 
 
@@ -254,11 +261,14 @@ def build_parser():
     f.add_argument("--out", metavar="FILE", help="download: also write the fence to FILE as a QGroundControl .plan")
     f.set_defaults(func=cmd_mission, what="fence")
     simple = {"arm": "arm the motors (refused until the vehicle has its first state)",
-              "disarm": "disarm the motors (refused in flight)",
+              "disarm": "disarm the motors (refused in flight; --force disarms in the air too)",
               "start": "fly the uploaded mission from its first item (MAV_CMD_MISSION_START, PX4's Mission mode)",
               "land": "land where the vehicle is", "rtl": "return to home and land (climbing to RTL_RETURN_ALT first)"}
     for name, text in simple.items():
-        sub.add_parser(name, help=text).set_defaults(func=cmd_simple)
+        sub.add_parser(name, help=text).set_defaults(func=cmd_simple, force=False)
+    sub.choices["disarm"].add_argument(
+        "--force", action="store_true",
+        help=f"disarm in flight too (param2 = {FORCE_DISARM}, as PX4): the rotors stop and the vehicle falls")
     t = sub.add_parser("takeoff", help="take off over home and hold")
     t.add_argument("--alt", type=float, default=2.5, metavar="M", help="metres above home (default 2.5)")
     t.set_defaults(func=cmd_simple)

@@ -261,6 +261,11 @@ class MavClient(MissionTransfers):
         """The vehicle's STATUSTEXTs since `t0`, each text once (a retried request repeats its answer)."""
         return list(dict.fromkeys(text for (t, _sev, text) in self.statustexts if t >= t0))
 
+    def warnings_since(self, t0: float, severity: int = MAV.MAV_SEVERITY_WARNING) -> list[str]:
+        """The vehicle's STATUSTEXTs since `t0` (monotonic) at `severity` or graver, each once: e.g. what it says of
+        a mission it stored but finds infeasible."""
+        return list(dict.fromkeys(text for (t, sev, text) in self.statustexts if t >= t0 and sev <= severity))
+
     def _texts_about(self, t0: float, name: str) -> list[str]:
         """STATUSTEXTs since `t0` that mention `name` (all of them if none does)."""
         texts = self._texts_since(t0)

@@ -98,4 +98,5 @@ def deliver(client, sc, timeout_s: float = 20.0, log=None) -> None:
         time.sleep(0.05)
     res = client.command_long(MAV.MAV_CMD_MISSION_START, 0, 0)
     if res != MAV.MAV_RESULT_ACCEPTED:
-        raise RuntimeError(f"the vehicle refused to start the mission (MAV_RESULT {res})")
+        raise RuntimeError(f"the vehicle refused to start the mission (MAV_RESULT {res}): "
+                           f"{'; '.join(client.last_texts) or 'no reason given'}")

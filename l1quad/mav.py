@@ -60,6 +60,7 @@ GCS_SYSTEM_ID = 255
 HIL_SENSOR_ALL = 0x1FF | (1 << 9) | (1 << 11) | (1 << 12)
 HIL_ACTUATOR_LOCKSTEP = 1
 MODE_ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
+FORCE_DISARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm in flight (the spec's, PX4's)
 
 
 # accepted unsigned when signing is on: what SiK-style radios inject on the link themselves (PX4 and ArduPilot let
