@@ -82,7 +82,8 @@ def test_a_plan_thousands_of_km_away_is_refused_in_one_line_and_the_vehicle_stay
         time.sleep(2.0)  # 12 s of vehicle time: the mission at MPC_XY_CRUISE would be 60 m west by now
         p1, hb = vehicle_state(port)
         assert hb.custom_mode != AUTO_MISSION
-        # armed on the ground at home the vehicle holds still: centimetres, against the metres a start would fly
+        # armed on the ground at home the vehicle holds still: centimetres, against the metres a start would fly;
+        # on the ground is below 0.3 m (the CG at 0 on the paper's ground, at the 0.15 m legs on a landing gear)
         assert math.hypot(p1.x - p0.x, p1.y - p0.y) < 0.5 and -p1.z < 0.3, (p0, p1)
         r = ground(port, "disarm")  # still on the ground: a plain disarm is accepted
         assert r.returncode == 0 and "disarm: MAV_RESULT_ACCEPTED" in r.stdout, r.stderr
@@ -108,7 +109,7 @@ def test_disarm_force_disarms_in_the_air_and_plain_disarm_is_refused(tmp_path):
         assert r.returncode == 0 and "disarm: MAV_RESULT_ACCEPTED" in r.stdout, r.stderr
         _, hb = vehicle_state(port)
         assert not hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
-        for _ in range(100):  # rotors off: it falls to the ground
+        for _ in range(100):  # rotors off: it falls to the ground (below 0.3 m, as above)
             pos, _ = vehicle_state(port)
             if -pos.z < 0.3:
                 break
