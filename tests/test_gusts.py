@@ -3,6 +3,7 @@ scipy, the simulated variances, spectra and correlation lengths against the spec
 receives against p'' = u_p + d_p, eta'' = u_eta + d_eta."""
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -16,6 +17,8 @@ from sitl import wind as dryden
 from sitl.sim import SimBatch, SimConfig
 from sitl.vehicle import load_vehicle
 from sitl.wind import DrydenWindBatch, WindConfig
+
+from numerics import dot_atol, expm_atol, lyapunov_atol, roundings
 
 SEED = 8785
 A3 = lambda rho: np.array([[0.0, 1.0, 0.0], [-1.0, -2.0, 0.0],  # noqa: E731
@@ -33,30 +36,118 @@ def seeds() -> list[int]:
 @pytest.mark.parametrize("rho", [0.05, 0.7, 1.0, 3.9, 38.0, 400.0])
 def test_lag_stationary_solves_lyapunov(rho):
     """(p, d) of the lag in stationarity from scipy's continuous Lyapunov solver on the joint (w filter, lag)."""
-    P = linalg.solve_continuous_lyapunov(A3(rho), -B3 @ B3.T)
-    assert_allclose(P[:2, :2], np.eye(2), atol=1e-10)
+    A = A3(rho)
+    P = linalg.solve_continuous_lyapunov(A, -B3 @ B3.T)
+    tol = lyapunov_atol(A, P)           # Bartels-Stewart's bound 2 n EPS ||A|| ||P|| / sep: 1e-14 .. 3e-12 here
+    assert_allclose(P[:2, :2], np.eye(2), rtol=0, atol=tol)
     p1, p2, d = gusts.lag_stationary(rho)
-    assert_allclose([p1, p2, p1 * p1 + p2 * p2 + d * d], [P[0, 2], P[1, 2], P[2, 2]], rtol=1e-9, atol=1e-12)
+    # + the closed form's: p1, p2, s = E[l^2] ~ 8 roundings each on values <= 1 (d^2 = s - |p|^2 returns s's)
+    assert_allclose([p1, p2, p1 * p1 + p2 * p2 + d * d], [P[0, 2], P[1, 2], P[2, 2]], rtol=0,
+                    atol=tol + roundings(8))
 
 
-@pytest.mark.parametrize("eps, rho", [(1e-4, 3.9), (2e-3, 0.3), (0.02, 3.9), (0.02, 38.0), (0.3, 1.0), (0.3, 1.2),
-                                      (1.5, 8.0), (0.4, 0.01), (2.0, 0.2), (0.05, 400.0)])
-def test_lag_row_is_the_exact_discretization(eps, rho):
-    """Transition and noise of the normalized lag state against expm and a Van Loan integral (scipy), and the
-    joint state stays at unit covariance (M M^T + L L^T = I)."""
+LAG_CASES = [(1e-4, 3.9), (2e-3, 0.3), (0.02, 3.9), (0.02, 38.0), (0.3, 1.0), (0.3, 1.2), (1.5, 8.0), (0.4, 0.01),
+             (2.0, 0.2), (0.05, 400.0)]
+
+
+def _lag_map(rho):
+    """T: the normalized lag state (z1, z2, z3) -> (z1, z2, l)."""
+    p1, p2, d = gusts.lag_stationary(rho)
+    return np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [p1, p2, d]])
+
+
+@functools.lru_cache(maxsize=None)
+def lag_reference(eps, rho):
+    """The lag's exact discretization over eps from scipy, each part with the error its computation can guarantee,
+    as {part: (value, atol)}: "F3" the third row of exp(eps A3) (expm), "row" the normalized transition's third row
+    (T^-1 exp(eps A3) T), "Q" the normalized noise covariance T^-1 Q T^-T, Q = int_0^eps e^(A3 s) B B^T e^(A3^T s) ds
+    by quad_vec with its own error estimate. (Van Loan's exp([[-A3, B B^T], [0, A3^T]] eps) is no reference here:
+    its entries of e^(rho eps), up to e^20, cancel to O(1), leaving an error ~ EPS e^(rho eps) expm_cond that
+    depends on the BLAS kernel: 1e-7 at eps = 1.5, rho = 8 with OPENBLAS_CORETYPE=SkylakeX.)"""
+    A = A3(rho) * eps
+    T = _lag_map(rho)
+    Ti = np.linalg.inv(T)
+    F, dF, nF = linalg.expm(A), expm_atol(A), np.linalg.norm(linalg.expm(A))
+    # the similarity amplifies F's error by cond(T); + n EPS ||F|| cond(T) twice: this solve and the code's division
+    # by d (= multiplying by T^-1)
+    row_tol = np.linalg.cond(T) * (dF + roundings(6, nF))
+
+    def integrand(s):
+        y = Ti @ linalg.expm(A3(rho) * s) @ B3
+        return y @ y.T
+    Q, quad_err = integrate.quad_vec(integrand, 0.0, eps, epsabs=1e-15, epsrel=0.0, norm="max", limit=2000)
+    # the integrand's rounding: |dy| <= ||T^-1|| ||B|| (expm's error + n EPS ||F||), largest at s = eps, twice in
+    # y y^T, over a length eps; + n EPS cond(T)^2 for the code's Cholesky of the normalized covariance
+    nTi, nB = np.linalg.norm(Ti), np.linalg.norm(B3)
+    dy = nTi * nB * (dF + roundings(3, nF))
+    q_tol = quad_err + 2 * eps * (nTi * nB * nF) * dy + roundings(3, np.linalg.cond(T) ** 2)
+    # F3: expm's error, and the closed form's rounding: jk's cancellation at x = 0.5 (1 - e^-x (1 + x) = 0.09:
+    # 11x) over ~6 operations, relative to each entry
+    return {"F3": (F[2], dF, roundings(64)), "row": (np.linalg.solve(T, F @ T)[2], row_tol, 0.0),
+            "Q": (Q, q_tol, 0.0)}
+
+
+def lag_parts(eps, rho, row):
+    """The parts `lag_reference` checks, of the lag row `row` (m31, m32, m33, l31, l32, l33, ...) over eps, and
+    the joint state's covariance after one step (M M^T + L L^T, = I) with its rounding bound."""
     m = dryden.second_order_discrete(eps)
-    row = gusts.lag_row(eps, rho, *m)
-    p1, p2, d = gusts.lag_stationary(rho)
-    T = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [p1, p2, d]])
-    F = linalg.expm(A3(rho) * eps)
-    assert_allclose(gusts.lag_transition(eps, rho), F[2], rtol=1e-12, atol=1e-15)
-    assert_allclose(row[0:3], np.linalg.solve(T, F @ T)[2], rtol=1e-9, atol=1e-13)
-    E = linalg.expm(np.block([[-A3(rho), B3 @ B3.T], [np.zeros((3, 3)), A3(rho).T]]) * eps)
-    Q = np.linalg.solve(T, np.linalg.solve(T, E[3:, 3:].T @ E[:3, 3:]).T)   # T^-1 Q T^-T
     M = np.array([[m[0], m[1], 0.0], [m[2], m[3], 0.0], row[0:3]])
     L = np.array([[m[4], 0.0, 0.0], [m[5], m[6], 0.0], row[3:6]])
-    assert_allclose(L @ L.T, Q, atol=1e-10)
-    assert_allclose(M @ M.T + L @ L.T, np.eye(3), atol=1e-12)
+    return {"row": np.asarray(row[0:3]), "Q": L @ L.T}, (M @ M.T + L @ L.T, dot_atol((M, M.T), (L, L.T)))
+
+
+def lag_excess(eps, rho, row):
+    """max(|part - reference| - (atol + rtol |reference|)) of each part (> 0: the oracle rejects that part)."""
+    parts, _ = lag_parts(eps, rho, row)
+    ref = lag_reference(eps, rho)
+    return {k: float(np.max(np.abs(v - ref[k][0]) - ref[k][1] - ref[k][2] * np.abs(ref[k][0])))
+            for k, v in parts.items()}
+
+
+@pytest.mark.parametrize("eps, rho", LAG_CASES)
+def test_lag_row_is_the_exact_discretization(eps, rho):
+    """Transition and noise of the normalized lag state against expm and the noise integral (scipy), each within
+    the error its computation can guarantee (`lag_reference`), and the joint state stays at unit covariance
+    (M M^T + L L^T = I to the rounding of its dot products)."""
+    ref = lag_reference(eps, rho)
+    value, atol, rtol = ref["F3"]
+    assert_allclose(gusts.lag_transition(eps, rho), value, rtol=rtol, atol=atol)     # tolerances: lag_reference
+    row = gusts.lag_row(eps, rho, *dryden.second_order_discrete(eps))
+    parts, (cov, cov_tol) = lag_parts(eps, rho, row)
+    for name in ("row", "Q"):
+        assert_allclose(parts[name], ref[name][0], rtol=0, atol=ref[name][1], err_msg=name)    # lag_reference
+    assert np.all(np.abs(cov - np.eye(3)) <= cov_tol), cov - np.eye(3)     # 2 n EPS (|M| |M^T| + |L| |L^T|)
+
+
+def _euler_transition(eps, rho, row):
+    """The lag's row with a forward-Euler transition T^-1 (I + eps A3) T (the noise row kept)."""
+    T = _lag_map(rho)
+    return (*np.linalg.solve(T, (np.eye(3) + eps * A3(rho)) @ T)[2], *row[3:])
+
+
+def _no_cross_noise(eps, rho, row):
+    """The lag's row with its noise uncorrelated with the w filter's (l31 = l32 = 0, l33 keeping the variance)."""
+    return (*row[0:3], 0.0, 0.0, math.hypot(*row[3:6]), *row[6:])
+
+
+WRONG = {
+    "step 1 ppm long": lambda eps, rho, row: gusts.lag_row(eps * (1 + 1e-6), rho,
+                                                           *dryden.second_order_discrete(eps)),
+    "rho 1 ppm high": lambda eps, rho, row: gusts.lag_row(eps, rho * (1 + 1e-6), *dryden.second_order_discrete(eps)),
+    "forward-Euler transition": _euler_transition,
+    "noise without the cross-correlation": _no_cross_noise,
+}
+
+
+@pytest.mark.parametrize("wrong", WRONG)
+@pytest.mark.parametrize("eps, rho", LAG_CASES)
+def test_the_lag_oracle_rejects_a_wrong_discretization(eps, rho, wrong):
+    """The tolerances of `lag_reference` still catch a wrong discretization, in every case: a lag row for a step
+    or a rate 1 ppm off, a forward-Euler transition, a noise that drops its correlation with the w filter's."""
+    right = gusts.lag_row(eps, rho, *dryden.second_order_discrete(eps))
+    assert max(lag_excess(eps, rho, right).values()) <= 0.0
+    excess = lag_excess(eps, rho, WRONG[wrong](eps, rho, right))
+    assert max(excess.values()) > 0.0, excess
 
 
 # -- the spec's spectra --------------------------------------------------------------------------------------------
@@ -82,8 +173,13 @@ def psd_spec(name, w, V, b, scales):
     return (w / V) ** 2 / (1 + (3 * b * w / (math.pi * V)) ** 2) * second(sv, lv)
 
 
+def variance_spec_err(name, V, b, scales):
+    """(variance, quad's absolute error estimate): the integral of the spec's PSD over [0, inf)."""
+    return integrate.quad(lambda w: psd_spec(name, w, V, b, scales), 0, np.inf, limit=400)[:2]
+
+
 def variance_spec(name, V, b, scales):
-    return integrate.quad(lambda w: psd_spec(name, w, V, b, scales), 0, np.inf, limit=400)[0]
+    return variance_spec_err(name, V, b, scales)[0]
 
 
 def simulate(cfg, seeds, steps, dt, h, airspeed):
@@ -109,11 +205,14 @@ def test_rate_variances_are_the_spec_integrals():
     V, b = 8.0, 1.0
     scales = dryden.dryden_scales(5.0, 10.0)
     lu, lv, lw, su, sv, sw = scales
-    assert gusts.sigma_p(sw, lw, b) ** 2 == pytest.approx(variance_spec("p", V, b, scales), rel=1e-8)
+    want, err = variance_spec_err("p", V, b, scales)
+    # quad's own error estimate, + ~12 roundings of the closed form (powers, sqrt, products) on sigma_p^2
+    assert gusts.sigma_p(sw, lw, b) ** 2 == pytest.approx(want, rel=roundings(12), abs=err)
     for name, rho, sig, c in (("q", math.pi * lw / (4 * b), sw, math.pi / (4 * b)),
                               ("r", math.pi * lv / (3 * b), sv, math.pi / (3 * b))):
         closed = sig ** 2 * c ** 2 * (2 + 3 * rho) / (2 * (1 + rho) ** 2)
-        assert closed == pytest.approx(variance_spec(name, V, b, scales), rel=1e-6), name
+        want, err = variance_spec_err(name, V, b, scales)
+        assert closed == pytest.approx(want, rel=roundings(12), abs=err), name    # quad's error + the closed form's
 
 
 def test_simulated_variances_spectra_and_cross_correlations(seeds):
@@ -218,22 +317,27 @@ def test_channels_enter_as_d_p_and_d_eta(model, seeds):
     assert np.all(np.abs(om) > 0) and np.all(np.abs(g) > 0)
     _, mx, my = dryden.mean_wind(b.wind.P, s[2])
     assert_allclose(u[dyn.U_WIND:dyn.U_WIND + 3], (mx, my, 0.0), rtol=0, atol=0)
-    assert_allclose(b.wind_mps[1], (mx + g[0], my + g[1], g[2]), rtol=1e-15)
+    assert_allclose(b.wind_mps[1], (mx + g[0], my + g[1], g[2]), rtol=roundings(2))   # one addition each side
     R = np.zeros(9)
     dyn._rotation(b.model, s, R)
     R = R.reshape(3, 3)
     inertia = np.array([v.ixx_kgm2, v.iyy_kgm2, v.izz_kgm2])
-    assert_allclose(u[dyn.U_FEXT:dyn.U_FEXT + 3], v.mass_kg * k * g, rtol=1e-14)
-    assert_allclose(u[dyn.U_TEXT:dyn.U_TEXT + 3], inertia * k * (R.T @ om), rtol=1e-12, atol=1e-15)
+    assert_allclose(u[dyn.U_FEXT:dyn.U_FEXT + 3], v.mass_kg * k * g, rtol=roundings(4))   # two products each side
+    # a 3-term dot product and two products each side, on |I| k |R^T| |om|
+    assert_allclose(u[dyn.U_TEXT:dyn.U_TEXT + 3], inertia * k * (R.T @ om), rtol=0,
+                    atol=roundings(10, inertia.max() * k * np.abs(om).sum()))
     bare = u.copy()
     bare[dyn.U_FEXT:dyn.U_TEXT + 3] = 0.0
     d_with, d_bare = np.zeros(len(s)), np.zeros(len(s))
     dyn.rhs(b.model, s, u, b.P, d_with)
     dyn.rhs(b.model, s, bare, b.P, d_bare)
     iv = 6 if model == "paper" else 3
-    assert_allclose(d_with[iv:iv + 3] - d_bare[iv:iv + 3], k * g, rtol=1e-9, atol=1e-12)
+    # the difference cancels the rest of the right-hand side (gravity, thrust, drag): ~16 roundings on its size
+    scale = np.abs(d_bare[iv:iv + 3]).max() + np.abs(k * g).max()
+    assert_allclose(d_with[iv:iv + 3] - d_bare[iv:iv + 3], k * g, rtol=0, atol=roundings(16, scale))
     if model == "paper":
-        assert_allclose(d_with[9:12] - d_bare[9:12], k * (R.T @ om), rtol=1e-9, atol=1e-12)
+        scale = np.abs(d_bare[9:12]).max() + np.abs(k * (R.T @ om)).max()     # as above, on eta''
+        assert_allclose(d_with[9:12] - d_bare[9:12], k * (R.T @ om), rtol=0, atol=roundings(16, scale))
 
 
 def test_drag_coupling_keeps_the_total_wind_in_the_drag_and_no_wrench(seeds):
