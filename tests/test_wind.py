@@ -7,10 +7,13 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from numpy.testing import assert_allclose
 
 from l1quad.config import ConfigError, build
 from sitl.wind import (FT_M, KT_MPS, PRESETS_W20_MPS, WS_GUST, WS_KEY, Z0_TERMINAL_M, DrydenWind, DrydenWindBatch,
                        WindConfig, dryden_scales, mean_wind, second_order_discrete, wind_params)
+
+from numerics import dot_atol, expm_atol, roundings
 
 SEED = 20250878
 
@@ -47,28 +50,73 @@ def test_second_order_keeps_unit_stationary_covariance(eps):
     m11, m12, m21, m22, n11, n21, n22 = second_order_discrete(eps)
     M = np.array([[m11, m12], [m21, m22]])
     N = np.array([[n11, 0.0], [n21, n22]])
-    assert np.allclose(M @ M.T + N @ N.T, np.eye(2), atol=1e-13, rtol=0)
+    # N's closed forms (q11, q12, q22) carry jk's cancellation (<= 11x at x = 0.5) over ~6 operations, on the unit
+    # covariance, and M M^T + N N^T rounds 2-term dot products of entries <= 1
+    err = np.abs(M @ M.T + N @ N.T - np.eye(2))
+    assert np.all(err <= roundings(64) + dot_atol((M, M.T), (N, N.T))), err
     assert n11 >= 0 and n22 >= 0
 
 
-@pytest.mark.parametrize("eps", [1e-6, 1e-3, 0.05, 0.3, 0.7, 2.0])
-def test_second_order_matches_van_loan(eps):
-    """Closed form vs. a numerical Van Loan discretization of the Jordan realisation (a = 1, sigma = 1)."""
+VAN_LOAN_EPS = [1e-6, 1e-3, 0.05, 0.3, 0.7, 2.0]
+
+
+def van_loan_reference(eps):
+    """(M, atol_M, Q, atol_Q): the normalized filter's transition and noise covariance over eps from a numerical
+    Van Loan discretization of its Jordan realisation (a = 1, sigma = 1), each with the error expm can guarantee
+    (`expm_atol` of the block matrix, normwise: it resolves Q's entries to ~3e-14, not q11 ~ eps^3 at eps = 1e-6),
+    carried through the products and the similarity S (cond(S), ||S^-1||^2)."""
     from scipy.linalg import expm
     a, h, q = 1.0, eps, 1.0
     A = np.array([[-a, 1.0], [0.0, -a]])
     BBt = np.array([[0.0, 0.0], [0.0, q]])
-    E = expm(np.block([[-A, BBt], [np.zeros((2, 2)), A.T]]) * h)
+    C = np.block([[-A, BBt], [np.zeros((2, 2)), A.T]]) * h
+    E = expm(C)
     phi = E[2:, 2:].T
     qd = phi @ E[:2, 2:]
     S = np.array([[1 / (2 * a * a), 0.0], [1 / (2 * a), 1 / (2 * a)]])
     Si = np.linalg.inv(S)
-    assert np.allclose(S @ S.T, np.array([[1 / (4 * a**4), 1 / (4 * a**3)], [1 / (4 * a**3), 1 / (2 * a * a)]]))
-    m11, m12, m21, m22, n11, n21, n22 = second_order_discrete(eps)
-    N = np.array([[n11, 0.0], [n21, n22]])
-    assert np.allclose([[m11, m12], [m21, m22]], Si @ phi @ S, atol=1e-14)
-    qz = Si @ qd @ Si.T
-    assert np.allclose(N @ N.T, qz, rtol=1e-9, atol=1e-16)
+    dE, nphi = expm_atol(C), np.linalg.norm(phi)
+    tol_m = np.linalg.cond(S) * (dE + roundings(4, nphi))
+    tol_q = np.linalg.norm(Si) ** 2 * (nphi * dE + roundings(4, nphi * np.linalg.norm(E[:2, 2:])))
+    return Si @ phi @ S, tol_m, Si @ qd @ Si.T, tol_q
+
+
+def _filter(d):
+    m11, m12, m21, m22, n11, n21, n22 = d
+    return np.array([[m11, m12], [m21, m22]]), np.array([[n11, 0.0], [n21, n22]])
+
+
+@pytest.mark.parametrize("eps", VAN_LOAN_EPS)
+def test_second_order_matches_van_loan(eps):
+    """Closed form vs. a numerical Van Loan discretization of the Jordan realisation (a = 1, sigma = 1)."""
+    a = 1.0
+    S = np.array([[1 / (2 * a * a), 0.0], [1 / (2 * a), 1 / (2 * a)]])
+    SSt = np.array([[1 / (4 * a**4), 1 / (4 * a**3)], [1 / (4 * a**3), 1 / (2 * a * a)]])
+    assert_allclose(S @ S.T, SSt, rtol=roundings(2))       # products of powers of 2: exact, 2 EPS for the sums
+    M_ref, tol_m, Q_ref, tol_q = van_loan_reference(eps)
+    M, N = _filter(second_order_discrete(eps))
+    assert_allclose(M, M_ref, rtol=0, atol=tol_m)                                 # van_loan_reference
+    # + the closed form's own relative rounding: jk's cancellation (<= 11x at x = 0.5) over ~6 operations
+    assert_allclose(N @ N.T, Q_ref, rtol=roundings(64), atol=tol_q)
+
+
+WRONG_FILTER = {
+    "step 1 ppm long": lambda eps: second_order_discrete(eps * (1 + 1e-6)),
+    "noise without n21": lambda eps: (*second_order_discrete(eps)[:5], 0.0,
+                                      math.hypot(*second_order_discrete(eps)[5:])),
+}
+
+
+@pytest.mark.parametrize("wrong", WRONG_FILTER)
+@pytest.mark.parametrize("eps", VAN_LOAN_EPS)
+def test_van_loan_oracle_rejects_a_wrong_discretization(eps, wrong):
+    """The tolerances above still reject a discretization for a step 1 ppm long, or a noise factor that drops the
+    correlation of the two states' noises (keeping the second state's variance), at every step."""
+    M_ref, tol_m, Q_ref, tol_q = van_loan_reference(eps)
+    M, N = _filter(WRONG_FILTER[wrong](eps))
+    excess = max(np.max(np.abs(M - M_ref) - tol_m),
+                 np.max(np.abs(N @ N.T - Q_ref) - tol_q - roundings(64) * np.abs(Q_ref)))
+    assert excess > 0.0
 
 
 def test_second_order_autocorrelation_is_mil_f_8785c():
@@ -79,7 +127,9 @@ def test_second_order_autocorrelation_is_mil_f_8785c():
     c = np.array([0.5, math.sqrt(3) / 2])
     for k in (0, 1, 10, 25, 50, 120):
         tau = k * eps
-        assert c @ np.linalg.matrix_power(M, k) @ c == pytest.approx((1 - tau / 2) * math.exp(-tau), abs=1e-12)
+        # k products of M (entries <= 1, 2 roundings per entry each), the dot products with c and exp: 2 k + 8
+        assert c @ np.linalg.matrix_power(M, k) @ c == pytest.approx((1 - tau / 2) * math.exp(-tau),
+                                                                 abs=roundings(2 * k + 8))
 
 
 def test_low_altitude_scales():
@@ -151,11 +201,11 @@ def test_stationary_from_the_first_step():
 def test_mean_wind_direction_convention():
     calm = np.random.default_rng(0)
     w = DrydenWind(WindConfig(enabled=True, turbulence=False, mean_speed_mps=10.0, mean_from_deg=0.0), calm)
-    assert w.step(0.01, 5.0, 0.0) == pytest.approx((-10.0, 0.0, 0.0), abs=1e-12)    # from north -> to south
+    assert w.step(0.01, 5.0, 0.0) == pytest.approx((-10.0, 0.0, 0.0), abs=roundings(4, 10))   # N->S; cos, sin, *
     w = DrydenWind(WindConfig(enabled=True, turbulence=False, mean_speed_mps=10.0, mean_from_deg=90.0), calm)
-    assert w.step(0.01, 5.0, 0.0) == pytest.approx((0.0, 10.0, 0.0), abs=1e-12)     # from east -> to west (+Y)
+    assert w.step(0.01, 5.0, 0.0) == pytest.approx((0.0, 10.0, 0.0), abs=roundings(4, 10))    # E->W (+Y); same
     w = DrydenWind(WindConfig(enabled=True, turbulence=False, mean_speed_mps=10.0, mean_from_deg=270.0), calm)
-    assert w.step(0.01, 5.0, 0.0) == pytest.approx((0.0, -10.0, 0.0), abs=1e-12)
+    assert w.step(0.01, 5.0, 0.0) == pytest.approx((0.0, -10.0, 0.0), abs=roundings(4, 10))   # same
 
 
 @pytest.mark.parametrize("from_deg", [0.0, 90.0, 210.0])
@@ -169,9 +219,10 @@ def test_gust_axes(rng, from_deg):
         total = np.array(wind.step(0.01, 5.0, 3.0))
         gu, gv, gw = wind.gust
         gx, gy, gz = wind.gust_world
-        assert total == pytest.approx(np.array(wind.mean_world) + np.array(wind.gust_world), abs=1e-12)
-        assert np.dot([gx, gy], e_u) == pytest.approx(gu, abs=1e-12)
-        assert np.dot([gx, gy], e_v) == pytest.approx(gv, abs=1e-12)
+        scale = 5.0 + np.abs(wind.gust).sum()           # the rotation to the world and back: ~6 roundings on it
+        assert total == pytest.approx(np.array(wind.mean_world) + np.array(wind.gust_world), abs=roundings(6, scale))
+        assert np.dot([gx, gy], e_u) == pytest.approx(gu, abs=roundings(6, scale))
+        assert np.dot([gx, gy], e_v) == pytest.approx(gv, abs=roundings(6, scale))
         assert gz == gw
 
 
@@ -239,10 +290,10 @@ def test_log_profile(h_m, z0_m):
                      roughness_m=z0_m)
     want = 10.0 * math.log(h_m / z0_m) / math.log(20 * FT_M / z0_m)
     speed, x, y = mean_wind(wind_params(cfg), h_m)
-    assert (speed, x, y) == pytest.approx((want, 0.0, want), abs=1e-12)             # from east: to +Y
+    assert (speed, x, y) == pytest.approx((want, 0.0, want), abs=roundings(8, want))   # E: to +Y; 2 logs, /, *, cos
     w = DrydenWind(cfg, np.random.default_rng(0))
-    assert w.step(0.01, h_m, 0.0) == pytest.approx((0.0, want, 0.0), abs=1e-12)
-    assert w.mean_world == pytest.approx((0.0, want, 0.0), abs=1e-12)
+    assert w.step(0.01, h_m, 0.0) == pytest.approx((0.0, want, 0.0), abs=roundings(8, want))    # as above
+    assert w.mean_world == pytest.approx((0.0, want, 0.0), abs=roundings(8, want))
 
 
 def test_log_profile_floor_and_constant_profile():
@@ -269,7 +320,7 @@ def test_preset_intensities(preset, knots):
     """MIL-F-8785C low altitude: sigma_w = 0.1 W20 with W20 = 15 / 30 / 45 kt."""
     cfg = WindConfig(enabled=True, preset=preset)
     sw = dryden_scales(5.0, cfg.w20_effective_mps)[5]
-    assert sw == pytest.approx(0.1 * knots * KT_MPS, rel=1e-12)
+    assert sw == pytest.approx(0.1 * knots * KT_MPS, rel=roundings(4))      # two products each side
 
 
 # -- one implementation for one vehicle and for a batch ------------------------------------------------------------
@@ -298,7 +349,7 @@ def test_batch_without_turbulence_draws_nothing():
     before = [g.bit_generator.state for g in rngs]
     batch = DrydenWindBatch(WindConfig(enabled=True, turbulence=False, mean_speed_mps=10.0), rngs)
     out = batch.step(0.01, np.full(2, 5.0), np.zeros(2))
-    assert out == pytest.approx(np.array([[-10.0, 0.0, 0.0]] * 2), abs=1e-12)
+    assert out == pytest.approx(np.array([[-10.0, 0.0, 0.0]] * 2), abs=roundings(4, 10))   # speed * cos, sin
     assert [g.bit_generator.state for g in rngs] == before
     with pytest.raises(ValueError):
         batch.step(0.0, np.full(2, 5.0), np.zeros(2))
