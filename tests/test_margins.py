@@ -19,6 +19,7 @@ from autopilot.params import ControllerParams, gain_vector, with_controller
 from sitl import dynamics as dyn
 
 from conftest import controller_buffers, measurement_from_truth
+from numerics import roundings
 
 TS = 0.01
 
@@ -112,8 +113,21 @@ def test_channel_plants_match_the_plant_kernel(vehicle, P_free, hover_radps, ch)
             dcmd = eps * pattern
         lin = Ad @ state(ds) + Bd * k_acc * (dcmd @ pattern) / (pattern @ pattern)
         assert_allclose(flown(ds, dcmd), lin, atol=1e-4 * np.abs(lin).max(), err_msg=f"{ch} perturbation {j}")
-    expected = sorted([math.exp(-TS / vehicle.rotor_tc_s)] + [1.0] * (len(names) - 1))
-    assert_allclose(np.sort(np.abs(np.linalg.eigvals(Ad))), expected, rtol=1e-9)
+    # the eigenvalues through the characteristic polynomial det(zI - Ad) = (z - 1)^(n-1) (z - exp(-Ts/tc)) at n + 1
+    # points: the integrators form a Jordan block, whose computed eigenvalues move by (EPS ||Ad||)^(1/n), 1e-4, as
+    # soon as expm leaves a rounding below the diagonal; the determinant moves by cond x EPS only
+    n = len(names)
+    lag = math.exp(-TS / vehicle.rotor_tc_s)
+    dAd = roundings(n + 2, np.linalg.norm(Ad))     # expm(M Ts)'s error (expm_atol): expm_cond(M Ts) < 1 here
+    wrong = Ad.copy()
+    wrong[-1, -1] *= 1.0 + 1e-6                      # a rotor lag 1 ppm off: the check below must reject it
+    for z in 1.0 + 0.5 * np.exp(2j * np.pi * np.arange(n + 1) / (n + 1)):
+        Z = z * np.eye(n) - Ad
+        want = (z - 1.0) ** (n - 1) * (z - lag)
+        # LU's n roundings times cond(Z), plus Ad's error through ||Z^-1|| (first order), plus exp's and the product's
+        rtol = roundings(n, np.linalg.cond(Z)) + np.linalg.norm(np.linalg.inv(Z), 2) * dAd + roundings(n + 2)
+        assert abs(np.linalg.det(Z) - want) <= rtol * abs(want), (ch, z)
+        assert abs(np.linalg.det(z * np.eye(n) - wrong) - want) > rtol * abs(want), (ch, z)
 
 
 @pytest.mark.parametrize("law", ["stc", "nftstc"])
@@ -245,7 +259,9 @@ def test_lead_keeps_the_command_noise_within_the_unled_filters_at_sigma1():
     for law, (at, ar) in amp.items():
         budget = mg.noise_response(mg.channel_model(gains(law, "robust", l1_lead_s=0.0), "lateral", at, ar), 0,
                                    sigma1)["u"]
-        assert worst(gains(law, "robust"), at, ar) <= budget * (1.0 + 1e-9)
+        # no slack: the largest is at k = 1, past the fade-out (0.03 < 0.05 m/s), where the model is the budget's
+        # own (lead 0) and so the same computation to the bit; the lead's own levels stay below 0.96 budget
+        assert worst(gains(law, "robust"), at, ar) <= budget
         late.append(worst(gains(law, "robust", lead_noise_mps=1.5 * limit), at, ar) / budget)
         m = mg.channel_model(gains(law, "robust"), "lateral", at, ar)
         assert mg.delay_margin(m, ctl.NBUF - 1, matched=True) == ctl.NBUF - 1
