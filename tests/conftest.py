@@ -4,13 +4,29 @@ Numba kernels are compiled with cache=True, so only the first run on a machine p
 """
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
-from hypothesis import settings
+from hypothesis import HealthCheck, settings
 
-# Wall-clock deadlines fail on a loaded 2-core CI machine (first numba load, other processes): no deadlines.
-settings.register_profile("l1quad", deadline=None)
-settings.load_profile("l1quad")
+# Hypothesis profiles. Both: no wall-clock deadline and no too-slow health check (a loaded 2-core machine, the first
+# numba load, other engineers' processes make any time limit flaky), and a failing example is printed with the
+# @reproduce_failure blob that replays it. "ci" (CI=true, as .ci/run is run) is derandomized: the same examples on
+# every run and machine, so a CI failure reproduces with `CI=true pytest ...`; "dev" draws new examples each run
+# and keeps failures in the local example database. HYPOTHESIS_PROFILE=ci|dev chooses one explicitly.
+_COMMON = dict(deadline=None, print_blob=True, suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("ci", derandomize=True, database=None, **_COMMON)
+settings.register_profile("dev", **_COMMON)
+
+
+def hypothesis_profile(env=os.environ) -> str:
+    """The profile for an environment: HYPOTHESIS_PROFILE if set, else "ci" where CI is true, else "dev"."""
+    ci = env.get("CI", "").strip().lower() in ("1", "true", "yes")
+    return env.get("HYPOTHESIS_PROFILE") or ("ci" if ci else "dev")
+
+
+settings.load_profile(hypothesis_profile())
 
 from autopilot import control as ctl  # noqa: E402
 from autopilot import params as prm  # noqa: E402
