@@ -1,12 +1,15 @@
-"""All benchmarks, one table: kernels, lockstep, real time, sweep (each script run as a subprocess with --json).
+"""All benchmarks, one table: kernels, lockstep, real time, sweep, mission transfer (each script run as a
+subprocess with --json).
 
 Run: .venv/bin/python benchmarks/run_all.py                (everything: several minutes, two 90 s real-time-ish
                                                             parts; `make bench`)
      .venv/bin/python benchmarks/run_all.py --quick        (lockstep --quick, 20 s real time, same sweep)
-     options: --only kernels|lockstep|realtime|sweep (repeatable), --json FILE (default out/benchmarks.json)
+     options: --only kernels|lockstep|realtime|sweep|mission_transfer (repeatable),
+              --json FILE (default out/benchmarks.json)
 
-Each script also runs on its own and documents its figures: benchmarks/kernels.py, lockstep.py, realtime.py and
-sweep.py. The benchmarks run one after the other (the machine has two cores; nothing else should run meanwhile).
+Each script also runs on its own and documents its figures: benchmarks/kernels.py, lockstep.py, realtime.py,
+sweep.py and mission_transfer.py. The benchmarks run one after the other (the machine has two cores; nothing else
+should run meanwhile).
 """
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 PY = sys.executable
-ORDER = ("kernels", "lockstep", "realtime", "sweep")
+ORDER = ("kernels", "lockstep", "realtime", "sweep", "mission_transfer")
 
 
 def commands(quick: bool) -> dict:
@@ -30,6 +33,7 @@ def commands(quick: bool) -> dict:
         "lockstep": ["--quick"] if quick else [],
         "realtime": ["--duration", "20"] if quick else [],
         "sweep": [],
+        "mission_transfer": [],
     }
 
 
@@ -102,6 +106,12 @@ def rows_of(name: str, fig: dict) -> list[tuple[str, str, float | None, str]]:
             rows.append((name, f"batch of 100, per vehicle-step: {k}", v, "µs"))
         for n, v in (fig.get("batch_scaling") or {}).get("vehicle_s_per_wall_s_one_process", {}).items():
             rows.append((name, f"one process, batch of {n}", v, "vehicle-s/s"))
+    elif name == "mission_transfer":
+        for key, label in (("lossy_upload_s", "6-item upload, 3 messages lost once"),
+                           ("cancelled_upload_s", "upload whose item 1 never arrives: the cancel")):
+            for q in ("median", "max"):
+                if key in fig:
+                    rows.append((name, f"{label} {q}", fig[key][q], "s"))
     return rows
 
 

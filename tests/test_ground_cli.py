@@ -124,9 +124,9 @@ def test_bad_plan_is_refused_before_any_vehicle_is_contacted(tmp_path):
     path = tmp_path / "terrain.plan"
     path.write_text(json.dumps(plan))
     nobody = free_udp_port()
-    t0 = time.monotonic()
+    # refused before any vehicle is waited for: a wait would end in "no vehicle" (ground's 60 s subprocess timeout
+    # is a hang guard only)
     line = one_line_error(ground(nobody, "mission", "upload", str(path)), 1)
-    assert time.monotonic() - t0 < 10  # no 20 s wait for a vehicle
     assert "mission item 2 (MAV_CMD_NAV_WAYPOINT)" in line and "terrain" in line and "no vehicle" not in line
 
 

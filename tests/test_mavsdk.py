@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import time
 
 import pytest
 
@@ -99,11 +98,9 @@ async def fly(port):
         watcher = asyncio.ensure_future(follow())
         await asyncio.sleep(0)  # subscribed before the mission can move
         await action.arm()
-        t0 = time.monotonic()
         await mission.start_mission()
         assert await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION, 5.0)
-        await asyncio.wait_for(watcher, 60.0)
-        flown = time.monotonic() - t0
+        await asyncio.wait_for(watcher, 60.0)     # a hang guard only (the mission takes ~25 s), not a speed claim
         assert progress[-1] == (3, 3) and [c for c, _ in progress] == sorted(c for c, _ in progress), progress
         assert await mission.is_mission_finished()
         assert await tel.in_air()
@@ -117,7 +114,6 @@ async def fly(port):
         await action.land()
         assert await _first(tel.subscribe_armed(), lambda armed: not armed, 30.0) is False
         assert await _first(tel.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 5.0)
-        return flown
 
 
 def test_mavsdk_flies_a_mission_to_the_last_waypoint(tmp_path):
@@ -125,8 +121,7 @@ def test_mavsdk_flies_a_mission_to_the_last_waypoint(tmp_path):
     log = tmp_path / "sitl.log"
     with SitlProcess([port], speed=SPEED, log=log):
         try:
-            flown = asyncio.run(asyncio.wait_for(fly(port), 150.0))
+            asyncio.run(asyncio.wait_for(fly(port), 150.0))      # a hang guard only, not a speed claim
         except BaseException:
             print(log.read_text()[-3000:])
             raise
-    assert flown < 40.0

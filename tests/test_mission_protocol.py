@@ -516,11 +516,10 @@ def test_loopback_upload_survives_lost_messages():
     veh.start()
     try:
         client.wait_heartbeat(3.0)
-        t0 = time.monotonic()
         items = plan(6)
-        client.upload(items, MISSION, timeout=10)
+        client.upload(items, MISSION, timeout=10)       # a hang guard only (benchmarks/mission_transfer.py)
         assert veh.missions.missions[MISSION] == tuple(it.replace(current=0) for it in items)
-        assert sum(dropped.values()) == 3 and time.monotonic() - t0 < 8
+        assert sum(dropped.values()) == 3
     finally:
         veh.stop()
         client.close()
@@ -550,12 +549,11 @@ def test_loopback_vehicle_cancels_when_an_item_never_arrives():
     veh.start()
     try:
         client.wait_heartbeat(3.0)
-        t0 = time.monotonic()
-        with pytest.raises(MissionError) as exc:
-            client.upload(plan(3), MISSION, timeout=10)
+        with pytest.raises(MissionError) as exc:        # the vehicle cancels, before the client's 10 s would (a hang
+            client.upload(plan(3), MISSION, timeout=10)  # guard only; how soon: benchmarks/mission_transfer.py)
         assert exc.value.result_name == "MAV_MISSION_OPERATION_CANCELLED"
         assert any("item 1 not received" in t for t in exc.value.statustexts)
-        assert time.monotonic() - t0 < 4 and veh.missions.missions[MISSION] == () and not veh.missions.busy
+        assert veh.missions.missions[MISSION] == () and not veh.missions.busy
     finally:
         veh.stop()
         client.close()

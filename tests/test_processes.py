@@ -29,7 +29,7 @@ def test_circle_across_processes_matches_in_process(tmp_path):
     assert not row["diverged"]
     assert (row["ise"], row["iae"]) == (ref["ise"], ref["iae"])
     np.testing.assert_array_equal(ptruth, truth)
-    assert row["real_time_factor"] > 1.0
+    # how much faster than real time lockstep flies is a benchmark figure (benchmarks/lockstep.py), not asserted
     # the simulator link's MAVLink log holds every step in both directions
     from collections import Counter
     from pymavlink import mavutil

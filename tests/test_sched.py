@@ -44,7 +44,7 @@ def test_spin_wait_spins_for_fast_answers_and_backs_off_after_misses():
         a.recv(10)
         t0 = time.perf_counter()
         assert w.wait(p, 0.03) is False and w.misses == 1   # 5 ms of spinning, then blocking until the timeout
-        assert time.perf_counter() - t0 >= 0.03
+        assert time.perf_counter() - t0 >= 0.03             # a lower bound: load can only lengthen the wait
         for _ in range(1):                                  # the next wait blocks (penalty 1) ...
             b.send(b"y")
             assert w.wait(p, 1.0) is True and w.spins == 1
