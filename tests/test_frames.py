@@ -14,6 +14,8 @@ from scipy.spatial.transform import Rotation
 
 from l1quad import frames as fr
 
+from numerics import roundings
+
 C = np.diag([1.0, -1.0, -1.0])  # NWU -> NED and FLU -> FRD (180 deg about x)
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -67,11 +69,12 @@ def test_quat_round_trip(q):
 @given(angle, pitch, angle)
 def test_euler_quat_euler(phi, theta, psi):
     q = fr.quat_from_euler(phi, theta, psi)
-    assert_allclose(np.linalg.norm(q), 1.0, rtol=1e-12)
+    assert_allclose(np.linalg.norm(q), 1.0, rtol=roundings(16))     # 4 products of 3 half-angle sin/cos, the norm
     eta = fr.euler_from_quat(q)
     # compare as angles (wrap differences) to survive psi = +-pi
     d = [fr.wrap_pi(a - b) for a, b in zip(eta, (phi, theta, psi))]
-    assert_allclose(d, 0.0, atol=1e-9)
+    # asin and atan2 of the quaternion's products amplify its ~16 roundings by up to 1 / cos(theta) each
+    assert_allclose(d, 0.0, atol=roundings(32, 1.0 / math.cos(theta) ** 2))
 
 
 # ---------------------------------------------------------------- against the rotation-matrix oracle
@@ -80,8 +83,10 @@ def test_quat_from_euler_matches_scipy(rng):
     for phi, theta, psi in random_euler(rng, 200):
         q = fr.quat_from_euler(phi, theta, psi)
         x, y, z, w = Rotation.from_euler("ZYX", [psi, theta, phi]).as_quat()
-        same_quat(q, (w, x, y, z), atol=1e-12)
-        assert_allclose(rot_from_quat(q), rot_from_euler(phi, theta, psi), atol=1e-12)
+        # each side: half-angle sin/cos and a 3-factor product (scipy composes the 3 rotations), ~16 roundings on
+        # unit values; the matrices: ~16 more
+        same_quat(q, (w, x, y, z), atol=roundings(32))
+        assert_allclose(rot_from_quat(q), rot_from_euler(phi, theta, psi), atol=roundings(64))
 
 
 def test_euler_from_quat_matches_scipy(rng):
@@ -90,15 +95,17 @@ def test_euler_from_quat_matches_scipy(rng):
     for qq in q:
         phi, theta, psi = fr.euler_from_quat(qq)
         assert -math.pi / 2 <= theta <= math.pi / 2
-        assert_allclose(rot_from_euler(phi, theta, psi), rot_from_quat(qq), atol=1e-9)
+        # the angles carry the quaternion's ~16 roundings amplified by 1 / cos(theta) (near gimbal lock for some q)
+        assert_allclose(rot_from_euler(phi, theta, psi), rot_from_quat(qq), atol=roundings(64, 1 / math.cos(theta)))
 
 
 def test_elementary_rotations():
     """Rz(psi) Ry(theta) Rx(phi): a pure roll/pitch/yaw gives the textbook single-axis quaternion."""
     a = 0.3
-    same_quat(fr.quat_from_euler(a, 0, 0), (math.cos(a / 2), math.sin(a / 2), 0, 0), atol=1e-15)
-    same_quat(fr.quat_from_euler(0, a, 0), (math.cos(a / 2), 0, math.sin(a / 2), 0), atol=1e-15)
-    same_quat(fr.quat_from_euler(0, 0, a), (math.cos(a / 2), 0, 0, math.sin(a / 2)), atol=1e-15)
+    # the other angles' cos 0 = 1 and sin 0 = 0 are exact: the products and sums round at most twice
+    same_quat(fr.quat_from_euler(a, 0, 0), (math.cos(a / 2), math.sin(a / 2), 0, 0), atol=roundings(2))
+    same_quat(fr.quat_from_euler(0, a, 0), (math.cos(a / 2), 0, math.sin(a / 2), 0), atol=roundings(2))
+    same_quat(fr.quat_from_euler(0, 0, a), (math.cos(a / 2), 0, 0, math.sin(a / 2)), atol=roundings(2))
 
 
 # ---------------------------------------------------------------- physical consistency of the frame change
@@ -108,10 +115,11 @@ def test_ned_conversions_agree_with_the_matrix_C(rng):
     for phi, theta, psi in random_euler(rng, 100):
         R_zup = rot_from_euler(phi, theta, psi)
         R_ned_expected = C @ R_zup @ C
-        assert_allclose(rot_from_euler(*fr.euler_zup_to_ned(phi, theta, psi)), R_ned_expected, atol=1e-12)
+        # as above: ~16 roundings per quaternion, ~16 more per matrix, on unit values (C is exact)
+        assert_allclose(rot_from_euler(*fr.euler_zup_to_ned(phi, theta, psi)), R_ned_expected, atol=roundings(64))
         q_ned = fr.quat_zup_to_ned(fr.quat_from_euler(phi, theta, psi))
-        assert_allclose(rot_from_quat(q_ned), R_ned_expected, atol=1e-12)
-        same_quat(q_ned, fr.quat_from_euler(*fr.euler_zup_to_ned(phi, theta, psi)), atol=1e-12)
+        assert_allclose(rot_from_quat(q_ned), R_ned_expected, atol=roundings(64))
+        same_quat(q_ned, fr.quat_from_euler(*fr.euler_zup_to_ned(phi, theta, psi)), atol=roundings(32))
 
 
 def test_positive_zup_pitch_is_nose_down_and_a_negative_ned_pitch():
@@ -127,7 +135,7 @@ def test_positive_zup_pitch_is_nose_down_and_a_negative_ned_pitch():
     assert_allclose((phi_n, theta_n, psi_n), (0.0, -theta, 0.0), atol=0)
     nose_ned = rot_from_euler(phi_n, theta_n, psi_n) @ np.array([1.0, 0, 0])
     assert nose_ned[2] > 0.0  # the nose points down: NED z is down
-    assert_allclose(nose_ned, fr.zup_to_ned(nose_nwu), atol=1e-15)
+    assert_allclose(nose_ned, fr.zup_to_ned(nose_nwu), atol=roundings(4))   # cos, sin of one angle, each side
 
 
 def test_thrust_axis_up_flu_is_minus_down_frd(rng):
@@ -136,18 +144,18 @@ def test_thrust_axis_up_flu_is_minus_down_frd(rng):
         thrust_nwu = rot_from_euler(phi, theta, psi) @ E3
         R_ned = rot_from_quat(fr.quat_zup_to_ned(fr.quat_from_euler(phi, theta, psi)))
         thrust_ned = -R_ned @ E3
-        assert_allclose(fr.zup_to_ned(thrust_nwu), thrust_ned, atol=1e-12)
-        assert_allclose(fr.ned_to_zup(thrust_ned), thrust_nwu, atol=1e-12)
+        assert_allclose(fr.zup_to_ned(thrust_nwu), thrust_ned, atol=roundings(64))      # as in the test above
+        assert_allclose(fr.ned_to_zup(thrust_ned), thrust_nwu, atol=roundings(64))
 
 
 def test_yaw_sense():
     """A yaw of +90 deg in NWU (nose to the west) is -90 deg in NED (west is -east)."""
     psi_zup = math.pi / 2
     nose_nwu = rot_from_euler(0, 0, psi_zup) @ np.array([1.0, 0, 0])
-    assert_allclose(nose_nwu, (0, 1, 0), atol=1e-15)  # +Y = west
+    assert_allclose(nose_nwu, (0, 1, 0), atol=roundings(2))  # +Y = west; cos(pi / 2) = 6e-17, not 0
     _, _, psi_ned = fr.euler_zup_to_ned(0, 0, psi_zup)
     assert_allclose(psi_ned, -math.pi / 2)
-    assert_allclose(rot_from_euler(0, 0, psi_ned) @ np.array([1.0, 0, 0]), (0, -1, 0), atol=1e-15)  # NED -y = west
+    assert_allclose(rot_from_euler(0, 0, psi_ned) @ np.array([1.0, 0, 0]), (0, -1, 0), atol=roundings(2))  # -y: W
 
 
 # ---------------------------------------------------------------- rates
@@ -156,10 +164,13 @@ def test_yaw_sense():
 @given(angle, pitch, angle, rate, rate, rate)
 def test_body_euler_rates_inverse(phi, theta, psi, a, b, c):
     eta = (phi, theta, psi)
+    W = np.column_stack([fr.body_rates_from_euler_rates(eta, e) for e in np.eye(3)])
+    # a round trip through W(eta) and its inverse: ~16 roundings of 3-term sums, amplified by cond(W) (1 / cos^2)
+    atol = roundings(16, np.linalg.cond(W) * max(abs(a), abs(b), abs(c)))
     assert_allclose(fr.euler_rates_from_body_rates(eta, fr.body_rates_from_euler_rates(eta, (a, b, c))),
-                    (a, b, c), rtol=1e-9, atol=1e-9 * (1.0 + 1.0 / math.cos(theta) ** 2) * 50)
+                    (a, b, c), rtol=0, atol=atol)
     assert_allclose(fr.body_rates_from_euler_rates(eta, fr.euler_rates_from_body_rates(eta, (a, b, c))),
-                    (a, b, c), rtol=1e-9, atol=1e-9 * (1.0 + 1.0 / math.cos(theta) ** 2) * 50)
+                    (a, b, c), rtol=0, atol=atol)
 
 
 def test_body_rates_are_the_kinematics_of_R(rng):
@@ -184,12 +195,15 @@ def test_body_rates_convert_like_vectors(rng):
         w_flu = fr.body_rates_from_euler_rates(eta, etad)
         eta_n = fr.euler_zup_to_ned(*eta)
         etad_n = (etad[0], -etad[1], -etad[2])
-        assert_allclose(fr.zup_to_ned(w_flu), fr.body_rates_from_euler_rates(eta_n, etad_n), atol=1e-12)
+        # W's entries (<= 1 / cos(theta)) on rates <= 3, 3-term sums and the sin/cos: ~16 roundings each side
+        assert_allclose(fr.zup_to_ned(w_flu), fr.body_rates_from_euler_rates(eta_n, etad_n),
+                        atol=roundings(32, 3 * 3 / math.cos(eta[1])))
 
 
 def test_wrap_pi():
     x = np.linspace(-20, 20, 401)
     w = np.array([fr.wrap_pi(a) for a in x])
     assert np.all(w >= -math.pi) and np.all(w < math.pi)
-    assert_allclose(np.sin(w), np.sin(x), atol=1e-12)
-    assert_allclose(np.cos(w), np.cos(x), atol=1e-12)
+    # w = x - 2 pi k (|x| <= 20, k <= 3) rounds ~4 times on 20; sin and cos are 1-Lipschitz
+    assert_allclose(np.sin(w), np.sin(x), atol=roundings(4, 20))
+    assert_allclose(np.cos(w), np.cos(x), atol=roundings(4, 20))
