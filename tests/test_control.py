@@ -17,6 +17,7 @@ from autopilot import params as prm
 from sitl import dynamics as dyn
 
 from conftest import controller_buffers, measurement_from_truth
+from numerics import roundings
 
 TS = 0.01  # Table 2 / Table 1 control period
 
@@ -181,9 +182,10 @@ def test_hover_at_the_reference_commands_hover_speed(gains, hover_radps, name, y
     Y[0, 8] = R[0, 9] = yaw
     for _ in range(100):
         ctl.step(G, C, Y, R, W, D)
-        assert_allclose(W[0], hover_radps, rtol=1e-13)
+        assert_allclose(W[0], hover_radps, rtol=roundings(16))  # U1 = m g through ~16 operations, then sqrt halves
         assert_allclose(D[0, ctl.D_SIGP:ctl.D_SIGP + 3], 0.0, atol=0)
-        assert_allclose(D[0, ctl.D_SIGE:ctl.D_SIGE + 3], 0.0, atol=1e-15)
+        # the attitude references from an exact zero lateral demand: a few roundings on angles <= 1
+        assert_allclose(D[0, ctl.D_SIGE:ctl.D_SIGE + 3], 0.0, atol=roundings(4))
         assert D[0, ctl.D_SAT] == 0.0
 
 
@@ -223,7 +225,7 @@ def test_saturation_is_reported(gains, name):
     R[0, 0:3] = (0.0, 0.0, 5000.0)  # 5 km straight up
     ctl.step(G, C, Y, R, W, D)
     assert D[0, ctl.D_SAT] > 0.0
-    assert_allclose(W[0], G[ctl.G_OMAX], rtol=1e-12)
+    assert_allclose(W[0], G[ctl.G_OMAX], rtol=roundings(2))    # clipped to omega_max: at most the sqrt's rounding
     # and a demand within the rotors' range reports none
     C, Y, R, W, D = controller_buffers()
     Y[0, 0:3] = (0.0, 0.0, 5.0)
@@ -238,6 +240,13 @@ def realized_wrench(G, W):
     f = G[ctl.G_B] * W ** 2
     L, k = G[ctl.G_L], G[ctl.G_D] / G[ctl.G_B]
     return np.array([f.sum(), L * (f[3] - f[1]), L * (f[2] - f[0]), k * (f[1] + f[3] - f[0] - f[2])])
+
+
+def wrench_scale(G, W):
+    """The wrench of |f| with every difference made a sum: the size the wrench's roundings are relative to."""
+    f = G[ctl.G_B] * W ** 2
+    L, k = G[ctl.G_L], G[ctl.G_D] / G[ctl.G_B]
+    return np.array([f.sum(), L * (f[3] + f[1]), L * (f[2] + f[0]), k * f.sum()])
 
 
 def test_mixing_inverts_the_U_map(gains, rng):
@@ -255,8 +264,10 @@ def test_mixing_inverts_the_U_map(gains, rng):
         if D[0, ctl.D_SAT] > 0:
             continue
         n_checked += 1
-        assert_allclose(realized_wrench(G, W[0]), D[0, ctl.D_UWRENCH:ctl.D_UWRENCH + 4], rtol=1e-10, atol=1e-12)
-        assert_allclose(D[0, ctl.D_F:ctl.D_F + 4], G[ctl.G_B] * W[0] ** 2, rtol=1e-12)
+        # f = b (sqrt(f / b))^2 rounds ~4 times, the solve and the sums ~12: on the wrench of |f|, elementwise
+        err = np.abs(realized_wrench(G, W[0]) - D[0, ctl.D_UWRENCH:ctl.D_UWRENCH + 4])
+        assert np.all(err <= roundings(16) * wrench_scale(G, W[0])), err
+        assert_allclose(D[0, ctl.D_F:ctl.D_F + 4], G[ctl.G_B] * W[0] ** 2, rtol=roundings(4))   # sqrt, square, *
     assert n_checked > 40
 
 
@@ -274,7 +285,8 @@ def test_yaw_saturation_keeps_roll_and_pitch_authority(gains):
     ymax = 2 * G[ctl.G_D] * G[ctl.G_OMAX] ** 2
     assert abs(want[3]) > ymax and D[0, ctl.D_SAT] > 0  # the demand is infeasible
     assert abs(want[1]) > 0.1  # and there is a roll torque to protect
-    assert_allclose(got[:3], want[:3], rtol=1e-10)
+    err = np.abs(got[:3] - want[:3])
+    assert np.all(err <= roundings(16) * wrench_scale(G, W[0])[:3]), err     # as in test_mixing_inverts_the_U_map
     assert np.sign(got[3]) == np.sign(want[3])
     assert 0.0 < abs(got[3]) < abs(want[3])
     assert np.isclose(W[0], 0.0).any() or np.isclose(W[0], G[ctl.G_OMAX]).any()  # on the yaw headroom limit
