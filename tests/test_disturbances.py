@@ -9,6 +9,8 @@ import pytest
 from l1quad.config import ConfigError, build
 from sitl.disturbances import DamageConfig, PeriodicConfig, periodic_wrench, rotor_effectiveness
 
+from numerics import roundings
+
 M = 5.0
 I_DIAG = (0.3125, 0.3125, 0.625)
 
@@ -21,13 +23,14 @@ def rng() -> np.random.Generator:
 def test_periodic_wrench_at_known_times():
     cfg = PeriodicConfig(enabled=True, amplitude_p_mps2=2.0, amplitude_eta_radps2=0.5)
     f, tq = periodic_wrench(cfg, math.pi / 2, M, I_DIAG)
-    assert f == pytest.approx((M * 2.0, M * 2.0, 0.0), abs=1e-12)
-    assert tq == pytest.approx((0.3125 * 0.5, 0.3125 * 0.5, 0.0), abs=1e-12)
+    # amplitude x sin / cos, the argument rounded (sin(pi) = 1e-16, not 0): ~4 roundings on each amplitude
+    assert f == pytest.approx((M * 2.0, M * 2.0, 0.0), abs=roundings(4, M * 2.0))
+    assert tq == pytest.approx((0.3125 * 0.5, 0.3125 * 0.5, 0.0), abs=roundings(4, 0.625 * 0.5))
     f, tq = periodic_wrench(cfg, 0.0, M, I_DIAG)
-    assert f == pytest.approx((0.0, 0.0, M * 2.0), abs=1e-12)
-    assert tq == pytest.approx((0.0, 0.0, 0.625 * 0.5), abs=1e-12)
+    assert f == pytest.approx((0.0, 0.0, M * 2.0), abs=roundings(4, M * 2.0))
+    assert tq == pytest.approx((0.0, 0.0, 0.625 * 0.5), abs=roundings(4, 0.625 * 0.5))
     f, tq = periodic_wrench(cfg, math.pi, M, I_DIAG)
-    assert f == pytest.approx((0.0, 0.0, -M * 2.0), abs=1e-12)
+    assert f == pytest.approx((0.0, 0.0, -M * 2.0), abs=roundings(4, M * 2.0))
 
 
 def test_periodic_wrench_matches_formula(rng):
@@ -42,8 +45,8 @@ def test_periodic_wrench_matches_formula(rng):
 
 def test_periodic_default_amplitudes_are_the_papers():
     f, tq = periodic_wrench(PeriodicConfig(enabled=True), math.pi / 2, M, I_DIAG)
-    assert f == pytest.approx((M, M, 0.0), abs=1e-12)
-    assert tq == pytest.approx((0.3125, 0.3125, 0.0), abs=1e-12)
+    assert f == pytest.approx((M, M, 0.0), abs=roundings(4, M))                # as above
+    assert tq == pytest.approx((0.3125, 0.3125, 0.0), abs=roundings(4, 0.625))
 
 
 def test_periodic_zero_before_start_and_when_disabled():

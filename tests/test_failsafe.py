@@ -22,6 +22,8 @@ from autopilot.params import ControllerParams
 from l1quad.mav import AUTOPILOT_COMPONENT, SYSTEM_ID, Endpoint
 from l1quad.mission import FENCE, MissionItem
 
+from numerics import roundings
+
 G = 9.81
 HOME = (47.397742, 8.545594, 488.0)
 
@@ -151,8 +153,9 @@ def test_dead_reckoning_hover_imu_keeps_the_state():
     dr.fix(((1.0, 2.0, 5.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.3), (0.0, 0.0, 0.0)), 0)
     for k in range(1, 101):
         meas = dr.from_imu((0.0, 0.0, -G), (0.0, 0.0, 0.0), k * 10_000)  # FRD: specific force up is -z
-    assert meas[0] == pytest.approx((1.0, 2.0, 5.0), abs=1e-9)
-    assert meas[2] == pytest.approx((0.0, 0.0, 0.3), abs=1e-12)
+    # 100 integration steps, ~4 roundings each on positions <= 5 (angles <= 0.3, 2 each)
+    assert meas[0] == pytest.approx((1.0, 2.0, 5.0), abs=roundings(400, 5.0))
+    assert meas[2] == pytest.approx((0.0, 0.0, 0.3), abs=roundings(200, 0.3))
 
 
 def test_dead_reckoning_constant_climb_and_yaw_rate_integrate_exactly():
@@ -161,9 +164,10 @@ def test_dead_reckoning_constant_climb_and_yaw_rate_integrate_exactly():
     a = 2.0
     for k in range(1, 101):  # 1 s at +2 m/s^2 up; yaw rate 0.1 rad/s (FRD z is down: -0.1)
         meas = dr.from_imu((0.0, 0.0, -(G + a)), (0.0, 0.0, -0.1), k * 10_000)
-    assert meas[1][2] == pytest.approx(a * 1.0, rel=1e-9)
-    assert meas[0][2] == pytest.approx(0.5 * a * 1.0 ** 2, rel=1e-9)  # trapezoid on a constant acceleration
-    assert meas[2][2] == pytest.approx(0.1, rel=1e-9)
+    # 100 steps of ~2 (velocity, yaw) and ~4 (position) roundings on values of the result's size
+    assert meas[1][2] == pytest.approx(a * 1.0, rel=roundings(200))
+    assert meas[0][2] == pytest.approx(0.5 * a * 1.0 ** 2, rel=roundings(400))  # trapezoid: exact on a constant
+    assert meas[2][2] == pytest.approx(0.1, rel=roundings(200))
 
 
 # ---- the control loop without ODOMETRY -------------------------------------------------------------------------
@@ -233,7 +237,8 @@ def test_control_loop_dead_reckons_the_position_while_gps_is_lost():
         t += 10_000
         loop.handle(odometry(t, vn=1.0, position=False))
         loop.handle(hil_sensor(t))
-    assert loop.autopilot.measurement[0] == pytest.approx((3.0, 0.0, 5.0), abs=1e-9)  # Z-up x is north
+    # Z-up x is north; 100 dead-reckoning steps, ~4 roundings each on positions <= 5
+    assert loop.autopilot.measurement[0] == pytest.approx((3.0, 0.0, 5.0), abs=roundings(400, 5.0))
     assert c.mode == "hold" and "position lost (GPS)" in texts(c) and loop.bad_state == 0
     loop.handle(odometry(t + 10_000, north=3.0))
     loop.handle(hil_sensor(t + 10_000))

@@ -23,6 +23,8 @@ from sitl import messages
 from sitl.sim import SimConfig, Simulation
 from sitl.vehicle import load_vehicle
 
+from numerics import roundings
+
 TS = 0.01
 
 
@@ -48,8 +50,9 @@ def test_latency_and_jitter_bound_the_delay_and_order_is_kept():
     lat, jit = 20.0, 35.0  # jitter beyond the packet spacing: without FIFO packets would overtake
     t, d, imp = _schedule(LinkFaults(latency_ms=lat, jitter_ms=jit))
     delay = np.array(d) - t
-    assert delay.min() >= lat * 1e-3 - 1e-12
-    assert delay.max() <= (lat + jit) * 1e-3 + 1e-12
+    slack = roundings(2, t.max())      # delay = (t + delay) - t: two roundings on t
+    assert delay.min() >= lat * 1e-3 - slack
+    assert delay.max() <= (lat + jit) * 1e-3 + slack
     assert np.all(np.diff(d) >= 0.0)  # FIFO: never reordered
     assert imp.delayed == len(t)
     # the jitter spans its range (uniform): some packets near the minimum delay, some near the maximum
@@ -211,6 +214,8 @@ def test_gps_loss_window_no_gps_and_nan_position_inside_only():
         sim.advance()
     for t, msgs in rows:
         odo = msgs["ODOMETRY"]
+        # which side of the window's edges each step is: 1e-9 s, far above t's rounding (1e-16 s per step summed
+        # over 50) and far below a step (0.01 s)
         inside = 0.2 - 1e-9 <= t < 0.3 - 1e-9
         assert "HIL_SENSOR" in msgs
         assert all(math.isnan(v) for v in (odo.x, odo.y, odo.z)) == inside

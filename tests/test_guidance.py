@@ -8,6 +8,8 @@ from autopilot.reference import CircleReference
 from autopilot.guidance import GuidanceConfig, GuidedReference, acceleration, velocity
 from l1quad.config import ConfigError
 
+from numerics import roundings
+
 CFG = GuidanceConfig()
 
 
@@ -20,7 +22,7 @@ def test_attraction_points_to_the_target_and_is_bounded_by_cs():
 
 def test_repulsion_points_away_from_the_obstacle():
     v = velocity((1.0, 0.0, 5.0), (1.0, 0.0, 5.0), CFG, [((0.0, 0.0, 0.0), 1.0)])
-    assert v[0] > 0 and abs(v[1]) < 1e-12
+    assert v[0] > 0 and v[1] == 0.0   # y = 0 for the vehicle, the goal and the obstacle: exactly 0
 
 
 def test_acceleration_is_the_time_derivative_of_velocity_along_the_motion():
@@ -71,10 +73,12 @@ def test_vehicle_reading_uses_the_measured_position():
     np.testing.assert_allclose(a, (0.0, 0.0, 0.0), atol=0)                   # the vehicle has not moved yet
     x1 = (0.6, -3.4, 4.1)
     p, v, a, _ = g.sample(0.01, x1)
-    np.testing.assert_allclose(p, 0.01 * np.array(velocity(x0, target.p, VEH, obs)), rtol=1e-12)
+    np.testing.assert_allclose(p, 0.01 * np.array(velocity(x0, target.p, VEH, obs)), rtol=roundings(2))  # start+h v
     np.testing.assert_allclose(v, velocity(x1, target.p, VEH, obs), rtol=0, atol=0)
     moving = (np.array(x1) - x0) / 0.01
-    np.testing.assert_allclose(a, acceleration(x1, target.p, (0, 0, 0), moving, VEH, obs), rtol=1e-12)
+    # moving = (x1 - x0) / h rounds on |x| <= 4.1 over h = 0.01, ~2 x 4.1 / 0.01 / |moving| = 50 EPS of it, here and
+    # in the code; the acceleration is linear in it
+    np.testing.assert_allclose(a, acceleration(x1, target.p, (0, 0, 0), moving, VEH, obs), rtol=roundings(128))
 
 
 def test_vehicle_reading_on_a_perfect_tracker_is_the_guide_reading():

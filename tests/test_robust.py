@@ -17,6 +17,7 @@ from autopilot.params import ControllerParams, RobustParams, gain_vector, with_c
 from sitl import dynamics as dyn
 
 from conftest import controller_buffers, measurement_from_truth
+from numerics import roundings
 
 TS = 0.01
 
@@ -187,12 +188,14 @@ def test_velocity_noise_is_read_from_second_differences(rng):
     st[0:6] = [1.0, 2.0, 3.0, 0.5, 1.0, 1.0]
     r2 = (2.0 - 2.0 + 0.5) ** 2 + (1.0 - 4.0 + 1.0) ** 2 + (4.0 - 6.0 + 1.0) ** 2
     est = velocity_noise(st, np.array([2.0, 1.0, 4.0]), noise_gains(TS))
-    assert_allclose(est ** 2, (1.0 - np.exp(-TS / 0.05)) * r2 / 18.0, rtol=1e-12)
+    # ~8 roundings each side, and 1 - e^-0.2 (0.18) amplifies exp's rounding 4.5x: 16
+    assert_allclose(est ** 2, (1.0 - np.exp(-TS / 0.05)) * r2 / 18.0, rtol=roundings(16))
     assert_allclose(st[0:6], [2.0, 1.0, 4.0, 1.0, 2.0, 3.0])
     accel = np.array([0.3, -0.2, 0.1])
     st = np.zeros(NOISE_STATE)
     st[0:3], st[3:6] = 1.0 - accel * TS, 1.0 - 2.0 * accel * TS
-    assert max(velocity_noise(st, accel * k * TS + 1.0, noise_gains(TS)) for k in range(300)) < 1e-12
+    # the second difference of values <= 1.9 is ~8 roundings of them (the estimate: their RMS / sqrt(18), less)
+    assert max(velocity_noise(st, accel * k * TS + 1.0, noise_gains(TS)) for k in range(300)) < roundings(8, 2.0)
     sigma = 0.05
     st = np.zeros(NOISE_STATE)
     reads = np.array([velocity_noise(st, rng.normal(0.0, sigma, 3), noise_gains(TS)) for k in range(1000)])
@@ -216,4 +219,6 @@ def test_lead_acts_on_a_clean_measurement_and_fades_with_the_noise():
         ctl.step(G, C, Y, R, W, D)
         s1, s2 = C[0, ctl.C_LPF_P:ctl.C_LPF_P + 3], C[0, ctl.C_LPF2_P:ctl.C_LPF2_P + 3]
         lead = rb.l1_lead_s * rb.translation_omega_c * share
-        assert_allclose(D[0, ctl.D_UL1P:ctl.D_UL1P + 3], -(s2 + lead * (s1 - s2)), rtol=1e-9, atol=1e-12)
+        # 3 operations each side, and the share's sqrt of the noise estimate: ~8 roundings on the terms' size
+        atol = roundings(8, np.max(np.abs(s2) + abs(lead) * (np.abs(s1) + np.abs(s2))))
+        assert_allclose(D[0, ctl.D_UL1P:ctl.D_UL1P + 3], -(s2 + lead * (s1 - s2)), rtol=0, atol=atol)

@@ -9,6 +9,8 @@ from ground.missions import circle_plan
 from l1quad.mav import MAV
 from l1quad.mission import MissionItem
 
+from numerics import roundings
+
 HOME = (47.397742, 8.545594, 488.0)
 L = MAV.MAV_FRAME_LOCAL_NED
 
@@ -40,7 +42,7 @@ def test_normal_mission_is_continuous_in_position_velocity_acceleration():
     assert jumps[6:9].max() < 0.25
     assert tr.finished and tr.landed
     assert tr.reached == [0, 1, 2, 3]
-    np.testing.assert_allclose(rows[-1, 0:3], (0, 0, 0), atol=1e-9)
+    np.testing.assert_allclose(rows[-1, 0:3], (0, 0, 0), atol=roundings(4, 10.0))  # a + s (b - a), |a| <= 10 m
 
 
 def test_velocity_is_the_derivative_of_position():
@@ -60,7 +62,7 @@ def test_segment_waits_for_the_vehicle_outside_the_acceptance_radius():
     for k in range(3000):
         p, v, a, _ = tr.sample(k * 0.01, far)
     assert tr.reached == [] and not tr.finished
-    np.testing.assert_allclose(p, (0, 0, 5), atol=1e-9)  # the reference waits at the takeoff point
+    np.testing.assert_allclose(p, (0, 0, 5), atol=roundings(4, 5.0))  # it waits at the takeoff point (rounded)
 
 
 def test_global_items_convert_about_home():
