@@ -75,7 +75,8 @@ def set_body_rates(model, s, omega):
 
 def test_hover_rotor_speed_carries_the_weight(vehicle, hover_radps):
     """f_i = b Omega_i^2 = m g / 4 at the hover speed."""
-    assert_allclose(4 * vehicle.lift_coeff * hover_radps ** 2, vehicle.mass_kg * vehicle.gravity_mps2, rtol=1e-14)
+    # sqrt, square and 4 products: ~8 roundings, 8 EPS = 1.8e-15
+    assert_allclose(4 * vehicle.lift_coeff * hover_radps ** 2, vehicle.mass_kg * vehicle.gravity_mps2, rtol=2e-15)
 
 
 @pytest.mark.parametrize("yaw", [0.0, 1.0])
@@ -84,12 +85,12 @@ def test_hover_keeps_the_vehicle_still(model, P_free, hover_radps, yaw):
     P_free[dyn.P_KDRAG] = 0.1  # drag on: at rest in calm air it must do nothing
     s0 = dyn.initial_state(model, pos=(1.0, -2.0, 3.0), yaw=yaw, rotor_radps=hover_radps)
     U = inputs(hover_radps)
-    assert_allclose(deriv(model, s0, U, P_free), 0.0, atol=1e-12)
+    assert_allclose(deriv(model, s0, U, P_free), 0.0, atol=3e-14)  # thrust / m - g: ~10 roundings on g, 2.2e-14
     S = s0[None, :].copy()
     for _ in range(50):
         dyn.step(model, S, P_free, U, 0.1, 10)
-    assert_allclose(S[0], s0, atol=1e-9)
-    assert_allclose(observe1(model, S[0], U, P_free)[dyn.T_ACC:dyn.T_ACC + 3], 0.0, atol=1e-12)
+    assert_allclose(S[0], s0, atol=1e-12)  # the derivative's 3e-14 over 5 s: a t^2 / 2 = 4e-13 at most
+    assert_allclose(observe1(model, S[0], U, P_free)[dyn.T_ACC:dyn.T_ACC + 3], 0.0, atol=3e-14)   # as deriv above
 
 
 def test_hover_thrust_scales_quadratically(model, P_free, hover_radps, vehicle):
@@ -97,7 +98,8 @@ def test_hover_thrust_scales_quadratically(model, P_free, hover_radps, vehicle):
     k = 1.1
     s = dyn.initial_state(model, rotor_radps=k * hover_radps)
     ds = deriv(model, s, inputs(k * hover_radps), P_free)
-    assert_allclose(vel(model, ds), (0.0, 0.0, (k * k - 1.0) * vehicle.gravity_mps2), atol=1e-12)
+    # ~10 roundings on k^2 g = 11.9: 2.6e-14
+    assert_allclose(vel(model, ds), (0.0, 0.0, (k * k - 1.0) * vehicle.gravity_mps2), atol=3e-14)
 
 
 def test_free_fall_follows_minus_half_g_t_squared(model, P_free, vehicle):
@@ -109,9 +111,11 @@ def test_free_fall_follows_minus_half_g_t_squared(model, P_free, vehicle):
     for _ in range(60):
         dyn.step(model, S, P_free, U, dt, 5)
         t += dt
-        assert_allclose(pos(model, S[0]), (0.0, 0.0, z0 - 0.5 * g * t * t), rtol=0, atol=1e-9)
-        assert_allclose(vel(model, S[0]), (0.0, 0.0, -g * t), rtol=0, atol=1e-9)
-    assert_allclose(attitude_matrix(model, S[0]), np.eye(3), atol=1e-12)
+        # RK4 is exact on a constant acceleration: only roundings, <= 300 substeps x ~10 on |z| <= 100 m (7e-11)
+        # and on |v| <= 30 m/s (2e-11)
+        assert_allclose(pos(model, S[0]), (0.0, 0.0, z0 - 0.5 * g * t * t), rtol=0, atol=1e-10)
+        assert_allclose(vel(model, S[0]), (0.0, 0.0, -g * t), rtol=0, atol=3e-11)
+    assert_allclose(attitude_matrix(model, S[0]), np.eye(3), atol=1e-15)  # no torque: zero rates, ~4 roundings
 
 
 def test_drag_slows_a_falling_vehicle(model, P_free, vehicle):
@@ -155,21 +159,22 @@ def test_thrust_effectiveness_scales_thrust(model, P_free, hover_radps, vehicle)
     U = inputs(hover_radps)
     U[0, dyn.U_EFF:dyn.U_EFF + 4] = 0.5
     ds = deriv(model, s, U, P_free)
-    assert_allclose(vel(model, ds), (0.0, 0.0, -0.5 * vehicle.gravity_mps2), atol=1e-12)
+    assert_allclose(vel(model, ds), (0.0, 0.0, -0.5 * vehicle.gravity_mps2), atol=3e-14)   # ~10 roundings on g
     U = inputs(hover_radps)
     U[0, dyn.U_EFF] = 0.6  # rotor 1 (front, +x) at 60 %
     ds = deriv(model, s, U, P_free)
     f = vehicle.lift_coeff * hover_radps ** 2
     # U3 = L (f3 - 0.6 f1) > 0: positive pitch about FLU +y, the front (weak rotor) drops
     alpha_pitch = ds[10] if model == PAPER else ds[11]
-    assert_allclose(alpha_pitch, vehicle.arm_m * 0.4 * f / vehicle.iyy_kgm2, rtol=1e-12)
-    assert_allclose(vel(model, ds)[2], -0.1 * vehicle.gravity_mps2, rtol=1e-12)
+    # ~10 roundings, f3 - 0.6 f1 = 0.4 f cancelling 2.5x (6e-15); the thrust's 0.9 g - g, 10x (3e-14)
+    assert_allclose(alpha_pitch, vehicle.arm_m * 0.4 * f / vehicle.iyy_kgm2, rtol=6e-15)
+    assert_allclose(vel(model, ds)[2], -0.1 * vehicle.gravity_mps2, rtol=3e-14)
     # drag-torque effectiveness: rotor 2 weaker in drag -> net yaw torque of the other pair, negative here
     U = inputs(hover_radps)
     U[0, dyn.U_EFFD + 1] = 0.0
     ds = deriv(model, s, U, P_free)
     assert_allclose(ds[11] if model == PAPER else ds[12],
-                    -vehicle.drag_coeff * hover_radps ** 2 / vehicle.izz_kgm2, rtol=1e-12)
+                    -vehicle.drag_coeff * hover_radps ** 2 / vehicle.izz_kgm2, rtol=7e-15)  # 10 roundings, 3x cancel
 
 
 def test_rotor_torque_signs(model, P_free, hover_radps, vehicle):
@@ -179,14 +184,15 @@ def test_rotor_torque_signs(model, P_free, hover_radps, vehicle):
     rotors(model, s_r)[3] *= 1.1  # rotor 4 (left, +y) faster lifts the left side: positive roll about FLU +x
     ds = deriv(model, s_r, inputs(0.0), P_free)
     f4, f = vehicle.lift_coeff * (1.1 * hover_radps) ** 2, vehicle.lift_coeff * hover_radps ** 2
-    assert_allclose(ds[9] if model == PAPER else ds[10], vehicle.arm_m * (f4 - f) / vehicle.ixx_kgm2, rtol=1e-12)
+    # ~10 roundings, f4 - f = 0.21 f cancelling 10x: 2.2e-14
+    assert_allclose(ds[9] if model == PAPER else ds[10], vehicle.arm_m * (f4 - f) / vehicle.ixx_kgm2, rtol=3e-14)
     s_y = s.copy()
     rotors(model, s_y)[[1, 3]] *= 1.1
     rotors(model, s_y)[[0, 2]] /= 1.1
     ds = deriv(model, s_y, inputs(0.0), P_free)
     w = hover_radps
     u4 = vehicle.drag_coeff * 2 * ((1.1 * w) ** 2 - (w / 1.1) ** 2)
-    assert_allclose(ds[11] if model == PAPER else ds[12], u4 / vehicle.izz_kgm2, rtol=1e-12)
+    assert_allclose(ds[11] if model == PAPER else ds[12], u4 / vehicle.izz_kgm2, rtol=2e-14)  # 10 roundings, 5x cancel
 
 
 def test_gyroscopic_rotor_term_follows_eqs_4_5(model, P_free, vehicle):
@@ -201,7 +207,7 @@ def test_gyroscopic_rotor_term_follows_eqs_4_5(model, P_free, vehicle):
         ds = deriv(model, s, inputs(0.0), P_free)
         ang = ds[9:11] if model == PAPER else ds[10:12]
         assert_allclose(ang, (-jr / vehicle.ixx_kgm2 * rates[1] * og, jr / vehicle.iyy_kgm2 * rates[0] * og),
-                        rtol=1e-12, atol=1e-15)
+                        rtol=2e-15, atol=1e-15)   # ~6 roundings of products; ~4 on the terms' ~1 rad/s^2 where 0
 
 
 # ---------------------------------------------------------------- external wrench, drag, ground
@@ -215,12 +221,13 @@ def test_external_force_and_torque(model, P_free, hover_radps, vehicle):
     U[0, dyn.U_FEXT:dyn.U_FEXT + 3] = F
     U[0, dyn.U_TEXT:dyn.U_TEXT + 3] = tau
     ds = deriv(model, s, U, P_free)
-    assert_allclose(vel(model, ds), F / vehicle.mass_kg, atol=1e-12)
+    assert_allclose(vel(model, ds), F / vehicle.mass_kg, atol=3e-14)    # thrust / m - g: ~10 roundings on g
     inertia = np.array([vehicle.ixx_kgm2, vehicle.iyy_kgm2, vehicle.izz_kgm2])
-    assert_allclose(ds[9:12] if model == PAPER else ds[10:13], tau / inertia, atol=1e-12)
+    # the rotor torques cancel exactly at hover: ~4 roundings on |tau / I| <= 0.1
+    assert_allclose(ds[9:12] if model == PAPER else ds[10:13], tau / inertia, atol=1e-16)
     T = observe1(model, s, U, P_free)
-    assert_allclose(T[dyn.T_FDIST:dyn.T_FDIST + 3], F, atol=1e-12)
-    assert_allclose(T[dyn.T_TDIST:dyn.T_TDIST + 3], tau, atol=1e-12)
+    assert_allclose(T[dyn.T_FDIST:dyn.T_FDIST + 3], F, atol=4e-15)      # ~4 roundings on |F| <= 4 N
+    assert_allclose(T[dyn.T_TDIST:dyn.T_TDIST + 3], tau, atol=3e-17)    # ~4 roundings on |tau| <= 0.03 N m
 
 
 def test_drag_opposes_the_air_relative_velocity(model, P, hover_radps, vehicle):
@@ -232,16 +239,17 @@ def test_drag_opposes_the_air_relative_velocity(model, P, hover_radps, vehicle):
     v = np.array([3.0, -4.0, 0.0])
     vel(model, s)[:] = v
     ds = deriv(model, s, inputs(hover_radps), P)
-    assert_allclose(vel(model, ds), -k * 5.0 * v / vehicle.mass_kg, atol=1e-12)
+    assert_allclose(vel(model, ds), -k * 5.0 * v / vehicle.mass_kg, atol=3e-14)   # ~10 roundings on g
     # at rest in a wind from the south (blowing towards +X north)
     s = dyn.initial_state(model, pos=(0.0, 0.0, 5.0), rotor_radps=hover_radps)
     U = inputs(hover_radps)
     U[0, dyn.U_WIND:dyn.U_WIND + 3] = (6.0, 0.0, 0.0)
     ds = deriv(model, s, U, P)
-    assert_allclose(vel(model, ds), (k * 36.0 / vehicle.mass_kg, 0.0, 0.0), atol=1e-12)
+    assert_allclose(vel(model, ds), (k * 36.0 / vehicle.mass_kg, 0.0, 0.0), atol=3e-14)    # as above
     # torque r_cp x F = (0, 0, z_cp) x (F, 0, 0) = (0, z_cp F, 0): positive pitch, body up axis leans to +X
     alpha = ds[9:12] if model == PAPER else ds[10:13]
-    assert_allclose(alpha, (0.0, P[dyn.P_ZCP] * k * 36.0 / vehicle.iyy_kgm2, 0.0), atol=1e-12)
+    # ~10 roundings on z_cp k 36 / Iyy = 0.35 rad/s^2
+    assert_allclose(alpha, (0.0, P[dyn.P_ZCP] * k * 36.0 / vehicle.iyy_kgm2, 0.0), atol=1e-15)
 
 
 def test_ground_stops_a_descending_vehicle(model, P, hover_radps):
@@ -301,7 +309,7 @@ def test_rigid_and_paper_models_agree_at_small_angles(P, hover_radps):
         for sl in (slice(dyn.T_POS, dyn.T_POS + 3), slice(dyn.T_VEL, dyn.T_VEL + 3),
                    slice(dyn.T_RATES, dyn.T_RATES + 3), slice(dyn.T_ETAD, dyn.T_ETAD + 3)):
             assert_allclose(b[:, sl], a[:, sl], rtol=0, atol=2e-3 * np.abs(a[:, sl] - a[0, sl]).max() * scale / 1e-3
-                            + 1e-12)
+                            + 1e-12)   # a floor where neither model moves a component: both hold it to its ulps
         diffs.append(np.abs(b[:, eta] - a[:, eta]).max())
         sizes.append(size)
     # 10x the amplitude -> ~100x the difference (quadratic), i.e. the models agree to first order
@@ -325,12 +333,13 @@ def test_quaternion_norm_and_angular_momentum_over_a_long_spin(P_free, vehicle):
     S = s[None, :].copy()
     for _ in range(600):
         dyn.step(RIGID, S, P_free, inputs(0.0), 0.1, 20)
-        assert_allclose(np.linalg.norm(S[0, 6:10]), 1.0, rtol=0, atol=1e-14)
+        assert_allclose(np.linalg.norm(S[0, 6:10]), 1.0, rtol=0, atol=2e-15)   # renormalized each step: ~8 roundings
     # RK4 at h = 5 ms: the invariants drift by ~1e-8 relative over 60 s (no secular growth of |q| error)
     assert_allclose(momentum(S[0]), h0, rtol=0, atol=1e-7 * np.linalg.norm(h0))
     assert_allclose(0.5 * np.sum(inertia * S[0, 10:13] ** 2), e0, rtol=1e-7)
     # axisymmetric body (Ixx = Iyy): r stays constant, (p, q) precesses at (Izz - Ixx)/Ixx r
-    assert_allclose(S[0, 12], 6.0, rtol=1e-10)
+    # r' = (Ixx - Iyy) p q / Izz = 0 up to a rounding of Ixx p q (|p q| <= 13) per step: < 1e-13 over 60 s
+    assert_allclose(S[0, 12], 6.0, rtol=2e-14)
     assert_allclose(np.hypot(S[0, 10], S[0, 11]), math.hypot(3.0, -2.0), rtol=5e-7)
 
 
@@ -363,7 +372,8 @@ def test_rk4_is_fourth_order(model, P, hover_radps):
 
     ref = run(6400)
     err = np.array([np.abs(run(n) - ref).max() for n in (200, 400, 800)])
-    assert err[-1] > 1e-12  # above round-off
+    # truncation, not round-off: RK4's roundings random-walk to ~sqrt(6400) x 4 EPS x |s| (505) = 4e-11 in ref
+    assert err[-1] > 1e-10
     order = np.log2(err[:-1] / err[1:])
     assert_allclose(order, 4.0, atol=0.3)
 
@@ -412,11 +422,12 @@ def test_observe_rates_attitude_and_acceleration(model, P, hover_radps, rng):
         etad = T[dyn.T_ETAD:dyn.T_ETAD + 3]
         omega = T[dyn.T_RATES:dyn.T_RATES + 3]
         q = T[dyn.T_QUAT:dyn.T_QUAT + 4]
-        assert_allclose(fr.body_rates_from_euler_rates(eta, etad), omega, atol=1e-12)
-        assert_allclose(np.linalg.norm(q), 1.0, rtol=1e-12)
+        # W(eta) (entries <= 1 / cos 0.8 = 1.4) on Euler rates <= 6: ~16 roundings on 3 x 1.4 x 6 = 25: 9e-14
+        assert_allclose(fr.body_rates_from_euler_rates(eta, etad), omega, atol=1e-13)
+        assert_allclose(np.linalg.norm(q), 1.0, rtol=4e-15)      # the quaternion's and the norm's ~16 roundings
         assert_allclose(Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix(), attitude_matrix(model, s),
-                        atol=1e-12)
-        assert_allclose(Rotation.from_euler("ZYX", eta[::-1]).as_matrix(), attitude_matrix(model, s), atol=1e-12)
+                        atol=2e-14)      # ~16 roundings per quaternion and ~16 per matrix, on unit values: 64 EPS
+        assert_allclose(Rotation.from_euler("ZYX", eta[::-1]).as_matrix(), attitude_matrix(model, s), atol=2e-14)
         assert_allclose(T[dyn.T_POS:dyn.T_POS + 3], pos(model, s), atol=0)
         assert_allclose(T[dyn.T_VEL:dyn.T_VEL + 3], vel(model, s), atol=0)
         assert_allclose(T[dyn.T_OMEGA:dyn.T_OMEGA + 4], rotors(model, s), atol=0)
@@ -442,7 +453,7 @@ def test_rotation_kernel_matches_oracle(model, hover_radps, rng):
     for _ in range(20):
         s = _random_state(model, rng, hover_radps)
         dyn._rotation(model, s, R)
-        assert_allclose(R.reshape(3, 3), attitude_matrix(model, s), atol=1e-12)
+        assert_allclose(R.reshape(3, 3), attitude_matrix(model, s), atol=2e-14)    # as in the test above: 64 EPS
 
 
 def test_paper_translation_uses_the_body_up_axis(hover_radps, P_free, vehicle, rng):
@@ -454,4 +465,4 @@ def test_paper_translation_uses_the_body_up_axis(hover_radps, P_free, vehicle, r
         U1 = vehicle.lift_coeff * np.sum(rotors(model, s) ** 2)
         thrust_dir = attitude_matrix(model, s) @ np.array([0.0, 0.0, 1.0])
         assert_allclose(vel(model, ds), U1 / vehicle.mass_kg * thrust_dir - (0, 0, vehicle.gravity_mps2),
-                        atol=1e-12)
+                        atol=4e-14)      # ~10 roundings on U1 / m <= 1.44 g = 14 m/s^2
