@@ -71,6 +71,9 @@ def _coerce(f: dataclasses.Field, value: Any, key: str, source: str) -> Any:
             out.append(tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v))
         return tuple(out)
     if isinstance(default, str):
+        for old, new in f.metadata.get("legacy", ()):  # an older file's spelling of a choice (e.g. true / false)
+            if type(value) is type(old) and value == old:
+                value = new
         if not isinstance(value, str):
             raise ConfigError(f"{source}: {key} must be a string, got {value!r}")
         choices = f.metadata.get("choices")

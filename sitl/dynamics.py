@@ -12,7 +12,9 @@ vehicle of the simulator process (n = 1) and the sweeps. Arrays, all float64:
 * `S` state, shape (n, NS_PAPER) or (n, NS_RIGID):
   paper: [X Y Z (m), phi theta psi (rad), Xd Yd Zd (m/s), phid thetad psid (rad/s), W1..W4 (rad/s)]
   rigid: [X Y Z (m), Xd Yd Zd (m/s), qw qx qy qz (body FLU -> world NWU), p q r (rad/s, body FLU), W1..W4]
-* `P` plant parameters, shape (NP,), indices P_* below (SI units).
+* `P` plant parameters, shape (NP,), indices P_* below (SI units); P[P_GROUND] selects the ground (GROUNDS):
+  none, the paper's clamp at Z = 0 (`_ground`, after every substep), or the landing-gear contact (`_contact`: NC
+  body points, P_GPTS.., each a spring-damper normal force and regularized Coulomb friction, docs/ground.md).
 * `U` inputs held over the step, shape (n, NU): rotor-speed commands (rad/s, 4), thrust effectiveness (4, 1 =
   healthy), drag-torque effectiveness (4), external force (N, world, 3), external torque (N m, body, 3),
   wind velocity (m/s, world, 3).
@@ -33,7 +35,15 @@ NS_RIGID = 17
 
 # parameter indices
 P_M, P_L, P_IXX, P_IYY, P_IZZ, P_JR, P_B, P_D, P_TC, P_G, P_KDRAG, P_OMAX, P_GROUND, P_ZCP = range(14)
-NP = 14
+# ground contact: stiffness (N/m) and damping (N s/m) per point, friction coefficient, slip speed (m/s) below which
+# friction is linear, reach (m: no point is farther from the CG), then NC body points (x, y, z in m, FLU)
+P_GK, P_GC, P_GMU, P_GVS, P_GREACH, P_GPTS = range(14, 20)
+NC = 8  # four landing-gear feet, then the four arm tips (a vehicle that tipped over lies on its arms)
+NP = P_GPTS + 3 * NC
+
+# ground models (P[P_GROUND])
+GROUND_NONE, GROUND_PAPER, GROUND_CONTACT = 0.0, 1.0, 2.0
+GROUNDS = {"contact": GROUND_CONTACT, "paper": GROUND_PAPER, "none": GROUND_NONE}
 
 # input indices
 U_CMD, U_EFF, U_EFFD, U_FEXT, U_TEXT, U_WIND = 0, 4, 8, 12, 15, 18
@@ -125,6 +135,58 @@ def _forces(model, s, u, P, trig):
 
 
 @njit(cache=True)
+def _body_rates(model, s, trig):
+    """Body rates (p, q, r) of state s, rad/s: the rigid model's state, or the paper model's Euler rates mapped by
+    omega = W(eta) eta_dot (`trig`: `_trig(s)`)."""
+    if model == MODEL_PAPER:
+        sf, cf, st, ct = trig[0], trig[1], trig[2], trig[3]
+        dphi, dth, dpsi = s[9], s[10], s[11]
+        return dphi - st * dpsi, cf * dth + sf * ct * dpsi, -sf * dth + cf * ct * dpsi
+    return s[10], s[11], s[12]
+
+
+@njit(cache=True)
+def _contact(model, s, P, R, trig):
+    """Ground-contact wrench of state s: (Fx, Fy, Fz) world N, (Tx, Ty, Tz) body N m, and whether any point pushes.
+    Each body point r below Z = 0 (depth d) with velocity v_f = v + R (omega x r) gets N = max(0, k d - c v_fz)
+    and the friction -mu N v_t / max(|v_t|, v_slip) (v_t: its horizontal velocity; linear below the slip speed,
+    Coulomb above); the moment of F is r x (R^T F)."""
+    iv = 6 if model == MODEL_PAPER else 3
+    vx, vy, vz = s[iv], s[iv + 1], s[iv + 2]
+    p, q, r = _body_rates(model, s, trig)
+    k, c, mu, vslip = P[P_GK], P[P_GC], P[P_GMU], P[P_GVS]
+    fx = fy = fz = tx = ty = tz = 0.0
+    touching = False
+    for i in range(NC):
+        j = P_GPTS + 3 * i
+        bx, by, bz = P[j], P[j + 1], P[j + 2]
+        z = s[2] + R[6] * bx + R[7] * by + R[8] * bz
+        if z >= 0.0:
+            continue
+        ox, oy, oz = q * bz - r * by, r * bx - p * bz, p * by - q * bx  # omega x r, body
+        ux = vx + R[0] * ox + R[1] * oy + R[2] * oz
+        uy = vy + R[3] * ox + R[4] * oy + R[5] * oz
+        uz = vz + R[6] * ox + R[7] * oy + R[8] * oz
+        n = -k * z - c * uz
+        if n <= 0.0:  # the gear never pulls: a point that leaves faster than it springs back is free
+            continue
+        touching = True
+        slip = math.sqrt(ux * ux + uy * uy)
+        g = mu * n / (slip if slip > vslip else vslip)
+        gx, gy = -g * ux, -g * uy
+        fx += gx
+        fy += gy
+        fz += n
+        bfx = R[0] * gx + R[3] * gy + R[6] * n
+        bfy = R[1] * gx + R[4] * gy + R[7] * n
+        bfz = R[2] * gx + R[5] * gy + R[8] * n
+        tx += by * bfz - bz * bfy
+        ty += bz * bfx - bx * bfz
+        tz += bx * bfy - by * bfx
+    return fx, fy, fz, tx, ty, tz, touching
+
+
+@njit(cache=True)
 def _rhs(model, s, u, P, ds):
     """State derivative ds of one vehicle; returns the `_forces` wrench (11-tuple)."""
     if model == MODEL_PAPER:
@@ -169,6 +231,18 @@ def _rhs(model, s, u, P, ds):
         c = u[U_CMD + i]
         c = 0.0 if c < 0.0 else (omax if c > omax else c)
         ds[k0 + i] = (c - s[k0 + i]) / tc
+    # the ground's reaction: one compare per stage unless the contact model is on and a point can reach Z = 0;
+    # added only while a point pushes, so a vehicle in the air computes exactly what it would on the paper ground
+    if P[P_GROUND] == GROUND_CONTACT and s[2] <= P[P_GREACH]:
+        fc = _contact(model, s, P, R, trig)
+        if fc[6]:
+            iv, ir = (6, 9) if model == MODEL_PAPER else (3, 10)
+            ds[iv] += fc[0] / m
+            ds[iv + 1] += fc[1] / m
+            ds[iv + 2] += fc[2] / m
+            ds[ir] += fc[3] / Ixx
+            ds[ir + 1] += fc[4] / Iyy
+            ds[ir + 2] += fc[5] / Izz
     return w
 
 
@@ -180,8 +254,9 @@ def rhs(model, s, u, P, ds):
 
 @njit(cache=True)
 def _ground(model, s, P):
-    """Flat ground at Z = 0: a vehicle that touches it and moves down stops and sits level-free (no bounce)."""
-    if P[P_GROUND] <= 0.0 or s[2] > 0.0:
+    """The paper's flat ground at Z = 0: a vehicle that touches it and moves down stops and sits level-free (no
+    bounce)."""
+    if P[P_GROUND] != GROUND_PAPER or s[2] > 0.0:
         return
     s[2] = 0.0
     iv = 6 if model == MODEL_PAPER else 3
@@ -231,7 +306,8 @@ def step(model, S, P, U, dt, nsub):
 @njit(cache=True)
 def observe(model, S, P, U, T):
     """Ground truth of every vehicle into T (n, NT): pos, vel, Euler (ZYX), quaternion, body rates, Euler rates,
-    rotor speeds, world acceleration, disturbance force (world, N) and torque (body, N m); Z-up frames."""
+    rotor speeds, world acceleration (with the ground's reaction: the accelerometer reads it), disturbance force
+    (world, N) and torque (body, N m; without the ground's reaction); Z-up frames."""
     n = S.shape[0]
     ds = np.empty(S.shape[1])
     for v in range(n):
@@ -254,10 +330,7 @@ def observe(model, S, P, U, T):
             t[T_QUAT + 2] = cr * sp * cy + sr * cp * sy
             t[T_QUAT + 3] = cr * cp * sy - sr * sp * cy
             # body rates consistent with the Euler rates: omega = W(eta) eta_dot
-            dphi, dth, dpsi = s[9], s[10], s[11]
-            t[T_RATES] = dphi - math.sin(th) * dpsi
-            t[T_RATES + 1] = math.cos(phi) * dth + math.sin(phi) * math.cos(th) * dpsi
-            t[T_RATES + 2] = -math.sin(phi) * dth + math.cos(phi) * math.cos(th) * dpsi
+            t[T_RATES], t[T_RATES + 1], t[T_RATES + 2] = _body_rates(model, s, _trig(s))
             for i in range(4):
                 t[T_OMEGA + i] = s[12 + i]
         else:

@@ -1,7 +1,8 @@
 """The simulated vehicle's physical parameters (Table 1 by default), loaded from TOML with units and ranges."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from importlib import resources
 
 import numpy as np
@@ -27,11 +28,35 @@ class VehicleConfig:
     drag_cda_m2: float = param(0.1, 0.0, 100.0, "m^2", "body drag coefficient x area, quadratic drag")
     air_density_kgpm3: float = param(1.225, 0.0, 5.0, "kg/m^3")
     cp_height_m: float = param(0.05, -1.0, 1.0, "m", "centre of pressure above the CG (wind torque arm)")
-    ground: bool = param(True, doc="flat ground at Z = 0 that stops a descending vehicle")
+    # the ground at Z = 0 (docs/ground.md): "contact" the landing gear's spring-damper and friction contact, "paper"
+    # the paper's clamp (stops a descending vehicle, attitude free), "none"; older files' true/false: paper/none
+    ground: str = field(default="contact", metadata={
+        "choices": tuple(dyn.GROUNDS), "legacy": ((True, "paper"), (False, "none")),
+        "doc": "ground model at Z = 0: contact (landing gear), paper (the paper's clamp) or none"})
+    gear_radius_m: float = param(0.3, 0.0, 10.0, "m", "CG to foot, horizontal, on the diagonals between the arms")
+    gear_height_m: float = param(0.15, 0.0, 10.0, "m", "feet below the CG")
+    gear_stiffness_npm: float = param(1.0e4, 1.0, 1e8, "N/m", "normal stiffness of one contact point")
+    gear_damping_nspm: float = param(110.0, 0.0, 1e6, "N s/m", "normal damping of one contact point")
+    gear_friction_coeff: float = param(0.5, 0.0, 5.0, "", "Coulomb friction coefficient mu of the feet")
+    gear_slip_mps: float = param(0.05, 1e-4, 10.0, "m/s", "slip speed below which friction is linear (creep)")
 
     def hover_radps(self) -> float:
         """Rotor speed at which four healthy rotors carry the weight."""
         return float(np.sqrt(self.mass_kg * self.gravity_mps2 / (4.0 * self.lift_coeff)))
+
+    def contact_points_m(self) -> np.ndarray:
+        """(NC, 3) body (FLU) contact points, m: the four feet on the diagonals between the "+" arms, then the four
+        arm tips (rotor hubs, at the CG's height)."""
+        a, h, L = self.gear_radius_m / math.sqrt(2.0), self.gear_height_m, self.arm_m
+        feet = [(a, -a, -h), (-a, -a, -h), (-a, a, -h), (a, a, -h)]
+        arms = [(L, 0.0, 0.0), (0.0, -L, 0.0), (-L, 0.0, 0.0), (0.0, L, 0.0)]
+        return np.array(feet + arms)
+
+    def rest_z_m(self, rotor_radps: float = 0.0) -> float:
+        """CG height (m, Z-up) of the level vehicle resting on its feet on the contact ground with all rotors at
+        `rotor_radps`: the gear height less the static deflection (m g - thrust) / (4 k), never above it."""
+        load = self.mass_kg * self.gravity_mps2 - 4.0 * self.lift_coeff * rotor_radps ** 2
+        return self.gear_height_m - max(load, 0.0) / (4.0 * self.gear_stiffness_npm)
 
     def to_array(self) -> np.ndarray:
         """The (NP,) parameter array of `sitl.dynamics`."""
@@ -41,8 +66,13 @@ class VehicleConfig:
         P[dyn.P_JR], P[dyn.P_B], P[dyn.P_D] = self.jr_kgm2, self.lift_coeff, self.drag_coeff
         P[dyn.P_TC], P[dyn.P_G], P[dyn.P_OMAX] = self.rotor_tc_s, self.gravity_mps2, self.omega_max_radps
         P[dyn.P_KDRAG] = 0.5 * self.air_density_kgpm3 * self.drag_cda_m2
-        P[dyn.P_GROUND] = 1.0 if self.ground else 0.0
+        P[dyn.P_GROUND] = dyn.GROUNDS[self.ground]
         P[dyn.P_ZCP] = self.cp_height_m
+        P[dyn.P_GK], P[dyn.P_GC] = self.gear_stiffness_npm, self.gear_damping_nspm
+        P[dyn.P_GMU], P[dyn.P_GVS] = self.gear_friction_coeff, self.gear_slip_mps
+        pts = self.contact_points_m()
+        P[dyn.P_GREACH] = float(np.sqrt((pts ** 2).sum(axis=1)).max())
+        P[dyn.P_GPTS:dyn.P_GPTS + 3 * dyn.NC] = pts.ravel()
         return P
 
 

@@ -42,7 +42,7 @@ def P(vehicle) -> np.ndarray:
 def P_free(vehicle) -> np.ndarray:
     """Plant parameters without ground and without aerodynamic drag: the idealized rigid body."""
     P = vehicle.to_array()
-    P[dyn.P_GROUND] = 0.0
+    P[dyn.P_GROUND] = dyn.GROUND_NONE
     P[dyn.P_KDRAG] = 0.0
     return P
 

@@ -245,7 +245,8 @@ def test_drag_opposes_the_air_relative_velocity(model, P, hover_radps, vehicle):
 
 
 def test_ground_stops_a_descending_vehicle(model, P, hover_radps):
-    """Ground at Z = 0: a falling vehicle ends at Z = 0 with zero velocity and rates, never below."""
+    """The paper's ground at Z = 0: a falling vehicle ends at Z = 0 with zero velocity and rates, never below."""
+    P[dyn.P_GROUND] = dyn.GROUND_PAPER  # the vehicle file's default is the contact model (tests/test_contact.py)
     S = dyn.initial_state(model, pos=(1.0, 2.0, 2.0))[None, :].copy()
     s_rates = slice(9, 12) if model == PAPER else slice(10, 13)
     S[0, s_rates] = (0.1, -0.2, 0.3)
@@ -266,7 +267,7 @@ def test_ground_stops_a_descending_vehicle(model, P, hover_radps):
 
 
 def test_no_ground_when_disabled(model, P):
-    P[dyn.P_GROUND] = 0.0
+    P[dyn.P_GROUND] = dyn.GROUND_NONE
     S = dyn.initial_state(model, pos=(0.0, 0.0, 0.5))[None, :].copy()
     dyn.step(model, S, P, inputs(0.0), 1.0, 100)
     assert S[0, 2] < -3.0
@@ -353,7 +354,7 @@ def _rotating_case(model, hover_radps):
 
 def test_rk4_is_fourth_order(model, P, hover_radps):
     """Halving the RK4 substep divides the error at t = 1 s by ~16 (observed order 4 +- 0.3)."""
-    P[dyn.P_GROUND] = 0.0
+    P[dyn.P_GROUND] = dyn.GROUND_NONE
     s0, U = _rotating_case(model, hover_radps)
 
     def run(nsub):
