@@ -28,8 +28,10 @@ from .wind import DrydenWindBatch, WindConfig
 
 @dataclass(frozen=True)
 class InitialConfig:
-    """Where the vehicle starts (paper frame: X north, Y west, Z up)."""
-    pos_m: tuple = param((0.0, 0.0, 0.0), -1e4, 1e4, "m", "initial position, Z-up")
+    """Where the vehicle starts (paper frame: X north, Y west, Z up). On the contact ground (`vehicle.ground`) a
+    CG height at or below the gear height means standing on the feet: the vehicle starts at rest at
+    `VehicleConfig.rest_z_m` (the gear height less the static deflection)."""
+    pos_m: tuple = param((0.0, 0.0, 0.0), -1e4, 1e4, "m", "initial CG position, Z-up")
     yaw_rad: float = param(0.0, -3.1416, 3.1416, "rad")
     rotors: str = field(default="hover", metadata={"choices": ("hover", "stopped"),
                                                    "doc": "initial rotor speeds: hover speed or at rest"})
@@ -104,6 +106,8 @@ class SimBatch:
         self.n = n = len(self.seeds)
         rotor = vehicle.hover_radps() if cfg.initial.rotors == "hover" else 0.0
         self.S0 = dyn.initial_state(self.model, cfg.initial.pos_m, cfg.initial.yaw_rad, rotor)
+        if vehicle.ground == "contact" and self.S0[2] <= vehicle.gear_height_m:
+            self.S0[2] = vehicle.rest_z_m(rotor)  # on or below the gear height: standing on its feet, at rest
         self.S = np.repeat(self.S0[None, :], n, axis=0)
         self.U = dyn.healthy_inputs(n)
         self.T = np.zeros((n, dyn.NT))
