@@ -15,6 +15,7 @@ import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from ground.sitl_cmd import SitlProcess, free_udp_port  # noqa: E402
+from sitl.vehicle import load_vehicle  # noqa: E402
 
 pytestmark = pytest.mark.integration
 
@@ -273,9 +274,13 @@ def test_streams_arrive_with_the_vehicle_on_the_ground_at_home(gcs):
     h = got["HOME_POSITION"]
     assert (h.latitude, h.longitude, h.altitude) == (int(HOME[0] * 1e7), int(HOME[1] * 1e7), int(HOME[2] * 1000))
     g = got["GLOBAL_POSITION_INT"]
-    assert abs(g.lat - h.latitude) < 20 and abs(g.lon - h.longitude) < 20 and abs(g.relative_alt) < 100
+    # the CG stands on its gear, rest_z_m (0.149 m) above the ground at home (docs/ground.md): that, or 0 for an
+    # autopilot that takes home at the standing vehicle as PX4 does, give or take 0.1 m
+    rest_m = load_vehicle().rest_z_m()
+    assert abs(g.lat - h.latitude) < 20 and abs(g.lon - h.longitude) < 20
+    assert -100 < g.relative_alt < 1000 * rest_m + 100
     lp = got["LOCAL_POSITION_NED"]
-    assert math.hypot(lp.x, lp.y) < 0.1 and abs(lp.z) < 0.1
+    assert math.hypot(lp.x, lp.y) < 0.1 and -rest_m - 0.1 < lp.z < 0.1
     mc = got["MISSION_CURRENT"]
     assert mc.mission_state in (M.MISSION_STATE_NO_MISSION, M.MISSION_STATE_NOT_STARTED)
 

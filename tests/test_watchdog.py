@@ -23,6 +23,7 @@ from proclist import live_processes
 
 from l1quad.mav import MAV, MODE_ARMED, Endpoint
 from l1quad.transport import free_port
+from sitl.vehicle import load_vehicle
 
 pytestmark = pytest.mark.integration
 G = 9.81
@@ -85,11 +86,13 @@ def test_watchdog_fall_drops_the_vehicle_to_the_ground(tmp_path):
     assert p.returncode == 0, err
     assert err.count("watchdog: no HIL_ACTUATOR_CONTROLS") == 1 and "action: fall" in err
     alt = [z for _, z in samples]
-    assert alt[0] == pytest.approx(10.0) and alt[-1] == pytest.approx(0.0, abs=1e-3)  # on the ground, not below
-    landed = next(t_ for t_, z in samples if z < 1e-3)
-    assert landed >= math.sqrt(2 * 10.0 / G)  # rotors spin down with their lag: never faster than free fall
+    veh = load_vehicle()  # the vehicle file's contact ground (docs/ground.md): it comes to rest on its gear
+    assert alt[0] == pytest.approx(10.0) and alt[-1] == pytest.approx(veh.rest_z_m(), abs=1e-6)  # float32 z
+    landed = next(t_ for t_, z in samples if z < veh.gear_height_m)  # the feet touch
+    # rotors spin down with their lag: never faster than free fall through 10 m less the gear height
+    assert landed >= math.sqrt(2 * (10.0 - veh.gear_height_m) / G)
     assert landed < 3.0
-    assert min(alt) >= -1e-6
+    assert min(alt) > 0.0  # the gear takes the impact: the CG never reaches the ground
 
 
 def _hover_answer(ep):
