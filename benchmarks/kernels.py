@@ -1,6 +1,7 @@
 """Per-call cost of the hot kernels at one vehicle and on a batch: controller step (the paper profile, and the
-robust profile compensating a 12-period loop delay), plant step (10 RK4 substeps); and the Dryden wind's step of
-one vehicle (the simulator's per-step budget: well under 20 us).
+robust profile compensating a 12-period loop delay), plant step (10 RK4 substeps; on the paper's ground in flight,
+on the contact ground in flight and at rest on its feet); and the Dryden wind's step of one vehicle (the
+simulator's per-step budget: well under 20 us).
 
 Run: .venv/bin/python benchmarks/kernels.py   (prints a table; --json FILE writes the figures)
 Measured with time.perf_counter over many calls after a warm-up call (numba compiled and cached).
@@ -19,6 +20,14 @@ from autopilot.params import ControllerParams, gain_vector, with_controller
 from sitl import dynamics as dyn
 from sitl.vehicle import load_vehicle
 from sitl.wind import DrydenWind, WindConfig
+
+
+# plant cases: row suffix -> (vehicle ground, CG height m, rotors). The first is the row of earlier versions (the
+# paper's ground, hovering at 5 m); the contact ground in flight (its early exit) and at rest on its four feet
+# with the rotors stopped (every stage computes four feet's forces; the arm tips are looked at and skipped).
+PLANT_CASES = {"": ("paper", 5.0, "hover"),
+               ", contact ground in flight": ("contact", 5.0, "hover"),
+               ", contact ground at rest": ("contact", load_vehicle().rest_z_m(), "stopped")}
 
 
 def per_call_us(fn, n: int) -> float:
@@ -51,12 +60,16 @@ def main() -> None:
                              20000 if nveh == 1 else 200)
             rows[f"controller {name} {profile} step, n={nveh}"] = us
         for model_name, model in dyn.MODELS.items():
-            S = np.repeat(dyn.initial_state(model, (0, 0, 5), 0, veh.hover_radps())[None, :], nveh, axis=0)
-            U = dyn.healthy_inputs(nveh)
-            U[:, 0:4] = veh.hover_radps()
-            us = per_call_us(lambda model=model, S=S, U=U: dyn.step(model, S, P, U, 0.01, 10),
-                             5000 if nveh == 1 else 50)
-            rows[f"plant {model_name} step (10 RK4 substeps), n={nveh}"] = us
+            for case, (ground, z, rotor) in PLANT_CASES.items():
+                Pg = P.copy()
+                Pg[dyn.P_GROUND] = dyn.GROUNDS[ground]
+                w = veh.hover_radps() if rotor == "hover" else 0.0
+                S = np.repeat(dyn.initial_state(model, (0, 0, z), 0, w)[None, :], nveh, axis=0)
+                U = dyn.healthy_inputs(nveh)
+                U[:, 0:4] = w
+                us = per_call_us(lambda model=model, S=S, Pg=Pg, U=U: dyn.step(model, S, Pg, U, 0.01, 10),
+                                 5000 if nveh == 1 else 50)
+                rows[f"plant {model_name} step (10 RK4 substeps){case}, n={nveh}"] = us
     wind = DrydenWind(WindConfig(enabled=True, w20_mps=15.0), np.random.default_rng(1))
     ticks = iter(range(10 ** 9))  # the airspeed varies from call to call, as in flight
     rows["Dryden wind step, n=1"] = min(per_call_us(lambda: wind.step(0.01, 5.0, 1.0 + 0.001 * (next(ticks) % 3)),
