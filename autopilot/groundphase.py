@@ -35,6 +35,7 @@ DESCENT_MPS = 0.1          # a reference sinking faster than this is a commanded
 LOW_THRUST_OF_HOVER = 0.3  # PX4: ground contact below MPC_THR_MIN + 30 % of (hover - MPC_THR_MIN)
 MIN_THRUST_OF_HOVER = 0.1  # maybe landed below MPC_THR_MIN + 10 % of it
 WIDEN = 2.5                # PX4 widens the speed and rotation limits once maybe landed
+CLOSE_TO_GROUND_M = 1.0    # PX4 (with a range finder): this close to the ground stands in for the thrust criteria
 CLOCK_EPS_S = 1e-7         # vehicle times are whole microseconds: a difference this short of a delay is the delay
 
 
@@ -105,12 +106,14 @@ class LandDetector:
         self.__init__()
 
     def update(self, cfg: GroundConfig, t_s: float, vel, rates_xy_radps: float, thrust: float, hover: float,
-               descending: bool):
+               descending: bool, height_m: float):
         """`vel` (m/s, Z-up), `rates_xy_radps` the roll/pitch rate magnitude, `thrust` the commanded collective
-        thrust and `hover` the hover thrust (fractions of the maximum), `descending` a descent commanded."""
+        thrust and `hover` the hover thrust (fractions of the maximum), `descending` a descent commanded,
+        `height_m` the height above home (the ground's height: the distance a range finder would give PX4)."""
         maybe = self.maybe.state
         widen = WIDEN if maybe else 1.0
-        low = thrust <= cfg.thr_min + (hover - cfg.thr_min) * LOW_THRUST_OF_HOVER
+        close = height_m <= CLOSE_TO_GROUND_M
+        low = close or thrust <= cfg.thr_min + (hover - cfg.thr_min) * LOW_THRUST_OF_HOVER
         still = abs(vel[2]) <= cfg.z_vel_max_mps * widen
         slow = math.hypot(vel[0], vel[1]) <= cfg.xy_vel_max_mps
         contact = low and still and slow and (descending or maybe or self.landed.state)
@@ -118,7 +121,7 @@ class LandDetector:
         c = self.contact.update(t_s, contact, dt)
         minimal = thrust <= cfg.thr_min + (hover - cfg.thr_min) * MIN_THRUST_OF_HOVER
         no_rotation = rates_xy_radps <= math.radians(cfg.rot_max_dps) * widen
-        m = self.maybe.update(t_s, c and (minimal or maybe) and no_rotation, dt)
+        m = self.maybe.update(t_s, c and (minimal or close or maybe) and no_rotation, dt)
         return c, m, self.landed.update(t_s, m, dt)
 
 
@@ -145,6 +148,7 @@ class GroundPhase:
         self.push = None           # (t, z) where the landing's push below its last point began
         self.rotor_frac = 0.0      # the rotor speed this phase set at the last step (None: the law's)
         self.armings = 0           # the commander's arming count at the last arming seen
+        self._home, self._home_height = None, 0.0
 
     @property
     def on_ground(self) -> bool:
@@ -188,7 +192,7 @@ class GroundPhase:
                 return self._eased(ref, tau / cfg.takeoff_ramp_s), None
             self.state = FLIGHT
             self.detector.reset()
-        return self._flight(c, t_s, vel, rates_xy_radps, thrust, hover, ref)
+        return self._flight(c, t_s, pos, vel, rates_xy_radps, thrust, hover, ref)
 
     def _wants_takeoff(self, pos, ref) -> bool:
         p, v = ref[0], ref[1]
@@ -200,7 +204,8 @@ class GroundPhase:
             if cfg.disarm_land_s >= 0.0 and elapsed(t_s, self.t_landed, cfg.disarm_land_s):
                 c.disarm(reason=f"landed, disarming (COM_DISARM_LAND {cfg.disarm_land_s:g} s)")
                 return 0.0
-        elif not self.flew and cfg.disarm_preflight_s >= 0.0 and elapsed(t_s, self.t_armed, cfg.disarm_preflight_s):
+        elif not self.flew and c.mode == "hold" and cfg.disarm_preflight_s >= 0.0 and \
+                elapsed(t_s, self.t_armed, cfg.disarm_preflight_s):  # (a takeoff asked for is not "no takeoff")
             c.disarm(reason=f"no takeoff, disarming (COM_DISARM_PRFLT {cfg.disarm_preflight_s:g} s)")
             return 0.0
         return cfg.idle_frac
@@ -215,17 +220,26 @@ class GroundPhase:
         return ((p[0], p[1], self.z_takeoff + s * dz), (v[0], v[1], s * v[2] + ds / T * dz),
                 (a[0], a[1], s * a[2] + 2.0 * ds / T * v[2] + dds / (T * T) * dz), yaw)
 
-    def _flight(self, c, t_s, vel, rates_xy_radps, thrust, hover, ref):
+    def _flight(self, c, t_s, pos, vel, rates_xy_radps, thrust, hover, ref):
         ref = self._pushed(c, t_s, ref)
         descending = ref[1][2] < -DESCENT_MPS
-        _, maybe, landed = self.detector.update(self.cfg, t_s, vel, rates_xy_radps, thrust, hover, descending)
+        contact, maybe, landed = self.detector.update(self.cfg, t_s, vel, rates_xy_radps, thrust, hover,
+                                                      descending, pos[2] - self._home_z(c))
         if landed:
             self.state, self.t_landed, self.push = READY, t_s, None
             self.last_landing_s = t_s
             c.landed = True
             c.say(MAV.MAV_SEVERITY_INFO, "landing detected")
             return ref, self._idle_or_disarm(c, t_s)
-        return ref, (self.cfg.idle_frac if maybe else None)
+        # PX4 idles at maybe landed; these laws fight the ground they touch (the L1 estimates take the gear's
+        # reaction for a disturbance), so they are held from the ground contact on
+        return ref, (self.cfg.idle_frac if contact else None)
+
+    def _home_z(self, c) -> float:
+        """Home's height in the local frame (cached: it moves only with DO_SET_HOME)."""
+        if self._home != c.home:
+            self._home, self._home_height = c.home, c.home_point()[2]
+        return self._home_height
 
     def _pushed(self, c, t_s, ref):
         """After a landing's last point (the trajectory's `landed`), the reference keeps sinking at

@@ -38,7 +38,7 @@ class VehicleConfig:
     gear_stiffness_npm: float = param(1.0e4, 1.0, 1e8, "N/m", "normal stiffness of one contact point")
     gear_damping_nspm: float = param(110.0, 0.0, 1e6, "N s/m", "normal damping of one contact point")
     gear_friction_coeff: float = param(0.5, 0.0, 5.0, "", "Coulomb friction coefficient mu of the feet")
-    gear_slip_mps: float = param(0.05, 1e-4, 10.0, "m/s", "slip speed below which friction is linear (creep)")
+    gear_slip_mps: float = param(0.005, 1e-4, 10.0, "m/s", "slip speed below which friction is linear (creep)")
 
     def hover_radps(self) -> float:
         """Rotor speed at which four healthy rotors carry the weight."""

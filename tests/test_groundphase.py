@@ -121,23 +121,30 @@ def flying(cfg=None):
     return c
 
 
-@pytest.mark.parametrize("what, vel, rate, thrust, ref, landed", [
-    ("sinking on the ground, low thrust", (0, 0, -0.05), 0.0, 0.05, ref_at(0.0, -0.7), True),
-    ("no descent commanded", (0, 0, 0.0), 0.0, 0.05, ref_at(0.0, 0.0), False),
-    ("thrust at hover (flying)", (0, 0, 0.0), 0.0, HOVER, ref_at(0.0, -0.7), False),
-    ("descending at the landing speed", (0, 0, -0.7), 0.0, 0.05, ref_at(0.0, -0.7), False),
-    ("sliding at 2 m/s", (2.0, 0, 0.0), 0.0, 0.05, ref_at(0.0, -0.7), False),
-    ("rolling at 60 deg/s", (0, 0, 0.0), math.radians(60), 0.05, ref_at(0.0, -0.7), False),
+@pytest.mark.parametrize("what, z, vel, rate, thrust, ref, held, landed", [
+    ("sinking on the ground, low thrust", 0.1, (0, 0, -0.05), 0.0, 0.05, ref_at(0.0, -0.7), True, True),
+    ("on the ground, the law still at hover", 0.15, (0, 0, 0.0), 0.0, HOVER, ref_at(0.0, -0.7), True, True),
+    ("at 5 m, low thrust, still", 5.0, (0, 0, 0.0), 0.0, 0.05, ref_at(0.0, -0.7), True, True),
+    ("no descent commanded", 0.15, (0, 0, 0.0), 0.0, 0.05, ref_at(0.0, 0.0), False, False),
+    ("hovering at 5 m", 5.0, (0, 0, 0.0), 0.0, HOVER, ref_at(5.0, -0.7), False, False),
+    ("descending at the landing speed", 0.5, (0, 0, -0.7), 0.0, 0.05, ref_at(0.0, -0.7), False, False),
+    ("sliding at 2 m/s", 0.15, (2.0, 0, 0.0), 0.0, 0.05, ref_at(0.0, -0.7), False, False),
+    ("rolling at 60 deg/s: ground contact, never maybe landed", 0.15, (0, 0, 0.0), math.radians(60), 0.05,
+     ref_at(0.0, -0.7), True, False),
 ])
-def test_land_detector_stages(what, vel, rate, thrust, ref, landed):
+def test_land_detector_stages(what, z, vel, rate, thrust, ref, held, landed):
+    """PX4's conditions; close to the ground (1 m above home, the flat ground's height) stands in for the thrust
+    criteria as PX4's range finder does, so a law that keeps its thrust up on the ground still lands; the law is
+    held (rotors at idle) from the ground contact on."""
     c = flying()
     trig = c.ground.cfg.trigger_s
     t, out = TS, None
     while t < 3 * trig:
-        out = c.ground.step(c, t, (0.0, 0.0, 0.0), vel, rate, thrust, HOVER, ref)[1]
+        out = c.ground.step(c, t, (0.0, 0.0, z), vel, rate, thrust, HOVER, ref)[1]
         t += TS
     assert (c.ground.state == gp.READY) is landed, what
-    assert c.landed is landed and (out is not None) is landed
+    assert c.landed is landed
+    assert (out is not None) is held  # the law is held from the ground contact on
 
 
 def test_land_detector_takes_its_trigger_time_through_three_stages():

@@ -34,8 +34,9 @@ def numbered(items):
     return [it.replace(seq=k) for k, it in enumerate(items)]
 
 
-def fly(items, t_end=300.0, dt=0.01, nav=None, until_disarmed=True, commander=None):
-    """Fly `items` with a vehicle that is exactly where its reference is: a record of the flight."""
+def fly(items, t_end=300.0, dt=0.01, nav=None, until_landed=True, commander=None):
+    """Fly `items` with a vehicle that is exactly where its reference is: a record of the flight (`done_t`: when
+    the landing's last point was reached; the disarm is the ground phase's, tests/test_groundphase.py)."""
     items = numbered(items)
     v, seq = validate_all(items)
     assert v.ok, v.reason
@@ -60,10 +61,11 @@ def fly(items, t_end=300.0, dt=0.01, nav=None, until_disarmed=True, commander=No
         rec["reached"] += c.reached_events
         rec["current"].append(c.mission_state()[0])
         c.reached_events.clear()
-        if until_disarmed and not c.armed:
+        landed = c.trajectory is not None and c.trajectory.landed
+        if until_landed and landed:
             break
         t += dt
-    rec["done_t"] = t if not c.armed else None
+    rec["done_t"] = t if landed else None
     for k in ("t", "p", "v", "psi"):
         rec[k] = np.array(rec[k])
     rec["commander"] = c
