@@ -9,7 +9,8 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test]'
+	# setuptools says "Editable installation." on every editable install (information only, as a warning): not shown
+	PYTHONWARNINGS="ignore:Editable installation:UserWarning" $(BIN)/pip install -q -e '.[test]'
 	# MAVProxy's console for the README's MAVProxy line (tests/test_readme.py); without its dependencies, which
 	# would bring OpenCV, VTK and wxPython for modules we do not load (pyserial and defusedxml: the test extra)
 	$(BIN)/pip install -q --no-deps 'MAVProxy>=1.8.70'
