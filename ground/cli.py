@@ -52,6 +52,10 @@ def resolved_parameters(sc: scen.Scenario, controller: str) -> dict:
 
 def writable_dir(path: Path, what: str) -> None:
     """Create folder `path` if needed and check a file can be written there; ConfigError naming `what` if not."""
+    existing = next((p for p in (path, *path.parents) if p.exists()), path)  # the folder, or where it would go
+    if existing.exists() and not existing.is_dir():
+        which = "is" if existing == path else f"{existing} is"
+        raise ConfigError(f"{what} {path}: {which} a file, not a folder; give a folder (created if missing)")
     try:
         path.mkdir(parents=True, exist_ok=True)
         probe = path / ".l1quad-write-test"

@@ -181,14 +181,36 @@ def from_mapping(raw: dict, source: str) -> Scenario:
 
 def load(name_or_path: str, sets: list[str] | None = None, seed: int | None = None,
          duration_s: float | None = None) -> Scenario:
-    """Find, read, override and validate a scenario."""
+    """Find, read, override and validate a scenario. A mistake is named where it was typed: in the file, or in
+    the first of the command line's `--set`s that makes the scenario invalid (`set_source`)."""
     path = find(name_or_path)
-    raw = apply_sets(load_toml(str(path)), sets or [])
-    if seed is not None:
-        raw["seed"] = seed
-    if duration_s is not None:
-        raw["duration_s"] = duration_s
-    return from_mapping(raw, str(path))
+    base = load_toml(str(path))
+
+    def resolve(items, source):
+        raw = apply_sets(base, items)
+        if seed is not None:
+            raw["seed"] = seed
+        if duration_s is not None:
+            raw["duration_s"] = duration_s
+        return from_mapping(raw, source)
+
+    try:
+        return resolve(sets or [], str(path))
+    except ConfigError:
+        if not sets:
+            raise
+        resolve([], str(path))  # the file alone: a mistake of its own is the file's
+        for k, item in enumerate(sets, 1):  # else the first --set that makes it invalid is to blame
+            try:
+                resolve(sets[:k], str(path))
+            except ConfigError:
+                resolve(sets[:k], set_source(item))  # raises, naming that --set
+        raise
+
+
+def set_source(item: str) -> str:
+    """How an error names the command line's `--set ITEM` (in place of the scenario file's name)."""
+    return f"--set {item} (on the command line)"
 
 
 def write_json(path: Path, doc: dict) -> None:

@@ -123,3 +123,20 @@ def test_ctrl_c_in_a_sweep_stops_its_workers_without_a_traceback():
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
     assert p.returncode == 130 and "Traceback" not in err and err.strip() == "l1quad: interrupted", err
+
+
+def test_mistakes_are_named_where_they_were_typed(tmp_path, capsys, monkeypatch):
+    """A typo in a --set is the command line's, not the scenario file's; an --out that is a file is not a folder
+    (and not "File exists"). One line each, exit 2, nothing started."""
+    from l1quad import procs
+    monkeypatch.setattr(procs, "spawn", None)  # nothing may start
+    assert cli.main(["run", "wind", "--in-process", "--set", "wind.w20_mp=15", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("l1quad: error: --set wind.w20_mp=15 (on the command line): unknown key sim.wind.w20_mp")
+    assert "wind.toml" not in err and err.strip().count("\n") == 0, err
+    f = tmp_path / "results"
+    f.write_text("")
+    for out, which in ((f, "is a file"), (f / "run1", f"{f} is a file")):
+        assert cli.main(["run", "circle", "--in-process", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.strip() == f"l1quad: error: --out {out}: {which}, not a folder; give a folder (created if missing)"

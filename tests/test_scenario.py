@@ -36,13 +36,24 @@ def test_set_overrides_nested_values():
     ("faults.bogus=1", ["unknown key faults.bogus"]),
     ("faults=3", ["faults must be a table"]),
 ])
-def test_bad_values_name_key_and_file(item, words):
+def test_bad_values_name_the_key_and_the_set_they_were_typed_in(item, words):
+    """A mistake typed on the command line is the command line's: the message names that --set, not the file."""
     with pytest.raises(ConfigError) as exc:
-        scen.load("wind", [item])
+        scen.load("wind", ["wind.w20_mps=12.5", item])  # a good --set before it is not blamed
     msg = str(exc.value)
-    assert "wind.toml" in msg
+    assert msg.startswith(f"--set {item} (on the command line): ") and "wind.toml" not in msg, msg
+    assert "w20_mps=12.5" not in msg
     for w in words:
         assert w in msg
+
+
+def test_a_mistake_in_the_file_names_the_file_also_beside_sets(tmp_path):
+    f = tmp_path / "typo.toml"
+    f.write_text("[sim.wind]\nw20_mp = 15\n")
+    with pytest.raises(ConfigError) as exc:
+        scen.load(str(f), ["wind.w20_mps=12.5"])
+    msg = str(exc.value)
+    assert msg.startswith(f"{f}: unknown key sim.wind.w20_mp") and "--set" not in msg, msg
 
 
 def test_unknown_scenario_lists_known_ones():
