@@ -203,25 +203,36 @@ def parse_value(name: str, text: str):
     return v
 
 
+def _no_such(name: str, metas) -> str:
+    """The vehicle has no parameter `name`: the sentence, with the close names of this vehicle's table."""
+    import difflib
+    close = difflib.get_close_matches(name.upper(), list(metas), n=3)
+    hint = f"; did you mean {', '.join(close)}?" if close else " (`params get` lists them all)"
+    return f"the vehicle has no parameter {name}{hint}"
+
+
 def cmd_params(args) -> int:
     value = parse_value(args.name, args.value) if args.action == "set" else None
     metas = _labels()
     with client(args) as c:
         try:
             if args.action == "get":
-                if args.names:
+                if args.names:  # each name answered: the values found, one line for each name the vehicle lacks
+                    missing = 0
                     for n in args.names:
-                        print(f"{n} = {format_value(n, c.param_get(n), metas)}")
+                        try:
+                            print(f"{n} = {format_value(n, c.param_get(n), metas)}", flush=True)
+                        except ParamUnknown as exc:
+                            print(f"l1quad-ground: error: {_no_such(exc.name, metas)}", file=sys.stderr, flush=True)
+                            missing += 1
+                    return 1 if missing else 0
                 else:
                     for n, v in sorted(c.params_list().items()):
                         print(f"{n:16s} = {format_value(n, v, metas)}")
                 return 0
             print(f"{args.name} = {format_value(args.name, c.param_set(args.name, value), metas)}")
         except ParamUnknown as exc:
-            import difflib
-            close = difflib.get_close_matches(exc.name.upper(), list(metas), n=3)
-            hint = f"; did you mean {', '.join(close)}?" if close else " (`params get` lists them all)"
-            print(f"l1quad-ground: error: the vehicle has no parameter {exc.name}{hint}", file=sys.stderr)
+            print(f"l1quad-ground: error: {_no_such(exc.name, metas)}", file=sys.stderr)
             return 1
         except ParamRefused as exc:
             stays = f"; {exc.name} stays {format_value(exc.name, exc.value, metas)}" if exc.value is not None else ""

@@ -259,6 +259,41 @@ def test_a_misspelt_parameter_gets_the_close_names(capsys, monkeypatch):
     assert err.count("\n") == 1 and "no parameter TR_SLL; did you mean TR_SL" in err
 
 
+def test_params_get_names_each_missing_parameter_and_prints_the_found_ones(capsys, monkeypatch):
+    from ground import __main__ as cli
+    from ground.maverrors import ParamUnknown
+    table = {"CTRL_TS": 0.01, "MPC_XY_CRUISE": 5.0}
+
+    class Vehicle:
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *a):
+            pass
+
+        def param_get(self, name):
+            if name not in table:
+                raise ParamUnknown(f"the vehicle has no parameter {name}", name)
+            return table[name]
+
+    monkeypatch.setattr(cli, "client", lambda args, keepalive=False: Vehicle())
+    assert cli.main(["params", "get", "NOPE", "CTRL_TS", "TR_SLL", "MPC_XY_CRUISE"]) == 1
+    out, err = capsys.readouterr()
+    assert out.splitlines() == ["CTRL_TS = 0.01 s", "MPC_XY_CRUISE = 5.0 m/s"]
+    lines = err.splitlines()
+    assert len(lines) == 2 and "no parameter NOPE" in lines[0] and "no parameter TR_SLL; did you mean TR_SL" in lines[1]
+    assert cli.main(["params", "get", "CTRL_TS"]) == 0 and capsys.readouterr().err == ""
+
+
+def test_params_get_of_a_missing_name_against_the_vehicle(sitl):
+    port, _ = sitl
+    r = ground(port, "params", "get", "CTRL_TS", "NOPE_A", "MIS_TIMED", "NOPE_B")
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert [x.split(" = ")[0] for x in r.stdout.splitlines()] == ["CTRL_TS", "MIS_TIMED"], r.stdout
+    errors = r.stderr.splitlines()
+    assert len(errors) == 2 and "no parameter NOPE_A" in errors[0] and "no parameter NOPE_B" in errors[1], r.stderr
+
+
 def test_out_of_range_port_and_unwritable_run_folder_are_one_line_errors():
     r = subprocess.run(ground_cmd() + ["--listen", "99999", "arm"], capture_output=True, text=True, timeout=60)
     assert "--listen 99999" in one_line_error(r, 2)
