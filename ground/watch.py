@@ -5,6 +5,10 @@
 Modes by PX4's names (as QGroundControl shows them), the altitude above home (up, not NED's down), no "-0.0". On a
 terminal the line is redrawn in place (cleared to its end, so a shorter line leaves nothing behind); into a pipe or
 a file one line a second. The vehicle's STATUSTEXTs print on lines of their own.
+
+Without the vehicle's HEARTBEAT for `LINK_LOST_S` (QGroundControl's 3.5 s before it says "communication lost"),
+`[link lost: ...]` prints on a line of its own and the stale status line gives way to the time since the last
+HEARTBEAT (on a terminal; a pipe gets nothing more); the next HEARTBEAT prints `[link regained after S s]`.
 """
 from __future__ import annotations
 
@@ -18,6 +22,7 @@ PX4_MODES = {(1, 0): "Manual", (2, 0): "Altitude", (3, 0): "Position", (4, 1): "
              (4, 3): "Hold", (4, 4): "Mission", (4, 5): "Return", (4, 6): "Land", (4, 8): "Follow Me",
              (4, 9): "Precision Land", (5, 0): "Acro", (6, 0): "Offboard", (7, 0): "Stabilized"}
 CAMERA = MAV.MAV_COMP_ID_CAMERA
+LINK_LOST_S = 3.5  # QGroundControl's heartbeat timeout: "communication lost" after this long without one
 STREAMED = ("HEARTBEAT", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "VFR_HUD", "MISSION_CURRENT", "STATUSTEXT",
             "CAMERA_IMAGE_CAPTURED")
 
@@ -68,15 +73,24 @@ def status_line(state: dict) -> str:
     return "   ".join(parts)
 
 
-def watch(client, seconds: float, out) -> int:
-    """Print the status line until `seconds` have passed (0: until Ctrl-C); returns 0."""
-    end = time.monotonic() + seconds if seconds else math.inf
+def watch(client, seconds: float, out, clock=time.monotonic) -> int:
+    """Print the status line until `seconds` have passed (0: until Ctrl-C); returns 0. `clock`: the monotonic
+    clock the link's timeout and the line's period run on."""
+    end = clock() + seconds if seconds else math.inf
     tty = out.isatty()
     state: dict = {"HEARTBEAT": client.last_heartbeat} if getattr(client, "last_heartbeat", None) else {}
+    last_hb = clock() if state else None  # the connection waited for a HEARTBEAT: the link is up from here
+    lost = False
     last_print = -math.inf
-    last_text = time.monotonic()
+    last_text = time.monotonic()  # the client stamps STATUSTEXTs on its own clock
     drawn = False
-    while time.monotonic() < end:
+
+    def say(text):  # a line of its own (the status line, if drawn, is cleared first)
+        nonlocal drawn
+        out.write(("\r\033[K" if tty and drawn else "") + f"[{text}]\n")
+        drawn = False
+
+    while clock() < end:
         m = client.recv_match(STREAMED, 0.5)
         if m is not None:
             t = m.get_type()
@@ -84,8 +98,7 @@ def watch(client, seconds: float, out) -> int:
             if t == "STATUSTEXT":  # reassembled by the client (long texts come in chunks)
                 for when, _sev, text in list(client.statustexts):
                     if when > last_text:
-                        out.write(("\r\033[K" if tty and drawn else "") + f"[{text}]\n")
-                        drawn = False
+                        say(text)
                         last_text = when
             elif t == "CAMERA_IMAGE_CAPTURED":
                 state["pictures"] = max(state.get("pictures", 0), m.image_index + 1)
@@ -93,14 +106,22 @@ def watch(client, seconds: float, out) -> int:
                 pass  # the camera's heartbeat
             else:
                 state[t] = m
-        now = time.monotonic()
-        line = status_line(state)
+                if t == "HEARTBEAT":
+                    if lost:
+                        say(f"link regained after {clock() - last_hb:.1f} s")
+                        lost = False
+                    last_hb = clock()
+        now = clock()
+        if not lost and last_hb is not None and now - last_hb > LINK_LOST_S:
+            lost = True
+            say(f"link lost: no HEARTBEAT from the vehicle for {LINK_LOST_S:g} s")
+        line = f"link lost: no HEARTBEAT for {now - last_hb:.0f} s" if lost else status_line(state)
         if not line:
             continue
         if tty:
             out.write("\r" + line + "\033[K")
             drawn = True
-        elif now - last_print >= 1.0:
+        elif now - last_print >= 1.0 and not lost:
             out.write(line + "\n")
             last_print = now
         out.flush()

@@ -92,6 +92,77 @@ def test_watch_names_the_mode_from_its_first_line():
     assert out.getvalue().splitlines()[0].split()[:2] == ["disarmed", "Hold"], out.getvalue()
 
 
+class _ScriptedVehicle:
+    """A client whose vehicle heartbeats while `up(t)` on a fake clock that each receive advances by its timeout
+    (what a silent socket costs), and streams a position in between."""
+
+    def __init__(self, up):
+        from types import SimpleNamespace as N
+        self.t = 0.0
+        self.up = up
+        self.target_component = 1
+        self.statustexts = []
+        self.last_heartbeat = self._hb()
+        self._pos = N(x=1.0, y=2.0, z=-3.0, vx=0.0, vy=0.0, get_type=lambda: "LOCAL_POSITION_NED",
+                      get_srcComponent=lambda: 1)
+        self._next_hb = 0.0
+
+    @staticmethod
+    def _hb():
+        from types import SimpleNamespace as N
+        return N(base_mode=0, custom_mode=(4 << 16) | (3 << 24), get_type=lambda: "HEARTBEAT",
+                 get_srcComponent=lambda: 1)
+
+    def clock(self):
+        return self.t
+
+    def recv_match(self, types, timeout):
+        if self.up(self.t) and self.t >= self._next_hb:  # 1 Hz, as the vehicle streams it
+            self._next_hb = self.t + 1.0
+            self.t += 0.01
+            return self._hb()
+        if self.up(self.t):
+            self.t += 0.1
+            return self._pos
+        self.t += timeout  # nothing came: the whole timeout passed
+        return None
+
+
+class _Stamped:
+    """An output that remembers the fake time of each line written."""
+
+    def __init__(self, clock):
+        self.clock, self.lines = clock, []
+
+    def isatty(self):
+        return False
+
+    def write(self, text):
+        self.lines += [(self.clock(), x) for x in text.splitlines() if x]
+
+    def flush(self):
+        pass
+
+
+def test_watch_says_link_lost_after_qgcs_timeout_and_regained_when_the_heartbeat_returns():
+    from ground.watch import LINK_LOST_S, watch
+    gone, back = 2.0, 9.0  # the vehicle is silent from 2 s to 9 s
+    vehicle = _ScriptedVehicle(lambda t: not gone <= t < back)
+    out = _Stamped(vehicle.clock)
+    assert watch(vehicle, 12.0, out, clock=vehicle.clock) == 0
+    texts = [x for _, x in out.lines]
+    lost = [t for t, x in out.lines if x.startswith("[link lost")]
+    regained = [(t, x) for t, x in out.lines if x.startswith("[link regained")]
+    assert texts.count(f"[link lost: no HEARTBEAT from the vehicle for {LINK_LOST_S:g} s]") == 1, texts
+    last_hb = 1.0  # the last heartbeat before the silence (1 Hz from t = 0)
+    assert last_hb + LINK_LOST_S < lost[0] <= last_hb + LINK_LOST_S + 0.5 + 1e-9  # within one receive timeout
+    assert len(regained) == 1 and back <= regained[0][0] < back + 0.1, regained
+    assert "regained after 8.0 s" in regained[0][1]  # since the last heartbeat at 1 s
+    status = [t for t, x in out.lines if x.startswith("disarmed")]
+    assert status and not any(lost[0] < t < regained[0][0] for t in status)  # no stale status line while lost
+    assert any(t > regained[0][0] for t in status)  # and the line again once the link is back
+
+
 def test_params_mistakes_get_one_line(sitl):
     port, _ = sitl
     line = one_line_error(ground(port, "params", "set", "TR_SL", "abc"), 2)
