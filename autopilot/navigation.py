@@ -28,6 +28,8 @@ class NavConfig:
     yaw_rate_dps: float = param(45.0, 5.0, 360.0, "deg/s", "heading rate limit in missions")
     rtl_return_alt_m: float = param(60.0, 0.0, 1000.0, "m", "return climbs to this height above home first")
     rtl_descend_alt_m: float = param(30.0, 0.0, 1000.0, "m", "return descends to this height above home, then lands")
+    accept_radius_m: float = param(10.0, 0.05, 200.0, "m", "acceptance radius of a waypoint without its own "
+                                   "(param2 0): reached within this of it (timed missions never wait)")
     dist_1wp_m: float = param(900.0, -1.0, 10000.0, "m", "a mission whose first waypoint is this far from the "
                               "vehicle or farther is refused (autopilot.feasibility); <= 0 disables the check")
 
@@ -37,7 +39,7 @@ NAV_PARAMS = {"MPC_XY_CRUISE": "speed_mps", "MPC_ACC_HOR": "accel_mps2", "MPC_TK
               "MPC_Z_V_AUTO_UP": "climb_mps", "MPC_Z_V_AUTO_DN": "descent_mps", "MPC_LAND_SPEED": "land_speed_mps",
               "MPC_LAND_ALT2": "land_alt2_m", "MPC_YAW_MODE": "yaw_mode", "MPC_YAWRAUTO_MAX": "yaw_rate_dps",
               "RTL_RETURN_ALT": "rtl_return_alt_m", "RTL_DESCEND_ALT": "rtl_descend_alt_m",
-              "MIS_DIST_1WP": "dist_1wp_m"}
+              "MIS_DIST_1WP": "dist_1wp_m", "NAV_ACC_RAD": "accept_radius_m"}
 
 
 class Yaw(NamedTuple):

@@ -12,9 +12,9 @@ Two modes (parameter MIS_TIMED):
   followed by `NAV_LOITER_TURNS` reproduces X = r sin(2 pi t/T), Y = r cos(2 pi t/T) exactly; psi_d stays 0.
 
 Items, with the semantics of the MAVLink spec and PX4's mission code:
-* NAV: TAKEOFF, WAYPOINT (param1 hold s, param2 acceptance m, param4 yaw deg), LOITER_TIME (param1 s, param4
-  yaw), LOITER_TURNS, LAND, RETURN_TO_LAUNCH (climb to RTL_RETURN_ALT above home if lower, fly home, descend to
-  RTL_DESCEND_ALT, land), DELAY (hold param1 s), CONDITION_GATE (flown as a waypoint at the gate).
+* NAV: TAKEOFF, WAYPOINT (param1 hold s, param2 acceptance m, 0: NAV_ACC_RAD; param4 yaw deg), LOITER_TIME
+  (param1 s, param4 yaw), LOITER_TURNS, LAND, RETURN_TO_LAUNCH (climb to RTL_RETURN_ALT above home if lower, fly
+  home, descend to RTL_DESCEND_ALT, land), DELAY (hold param1 s), CONDITION_GATE (flown as a waypoint at the gate).
 * DO_JUMP (param1 the item's seq, param2 the repeat count, -1 forever): as PX4, each pass over the jump jumps
   until it has jumped `repeat` times, then the mission goes on past it; the jump itself is never "current".
 * Heading: a finite yaw (param4) turns the vehicle to it and the item is reached only when the heading is (PX4's
@@ -53,7 +53,7 @@ from .navigation import (KEEP, RAMP_S, YAW_ALONG_PATH, YAW_AWAY_FROM_HOME, YAW_T
 from .profiles import Arc, Hold, HeadingTracker, Line
 
 C = MAV
-DEFAULT_ACCEPT_M = 0.5
+DEFAULT_ACCEPT_M = 0.5  # the items other than waypoints (takeoff, loiter, land, return): PX4 has no radius for them
 YAW_ACCEPT_RAD = math.radians(1.0)  # the reference's heading within this of the item's: the item's yaw is reached
 MAX_JUMPS_IN_A_ROW = 1000  # DO_JUMP chains with no motion in between: the mission ends there (a loop of jumps)
 POSITIONED = frozenset({C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_NAV_TAKEOFF,
@@ -239,7 +239,7 @@ class MissionTrajectory(DetourLegs):
 
     def _waypoint(self, i, it, p, acc):
         tgt = self._position(it, p)
-        acc = it.param2 if it.param2 > 0 else acc
+        acc = it.param2 if it.param2 > 0 else self.nav.accept_radius_m  # NAV_ACC_RAD, as PX4
         yaw = self._item_yaw(it, tgt)
         out = self._leg(p, tgt, i, acc, yaw)
         if it.command == C.MAV_CMD_NAV_WAYPOINT and it.param1 > 0:

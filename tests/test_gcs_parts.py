@@ -187,3 +187,17 @@ def test_gimbal_status_follows_mount_control():
         assert pitch == pytest.approx(-30.0, abs=1e-6) and yaw == pytest.approx(45.0, abs=1e-6)
     finally:
         s.close()
+
+
+def test_nav_acc_rad_set_over_mavlink_reaches_the_commander():
+    s = _server()
+    try:
+        msg = MAV.MAVLink_param_set_message(1, 1, b"NAV_ACC_RAD", 2.5, MAV.MAV_PARAM_TYPE_REAL32)
+        reply = s.params.handle(msg, ("127.0.0.1", 9))
+        assert reply and reply[0].param_value == 2.5
+        assert s.commander.nav.accept_radius_m == 2.5
+        bad = MAV.MAVLink_param_set_message(1, 1, b"NAV_ACC_RAD", 0.01, MAV.MAV_PARAM_TYPE_REAL32)  # below 0.05
+        values = [m.param_value for m in s.params.handle(bad, ("127.0.0.1", 9)) if m.get_type() == "PARAM_VALUE"]
+        assert values == [2.5] and s.commander.nav.accept_radius_m == 2.5  # refused: the old value answered
+    finally:
+        s.close()

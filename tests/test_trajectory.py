@@ -72,3 +72,35 @@ def test_global_items_convert_about_home():
                                  [0, 0, 0, 0, HOME[0], HOME[1] + 1e-4, HOME[2] + 3.0])
     x, y, z = item_position(it, HOME, (0, 0, 0))
     assert y == pytest.approx(-7.5, abs=0.05) and z == pytest.approx(3.0, abs=1e-4)  # east is -Y in NWU
+
+
+def _hover_at(tr, vehicle, t_end=30.0):
+    for k in range(int(t_end / 0.01)):
+        tr.sample(k * 0.01, vehicle)
+    return tr
+
+
+@pytest.mark.parametrize("nav_acc_rad, param2, reached", [(10.0, 0.0, True), (2.0, 0.0, False), (10.0, 1.0, False),
+                                                          (2.0, 6.0, True)])
+def test_a_waypoint_without_its_own_radius_is_reached_within_nav_acc_rad(nav_acc_rad, param2, reached):
+    """PX4: the waypoint's param2 when set, else NAV_ACC_RAD (10 m). The vehicle stays 5 m short of it."""
+    from autopilot.navigation import NavConfig
+    items = [MissionItem.from_params(0, MAV.MAV_CMD_NAV_WAYPOINT, L, [0, param2, 0, 0, 10, 0, -5])]
+    nav = NavConfig(accept_radius_m=nav_acc_rad)
+    tr = _hover_at(MissionTrajectory(items, HOME, (0, 0, 5), 0.0, nav=nav), (5.0, 0.0, 5.0))
+    assert (tr.reached == [0]) is reached and tr.finished is reached
+
+
+def test_nav_acc_rad_has_px4s_default_and_range_and_timed_missions_ignore_it():
+    """PX4 v1.14+: NAV_ACC_RAD 10 m in [0.05, 200] m. A timed mission (the paper's) never waits for the vehicle, so
+    its reference is the same to the last bit whatever the radius and wherever the vehicle is."""
+    from autopilot.gcs import parameter_table
+    from autopilot.navigation import NavConfig
+    meta = parameter_table().meta("NAV_ACC_RAD")
+    assert (parameter_table().get("NAV_ACC_RAD"), meta.lo, meta.hi, meta.unit) == (10.0, 0.05, 200.0, "m")
+    refs = []
+    for radius, vehicle in ((0.05, (50.0, 50.0, 0.0)), (200.0, None)):
+        tr = MissionTrajectory(circle_plan(5.0, 30.0, 5.0, 90.0), HOME, (0, 0, 0), 0.0, timed=True,
+                               nav=NavConfig(accept_radius_m=radius))
+        refs.append(np.array([sum(tr.sample(k * 0.01, vehicle)[:3], ()) for k in range(0, 9000, 3)]))
+    assert np.array_equal(refs[0], refs[1])
