@@ -227,8 +227,9 @@ class Commander:
 
     def _trajectory(self, items, start, **kw):
         """A MissionTrajectory of `items` from `start` with this vehicle's navigation settings."""
-        return MissionTrajectory(items, self.home, start, self.t, speed_mps=self.speed_mps, nav=self.nav,
-                                 origin=self.origin, start_yaw=self.last_yaw, **kw)
+        kw.setdefault("speed_mps", self.speed_mps)
+        return MissionTrajectory(items, self.home, start, self.t, nav=self.nav, origin=self.origin,
+                                 start_yaw=self.last_yaw, **kw)
 
     def start_mission(self):
         if not self.plans[MISSION]:
@@ -280,8 +281,8 @@ class Commander:
                                      and it.param2 > 0]
         return max(speeds)
 
-    def _simple(self, items, mode):
-        tr = self._trajectory(items, self._pos(), roi=self.roi)
+    def _simple(self, items, mode, **kw):
+        tr = self._trajectory(items, self._pos(), roi=self.roi, **kw)
         self.trajectory = tr
         self._reached_seen = self._actions_seen = 0
         self.ref = tr
@@ -296,6 +297,18 @@ class Commander:
                                        [0, 0, 0, math.nan, n, e, -alt])
         self._simple([item], "takeoff")
         return MAV.MAV_RESULT_ACCEPTED, f"taking off to {alt:.1f} m"
+
+    def goto(self, point, yaw_deg: float = math.nan, speed_mps: float | None = None):
+        """Fly to `point` (Z-up) and hold there, in Hold (DO_REPOSITION, `autopilot.reposition`): a waypoint leg
+        at `speed_mps` (None: the cruise speed) turning to `yaw_deg` (compass; NaN: MPC_YAW_MODE), climbing first
+        when on the ground."""
+        if not self.armed:
+            return MAV.MAV_RESULT_DENIED, "arm first"
+        n, e, d = frames.zup_to_ned(point)
+        item = MissionItem.from_params(0, MAV.MAV_CMD_NAV_WAYPOINT, MAV.MAV_FRAME_LOCAL_NED,
+                                       [0, 0, 0, yaw_deg, n, e, d])
+        self._simple([item], "hold", speed_mps=speed_mps or self.speed_mps, on_ground=self.landed)
+        return MAV.MAV_RESULT_ACCEPTED, f"going to {n:.1f} m N, {e:.1f} m E, {-d:.1f} m up"
 
     def land(self):
         if not self.armed:

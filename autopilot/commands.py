@@ -13,6 +13,7 @@ from typing import NamedTuple
 from l1quad import frames, geo
 from l1quad.mav import FORCE_DISARM, MAV
 from l1quad.mission import GLOBAL_FRAMES
+from . import reposition
 from .streams import DEFAULT_RATES_HZ, MSG_IDS, NAMES_BY_ID, build
 
 C = MAV
@@ -166,6 +167,7 @@ HANDLERS = {
     C.MAV_CMD_DO_SET_ROI_NONE: lambda s, c: s.commander.set_roi(None),
     C.MAV_CMD_DO_SET_ROI: _roi,
     C.MAV_CMD_DO_SET_HOME: _set_home,
+    C.MAV_CMD_DO_REPOSITION: reposition.handle,  # QGroundControl's "go to location"
     **{cmd: _payload for cmd in (C.MAV_CMD_DO_MOUNT_CONTROL, C.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
                                  C.MAV_CMD_DO_SET_CAM_TRIGG_DIST, C.MAV_CMD_IMAGE_START_CAPTURE,
                                  C.MAV_CMD_IMAGE_STOP_CAPTURE, C.MAV_CMD_DO_DIGICAM_CONTROL)},

@@ -7,6 +7,8 @@
     l1quad-ground fence upload FILE        # only the fence of FILE
     l1quad-ground arm | disarm [--force] | start | land | rtl | takeoff [--alt M]
     l1quad-ground params get [NAME ...] | params set NAME VALUE
+    l1quad-ground mode NAME                # hold, mission, takeoff, land, return, position, ... (PX4's modes)
+    l1quad-ground goto LAT LON ALT         # fly there and hold (DO_REPOSITION); ALT above home (--amsl: AMSL)
     l1quad-ground watch [--seconds S]      # a live status line; it is also the ground station the vehicle's
                                            # data-link failsafe watches (NAV_DLL_ACT)
 
@@ -32,7 +34,7 @@ _deps.require("l1quad-ground", ("pymavlink",))  # before the imports below need 
 from l1quad import signing
 from l1quad.mav import FORCE_DISARM, MAV
 from l1quad.mission import FENCE, MISSION, RALLY, command_name
-from . import planfile
+from . import flycmds, planfile
 from .mavclient import MavClient, MavError, ParamRefused, ParamUnknown
 from .watch import watch
 
@@ -283,6 +285,7 @@ def build_parser():
     t = sub.add_parser("takeoff", help="take off over home and hold")
     t.add_argument("--alt", type=float, default=2.5, metavar="M", help="metres above home (default 2.5)")
     t.set_defaults(func=cmd_simple)
+    flycmds.add_parsers(sub, client=client, result=_result, usage_error=UsageError)
     pr = sub.add_parser("params", help="get or set parameters")
     pr.add_argument("action", choices=("get", "set"), help="get [NAME ...] (all without a name) or set NAME VALUE")
     pr.add_argument("names", nargs="*", metavar="NAME|VALUE", help="parameter names; for set: NAME VALUE")
