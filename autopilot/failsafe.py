@@ -18,6 +18,9 @@ terminate) and is announced there as a STATUSTEXT. Each failsafe is a parameter 
 * tilt (`FD_FAIL_TILT`, `FD_FAIL_TTRI`, `FD_ACT`): roll or pitch combined beyond the limit for the trigger time
   (PX4's failure detector): 0 none, 1 warning, 2 terminate (rotors off). Default warning, as PX4 ships with flight
   termination behind a circuit breaker.
+* battery (`SIM_BAT_DRAIN`, `SIM_BAT_MIN_PCT`, `BAT_LOW_THR`, `BAT_CRIT_THR`, `BAT_EMERGEN_THR`, `COM_LOW_BAT_ACT`):
+  PX4 SITL's simulated battery and PX4's low-battery failsafe, `autopilot.battery`; default warning only, and with
+  PX4's defaults the battery stops at 50 %, above every threshold.
 """
 from __future__ import annotations
 
@@ -27,6 +30,7 @@ from dataclasses import dataclass
 from l1quad.config import param
 from l1quad.mav import MAV
 from l1quad.mission import FENCE
+from .battery import Battery, BatteryConfig
 from .trajectory import item_position
 
 DLL_ACTIONS = {0: "continue", 1: "hold", 2: "return", 3: "land"}
@@ -150,9 +154,10 @@ class Geofence:
 class Failsafes:
     """Watches the inputs of one vehicle and makes the commander react (module docstring)."""
 
-    def __init__(self, commander, cfg: FailsafeConfig = FailsafeConfig()):
+    def __init__(self, commander, cfg: FailsafeConfig = FailsafeConfig(), battery: BatteryConfig | None = None):
         self.commander = commander
         self.cfg = cfg
+        self.battery = Battery(battery if battery is not None else BatteryConfig())
         self.fence = Geofence()
         self._fence_items = None
         self.estimate_lost_at = None   # vehicle time the estimate was lost, while it is
@@ -236,3 +241,11 @@ class Failsafes:
             self.tilt_since = None
             if not flying or tilt_deg < cfg.tilt_max_deg:
                 self.tilt_tripped = False
+        # -- battery: drained while armed; its reaction flies in the air, said as PX4 says it
+        texts, action = self.battery.update(t_s, c.armed)
+        for severity, text in texts:
+            c.say(severity, text)
+        if action is not None:
+            self.triggered.append((t_s, "battery", action))
+            if c.armed and not c.landed:
+                {"return": c.rtl, "land": c.land}[action]()

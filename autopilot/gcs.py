@@ -34,6 +34,7 @@ from l1quad import geo
 from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID
 from l1quad.mission import FENCE, MISSION, status_text
 from . import commands, feasibility, streams
+from .battery import PARAMS as BATTERY_PARAMS, BatteryConfig
 from .camera import CAMERA_COMPONENT, CameraComponent, capture_event
 from .commander import Commander
 from .failsafe import PARAMS as FAILSAFE_PARAMS, FailsafeConfig, Failsafes
@@ -51,9 +52,10 @@ MISSION_TICK_S = 0.05
 
 
 def register_vehicle_params(params: ParamServer, nav: NavConfig | None = None,
-                            failsafe: FailsafeConfig | None = None, ground: GroundConfig | None = None) -> ParamServer:
+                            failsafe: FailsafeConfig | None = None, ground: GroundConfig | None = None,
+                            battery: BatteryConfig | None = None) -> ParamServer:
     """Register the parameters the GCS server owns (missions, guidance, navigation as PX4 names it, failsafes, the
-    ground phase) on `params`, with their defaults from `nav`, `failsafe` and `ground`."""
+    ground phase, the battery) on `params`, with their defaults from `nav`, `failsafe`, `ground` and `battery`."""
     g = GuidanceConfig()
     nav = nav if nav is not None else NavConfig()
     failsafe = failsafe if failsafe is not None else FailsafeConfig()
@@ -72,10 +74,12 @@ def register_vehicle_params(params: ParamServer, nav: NavConfig | None = None,
     for name, fname in NAV_PARAMS.items():
         md, value = meta[fname], getattr(nav, fname)
         reg(name, value, md["lo"], md["hi"], md["unit"], md["doc"], INT32 if isinstance(value, int) else REAL32)
-    meta = {f.name: f.metadata for f in dataclasses.fields(FailsafeConfig)}
-    for name, (fname, is_int) in FAILSAFE_PARAMS.items():
-        md = meta[fname]
-        reg(name, getattr(failsafe, fname), md["lo"], md["hi"], md["unit"], md["doc"], INT32 if is_int else REAL32)
+    battery = battery if battery is not None else BatteryConfig()
+    for table, cfg in ((FAILSAFE_PARAMS, failsafe), (BATTERY_PARAMS, battery)):
+        meta = {f.name: f.metadata for f in dataclasses.fields(cfg)}
+        for name, (fname, is_int) in table.items():
+            md = meta[fname]
+            reg(name, getattr(cfg, fname), md["lo"], md["hi"], md["unit"], md["doc"], INT32 if is_int else REAL32)
     meta = {f.name: f.metadata for f in dataclasses.fields(GroundConfig)}
     for name, fname in GROUND_PARAMS.items():
         md = meta[fname]
@@ -130,7 +134,8 @@ class GcsServer:
     # ---- parameters owned here
     def _register_params(self):
         cfg = self.failsafes.cfg if self.failsafes is not None else FailsafeConfig()
-        register_vehicle_params(self.params, self.commander.nav, cfg, self.commander.ground.cfg)
+        battery = self.failsafes.battery.cfg if self.failsafes is not None else None
+        register_vehicle_params(self.params, self.commander.nav, cfg, self.commander.ground.cfg, battery)
         self._sync_commander()
 
     def _sync_commander(self, changed: str | None = None):
@@ -156,6 +161,10 @@ class GcsServer:
             fname, is_int = FAILSAFE_PARAMS[name]
             self.failsafes.cfg = dataclasses.replace(self.failsafes.cfg, **{fname: int(value) if is_int
                                                                             else float(value)})
+        if name in BATTERY_PARAMS and self.failsafes is not None:
+            fname, is_int = BATTERY_PARAMS[name]
+            bat = self.failsafes.battery
+            bat.cfg = dataclasses.replace(bat.cfg, **{fname: int(value) if is_int else float(value)})
 
     def gcs_silence_s(self):
         """Wall seconds since a ground station's last HEARTBEAT, or None when none was heard in this flight (since

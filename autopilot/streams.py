@@ -14,7 +14,7 @@ import math
 
 from l1quad import frames, geo
 from l1quad.mav import MAV, clamp_i16
-from . import control as ctl
+from . import battery, control as ctl
 from .commander import px4_custom_mode
 from .paramserver import ENCODING_CAPABILITY
 from .payload import PITCH_RANGE_DEG, YAW_RANGE_DEG, camera_quaternion
@@ -23,13 +23,15 @@ DEFAULT_RATES_HZ = {
     "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "ATTITUDE": 10.0, "LOCAL_POSITION_NED": 10.0, "GLOBAL_POSITION_INT": 5.0,
     "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 1.0, "MISSION_CURRENT": 1.0, "VFR_HUD": 4.0,
     "GIMBAL_DEVICE_ATTITUDE_STATUS": 5.0, "GIMBAL_MANAGER_STATUS": 1.0,
+    "BATTERY_STATUS": 0.5,
 }
 GIMBAL_DEVICE_ID = 1  # the gimbal is the autopilot's own (gimbal manager and device in one component: ids 1..6)
 CAPABILITIES = (MAV.MAV_PROTOCOL_CAPABILITY_MISSION_INT | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
                 | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | ENCODING_CAPABILITY | MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 SENSORS = (MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO | MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL | MAV.MAV_SYS_STATUS_SENSOR_3D_MAG
-           | MAV.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | MAV.MAV_SYS_STATUS_SENSOR_GPS)
+           | MAV.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | MAV.MAV_SYS_STATUS_SENSOR_GPS
+           | MAV.MAV_SYS_STATUS_SENSOR_BATTERY)
 
 
 def _t_ms(s) -> int:
@@ -67,8 +69,17 @@ def sys_status(s):
     if c.armed or s.ready_reason() is None:  # "always healthy when armed" (the spec)
         healthy |= MAV.MAV_SYS_STATUS_PREARM_CHECK
     drops = sum(link.dropped for link in s.links)
-    return MAV.MAVLink_sys_status_message(sensors, sensors, healthy, 0, 16000, -1, -1, 0, min(drops, 65535),
+    bat = _battery(s)
+    if bat is not None and bat.warning >= battery.CRITICAL:  # PX4: a critical battery is unhealthy
+        healthy &= ~MAV.MAV_SYS_STATUS_SENSOR_BATTERY
+    volts, amps, pct = battery.sys_status_fields(bat)
+    return MAV.MAVLink_sys_status_message(sensors, sensors, healthy, 0, volts, amps, pct, 0, min(drops, 65535),
                                           0, 0, 0, 0)
+
+
+def _battery(s):
+    """The vehicle's `autopilot.battery.Battery` (its failsafes'), or None."""
+    return getattr(s.failsafes, "battery", None)
 
 
 def home_position(s):
@@ -183,6 +194,7 @@ BUILDERS = {
     "ATTITUDE": attitude, "LOCAL_POSITION_NED": local_position_ned, "GLOBAL_POSITION_INT": global_position_int,
     "VFR_HUD": vfr_hud, "GIMBAL_DEVICE_ATTITUDE_STATUS": gimbal_device_attitude_status,
     "GIMBAL_MANAGER_INFORMATION": gimbal_manager_information, "GIMBAL_MANAGER_STATUS": gimbal_manager_status,
+    "BATTERY_STATUS": lambda s: battery.battery_status(_battery(s)),
 }
 MSG_IDS = {name: getattr(MAV, f"MAVLINK_MSG_ID_{name}") for name in BUILDERS}
 NAMES_BY_ID = {v: k for k, v in MSG_IDS.items()}
