@@ -94,6 +94,9 @@ def cmd_run(args) -> int:
                        f"are in {exc.run_dir}/")
         path = write_results(out, rows, extra)
         print(f"\nl1quad: interrupted; {len(rows)}/{planned} runs kept in {path}{partial}", file=sys.stderr)
+        if telemetry_runs and not args.no_plots:  # the finished runs' figures, as a complete campaign draws them
+            flown = {seed for seed, _ in telemetry_runs}
+            _figures([sc for sc in scenarios if sc.seed in flown], telemetry_runs, out, args.seeds)
         return 130
     except RunError as exc:
         why = str(exc).splitlines()[0]

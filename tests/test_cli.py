@@ -140,3 +140,29 @@ def test_mistakes_are_named_where_they_were_typed(tmp_path, capsys, monkeypatch)
         assert cli.main(["run", "circle", "--in-process", "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert err.strip() == f"l1quad: error: --out {out}: {which}, not a folder; give a folder (created if missing)"
+
+
+def test_ctrl_c_in_a_campaign_keeps_the_finished_runs_and_draws_their_figures(tmp_path, capsys, monkeypatch):
+    """Interrupted in the second seed's second run: the five finished runs are kept (complete = false) and drawn:
+    the first seed's figure set with its four controllers, the position error over the seeds flown."""
+    import json
+    from ground import inprocess
+    real, calls = inprocess.run, []
+
+    def run(sc, controller, progress=None):
+        calls.append((sc.seed, controller))
+        if len(calls) == 6:
+            raise KeyboardInterrupt
+        return real(sc, controller, progress=progress)
+
+    monkeypatch.setattr(inprocess, "run", run)
+    argv = ["run", "circle", "--in-process", "--controller", "all", "--seeds", "1-2", "--duration", "1.5",
+            "--out", str(tmp_path), "--quiet"]
+    assert cli.main(argv) == 130
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert doc["complete"] is False and doc["status"] == "interrupted" and len(doc["runs"]) == 5
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert "circle_position.png" in pngs and "circle_trajectory.png" in pngs and "circle_error_seeds.png" in pngs
+    assert all((tmp_path / p).stat().st_size > 10_000 for p in pngs)
+    out = capsys.readouterr().out
+    assert "figures: 8 PNG files of seed 1" in out and "over seeds 1-2" in out
