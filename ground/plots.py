@@ -145,7 +145,8 @@ def figures(runs: dict, out_dir: Path, scenario: str, obstacles=(), mass_kg=5.0,
             mark_events(ax)
             if min_span is not None:
                 _min_span(ax, min_span)
-        axes[0].legend(fontsize=8, ncol=5, loc="upper right", framealpha=0.85)
+        # beside the panels, not on them: inside, it hid the curves' peaks wherever it was put
+        axes[0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
         axes[0].set_title(f"{name}: {title}" + (f"  ({note})" if smooth else ""), fontsize=10)
         axes[-1].set_xlabel("time (s)")
         save_as(fig, fname)
@@ -190,22 +191,21 @@ def figures(runs: dict, out_dir: Path, scenario: str, obstacles=(), mass_kg=5.0,
 
 
 def _trajectory(plt, runs, obstacles, name, same_ref, save) -> None:
-    """Top view and 3-D view, with the reference (dashed) and the obstacles (red)."""
+    """Top view and 3-D view, with the reference (dashed, over the curves) and the obstacles (red)."""
     fig = plt.figure(figsize=(11, 5))
     ax = fig.add_subplot(1, 2, 1)
     ax3 = fig.add_subplot(1, 2, 2, projection="3d")
-    ref_drawn = False
-    for c, (t, k) in runs.items():
-        color, label = COLORS.get(c), LABELS.get(c, c)
+    ax3.computed_zorder = False  # drawn in zorder, not by depth: the reference stays visible over the curves
+    for c, (t, _k) in runs.items():
         x, y, z = _cols(t, TI, "pos_m")
-        ax.plot(x, y, color=color, label=label, lw=1.2)
-        ax3.plot(x, y, z, color=color, lw=1.0)
-        if not ref_drawn or not same_ref:
-            rx, ry, rz = _cols(k, CI, "ref_pos_m")
-            style = REF_STYLE if same_ref else dict(REF_STYLE, color=color, lw=0.7)
-            ax.plot(rx, ry, **style, label="reference" if same_ref else f"{label} guide point")
-            ax3.plot(rx, ry, rz, **dict(style, lw=0.6))
-            ref_drawn = True
+        ax.plot(x, y, color=COLORS.get(c), label=LABELS.get(c, c), lw=1.2)
+        ax3.plot(x, y, z, color=COLORS.get(c), lw=1.0)
+    for c, (_t, k) in (list(runs.items())[:1] if same_ref else runs.items()):
+        rx, ry, rz = _cols(k, CI, "ref_pos_m")
+        style = dict(REF_STYLE, zorder=5) if same_ref else dict(REF_STYLE, color=COLORS.get(c), lw=0.7, zorder=5)
+        label = "reference" if same_ref else f"{LABELS.get(c, c)} guide point"
+        ax.plot(rx, ry, **style, label=label)
+        ax3.plot(rx, ry, rz, **style, label=label)
     for centre, r in obstacles:
         ax.add_patch(plt.Circle((centre[0], centre[1]), r, color="tab:red", alpha=0.35))
     ax.set_xlabel("X (m, north)")
@@ -216,6 +216,7 @@ def _trajectory(plt, runs, obstacles, name, same_ref, save) -> None:
     ax3.set_xlabel("X (m)")
     ax3.set_ylabel("Y (m)")
     ax3.set_zlabel("Z (m)")
+    ax3.legend(fontsize=7, loc="upper left")  # the reference's (the controllers' colours: the top view's legend)
     save(fig, "trajectory")
 
 

@@ -78,3 +78,56 @@ def test_telemetry_npz_carries_its_field_names(tmp_path):
     tel = load_telemetry(path)
     assert_allclose(tel["truth"]["pos_m_z"], 2.0) and assert_allclose(tel["control"]["ref_pos_m_z"], 5.0)
     assert_allclose(tel["truth"]["time_usec"], [0, 1e4, 2e4, 3e4, 4e4]) and tel["complete"] is False
+
+
+def _circle_runs(controllers, n=9000):
+    """Telemetry of the paper's circle flown with a small lag per controller (X = 5 sin(2 pi t / 30): a peak at
+    82.5 s, in the top panel's upper right corner)."""
+    runs = {}
+    t = np.arange(n) * 0.01
+    for j, c in enumerate(controllers):
+        truth, control = _synthetic(n, 5.0)
+        lag = 0.2 * (j + 1)
+        for arr, idx, col, dt in ((truth, telemetry.TRUTH_INDEX, "pos_m", lag),
+                                  (control, telemetry.CONTROL_INDEX, "ref_pos_m", 0.0)):
+            arr[:, idx[f"{col}_x"]] = 5.0 * np.sin(2 * np.pi * (t - dt) / 30.0)
+            arr[:, idx[f"{col}_y"]] = 5.0 * np.cos(2 * np.pi * (t - dt) / 30.0)
+        runs[c] = (truth, control)
+    return runs
+
+
+def test_legends_cover_no_curve_and_the_3d_panel_draws_the_reference_on_top(tmp_path, monkeypatch):
+    """The position figure's legend sits where no curve is (inside, it hid the X curves' peaks); the 3-D view of
+    the trajectory draws the reference, over the curves (it was drawn under them, and hidden)."""
+    figs, real = {}, plots.save
+
+    def keep(fig, path, tight=False, **kw):
+        if tight:
+            fig.tight_layout()
+        fig.canvas.draw()  # laid out as saved, with the renderer it was drawn with (closing drops the canvas)
+        figs[path.stem] = fig, fig.canvas.get_renderer()
+        return real(fig, path, tight, **kw)
+
+    monkeypatch.setattr(plots, "save", keep)
+    runs = _circle_runs(("stc", "l1-nftstc"))
+    plots.figures(runs, tmp_path, "circle")
+    for name in ("circle_position", "circle_thrust", "circle_rotors", "circle_attitude"):
+        fig, renderer = figs[name]
+        legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+        assert legends, name
+        for legend in legends:
+            box = legend.get_window_extent(renderer)
+            for ax in fig.axes:
+                for line in ax.get_lines():
+                    x, y = ax.transData.transform(np.asarray(line.get_xydata(), dtype=float)).T
+                    covered = (x >= box.x0) & (x <= box.x1) & (y >= box.y0) & (y <= box.y1)
+                    assert not covered.any(), f"{name}: the legend covers {covered.sum()} points of a curve"
+    ax3 = next(ax for ax in figs["circle_trajectory"][0].axes if ax.name == "3d")
+    refs = [ln for ln in ax3.get_lines() if ln.get_label() == "reference"]
+    assert len(refs) == 1
+    ci = telemetry.CONTROL_INDEX
+    control = runs["stc"][1]
+    for got, col in zip(refs[0].get_data_3d(), ("x", "y", "z")):
+        np.testing.assert_array_equal(got, control[:, ci[f"ref_pos_m_{col}"]])
+    others = [ln.get_zorder() for ln in ax3.get_lines() if ln is not refs[0]]
+    assert ax3.computed_zorder is False and refs[0].get_zorder() > max(others)  # drawn over the curves
