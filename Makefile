@@ -17,7 +17,9 @@ LATEST := .venv-latest
 $(STAMP): pyproject.toml $(LOCK)
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q -c $(LOCK) pip setuptools wheel
-	$(BIN)/pip install -q -c $(LOCK) --no-build-isolation -e '.[test]'
+	# setuptools says "Editable installation." on every editable install (information only, as a warning): not shown
+	PYTHONWARNINGS="ignore:Editable installation:UserWarning" $(BIN)/pip install -q -c $(LOCK) --no-build-isolation \
+		-e '.[test]'
 	# MAVProxy's console for the README's MAVProxy line (tests/test_readme.py); without its dependencies, which
 	# would bring OpenCV, VTK and wxPython for modules we do not load (pyserial and defusedxml: the test extra)
 	$(BIN)/pip install -q -c $(LOCK) --no-deps MAVProxy

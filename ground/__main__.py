@@ -7,6 +7,8 @@
     l1quad-ground fence upload FILE        # only the fence of FILE
     l1quad-ground arm | disarm [--force] | start | land | rtl | takeoff [--alt M]
     l1quad-ground params get [NAME ...] | params set NAME VALUE
+    l1quad-ground mode NAME                # hold, mission, takeoff, land, return, position, ... (PX4's modes)
+    l1quad-ground goto LAT LON ALT         # fly there and hold (DO_REPOSITION); ALT above home (--amsl: AMSL)
     l1quad-ground watch [--seconds S]      # a live status line; it is also the ground station the vehicle's
                                            # data-link failsafe watches (NAV_DLL_ACT)
 
@@ -32,7 +34,7 @@ _deps.require("l1quad-ground", ("pymavlink",))  # before the imports below need 
 from l1quad import signing
 from l1quad.mav import FORCE_DISARM, MAV
 from l1quad.mission import FENCE, MISSION, RALLY, command_name
-from . import planfile
+from . import flycmds, planfile
 from .mavclient import MavClient, MavError, ParamRefused, ParamUnknown
 from .watch import watch
 
@@ -203,25 +205,36 @@ def parse_value(name: str, text: str):
     return v
 
 
+def _no_such(name: str, metas) -> str:
+    """The vehicle has no parameter `name`: the sentence, with the close names of this vehicle's table."""
+    import difflib
+    close = difflib.get_close_matches(name.upper(), list(metas), n=3)
+    hint = f"; did you mean {', '.join(close)}?" if close else " (`params get` lists them all)"
+    return f"the vehicle has no parameter {name}{hint}"
+
+
 def cmd_params(args) -> int:
     value = parse_value(args.name, args.value) if args.action == "set" else None
     metas = _labels()
     with client(args) as c:
         try:
             if args.action == "get":
-                if args.names:
+                if args.names:  # each name answered: the values found, one line for each name the vehicle lacks
+                    missing = 0
                     for n in args.names:
-                        print(f"{n} = {format_value(n, c.param_get(n), metas)}")
+                        try:
+                            print(f"{n} = {format_value(n, c.param_get(n), metas)}", flush=True)
+                        except ParamUnknown as exc:
+                            print(f"l1quad-ground: error: {_no_such(exc.name, metas)}", file=sys.stderr, flush=True)
+                            missing += 1
+                    return 1 if missing else 0
                 else:
                     for n, v in sorted(c.params_list().items()):
                         print(f"{n:16s} = {format_value(n, v, metas)}")
                 return 0
             print(f"{args.name} = {format_value(args.name, c.param_set(args.name, value), metas)}")
         except ParamUnknown as exc:
-            import difflib
-            close = difflib.get_close_matches(exc.name.upper(), list(metas), n=3)
-            hint = f"; did you mean {', '.join(close)}?" if close else " (`params get` lists them all)"
-            print(f"l1quad-ground: error: the vehicle has no parameter {exc.name}{hint}", file=sys.stderr)
+            print(f"l1quad-ground: error: {_no_such(exc.name, metas)}", file=sys.stderr)
             return 1
         except ParamRefused as exc:
             stays = f"; {exc.name} stays {format_value(exc.name, exc.value, metas)}" if exc.value is not None else ""
@@ -272,6 +285,7 @@ def build_parser():
     t = sub.add_parser("takeoff", help="take off over home and hold")
     t.add_argument("--alt", type=float, default=2.5, metavar="M", help="metres above home (default 2.5)")
     t.set_defaults(func=cmd_simple)
+    flycmds.add_parsers(sub, client=client, result=_result, usage_error=UsageError)
     pr = sub.add_parser("params", help="get or set parameters")
     pr.add_argument("action", choices=("get", "set"), help="get [NAME ...] (all without a name) or set NAME VALUE")
     pr.add_argument("names", nargs="*", metavar="NAME|VALUE", help="parameter names; for set: NAME VALUE")

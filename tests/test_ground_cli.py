@@ -92,6 +92,77 @@ def test_watch_names_the_mode_from_its_first_line():
     assert out.getvalue().splitlines()[0].split()[:2] == ["disarmed", "Hold"], out.getvalue()
 
 
+class _ScriptedVehicle:
+    """A client whose vehicle heartbeats while `up(t)` on a fake clock that each receive advances by its timeout
+    (what a silent socket costs), and streams a position in between."""
+
+    def __init__(self, up):
+        from types import SimpleNamespace as N
+        self.t = 0.0
+        self.up = up
+        self.target_component = 1
+        self.statustexts = []
+        self.last_heartbeat = self._hb()
+        self._pos = N(x=1.0, y=2.0, z=-3.0, vx=0.0, vy=0.0, get_type=lambda: "LOCAL_POSITION_NED",
+                      get_srcComponent=lambda: 1)
+        self._next_hb = 0.0
+
+    @staticmethod
+    def _hb():
+        from types import SimpleNamespace as N
+        return N(base_mode=0, custom_mode=(4 << 16) | (3 << 24), get_type=lambda: "HEARTBEAT",
+                 get_srcComponent=lambda: 1)
+
+    def clock(self):
+        return self.t
+
+    def recv_match(self, types, timeout):
+        if self.up(self.t) and self.t >= self._next_hb:  # 1 Hz, as the vehicle streams it
+            self._next_hb = self.t + 1.0
+            self.t += 0.01
+            return self._hb()
+        if self.up(self.t):
+            self.t += 0.1
+            return self._pos
+        self.t += timeout  # nothing came: the whole timeout passed
+        return None
+
+
+class _Stamped:
+    """An output that remembers the fake time of each line written."""
+
+    def __init__(self, clock):
+        self.clock, self.lines = clock, []
+
+    def isatty(self):
+        return False
+
+    def write(self, text):
+        self.lines += [(self.clock(), x) for x in text.splitlines() if x]
+
+    def flush(self):
+        pass
+
+
+def test_watch_says_link_lost_after_qgcs_timeout_and_regained_when_the_heartbeat_returns():
+    from ground.watch import LINK_LOST_S, watch
+    gone, back = 2.0, 9.0  # the vehicle is silent from 2 s to 9 s
+    vehicle = _ScriptedVehicle(lambda t: not gone <= t < back)
+    out = _Stamped(vehicle.clock)
+    assert watch(vehicle, 12.0, out, clock=vehicle.clock) == 0
+    texts = [x for _, x in out.lines]
+    lost = [t for t, x in out.lines if x.startswith("[link lost")]
+    regained = [(t, x) for t, x in out.lines if x.startswith("[link regained")]
+    assert texts.count(f"[link lost: no HEARTBEAT from the vehicle for {LINK_LOST_S:g} s]") == 1, texts
+    last_hb = 1.0  # the last heartbeat before the silence (1 Hz from t = 0)
+    assert last_hb + LINK_LOST_S < lost[0] <= last_hb + LINK_LOST_S + 0.5 + 1e-9  # within one receive timeout
+    assert len(regained) == 1 and back <= regained[0][0] < back + 0.1, regained
+    assert "regained after 8.0 s" in regained[0][1]  # since the last heartbeat at 1 s
+    status = [t for t, x in out.lines if x.startswith("disarmed")]
+    assert status and not any(lost[0] < t < regained[0][0] for t in status)  # no stale status line while lost
+    assert any(t > regained[0][0] for t in status)  # and the line again once the link is back
+
+
 def test_params_mistakes_get_one_line(sitl):
     port, _ = sitl
     line = one_line_error(ground(port, "params", "set", "TR_SL", "abc"), 2)
@@ -257,6 +328,41 @@ def test_a_misspelt_parameter_gets_the_close_names(capsys, monkeypatch):
     assert cli.main(["params", "set", "TR_SLL", "1"]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no parameter TR_SLL; did you mean TR_SL" in err
+
+
+def test_params_get_names_each_missing_parameter_and_prints_the_found_ones(capsys, monkeypatch):
+    from ground import __main__ as cli
+    from ground.maverrors import ParamUnknown
+    table = {"CTRL_TS": 0.01, "MPC_XY_CRUISE": 5.0}
+
+    class Vehicle:
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *a):
+            pass
+
+        def param_get(self, name):
+            if name not in table:
+                raise ParamUnknown(f"the vehicle has no parameter {name}", name)
+            return table[name]
+
+    monkeypatch.setattr(cli, "client", lambda args, keepalive=False: Vehicle())
+    assert cli.main(["params", "get", "NOPE", "CTRL_TS", "TR_SLL", "MPC_XY_CRUISE"]) == 1
+    out, err = capsys.readouterr()
+    assert out.splitlines() == ["CTRL_TS = 0.01 s", "MPC_XY_CRUISE = 5.0 m/s"]
+    lines = err.splitlines()
+    assert len(lines) == 2 and "no parameter NOPE" in lines[0] and "no parameter TR_SLL; did you mean TR_SL" in lines[1]
+    assert cli.main(["params", "get", "CTRL_TS"]) == 0 and capsys.readouterr().err == ""
+
+
+def test_params_get_of_a_missing_name_against_the_vehicle(sitl):
+    port, _ = sitl
+    r = ground(port, "params", "get", "CTRL_TS", "NOPE_A", "MIS_TIMED", "NOPE_B")
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert [x.split(" = ")[0] for x in r.stdout.splitlines()] == ["CTRL_TS", "MIS_TIMED"], r.stdout
+    errors = r.stderr.splitlines()
+    assert len(errors) == 2 and "no parameter NOPE_A" in errors[0] and "no parameter NOPE_B" in errors[1], r.stderr
 
 
 def test_out_of_range_port_and_unwritable_run_folder_are_one_line_errors():
