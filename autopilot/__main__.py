@@ -18,7 +18,8 @@ from l1quad.config import ConfigError, build
 from l1quad.mav import SIGNING_UNSIGNED_OK, SYSTEM_ID
 from l1quad.faults import FaultsConfig, seed_of
 from .flight import Autopilot
-from .gcs import GcsServer, parse_udp
+from .gcs import GcsServer
+from .gcslink import parse_gcs
 from .groundphase import AIRBORNE_START, with_params
 from .paramserver import apply_startup_params, startup_params
 from l1quad.transport import parse_address
@@ -54,8 +55,9 @@ def parse_args(argv=None):
     p.add_argument("--controller", choices=CONTROLLERS, help="control law (default l1-nftstc)")
     p.add_argument("--config", help="resolved scenario (.json) or TOML with an [autopilot] table")
     p.add_argument("--arm", action="store_true", help="armed from the first step, flying the built-in circle")
-    p.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
-                   help="stream to a ground station there and answer it (repeatable), e.g. udp:127.0.0.1:14550")
+    p.add_argument("--gcs", action="append", default=[], metavar="udp:[LOCAL@]HOST:PORT",
+                   help="stream to a ground station there and answer it (repeatable), e.g. udp:127.0.0.1:14550; "
+                        "from local port LOCAL with udp:18570@127.0.0.1:14550 (default: a free port)")
     p.add_argument("--start-gate", action="store_true",
                    help="answer the simulator's first sensor message only once a ground station started a mode")
     p.add_argument("--home", help="home LAT,LON,ALT (default: PX4 SITL's home in Zurich)")
@@ -98,7 +100,8 @@ def _main(args) -> int:
         home = parse_home(args.home) if args.home else tuple(data.get("sim", {}).get("home", geo.DEFAULT_HOME))
         if not 1 <= args.system_id <= 254:
             raise ConfigError(f"--system-id {args.system_id}: a vehicle's MAVLink system id is 1-254")
-        remotes = [parse_udp(g, 14550) for g in args.gcs]
+        links = [parse_gcs(g, 14550) for g in args.gcs]
+        remotes, local_ports = [r for r, _ in links], [p for _, p in links]
         parse_address(args.sim)  # a bad --sim is a usage error now, not a traceback later
         sign = None
         if args.signing_key:
@@ -124,7 +127,8 @@ def _main(args) -> int:
     try:
         if remotes:
             gcs = GcsServer(remotes, autopilot, signing=sign, faults=faults.gcs_link, seed=seed_of(data),
-                            on_capture=lambda ev: [p(ev) for p in camera_events], system_id=args.system_id)
+                            on_capture=lambda ev: [p(ev) for p in camera_events], system_id=args.system_id,
+                            local_ports=local_ports)
             try:
                 apply_startup_params(gcs.params, start_params)
             except ConfigError as exc:

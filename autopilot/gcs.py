@@ -93,19 +93,21 @@ class GcsServer:
 
     def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME,
                  failsafes: Failsafes | None = None, signing=None, faults=None, seed: int = 1, on_capture=None,
-                 system_id: int = SYSTEM_ID):
+                 system_id: int = SYSTEM_ID, local_ports=()):
         """`core`: the `autopilot.flight.Autopilot` (vehicle 0) whose parameters, commander and failsafes the
         links serve; `faults`: an `l1quad.netem.LinkFaults` for every link (link i draws from stream gcs_link.i);
         `on_capture(event)`: called with `autopilot.camera.capture_event` of every picture (the Zenoh publisher);
-        `system_id`: the vehicle's MAVLink system id (PX4's MAV_SYS_ID; `l1quad sitl --instance N` gives N + 1)."""
+        `system_id`: the vehicle's MAVLink system id (PX4's MAV_SYS_ID; `l1quad sitl --instance N` gives N + 1);
+        `local_ports`: link i sends from 127.0.0.1:local_ports[i] (None or absent: a free port)."""
         self.system_id = system_id
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.failsafes = failsafes if failsafes is not None else core.failsafes
         self.last_gcs_heartbeat = None  # monotonic time of the last HEARTBEAT heard from a ground station
         self.armed_at = None  # monotonic time of the arming of this flight
         self.signing = signing
-        self.links = [GcsLink(r, signing=signing, link_id=i, faults=faults, seed=seed, name=f"gcs_link.{i}",
-                              system_id=system_id)
+        ports = list(local_ports) + [None] * len(remotes)
+        self.links = [GcsLink(r, ("127.0.0.1", ports[i] or 0), signing=signing, link_id=i, faults=faults, seed=seed,
+                              name=f"gcs_link.{i}", system_id=system_id)
                       for i, r in enumerate(remotes)]
         self.core = core
         self.commander = commander if commander is not None else core.commander

@@ -1,5 +1,6 @@
 """One ground-station link of the autopilot: a UDP socket on 127.0.0.1 that streams to a configured remote
-(QGroundControl's 14550, an API client's 14540) and answers every peer heard from.
+(QGroundControl's 14550, an API client's 14540) and answers every peer heard from. Its local port is free unless
+given (`parse_gcs`: PX4 SITL sends from 18570 + N to 14550 and from 14580 + N to 14540 + N).
 
 MAVLink 2 through `l1quad.mav.Endpoint` (one per link and component: the autopilot's and the camera's share the
 socket). Optional link faults (`l1quad.netem.DatagramLink`, on the wall clock) and signing (`l1quad.signing`,
@@ -19,6 +20,22 @@ _ANC_SIZE = socket.CMSG_SPACE(4)
 REFUSAL_TEXTS = {"unsigned_refused": "unsigned message refused: signing is enabled",
                  "bad_signature": "badly signed message refused: wrong signing key?",
                  "replayed": "replayed message refused: old signing timestamp"}
+
+
+def parse_gcs(spec: str, default_port: int = 14550):
+    """A ground-station link: 'udp:HOST:PORT' (from a free local port) or 'udp:LOCAL@HOST:PORT' (from local port
+    LOCAL, as PX4's `mavlink start -u LOCAL -o PORT` and MAVROS's `udp://:LOCAL@HOST:PORT`) -> ((host, port), local
+    port or None); ValueError naming what to fix."""
+    body = spec[4:] if spec.startswith("udp:") else spec
+    local = None
+    if "@" in body:
+        head, body = body.split("@", 1)
+        head = head.rsplit(":", 1)[-1]  # 'udp::18570@...' (MAVROS's empty bind host) reads the same
+        if not head.isdigit() or not 0 < int(head) < 65536:
+            raise ValueError(f"bad ground-station address {spec!r}: the local port before '@' must be 1..65535, "
+                             "e.g. udp:18570@127.0.0.1:14550")
+        local = int(head)
+    return parse_udp(body, default_port), local
 
 
 def parse_udp(spec: str, default_port: int):
@@ -48,7 +65,12 @@ class GcsLink:
     def __init__(self, remote, bind=("127.0.0.1", 0), signing=None, link_id: int = 0, faults=None, seed: int = 1,
                  name: str = "gcs_link", system_id: int = SYSTEM_ID):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(bind)
+        try:
+            self.sock.bind(bind)
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(f"udp {bind[0]}:{bind[1]}: {exc.strerror or exc} (another vehicle with the same "
+                          "--instance, or PX4 SITL?)") from None
         self.sock.setblocking(False)
         try:  # the kernel's count of datagrams dropped for a full receive buffer, with each datagram (Linux)
             self.sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)

@@ -1,12 +1,14 @@
 """`l1quad sitl`: the simulator and the autopilot for ground stations, as PX4's `make px4_sitl` is.
 
 The vehicle starts disarmed on the ground at home, in real time (`--speed X` for faster), and waits for ground
-stations until Ctrl-C: it streams to QGroundControl on udp 127.0.0.1:14550 and to an API client (MAVSDK) on
-udp 127.0.0.1:14540, and answers whoever talks to it there. Telemetry is on Zenoh at tcp/127.0.0.1:7447 (the
-simulator listens there as a Zenoh router: any subscriber connected there, peer or client, gets every key).
-`--instance N` runs a further vehicle beside the first, as PX4 SITL's `-i N`: MAVLink system id N + 1 and every
-port offset by N (`Instance`). `--signing-key FILE` turns MAVLink 2 signing on for the ground-station links (the
-autopilot gets the file's path, never the key; see `l1quad.signing`).
+stations until Ctrl-C: it streams to QGroundControl on udp 127.0.0.1:14550 (from local port 18570) and to an
+API client (MAVSDK) on udp 127.0.0.1:14540 (from 14580), and answers whoever talks to it. Telemetry is on Zenoh at
+tcp/127.0.0.1:7447 (the simulator listens there as a Zenoh router: any subscriber connected there, peer or client,
+gets every key). `--instance N` runs a further vehicle beside the first, as PX4 SITL's `-i N`: MAVLink system id
+N + 1, its stream to 14550 too (from 18570 + N: one ground station sees every vehicle, by system id), its API
+port 14540 + N, the simulator link and the Zenoh router offset by N (`Instance`). `--signing-key FILE` turns
+MAVLink 2 signing on for the ground-station links (the autopilot gets the file's path, never the key; see
+`l1quad.signing`).
 """
 from __future__ import annotations
 
@@ -31,16 +33,16 @@ from .run import describe_exit, stop_processes
 from .scenario import apply_sets
 
 SET_TABLES = ("sim", "faults")
-MAX_INSTANCE = 9  # 14540 + 10 would be instance 0's ground-station port
+MAX_INSTANCE = 9  # 14540 + 10 would be the ground-station port 14550 (PX4 falls back to 14549 there)
 
 
 @dataclass(frozen=True)
 class Instance:
-    """The identity and ports of vehicle number `n` (PX4 SITL's instance: `px4 -i N`): system id N + 1, and every
-    port offset by N from instance 0's (the simulator link 4560, the ground stations 14550 and the API 14540 (PX4
-    sends every instance's GCS stream to 14550 and tells them apart by system id; here each vehicle has its own
-    ports, so one `l1quad-ground --listen 14550+N` talks to one vehicle), the Zenoh router 7447); its Zenoh key
-    space is `l1quad/v<N+1>/...`."""
+    """The identity and ports of vehicle number `n` (PX4 SITL's instance: `px4 -i N`, its px4-rc.mavlink): system id
+    N + 1; the simulator link 4560 + N and the Zenoh router 7447 + N; the ground-station stream to udp 14550 from
+    local port 18570 + N for every N (QGroundControl, MAVProxy and `l1quad-ground` tell the vehicles apart by
+    system id: `l1quad-ground --system N + 1`), the API link to 14540 + N from local port 14580 + N (MAVSDK,
+    one port per vehicle); its Zenoh key space is `l1quad/v<N+1>/...`."""
     n: int = 0
 
     @property
@@ -53,7 +55,8 @@ class Instance:
 
     @property
     def gcs(self) -> list:
-        return [f"udp:127.0.0.1:{14550 + self.n}", f"udp:127.0.0.1:{14540 + self.n}"]
+        """The `--gcs` links, `udp:LOCAL@HOST:PORT` (autopilot.gcslink.parse_gcs)."""
+        return [f"udp:{18570 + self.n}@127.0.0.1:14550", f"udp:{14580 + self.n}@127.0.0.1:{14540 + self.n}"]
 
     @property
     def zenoh_port(self) -> int:
@@ -120,6 +123,30 @@ def tcp_port_in_use(port: int, host: str = "127.0.0.1") -> bool:
     return False
 
 
+def udp_port_in_use(port: int, host: str = "127.0.0.1") -> bool:
+    """True when a UDP socket is bound to HOST:PORT."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return True
+    return False
+
+
+def _local_gcs_ports(specs) -> list:
+    """The local ports the `--gcs` links send from (those that name one)."""
+    from autopilot.gcslink import parse_gcs
+    out = []
+    for spec in specs:
+        try:
+            local = parse_gcs(spec)[1]
+        except ValueError as exc:
+            raise ConfigError(f"--gcs {spec!r}: {exc}") from None
+        if local is not None:
+            out.append(local)
+    return out
+
+
 def _check(args) -> tuple:
     """Validate the command line before anything starts: (home, process configuration); ConfigError otherwise."""
     home = geo.DEFAULT_HOME
@@ -147,10 +174,13 @@ def _check(args) -> tuple:
     busy = [f"tcp 127.0.0.1:{port} ({what})" for port, what in ((args.zenoh_port, "Zenoh"),
                                                                (args.sim_port, "simulator link")) if
             tcp_port_in_use(port)]
+    busy += [f"udp 127.0.0.1:{port} (ground-station link)" for port in _local_gcs_ports(args.gcs)
+             if udp_port_in_use(port)]
     if busy:
         nxt = args.instance + 1
         raise ConfigError(f"{' and '.join(busy)} in use: is another l1quad sitl running? Stop it, or fly a second "
-                          f"vehicle beside it with --instance {nxt} (system id {nxt + 1}, every port + {nxt})")
+                          f"vehicle beside it with --instance {nxt} (system id {nxt + 1}, its ports + {nxt}; it "
+                          "streams to udp 14550 too)")
     return home, with_sets(sitl_config(args.model, home), args.set)
 
 
@@ -229,22 +259,24 @@ def add_parser(sub) -> None:
     s = sub.add_parser("sitl", help="run the vehicle for ground stations (QGroundControl, MAVSDK, MAVProxy)",
                        description="Run the simulated vehicle and its autopilot for ground stations, as PX4's "
                        "`make px4_sitl`: disarmed on the ground at home, in real time, until Ctrl-C. It streams "
-                       "MAVLink to udp 127.0.0.1:14550 (QGroundControl, MAVProxy, l1quad-ground) and 14540 "
-                       "(MAVSDK) and answers there; telemetry on Zenoh at tcp/127.0.0.1:7447.")
+                       "MAVLink to udp 127.0.0.1:14550 (QGroundControl, MAVProxy, l1quad-ground; every --instance "
+                       "there, by system id) and 14540+N (MAVSDK) and answers whoever talks to it; telemetry on "
+                       "Zenoh at tcp/127.0.0.1:7447+N.")
     s.add_argument("--speed", type=float, default=1.0, help="real-time factor, > 0 (default 1)")
     s.add_argument("--controller", default="l1-nftstc", choices=CONTROLLERS,
                    help="control law (default l1-nftstc; the CTRL_LAW parameter)")
     s.add_argument("--instance", type=int, default=0, metavar="N",
                    help=f"vehicle number 0-{MAX_INSTANCE}, as PX4 SITL's -i N: system id N+1, simulator port "
-                        "4560+N, ground stations udp 14550+N and 14540+N, Zenoh 7447+N, keys l1quad/vN+1 "
-                        "(default 0)")
+                        "4560+N, ground stations udp 14550 (from 18570+N) and 14540+N (from 14580+N), Zenoh "
+                        "7447+N, keys l1quad/vN+1 (default 0)")
     s.add_argument("--vehicle", help="vehicle TOML (default: the paper's Table 1)")
     s.add_argument("--model", default="rigid-body", choices=("paper", "rigid-body"),
                    help="plant (default rigid-body: the higher-fidelity model for free flight)")
     s.add_argument("--home", metavar="LAT,LON,ALT", help="home in degrees and metres AMSL "
                    "(default 47.397742,8.545594,488: PX4 SITL's)")
-    s.add_argument("--gcs", action="append", default=None, metavar="udp:HOST:PORT",
-                   help="ground-station links, repeatable (default udp:127.0.0.1:14550+N and udp:127.0.0.1:14540+N)")
+    s.add_argument("--gcs", action="append", default=None, metavar="udp:[LOCAL@]HOST:PORT",
+                   help="ground-station links, repeatable, replacing the default udp:18570+N@127.0.0.1:14550 and "
+                        "udp:14580+N@127.0.0.1:14540+N (LOCAL@: the local port to send from; default a free one)")
     s.add_argument("--free-running", action="store_true",
                    help="real time without lockstep (the simulator does not wait for the autopilot)")
     s.add_argument("--respawn", action="store_true",
