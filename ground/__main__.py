@@ -12,8 +12,9 @@
 
 By default it listens on udp 127.0.0.1:14550 as QGroundControl does (the vehicle streams there); `--listen PORT`
 picks another port (14540 is the API port of `l1quad sitl`: use it while `watch` or QGroundControl holds 14550),
-`--connect HOST:PORT` sends to a vehicle that listens. `--signing-key FILE` signs what it sends with the key in FILE
-(as `l1quad sitl --signing-key FILE`).
+`--connect HOST:PORT` sends to a vehicle that listens. Where several vehicles heartbeat on the port (every
+`l1quad sitl --instance N` streams to 14550, as PX4 SITL's instances do), `--system N` picks one by system id.
+`--signing-key FILE` signs what it sends with the key in FILE (as `l1quad sitl --signing-key FILE`).
 
 A one-shot command (all but `watch`) is not a ground-station link: it sends no GCS HEARTBEAT, so the vehicle's
 data-link-loss failsafe does not fire between commands typed one after another. Keep `watch` running in a
@@ -52,16 +53,29 @@ def parse_connect(spec: str) -> tuple[str, int]:
 
 def client(args, keepalive: bool = False) -> MavClient:
     key = signing.load_key(args.signing_key) if args.signing_key else None
+    kw = dict(signing_key=key, keepalive=keepalive, target_system=args.system)
     if args.connect:
-        c = MavClient(local=None, remote=parse_connect(args.connect), signing_key=key, keepalive=keepalive)
+        c = MavClient(local=None, remote=parse_connect(args.connect), **kw)
     else:
-        c = MavClient(local=("127.0.0.1", args.listen), signing_key=key, keepalive=keepalive)
+        c = MavClient(local=("127.0.0.1", args.listen), **kw)
     try:
         c.wait_heartbeat(args.timeout)
+        if args.system is None and not args.connect:
+            _one_vehicle(c)
     except BaseException:
         c.close()
         raise
     return c
+
+
+def _one_vehicle(c: MavClient) -> None:
+    """Several vehicles heartbeat on our port (PX4 SITL's and `l1quad sitl`'s instances all send to 14550): which
+    one is for --system to say (UsageError listing them), as a QGroundControl user picks one."""
+    ids = c.vehicles()
+    if len(ids) > 1:
+        host, port = c.local_address
+        raise UsageError(f"{len(ids)} vehicles heartbeat on udp {host}:{port}, system ids "
+                         f"{', '.join(map(str, ids))}: pick one with --system N")
 
 
 def _result(name, res, texts=()):
@@ -232,6 +246,8 @@ def cmd_params(args) -> int:
 
 def cmd_watch(args) -> int:
     with client(args, keepalive=True) as c:
+        host, port = c.vehicle_address
+        print(f"l1quad-ground: watching system {c.target_system} (udp {host}:{port})", file=sys.stderr)
         return watch(c, args.seconds, sys.stdout)
 
 
@@ -243,6 +259,9 @@ def build_parser():
                         "port of `l1quad sitl`, 14550+N that of its --instance N)")
     p.add_argument("--connect", metavar="HOST:PORT",
                    help="send to a vehicle that listens at HOST:PORT instead of listening for one")
+    p.add_argument("--system", type=int, metavar="N",
+                   help="the vehicle with MAVLink system id N, where several heartbeat on the port (`l1quad sitl "
+                        "--instance N-1`; default: the only one)")
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the vehicle's heartbeat (default 5)")
     p.add_argument("--signing-key", metavar="FILE",
                    help="sign with the MAVLink 2 key in FILE (64 hex characters or a passphrase)")
@@ -287,6 +306,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if not 0 <= args.listen < 65536:
         print(f"l1quad-ground: error: --listen {args.listen}: a UDP port is in 1..65535", file=sys.stderr)
+        return 2
+    if args.system is not None and not 1 <= args.system <= 254:
+        print(f"l1quad-ground: error: --system {args.system}: a vehicle's system id is 1..254", file=sys.stderr)
         return 2
     if getattr(args, "func", None) is cmd_mission and args.action == "upload" and not args.file:
         print("l1quad-ground: error: upload needs a FILE (.plan or .toml)", file=sys.stderr)

@@ -1,7 +1,9 @@
 """The ground side of our MAVLink link: a small, blocking GCS client over UDP (loopback by default).
 
-`MavClient()` listens on udp 127.0.0.1:14550 like QGroundControl and talks to whatever vehicle heartbeats there
-(`wait_heartbeat` learns its address from the datagram source); `MavClient(local=None, remote=(host, port))`
+`MavClient()` listens on udp 127.0.0.1:14550 like QGroundControl and talks to the first vehicle that heartbeats
+there, or to system `target_system` where several do (PX4 SITL's instances, `l1quad sitl --instance N`, all send
+to 14550): `wait_heartbeat` learns its address from the datagram source, `vehicles()` lists the system ids heard;
+`MavClient(local=None, remote=(host, port))`
 sends to a vehicle that listens, like MAVSDK's udpout (heartbeats go out while waiting, so the vehicle learns us).
 It speaks MAVLink 2 through `l1quad.mav.Endpoint(GCS_SYSTEM_ID, 190)` and, once a vehicle is known, sends a GCS
 HEARTBEAT every second from inside every wait, so a vehicle's GCS-loss failsafe never fires because we block.
@@ -40,6 +42,9 @@ __all__ = ["MavClient", "MavError", "MavTimeout", "MissionError", "NoVehicle", "
 GCS_COMPONENT = MAV.MAV_COMP_ID_MISSIONPLANNER  # 190, as QGroundControl
 API_PORT = 14540  # the second ground-station port of `l1quad sitl` (PX4 SITL's API/offboard port)
 PARAM_RETRY_S = 1.0
+# Listening this long (from the socket's opening) hears every vehicle on the port: each streams its attitude and
+# position at 10 Hz or more (ours: ATTITUDE, LOCAL_POSITION_NED; PX4's GCS link: 50 Hz), so 5 periods at least.
+DISCOVERY_S = 0.5
 REAL32, INT32 = MAV.MAV_PARAM_TYPE_REAL32, MAV.MAV_PARAM_TYPE_INT32
 
 
@@ -62,17 +67,21 @@ class MavClient(MissionTransfers):
     def __init__(self, local: tuple | None = ("127.0.0.1", 14550), remote: tuple | None = None, *,
                  system_id: int = GCS_SYSTEM_ID, component_id: int = GCS_COMPONENT,
                  target_component: int = AUTOPILOT_COMPONENT, heartbeat_period_s: float = 1.0,
-                 signing_key: bytes | None = None, link_id: int = 0, keepalive: bool = True):
+                 signing_key: bytes | None = None, link_id: int = 0, keepalive: bool = True,
+                 target_system: int | None = None):
         """`keepalive`: send a GCS HEARTBEAT every `heartbeat_period_s` (a ground station whose loss the vehicle's
         data-link failsafe watches); False for a one-shot command, which is no link to lose: it then sends PING
-        requests (not HEARTBEATs) while it waits for a listening vehicle to learn its address."""
+        requests (not HEARTBEATs) while it waits for a listening vehicle to learn its address. `target_system`: the
+        vehicle to talk to (default: the first one heard)."""
         if local is None and remote is None:
             raise ValueError("give local=(host, port) to listen or remote=(host, port) to send to")
         self.ep = Endpoint(system_id, component_id)
         if signing_key is not None:
             self.ep.attach_signing(Signing(signing_key, allow_unsigned=SIGNING_UNSIGNED_OK), link_id)
         self.system_id, self.component_id = system_id, component_id
-        self.target_system: int | None = None
+        self.target_system: int | None = target_system
+        self.wanted_system = target_system
+        self.systems: dict[int, tuple] = {}  # system id -> address of every vehicle heard (its autopilot's messages)
         self.target_component = target_component
         self.last_heartbeat = None
         self.heartbeat_period_s = heartbeat_period_s
@@ -95,6 +104,7 @@ class MavClient(MissionTransfers):
                     f"--listen {API_PORT} (the vehicle streams there too) or stop it") if self.local[1] else ""
             raise MavError(f"cannot listen on {_fmt(self.local)}: {exc.strerror or exc}{hint}") from None
         self.sock.setblocking(False)
+        self.opened = time.monotonic()
         self._inbox: collections.deque = collections.deque(maxlen=20000)
         self.statustexts: collections.deque = collections.deque(maxlen=200)  # (monotonic time, severity, text)
         self._assembler = StatusTextAssembler()
@@ -154,6 +164,9 @@ class MavClient(MissionTransfers):
         src = msg.get_srcSystem()
         if src == self.system_id and msg.get_srcComponent() == self.component_id:
             return False
+        if msg.get_srcComponent() == self.target_component and \
+                not (msg.get_type() == "HEARTBEAT" and msg.type == MAV.MAV_TYPE_GCS):
+            self.systems.setdefault(src, addr)  # a vehicle on this port, whichever we talk to
         if msg.get_type() == "HEARTBEAT" and msg.type != MAV.MAV_TYPE_GCS \
                 and msg.get_srcComponent() == self.target_component \
                 and (self.target_system is None or src == self.target_system):
@@ -239,7 +252,22 @@ class MavClient(MissionTransfers):
             if time.monotonic() >= end:
                 where = (f"no vehicle answered from {_fmt(self.remote)}" if self.remote is not None
                          else f"no vehicle heard on {_fmt(self.local_address)}")
+                others = sorted(set(self.systems) - {self.wanted_system})
+                if self.wanted_system is not None:
+                    where = where.replace("no vehicle", f"no vehicle of system id {self.wanted_system}")
+                    if others:
+                        raise NoVehicle(f"{where} within {timeout:g} s; heard system id"
+                                        f"{'s' if len(others) > 1 else ''} {', '.join(map(str, others))}")
                 raise NoVehicle(f"{where} within {timeout:g} s: {self._why_unheard()}")
+
+    def vehicles(self, settle_s: float = DISCOVERY_S) -> list[int]:
+        """The system ids of the vehicles heard on our port, sorted, after listening at least `settle_s` since the
+        socket opened (`DISCOVERY_S`: long enough to hear every vehicle that streams). What the chosen vehicle sent
+        meanwhile stays queued for the next `recv_match`."""
+        end = self.opened + settle_s
+        while (left := end - time.monotonic()) > 0:
+            self._pump(left)
+        return sorted(self.systems)
 
     def _why_unheard(self) -> str:
         """The likely reason no heartbeat got through, signing first (what was refused says it)."""

@@ -212,28 +212,34 @@ def test_long_commands_parse_as_printed(cmd):
 # ---- the ground-station section: vehicles of `l1quad sitl`, on free ports --------------------------------------
 
 class Vehicles:
-    """The README's `l1quad sitl` lines started in order, each on free ports (its simulator link, Zenoh router and
-    one ground-station port); `l1quad-ground` lines talk to the last one started unless they name a port."""
+    """The README's `l1quad sitl` lines started in order, each on free ports: its simulator link, Zenoh router and
+    API port (standing for 14540 + N), and every vehicle's ground-station stream to one shared port (standing for
+    14550, where PX4 SITL's instances all send); an instance started again is another example (a fresh shared
+    port). `l1quad-ground` lines talk to the shared port unless they name a port."""
 
     def __init__(self, tmp: Path):
         self.tmp = tmp
         self.procs = []
         self.ports = {}  # README ground-station port -> ours
+        self.instances = set()
         self.gcs = self.zenoh = None
         (tmp / "examples").symlink_to(ROOT / "examples")
 
     def start(self, cmd: str) -> None:
         argv = _argv(cmd)
         inst = int(argv[argv.index("--instance") + 1]) if "--instance" in argv else 0
-        self.gcs, self.zenoh = free_udp_port(), free_port()
-        self.ports[14550 + inst] = self.gcs
+        if self.gcs is None or inst in self.instances:
+            self.gcs, self.instances = free_udp_port(), set()
+        self.instances.add(inst)
+        api, self.zenoh = free_udp_port(), free_port()
+        self.ports.update({14550: self.gcs, 14540 + inst: api})
         argv += ["--sim-port", str(free_port()), "--zenoh-port", str(self.zenoh), "--gcs",
-                 f"udp:127.0.0.1:{self.gcs}"]
+                 f"udp:127.0.0.1:{self.gcs}", "--gcs", f"udp:127.0.0.1:{api}"]
         log = open(self.tmp / f"sitl{len(self.procs)}.log", "w")
         p = subprocess.Popen(argv, cwd=self.tmp, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
                              env=dict(os.environ, PYTHONUNBUFFERED="1"))
         self.procs.append((p, log, cmd))
-        with MavClient(local=("127.0.0.1", self.gcs)) as c:  # up: its first HEARTBEAT (a fresh clone compiles)
+        with MavClient(local=("127.0.0.1", api)) as c:  # up: its first HEARTBEAT (a fresh clone compiles)
             hb = c.wait_heartbeat(120.0)
         assert hb.get_srcSystem() == inst + 1
 
