@@ -269,7 +269,8 @@ def build_parser():
     m = sub.add_parser("mission", help="upload, download or clear the mission")
     m.add_argument("action", choices=("upload", "download", "clear"),
                    help="upload FILE (its mission and fence), download (print the items), clear")
-    m.add_argument("file", nargs="?", help="upload: a QGroundControl .plan, a TOML plan or a scenario file")
+    m.add_argument("file", nargs="?", help="upload: a QGroundControl .plan (or .mission, QGC WPL .waypoints), a "
+                   "TOML plan or a scenario file")
     m.add_argument("--out", metavar="FILE", help="download: also write the plan (mission, fence, rally points, home) "
                         "to FILE as a QGroundControl .plan")
     m.set_defaults(func=cmd_mission, what="both")

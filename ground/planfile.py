@@ -1,24 +1,35 @@
-"""Plan files -> MissionItem lists: QGroundControl `.plan` (JSON), our TOML waypoint file, a scenario file.
+"""Plan files -> MissionItem lists: QGroundControl `.plan` (JSON) and its older `.mission` files, QGC WPL text
+files, our TOML waypoint file, a scenario file.
 
-`load(path) -> (mission_items, fence_items)` picks the reader by extension (`.plan`/`.json` or `.toml`);
+`load(path) -> (mission_items, fence_items)` picks the reader by extension (`.plan`/`.json`/`.mission`, `.waypoints`/
+`.txt` or `.toml`);
 `read_plan(path) -> Plan` also returns rally points and the planned home. Every produced item is checked with
 `l1quad.mission.validate_item` / `validate_sequence` before any vehicle is contacted, so a plan the vehicle would
 refuse fails here, with an error that names the file and the item in the plan's own numbering (QGroundControl
 numbers the items of `mission.items` from 1; generated items of a complex item count within it).
 
-QGroundControl `.plan` (fileType "Plan"): `mission.items[]` of `"type": "SimpleItem"` with `command`, `frame`,
-`params` [7] (null = NaN; param5/6 in degrees for global frames), `autoContinue`, `doJumpId`; DO_JUMP's param1 is
+QGroundControl `.plan` (fileType "Plan", `version` 1 or "1.0"; a newer version is refused, as QGroundControl
+refuses it): `mission.items[]` of `"type": "SimpleItem"` with `command`, `frame`,
+`params` [7] (null = NaN; param5/6 in degrees for global frames), `autoContinue`, `doJumpId`, or the older forms
+QGroundControl's MissionItem::load converts (`_qgc_simple`): `coordinate` [lat, lon, alt] with 4 `params`, and
+`"type": "missionItem"` with `param1`..`param4`; DO_JUMP's param1 is
 the `doJumpId` of its target, turned into the target's sequence number as QGroundControl does when it loads a
 plan. ComplexItems (survey, corridor scan, structure scan) become the items QGroundControl uploads for them
 (`ground.plan_complex`). Altitudes QGroundControl computes from terrain (`AltitudeMode` 3 with `params[6]` null,
 or `CameraCalc.DistanceMode` 3) and the terrain frame (MAV_FRAME_GLOBAL_TERRAIN_ALT) are refused: they need terrain
 heights we do not have offline. `mission.plannedHomePosition` [lat, lon, alt AMSL] is returned as `Plan.home`, not
-as an item (PX4 style: item 0 is the first real item). `geoFence.circles[]` {"circle": {"center": [lat, lon],
-"radius": r}, "inclusion": bool} and `geoFence.polygons[]` {"polygon": [[lat, lon], ...], "inclusion": bool}
-become MAV_CMD_NAV_FENCE_CIRCLE_* and MAV_CMD_NAV_FENCE_POLYGON_VERTEX_* items; `geoFence.breachReturn`
-[lat, lon, alt] a return point; `rallyPoints.points[]` [lat, lon, alt] rally points.
+as an item (PX4 style: item 0 is the first real item; the older form, a SimpleItem object, gives its coordinate).
+`geoFence.circles[]` {"circle": {"center": [lat, lon], "radius": r}, "inclusion": bool} and
+`geoFence.polygons[]` {"polygon": [[lat, lon], ...], "inclusion": bool} become MAV_CMD_NAV_FENCE_CIRCLE_* and
+MAV_CMD_NAV_FENCE_POLYGON_VERTEX_* items; `geoFence.breachReturn` [lat, lon, alt] a return point; a version-1
+`geoFence` (QGroundControl 3.2's: one `polygon` [[lat, lon], ...], the vehicle's keep-in area, and `breachReturn`
+[lat, lon] or [lat, lon, alt]) an inclusion polygon, as the QGroundControl that wrote it uploaded it (today's
+QGroundControl drops a version-1 fence on load: an empty one is all it can have held). `rallyPoints.points[]`
+[lat, lon, alt] rally points (version 1 and 2 alike). A `.mission` file (QGroundControl's mission-only file
+before plans: fileType "Mission" or none, `version` 1/"1.0" or 2) is the `mission` object alone.
 
-Our TOML waypoint file and scenario files: `ground.plan_toml` (the format: docs/plans.md).
+QGC WPL 110/120 text files: `ground.plan_wpl`. Our TOML waypoint file and scenario files: `ground.plan_toml` (the
+format: docs/plans.md).
 """
 from __future__ import annotations
 
@@ -44,12 +55,16 @@ def load(path: str) -> tuple[list, list]:
 def read_plan(path: str) -> Plan:
     """A `Plan` from a QGroundControl plan or a TOML waypoint file, chosen by extension."""
     ext = os.path.splitext(path)[1].lower()
-    if ext in (".plan", ".json"):
+    if ext in (".plan", ".json", ".mission"):
         return read_qgc_plan(path)
+    if ext in (".waypoints", ".txt"):
+        from .plan_wpl import read_wpl
+        return read_wpl(path)
     if ext == ".toml":
         from .plan_toml import read_toml
         return read_toml(path)
-    raise PlanError(f"{path}: unknown plan file type {ext or '(none)'}; use a QGroundControl .plan or a .toml")
+    raise PlanError(f"{path}: unknown plan file type {ext or '(none)'}; use a QGroundControl .plan (or .mission, "
+                    ".waypoints) or a .toml")
 
 
 # --- QGroundControl ----------------------------------------------------------------------------------------------
@@ -63,25 +78,64 @@ def read_qgc_plan(path: str) -> Plan:
         raise PlanError(f"{path}: no such file") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise PlanError(f"{path}: not a JSON plan file: {exc}") from None
-    if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
+    kind = doc.get("fileType", "Mission" if isinstance(doc, dict) and "items" in doc else None) \
+        if isinstance(doc, dict) else None
+    if kind not in ("Plan", "Mission"):
         raise PlanError(f"{path}: not a QGroundControl plan (\"fileType\": \"Plan\" missing)")
-    mission = doc.get("mission", {})
+    version = doc.get("version", 1)
+    newest = 1 if kind == "Plan" else 2  # QGroundControl's kPlanFileVersion; mission files went to 2
+    if version != "1.0" and (isinstance(version, bool) or not isinstance(version, (int, float))
+                             or version not in range(1, newest + 1)):
+        raise PlanError(f"{path}: file version {version!r} is not one QGroundControl reads ({kind} files are "
+                        f"version 1{' or 2' if newest == 2 else ''})")
+    mission = doc.get("mission", {}) if kind == "Plan" else doc
     if not isinstance(mission, dict):
         raise PlanError(f"{path}: \"mission\" must be an object")
     raw = mission.get("items", [])
     if not isinstance(raw, list):
         raise PlanError(f"{path}: mission.items must be a list")
+    if mission.get("complexItems"):  # a version-1 mission file's survey, kept apart from the items
+        raise PlanError(f"{path}: complexItems (a survey of a version-1 mission file) are not read; open the file in "
+                        "QGroundControl 3.x and save it as a .plan")
     items, names = _qgc_mission(raw, path)
-    home = mission.get("plannedHomePosition")
-    if home is not None:
-        if not isinstance(home, list) or len(home) != 3:
-            raise PlanError(f"{path}: mission.plannedHomePosition must be [lat, lon, alt]")
-        lat, lon = _latlon(home, f"{path}: mission.plannedHomePosition")
-        home = (lat, lon, _number(home[2], f"{path}: mission.plannedHomePosition[2]"))
+    home = _planned_home(mission.get("plannedHomePosition"), f"{path}: mission.plannedHomePosition")
     fence, fnames = _qgc_fence(doc.get("geoFence", {}), path)
     rally, rnames = _qgc_rally(doc.get("rallyPoints", {}), path)
     return Plan(_checked(items, path, "mission", names), _checked(fence, path, "geofence", fnames),
                 _checked(rally, path, "rally points", rnames), home)
+
+
+def _planned_home(home, where: str):
+    """(lat, lon, alt AMSL) of `plannedHomePosition`: [lat, lon, alt], or the older form, a SimpleItem object (its
+    coordinate); None when absent."""
+    if home is None:
+        return None
+    if isinstance(home, dict):
+        home = _qgc_simple(home, where)["params"][4:7]
+    if not isinstance(home, list) or len(home) != 3:
+        raise PlanError(f"{where} must be [lat, lon, alt]")
+    lat, lon = _latlon(home, where)
+    return lat, lon, _number(home[2], f"{where}[2]")
+
+
+def _qgc_simple(it: dict, where: str) -> dict:
+    """A SimpleItem with its 7 `params`, the older forms converted as QGroundControl's MissionItem::load converts
+    them: version 1 (`"type": "missionItem"`, `param1`..`param4` keys) to version 2, whose `coordinate` [lat, lon,
+    alt] becomes params 5-7 after the 4 `params` (version 3, what QGroundControl saves today)."""
+    if "params" not in it and any(f"param{k}" in it for k in range(1, 5)):
+        missing = [f"param{k}" for k in range(1, 5) if f"param{k}" not in it]
+        if missing:
+            raise PlanError(f"{where}: an older item needs param1..param4; {missing[0]} is missing")
+        it = dict(it, type="SimpleItem", params=[it[f"param{k}"] for k in range(1, 5)])
+    if "coordinate" in it:
+        c, params = it["coordinate"], it.get("params")
+        if not isinstance(c, list) or len(c) != 3:
+            raise PlanError(f"{where}: coordinate must be [lat, lon, alt], got {c!r}")
+        if not isinstance(params, list) or len(params) != 4:
+            raise PlanError(f"{where}: with a coordinate [lat, lon, alt], params must be the 4 numbers param1..param4 "
+                            f"(null for none), got {params!r}")
+        it = dict(it, params=params + c)
+    return it
 
 
 TERRAIN_ALTITUDE_MODE = 3  # QGroundControl's AltitudeModeCalcAboveTerrain: AMSL computed from terrain heights
@@ -101,8 +155,8 @@ def _qgc_mission(raw: list, path: str) -> tuple[list, list]:
         if not isinstance(it, dict):
             raise PlanError(f"{path}: {where} must be an object")
         kind = it.get("type", "SimpleItem")
-        if kind == "SimpleItem":
-            simple.append((where, it, True))
+        if kind in ("SimpleItem", "missionItem"):  # "missionItem": a version-1 item (_qgc_simple)
+            simple.append((where, _qgc_simple(it, f"{path}: {where}"), True))
         elif kind == "ComplexItem":
             label = f"{where} ({it.get('complexItemType', 'complex item')})"
             try:
@@ -119,13 +173,15 @@ def _qgc_mission(raw: list, path: str) -> tuple[list, list]:
                     raise PlanError(f"{path}: {label}: generated item {k + 1} must be an object")
                 if terrain:
                     s = dict(s, AltitudeMode=TERRAIN_ALTITUDE_MODE)
-                simple.append((f"{label}, generated item {k + 1}", s, False))
+                name = f"{label}, generated item {k + 1}"
+                simple.append((name, _qgc_simple(s, f"{path}: {name}"), False))
         else:
             raise PlanError(f"{path}: {where}: unknown item type {kind!r}")
     jump_ids = {}
     for seq, (_, it, top) in enumerate(simple):
-        if top and isinstance(it.get("doJumpId"), int):
-            jump_ids.setdefault(it["doJumpId"], seq)
+        jump_id = it.get("doJumpId", it.get("id"))  # a version-1 item's "id" is its sequence number: the same role
+        if top and isinstance(jump_id, int):
+            jump_ids.setdefault(jump_id, seq)
     items, names = [], []
     for seq, (where, it, _) in enumerate(simple):
         try:
@@ -137,7 +193,8 @@ def _qgc_mission(raw: list, path: str) -> tuple[list, list]:
             raise PlanError(f"{path}: {where}: command and frame must be integers")
         name = f"{where} ({command_name(command)})"
         if not isinstance(params, list) or len(params) != 7:
-            raise PlanError(f"{path}: {where}: params must be a list of 7 numbers (null for none)")
+            raise PlanError(f"{path}: {where}: params must be a list of 7 numbers (null for none), or of 4 with a "
+                            "coordinate [lat, lon, alt] (the older form)")
         if it.get("AltitudeMode") == TERRAIN_ALTITUDE_MODE and params[6] is None:
             raise _terrain_refusal(f"{path}: {name}")
         p = [_number(v, f"{path}: {where}: params[{k}]", allow_null=True) for k, v in enumerate(params)]
@@ -159,6 +216,13 @@ def _qgc_mission(raw: list, path: str) -> tuple[list, list]:
 def _qgc_fence(gf: Any, path: str) -> tuple[list, list]:
     if not isinstance(gf, dict):
         raise PlanError(f"{path}: \"geoFence\" must be an object")
+    br_frame = AMSL
+    if "polygon" in gf and gf.get("version", 1) == 1:  # QGroundControl 3.2's: one keep-in polygon (module docstring)
+        br = gf.get("breachReturn")
+        if isinstance(br, list) and len(br) == 2:  # it saved no altitude: the return point at home's height
+            br, br_frame = [*br, 0.0], REL
+        gf = {"polygons": [{"polygon": gf["polygon"], "inclusion": True}] if gf["polygon"] else [],
+              **({"breachReturn": br} if br is not None else {})}
     items, names = [], []
     for i, c in enumerate(gf.get("circles", [])):
         where = f"{path}: geofence circle {i + 1}"
@@ -192,7 +256,7 @@ def _qgc_fence(gf: Any, path: str) -> tuple[list, list]:
             raise PlanError(f"{path}: geoFence.breachReturn must be [lat, lon, alt]")
         lat, lon = _latlon(br, f"{path}: geoFence.breachReturn")
         alt = _number(br[2], f"{path}: geoFence.breachReturn[2]")
-        items.append(MissionItem.from_params(len(items), MAV.MAV_CMD_NAV_FENCE_RETURN_POINT, AMSL,
+        items.append(MissionItem.from_params(len(items), MAV.MAV_CMD_NAV_FENCE_RETURN_POINT, br_frame,
                                              [0, 0, 0, 0, lat, lon, alt], mission_type=FENCE))
         names.append("geofence breach return point")
     return items, names

@@ -124,8 +124,8 @@ def test_unreadable_files(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(PlanError, match=r"bad.plan: not a JSON plan file"):
         load(str(bad))
-    with pytest.raises(PlanError, match="unknown plan file type .txt"):
-        load(str(tmp_path / "x.txt"))
+    with pytest.raises(PlanError, match="unknown plan file type .kml"):
+        load(str(tmp_path / "x.kml"))
     t = tmp_path / "bad.toml"
     t.write_text("[[waypoint]\nlat = 1")
     with pytest.raises(PlanError, match=r"bad.toml: not valid TOML"):
