@@ -8,6 +8,9 @@ Key space (`<vehicle>` defaults to `v1`):
 * `l1quad/<vehicle>/sim/status`, `l1quad/<vehicle>/autopilot/status`  events as UTF-8 JSON objects
   (`{"event": "started"|"watchdog"|"done"|"error"|..., ...}`), each with a schema of its own (`SimDone`,
   `AutopilotDone`, ... at the end of this module: `encode_event`, `decode_event`)
+* `l1quad/<vehicle>/camera/captured`  one UTF-8 JSON object per picture of the simulated camera (`CameraCaptured`)
+
+`decode(payload, key)` turns a payload of any of them into what it holds (the samples, or the typed event).
 
 Sample payloads are little-endian IEEE-754 float64 arrays whose field order is the schema tuple below
 (documented in docs/telemetry.md); field 0 is the vehicle clock in microseconds (exact in a double). Any language
@@ -199,12 +202,27 @@ class Publisher:
         return False
 
 
-def decode(payload: bytes, schema: str) -> np.ndarray:
-    """The (k, len(schema)) float64 samples of one payload (k >= 1, oldest first); ValueError when its size is
-    not a whole number of samples."""
-    n = len(SCHEMAS[schema])
+def decode(payload: bytes, schema: str):
+    """What one payload of a key holds; `schema` is the key expression (`str(sample.key_expr)`) or its last part.
+    `truth`, `control`: the (k, len(schema)) float64 samples (k >= 1, oldest first); `status`: the typed status
+    event (`decode_event`; its source, sim or autopilot, from the key, else whichever schema fits); `captured`: a
+    `CameraCaptured`. ValueError for a payload that is not what its key carries, or an unknown key."""
+    parts = schema.split("/")
+    name = parts[-1]
+    if name not in SCHEMAS:
+        sources = {"status": [parts[-2]] if len(parts) > 1 else ["sim", "autopilot"], "captured": ["camera"]}
+        if name not in sources:
+            raise ValueError(f"unknown telemetry key {schema!r}: the keys end in truth, control, status or captured")
+        errors = []
+        for source in sources[name]:
+            try:
+                return decode_event(source, payload)
+            except ValueError as exc:
+                errors.append(str(exc))
+        raise ValueError(f"{schema}: {'; '.join(errors)}")
+    n = len(SCHEMAS[name])
     if len(payload) == 0 or len(payload) % (8 * n):
-        raise ValueError(f"{schema} payload of {len(payload)} bytes is not a whole number of {8 * n}-byte samples")
+        raise ValueError(f"{name} payload of {len(payload)} bytes is not a whole number of {8 * n}-byte samples")
     return np.frombuffer(payload, dtype="<f8").reshape(-1, n)
 
 
@@ -337,9 +355,28 @@ class AutopilotDone:
     camera: dict | None = None        # {"images": n, "geotags": [autopilot.camera.capture_event, ...]}
 
 
+@dataclass(frozen=True)
+class CameraCaptured:
+    """One picture of the simulated camera (`l1quad/<vehicle>/camera/captured`, and `AutopilotDone.camera`'s
+    geotags): its index from 0, the vehicle clock, the geotag (degrees; metres AMSL and above home), the position
+    (world Z-up, m), the gimbal's pitch and yaw (deg) and what took it (`by`: the item or command)."""
+    EVENT: ClassVar[str] = "captured"
+    index: int
+    time_usec: int
+    lat: float
+    lon: float
+    alt_m: float
+    relative_alt_m: float
+    pos_m: list
+    gimbal_pitch_deg: float
+    gimbal_yaw_deg: float
+    by: str
+
+
 EVENTS = {("sim", cls.EVENT): cls for cls in (SimStarted, SimDone, SimError, SimInterrupted, Watchdog,
                                                  AutopilotConnected)}
 EVENTS.update({("autopilot", cls.EVENT): cls for cls in (AutopilotStarted, AutopilotDone)})
+EVENTS[("camera", CameraCaptured.EVENT)] = CameraCaptured
 _NESTED = {"sim_link": LinkCounters, "up": LinkUp, "down": LinkDown}
 
 
@@ -371,8 +408,8 @@ def event_from_dict(cls, doc: dict):
 
 
 def decode_event(source: str, payload: bytes):
-    """The typed status event of a payload published by `source` ("sim" or "autopilot"); ValueError when it is not
-    one of the schemas above."""
+    """The typed event of a payload published by `source` ("sim" or "autopilot": status, "camera": a picture);
+    ValueError when it is not one of the schemas above."""
     try:
         doc = json.loads(payload)
     except (ValueError, UnicodeDecodeError) as exc:

@@ -381,6 +381,58 @@ def test_zenoh_snippet_gets_both_keys_at_100_hz_from_l1quad_sitl(vehicle, varian
     _assert_100_hz(_samples(out), out, least=int(50 * SNIPPET_SECONDS))
 
 
+def _wait_for(path: Path, texts, timeout_s: float, what: str) -> str:
+    """The text of `path` once it holds every one of `texts` (AssertionError naming `what` after `timeout_s`)."""
+    end = time.monotonic() + timeout_s
+    while not all(t in (out := path.read_text()) for t in texts):
+        assert time.monotonic() < end, f"{what}: {[t for t in texts if t not in out]} never printed\n{out[-1500:]}"
+        time.sleep(0.2)
+    return out
+
+
+def test_zenoh_snippet_prints_every_key_of_a_camera_mission(tmp_path):
+    """The snippet, as printed but for the endpoint and its end (a stop file instead of 10 s), subscribed while
+    `l1quad sitl` flies examples/camera_mission.plan: both sample keys, each picture's geotag, then the status
+    events of an autopilot that stops and is restarted (`--respawn`: the simulator's watchdog and
+    `autopilot-connected`, the new autopilot's `started`): every key printed, no traceback."""
+    import psutil
+    v = Vehicles(tmp_path)
+    stop, out_path, err_path = tmp_path / "stop", tmp_path / "snippet.out", tmp_path / "snippet.err"
+    sub = None
+    try:
+        v.start(".venv/bin/l1quad sitl --speed 8 --respawn")
+        code = _snippet(telemetry.endpoint(v.zenoh), "as printed").replace(
+            f"time.sleep({SNIPPET_SECONDS})", f"while not __import__('os').path.exists({str(stop)!r}): time.sleep(0.1)")
+        (tmp_path / "snippet.py").write_text(code)
+        with open(out_path, "w") as out, open(err_path, "w") as err:
+            sub = subprocess.Popen([sys.executable, "-u", str(tmp_path / "snippet.py")], stdout=out, stderr=err)
+        _wait_for(out_path, ["truth   t =", "control t ="], 60, "the snippet")
+        for cmd in ("mission upload examples/camera_mission.plan", "arm", "start"):
+            for _ in range(20):  # arming waits for the simulator's first state
+                if (r := v.ground(f".venv/bin/l1quad-ground {cmd}")).returncode == 0:
+                    break
+                time.sleep(0.3)
+            assert r.returncode == 0, f"{cmd}: {r.stdout}{r.stderr}"
+        _wait_for(out_path, ["l1quad/v1/camera/captured CameraCaptured(index=1"], 120, "the camera mission")
+        (autopilot,) = [c for c in psutil.Process(v.procs[0][0].pid).children(recursive=True)
+                        if "autopilot" in c.cmdline()]
+        autopilot.terminate()  # the simulator's watchdog on its disconnect; l1quad sitl restarts it
+        out = _wait_for(out_path, ["l1quad/v1/sim/status Watchdog(", "l1quad/v1/sim/status AutopilotConnected(",
+                                   "l1quad/v1/autopilot/status AutopilotStarted("], 90, "the autopilot's restart")
+        stop.touch()
+        assert sub.wait(30) == 0
+    finally:
+        stop.touch()
+        if sub is not None and sub.poll() is None:
+            sub.kill()
+        v.stop()
+    assert "Traceback" not in err_path.read_text(), err_path.read_text()
+    keys = {line.split()[0] for line in out.splitlines() if line.startswith("l1quad/")}
+    assert keys == {f"l1quad/v1/{k}" for k in ("camera/captured", "autopilot/status", "sim/status")}, keys
+    times = _samples(out)
+    assert min(len(t) for t in times.values()) > 100
+
+
 def test_zenoh_snippet_gets_both_keys_from_l1quad_run(tmp_path):
     """`l1quad run --zenoh-port PORT` (the README's line, with a free port): the snippet started first waits for
     the run's router and gets every sample of both keys from then on."""

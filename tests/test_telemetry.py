@@ -109,3 +109,62 @@ def test_status_events_outside_the_schemas_are_refused(source, payload, why):
     with pytest.raises(ValueError, match=why):
         telemetry.decode_event(source, payload)
 
+
+
+def _documented_keys() -> list[str]:
+    """The keys of docs/telemetry.md's key table, with `<vehicle>` as v1."""
+    import re
+    from pathlib import Path
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "telemetry.md").read_text()
+    table = doc[doc.index("## Keys"):doc.index("A sample payload")]
+    return [k.replace("<vehicle>", "v1") for k in re.findall(r"`(l1quad/<vehicle>/[a-z/]+)`", table)]
+
+
+def test_every_documented_key_decodes_from_what_its_publisher_sends():
+    """One payload per key, built as its publisher builds it (the samples' bytes, `encode_event` of a status
+    event, the camera's `capture_event` as `autopilot.__main__` puts it), decoded by the key."""
+    import json
+    from autopilot.camera import capture_event
+    from autopilot.payload import Capture
+    from l1quad import geo
+    keys = _documented_keys()
+    assert sorted(k.split("/", 2)[2] for k in keys) == ["autopilot/control", "autopilot/status", "camera/captured",
+                                                        "sim/status", "sim/truth"]
+    cap = Capture(index=3, time_usec=12_340_000, pos=(10.0, -4.0, 12.0), gimbal=(-90.0, 0.0), by="item 5")
+    event = capture_event(cap, geo.DEFAULT_HOME, geo.DEFAULT_HOME)
+    payloads = {
+        "sim/truth": (np.arange(2 * len(telemetry.TRUTH_FIELDS), dtype="<f8").tobytes(), None),
+        "autopilot/control": (np.arange(len(telemetry.CONTROL_FIELDS), dtype="<f8").tobytes(), None),
+        "sim/status": (telemetry.encode_event(telemetry.SimInterrupted(time_usec=5, samples=1)).encode(),
+                       telemetry.SimInterrupted(time_usec=5, samples=1)),
+        "autopilot/status": (telemetry.encode_event(telemetry.AutopilotStarted(controller="stc")).encode(),
+                             telemetry.AutopilotStarted(controller="stc")),
+        "camera/captured": (json.dumps(event).encode(), None),
+    }
+    for key in keys:
+        payload, expect = payloads[key.split("/", 2)[2]]
+        got = telemetry.decode(payload, key)
+        if key.endswith(("truth", "control")):
+            fields = telemetry.SCHEMAS[key.rsplit("/", 1)[1]]
+            np.testing.assert_array_equal(got, np.frombuffer(payload, "<f8").reshape(-1, len(fields)))
+        elif key.endswith("captured"):
+            assert isinstance(got, telemetry.CameraCaptured) and (got.index, got.time_usec, got.by) == (3, 12_340_000,
+                                                                                                      "item 5")
+            # the geotag of a picture taken 10 m north, 4 m east, 12 m up of home (geo's inverse gives it back)
+            n, e, d = geo.geodetic_to_ned(got.lat, got.lon, got.alt_m, geo.DEFAULT_HOME)
+            np.testing.assert_allclose([n, e, -d, got.relative_alt_m], [10.0, 4.0, 12.0, 12.0], atol=1e-6)  # µm
+        else:
+            assert got == expect
+    # the bare last part reads too; a status event by its schema, sim or autopilot
+    assert telemetry.decode(payloads["autopilot/status"][0], "status") == telemetry.AutopilotStarted("stc")
+
+
+@pytest.mark.parametrize("key, payload, why", [
+    ("l1quad/v1/camera/captured", b'{"event": "captured", "index": 0}', "CameraCaptured"),
+    ("l1quad/v1/camera/captured", b"not json", "not JSON"),
+    ("l1quad/v1/sim/status", b'{"event": "started", "controller": "stc"}', "SimStarted"),
+    ("l1quad/v1/sim/odometry", b"", "unknown telemetry key"),
+])
+def test_a_payload_that_is_not_what_its_key_carries_is_a_value_error(key, payload, why):
+    with pytest.raises(ValueError, match=why):
+        telemetry.decode(payload, key)
