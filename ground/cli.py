@@ -52,6 +52,10 @@ def resolved_parameters(sc: scen.Scenario, controller: str) -> dict:
 
 def writable_dir(path: Path, what: str) -> None:
     """Create folder `path` if needed and check a file can be written there; ConfigError naming `what` if not."""
+    existing = next((p for p in (path, *path.parents) if p.exists()), path)  # the folder, or where it would go
+    if existing.exists() and not existing.is_dir():
+        which = "is" if existing == path else f"{existing} is"
+        raise ConfigError(f"{what} {path}: {which} a file, not a folder; give a folder (created if missing)")
     try:
         path.mkdir(parents=True, exist_ok=True)
         probe = path / ".l1quad-write-test"
@@ -90,6 +94,9 @@ def cmd_run(args) -> int:
                        f"are in {exc.run_dir}/")
         path = write_results(out, rows, extra)
         print(f"\nl1quad: interrupted; {len(rows)}/{planned} runs kept in {path}{partial}", file=sys.stderr)
+        if telemetry_runs and not args.no_plots:  # the finished runs' figures, as a complete campaign draws them
+            flown = {seed for seed, _ in telemetry_runs}
+            _figures([sc for sc in scenarios if sc.seed in flown], telemetry_runs, out, args.seeds)
         return 130
     except RunError as exc:
         why = str(exc).splitlines()[0]
