@@ -111,6 +111,10 @@ class LandDetector:
         thrust and `hover` the hover thrust (fractions of the maximum), `descending` a descent commanded,
         `height_m` the height above home (the ground's height: the distance a range finder would give PX4)."""
         maybe = self.maybe.state
+        if not (descending or maybe or self.landed.state):  # the common case in flight: no stage can hold
+            self.contact.since = self.maybe.since = self.landed.since = None
+            self.contact.state = False
+            return False, False, False
         widen = WIDEN if maybe else 1.0
         close = height_m <= CLOSE_TO_GROUND_M
         low = close or thrust <= cfg.thr_min + (hover - cfg.thr_min) * LOW_THRUST_OF_HOVER
@@ -223,8 +227,10 @@ class GroundPhase:
     def _flight(self, c, t_s, pos, vel, rates_xy_radps, thrust, hover, ref):
         ref = self._pushed(c, t_s, ref)
         descending = ref[1][2] < -DESCENT_MPS
-        contact, maybe, landed = self.detector.update(self.cfg, t_s, vel, rates_xy_radps, thrust, hover,
-                                                      descending, pos[2] - self._home_z(c))
+        d = self.detector
+        watching = descending or d.maybe.state or d.landed.state  # else the detector needs no height
+        contact, maybe, landed = d.update(self.cfg, t_s, vel, rates_xy_radps, thrust, hover, descending,
+                                          pos[2] - self._home_z(c) if watching else math.inf)
         if landed:
             self.state, self.t_landed, self.push = READY, t_s, None
             self.last_landing_s = t_s
