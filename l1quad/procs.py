@@ -40,7 +40,7 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
 
 # import name -> the distribution that provides it (pyproject.toml's dependencies)
 DEPENDENCIES = {"numpy": "numpy", "scipy": "scipy", "numba": "numba", "pymavlink": "pymavlink",
-                "zenoh": "eclipse-zenoh"}
+                "zenoh": "eclipse-zenoh", "pyulog": "pyulog"}
 
 
 def missing_dependencies(names=tuple(DEPENDENCIES)) -> list[str]:

@@ -1,0 +1,129 @@
+"""ULog files with pyulog: a `pyulog.core.ULog` built from `l1quad.ulog.Topic`s, parameters and logged messages,
+written by pyulog's own `ULog.write_ulog` (pure until `write`).
+
+pyulog (1.3) reads files and writes back what it read; it has no public way to start a log from nothing, so
+`build` fills a fresh `ULog(None)` through the same classes its reader fills (`ULog.MessageFormat`,
+`ULog._MessageAddLogged` and `ULog.Data`, `ULog.MessageLogging`), i.e. the object pyulog would hold after reading
+the file. `FastULog` changes one thing: pyulog packs each data message field by field in Python (~1 µs a field:
+seconds for a 90 s flight); `FastULog._make_data_items` packs the same bytes with numpy, one item per timestamp
+holding that instant's messages in subscription order, which after pyulog's stable sort by timestamp is the byte
+stream pyulog's own method gives (tests/test_ulog.py compares the two). Without that method (another pyulog) the
+stock one runs: slower, the same file.
+"""
+from __future__ import annotations
+
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+from pyulog.core import ULog
+
+FILE_VERSION = 1
+# ULog's log levels are the ASCII digits of syslog's, which MAVLink's MAV_SEVERITY values equal (0 emergency..7 debug)
+LOG_LEVEL_BASE = ord("0")
+
+
+class FastULog(ULog):
+    """`ULog` whose data messages are packed with numpy (module docstring)."""
+
+    def _make_data_items(self):
+        stamps, chunks, order = [], [], []
+        for data_set in sorted(self._data_list, key=lambda x: x.msg_id):
+            body = _records(data_set)
+            n = len(body)
+            if n == 0:
+                continue
+            size = body.dtype.itemsize + 2  # the message id and the fields
+            head = np.empty(n, dtype=[("size", "<u2"), ("type", "u1"), ("msg_id", "<u2")])
+            head["size"], head["type"], head["msg_id"] = size, self.MSG_TYPE_DATA, data_set.msg_id
+            msg = np.empty((n, 5 + body.dtype.itemsize), dtype=np.uint8)
+            msg[:, :5] = head.view(np.uint8).reshape(n, 5)
+            msg[:, 5:] = body.view(np.uint8).reshape(n, -1)
+            stamps.append(data_set.data["timestamp"].astype(np.uint64))
+            chunks.append(msg)
+            order.append(np.full(n, len(order)))
+        if not chunks:
+            return []
+        t = np.concatenate(stamps)
+        k = np.concatenate(order)
+        idx = np.lexsort((np.concatenate([np.arange(len(s)) for s in stamps]), k, t))  # time, subscription, sample
+        lengths = np.concatenate([np.full(len(c), c.shape[1]) for c in chunks])
+        flat = [c.reshape(-1) for c in chunks]
+        starts = np.cumsum([0] + [len(f) for f in flat])[:-1]
+        row_start = np.concatenate([s + np.arange(len(c)) * c.shape[1] for s, c in zip(starts, chunks)])
+        stream = np.concatenate(flat)
+        sel_len = lengths[idx]
+        out_start = np.cumsum(sel_len) - sel_len
+        gather = np.repeat(row_start[idx] - out_start, sel_len) + np.arange(int(sel_len.sum()))
+        data = stream[gather].tobytes()
+        ts = t[idx]
+        bounds = np.flatnonzero(np.diff(ts)) + 1  # one item per distinct timestamp
+        first = np.concatenate(([0], bounds))
+        byte_at = np.concatenate((out_start[first], [len(data)]))
+        return [(int(ts[i]), data[byte_at[j]:byte_at[j + 1]]) for j, i in enumerate(first.tolist())]
+
+
+def _records(data_set) -> np.ndarray:
+    """The data set's samples as a packed little-endian structured array in the field order of its format."""
+    dt = np.dtype([(f.field_name, ULog._UNPACK_TYPES[f.type_str][2]) for f in data_set.field_data]).newbyteorder("<")
+    n = len(data_set.data[data_set.field_data[0].field_name])
+    out = np.empty(n, dtype=dt)
+    for f in data_set.field_data:
+        out[f.field_name] = data_set.data[f.field_name]
+    return out
+
+
+def _data_set(topic, msg_id: int, formats: dict):
+    """The `ULog.Data` of one topic (multi id 0), built as pyulog's reader builds it."""
+    add = ULog._MessageAddLogged(struct.pack("<BH", 0, msg_id) + topic.name.encode(), None, formats)
+    arr = np.zeros(topic.size, dtype=add.dtype)
+    for name in arr.dtype.names:
+        arr[name] = topic.columns[name]
+    add.buffer = arr.tobytes()
+    return ULog.Data(add)
+
+
+def _info_type(value) -> str:
+    if isinstance(value, str):
+        return f"char[{len(value.encode())}]"
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TypeError(f"info value {value!r}: a str or an int")
+    return "int32_t" if -2**31 <= value < 2**31 else "uint64_t"
+
+
+def build(topics, start_us: int, info: dict | None = None, params: dict | None = None,
+          defaults: dict | None = None, changes=(), messages=(), cls=FastULog) -> ULog:
+    """A ULog of `topics` (`l1quad.ulog.Topic`, message ids in order) starting at vehicle time `start_us`: `info`
+    {key: str or int} (sys_name, ver_sw, ...), `params` {name: int or float} the initial values, `defaults` their
+    system defaults, `changes` [(time_us, name, value)], `messages` [(time_us, MAV_SEVERITY, text)] (logged
+    messages)."""
+    u = cls(None)
+    u._file_version = FILE_VERSION
+    u._start_timestamp = int(start_us)
+    formats = {}
+    for tp in topics:
+        formats[tp.name] = ULog.MessageFormat(tp.format().encode(), None)
+    u._message_formats = formats
+    u._data_list = [_data_set(tp, i, formats) for i, tp in enumerate(topics)]
+    for key, value in (info or {}).items():
+        u._msg_info_dict[key] = value
+        u._msg_info_dict_types[key] = _info_type(value)
+    u._initial_parameters = dict(params or {})
+    if defaults:
+        u._default_parameters = {0: dict(defaults)}  # bit 0: the system defaults
+    u._changed_parameters = [(int(t), name, value) for t, name, value in changes]
+    for t, severity, text in messages:
+        data = struct.pack("<BQ", LOG_LEVEL_BASE + int(severity), int(t)) + text.encode("utf-8", "replace")
+        u._logged_messages.append(ULog.MessageLogging(data, None))
+    return u
+
+
+def write(ulog: ULog, path) -> Path:
+    """Write `ulog` to `path` atomically (a `.part` file renamed into place: readers never see half a log)."""
+    path = Path(path)
+    part = path.with_name(path.name + ".part")
+    with open(part, "wb") as fh:
+        ulog.write_ulog(fh)
+    os.replace(part, path)
+    return path
