@@ -133,11 +133,14 @@ class ControlLoop:
     """Turns the simulator's message stream into control steps of the `autopilot.flight.Autopilot` and actuator
     messages."""
 
-    def __init__(self, autopilot: Autopilot, sim: SimClient, pub=None, gcs=None, log=None, gate=None):
+    def __init__(self, autopilot: Autopilot, sim: SimClient, pub=None, gcs=None, log=None, gate=None,
+                 flight_log=None):
         """`gate()`, when given, must be true before the loop answers the simulator: while it is false the first
         sensor message waits unanswered (the simulator's lockstep waits with it) and the GCS links are served, so
-        a ground station can upload a plan, arm and start before the vehicle clock moves (l1quad run)."""
+        a ground station can upload a plan, arm and start before the vehicle clock moves (l1quad run).
+        `flight_log`: an `autopilot.flightlog.FlightLogger` that records every control step."""
         self.autopilot = autopilot
+        self.flight_log = flight_log
         self.gate = gate
         self.pending_us = None
         self.sim = sim
@@ -217,9 +220,13 @@ class ControlLoop:
         self.control_steps += 1
         if gcs is not None:
             gcs.after_step(time_usec)
+        row = self.flight_log.step(time_usec) if self.flight_log is not None else None
         if self.pub is not None:
-            ap.fill_control(self.pub.buffer, time_usec)
-            self.pub.put()
+            if row is None:
+                ap.fill_control(self.pub.buffer, time_usec)
+                self.pub.put()
+            else:  # the sample the log recorded, filled once
+                self.pub.put(row)
 
     def _check_silence(self, last_msg_s: float) -> None:
         """Announce (once) that the simulator went silent while armed, and when it comes back."""
