@@ -9,21 +9,24 @@ import argparse
 import dataclasses
 import os
 import sys
+from pathlib import Path
 
 from l1quad import procs as _deps
 # before the imports below need them: a clear error, not a traceback
-_deps.require("l1quad-autopilot", ("numpy", "numba", "pymavlink", "zenoh"))
+_deps.require("l1quad-autopilot", ("numpy", "numba", "pymavlink", "zenoh", "pyulog"))
 from l1quad import geo, procs, sched, signing, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.mav import SIGNING_UNSIGNED_OK, SYSTEM_ID
 from l1quad.faults import FaultsConfig, seed_of
 from .flight import Autopilot
+from .flightlog import FlightLogger, TruthTap
 from .gcs import GcsServer, parse_udp
 from .groundphase import AIRBORNE_START, with_params
 from .paramserver import apply_startup_params, startup_params
 from l1quad.transport import parse_address
 
 from .link import ControlLoop, SimClient, SimLinkError
+from .logserver import LogServer
 from .params import CONTROLLERS, ControllerParams
 
 
@@ -35,6 +38,32 @@ def parse_home(text: str):
     if not (-90 <= lat <= 90 and -180 <= lon <= 180):
         raise ConfigError(f"--home {text!r}: latitude or longitude out of range")
     return lat, lon, alt
+
+
+def check_log_dir(path: str) -> None:
+    """Create the log directory if needed; ConfigError naming it when it cannot be made or written."""
+    d = Path(path)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--log-dir {path}: cannot create it: {exc.strerror or exc}") from None
+    if not os.access(d, os.W_OK | os.X_OK):
+        raise ConfigError(f"--log-dir {path}: not writable")
+
+
+def _flight_log(args, autopilot, gcs, session):
+    """The flight logger of `--log-dir` (with the simulator's truth when there is a Zenoh session) and its
+    MAVLink log server on the GCS links."""
+    truth = sub = None
+    if session is not None:
+        truth = TruthTap()
+        sub = session.declare_subscriber(telemetry.key(args.vehicle_id, "sim/truth"),
+                                         lambda sample: truth.put(sample.payload.to_bytes()))
+    logger = FlightLogger(args.log_dir, autopilot, gcs, truth, system_id=args.system_id)
+    logger.subscriber = sub  # alive as long as the logger
+    if gcs is not None:
+        gcs.serve_logs(LogServer(args.log_dir, system_id=args.system_id))
+    return logger
 
 
 def _camera_publisher(session, vehicle: str):
@@ -68,6 +97,9 @@ def parse_args(argv=None):
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a vehicle parameter at start-up (repeatable), as PX4 SITL's PX4_PARAM_NAME=VALUE "
                         "environment variables, which are read too")
+    p.add_argument("--log-dir", metavar="DIR",
+                   help="write a ULog flight log per arming (to the disarming, PX4's SDLOG_MODE 0) into DIR and "
+                        "serve DIR's logs over MAVLink's log protocol (LOG_REQUEST_LIST, LOG_REQUEST_DATA)")
     p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
                    help="seconds to wait for the simulator and the Zenoh router (default 30)")
     procs.add_zenoh_args(p)
@@ -109,6 +141,8 @@ def _main(args) -> int:
         start_params = startup_params(args.param, os.environ)  # PX4_PARAM_* too
         if start_params and not remotes:
             raise ConfigError("--param needs a ground-station link (--gcs): the parameters are the GCS table's")
+        if args.log_dir:
+            check_log_dir(args.log_dir)
     except (ConfigError, ValueError) as exc:
         return procs.fail("l1quad-autopilot", str(exc))
     autopilot = Autopilot(params, home=home)
@@ -119,7 +153,7 @@ def _main(args) -> int:
         commander.armed = True
         commander.demo()
     session = sim = gcs = None
-    pub = None
+    pub = flight_log = None
     camera_events = []  # the camera's pictures, published once the Zenoh session is open (l1quad.telemetry keys)
     try:
         if remotes:
@@ -148,13 +182,15 @@ def _main(args) -> int:
         procs.startup_done()
         if args.realtime:
             print(f"l1quad-autopilot: scheduling: {sched.realtime()}", file=sys.stderr, flush=True)
+        if args.log_dir:  # before the simulator starts publishing: the flight log subscribes to its truth
+            flight_log = _flight_log(args, autopilot, gcs, session)
         sim = SimClient(args.sim, args.connect_timeout)
         if args.cpu is not None:  # on a CPU of its own: spin for the next sensor message (adaptive, l1quad.sched)
             sim.spin = sched.SpinWait(log=lambda s: print(f"l1quad-autopilot: {s}", file=sys.stderr, flush=True))
         if pub is not None:
             pub.event(telemetry.AutopilotStarted(controller=params.controller))
         gate = (lambda: commander.armed and commander.mode != "hold") if args.start_gate else None
-        loop = ControlLoop(autopilot, sim, pub, gcs=gcs, gate=gate)
+        loop = ControlLoop(autopilot, sim, pub, gcs=gcs, gate=gate, flight_log=flight_log)
         reason = loop.run()
         if pub is not None:
             extra = {"gcs_refused": gcs.refused()} if sign is not None else {}  # counts only
@@ -177,6 +213,8 @@ def _main(args) -> int:
     finally:
         if sim is not None:
             sim.close()
+        if flight_log is not None:  # also on Ctrl-C: the flight so far is a log (PX4 closes it at shutdown)
+            flight_log.close()
         if gcs is not None:
             if sign is not None:  # also on Ctrl-C: what the signing check refused during the session
                 r = gcs.refused()

@@ -126,6 +126,14 @@ class GcsServer:
         self._handlers = {"PARAM_REQUEST_LIST": self._on_param, "PARAM_REQUEST_READ": self._on_param,
                           "PARAM_SET": self._on_param, "HEARTBEAT": self._on_heartbeat, "PING": self._on_ping,
                           "COMMAND_LONG": self._on_command, "COMMAND_INT": self._on_command}
+        self.on_statustext = []  # hooks (severity, text) of every STATUSTEXT the vehicle says (the flight log)
+        self.logs = None  # an autopilot.logserver.LogServer once `serve_logs` is called
+
+    def serve_logs(self, logs) -> None:
+        """Serve the flight logs of `logs` (an `autopilot.logserver.LogServer`) with MAVLink's log protocol."""
+        self.logs = logs
+        for name in logs.MESSAGES:
+            self._handlers[name] = lambda link, msg, addr: logs.handle(msg, (link, addr))
 
     # ---- parameters owned here
     def _register_params(self):
@@ -230,6 +238,9 @@ class GcsServer:
                 for msg, addr in link.flush():
                     self.handle(link, msg, addr)
         now = time.monotonic()
+        if self.logs is not None:  # LOG_ENTRY / LOG_DATA due (paced by the log server)
+            for (link, addr), msg in self.logs.tick(now):
+                link.send(link.pack(msg), addr)
         if now - self.last_tick >= MISSION_TICK_S:
             self.last_tick = now
             for (link, addr), msg in self.missions.tick(now):
@@ -296,6 +307,8 @@ class GcsServer:
         while c.messages:
             sev, text = c.messages.pop(0)
             self.log(f"autopilot: {text}")
+            for hook in self.on_statustext:
+                hook(sev, text)
             for m in status_text(sev, text):
                 self.broadcast(m)
 
