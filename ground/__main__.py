@@ -9,6 +9,8 @@
     l1quad-ground params get [NAME ...] | params set NAME VALUE
     l1quad-ground watch [--seconds S]      # a live status line; it is also the ground station the vehicle's
                                            # data-link failsafe watches (NAV_DLL_ACT)
+    l1quad-ground logs list | logs download [ID|latest] [--out FILE]   # the flight logs (ULog), as QGC's
+                                           # Log Download
 
 By default it listens on udp 127.0.0.1:14550 as QGroundControl does (the vehicle streams there); `--listen PORT`
 picks another port (14540 is the API port of `l1quad sitl`: use it while `watch` or QGroundControl holds 14550),
@@ -32,7 +34,7 @@ _deps.require("l1quad-ground", ("pymavlink",))  # before the imports below need 
 from l1quad import signing
 from l1quad.mav import FORCE_DISARM, MAV
 from l1quad.mission import FENCE, MISSION, RALLY, command_name
-from . import planfile
+from . import mavlogs, planfile
 from .mavclient import MavClient, MavError, ParamRefused, ParamUnknown
 from .watch import watch
 
@@ -230,6 +232,11 @@ def cmd_params(args) -> int:
         return 0
 
 
+def cmd_logs(args) -> int:
+    with client(args) as c:
+        return mavlogs.run(c, args)
+
+
 def cmd_watch(args) -> int:
     with client(args, keepalive=True) as c:
         return watch(c, args.seconds, sys.stdout)
@@ -280,6 +287,7 @@ def build_parser():
                        "the ground station the data-link failsafe watches")
     w.add_argument("--seconds", type=float, default=0.0, help="stop after S seconds (default: until Ctrl-C)")
     w.set_defaults(func=cmd_watch)
+    mavlogs.add_parser(sub).set_defaults(func=cmd_logs)
     return p
 
 
