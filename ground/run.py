@@ -146,7 +146,8 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
     gcs = MavClient(local=("127.0.0.1", 0))  # the autopilot streams to us as to QGroundControl
     ap_cmd = [py, "-m", "autopilot", "--config", str(cfg_path), "--controller", controller, "--start-gate",
               "--gcs", f"udp:127.0.0.1:{gcs.local_address[1]}",
-              "--sim", f"{sim_transport}:127.0.0.1:{sim_port}"] + zargs + sched.child_args(1, realtime, pair)
+              "--sim", f"{sim_transport}:127.0.0.1:{sim_port}", "--log-dir", str(run_dir)] + zargs + \
+        sched.child_args(1, realtime, pair)  # the autopilot's ULog beside sim.tlog
     for port in extra_gcs:
         ap_cmd += ["--gcs", f"udp:127.0.0.1:{port}"]
     stop_during = None

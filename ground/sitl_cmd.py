@@ -97,10 +97,21 @@ def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
         ap += ["--gcs", g]
     for item in getattr(args, "param", None) or ():
         ap += ["--param", item]
+    if getattr(args, "log_dir", None):  # main_sitl sets it (`log_dir`)
+        ap += ["--log-dir", args.log_dir]
     if getattr(args, "signing_key", None):
         ap += ["--signing-key", args.signing_key]  # the path: the key stays in the file
     pair = sched.cpu_pair()  # real time: two CPUs and real-time priority where permitted (l1quad.sched)
     return sim + sched.child_args(0, True, pair), ap + sched.child_args(1, True, pair)
+
+
+def log_dir(args) -> str:
+    """The autopilot's log directory: `--log-dir`, else ./log (instance 0) or ./log/instance_N, one per vehicle
+    (each vehicle lists and serves the logs of its own folder)."""
+    if getattr(args, "log_dir", None):
+        return args.log_dir
+    n = getattr(args, "instance", 0) or 0
+    return "log" if n == 0 else os.path.join("log", f"instance_{n}")
 
 
 def sitl_config(model: str, home) -> dict:
@@ -168,6 +179,7 @@ def main_sitl(args) -> int:
     """`l1quad sitl`: start the two processes, keep the simulator running until Ctrl-C (exit 130) or SIGTERM
     (exit 0: stopped as asked)."""
     inst = resolve_instance(args)
+    args.log_dir = log_dir(args)
     try:
         _, cfg = _check(args)
     except ConfigError as exc:
@@ -189,7 +201,8 @@ def main_sitl(args) -> int:
         print(f"l1quad sitl: instance {inst.n} (MAVLink system id {inst.system_id}): {args.controller} on the "
               f"{args.model} plant at {args.speed:g}x real time; ground stations: {', '.join(args.gcs)}"
               f"{' (MAVLink signing on)' if getattr(args, 'signing_key', None) else ''}; "
-              f"Zenoh telemetry at tcp/127.0.0.1:{args.zenoh_port} (l1quad/{inst.vehicle_id}/**). "
+              f"Zenoh telemetry at tcp/127.0.0.1:{args.zenoh_port} (l1quad/{inst.vehicle_id}/**); "
+              f"flight logs in {os.path.abspath(args.log_dir)}/. "
               "Ctrl-C stops.", file=sys.stderr, flush=True)
         return _supervise(args, sim_p, ap_p, ap_cmd, procs, env)
     except KeyboardInterrupt as exc:  # Ctrl-C: 130; SIGTERM (a service manager, SitlProcess.stop): a clean stop
@@ -259,6 +272,9 @@ def add_parser(sub) -> None:
     s.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="a vehicle parameter at start-up, e.g. --param COM_DISARM_PRFLT=-1 (repeatable; "
                         "PX4_PARAM_NAME=VALUE in the environment as PX4 SITL)")
+    s.add_argument("--log-dir", metavar="DIR",
+                   help="the vehicle's flight logs (a ULog per arming, served over MAVLink's log protocol): "
+                        "default ./log, ./log/instance_N for --instance N")
     s.set_defaults(func=main_sitl)
 
 
@@ -284,7 +300,7 @@ class SitlProcess:
     PX4_DEFAULTS: dict = {}
 
     def __init__(self, gcs_ports, speed: float = 1.0, controller: str = "l1-nftstc", log=None, extra=(),
-                 instance: int = 0, params: dict | None = None):
+                 instance: int = 0, params: dict | None = None, log_dir=None):
         self.gcs_ports = list(gcs_ports)
         self.instance = Instance(instance)
         self.sim_port = self.zenoh_port = None  # chosen (free) at start
@@ -295,6 +311,8 @@ class SitlProcess:
         self.params = dict(self.SCRIPT_PARAMS if params is None else params)
         self.proc = None
         self._log_fh = None
+        self.log_dir = log_dir  # the flight logs (`--log-dir`); None: a temporary folder, removed at stop()
+        self._tmp_logs = None
 
     def command(self) -> list:
         """Its `l1quad sitl` command line: the instance's system id and key space, free simulator and Zenoh ports
@@ -307,7 +325,10 @@ class SitlProcess:
             cmd += ["--gcs", f"udp:127.0.0.1:{p}"]
         for name, value in self.params.items():
             cmd += ["--param", f"{name}={value:g}"]
-        return cmd + self.extra
+        if self.log_dir is None:
+            self._tmp_logs = tempfile.TemporaryDirectory(prefix="l1quad-sitl-logs-")
+            self.log_dir = self._tmp_logs.name
+        return cmd + ["--log-dir", str(self.log_dir)] + self.extra
 
     def start(self) -> "SitlProcess":
         out = subprocess.DEVNULL
@@ -340,6 +361,9 @@ class SitlProcess:
         if self._log_fh is not None:
             self._log_fh.close()
             self._log_fh = None
+        if self._tmp_logs is not None:
+            self._tmp_logs.cleanup()
+            self._tmp_logs = self.log_dir = None
         return p.returncode
 
     def __enter__(self):
