@@ -120,7 +120,10 @@ class TruthTap:
         with self._lock:
             self._sinks.remove(sink)
             chunks = list(sink.chunks)
-        return np.concatenate(chunks) if chunks else None
+        if not chunks:
+            return None
+        rows = np.concatenate(chunks)
+        return rows[rows[:, 0] <= sink.t1]  # some came while the span was still open-ended
 
 
 class _Log:

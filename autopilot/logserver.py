@@ -138,7 +138,7 @@ class LogServer:
         """The [(dest, message)] due now (paced; call it often, e.g. every 5 ms)."""
         now = self.clock() if now is None else now
         if self._last is not None:
-            self._tokens = min(float(self.burst), self._tokens + (now - self._last) * self.rate_hz)
+            self._tokens = min(float(self.burst), self._tokens + max(now - self._last, 0.0) * self.rate_hz)
         self._last = now
         out = []
         while self.jobs and self._tokens >= 1.0:

@@ -42,9 +42,9 @@ def wpl_rows():
 class Session:
     """mavproxy.py with its stdin as the keyboard, its output collected."""
 
-    def __init__(self, port, cwd):
+    def __init__(self, port, cwd, modules="wp,param,mode,cmdlong,arm,misc"):  # no terrain: offline
         self.p = subprocess.Popen([MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--no-state",
-                                   "--default-modules=wp,param,mode,cmdlong,arm,misc"],  # no terrain: offline
+                                   f"--default-modules={modules}"],
                                   stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                   cwd=cwd, bufsize=1)
         self.out: list[str] = []
