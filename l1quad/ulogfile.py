@@ -20,6 +20,7 @@ import numpy as np
 from pyulog.core import ULog
 
 FILE_VERSION = 1
+COMPAT_DEFAULT_PARAMETERS = 1  # compat_flags[0] bit 0: the log holds default parameters (the ULog format)
 # ULog's log levels are the ASCII digits of syslog's, which MAVLink's MAV_SEVERITY values equal (0 emergency..7 debug)
 LOG_LEVEL_BASE = ord("0")
 
@@ -112,6 +113,7 @@ def build(topics, start_us: int, info: dict | None = None, params: dict | None =
     u._initial_parameters = dict(params or {})
     if defaults:
         u._default_parameters = {0: dict(defaults)}  # bit 0: the system defaults
+        u._compat_flags[0] |= COMPAT_DEFAULT_PARAMETERS  # the file says it has them (ulog_params -d reads it)
     u._changed_parameters = [(int(t), name, value) for t, name, value in changes]
     for t, severity, text in messages:
         data = struct.pack("<BQ", LOG_LEVEL_BASE + int(severity), int(t)) + text.encode("utf-8", "replace")

@@ -161,6 +161,8 @@ def test_pyulogs_command_line_tools_read_it(tmp_path):
     params = subprocess.run([str(BIN / "ulog_params"), str(path)], capture_output=True, text=True)
     # each parameter with its initial value, then its changes
     assert params.returncode == 0 and params.stdout.splitlines() == ["COM_DISARM_LAND,2.0,4.0", "CTRL_LAW,3"]
+    defaults = subprocess.run([str(BIN / "ulog_params"), "-d", "system", str(path)], capture_output=True, text=True)
+    assert defaults.returncode == 0 and defaults.stdout.splitlines() == ["COM_DISARM_LAND,2.0", "CTRL_LAW,3"]
     msgs = subprocess.run([str(BIN / "ulog_messages"), str(path)], capture_output=True, text=True)
     assert msgs.returncode == 0 and "WARNING: landed, disarming" in msgs.stdout
     out = tmp_path / "csv"
