@@ -104,20 +104,35 @@ def _commands(rows, W, D, C, armed, set_frac, omax, out, saturated):
 
 
 @njit(cache=True)
+def _control_sample(i, t, R, D, W, armed, code, o):
+    """Vehicle i's `l1quad.telemetry.CONTROL_FIELDS` sample of its last step at time t into o."""
+    o[0] = t
+    for c in range(9):
+        o[1 + c] = R[i, c]
+    for c in range(D.shape[1]):
+        o[10 + c] = D[i, c]
+    for c in range(4):
+        o[10 + D.shape[1] + c] = W[i, c] if armed else 0.0
+    o[14 + D.shape[1]] = code
+    o[15 + D.shape[1]] = 1.0 if armed else 0.0
+
+
+@njit(cache=True)
 def _control_samples(rows, times, R, D, W, armed, code, out):
     """`l1quad.telemetry.CONTROL_FIELDS` rows of the last steps of `rows` into out."""
     for j in range(rows.shape[0]):
-        i = rows[j]
-        o = out[j]
-        o[0] = times[j]
-        for c in range(9):
-            o[1 + c] = R[i, c]
-        for c in range(D.shape[1]):
-            o[10 + c] = D[i, c]
-        for c in range(4):
-            o[10 + D.shape[1] + c] = W[i, c] if armed[j] else 0.0
-        o[14 + D.shape[1]] = code
-        o[15 + D.shape[1]] = 1.0 if armed[j] else 0.0
+        _control_sample(rows[j], times[j], R, D, W, armed[j], code, out[j])
+
+
+@njit(cache=True)
+def _log_row(i, t, R, D, W, E, valid, armed, code, out):
+    """Vehicle i's `l1quad.ulog.ROW_FIELDS` row of its last step at time t into out: its CONTROL_FIELDS sample,
+    then its estimate and whether it had a position."""
+    _control_sample(i, t, R, D, W, armed, code, out)
+    n = 16 + D.shape[1]  # len(CONTROL_FIELDS)
+    for c in range(12):
+        out[n + c] = E[i, c]
+    out[n + 12] = 1.0 if valid[i] else 0.0
 
 
 class VehicleState:
@@ -345,6 +360,12 @@ class Autopilot:
     def fill_control(self, buf: np.ndarray, time_usec: int, i: int = 0) -> None:
         """Write vehicle i's `l1quad.telemetry.CONTROL_FIELDS` sample of its last step into buf (70,)."""
         self.fill_control_rows(buf.reshape(1, -1), (i,), (time_usec,))
+
+    def fill_log_row(self, out: np.ndarray, time_usec: int, i: int = 0) -> None:
+        """Write vehicle i's flight-log row of its last step (`l1quad.ulog.ROW_FIELDS`: the CONTROL_FIELDS sample,
+        the estimate, the position's validity) into out, in one kernel call (`autopilot.flightlog`, every step)."""
+        _log_row(i, time_usec, self.R, self.D, self.W, self.E, self.position_valid, self.vehicles[i].law_armed,
+                 self.controller_code, out)
 
     def fill_control_rows(self, out: np.ndarray, rows, times_us) -> None:
         """The `l1quad.telemetry.CONTROL_FIELDS` samples of the last steps of `rows`, at `times_us`, into out."""

@@ -206,10 +206,7 @@ class FlightLogger:
         times, row = log.next_row()
         times[0] = time_usec
         times[1] = ap.odo_time_us[0]
-        control = row[:NCONTROL]
-        ap.fill_control(control, time_usec)
-        row[NCONTROL:NROW - 1] = ap.E[0]
-        row[NROW - 1] = ap.position_valid[0]
+        ap.fill_log_row(row, time_usec)
         log.t1 = time_usec
         self._status(log, time_usec)
         params = self.gcs.params if self.gcs is not None else None
@@ -217,7 +214,7 @@ class FlightLogger:
             self._param_changes(log, params, time_usec)
         if not armed:
             self._close(log)
-        return control
+        return row[:NCONTROL]
 
     def on_statustext(self, severity: int, text: str) -> None:
         """A STATUSTEXT the vehicle said (the GCS server's hook): a logged message of the open log."""

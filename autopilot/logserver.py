@@ -102,7 +102,7 @@ class LogServer:
             entries = self.scan()
             self.jobs = collections.deque(j for j in self.jobs if j.kind != "list")
             last = min(msg.end, len(entries) - 1)
-            self.jobs.append(_Job("list", dest, msg.start, 0, last))
+            self.jobs.appendleft(_Job("list", dest, msg.start, 0, last))  # before a transfer under way
         elif t == "LOG_REQUEST_DATA":
             self._request_data(msg, dest)
         elif t == "LOG_REQUEST_END":

@@ -6,7 +6,8 @@ Run: .venv/bin/python benchmarks/lockstep.py            (90 s wind: without Zeno
      .venv/bin/python benchmarks/lockstep.py --quick    (per-call costs and one run without Zenoh)
      options: --duration S, --repeat N (best of N), --only calls|plain|zenoh|cli, --scenario NAME (repeatable;
               default wind and circle: the first one for the plain and Zenoh runs), --no-pin, --cpu, --json FILE,
-              --set KEY=VALUE (repeatable: the plain and Zenoh runs with e.g. faults.sim_link.loss=0.05)
+              --set KEY=VALUE (repeatable: the plain and Zenoh runs with e.g. faults.sim_link.loss=0.05),
+              --ulog (the plain and Zenoh runs with the autopilot's flight log: --log-dir, one log of the run)
 
 Figures:
 * per call (µs, best of several batches after a warm-up): the simulator's encoding of one step (ODOMETRY,
@@ -130,6 +131,47 @@ def call_costs() -> dict:
     out["pymavlink: ODOMETRY pack"] = per_call_us(lambda: msgs["ODOMETRY"].pack(pm))
     out["pymavlink: HIL_ACTUATOR_CONTROLS pack"] = per_call_us(lambda: pm_act.pack(pm))
     out["pymavlink: parse_buffer of one step (all decoded)"] = per_call_us(lambda: pm.parse_buffer(step))
+    out.update(flight_log_costs())
+    return out
+
+
+def flight_log_costs() -> dict:
+    """The flight log's cost: per control step (`FlightLogger.step`, armed: one row recorded, against the
+    `fill_control` the loop pays for its Zenoh sample without a log), and the writer's time for 90 s of flight."""
+    import numpy as np
+
+    from autopilot.flight import Autopilot
+    from autopilot.flightlog import FlightLogger
+    from autopilot.gcs import GcsServer
+    from autopilot.params import ControllerParams
+
+    ap = Autopilot(ControllerParams())
+    gcs = GcsServer([], ap, log=lambda s: None)
+    with tempfile.TemporaryDirectory(prefix="l1quad-bench-log-") as folder:
+        logger = FlightLogger(folder, ap, gcs, log=lambda s: None)
+        odo = np.zeros((1, 13))
+        odo[0, 3] = 1.0
+        ap.odometry(0, odo)
+        ap.commander.arm(None)
+        ap.step(0)
+        t = [0]
+
+        def record():
+            t[0] += 10_000
+            logger.step(t[0])
+        buf = np.zeros(70)
+        out = {"ap: fill_control (the Zenoh sample without a flight log)":
+               per_call_us(lambda: ap.fill_control(buf, t[0])),
+               "ap: FlightLogger.step (armed: a row recorded, the Zenoh sample with it)": per_call_us(record)}
+        log = logger._log
+        log.blocks, log.n, log.t0 = [], 6000, t[0]  # a fresh log of 90 s
+        for _ in range(9000):
+            record()
+        logger._log = None
+        t0 = time.perf_counter()
+        logger._write(log)
+        out["ap: flight log of 90 s built and written (writer thread, µs)"] = (time.perf_counter() - t0) * 1e6
+        gcs.close()
     return out
 
 
@@ -167,6 +209,7 @@ def _children_cpu_s() -> float:
 
 
 SETS: list = []  # --set overrides of the plain and Zenoh runs (e.g. injected faults)
+ULOG: list = []  # [True]: the plain and Zenoh runs' autopilot writes its flight log (--ulog)
 
 
 def _scenario_config(scenario: str, duration_s: float, folder: str) -> str:
@@ -210,6 +253,8 @@ def lockstep_run(duration_s: float, zenoh: bool, scenario: str = "wind", pin: bo
                "--watchdog", "20"] + zargs + _sched_args(0, pin)
     ap_cmd = [PY, "-m", "autopilot", "--config", cfg, "--sim", f"tcp:127.0.0.1:{port}", "--arm",
               "--controller", "l1-nftstc"] + zargs + _sched_args(1, pin)
+    if ULOG:  # armed from the first step: one log of the whole run, written when the simulator closes the link
+        ap_cmd += ["--log-dir", cfg_dir.name]
     marks: list[tuple[int, float]] = []
     lines: list[str] = []
     cpu0 = _children_cpu_s()
@@ -315,8 +360,11 @@ def main(argv=None) -> int:
     ap.add_argument("--no-pin", action="store_true", help="plain and Zenoh runs: leave the CPU placement to the OS")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="plain and Zenoh runs with this override, e.g. --set faults.sim_link.loss=0.05")
+    ap.add_argument("--ulog", action="store_true",
+                    help="plain and Zenoh runs with the autopilot's flight log (--log-dir): its per-step cost")
     args = ap.parse_args(argv)
     SETS[:] = args.set
+    ULOG[:] = [True] if args.ulog else []
     if args.root:
         global ROOT
         ROOT = Path(args.root).resolve()
