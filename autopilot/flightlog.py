@@ -6,7 +6,8 @@ preallocated arrays: the step's `l1quad.telemetry.CONTROL_FIELDS` sample (the sa
 estimate and the times (`l1quad.ulog.ROW_FIELDS`), and on a change (or once a second) a status sample; the
 parameters' changes (the GCS table's `version` moves), the STATUSTEXTs the vehicle says (`on_statustext`, a
 `autopilot.gcs.GcsServer` hook) and, when the process has a Zenoh session, the simulator's truth samples
-(`TruthTap`, fed by a subscriber of `l1quad/<vehicle>/sim/truth`) go with it. Nothing is built during the flight:
+(`TruthTap`, fed by a subscriber of `l1quad/<vehicle>/sim/truth`) and, on a vehicle with a simulated battery, its
+samples at 10 Hz go with it. Nothing is built during the flight:
 at disarming the log's arrays are handed to a writer thread, which maps them to topics (`l1quad.ulog`) and
 writes the file with pyulog (`l1quad.ulogfile`), as `DIR/YYYY-MM-DD_HH_MM_SS.ulg` (UTC of the arming, `_1`, `_2`
 ... when that name is taken), through a `.part` file renamed into place; the control loop goes on meanwhile.
@@ -34,6 +35,7 @@ from .paramserver import ParamServer
 
 CHUNK_STEPS = 6000          # rows per preallocated block (60 s at 100 Hz)
 STATUS_PERIOD_US = 1_000_000  # a status sample at least this often (PX4's commander publishes at 1-2 Hz)
+BATTERY_PERIOD_US = 100_000   # battery samples at 10 Hz
 TRUTH_WAIT_S = 2.0          # how long a closed log waits for the truth samples of its last steps
 NAME_FORMAT = "%Y-%m-%d_%H_%M_%S"
 NAME_RE = re.compile(r"^(\d{4}-\d{2}-\d{2}_\d{2}_\d{2}_\d{2})(?:_(\d+))?\.ulg$")
@@ -54,6 +56,13 @@ def log_sort_key(path: Path):
     m = NAME_RE.match(path.name)
     t = log_time_utc(path)
     return (t if t is not None else int(path.stat().st_mtime), int(m.group(2) or 0) if m else 0, path.name)
+
+
+def battery_of(autopilot):
+    """Vehicle 0's simulated battery (its failsafes' `battery`: `voltage_v`, `charge` 0..1 and PX4's `warning`
+    level), or None for a vehicle without one."""
+    bat = getattr(autopilot.vehicles[0].failsafes, "battery", None)
+    return bat if all(hasattr(bat, a) for a in ("voltage_v", "charge", "warning")) else None
 
 
 class _TruthSink:
@@ -145,6 +154,8 @@ class _Log:
         self.param_values: dict = {}
         self.param_version = None
         self.truth = None
+        self.battery: list = []
+        self.battery_us = -math.inf
 
     def next_row(self):
         if self.n == CHUNK_STEPS:
@@ -186,6 +197,7 @@ class FlightLogger:
         self._writers: list = []
         self._reserved: set = set()     # names of logs being written
         self._last_us = 0
+        self._battery = battery_of(autopilot)
         if gcs is not None:
             gcs.on_statustext.append(self.on_statustext)
 
@@ -209,6 +221,10 @@ class FlightLogger:
         ap.fill_log_row(row, time_usec)
         log.t1 = time_usec
         self._status(log, time_usec)
+        bat = self._battery
+        if bat is not None and time_usec - log.battery_us >= BATTERY_PERIOD_US:
+            log.battery_us = time_usec
+            log.battery.append((time_usec, bat.voltage_v, bat.charge, bat.warning))
         params = self.gcs.params if self.gcs is not None else None
         if params is not None and params.version != log.param_version:
             self._param_changes(log, params, time_usec)
@@ -287,7 +303,8 @@ class FlightLogger:
         times, rows = log.arrays()
         ap = self.ap
         v = ap.params.vehicle
-        return ulog.Flight(times[:, 0], times[:, 1], rows, log.status, truth, ap.commander.origin,
+        battery = np.array(log.battery, dtype=float).reshape(-1, len(ulog.BATTERY_FIELDS)) if log.battery else None
+        return ulog.Flight(times[:, 0], times[:, 1], rows, log.status, truth, battery, ap.commander.origin,
                            ap.thrust_max_n, v.omega_max_radps, self.system_id)
 
     def info(self, log: _Log) -> dict:

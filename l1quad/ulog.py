@@ -10,8 +10,9 @@ rows (`l1quad.telemetry.TRUTH_FIELDS`, the simulator's Zenoh samples) when the a
 `topics(flight)` turns a `Flight` into `Topic`s: PX4's names, fields and units (NED/FRD frames, `timestamp` the
 vehicle clock in µs), a subset of PX4's fields where the autopilot has the quantity; conversions through
 `l1quad.frames` only. Rates: every topic at the control rate except `vehicle_global_position` (every
-`GLOBAL_POSITION_EVERY`-th step), `vehicle_status` and `vehicle_land_detected` (each status sample) and the truth
-topics (each truth sample: one per control step). docs/logs.md lists every field.
+`GLOBAL_POSITION_EVERY`-th step), `vehicle_status` and `vehicle_land_detected` (each status sample),
+`battery_status` (each battery sample) and the truth topics (each truth sample: one per control step).
+docs/logs.md lists every field.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ ROW_FIELDS = CONTROL_FIELDS + ESTIMATE_FIELDS + ("position_valid",)
 ROW_INDEX = {name: i for i, name in enumerate(ROW_FIELDS)}
 EST0 = len(CONTROL_FIELDS)  # first estimate column of a row
 GLOBAL_POSITION_EVERY = 10  # vehicle_global_position at 10 Hz (PX4 logs it at 5 Hz by default)
+BATTERY_FIELDS = ("time_us", "voltage_v", "remaining", "warning")  # a battery sample (`Flight.battery` columns)
 NUM_MOTOR_CONTROLS = 12     # ActuatorMotors.NUM_CONTROLS
 
 # PX4's VehicleStatus.nav_state of a PX4 custom mode (main, sub): commander/px4_custom_mode.h's mapping
@@ -74,13 +76,15 @@ class StatusSample:
 @dataclass
 class Flight:
     """One log's recorded data (module docstring): `time_us` and `sample_us` (k,) int64, `rows` (k, len(ROW_FIELDS)),
-    `status` [StatusSample], `truth` (m, len(TRUTH_FIELDS)) or None; the local frame's `origin` (lat, lon, alt) and
+    `status` [StatusSample], `truth` (m, len(TRUTH_FIELDS)) or None, `battery` (b, len(BATTERY_FIELDS)) or None (a
+    vehicle without a battery); the local frame's `origin` (lat, lon, alt) and
     the nominal vehicle's `thrust_max_n` (4 b omega_max^2) and `omega_max_radps`; `system_id`."""
     time_us: np.ndarray
     sample_us: np.ndarray
     rows: np.ndarray
     status: list = field(default_factory=list)
     truth: np.ndarray | None = None
+    battery: np.ndarray | None = None
     origin: tuple = geo.DEFAULT_HOME
     thrust_max_n: float = 1.0
     omega_max_radps: float = 1.0
@@ -274,6 +278,20 @@ def _status_topics(f: Flight) -> list:
     return [status, land]
 
 
+def _battery_topics(f: Flight) -> list:
+    B = f.battery
+    if B is None or len(B) == 0:
+        return []
+    k = len(B)
+    unknown = np.full(k, -1.0)  # PX4: -1 where the battery reports no current or consumption
+    return [_topic("battery_status", (
+        "uint64_t timestamp", "bool connected", "float voltage_v", "float voltage_filtered_v", "float current_a",
+        "float current_filtered_a", "float discharged_mah", "float remaining", "uint8_t id", "uint8_t warning"),
+        dict(timestamp=B[:, 0].astype(np.uint64), connected=np.ones(k, dtype=bool), voltage_v=B[:, 1],
+             voltage_filtered_v=B[:, 1], current_a=unknown, current_filtered_a=unknown, discharged_mah=unknown,
+             remaining=B[:, 2], id=np.ones(k, dtype=np.uint8), warning=B[:, 3].astype(np.uint8)))]
+
+
 def _l1quad_topics(f: Flight) -> list:
     out = []
     for name, names in L1QUAD_TOPICS.items():
@@ -311,6 +329,6 @@ def _truth_topics(f: Flight) -> list:
 
 def topics(flight: Flight) -> list:
     """Every topic of `flight` (module docstring), the empty ones left out."""
-    out = (_estimate_topics(flight) + _setpoint_topics(flight) + _status_topics(flight) + _l1quad_topics(flight)
-           + _truth_topics(flight))
+    out = (_estimate_topics(flight) + _setpoint_topics(flight) + _status_topics(flight) + _battery_topics(flight)
+           + _l1quad_topics(flight) + _truth_topics(flight))
     return [tp for tp in out if tp.size]

@@ -57,7 +57,8 @@ def flight(k=50, yaw=YAW, rate=(0.1, -0.2, 0.3), truth=True):
         for n, name in enumerate(TRUTH_FIELDS[1:]):
             T[:, TRUTH_INDEX[name]] = n + 0.25
         T[:, [TRUTH_INDEX[f"quat_{c}"] for c in "wxyz"]] = [math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
-    return ulog.Flight(t, t - 2000, rows, status, T, (47.0, 8.0, 500.0), thrust_max_n=24.0, omega_max_radps=800.0)
+    return ulog.Flight(t, t - 2000, rows, status, T, origin=(47.0, 8.0, 500.0), thrust_max_n=24.0,
+                       omega_max_radps=800.0)
 
 
 def by_name(topics):
@@ -240,6 +241,7 @@ def test_a_log_per_arming_from_the_arming_step_to_the_disarming_step(tmp_path):
     assert second["arming_state"].tolist() == [2]  # still armed when the process ended
     ctl = u.get_dataset("l1quad_control").data
     assert ctl["armed"][0] == 1.0 and ctl["armed"][-1] == 0.0
+    assert "battery_status" not in {d.name for d in u.data_list}  # this vehicle has no battery
 
 
 def test_the_truth_of_the_logs_span_reaches_it_also_when_it_came_first():
@@ -273,6 +275,23 @@ def test_a_log_that_cannot_be_written_is_said_and_the_vehicle_flies_on(tmp_path)
     assert v.logger.failed == 1 and any("cannot write the log" in s for s in v.said)
     assert any("log not written" in text for _, text in v.ap.commander.messages)
     v.steps(3)  # still stepping
+
+
+def test_a_vehicle_with_a_battery_logs_battery_status_at_10_hz(tmp_path):
+    from types import SimpleNamespace
+    v = Vehicle(tmp_path)
+    bat = v.ap.vehicles[0].failsafes.battery = SimpleNamespace(voltage_v=16.2, charge=1.0, warning=0)
+    v.logger = FlightLogger(tmp_path, v.ap, v.gcs, log=v.said.append)  # it looks for the battery when it starts
+    v.command(lambda: v.ap.commander.arm(None))
+    for k in range(10):  # 0.5 s per loop, the charge falling, the low warning from the 8th on
+        bat.voltage_v, bat.charge, bat.warning = 16.2 - 0.1 * k, 1.0 - 0.1 * k, 1 if k >= 7 else 0
+        v.steps(50)
+    v.logger.close()
+    b = ULog(str(next(tmp_path.glob("*.ulg")))).get_dataset("battery_status").data
+    assert np.all(np.diff(b["timestamp"].astype(np.int64)) == 100_000)  # every 10th step
+    assert b["remaining"][0] == np.float32(1.0) and b["remaining"][-1] == np.float32(0.1)
+    assert b["voltage_v"][-1] == np.float32(16.2 - 0.9) and b["warning"][-1] == 1 and b["warning"][0] == 0
+    assert (b["current_a"] == -1).all() and b["connected"].all()  # no current sensor: -1 (BatteryStatus.msg)
 
 
 def test_the_logged_row_is_the_published_control_sample(tmp_path):
