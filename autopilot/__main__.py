@@ -9,7 +9,6 @@ import argparse
 import dataclasses
 import os
 import sys
-from pathlib import Path
 
 from l1quad import procs as _deps
 # before the imports below need them: a clear error, not a traceback
@@ -19,7 +18,7 @@ from l1quad.config import ConfigError, build
 from l1quad.mav import SIGNING_UNSIGNED_OK, SYSTEM_ID
 from l1quad.faults import FaultsConfig, seed_of
 from .flight import Autopilot
-from .flightlog import FlightLogger, TruthTap
+from .flightlog import FlightLogger, TruthTap, check_log_dir
 from .gcs import GcsServer, parse_udp
 from .groundphase import AIRBORNE_START, with_params
 from .paramserver import apply_startup_params, startup_params
@@ -38,17 +37,6 @@ def parse_home(text: str):
     if not (-90 <= lat <= 90 and -180 <= lon <= 180):
         raise ConfigError(f"--home {text!r}: latitude or longitude out of range")
     return lat, lon, alt
-
-
-def check_log_dir(path: str) -> None:
-    """Create the log directory if needed; ConfigError naming it when it cannot be made or written."""
-    d = Path(path)
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(f"--log-dir {path}: cannot create it: {exc.strerror or exc}") from None
-    if not os.access(d, os.W_OK | os.X_OK):
-        raise ConfigError(f"--log-dir {path}: not writable")
 
 
 def _flight_log(args, autopilot, gcs, session):

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import collections
 import math
+import os
 import re
 import sys
 import threading
@@ -29,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from l1quad import __version__, telemetry, ulog, ulogfile
+from l1quad.config import ConfigError
 from l1quad.mav import MAV
 from .commander import px4_custom_mode
 from .paramserver import ParamServer
@@ -41,6 +43,18 @@ NAME_FORMAT = "%Y-%m-%d_%H_%M_%S"
 NAME_RE = re.compile(r"^(\d{4}-\d{2}-\d{2}_\d{2}_\d{2}_\d{2})(?:_(\d+))?\.ulg$")
 NCONTROL = len(telemetry.CONTROL_FIELDS)
 NROW = len(ulog.ROW_FIELDS)
+
+
+def check_log_dir(path: str) -> None:
+    """Create the log directory if needed; ConfigError naming it (`--log-dir`) when it cannot be made or
+    written."""
+    d = Path(path)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--log-dir {path}: cannot create it: {exc.strerror or exc}") from None
+    if not os.access(d, os.W_OK | os.X_OK):
+        raise ConfigError(f"--log-dir {path}: not writable")
 
 
 def log_time_utc(path: Path) -> int | None:

@@ -233,6 +233,9 @@ def cmd_params(args) -> int:
 
 
 def cmd_logs(args) -> int:
+    problem = mavlogs.bad_args(args)  # before any vehicle is contacted
+    if problem:
+        raise UsageError(problem)
     with client(args) as c:
         return mavlogs.run(c, args)
 

@@ -209,6 +209,15 @@ def add_parser(sub):
     return lg
 
 
+def bad_args(args) -> str | None:
+    """What is wrong with a `logs` command line (None: nothing)."""
+    if args.action == "download" and not (args.log == "latest" or args.log.isdigit()):
+        return f"logs download {args.log!r}: an id from `logs list`, or latest"
+    if args.action == "list" and args.out:
+        return "logs list takes no --out (logs download --out FILE)"
+    return None
+
+
 def run(c, args, out=sys.stdout) -> int:
     """`logs list` / `logs download` with a connected client; the exit status."""
     entries = list_logs(c, timeout=args.timeout + 5.0)
@@ -226,10 +235,6 @@ def run(c, args, out=sys.stdout) -> int:
     if args.log == "latest":
         entry = max(entries, key=lambda e: (e.time_utc, e.id))
     else:
-        if not args.log.isdigit():
-            print(f"l1quad-ground: error: logs download {args.log!r}: an id from `logs list` or latest",
-                  file=sys.stderr)
-            return 2
         found = [e for e in entries if e.id == int(args.log)]
         if not found:
             print(f"l1quad-ground: error: no log {args.log} (ids {entries[0].id}..{entries[-1].id})",

@@ -155,6 +155,9 @@ def _check(args) -> tuple:
     from autopilot.gcs import parameter_table
     from autopilot.paramserver import apply_startup_params, startup_params
     apply_startup_params(parameter_table(), startup_params(getattr(args, "param", None) or (), os.environ))
+    if getattr(args, "log_dir", None):
+        from autopilot.flightlog import check_log_dir
+        check_log_dir(args.log_dir)  # the autopilot's own check, before anything starts
     busy = [f"tcp 127.0.0.1:{port} ({what})" for port, what in ((args.zenoh_port, "Zenoh"),
                                                                (args.sim_port, "simulator link")) if
             tcp_port_in_use(port)]

@@ -235,3 +235,10 @@ def test_chunks_find_the_gaps_and_the_end():
     ch.add(360, 40, bytes(90))
     ch.add(180, 90, bytes(90))
     assert ch.complete and ch.size == 400 and len(ch.data()) == 400 and ch.missing() == []
+
+
+def test_a_bad_logs_command_line_is_one_line_before_any_vehicle_is_contacted(capsys):
+    from ground.__main__ import main
+    assert main(["--timeout", "0.1", "logs", "download", "abc"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["l1quad-ground: error: logs download 'abc': an id from `logs list`, or latest"]

@@ -267,13 +267,16 @@ def test_a_log_that_cannot_be_written_is_said_and_the_vehicle_flies_on(tmp_path)
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("")
     v = Vehicle(blocker / "logs")
+    sent = []
+    v.gcs.on_statustext.append(lambda severity, text: sent.append((severity, text)))
     v.command(lambda: v.ap.commander.arm(None))
     v.steps(5)
     v.command(lambda: v.ap.commander.disarm())
     v.steps(1)
     v.logger.close()
+    v.gcs._flush_messages()  # what the writer thread said reaches the ground stations at the next tick
     assert v.logger.failed == 1 and any("cannot write the log" in s for s in v.said)
-    assert any("log not written" in text for _, text in v.ap.commander.messages)
+    assert any(sev == MAV.MAV_SEVERITY_ERROR and text.startswith("log not written") for sev, text in sent)
     v.steps(3)  # still stepping
 
 
@@ -305,3 +308,17 @@ def test_the_logged_row_is_the_published_control_sample(tmp_path):
     np.testing.assert_array_equal(row, sample)
     assert telemetry.CONTROL_FIELDS[0] == "time_usec" and row[0] == v.t
     v.logger.close()
+
+
+def test_a_log_dir_that_cannot_be_made_fails_before_anything_starts(tmp_path, monkeypatch, capsys):
+    from autopilot import __main__ as ap_main
+    from ground import cli
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setattr(ap_main.procs, "install_signal_handlers", lambda: {})  # pytest keeps its own handlers
+    assert ap_main.main(["--log-dir", str(blocker / "logs"), "--no-zenoh"]) == 2
+    assert capsys.readouterr().err.strip() == \
+        f"l1quad-autopilot: error: --log-dir {blocker / 'logs'}: cannot create it: Not a directory"
+    assert cli.main(["sitl", "--log-dir", str(blocker / "logs")]) == 2
+    assert capsys.readouterr().err.strip() == \
+        f"l1quad sitl: error: --log-dir {blocker / 'logs'}: cannot create it: Not a directory"
