@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from numpy.testing import assert_allclose
 from pyulog import ULog
 
@@ -241,7 +242,10 @@ def test_a_log_per_arming_from_the_arming_step_to_the_disarming_step(tmp_path):
     assert second["arming_state"].tolist() == [2]  # still armed when the process ended
     ctl = u.get_dataset("l1quad_control").data
     assert ctl["armed"][0] == 1.0 and ctl["armed"][-1] == 0.0
-    assert "battery_status" not in {d.name for d in u.data_list}  # this vehicle has no battery
+    bat = u.get_dataset("battery_status").data  # the simulated battery (autopilot.battery): full at arming
+    assert bat["remaining"][0] == pytest.approx(1.0, abs=1e-6)  # float32 in the log: 6e-8 of rounding
+    assert np.all(np.diff(bat["remaining"][:-1]) < 0.0)  # draining while armed; full again at the disarming step
+    assert bat["remaining"][-1] == pytest.approx(1.0, abs=1e-6)
 
 
 def test_the_truth_of_the_logs_span_reaches_it_also_when_it_came_first():
@@ -283,7 +287,9 @@ def test_a_log_that_cannot_be_written_is_said_and_the_vehicle_flies_on(tmp_path)
 def test_a_vehicle_with_a_battery_logs_battery_status_at_10_hz(tmp_path):
     from types import SimpleNamespace
     v = Vehicle(tmp_path)
-    bat = v.ap.vehicles[0].failsafes.battery = SimpleNamespace(voltage_v=16.2, charge=1.0, warning=0)
+    # a battery whose state the test sets (the failsafes step it: nothing to say, no action)
+    bat = v.ap.vehicles[0].failsafes.battery = SimpleNamespace(voltage_v=16.2, charge=1.0, warning=0,
+                                                                  update=lambda t_s, armed: ((), None))
     v.logger = FlightLogger(tmp_path, v.ap, v.gcs, log=v.said.append)  # it looks for the battery when it starts
     v.command(lambda: v.ap.commander.arm(None))
     for k in range(10):  # 0.5 s per loop, the charge falling, the low warning from the 8th on
