@@ -11,14 +11,13 @@ from numpy.testing import assert_allclose
 from pymavlink.dialects.v20 import common as PM
 
 from autopilot import battery as B
-from autopilot.commander import Commander
 from autopilot.failsafe import Failsafes
 from autopilot.flight import Autopilot
 from autopilot.gcs import GcsServer, parameter_table
 from autopilot.params import ControllerParams
 from l1quad.mav import Endpoint, encode_int32
+from test_failsafe import HOME, flying_commander as flying  # noqa: F401 - the failsafes' flying vehicle
 
-HOME = (47.397742, 8.545594, 488.0)
 DT = 0.01
 
 
@@ -66,15 +65,6 @@ def test_the_charge_falls_linearly_armed_stops_at_the_floor_and_is_full_disarmed
                                            (0.05, B.CRITICAL), (0.0499, B.EMERGENCY)])
 def test_warning_levels_are_strictly_below_each_threshold(charge, level):
     assert B.warning_of(charge, B.BatteryConfig()) == level
-
-
-def flying():
-    c = Commander(home=HOME)
-    c.update(0.0, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0))
-    c.armed, c.landed = True, False
-    c.hold()
-    c.messages.clear()
-    return c
 
 
 DRAIN_S = 100.3  # so that no threshold is crossed on a step (1 - t / DRAIN_S between two steps' values)
