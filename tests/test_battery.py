@@ -58,7 +58,7 @@ def test_the_charge_falls_linearly_armed_stops_at_the_floor_and_is_full_disarmed
     assert bat.charge == 1.0 and bat.warning == B.NONE
     bat.update(96.0, True)  # armed again: drains from that instant, not from the last flight's
     bat.update(97.0, True)
-    assert_allclose(bat.charge, 0.99, rtol=0, atol=1e-15)
+    assert_allclose(bat.charge, 0.99, rtol=0, atol=1e-15)  # 1 - 1 s / 100 s: two roundings near 1 (2.2e-16 each)
 
 
 @pytest.mark.parametrize("charge, level", [(0.15, B.NONE), (0.1499, B.LOW), (0.07, B.LOW), (0.0699, B.CRITICAL),

@@ -106,12 +106,14 @@ def test_contact_points_on_the_diagonals_between_the_arms(veh):
     below the CG; then the arm tips at the arm length; the reach is the farthest point."""
     pts = veh.contact_points_m()
     feet, arms = pts[:4], pts[4:]
-    assert_allclose(np.hypot(feet[:, 0], feet[:, 1]), veh.gear_radius_m, rtol=1e-15)
-    assert_allclose(np.sort(np.degrees(np.arctan2(feet[:, 1], feet[:, 0])) % 360), (45, 135, 225, 315), rtol=1e-14)
+    assert_allclose(np.hypot(feet[:, 0], feet[:, 1]), veh.gear_radius_m, rtol=1e-15)  # r/sqrt2 back: 3 roundings
+    angles = np.sort(np.degrees(np.arctan2(feet[:, 1], feet[:, 0])) % 360)
+    assert_allclose(angles, (45, 135, 225, 315), rtol=1e-14)  # atan2, degrees, mod: a few roundings of 360 deg
     assert_allclose(feet[:, 2], -veh.gear_height_m, rtol=0)
     assert_allclose(np.linalg.norm(arms, axis=1), veh.arm_m, rtol=0)
     P = veh.to_array()
-    assert_allclose(P[dyn.P_GREACH], max(veh.arm_m, math.hypot(veh.gear_radius_m, veh.gear_height_m)), rtol=1e-15)
+    reach = max(veh.arm_m, math.hypot(veh.gear_radius_m, veh.gear_height_m))
+    assert_allclose(P[dyn.P_GREACH], reach, rtol=1e-15)  # the same hypot of the same points: a rounding or two
 
 
 # ---------------------------------------------------------------- at rest
@@ -130,13 +132,13 @@ def test_level_vehicle_at_rest_stays_at_rest_for_60_s(model, Pc, veh, idle, yaw)
     run(model, S, Pc, idle_inputs(w), 60.0)
     s = S[0]
     # spring equilibrium k d = W / 4 in floating point: a few ulps of z (0.15 m) and of the velocity
-    assert_allclose(s[2], z_rest, rtol=0, atol=1e-15)
-    assert_allclose(s[0:2], s0[0:2], rtol=0, atol=1e-15)
+    assert_allclose(s[2], z_rest, rtol=0, atol=1e-15)  # ulps of 0.15 m (2.8e-17 each): k d = W / 4 rounds
+    assert_allclose(s[0:2], s0[0:2], rtol=0, atol=1e-15)  # no horizontal force: the position's own ulps
     assert_allclose(s[iv(model)], 0.0, rtol=0, atol=V_ROUNDOFF)
     assert tilt_rad(model, s) <= 1e-12
     T = np.zeros((1, dyn.NT))
     dyn.observe(model, S, Pc, idle_inputs(w), T)
-    assert_allclose(fr.wrap_pi(T[0, dyn.T_ETA + 2] - yaw), 0.0, atol=1e-12)
+    assert_allclose(fr.wrap_pi(T[0, dyn.T_ETA + 2] - yaw), 0.0, atol=1e-12)  # 6000 steps of ulp-sized yaw rates
 
 
 @pytest.mark.parametrize("idle", [0.0, 0.1], ids=["stopped", "idle10"])
@@ -190,7 +192,8 @@ def test_force_below_breakaway_creeps_at_the_regularization_speed(model, Pc, veh
     U[0, dyn.U_FEXT:dyn.U_FEXT + 3] = frac * mu * mg * direction
     run(model, S, Pc, U, 60.0)
     v_creep = vs * frac
-    assert_allclose(S[0, iv(model)], v_creep * direction, rtol=0, atol=1e-12 * v_creep + V_ROUNDOFF)
+    assert_allclose(S[0, iv(model)], v_creep * direction, rtol=0,
+                    atol=1e-12 * v_creep + V_ROUNDOFF)  # the transient's e^(-6000) is gone: round-off only
     drift = np.linalg.norm(S[0, 0:2])
     # the bound v T, less the transient's lag v tau; the CG leans over the feet by h_g x the tilt under the moment
     # F h_g against the roll stiffness 4 k a^2 (a = r / sqrt 2; a factor 2 for the feet's own deflection)
@@ -242,7 +245,7 @@ def test_landing_with_horizontal_speed_skids_and_stops(model, Pc, veh, yaw):
     assert abs(skid @ (-e[1], e[0])) <= 1e-3 * d
     assert_allclose(S[0, iv(model)], 0.0, atol=1e-9)  # stopped: the regularized tail decays at mu g / v_slip
     assert tilt_rad(model, S[0]) <= 1e-9
-    assert_allclose(S[0, 2], veh.rest_z_m(), atol=1e-12)
+    assert_allclose(S[0, 2], veh.rest_z_m(), atol=1e-12)  # the bounce decayed (zeta 0.49 for 60 s): round-off
 
 
 # ---------------------------------------------------------------- tipping
@@ -337,7 +340,7 @@ def test_contact_is_in_the_acceleration_not_in_the_disturbance(model, Pc, veh):
     assert_allclose(T[0, dyn.T_ACC:dyn.T_ACC + 3], 0.0, atol=1e-12)  # k d = m g / 4 to round-off (~1e-15 g)
     assert np.all(T[0, dyn.T_FDIST:dyn.T_TDIST + 3] == 0.0)
     accel, _, _ = sensors.imu(T[0], veh.gravity_mps2)
-    assert_allclose(accel, (0.0, 0.0, -veh.gravity_mps2), atol=1e-12)
+    assert_allclose(accel, (0.0, 0.0, -veh.gravity_mps2), atol=1e-12)  # 4 k d = m g to roundings of 49 N / m
 
 
 # ---------------------------------------------------------------- free flight: nothing changes
@@ -411,10 +414,10 @@ def test_sitl_vehicle_starts_at_rest_on_its_gear(veh):
         cfg = build(SimConfig, sitl_config(model, (47.4, 8.5, 488.0))["sim"])
         sim = Simulation(cfg, veh)
         z0 = veh.gear_height_m - veh.mass_kg * veh.gravity_mps2 / (4 * veh.gear_stiffness_npm)
-        assert_allclose(sim.truth()[dyn.T_POS + 2], z0, rtol=1e-15)
+        assert_allclose(sim.truth()[dyn.T_POS + 2], z0, rtol=1e-15)  # the same formula: one rounding
         for _ in range(1000):
             sim.advance()
-        assert_allclose(sim.truth()[dyn.T_POS:dyn.T_POS + 3], (0.0, 0.0, z0), atol=1e-15)
+        assert_allclose(sim.truth()[dyn.T_POS:dyn.T_POS + 3], (0.0, 0.0, z0), atol=1e-15)  # at equilibrium: ulps
         assert_allclose(sim.truth()[dyn.T_VEL:dyn.T_VEL + 3], 0.0, atol=V_ROUNDOFF)
         air = build(SimConfig, {"model": model, "initial": {"pos_m": [0.0, 0.0, 2.0]}})
         assert Simulation(air, veh).truth()[dyn.T_POS + 2] == 2.0

@@ -99,9 +99,9 @@ def test_a_climbing_reference_takes_off_and_the_ramp_eases_the_climb_in():
     assert_allclose((z[2] - 2 * z[1] + z[0]) / (dt / 2) ** 2, mid[2][2], rtol=1e-4)
     # at the end of the ramp the reference is the commander's
     out = g._eased(ref, 1.0)
-    assert_allclose(out[0][2], 5.0, rtol=1e-15)
-    assert_allclose(out[1][2], 1.0, rtol=1e-15)
-    assert_allclose(out[2][2], 0.5, rtol=1e-15)
+    assert_allclose(out[0][2], 5.0, rtol=1e-15)  # s(1) = 1, s'(1) = s''(1) = 0 exactly: a rounding at most
+    assert_allclose(out[1][2], 1.0, rtol=1e-15)  # (as above)
+    assert_allclose(out[2][2], 0.5, rtol=1e-15)  # (as above)
     run_ground(c, 0.51, 2.6, ref=ref)
     assert g.state == gp.FLIGHT
 

@@ -84,7 +84,8 @@ def test_px4_topics_are_the_ned_conversion_of_the_state():
     assert (lp["timestamp_sample"] == f.sample_us).all() and lp["dead_reckoning"].all()  # ODOMETRY 2 ms old
     q = np.column_stack([tp["vehicle_attitude"].columns[f"q[{i}]"] for i in range(4)])
     half = -math.radians(30) / 2  # a pure yaw psi is (cos psi/2, 0, 0, sin psi/2), psi_ned = -psi_zup
-    assert_allclose(q, np.tile([math.cos(half), 0, 0, math.sin(half)], (len(q), 1)), atol=1e-15)
+    want = np.tile([math.cos(half), 0, 0, math.sin(half)], (len(q), 1))
+    assert_allclose(q, want, atol=1e-15)  # the same cos/sin through frames' sign flips: exact but a rounding
     w = np.column_stack([tp["vehicle_angular_velocity"].columns[f"xyz[{i}]"] for i in range(3)])
     assert_allclose(w, np.tile([0.1, 0.2, -0.3], (len(w), 1)), atol=1e-15)  # level: omega = eta_dot, FLU -> FRD
     sp = tp["vehicle_local_position_setpoint"].columns
@@ -100,7 +101,7 @@ def test_px4_topics_are_the_ned_conversion_of_the_state():
     assert_allclose(g["alt"], 503.0)  # 3 m above the origin's 500 m
     assert g["lat"][0] > 47.0 and g["lon"][0] < 8.0  # north and west (y = 2 m to the west in NWU)
     gt = tp["vehicle_attitude_groundtruth"].columns  # the truth's Z-up quaternion of the same yaw
-    assert_allclose(gt["q[3]"], math.sin(half), atol=1e-15)
+    assert_allclose(gt["q[3]"], math.sin(half), atol=1e-15)  # as the estimate's: a rounding
 
 
 def test_vehicle_status_follows_the_status_samples_as_px4s_commander():
