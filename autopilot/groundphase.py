@@ -14,9 +14,9 @@ reference above (the paper's scenarios) has COM_SPOOLUP_TIME = MPC_TKO_RAMP_T = 
 FLIGHT in its first step, which the law flies exactly as before.
 
 The land detector has PX4's three stages, each true once its condition has held LNDMC_TRIG_TIME / 3, false at
-once: ground contact (low thrust, a descent commanded, no vertical movement, little horizontal movement), maybe
-landed (ground contact and minimal thrust and no roll/pitch rotation; the rotors go to idle, as PX4's position
-controller does), landed.
+once: ground contact (low thrust or within 1 m of the ground, a descent commanded, no vertical movement, little
+horizontal movement; from here the law is held and the rotors idle), maybe landed (ground contact, minimal
+thrust, no roll/pitch rotation), landed. Where and why it departs from PX4: docs/ground.md.
 """
 from __future__ import annotations
 
