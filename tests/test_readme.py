@@ -400,7 +400,9 @@ def test_zenoh_snippet_prints_every_key_of_a_camera_mission(tmp_path):
     stop, out_path, err_path = tmp_path / "stop", tmp_path / "snippet.out", tmp_path / "snippet.err"
     sub = None
     try:
-        v.start(".venv/bin/l1quad sitl --speed 8 --respawn")
+        # at x8 the preflight auto-disarm's 10 s pass in 1.25 s of wall time, less than `arm` and `start` take as
+        # two commands on a loaded machine: off for this test of the telemetry (tests/test_ground_e2e.py has it on)
+        v.start(".venv/bin/l1quad sitl --speed 8 --respawn --param COM_DISARM_PRFLT=-1")
         code = _snippet(telemetry.endpoint(v.zenoh), "as printed").replace(
             f"time.sleep({SNIPPET_SECONDS})", f"while not __import__('os').path.exists({str(stop)!r}): time.sleep(0.1)")
         (tmp_path / "snippet.py").write_text(code)
