@@ -216,7 +216,7 @@ def test_force_above_breakaway_slides_at_the_coulomb_deceleration(model, Pc, veh
     run(model, S, Pc, U, 1.0)
     dv = S[0, iv(model)] - v1
     # the rocking mode (decay ~28 /s) leaves e^-28 of its start in the normal load: relative 1e-9 is generous
-    assert_allclose(dv[0], 0.5 * mu * mg / veh.mass_kg, rtol=1e-9)
+    assert_allclose(dv[0], 0.5 * mu * mg / veh.mass_kg, rtol=1e-9)  # e^-28 of the rocking left
     # sideways: the paper model's rotation (body torque / I as Euler-angle accelerations) is exact at zero tilt
     # only; at the lean under the force (2e-3 rad) its error is of the order lean^2 = 4e-6
     assert_allclose(dv[1:], 0.0, atol=4e-6 * dv[0] if model == PAPER else V_ROUNDOFF)
@@ -324,8 +324,8 @@ def test_contact_wrench_matches_an_independent_computation(model, Pc, veh, rng):
         dyn.rhs(model, s, U, P_air, db)
         ir = slice(9, 12) if model == PAPER else slice(10, 13)
         # ~1e3 N of spring force against 1e-16 relative round-off in both paths
-        assert_allclose((da - db)[iv(model)], F / veh.mass_kg, rtol=1e-12, atol=1e-12)
-        assert_allclose((da - db)[ir], tau / inertia, rtol=1e-12, atol=1e-12)
+        assert_allclose((da - db)[iv(model)], F / veh.mass_kg, rtol=1e-12, atol=1e-12)  # 1e3 N vs eps
+        assert_allclose((da - db)[ir], tau / inertia, rtol=1e-12, atol=1e-12)  # (as above)
         pushed += n > 0
     assert pushed >= 10  # the cases did push (and some did not: a point leaving faster than it springs back)
 

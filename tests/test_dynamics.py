@@ -113,7 +113,7 @@ def test_free_fall_follows_minus_half_g_t_squared(model, P_free, vehicle):
         t += dt
         # RK4 is exact on a constant acceleration: only roundings, <= 300 substeps x ~10 on |z| <= 100 m (7e-11)
         # and on |v| <= 30 m/s (2e-11)
-        assert_allclose(pos(model, S[0]), (0.0, 0.0, z0 - 0.5 * g * t * t), rtol=0, atol=1e-10)
+        assert_allclose(pos(model, S[0]), (0.0, 0.0, z0 - 0.5 * g * t * t), rtol=0, atol=1e-10)  # 300 x 10 roundings
         assert_allclose(vel(model, S[0]), (0.0, 0.0, -g * t), rtol=0, atol=3e-11)
     assert_allclose(attitude_matrix(model, S[0]), np.eye(3), atol=1e-15)  # no torque: zero rates, ~4 roundings
 
@@ -224,7 +224,7 @@ def test_external_force_and_torque(model, P_free, hover_radps, vehicle):
     assert_allclose(vel(model, ds), F / vehicle.mass_kg, atol=3e-14)    # thrust / m - g: ~10 roundings on g
     inertia = np.array([vehicle.ixx_kgm2, vehicle.iyy_kgm2, vehicle.izz_kgm2])
     # the rotor torques cancel exactly at hover: ~4 roundings on |tau / I| <= 0.1
-    assert_allclose(ds[9:12] if model == PAPER else ds[10:13], tau / inertia, atol=1e-16)
+    assert_allclose(ds[9:12] if model == PAPER else ds[10:13], tau / inertia, atol=1e-16)  # ~4 roundings on 0.1
     T = observe1(model, s, U, P_free)
     assert_allclose(T[dyn.T_FDIST:dyn.T_FDIST + 3], F, atol=4e-15)      # ~4 roundings on |F| <= 4 N
     assert_allclose(T[dyn.T_TDIST:dyn.T_TDIST + 3], tau, atol=3e-17)    # ~4 roundings on |tau| <= 0.03 N m
@@ -249,7 +249,7 @@ def test_drag_opposes_the_air_relative_velocity(model, P, hover_radps, vehicle):
     # torque r_cp x F = (0, 0, z_cp) x (F, 0, 0) = (0, z_cp F, 0): positive pitch, body up axis leans to +X
     alpha = ds[9:12] if model == PAPER else ds[10:13]
     # ~10 roundings on z_cp k 36 / Iyy = 0.35 rad/s^2
-    assert_allclose(alpha, (0.0, P[dyn.P_ZCP] * k * 36.0 / vehicle.iyy_kgm2, 0.0), atol=1e-15)
+    assert_allclose(alpha, (0.0, P[dyn.P_ZCP] * k * 36.0 / vehicle.iyy_kgm2, 0.0), atol=1e-15)  # ~10 roundings
 
 
 def test_ground_stops_a_descending_vehicle(model, P, hover_radps):
@@ -424,7 +424,7 @@ def test_observe_rates_attitude_and_acceleration(model, P, hover_radps, rng):
         omega = T[dyn.T_RATES:dyn.T_RATES + 3]
         q = T[dyn.T_QUAT:dyn.T_QUAT + 4]
         # W(eta) (entries <= 1 / cos 0.8 = 1.4) on Euler rates <= 6: ~16 roundings on 3 x 1.4 x 6 = 25: 9e-14
-        assert_allclose(fr.body_rates_from_euler_rates(eta, etad), omega, atol=1e-13)
+        assert_allclose(fr.body_rates_from_euler_rates(eta, etad), omega, atol=1e-13)  # 16 roundings on 25
         assert_allclose(np.linalg.norm(q), 1.0, rtol=4e-15)      # the quaternion's and the norm's ~16 roundings
         assert_allclose(Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix(), attitude_matrix(model, s),
                         atol=2e-14)      # ~16 roundings per quaternion and ~16 per matrix, on unit values: 64 EPS

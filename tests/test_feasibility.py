@@ -84,7 +84,7 @@ def metres(text):
 def test_great_circle_distance_against_the_vector_formula(a, b):
     # both are exact on the same sphere: they agree to rounding, a few eps relative; the cross product of nearly
     # parallel vectors loses digits to eps * R ~ 1e-9 m absolute
-    assert_allclose(geo.distance_m(*a, *b), oracle_distance_m(*a, *b), rtol=1e-12, atol=1e-8)
+    assert_allclose(geo.distance_m(*a, *b), oracle_distance_m(*a, *b), rtol=1e-12, atol=1e-8)  # eps R
 
 
 @pytest.mark.parametrize("north_m, east_m", [(900.0, 0.0), (0.0, 900.0), (-350.0, 620.0)])
