@@ -75,7 +75,9 @@ def lag_reference(eps, rho):
     def integrand(s):
         y = Ti @ linalg.expm(A3(rho) * s) @ B3
         return y @ y.T
-    Q, quad_err = integrate.quad_vec(integrand, 0.0, eps, epsabs=1e-15, epsrel=0.0, norm="max", limit=2000)
+    # quad's absolute target (not a test tolerance): below the entries' rounding; quad_err is what it achieved
+    Q, quad_err = integrate.quad_vec(integrand, 0.0, eps, epsabs=1e-15, epsrel=0.0,  # quad's target, see above
+                                     norm="max", limit=2000)
     # the integrand's rounding: |dy| <= ||T^-1|| ||B|| (expm's error + n EPS ||F||), largest at s = eps, twice in
     # y y^T, over a length eps; + n EPS cond(T)^2 for the code's Cholesky of the normalized covariance
     nTi, nB = np.linalg.norm(Ti), np.linalg.norm(B3)
