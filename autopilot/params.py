@@ -12,9 +12,8 @@ import numpy as np
 
 from l1quad.config import ConfigError, param
 from . import control as ctl
+from .laws.catalog import CONTROLLERS, LAWS, PROFILES
 
-CONTROLLERS = ("stc", "nftstc", "l1-stc", "l1-nftstc")
-PROFILES = ("paper", "robust")
 
 
 @dataclass(frozen=True)
@@ -112,8 +111,9 @@ def gain_vector(p: ControllerParams) -> np.ndarray:
     G[ctl.G_M], G[ctl.G_L], G[ctl.G_IXX], G[ctl.G_IYY] = v.mass_kg, v.arm_m, v.ixx_kgm2, v.iyy_kgm2
     G[ctl.G_IZZ], G[ctl.G_JR], G[ctl.G_B], G[ctl.G_D] = v.izz_kgm2, v.jr_kgm2, v.lift_coeff, v.drag_coeff
     G[ctl.G_G], G[ctl.G_OMAX], G[ctl.G_TS] = v.gravity_mps2, v.omega_max_radps, p.ts_s
-    G[ctl.G_SURFACE] = ctl.SURFACE_NFT if "nftstc" in p.controller else ctl.SURFACE_LINEAR
-    G[ctl.G_L1] = 1.0 if p.controller.startswith("l1-") else 0.0
+    law = LAWS[p.controller]
+    G[ctl.G_SURFACE] = ctl.SURFACE_NFT if law.terminal_surface else ctl.SURFACE_LINEAR
+    G[ctl.G_L1] = 1.0 if law.l1_adaptive else 0.0
     G[ctl.G_FF] = p.ff_mode
     G[ctl.G_UZMIN] = p.uz_min_frac
     G[ctl.G_TC] = v.rotor_tc_s
