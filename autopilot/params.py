@@ -15,7 +15,6 @@ from . import control as ctl
 from .laws.catalog import CONTROLLERS, LAWS, PROFILES
 
 
-
 @dataclass(frozen=True)
 class LoopGains:
     """Sliding-surface, super-twisting and L1 gains of one loop (translation or rotation)."""
