@@ -86,6 +86,80 @@ def _pos(t: dict, where: str, with_alt: bool) -> tuple[str, float, float, float]
                     + " or north_m, east_m" + (", up_m" if with_alt else "") + ")")
 
 
+def _choice(doc: dict, key: str, default: str, allowed: tuple, path: str) -> str:
+    v = doc.get(key, default)
+    if v not in allowed:
+        quoted = [f'"{a}"' for a in allowed]
+        raise PlanError(f"{path}: {key} = {v!r} must be {', '.join(quoted[:-1])} or {quoted[-1]}")
+    return v
+
+
+def _waypoints(doc: dict, path: str, gframe: int, kinds: set) -> list:
+    """(name, frame, params) of the [[waypoint]] tables; their kinds of position added to `kinds`."""
+    wps = []
+    for i, t in enumerate(_table_list(doc, "waypoint", path)):
+        where = f"{path}: waypoint {i + 1}"
+        _known_keys(t, _WP_KEYS, where)
+        kind, a, b, alt = _pos(t, where, with_alt=True)
+        kinds.add(kind)
+        hold = _number(t.get("hold_s", 0.0), f"{where}: hold_s")
+        acc = _number(t.get("accept_radius_m", 0.0), f"{where}: accept_radius_m")
+        yaw = _number(t["yaw_deg"], f"{where}: yaw_deg") if "yaw_deg" in t else NAN
+        frame, z = (LOCAL, -alt) if kind == "local" else (gframe, alt)
+        wps.append((f"waypoint {i + 1}", frame, [hold, acc, 0, yaw, a, b, z]))
+    return wps
+
+
+_CIRCLE_TABLES = (("obstacle", MAV.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION),
+                  ("keep_in", MAV.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION))
+
+
+def _circles(doc: dict, path: str, kinds: set) -> list:
+    """(name, frame, command, params) of the [[obstacle]] and [[keep_in]] tables; their kinds added to `kinds`."""
+    circles = []
+    for key, cmd in _CIRCLE_TABLES:
+        for i, t in enumerate(_table_list(doc, key, path)):
+            where = f"{path}: {key} {i + 1}"
+            _known_keys(t, _CIRCLE_KEYS, where)
+            kind, a, b, _ = _pos(t, where, with_alt=False)
+            kinds.add(kind)
+            if "radius_m" not in t:
+                raise PlanError(f"{where}: missing radius_m")
+            r = _number(t["radius_m"], f"{where}: radius_m")
+            if not r > 0:
+                raise PlanError(f"{where}: radius_m = {r:g} must be > 0")
+            circles.append((f"{key} {i + 1}", LOCAL if kind == "local" else AMSL, cmd, [r, 0, 0, 0, a, b, 0]))
+    return circles
+
+
+def _mission(doc: dict, path: str, wps: list, end: str, frame0: int) -> tuple[list, list]:
+    """The mission items and their names: takeoff, speed, the waypoints, the end; `frame0` the frame of the
+    takeoff and of a land without waypoints (LOCAL for local plans)."""
+    mission, names = [], []
+
+    def add(name, cmd, frame, params):
+        mission.append(MissionItem.from_params(len(mission), cmd, frame, params, current=not mission))
+        names.append(name)
+
+    if "takeoff_alt_m" in doc:
+        alt = _number(doc["takeoff_alt_m"], f"{path}: takeoff_alt_m")
+        add("takeoff", MAV.MAV_CMD_NAV_TAKEOFF, frame0, [0, 0, 0, NAN, NAN, NAN, -alt if frame0 == LOCAL else alt])
+    if "speed_mps" in doc:
+        add("speed_mps", MAV.MAV_CMD_DO_CHANGE_SPEED, MAV.MAV_FRAME_MISSION,
+            [1, _number(doc["speed_mps"], f"{path}: speed_mps"), -1, 0, 0, 0, 0])
+    for name, frame, params in wps:
+        add(name, MAV.MAV_CMD_NAV_WAYPOINT, frame, params)
+    if end == "land":
+        if wps:
+            frame, last = wps[-1][1], wps[-1][2]
+            add("end (land)", MAV.MAV_CMD_NAV_LAND, frame, [0, 0, 0, NAN, last[4], last[5], 0])
+        else:
+            add("end (land)", MAV.MAV_CMD_NAV_LAND, frame0, [0, 0, 0, NAN, NAN, NAN, 0])
+    elif end == "rtl":
+        add("end (rtl)", MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV.MAV_FRAME_MISSION, [0] * 7)
+    return mission, names
+
+
 def read_toml(path: str) -> Plan:
     """Parse our TOML waypoint file (schema in the module docstring)."""
     try:
@@ -100,75 +174,19 @@ def read_toml(path: str) -> Plan:
     unknown = sorted(set(doc) - _TOP_KEYS)
     if unknown:
         raise PlanError(f"{path}: unknown key {unknown[0]!r}; valid keys: {', '.join(sorted(_TOP_KEYS))}")
-    end = doc.get("end", "none")
-    if end not in ("land", "rtl", "none"):
-        raise PlanError(f"{path}: end = {end!r} must be \"land\", \"rtl\" or \"none\"")
-    altitude = doc.get("altitude", "relative")
-    if altitude not in ("relative", "amsl"):
-        raise PlanError(f"{path}: altitude = {altitude!r} must be \"relative\" or \"amsl\"")
+    end = _choice(doc, "end", "none", ("land", "rtl", "none"), path)
+    altitude = _choice(doc, "altitude", "relative", ("relative", "amsl"), path)
     gframe = REL if altitude == "relative" else AMSL
     kinds: set = set()
-    wps = []
-    for i, t in enumerate(_table_list(doc, "waypoint", path)):
-        where = f"{path}: waypoint {i + 1}"
-        _known_keys(t, _WP_KEYS, where)
-        kind, a, b, alt = _pos(t, where, with_alt=True)
-        kinds.add(kind)
-        hold = _number(t.get("hold_s", 0.0), f"{where}: hold_s")
-        acc = _number(t.get("accept_radius_m", 0.0), f"{where}: accept_radius_m")
-        yaw = _number(t["yaw_deg"], f"{where}: yaw_deg") if "yaw_deg" in t else NAN
-        if kind == "local":
-            frame, z = LOCAL, -alt
-        else:
-            frame, z = gframe, alt
-        wps.append((f"waypoint {i + 1}", frame, [hold, acc, 0, yaw, a, b, z]))
-    circles = []
-    for key, cmd in (("obstacle", MAV.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION),
-                     ("keep_in", MAV.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION)):
-        for i, t in enumerate(_table_list(doc, key, path)):
-            where = f"{path}: {key} {i + 1}"
-            _known_keys(t, _CIRCLE_KEYS, where)
-            kind, a, b, _ = _pos(t, where, with_alt=False)
-            kinds.add(kind)
-            if "radius_m" not in t:
-                raise PlanError(f"{where}: missing radius_m")
-            r = _number(t["radius_m"], f"{where}: radius_m")
-            if not r > 0:
-                raise PlanError(f"{where}: radius_m = {r:g} must be > 0")
-            circles.append((f"{key} {i + 1}", LOCAL if kind == "local" else AMSL, cmd, [r, 0, 0, 0, a, b, 0]))
+    wps = _waypoints(doc, path, gframe, kinds)
+    circles = _circles(doc, path, kinds)
     if len(kinds) > 1:
         raise PlanError(f"{path}: mixes global (lat/lon) and local (north_m/east_m) positions; use one kind")
-    local = kinds == {"local"}
-    mission, names = [], []
-
-    def add(name, cmd, frame, params):
-        mission.append(MissionItem.from_params(len(mission), cmd, frame, params, current=not mission))
-        names.append(name)
-
-    if "takeoff_alt_m" in doc:
-        alt = _number(doc["takeoff_alt_m"], f"{path}: takeoff_alt_m")
-        if local:
-            add("takeoff", MAV.MAV_CMD_NAV_TAKEOFF, LOCAL, [0, 0, 0, NAN, NAN, NAN, -alt])
-        else:
-            add("takeoff", MAV.MAV_CMD_NAV_TAKEOFF, gframe, [0, 0, 0, NAN, NAN, NAN, alt])
-    if "speed_mps" in doc:
-        add("speed_mps", MAV.MAV_CMD_DO_CHANGE_SPEED, MAV.MAV_FRAME_MISSION,
-            [1, _number(doc["speed_mps"], f"{path}: speed_mps"), -1, 0, 0, 0, 0])
-    for name, frame, params in wps:
-        add(name, MAV.MAV_CMD_NAV_WAYPOINT, frame, params)
-    if end == "land":
-        if wps:
-            frame, last = wps[-1][1], wps[-1][2]
-            add("end (land)", MAV.MAV_CMD_NAV_LAND, frame, [0, 0, 0, NAN, last[4], last[5], 0])
-        else:
-            add("end (land)", MAV.MAV_CMD_NAV_LAND, LOCAL if local else gframe, [0, 0, 0, NAN, NAN, NAN, 0])
-    elif end == "rtl":
-        add("end (rtl)", MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV.MAV_FRAME_MISSION, [0] * 7)
-    fence, fnames = [], []
-    for name, frame, cmd, params in circles:
-        fence.append(MissionItem.from_params(len(fence), cmd, frame, params, mission_type=FENCE))
-        fnames.append(name)
-    return Plan(_checked(mission, path, "mission", names), _checked(fence, path, "fence", fnames), [], None)
+    mission, names = _mission(doc, path, wps, end, LOCAL if kinds == {"local"} else gframe)
+    fence = [MissionItem.from_params(k, cmd, frame, params, mission_type=FENCE)
+             for k, (_, frame, cmd, params) in enumerate(circles)]
+    return Plan(_checked(mission, path, "mission", names), _checked(fence, path, "fence", [c[0] for c in circles]),
+                [], None)
 
 
 

@@ -147,9 +147,38 @@ def _terrain_refusal(where: str) -> PlanError:
                      "or AMSL in QGroundControl")
 
 
-def _qgc_mission(raw: list, path: str) -> tuple[list, list]:
-    """MissionItems and their names (the plan's numbering) of `mission.items`."""
-    simple: list[tuple[str, dict, bool]] = []  # (name prefix, SimpleItem dict, top-level)
+def _is_terrain(it: dict) -> bool:
+    """Whether a complex item's camera (its own or its transect style's) keeps the altitude above terrain."""
+    terrain = isinstance(it.get("CameraCalc"), dict) and \
+        it["CameraCalc"].get("DistanceMode") == TERRAIN_ALTITUDE_MODE
+    inner = it.get("TransectStyleComplexItem")
+    if isinstance(inner, dict) and isinstance(inner.get("CameraCalc"), dict):
+        terrain |= inner["CameraCalc"].get("DistanceMode") == TERRAIN_ALTITUDE_MODE
+    return terrain
+
+
+def _qgc_complex(it: dict, where: str, path: str) -> list:
+    """(name, SimpleItem dict, False) of the items a ComplexItem generates."""
+    label = f"{where} ({it.get('complexItemType', 'complex item')})"
+    try:
+        sub = expand(it)
+    except ComplexItemError as exc:
+        raise PlanError(f"{path}: {label}: {exc}") from None
+    terrain = _is_terrain(it)
+    out = []
+    for k, s in enumerate(sub):
+        if not isinstance(s, dict):
+            raise PlanError(f"{path}: {label}: generated item {k + 1} must be an object")
+        if terrain:
+            s = dict(s, AltitudeMode=TERRAIN_ALTITUDE_MODE)
+        name = f"{label}, generated item {k + 1}"
+        out.append((name, _qgc_simple(s, f"{path}: {name}"), False))
+    return out
+
+
+def _qgc_simple_items(raw: list, path: str) -> list[tuple[str, dict, bool]]:
+    """(name prefix, SimpleItem dict, top-level) of `mission.items`, the complex items expanded."""
+    simple: list[tuple[str, dict, bool]] = []
     for i, it in enumerate(raw):
         where = f"mission item {i + 1}"
         if not isinstance(it, dict):
@@ -158,59 +187,51 @@ def _qgc_mission(raw: list, path: str) -> tuple[list, list]:
         if kind in ("SimpleItem", "missionItem"):  # "missionItem": a version-1 item (_qgc_simple)
             simple.append((where, _qgc_simple(it, f"{path}: {where}"), True))
         elif kind == "ComplexItem":
-            label = f"{where} ({it.get('complexItemType', 'complex item')})"
-            try:
-                sub = expand(it)
-            except ComplexItemError as exc:
-                raise PlanError(f"{path}: {label}: {exc}") from None
-            terrain = isinstance(it.get("CameraCalc"), dict) and \
-                it["CameraCalc"].get("DistanceMode") == TERRAIN_ALTITUDE_MODE
-            inner = it.get("TransectStyleComplexItem")
-            if isinstance(inner, dict) and isinstance(inner.get("CameraCalc"), dict):
-                terrain |= inner["CameraCalc"].get("DistanceMode") == TERRAIN_ALTITUDE_MODE
-            for k, s in enumerate(sub):
-                if not isinstance(s, dict):
-                    raise PlanError(f"{path}: {label}: generated item {k + 1} must be an object")
-                if terrain:
-                    s = dict(s, AltitudeMode=TERRAIN_ALTITUDE_MODE)
-                name = f"{label}, generated item {k + 1}"
-                simple.append((name, _qgc_simple(s, f"{path}: {name}"), False))
+            simple += _qgc_complex(it, where, path)
         else:
             raise PlanError(f"{path}: {where}: unknown item type {kind!r}")
+    return simple
+
+
+def _qgc_item(seq: int, where: str, it: dict, jump_ids: dict, path: str) -> tuple[MissionItem, str]:
+    """The MissionItem of one SimpleItem dict and its name; a DO_JUMP's doJumpId becomes its target's sequence."""
+    try:
+        command, frame = it["command"], it["frame"]
+        params = it["params"]
+    except KeyError as exc:
+        raise PlanError(f"{path}: {where}: missing {exc.args[0]!r}") from None
+    if not isinstance(command, int) or not isinstance(frame, int):
+        raise PlanError(f"{path}: {where}: command and frame must be integers")
+    name = f"{where} ({command_name(command)})"
+    if not isinstance(params, list) or len(params) != 7:
+        raise PlanError(f"{path}: {where}: params must be a list of 7 numbers (null for none), or of 4 with a "
+                        "coordinate [lat, lon, alt] (the older form)")
+    if it.get("AltitudeMode") == TERRAIN_ALTITUDE_MODE and params[6] is None:
+        raise _terrain_refusal(f"{path}: {name}")
+    p = [_number(v, f"{path}: {where}: params[{k}]", allow_null=True) for k, v in enumerate(params)]
+    if command == MAV.MAV_CMD_DO_JUMP:
+        target = jump_ids.get(int(p[0])) if math.isfinite(p[0]) and p[0].is_integer() else None
+        if target is None:
+            raise PlanError(f"{path}: {name}: jumps to doJumpId {params[0]!r}, which no item of the plan has")
+        p[0] = float(target)
+    try:
+        item = MissionItem.from_params(seq, command, frame, p, mission_type=MISSION,
+                                       autocontinue=bool(it.get("autoContinue", True)), current=(seq == 0))
+    except ValueError as exc:
+        raise PlanError(f"{path}: {name}: {exc}") from None
+    return item, name
+
+
+def _qgc_mission(raw: list, path: str) -> tuple[list, list]:
+    """MissionItems and their names (the plan's numbering) of `mission.items`."""
+    simple = _qgc_simple_items(raw, path)
     jump_ids = {}
     for seq, (_, it, top) in enumerate(simple):
         jump_id = it.get("doJumpId", it.get("id"))  # a version-1 item's "id" is its sequence number: the same role
         if top and isinstance(jump_id, int):
             jump_ids.setdefault(jump_id, seq)
-    items, names = [], []
-    for seq, (where, it, _) in enumerate(simple):
-        try:
-            command, frame = it["command"], it["frame"]
-            params = it["params"]
-        except KeyError as exc:
-            raise PlanError(f"{path}: {where}: missing {exc.args[0]!r}") from None
-        if not isinstance(command, int) or not isinstance(frame, int):
-            raise PlanError(f"{path}: {where}: command and frame must be integers")
-        name = f"{where} ({command_name(command)})"
-        if not isinstance(params, list) or len(params) != 7:
-            raise PlanError(f"{path}: {where}: params must be a list of 7 numbers (null for none), or of 4 with a "
-                            "coordinate [lat, lon, alt] (the older form)")
-        if it.get("AltitudeMode") == TERRAIN_ALTITUDE_MODE and params[6] is None:
-            raise _terrain_refusal(f"{path}: {name}")
-        p = [_number(v, f"{path}: {where}: params[{k}]", allow_null=True) for k, v in enumerate(params)]
-        if command == MAV.MAV_CMD_DO_JUMP:
-            target = jump_ids.get(int(p[0])) if math.isfinite(p[0]) and p[0].is_integer() else None
-            if target is None:
-                raise PlanError(f"{path}: {name}: jumps to doJumpId {params[0]!r}, which no item of the plan has")
-            p[0] = float(target)
-        try:
-            item = MissionItem.from_params(seq, command, frame, p, mission_type=MISSION,
-                                           autocontinue=bool(it.get("autoContinue", True)), current=(seq == 0))
-        except ValueError as exc:
-            raise PlanError(f"{path}: {name}: {exc}") from None
-        items.append(item)
-        names.append(name)
-    return items, names
+    pairs = [_qgc_item(seq, where, it, jump_ids, path) for seq, (where, it, _) in enumerate(simple)]
+    return [item for item, _ in pairs], [name for _, name in pairs]
 
 
 def _qgc_fence(gf: Any, path: str) -> tuple[list, list]:

@@ -43,6 +43,48 @@ def check_ranges(obj: Any, where: str = "") -> None:
                 raise ConfigError(f"{key} = {v}{unit} is outside its valid range [{lo}, {hi}]")
 
 
+def _coerce_bool(f: dataclasses.Field, value: Any, key: str, source: str) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{source}: {key} must be true or false, got {value!r}")
+    return value
+
+
+def _coerce_number(f: dataclasses.Field, value: Any, key: str, source: str):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{source}: {key} must be a number, got {value!r}")
+    return float(value) if isinstance(f.default, float) else int(value) if float(value).is_integer() else value
+
+
+def _coerce_tuple(f: dataclasses.Field, value: Any, key: str, source: str) -> tuple:
+    default = f.default
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"{source}: {key} must be a list, got {value!r}")
+    if default and len(value) != len(default):
+        raise ConfigError(f"{source}: {key} must have {len(default)} elements, got {len(value)}")
+    out = []
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float, list, tuple)):
+            raise ConfigError(f"{source}: {key} must hold numbers, got {v!r}")
+        out.append(tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v))
+    return tuple(out)
+
+
+def _coerce_str(f: dataclasses.Field, value: Any, key: str, source: str) -> str:
+    for old, new in f.metadata.get("legacy", ()):  # an older file's spelling of a choice (e.g. true / false)
+        if type(value) is type(old) and value == old:
+            value = new
+    if not isinstance(value, str):
+        raise ConfigError(f"{source}: {key} must be a string, got {value!r}")
+    choices = f.metadata.get("choices")
+    if choices and value not in choices:
+        raise ConfigError(f"{source}: {key} = {value!r} is not one of {', '.join(choices)}")
+    return value
+
+
+# the field's default's type -> its coercion; the first match wins (bool before int: a bool is an int)
+_COERCIONS = ((bool, _coerce_bool), ((int, float), _coerce_number), (tuple, _coerce_tuple), (str, _coerce_str))
+
+
 def _coerce(f: dataclasses.Field, value: Any, key: str, source: str) -> Any:
     default = f.default
     if dataclasses.is_dataclass(default) or (f.default_factory is not dataclasses.MISSING):  # type: ignore[misc]
@@ -51,35 +93,9 @@ def _coerce(f: dataclasses.Field, value: Any, key: str, source: str) -> Any:
             if not isinstance(value, Mapping):
                 raise ConfigError(f"{source}: {key} must be a table of keys, got {value!r}")
             return build(type(proto), value, source, prefix=key + ".", base=proto)
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ConfigError(f"{source}: {key} must be true or false, got {value!r}")
-        return value
-    if isinstance(default, (int, float)) and not isinstance(default, bool):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{source}: {key} must be a number, got {value!r}")
-        return float(value) if isinstance(default, float) else int(value) if float(value).is_integer() else value
-    if isinstance(default, tuple):
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{source}: {key} must be a list, got {value!r}")
-        if default and len(value) != len(default):
-            raise ConfigError(f"{source}: {key} must have {len(default)} elements, got {len(value)}")
-        out = []
-        for v in value:
-            if isinstance(v, bool) or not isinstance(v, (int, float, list, tuple)):
-                raise ConfigError(f"{source}: {key} must hold numbers, got {v!r}")
-            out.append(tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v))
-        return tuple(out)
-    if isinstance(default, str):
-        for old, new in f.metadata.get("legacy", ()):  # an older file's spelling of a choice (e.g. true / false)
-            if type(value) is type(old) and value == old:
-                value = new
-        if not isinstance(value, str):
-            raise ConfigError(f"{source}: {key} must be a string, got {value!r}")
-        choices = f.metadata.get("choices")
-        if choices and value not in choices:
-            raise ConfigError(f"{source}: {key} = {value!r} is not one of {', '.join(choices)}")
-        return value
+    for types, coerce in _COERCIONS:
+        if isinstance(default, types):
+            return coerce(f, value, key, source)
     return value
 
 

@@ -76,6 +76,7 @@ _HDR = struct.Struct("<BBxxB")  # STX, payload length, incompat and compat flags
 _MAP = mavlink.mavlink_map
 _CRC_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in _MAP.items()}
 _PYMAVLINK = object()  # decoder marker: decode with pymavlink
+_WAIT, _JUNK, _FRAME = 0, 1, 2  # what the bytes at a position are: a frame cut short, junk, a frame
 
 
 def crc_x25(data, crc_extra: int) -> int:
@@ -184,87 +185,21 @@ class Endpoint:
         n = len(buf)
         out = []
         i = 0
-        table = self._table
-        crc16 = _crc16
         resync = self._resync
         verify = self._verify
-        bad = good = ignored = 0
-        # literals on purpose in this loop: 0xFD / 0xFE start markers, 10 / 6 header bytes, 13 signature bytes
+        frame_at = self._frame_at
+        bad = 0
         while i < n:
-            c = buf[i]
-            if c == 0xFD:
-                if n - i < 10:
-                    break
-                mlen = buf[i + 1]
-                flags = buf[i + 2]
-                if flags > 1:  # an incompatibility flag we do not know (only 1 = signed is): the spec says drop
-                    if not resync:
-                        bad += 1
-                        resync = True
-                    i += 1
-                    continue
-                h = i + 4  # seq, sysid, compid
-                crc_at = i + 10 + mlen
-                end = crc_at + 15 if flags else crc_at + 2
-                msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
-            elif c == 0xFE:
-                if n - i < 6:
-                    break
-                mlen = buf[i + 1]
-                h = i + 2
-                crc_at = i + 6 + mlen
-                end = crc_at + 2
-                msgid = buf[i + 5]
-            else:  # garbage up to the next start marker
-                m = _STX.search(buf, i)
-                if not resync:
-                    bad += 1
-                    resync = True
-                i = m.start() if m else n
-                continue
-            if end > n:  # incomplete: wait for more, unless a complete valid frame follows (then this is junk)
-                if self._valid_frame_after(buf, i + 1, n):
-                    if not resync:
-                        bad += 1
-                        resync = True
-                    i += 1
-                    continue
+            status, i_next = frame_at(buf, i, n, out, verify)
+            if status == _WAIT:
                 break
-            info = table.get(msgid)
-            if info is None:  # an id the dialect does not know: no crc_extra to check it with
-                if end == n or buf[end] == 0xFD or buf[end] == 0xFE:
-                    self.unknown_packets += 1
-                    resync = False
-                    i = end
-                else:
-                    if not resync:
-                        bad += 1
-                        resync = True
-                    i += 1
-                continue
-            extra, dec = info
-            if crc16(extra, crc16(buf[i + 1:crc_at])) != buf[crc_at] | buf[crc_at + 1] << 8:
+            if status == _JUNK:  # one bad packet per run of junk, however long
                 if not resync:
                     bad += 1
                     resync = True
-                # a real frame with a corrupt payload ends where the next one starts: skip it whole
-                i = end if (end < n and (buf[end] == 0xFD or buf[end] == 0xFE)) else i + 1
-                continue
-            resync = False
-            if dec is None:  # not wanted: skipped undecoded
-                ignored += 1
-            elif verify is not None and (why := verify(buf, i, end, msgid)):  # signing on: refused, undecoded
-                self._refuse(why)
             else:
-                try:
-                    if dec is _PYMAVLINK:
-                        out.append(mav.decode(bytearray(buf[i:end])))
-                    else:
-                        out.append(dec(buf, h + (6 if c == 0xFD else 4), mlen, buf[h], buf[h + 1], buf[h + 2]))
-                    good += 1
-                except (mavlink.MAVError, struct.error):  # a CRC-valid frame whose payload does not decode
-                    bad += 1
-            i = end
+                resync = False
+            i = i_next
         if i < n:
             mav.buf = bytearray(buf[i:])
         elif mav.buf:
@@ -272,9 +207,67 @@ class Endpoint:
         mav.buf_index = 0
         self._resync = resync
         self.bad_packets += bad
-        self.good_packets += good
-        self.ignored_packets += ignored
         return out
+
+    def _frame_at(self, buf, i: int, n: int, out: list, verify) -> tuple[int, int]:
+        """(_WAIT | _JUNK | _FRAME, where to look next) for the bytes at buf[i:n]; a frame's message, if it is
+        wanted, decodes and signs off, is appended to `out`."""
+        # literals on purpose here: 0xFD / 0xFE start markers, 10 / 6 header bytes, 13 signature bytes
+        c = buf[i]
+        if c == 0xFD:
+            if n - i < 10:
+                return _WAIT, i
+            mlen = buf[i + 1]
+            flags = buf[i + 2]
+            if flags > 1:  # an incompatibility flag we do not know (only 1 = signed is): the spec says drop
+                return _JUNK, i + 1
+            h = i + 4  # seq, sysid, compid
+            crc_at = i + 10 + mlen
+            end = crc_at + 15 if flags else crc_at + 2
+            msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+        elif c == 0xFE:
+            if n - i < 6:
+                return _WAIT, i
+            mlen = buf[i + 1]
+            h = i + 2
+            crc_at = i + 6 + mlen
+            end = crc_at + 2
+            msgid = buf[i + 5]
+        else:  # garbage up to the next start marker
+            m = _STX.search(buf, i)
+            return _JUNK, (m.start() if m else n)
+        if end > n:  # incomplete: wait for more, unless a complete valid frame follows (then this is junk)
+            return (_JUNK, i + 1) if self._valid_frame_after(buf, i + 1, n) else (_WAIT, i)
+        followed = end == n or buf[end] == 0xFD or buf[end] == 0xFE  # the next frame starts right after
+        info = self._table.get(msgid)
+        if info is None:  # an id the dialect does not know: no crc_extra to check it with
+            if followed:
+                self.unknown_packets += 1
+                return _FRAME, end
+            return _JUNK, i + 1
+        extra, dec = info
+        if _crc16(extra, _crc16(buf[i + 1:crc_at])) != buf[crc_at] | buf[crc_at + 1] << 8:
+            # a real frame with a corrupt payload ends where the next one starts: skip it whole
+            return _JUNK, (end if followed and end < n else i + 1)
+        if dec is None:  # not wanted: skipped undecoded
+            self.ignored_packets += 1
+        elif verify is not None and (why := verify(buf, i, end, msgid)):  # signing on: refused, undecoded
+            self._refuse(why)
+        else:
+            self._decode(buf, i, end, h, mlen, dec, out)
+        return _FRAME, end
+
+    def _decode(self, buf, i: int, end: int, h: int, mlen: int, dec, out: list) -> None:
+        """Append the message of the CRC-valid frame buf[i:end] to `out` (a payload that does not decode counts
+        as a bad packet); `h` is where its sequence, system and component ids are."""
+        try:
+            if dec is _PYMAVLINK:
+                out.append(self.mav.decode(bytearray(buf[i:end])))
+            else:
+                out.append(dec(buf, h + (6 if buf[i] == 0xFD else 4), mlen, buf[h], buf[h + 1], buf[h + 2]))
+            self.good_packets += 1
+        except (mavlink.MAVError, struct.error):
+            self.bad_packets += 1
 
     @staticmethod
     def _valid_frame_after(buf, start: int, n: int) -> bool:
@@ -338,7 +331,8 @@ def decode_int32(f: float) -> int:
 
 
 def to_float32(v: float) -> float:
-    """`v` rounded to the nearest float32 (what a MAVLink float field carries); overflow gives +-inf."""
+    """`v` rounded to the nearest float32 (what a MAVLink float field carries); overflow gives +-inf, NaN stays
+    NaN."""
     try:
         return struct.unpack("<f", struct.pack("<f", v))[0]
     except (OverflowError, struct.error):

@@ -25,11 +25,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import struct
 from dataclasses import dataclass
 from typing import Iterable, NamedTuple, Sequence
 
-from .mav import MAV
+from .mav import MAV, to_float32
 from .statustext import STATUSTEXT_LEN, StatusTextAssembler, status_text  # noqa: F401  (re-exported)
 
 INT32_MAX = 2**31 - 1
@@ -123,17 +122,6 @@ MAX_ALT_M = 1.0e5
 MAX_SPEED_MPS = 100.0
 
 
-def _f32(v: float) -> float:
-    """`v` rounded to IEEE float32, as the wire carries it (overflow becomes +-inf, NaN stays NaN)."""
-    v = float(v)
-    if not math.isfinite(v):
-        return v
-    try:
-        return struct.unpack("<f", struct.pack("<f", v))[0]
-    except OverflowError:
-        return math.copysign(math.inf, v)
-
-
 def _key(v):
     return ("nan",) if isinstance(v, float) and math.isnan(v) else v
 
@@ -195,7 +183,7 @@ class MissionItem:
             if not lo <= v <= hi:
                 raise ValueError(f"MissionItem.{name} = {v} does not fit the wire field [{lo}, {hi}]")
         for name in ("param1", "param2", "param3", "param4", "z"):
-            object.__setattr__(self, name, _f32(getattr(self, name)))
+            object.__setattr__(self, name, to_float32(getattr(self, name)))
 
     # -- equality that treats NaN == NaN (NaN is a legal "use the default" value) --
     def _cmp(self):
@@ -345,6 +333,32 @@ def _bad_item(item, result: int, detail: str) -> Validation:
     return Validation(False, result, f"{item.describe()}: {detail}", detail)
 
 
+def _delay_rule(v: float) -> str | None:
+    if v == -1:
+        return "= -1 asks for a UTC time of day, which the simulated vehicle has no clock for; give seconds"
+    return None if v >= 0 else f"= {v:g} s must be >= 0"
+
+
+# the rules of `_PARAMS` for finite values: value -> None if it satisfies the rule, else the reason
+_FINITE_RULES = {
+    "any": lambda v: None,
+    ">=0": lambda v: None if v >= 0 else f"= {v:g} must be >= 0",
+    ">0": lambda v: None if v > 0 else f"= {v:g} must be > 0",
+    "alt": lambda v: None if abs(v) <= MAX_ALT_M else f"= {v:g} m is not a plausible altitude",
+    "int>=0": lambda v: None if v >= 0 and v.is_integer() else f"= {v:g} must be a non-negative integer",
+    "repeat": lambda v: None if v >= -1 and v.is_integer() else
+    f"= {v:g} must be a repeat count (an integer >= 0, -1 forever)",
+    "delay": _delay_rule,
+    "deg360": lambda v: None if 0 <= v <= 360 else f"= {v:g} deg must be in [0, 360]",
+    "roimode": lambda v: None if v in (C.MAV_ROI_NONE, C.MAV_ROI_LOCATION) else
+    f"= {v:g} must be MAV_ROI_NONE (0) or MAV_ROI_LOCATION (3)",
+    "vertices": lambda v: None if v.is_integer() and v >= 3 else f"= {v:g} must be a vertex count >= 3",
+    "speed": lambda v: None if v in (-1.0, -2.0) or 0 < v <= MAX_SPEED_MPS else
+    f"= {v:g} m/s must be in (0, {MAX_SPEED_MPS:g}] or -1 (no change) / -2 (default)",
+    "throttle": lambda v: None if v in (-1.0, -2.0) or 0 <= v <= 100 else f"= {v:g} % must be in [0, 100], -1 or -2",
+}
+
+
 def _check_param(rule: str, v: float) -> str | None:
     """None if `v` satisfies `rule`, else the reason."""
     if rule.endswith("|nan"):
@@ -355,47 +369,16 @@ def _check_param(rule: str, v: float) -> str | None:
         return None if not math.isinf(v) else "must be finite or NaN (default)"
     if math.isnan(v) or math.isinf(v):
         return f"is {v}; a number is required here (NaN is not a default for this param)"
-    if rule == "any":
-        return None
-    if rule == ">=0":
-        return None if v >= 0 else f"= {v:g} must be >= 0"
-    if rule == ">0":
-        return None if v > 0 else f"= {v:g} must be > 0"
-    if rule == "alt":
-        return None if abs(v) <= MAX_ALT_M else f"= {v:g} m is not a plausible altitude"
-    if rule == "int>=0":
-        return None if v >= 0 and v.is_integer() else f"= {v:g} must be a non-negative integer"
-    if rule == "repeat":
-        return None if v >= -1 and v.is_integer() else f"= {v:g} must be a repeat count (an integer >= 0, -1 forever)"
-    if rule == "delay":
-        if v == -1:
-            return "= -1 asks for a UTC time of day, which the simulated vehicle has no clock for; give seconds"
-        return None if v >= 0 else f"= {v:g} s must be >= 0"
-    if rule == "deg360":
-        return None if 0 <= v <= 360 else f"= {v:g} deg must be in [0, 360]"
-    if rule == "roimode":
-        return None if v in (C.MAV_ROI_NONE, C.MAV_ROI_LOCATION) else \
-            f"= {v:g} must be MAV_ROI_NONE (0) or MAV_ROI_LOCATION (3)"
-    if rule.startswith("int") and ".." in rule:
+    if rule in _FINITE_RULES:
+        return _FINITE_RULES[rule](v)
+    if rule.startswith("int") and ".." in rule:  # intLO..HI
         lo, hi = (int(s) for s in rule[3:].rsplit("..", 1))
         return None if v.is_integer() and lo <= v <= hi else f"= {v:g} must be an integer in {lo}..{hi}"
-    if rule == "vertices":
-        return None if v.is_integer() and v >= 3 else f"= {v:g} must be a vertex count >= 3"
-    if rule == "speed":
-        return None if v in (-1.0, -2.0) or 0 < v <= MAX_SPEED_MPS else \
-            f"= {v:g} m/s must be in (0, {MAX_SPEED_MPS:g}] or -1 (no change) / -2 (default)"
-    if rule == "throttle":
-        return None if v in (-1.0, -2.0) or 0 <= v <= 100 else f"= {v:g} % must be in [0, 100], -1 or -2"
     raise AssertionError(rule)
 
 
-def validate_item(item: MissionItem) -> Validation:
-    """Is `item` acceptable to this autopilot? Returns (ok, MAV_MISSION_RESULT, reason, detail)."""
-    if item.mission_type not in MISSION_TYPES:
-        return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED, f"mission type {item.mission_type} is not supported")
-    if item.command not in COMMANDS[item.mission_type]:
-        return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED,
-                         f"command not supported in a {MISSION_TYPE_NAMES[item.mission_type]} plan")
+def _frame_refusal(item: MissionItem) -> Validation | None:
+    """Why `item`'s frame does not fit its command, or None."""
     cmd = item.command
     if item.frame in TERRAIN_FRAMES:
         return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED_FRAME,
@@ -411,32 +394,53 @@ def validate_item(item: MissionItem) -> Validation:
         return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED_FRAME, "frame not supported (use "
                          + ("MAV_FRAME_MISSION or a global frame" if cmd in NO_POSITION | OPTIONAL_POSITION else
                             "MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_FRAME_GLOBAL_INT or MAV_FRAME_LOCAL_NED") + ")")
-    rules = _R[cmd]
-    for idx in (1, 2, 3, 4, 7):
-        v = item.z if idx == 7 else getattr(item, f"param{idx}")
-        why = _check_param(rules[idx], v)
-        if why is not None:
-            return _bad_item(item, _PARAM_RESULT[idx], f"param{idx} {why}")
-    if cmd == C.MAV_CMD_DO_JUMP and item.param1 == item.seq:
-        return _bad_item(item, MAV.MAV_MISSION_INVALID_PARAM1, "a DO_JUMP cannot jump to itself")
+    return None
+
+
+def _position_refusal(item: MissionItem) -> Validation | None:
+    """Why `item`'s position (or its lack) is not acceptable, or None."""
+    cmd = item.command
     positioned = cmd not in NO_POSITION and not (cmd in OPTIONAL_POSITION and item.frame == MAV.MAV_FRAME_MISSION)
     if cmd == C.MAV_CMD_DO_SET_HOME and item.frame == MAV.MAV_FRAME_MISSION and item.param1 != 1:
         return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED_FRAME,
                          "DO_SET_HOME to a location needs a global frame (or param1 = 1: the current position)")
     if cmd == C.MAV_CMD_DO_SET_ROI and item.frame == MAV.MAV_FRAME_MISSION and item.param1 == C.MAV_ROI_LOCATION:
         return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED_FRAME, "DO_SET_ROI to a location needs a global frame")
-    if positioned:
-        if item.is_here:
-            if cmd not in HERE_ALLOWED:
-                return _bad_item(item, MAV.MAV_MISSION_INVALID_PARAM5_X, "a position is required (x/y = INT32_MAX)")
-        elif item.frame in GLOBAL_FRAMES:
-            if not -90 * DEG_SCALE <= item.x <= 90 * DEG_SCALE:
-                return _bad_item(item, MAV.MAV_MISSION_INVALID_PARAM5_X,
-                                 f"latitude {item.x / DEG_SCALE:g} deg is outside [-90, 90]")
-            if not -180 * DEG_SCALE <= item.y <= 180 * DEG_SCALE:
-                return _bad_item(item, MAV.MAV_MISSION_INVALID_PARAM6_Y,
-                                 f"longitude {item.y / DEG_SCALE:g} deg is outside [-180, 180]")
-    return OK
+    if not positioned:
+        return None
+    if item.is_here:
+        if cmd not in HERE_ALLOWED:
+            return _bad_item(item, MAV.MAV_MISSION_INVALID_PARAM5_X, "a position is required (x/y = INT32_MAX)")
+    elif item.frame in GLOBAL_FRAMES:
+        if not -90 * DEG_SCALE <= item.x <= 90 * DEG_SCALE:
+            return _bad_item(item, MAV.MAV_MISSION_INVALID_PARAM5_X,
+                             f"latitude {item.x / DEG_SCALE:g} deg is outside [-90, 90]")
+        if not -180 * DEG_SCALE <= item.y <= 180 * DEG_SCALE:
+            return _bad_item(item, MAV.MAV_MISSION_INVALID_PARAM6_Y,
+                             f"longitude {item.y / DEG_SCALE:g} deg is outside [-180, 180]")
+    return None
+
+
+def validate_item(item: MissionItem) -> Validation:
+    """Is `item` acceptable to this autopilot? Returns (ok, MAV_MISSION_RESULT, reason, detail)."""
+    if item.mission_type not in MISSION_TYPES:
+        return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED, f"mission type {item.mission_type} is not supported")
+    if item.command not in COMMANDS[item.mission_type]:
+        return _bad_item(item, MAV.MAV_MISSION_UNSUPPORTED,
+                         f"command not supported in a {MISSION_TYPE_NAMES[item.mission_type]} plan")
+    refusal = _frame_refusal(item)
+    if refusal is not None:
+        return refusal
+    rules = _R[item.command]
+    for idx in (1, 2, 3, 4, 7):
+        v = item.z if idx == 7 else getattr(item, f"param{idx}")
+        why = _check_param(rules[idx], v)
+        if why is not None:
+            return _bad_item(item, _PARAM_RESULT[idx], f"param{idx} {why}")
+    if item.command == C.MAV_CMD_DO_JUMP and item.param1 == item.seq:
+        return _bad_item(item, MAV.MAV_MISSION_INVALID_PARAM1, "a DO_JUMP cannot jump to itself")
+    refusal = _position_refusal(item)
+    return OK if refusal is None else refusal
 
 
 def validate_sequence(items: Sequence[MissionItem], complete: bool = True) -> tuple[Validation, int]:
