@@ -100,106 +100,145 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     """The process's entry point: its exit status (0 done, 2 bad input, 4 link failure, 130 interrupted); a
     SIGINT or SIGTERM ends it cleanly, without a traceback."""
-    args = parse_args(argv)
-    procs.install_signal_handlers()
-    try:
-        return _main(args)
-    except KeyboardInterrupt:  # before or after the loop's own handling (start-up, shutdown)
-        return 130
+    return procs.entry(_main, parse_args(argv))
 
 
-def _main(args) -> int:
-    if args.cpu is not None:
-        sched.pin_self(args.cpu)
-    try:
-        data = procs.load_config_file(args.config) if args.config else {}
-        params = build(ControllerParams, dict(data.get("autopilot", {})), args.config or "<defaults>",
-                       prefix="autopilot.")
-        if args.controller:
-            params = dataclasses.replace(params, controller=args.controller)
-        home = parse_home(args.home) if args.home else tuple(data.get("sim", {}).get("home", geo.DEFAULT_HOME))
-        if not 1 <= args.system_id <= 254:
-            raise ConfigError(f"--system-id {args.system_id}: a vehicle's MAVLink system id is 1-254")
-        links = [parse_gcs(g, 14550) for g in args.gcs]
-        remotes, local_ports = [r for r, _ in links], [p for _, p in links]
-        parse_address(args.sim)  # a bad --sim is a usage error now, not a traceback later
-        sign = None
-        if args.signing_key:
-            if not remotes:
-                raise ConfigError("--signing-key needs a ground-station link (--gcs)")
-            sign = signing.Signing(signing.load_key(args.signing_key), allow_unsigned=SIGNING_UNSIGNED_OK)
-        faults = build(FaultsConfig, data.get("faults", {}), args.config or "<defaults>", prefix="faults.")
-        start_params = startup_params(args.param, os.environ)  # PX4_PARAM_* too
-        if start_params and not remotes:
-            raise ConfigError("--param needs a ground-station link (--gcs): the parameters are the GCS table's")
-        if args.log_dir:
-            check_log_dir(args.log_dir)
-    except (ConfigError, ValueError) as exc:
-        return procs.fail("l1quad-autopilot", str(exc))
-    autopilot = Autopilot(params, home=home)
+@dataclasses.dataclass
+class _Setup:
+    """What the command line and --config ask for, checked before anything starts."""
+    params: ControllerParams
+    home: tuple
+    remotes: list
+    local_ports: list
+    sign: object  # an l1quad.signing.Signing, or None
+    faults: FaultsConfig
+    start_params: dict
+    seed: object
+
+
+def _setup(args) -> _Setup:
+    """The checked settings; ConfigError (or ValueError) names what is wrong."""
+    data = procs.load_config_file(args.config) if args.config else {}
+    params = build(ControllerParams, dict(data.get("autopilot", {})), args.config or "<defaults>",
+                   prefix="autopilot.")
+    if args.controller:
+        params = dataclasses.replace(params, controller=args.controller)
+    home = parse_home(args.home) if args.home else tuple(data.get("sim", {}).get("home", geo.DEFAULT_HOME))
+    if not 1 <= args.system_id <= 254:
+        raise ConfigError(f"--system-id {args.system_id}: a vehicle's MAVLink system id is 1-254")
+    links = [parse_gcs(g, 14550) for g in args.gcs]
+    remotes, local_ports = [r for r, _ in links], [p for _, p in links]
+    parse_address(args.sim)  # a bad --sim is a usage error now, not a traceback later
+    sign = None
+    if args.signing_key:
+        if not remotes:
+            raise ConfigError("--signing-key needs a ground-station link (--gcs)")
+        sign = signing.Signing(signing.load_key(args.signing_key), allow_unsigned=SIGNING_UNSIGNED_OK)
+    faults = build(FaultsConfig, data.get("faults", {}), args.config or "<defaults>", prefix="faults.")
+    start_params = startup_params(args.param, os.environ)  # PX4_PARAM_* too
+    if start_params and not remotes:
+        raise ConfigError("--param needs a ground-station link (--gcs): the parameters are the GCS table's")
+    if args.log_dir:
+        check_log_dir(args.log_dir)
+    return _Setup(params, home, remotes, local_ports, sign, faults, start_params, seed_of(data))
+
+
+def _autopilot(args, setup: _Setup) -> Autopilot:
+    """The compiled autopilot; with --arm the paper's start: the rotors at hover, the circle above, no spool-up
+    and no ramp."""
+    autopilot = Autopilot(setup.params, home=setup.home)
     autopilot.warm_up()
-    commander = autopilot.commander
-    if args.arm:  # the paper's start: the rotors at hover, the circle above, no spool-up and no ramp
+    if args.arm:
+        commander = autopilot.commander
         commander.ground.cfg = with_params(commander.ground.cfg, AIRBORNE_START)
         commander.armed = True
         commander.demo()
-    session = sim = gcs = None
-    pub = flight_log = None
+    return autopilot
+
+
+def _gcs_server(args, setup: _Setup, autopilot, camera_events: list):
+    """The ground-station links of --gcs (None without)."""
+    if not setup.remotes:
+        return None
+    return GcsServer(setup.remotes, autopilot, signing=setup.sign, faults=setup.faults.gcs_link, seed=setup.seed,
+                     on_capture=lambda ev: [p(ev) for p in camera_events], system_id=args.system_id,
+                     local_ports=setup.local_ports)
+
+
+def _start_gcs(args, vp, setup: _Setup, gcs) -> None:
+    """Set the start-up parameters in the GCS table (StartupError if one is bad) and say what the links do."""
+    try:
+        apply_startup_params(gcs.params, setup.start_params)
+    except ConfigError as exc:
+        raise procs.StartupError(str(exc)) from None
+    if setup.sign is not None:  # the file's name only, never its content
+        vp.say(f"MAVLink signing on the ground-station links (key from {args.signing_key})")
+    if setup.faults.gcs_link.active:
+        vp.say(f"faults: {setup.faults.describe(('gcs_link',))}")
+
+
+def _done_event(vp, autopilot, gcs, sim, loop, reason: str, signed: bool) -> None:
+    """The AutopilotDone event: the loop's counters, the links' and the camera's (counts only)."""
+    if vp.pub is None:
+        return
+    extra = {"gcs_refused": gcs.refused()} if signed else {}
+    if gcs is not None:
+        extra["gcs_links"] = gcs.link_counters()
+        extra["camera"] = gcs.camera_summary()
+    vp.event(telemetry.event_from_dict(telemetry.AutopilotDone, dict(
+        reason=reason, steps=loop.control_steps, samples=vp.pub.sent,
+        saturated_steps=autopilot.vehicles[0].saturated_steps, bad_state=loop.bad_state,
+        bad_packets=sim.endpoint.bad_packets, dead_reckoned_steps=loop.dead_reckoned_steps,
+        failsafes=[list(f) for f in autopilot.failsafes.triggered], **extra)))
+
+
+def _report_close(vp, autopilot, gcs, signed: bool) -> None:
+    """Close the ground-station links; also on Ctrl-C: what the signing check refused and the flight's pictures
+    (their geotags: the done event, Zenoh)."""
+    if gcs is not None:
+        if signed:
+            r = gcs.refused()
+            vp.say(f"signing refused {r['unsigned_refused']} unsigned, {r['bad_signature']} badly signed, "
+                   f"{r['replayed']} replayed messages")
+        gcs.close()
+    if autopilot.commander.payload.camera.images:
+        vp.say(f"camera: {autopilot.commander.payload.camera.images} pictures")
+
+
+def _main(args) -> int:
+    vp = procs.VehicleProcess("l1quad-autopilot", args)
+    try:
+        setup = _setup(args)
+    except (ConfigError, ValueError) as exc:
+        return vp.fail(str(exc))
+    autopilot = _autopilot(args, setup)
+    commander = autopilot.commander
+    sim = gcs = flight_log = None
     camera_events = []  # the camera's pictures, published once the Zenoh session is open (l1quad.telemetry keys)
     try:
-        if remotes:
-            gcs = GcsServer(remotes, autopilot, signing=sign, faults=faults.gcs_link, seed=seed_of(data),
-                            on_capture=lambda ev: [p(ev) for p in camera_events], system_id=args.system_id,
-                            local_ports=local_ports)
-            try:
-                apply_startup_params(gcs.params, start_params)
-            except ConfigError as exc:
-                return procs.fail("l1quad-autopilot", str(exc))
-            if sign is not None:  # the file's name only, never its content
-                print(f"l1quad-autopilot: MAVLink signing on the ground-station links (key from {args.signing_key})",
-                      file=sys.stderr, flush=True)
-            if faults.gcs_link.active:
-                print(f"l1quad-autopilot: faults: {faults.describe(('gcs_link',))}", file=sys.stderr,
-                      flush=True)
-        if not args.no_zenoh:
-            try:
-                session = telemetry.open_session(args.zenoh_listen, args.zenoh_connect,
-                                                 connect_timeout_s=args.connect_timeout)
-            except telemetry.SessionError as exc:
-                return procs.fail("l1quad-autopilot", str(exc))
-            pub = telemetry.Publisher(session, args.vehicle_id, "autopilot", "control")
-            camera_events.append(_camera_publisher(session, args.vehicle_id))
-            if args.zenoh_wait > 0 and not pub.wait_for_subscriber(args.zenoh_wait):
-                return procs.fail("l1quad-autopilot", f"no telemetry subscriber within {args.zenoh_wait:g} s")
-        procs.startup_done()
-        if args.realtime:
-            print(f"l1quad-autopilot: scheduling: {sched.realtime()}", file=sys.stderr, flush=True)
+        gcs = _gcs_server(args, setup, autopilot, camera_events)
+        if gcs is not None:
+            _start_gcs(args, vp, setup, gcs)
+        if vp.open_telemetry("autopilot", "control") is not None:
+            camera_events.append(_camera_publisher(vp.session, args.vehicle_id))
+        vp.started()
         if args.log_dir:  # before the simulator starts publishing: the flight log subscribes to its truth
-            flight_log = _flight_log(args, autopilot, gcs, session)
+            flight_log = _flight_log(args, autopilot, gcs, vp.session)
         sim = SimClient(args.sim, args.connect_timeout)
-        if args.cpu is not None:  # on a CPU of its own: spin for the next sensor message (adaptive, l1quad.sched)
-            sim.spin = sched.SpinWait(log=lambda s: print(f"l1quad-autopilot: {s}", file=sys.stderr, flush=True))
-        if pub is not None:
-            pub.event(telemetry.AutopilotStarted(controller=params.controller))
+        sim.spin = vp.spin_wait()  # on a CPU of its own: spin for the next sensor message (l1quad.sched)
+        vp.event(telemetry.AutopilotStarted(controller=setup.params.controller))
         gate = (lambda: commander.armed and commander.mode != "hold") if args.start_gate else None
-        loop = ControlLoop(autopilot, sim, pub, gcs=gcs, gate=gate, flight_log=flight_log)
+        loop = ControlLoop(autopilot, sim, vp.pub, gcs=gcs, gate=gate, flight_log=flight_log)
         reason = loop.run()
-        if pub is not None:
-            extra = {"gcs_refused": gcs.refused()} if sign is not None else {}  # counts only
-            if gcs is not None:
-                extra["gcs_links"] = gcs.link_counters()
-                extra["camera"] = gcs.camera_summary()
-            pub.event(telemetry.event_from_dict(telemetry.AutopilotDone, dict(
-                reason=reason, steps=loop.control_steps, samples=pub.sent,
-                saturated_steps=autopilot.vehicles[0].saturated_steps, bad_state=loop.bad_state,
-                bad_packets=sim.endpoint.bad_packets, dead_reckoned_steps=loop.dead_reckoned_steps,
-                failsafes=[list(f) for f in autopilot.failsafes.triggered], **extra)))
-        print(f"l1quad-autopilot: {reason} after {loop.control_steps} control steps", file=sys.stderr, flush=True)
+        _done_event(vp, autopilot, gcs, sim, loop, reason, setup.sign is not None)
+        vp.say(f"{reason} after {loop.control_steps} control steps")
         return 0
+    except procs.StartupError as exc:
+        return vp.fail(str(exc), exc.code)
     except SimLinkError as exc:
-        return procs.fail("l1quad-autopilot", str(exc), 4)
+        return vp.fail(str(exc), 4)
     except OSError as exc:
-        return procs.fail("l1quad-autopilot", f"cannot open a ground-station link: {exc}", 4)
+        return vp.fail(f"cannot open a ground-station link: {exc}", 4)
     except KeyboardInterrupt:
         return 130
     finally:
@@ -207,19 +246,8 @@ def _main(args) -> int:
             sim.close()
         if flight_log is not None:  # also on Ctrl-C: the flight so far is a log (PX4 closes it at shutdown)
             flight_log.close()
-        if gcs is not None:
-            if sign is not None:  # also on Ctrl-C: what the signing check refused during the session
-                r = gcs.refused()
-                print(f"l1quad-autopilot: signing refused {r['unsigned_refused']} unsigned, {r['bad_signature']} "
-                      f"badly signed, {r['replayed']} replayed messages", file=sys.stderr, flush=True)
-            gcs.close()
-        if commander.payload.camera.images:  # also on Ctrl-C: the flight's pictures (geotags: the done event, Zenoh)
-            print(f"l1quad-autopilot: camera: {commander.payload.camera.images} pictures", file=sys.stderr,
-                  flush=True)
-        if session is not None:
-            if pub is not None:
-                pub.flush()  # the samples held for batching (l1quad.telemetry)
-            session.close()
+        _report_close(vp, autopilot, gcs, setup.sign is not None)
+        vp.close()
 
 
 if __name__ == "__main__":

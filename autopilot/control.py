@@ -284,7 +284,7 @@ def _actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e, w):
 
 
 @njit(cache=True)
-def step(G, C, Y, R, W, D):
+def step(G, C, Y, R, W, D):  # noqa: C901 - the cascade in one kernel until issue #21 item 2 splits it into stages
     """One control period for every vehicle: measurement Y and reference R -> rotor commands W, diagnostics D."""
     n = C.shape[0]
     ts = G[G_TS]

@@ -185,7 +185,7 @@ class Failsafes:
         elif action == "terminate":
             c.terminate()
 
-    def update(self, t_s: float, *, state_age_s: float, position_valid: bool, gcs_silence_s: float | None,
+    def update(self, t_s: float, *, state_age_s: float, position_valid: bool, gcs_silence_s: float | None,  # noqa: C901 - its split is in progress (issue #21)
                pos, tilt_deg: float) -> None:
         """One control step: `state_age_s` is the vehicle-time age of the last ODOMETRY; `position_valid` false
         while it carries no position; `gcs_silence_s` the wall time since the last GCS HEARTBEAT (None: no GCS

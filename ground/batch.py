@@ -101,7 +101,7 @@ class Recorder:
         return truth, control
 
 
-def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None, script=None):
+def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None, script=None):  # noqa: C901 - until the one vehicle-time loop (issue #21 item 3)
     """Fly `sc` with `controller` on every seed of `seeds` at once (module docstring). Returns (recorder, end,
     link counters): vehicle i's telemetry is `recorder.arrays(i, end[i])`, it diverged when end[i] < the scenario's
     steps; the link counters are per vehicle (None without link faults). `progress(vehicle_steps)`, when given,

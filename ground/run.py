@@ -105,6 +105,97 @@ def _open_session(listen, connect):
         raise RunError(f"{exc}{hint}") from None
 
 
+def _commands(sc: Scenario, controller: str, run_dir: Path, cfg_path: Path, child_connect: list, gcs_port: int, *,
+              speed: float, sim_transport: str, paced: bool, extra_gcs, pin: bool, watchdog_s: float | None,
+              watchdog_action: str) -> tuple[list, list]:
+    """The simulator's and the autopilot's command lines of `run_processes` (its arguments)."""
+    sim_port = free_port()
+    py = sys.executable
+    zargs = sum((["--zenoh-connect", e] for e in child_connect), []) + ["--zenoh-wait", "15"]
+    if watchdog_s is None:
+        # the first sensor message waits at the start gate while we deliver the scenario: over an impaired GCS
+        # link the MAVLink protocols' retries take longer
+        watchdog_s = 60 if sc.faults.gcs_link.active else 10
+    sim_cmd = [py, "-m", "sitl", "--config", str(cfg_path), "--port", str(sim_port), "--transport", sim_transport,
+               "--watchdog", f"{watchdog_s:g}", "--watchdog-action", watchdog_action,
+               "--tlog", str(run_dir / "sim.tlog")] + zargs
+    if speed > 0:
+        sim_cmd += ["--speed", str(speed)] + (["--lockstep"] if paced else [])
+    realtime = speed > 0 and not paced
+    pair = sched.cpu_pair() if pin else ()  # the simulator and the autopilot on two CPUs (l1quad.sched)
+    sim_cmd += sched.child_args(0, realtime, pair)
+    ap_cmd = [py, "-m", "autopilot", "--config", str(cfg_path), "--controller", controller, "--start-gate",
+              "--gcs", f"udp:127.0.0.1:{gcs_port}",
+              "--sim", f"{sim_transport}:127.0.0.1:{sim_port}", "--log-dir", str(run_dir)] + zargs + \
+        sched.child_args(1, realtime, pair)  # the autopilot's ULog beside sim.tlog
+    for port in extra_gcs:
+        ap_cmd += ["--gcs", f"udp:127.0.0.1:{port}"]
+    return sim_cmd, ap_cmd
+
+
+def _watch(sim_p, ap_p, sink, steps: int, progress) -> bool:
+    """Wait for both processes to end, reporting progress; True when the autopilot died mid-flight (the simulator
+    still running)."""
+    last = 0.0
+    while sim_p.poll() is None or ap_p.poll() is None:
+        time.sleep(0.01)  # also how late the end of the run is noticed
+        if ap_p.poll() not in (None, 0) and sim_p.poll() is None:
+            break  # the autopilot died: the caller stops the simulator
+        if progress is not None and time.monotonic() - last > 0.5:
+            last = time.monotonic()
+            progress(len(sink.truth), steps)
+    return ap_p.poll() not in (None, 0) and sim_p.poll() is None
+
+
+def _check_ends(run_dir: Path, sink, sim_p, ap_p, ap_died: bool):
+    """The simulator's done event (an l1quad.telemetry.SimDone) once both processes ended well, else RunError
+    (the telemetry so far saved)."""
+    done = sink.event("sim", "done")
+    if ap_died:
+        _, t, kept = _save_partial(run_dir, sink)
+        raise RunError(f"the autopilot died mid-flight ({describe_exit(ap_p.returncode)}) at vehicle time "
+                       f"{t:.2f} s; the run is void{kept}\n"
+                       f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
+    if sim_p.returncode not in (0, 3) or done is None:
+        kept = _save_partial(run_dir, sink)[2]
+        raise RunError(f"the simulator failed ({describe_exit(sim_p.returncode)}){kept}:\n"
+                       f"{_tail(run_dir / 'sim.log')}\n"
+                       f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
+    if ap_p.returncode not in (0, None):
+        raise RunError(f"the autopilot failed ({describe_exit(ap_p.returncode)}):\n"
+                       f"{_tail(run_dir / 'autopilot.log')}")
+    return done
+
+
+def _wait_telemetry(sink, done) -> None:
+    """Wait for every sample the processes published to arrive over Zenoh (RunError if they do not)."""
+    n = done.samples
+    # the control samples the autopilot published (its done event): fewer than the steps in real time or
+    # when the sim link loses packets (one control step per bundle received)
+    ap_done = sink.event("autopilot", "done")
+    nc = ap_done.samples if ap_done is not None else \
+        done.sim_link.up.sent if done.sim_link is not None else n
+    if not sink.wait_samples(n, nc, 10.0):
+        raise RunError(f"telemetry incomplete: {len(sink.truth)}/{n} truth and {len(sink.control)}/{nc} "
+                       "control samples arrived over Zenoh")
+
+
+def _result_row(sc: Scenario, controller: str, truth, control, done, ap_done, wall: float) -> dict:
+    """`score_run`'s row with the run's timing, link counters and pictures."""
+    row = score_run(sc, controller, truth, control, sim_status=done.status)
+    loop_wall = done.wall_time_s or wall  # the simulator's step loop, without process start-up
+    row.update(wall_time_s=wall, loop_wall_time_s=loop_wall,
+               real_time_factor=row["sim_time_s"] / loop_wall if loop_wall > 0 else None,
+               mode="processes", watchdog_events=done.watchdog_events, bad_packets=done.bad_packets)
+    if done.sim_link is not None:
+        row["sim_link"] = dataclasses.asdict(done.sim_link)
+    if ap_done is not None and ap_done.gcs_links is not None:
+        row["gcs_links"] = [dataclasses.asdict(g) for g in ap_done.gcs_links]
+    if ap_done is not None and ap_done.camera is not None:  # the pictures' count and geotags (autopilot.camera)
+        row["camera"] = ap_done.camera
+    return row
+
+
 def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float = 0.0, zenoh_connect=None,
                   progress=None, sim_transport: str = "tcp", paced: bool = False, extra_gcs=(), during=None,
                   pin: bool = True, zenoh_port: int | None = None, watchdog_s: float | None = None,
@@ -127,29 +218,10 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
     ep = telemetry.endpoint(zenoh_port or free_port())
     listen = [] if zenoh_connect else [ep]
     connect = list(zenoh_connect or [])
-    child_connect = connect or [ep]
-    sim_port = free_port()
-    py = sys.executable
-    zargs = sum((["--zenoh-connect", e] for e in child_connect), []) + ["--zenoh-wait", "15"]
-    if watchdog_s is None:
-        # the first sensor message waits at the start gate while we deliver the scenario: over an impaired GCS
-        # link the MAVLink protocols' retries take longer
-        watchdog_s = 60 if sc.faults.gcs_link.active else 10
-    sim_cmd = [py, "-m", "sitl", "--config", str(cfg_path), "--port", str(sim_port), "--transport", sim_transport,
-               "--watchdog", f"{watchdog_s:g}", "--watchdog-action", watchdog_action,
-               "--tlog", str(run_dir / "sim.tlog")] + zargs
-    if speed > 0:
-        sim_cmd += ["--speed", str(speed)] + (["--lockstep"] if paced else [])
-    realtime = speed > 0 and not paced
-    pair = sched.cpu_pair() if pin else ()  # the simulator and the autopilot on two CPUs (l1quad.sched)
-    sim_cmd += sched.child_args(0, realtime, pair)
     gcs = MavClient(local=("127.0.0.1", 0))  # the autopilot streams to us as to QGroundControl
-    ap_cmd = [py, "-m", "autopilot", "--config", str(cfg_path), "--controller", controller, "--start-gate",
-              "--gcs", f"udp:127.0.0.1:{gcs.local_address[1]}",
-              "--sim", f"{sim_transport}:127.0.0.1:{sim_port}", "--log-dir", str(run_dir)] + zargs + \
-        sched.child_args(1, realtime, pair)  # the autopilot's ULog beside sim.tlog
-    for port in extra_gcs:
-        ap_cmd += ["--gcs", f"udp:127.0.0.1:{port}"]
+    sim_cmd, ap_cmd = _commands(sc, controller, run_dir, cfg_path, connect or [ep], gcs.local_address[1],
+                                speed=speed, sim_transport=sim_transport, paced=paced, extra_gcs=extra_gcs,
+                                pin=pin, watchdog_s=watchdog_s, watchdog_action=watchdog_action)
     stop_during = None
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     try:
@@ -176,44 +248,14 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
                 raise RunError(f"could not deliver the scenario over MAVLink: {exc}\n"
                                f"simulator log:\n{_tail(run_dir / 'sim.log')}\n"
                                f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}") from None
-            steps = sc.sim.steps
-            last = 0.0
-            while sim_p.poll() is None or ap_p.poll() is None:
-                time.sleep(0.01)  # also how late the end of the run is noticed
-                if ap_p.poll() not in (None, 0) and sim_p.poll() is None:
-                    break  # the autopilot died: stop the simulator below
-                if progress is not None and time.monotonic() - last > 0.5:
-                    last = time.monotonic()
-                    progress(len(sink.truth), steps)
-            ap_died = ap_p.poll() not in (None, 0) and sim_p.poll() is None
+            ap_died = _watch(sim_p, ap_p, sink, sc.sim.steps, progress)
             if callable(stop_during):
                 stop_during()
                 stop_during = None
             stop_processes(procs)
             wall = time.perf_counter() - wall0
-            done = sink.event("sim", "done")
-            if ap_died:
-                _, t, kept = _save_partial(run_dir, sink)
-                raise RunError(f"the autopilot died mid-flight ({describe_exit(ap_p.returncode)}) at vehicle time "
-                               f"{t:.2f} s; the run is void{kept}\n"
-                               f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
-            if sim_p.returncode not in (0, 3) or done is None:  # (done: an l1quad.telemetry.SimDone)
-                kept = _save_partial(run_dir, sink)[2]
-                raise RunError(f"the simulator failed ({describe_exit(sim_p.returncode)}){kept}:\n"
-                               f"{_tail(run_dir / 'sim.log')}\n"
-                               f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
-            if ap_p.returncode not in (0, None):
-                raise RunError(f"the autopilot failed ({describe_exit(ap_p.returncode)}):\n"
-                               f"{_tail(run_dir / 'autopilot.log')}")
-            n = done.samples
-            # the control samples the autopilot published (its done event): fewer than the steps in real time or
-            # when the sim link loses packets (one control step per bundle received)
-            ap_done = sink.event("autopilot", "done")
-            nc = ap_done.samples if ap_done is not None else \
-                done.sim_link.up.sent if done.sim_link is not None else n
-            if not sink.wait_samples(n, nc, 10.0):
-                raise RunError(f"telemetry incomplete: {len(sink.truth)}/{n} truth and {len(sink.control)}/{nc} "
-                               "control samples arrived over Zenoh")
+            done = _check_ends(run_dir, sink, sim_p, ap_p, ap_died)
+            _wait_telemetry(sink, done)
         except KeyboardInterrupt:
             stop_processes(procs)  # they unwind on SIGTERM and flush their logs (l1quad.procs)
             for f in logs.values():
@@ -230,19 +272,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
         truth, control = sink.arrays()
         sink.close()
     save_telemetry(run_dir / "telemetry.npz", truth, control, complete=True)
-    row = score_run(sc, controller, truth, control, sim_status=done.status)
-    loop_wall = done.wall_time_s or wall  # the simulator's step loop, without process start-up
-    row.update(wall_time_s=wall, loop_wall_time_s=loop_wall,
-               real_time_factor=row["sim_time_s"] / loop_wall if loop_wall > 0 else None,
-               mode="processes", watchdog_events=done.watchdog_events, bad_packets=done.bad_packets)
-    if done.sim_link is not None:
-        row["sim_link"] = dataclasses.asdict(done.sim_link)
-    ap_done = sink.event("autopilot", "done")
-    if ap_done is not None and ap_done.gcs_links is not None:
-        row["gcs_links"] = [dataclasses.asdict(g) for g in ap_done.gcs_links]
-    if ap_done is not None and ap_done.camera is not None:  # the pictures' count and geotags (autopilot.camera)
-        row["camera"] = ap_done.camera
-    return row, truth, control
+    return _result_row(sc, controller, truth, control, done, sink.event("autopilot", "done"), wall), truth, control
 
 
 def score_run(sc: Scenario, controller: str, truth, control, sim_status: str = "done") -> dict:

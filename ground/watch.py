@@ -73,23 +73,43 @@ def status_line(state: dict) -> str:
     return "   ".join(parts)
 
 
+class _Screen:
+    """The terminal's status line (redrawn in place on a tty, once a second otherwise) and the lines of events."""
+
+    def __init__(self, out):
+        self.out, self.tty = out, out.isatty()
+        self.drawn = False  # the status line is on the screen (a tty)
+        self.last_print = -math.inf
+
+    def say(self, text: str) -> None:
+        """A line of its own (the status line, if drawn, is cleared first)."""
+        self.out.write(("\r\033[K" if self.tty and self.drawn else "") + f"[{text}]\n")
+        self.drawn = False
+
+    def show(self, line: str, now: float, lost: bool) -> None:
+        """The status line at time `now` (not repeated in a log while the link is lost)."""
+        if self.tty:
+            self.out.write("\r" + line + "\033[K")
+            self.drawn = True
+        elif now - self.last_print >= 1.0 and not lost:
+            self.out.write(line + "\n")
+            self.last_print = now
+        self.out.flush()
+
+    def close(self) -> None:
+        if self.drawn:
+            self.out.write("\n")
+
+
 def watch(client, seconds: float, out, clock=time.monotonic) -> int:
     """Print the status line until `seconds` have passed (0: until Ctrl-C); returns 0. `clock`: the monotonic
     clock the link's timeout and the line's period run on."""
     end = clock() + seconds if seconds else math.inf
-    tty = out.isatty()
+    screen = _Screen(out)
     state: dict = {"HEARTBEAT": client.last_heartbeat} if getattr(client, "last_heartbeat", None) else {}
     last_hb = clock() if state else None  # the connection waited for a HEARTBEAT: the link is up from here
     lost = False
-    last_print = -math.inf
     last_text = time.monotonic()  # the client stamps STATUSTEXTs on its own clock
-    drawn = False
-
-    def say(text):  # a line of its own (the status line, if drawn, is cleared first)
-        nonlocal drawn
-        out.write(("\r\033[K" if tty and drawn else "") + f"[{text}]\n")
-        drawn = False
-
     while clock() < end:
         m = client.recv_match(STREAMED, 0.5)
         if m is not None:
@@ -98,7 +118,7 @@ def watch(client, seconds: float, out, clock=time.monotonic) -> int:
             if t == "STATUSTEXT":  # reassembled by the client (long texts come in chunks)
                 for when, _sev, text in list(client.statustexts):
                     if when > last_text:
-                        say(text)
+                        screen.say(text)
                         last_text = when
             elif t == "CAMERA_IMAGE_CAPTURED":
                 state["pictures"] = max(state.get("pictures", 0), m.image_index + 1)
@@ -108,23 +128,15 @@ def watch(client, seconds: float, out, clock=time.monotonic) -> int:
                 state[t] = m
                 if t == "HEARTBEAT":
                     if lost:
-                        say(f"link regained after {clock() - last_hb:.1f} s")
+                        screen.say(f"link regained after {clock() - last_hb:.1f} s")
                         lost = False
                     last_hb = clock()
         now = clock()
         if not lost and last_hb is not None and now - last_hb > LINK_LOST_S:
             lost = True
-            say(f"link lost: no HEARTBEAT from the vehicle for {LINK_LOST_S:g} s")
+            screen.say(f"link lost: no HEARTBEAT from the vehicle for {LINK_LOST_S:g} s")
         line = f"link lost: no HEARTBEAT for {now - last_hb:.0f} s" if lost else status_line(state)
-        if not line:
-            continue
-        if tty:
-            out.write("\r" + line + "\033[K")
-            drawn = True
-        elif now - last_print >= 1.0 and not lost:
-            out.write(line + "\n")
-            last_print = now
-        out.flush()
-    if drawn:
-        out.write("\n")
+        if line:
+            screen.show(line, now, lost)
+    screen.close()
     return 0

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import threading
 
+from . import sched
 from .config import ConfigError, load_toml
 
 
@@ -121,3 +122,83 @@ def fail(prog: str, message: str, code: int = 2) -> int:
     """Print an error the user can act on and return an exit code."""
     print(f"{prog}: error: {message}", file=sys.stderr, flush=True)
     return code
+
+
+class StartupError(Exception):
+    """A vehicle process cannot start: the message names what to fix; `code` is the exit status."""
+
+    def __init__(self, message: str, code: int = 2):
+        super().__init__(message)
+        self.code = code
+
+
+def entry(body, args) -> int:
+    """Run a process's `body(args)` with the signal handlers installed: its exit status, 130 on Ctrl-C before or
+    after the loop's own handling (start-up, shutdown); a SIGTERM ends it cleanly, without a traceback."""
+    install_signal_handlers()
+    try:
+        return body(args)
+    except KeyboardInterrupt:
+        return 130
+
+
+class VehicleProcess:
+    """The start-up and shutdown the two vehicle processes (l1quad-sim, l1quad-autopilot) share: CPU pinning,
+    messages on stderr, the Zenoh session and its publisher (`--zenoh-*`, none with --no-zenoh), the end of the
+    start-up, and the spin wait of a process on a CPU of its own."""
+
+    def __init__(self, prog: str, args):
+        self.prog, self.args = prog, args
+        self.session = self.pub = None
+        if args.cpu is not None:
+            sched.pin_self(args.cpu)
+
+    def say(self, message: str) -> None:
+        """A line on stderr, prefixed with the program's name."""
+        print(f"{self.prog}: {message}", file=sys.stderr, flush=True)
+
+    def fail(self, message: str, code: int = 2) -> int:
+        """`fail` with the program's name."""
+        return fail(self.prog, message, code)
+
+    def open_telemetry(self, node: str, stream: str, where: str = ""):
+        """The publisher of `node`/`stream` on a new Zenoh session (None with --no-zenoh), once a subscriber is
+        there if --zenoh-wait asks; StartupError if the session does not open or nobody subscribes (`where`: the
+        endpoint the message names)."""
+        args = self.args
+        if args.no_zenoh:
+            return None
+        from . import telemetry  # numpy: after `require`
+        try:
+            self.session = telemetry.open_session(args.zenoh_listen, args.zenoh_connect,
+                                                  connect_timeout_s=args.connect_timeout)
+        except telemetry.SessionError as exc:
+            raise StartupError(str(exc)) from None
+        self.pub = telemetry.Publisher(self.session, args.vehicle_id, node, stream)
+        if args.zenoh_wait > 0 and not self.pub.wait_for_subscriber(args.zenoh_wait):
+            raise StartupError(f"no telemetry subscriber within {args.zenoh_wait:g} s{where}")
+        return self.pub
+
+    def started(self) -> None:
+        """The start-up is over (`startup_done`); real-time scheduling if --realtime asks."""
+        startup_done()
+        if self.args.realtime:
+            self.say(f"scheduling: {sched.realtime()}")
+
+    def spin_wait(self):
+        """On a CPU of its own (--cpu) the wait for the peer's next message spins (l1quad.sched), else None."""
+        if self.args.cpu is None:
+            return None
+        return sched.SpinWait(log=self.say)
+
+    def event(self, event) -> None:
+        """Publish a lifecycle event when there is telemetry."""
+        if self.pub is not None:
+            self.pub.event(event)
+
+    def close(self) -> None:
+        """Flush the samples held for batching (l1quad.telemetry) and close the Zenoh session."""
+        if self.session is not None:
+            if self.pub is not None:
+                self.pub.flush()
+            self.session.close()

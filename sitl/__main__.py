@@ -51,96 +51,92 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     """The process's entry point: its exit status (0 done, 2 bad input, 3 diverged, 4 link failure, 130
     interrupted); a SIGINT or SIGTERM ends it cleanly, without a traceback."""
-    args = parse_args(argv)
-    procs.install_signal_handlers()
+    return procs.entry(_main, parse_args(argv))
+
+
+def _configs(args):
+    """(SimConfig, vehicle, FaultsConfig) of --config and the options; ConfigError names what is wrong."""
+    data = procs.load_config_file(args.config) if args.config else {}
+    source = args.config or "<defaults>"
+    sim_map = dict(data.get("sim", {}))
+    for key, val in (("model", args.model), ("duration_s", args.duration), ("seed", args.seed)):
+        if val is not None:
+            sim_map[key] = val
+    cfg = build(SimConfig, sim_map, source, prefix="sim.")
+    vehicle = load_vehicle(args.vehicle, data.get("vehicle"))
+    faults = build(FaultsConfig, data.get("faults", {}), source, prefix="faults.")
+    return cfg, vehicle, faults
+
+
+def _listen(args, vp, sim, faults) -> SimLink:
+    """The autopilot's link, listening (StartupError when the port is taken), with its tlog and spin wait."""
     try:
-        return _main(args)
-    except KeyboardInterrupt:  # before or after the loop's own handling (start-up, shutdown)
-        return 130
+        link = SimLink(args.transport, args.host, args.port)
+    except OSError as exc:
+        raise procs.StartupError(f"cannot listen on {args.transport} {args.host}:{args.port}: {exc}; "
+                                 "is another simulator running? choose --port") from None
+    if args.tlog:  # stamped with the vehicle clock, as PX4 logs: a lockstep run replays at its own pace
+        link.tlog = TlogWriter(args.tlog, clock=vehicle_clock(lambda: sim.time_usec))
+    if faults.sim_active:
+        vp.say(f"faults: {faults.describe(('sim_link', 'sensors'))}")
+    if args.speed <= 0:  # lockstep on a CPU of its own: spin for the answers
+        link.spin = vp.spin_wait()
+    pacing = "lockstep" if args.speed <= 0 else (f"lockstep paced at x{args.speed:g}" if args.lockstep
+                                                  else f"real time x{args.speed:g}")
+    vp.say(f"listening on {args.transport} {args.host}:{link.port} ({sim.cfg.model} plant, {pacing})")
+    return link
+
+
+def _fly(args, vp, sim, link, faults) -> int:
+    """Wait for the autopilot, run the loop to its end and report it: the exit status."""
+    cfg = sim.cfg
+    link.accept(args.connect_timeout)
+    vp.event(telemetry.SimStarted(model=cfg.model, steps=cfg.steps, ts_s=cfg.ts_s, seed=cfg.seed))
+    progress = None
+    if args.progress:
+        progress = lambda k, n: print(f"sim: {k}/{n} steps", file=sys.stderr, flush=True)  # noqa: E731
+    summary = run(sim, link, vp.pub, lockstep=args.speed <= 0 or args.lockstep, speed=args.speed or 1.0,
+                  paced=args.speed > 0 and args.lockstep,
+                  watchdog_s=args.watchdog, watchdog_action=args.watchdog_action, progress=progress,
+                  reconnect=args.reconnect, faults=faults if faults.sim_active else None)
+    if vp.pub is not None:
+        vp.event(telemetry.event_from_dict(telemetry.SimDone, dict(summary, time_usec=sim.time_usec,
+                                                                   samples=vp.pub.sent)))
+    vp.say(f"{summary['status']}: {summary['steps']} steps, {summary['sim_time_s']:.2f} s simulated "
+           f"in {summary['wall_time_s']:.2f} s")
+    if "sim_link" in summary:
+        vp.say(f"sim link: {summary['sim_link']}")
+    return 0 if summary["status"] == "done" else 3
 
 
 def _main(args) -> int:
-    if args.cpu is not None:
-        sched.pin_self(args.cpu)
+    vp = procs.VehicleProcess("l1quad-sim", args)
     try:
-        data = procs.load_config_file(args.config) if args.config else {}
-        source = args.config or "<defaults>"
-        sim_map = dict(data.get("sim", {}))
-        for key, val in (("model", args.model), ("duration_s", args.duration), ("seed", args.seed)):
-            if val is not None:
-                sim_map[key] = val
-        cfg = build(SimConfig, sim_map, source, prefix="sim.")
-        vehicle = load_vehicle(args.vehicle, data.get("vehicle"))
-        faults = build(FaultsConfig, data.get("faults", {}), source, prefix="faults.")
+        cfg, vehicle, faults = _configs(args)
     except ConfigError as exc:
-        return procs.fail("l1quad-sim", str(exc))
+        return vp.fail(str(exc))
     sim = Simulation(cfg, vehicle)
     sim.warm_up()
-    session = None
     link = None
     try:
-        try:
-            link = SimLink(args.transport, args.host, args.port)
-        except OSError as exc:
-            return procs.fail("l1quad-sim", f"cannot listen on {args.transport} {args.host}:{args.port}: {exc}; "
-                                            "is another simulator running? choose --port")
-        if args.tlog:  # stamped with the vehicle clock, as PX4 logs: a lockstep run replays at its own pace
-            link.tlog = TlogWriter(args.tlog, clock=vehicle_clock(lambda: sim.time_usec))
-        if faults.sim_active:
-            print(f"l1quad-sim: faults: {faults.describe(('sim_link', 'sensors'))}", file=sys.stderr, flush=True)
-        if args.cpu is not None and args.speed <= 0:  # lockstep on a CPU of its own: spin for the answers
-            link.spin = sched.SpinWait(log=lambda s: print(f"l1quad-sim: {s}", file=sys.stderr, flush=True))
-        pacing = "lockstep" if args.speed <= 0 else (f"lockstep paced at x{args.speed:g}" if args.lockstep
-                                                      else f"real time x{args.speed:g}")
-        print(f"l1quad-sim: listening on {args.transport} {args.host}:{link.port} ({cfg.model} plant, {pacing})",
-              file=sys.stderr, flush=True)
-        pub = None
-        if not args.no_zenoh:
-            try:
-                session = telemetry.open_session(args.zenoh_listen, args.zenoh_connect,
-                                                 connect_timeout_s=args.connect_timeout)
-            except telemetry.SessionError as exc:
-                return procs.fail("l1quad-sim", str(exc))
-            pub = telemetry.Publisher(session, args.vehicle_id, "sim", "truth")
-            if args.zenoh_wait > 0 and not pub.wait_for_subscriber(args.zenoh_wait):
-                return procs.fail("l1quad-sim", f"no telemetry subscriber within {args.zenoh_wait:g} s on "
-                                                f"{args.zenoh_connect or args.zenoh_listen}")
-        procs.startup_done()
-        if args.realtime:
-            print(f"l1quad-sim: scheduling: {sched.realtime()}", file=sys.stderr, flush=True)
-        link.accept(args.connect_timeout)
-        if pub is not None:
-            pub.event(telemetry.SimStarted(model=cfg.model, steps=cfg.steps, ts_s=cfg.ts_s, seed=cfg.seed))
-        progress = None
-        if args.progress:
-            progress = lambda k, n: print(f"sim: {k}/{n} steps", file=sys.stderr, flush=True)  # noqa: E731
-        summary = run(sim, link, pub, lockstep=args.speed <= 0 or args.lockstep, speed=args.speed or 1.0,
-                      paced=args.speed > 0 and args.lockstep,
-                      watchdog_s=args.watchdog, watchdog_action=args.watchdog_action, progress=progress,
-                      reconnect=args.reconnect, faults=faults if faults.sim_active else None)
-        if pub is not None:
-            pub.event(telemetry.event_from_dict(telemetry.SimDone, dict(summary, time_usec=sim.time_usec,
-                                                                        samples=pub.sent)))
-        print(f"l1quad-sim: {summary['status']}: {summary['steps']} steps, {summary['sim_time_s']:.2f} s simulated "
-              f"in {summary['wall_time_s']:.2f} s", file=sys.stderr, flush=True)
-        if "sim_link" in summary:
-            print(f"l1quad-sim: sim link: {summary['sim_link']}", file=sys.stderr, flush=True)
-        return 0 if summary["status"] == "done" else 3
+        link = _listen(args, vp, sim, faults)
+        vp.open_telemetry("sim", "truth", f" on {args.zenoh_connect or args.zenoh_listen}")
+        vp.started()
+        return _fly(args, vp, sim, link, faults)
+    except procs.StartupError as exc:
+        return vp.fail(str(exc), exc.code)
     except LinkError as exc:
-        if session is not None and pub is not None:
-            pub.event(telemetry.SimError(message=str(exc), time_usec=sim.time_usec, samples=pub.sent))
-        return procs.fail("l1quad-sim", str(exc), 4)
+        if vp.pub is not None:
+            vp.event(telemetry.SimError(message=str(exc), time_usec=sim.time_usec, samples=vp.pub.sent))
+        return vp.fail(str(exc), 4)
     except KeyboardInterrupt:
-        if session is not None and pub is not None:
-            pub.event(telemetry.SimInterrupted(time_usec=sim.time_usec, samples=pub.sent))
+        if vp.pub is not None:
+            vp.event(telemetry.SimInterrupted(time_usec=sim.time_usec, samples=vp.pub.sent))
         return 130
     finally:
         if link is not None:
             link.close()
-        if session is not None:
-            if pub is not None:
-                pub.flush()  # the samples held for batching (l1quad.telemetry)
-            session.close()
+        vp.close()
 
 
 if __name__ == "__main__":

@@ -243,7 +243,7 @@ def receive_until(link: SimLink, target: float):
         yield from link.receive(0.0)
 
 
-def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: float = 1.0,
+def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: float = 1.0,  # noqa: C901 - until the one vehicle-time loop (issue #21 item 3)
         watchdog_s: float = 2.0, watchdog_action: str = "stop", progress=None, log=None,
         paced: bool = False, reconnect: bool = False, faults=None) -> dict:
     """The step loop. Returns a summary dict; raises LinkError on an unrecoverable link failure.

@@ -109,3 +109,70 @@ def test_nothing_outside_the_repository_is_cited():
     pattern = re.compile(r"EQUATIONS\.md|MAVLINK-NOTES|\.\./shared")
     files = list(MODULES.values()) + list(ROOT.glob("*.md")) + list((ROOT / "docs").glob("*.md"))
     assert sorted(str(p.relative_to(ROOT)) for p in files if pattern.search(p.read_text())) == []
+
+
+MAX_FUNCTION_LINES = 80  # issue #21's acceptance (ruff's C901 bounds the complexity, pyproject.toml)
+# Longer for now, each being refactored by another engineer of issue #21 (items 2 and 3); drop an entry when its
+# refactoring lands (test_the_allowlists_hold_no_stale_entry fails until then).
+LONG_FUNCTIONS = {
+    "autopilot/control.py:step",  # the law in stages (item 2)
+    "sitl/link.py:run",  # the one vehicle-time loop (item 3)
+    "ground/batch.py:fly",  # the one vehicle-time loop (item 3)
+    "ground/robustness.py:section",  # being split
+    "ground/plots.py:figures",  # being split
+}
+MAX_PACKAGE_MODULES = 12  # modules of one package level (its .py files but __init__.py)
+# Flat for now: the lead moves their modules into packages by role at the end (item 4, /work layout notes)
+WIDE_PACKAGES = {"autopilot", "ground", "l1quad"}
+
+
+def _function_sizes(source: str, rel: str):
+    """(rel:name, number of lines from `def` to the last line of the body) of each function and method in
+    `source`, nested ones too."""
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            yield f"{rel}:{node.name}", node.end_lineno - node.lineno + 1
+
+
+def _functions():
+    """(file:name, number of lines) of every function and method of the product."""
+    for path in sorted(MODULES.values()):
+        yield from _function_sizes(path.read_text(), path.relative_to(ROOT).as_posix())
+
+
+def _package_widths() -> dict[str, int]:
+    """package directory (dotted) -> the number of its modules, __init__.py not counted."""
+    dirs = {p.parent for p in MODULES.values()}
+    return {".".join(d.relative_to(ROOT).parts): sum(1 for f in d.glob("*.py") if f.name != "__init__.py")
+            for d in dirs}
+
+
+def test_functions_stay_short():
+    long = sorted(f"{name} ({n} lines)" for name, n in _functions()
+                  if n > MAX_FUNCTION_LINES and name not in LONG_FUNCTIONS)
+    assert long == []
+
+
+def test_no_package_level_is_wide():
+    wide = sorted(f"{pkg} ({n} modules)" for pkg, n in _package_widths().items()
+                  if n > MAX_PACKAGE_MODULES and pkg not in WIDE_PACKAGES)
+    assert wide == []
+
+
+def test_the_size_checks_measure_what_they_bound():
+    """A function's lines run from its `def` to its body's last line (decorators and the next blank line not
+    counted; a method and a nested function measured on their own); a package's width counts its modules."""
+    src = "@dec\ndef f(a,\n      b):\n    x = 1\n\n    def g():\n        return 2\n    return x\n\n\n" \
+          "class K:\n    def m(self):\n        pass\n"
+    assert sorted(_function_sizes(src, "x.py")) == [("x.py:f", 7), ("x.py:g", 2), ("x.py:m", 2)]
+    assert "sitl.vehicles" not in _package_widths()  # the vehicles' TOML directory holds no module
+    assert _package_widths()["sitl"] == len([p for p in (ROOT / "sitl").glob("*.py") if p.name != "__init__.py"])
+
+
+def test_the_allowlists_hold_no_stale_entry():
+    """An entry whose function got short, or whose package got narrow, is removed (so it cannot grow back)."""
+    sizes = dict(_functions())
+    widths = _package_widths()
+    stale = sorted([f for f in LONG_FUNCTIONS if sizes.get(f, 0) <= MAX_FUNCTION_LINES] +
+                   [p for p in WIDE_PACKAGES if widths.get(p, 0) <= MAX_PACKAGE_MODULES])
+    assert stale == []
