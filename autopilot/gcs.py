@@ -30,7 +30,6 @@ import dataclasses
 import sys
 import time
 
-from l1quad import geo
 from l1quad.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID
 from l1quad.mission import FENCE, MISSION, status_text
 from . import commands, feasibility, streams
@@ -95,7 +94,7 @@ def parameter_table() -> ParamServer:
 class GcsServer:
     """All GCS links, the protocol servers and the commander. Driven by the autopilot's event loop."""
 
-    def __init__(self, remotes, core, commander: Commander | None = None, log=None, home=geo.DEFAULT_HOME,
+    def __init__(self, remotes, core, commander: Commander | None = None, log=None,
                  failsafes: Failsafes | None = None, signing=None, faults=None, seed: int = 1, on_capture=None,
                  system_id: int = SYSTEM_ID, local_ports=()):
         """`core`: the `autopilot.flight.Autopilot` (vehicle 0) whose parameters, commander and failsafes the

@@ -1,44 +1,10 @@
 """Mission items -> a smooth reference p_d, v_d, a_d, psi_d (Z-up, NWU), segment by segment.
 
-The pieces and their time laws are `autopilot.profiles`. Speeds are PX4's (`NavConfig`, the parameters named as
-PX4 names them): legs at the cruise speed MPC_XY_CRUISE (DO_CHANGE_SPEED changes it from the next leg; -2 restores
-it), takeoff at MPC_TKO_SPEED, landing at MPC_Z_V_AUTO_DN down to MPC_LAND_ALT2 and at MPC_LAND_SPEED below.
-
-Two modes (parameter MIS_TIMED):
-* normal (PX4-like): the reference starts where the vehicle is, a segment ends only when its time is up and the
-  vehicle is within the item's acceptance radius, and the vehicle takes off first if it is on the ground;
-* timed (the paper's scenarios): the reference starts at the first item when the mission starts, never waits for
-  the vehicle and circles at constant speed from the first instant, so `NAV_WAYPOINT` at the circle's start
-  followed by `NAV_LOITER_TURNS` reproduces X = r sin(2 pi t/T), Y = r cos(2 pi t/T) exactly; psi_d stays 0.
-
-Items, with the semantics of the MAVLink spec and PX4's mission code:
-* NAV: TAKEOFF, WAYPOINT (param1 hold s, param2 acceptance m, 0: NAV_ACC_RAD; param4 yaw deg), LOITER_TIME
-  (param1 s, param4 yaw), LOITER_TURNS, LAND, RETURN_TO_LAUNCH (climb to RTL_RETURN_ALT above home if lower, fly
-  home, descend to RTL_DESCEND_ALT, land), DELAY (hold param1 s), CONDITION_GATE (flown as a waypoint at the gate).
-* DO_JUMP (param1 the item's seq, param2 the repeat count, -1 forever): as PX4, each pass over the jump jumps
-  until it has jumped `repeat` times, then the mission goes on past it; the jump itself is never "current".
-* Heading: a finite yaw (param4) turns the vehicle to it and the item is reached only when the heading is (PX4's
-  yaw acceptance); NaN follows MPC_YAW_MODE (0 towards the next waypoint, 1 towards home, 2 away from home, 3 along
-  the path, 4 keep); CONDITION_YAW (param1 deg, param2 deg/s, param3 direction -1 ccw / 0 shortest / 1 cw,
-  param4 1 relative) turns on the spot and waits; a region of interest (DO_SET_ROI_LOCATION, DO_SET_ROI mode 3)
-  makes the vehicle face it until DO_SET_ROI_NONE, except during takeoff and landing (PX4 multicopter);
-  DO_SET_ROI_WPNEXT_OFFSET faces the next waypoint turned by its yaw offset (param7; a structure scan's 90 deg).
-* DO_CHANGE_SPEED (param1 0/1 horizontal, 2 climb, 3 descent; param2 m/s, -1 no change, -2 default).
-* Payload items (camera, gimbal, ROI, DO_SET_HOME) are executed when the mission reaches them: they are appended
-  to `actions` for the commander (`autopilot.payload`). DO_SET_HOME also moves the home this trajectory uses
-  (relative altitudes of later items, the return point).
-* autocontinue 0: the vehicle holds at the item once reached (PX4 does not advance either).
-
-Item geometry: global frames via `l1quad.geo` about the local origin (the first home), relative altitudes above
-the current home, AMSL otherwise; local NED metres; converted to Z-up here through `l1quad.frames`.
-
-Obstacles (normal mode only): `obstacles=[(centre Z-up, detour radius m)]` are vertical cylinders the straight legs
-must not cross. A leg whose horizontal path passes closer than the detour radius to a centre goes around it on the
-shorter side instead: a line to the tangent point, an arc at the detour radius, a line from the far tangent point
-(all at rest at their joints, so the reference stays smooth). Without this a potential field alone stalls in front
-of an obstacle that sits on the line to a waypoint the target waits at (the attraction and the repulsion cancel on
-the line). Only the last piece of a leg waits for the vehicle (the item's acceptance radius); the pieces of a
-detour run on time. Timed missions (the paper's) are never re-routed.
+The pieces and their time laws are `autopilot.profiles`; the speeds are PX4's parameters (`NavConfig`). Two modes
+(MIS_TIMED): normal (PX4-like: the reference starts where the vehicle is and waits for it at each item) and timed
+(the paper's scenarios: it never waits). Item geometry goes through `l1quad.geo` and `l1quad.frames`; in normal
+mode the legs go around the obstacles (`autopilot.detours`). What each item does, the two modes and the detours:
+docs/plans.md ("Mission items").
 """
 from __future__ import annotations
 

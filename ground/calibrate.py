@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 import statistics
 import sys
 import time
@@ -264,7 +263,7 @@ def choose(results: list[dict]) -> tuple[dict | None, str]:
 
 
 def accepted(r: dict) -> dict:
-    """The issue's acceptance on a candidate's rows: all eight cells within 10 %, rankings on >= 9 of 10 seeds."""
+    """The acceptance on a candidate's rows: all eight cells within 10 %, rankings on >= 9 of 10 seeds."""
     cells = {f"{c} {k}": r["residual_pct"][c][j] for c in CONTROLLERS for j, k in enumerate(METRICS)}
     bad = [k for k, v in cells.items() if abs(v) > 10.0]
     need = math.ceil(0.9 * r["seeds"])
@@ -290,27 +289,37 @@ def calibrate(models=MODELS, seeds=range(1, 11), workers: int = 2, log=print) ->
             "command": "l1quad calibrate --seeds {}-{} --workers {}".format(min(ev.seeds), max(ev.seeds), workers)}
 
 
-def scenario_block(doc: dict) -> str:
-    """The [sim.wind] table of the chosen candidate, with the fit named in a comment."""
+def wind_table(doc: dict):
+    """The [sim.wind] table of the chosen candidate (a tomlkit table), with the fit named in a comment."""
+    import tomlkit
     r = next(m for m in doc["models"] if m["name"] == doc["chosen"])
     fitted = ", ".join(f"{k} = {v:.4g}" for k, v in r["x"].items()) or "nothing"
-    lines = ["[sim.wind]",
-             f"# calibrated by `{doc['command']}` (docs/calibration.json, docs/reproduction.md):",
-             f"# candidate \"{r['name']}\", {r['description']};",
-             f"# fitted {fitted} to the {len(doc['seeds'])}-seed means of the rows WITHOUT L1 only (STC and NFTSTC,",
-             "# ISE and IAE); the L1 rows are predictions."]
-    lines += [f"{k} = {_toml(v) if not isinstance(v, float) else repr(v)}" for k, v in r["wind"].items()]
-    return "\n".join(lines) + "\n"
+    table = tomlkit.table()
+    for line in (f"calibrated by `{doc['command']}` (docs/calibration.json, docs/reproduction.md):",
+                 f"candidate \"{r['name']}\", {r['description']};",
+                 f"fitted {fitted} to the {len(doc['seeds'])}-seed means of the rows WITHOUT L1 only (STC and NFTSTC,",
+                 "ISE and IAE); the L1 rows are predictions."):
+        table.add(tomlkit.comment(line))
+    for k, v in r["wind"].items():
+        table.add(k, v)
+    table.add(tomlkit.nl())  # the blank line before the next table
+    return table
 
 
 def write_scenario(doc: dict, path: Path) -> Path:
-    """Replace the [sim.wind] table of the scenario file at `path` by `scenario_block(doc)`."""
-    text = path.read_text()
-    block = scenario_block(doc)
-    new, n = re.subn(r"^\[sim\.wind\]\n(?:(?!\[).*\n)*", block + "\n", text, count=1, flags=re.M)
-    if n != 1:
+    """Replace the [sim.wind] table of the scenario file at `path` by `wind_table(doc)`; the rest of the file, its
+    comments and layout included, stays as it is (tomlkit)."""
+    import tomlkit
+    from tomlkit.exceptions import TOMLKitError
+    try:
+        toml_doc = tomlkit.parse(path.read_text())
+    except TOMLKitError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    sim = toml_doc.get("sim")
+    if not isinstance(sim, dict) or not isinstance(sim.get("wind"), dict):
         raise ConfigError(f"{path}: no [sim.wind] table to replace")
-    path.write_text(new)
+    sim["wind"] = wind_table(doc)
+    path.write_text(tomlkit.dumps(toml_doc))
     return path
 
 

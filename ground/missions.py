@@ -88,7 +88,7 @@ def configure_commander(commander, sc):
     commander.ground.cfg = with_params(commander.ground.cfg, ground_params(sc))
 
 
-def deliver(client, sc, timeout_s: float = 20.0, log=None) -> None:
+def deliver(client, sc, timeout_s: float = 20.0) -> None:
     """Over MAVLink, as any ground station would: parameters, mission, fence, arm, start (l1quad run)."""
     import time
 

@@ -1,4 +1,4 @@
-"""The soak of issue #5: a scenario flown across the processes while a hostile GCS floods the vehicle, with an
+"""The soak: a scenario flown across the processes while a hostile GCS floods the vehicle, with an
 impaired simulator link. `benchmarks/soak.py` runs it and prints the figures; tests/test_soak.py asserts them.
 
 Accounting: the hostile GCS has a GCS link of its own (`--gcs`), so every datagram that link receives is

@@ -214,7 +214,7 @@ class DatagramLink:
 
 
 @njit(cache=True)
-def _push(rows, due, ring, head, tail):
+def _push(rows, due, ring, tail):
     """Queue one packet of each of `rows` with its due step (-1: lost); the ring slot of each, or -1 when lost."""
     q = ring.shape[1]
     slots = np.empty(rows.shape[0], dtype=np.int64)
@@ -287,7 +287,7 @@ class VehicleTimeLink:
         ring, head, tail = self._rings[direction]
         if np.any(tail[rows] - head[rows] >= self.depth):  # pragma: no cover - the depth bounds the flight
             raise RuntimeError("VehicleTimeLink: more packets in flight than its ring holds")
-        return _push(rows, due, ring, head, tail)
+        return _push(rows, due, ring, tail)
 
     def offer_up(self, k: int, t_us: int, rows=None) -> np.ndarray:
         """Offer each vehicle's packet of step k (time t_us); its ring slot, -1 when lost (class docstring)."""

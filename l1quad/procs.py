@@ -61,9 +61,9 @@ def require(prog: str, names=tuple(DEPENDENCIES)) -> None:
 
 def startup_done() -> None:
     """End of a process's start-up, whose entry module switched the cyclic GC off before its imports (numpy,
-    numba, pymavlink and numba's cache loads allocate ~10^5 objects and no garbage worth collecting: the
-    collections they trigger cost ~0.2 s of CPU): what is alive now is frozen (never scanned again) and the GC
-    is back on for the loop."""
+    numba, pymavlink and numba's cache loads allocate many objects and no garbage worth collecting: the
+    collections they would trigger are CPU time for nothing): what is alive now is frozen (never scanned again)
+    and the GC is back on for the loop."""
     gc.freeze()
     gc.enable()
 

@@ -111,9 +111,9 @@ CONTENDED_SHARE = 0.2    # of the wall time spent waiting for our CPU: another t
 class SpinWait:
     """Wait for a socket by polling it without blocking for up to `limit_s` first, then blocking (adaptive).
 
-    In lockstep each process waits ~100 us per step for the other; blocking, the waiting vCPU halts and waking
-    it costs more than the wait itself on a virtual machine (~140 us a hop measured here, against ~20 us
-    spinning). Spinning only pays when the two processes have a CPU each (pinned): on a shared CPU it would
+    In lockstep each process waits a fraction of a millisecond per step for the other; blocking, the waiting vCPU
+    halts and waking it costs more than the wait itself on a virtual machine (benchmarks/lockstep.py compares
+    the two). Spinning only pays when the two processes have a CPU each (pinned): on a shared CPU it would
     take the time the peer needs to answer, so the processes use it only with --cpu. A spin that ends without
     data (a peer on a slower cadence: real time, the start gate; or other load taking the peer's CPU, when a
     sleeping waiter gets the CPU back sooner than a spinning one) makes the next waits block, twice as many

@@ -4,8 +4,8 @@ written by pyulog's own `ULog.write_ulog` (pure until `write`).
 pyulog (1.3) reads files and writes back what it read; it has no public way to start a log from nothing, so
 `build` fills a fresh `ULog(None)` through the same classes its reader fills (`ULog.MessageFormat`,
 `ULog._MessageAddLogged` and `ULog.Data`, `ULog.MessageLogging`), i.e. the object pyulog would hold after reading
-the file. `FastULog` changes one thing: pyulog packs each data message field by field in Python (~1 µs a field:
-seconds for a 90 s flight); `FastULog._make_data_items` packs the same bytes with numpy, one item per timestamp
+the file. `FastULog` changes one thing: pyulog packs each data message field by field in Python (slow for
+a long flight); `FastULog._make_data_items` packs the same bytes with numpy, one item per timestamp
 holding that instant's messages in subscription order, which after pyulog's stable sort by timestamp is the byte
 stream pyulog's own method gives (tests/test_ulog.py compares the two). Without that method (another pyulog) the
 stock one runs: slower, the same file.

@@ -124,6 +124,31 @@ def test_write_scenario_replaces_the_wind_table(tmp_path):
         cal.write_scenario(doc, bad)
 
 
+def test_write_scenario_keeps_the_files_comments_and_layout(tmp_path):
+    """Writing the fit the scenario already holds gives the file back byte for byte (its comments, blank lines and
+    key order included); another fit changes only the [sim.wind] table, and a comment of the user's stays."""
+    original = scen.find("wind").read_text()
+    path = tmp_path / "wind.toml"
+    path.write_text(original + "# a note of the user's, after the last table\n")
+    model = next(m for m in cal.MODELS if m.name == "channels-mil")
+    held = scen.load(str(scen.find("wind"))).sim.wind
+    x = {"w20_mps": held.w20_mps, "gain_per_s": held.gain_per_s}
+
+    def doc(x):
+        r = {"name": model.name, "description": model.description, "x": x, "wind": model.wind(list(x.values()))}
+        return {"models": [r], "chosen": model.name, "command": "l1quad calibrate --seeds 1-10 --workers 2",
+                "seeds": list(range(1, 11))}
+
+    cal.write_scenario(doc(x), path)
+    assert path.read_text() == original + "# a note of the user's, after the last table\n"
+    cal.write_scenario(doc({"w20_mps": 7.5, "gain_per_s": 0.62}), path)
+    old, new = (t.split("\n[sim.wind]\n") for t in (original, path.read_text()))
+    assert new[0] == old[0]  # everything before the table
+    after = "\n[reference]\n"
+    assert new[1].split(after)[1] == old[1].split(after)[1] + "# a note of the user's, after the last table\n"
+    assert "w20_mps = 7.5\n" in new[1] and "gain_per_s = 0.62\n" in new[1]
+
+
 def test_cli_refuses_unknown_candidates_and_single_seeds():
     from ground.cli import main
     assert main(["calibrate", "--models", "hurricane"]) == 2
