@@ -1,54 +1,49 @@
-"""All benchmarks, one table: kernels, lockstep, real time, sweep, mission transfer (each script run as a
-subprocess with --json).
+"""All benchmarks, one table; with --base REV, each figure beside the same figure on REV, measured in the same
+session (the runs interleaved), with their ratio.
 
-Run: .venv/bin/python benchmarks/run_all.py                (everything: several minutes, two 90 s real-time-ish
-                                                            parts; `make bench`)
-     .venv/bin/python benchmarks/run_all.py --quick        (lockstep --quick, 20 s real time, same sweep)
-     options: --only kernels|lockstep|realtime|sweep|mission_transfer (repeatable),
-              --json FILE (default out/benchmarks.json)
+Run: .venv/bin/python benchmarks/run_all.py                (everything once on this tree: the whole commands and
+                                                            the scripts, about half an hour; `make bench`)
+     .venv/bin/python benchmarks/run_all.py --base 3136d38 (the speed selection on REV and on this tree, best of 3)
+     .venv/bin/python benchmarks/run_all.py --base 3136d38 --quick   (the same, smaller: a smoke run)
+     options: --only NAME (repeatable; the names below), --repeat N (rounds on each tree; default 3 with --base,
+              else 1), --head REV (instead of this working tree), --quick, --json FILE (default
+              out/benchmarks.json; with --base out/benchmarks-vs-base.json)
 
-Each script also runs on its own and documents its figures: benchmarks/kernels.py, lockstep.py, realtime.py,
-sweep.py and mission_transfer.py. The benchmarks run one after the other (the machine has two cores; nothing else
-should run meanwhile).
+Benchmarks (benchmarks/commands.py says what each measures):
+  whole commands: sweep_circle, sweep_wind (`l1quad sweep ... --controller all --seeds 1-100 --workers 2`),
+                  inprocess (`l1quad run circle --in-process`), help (`l1quad --help`), campaign
+                  (`l1quad run wind --controller all --seeds 1-5` across the processes);
+  scripts: kernels, lockstep, realtime, sweep, mission_transfer (benchmarks/NAME.py, each on its own documents its
+           figures).
+  The speed selection (the default with --base): the whole commands, kernels and lockstep. --quick: sweeps of
+  seeds 1-10, the campaign on seed 1, lockstep --quick, realtime 20 s.
+
+With --base, REV is checked out in a temporary git worktree (removed afterwards; an existing folder is used as it
+is), and every benchmark runs as a subprocess on one tree at a time, with PYTHONPATH set to that tree and its
+working directory in it, so each tree's own code is what runs (checked before anything is timed); the scripts are
+each tree's own. Each tree is warmed up first (numba's cache of a fresh checkout). The benchmarks run one after
+the other, rounds interleaved (base, head, base, head, ...): a figure is the best of its rounds, the ratio is
+head / base and the speed-up above 1 means the head is faster (benchmarks/compare.py). The machine has two cores:
+other load slows both trees in the same minutes, so read the ratios rather than the figures.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
-import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-PY = sys.executable
-ORDER = ("kernels", "lockstep", "realtime", "sweep", "mission_transfer")
+sys.path.insert(0, str(HERE))
 
+import commands  # noqa: E402
+import compare  # noqa: E402
 
-def commands(quick: bool) -> dict:
-    return {
-        "kernels": [],
-        "lockstep": ["--quick"] if quick else [],
-        "realtime": ["--duration", "20"] if quick else [],
-        "sweep": [],
-        "mission_transfer": [],
-    }
-
-
-def run_one(name: str, extra: list[str], timeout_s: float = 1800.0) -> tuple[dict, float, str]:
-    """Run benchmarks/NAME.py with --json; (its figures, wall seconds, its printed output)."""
-    with tempfile.TemporaryDirectory(prefix="l1quad-bench-") as tmp:
-        out = Path(tmp) / f"{name}.json"
-        t0 = time.perf_counter()
-        p = subprocess.run([PY, str(HERE / f"{name}.py"), "--json", str(out)] + extra, cwd=ROOT,
-                           capture_output=True, text=True, timeout=timeout_s)
-        wall = time.perf_counter() - t0
-        if p.returncode != 0 or not out.exists():
-            raise RuntimeError(f"benchmarks/{name}.py failed ({p.returncode}):\n{p.stdout[-1500:]}\n"
-                               f"{p.stderr[-1500:]}")
-        return json.loads(out.read_text()), wall, p.stdout
+ORDER = ("sweep_circle", "sweep_wind", "inprocess", "help", "campaign", "kernels", "lockstep", "realtime", "sweep",
+         "mission_transfer")
+SPEED = ("sweep_circle", "sweep_wind", "inprocess", "help", "campaign", "kernels", "lockstep")
 
 
 def rows_of(name: str, fig: dict) -> list[tuple[str, str, float | None, str]]:
@@ -115,39 +110,77 @@ def rows_of(name: str, fig: dict) -> list[tuple[str, str, float | None, str]]:
     return rows
 
 
-def print_table(rows, file=sys.stdout) -> None:
-    w = max([len(r[1]) for r in rows] + [10])
-    print(f"{'benchmark':9s}  {'figure':{w}s}  {'value':>11s}  unit", file=file)
-    print("-" * (w + 32), file=file)
-    for bench, figure, value, unit in rows:
-        v = f"{value:11.2f}" if isinstance(value, float) else f"{value!s:>11s}"
-        print(f"{bench:9s}  {figure:{w}s}  {v}  {unit}", file=file)
+def print_values(records, file=sys.stdout) -> None:
+    """The table of one tree: benchmark | figure | value | unit."""
+    w = max([len(r["figure"]) for r in records] + [10])
+    bw = max([len(r["benchmark"]) for r in records] + [9])
+    print(f"{'benchmark':{bw}s}  {'figure':{w}s}  {'value':>11s}  unit", file=file)
+    print("-" * (w + bw + 25), file=file)
+    for r in records:
+        v = r["head"]
+        v = f"{v:11.2f}" if isinstance(v, float) else f"{'-' if v is None else v!s:>11s}"
+        print(f"{r['benchmark']:{bw}s}  {r['figure']:{w}s}  {v}  {r['unit']}", file=file)
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--base", metavar="REV", help="the revision (or folder) to measure beside this tree")
+    ap.add_argument("--head", metavar="REV", help="measure REV (or a folder) instead of this working tree")
+    ap.add_argument("--quick", action="store_true", help="the smoke-run sizes (module docstring)")
+    ap.add_argument("--only", choices=ORDER, action="append", metavar="NAME",
+                    help=f"run only these (repeatable): {', '.join(ORDER)}")
+    ap.add_argument("--repeat", type=int, help="rounds on each tree, best kept (default 3 with --base, else 1)")
+    ap.add_argument("--json", help="combined figures file (default out/benchmarks.json, with --base "
+                    "out/benchmarks-vs-base.json)")
+    args = ap.parse_args(argv)
+    if args.repeat is not None and args.repeat < 1:
+        ap.error(f"--repeat {args.repeat}: expected a whole number >= 1")
+    return args
+
+
+def _tree_info(t: compare.Tree) -> dict:
+    return {"rev": t.rev, "commit": t.commit, "path": str(t.path)}
+
+
+def measure(args) -> dict:
+    """Check out the trees, check what they import, warm them up, run the rounds; the figures as a dict."""
+    names = [n for n in ORDER if n in (args.only or (SPEED if args.base else ORDER))]
+    repeat = args.repeat or (3 if args.base else 1)
+    table = commands.benchmarks(rows_of, log)
+    with contextlib.ExitStack() as stack:
+        trees = []
+        if args.base:
+            trees.append(stack.enter_context(compare.checkout("base", args.base, ROOT)))
+        trees.append(stack.enter_context(compare.checkout("head", args.head, ROOT)) if args.head
+                     else compare.working_tree("head", ROOT))
+        for t in trees:
+            log(f"{t.label}: {t.rev} at {t.commit[:10]} ({t.path}): checking imports, warming up...")
+            commands.check_imports(t)
+            commands.warm_up(t)
+        samples, errors = compare.run_rounds([table[n] for n in names], trees, repeat, args.quick, log)
+        return {"quick": args.quick, "repeat": repeat, "benchmarks": names,
+                "trees": {t.label: _tree_info(t) for t in trees},
+                "figures": compare.figures(samples, ("base" if args.base else "head", "head")), "errors": errors}
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="shorter lockstep and real-time parts")
-    ap.add_argument("--only", choices=ORDER, action="append", help="run only these (repeatable)")
-    ap.add_argument("--json", default=str(ROOT / "out" / "benchmarks.json"), help="combined figures file")
-    args = ap.parse_args(argv)
-    cmds = commands(args.quick)
-    result = {"quick": args.quick, "benchmarks": {}, "wall_s": {}}
-    rows = []
-    for name in ORDER:
-        if args.only and name not in args.only:
-            continue
-        print(f"running benchmarks/{name}.py {' '.join(cmds[name])}...", file=sys.stderr, flush=True)
-        fig, wall, _ = run_one(name, cmds[name])
-        result["benchmarks"][name] = fig
-        result["wall_s"][name] = wall
-        rows += rows_of(name, fig)
-    result["table"] = [{"benchmark": b, "figure": f, "value": v, "unit": u} for b, f, v, u in rows]
-    print_table(rows)
-    path = Path(args.json)
+    args = parse_args(argv)
+    result = measure(args)
+    if args.base:
+        compare.print_table(result["figures"])
+    else:
+        print_values(result["figures"])
+    for e in result["errors"]:
+        print(f"failed: {e['benchmark']} on {e['tree']} (round {e['round']}): {e['error'].splitlines()[0]}")
+    path = Path(args.json or ROOT / "out" / ("benchmarks-vs-base.json" if args.base else "benchmarks.json"))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2))
     print(f"\nfigures: {path}")
-    return 0
+    return 1 if result["errors"] else 0
 
 
 if __name__ == "__main__":
