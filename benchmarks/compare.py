@@ -151,8 +151,9 @@ def _num(v, width: int, fmt: str = ".4g") -> str:
     return f"{v!s:>{width}s}"
 
 
-def print_table(records: list, labels: tuple = ("base", "head"), file=sys.stdout) -> None:
+def print_table(records: list, labels: tuple = ("base", "head"), file=None) -> None:
     """figure | unit | base | head | ratio (head/base) | speed-up (> 1: head better), one line a figure."""
+    file = file or sys.stdout
     w = max([len(r["figure"]) for r in records] + [10])
     bw = max([len(r["benchmark"]) for r in records] + [9])
     head = f"{'benchmark':{bw}s}  {'figure':{w}s}  {'unit':11s}  {labels[0]:>10s}  {labels[1]:>10s}  " \

@@ -2,7 +2,7 @@
 session (the runs interleaved), with their ratio.
 
 Run: .venv/bin/python benchmarks/run_all.py                (everything once on this tree: the whole commands and
-                                                            the scripts, about half an hour; `make bench`)
+                                                            the scripts, tens of minutes; `make bench`)
      .venv/bin/python benchmarks/run_all.py --base 3136d38 (the speed selection on REV and on this tree, best of 3)
      .venv/bin/python benchmarks/run_all.py --base 3136d38 --quick   (the same, smaller: a smoke run)
      options: --only NAME (repeatable; the names below), --repeat N (rounds on each tree; default 3 with --base,
@@ -110,8 +110,9 @@ def rows_of(name: str, fig: dict) -> list[tuple[str, str, float | None, str]]:
     return rows
 
 
-def print_values(records, file=sys.stdout) -> None:
+def print_values(records, file=None) -> None:
     """The table of one tree: benchmark | figure | value | unit."""
+    file = file or sys.stdout
     w = max([len(r["figure"]) for r in records] + [10])
     bw = max([len(r["benchmark"]) for r in records] + [9])
     print(f"{'benchmark':{bw}s}  {'figure':{w}s}  {'value':>11s}  unit", file=file)
