@@ -89,10 +89,10 @@ def checkout(label: str, rev: str, repo: Path) -> Iterator[Tree]:
             _git(repo, "worktree", "prune")
 
 
-def run_rounds(benchmarks: list, trees: list, repeat: int, quick: bool, log=print) -> tuple[dict, list]:
+def run_rounds(benchmarks: list, trees: list, repeat: int, quick: bool, log=print, done=None) -> tuple[dict, list]:
     """Run every benchmark `repeat` rounds on each tree, interleaved (trees in order within a round).
     Returns ({(benchmark, figure): {"unit", tree label: [values]}}, errors: [{benchmark, tree, round, error}]),
-    figures in the order they first appeared."""
+    figures in the order they first appeared; `done(samples, errors)` is called after each benchmark."""
     samples: dict = {}
     errors: list = []
     total = len(benchmarks) * repeat * len(trees)
@@ -113,6 +113,8 @@ def run_rounds(benchmarks: list, trees: list, repeat: int, quick: bool, log=prin
                 for figure, value, unit in rows:
                     entry = samples.setdefault((b.name, figure), {"unit": unit})
                     entry.setdefault(tree.label, []).append(value)
+        if done is not None:
+            done(samples, errors)
     return samples, errors
 
 

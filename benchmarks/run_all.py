@@ -147,8 +147,9 @@ def _tree_info(t: compare.Tree) -> dict:
     return {"rev": t.rev, "commit": t.commit, "path": str(t.path)}
 
 
-def measure(args) -> dict:
-    """Check out the trees, check what they import, warm them up, run the rounds; the figures as a dict."""
+def measure(args, path: Path) -> dict:
+    """Check out the trees, check what they import, warm them up, run the rounds; the figures as a dict, also
+    written to `path` after each benchmark (`"complete": false` until the last)."""
     names = [n for n in ORDER if n in (args.only or (SPEED if args.base else ORDER))]
     repeat = args.repeat or (3 if args.base else 1)
     table = commands.benchmarks(rows_of, log)
@@ -158,28 +159,34 @@ def measure(args) -> dict:
             trees.append(stack.enter_context(compare.checkout("base", args.base, ROOT)))
         trees.append(stack.enter_context(compare.checkout("head", args.head, ROOT)) if args.head
                      else compare.working_tree("head", ROOT))
+        result = {"quick": args.quick, "repeat": repeat, "benchmarks": names, "complete": False,
+                  "trees": {t.label: _tree_info(t) for t in trees}, "figures": [], "errors": []}
+
+        def save(samples, errors):
+            result.update(figures=compare.figures(samples, ("base" if args.base else "head", "head")), errors=errors)
+            path.write_text(json.dumps(result, indent=2))
+
         for t in trees:
             log(f"{t.label}: {t.rev} at {t.commit[:10]} ({t.path}): checking imports, warming up...")
             commands.check_imports(t)
             commands.warm_up(t)
-        samples, errors = compare.run_rounds([table[n] for n in names], trees, repeat, args.quick, log)
-        return {"quick": args.quick, "repeat": repeat, "benchmarks": names,
-                "trees": {t.label: _tree_info(t) for t in trees},
-                "figures": compare.figures(samples, ("base" if args.base else "head", "head")), "errors": errors}
+        save(*compare.run_rounds([table[n] for n in names], trees, repeat, args.quick, log, done=save))
+    return result
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    result = measure(args)
+    path = Path(args.json or ROOT / "out" / ("benchmarks-vs-base.json" if args.base else "benchmarks.json"))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    result = measure(args, path)
+    result["complete"] = True
+    path.write_text(json.dumps(result, indent=2))
     if args.base:
         compare.print_table(result["figures"])
     else:
         print_values(result["figures"])
     for e in result["errors"]:
         print(f"failed: {e['benchmark']} on {e['tree']} (round {e['round']}): {e['error'].splitlines()[0]}")
-    path = Path(args.json or ROOT / "out" / ("benchmarks-vs-base.json" if args.base else "benchmarks.json"))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2))
     print(f"\nfigures: {path}")
     return 1 if result["errors"] else 0
 

@@ -82,7 +82,7 @@ def test_run_all_prints_the_table_and_writes_the_json(tmp_path, monkeypatch, cap
     assert lines == {"rate": ["vehicle-s/s", "120", "150", "1.25", "1.25"], "time": ["s", "1.6", "0.9", "0.56", "1.78"],
                      "new": ["x", "-", "5", "-", "-"]}
     data = json.loads(out.read_text())
-    assert data["repeat"] == 2 and data["benchmarks"] == ["help"] and data["errors"] == []
+    assert data["repeat"] == 2 and data["benchmarks"] == ["help"] and data["errors"] == [] and data["complete"]
     assert data["trees"]["base"]["rev"] == "REV" and len(data["figures"]) == 3
 
 
