@@ -157,6 +157,20 @@ SCRIPTS = {
 }
 
 
+# figures an earlier script named otherwise: benchmark -> {its name then: its name now} (prefixes of the figure),
+# so that the same measurement is one row of the table (3136d38's controller rows are the paper profile's)
+RENAMED = {"kernels": {"controller l1-nftstc step,": "controller l1-nftstc paper step,",
+                       "controller stc step,": "controller stc paper step,"}}
+
+
+def renamed(name: str, figure: str) -> str:
+    """The figure's name now (RENAMED), for a row of an earlier script."""
+    for old, new in RENAMED.get(name, {}).items():
+        if figure.startswith(old):
+            return new + figure[len(old):]
+    return figure
+
+
 def script_benchmark(name: str, rows_of, log=None):
     """The tree's benchmarks/NAME.py --json run on the tree; its rows by `rows_of(name, figures)`. A tree without
     the script has no rows (its figures show as missing)."""
@@ -169,7 +183,7 @@ def script_benchmark(name: str, rows_of, log=None):
             out = Path(tmp) / f"{name}.json"
             timed([PY, str(script), "--json", str(out)] + (short if quick else full), tree, log=log)
             fig = json.loads(out.read_text())
-        return [(figure, value, unit) for _, figure, value, unit in rows_of(name, fig)]
+        return [(renamed(name, figure), value, unit) for _, figure, value, unit in rows_of(name, fig)]
     return run
 
 
