@@ -42,14 +42,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from autopilot.params import CONTROLLERS
+# light imports only: `l1quad --help` registers this parser (the wind's presets come with sitl.wind and numba, the
+# scenarios with the vehicle's kernels: imported where used; tests/test_cli_startup.py)
+from autopilot.laws.catalog import CONTROLLERS
 from l1quad.config import ConfigError
-from sitl.wind import PRESETS_W20_MPS
-from . import scenario as scen
 from . import sweep
 from .paper import METRICS, NAMES, ORDER, TABLE3, WITHOUT_L1
 
-SEVERE_W20_MPS = PRESETS_W20_MPS["severe"]
 K_MAX = 2.0                        # 1/s: a linear-drag relaxation time of at least 0.5 s
 FAILED_COST = 100.0                # a candidate point where a run diverges
 GRID_1D = 8                        # grid points that bracket a one-parameter fit
@@ -84,6 +83,7 @@ class Model:
         w.update(self.fixed)
         w.update({f.key: float(v) for f, v in zip(self.free, x)})
         if self.mil_mean:
+            from sitl.wind import PRESETS_W20_MPS
             w["mean_profile"] = "log"
             w["mean_speed_mps"] = w["w20_mps"] if w["w20_mps"] > 0 else PRESETS_W20_MPS[w["preset"]]
         return w
@@ -136,6 +136,7 @@ class Evaluator:
         """{controller: {"ise": [per seed], "iae": [...], "diverged": k}} at x."""
         key = (model.name, tuple(round(float(v), 9) for v in x), tuple(controllers))
         if key not in self.cache:
+            from . import scenario as scen
             sc = scen.load("wind", model.sets(x))
             rows, _ = sweep.sweep(sc, list(controllers), self.seeds, workers=self.workers)
             out = {}
@@ -173,11 +174,13 @@ def rankings(res: dict) -> int:
 
 def sanity(model: Model, x) -> list[str]:
     """Why the candidate's optimum is not physically sane (empty: sane)."""
+    from sitl.wind import PRESETS_W20_MPS
+    severe_w20_mps = PRESETS_W20_MPS["severe"]
     w = model.wind(x)
     w20 = w["w20_mps"] if w["w20_mps"] > 0 else PRESETS_W20_MPS.get(w["preset"], 0.0)
     why = []
-    if w20 > SEVERE_W20_MPS * (1 + 1e-9):
-        why.append(f"W20 {w20:.1f} m/s is beyond MIL-F-8785C's severe {SEVERE_W20_MPS:.1f} m/s (45 kt)")
+    if w20 > severe_w20_mps * (1 + 1e-9):
+        why.append(f"W20 {w20:.1f} m/s is beyond MIL-F-8785C's severe {severe_w20_mps:.1f} m/s (45 kt)")
     if w["coupling"] == "channels" and w["gain_per_s"] > K_MAX:
         why.append(f"k {w['gain_per_s']:.2f} 1/s is above {K_MAX:g} 1/s (a drag relaxation time under "
                    f"{1 / K_MAX:g} s)")
@@ -327,6 +330,7 @@ def print_summary(doc: dict, file=sys.stdout) -> None:
 
 
 def cmd_calibrate(args) -> int:
+    from . import scenario as scen
     seeds = scen.parse_seeds(args.seeds)
     if len(seeds) < 2:
         raise ConfigError(f"--seeds {args.seeds!r}: the fit needs seed means, give at least two seeds")

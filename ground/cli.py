@@ -4,18 +4,22 @@ writes the reproduction report."""
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from l1quad import procs as _deps
 _deps.require("l1quad")  # before the imports below need them: a clear error, not a traceback
-from autopilot.params import CONTROLLERS  # noqa: E402
-from l1quad import telemetry  # noqa: E402
+# Light imports only (no numpy, numba, scipy, matplotlib): --help and a mistake answer at once; what flies, scores
+# and draws is imported by the command that needs it (tests/test_cli_startup.py)
+from autopilot.laws.catalog import CONTROLLERS  # noqa: E402
 from l1quad.config import ConfigError  # noqa: E402
-from . import batch, inprocess, plots, scenario as scen, sitl_cmd  # noqa: E402
-from .progress import Progress  # noqa: E402
-from .run import RunError, print_table, run_processes, score_run, write_results  # noqa: E402
-from .stats import print_summary, summarize  # noqa: E402
+from . import sitl_cmd  # noqa: E402
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 CONTROLLER_HELP = "control law: stc, nftstc, l1-stc, l1-nftstc (the paper's), or all four (default l1-nftstc)"
 # options that only the processes have: (attribute, flag, what it is about)
@@ -42,7 +46,7 @@ def check_run_args(args) -> None:
                                   "parts in one process as fast as it can: leave out one of the two")
 
 
-def resolved_parameters(sc: scen.Scenario, controller: str) -> dict:
+def resolved_parameters(sc: Scenario, controller: str) -> dict:
     """results.json's `parameters` of one run: the resolved scenario with the controller that flew it (the
     autopilot table of the run's own scenario.json)."""
     d = sc.resolved()
@@ -66,18 +70,39 @@ def writable_dir(path: Path, what: str) -> None:
                           "write to") from None
 
 
-def cmd_run(args) -> int:
+def _prepare(args) -> tuple:
+    """(scenarios, controllers, seeds, out) of `l1quad run`, checked before anything flies; in-process, numba's
+    kernels loaded from its cache too (a two-step flight), with the cyclic GC off for the start-up as the processes
+    have it (`l1quad.procs.startup_done`: the imports and cache loads allocate ~10^5 objects and no garbage)."""
     check_run_args(args)
-    controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
-    seeds = scen.parse_seeds(args.seeds) if args.seeds else [args.seed]
-    scenarios = [scen.load(args.scenario, args.set, seed=seed, duration_s=args.duration) for seed in seeds]
-    if not scenarios[0].duration_s > 0:
-        raise ConfigError(f"{scenarios[0].path}: duration_s = {scenarios[0].duration_s:g}: l1quad run needs an end "
-                          "(--duration S); l1quad sitl flies until Ctrl-C")
-    if args.in_process:
-        batch.require_vehicle_time_faults(scenarios[0], "--in-process")
-    out = Path(args.out or f"out/{scenarios[0].name}")
-    writable_dir(out, "--out")  # before any flight: a one-line error, not a traceback after the first run
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        from . import scenario as scen
+        controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
+        seeds = scen.parse_seeds(args.seeds) if args.seeds else [args.seed]
+        scenarios = [scen.load(args.scenario, args.set, seed=seed, duration_s=args.duration) for seed in seeds]
+        if not scenarios[0].duration_s > 0:
+            raise ConfigError(f"{scenarios[0].path}: duration_s = {scenarios[0].duration_s:g}: l1quad run needs an "
+                              "end (--duration S); l1quad sitl flies until Ctrl-C")
+        if args.in_process:
+            from .batch import require_vehicle_time_faults
+            require_vehicle_time_faults(scenarios[0], "--in-process")
+        out = Path(args.out or f"out/{scenarios[0].name}")
+        writable_dir(out, "--out")  # before any flight: a one-line error, not a traceback after the first run
+        if args.in_process:
+            from .executors import warm_up
+            warm_up(scenarios[0], controllers[0])
+    finally:
+        if was_enabled:
+            _deps.startup_done()
+    return scenarios, controllers, seeds, out
+
+
+def cmd_run(args) -> int:
+    scenarios, controllers, seeds, out = _prepare(args)
+    from l1quad import telemetry
+    from .run import RunError, print_table, write_results
     rows, telemetry_runs = [], {}
     planned = len(scenarios) * len(controllers)
     if args.zenoh_port and not args.quiet:
@@ -94,7 +119,7 @@ def cmd_run(args) -> int:
                        f"are in {exc.run_dir}/")
         path = write_results(out, rows, extra)
         print(f"\nl1quad: interrupted; {len(rows)}/{planned} runs kept in {path}{partial}", file=sys.stderr)
-        if telemetry_runs and not args.no_plots:  # the finished runs' figures, as a complete campaign draws them
+        if telemetry_runs and args.plots:  # the finished runs' figures, as a complete campaign draws them
             flown = {seed for seed, _ in telemetry_runs}
             _figures([sc for sc in scenarios if sc.seed in flown], telemetry_runs, out, args.seeds)
         return 130
@@ -103,6 +128,8 @@ def cmd_run(args) -> int:
         path = write_results(out, rows, {"complete": False, "status": f"failed: {why}", "planned_runs": planned})
         print(f"\nl1quad: run failed: {exc}\nl1quad: {len(rows)}/{planned} runs kept in {path}", file=sys.stderr)
         return 1
+    if len(seeds) > 1:
+        from .stats import print_summary, summarize  # scipy.stats: only a campaign over seeds has a summary
     summary = summarize(rows) if len(seeds) > 1 else {}
     extra = {"complete": True, "status": "done", "planned_runs": planned}
     if summary:
@@ -112,7 +139,7 @@ def cmd_run(args) -> int:
     if summary:
         print(f"\nover seeds {args.seeds}:")
         print_summary(summary)
-    if not args.no_plots:
+    if args.plots:
         _figures(scenarios, telemetry_runs, out, args.seeds)
     print(f"\nresults: {path}")
     return 0
@@ -120,11 +147,14 @@ def cmd_run(args) -> int:
 
 def _fly_one(args, sc, c, run_dir):
     """(row, truth, control) of one run, in-process or across the processes, with its progress bar."""
+    from .progress import Progress
+    from .run import run_processes, score_run
     bar = None if args.quiet else Progress(1, f"{sc.name} {c} seed {sc.seed}")
     progress = bar.update_to if bar is not None else None
     truth = None
     try:
         if args.in_process:
+            from . import inprocess
             truth, control, summ = inprocess.run(sc, c, progress=progress)
             row = score_run(sc, c, truth, control, summ["status"])
             row.update(wall_time_s=summ["wall_time_s"], mode="in-process",
@@ -143,18 +173,22 @@ def _fly_one(args, sc, c, run_dir):
 
 def _fly_all(args, scenarios, controllers, out, rows, telemetry_runs, planned) -> None:
     """Fly every (scenario, controller); rows are appended as runs finish, results.json rewritten each time.
-    `telemetry_runs[(seed, controller)]`: the first seed's telemetry, and the position error of every run."""
+    `telemetry_runs[(seed, controller)]`: with --plots, the first seed's telemetry and every run's position error."""
+    from .run import write_results
     for sc in scenarios:
         for c in controllers:
             row, truth, control = _fly_one(args, sc, c, out / f"{sc.name}-{c}-s{sc.seed}")
             rows.append(row)
-            keep = (truth, control) if sc is scenarios[0] else None
-            telemetry_runs[(sc.seed, c)] = (keep, plots.position_error(truth, control))
+            if args.plots:
+                from . import plots
+                keep = (truth, control) if sc is scenarios[0] else None
+                telemetry_runs[(sc.seed, c)] = (keep, plots.position_error(truth, control))
             write_results(out, rows, {"complete": False, "status": "running", "planned_runs": planned})
 
 
 def _figures(scenarios, telemetry_runs, out, seeds_label) -> None:
     """The figure set of the first seed, and with several seeds the spread of the position error over them."""
+    from . import plots
     first = scenarios[0]
     runs = {c: v[0] for (seed, c), v in telemetry_runs.items() if seed == first.seed}
     files = plots.scenario_figures(first, runs, out)
@@ -174,8 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="fly a scenario across the processes and score it",
                        description="Fly a scenario with one or all controllers across the processes (simulator and "
                        "autopilot over MAVLink, lockstep unless --speed), score every run from the Zenoh telemetry, "
-                       "print a table and write OUT/results.json, each run's logs, telemetry.npz and sim.tlog, and "
-                       "the figures.")
+                       "print a table and write OUT/results.json and each run's logs, telemetry.npz and sim.tlog; "
+                       "with --plots the figures too.")
     r.add_argument("scenario", help="a name from scenarios/ (circle, wind, avoidance, damage) or a .toml path")
     r.add_argument("--controller", default="l1-nftstc", choices=list(CONTROLLERS) + ["all"], help=CONTROLLER_HELP)
     r.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration (s, > 0)")
@@ -199,7 +233,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--watchdog-action", choices=("stop", "hold", "fall"), default="stop",
                    help="when it fires: stop the run with an error (default), hold the last command, cut the rotors")
     r.add_argument("--quiet", action="store_true", help="no progress output")
-    r.add_argument("--no-plots", action="store_true", help="write no figures")
+    r.add_argument("--plots", action=argparse.BooleanOptionalAction, default=False,
+                   help="draw the figures (OUT/SCENARIO_*.png) after the runs; default --no-plots: the table, "
+                        "results.json and each run's logs and telemetry only, as fast as the flights")
     r.set_defaults(func=cmd_run)
     sitl_cmd.add_parser(sub)
     try:
@@ -227,6 +263,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _is_run_error(exc: BaseException) -> bool:
+    """`exc` is a ground.run.RunError (only once ground.run is imported can a command have raised one: the test
+    keeps ground.run, pymavlink and numpy out of --help and argument errors)."""
+    run = sys.modules.get("ground.run")
+    return run is not None and isinstance(exc, run.RunError)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     old = _deps.install_signal_handlers()  # Ctrl-C and SIGTERM once: a clean stop, exit 130, no traceback
@@ -235,7 +278,9 @@ def main(argv=None) -> int:
     except ConfigError as exc:
         print(f"l1quad: error: {exc}", file=sys.stderr)
         return 2
-    except RunError as exc:
+    except Exception as exc:
+        if not _is_run_error(exc):
+            raise
         print(f"\nl1quad: run failed: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -23,14 +23,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from autopilot.params import CONTROLLERS
-from l1quad import geo, procs as l1procs, sched, signing, telemetry
+# light imports only: `l1quad --help` registers this parser (the simulator's configuration, the telemetry and the
+# process helpers are imported by what uses them; tests/test_cli_startup.py)
+from autopilot.laws.catalog import CONTROLLERS
+from l1quad import geo, procs as l1procs, sched, signing
 from l1quad.config import ConfigError, build
-from l1quad.faults import FaultsConfig
 from l1quad.transport import free_port
-from sitl.sim import SimConfig
-from .run import describe_exit, stop_processes
-from .scenario import apply_sets
 
 SET_TABLES = ("sim", "faults")
 MAX_INSTANCE = 9  # 14540 + 10 would be the ground-station port 14550 (PX4 falls back to 14549 there)
@@ -60,7 +58,8 @@ class Instance:
 
     @property
     def zenoh_port(self) -> int:
-        return telemetry.DEFAULT_PORT + self.n
+        from l1quad.telemetry import DEFAULT_PORT
+        return DEFAULT_PORT + self.n
 
     @property
     def vehicle_id(self) -> str:
@@ -70,6 +69,9 @@ class Instance:
 def with_sets(cfg: dict, sets) -> dict:
     """The process configuration with `--set KEY=VALUE` overrides (sim.* and its short forms, faults.*),
     validated here so that a bad key fails before anything starts."""
+    from l1quad.faults import FaultsConfig
+    from sitl.sim import SimConfig
+    from .scenario import apply_sets
     out = apply_sets(cfg, sets)
     unknown = sorted(set(out) - set(SET_TABLES))
     if unknown:
@@ -85,7 +87,8 @@ def build_commands(args, cfg_path: str, sim_port: int, zenoh_port: int):
     `zenoh_port`; `args.instance` sets the system id and the key space)."""
     py = sys.executable
     inst = Instance(getattr(args, "instance", 0) or 0)
-    ep = telemetry.endpoint(zenoh_port)
+    from l1quad.telemetry import endpoint
+    ep = endpoint(zenoh_port)
     vid = ["--vehicle-id", inst.vehicle_id]
     sim = [py, "-m", "sitl", "--config", cfg_path, "--port", str(sim_port), "--speed", str(args.speed),
            "--connect-timeout", "60", "--zenoh-listen", ep, "--watchdog", "10", "--reconnect",
@@ -211,6 +214,7 @@ def resolve_instance(args) -> Instance:
 def main_sitl(args) -> int:
     """`l1quad sitl`: start the two processes, keep the simulator running until Ctrl-C (exit 130) or SIGTERM
     (exit 0: stopped as asked)."""
+    from .run import stop_processes
     inst = resolve_instance(args)
     args.log_dir = log_dir(args)
     try:
@@ -250,6 +254,7 @@ def main_sitl(args) -> int:
 def _supervise(args, sim_p, ap_p, ap_cmd, procs, env) -> int:
     """Wait on the simulator; as with PX4 SITL it outlives its autopilot (the vehicle falls: watchdog), and a
     restarted autopilot reconnects to it."""
+    from .run import describe_exit
     while sim_p.poll() is None:
         time.sleep(0.2)
         if ap_p.poll() is None:

@@ -14,15 +14,15 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from autopilot.params import CONTROLLERS
+# light imports only: `l1quad --help` registers this parser (the batch engine, scipy.stats and matplotlib are
+# imported by the functions that use them; tests/test_cli_startup.py)
+from autopilot.laws.catalog import CONTROLLERS
 from l1quad.config import ConfigError
-from . import executors, scenario as scen
-from .batch import require_vehicle_time_faults
-from .plots_sweep import figures
-from .progress import Progress
-from .run import write_results
-from .stats import print_summary, summarize
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 
 def parse_workers(text) -> int:
@@ -36,10 +36,12 @@ def parse_workers(text) -> int:
     return n
 
 
-def sweep(sc: scen.Scenario, controllers, seeds, *, workers: int | None = None, scheduler: str | None = None,
+def sweep(sc: Scenario, controllers, seeds, *, workers: int | None = None, scheduler: str | None = None,
           batch: int | None = None, progress=None) -> tuple[list[dict], dict]:
     """Fly every (controller, seed) of the campaign on `workers` local processes (default: the CPU count) or on
     the Dask scheduler at `scheduler`; returns (rows ordered by controller then seed, info)."""
+    from . import executors
+    from .batch import require_vehicle_time_faults
     require_vehicle_time_faults(sc, "l1quad sweep")
     seeds = [int(s) for s in seeds]
     controllers = list(controllers)
@@ -75,6 +77,10 @@ def sweep(sc: scen.Scenario, controllers, seeds, *, workers: int | None = None, 
 
 
 def cmd_sweep(args) -> int:
+    from . import scenario as scen
+    from .progress import Progress
+    from .run import write_results
+    from .stats import print_summary, summarize
     seeds = scen.parse_seeds(args.seeds)
     workers = parse_workers(args.workers) if args.workers is not None else None
     controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
@@ -97,7 +103,10 @@ def cmd_sweep(args) -> int:
           f"{info['wall_time_s']:.1f} s ({info['vehicle_seconds_per_wall_s']:.0f} vehicle-s per s, "
           f"{info['batches']} batches on {info['workers']})")
     print_summary(summary)
-    files = [] if args.no_plots else figures(rows, out, sc.name)
+    files = []
+    if args.plots:
+        from .plots_sweep import figures
+        files = figures(rows, out, sc.name)
     path = write_results(out, rows, {"summary": summary, "sweep": info})
     if files:
         print(f"figures: {len(files)} PNG files in {out}/", file=sys.stderr)
@@ -124,6 +133,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="vehicles per batch (default: about two batches per worker)")
     p.add_argument("--out", help="output folder (default out/SCENARIO-sweep)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--no-plots", action="store_true", help="write no figures")
+    p.add_argument("--plots", action=argparse.BooleanOptionalAction, default=False,
+                   help="draw the box plots and histograms (OUT/SCENARIO_sweep_*.png); default --no-plots")
     p.set_defaults(func=cmd_sweep)
     return p

@@ -92,8 +92,9 @@ def test_a_run_progress_bar_ends_at_100_percent(tmp_path, monkeypatch):
     """The bar of each run ends where the run did: 100 % for a complete run, although its last update came earlier
     (in-process: every 1000 steps; across the processes: every 0.5 s)."""
     term = _Terminal()
-    monkeypatch.setattr(cli, "Progress", lambda total, label: Progress(total, label, file=term))
-    assert cli.main(["run", "circle", "--in-process", "--duration", "1.5", "--out", str(tmp_path), "--no-plots"]) == 0
+    from ground import progress
+    monkeypatch.setattr(progress, "Progress", lambda total, label: Progress(total, label, file=term))
+    assert cli.main(["run", "circle", "--in-process", "--duration", "1.5", "--out", str(tmp_path)]) == 0
     last = term.getvalue().replace("\r", "\n").strip().splitlines()[-1]
     assert "100%" in last and "150/150" in last, last
     bar = Progress(1, "diverged", file=term)
@@ -157,7 +158,7 @@ def test_ctrl_c_in_a_campaign_keeps_the_finished_runs_and_draws_their_figures(tm
 
     monkeypatch.setattr(inprocess, "run", run)
     argv = ["run", "circle", "--in-process", "--controller", "all", "--seeds", "1-2", "--duration", "1.5",
-            "--out", str(tmp_path), "--quiet"]
+            "--out", str(tmp_path), "--quiet", "--plots"]
     assert cli.main(argv) == 130
     doc = json.loads((tmp_path / "results.json").read_text())
     assert doc["complete"] is False and doc["status"] == "interrupted" and len(doc["runs"]) == 5
