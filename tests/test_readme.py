@@ -101,8 +101,8 @@ def _adapt_run(argv, kind):
         argv += ["--duration", "1"]
     if "--seeds" in argv:
         argv[argv.index("--seeds") + 1] = "1-2" if kind == "run" else "1-4"
-    if kind == "run" and "--seeds" not in argv and not any("faults" in a for a in argv):
-        argv.append("--no-plots")  # ~1 s per figure on a loaded machine; the fault and seeds lines draw them
+    if kind == "run" and ("--seeds" in argv or any("faults" in a for a in argv)) and "--plots" not in argv:
+        argv.append("--plots")  # the fault and seeds lines draw the figures (opt-in: ~1 s per figure when loaded)
     return argv
 
 
@@ -127,7 +127,7 @@ def test_run_commands(cmd, tmp_path):
     for row in doc["runs"]:
         _check_run_files(results.parent, row)
     pngs = list(results.parent.glob("*.png"))
-    if "--no-plots" in argv:
+    if "--plots" not in argv:
         assert not pngs
     else:
         assert len(pngs) >= 8 and "figures:" in p.stdout

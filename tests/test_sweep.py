@@ -137,7 +137,7 @@ def test_dask_local_cluster_on_loopback():
 def test_cli_writes_results_in_the_run_schema(tmp_path, capsys):
     out = tmp_path / "sweep"
     assert cli.main(["sweep", "wind", "--controller", "all", "--seeds", "1-3", "--duration", "1", "--workers", "2",
-                     "--out", str(out)]) == 0
+                     "--out", str(out), "--plots"]) == 0
     captured = capsys.readouterr()
     assert "results:" in captured.out and "ISE mean" in captured.out  # the summary table on stdout
     assert "%" not in captured.err                                     # stderr is no terminal here: no bar
