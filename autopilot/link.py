@@ -18,6 +18,7 @@ import numpy as np
 
 from l1quad import frames, mav
 from l1quad.transport import Channel, parse_address
+from l1quad.vehicletime import StartGate, Ticks
 from l1quad.mav import AUTOPILOT_COMPONENT, HIL_ACTUATOR_LOCKSTEP, MAV, MODE_ARMED, SYSTEM_ID, Endpoint
 from .flight import Autopilot
 
@@ -141,14 +142,13 @@ class ControlLoop:
         `flight_log`: an `autopilot.flightlog.FlightLogger` that records every control step."""
         self.autopilot = autopilot
         self.flight_log = flight_log
-        self.gate = gate
-        self.pending_us = None
+        self.start = StartGate(1, None if gate is None else lambda i, t_us: gate())
         self.sim = sim
         self.pub = pub
         self.gcs = gcs
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.ts_us = autopilot.ts_us
-        self.next_tick_us = None
+        self.ticks = Ticks(autopilot.ts_us)
         self.control_steps = 0
         self.time_usec = 0
         self.sim_silent = False
@@ -187,21 +187,15 @@ class ControlLoop:
     def on_sensor(self, time_usec: int, sensor=None) -> None:
         """Run the control step when the vehicle clock reaches the next tick, and answer the simulator."""
         self.time_usec = time_usec
-        if self.next_tick_us is None:
-            self.next_tick_us = time_usec
         ap = self.autopilot
-        if time_usec < self.next_tick_us or not ap.ready():
+        if not self.ticks.due(time_usec) or not ap.ready():
             return
-        if self.gate is not None:
-            if not self.gate():
-                self.pending_us = time_usec
-                ap.observe(time_usec)
-                if self.gcs is not None:
-                    self.gcs.observe(time_usec)
-                return
-            self.gate = None
-            self.pending_us = None
-        self.next_tick_us = time_usec - (time_usec % self.ts_us) + self.ts_us
+        if self.start.held(0, time_usec):
+            ap.observe(time_usec)
+            if self.gcs is not None:
+                self.gcs.observe(time_usec)
+            return
+        self.ticks.stepped(time_usec)
         if self._timesync:
             for tc1, ts1 in self._timesync:
                 ap.timesync(tc1, ts1, time_usec)
@@ -259,13 +253,14 @@ class ControlLoop:
             # sockets on every lockstep step costs more than the step itself); while the start gate holds the
             # loop or the simulator is silent, we wait on all sockets together
             now = time.monotonic()
-            waiting = self.pending_us is not None or idle
+            pending = self.start.pending_us[0]
+            waiting = pending is not None or idle
             if waiting or now >= next_gcs:
                 next_gcs = now + GCS_PERIOD_S
                 ready, _, _ = select.select(socks, [], [], 0.02 if waiting else 0.0)
                 self.gcs.serve(ready)
-                if self.pending_us is not None and self.gate is not None and self.gate():
-                    self.on_sensor(self.pending_us)
+                if pending is not None and self.start.opens(0, pending):
+                    self.on_sensor(pending)
                 if waiting and sim_sock not in ready:
                     if idle:
                         self._check_silence(last_msg)

@@ -42,6 +42,7 @@ from l1quad.config import ConfigError
 from l1quad.mav import wire_float32
 from l1quad.netem import VehicleTimeLink
 from l1quad.telemetry import CONTROL_FIELDS, CONTROL_INDEX as CI, TRUTH_FIELDS, TRUTH_INDEX as TI
+from l1quad.vehicletime import StartGate, VehicleTime, answer_tc1
 from sitl.faults import OdometryFaults
 from sitl.sim import SimBatch
 from . import scenario as scen
@@ -101,6 +102,111 @@ class Recorder:
         return truth, control
 
 
+class _Batch:
+    """n vehicles of one scenario in the vehicle-time loop (`l1quad.vehicletime`): the plant and the ODOMETRY rows
+    on the simulator's side, `autopilot.flight.Autopilot` on the autopilot's, the packets in the loop's slots."""
+
+    def __init__(self, sc: scen.Scenario, controller: str, seeds: list, full: bool, script):
+        self.n = n = len(seeds)
+        self.sim = sim = SimBatch(sc.sim, sc.vehicle, seeds)
+        self.ap = ap = Autopilot(dataclasses.replace(sc.autopilot, controller=controller), n, home=sc.sim.home)
+        for v in ap.vehicles:
+            configure_commander(v.commander, sc)
+        faults = sc.faults
+        self.odo_faults = OdometryFaults(faults, seeds) if OdometryFaults.needed(faults) else None
+        link = VehicleTimeLink(faults.sim_link, seeds, sc.sim.ts_s) if faults.sim_link.active else None
+        self.vt = VehicleTime(link, n, timesync=ap.measures_delay)
+        self.gate = StartGate(n, None if script is not None else self._ground_starts)  # the ground's, or the script's
+        if link is not None:  # the packets in flight, in the link's slots: ODOMETRY rows, commands
+            self.up_odo = np.zeros((n, link.depth, 13))
+            self.down_cmd = np.zeros((n, link.depth, 4))
+        self.rec = Recorder(n, sc.sim.steps, sim.ts_us, full)
+        self.odo = np.empty((n, 13))
+        self.cmd = np.zeros((n, 4))
+        self.omax = sc.vehicle.omega_max_radps  # the simulator's scale of the normalised commands
+        self.script = script
+        self.alive = np.ones(n, dtype=bool)
+        self.end = np.full(n, sc.sim.steps)
+        self.rows = list(range(n))
+        self.r_all = np.asarray(self.rows, dtype=np.int64)
+
+    def _ground_starts(self, i: int, t_us: int) -> bool:
+        """What the ground does over MAVLink while vehicle i's first bundle waits at the gate: arm, start."""
+        self.ap.observe(t_us, i)
+        c = self.ap.vehicles[i].commander
+        c.arm(None)
+        c.start_mission()
+        return True
+
+    def prune(self, k: int) -> bool:
+        """Stop the vehicles that diverged at k (their slots idle on a finite state); False once none is left."""
+        sim = self.sim
+        dead = sim.diverged_mask()
+        if dead.any():
+            self.end[dead & self.alive] = k
+            self.alive &= ~dead
+            if not self.alive.any():
+                return False
+            sim.S[dead] = sim.S0  # nothing of them is recorded
+            self.rows = np.flatnonzero(self.alive).tolist()
+            self.r_all = np.asarray(self.rows, dtype=np.int64)
+        return True
+
+    def period(self, k: int) -> None:
+        """Period k: the instant's truth and ODOMETRY, bundle, deliver, the autopilot's steps, act, integrate."""
+        sim, vt, odo = self.sim, self.vt, self.odo
+        tu = sim.time_usec
+        if self.script is not None:
+            self.script(k, sim, self.ap)
+        self.rec.record_truth(k, sim)
+        sim.odometry(odo)
+        if self.odo_faults is not None:
+            self.odo_faults.apply(tu, odo)
+        wire_float32(odo)
+        r_all = self.r_all
+        slot = vt.bundle(k, tu, r_all)
+        if slot is not None:
+            kept = slot >= 0
+            self.up_odo[r_all[kept], slot[kept]] = odo[r_all[kept]]
+        for vr, sr, tv in vt.rounds(k, r_all):  # round r: every vehicle's r-th bundle delivered now
+            self._answer(k, tu, vr, sr, tv)
+        if vt.link is not None:
+            counts, slots = vt.act(k, r_all)
+            acted = counts > 0  # the rotors take the last command that acted (FIFO: the newest)
+            self.cmd[r_all[acted]] = self.down_cmd[r_all[acted], slots[acted, counts[acted] - 1]]
+        sim.command_all(self.cmd)
+        sim.advance()
+
+    def _answer(self, k: int, tu: int, vr, sr, tv) -> None:
+        """The autopilot's side of one round of delivered bundles (`sr` None: this instant's, on a direct link):
+        TIMESYNC answers, the start gate, the step, the answer down the link."""
+        ap, vt = self.ap, self.vt
+        if sr is None:
+            rows, odo = self.rows, (self.odo[self.rows] if len(self.rows) < self.n else self.odo)
+            times = [tu] * len(rows)
+        else:
+            rows, odo, times = vr.tolist(), self.up_odo[vr, sr], tv.tolist()
+        if vt.timesync:
+            for j, (i, t) in enumerate(zip(rows, times)):
+                for ts1 in vt.answers(i, None if sr is None else int(sr[j])):
+                    ap.timesync(answer_tc1(t), ts1, t, i)
+        ap.odometry(times, odo, rows)
+        gate = self.gate
+        if not gate.open.all():
+            for i, t in zip(rows, times):
+                gate.held(i, t)
+        ap.step(times, rows)
+        self.rec.record_control(ap, rows, times)
+        ts1 = (np.full(len(rows), tu, dtype=np.int64) if sr is None else tv) if vt.timesync else None
+        down = vt.answer(k, vr, ts1)  # the TIMESYNC request rides with the command (ts1: the bundle's time)
+        if down is None:
+            self.cmd[rows] = wire_float32(ap.out[rows]) * self.omax
+        else:
+            ok = down >= 0
+            vo = vr[ok]
+            self.down_cmd[vo, down[ok]] = wire_float32(ap.out[vo]) * self.omax
+
+
 def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None, script=None):
     """Fly `sc` with `controller` on every seed of `seeds` at once (module docstring). Returns (recorder, end,
     link counters): vehicle i's telemetry is `recorder.arrays(i, end[i])`, it diverged when end[i] < the scenario's
@@ -109,145 +215,21 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
     when given, plays the ground station instead of the start gate (no mission is started): it is called at the
     start of every period k and commands the vehicles through their commanders."""
     require_vehicle_time_faults(sc)
-    seeds = [int(s) for s in seeds]
-    n = len(seeds)
-    steps = sc.sim.steps
-    sim = SimBatch(sc.sim, sc.vehicle, seeds)
-    ap = Autopilot(dataclasses.replace(sc.autopilot, controller=controller), n, home=sc.sim.home)
-    for v in ap.vehicles:
-        configure_commander(v.commander, sc)
-    faults = sc.faults
-    odo_faults = OdometryFaults(faults, seeds) if OdometryFaults.needed(faults) else None
-    link = VehicleTimeLink(faults.sim_link, seeds, sc.sim.ts_s) if faults.sim_link.active else None
-    if link is not None:  # the packets in flight, in the link's slots: ODOMETRY rows and their times, commands
-        up_odo, up_t = np.zeros((n, link.depth, 13)), np.zeros((n, link.depth), dtype=np.int64)
-        down_cmd = np.zeros((n, link.depth, 4))
-        down_t = np.zeros((n, link.depth), dtype=np.int64)
-    rec = Recorder(n, steps, sim.ts_us, full)
-    odo = np.empty((n, 13))
-    cmd = np.zeros((n, 4))
-    omax = sc.vehicle.omega_max_radps  # the simulator's scale of the normalised commands
-    started = np.full(n, script is not None)  # the start gate is the ground's, or the script's
-    alive = np.ones(n, dtype=bool)
-    end = np.full(n, steps)
-    rows = list(range(n))
-    sync = _Timesync(n) if ap.measures_delay else None
+    b = _Batch(sc, controller, [int(s) for s in seeds], full, script)
     reported = 0
-    for k in range(steps):
-        dead = sim.diverged_mask()
-        if dead.any():
-            end[dead & alive] = k
-            alive &= ~dead
-            if not alive.any():
-                break
-            sim.S[dead] = sim.S0  # idle the lost vehicles on a finite state; nothing of them is recorded
-            rows = np.flatnonzero(alive).tolist()
-        tu = sim.time_usec
-        if script is not None:
-            script(k, sim, ap)
-        rec.record_truth(k, sim)
-        sim.odometry(odo)
-        if odo_faults is not None:
-            odo_faults.apply(tu, odo)
-        wire_float32(odo)
-        if link is None:
-            if sync is not None:
-                sync.deliver(ap, rows, None, tu)
-            _deliver(ap, rec, sc, started, rows, [tu] * len(rows), odo[rows] if len(rows) < n else odo)
-            cmd[rows] = wire_float32(ap.out[rows]) * omax
-            if sync is not None:  # each command acts at once: its request is answered in the next bundle
-                sync.acted(rows, [tu] * len(rows))
-        else:
-            r_all = np.asarray(rows, dtype=np.int64)
-            slot = link.offer_up(k, tu, r_all)
-            kept = slot >= 0
-            up_odo[r_all[kept], slot[kept]] = odo[r_all[kept]]
-            up_t[r_all[kept], slot[kept]] = tu
-            if sync is not None:
-                sync.bundled(r_all, slot)
-            counts, slots = link.deliver_up(k, r_all)
-            counts, slots = counts.copy(), slots.copy()
-            for rnd in range(int(counts.max(initial=0))):  # round r: every vehicle's r-th bundle delivered now
-                sel = counts > rnd
-                vr, sr = r_all[sel], slots[sel, rnd]
-                tv = up_t[vr, sr]
-                t_r, vl = tv.tolist(), vr.tolist()
-                if sync is not None:
-                    sync.deliver(ap, vl, sr.tolist(), t_r)
-                _deliver(ap, rec, sc, started, vl, t_r, up_odo[vr, sr])
-                answer = link.offer_down(k, vr)
-                ok = answer >= 0
-                vo, ao = vr[ok], answer[ok]
-                down_cmd[vo, ao] = wire_float32(ap.out[vo]) * omax
-                if sync is not None:
-                    down_t[vo, ao] = tv[ok]  # the request's ts1: the bundle's time
-            dcounts, dslots = link.deliver_down(k, r_all)
-            acted = dcounts > 0  # the rotors take the last command that acted (FIFO: the newest)
-            cmd[r_all[acted]] = down_cmd[r_all[acted], dslots[acted, dcounts[acted] - 1]]
-            if sync is not None:
-                for j in np.flatnonzero(acted).tolist():
-                    i = int(r_all[j])
-                    sync.acted([i] * int(dcounts[j]), down_t[i, dslots[j, :dcounts[j]]].tolist())
-        sim.command_all(cmd)
-        sim.advance()
+    for k in range(sc.sim.steps):
+        if not b.prune(k):
+            break
+        b.period(k)
         if progress is not None and (k + 1) % PROGRESS_EVERY == 0:
-            done = int(alive.sum()) * (k + 1) + int(end[~alive].sum())
+            done = int(b.alive.sum()) * (k + 1) + int(b.end[~b.alive].sum())
             progress(done - reported)
             reported = done
     if progress is not None:
-        progress(int(end.sum()) - reported)
-    counters = [link.counters(i) for i in range(n)] if link is not None else None
-    return rec, end, counters
-
-
-class _Timesync:
-    """The TIMESYNC exchange of the robust profile's delay measurement (`autopilot.delay`), per vehicle: a request
-    rides with each command (ts1 = the time of the bundle it answers) and arrives when that command acts; the
-    simulator answers it (tc1 = that step's time, in ns) in its next bundle, which the link loses, delays or
-    delivers like any bundle; the autopilot reads the answer when the bundle arrives, before its step."""
-
-    def __init__(self, n: int):
-        self.next = [[] for _ in range(n)]  # the ts1 (ns) answered in each vehicle's next bundle
-        self.in_bundle: dict = {}           # (vehicle, up slot) -> the ts1 answered in that bundle
-
-    def acted(self, rows, ts1_us) -> None:
-        """The commands of `rows` acted this step (one request each, ts1_us the time of the bundle it answered)."""
-        for i, ts1 in zip(rows, ts1_us):
-            self.next[i].append(int(ts1) * 1000)
-
-    def bundled(self, rows, slots) -> None:
-        """This step's bundles were offered in these up slots (-1: lost): the pending answers go with them."""
-        for i, s in zip(rows.tolist(), slots.tolist()):
-            if self.next[i]:
-                if s >= 0:
-                    self.in_bundle[(i, s)] = self.next[i]
-                self.next[i] = []
-
-    def deliver(self, ap, rows, slots, times) -> None:
-        """Bundles delivered now (in these up slots; None: no link, this instant's bundle): their answers read."""
-        for j, i in enumerate(rows):
-            if slots is None:
-                answers, self.next[i] = self.next[i], []
-                t = times
-            else:
-                answers = self.in_bundle.pop((i, slots[j]), ())
-                t = times[j]
-            for ts1 in answers:  # tc1: the time of the bundle that carries the answer (ns; 0 is a request)
-                ap.timesync(max(1, int(t) * 1000), ts1, t, i)
-
-
-def _deliver(ap: Autopilot, rec: Recorder, sc, started, rows, times, odo) -> None:
-    """One bundle for each vehicle of `rows` (its time and ODOMETRY rows): the autopilot's step, recorded."""
-    ap.odometry(times, odo, rows)
-    for i, t in zip(rows, times):
-        if not started[i]:  # the start gate: the ground arms and starts the mission at the first bundle
-            started[i] = True
-            ap.observe(t, i)
-            c = ap.vehicles[i].commander
-            c.arm(None)
-            c.start_mission()
-    ap.step(times, rows)
-    rec.record_control(ap, rows, times)
+        progress(int(b.end.sum()) - reported)
+    link = b.vt.link
+    counters = [link.counters(i) for i in range(b.n)] if link is not None else None
+    return b.rec, b.end, counters
 
 
 def run_batch(sc: scen.Scenario, controller: str, seeds, progress=None) -> list[dict]:

@@ -22,14 +22,8 @@ its rate.
 HIL_STATE_QUATERNION stays exact (PX4's ground-truth message; the autopilot does not read it), and so does the Zenoh
 truth that scoring reads.
 
-Link (`SimLinkShaper`, driven by `sitl.link.run`): the simulator link's `l1quad.netem.VehicleTimeLink` with MAVLink
-bytes in its slots, so a lockstep run stays deterministic and as fast as without faults. Up: all messages of one step
-travel as one packet (the bundle); a lost bundle is never sent and no answer is awaited for it (the rotors hold the
-last command, a zero-order hold as ESCs do); a delayed bundle is sent at the first step whose time reaches its
-delivery time, and in lockstep the simulator then waits for the HIL_ACTUATOR_CONTROLS answering that bundle's
-`time_usec`. Down: each answer is lost, applied at once or held back and applied at the step its delivery time
-reaches. Delays are therefore quantized up to whole simulator periods (10 ms by default): a 15 ms latency acts as
-20 ms.
+The simulator link's loss and delay in vehicle time are `l1quad.vehicletime` over `l1quad.netem.VehicleTimeLink`
+(docs/sitl-protocol.md).
 """
 from __future__ import annotations
 
@@ -41,7 +35,7 @@ from numba import njit
 from l1quad import frames, geo
 from l1quad.faults import FaultsConfig, SensorErrors
 from l1quad.mav import clamp_i16, clamp_u16
-from l1quad.netem import LinkFaults, VehicleTimeLink, stream
+from l1quad.netem import stream
 from . import sensors
 
 FIELDS = {  # SensorErrors fields drawn per message, in draw order
@@ -193,75 +187,3 @@ class SensorFaults:
             vn_cm, ve_cm, vd_cm = clamp_i16(vn * 100), clamp_i16(ve * 100), clamp_i16(vd * 100)
         speed, course = sensors.ground_speed_course((vn, ve, vd))
         return lat_e7, lon_e7, alt_mm, clamp_u16(speed * 100), vn_cm, ve_cm, vd_cm, clamp_u16(course * 100)
-
-
-class SimLinkShaper:
-    """The simulator link's impairment on the vehicle clock (module docstring), driven by `sitl.link.run`: each
-    step `send` (after the bundle is built) and `settle` (after the truth sample is published), then `answer` for
-    each actuator message in lockstep or `downlink` for each in real time. The decisions are a
-    `l1quad.netem.VehicleTimeLink` of one vehicle; this keeps the MAVLink bytes and messages in its slots."""
-
-    def __init__(self, cfg: LinkFaults, seed: int, ts_s: float):
-        self.link = VehicleTimeLink(cfg, [seed], ts_s)
-        self.k = 0
-        self.awaited: set = set()  # time_usec of the bundles sent this step and not answered yet
-        self._bundles: dict = {}   # up slot -> (time_usec, bytes)
-        self._answers: dict = {}   # down slot -> (HIL_ACTUATOR_CONTROLS, [the ts1 of TIMESYNC requests with it])
-        self._row = self.link.all_rows
-        self._last = None          # the slot of the last answer offered (None: lost), its TIMESYNC rides with it
-        self.arrived: list = []    # the ts1 of TIMESYNC requests whose answers acted: answered in the next bundle
-
-    def send(self, k: int, time_usec: int, bundle: bytes, link) -> None:
-        """Step k: offer this step's bundle, send the bundles due now (one write)."""
-        self.k = k
-        slot = int(self.link.offer_up(k, time_usec)[0])
-        if slot >= 0:
-            self._bundles[slot] = (time_usec, bundle)
-        counts, slots = self.link.deliver_up(k)
-        due = [self._bundles.pop(int(s)) for s in slots[0, :counts[0]]]
-        self.awaited = {t for t, _ in due}
-        if due:
-            link.send(b"".join(b for _, b in due))
-
-    def settle(self, act, sim) -> None:
-        """Apply the held-back commands due at this step (before this step's answers: FIFO)."""
-        self._apply_due(act, sim)
-
-    def _apply_due(self, act, sim) -> None:
-        counts, slots = self.link.deliver_down(self.k)
-        for s in slots[0, :counts[0]]:
-            msg, requests = self._answers.pop(int(s))
-            act.apply(msg, sim)
-            self.arrived += requests
-
-    def answer(self, msg, act, sim) -> bool:
-        """Lockstep: an actuator message arrived; True once every bundle sent this step is answered."""
-        t = msg.time_usec
-        if t in self.awaited:
-            self.awaited.discard(t)
-            self.downlink(msg, act, sim)
-        else:
-            act.stale += 1
-        return not self.awaited
-
-    def downlink(self, msg, act, sim) -> None:
-        """An actuator message through the down direction: lost, applied now, or held back."""
-        slot = int(self.link.offer_down(self.k, self._row)[0])
-        self._last = slot if slot >= 0 else None
-        if slot >= 0:
-            self._answers[slot] = (msg, [])
-            self._apply_due(act, sim)  # it acts now unless its delivery time is later (FIFO: nothing older is due)
-
-    def timesync(self, ts1: int) -> None:
-        """A TIMESYNC request that came with the last answer: it arrives when that answer acts, or never."""
-        s = self._last
-        if s is None:
-            return
-        if s in self._answers:
-            self._answers[s][1].append(ts1)
-        else:  # the answer already acted
-            self.arrived.append(ts1)
-
-    def counters(self) -> dict:
-        """Counters of both directions (for the summary and the `done` status event)."""
-        return self.link.counters(0)

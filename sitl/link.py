@@ -27,8 +27,9 @@ import numpy as np
 
 from l1quad import telemetry
 from l1quad.mav import MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint
+from l1quad.netem import VehicleTimeLink
 from l1quad.transport import Channel
-from . import faults as sim_faults
+from l1quad.vehicletime import VehicleTime, policy
 from .messages import MessageBuilder
 from .sim import Simulation
 
@@ -243,6 +244,181 @@ def receive_until(link: SimLink, target: float):
         yield from link.receive(0.0)
 
 
+class _Run:
+    """The simulator's side of the vehicle-time loop (`l1quad.vehicletime`) over a SimLink: the bundle's bytes and
+    the actuator messages in the loop's slots, the policy's waits on the wall clock, the watchdog and reconnects."""
+
+    def __init__(self, sim: Simulation, link: SimLink, pub, pol, dog: Watchdog, faults, reconnect: bool, log):
+        self.sim, self.link, self.pub, self.pol, self.dog, self.log = sim, link, pub, pol, dog, log
+        self.reconnect = reconnect
+        self.builder = MessageBuilder(sim, link.endpoint, faults)
+        self.act = ActuatorInput(sim.vehicle.omega_max_radps)
+        impaired = faults is not None and faults.sim_link.active
+        self.vt = VehicleTime(VehicleTimeLink(faults.sim_link, [sim.cfg.seed], sim.cfg.ts_s) if impaired else None, 1)
+        self.row = self.vt.all_rows
+        self.bundles: dict = {}   # up slot -> bytes of a bundle in flight
+        self.answers: dict = {}   # down slot -> HIL_ACTUATOR_CONTROLS in flight
+        self.awaited: set = set()  # time_usec of the bundles delivered this step and not answered yet
+        cfg = sim.cfg
+        self.gps_every = max(1, int(round(1.0 / (cfg.gps_rate_hz * cfg.ts_s)))) if cfg.gps_rate_hz > 0 else 0
+        self.hb_every = max(1, int(round(1.0 / cfg.ts_s)))
+        self.buf = pub.buffer if pub is not None else np.zeros(len(telemetry.TRUTH_FIELDS))
+        self.waiting = True  # lockstep: wait for answers (false after the watchdog fired, until the autopilot answers)
+        self.wall0 = self.last_answer = time.perf_counter()
+        self.handlers = {MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS: self.on_actuator,
+                         MAV.MAVLINK_MSG_ID_TIMESYNC: self.on_timesync}
+
+    def period(self, k: int) -> None:
+        """One period: bundle, deliver, (the truth sample), act, the policy's exchange, integrate."""
+        sim = self.sim
+        tu = sim.time_usec
+        connected = self._connected()
+        slot = self.vt.bundle(k, tu, self.row, sent=connected)
+        b = self.builder
+        out = (b.heartbeat() if k % self.hb_every == 0 else b"") + \
+            b.sensor_frames(self.gps_every and k % self.gps_every == 0, self.vt.carried(0))
+        connected = connected and self._deliver(k, tu, slot, out)
+        if self.pub is not None:
+            sim.fill_truth(self.buf)
+            self.pub.put(self.buf)
+        if self.vt.link is not None:  # held-back answers due now (after the truth sample: it shows the last period)
+            self._act(k)
+        if connected and self.pol.awaits:
+            self._await(tu)
+        elif not self.pol.awaits:
+            self._realtime(k, connected)
+        # lockstep without an autopilot (reconnect): the vehicle flies on its last command, or falls
+        pause = self.pol.sleep_s(k, time.perf_counter() - self.wall0)
+        if pause > 0:
+            time.sleep(pause)  # sleeping, not spinning: the two cores are shared with the autopilot
+        sim.advance()
+
+    def _connected(self) -> bool:
+        link = self.link
+        if link.sock is not None:
+            return True
+        if not link.try_accept():
+            return False
+        self.log(f"sim: an autopilot reconnected at t = {self.sim.time_s:.2f} s; lockstep resumes")
+        if self.pub is not None:
+            self.pub.event(telemetry.AutopilotConnected(time_usec=self.sim.time_usec))
+        return True
+
+    def _deliver(self, k: int, tu: int, slot, out: bytes) -> bool:
+        """The bundles delivered at k go out in one write (this instant's on a direct link); False: the autopilot
+        went away."""
+        if slot is None:
+            self.awaited = {tu}
+        else:
+            if slot[0] >= 0:
+                self.bundles[int(slot[0])] = (tu, out)
+            due = [self.bundles.pop(int(sr[0])) for _, sr, _ in self.vt.rounds(k, self.row)]
+            self.awaited = {t for t, _ in due}
+            out = b"".join(b for _, b in due)
+        try:
+            if out:
+                self.link.send(out)
+        except LinkError as exc:
+            self.dog.lost(self.link, exc, self.reconnect)
+            return False
+        return True
+
+    def _act(self, k: int) -> None:
+        """The answers that act at k, in order (the rotors hold the newest)."""
+        counts, slots = self.vt.act(k, self.row)
+        for s in slots[0, :counts[0]].tolist():
+            self.act.apply(self.answers.pop(s), self.sim)
+
+    def _downlink(self, msg) -> None:
+        """An answer offered down now: it acts now (a direct link, or no delay), later or never."""
+        if self.vt.link is None:
+            self.act.apply(msg, self.sim)
+            return
+        slot = int(self.vt.answer(self.sim.k, self.row)[0])
+        if slot >= 0:
+            self.answers[slot] = msg
+            self._act(self.sim.k)
+
+    def on_actuator(self, msg) -> None:
+        """HIL_ACTUATOR_CONTROLS: in lockstep an answer to an awaited bundle, in real time the latest command."""
+        if not self.pol.awaits:
+            self.last_answer = time.perf_counter()
+            self.dog.tripped = False
+            self._downlink(msg)
+            return
+        t = msg.time_usec
+        if self.vt.link is None:  # direct: this instant's answer acts (a refused one is not an answer)
+            if t != self.sim.time_usec:
+                self.act.stale += 1
+            elif self.act.apply(msg, self.sim):
+                self.awaited.clear()
+        elif t in self.awaited:
+            self.awaited.discard(t)
+            self._downlink(msg)
+        else:
+            self.act.stale += 1
+
+    def on_timesync(self, msg) -> None:
+        """A TIMESYNC request from the autopilot: it arrives with the command it rides with (now, later or never)."""
+        if msg.tc1 == 0:
+            self.vt.request(0, msg.ts1)
+
+    def _dispatch(self, msgs) -> None:
+        handlers = self.handlers
+        for msg in msgs:
+            h = handlers.get(msg.get_msgId())
+            if h is not None:
+                h(msg)
+
+    def _await(self, tu: int) -> None:
+        """Lockstep: wait for the answers to the bundles delivered (the watchdog bounds the wait)."""
+        dog, perf = self.dog, time.perf_counter
+        deadline = perf() + (dog.timeout_s if self.waiting else 0.0)
+        try:
+            while self.awaited:
+                remaining = deadline - perf()
+                if remaining <= 0:
+                    if self.waiting:
+                        dog.fire(f"no HIL_ACTUATOR_CONTROLS for t = {tu} us within {dog.timeout_s:g} s: the "
+                                 f"autopilot did not answer the sensor message of t = {tu / 1e6:.3f} s",
+                                 waited_s=dog.timeout_s)
+                        self.waiting = False  # go on without waiting until it answers again
+                    return
+                self._dispatch(self.link.receive(remaining))
+            self.waiting = True
+        except LinkError as exc:
+            dog.lost(self.link, exc, self.reconnect)
+
+    def _realtime(self, k: int, connected: bool) -> None:
+        """Real time: the messages until the period's end on the wall clock; the latest controls act."""
+        target = self.wall0 + self.pol.end_s(k)
+        dog = self.dog
+        if connected:
+            try:
+                self._dispatch(receive_until(self.link, target))
+            except LinkError as exc:
+                dog.lost(self.link, exc, self.reconnect)
+                connected = False
+        if not connected:  # nobody to listen to (reconnect): keep the period
+            wait = target - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+        if not dog.tripped and time.perf_counter() - self.last_answer > dog.timeout_s:
+            dog.tripped = True
+            dog.fire(f"no HIL_ACTUATOR_CONTROLS for {dog.timeout_s:g} s of wall time", waited_s=dog.timeout_s)
+
+    def summary(self, status: str) -> dict:
+        sim, act, dog = self.sim, self.act, self.dog
+        out = {"status": status, "steps": sim.k, "sim_time_s": sim.time_s,
+               "wall_time_s": time.perf_counter() - self.wall0, "bad_packets": self.link.endpoint.bad_packets,
+               "bad_actuator_values": act.bad_values, "clipped_actuator_values": act.clipped,
+               "stale_actuator_messages": act.stale, "watchdog_events": dog.events,
+               "autopilot_disconnects": dog.disconnects}
+        if self.vt.link is not None:
+            out["sim_link"] = self.vt.link.counters(0)
+        return out
+
+
 def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: float = 1.0,
         watchdog_s: float = 2.0, watchdog_action: str = "stop", progress=None, log=None,
         paced: bool = False, reconnect: bool = False, faults=None) -> dict:
@@ -258,133 +434,16 @@ def run(sim: Simulation, link: SimLink, pub, *, lockstep: bool = True, speed: fl
     (falls, with action fall) and a restarted autopilot that connects takes over, in lockstep again.
     `faults` (an `l1quad.faults.FaultsConfig`): sensor faults and the link's impairment (`sitl.faults`)."""
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
-    builder = MessageBuilder(sim, link.endpoint, faults)
-    act = ActuatorInput(sim.vehicle.omega_max_radps)
-    shaper = sim_faults.SimLinkShaper(faults.sim_link, sim.cfg.seed, sim.cfg.ts_s) \
-        if faults is not None and faults.sim_link.active else None  # None: the link is not impaired
-    steps = sim.cfg.steps
-    gps_every = max(1, int(round(1.0 / (sim.cfg.gps_rate_hz * sim.cfg.ts_s)))) if sim.cfg.gps_rate_hz > 0 else 0
-    hb_every = max(1, int(round(1.0 / sim.cfg.ts_s)))
-    buf = pub.buffer if pub is not None else np.zeros(len(telemetry.TRUTH_FIELDS))
     dog = Watchdog(sim, pub, log, watchdog_s, watchdog_action)
-    waiting = True  # lockstep: wait for answers (false after the watchdog fired, until the autopilot answers)
-    last_answer = time.perf_counter()
-    act_id = MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
-    sync_id = MAV.MAVLINK_MSG_ID_TIMESYNC
-    sync = []  # the autopilot's TIMESYNC requests that arrived (their ts1): answered in the next bundle
-
-    def timesync(msg) -> None:
-        """A TIMESYNC request from the autopilot: it arrives with the command it rides with (now, later or never)."""
-        if msg.tc1 == 0:
-            if shaper is None:
-                sync.append(msg.ts1)
-            else:
-                shaper.timesync(msg.ts1)
-
-    perf = time.perf_counter
-    receive = link.receive
-    wall0 = perf()
+    r = _Run(sim, link, pub, policy(lockstep, paced, sim.cfg.ts_s, speed), dog, faults, reconnect, log)
+    steps = sim.cfg.steps
     status = "done"
     while steps == 0 or sim.k < steps:
-        k = sim.k
         if sim.diverged():
             status = "diverged"
             log(f"sim: vehicle state diverged at t = {sim.time_s:.2f} s; stopping")
             break
-        if shaper is not None and shaper.arrived:  # the requests whose commands acted during the last step
-            sync += shaper.arrived
-            shaper.arrived.clear()
-        hb = builder.heartbeat() if k % hb_every == 0 else b""  # first, in sequence-number order too
-        out = hb + builder.sensor_frames(gps_every and k % gps_every == 0, sync)
-        sync.clear()
-        connected = link.sock is not None
-        if not connected and link.try_accept():
-            connected = True
-            log(f"sim: an autopilot reconnected at t = {sim.time_s:.2f} s; lockstep resumes")
-            if pub is not None:
-                pub.event(telemetry.AutopilotConnected(time_usec=sim.time_usec))
-        if connected:
-            try:
-                if shaper is None:
-                    link.send(out)
-                else:  # the bundles due now
-                    shaper.send(k, sim.time_usec, out, link)
-            except LinkError as exc:
-                dog.lost(link, exc, reconnect)
-                connected = False
-        if pub is not None:
-            sim.fill_truth(buf)
-            pub.put(buf)
-        tu = sim.time_usec
-        if shaper is not None:  # held-back commands due now (after the truth sample, which shows the last period's)
-            shaper.settle(act, sim)
-        if lockstep and connected:
-            deadline = perf() + (watchdog_s if waiting else 0.0)
-            answered = shaper is not None and not shaper.awaited  # nothing sent this step: nothing to await
-            try:
-                while not answered:
-                    remaining = deadline - perf()
-                    if remaining <= 0:
-                        if waiting:
-                            dog.fire(f"no HIL_ACTUATOR_CONTROLS for t = {tu} us within {watchdog_s:g} s: the "
-                                     f"autopilot did not answer the sensor message of t = {tu / 1e6:.3f} s",
-                                     waited_s=watchdog_s)
-                            waiting = False  # go on without waiting until it answers again
-                        break
-                    for msg in receive(remaining):
-                        mid = msg.get_msgId()
-                        if mid == act_id:
-                            if shaper is not None:
-                                answered = shaper.answer(msg, act, sim)
-                            elif msg.time_usec == tu:
-                                answered = act.apply(msg, sim) or answered
-                            else:
-                                act.stale += 1
-                        elif mid == sync_id:
-                            timesync(msg)
-                if answered:
-                    waiting = True
-            except LinkError as exc:
-                dog.lost(link, exc, reconnect)
-        elif lockstep:
-            pass  # no autopilot connected (reconnect): the vehicle flies on its last command, or falls
-        else:
-            target = wall0 + (k + 1) * sim.cfg.ts_s / speed
-            try:
-                msgs = receive_until(link, target) if connected else ()
-                for msg in msgs:
-                    mid = msg.get_msgId()
-                    if mid == act_id:
-                        last_answer = time.perf_counter()
-                        dog.tripped = False
-                        if shaper is None:
-                            act.apply(msg, sim)
-                        else:
-                            shaper.downlink(msg, act, sim)
-                    elif mid == sync_id:
-                        timesync(msg)
-            except LinkError as exc:
-                dog.lost(link, exc, reconnect)
-                connected = False
-            if not connected:  # nobody to listen to (reconnect): keep the period
-                wait = target - time.perf_counter()
-                if wait > 0:
-                    time.sleep(wait)
-            if not dog.tripped and time.perf_counter() - last_answer > watchdog_s:
-                dog.tripped = True
-                dog.fire(f"no HIL_ACTUATOR_CONTROLS for {watchdog_s:g} s of wall time", waited_s=watchdog_s)
-        if lockstep and paced:
-            ahead = wall0 + (k + 1) * sim.cfg.ts_s / speed - time.perf_counter()
-            if ahead > 0:
-                time.sleep(ahead)  # sleeping, not spinning: the two cores are shared with the autopilot
-        sim.advance()
+        r.period(sim.k)
         if progress is not None and sim.k % 500 == 0:
             progress(sim.k, steps)
-    wall = time.perf_counter() - wall0
-    summary = {"status": status, "steps": sim.k, "sim_time_s": sim.time_s, "wall_time_s": wall,
-               "bad_packets": link.endpoint.bad_packets, "bad_actuator_values": act.bad_values,
-               "clipped_actuator_values": act.clipped, "stale_actuator_messages": act.stale,
-               "watchdog_events": dog.events, "autopilot_disconnects": dog.disconnects}
-    if shaper is not None:
-        summary["sim_link"] = shaper.counters()
-    return summary
+    return r.summary(status)
