@@ -1,10 +1,6 @@
-"""The autopilot's I/O: the simulator link (PX4's simulator API, client side), Zenoh internals, the 100 Hz loop.
-
-The loop is driven by HIL_SENSOR timestamps: whenever the vehicle clock reaches the next control tick (every
-T_s), the autopilot's step (`autopilot.flight.Autopilot`) runs once on the latest ODOMETRY (of the same time) and
-HIL_ACTUATOR_CONTROLS goes back with the sensor's `time_usec`, which is what the simulator's lockstep waits for.
-The same code follows a real-time simulator, which simply sends sensors at the wall-clock pace. This module only
-moves the messages' fields in and out; their frames are converted by `l1quad.frames`.
+"""The autopilot's I/O: the simulator link (PX4's simulator API, client side), Zenoh internals, and the autopilot's
+side of the vehicle-time loop (`l1quad.vehicletime`: ticks on HIL_SENSOR's `time_usec`, the start gate, TIMESYNC
+answers before the step, the answer with the sensor's `time_usec`). Frames are converted by `l1quad.frames`.
 """
 from __future__ import annotations
 

@@ -1,34 +1,9 @@
-"""Vehicles flown in this process: the simulator's pure parts, the simulator link's model and the autopilot's step,
-composed for n vehicles of one scenario and controller (a sweep's batch; the in-process run is a batch of one).
-
-Every part is the one the processes run, over a batch axis: `sitl.sim.SimBatch` (plant, Dryden wind, periodic
-disturbance, damage; one seed per vehicle), the ODOMETRY it sends (`SimBatch.odometry`) and its sensor faults
-(`sitl.faults.OdometryFaults`), the simulator link in vehicle time (`l1quad.netem.VehicleTimeLink`), and the
-autopilot (`autopilot.flight.Autopilot`: estimate, commander, failsafes, arming, reference, law). Nothing here
-computes a law, a plant or a fault itself. One control period k, in the processes' order (`sitl.link.run`,
-`autopilot.link.ControlLoop`):
-
-1. the truth of instant k is recorded and its ODOMETRY built, perturbed by the scenario's sensor faults;
-2. the link: the held-back commands due at k act, and the bundles delivered at k come out (none when lost or still
-   delayed, several when delayed ones catch up; without link faults, this instant's bundle);
-3. at a vehicle's first delivered bundle, what the ground does over MAVLink before the start gate opens: the
-   scenario's plan and parameters (`ground.missions.configure_commander`, beforehand), arm, start the mission;
-4. the autopilot steps once per delivered bundle, in order, at the bundle's time;
-5. each command goes down the link (acts now, later or never); the plant integrates the period.
-
-With the robust profile measuring the loop delay, each command carries a TIMESYNC request (the same packet) and the
-simulator answers it in the bundle after the step the command acted (`_Timesync`), as `sitl.link.run` does.
-
-The rotors hold the last command that acted (a zero-order hold). The messages' float32 fields are rounded as the
-wire rounds them (ODOMETRY's pose and twist, HIL_ACTUATOR_CONTROLS' commands; the plan's items are held in their
-wire form, `l1quad.mission.MissionItem`), so a flight here is the flight across the processes, step for step
-(tests/test_inprocess.py). GCS-link faults act on the wall clock between processes and are refused here
-(`require_vehicle_time_faults`).
-
-A vehicle whose state leaves the region of interest stops at that step, as the simulator stops (status
-"diverged"); its slot then idles on the initial state. Each run is scored by `ground.run.score_run` on telemetry
-arrays of the `l1quad.telemetry` schemas: all columns (`full`, the in-process run: its figures), or only those
-scoring reads (a sweep: 80 bytes a vehicle and step).
+"""Vehicles flown in this process: n vehicles of one scenario and controller in the vehicle-time loop
+(`l1quad.vehicletime`), the simulator's pure parts (`sitl.sim.SimBatch`, `sitl.faults.OdometryFaults`) on one side
+and the autopilot's step (`autopilot.flight.Autopilot`) on the other; a sweep's batch, the in-process run a batch of
+one. The float32 fields are rounded as the wire rounds them, so a flight here is the flight across the processes
+(docs/architecture.md). A vehicle that diverges stops at that step (status "diverged"); scoring reads the
+`Recorder`'s arrays (all columns: `full`; a sweep: those scoring reads).
 """
 from __future__ import annotations
 

@@ -18,10 +18,9 @@ independent endpoints at once (one Generator each: the vehicles of a batch), in 
 
 `DatagramLink` puts one Impairment on each direction of a datagram socket on the wall clock (the autopilot's
 ground-station links, `autopilot.gcs.GcsLink`). `VehicleTimeLink` is the simulator link on the vehicle clock, one
-control period a step, for n vehicles, whatever its packets carry: it hands out ring slots, and its caller keeps
-the payloads in them (the simulator process MAVLink bytes, `sitl.faults.SimLinkShaper`; the in-process path and
-the sweep measurements and commands as arrays, `ground.batch`), so a seed loses and delays the same packets at
-the same steps in all three.
+control period a step, for n vehicles, whatever its packets carry: it hands out ring slots, the vehicle-time loop
+(`l1quad.vehicletime`) and its runners keep the payloads in them (MAVLink bytes in the simulator process, arrays in
+the batch engine), so a seed loses and delays the same packets at the same steps in both.
 """
 from __future__ import annotations
 

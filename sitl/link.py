@@ -1,19 +1,6 @@
-"""The simulator's I/O: PX4's simulator MAVLink API towards the autopilot, Zenoh ground truth, the step loop.
-
-Protocol (docs/sitl-protocol.md; the messages: `sitl.messages`): the simulator listens (TCP 127.0.0.1:4560 by
-default, or UDP) and the autopilot connects and sends HEARTBEAT. Every control period the simulator sends ODOMETRY
-(float ground truth, local NED, twist in body FRD), HIL_STATE_QUATERNION, HIL_GPS (at its rate) and last HIL_SENSOR,
-whose `time_usec` is the vehicle clock. In lockstep it then waits for the HIL_ACTUATOR_CONTROLS whose `time_usec`
-equals that clock and only then integrates the period, so a run is deterministic and as fast as both processes
-allow. In real time it paces the periods to the wall clock (times a speed factor) and applies the latest controls it
-has.
-
-Robustness: malformed frames and non-finite or out-of-range controls are counted, never raised; a watchdog reports
-a missing answer after `watchdog_s` (log and a `watchdog` status event) and then holds the last command, cuts the
-rotors ("fall") or stops the run with an error, as configured.
-
-Injected faults (the scenario's `[faults]`, `sitl.faults`): noise, bias and GPS loss on the messages, loss and delay
-on this link in vehicle time; without them the loop takes the plain path.
+"""The simulator's I/O: PX4's simulator MAVLink API towards the autopilot (docs/sitl-protocol.md), Zenoh ground truth,
+and the simulator's side of the vehicle-time loop (`l1quad.vehicletime`) with its lockstep, paced and real-time
+policies, the watchdog and reconnects. Malformed frames and bad controls are counted, never raised.
 """
 from __future__ import annotations
 
