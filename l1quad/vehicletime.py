@@ -37,15 +37,18 @@ class VehicleTime:
         self._up: dict = {}                     # (vehicle, up slot) -> the answers that bundle carries
         self._down: dict = {}                   # (vehicle, down slot) -> the requests riding with that answer
         self._last = [None] * n                 # each vehicle's last down slot offered (None: lost or acted)
+        self._moved = False                     # some answers in _next or _carried (bundle has work to do)
 
     # ---- up: the bundle of instant k, and the bundles delivered at k
     def bundle(self, k: int, t_us: int, rows: np.ndarray, sent: bool = True):
         """Offer the bundle of instant k (vehicle time t_us) of each of `rows`: its up slot (-1: lost), or None on
         a direct link. The TIMESYNC answers due go with it (`carried`) and share its fate. `sent` False: no peer
         to send it to (the simulator between autopilots): not offered, lost with its answers."""
-        if self.timesync:
+        if self._moved:  # answers to carry, or last instant's to drop
+            nxt, car = self._next, self._carried
             for i in rows.tolist():
-                self._carried[i], self._next[i] = self._next[i], []
+                car[i], nxt[i] = nxt[i], []
+            self._moved = any(car)
         if self.link is None or not sent:
             return None
         slot = self.link.offer_up(k, t_us, rows)
@@ -91,6 +94,7 @@ class VehicleTime:
             if ts1_us is not None:
                 for i, t in zip(rows.tolist(), ts1_us.tolist()):
                     self._next[i].append(int(t) * 1000)
+                self._moved = True
             return None
         slot = link.offer_down(k, rows)
         if self.timesync:
@@ -103,6 +107,7 @@ class VehicleTime:
     def request(self, i: int, ts1_ns: int) -> None:
         """A TIMESYNC request (ts1 in ns) that came with vehicle i's last answer as its own message: it arrives when
         that answer acts (answered in the bundle after), or never when the answer was lost."""
+        self._moved = True
         if self.link is None:
             self._next[i].append(ts1_ns)
             return
@@ -125,6 +130,7 @@ class VehicleTime:
                 i = int(rows[j])
                 for s in slots[j, :counts[j]].tolist():
                     self._next[i] += down.pop((i, s), ())
+            self._moved = True
         return counts, slots
 
 

@@ -231,6 +231,10 @@ def receive_until(link: SimLink, target: float):
         yield from link.receive(0.0)
 
 
+ACT_ID = MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+SYNC_ID = MAV.MAVLINK_MSG_ID_TIMESYNC
+
+
 class _Run:
     """The simulator's side of the vehicle-time loop (`l1quad.vehicletime`) over a SimLink: the bundle's bytes and
     the actuator messages in the loop's slots, the policy's waits on the wall clock, the watchdog and reconnects."""
@@ -252,8 +256,6 @@ class _Run:
         self.buf = pub.buffer if pub is not None else np.zeros(len(telemetry.TRUTH_FIELDS))
         self.waiting = True  # lockstep: wait for answers (false after the watchdog fired, until the autopilot answers)
         self.wall0 = self.last_answer = time.perf_counter()
-        self.handlers = {MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS: self.on_actuator,
-                         MAV.MAVLINK_MSG_ID_TIMESYNC: self.on_timesync}
 
     def period(self, k: int) -> None:
         """One period: bundle, deliver, (the truth sample), act, the policy's exchange, integrate."""
@@ -275,9 +277,10 @@ class _Run:
         elif not self.pol.awaits:
             self._realtime(k, connected)
         # lockstep without an autopilot (reconnect): the vehicle flies on its last command, or falls
-        pause = self.pol.sleep_s(k, time.perf_counter() - self.wall0)
-        if pause > 0:
-            time.sleep(pause)  # sleeping, not spinning: the two cores are shared with the autopilot
+        if self.pol.paced:
+            pause = self.pol.sleep_s(k, time.perf_counter() - self.wall0)
+            if pause > 0:
+                time.sleep(pause)  # sleeping, not spinning: the two cores are shared with the autopilot
         sim.advance()
 
     def _connected(self) -> bool:
@@ -326,13 +329,8 @@ class _Run:
             self.answers[slot] = msg
             self._act(self.sim.k)
 
-    def on_actuator(self, msg) -> None:
-        """HIL_ACTUATOR_CONTROLS: in lockstep an answer to an awaited bundle, in real time the latest command."""
-        if not self.pol.awaits:
-            self.last_answer = time.perf_counter()
-            self.dog.tripped = False
-            self._downlink(msg)
-            return
+    def on_answer(self, msg) -> None:
+        """Lockstep: HIL_ACTUATOR_CONTROLS answering an awaited bundle acts (through the link), another is stale."""
         t = msg.time_usec
         if self.vt.link is None:  # direct: this instant's answer acts (a refused one is not an answer)
             if t != self.sim.time_usec:
@@ -345,24 +343,31 @@ class _Run:
         else:
             self.act.stale += 1
 
+    def on_latest(self, msg) -> None:
+        """Real time: HIL_ACTUATOR_CONTROLS is the latest command (through the link)."""
+        self.last_answer = time.perf_counter()
+        self.dog.tripped = False
+        self._downlink(msg)
+
     def on_timesync(self, msg) -> None:
         """A TIMESYNC request from the autopilot: it arrives with the command it rides with (now, later or never)."""
         if msg.tc1 == 0:
             self.vt.request(0, msg.ts1)
 
-    def _dispatch(self, msgs) -> None:
-        handlers = self.handlers
+    def _dispatch(self, msgs, on_actuator) -> None:
         for msg in msgs:
-            h = handlers.get(msg.get_msgId())
-            if h is not None:
-                h(msg)
+            mid = msg.get_msgId()
+            if mid == ACT_ID:
+                on_actuator(msg)
+            elif mid == SYNC_ID:
+                self.on_timesync(msg)
 
     def _await(self, tu: int) -> None:
         """Lockstep: wait for the answers to the bundles delivered (the watchdog bounds the wait)."""
-        dog, perf = self.dog, time.perf_counter
+        dog, perf, awaited, receive = self.dog, time.perf_counter, self.awaited, self.link.receive
         deadline = perf() + (dog.timeout_s if self.waiting else 0.0)
         try:
-            while self.awaited:
+            while awaited:
                 remaining = deadline - perf()
                 if remaining <= 0:
                     if self.waiting:
@@ -371,7 +376,7 @@ class _Run:
                                  waited_s=dog.timeout_s)
                         self.waiting = False  # go on without waiting until it answers again
                     return
-                self._dispatch(self.link.receive(remaining))
+                self._dispatch(receive(remaining), self.on_answer)
             self.waiting = True
         except LinkError as exc:
             dog.lost(self.link, exc, self.reconnect)
@@ -382,7 +387,7 @@ class _Run:
         dog = self.dog
         if connected:
             try:
-                self._dispatch(receive_until(self.link, target))
+                self._dispatch(receive_until(self.link, target), self.on_latest)
             except LinkError as exc:
                 dog.lost(self.link, exc, self.reconnect)
                 connected = False
