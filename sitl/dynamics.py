@@ -71,18 +71,29 @@ def _trig(s):
     return math.sin(s[3]), math.cos(s[3]), math.sin(s[4]), math.cos(s[4]), math.sin(s[5]), math.cos(s[5])
 
 
+@njit(cache=True, inline="always")
+def _rot_euler(trig):
+    """Row-major body(FLU)->world(NWU) rotation matrix (9-tuple) of ZYX Euler angles given as `_trig`'s tuple."""
+    sf, cf, st, ct, sp, cp = trig
+    return (cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf,
+            sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf,
+            -st, ct * sf, ct * cf)
+
+
+@njit(cache=True, inline="always")
+def _rot_quat(w, x, y, z):
+    """Row-major body(FLU)->world(NWU) rotation matrix (9-tuple) of the unit quaternion (w, x, y, z)."""
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
 @njit(cache=True)
 def _rot(model, s, trig):
     """Row-major body(FLU)->world(NWU) rotation matrix of state s as a 9-tuple (`trig`: `_trig(s)`, paper model)."""
     if model == MODEL_PAPER:
-        sf, cf, st, ct, sp, cp = trig
-        return (cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf,
-                sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf,
-                -st, ct * sf, ct * cf)
-    w, x, y, z = s[6], s[7], s[8], s[9]
-    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+        return _rot_euler(trig)
+    return _rot_quat(s[6], s[7], s[8], s[9])
 
 
 @njit(cache=True)
@@ -91,47 +102,6 @@ def _rotation(model, s, R):
     r = _rot(model, s, _trig(s) if model == MODEL_PAPER else (0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
     for i in range(9):
         R[i] = r[i]
-
-
-@njit(cache=True, fastmath=False)
-def _forces(model, s, u, P, trig):
-    """Rotor wrench and disturbance wrench: (U1, U2, U3, U4, Omega_gyro, Fd (3, world), Td (3, body)), and the
-    rotation matrix of s (9-tuple) that the drag torque needed (`trig`: `_trig(s)`, paper model)."""
-    b = P[P_B]
-    if model == MODEL_PAPER:
-        w1, w2, w3, w4 = s[12], s[13], s[14], s[15]
-    else:
-        w1, w2, w3, w4 = s[13], s[14], s[15], s[16]
-    f1 = u[U_EFF + 0] * b * w1 * w1
-    f2 = u[U_EFF + 1] * b * w2 * w2
-    f3 = u[U_EFF + 2] * b * w3 * w3
-    f4 = u[U_EFF + 3] * b * w4 * w4
-    L = P[P_L]
-    o0 = f1 + f2 + f3 + f4
-    o1 = L * (f4 - f2)
-    o2 = L * (f3 - f1)
-    o3 = P[P_D] * (u[U_EFFD + 1] * w2 * w2 + u[U_EFFD + 3] * w4 * w4
-                   - u[U_EFFD + 0] * w1 * w1 - u[U_EFFD + 2] * w3 * w3)
-    o4 = w2 + w4 - w1 - w3
-    # quadratic drag on the air-relative velocity (world), applied at a centre of pressure above the CG
-    if model == MODEL_PAPER:
-        vx, vy, vz = s[6], s[7], s[8]
-    else:
-        vx, vy, vz = s[3], s[4], s[5]
-    rx, ry, rz = vx - u[U_WIND], vy - u[U_WIND + 1], vz - u[U_WIND + 2]
-    k = P[P_KDRAG] * math.sqrt(rx * rx + ry * ry + rz * rz)
-    o5 = -k * rx + u[U_FEXT]
-    o6 = -k * ry + u[U_FEXT + 1]
-    o7 = -k * rz + u[U_FEXT + 2]
-    # drag force in body axes for its torque r_cp x F, r_cp = (0, 0, z_cp)
-    R = _rot(model, s, trig)
-    fbx = R[0] * (-k * rx) + R[3] * (-k * ry) + R[6] * (-k * rz)
-    fby = R[1] * (-k * rx) + R[4] * (-k * ry) + R[7] * (-k * rz)
-    zcp = P[P_ZCP]
-    o8 = -zcp * fby + u[U_TEXT]
-    o9 = zcp * fbx + u[U_TEXT + 1]
-    o10 = u[U_TEXT + 2]
-    return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10), R
 
 
 @njit(cache=True)
@@ -186,180 +156,373 @@ def _contact(model, s, P, R, trig):
     return fx, fy, fz, tx, ty, tz, touching
 
 
-@njit(cache=True)
-def _rhs(model, s, u, P, ds):
-    """State derivative ds of one vehicle; returns the `_forces` wrench (11-tuple)."""
-    if model == MODEL_PAPER:
-        trig = _trig(s)
-    else:
-        trig = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    w, R = _forces(model, s, u, P, trig)
+# ---------------------------------------------------------------------------------------------------------------
+# The batch kernels. The vehicles are integrated CHUNK at a time in structure-of-arrays scratch: flat arrays in
+# which element r of vehicle j sits at r * CHUNK + j (CHUNK a compile-time constant, so LLVM sees each array as
+# one block and needs a handful of overlap checks, not one per row), substeps outside and vehicles innermost.
+# The inner loop of each RK4 stage is the same straight-line arithmetic for every vehicle, which LLVM vectorizes
+# across vehicles. Each vehicle's operations are those of the per-vehicle code before (same order, no fastmath),
+# so its bits do not depend on n. What does not vectorize has a loop of its own: the paper model's sines and
+# cosines (libm calls: numba has no bit-exact vector versions here) and the contact ground's forces (only for the
+# vehicles whose gear can reach the ground). error_model="numpy": float division is IEEE (numba's
+# ZeroDivisionError check would stop the vectorizer); every divisor is a positive parameter or a norm.
+
+CHUNK = 16
+NZ = 26  # per-vehicle scratch of a stage: trig (6), rotation matrix (9), wrench (11)
+_KERNEL = dict(cache=True, error_model="numpy")
+_INLINE = dict(_KERNEL, inline="always")
+
+
+@njit(**_INLINE)
+def _params(P):
+    """The parameters a stage reads, as values (loads from P inside the loop would need overlap checks too)."""
+    return (P[P_M], P[P_L], P[P_IXX], P[P_IYY], P[P_IZZ], P[P_JR], P[P_B], P[P_D], P[P_TC], P[P_G], P[P_KDRAG],
+            P[P_OMAX], P[P_ZCP])
+
+
+@njit(**_INLINE)
+def _lane_wrench(X, Ub, j, w0, iv, pp, R):
+    """Rotor and disturbance wrench of vehicle j (rotor speeds at row w0, velocity at iv, `_params` pp, R its
+    rotation matrix): (U1, U2, U3, U4, Omega_gyro, Fd (3, world), Td (3, body))."""
+    C = CHUNK
+    b, L = pp[6], pp[1]
+    w1, w2, w3, w4 = X[w0 * C + j], X[(w0 + 1) * C + j], X[(w0 + 2) * C + j], X[(w0 + 3) * C + j]
+    f1 = Ub[(U_EFF + 0) * C + j] * b * w1 * w1
+    f2 = Ub[(U_EFF + 1) * C + j] * b * w2 * w2
+    f3 = Ub[(U_EFF + 2) * C + j] * b * w3 * w3
+    f4 = Ub[(U_EFF + 3) * C + j] * b * w4 * w4
+    o3 = pp[7] * (Ub[(U_EFFD + 1) * C + j] * w2 * w2 + Ub[(U_EFFD + 3) * C + j] * w4 * w4
+                  - Ub[(U_EFFD + 0) * C + j] * w1 * w1 - Ub[(U_EFFD + 2) * C + j] * w3 * w3)
+    # quadratic drag on the air-relative velocity (world), applied at a centre of pressure above the CG
+    rx = X[iv * C + j] - Ub[U_WIND * C + j]
+    ry = X[(iv + 1) * C + j] - Ub[(U_WIND + 1) * C + j]
+    rz = X[(iv + 2) * C + j] - Ub[(U_WIND + 2) * C + j]
+    k = pp[10] * math.sqrt(rx * rx + ry * ry + rz * rz)
+    # drag force in body axes for its torque r_cp x F, r_cp = (0, 0, z_cp)
+    fbx = R[0] * (-k * rx) + R[3] * (-k * ry) + R[6] * (-k * rz)
+    fby = R[1] * (-k * rx) + R[4] * (-k * ry) + R[7] * (-k * rz)
+    zcp = pp[12]
+    return (f1 + f2 + f3 + f4, L * (f4 - f2), L * (f3 - f1), o3, w2 + w4 - w1 - w3,
+            -k * rx + Ub[U_FEXT * C + j], -k * ry + Ub[(U_FEXT + 1) * C + j], -k * rz + Ub[(U_FEXT + 2) * C + j],
+            -zcp * fby + Ub[U_TEXT * C + j], zcp * fbx + Ub[(U_TEXT + 1) * C + j], Ub[(U_TEXT + 2) * C + j])
+
+
+@njit(**_INLINE)
+def _lane_paper(X, j, pp, trig, w, D):
+    """The paper model's eqs (1)-(6) of vehicle j into rows 0..11 of D (w: `_lane_wrench`)."""
+    C = CHUNK
     U1, U2, U3, U4, Og = w[0], w[1], w[2], w[3], w[4]
-    m, g = P[P_M], P[P_G]
-    Ixx, Iyy, Izz, Jr = P[P_IXX], P[P_IYY], P[P_IZZ], P[P_JR]
-    omax, tc = P[P_OMAX], P[P_TC]
-    if model == MODEL_PAPER:
-        sf, cf, st, ct, sp, cp = trig
-        ds[0], ds[1], ds[2] = s[6], s[7], s[8]
-        ds[3], ds[4], ds[5] = s[9], s[10], s[11]
-        ds[6] = (cf * st * cp + sf * sp) * U1 / m + w[5] / m
-        ds[7] = (cf * st * sp - sf * cp) * U1 / m + w[6] / m
-        ds[8] = (cf * ct) * U1 / m - g + w[7] / m
-        pd, td, yd = s[9], s[10], s[11]
-        ds[9] = td * yd * (Iyy - Izz) / Ixx - (Jr / Ixx) * td * Og + U2 / Ixx + w[8] / Ixx
-        ds[10] = pd * yd * (Izz - Ixx) / Iyy + (Jr / Iyy) * pd * Og + U3 / Iyy + w[9] / Iyy
-        ds[11] = td * pd * (Ixx - Iyy) / Izz + U4 / Izz + w[10] / Izz
-        k0 = 12
-    else:  # R: the rotation matrix of s, from _forces
-        ds[0], ds[1], ds[2] = s[3], s[4], s[5]
-        ds[3] = R[2] * U1 / m + w[5] / m
-        ds[4] = R[5] * U1 / m + w[6] / m
-        ds[5] = R[8] * U1 / m - g + w[7] / m
-        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
-        p, q, r = s[10], s[11], s[12]
-        ds[6] = 0.5 * (-qx * p - qy * q - qz * r)
-        ds[7] = 0.5 * (qw * p + qy * r - qz * q)
-        ds[8] = 0.5 * (qw * q + qz * p - qx * r)
-        ds[9] = 0.5 * (qw * r + qx * q - qy * p)
-        # I w' = tau - w x (I w) - w x (J_r Omega e3)
-        hz = Jr * Og
-        ds[10] = (U2 + w[8] - (q * Izz * r - r * Iyy * q) - q * hz) / Ixx
-        ds[11] = (U3 + w[9] - (r * Ixx * p - p * Izz * r) + p * hz) / Iyy
-        ds[12] = (U4 + w[10] - (p * Iyy * q - q * Ixx * p)) / Izz
-        k0 = 13
-    for i in range(4):
-        c = u[U_CMD + i]
-        c = 0.0 if c < 0.0 else (omax if c > omax else c)
-        ds[k0 + i] = (c - s[k0 + i]) / tc
-    # the ground's reaction: one compare per stage unless the contact model is on and a point can reach Z = 0;
-    # added only while a point pushes, so a vehicle in the air computes exactly what it would on the paper ground
-    if P[P_GROUND] == GROUND_CONTACT and s[2] <= P[P_GREACH]:
-        fc = _contact(model, s, P, R, trig)
+    m, g = pp[0], pp[9]
+    Ixx, Iyy, Izz, Jr = pp[2], pp[3], pp[4], pp[5]
+    sf, cf, st, ct, sp, cp = trig
+    # no inner loops here or below: LLVM vectorizes innermost loops only (this loop over vehicles must be one)
+    D[j], D[C + j], D[2 * C + j] = X[6 * C + j], X[7 * C + j], X[8 * C + j]
+    D[3 * C + j], D[4 * C + j], D[5 * C + j] = X[9 * C + j], X[10 * C + j], X[11 * C + j]
+    D[6 * C + j] = (cf * st * cp + sf * sp) * U1 / m + w[5] / m
+    D[7 * C + j] = (cf * st * sp - sf * cp) * U1 / m + w[6] / m
+    D[8 * C + j] = (cf * ct) * U1 / m - g + w[7] / m
+    pd, td, yd = X[9 * C + j], X[10 * C + j], X[11 * C + j]
+    D[9 * C + j] = td * yd * (Iyy - Izz) / Ixx - (Jr / Ixx) * td * Og + U2 / Ixx + w[8] / Ixx
+    D[10 * C + j] = pd * yd * (Izz - Ixx) / Iyy + (Jr / Iyy) * pd * Og + U3 / Iyy + w[9] / Iyy
+    D[11 * C + j] = td * pd * (Ixx - Iyy) / Izz + U4 / Izz + w[10] / Izz
+
+
+@njit(**_INLINE)
+def _lane_rigid(X, j, pp, R, w, D):
+    """The rigid-body model (Newton-Euler, quaternion kinematics) of vehicle j into rows 0..12 of D."""
+    C = CHUNK
+    U1, U2, U3, U4, Og = w[0], w[1], w[2], w[3], w[4]
+    m, g = pp[0], pp[9]
+    Ixx, Iyy, Izz, Jr = pp[2], pp[3], pp[4], pp[5]
+    D[j], D[C + j], D[2 * C + j] = X[3 * C + j], X[4 * C + j], X[5 * C + j]
+    D[3 * C + j] = R[2] * U1 / m + w[5] / m
+    D[4 * C + j] = R[5] * U1 / m + w[6] / m
+    D[5 * C + j] = R[8] * U1 / m - g + w[7] / m
+    qw, qx, qy, qz = X[6 * C + j], X[7 * C + j], X[8 * C + j], X[9 * C + j]
+    p, q, r = X[10 * C + j], X[11 * C + j], X[12 * C + j]
+    D[6 * C + j] = 0.5 * (-qx * p - qy * q - qz * r)
+    D[7 * C + j] = 0.5 * (qw * p + qy * r - qz * q)
+    D[8 * C + j] = 0.5 * (qw * q + qz * p - qx * r)
+    D[9 * C + j] = 0.5 * (qw * r + qx * q - qy * p)
+    # I w' = tau - w x (I w) - w x (J_r Omega e3)
+    hz = Jr * Og
+    D[10 * C + j] = (U2 + w[8] - (q * Izz * r - r * Iyy * q) - q * hz) / Ixx
+    D[11 * C + j] = (U3 + w[9] - (r * Ixx * p - p * Izz * r) + p * hz) / Iyy
+    D[12 * C + j] = (U4 + w[10] - (p * Iyy * q - q * Ixx * p)) / Izz
+
+
+@njit(**_INLINE)
+def _lane_lag(X, Ub, j, k0, pp, D):
+    """Each rotor's first-order lag towards its command clipped to [0, omega_max] (rows k0..k0+3 of vehicle j)."""
+    C = CHUNK
+    omax, tc = pp[11], pp[8]
+    c0, c1, c2, c3 = Ub[U_CMD * C + j], Ub[(U_CMD + 1) * C + j], Ub[(U_CMD + 2) * C + j], Ub[(U_CMD + 3) * C + j]
+    c0 = 0.0 if c0 < 0.0 else (omax if c0 > omax else c0)
+    c1 = 0.0 if c1 < 0.0 else (omax if c1 > omax else c1)
+    c2 = 0.0 if c2 < 0.0 else (omax if c2 > omax else c2)
+    c3 = 0.0 if c3 < 0.0 else (omax if c3 > omax else c3)
+    D[k0 * C + j] = (c0 - X[k0 * C + j]) / tc
+    D[(k0 + 1) * C + j] = (c1 - X[(k0 + 1) * C + j]) / tc
+    D[(k0 + 2) * C + j] = (c2 - X[(k0 + 2) * C + j]) / tc
+    D[(k0 + 3) * C + j] = (c3 - X[(k0 + 3) * C + j]) / tc
+
+
+@njit(**_INLINE)
+def _keep(Z, R, w, j):
+    """Vehicle j's rotation matrix (rows 6..14 of Z, for the contact) and wrench (rows 15..25, for `observe`)."""
+    C = CHUNK
+    Z[6 * C + j], Z[7 * C + j], Z[8 * C + j] = R[0], R[1], R[2]
+    Z[9 * C + j], Z[10 * C + j], Z[11 * C + j] = R[3], R[4], R[5]
+    Z[12 * C + j], Z[13 * C + j], Z[14 * C + j] = R[6], R[7], R[8]
+    Z[15 * C + j], Z[16 * C + j], Z[17 * C + j], Z[18 * C + j], Z[19 * C + j] = w[0], w[1], w[2], w[3], w[4]
+    Z[20 * C + j], Z[21 * C + j], Z[22 * C + j] = w[5], w[6], w[7]
+    Z[23 * C + j], Z[24 * C + j], Z[25 * C + j] = w[8], w[9], w[10]
+
+
+@njit(**_KERNEL)
+def _contact_chunk(model, X, P, Z, D, nv):
+    """The contact ground's reaction (`_contact`) added to D for the vehicles whose gear can reach Z = 0 and
+    pushes: a vehicle in the air computes exactly what it would on the paper ground."""
+    C = CHUNK
+    m, Ixx, Iyy, Izz = P[P_M], P[P_IXX], P[P_IYY], P[P_IZZ]
+    iv, ir = (6, 9) if model == MODEL_PAPER else (3, 10)
+    for j in range(nv):
+        if not X[2 * C + j] <= P[P_GREACH]:  # (a NaN height skips it, as before)
+            continue
+        trig = (Z[j], Z[C + j], Z[2 * C + j], Z[3 * C + j], Z[4 * C + j], Z[5 * C + j])
+        R = (Z[6 * C + j], Z[7 * C + j], Z[8 * C + j], Z[9 * C + j], Z[10 * C + j], Z[11 * C + j],
+             Z[12 * C + j], Z[13 * C + j], Z[14 * C + j])
+        fc = _contact(model, X[j::C], P, R, trig)
         if fc[6]:
-            iv, ir = (6, 9) if model == MODEL_PAPER else (3, 10)
-            ds[iv] += fc[0] / m
-            ds[iv + 1] += fc[1] / m
-            ds[iv + 2] += fc[2] / m
-            ds[ir] += fc[3] / Ixx
-            ds[ir + 1] += fc[4] / Iyy
-            ds[ir + 2] += fc[5] / Izz
-    return w
+            D[iv * C + j] += fc[0] / m
+            D[(iv + 1) * C + j] += fc[1] / m
+            D[(iv + 2) * C + j] += fc[2] / m
+            D[ir * C + j] += fc[3] / Ixx
+            D[(ir + 1) * C + j] += fc[4] / Iyy
+            D[(ir + 2) * C + j] += fc[5] / Izz
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
+def _rhs_chunk(model, X, Ub, P, D, Z, nv):
+    """State derivatives D of the nv vehicles in X (inputs Ub; flat SoA, see above). Z (NZ * CHUNK): scratch
+    (trig, rotation, and the wrench of X afterwards). One loop per model, so that each is one straight body."""
+    C = CHUNK
+    pp = _params(P)
+    if model == MODEL_PAPER:
+        for j in range(nv):  # libm calls: a loop of their own
+            Z[j], Z[C + j] = math.sin(X[3 * C + j]), math.cos(X[3 * C + j])
+            Z[2 * C + j], Z[3 * C + j] = math.sin(X[4 * C + j]), math.cos(X[4 * C + j])
+            Z[4 * C + j], Z[5 * C + j] = math.sin(X[5 * C + j]), math.cos(X[5 * C + j])
+        for j in range(nv):
+            trig = (Z[j], Z[C + j], Z[2 * C + j], Z[3 * C + j], Z[4 * C + j], Z[5 * C + j])
+            R = _rot_euler(trig)
+            w = _lane_wrench(X, Ub, j, 12, 6, pp, R)
+            _lane_paper(X, j, pp, trig, w, D)
+            _lane_lag(X, Ub, j, 12, pp, D)
+            _keep(Z, R, w, j)
+    else:
+        for j in range(nv):
+            R = _rot_quat(X[6 * C + j], X[7 * C + j], X[8 * C + j], X[9 * C + j])
+            w = _lane_wrench(X, Ub, j, 13, 3, pp, R)
+            _lane_rigid(X, j, pp, R, w, D)
+            _lane_lag(X, Ub, j, 13, pp, D)
+            _keep(Z, R, w, j)
+    # the ground's reaction: one compare per stage unless the contact model is on and a point can reach Z = 0
+    if P[P_GROUND] == GROUND_CONTACT:
+        _contact_chunk(model, X, P, Z, D, nv)
+
+
+@njit(**_KERNEL)
+def _scratch(ns):
+    """SoA scratch of one chunk (flat, element r of vehicle j at r * CHUNK + j): the state X, the stage state Y,
+    the four RK4 slopes K (4, ns * CHUNK), the inputs Ub, Z (NZ * CHUNK) for `_rhs_chunk`. Not zeroed (a batch
+    of one would pay for it every step): `_load` clears what the flat stage loops read and no vehicle uses."""
+    m = ns * CHUNK
+    return np.empty(m), np.empty(m), np.empty((4, m)), np.empty(NU * CHUNK), np.empty(NZ * CHUNK)
+
+
+@njit(**_INLINE)
+def _load(S, U, v0, nv, X, Ub, K):
+    """Vehicles 0..nv-1 of the chunk from the rows v0.. of S (n, NS) and U (n, NU); in a partial chunk that the
+    stage loops sweep whole (`_stage`), the unused columns of X and K set to zero (finite, and not subnormal)."""
+    for j in range(nv):
+        for i in range(S.shape[1]):
+            X[i * CHUNK + j] = S[v0 + j, i]
+        for i in range(NU):
+            Ub[i * CHUNK + j] = U[v0 + j, i]
+    if 2 * nv > CHUNK and nv < CHUNK:
+        for r in range(0, X.size, CHUNK):
+            for j in range(r + nv, r + CHUNK):
+                X[j] = 0.0
+                K[0, j] = K[1, j] = K[2, j] = K[3, j] = 0.0
+
+
+@njit(**_KERNEL)
 def rhs(model, s, u, P, ds):
     """State derivative ds of one vehicle (see module docstring for layouts)."""
-    _rhs(model, s, u, P, ds)
+    X, _, K, Ub, Z = _scratch(s.shape[0])
+    _load(s.reshape(1, -1), u.reshape(1, -1), 0, 1, X, Ub, K)
+    _rhs_chunk(model, X, Ub, P, K[0], Z, 1)
+    for i in range(s.shape[0]):
+        ds[i] = K[0, i * CHUNK]
 
 
-@njit(cache=True)
-def _ground(model, s, P):
-    """The paper's flat ground at Z = 0: a vehicle that touches it and moves down stops and sits level-free (no
-    bounce)."""
-    if P[P_GROUND] != GROUND_PAPER or s[2] > 0.0:
+@njit(**_INLINE)
+def _stage(x, k, i, c, y, nv):
+    """y = x + c k[i] (an RK4 stage's state): over the whole flat chunk, or the nv vehicles' columns when that
+    is less than half of it (a batch of one)."""
+    if 2 * nv > CHUNK:
+        for j in range(x.size):
+            y[j] = x[j] + c * k[i, j]
         return
-    s[2] = 0.0
+    for j in range(nv):
+        for r in range(j, x.size, CHUNK):
+            y[r] = x[r] + c * k[i, r]
+
+
+@njit(**_INLINE)
+def _rk4_update(x, k, h6, nv):
+    """x += h/6 (k1 + 2 k2 + 2 k3 + k4), as `_stage`."""
+    if 2 * nv > CHUNK:
+        for j in range(x.size):
+            x[j] += h6 * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
+        return
+    for j in range(nv):
+        for r in range(j, x.size, CHUNK):
+            x[r] += h6 * (k[0, r] + 2.0 * k[1, r] + 2.0 * k[2, r] + k[3, r])
+
+
+@njit(**_INLINE)
+def _normalize_quaternion(X, nv):
+    """The rigid model's quaternion rows renormalized after a substep."""
+    C = CHUNK
+    for j in range(nv):
+        nq = math.sqrt(X[6 * C + j] * X[6 * C + j] + X[7 * C + j] * X[7 * C + j] + X[8 * C + j] * X[8 * C + j]
+                       + X[9 * C + j] * X[9 * C + j])
+        X[6 * C + j] /= nq
+        X[7 * C + j] /= nq
+        X[8 * C + j] /= nq
+        X[9 * C + j] /= nq
+
+
+@njit(**_INLINE)
+def _ground_chunk(model, X, nv):
+    """The paper's flat ground at Z = 0: a vehicle that touches it and moves down stops and sits level-free (no
+    bounce). As selects, so that it vectorizes; `not z > 0` as before (a NaN height is clamped too)."""
+    C = CHUNK
     iv = 6 if model == MODEL_PAPER else 3
-    if s[iv + 2] < 0.0:
-        s[iv] = 0.0
-        s[iv + 1] = 0.0
-        s[iv + 2] = 0.0
-        ir = 9 if model == MODEL_PAPER else 10
-        s[ir] = 0.0
-        s[ir + 1] = 0.0
-        s[ir + 2] = 0.0
+    ir = 9 if model == MODEL_PAPER else 10
+    for j in range(nv):
+        down = not X[2 * C + j] > 0.0
+        stop = down and X[(iv + 2) * C + j] < 0.0
+        X[2 * C + j] = 0.0 if down else X[2 * C + j]
+        X[iv * C + j] = 0.0 if stop else X[iv * C + j]
+        X[(iv + 1) * C + j] = 0.0 if stop else X[(iv + 1) * C + j]
+        X[(iv + 2) * C + j] = 0.0 if stop else X[(iv + 2) * C + j]
+        X[ir * C + j] = 0.0 if stop else X[ir * C + j]
+        X[(ir + 1) * C + j] = 0.0 if stop else X[(ir + 1) * C + j]
+        X[(ir + 2) * C + j] = 0.0 if stop else X[(ir + 2) * C + j]
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def step(model, S, P, U, dt, nsub):
     """Advance every vehicle of S (n, NS) in place by dt seconds with nsub RK4 substeps, inputs U held."""
     n, ns = S.shape
     h = dt / nsub
-    k1 = np.empty(ns)
-    k2 = np.empty(ns)
-    k3 = np.empty(ns)
-    k4 = np.empty(ns)
-    tmp = np.empty(ns)
-    for v in range(n):
-        s = S[v]
-        u = U[v]
+    X, Y, K, Ub, Z = _scratch(ns)
+    for v0 in range(0, n, CHUNK):
+        nv = min(CHUNK, n - v0)
+        _load(S, U, v0, nv, X, Ub, K)
         for _ in range(nsub):
-            _rhs(model, s, u, P, k1)
-            for i in range(ns):
-                tmp[i] = s[i] + 0.5 * h * k1[i]
-            _rhs(model, tmp, u, P, k2)
-            for i in range(ns):
-                tmp[i] = s[i] + 0.5 * h * k2[i]
-            _rhs(model, tmp, u, P, k3)
-            for i in range(ns):
-                tmp[i] = s[i] + h * k3[i]
-            _rhs(model, tmp, u, P, k4)
-            for i in range(ns):
-                s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            _rhs_chunk(model, X, Ub, P, K[0], Z, nv)
+            _stage(X, K, 0, 0.5 * h, Y, nv)
+            _rhs_chunk(model, Y, Ub, P, K[1], Z, nv)
+            _stage(X, K, 1, 0.5 * h, Y, nv)
+            _rhs_chunk(model, Y, Ub, P, K[2], Z, nv)
+            _stage(X, K, 2, h, Y, nv)
+            _rhs_chunk(model, Y, Ub, P, K[3], Z, nv)
+            _rk4_update(X, K, h / 6.0, nv)
             if model == MODEL_RIGID:
-                nq = math.sqrt(s[6] * s[6] + s[7] * s[7] + s[8] * s[8] + s[9] * s[9])
-                for i in range(6, 10):
-                    s[i] /= nq
-            _ground(model, s, P)
+                _normalize_quaternion(X, nv)
+            if P[P_GROUND] == GROUND_PAPER:
+                _ground_chunk(model, X, nv)
+        for j in range(nv):
+            for i in range(ns):
+                S[v0 + j, i] = X[i * CHUNK + j]
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
+def _truth_paper(s, ds, t):
+    """The paper model's truth row t from its state s and derivative ds (`observe`)."""
+    phi, th, psi = s[3], s[4], s[5]
+    for i in range(3):
+        t[T_POS + i] = s[i]
+        t[T_VEL + i] = s[6 + i]
+        t[T_ETA + i] = s[3 + i]
+        t[T_ETAD + i] = s[9 + i]
+        t[T_ACC + i] = ds[6 + i]
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(th / 2), math.sin(th / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    t[T_QUAT] = cr * cp * cy + sr * sp * sy
+    t[T_QUAT + 1] = sr * cp * cy - cr * sp * sy
+    t[T_QUAT + 2] = cr * sp * cy + sr * cp * sy
+    t[T_QUAT + 3] = cr * cp * sy - sr * sp * cy
+    # body rates consistent with the Euler rates: omega = W(eta) eta_dot
+    t[T_RATES], t[T_RATES + 1], t[T_RATES + 2] = _body_rates(MODEL_PAPER, s, _trig(s))
+    for i in range(4):
+        t[T_OMEGA + i] = s[12 + i]
+
+
+@njit(**_KERNEL)
+def _truth_rigid(s, ds, t):
+    """The rigid-body model's truth row t from its state s and derivative ds (`observe`)."""
+    qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+    phi = math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
+    sn = 2 * (qw * qy - qz * qx)
+    sn = 1.0 if sn > 1.0 else (-1.0 if sn < -1.0 else sn)
+    th = math.asin(sn)
+    psi = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    p, q, r = s[10], s[11], s[12]
+    ct = math.cos(th)
+    ct = ct if abs(ct) > 1e-6 else 1e-6
+    tt = math.sin(th) / ct
+    sf, cf = math.sin(phi), math.cos(phi)
+    for i in range(3):
+        t[T_POS + i] = s[i]
+        t[T_VEL + i] = s[3 + i]
+        t[T_ACC + i] = ds[3 + i]
+        t[T_RATES + i] = s[10 + i]
+    t[T_ETA], t[T_ETA + 1], t[T_ETA + 2] = phi, th, psi
+    t[T_ETAD] = p + sf * tt * q + cf * tt * r
+    t[T_ETAD + 1] = cf * q - sf * r
+    t[T_ETAD + 2] = (sf * q + cf * r) / ct
+    for i in range(4):
+        t[T_QUAT + i] = s[6 + i]
+        t[T_OMEGA + i] = s[13 + i]
+
+
+@njit(**_KERNEL)
 def observe(model, S, P, U, T):
     """Ground truth of every vehicle into T (n, NT): pos, vel, Euler (ZYX), quaternion, body rates, Euler rates,
     rotor speeds, world acceleration (with the ground's reaction: the accelerometer reads it), disturbance force
     (world, N) and torque (body, N m; without the ground's reaction); Z-up frames."""
-    n = S.shape[0]
-    ds = np.empty(S.shape[1])
-    for v in range(n):
-        s = S[v]
-        t = T[v]
-        w = _rhs(model, s, U[v], P, ds)  # also the _forces wrench of s
-        if model == MODEL_PAPER:
-            phi, th, psi = s[3], s[4], s[5]
+    n, ns = S.shape
+    X, _, K, Ub, Z = _scratch(ns)
+    D = K[0]
+    for v0 in range(0, n, CHUNK):
+        nv = min(CHUNK, n - v0)
+        _load(S, U, v0, nv, X, Ub, K)
+        _rhs_chunk(model, X, Ub, P, D, Z, nv)
+        for j in range(nv):
+            s, t = S[v0 + j], T[v0 + j]
+            if model == MODEL_PAPER:
+                _truth_paper(s, D[j::CHUNK], t)
+            else:
+                _truth_rigid(s, D[j::CHUNK], t)
             for i in range(3):
-                t[T_POS + i] = s[i]
-                t[T_VEL + i] = s[6 + i]
-                t[T_ETA + i] = s[3 + i]
-                t[T_ETAD + i] = s[9 + i]
-                t[T_ACC + i] = ds[6 + i]
-            cr, sr = math.cos(phi / 2), math.sin(phi / 2)
-            cp, sp = math.cos(th / 2), math.sin(th / 2)
-            cy, sy = math.cos(psi / 2), math.sin(psi / 2)
-            t[T_QUAT] = cr * cp * cy + sr * sp * sy
-            t[T_QUAT + 1] = sr * cp * cy - cr * sp * sy
-            t[T_QUAT + 2] = cr * sp * cy + sr * cp * sy
-            t[T_QUAT + 3] = cr * cp * sy - sr * sp * cy
-            # body rates consistent with the Euler rates: omega = W(eta) eta_dot
-            t[T_RATES], t[T_RATES + 1], t[T_RATES + 2] = _body_rates(model, s, _trig(s))
-            for i in range(4):
-                t[T_OMEGA + i] = s[12 + i]
-        else:
-            qw, qx, qy, qz = s[6], s[7], s[8], s[9]
-            phi = math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
-            sn = 2 * (qw * qy - qz * qx)
-            sn = 1.0 if sn > 1.0 else (-1.0 if sn < -1.0 else sn)
-            th = math.asin(sn)
-            psi = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-            p, q, r = s[10], s[11], s[12]
-            ct = math.cos(th)
-            ct = ct if abs(ct) > 1e-6 else 1e-6
-            tt = math.sin(th) / ct
-            sf, cf = math.sin(phi), math.cos(phi)
-            for i in range(3):
-                t[T_POS + i] = s[i]
-                t[T_VEL + i] = s[3 + i]
-                t[T_ACC + i] = ds[3 + i]
-                t[T_RATES + i] = s[10 + i]
-            t[T_ETA], t[T_ETA + 1], t[T_ETA + 2] = phi, th, psi
-            t[T_ETAD] = p + sf * tt * q + cf * tt * r
-            t[T_ETAD + 1] = cf * q - sf * r
-            t[T_ETAD + 2] = (sf * q + cf * r) / ct
-            for i in range(4):
-                t[T_QUAT + i] = s[6 + i]
-                t[T_OMEGA + i] = s[13 + i]
-        for i in range(3):
-            t[T_FDIST + i] = w[5 + i]
-            t[T_TDIST + i] = w[8 + i]
+                t[T_FDIST + i] = Z[(20 + i) * CHUNK + j]  # the wrench rows 5..10 of Z[15:26]
+                t[T_TDIST + i] = Z[(23 + i) * CHUNK + j]
 
 
 def initial_state(model: int, pos=(0.0, 0.0, 0.0), yaw: float = 0.0, rotor_radps: float = 0.0) -> np.ndarray:
