@@ -1,6 +1,7 @@
 """Per-call cost of the hot kernels at one vehicle and on a batch: controller step (the paper profile, and the
 robust profile compensating a 12-period loop delay), plant step (10 RK4 substeps; on the paper's ground in flight,
-on the contact ground in flight and at rest on its feet); and the Dryden wind's step of one vehicle (the
+on the contact ground in flight and at rest on its feet) at n = 1, 100 and 1000 vehicles (the plant is vectorized
+across vehicles, so its cost per vehicle falls with n); and the Dryden wind's step of one vehicle (the
 simulator's per-step budget: well under 20 us).
 
 Run: .venv/bin/python benchmarks/kernels.py   (prints a table; --json FILE writes the figures)
@@ -45,7 +46,7 @@ def main() -> None:
     veh = load_vehicle()
     P = veh.to_array()
     rows = {}
-    for nveh in (1, 1000):
+    for nveh in (1, 100, 1000):
         for name, profile in (("l1-nftstc", "paper"), ("stc", "paper"), ("l1-nftstc", "robust")):
             p = dataclasses.replace(with_controller(ControllerParams(), name), profile=profile)
             G = gain_vector(p)
@@ -57,7 +58,7 @@ def main() -> None:
             W = np.zeros((nveh, 4))
             D = np.zeros((nveh, ctl.ND))
             us = per_call_us(lambda G=G, C=C, Y=Y, R=R, W=W, D=D: ctl.step(G, C, Y, R, W, D),
-                             20000 if nveh == 1 else 200)
+                             max(20, 20000 // nveh))
             rows[f"controller {name} {profile} step, n={nveh}"] = us
         for model_name, model in dyn.MODELS.items():
             for case, (ground, z, rotor) in PLANT_CASES.items():
@@ -67,8 +68,8 @@ def main() -> None:
                 S = np.repeat(dyn.initial_state(model, (0, 0, z), 0, w)[None, :], nveh, axis=0)
                 U = dyn.healthy_inputs(nveh)
                 U[:, 0:4] = w
-                us = per_call_us(lambda model=model, S=S, Pg=Pg, U=U: dyn.step(model, S, Pg, U, 0.01, 10),
-                                 5000 if nveh == 1 else 50)
+                us = min(per_call_us(lambda model=model, S=S, Pg=Pg, U=U: dyn.step(model, S, Pg, U, 0.01, 10),
+                                     max(3, 5000 // nveh)) for _ in range(3))  # best of 3: a shared machine
                 rows[f"plant {model_name} step (10 RK4 substeps){case}, n={nveh}"] = us
     wind = DrydenWind(WindConfig(enabled=True, w20_mps=15.0), np.random.default_rng(1))
     ticks = iter(range(10 ** 9))  # the airspeed varies from call to call, as in flight
