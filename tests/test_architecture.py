@@ -121,7 +121,7 @@ LONG_FUNCTIONS = {
 }
 MAX_PACKAGE_MODULES = 12  # modules of one package level (its .py files but __init__.py)
 # Flat for now: the lead moves their modules into packages by role at the end (item 4, /work layout notes)
-WIDE_PACKAGES = {"autopilot", "ground", "l1quad"}
+WIDE_PACKAGES = {"autopilot", "ground", "l1quad", "sitl"}
 
 
 def _function_sizes(source: str, rel: str):
