@@ -17,6 +17,7 @@ behind an obstacle on the line the guide point would stall on.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 from l1quad import frames, geo
@@ -77,13 +78,19 @@ class SharedReferences:
 
     def __init__(self):
         self._refs: dict = {}
+        self._held: set = set()  # id of every reference held (they live as long as this object)
 
     def get(self, key, build):
         """The (trajectory, reference) of `key`, made by `build()` the first time."""
         ref = self._refs.get(key)
         if ref is None:
             ref = self._refs[key] = build()
+            self._held.add(id(ref[1]))
         return ref
+
+    def holds(self, reference) -> bool:
+        """True when `reference` is one of the shared ones (it never looks at the vehicle)."""
+        return id(reference) in self._held
 
 
 class _VehicleGated:
@@ -120,8 +127,41 @@ class _HoldAt:
         return p, v, a, self.yaw
 
 
+def _synced(name: str) -> property:
+    """An attribute the autopilot's steady fast path may hold for the commander (`autopilot.steady`): read or
+    written, it is brought back first."""
+    slot = "_v_" + name
+
+    def get(self):
+        if self._lazy is not None:
+            self._lazy()
+        return getattr(self, slot)
+
+    def set(self, value):
+        if self._lazy is not None:
+            self._lazy()
+        setattr(self, slot, value)
+    return property(get, set, doc=f"`{name}` (held by the steady fast path between steps, `autopilot.steady`)")
+
+
+def _command(method):
+    """A command of the commander: a vehicle on the steady fast path leaves it first (`autopilot.steady`)."""
+    @functools.wraps(method)
+    def run(self, *args, **kwargs):
+        if self._lazy is not None:
+            self._lazy()
+        return method(self, *args, **kwargs)
+    return run
+
+
 class Commander:
     """Arming state, mode, the reference of the mode, mission progress events."""
+
+    t = _synced("t")
+    pos = _synced("pos")
+    vel = _synced("vel")
+    last_ref = _synced("last_ref")
+    last_yaw = _synced("last_yaw")
 
     def __init__(self, home=geo.DEFAULT_HOME, guidance: GuidanceConfig | None = None,
                  shared: SharedReferences | None = None):
@@ -129,6 +169,7 @@ class Commander:
         self.origin = tuple(home)  # the local frame's geodetic origin: never moves
         self.home = tuple(home)    # the return point (DO_SET_HOME moves it)
         self.shared = shared
+        self._lazy = None  # set while the steady fast path holds this vehicle (`autopilot.steady`): brings it back
         self._reached_seen = 0  # items of the trajectory's `reached` already turned into events
         self._actions_seen = 0  # and of its `actions` already run (a shared trajectory's lists are never cleared)
         self.armed = False
@@ -162,15 +203,17 @@ class Commander:
         """New measurement (Z-up) at vehicle time t_s: mission events, the payload (landing: `self.ground`)."""
         self.t, self.pos, self.vel, self.tilt_deg = t_s, tuple(pos), tuple(vel), tilt_deg
         tr = self.trajectory
-        if tr is not None and len(tr.actions) > self._actions_seen:
-            new = tr.actions[self._actions_seen:]
-            self._actions_seen = len(tr.actions)
+        actions = tr.actions_before(t_s) if tr is not None else 0
+        if actions > self._actions_seen:
+            new = tr.actions[self._actions_seen:actions]
+            self._actions_seen = actions
             for it in new:
                 self._mission_action(it)
         if self.armed and tr is not None:
-            if len(tr.reached) > self._reached_seen:  # (a shared trajectory's list is read, never cleared)
-                self.reached_events.extend(tr.reached[self._reached_seen:])
-                self._reached_seen = len(tr.reached)
+            reached = tr.reached_before(t_s)  # a shared trajectory's list is read, never cleared
+            if reached > self._reached_seen:
+                self.reached_events.extend(tr.reached[self._reached_seen:reached])
+                self._reached_seen = reached
             if self.mode == "takeoff" and tr.finished:  # as PX4: AUTO.TAKEOFF hands over to AUTO.LOITER at the top
                 self.mode = "hold"
                 self.say(MAV.MAV_SEVERITY_INFO, "takeoff complete, holding")
@@ -180,6 +223,7 @@ class Commander:
         self.messages.append((severity, text))
 
     # ---- plans
+    @_command
     def set_plan(self, mission_type, items):
         if mission_type in self.plans:
             self.plans[mission_type] = tuple(items)
@@ -188,6 +232,7 @@ class Commander:
         return fence_obstacles(self.plans[FENCE], self.origin) if self.guidance_enabled else []
 
     # ---- commands (each returns (MAV_RESULT, reason))
+    @_command
     def arm(self, ready_reason: str | None):
         if self.armed:
             return MAV.MAV_RESULT_ACCEPTED, "already armed"
@@ -199,6 +244,7 @@ class Commander:
         self._hold_here()
         return MAV.MAV_RESULT_ACCEPTED, "armed"
 
+    @_command
     def disarm(self, force=False, reason: str = "disarmed"):
         """Disarm on the ground (or anywhere with `force`); `reason` is the STATUSTEXT said."""
         if self.armed and not self.landed and not force:
@@ -208,6 +254,7 @@ class Commander:
         self.say(MAV.MAV_SEVERITY_INFO, reason)
         return MAV.MAV_RESULT_ACCEPTED, "disarmed"
 
+    @_command
     def terminate(self):
         """Flight termination: rotors off at once, in the air or not (the failsafes' last resort)."""
         self.armed = False
@@ -231,6 +278,7 @@ class Commander:
         return MissionTrajectory(items, self.home, start, self.t, nav=self.nav, origin=self.origin,
                                  start_yaw=self.last_yaw, **kw)
 
+    @_command
     def start_mission(self):
         if not self.plans[MISSION]:
             return MAV.MAV_RESULT_DENIED, "no mission uploaded"
@@ -288,6 +336,7 @@ class Commander:
         self.ref = tr
         self.mode = mode
 
+    @_command
     def takeoff(self, alt_m=None):
         if not self.armed:
             return MAV.MAV_RESULT_DENIED, "arm first"
@@ -298,6 +347,7 @@ class Commander:
         self._simple([item], "takeoff")
         return MAV.MAV_RESULT_ACCEPTED, f"taking off to {alt:.1f} m"
 
+    @_command
     def goto(self, point, yaw_deg: float = math.nan, speed_mps: float | None = None):
         """Fly to `point` (Z-up) and hold there, in Hold (DO_REPOSITION, `autopilot.reposition`): a waypoint leg
         at `speed_mps` (None: the cruise speed) turning to `yaw_deg` (compass; NaN: MPC_YAW_MODE), climbing first
@@ -310,6 +360,7 @@ class Commander:
         self._simple([item], "hold", speed_mps=speed_mps or self.speed_mps, on_ground=self.landed)
         return MAV.MAV_RESULT_ACCEPTED, f"going to {n:.1f} m N, {e:.1f} m E, {-d:.1f} m up"
 
+    @_command
     def land(self):
         if not self.armed:
             return MAV.MAV_RESULT_DENIED, "not armed"
@@ -318,6 +369,7 @@ class Commander:
                                               [0, 0, 0, math.nan, n, e, 0])], "land")
         return MAV.MAV_RESULT_ACCEPTED, "landing"
 
+    @_command
     def rtl(self):
         if not self.armed:
             return MAV.MAV_RESULT_DENIED, "not armed"
@@ -325,6 +377,7 @@ class Commander:
                                               [0] * 7)], "rtl")
         return MAV.MAV_RESULT_ACCEPTED, "returning to launch"
 
+    @_command
     def hold(self):
         if not self.armed:
             self.mode = "hold"
@@ -332,6 +385,7 @@ class Commander:
         self._hold_here()
         return MAV.MAV_RESULT_ACCEPTED, "holding position"
 
+    @_command
     def demo(self):
         """The paper's circle from t = 0 of the vehicle clock (the walking skeleton's built-in reference)."""
         self.ref = CircleReference()
@@ -339,6 +393,7 @@ class Commander:
         self.mode = "demo"
         return MAV.MAV_RESULT_ACCEPTED, "flying the built-in circle"
 
+    @_command
     def change_speed(self, speed_type, speed):
         """MAV_CMD_DO_CHANGE_SPEED as a command: the cruise speed from the next leg on (-2: MPC_XY_CRUISE)."""
         if speed == -1:
@@ -361,6 +416,7 @@ class Commander:
             tr.speed = float(speed)
         return MAV.MAV_RESULT_ACCEPTED, ""
 
+    @_command
     def set_mode(self, main, sub):
         if not (math.isfinite(main) and math.isfinite(sub)):
             return MAV.MAV_RESULT_DENIED, "main and sub mode must be numbers"
@@ -380,6 +436,7 @@ class Commander:
         n, e, _ = geo.geodetic_to_ned(lat, lon, self.origin[2], self.origin)
         return frames.ned_to_zup((n, e, -(alt_amsl - self.origin[2])))
 
+    @_command
     def set_roi(self, point):
         """Face `point` (Z-up) from now on, and point the gimbal at it (None: no region of interest)."""
         self.roi = tuple(point) if point is not None else None
@@ -388,6 +445,7 @@ class Commander:
         self.payload.gimbal.point_at(self.roi)
         return MAV.MAV_RESULT_ACCEPTED, ""
 
+    @_command
     def set_home(self, lat, lon, alt_amsl, announce=True):
         """Move home (the return point) to a geodetic position."""
         if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt_amsl)):
@@ -404,6 +462,7 @@ class Commander:
         n, e, d = frames.zup_to_ned(self._pos())
         return geo.ned_to_geodetic(n, e, d, self.origin)
 
+    @_command
     def payload_command(self, command, p):
         """A camera or gimbal command (seven params in human units): (MAV_RESULT, reason)."""
         return self.payload.apply(command, p, self.t, self._pos(), roi=self.roi, home=self.home_point())

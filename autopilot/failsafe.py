@@ -157,7 +157,7 @@ class Failsafes:
     def __init__(self, commander, cfg: FailsafeConfig = FailsafeConfig(), battery: BatteryConfig | None = None):
         self.commander = commander
         self.cfg = cfg
-        self.battery = Battery(battery if battery is not None else BatteryConfig())
+        self._battery = Battery(battery if battery is not None else BatteryConfig())
         self.fence = Geofence()
         self._fence_items = None
         self.estimate_lost_at = None   # vehicle time the estimate was lost, while it is
@@ -185,14 +185,29 @@ class Failsafes:
         elif action == "terminate":
             c.terminate()
 
+    @property
+    def battery(self) -> Battery:
+        """The simulated battery (its charge may be held by the steady fast path between steps: brought back)."""
+        if self.commander._lazy is not None:
+            self.commander._lazy()
+        return self._battery
+
     def update(self, t_s: float, *, state_age_s: float, position_valid: bool, gcs_silence_s: float | None,
                pos, tilt_deg: float) -> None:
         """One control step: `state_age_s` is the vehicle-time age of the last ODOMETRY; `position_valid` false
         while it carries no position; `gcs_silence_s` the wall time since the last GCS HEARTBEAT (None: no GCS
         was ever heard); `pos` the (possibly dead-reckoned) Z-up position; `tilt_deg` the tilt from vertical."""
-        c, cfg = self.commander, self.cfg
+        c = self.commander
         flying = c.armed and not c.landed
-        # -- estimation
+        self._estimate(t_s, state_age_s, position_valid, flying)
+        if gcs_silence_s is not None and self.cfg.dl_action:  # NAV_DLL_ACT 0, PX4's "disabled": not watched
+            self._datalink(t_s, gcs_silence_s, flying)
+        self._geofence(t_s, pos, flying)
+        self._tilt(t_s, tilt_deg, flying)
+        self._battery_step(t_s)
+
+    def _estimate(self, t_s: float, state_age_s: float, position_valid: bool, flying: bool) -> None:
+        c, cfg = self.commander, self.cfg
         lost = state_age_s > cfg.state_timeout_s or not position_valid
         if lost and self.estimate_lost_at is None:
             self.estimate_lost_at = t_s
@@ -208,16 +223,19 @@ class Failsafes:
         elif not lost and self.estimate_lost_at is not None:
             self.estimate_lost_at = None
             c.say(MAV.MAV_SEVERITY_INFO, f"estimate regained; staying in {c.mode}")
-        # -- data link (NAV_DLL_ACT 0, PX4's "disabled": not watched, nothing said)
-        if gcs_silence_s is not None and cfg.dl_action:
-            if gcs_silence_s > cfg.dl_timeout_s and not self.dl_lost and flying:
-                self.dl_lost = True
-                self._act(t_s, "datalink", DLL_ACTIONS[cfg.dl_action],
-                          f"no ground station for {cfg.dl_timeout_s:g} s")
-            elif gcs_silence_s <= cfg.dl_timeout_s and self.dl_lost:
-                self.dl_lost = False
-                c.say(MAV.MAV_SEVERITY_INFO, "ground station data link regained")
-        # -- geofence (re-armed once the vehicle is back inside)
+
+    def _datalink(self, t_s: float, gcs_silence_s: float, flying: bool) -> None:
+        cfg = self.cfg
+        if gcs_silence_s > cfg.dl_timeout_s and not self.dl_lost and flying:
+            self.dl_lost = True
+            self._act(t_s, "datalink", DLL_ACTIONS[cfg.dl_action], f"no ground station for {cfg.dl_timeout_s:g} s")
+        elif gcs_silence_s <= cfg.dl_timeout_s and self.dl_lost:
+            self.dl_lost = False
+            self.commander.say(MAV.MAV_SEVERITY_INFO, "ground station data link regained")
+
+    def _geofence(self, t_s: float, pos, flying: bool) -> None:
+        """The fence of the commander's plan; re-armed once the vehicle is back inside."""
+        c, cfg = self.commander, self.cfg
         items = c.plans.get(FENCE, ())
         if items is not self._fence_items:
             self._fence_items = items
@@ -229,7 +247,9 @@ class Failsafes:
                 self._act(t_s, "geofence", GF_ACTIONS[cfg.gf_action], f"geofence breached ({why})")
             elif not why:
                 self.in_breach = False
-        # -- tilt
+
+    def _tilt(self, t_s: float, tilt_deg: float, flying: bool) -> None:
+        cfg = self.cfg
         if flying and cfg.tilt_action and math.isfinite(tilt_deg) and tilt_deg > cfg.tilt_max_deg:
             if self.tilt_since is None:
                 self.tilt_since = t_s
@@ -241,8 +261,11 @@ class Failsafes:
             self.tilt_since = None
             if not flying or tilt_deg < cfg.tilt_max_deg:
                 self.tilt_tripped = False
-        # -- battery: drained while armed; its reaction flies in the air, said as PX4 says it
-        texts, action = self.battery.update(t_s, c.armed)
+
+    def _battery_step(self, t_s: float) -> None:
+        """Drained while armed; its reaction flies in the air, said as PX4 says it."""
+        c = self.commander
+        texts, action = self._battery.update(t_s, c.armed)
         for severity, text in texts:
             c.say(severity, text)
         if action is not None:

@@ -21,9 +21,13 @@ One control period of a vehicle, in order (`Autopilot.step`):
    speed on the ground, where the law's memory is held at rest), and the diagnostics
    (`fill_control`: the `l1quad.telemetry.CONTROL_FIELDS` sample).
 
-Arrays (float64, Z-up): `Y` (n, 12) measurement (position m, velocity m/s, Euler angles rad, their rates rad/s),
-`R` (n, 10) reference (p_d m, v_d m/s, a_d m/s^2, psi_d rad), `W` (n, 4) rotor speeds (rad/s), `D` (n, ND)
-diagnostics, `out` (n, 4) the normalised commands in [0, 1]; indices of `autopilot.control`.
+Steps 2-5 of the vehicles of a batch in a steady flight sharing a reference are taken together, as array
+operations and one compiled kernel (`autopilot.steady`, the same bits); the others', one vehicle at a time.
+
+Arrays (float64, Z-up; `autopilot.control`'s letters in brackets): `estimate` (n, 12) what each vehicle flies on
+(position m, velocity m/s, Euler angles rad, their rates rad/s), copied into the law's input `law_input` [Y] at
+its step; `reference` [R] (n, 10) (p_d m, v_d m/s, a_d m/s^2, psi_d rad); `gains` [G] and `law_state` [C] (the
+law's memory); `rotor_radps` [W] (n, 4); `diagnostics` [D] (n, ND); `out` (n, 4) the normalised commands in [0, 1].
 """
 from __future__ import annotations
 
@@ -35,6 +39,7 @@ from numba import njit
 from l1quad import frames, geo
 from . import control as ctl
 from .commander import Commander, SharedReferences
+from .steady import FastPath
 from .deadreckon import DeadReckoning
 from .delay import LoopDelayEstimator
 from .failsafe import FailsafeConfig, Failsafes
@@ -146,15 +151,21 @@ class VehicleState:
         self.failsafes = Failsafes(self.commander, failsafe_cfg)
         self.dead = DeadReckoning(gravity_mps2)  # seeded from the estimate when it is needed
         self.law_armed = False      # the commander's arming state at the last step (a change resets the law)
-        self.steps = 0
         self.saturated_steps = 0
         self.dead_reckoned_steps = 0
         self.bad_state = 0          # ODOMETRY refused (non-finite values, zero quaternion)
 
 
+def _letter(name: str) -> property:
+    return property(lambda self: getattr(self, name), doc=f"`{name}` by `autopilot.control`'s letter")
+
+
 class Autopilot:
     """n vehicles flying one configuration (module docstring). For one vehicle (the process), `commander`,
     `failsafes` and the counters' properties refer to vehicle 0."""
+
+    G, C, Y, R = _letter("gains"), _letter("law_state"), _letter("law_input"), _letter("reference")
+    W, D, E = _letter("rotor_radps"), _letter("diagnostics"), _letter("estimate")
 
     def __init__(self, params: ControllerParams, n: int = 1, home=geo.DEFAULT_HOME,
                  failsafe_cfg: FailsafeConfig | None = None):
@@ -163,13 +174,14 @@ class Autopilot:
         cfg = failsafe_cfg if failsafe_cfg is not None else FailsafeConfig()
         shared = SharedReferences()  # timed references of vehicles that start alike are built and sampled once
         self.vehicles = [VehicleState(home, params.vehicle.gravity_mps2, cfg, shared, params.ts_s) for _ in range(n)]
-        self.C = ctl.new_state(n)
-        self.Y = np.zeros((n, 12))
-        self.R = np.zeros((n, 10))
-        self.W = np.zeros((n, 4))
-        self.D = np.zeros((n, ctl.ND))
+        self.fast = FastPath(self.vehicles, shared)
+        self.law_state = ctl.new_state(n)
+        self.law_input = np.zeros((n, 12))
+        self.reference = np.zeros((n, 10))
+        self.rotor_radps = np.zeros((n, 4))
+        self.diagnostics = np.zeros((n, ctl.ND))
         self.out = np.zeros((n, 4))
-        self.E = np.zeros((n, 12))       # the estimate each vehicle flies on (the Y of its next step)
+        self.estimate = np.zeros((n, 12))  # what each vehicle flies on (the law_input of its next step)
         self.E_time_us = np.zeros(n, dtype=np.int64)  # vehicle time of the estimate
         self.odo_time_us = np.zeros(n, dtype=np.int64)  # vehicle time of the last ODOMETRY (the estimate's age)
         self.has_estimate = np.zeros(n, dtype=np.bool_)  # an estimate to fly on (after the first valid ODOMETRY)
@@ -180,6 +192,7 @@ class Autopilot:
         self._times = np.zeros(n, dtype=np.int64)
         self._scratch = np.zeros((n, 9))
         self._armed = np.zeros(n, dtype=np.bool_)
+        self._delay_periods = np.zeros(n)  # each vehicle's loop delay (`timesync`), for the robust law
         self._set_frac = np.full(n, -1.0)  # rotor speeds the ground phase sets (fraction of omega_max; < 0: the law's)
         self._sat = np.zeros(n, dtype=np.bool_)
         self._law_scratch = (np.zeros((n, ctl.NC)), np.zeros((n, 12)), np.zeros((n, 10)), np.zeros((n, 4)),
@@ -191,7 +204,7 @@ class Autopilot:
         """Take new parameters; they act from the next step. Changing the control law resets its memory."""
         old = getattr(self, "params", None)
         self.params = params
-        self.G = gain_vector(params)
+        self.gains = gain_vector(params)
         self.omega_max = params.vehicle.omega_max_radps
         v = params.vehicle
         self.thrust_max_n = 4.0 * v.lift_coeff * v.omega_max_radps ** 2
@@ -201,13 +214,13 @@ class Autopilot:
         # the robust profile compensates the loop delay the link measures (TIMESYNC), unless it is configured
         self.measures_delay = params.profile == "robust" and params.robust.delay_periods < 0
         if old is not None and old.controller != params.controller:
-            self.C[:] = 0.0
+            self.law_state[:] = 0.0
 
     def warm_up(self) -> None:
         """Run the compiled kernels once on scratch arrays, so that loading numba's cache (0.3-0.9 s) happens before
         the simulator is connected rather than inside its lockstep watchdog."""
-        ctl.step(self.G, self.C[:1].copy(), self.Y[:1].copy(), self.R[:1].copy(), self.W[:1].copy(),
-                 self.D[:1].copy())
+        ctl.step(self.gains, self.law_state[:1].copy(), self.law_input[:1].copy(), self.reference[:1].copy(),
+                 self.rotor_radps[:1].copy(), self.diagnostics[:1].copy())
         odo = np.zeros((1, 13))
         odo[0, 3] = 1.0
         frames.odometry_to_zup(odo, np.zeros((1, 12)), np.zeros(1, dtype=np.int64))
@@ -231,7 +244,7 @@ class Autopilot:
         """Vehicle 0's latest estimate (pos, vel, eta, eta_dot), Z-up, or None before the first ODOMETRY."""
         if not self.has_estimate[0]:
             return None
-        e = self.E[0].tolist()
+        e = self.estimate[0].tolist()
         return tuple(e[0:3]), tuple(e[3:6]), tuple(e[6:9]), tuple(e[9:12])
 
     # ---- inputs
@@ -244,7 +257,7 @@ class Autopilot:
         times = self._times[:m]
         times[:] = time_usec
         frames.odometry_to_zup(odo, out, status)
-        if not _accept(idx, times, out, status, self.E, self.E_time_us, self.odo_time_us, self.has_estimate,
+        if not _accept(idx, times, out, status, self.estimate, self.E_time_us, self.odo_time_us, self.has_estimate,
                        self.position_valid):
             return
         for j in np.flatnonzero(status).tolist():  # the rows the kernel left: invalid, or without a position
@@ -257,12 +270,12 @@ class Autopilot:
                 continue
             y = out[j].tolist()
             meas = self._dead(i).without_position((None, tuple(y[3:6]), tuple(y[6:9]), tuple(y[9:12])), t)
-            self.E[i] = (*meas[0], *meas[1], *meas[2], *meas[3])
+            self.estimate[i] = (*meas[0], *meas[1], *meas[2], *meas[3])
             self.E_time_us[i] = self.odo_time_us[i] = t
 
     def _dead(self, i: int) -> DeadReckoning:
         """Vehicle i's dead reckoning, seeded with its estimate (the last measurement carried forward)."""
-        e = self.E[i].tolist()
+        e = self.estimate[i].tolist()
         dead = self.vehicles[i].dead
         dead.fix((tuple(e[0:3]), tuple(e[3:6]), tuple(e[6:9]), tuple(e[9:12])), int(self.E_time_us[i]))
         return dead
@@ -270,13 +283,15 @@ class Autopilot:
     def observe(self, time_usec: int, i: int = 0) -> None:
         """Vehicle i's state to its commander without a control step (the start gate holds the loop)."""
         if self.has_estimate[i]:
-            e = self.E[i].tolist()
+            e = self.estimate[i].tolist()
             self.vehicles[i].commander.update(time_usec * 1e-6, tuple(e[0:3]), tuple(e[3:6]))
 
     def timesync(self, tc1: int, ts1: int, now_us: int, i: int = 0) -> None:
         """A TIMESYNC answer (tc1 the simulator's time, ts1 our request's) handled at vehicle time now_us: a round
         trip of vehicle i's loop delay (`autopilot.delay`)."""
-        self.vehicles[i].delay.on_timesync(tc1, ts1, now_us)
+        delay = self.vehicles[i].delay
+        delay.on_timesync(tc1, ts1, now_us)
+        self._delay_periods[i] = delay.periods or 0
 
     @staticmethod
     def timesync_request(time_usec: int) -> tuple[int, int]:
@@ -304,57 +319,89 @@ class Autopilot:
         m = len(idx)
         times = self._times[:m]
         times[:] = time_usec
-        if imu is not None:  # no ODOMETRY of this instant (vehicle 0): the strapdown propagation of the estimate
-            for j, i in enumerate(idx.tolist()):
-                t = int(times[j])
-                if self.E_time_us[i] != t:
-                    e = self._dead(i).from_imu(imu[0], imu[1], t)
-                    self.E[i] = (*e[0], *e[1], *e[2], *e[3])
-                    self.vehicles[i].dead_reckoned_steps += 1
-                    self.E_time_us[i] = t  # the estimate is of this instant now; the ODOMETRY's age keeps growing
+        if imu is not None:
+            self._strapdown(idx, times, imu)
         scratch = self._scratch[:m]
-        _gather(idx, times, self.E, self.odo_time_us, self.Y, scratch)
-        vals = scratch.tolist()
-        valid = self.position_valid[idx].tolist()
-        armed = self._armed[:m]
-        set_frac = self._set_frac[:m]
-        R, C, E, D = self.R, self.C, self.E, self.D
-        for j, i in enumerate(idx.tolist()):
-            v = self.vehicles[i]
-            x, y, z, vx, vy, vz, age, tilt, t_us = vals[j]
-            pos = (x, y, z)
-            t = t_us * 1e-6
-            c = v.commander
-            c.update(t, pos, (vx, vy, vz))
-            v.failsafes.update(t, state_age_s=age, position_valid=valid[j], gcs_silence_s=gcs_silence_s,
-                               pos=pos, tilt_deg=tilt)
-            if c.armed and not v.law_armed:
-                C[i] = 0.0  # a fresh start of the law's memory (integrals, predictors) on arming
+        _gather(idx, times, self.estimate, self.odo_time_us, self.law_input, scratch)
+        armed, set_frac = self._armed[:m], self._set_frac[:m]
+        steady, from_reference = self.fast.step(idx, times, scratch, self.position_valid, gcs_silence_s,
+                                                self.reference)
+        if len(steady):
+            armed[steady], set_frac[steady] = True, -1.0
             if self.measures_delay:
-                C[i, ctl.C_DELAY] = v.delay.periods or 0
-            ref = c.sample(t, pos)
-            rates_xy = math.hypot(E[i, 9], E[i, 10])
-            thrust = float(D[i, ctl.D_UWRENCH]) / self.thrust_max_n
-            (p, vd, a, yaw), frac = c.ground.step(c, t, pos, (vx, vy, vz), rates_xy, thrust, self.hover_frac, ref)
-            set_frac[j] = -1.0 if frac is None else frac
-            v.law_armed = armed[j] = c.armed
-            R[i] = (*p, *vd, *a, yaw)
-            v.steps += 1
-        if m == self.n:
-            ctl.step(self.G, C, self.Y, R, self.W, self.D)
-        else:  # the law on the rows that step, gathered and scattered back
-            Cs, Ys, Rs, Ws, Ds = (a[:m] for a in self._law_scratch)
-            _take(idx, C, Cs)
-            _take(idx, self.Y, Ys)
-            _take(idx, R, Rs)
-            ctl.step(self.G, Cs, Ys, Rs, Ws, Ds)
-            _put(idx, Cs, C)
-            _put(idx, Ws, self.W)
-            _put(idx, Ds, self.D)
-        if _commands(idx, self.W, self.D, self.C, armed, set_frac, self.omega_max, self.out, self._sat):
+                self.law_state[idx[steady], ctl.C_DELAY] = self._delay_periods[idx[steady]]
+        if len(steady) < m:
+            self._step_vehicles(idx, scratch, steady, from_reference, gcs_silence_s)
+        self._law(idx)
+        if _commands(idx, self.rotor_radps, self.diagnostics, self.law_state, armed, set_frac, self.omega_max,
+                     self.out, self._sat):
             for i in idx[self._sat[:m]].tolist():
                 self.vehicles[i].saturated_steps += 1
         return self.out
+
+    def _strapdown(self, idx, times, imu) -> None:
+        """No ODOMETRY of this instant (vehicle 0): the strapdown propagation of the estimate from the IMU."""
+        for j, i in enumerate(idx.tolist()):
+            t = int(times[j])
+            if self.E_time_us[i] != t:
+                e = self._dead(i).from_imu(imu[0], imu[1], t)
+                self.estimate[i] = (*e[0], *e[1], *e[2], *e[3])
+                self.vehicles[i].dead_reckoned_steps += 1
+                self.E_time_us[i] = t  # the estimate is of this instant now; the ODOMETRY's age keeps growing
+
+    def _step_vehicles(self, idx, scratch, steady, from_reference, gcs_silence_s) -> None:
+        """Steps 2-5 of the rows the fast path did not step, one vehicle at a time: `from_reference` had their
+        commander and failsafes updated there; each vehicle left steady joins the fast path for its next step."""
+        m = len(idx)
+        todo = np.ones(m, dtype=np.bool_)
+        todo[steady] = False
+        updated = np.zeros(m, dtype=np.bool_)
+        updated[from_reference] = True
+        vals = scratch.tolist()
+        valid = self.position_valid[idx].tolist()
+        for j in np.flatnonzero(todo).tolist():
+            i = int(idx[j])
+            x, y, z, vx, vy, vz, age, tilt, t_us = vals[j]
+            pos, vel, t = (x, y, z), (vx, vy, vz), t_us * 1e-6
+            v = self.vehicles[i]
+            if not updated[j]:
+                v.commander.update(t, pos, vel)
+                v.failsafes.update(t, state_age_s=age, position_valid=valid[j], gcs_silence_s=gcs_silence_s,
+                                   pos=pos, tilt_deg=tilt)
+            self._vehicle_reference(j, i, t, pos, vel)
+            self.fast.admit(i)
+
+    def _vehicle_reference(self, j: int, i: int, t: float, pos, vel) -> None:
+        """Steps 4-5 of vehicle i (row j): arming, the reference of its commander's mode through its ground phase."""
+        v = self.vehicles[i]
+        c = v.commander
+        law_state, e = self.law_state, self.estimate
+        if c.armed and not v.law_armed:
+            law_state[i] = 0.0  # a fresh start of the law's memory (integrals, predictors) on arming
+        if self.measures_delay:
+            law_state[i, ctl.C_DELAY] = v.delay.periods or 0
+        ref = c.sample(t, pos)
+        rates_xy = math.hypot(e[i, 9], e[i, 10])
+        thrust = float(self.diagnostics[i, ctl.D_UWRENCH]) / self.thrust_max_n
+        (p, vd, a, yaw), frac = c.ground.step(c, t, pos, vel, rates_xy, thrust, self.hover_frac, ref)
+        self._set_frac[j] = -1.0 if frac is None else frac
+        v.law_armed = self._armed[j] = c.armed
+        self.reference[i] = (*p, *vd, *a, yaw)
+
+    def _law(self, idx) -> None:
+        """Step 6: the law over the rows that step (all: in place; some: gathered and scattered back)."""
+        m = len(idx)
+        if m == self.n:
+            ctl.step(self.gains, self.law_state, self.law_input, self.reference, self.rotor_radps, self.diagnostics)
+            return
+        state, meas, ref, rotors, diag = (a[:m] for a in self._law_scratch)
+        _take(idx, self.law_state, state)
+        _take(idx, self.law_input, meas)
+        _take(idx, self.reference, ref)
+        ctl.step(self.gains, state, meas, ref, rotors, diag)
+        _put(idx, state, self.law_state)
+        _put(idx, rotors, self.rotor_radps)
+        _put(idx, diag, self.diagnostics)
 
     # ---- outputs
     def fill_control(self, buf: np.ndarray, time_usec: int, i: int = 0) -> None:
@@ -364,8 +411,8 @@ class Autopilot:
     def fill_log_row(self, out: np.ndarray, time_usec: int, i: int = 0) -> None:
         """Write vehicle i's flight-log row of its last step (`l1quad.ulog.ROW_FIELDS`: the CONTROL_FIELDS sample,
         the estimate, the position's validity) into out, in one kernel call (`autopilot.flightlog`, every step)."""
-        _log_row(i, time_usec, self.R, self.D, self.W, self.E, self.position_valid, self.vehicles[i].law_armed,
-                 self.controller_code, out)
+        _log_row(i, time_usec, self.reference, self.diagnostics, self.rotor_radps, self.estimate,
+                 self.position_valid, self.vehicles[i].law_armed, self.controller_code, out)
 
     def fill_control_rows(self, out: np.ndarray, rows, times_us) -> None:
         """The `l1quad.telemetry.CONTROL_FIELDS` samples of the last steps of `rows`, at `times_us`, into out."""
@@ -375,4 +422,5 @@ class Autopilot:
         armed = self._armed[:len(idx)]
         for j, i in enumerate(idx.tolist()):
             armed[j] = self.vehicles[i].law_armed
-        _control_samples(idx, times, self.R, self.D, self.W, armed, self.controller_code, out)
+        _control_samples(idx, times, self.reference, self.diagnostics, self.rotor_radps, armed, self.controller_code,
+                         out)

@@ -140,7 +140,7 @@ def throttle_percent(core) -> int:
     (4 rotors at omega_max: 4 b omega_max^2), 0..100."""
     v = core.params.vehicle
     full = 4.0 * v.lift_coeff * v.omega_max_radps ** 2
-    u1 = float(core.D[0, ctl.D_UWRENCH])
+    u1 = float(core.diagnostics[0, ctl.D_UWRENCH])
     if not (full > 0 and math.isfinite(u1)):
         return 0
     return int(round(min(100.0, max(0.0, 100.0 * u1 / full))))

@@ -145,6 +145,7 @@ class MissionTrajectory(DetourLegs):
                 self.pos = self._position(first, self.pos)
         self._seg = None
         self._last_t, self._last = None, None
+        self._before = (None, 0, 0)  # (t, reached, actions) before the sample of time t
         self._next()
 
     # ---- geometry
@@ -400,10 +401,20 @@ class MissionTrajectory(DetourLegs):
         trajectory remembers its last sample (a shared one is asked once per vehicle at the same t)."""
         if self.timed and t_s == self._last_t:
             return self._last
+        self._before = (t_s, len(self.reached), len(self.actions))
         out = self._sample(t_s, vehicle_pos)
         if self.timed:
             self._last_t, self._last = t_s, out
         return out
+
+    def reached_before(self, t_s: float) -> int:
+        """How many of `reached` the samples before time t_s made: a shared trajectory already sampled at t_s by
+        another vehicle's step shows each vehicle its events of a sample at its next step, as an own one does."""
+        return self._before[1] if self._before[0] == t_s else len(self.reached)
+
+    def actions_before(self, t_s: float) -> int:
+        """How many of `actions` the samples before time t_s made (`reached_before`)."""
+        return self._before[2] if self._before[0] == t_s else len(self.actions)
 
     def _sample(self, t_s: float, vehicle_pos):
         while True:

@@ -1,0 +1,224 @@
+"""The autopilot step's fast path: the vehicles of a batch in a steady flight, stepped together.
+
+A vehicle is steady when its step would change nothing of its commander, failsafes, payload and ground phase but
+the measurement they keep, the battery's charge and the reference: armed and flying (ground phase FLIGHT, the land
+detector idle) a timed reference shared with others (`autopilot.commander.SharedReferences`, which never looks at
+the vehicle), no failsafe active or near its trigger, no pending mission event, an idle payload. The vehicles that
+fly one shared reference in one mode with one configuration form a group: the group's reference is sampled once
+and its checks made once (`FastPath.groups`), the per-vehicle ones (the estimate's age and position, the tilt, the
+battery's drain) in one compiled kernel over the batch (`_steady_rows`, the per-vehicle code's floating-point
+operations, so the same bits), and nothing of it is a Python loop over vehicles.
+
+What such a step would have written into the vehicle's objects (its commander's `t`, `pos`, `vel`, `last_ref`,
+`last_yaw`, the gimbal's time, the battery's charge) is held here and written back (`sync`) as soon as anything
+asks for it: a read of those attributes, a command of the commander, a failsafe's or a mission's event, or the
+step that finds the vehicle no longer steady, which then steps it on the per-vehicle path
+(`autopilot.flight.Autopilot`). A vehicle is admitted after a per-vehicle step that leaves it steady.
+
+Only batches (n > 1) take the fast path: the process's vehicle is watched by a ground station that may change
+its configuration between steps (parameters), which the checks here do not see.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from l1quad.mission import FENCE
+from .groundphase import DESCENT_MPS, FLIGHT
+
+# the vehicle's limits the kernel checks: state timeout s, tilt limit deg (inf: not watched), battery drain s,
+# the charge's floor, the lowest charge without a warning
+L_STATE_TO, L_TILT, L_DRAIN, L_FLOOR, L_WARN = range(5)
+# the commander's measurement held for it: t s, position m, velocity m/s
+H_T, H_POS, H_VEL = 0, 1, 4
+
+
+@njit(cache=True)
+def _steady_rows(rows, fast, scratch, valid, limits, held, charge, charge_t, keep):
+    """keep[j]: vehicle rows[j] is on the fast path and stays steady in this step (scratch[j] = pos, vel, ODOMETRY
+    age s, tilt deg, time us: `flight._gather`); for those its commander's measurement and its battery's charge
+    are stepped as `Commander.update` and `Battery.update` step them. Returns how many were kept."""
+    kept = 0
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        keep[j] = False
+        if not fast[i]:
+            continue
+        t = scratch[j, 8] * 1e-6
+        lim = limits[i]
+        if scratch[j, 6] > lim[L_STATE_TO] or not valid[i]:  # the estimate lost: the failsafe acts
+            continue
+        tilt = scratch[j, 7]
+        if math.isfinite(tilt) and tilt > lim[L_TILT]:  # the tilt detector starts counting
+            continue
+        c = charge[i] - (t - charge_t[i]) / lim[L_DRAIN]
+        c = max(c, lim[L_FLOOR])
+        if c < lim[L_WARN]:  # a battery warning to say
+            continue
+        charge[i], charge_t[i] = c, t
+        held[i, H_T] = t
+        for k in range(6):
+            held[i, H_POS + k] = scratch[j, k]
+        keep[j] = True
+        kept += 1
+    return kept
+
+
+class _Group:
+    """Vehicles flying one shared reference in one mode with one configuration: what their steps share."""
+
+    def __init__(self, c, fs_cfg, bat_cfg):
+        self.ref, self.trajectory, self.mode = c.ref, c.trajectory, c.mode
+        self.reached, self.actions = c._reached_seen, c._actions_seen
+        self.dl_action, self.dl_timeout_s = fs_cfg.dl_action, fs_cfg.dl_timeout_s
+        self.last_ref, self.last_yaw = c._v_last_ref, c._v_last_yaw  # the reference's last sample, of every member
+        self.row = np.zeros(10)
+
+    def still(self, t_s: float, gcs_silence_s) -> bool:
+        """The group's own checks before its step: no mission event to take, no data link lost."""
+        tr = self.trajectory
+        if tr is not None and (tr.reached_before(t_s) != self.reached or tr.actions_before(t_s) != self.actions
+                               or (self.mode == "takeoff" and tr.finished)):
+            return False
+        return gcs_silence_s is None or not self.dl_action or gcs_silence_s <= self.dl_timeout_s
+
+    def sample(self, t_s: float):
+        """The reference at t_s, or None when the ground phase would not just fly it (a landing's end, a descent:
+        the land detector watches)."""
+        out = self.ref.sample(t_s, None)
+        tr = self.trajectory
+        if (tr is not None and tr.landed) or out[1][2] < -DESCENT_MPS:
+            return None
+        p, v, a, yaw = out
+        self.row[:] = (*p, *v, *a, yaw)
+        self.last_ref, self.last_yaw = p, yaw
+        return self.row
+
+
+def _commander_steady(c, shared) -> bool:
+    tr = c.trajectory
+    return (c.armed and not c.landed and shared.holds(c.ref) and c.armings == c.ground.armings
+            and (tr is None or not tr.landed))
+
+
+def _ground_steady(g) -> bool:
+    d = g.detector
+    return (g.state == FLIGHT and g.rotor_frac is None and g.push is None and not d.contact.state
+            and not d.maybe.state and not d.landed.state and d.contact.since is None)
+
+
+def _failsafes_steady(fs) -> bool:
+    bat = fs._battery
+    return (fs.estimate_lost_at is None and not fs.dl_lost and not fs.in_breach and fs.tilt_since is None
+            and not fs.tilt_tripped and fs._fence_items is fs.commander.plans.get(FENCE, ())
+            and not (fs.cfg.gf_action and fs.fence.shapes) and bat._t is not None and bat.warning == 0)
+
+
+def _payload_steady(p) -> bool:
+    g, cam = p.gimbal, p.camera
+    return (g.mode not in ("roi", "home") and not g.yaw_lock and g.pitch == g.target[0] and g.yaw == g.target[1]
+            and cam.distance_m <= 0 and not cam.interval_running)
+
+
+class FastPath:
+    """The fast path's state over a batch of n vehicles (module docstring)."""
+
+    def __init__(self, vehicles, shared):
+        n = len(vehicles)
+        self.vehicles = vehicles
+        self.shared = shared
+        self.on = n > 1
+        self.fast = np.zeros(n, dtype=np.bool_)
+        self.group_of = np.full(n, -1, dtype=np.int64)
+        self.groups: list[_Group] = []
+        self._keys: dict = {}
+        self.limits = np.zeros((n, 5))
+        self.held = np.zeros((n, 7))
+        self.charge = np.zeros(n)
+        self.charge_t = np.zeros(n)
+        self.keep = np.zeros(n, dtype=np.bool_)
+        self._syncs = [self._syncer(i) for i in range(n)]
+
+    def _syncer(self, i: int):
+        return lambda: self.sync(i)
+
+    def admit(self, i: int) -> None:
+        """After vehicle i's per-vehicle step: on the fast path from the next step when it is steady."""
+        v = self.vehicles[i]
+        c, fs = v.commander, v.failsafes
+        if not (self.on and _commander_steady(c, self.shared) and _ground_steady(c.ground)
+                and _failsafes_steady(fs) and _payload_steady(c.payload)):
+            return
+        bat = fs._battery
+        key = (id(c.ref), c.mode, c._reached_seen, c._actions_seen, fs.cfg, bat.cfg)
+        g = self._keys.get(key)
+        if g is None:
+            g = self._keys[key] = len(self.groups)
+            self.groups.append(_Group(c, fs.cfg, bat.cfg))
+        group = self.groups[g]
+        group.last_ref, group.last_yaw = c._v_last_ref, c._v_last_yaw
+        cfg, bc = fs.cfg, bat.cfg
+        self.limits[i] = (cfg.state_timeout_s, cfg.tilt_max_deg if cfg.tilt_action else math.inf, bc.drain_s,
+                          bc.min_pct / 100.0, max(bc.low_thr, bc.crit_thr, bc.emergen_thr))
+        self.held[i] = (c._v_t, *c._v_pos, *c._v_vel)
+        self.charge[i], self.charge_t[i] = bat.charge, bat._t
+        self.group_of[i] = g
+        self.fast[i] = True
+        c._lazy = self._syncs[i]
+
+    def sync(self, i: int) -> None:
+        """Vehicle i off the fast path: what its steps there wrote, written into its objects."""
+        v = self.vehicles[i]
+        c = v.commander
+        c._lazy = None
+        self.fast[i] = False
+        h = self.held[i].tolist()
+        c._v_t, c._v_pos, c._v_vel = h[H_T], tuple(h[H_POS:H_POS + 3]), tuple(h[H_VEL:H_VEL + 3])
+        g = self.groups[int(self.group_of[i])]
+        c._v_last_ref, c._v_last_yaw = g.last_ref, g.last_yaw
+        c.payload.gimbal.t = h[H_T]
+        bat = v.failsafes._battery
+        bat.charge, bat._t = float(self.charge[i]), float(self.charge_t[i])
+
+    def step(self, idx, times, scratch, valid, gcs_silence_s, R):
+        """The fast path of one step over the rows idx (`Autopilot.step`): returns (rows stepped here, rows to step
+        on the per-vehicle path from the reference on (their update done here)); the others' of idx left, their
+        vehicles off the fast path."""
+        if len(idx) < len(self.fast) and self.fast.any():  # the fast vehicles that do not step now leave
+            away = self.fast.copy()
+            away[idx] = False
+            self._sync_rows(np.flatnonzero(away))
+        fast_rows = np.flatnonzero(self.fast[idx])
+        if len(fast_rows) == 0:
+            return fast_rows, fast_rows
+        if times.min() != times.max():  # one reference sample per group needs one time
+            self._sync_rows(idx[fast_rows])
+            return fast_rows[:0], fast_rows[:0]
+        t_s = float(times[0]) * 1e-6
+        gid = self.group_of[idx[fast_rows]]
+        for g in np.unique(gid).tolist():
+            if not self.groups[g].still(t_s, gcs_silence_s):
+                self._sync_rows(idx[fast_rows[gid == g]])
+        keep = self.keep[:len(idx)]
+        _steady_rows(idx, self.fast, scratch, valid, self.limits, self.held, self.charge, self.charge_t, keep)
+        self._sync_rows(idx[fast_rows[~keep[fast_rows]]])
+        kept = np.flatnonzero(keep)
+        gid = self.group_of[idx[kept]]
+        stepped, reference = [], []
+        for g in np.unique(gid).tolist():
+            js = kept[gid == g]
+            row = self.groups[g].sample(t_s)
+            if row is None:  # the ground phase has work: the rest of the step per vehicle
+                self._sync_rows(idx[js])
+                reference.append(js)
+            else:
+                R[idx[js]] = row
+                stepped.append(js)
+        return (np.concatenate(stepped) if stepped else kept[:0]), (np.concatenate(reference) if reference
+                                                                   else kept[:0])
+
+    def _sync_rows(self, rows) -> None:
+        for i in rows.tolist():
+            self.sync(i)
