@@ -30,7 +30,7 @@ from .guidance import GuidanceConfig, GuidedReference
 from .payload import Payload
 from .profiles import Hold, Line
 from .navigation import DEFAULT_SPEED_MPS, NavConfig
-from .trajectory import POSITIONED, MissionTrajectory, item_position
+from .trajectory import POSITIONED, MissionTrajectory, SharedReferences, item_position
 
 # PX4 main modes and AUTO sub modes
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD = 1, 2, 3, 4, 5, 6
@@ -68,29 +68,6 @@ def scaled_guidance(cfg: GuidanceConfig, obstacles) -> GuidanceConfig:
     if s == 1.0:
         return cfg
     return dataclasses.replace(cfg, c_r_m2ps=cfg.c_r_m2ps * s, l_r_m2=cfg.l_r_m2 * s * s)
-
-
-class SharedReferences:
-    """Timed mission references shared by the commanders of one batch (`autopilot.flight.Autopilot`). A timed mission
-    never looks at the vehicle (`autopilot.trajectory`, `autopilot.guidance` on its own guide point), so commanders
-    that start the same plan at the same instant from the same point fly the very same reference: it is built
-    once, and sampled once per step (the references remember their last sample)."""
-
-    def __init__(self):
-        self._refs: dict = {}
-        self._held: set = set()  # id of every reference held (they live as long as this object)
-
-    def get(self, key, build):
-        """The (trajectory, reference) of `key`, made by `build()` the first time."""
-        ref = self._refs.get(key)
-        if ref is None:
-            ref = self._refs[key] = build()
-            self._held.add(id(ref[1]))
-        return ref
-
-    def holds(self, reference) -> bool:
-        """True when `reference` is one of the shared ones (it never looks at the vehicle)."""
-        return id(reference) in self._held
 
 
 class _VehicleGated:
@@ -203,14 +180,17 @@ class Commander:
         """New measurement (Z-up) at vehicle time t_s: mission events, the payload (landing: `self.ground`)."""
         self.t, self.pos, self.vel, self.tilt_deg = t_s, tuple(pos), tuple(vel), tilt_deg
         tr = self.trajectory
-        actions = tr.actions_before(t_s) if tr is not None else 0
+        # the events of a shared trajectory's sample reach each vehicle at its next step, whichever vehicle's step
+        # sampled it first (`MissionTrajectory.reached_before`), as an own trajectory's do
+        own = self.shared is None
+        actions = 0 if tr is None else len(tr.actions) if own else tr.actions_before(t_s)
         if actions > self._actions_seen:
             new = tr.actions[self._actions_seen:actions]
             self._actions_seen = actions
             for it in new:
                 self._mission_action(it)
         if self.armed and tr is not None:
-            reached = tr.reached_before(t_s)  # a shared trajectory's list is read, never cleared
+            reached = len(tr.reached) if own else tr.reached_before(t_s)  # (a shared list: read, never cleared)
             if reached > self._reached_seen:
                 self.reached_events.extend(tr.reached[self._reached_seen:reached])
                 self._reached_seen = reached

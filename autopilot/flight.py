@@ -38,7 +38,8 @@ from numba import njit
 
 from l1quad import frames, geo
 from . import control as ctl
-from .commander import Commander, SharedReferences
+from .commander import Commander
+from .trajectory import SharedReferences
 from .steady import FastPath
 from .deadreckon import DeadReckoning
 from .delay import LoopDelayEstimator

@@ -15,7 +15,7 @@ Where the gradients are evaluated (`GuidanceConfig.gradient_at`, open in the pap
   Over a step the last measured position is held (the target moves, Simpson's rule, exact for the held
   position); a_d is the same Jacobian form along the vehicle's motion, its velocity the backward difference of
   the measured positions. The reference then depends on the vehicle: it needs the position at every sample, and
-  a batch of vehicles gives each its own (`autopilot.commander.SharedReferences` shares only the guide reading).
+  a batch of vehicles gives each its own (`autopilot.trajectory.SharedReferences` shares only the guide reading).
 
 Other decisions: the target is the moving reference point; obstacles are vertical cylinders (fence exclusion
 circles), so e_o is horizontal.

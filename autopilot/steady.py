@@ -2,7 +2,7 @@
 
 A vehicle is steady when its step would change nothing of its commander, failsafes, payload and ground phase but
 the measurement they keep, the battery's charge and the reference: armed and flying (ground phase FLIGHT, the land
-detector idle) a timed reference shared with others (`autopilot.commander.SharedReferences`, which never looks at
+detector idle) a timed reference shared with others (`autopilot.trajectory.SharedReferences`, which never looks at
 the vehicle), no failsafe active or near its trigger, no pending mission event, an idle payload. The vehicles that
 fly one shared reference in one mode with one configuration form a group: the group's reference is sampled once
 and its checks made once (`FastPath.groups`), the per-vehicle ones (the estimate's age and position, the tilt, the
@@ -64,6 +64,14 @@ def _steady_rows(rows, fast, scratch, valid, limits, held, charge, charge_t, kee
         keep[j] = True
         kept += 1
     return kept
+
+
+def _groups(gid) -> list:
+    """The distinct group numbers of gid (mostly one: every vehicle of a sweep's batch flies the same reference)."""
+    if len(gid) == 0:
+        return []
+    first = int(gid[0])
+    return [first] if (gid == first).all() else np.unique(gid).tolist()
 
 
 class _Group:
@@ -198,7 +206,7 @@ class FastPath:
             return fast_rows[:0], fast_rows[:0]
         t_s = float(times[0]) * 1e-6
         gid = self.group_of[idx[fast_rows]]
-        for g in np.unique(gid).tolist():
+        for g in _groups(gid):
             if not self.groups[g].still(t_s, gcs_silence_s):
                 self._sync_rows(idx[fast_rows[gid == g]])
         keep = self.keep[:len(idx)]
@@ -207,7 +215,7 @@ class FastPath:
         kept = np.flatnonzero(keep)
         gid = self.group_of[idx[kept]]
         stepped, reference = [], []
-        for g in np.unique(gid).tolist():
+        for g in _groups(gid):
             js = kept[gid == g]
             row = self.groups[g].sample(t_s)
             if row is None:  # the ground phase has work: the rest of the step per vehicle

@@ -66,6 +66,27 @@ NO_ROI_HEADING = frozenset({C.MAV_CMD_NAV_TAKEOFF, C.MAV_CMD_NAV_LAND})
 YAW_GATED = frozenset({C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_CONDITION_YAW})
 
 
+class SharedReferences:
+    """Timed mission references shared by the commanders of one batch (`autopilot.flight.Autopilot`). A timed mission
+    never looks at the vehicle (`autopilot.trajectory`, `autopilot.guidance` on its own guide point), so commanders
+    that start the same plan at the same instant from the same point fly the very same reference: it is built
+    once, and sampled once per step (the references remember their last sample)."""
+
+    def __init__(self):
+        self._refs: dict = {}
+        self._held: set = set()  # id of every reference held (they live as long as this object)
+
+    def get(self, key, build):
+        """The (trajectory, reference) of `key`, made by `build()` the first time."""
+        ref = self._refs.get(key)
+        if ref is None:
+            ref = self._refs[key] = build()
+            self._held.add(id(ref[1]))
+        return ref
+
+    def holds(self, reference) -> bool:
+        """True when `reference` is one of the shared ones (it never looks at the vehicle)."""
+        return id(reference) in self._held
 
 
 def heading_to(p, q):
