@@ -32,6 +32,27 @@ NO_ROI_HEADING = frozenset({C.MAV_CMD_NAV_TAKEOFF, C.MAV_CMD_NAV_LAND})
 YAW_GATED = frozenset({C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_CONDITION_YAW})
 
 
+class SharedReferences:
+    """Timed mission references shared by the commanders of one batch (`autopilot.flight.Autopilot`). A timed mission
+    never looks at the vehicle (`autopilot.trajectory`, `autopilot.guidance` on its own guide point), so commanders
+    that start the same plan at the same instant from the same point fly the very same reference: it is built
+    once, and sampled once per step (the references remember their last sample)."""
+
+    def __init__(self):
+        self._refs: dict = {}
+        self._held: set = set()  # id of every reference held (they live as long as this object)
+
+    def get(self, key, build):
+        """The (trajectory, reference) of `key`, made by `build()` the first time."""
+        ref = self._refs.get(key)
+        if ref is None:
+            ref = self._refs[key] = build()
+            self._held.add(id(ref[1]))
+        return ref
+
+    def holds(self, reference) -> bool:
+        """True when `reference` is one of the shared ones (it never looks at the vehicle)."""
+        return id(reference) in self._held
 
 
 def heading_to(p, q):
@@ -111,6 +132,7 @@ class MissionTrajectory(DetourLegs):
                 self.pos = self._position(first, self.pos)
         self._seg = None
         self._last_t, self._last = None, None
+        self._before = (None, 0, 0)  # (t, reached, actions) before the sample of time t
         self._next()
 
     # ---- geometry
@@ -366,10 +388,20 @@ class MissionTrajectory(DetourLegs):
         trajectory remembers its last sample (a shared one is asked once per vehicle at the same t)."""
         if self.timed and t_s == self._last_t:
             return self._last
+        self._before = (t_s, len(self.reached), len(self.actions))
         out = self._sample(t_s, vehicle_pos)
         if self.timed:
             self._last_t, self._last = t_s, out
         return out
+
+    def reached_before(self, t_s: float) -> int:
+        """How many of `reached` the samples before time t_s made: a shared trajectory already sampled at t_s by
+        another vehicle's step shows each vehicle its events of a sample at its next step, as an own one does."""
+        return self._before[1] if self._before[0] == t_s else len(self.reached)
+
+    def actions_before(self, t_s: float) -> int:
+        """How many of `actions` the samples before time t_s made (`reached_before`)."""
+        return self._before[2] if self._before[0] == t_s else len(self.actions)
 
     def _sample(self, t_s: float, vehicle_pos):
         while True:
