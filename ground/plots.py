@@ -125,31 +125,8 @@ def figures(runs: dict, out_dir: Path, scenario: str, obstacles=(), mass_kg=5.0,
 
     _trajectory(plt, runs, obstacles, name, same_ref, save_as)
 
-    def panels(title, fname, series, ylabels, smooth=False, refs=None, ref_label="reference", per_run=False,
-               min_span=None, fig_h=2.2):
-        """`series(t, k)` -> [(time, values)] per panel; `refs(t, k)` -> [(time, values) or None] per panel, the
-        reference drawn dashed on top: the first run's, or with `per_run` each run's own in its colour."""
-        fig, axes = plt.subplots(len(ylabels), 1, figsize=(9, max(3.4, fig_h * len(ylabels))), sharex=True)
-        axes = np.atleast_1d(axes)
-        for c, (t, k) in runs.items():
-            for ax, (ts, arr) in zip(axes, series(t, k)):
-                _trace(ax, ts, arr, COLORS.get(c), LABELS.get(c, c), smooth_n if smooth else 1)
-        for c, (t, k) in (runs.items() if per_run else list(runs.items())[:1]) if refs is not None else ():
-            style = dict(REF_STYLE, color=COLORS.get(c), lw=0.7, zorder=5) if per_run else dict(REF_STYLE, zorder=5)
-            for ax, ref in zip(axes, refs(t, k)):
-                if ref is not None:
-                    ax.plot(*ref, **style, label=f"{LABELS.get(c, c)} {ref_label}" if per_run else ref_label)
-        for ax, lab in zip(axes, ylabels):
-            ax.set_ylabel(lab)
-            ax.grid(alpha=0.3)
-            mark_events(ax)
-            if min_span is not None:
-                _min_span(ax, min_span)
-        # beside the panels, not on them: inside, it hid the curves' peaks wherever it was put
-        axes[0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
-        axes[0].set_title(f"{name}: {title}" + (f"  ({note})" if smooth else ""), fontsize=10)
-        axes[-1].set_xlabel("time (s)")
-        save_as(fig, fname)
+    def panels(*args, **kw):
+        _panels(plt, runs, (name, note, smooth_n, mark_events, save_as), *args, **kw)
 
     def ctl(k, col, n=3, suffixes=("x", "y", "z")):
         return [(_time(k), a) for a in _cols(k, CI, col, n, suffixes)]
@@ -180,14 +157,49 @@ def figures(runs: dict, out_dir: Path, scenario: str, obstacles=(), mass_kg=5.0,
            lambda t, k: ctl(k, "sigma_eta"), ["sigma_phi", "sigma_theta", "sigma_psi"], smooth=True)
     _disturbance(plt, runs, name, mass_kg, inertia, smooth_n, note, mark_events, save_as)
     if obstacles:
-        radius = min(r for _, r in obstacles)
-
-        def dist(t, k):
-            p = np.stack(_cols(t, TI, "pos_m"), axis=1)
-            return [(_time(t), np.min([np.linalg.norm(p - np.asarray(c), axis=1) for c, _ in obstacles], axis=0))]
-        panels("distance to the nearest obstacle centre", "obstacle_distance", dist, ["distance e_o (m)"],
-               refs=lambda t, k: [(_time(t)[[0, -1]], [radius, radius])], ref_label="obstacle radius", fig_h=3.4)
+        _obstacle_panel(panels, obstacles)
     return written
+
+
+def _panels(plt, runs, fig_ctx, title, fname, series, ylabels, smooth=False, refs=None, ref_label="reference",
+            per_run=False, min_span=None, fig_h=2.2) -> None:
+    """One figure of stacked panels over the runs; `fig_ctx` = (title prefix, smoothing note, moving-average
+    samples, event marker, saver). `series(t, k)` -> [(time, values)] per panel; `refs(t, k)` -> [(time, values)
+    or None] per panel, the reference drawn dashed on top: the first run's, or with `per_run` each run's own in
+    its colour."""
+    name, note, smooth_n, mark_events, save_as = fig_ctx
+    fig, axes = plt.subplots(len(ylabels), 1, figsize=(9, max(3.4, fig_h * len(ylabels))), sharex=True)
+    axes = np.atleast_1d(axes)
+    for c, (t, k) in runs.items():
+        for ax, (ts, arr) in zip(axes, series(t, k)):
+            _trace(ax, ts, arr, COLORS.get(c), LABELS.get(c, c), smooth_n if smooth else 1)
+    for c, (t, k) in (runs.items() if per_run else list(runs.items())[:1]) if refs is not None else ():
+        style = dict(REF_STYLE, color=COLORS.get(c), lw=0.7, zorder=5) if per_run else dict(REF_STYLE, zorder=5)
+        for ax, ref in zip(axes, refs(t, k)):
+            if ref is not None:
+                ax.plot(*ref, **style, label=f"{LABELS.get(c, c)} {ref_label}" if per_run else ref_label)
+    for ax, lab in zip(axes, ylabels):
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+        mark_events(ax)
+        if min_span is not None:
+            _min_span(ax, min_span)
+    # beside the panels, not on them: inside, it hid the curves' peaks wherever it was put
+    axes[0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    axes[0].set_title(f"{name}: {title}" + (f"  ({note})" if smooth else ""), fontsize=10)
+    axes[-1].set_xlabel("time (s)")
+    save_as(fig, fname)
+
+
+def _obstacle_panel(panels, obstacles) -> None:
+    """The distance to the nearest obstacle centre against the smallest radius."""
+    radius = min(r for _, r in obstacles)
+
+    def dist(t, k):
+        p = np.stack(_cols(t, TI, "pos_m"), axis=1)
+        return [(_time(t), np.min([np.linalg.norm(p - np.asarray(c), axis=1) for c, _ in obstacles], axis=0))]
+    panels("distance to the nearest obstacle centre", "obstacle_distance", dist, ["distance e_o (m)"],
+           refs=lambda t, k: [(_time(t)[[0, -1]], [radius, radius])], ref_label="obstacle radius", fig_h=3.4)
 
 
 def _trajectory(plt, runs, obstacles, name, same_ref, save) -> None:

@@ -22,10 +22,11 @@ import numpy as np
 from autopilot.params import CONTROLLERS
 from autopilot.reference import circle
 from l1quad.telemetry import CONTROL_INDEX, TRUTH_INDEX
-from . import inprocess, plots, plots_robustness, report_wind, robustness as rb, scenario as scen, sweep
+from . import inprocess, plots, plots_robustness, report_wind, robustness as rb, scenario as scen
 from .calibrate import rankings
 from .missions import guidance_config
 from .paper import METRICS, NAMES, TABLE3 as PAPER_TABLE3
+from .research import flights
 from .run import run_processes, score_run
 
 CALIBRATION_FILE = "calibration.json"    # written by `l1quad calibrate` next to the report
@@ -60,6 +61,8 @@ def build(out: Path, seeds: int = 10, sens_factors=(0.5, 0.75, 1.0, 1.25, 1.5), 
              "measured by this command (the calibration table by `l1quad calibrate`, read from its result file), "
              "none is typed in. Paper: Komiyama, Uchiyama, Masuda, *Drones* 2025, 9, 878.", ""]
     t0 = time.perf_counter()
+    lap = _laps(log, t0)
+    plan = flights.Plan(workers=2, log=log)
     # ---------------- scenario 1
     wind = scen.load("wind")
     log("scenario 1 (wind): default seed across the processes")
@@ -72,15 +75,20 @@ def build(out: Path, seeds: int = 10, sens_factors=(0.5, 0.75, 1.0, 1.25, 1.5), 
             row, runs[c] = _fly(wind, c)
         rows[c] = row
     figs = plots.figures(runs, fig_dir, "wind")
-    log(f"scenario 1: {seeds} seeds (sweep)")
-    seed_rows = _sweep_rows(wind, range(1, seeds + 1))
-    calm = _sweep_rows(scen.load("circle"), [wind.seed])
+    lap("scenario 1, the default seed")
+    log(f"scenario 1: {seeds} seeds, without the angular gusts, the sensitivity (one campaign)")
+    seed_asked = _ask_rows(plan, "wind", [], range(1, seeds + 1))
+    calm_asked = _ask_rows(plan, "circle", [], [wind.seed])
+    angular = wind.sim.wind.angular_gusts
+    off_asked = _ask_rows(plan, "wind", ["wind.angular=false"], range(1, seeds + 1)) if angular else None
+    sens_asked = _ask_sensitivity(plan, wind, sens_factors, seeds)
+    plan.fly()
+    seed_rows, calm = _rows(plan, seed_asked), _rows(plan, calm_asked)
     lines += _wind_section(wind, rows, seed_rows, processes)
-    if wind.sim.wind.angular_gusts:
-        log("scenario 1: without the angular gusts")
-        lines += _without_angular(wind, seed_rows)
-    log("scenario 1: sensitivity to the disturbance level")
-    lines += _sensitivity(wind, sens_factors, seeds)
+    if angular:
+        lines += _without_angular(seed_rows, _rows(plan, off_asked))
+    lines += _sensitivity(wind, plan, sens_asked, seeds)
+    lap("scenario 1, the seeds and the sensitivity")
     lines += ["", "Figures: " + ", ".join(f"[{p.name}](figures/{p.name})" for p in figs), ""]
     cal_path = out / CALIBRATION_FILE
     cal = json.loads(cal_path.read_text()) if cal_path.exists() else None
@@ -89,6 +97,7 @@ def build(out: Path, seeds: int = 10, sens_factors=(0.5, 0.75, 1.0, 1.25, 1.5), 
     log("scenario 2 (avoidance): both readings of the guidance")
     av_lines, av_rows, av_verdict = _avoidance(fig_dir)
     lines += av_lines
+    lap("scenario 2")
     # ---------------- scenario 3
     log("scenario 3 (damage)")
     dm = scen.load("damage")
@@ -108,9 +117,12 @@ def build(out: Path, seeds: int = 10, sens_factors=(0.5, 0.75, 1.0, 1.25, 1.5), 
                      f"{r['max_error_after_fault_m']:.2f} | {r['max_tilt_deg']:.1f} | "
                      f"{r['rotor_saturation_pct']:.1f} % |")
     lines += ["", "Figures: " + ", ".join(f"[{p.name}](figures/{p.name})" for p in figs3), ""]
+    lap("scenario 3")
     # ---------------- robustness beyond the paper
     log("robustness: margins, noise tolerance, fault cases, ablation")
-    lines += robustness_section(log, robust_seeds, out) + [""]
+    lines += robustness_section(log, robust_seeds, out, plan) + [""]
+    lap("robustness")
+    log("flight plan of the report: " + plan.summary())
     lines += _discussion(wind, calm, _means(seed_rows), cal, (av_rows, av_verdict), dm_rows)
     lines += ["", f"Generated in {time.perf_counter() - t0:.0f} s: `.venv/bin/l1quad report --out {out}`.", ""]
     path = out / "reproduction.md"
@@ -118,17 +130,17 @@ def build(out: Path, seeds: int = 10, sens_factors=(0.5, 0.75, 1.0, 1.25, 1.5), 
     return path
 
 
-def robustness_section(log=print, seeds: int = 100, out: Path = Path("docs")) -> list[str]:
+def robustness_section(log=print, seeds: int = 100, out: Path = Path("docs"), plan=None) -> list[str]:
     """The markdown lines of "Robustness beyond the paper" (`ground.robustness`: margins predicted and measured on
-    `seeds` seeds of the wind scenario, noise tolerance, the fault cases, the ablation) and its figures."""
+    `seeds` seeds of the wind scenario, noise tolerance, the fault cases, the ablation) and its figures; the
+    flights go to `plan` (`ground.research.flights`: shared with the report's other tables; default its own)."""
     t0 = time.perf_counter()
-    doc = rb.measure(list(range(1, seeds + 1)), log=log)
-    nominal10 = {}
-    for prof in ("paper", "robust"):
-        sc = scen.load("wind", rb.case_sets(profile=prof))
-        nominal10[prof] = {c: {k: statistics.fmean(r[k] for r in rows) for k in ("ise", "iae")}
-                           for c in ("l1-stc", "l1-nftstc")
-                           for rows in [sweep.sweep(sc, [c], list(range(1, 11)))[0]]}
+    plan = plan or flights.Plan(log=log)
+    nominal = {prof: {c: plan.need("wind", rb.case_sets(profile=prof), c, range(1, 11))
+                      for c in ("l1-stc", "l1-nftstc")} for prof in ("paper", "robust")}
+    doc = rb.measure(list(range(1, seeds + 1)), log=log, plan=plan)
+    nominal10 = {prof: {c: {k: statistics.fmean(r[k] for r in plan.rows(h)) for k in ("ise", "iae")}
+                        for c, h in per.items()} for prof, per in nominal.items()}
     figs = plots_robustness.figures(out / "figures") + [plots_robustness.faults_figure(doc["faults"],
                                                                                       out / "figures")]
     (out / "robustness.json").write_text(json.dumps(dict(doc, nominal10=nominal10), indent=1, default=float))
@@ -152,11 +164,25 @@ def update_section(path: Path, lines: list[str], begin: str = rb.BEGIN, end: str
     return path
 
 
-def _sweep_rows(sc, seeds) -> dict:
-    """{controller: [score rows by seed]} of the four controllers on `seeds` (`ground.sweep`, the vectorized
-    in-process step)."""
-    rows, _ = sweep.sweep(sc, list(CONTROLLERS), list(seeds), workers=2)
-    return {c: sorted((r for r in rows if r["controller"] == c), key=lambda r: r["seed"]) for c in CONTROLLERS}
+def _laps(log, t0):
+    """`lap(what)`: log the seconds since the last lap (the report's per-section timing)."""
+    last = [t0]
+
+    def lap(what):
+        now = time.perf_counter()
+        log(f"  {what}: {now - last[0]:.0f} s")
+        last[0] = now
+    return lap
+
+
+def _ask_rows(plan, name, sets, seeds) -> dict:
+    """Ask `plan` for the four controllers on `seeds` of scenario `name` with `sets`: {controller: handle}."""
+    return {c: plan.need(name, sets, c, sorted(int(s) for s in seeds)) for c in CONTROLLERS}
+
+
+def _rows(plan, asked) -> dict:
+    """{controller: [score rows by seed]} of an `_ask_rows` (the vectorized in-process step, `ground.batch`)."""
+    return {c: plan.rows(h) for c, h in asked.items()}
 
 
 def _means(seed_rows) -> dict:
@@ -197,25 +223,35 @@ def _wind_section(wind, rows, seed_rows, processes) -> list[str]:
     return lines
 
 
-def _without_angular(wind, seed_rows) -> list[str]:
+def _without_angular(seed_rows, off_rows) -> list[str]:
     """What the rotational channel d_eta contributes: the same seeds with the angular gusts off."""
-    m, off = _means(seed_rows), _means(_sweep_rows(scen.load("wind", ["wind.angular=false"]),
-                                                    [r["seed"] for r in seed_rows[CONTROLLERS[0]]]))
+    m, off = _means(seed_rows), _means(off_rows)
     return ["Without the angular gusts (d_eta = 0, the same seeds) the means are " + ", ".join(
         f"{NAMES[c]} {off[c]['ise']:.2f} / {off[c]['iae']:.2f} ({_pct(m[c]['ise'], off[c]['ise'])} / "
         f"{_pct(m[c]['iae'], off[c]['iae'])} with them)" for c in CONTROLLERS) + ".", ""]
 
 
-def _sensitivity(wind, factors, n: int) -> list[str]:
-    """The shipped wind with its disturbance level scaled: k for the channels coupling, W20 for the drag."""
+def _sensitivity_key(wind):
+    """(the [sim.wind] key scaled, its shipped value, its label): k for the channels coupling, W20 for the drag."""
     w = wind.sim.wind
-    key, base, label = (("gain_per_s", w.gain_per_s, "k (1/s)") if w.coupling == "channels" else
-                        ("w20_mps", w.w20_effective_mps, "W20 (m/s)"))
+    return (("gain_per_s", w.gain_per_s, "k (1/s)") if w.coupling == "channels" else
+            ("w20_mps", w.w20_effective_mps, "W20 (m/s)"))
+
+
+def _ask_sensitivity(plan, wind, factors, n: int) -> dict:
+    """Ask `plan` for the shipped wind with its disturbance level scaled by each factor: {factor: asked}."""
+    key, base, _ = _sensitivity_key(wind)
+    return {f: _ask_rows(plan, "wind", [f"wind.{key}={f * base!r}"], range(1, n + 1)) for f in factors}
+
+
+def _sensitivity(wind, plan, asked, n: int) -> list[str]:
+    """The sensitivity table of `_ask_sensitivity`'s flights."""
+    _, base, label = _sensitivity_key(wind)
     lines = [f"### Sensitivity to the disturbance level (the shipped wind with {label} scaled, mean over seeds "
              f"1-{n})", "", f"| {label} | " + " | ".join(f"{NAMES[c]} ISE / IAE" for c in CONTROLLERS) + " |",
              "|---|" + "---|" * len(CONTROLLERS)]
-    for f in factors:
-        m = _means(_sweep_rows(scen.load("wind", [f"wind.{key}={f * base!r}"]), range(1, n + 1)))
+    for f, per in asked.items():
+        m = _means(_rows(plan, per))
         lines.append(f"| {f * base:.3g} ({f:g} x) | " + " | ".join(
             f"{m[c]['ise']:.1f} / {m[c]['iae']:.1f}" for c in CONTROLLERS) + " |")
     return lines

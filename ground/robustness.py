@@ -6,10 +6,11 @@ measured, the ISE under the fault cases, and what each element of the robust pro
   spectral radius < 1 (the onset), its phase-margin value, the bound over the amplitudes a run reaches before it
   counts as lost (the loss), for the robust profile the margin with the delay compensated; and the one-way latency
   that predicts (a one-way latency of L ms is ceil(L / 10 ms) periods each way);
-* measured (`delay_margin_ms`, `noise_tolerance`): the largest one-way sim-link latency (10 ms steps) and the
+* measured (`delay_search`, `noise_search`): the largest one-way sim-link latency (10 ms steps) and the
   largest multiple k of sigma1 (ODOMETRY noise per axis and sample: 0.02 m, 0.05 m/s, 0.005 rad, 0.01 rad/s) that fly
   the wind scenario on every seed without divergence, searched from the prediction;
-* the fault cases (`fault_table`): mean ISE / IAE and divergences per law and profile; the ablation: the robust
+* the fault cases (`ask_faults`, `fault_table`): mean ISE / IAE and divergences per law and profile; the ablation:
+  the robust
   profile with one element off at a time.
 
 A runner flies a scenario with `--set` values on seeds and returns result rows: `sweep_runner` (default; the
@@ -35,6 +36,7 @@ from autopilot import margins as mg
 from autopilot.params import CONTROLLERS, PROFILES, gain_vector
 from l1quad.telemetry import CONTROL_INDEX as CI, TRUTH_INDEX as TI
 from . import inprocess, scenario, sweep
+from .research import flights
 from .scoring import ScoringConfig
 from .paper import NAMES
 
@@ -93,13 +95,6 @@ def process_runner(name, sets, controller, seeds):
 
 
 RUNNERS = {"sweep": sweep_runner, "processes": process_runner}
-
-
-def flies(runner, sets, controller, seeds) -> tuple[bool, list]:
-    """(no seed diverged, the rows) of one case."""
-    rows = runner(SCENARIO, sets, controller, seeds)
-    return not any(r["diverged"] for r in rows), rows
-
 
 
 @functools.lru_cache(maxsize=None)
@@ -161,88 +156,85 @@ def predict(controller: str, profile: str, tc_s: float = 0.01) -> dict:
 
 
 
-def delay_margin_ms(runner, controller, profile, seeds, guess_ms=None, max_ms=300, measured=True) -> dict:
-    """The largest one-way latency (10 ms steps, <= max_ms) that flies every seed: the guess and the next step
-    first, then bisection. {'margin_ms', 'tried': {ms: flies}}."""
-    tried = {}
+def _probe(tried: dict, probe):
+    """One probe of a search: asks whether `probe` flies every seed (yields it; 0 flies without a flight) unless it
+    was tried; a search delegates to it with `yield from`."""
+    if probe not in tried:
+        tried[probe] = probe == 0 or bool((yield probe))
+    return tried[probe]
 
-    def ok(ms):
-        if ms not in tried:
-            tried[ms] = ms == 0 or flies(runner, case_sets(ms, profile=profile, measured=measured), controller,
-                                         seeds)[0]
-        return tried[ms]
 
+def delay_search(guess_ms=None, max_ms=300):
+    """The largest one-way latency (10 ms steps, <= max_ms) that flies every seed, as a search that yields the
+    latencies it needs flown and is sent whether they fly: the guess and the next step first, then bisection.
+    Returns {'margin_ms', 'tried': {ms: flies}}."""
+    tried: dict = {}
     lo, hi = 0, None
     if guess_ms is not None:
         g = min(max(int(guess_ms), 0), max_ms)
-        if ok(g):
+        if (yield from _probe(tried, g)):
             lo = g
-            if g + 10 <= max_ms and not ok(g + 10):
+            if g + 10 <= max_ms and not (yield from _probe(tried, g + 10)):
                 return {"margin_ms": g, "tried": tried}
         else:
             hi = g
     if hi is None:
         step = 40
         probe = lo + step
-        while probe <= max_ms and ok(probe):
+        while probe <= max_ms and (yield from _probe(tried, probe)):
             lo, probe = probe, probe + step
         hi = probe if probe <= max_ms else None
         if hi is None:
             return {"margin_ms": lo, "tried": tried, "beyond": max_ms}
     while hi - lo > 10:
         mid = lo + 10 * ((hi - lo) // 20)
-        if ok(mid):
+        if (yield from _probe(tried, mid)):
             lo = mid
         else:
             hi = mid
     return {"margin_ms": lo, "tried": tried}
 
 
-def noise_tolerance(runner, controller, profile, seeds, k_max=8) -> dict:
-    """The largest integer multiple k <= k_max of sigma1 that flies every seed (bisection)."""
-    tried = {}
-
-    def ok(k):
-        if k not in tried:
-            tried[k] = k == 0 or flies(runner, case_sets(noise_k=k, profile=profile), controller, seeds)[0]
-        return tried[k]
+def noise_search(k_max=8):
+    """The largest integer multiple k <= k_max of sigma1 that flies every seed (bisection), as a search like
+    `delay_search`. Returns {'k', 'tried': {k: flies}}."""
+    tried: dict = {}
     lo, hi = 0, k_max + 1
-    if ok(k_max):
+    if (yield from _probe(tried, k_max)):
         return {"k": k_max, "tried": tried, "beyond": k_max}
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+        lo, hi = (mid, hi) if (yield from _probe(tried, mid)) else (lo, mid)
     return {"k": lo, "tried": tried}
 
 
-def fault_table(runner, laws, profiles, seeds, cases=CASES, robust=None, log=None) -> dict:
-    """{case: {profile: {law: mean ISE, IAE, diverged count}}}."""
-    out = {}
-    for case, (lat, jit, loss, k) in cases.items():
-        out[case] = {}
-        for prof in profiles:
-            out[case][prof] = {}
-            for law in laws:
-                rows = runner(SCENARIO, case_sets(lat, jit, loss, k, prof, robust), law, seeds)
-                out[case][prof][law] = {"ise": float(np.mean([r["ise"] for r in rows])),
-                                        "iae": float(np.mean([r["iae"] for r in rows])),
-                                        "diverged": sum(bool(r["diverged"]) for r in rows), "n": len(rows)}
+def ask_faults(plan, laws, profiles, seeds, cases=CASES, robust=None) -> dict:
+    """Ask `plan` for the fault cases: {case: {profile: {law: handle}}}."""
+    return {case: {prof: {law: plan.need(SCENARIO, case_sets(lat, jit, loss, k, prof, robust), law, seeds)
+                          for law in laws} for prof in profiles}
+            for case, (lat, jit, loss, k) in cases.items()}
+
+
+def fault_table(plan, asked: dict, log=None) -> dict:
+    """{case: {profile: {law: mean ISE, IAE, diverged count}}} of the flights `ask_faults` asked for."""
+    out: dict = {}
+    for case, per in asked.items():
+        for prof, handles in per.items():
+            for law, handle in handles.items():
+                rows = plan.rows(handle)
+                r = out.setdefault(case, {}).setdefault(prof, {})[law] = {
+                    "ise": float(np.mean([r["ise"] for r in rows])), "iae": float(np.mean([r["iae"] for r in rows])),
+                    "diverged": sum(bool(r["diverged"]) for r in rows), "n": len(rows)}
                 if log is not None:
-                    r = out[case][prof][law]
                     log(f"  {case:26s} {prof:6s} {law:9s} ISE {r['ise']:10.2f} IAE {r['iae']:8.2f} diverged "
                         f"{r['diverged']}/{len(rows)}")
     return out
 
 
-def measure(seeds, runner=sweep_runner, laws=CONTROLLERS, profiles=PROFILES,
-            parts=("predict", "delay", "noise", "faults", "ablation"), log=None) -> dict:
-    """Everything of the section, measured on `seeds`: {"predicted", "measured_delay", "noise", "faults",
-    "ablation"} (each part on request); the robust profile's delay margin also without the delay measured."""
-    say = log or (lambda s: None)
-    doc: dict = {"seeds": list(seeds), "laws": list(laws), "profiles": list(profiles)}
-    if {"predict", "delay"} & set(parts):
-        doc["predicted"] = {f"{p} {law}": predict(law, p) for p in profiles for law in laws}
-        say("predicted: " + ", ".join(f"{k} {v['one_way_ms']} ms" for k, v in doc["predicted"].items()))
+def _searches(doc, parts, laws, profiles) -> dict:
+    """{(part, key): (search, its probe's --set values, law, what to log at its end)} of the delay margins (the
+    robust profile also without the delay measured) and the noise tolerances, with `doc`'s entries in order."""
+    out = {}
     if "delay" in parts:
         doc["measured_delay"] = {}
         for key, pr in doc["predicted"].items():
@@ -251,21 +243,66 @@ def measure(seeds, runner=sweep_runner, laws=CONTROLLERS, profiles=PROFILES,
             if prof == "robust":
                 variants.append((" (delay not measured)", False, pr["one_way_uncompensated_ms"]))
             for label, measured, guess in variants:
-                m = delay_margin_ms(runner, law, prof, seeds, guess, measured=measured)
-                doc["measured_delay"][key + label] = m
-                say(f"delay margin {key + label}: {m['margin_ms']} ms (predicted {guess} ms)")
+                doc["measured_delay"][key + label] = None
+                out[("measured_delay", key + label)] = (
+                    delay_search(guess), lambda ms, p=prof, m=measured: case_sets(ms, profile=p, measured=m), law,
+                    lambda m, k=key + label, g=guess: f"delay margin {k}: {m['margin_ms']} ms (predicted {g} ms)")
     if "noise" in parts:
         doc["noise"] = {}
         for prof in profiles:
             for law in laws:
-                doc["noise"][f"{prof} {law}"] = m = noise_tolerance(runner, law, prof, seeds)
-                say(f"noise tolerance {prof} {law}: {m['k']} x sigma1")
-    if "faults" in parts:
-        doc["faults"] = fault_table(runner, laws, profiles, seeds, log=log)
-    if "ablation" in parts:
-        l1 = [x for x in laws if x.startswith("l1-")]
-        doc["ablation"] = {name: fault_table(runner, l1, ["robust"], seeds, robust=over, log=log)
-                           for name, over in ABLATION.items()}
+                doc["noise"][f"{prof} {law}"] = None
+                out[("noise", f"{prof} {law}")] = (
+                    noise_search(), lambda k, p=prof: case_sets(noise_k=k, profile=p), law,
+                    lambda m, k=f"{prof} {law}": f"noise tolerance {k}: {m['k']} x sigma1")
+    return out
+
+
+def _run_searches(plan, searches: dict, seeds, doc, say) -> None:
+    """Every search one probe a round, the probes of a round flown together and with whatever else the plan was
+    asked for; each search's result into doc[part][key]."""
+    asked, answer = {}, {name: None for name in searches}
+    while answer:
+        for name, flies in list(answer.items()):
+            search, sets_of, law, said = searches[name]
+            try:
+                probe = next(search) if flies is None else search.send(flies)
+            except StopIteration as stop:
+                doc[name[0]][name[1]] = stop.value
+                say(said(stop.value))
+                continue
+            asked[name] = plan.need(SCENARIO, sets_of(probe), law, seeds)
+        plan.fly()
+        answer = {name: plan.flies(handle) for name, handle in asked.items()}
+        asked = {}
+    plan.fly()  # the tables, when no search asked
+
+
+def measure(seeds, runner=sweep_runner, laws=CONTROLLERS, profiles=PROFILES,
+            parts=("predict", "delay", "noise", "faults", "ablation"), log=None, plan=None) -> dict:
+    """Everything of the section, measured on `seeds`: {"predicted", "measured_delay", "noise", "faults",
+    "ablation"} (each part on request); the robust profile's delay margin also without the delay measured. The
+    flights go to `plan` (`ground.research.flights`; default: the sweep's plan, or `runner`'s): the fault cases,
+    the ablation and every search's first probe in one campaign, then the searches' next probes, round by round."""
+    say = log or (lambda s: None)
+    if plan is None:
+        plan = flights.Plan(log=log) if runner is sweep_runner else flights.RunnerPlan(runner, log)
+    seeds = list(seeds)
+    doc: dict = {"seeds": seeds, "laws": list(laws), "profiles": list(profiles)}
+    if {"predict", "delay"} & set(parts):
+        doc["predicted"] = {f"{p} {law}": predict(law, p) for p in profiles for law in laws}
+        say("predicted: " + ", ".join(f"{k} {v['one_way_ms']} ms" for k, v in doc["predicted"].items()))
+    searches = _searches(doc, parts, laws, profiles)
+    l1 = [x for x in laws if x.startswith("l1-")]
+    faults = ask_faults(plan, laws, profiles, seeds) if "faults" in parts else None
+    ablation = ({name: ask_faults(plan, l1, ["robust"], seeds, robust=over) for name, over in ABLATION.items()}
+                if "ablation" in parts else None)
+    _run_searches(plan, searches, seeds, doc, say)
+    if faults is not None:
+        doc["faults"] = fault_table(plan, faults, log)
+    if ablation is not None:
+        doc["ablation"] = {name: fault_table(plan, asked, log) for name, asked in ablation.items()}
+    say("flight plan: " + plan.summary())
     return doc
 
 
@@ -285,6 +322,80 @@ def _best(entries: dict, key: str) -> str:
     return NAMES[min(ok, key=ok.get)] if ok else "-"
 
 
+def _delay_lines(doc, span) -> list[str]:
+    lines = ["### Delay margins, predicted and measured", "",
+             "Largest one-way latency (10 ms steps) with which every seed flies the wind scenario without "
+             "divergence (tilt > 90 deg or error > 20 m). Predicted: the onset (the largest loop delay D with "
+             "a stable linearization at the law's operating amplitudes), the loss (the largest D at which some "
+             "amplitude the run can reach is stable), and the one-way latency that loss allows.", "",
+             "| profile, law | onset D | loss D | predicted | measured | within one period |",
+             "|---|---|---|---|---|---|"]
+    for key, m in doc["measured_delay"].items():
+        base = key.replace(" (delay not measured)", "")
+        pr = doc["predicted"][base]
+        unmeasured = key != base
+        pred_ms = pr["one_way_uncompensated_ms"] if unmeasured else pr["one_way_ms"]
+        plain = unmeasured or "compensated_periods" not in pr
+        onset = pr["onset_periods"] if plain else "-"
+        loss = pr["loss_periods"] if plain else pr["compensated_periods"]
+        meas = f"{m['margin_ms']} ms" + (f" (>= {m['beyond']} ms tried)" if "beyond" in m else "")
+        ok = "yes" if abs(m["margin_ms"] - pred_ms) <= 10 else "no"
+        prof, law = base.split()
+        lines.append(f"| {prof} {NAMES[law]}{' (delay not measured)' if unmeasured else ''} | {onset} | {loss} "
+                     f"| {pred_ms} ms | {meas} | {ok} |")
+    return lines + [""]
+
+
+def _noise_lines(doc, span) -> list[str]:
+    lines = ["### Noise tolerance", "", "Largest whole multiple k of sigma1 with which every seed flies.", "",
+             "| law | " + " | ".join(f"{p} profile" for p in doc["profiles"]) + " |",
+             "|---|" + "---|" * len(doc["profiles"])]
+    for law in doc["laws"]:
+        cells = [(f">= {m['k']}" if "beyond" in m else str(m["k"]))
+                 for m in (doc["noise"][f"{p} {law}"] for p in doc["profiles"])]
+        lines.append(f"| {NAMES[law]} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _fault_lines(doc, span) -> list[str]:
+    lines = ["### ISE / IAE under the fault cases", "",
+             f"Means over {span} (m^2 s / m s); a case in which some seed diverged shows how many.", "",
+             "| case | profile | " + " | ".join(NAMES[law] for law in doc["laws"]) + " | lowest ISE | lowest IAE |",
+             "|---|---|" + "---|" * (len(doc["laws"]) + 2)]
+    for case, per in doc["faults"].items():
+        for p, entries in per.items():
+            lines.append(f"| {case} | {p} | " + " | ".join(_cell(entries[law]) for law in doc["laws"])
+                         + f" | {_best(entries, 'ise')} | {_best(entries, 'iae')} |")
+    return lines + [""]
+
+
+def _nominal_lines(nominal10) -> list[str]:
+    lines = ["### The robust profile's cost without faults (seeds 1-10, the nominal wind)", "",
+             "| law | paper ISE / IAE | robust ISE / IAE | ISE change | IAE change |", "|---|---|---|---|---|"]
+    for law in ("l1-stc", "l1-nftstc"):
+        a, b = nominal10["paper"][law], nominal10["robust"][law]
+        lines.append(f"| {NAMES[law]} | {a['ise']:.2f} / {a['iae']:.2f} | {b['ise']:.2f} / {b['iae']:.2f} | "
+                     f"{100 * (b['ise'] - a['ise']) / a['ise']:+.1f} % | "
+                     f"{100 * (b['iae'] - a['iae']) / a['iae']:+.1f} % |")
+    return lines + [""]
+
+
+def _ablation_lines(doc, span) -> list[str]:
+    cases = list(next(iter(doc["ablation"].values())))
+    l1 = [law for law in doc["laws"] if law.startswith("l1-")]
+    lines = ["### What each element of the robust profile contributes (ablation)", "",
+             "The robust profile with one element switched off at a time (`autopilot.robust.*`), the L1 laws, "
+             f"means over {span}: ISE / IAE, or how many seeds diverged.", "",
+             "| robust profile | " + " | ".join(f"{c}: {NAMES[law]}" for c in cases for law in l1) + " |",
+             "|---|" + "---|" * (len(cases) * len(l1))]
+    for name, table in doc["ablation"].items():
+        lines.append(f"| {name} | " + " | ".join(_cell(table[c]["robust"][law]) for c in cases for law in l1) + " |")
+    return lines + [""]
+
+
+PARTS_BEFORE_NOMINAL = {"measured_delay": _delay_lines, "noise": _noise_lines, "faults": _fault_lines}
+
+
 def section(doc: dict, figures=(), nominal10: dict | None = None, wall_s: float | None = None) -> list[str]:
     """The markdown lines of "Robustness beyond the paper" from `measure`'s document (between the section markers).
     `nominal10`: {profile: {law: row means}} of the nominal wind scenario over seeds 1-10."""
@@ -300,70 +411,13 @@ def section(doc: dict, figures=(), nominal10: dict | None = None, wall_s: float 
              "the design, the model and why each element). Every number below is measured on "
              f"{span} by `l1quad report --only robustness` (the batched sweep, which flies the processes' flight) "
              "or predicted by the linearized closed loop (`autopilot.margins`).", ""]
-    if "measured_delay" in doc:
-        lines += ["### Delay margins, predicted and measured", "",
-                  "Largest one-way latency (10 ms steps) with which every seed flies the wind scenario without "
-                  "divergence (tilt > 90 deg or error > 20 m). Predicted: the onset (the largest loop delay D with "
-                  "a stable linearization at the law's operating amplitudes), the loss (the largest D at which some "
-                  "amplitude the run can reach is stable), and the one-way latency that loss allows.", "",
-                  "| profile, law | onset D | loss D | predicted | measured | within one period |",
-                  "|---|---|---|---|---|---|"]
-        for key, m in doc["measured_delay"].items():
-            base = key.replace(" (delay not measured)", "")
-            pr = doc["predicted"][base]
-            unmeasured = key != base
-            pred_ms = pr["one_way_uncompensated_ms"] if unmeasured else pr["one_way_ms"]
-            onset = pr["onset_periods"] if (unmeasured or "compensated_periods" not in pr) else "-"
-            loss = pr["loss_periods"] if (unmeasured or "compensated_periods" not in pr) else pr["compensated_periods"]
-            meas = f"{m['margin_ms']} ms" + (f" (>= {m['beyond']} ms tried)" if "beyond" in m else "")
-            ok = "yes" if abs(m["margin_ms"] - pred_ms) <= 10 else "no"
-            prof, law = base.split()
-            lines.append(f"| {prof} {NAMES[law]}{' (delay not measured)' if unmeasured else ''} | {onset} | {loss} "
-                         f"| {pred_ms} ms | {meas} | {ok} |")
-        lines.append("")
-    if "noise" in doc:
-        lines += ["### Noise tolerance", "", "Largest whole multiple k of sigma1 with which every seed flies.", "",
-                  "| law | " + " | ".join(f"{p} profile" for p in doc["profiles"]) + " |",
-                  "|---|" + "---|" * len(doc["profiles"])]
-        for law in doc["laws"]:
-            cells = []
-            for p in doc["profiles"]:
-                m = doc["noise"][f"{p} {law}"]
-                cells.append(f">= {m['k']}" if "beyond" in m else str(m["k"]))
-            lines.append(f"| {NAMES[law]} | " + " | ".join(cells) + " |")
-        lines.append("")
-    if "faults" in doc:
-        lines += ["### ISE / IAE under the fault cases", "",
-                  f"Means over {span} (m^2 s / m s); a case in which some seed diverged shows how many.", "",
-                  "| case | profile | " + " | ".join(NAMES[law] for law in doc["laws"])
-                  + " | lowest ISE | lowest IAE |",
-                  "|---|---|" + "---|" * (len(doc["laws"]) + 2)]
-        for case, per in doc["faults"].items():
-            for p, entries in per.items():
-                lines.append(f"| {case} | {p} | " + " | ".join(_cell(entries[law]) for law in doc["laws"])
-                             + f" | {_best(entries, 'ise')} | {_best(entries, 'iae')} |")
-        lines.append("")
+    for part, lines_of in PARTS_BEFORE_NOMINAL.items():
+        if part in doc:
+            lines += lines_of(doc, span)
     if nominal10:
-        lines += ["### The robust profile's cost without faults (seeds 1-10, the nominal wind)", "",
-                  "| law | paper ISE / IAE | robust ISE / IAE | ISE change | IAE change |", "|---|---|---|---|---|"]
-        for law in ("l1-stc", "l1-nftstc"):
-            a, b = nominal10["paper"][law], nominal10["robust"][law]
-            lines.append(f"| {NAMES[law]} | {a['ise']:.2f} / {a['iae']:.2f} | {b['ise']:.2f} / {b['iae']:.2f} | "
-                         f"{100 * (b['ise'] - a['ise']) / a['ise']:+.1f} % | "
-                         f"{100 * (b['iae'] - a['iae']) / a['iae']:+.1f} % |")
-        lines.append("")
+        lines += _nominal_lines(nominal10)
     if "ablation" in doc:
-        cases = list(next(iter(doc["ablation"].values())))
-        l1 = [law for law in doc["laws"] if law.startswith("l1-")]
-        lines += ["### What each element of the robust profile contributes (ablation)", "",
-                  "The robust profile with one element switched off at a time (`autopilot.robust.*`), the L1 laws, "
-                  f"means over {span}: ISE / IAE, or how many seeds diverged.", "",
-                  "| robust profile | " + " | ".join(f"{c}: {NAMES[law]}" for c in cases for law in l1) + " |",
-                  "|---|" + "---|" * (len(cases) * len(l1))]
-        for name, table in doc["ablation"].items():
-            lines.append(f"| {name} | " + " | ".join(_cell(table[c]["robust"][law]) for c in cases for law in l1)
-                         + " |")
-        lines.append("")
+        lines += _ablation_lines(doc, span)
     if figures:
         lines += ["Figures: " + ", ".join(f"[{Path(p).name}](figures/{Path(p).name})" for p in figures), ""]
     if wall_s is not None:
