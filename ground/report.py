@@ -8,6 +8,11 @@ The section "Robustness beyond the paper" (`robustness_section`, `ground.robustn
 margins and noise tolerance in both profiles on the wind scenario with the batched sweep, beside the margins the
 linearized closed loop predicts, the fault cases and the ablation of the robust profile; it sits between markers in
 reproduction.md, so `l1quad report --only robustness` regenerates it alone (`update_section`).
+
+The in-process flights of the tables go through one flight plan (`ground.research.flights.Plan`): a flight two
+tables share (the 10-seed rows and the sensitivity at 1 x, the robustness study's nominal cases and its cost table,
+the fault cases and the ablation's full robust profile) flies once, and the robustness study flies its fault cases,
+its ablation and every search's probes together, round by round, instead of one sweep per law and case.
 """
 from __future__ import annotations
 
