@@ -98,7 +98,7 @@ def _same_reference(runs) -> bool:
     return all(np.allclose(r[:n], refs[0][:n], atol=1e-6) for r in refs[1:])
 
 
-def figures(runs: dict, out_dir: Path, scenario: str, obstacles=(), mass_kg=5.0, inertia=(0.3125, 0.3125, 0.625),  # noqa: C901 - its split is in progress (issue #21)
+def figures(runs: dict, out_dir: Path, scenario: str, obstacles=(), mass_kg=5.0, inertia=(0.3125, 0.3125, 0.625),
             *, gravity_mps2: float = 9.81, hover_radps: float | None = None, events=(), seed=None,
             ts_s: float = 0.01):
     """Write the figure set; `runs` maps controller -> (truth, control). Returns the list of files written.

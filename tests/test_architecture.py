@@ -116,8 +116,6 @@ MAX_FUNCTION_LINES = 80  # issue #21's acceptance (ruff's C901 bounds the comple
 # refactoring lands (test_the_allowlists_hold_no_stale_entry fails until then).
 LONG_FUNCTIONS = {
     "autopilot/control.py:step",  # the law in stages (item 2)
-    "ground/robustness.py:section",  # being split
-    "ground/plots.py:figures",  # being split
 }
 MAX_PACKAGE_MODULES = 12  # modules of one package level (its .py files but __init__.py)
 # Flat for now: the lead moves their modules into packages by role at the end (item 4, /work layout notes)
