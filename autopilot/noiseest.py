@@ -5,8 +5,7 @@ the vehicle actually flies changes that second difference by T_s^2 times its jer
 are orders of magnitude apart. The robust profile's translation filter leads its estimate only as far as this
 noise allows (`autopilot.control`, G_LEAD_P).
 
-State, shape (NOISE_STATE,): the last two velocities (m/s, 3 each, newest first) and the variance estimate
-((m/s)^2 per axis and sample).
+State: `autopilot.laws.layout.NOISE` (the last two velocities, newest first, and the variance estimate).
 """
 from __future__ import annotations
 
@@ -14,7 +13,9 @@ import math
 
 from numba import njit
 
-NOISE_STATE = 7
+from .laws.layout import NOISE
+
+_LAST, _BEFORE, _VAR = NOISE.offsets("vel_last", "vel_before", "variance")
 RISE_S, FALL_S = 0.05, 1.0  # a noise that starts is answered at once, one that stops is trusted slowly
 
 
@@ -31,12 +32,12 @@ def velocity_noise(state, vel, gains):
     within RISE_S, falling over FALL_S: it rides on the noise's peaks, which is conservative)."""
     r2 = 0.0
     for i in range(3):
-        r = vel[i] - 2.0 * state[i] + state[3 + i]
+        r = vel[i] - 2.0 * state[_LAST + i] + state[_BEFORE + i]
         r2 += r * r
-        state[3 + i] = state[i]
-        state[i] = vel[i]
+        state[_BEFORE + i] = state[_LAST + i]
+        state[_LAST + i] = vel[i]
     var = r2 / 18.0
-    est = state[6]
+    est = state[_VAR]
     est += (gains[0] if var > est else gains[1]) * (var - est)
-    state[6] = est
+    state[_VAR] = est
     return math.sqrt(est)

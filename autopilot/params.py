@@ -1,7 +1,8 @@
 """Controller parameters: Table 2 gains, the autopilot's own nominal vehicle (Table 1) and options.
 
 The autopilot never reads the simulator's configuration: its nominal vehicle is declared here. Each field has a
-default, a valid range and a unit; `gain_vector` packs them into the array that `autopilot.control.step` reads.
+default, a valid range and a unit; `gain_vector` packs them into the array that `autopilot.control.step` reads
+(its layout: `autopilot.laws.layout.GAINS`).
 """
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from l1quad.config import ConfigError, param
-from . import control as ctl
+from .laws import layout as lay
 from .laws.catalog import CONTROLLERS, LAWS, PROFILES
 
 
@@ -68,7 +69,7 @@ class RobustParams:
     l1_filter_order: int = param(2, 1, 2, "", "order of the translation loop's L1 filter (omega_c/(s+omega_c))^n")
     delay_compensation: int = param(2, 0, 2, "", "sliding terms on the state predicted to the time the command "
                                     "acts: 0 off, 1 double integrators, 2 rotor lag and attitude")
-    delay_periods: float = param(-1.0, -1.0, ctl.NBUF - 1, "periods",
+    delay_periods: float = param(-1.0, -1.0, lay.NBUF - 1, "periods",
                                  "compensated loop delay D_up + D_down; -1: the one measured on the link")
     translation_omega_c: float = param(25.0, 0.1, 1000.0, "rad/s", "L1 filter bandwidth of the translation loop "
                                        "(each stage)")
@@ -99,37 +100,20 @@ class ControllerParams:
             raise ConfigError(f"profile = {self.profile!r} is not one of {', '.join(PROFILES)}")
 
 
+# the robust block of the paper profile: every element off (the lead's noise bound unused without a lead)
+ROBUST_OFF = {"rate_tau_s": 0.0, "l1_input_translation": lay.L1_INPUT_COMMAND,
+              "l1_input_rotation": lay.L1_INPUT_COMMAND, "l1_blend_radps": 0.0, "l1_filter_order": 1,
+              "delay_compensation": lay.SMITH_OFF, "delay_periods": -1.0, "l1_lead_s": 0.0, "lead_noise_mps": 0.0}
+
+
 def gain_vector(p: ControllerParams) -> np.ndarray:
-    """Pack `p` into the (NG,) array read by `control.step`."""
-    G = np.zeros(ctl.NG)
-    for off, lg in ((0, p.translation), (ctl.G_ROT, p.rotation)):
-        G[off + ctl.G_SL], G[off + ctl.G_ALPHA], G[off + ctl.G_BETA] = lg.s_l, lg.alpha, lg.beta
-        G[off + ctl.G_LAM], G[off + ctl.G_MU], G[off + ctl.G_K1] = lg.lam, lg.mu, lg.k1
-        G[off + ctl.G_K2], G[off + ctl.G_AS], G[off + ctl.G_WC] = lg.k2, lg.a_s, lg.omega_c
-    v = p.vehicle
-    G[ctl.G_M], G[ctl.G_L], G[ctl.G_IXX], G[ctl.G_IYY] = v.mass_kg, v.arm_m, v.ixx_kgm2, v.iyy_kgm2
-    G[ctl.G_IZZ], G[ctl.G_JR], G[ctl.G_B], G[ctl.G_D] = v.izz_kgm2, v.jr_kgm2, v.lift_coeff, v.drag_coeff
-    G[ctl.G_G], G[ctl.G_OMAX], G[ctl.G_TS] = v.gravity_mps2, v.omega_max_radps, p.ts_s
-    law = LAWS[p.controller]
-    G[ctl.G_SURFACE] = ctl.SURFACE_NFT if law.terminal_surface else ctl.SURFACE_LINEAR
-    G[ctl.G_L1] = 1.0 if law.l1_adaptive else 0.0
-    G[ctl.G_FF] = p.ff_mode
-    G[ctl.G_UZMIN] = p.uz_min_frac
-    G[ctl.G_TC] = v.rotor_tc_s
-    G[ctl.G_DELAY] = -1.0
-    G[ctl.G_L1ORD_P] = 1.0
-    if p.profile == "robust":
-        rb = p.robust
-        G[ctl.G_RATE_TAU] = rb.rate_tau_s
-        G[ctl.G_L1IN_P] = rb.l1_input_translation
-        G[ctl.G_L1IN_E] = rb.l1_input_rotation
-        G[ctl.G_SMITH] = rb.delay_compensation
-        G[ctl.G_BLEND_WB] = rb.l1_blend_radps
-        G[ctl.G_L1ORD_P] = rb.l1_filter_order
-        G[ctl.G_DELAY] = rb.delay_periods
-        G[ctl.G_WC] = rb.translation_omega_c
-        G[ctl.G_LEAD_P] = rb.l1_lead_s
-        G[ctl.G_LEAD_NOISE] = rb.lead_noise_mps
+    """Pack `p` into the (NG,) array read by `control.step` (`autopilot.laws.layout.GAINS`)."""
+    robust = p.profile == "robust"
+    translation = dataclasses.replace(p.translation, omega_c=p.robust.translation_omega_c) if robust else p.translation
+    G = np.zeros(lay.NG)
+    lay.GAINS.pack(G, {"translation": translation, "rotation": p.rotation, "vehicle": p.vehicle, "ts_s": p.ts_s,
+                       "ff_mode": p.ff_mode, "uz_min_frac": p.uz_min_frac, "law": LAWS[p.controller],
+                       "robust": p.robust if robust else ROBUST_OFF})
     return G
 
 

@@ -1,8 +1,11 @@
-"""Frozen, range-checked configuration dataclasses and their loading from TOML mappings.
+"""Frozen, range-checked configuration dataclasses and their loading from TOML mappings; named array layouts.
 
 Every field of a configuration class is declared with `param(default, lo, hi, unit, doc)`; `build(cls, mapping,
 source)` makes an instance from a (possibly nested) mapping, and rejects unknown keys, wrong types and values out
 of range with an error that names the key and the file, so that nothing starts on a bad configuration.
+
+A `Layout` declares the fields of a flat float64 array (a kernel's state, a telemetry sample): names, sizes, units
+and docs, from which the offsets, the size, the packing of values, the field names and a documentation table come.
 """
 from __future__ import annotations
 
@@ -119,3 +122,88 @@ def load_toml(path: str) -> dict:
 def to_dict(obj: Any) -> dict:
     """A JSON-friendly dict of a (nested) configuration dataclass."""
     return dataclasses.asdict(obj)
+
+
+def vector_names(name: str, n: int, suffixes=("x", "y", "z")) -> tuple:
+    """Field names name_x, name_y, name_z (or name_1..name_n when n != len(suffixes)); just name when n is 1."""
+    if n == 1:
+        return (name,)
+    return tuple(f"{name}_{suffixes[i] if len(suffixes) == n else i + 1}" for i in range(n))
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    """One named run of a `Layout`: `size` floats, or a block laid out by another Layout (`block`)."""
+    name: str
+    size: int = 1
+    unit: str = ""
+    doc: str = ""
+    block: "Layout | None" = None
+
+
+def block(name: str, layout: "Layout", doc: str = "") -> Field:
+    """A field holding one `layout` (its size; packed from a value with the layout's field names)."""
+    return Field(name, layout.size, "", doc or layout.doc, layout)
+
+
+class Layout:
+    """The fields of a flat float64 array, in order: offsets (plain ints, which numba folds as constants), size,
+    packing, field names and a Markdown table."""
+
+    def __init__(self, name: str, fields, doc: str = ""):
+        self.name, self.doc, self.fields = name, doc, tuple(fields)
+        self._offset, self._field, at = {}, {}, 0
+        for f in self.fields:
+            if f.name in self._offset or f.size < 1:
+                raise ValueError(f"layout {name}: field {f.name!r} is repeated or empty")
+            self._offset[f.name], self._field[f.name] = at, f
+            at += f.size
+        self.size = at
+
+    def offset(self, name: str) -> int:
+        """The index of field `name`'s first element; "blockname.field" reaches into a block."""
+        head, _, rest = name.partition(".")
+        try:
+            at = self._offset[head]
+            return at + self._field[head].block.offset(rest) if rest else at
+        except (KeyError, AttributeError):
+            raise KeyError(f"layout {self.name} has no field {name!r}; it has {', '.join(self._offset)}") from None
+
+    def offsets(self, *names: str) -> tuple:
+        """The offsets of `names`, in that order (to unpack into module constants)."""
+        return tuple(self.offset(n) for n in names)
+
+    def field(self, name: str) -> Field:
+        """The field called `name`."""
+        head, _, rest = name.partition(".")
+        self.offset(head)  # the error that names the fields
+        return self._field[head].block.field(rest) if rest else self._field[head]
+
+    def pack(self, out, values, base: int = 0) -> None:
+        """Write `values` (a mapping, or an object with attributes, named as the fields; a block's value is packed
+        by its layout) into out[base:base + size]."""
+        for f in self.fields:
+            v = values[f.name] if isinstance(values, Mapping) else getattr(values, f.name)
+            at = base + self._offset[f.name]
+            if f.block is not None:
+                f.block.pack(out, v, at)
+            elif f.size == 1:
+                out[at] = v
+            else:
+                out[at:at + f.size] = v
+
+    def names(self) -> tuple:
+        """One name per element (`vector_names`; a block's elements prefixed with the block's name)."""
+        out: tuple = ()
+        for f in self.fields:
+            out += (tuple(f"{f.name}.{n}" for n in f.block.names()) if f.block is not None
+                    else vector_names(f.name, f.size))
+        return out
+
+    def table(self) -> str:
+        """The layout as a Markdown table: offset, field, size, unit, what."""
+        rows = ["| offset | field | size | unit | what |", "|---|---|---|---|---|"]
+        for f in self.fields:
+            what = f"{f.doc} ({f.block.name})" if f.block is not None else f.doc
+            rows.append(f"| {self._offset[f.name]} | `{f.name}` | {f.size} | {f.unit} | {what} |")
+        return "\n".join(rows)

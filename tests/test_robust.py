@@ -12,7 +12,8 @@ from numpy.testing import assert_allclose
 
 from autopilot import control as ctl
 from autopilot.delay import LoopDelayEstimator
-from autopilot.noiseest import NOISE_STATE, noise_gains, velocity_noise
+from autopilot.laws.layout import NOISE_STATE
+from autopilot.noiseest import noise_gains, velocity_noise
 from autopilot.params import ControllerParams, RobustParams, gain_vector, with_controller
 from sitl import dynamics as dyn
 

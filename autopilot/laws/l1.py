@@ -1,0 +1,41 @@
+"""The L1 adaptive element of one loop (3 axes): the piecewise-constant adaptation, its low-pass filter and the
+state predictor (docs/equations.md, "L1 adaptation"). Numba; pure over the law's state row `c`."""
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from autopilot.laws.layout import G_AS, G_WC
+
+
+@njit(cache=True)
+def l1_estimate(G, loop, c, xhat, lpf, pos, vel, l1_on, ts, dh):
+    """The estimates of the loop whose gains start at G[loop], predictor at c[xhat:], filter at c[lpf:], against
+    the measured pos, vel (3 each): dh[0:3] = d_hat_m, dh[3:6] = d_hat_um, dh[6:9] = u_L1 (0 when not l1_on)."""
+    a = G[loop + G_AS]
+    ea = math.exp(-a * ts)
+    kgain = a * ea / (1.0 - ea)  # Phi^-1 exp(A_s Ts) for A_s = -a I
+    el = math.exp(-G[loop + G_WC] * ts)
+    for i in range(3):
+        xt_p = c[xhat + i] - pos[i]
+        xt_v = c[xhat + 3 + i] - vel[i]
+        dm = -kgain * xt_v  # matched: velocity rows of B-bar^-1
+        dum = -kgain * xt_p  # unmatched: position rows
+        c[lpf + i] = el * c[lpf + i] + (1.0 - el) * dm
+        dh[i] = dm
+        dh[3 + i] = dum
+        dh[6 + i] = -c[lpf + i] if l1_on else 0.0
+
+
+@njit(cache=True)
+def l1_predict(G, loop, c, xhat, pos, vel, u, dh, ts):
+    """Advance the state predictor over T_s exactly, measurement and inputs held: xhat+ = e^{-a Ts} xhat + Phi w."""
+    a = G[loop + G_AS]
+    ea = math.exp(-a * ts)
+    phi = (1.0 - ea) / a
+    for i in range(3):
+        wp = vel[i] + dh[3 + i] + a * pos[i]
+        wv = u[i] + dh[i] + a * vel[i]
+        c[xhat + i] = ea * c[xhat + i] + phi * wp
+        c[xhat + 3 + i] = ea * c[xhat + 3 + i] + phi * wv
