@@ -20,7 +20,7 @@ from __future__ import annotations
 import statistics
 from collections import deque
 
-from .control import NBUF
+from .laws.layout import NBUF
 
 
 class LoopDelayEstimator:

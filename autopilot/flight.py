@@ -23,7 +23,7 @@ One control period of a vehicle, in order (`Autopilot.step`):
 
 Arrays (float64, Z-up): `Y` (n, 12) measurement (position m, velocity m/s, Euler angles rad, their rates rad/s),
 `R` (n, 10) reference (p_d m, v_d m/s, a_d m/s^2, psi_d rad), `W` (n, 4) rotor speeds (rad/s), `D` (n, ND)
-diagnostics, `out` (n, 4) the normalised commands in [0, 1]; indices of `autopilot.control`.
+diagnostics, `out` (n, 4) the normalised commands in [0, 1]; layouts of `autopilot.laws.layout`.
 """
 from __future__ import annotations
 
@@ -33,12 +33,19 @@ import numpy as np
 from numba import njit
 
 from l1quad import frames, geo
+from l1quad.telemetry import CONTROL_SAMPLE
 from . import control as ctl
 from .commander import Commander, SharedReferences
 from .deadreckon import DeadReckoning
 from .delay import LoopDelayEstimator
 from .failsafe import FailsafeConfig, Failsafes
 from .params import CONTROLLERS, ControllerParams, gain_vector
+
+
+# the control sample's fields (`l1quad.telemetry.CONTROL_SAMPLE`): the reference, the law's diagnostics, the commands
+S_REF, S_DIAG, S_CMD, S_CONTROLLER, S_ARMED = CONTROL_SAMPLE.offsets(
+    "ref_pos_m", "err_pos_m", "rotor_cmd_radps", "controller", "armed")
+S_SIZE = CONTROL_SAMPLE.size
 
 
 @njit(cache=True)
@@ -108,13 +115,13 @@ def _control_sample(i, t, R, D, W, armed, code, o):
     """Vehicle i's `l1quad.telemetry.CONTROL_FIELDS` sample of its last step at time t into o."""
     o[0] = t
     for c in range(9):
-        o[1 + c] = R[i, c]
-    for c in range(D.shape[1]):
-        o[10 + c] = D[i, c]
+        o[S_REF + c] = R[i, c]
+    for c in range(ctl.ND):
+        o[S_DIAG + c] = D[i, c]
     for c in range(4):
-        o[10 + D.shape[1] + c] = W[i, c] if armed else 0.0
-    o[14 + D.shape[1]] = code
-    o[15 + D.shape[1]] = 1.0 if armed else 0.0
+        o[S_CMD + c] = W[i, c] if armed else 0.0
+    o[S_CONTROLLER] = code
+    o[S_ARMED] = 1.0 if armed else 0.0
 
 
 @njit(cache=True)
@@ -129,10 +136,9 @@ def _log_row(i, t, R, D, W, E, valid, armed, code, out):
     """Vehicle i's `l1quad.ulog.ROW_FIELDS` row of its last step at time t into out: its CONTROL_FIELDS sample,
     then its estimate and whether it had a position."""
     _control_sample(i, t, R, D, W, armed, code, out)
-    n = 16 + D.shape[1]  # len(CONTROL_FIELDS)
     for c in range(12):
-        out[n + c] = E[i, c]
-    out[n + 12] = 1.0 if valid[i] else 0.0
+        out[S_SIZE + c] = E[i, c]
+    out[S_SIZE + 12] = 1.0 if valid[i] else 0.0
 
 
 class VehicleState:

@@ -163,11 +163,10 @@ class Layout:
     def offset(self, name: str) -> int:
         """The index of field `name`'s first element; "blockname.field" reaches into a block."""
         head, _, rest = name.partition(".")
-        try:
-            at = self._offset[head]
-            return at + self._field[head].block.offset(rest) if rest else at
-        except (KeyError, AttributeError):
-            raise KeyError(f"layout {self.name} has no field {name!r}; it has {', '.join(self._offset)}") from None
+        f = self._field.get(head)
+        if f is None or (rest and f.block is None):
+            raise KeyError(f"layout {self.name} has no field {name!r}; it has {', '.join(self._offset)}")
+        return self._offset[head] + (f.block.offset(rest) if rest else 0)
 
     def offsets(self, *names: str) -> tuple:
         """The offsets of `names`, in that order (to unpack into module constants)."""
@@ -204,6 +203,7 @@ class Layout:
         """The layout as a Markdown table: offset, field, size, unit, what."""
         rows = ["| offset | field | size | unit | what |", "|---|---|---|---|---|"]
         for f in self.fields:
-            what = f"{f.doc} ({f.block.name})" if f.block is not None else f.doc
+            what = f"{f.doc} (table {f.block.name})" if f.block is not None else f.doc
+            what = what.replace("|", "\\|")  # a Markdown cell
             rows.append(f"| {self._offset[f.name]} | `{f.name}` | {f.size} | {f.unit} | {what} |")
         return "\n".join(rows)

@@ -41,15 +41,15 @@ from typing import ClassVar
 
 import numpy as np
 
+from .config import Field, Layout, vector_names
+
 DEFAULT_VEHICLE = "v1"
 DEFAULT_PORT = 7447
 MAX_BATCH = 64       # samples per payload at most
 MAX_DELAY_S = 0.005  # wall time between payloads below which samples are batched
 
 
-def _vec(name: str, n: int, suffixes=("x", "y", "z")) -> tuple:
-    """Field names name_x, name_y, name_z (or name_1..name_n when n != len(suffixes))."""
-    return tuple(f"{name}_{suffixes[i] if len(suffixes) == n else i + 1}" for i in range(n))
+_vec = vector_names
 
 
 TRUTH_FIELDS = (
@@ -59,15 +59,21 @@ TRUTH_FIELDS = (
     + _vec("dist_force_n", 3) + _vec("dist_torque_nm", 3) + _vec("wind_mps", 3) + _vec("rotor_cmd_radps", 4)
     + _vec("thrust_eff", 4)
 )
-CONTROL_FIELDS = (
-    ("time_usec",)
-    + _vec("ref_pos_m", 3) + _vec("ref_vel_mps", 3) + _vec("ref_acc_mps2", 3)
-    + _vec("err_pos_m", 3) + _vec("err_vel_mps", 3) + _vec("sigma_p", 3) + _vec("sigma_eta", 3)
-    + _vec("ueq_p", 3) + _vec("ust_p", 3) + _vec("ul1_p", 3) + _vec("ueq_eta", 3) + _vec("ust_eta", 3)
-    + _vec("ul1_eta", 3) + _vec("dhat_p", 3) + _vec("dhat_eta", 3) + _vec("wrench", 4)
-    + _vec("eta_cmd_rad", 3) + _vec("eta_cmd_rate_radps", 3) + _vec("err_eta_rad", 3) + _vec("rotor_force_n", 4)
-    + ("saturated_rotors",) + _vec("rotor_cmd_radps", 4) + ("controller", "armed")
-)
+# The control sample. Its middle is the law's diagnostics row D, in D's order (`autopilot.laws.layout.DIAGNOSTICS`,
+# which l1quad may not import: tests/test_layout.py holds the two equal, name by name, with sizes and units).
+CONTROL_SAMPLE = Layout("control sample", (
+    Field("time_usec", 1, "us", "vehicle clock of the sensor message answered"),
+    Field("ref_pos_m", 3, "m"), Field("ref_vel_mps", 3, "m/s"), Field("ref_acc_mps2", 3, "m/s^2"),
+    Field("err_pos_m", 3, "m"), Field("err_vel_mps", 3, "m/s"), Field("sigma_p", 3), Field("sigma_eta", 3),
+    Field("ueq_p", 3, "m/s^2"), Field("ust_p", 3, "m/s^2"), Field("ul1_p", 3, "m/s^2"),
+    Field("ueq_eta", 3, "rad/s^2"), Field("ust_eta", 3, "rad/s^2"), Field("ul1_eta", 3, "rad/s^2"),
+    Field("dhat_p", 3, "m/s^2"), Field("dhat_eta", 3, "rad/s^2"), Field("wrench", 4, "N, N m"),
+    Field("eta_cmd_rad", 3, "rad"), Field("eta_cmd_rate_radps", 3, "rad/s"), Field("err_eta_rad", 3, "rad"),
+    Field("rotor_force_n", 4, "N"), Field("saturated_rotors", 1, "count"),
+    Field("rotor_cmd_radps", 4, "rad/s", "the commands sent (0 disarmed)"),
+    Field("controller", 1, "", "index in CONTROLLERS"), Field("armed", 1, "", "1 armed, 0 disarmed"),
+), "one control step of the autopilot (docs/telemetry.md)")
+CONTROL_FIELDS = CONTROL_SAMPLE.names()
 TRUTH_INDEX = {name: i for i, name in enumerate(TRUTH_FIELDS)}
 CONTROL_INDEX = {name: i for i, name in enumerate(CONTROL_FIELDS)}
 SCHEMAS = {"truth": TRUTH_FIELDS, "control": CONTROL_FIELDS}

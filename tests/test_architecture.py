@@ -56,7 +56,7 @@ def test_ground_composes_the_step_and_never_calls_the_kernels():
 
 
 def test_the_import_graph_is_read():
-    assert "l1quad.mav" in GRAPH["sitl.link"] and "autopilot.control" in GRAPH["autopilot.params"]
+    assert "l1quad.mav" in GRAPH["sitl.link"] and "autopilot.laws.layout" in GRAPH["autopilot.params"]
 
 
 def test_no_import_cycle():

@@ -151,7 +151,7 @@ def tables() -> str:
            "reference R (n, 10: p_d m, v_d m/s, a_d m/s^2, psi_d rad) and the rotor commands W (n, 4, rad/s) are "
            "fixed by the paper's equations (docs/equations.md)."]
     for lay in ARRAYS:
-        out += ["", f"## {lay.name}: {lay.doc} ({lay.size})", "", lay.table()]
+        out += ["", f"## {lay.name} ({lay.size} floats): {lay.doc}", "", lay.table()]
     return "\n".join(out) + "\n"
 
 
