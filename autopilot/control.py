@@ -54,7 +54,7 @@ def step(G, C, Y, R, W, D):
         U2, U3, U4 = rotation(G, c, x, y, eta_cmd, rate_cmd, acc_cmd, d, u_eta, dh)
         c[C_INIT] = 1.0
         d[D_UWRENCH], d[D_UWRENCH + 1], d[D_UWRENCH + 2], d[D_UWRENCH + 3] = U1, U2, U3, U4
-        d[D_SAT] = allocate(G, U1, U2, U3, U4, d[D_F:D_F + 4], W[v])
+        d[D_SAT] = allocate(G, U1, U2, U3, U4, d, D_F, W, v)
         for i in range(4):
             c[C_WPREV + i] = W[v, i]
         if buffered:

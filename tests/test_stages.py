@@ -29,9 +29,9 @@ def _wrench(f):
 
 
 def _allocate(U):
-    forces, omega = np.zeros(4), np.zeros(4)
-    sat = allocate(G, *U, forces, omega)
-    return sat, forces, omega
+    forces, omega = np.zeros(4), np.zeros((1, 4))
+    sat = allocate(G, *U, forces, 0, omega, 0)
+    return sat, forces, omega[0]
 
 
 def test_unsaturated_allocation_inverts_the_mixing_map(rng):

@@ -9,17 +9,18 @@ from numba import njit
 from autopilot.laws.layout import G_AS, G_WC
 
 
-@njit(cache=True)
-def l1_estimate(G, loop, c, xhat, lpf, pos, vel, l1_on, ts, dh):
+@njit(cache=True, inline="always")
+def l1_estimate(G, loop, c, xhat, lpf, y, at, l1_on, ts, dh):
     """The estimates of the loop whose gains start at G[loop], predictor at c[xhat:], filter at c[lpf:], against
-    the measured pos, vel (3 each): dh[0:3] = d_hat_m, dh[3:6] = d_hat_um, dh[6:9] = u_L1 (0 when not l1_on)."""
+    the measured positions y[at:at+3] and rates y[at+3:at+6]: dh[0:3] = d_hat_m, dh[3:6] = d_hat_um,
+    dh[6:9] = u_L1 (0 when not l1_on)."""
     a = G[loop + G_AS]
     ea = math.exp(-a * ts)
     kgain = a * ea / (1.0 - ea)  # Phi^-1 exp(A_s Ts) for A_s = -a I
     el = math.exp(-G[loop + G_WC] * ts)
     for i in range(3):
-        xt_p = c[xhat + i] - pos[i]
-        xt_v = c[xhat + 3 + i] - vel[i]
+        xt_p = c[xhat + i] - y[at + i]
+        xt_v = c[xhat + 3 + i] - y[at + 3 + i]
         dm = -kgain * xt_v  # matched: velocity rows of B-bar^-1
         dum = -kgain * xt_p  # unmatched: position rows
         c[lpf + i] = el * c[lpf + i] + (1.0 - el) * dm
@@ -28,14 +29,15 @@ def l1_estimate(G, loop, c, xhat, lpf, pos, vel, l1_on, ts, dh):
         dh[6 + i] = -c[lpf + i] if l1_on else 0.0
 
 
-@njit(cache=True)
-def l1_predict(G, loop, c, xhat, pos, vel, u, dh, ts):
-    """Advance the state predictor over T_s exactly, measurement and inputs held: xhat+ = e^{-a Ts} xhat + Phi w."""
+@njit(cache=True, inline="always")
+def l1_predict(G, loop, c, xhat, y, at, u, u_at, dh, ts):
+    """Advance the state predictor over T_s exactly, measurement (y[at:at+6]) and input (u[u_at:u_at+3]) held:
+    xhat+ = e^{-a Ts} xhat + Phi w."""
     a = G[loop + G_AS]
     ea = math.exp(-a * ts)
     phi = (1.0 - ea) / a
     for i in range(3):
-        wp = vel[i] + dh[3 + i] + a * pos[i]
-        wv = u[i] + dh[i] + a * vel[i]
+        wp = y[at + 3 + i] + dh[3 + i] + a * y[at + i]
+        wv = u[u_at + i] + dh[i] + a * y[at + 3 + i]
         c[xhat + i] = ea * c[xhat + i] + phi * wp
         c[xhat + 3 + i] = ea * c[xhat + 3 + i] + phi * wv

@@ -26,7 +26,7 @@ def _lag(a0, u, el, mv, mp):
     return u + du * el, u + du * mv, u + du * mp
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lag_constants(ts, tc):
     el = math.exp(-ts / tc)
     return el, tc / ts * (1.0 - el), 2.0 * (tc * ts - tc * tc * (1.0 - el)) / (ts * ts)
@@ -40,7 +40,7 @@ def thrust_dir(ph, th, ps):
     return cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def delay_periods(G, c):
     """The compensated loop delay (periods): G_DELAY when configured (>= 0), else the input C_DELAY; rounded and
     clipped to 0..NBUF - 1."""
@@ -51,17 +51,20 @@ def delay_periods(G, c):
     return nd if nd < NBUF else NBUF - 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def keep_memory(c, y, g, active):
-    """Start the profile's memory at hover (the thrust that holds the weight, no angular acceleration) the first
-    step it is `active`, also when it is switched on in flight; mark it stopped while it is not, so that switching
-    it on again starts afresh (y: the measurement)."""
+    """Start the profile's memory at hover the first step it is `active`, also when it is switched on in flight;
+    mark it stopped while it is not, so that switching it on again starts afresh (y: the measurement)."""
     if not active:
         if c[C_RINIT] != 0.0:
             c[C_RINIT] = 0.0
-        return
-    if not c[C_RINIT] < 0.5:
-        return
+    elif c[C_RINIT] < 0.5:
+        _start_memory(c, y, g)
+
+
+@njit(cache=True)
+def _start_memory(c, y, g):
+    """The memory at hover: the thrust that holds the weight, no angular acceleration, the filters as they are."""
     for k in range(NBUF):
         for i in range(BUF_W):
             c[C_BUF + k * BUF_W + i] = 0.0
@@ -148,7 +151,7 @@ def reference_ahead(r, tau, ra):
     ra[9] = r[9]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def lead_gain(G, c, vel, noise_gains):
     """The lead of the translation filter's second stage (G_LEAD_P times omega_c), faded out as the noise of the
     measured velocity vel (`autopilot.noiseest`, updated here) grows to G_LEAD_NOISE."""
@@ -158,7 +161,7 @@ def lead_gain(G, c, vel, noise_gains):
     return G[G_LEAD_P] * G[G_WC] * (share if share > 0.0 else 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def second_stage(G, c, lead, l1_on, dh):
     """The translation L1 filter's second stage, u_L1 = -(1 + lead s) C(s)^2 d_hat, into dh[6:9] (the lead's
     derivative is the second stage's own, omega_c (first stage - second stage))."""
@@ -168,7 +171,7 @@ def second_stage(G, c, lead, l1_on, dh):
         dh[6 + i] = -(c[C_LPF2_P + i] + lead * (c[C_LPF_P + i] - c[C_LPF2_P + i])) if l1_on else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def rate_filter_gain(G):
     """exp(-T_s / G_RATE_TAU), the pole of the filtered attitude-command rate; 0 for the raw difference."""
     return math.exp(-G[G_TS] / G[G_RATE_TAU]) if G[G_RATE_TAU] > 0.0 else 0.0
@@ -210,7 +213,7 @@ def actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e, w):
     c[C_LAG], tv, _ = _lag(c[C_LAG], c[bo + B_T], el, mv, mp)
     mode_p, mode_e = int(G[G_L1IN_P]), int(G[G_L1IN_E])
     if mode_p == L1_INPUT_DELAYED:
-        l1_predict(G, 0, c, C_XHAT_P, y[0:3], y[3:6], c[bo + B_UP:bo + B_UP + 3], l1p, ts)
+        l1_predict(G, 0, c, C_XHAT_P, y, 0, c, bo + B_UP, l1p, ts)
     elif mode_p == L1_INPUT_ACTUATOR:
         h = 0.5 * ts
         nx, ny, nz = thrust_dir(y[6] + h * y[9], y[7] + h * y[10], y[8] + h * y[11])
@@ -220,10 +223,10 @@ def actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e, w):
             for i in range(3):
                 c[C_BLEND + i] = eb * c[C_BLEND + i] + (1.0 - eb) * (c[bo + B_UP + i] - w[i])
                 w[i] += c[C_BLEND + i]
-        l1_predict(G, 0, c, C_XHAT_P, y[0:3], y[3:6], w, l1p, ts)
+        l1_predict(G, 0, c, C_XHAT_P, y, 0, w, 0, l1p, ts)
     for i in range(3):
         c[C_LAG + 1 + i], w[i], _ = _lag(c[C_LAG + 1 + i], c[bo + B_UE + i], el, mv, mp)
     if mode_e == L1_INPUT_DELAYED:
-        l1_predict(G, G_ROT, c, C_XHAT_E, y[6:9], y[9:12], c[bo + B_UE:bo + B_UE + 3], l1e, ts)
+        l1_predict(G, G_ROT, c, C_XHAT_E, y, 6, c, bo + B_UE, l1e, ts)
     elif mode_e == L1_INPUT_ACTUATOR:
-        l1_predict(G, G_ROT, c, C_XHAT_E, y[6:9], y[9:12], w, l1e, ts)
+        l1_predict(G, G_ROT, c, C_XHAT_E, y, 6, w, 0, l1e, ts)

@@ -37,7 +37,7 @@ def _wrap(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sliding_axis(surface, G, loop, e, ed, acc_d, nu, ts):
     """One axis of STC (linear surface) or NFTSTC, gains at G[loop]: returns (sigma, u_eq, u_st, nu_next)."""
     if surface == SURFACE_LINEAR:
@@ -55,7 +55,7 @@ def sliding_axis(surface, G, loop, e, ed, acc_d, nu, ts):
     return sigma, ueq, ust, nu_next
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def seed_predictors(c, y):
     """The first step's L1 state predictors: the measurement y itself."""
     for i in range(6):
@@ -63,7 +63,7 @@ def seed_predictors(c, y):
         c[C_XHAT_E + i] = y[6 + i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def translation(G, c, x, ref, y, d, noise_gains, u_p, dh, dh_kept):
     """The position loop: sliding surface and super-twisting per axis on the state x (12) against the reference ref
     (10), the L1 adaptation on the measurement y (its filter in two stages with the robust profile's
@@ -83,10 +83,9 @@ def translation(G, c, x, ref, y, d, noise_gains, u_p, dh, dh_kept):
         d[D_UEQP + i] = ueq
         d[D_USTP + i] = ust
         u_p[i] = ueq + ust
-    mpos, mvel = y[0:3], y[3:6]  # the L1 loops compare their predictors with the measurement itself
-    l1_estimate(G, 0, c, C_XHAT_P, C_LPF_P, mpos, mvel, l1_on, ts, dh)
+    l1_estimate(G, 0, c, C_XHAT_P, C_LPF_P, y, 0, l1_on, ts, dh)  # on the measurement itself
     if G[G_L1ORD_P] > 1.5:  # a second filter stage, led as far as the velocity noise allows
-        robust.second_stage(G, c, robust.lead_gain(G, c, mvel, noise_gains), l1_on, dh)
+        robust.second_stage(G, c, robust.lead_gain(G, c, y[3:6], noise_gains), l1_on, dh)
     for i in range(3):
         u_p[i] += dh[6 + i]
         d[D_UL1P + i] = dh[6 + i]
@@ -95,10 +94,10 @@ def translation(G, c, x, ref, y, d, noise_gains, u_p, dh, dh_kept):
         for i in range(9):
             dh_kept[i] = dh[i]
     else:
-        l1_predict(G, 0, c, C_XHAT_P, mpos, mvel, u_p, dh, ts)
+        l1_predict(G, 0, c, C_XHAT_P, y, 0, u_p, 0, dh, ts)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def attitude_command(G, u_p, psi, psi_cmd, eta_cmd):
     """Feedback linearization of the translation: the thrust U1 (returned) and the attitude command eta_cmd (3)
     that give the pseudo-input u_p (3) at yaw psi, U_Z floored at G_UZMIN m g; yaw commanded psi_cmd."""
@@ -116,7 +115,7 @@ def attitude_command(G, u_p, psi, psi_cmd, eta_cmd):
     return thrust
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def command_rates(G, c, pole, eta_cmd, rate_cmd, acc_cmd, d):
     """The attitude command's rate and acceleration (G_FF: 0 none, 1 rate, 2 both) by backward differences from
     the previous command (yaw wrapped), the rate low-passed with `pole` (`robust.rate_filter_gain`); the first
@@ -140,7 +139,7 @@ def command_rates(G, c, pole, eta_cmd, rate_cmd, acc_cmd, d):
         d[D_ETADOT + i] = rate
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def rotation(G, c, x, y, eta_cmd, rate_cmd, acc_cmd, d, u_eta, dh):
     """The attitude loop: sliding surface and super-twisting per axis on the angles and rates of x (12) against the
     command, the L1 adaptation on the measurement y, then the feedback linearization of the rotation with the
@@ -161,13 +160,13 @@ def rotation(G, c, x, y, eta_cmd, rate_cmd, acc_cmd, d, u_eta, dh):
         d[D_EE + i] = e
         u_eta[i] = ueq + ust
     # the rotation predictor works on unwrapped yaw relative to the measurement: use eta as measured
-    l1_estimate(G, G_ROT, c, C_XHAT_E, C_LPF_E, y[6:9], y[9:12], G[G_L1] > 0.5, ts, dh)
+    l1_estimate(G, G_ROT, c, C_XHAT_E, C_LPF_E, y, 6, G[G_L1] > 0.5, ts, dh)
     for i in range(3):
         u_eta[i] += dh[6 + i]
         d[D_UL1E + i] = dh[6 + i]
         d[D_DHE + i] = dh[i]
     if int(G[G_L1IN_E]) == L1_INPUT_COMMAND:
-        l1_predict(G, G_ROT, c, C_XHAT_E, y[6:9], y[9:12], u_eta, dh, ts)
+        l1_predict(G, G_ROT, c, C_XHAT_E, y, 6, u_eta, 0, dh, ts)
     Ixx, Iyy, Izz, Jr = G[G_IXX], G[G_IYY], G[G_IZZ], G[G_JR]
     rotor_sum = c[C_WPREV + 1] + c[C_WPREV + 3] - c[C_WPREV] - c[C_WPREV + 2]  # Omega of the gyroscopic term
     phi_rate, theta_rate, psi_rate = x[9], x[10], x[11]
@@ -177,9 +176,10 @@ def rotation(G, c, x, y, eta_cmd, rate_cmd, acc_cmd, d, u_eta, dh):
     return U2, U3, U4
 
 
-@njit(cache=True)
-def allocate(G, U1, U2, U3, U4, forces, omega):
-    """Control allocation: the wrench (U1 N; U2, U3, U4 N m) -> rotor forces (4, N) and speeds omega (4, rad/s) by
+@njit(cache=True, inline="always")
+def allocate(G, U1, U2, U3, U4, forces, at, omega, v):
+    """Control allocation: the wrench (U1 N; U2, U3, U4 N m) -> rotor forces forces[at:at+4] (N) and speeds
+    omega[v, 0:4] (rad/s) by
     the inverse of the mixing map, forces clipped to [0, b omega_max^2], a yaw demand beyond the rotors' headroom
     reduced first (as PX4's and ArduPilot's mixers do) so that thrust, roll and pitch keep their authority.
     Returns how many rotors' demanded force (the plain inverse) was out of range."""
@@ -210,6 +210,6 @@ def allocate(G, U1, U2, U3, U4, forces, omega):
             f = 0.0
         elif f > fmax:
             f = fmax
-        forces[i] = f
-        omega[i] = math.sqrt(f / b)
+        forces[at + i] = f
+        omega[v, i] = math.sqrt(f / b)
     return sat
