@@ -75,7 +75,7 @@ def _smc(lm: LoopModel, ts: float, s: _Vec, o: _Vec, pre: str, e, ed, acc_d):
 
 
 def _l1(lm: LoopModel, ts: float, s: _Vec, o: _Vec, pre: str, pos, vel):
-    """The piecewise-constant adaptation and filter (`control._l1_loop`): (d_hat_m, d_hat_um, u_L1)."""
+    """The piecewise-constant adaptation and filter (`autopilot.laws.l1.l1_estimate`): (d_hat_m, d_hat_um, u_L1)."""
     a = lm.a_s
     ea = math.exp(-a * ts)
     kgain = a * ea / (1.0 - ea)
@@ -100,7 +100,7 @@ def _estimate(lm: LoopModel | None, s: _Vec, pre: str) -> float:
 
 
 def _l1_advance(lm: LoopModel, ts: float, s: _Vec, o: _Vec, pre: str, pos, vel, u_in, dm, dum):
-    """The state predictor over T_s with input u_in, measurement held (`control._l1_predict`)."""
+    """The state predictor over T_s with input u_in, measurement held (`autopilot.laws.l1.l1_predict`)."""
     a = lm.a_s
     ea = math.exp(-a * ts)
     phi = (1.0 - ea) / a
@@ -186,7 +186,7 @@ class ChannelModel:
         return tuple(out)
 
     def _predict(self, s: _Vec, y):
-        """The measurement carried comp_delay periods ahead (`control._carry`), oldest buffered command first."""
+        """The measurement carried comp_delay periods ahead (`autopilot.laws.robust.predict_state`), oldest buffered command first."""
         ts, tc = self.ts_s, self.tc_model_s
         p, v, ang, rate = y
         a = s["lag"]
