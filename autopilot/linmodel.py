@@ -186,7 +186,8 @@ class ChannelModel:
         return tuple(out)
 
     def _predict(self, s: _Vec, y):
-        """The measurement carried comp_delay periods ahead (`autopilot.laws.robust.predict_state`), oldest buffered command first."""
+        """The measurement carried comp_delay periods ahead (`autopilot.laws.robust.predict_state`), oldest buffered
+        command first."""
         ts, tc = self.ts_s, self.tc_model_s
         p, v, ang, rate = y
         a = s["lag"]
