@@ -56,7 +56,7 @@ def test_ground_composes_the_step_and_never_calls_the_kernels():
 
 
 def test_the_import_graph_is_read():
-    assert "l1quad.mav" in GRAPH["sitl.link"] and "autopilot.control" in GRAPH["autopilot.params"]
+    assert "l1quad.mav" in GRAPH["sitl.link"] and "autopilot.laws.layout" in GRAPH["autopilot.params"]
 
 
 def test_no_import_cycle():
@@ -111,12 +111,9 @@ def test_nothing_outside_the_repository_is_cited():
     assert sorted(str(p.relative_to(ROOT)) for p in files if pattern.search(p.read_text())) == []
 
 
-MAX_FUNCTION_LINES = 80  # issue #21's acceptance (ruff's C901 bounds the complexity, pyproject.toml)
-# Longer for now, each being refactored by another engineer of issue #21 (items 2 and 3); drop an entry when its
-# refactoring lands (test_the_allowlists_hold_no_stale_entry fails until then).
-LONG_FUNCTIONS = {
-    "autopilot/control.py:step",  # the law in stages (item 2)
-}
+MAX_FUNCTION_LINES = 80  # a function a reader holds in view (ruff's C901 bounds the complexity, pyproject.toml)
+# "module.py:function" -> the one-line reason it must be longer (none today); a stale entry fails below
+LONG_FUNCTIONS: dict[str, str] = {}
 MAX_PACKAGE_MODULES = 12  # modules of one package level (its .py files but __init__.py)
 # Flat for now: the lead moves their modules into packages by role at the end (item 4, /work layout notes)
 WIDE_PACKAGES = {"autopilot", "ground", "l1quad", "sitl"}
