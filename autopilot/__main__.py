@@ -13,21 +13,22 @@ import sys
 from l1quad import procs as _deps
 # before the imports below need them: a clear error, not a traceback
 _deps.require("l1quad-autopilot", ("numpy", "numba", "pymavlink", "zenoh", "pyulog"))
-from l1quad import geo, procs, sched, signing, telemetry
+from l1quad import geo, procs, sched, telemetry
+from l1quad.mavlink import signing
 from l1quad.config import ConfigError, build
-from l1quad.mav import SIGNING_UNSIGNED_OK, SYSTEM_ID
+from l1quad.mavlink.mav import SIGNING_UNSIGNED_OK, SYSTEM_ID
 from l1quad.faults import FaultsConfig, seed_of
-from .flight import Autopilot
-from .flightlog import FlightLogger, TruthTap, check_log_dir
-from .gcs import GcsServer
-from .gcslink import parse_gcs
-from .groundphase import AIRBORNE_START, with_params
-from .paramserver import apply_startup_params, startup_params
+from autopilot.flight import Autopilot
+from autopilot.flightlog import FlightLogger, TruthTap, check_log_dir
+from autopilot.gcs.server import GcsServer
+from autopilot.gcs.link import parse_gcs
+from autopilot.groundphase import AIRBORNE_START, with_params
+from autopilot.gcs.paramserver import apply_startup_params, startup_params
 from l1quad.transport import parse_address
 
-from .link import ControlLoop, SimClient, SimLinkError
-from .logserver import LogServer
-from .params import CONTROLLERS, ControllerParams
+from autopilot.link import ControlLoop, SimClient, SimLinkError
+from autopilot.gcs.logserver import LogServer
+from autopilot.laws.params import CONTROLLERS, ControllerParams
 
 
 def parse_home(text: str):
@@ -110,7 +111,7 @@ class _Setup:
     home: tuple
     remotes: list
     local_ports: list
-    sign: object  # an l1quad.signing.Signing, or None
+    sign: object  # an l1quad.mavlink.signing.Signing, or None
     faults: FaultsConfig
     start_params: dict
     seed: object

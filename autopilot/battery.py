@@ -1,7 +1,7 @@
 """A simulated battery as PX4 SITL's, and the low-battery failsafe as PX4's commander takes it.
 
 Pure: vehicle time comes in as an argument; no sockets or clocks. `autopilot.failsafe.Failsafes` steps it once per
-control step and flies the reaction; `autopilot.streams` reports it (BATTERY_STATUS, SYS_STATUS's battery fields).
+control step and flies the reaction; `autopilot.gcs.streams` reports it (BATTERY_STATUS, SYS_STATUS's battery fields).
 
 * The battery (PX4's `battery_simulator` with SIM_BAT_DRAIN): while armed the state of charge falls linearly, full
   to empty in SIM_BAT_DRAIN seconds of vehicle time (lockstep: the simulated clock, as PX4 SITL's), never below
@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass
 
 from l1quad.config import param
-from l1quad.mav import MAV
+from l1quad.mavlink.mav import MAV
 
 N_CELLS = 4              # PX4 SITL's BAT1_N_CELLS
 V_EMPTY, V_CHARGED = 3.6, 4.05  # PX4's BAT1_V_EMPTY, BAT1_V_CHARGED (V per cell)

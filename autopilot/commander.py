@@ -1,13 +1,13 @@
 """The autopilot's commander: arming, flight modes (PX4's), the reference each mode flies; its ground phase.
 
-Pure: time is the vehicle clock passed in; no sockets. `autopilot.gcs` turns MAVLink commands into calls here and
+Pure: time is the vehicle clock passed in; no sockets. `autopilot.gcs.server` turns MAVLink commands into calls here and
 streams the state; `autopilot.flight.Autopilot` asks `sample(t, vehicle_pos)` for the reference of the current mode.
 
 Modes (PX4 custom modes, so QGroundControl and MAVSDK show and set them): AUTO.LOITER (hold), AUTO.MISSION,
 AUTO.TAKEOFF, AUTO.LAND, AUTO.RTL, and a DEMO mode flying the paper's built-in circle (`--arm` on the command line).
 With exclusion fences loaded the mission reference goes through the potential-field guidance (`GUID_ENABLE`).
 
-Fence circles of any size: the repulsion of `autopilot.guidance` has no radius in it (its length scale is
+Fence circles of any size: the repulsion of `autopilot.navigator.guidance` has no radius in it (its length scale is
 sqrt(L_r)), so `GUID_CR` / `GUID_LR` are taken as the values for a 1 m circle (the paper's obstacle) and scaled with
 the largest exclusion radius r > 1 m (C_r * r, L_r * r^2: the same repulsive speed profile stretched by r, so the
 guide point keeps about 1.46 r from a centre head-on instead of 1.46 m). Normal missions also route their straight
@@ -21,16 +21,16 @@ import functools
 import math
 
 from l1quad import frames, geo
-from l1quad.mav import MAV
-from l1quad.mission import FENCE, MISSION, MissionItem
-from . import feasibility
-from .reference import CircleReference
-from .groundphase import GroundPhase
-from .guidance import GuidanceConfig, GuidedReference
-from .payload import Payload
-from .profiles import Hold, Line
-from .navigation import DEFAULT_SPEED_MPS, NavConfig
-from .trajectory import POSITIONED, MissionTrajectory, SharedReferences, item_position
+from l1quad.mavlink.mav import MAV
+from l1quad.mavlink.mission import FENCE, MISSION, MissionItem
+from autopilot.navigator import feasibility
+from autopilot.navigator.reference import CircleReference
+from autopilot.groundphase import GroundPhase
+from autopilot.navigator.guidance import GuidanceConfig, GuidedReference
+from autopilot.payload import Payload
+from autopilot.navigator.profiles import Hold, Line
+from autopilot.navigator.navigation import DEFAULT_SPEED_MPS, NavConfig
+from autopilot.navigator.trajectory import POSITIONED, MissionTrajectory, SharedReferences, item_position
 
 # PX4 main modes and AUTO sub modes
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD = 1, 2, 3, 4, 5, 6
@@ -329,7 +329,8 @@ class Commander:
 
     @_command
     def goto(self, point, yaw_deg: float = math.nan, speed_mps: float | None = None):
-        """Fly to `point` (Z-up) and hold there, in Hold (DO_REPOSITION, `autopilot.reposition`): a waypoint leg
+        """Fly to `point` (Z-up) and hold there, in Hold (DO_REPOSITION, `autopilot.navigator.reposition`): a waypoint
+        leg
         at `speed_mps` (None: the cruise speed) turning to `yaw_deg` (compass; NaN: MPC_YAW_MODE), climbing first
         when on the ground."""
         if not self.armed:
@@ -448,7 +449,7 @@ class Commander:
         return self.payload.apply(command, p, self.t, self._pos(), roi=self.roi, home=self.home_point())
 
     def _mission_action(self, it):
-        """A payload item the mission reached (autopilot.trajectory): camera, gimbal, ROI, home."""
+        """A payload item the mission reached (autopilot.navigator.trajectory): camera, gimbal, ROI, home."""
         cmd = it.command
         if cmd in (MAV.MAV_CMD_DO_SET_ROI_LOCATION, MAV.MAV_CMD_DO_SET_ROI_NONE, MAV.MAV_CMD_DO_SET_ROI):
             self.roi = self.trajectory.roi

@@ -28,10 +28,10 @@ import math
 from dataclasses import dataclass
 
 from l1quad.config import param
-from l1quad.mav import MAV
-from l1quad.mission import FENCE
-from .battery import Battery, BatteryConfig
-from .trajectory import item_position
+from l1quad.mavlink.mav import MAV
+from l1quad.mavlink.mission import FENCE
+from autopilot.battery import Battery, BatteryConfig
+from autopilot.navigator.trajectory import item_position
 
 DLL_ACTIONS = {0: "continue", 1: "hold", 2: "return", 3: "land"}
 GF_ACTIONS = {0: "none", 1: "warning", 2: "hold", 3: "return", 4: "terminate", 5: "land"}

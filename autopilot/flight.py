@@ -2,7 +2,7 @@
 
 Pure (no sockets, clocks or printing): time comes in with the measurement (the vehicle clock, in µs), so the same
 step follows lockstep and real time. The autopilot process (`autopilot.link`, n = 1), the in-process path and the
-sweep (`ground.batch`, n vehicles) all fly this object; nothing of it is written twice.
+sweep (`ground.campaign.batch`, n vehicles) all fly this object; nothing of it is written twice.
 
 One control period of a vehicle, in order (`Autopilot.step`):
 
@@ -16,7 +16,7 @@ One control period of a vehicle, in order (`Autopilot.step`):
 4. arming: `Commander.armed` is the one arming state; a vehicle that arms starts its law from a blank memory;
 5. the reference of the commander's mode (p_d, v_d, a_d, psi_d) at the measurement's time, through the ground
    phase (`autopilot.groundphase`: spool-up, idle, the takeoff ramp, the land detector, auto-disarm);
-6. the control law (`autopilot.control.step`), one kernel call for every vehicle that steps;
+6. the control law (`autopilot.laws.control.step`), one kernel call for every vehicle that steps;
 7. the rotor commands normalised to the nominal vehicle's omega_max (zeros while disarmed; the ground phase's
    speed on the ground, where the law's memory is held at rest), and the diagnostics
    (`fill_control`: the `l1quad.telemetry.CONTROL_FIELDS` sample).
@@ -24,7 +24,7 @@ One control period of a vehicle, in order (`Autopilot.step`):
 Steps 2-5 of the vehicles of a batch in a steady flight sharing a reference are taken together, as array
 operations and one compiled kernel (`autopilot.steady`, the same bits); the others', one vehicle at a time.
 
-Arrays (float64, Z-up; `autopilot.control`'s letters in brackets): `estimate` (n, 12) what each vehicle flies on
+Arrays (float64, Z-up; `autopilot.laws.control`'s letters in brackets): `estimate` (n, 12) what each vehicle flies on
 (position m, velocity m/s, Euler angles rad, their rates rad/s), copied into the law's input `law_input` [Y] at
 its step; `reference` [R] (n, 10) (p_d m, v_d m/s, a_d m/s^2, psi_d rad); `gains` [G] and `law_state` [C] (the
 law's memory); `rotor_radps` [W] (n, 4); `diagnostics` [D] (n, ND); `out` (n, 4) the normalised commands in [0, 1];
@@ -39,14 +39,14 @@ from numba import njit
 
 from l1quad import frames, geo
 from l1quad.telemetry import CONTROL_SAMPLE
-from . import control as ctl
-from .commander import Commander
-from .trajectory import SharedReferences
-from .steady import FastPath
-from .deadreckon import DeadReckoning
-from .delay import LoopDelayEstimator
-from .failsafe import FailsafeConfig, Failsafes
-from .params import CONTROLLERS, ControllerParams, gain_vector
+from autopilot.laws import control as ctl
+from autopilot.commander import Commander
+from autopilot.navigator.trajectory import SharedReferences
+from autopilot.steady import FastPath
+from autopilot.deadreckon import DeadReckoning
+from autopilot.laws.delay import LoopDelayEstimator
+from autopilot.failsafe import FailsafeConfig, Failsafes
+from autopilot.laws.params import CONTROLLERS, ControllerParams, gain_vector
 
 
 # the control sample's fields (`l1quad.telemetry.CONTROL_SAMPLE`): the reference, the law's diagnostics, the commands
@@ -165,7 +165,7 @@ class VehicleState:
 
 
 def _letter(name: str) -> property:
-    return property(lambda self: getattr(self, name), doc=f"`{name}` by `autopilot.control`'s letter")
+    return property(lambda self: getattr(self, name), doc=f"`{name}` by `autopilot.laws.control`'s letter")
 
 
 class Autopilot:
@@ -296,7 +296,7 @@ class Autopilot:
 
     def timesync(self, tc1: int, ts1: int, now_us: int, i: int = 0) -> None:
         """A TIMESYNC answer (tc1 the simulator's time, ts1 our request's) handled at vehicle time now_us: a round
-        trip of vehicle i's loop delay (`autopilot.delay`)."""
+        trip of vehicle i's loop delay (`autopilot.laws.delay`)."""
         delay = self.vehicles[i].delay
         delay.on_timesync(tc1, ts1, now_us)
         self._delay_periods[i] = delay.periods or 0

@@ -5,7 +5,7 @@ Per control step (`FlightLogger.step`, from `autopilot.link.ControlLoop`) the lo
 preallocated arrays: the step's `l1quad.telemetry.CONTROL_FIELDS` sample (the same row goes on to Zenoh), the
 estimate and the times (`l1quad.ulog.ROW_FIELDS`), and on a change (or once a second) a status sample; the
 parameters' changes (the GCS table's `version` moves), the STATUSTEXTs the vehicle says (`on_statustext`, a
-`autopilot.gcs.GcsServer` hook) and, when the process has a Zenoh session, the simulator's truth samples
+`autopilot.gcs.server.GcsServer` hook) and, when the process has a Zenoh session, the simulator's truth samples
 (`TruthTap`, fed by a subscriber of `l1quad/<vehicle>/sim/truth`) and, on a vehicle with a simulated battery, its
 samples at 10 Hz go with it. Nothing is built during the flight:
 at disarming the log's arrays are handed to a writer thread, which maps them to topics (`l1quad.ulog`) and
@@ -31,9 +31,9 @@ import numpy as np
 
 from l1quad import __version__, telemetry, ulog, ulogfile
 from l1quad.config import ConfigError
-from l1quad.mav import MAV
-from .commander import px4_custom_mode
-from .paramserver import ParamServer
+from l1quad.mavlink.mav import MAV
+from autopilot.commander import px4_custom_mode
+from autopilot.gcs.paramserver import ParamServer
 
 CHUNK_STEPS = 6000          # rows per preallocated block (60 s at 100 Hz)
 STATUS_PERIOD_US = 1_000_000  # a status sample at least this often (PX4's commander publishes at 1-2 Hz)
@@ -192,7 +192,7 @@ class _Log:
 
 class FlightLogger:
     """The flight logger of one vehicle (module docstring). `autopilot`: the `autopilot.flight.Autopilot` (vehicle
-    0); `gcs`: its `autopilot.gcs.GcsServer` when it has one (the parameters, the STATUSTEXTs); `truth`: a
+    0); `gcs`: its `autopilot.gcs.server.GcsServer` when it has one (the parameters, the STATUSTEXTs); `truth`: a
     `TruthTap` fed from Zenoh, or None."""
 
     def __init__(self, log_dir, autopilot, gcs=None, truth: TruthTap | None = None, system_id: int = 1,

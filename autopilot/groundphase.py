@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 
 from l1quad.config import param
-from l1quad.mav import MAV
+from l1quad.mavlink.mav import MAV
 
 DISARMED, SPOOLUP, READY, RAMPUP, FLIGHT = "disarmed", "spoolup", "ready", "rampup", "flight"
 ON_GROUND = (DISARMED, SPOOLUP, READY)

@@ -12,11 +12,12 @@ import time
 
 import numpy as np
 
-from l1quad import frames, mav
+from l1quad import frames
+from l1quad.mavlink import mav
 from l1quad.transport import Channel, parse_address
 from l1quad.vehicletime import StartGate, Ticks
-from l1quad.mav import AUTOPILOT_COMPONENT, HIL_ACTUATOR_LOCKSTEP, MAV, MODE_ARMED, SYSTEM_ID, Endpoint
-from .flight import Autopilot
+from l1quad.mavlink.mav import AUTOPILOT_COMPONENT, HIL_ACTUATOR_LOCKSTEP, MAV, MODE_ARMED, SYSTEM_ID, Endpoint
+from autopilot.flight import Autopilot
 
 
 class SimLinkError(RuntimeError):
@@ -27,7 +28,7 @@ class SimClient(Channel):
     """Connection to the simulator with MAVLink framing.
 
     Only the messages in `WANTED` (those `ControlLoop.handle` uses) are decoded; the rest (HIL_STATE_QUATERNION,
-    HIL_GPS, HEARTBEAT) are CRC-checked and counted in `endpoint.ignored_packets` (see `l1quad.mav`)."""
+    HIL_GPS, HEARTBEAT) are CRC-checked and counted in `endpoint.ignored_packets` (see `l1quad.mavlink.mav`)."""
 
     WANTED = (MAV.MAVLINK_MSG_ID_ODOMETRY, MAV.MAVLINK_MSG_ID_HIL_SENSOR, MAV.MAVLINK_MSG_ID_TIMESYNC)
 

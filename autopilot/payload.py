@@ -1,7 +1,7 @@
 """The simulated payload: a camera and a gimbal, pure state machines driven by mission items and commands.
 
 No sockets, no clocks: vehicle time and the vehicle position (Z-up, metres from the local origin) come in with
-`update`; the MAVLink side (the camera component, the gimbal's status stream) is `autopilot.camera`.
+`update`; the MAVLink side (the camera component, the gimbal's status stream) is `autopilot.gcs.camera`.
 
 Camera (MAV_CMD semantics of the MAVLink spec; PX4's camera_trigger for the distance mode):
 * DO_SET_CAM_TRIGG_DIST d > 0: a picture each time the vehicle has moved d metres horizontally from the last one
@@ -23,7 +23,7 @@ import collections
 import math
 from typing import NamedTuple
 
-from l1quad.mav import MAV
+from l1quad.mavlink.mav import MAV
 
 C = MAV
 PITCH_RANGE_DEG = (-90.0, 30.0)

@@ -2,7 +2,8 @@
 
 A vehicle is steady when its step would change nothing of its commander, failsafes, payload and ground phase but
 the measurement they keep, the battery's charge and the reference: armed and flying (ground phase FLIGHT, the land
-detector idle) a timed reference shared with others (`autopilot.trajectory.SharedReferences`, which never looks at
+detector idle) a timed reference shared with others (`autopilot.navigator.trajectory.SharedReferences`, which never
+looks at
 the vehicle), no failsafe active or near its trigger, no pending mission event, an idle payload. The vehicles that
 fly one shared reference in one mode with one configuration form a group: the group's reference is sampled once
 and its checks made once (`FastPath.groups`), the per-vehicle ones (the estimate's age and position, the tilt, the
@@ -25,8 +26,8 @@ import math
 import numpy as np
 from numba import njit
 
-from l1quad.mission import FENCE
-from .groundphase import DESCENT_MPS, FLIGHT
+from l1quad.mavlink.mission import FENCE
+from autopilot.groundphase import DESCENT_MPS, FLIGHT
 
 # the vehicle's limits the kernel checks: state timeout s, tilt limit deg (inf: not watched), battery drain s,
 # the charge's floor, the lowest charge without a warning

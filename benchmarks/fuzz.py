@@ -38,13 +38,13 @@ def _import_targets():
     global Autopilot, GcsServer, measurement_from_odometry, ControllerParams, MAV, Endpoint, ActuatorInput
     global SimConfig, Simulation, load_vehicle
     from autopilot.flight import Autopilot
-    from autopilot.gcs import GcsServer
+    from autopilot.gcs.server import GcsServer
     from autopilot.link import measurement_from_odometry
-    from autopilot.params import ControllerParams
-    from l1quad.mav import MAV, Endpoint
+    from autopilot.laws.params import ControllerParams
+    from l1quad.mavlink.mav import MAV, Endpoint
     from sitl.link import ActuatorInput
     from sitl.sim import SimConfig, Simulation
-    from sitl.vehicle import load_vehicle
+    from sitl.plant.vehicle import load_vehicle
 
 GCS_KINDS = ("COMMAND_LONG", "COMMAND_INT", "PARAM_SET", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST",
              "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST", "MISSION_ACK",
@@ -147,7 +147,8 @@ def main(argv=None) -> int:
         import atheris
         # the numba kernels stay uninstrumented: numba compiles their bytecode, which must stay its own
         with atheris.instrument_imports(include=["l1quad", "autopilot", "sitl"],
-                                        exclude=["autopilot.control", "sitl.dynamics", "sitl.wind", "sitl.sim"]):
+                                        exclude=["autopilot.laws.control", "sitl.plant.dynamics",
+                                                 "sitl.environment.wind", "sitl.sim"]):
             _import_targets()
     else:
         _import_targets()

@@ -1,4 +1,5 @@
-"""The ground campaign (ground.groundcampaign): for every law and both profiles, seeded cycles of arm -> wait ->
+"""The ground campaign (ground.campaign.groundcampaign): for every law and both profiles, seeded cycles of arm -> wait
+->
 takeoff -> a leg in light wind -> land or RTL -> auto-disarm -> arm -> wait -> auto-disarm, flown by the batch
 engine; prints, per law and profile, the flips, the largest tilt and drift on the ground and the auto-disarms'
 lateness against their parameters (vehicle time), and writes them to out/ground_campaign.json.
@@ -16,8 +17,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from autopilot.params import CONTROLLERS  # noqa: E402
-from ground import groundcampaign as gc  # noqa: E402
+from autopilot.laws.params import CONTROLLERS  # noqa: E402
+from ground.campaign import groundcampaign as gc  # noqa: E402
 from ground.scenario import parse_seeds  # noqa: E402
 
 

@@ -16,11 +16,11 @@ import time
 
 import numpy as np
 
-from autopilot import control as ctl
-from autopilot.params import ControllerParams, gain_vector, with_controller
-from sitl import dynamics as dyn
-from sitl.vehicle import load_vehicle
-from sitl.wind import DrydenWind, WindConfig
+from autopilot.laws import control as ctl
+from autopilot.laws.params import ControllerParams, gain_vector, with_controller
+from sitl.plant import dynamics as dyn
+from sitl.plant.vehicle import load_vehicle
+from sitl.environment.wind import DrydenWind, WindConfig
 
 
 # plant cases: row suffix -> (vehicle ground, CG height m, rotors). The first is the row of earlier versions (the

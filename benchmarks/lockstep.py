@@ -71,12 +71,12 @@ def per_call_us(fn, n: int = 2000, repeat: int = 5) -> float:
 def call_costs() -> dict:
     """Per-call cost (µs) of the hot encode/decode functions, ours and pymavlink's."""
     from autopilot import link as al
-    from l1quad import mav
-    from l1quad.mav import MAV, Endpoint, SIM_COMPONENT, SYSTEM_ID
+    from l1quad.mavlink import mav
+    from l1quad.mavlink.mav import MAV, Endpoint, SIM_COMPONENT, SYSTEM_ID
     from sitl import link as sl
     from sitl import messages
     from sitl.sim import SimConfig, Simulation
-    from sitl.vehicle import load_vehicle
+    from sitl.plant.vehicle import load_vehicle
 
     sim = Simulation(SimConfig(), load_vehicle())
     sim.command([500.0, 520.0, 480.0, 505.0])
@@ -142,8 +142,8 @@ def flight_log_costs() -> dict:
 
     from autopilot.flight import Autopilot
     from autopilot.flightlog import FlightLogger
-    from autopilot.gcs import GcsServer
-    from autopilot.params import ControllerParams
+    from autopilot.gcs.server import GcsServer
+    from autopilot.laws.params import ControllerParams
 
     ap = Autopilot(ControllerParams())
     gcs = GcsServer([], ap, log=lambda s: None)

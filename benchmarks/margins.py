@@ -1,11 +1,12 @@
 """Delay margins and noise tolerance of the four laws in both profiles, predicted and measured; the fault cases and
-the ablation of the robust profile (`ground.robustness`, the section "Robustness beyond the paper" of the report).
+the ablation of the robust profile (`ground.research.robustness`, the section "Robustness beyond the paper" of the
+report).
 
 Run: .venv/bin/python benchmarks/margins.py [--runner sweep|processes] [--seeds 1-100] [--only PARTS]
          [--laws stc,...] [--profiles paper,robust] [--json FILE] [--figures DIR]
      PARTS (comma list, default all): predict, delay, noise, faults, ablation, figures
 
-`sweep` (default) flies the batched sweep, the processes' flight in this process (ground.batch: the same pure
+`sweep` (default) flies the batched sweep, the processes' flight in this process (ground.campaign.batch: the same pure
 parts, the link model, the wire's rounding), on the CPUs' worker processes; `processes` flies `l1quad run`, one seed
 after the other (for a spot check: the rows equal the sweep's). The figures go to --figures (docs/figures).
 """
@@ -20,8 +21,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from autopilot.params import CONTROLLERS, PROFILES  # noqa: E402
-from ground import plots_robustness, robustness as rb  # noqa: E402
+from autopilot.laws.params import CONTROLLERS, PROFILES  # noqa: E402
+from ground.research import plots_robustness, robustness as rb  # noqa: E402
 from ground.scenario import parse_seeds  # noqa: E402
 
 

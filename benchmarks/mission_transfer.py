@@ -19,8 +19,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from ground.mavclient import MavClient, MissionError
-from l1quad.mission import MISSION
+from ground.station.mavclient import MavClient, MissionError
+from l1quad.mavlink.mission import MISSION
 from test_mission_protocol import TinyVehicle, plan
 
 

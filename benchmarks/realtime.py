@@ -88,10 +88,10 @@ def _loop_ready(args) -> str:
 
 def sim_child(args) -> int:
     from l1quad import telemetry
-    from l1quad.mav import MAV
+    from l1quad.mavlink.mav import MAV
     from sitl import link as sl
     from sitl.sim import SimConfig, Simulation
-    from sitl.vehicle import load_vehicle
+    from sitl.plant.vehicle import load_vehicle
 
     act_id = MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
     perf = time.perf_counter
@@ -173,7 +173,7 @@ def autopilot_child(args) -> int:
     from autopilot import link as al
     from autopilot.flight import Autopilot
     from autopilot.groundphase import AIRBORNE_START, with_params
-    from autopilot.params import ControllerParams
+    from autopilot.laws.params import ControllerParams
     from l1quad import telemetry
 
     perf = time.perf_counter

@@ -15,7 +15,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ground.soak import run_soak  # noqa: E402
+from testing.soak import run_soak  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -5,7 +5,8 @@ Run: .venv/bin/python benchmarks/sweep.py            (200 seeds of the 90 s wind
               another wind model), --no-profile, --json FILE
 
 Figures:
-* campaign: `ground.sweep.sweep` over the seeds (the work of `l1quad sweep` without its start-up, results file and
+* campaign: `ground.campaign.sweep.sweep` over the seeds (the work of `l1quad sweep` without its start-up, results file
+and
   figures): wall time, vehicle-seconds per wall second (target >= 1000 on two cores: 200 seeds of the 90 s wind
   scenario in under 18 s), and the same per process;
 * profile (one process, one batch of 100 vehicles over 10 s of the scenario): µs per vehicle-step of each part
@@ -27,7 +28,8 @@ sys.path.insert(0, str(ROOT))
 
 
 def campaign(seeds, duration_s, workers, controller, sets=()) -> dict:
-    from ground import executors, scenario as scen, sweep
+    from ground.campaign import executors, sweep
+    from ground import scenario as scen
     sc = scen.load("wind", list(sets), duration_s=duration_s)
     executors.warm_up(sc, controller)
     t0 = time.perf_counter()
@@ -42,9 +44,10 @@ def campaign(seeds, duration_s, workers, controller, sets=()) -> dict:
 
 def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc", sets=()) -> dict:
     """µs per vehicle-step of each part of `run_batch` (kernels wrapped with timers)."""
-    from autopilot import control as ctl
-    from ground import batch, scenario as scen
-    from sitl import dynamics as dyn
+    from autopilot.laws import control as ctl
+    from ground.campaign import batch
+    from ground import scenario as scen
+    from sitl.plant import dynamics as dyn
     from sitl import sim as simmod
 
     sc = scen.load("wind", list(sets), duration_s=duration_s)
@@ -78,7 +81,8 @@ def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc
 
 
 def batch_scaling(duration_s: float = 5.0, controller: str = "l1-nftstc", sets=()) -> dict:
-    from ground import batch, scenario as scen
+    from ground.campaign import batch
+    from ground import scenario as scen
     sc = scen.load("wind", list(sets), duration_s=duration_s)
     batch.run_batch(sc, controller, [1])
     out = {}

@@ -34,12 +34,13 @@ import time
 
 from l1quad import procs as _deps
 _deps.require("l1quad-ground", ("pymavlink",))  # before the imports below need them: a clear error, not a traceback
-from l1quad import signing
-from l1quad.mav import FORCE_DISARM, MAV
-from l1quad.mission import FENCE, MISSION, RALLY, command_name
-from . import flycmds, mavlogs, planfile
-from .mavclient import MavClient, MavError, ParamRefused, ParamUnknown
-from .watch import watch
+from l1quad.mavlink import signing
+from l1quad.mavlink.mav import FORCE_DISARM, MAV
+from l1quad.mavlink.mission import FENCE, MISSION, RALLY, command_name
+from ground.station import flycmds, mavlogs
+from ground.plans import planfile
+from ground.station.mavclient import MavClient, MavError, ParamRefused, ParamUnknown
+from ground.station.watch import watch
 
 
 class UsageError(ValueError):
@@ -170,7 +171,7 @@ def cmd_simple(args) -> int:
 def _labels():
     """{name: ParamMeta} of this vehicle's parameters (units and enum labels), or {} when unavailable."""
     try:
-        from autopilot.gcs import parameter_table
+        from autopilot.gcs.server import parameter_table
     except ImportError:  # pragma: no cover - a ground-only install talking to another vehicle
         return {}
     t = parameter_table()

@@ -16,10 +16,10 @@ _deps.require("l1quad")  # before the imports below need them: a clear error, no
 # and draws is imported by the command that needs it (tests/test_cli_startup.py)
 from autopilot.laws.catalog import CONTROLLERS  # noqa: E402
 from l1quad.config import ConfigError  # noqa: E402
-from . import sitl_cmd  # noqa: E402
+from ground import sitl_cmd  # noqa: E402
 
 if TYPE_CHECKING:
-    from .scenario import Scenario
+    from ground.scenario import Scenario
 
 CONTROLLER_HELP = "control law: stc, nftstc, l1-stc, l1-nftstc (the paper's), or all four (default l1-nftstc)"
 # options that only the processes have: (attribute, flag, what it is about)
@@ -78,7 +78,7 @@ def _prepare(args) -> tuple:
     was_enabled = gc.isenabled()
     gc.disable()
     try:
-        from . import scenario as scen
+        from ground import scenario as scen
         controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
         seeds = scen.parse_seeds(args.seeds) if args.seeds else [args.seed]
         scenarios = [scen.load(args.scenario, args.set, seed=seed, duration_s=args.duration) for seed in seeds]
@@ -86,12 +86,12 @@ def _prepare(args) -> tuple:
             raise ConfigError(f"{scenarios[0].path}: duration_s = {scenarios[0].duration_s:g}: l1quad run needs an "
                               "end (--duration S); l1quad sitl flies until Ctrl-C")
         if args.in_process:
-            from .batch import require_vehicle_time_faults
+            from ground.campaign.batch import require_vehicle_time_faults
             require_vehicle_time_faults(scenarios[0], "--in-process")
         out = Path(args.out or f"out/{scenarios[0].name}")
         writable_dir(out, "--out")  # before any flight: a one-line error, not a traceback after the first run
         if args.in_process:
-            from .executors import warm_up
+            from ground.campaign.executors import warm_up
             warm_up(scenarios[0], controllers[0])
     finally:
         if was_enabled:
@@ -102,7 +102,7 @@ def _prepare(args) -> tuple:
 def cmd_run(args) -> int:
     scenarios, controllers, seeds, out = _prepare(args)
     from l1quad import telemetry
-    from .run import RunError, print_table, write_results
+    from ground.run import RunError, print_table, write_results
     rows, telemetry_runs = [], {}
     planned = len(scenarios) * len(controllers)
     if args.zenoh_port and not args.quiet:
@@ -129,7 +129,8 @@ def cmd_run(args) -> int:
         print(f"\nl1quad: run failed: {exc}\nl1quad: {len(rows)}/{planned} runs kept in {path}", file=sys.stderr)
         return 1
     if len(seeds) > 1:
-        from .stats import print_summary, summarize  # scipy.stats: only a campaign over seeds has a summary
+        from ground.campaign.stats import (print_summary,  # scipy.stats: only a campaign over seeds has a summary
+            summarize)
     summary = summarize(rows) if len(seeds) > 1 else {}
     extra = {"complete": True, "status": "done", "planned_runs": planned}
     if summary:
@@ -147,14 +148,14 @@ def cmd_run(args) -> int:
 
 def _fly_one(args, sc, c, run_dir):
     """(row, truth, control) of one run, in-process or across the processes, with its progress bar."""
-    from .progress import Progress
-    from .run import run_processes, score_run
+    from ground.progress import Progress
+    from ground.run import run_processes, score_run
     bar = None if args.quiet else Progress(1, f"{sc.name} {c} seed {sc.seed}")
     progress = bar.update_to if bar is not None else None
     truth = None
     try:
         if args.in_process:
-            from . import inprocess
+            from ground.campaign import inprocess
             truth, control, summ = inprocess.run(sc, c, progress=progress)
             row = score_run(sc, c, truth, control, summ["status"])
             row.update(wall_time_s=summ["wall_time_s"], mode="in-process",
@@ -174,13 +175,13 @@ def _fly_one(args, sc, c, run_dir):
 def _fly_all(args, scenarios, controllers, out, rows, telemetry_runs, planned) -> None:
     """Fly every (scenario, controller); rows are appended as runs finish, results.json rewritten each time.
     `telemetry_runs[(seed, controller)]`: with --plots, the first seed's telemetry and every run's position error."""
-    from .run import write_results
+    from ground.run import write_results
     for sc in scenarios:
         for c in controllers:
             row, truth, control = _fly_one(args, sc, c, out / f"{sc.name}-{c}-s{sc.seed}")
             rows.append(row)
             if args.plots:
-                from . import plots
+                from ground import plots
                 keep = (truth, control) if sc is scenarios[0] else None
                 telemetry_runs[(sc.seed, c)] = (keep, plots.position_error(truth, control))
             write_results(out, rows, {"complete": False, "status": "running", "planned_runs": planned})
@@ -188,7 +189,7 @@ def _fly_all(args, scenarios, controllers, out, rows, telemetry_runs, planned) -
 
 def _figures(scenarios, telemetry_runs, out, seeds_label) -> None:
     """The figure set of the first seed, and with several seeds the spread of the position error over them."""
-    from . import plots
+    from ground import plots
     first = scenarios[0]
     runs = {c: v[0] for (seed, c), v in telemetry_runs.items() if seed == first.seed}
     files = plots.scenario_figures(first, runs, out)
@@ -239,12 +240,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
     sitl_cmd.add_parser(sub)
     try:
-        from . import sweep as sweep_cmd
+        from ground.campaign import sweep as sweep_cmd
     except ImportError:  # pragma: no cover - the sweep's optional pieces are missing
         sweep_cmd = None
     if sweep_cmd is not None and hasattr(sweep_cmd, "add_parser"):
         sweep_cmd.add_parser(sub)
-        from . import calibrate as calibrate_cmd
+        from ground.research import calibrate as calibrate_cmd
         calibrate_cmd.add_parser(sub)
     rp = sub.add_parser("report", help="fly the paper's scenarios and write the reproduction report",
                         description="Fly the paper's three scenarios with the four controllers (scenario 1 across "
@@ -259,7 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "(delay margins, noise tolerance, fault cases, ablation)")
     rp.add_argument("--robustness-seeds", type=int, default=100, metavar="N",
                     help="seeds of the robustness study (default 100: about half an hour on two cores)")
-    rp.set_defaults(func=lambda a: __import__("ground.report", fromlist=["main_report"]).main_report(a))
+    rp.set_defaults(func=lambda a: __import__("ground.research.report", fromlist=["main_report"]).main_report(a))
     return p
 
 

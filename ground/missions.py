@@ -12,11 +12,11 @@ import dataclasses
 import math
 
 from autopilot.groundphase import AIRBORNE_START, with_params
-from autopilot.guidance import GuidanceConfig
-from autopilot.trajectory import MissionTrajectory
+from autopilot.navigator.guidance import GuidanceConfig
+from autopilot.navigator.trajectory import MissionTrajectory
 from l1quad import frames
-from l1quad.mav import MAV
-from l1quad.mission import FENCE, MISSION, MissionItem
+from l1quad.mavlink.mav import MAV
+from l1quad.mavlink.mission import FENCE, MISSION, MissionItem
 
 LOCAL = MAV.MAV_FRAME_LOCAL_NED
 
@@ -36,7 +36,7 @@ def circle_plan(radius_m: float, period_s: float, altitude_m: float, duration_s:
 
 def reference_end(sc):
     """Where the scenario's reference ends (Z-up, m): its timed mission's target at the end of the run, from the
-    plan the autopilot flies (`autopilot.trajectory`), before any guidance bends it around an obstacle."""
+    plan the autopilot flies (`autopilot.navigator.trajectory`), before any guidance bends it around an obstacle."""
     r = sc.reference
     items = circle_plan(r.radius_m, r.period_s, r.altitude_m, sc.duration_s)
     target = MissionTrajectory(items, sc.sim.home, (0.0, 0.0, 0.0), 0.0, timed=True)

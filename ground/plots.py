@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from l1quad.telemetry import CONTROL_INDEX as CI, TRUTH_INDEX as TI
-from .paper import NAMES
+from ground.research.paper import NAMES
 
 COLORS = {"stc": "tab:purple", "nftstc": "tab:blue", "l1-stc": "tab:orange", "l1-nftstc": "tab:green"}
 LABELS = NAMES
@@ -267,7 +267,7 @@ def _disturbance(plt, runs, name, mass_kg, inertia, smooth_n, note, mark_events,
 
 def position_error(truth: np.ndarray, control: np.ndarray):
     """(time_s, |p - p_d| in m) at the steps both arrays hold (the scored steps, `ground.scoring.join`)."""
-    from .scoring import join
+    from ground.scoring import join
     t, c = join(truth, control)
     err = np.linalg.norm(t[:, TI["pos_m_x"]:TI["pos_m_x"] + 3] - c[:, CI["ref_pos_m_x"]:CI["ref_pos_m_x"] + 3],
                          axis=1)

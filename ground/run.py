@@ -15,11 +15,11 @@ from pathlib import Path
 from l1quad import sched, telemetry
 from l1quad.procs import spawn
 from l1quad.transport import free_port
-from . import scoring
-from .mavclient import MavClient, MavError
-from .missions import deliver, reference_end
-from .scenario import Scenario, write_json
-from .telemetry_sink import TelemetrySink, save_telemetry
+from ground import scoring
+from ground.station.mavclient import MavClient, MavError
+from ground.missions import deliver, reference_end
+from ground.scenario import Scenario, write_json
+from ground.telemetry_sink import TelemetrySink, save_telemetry
 
 
 class RunError(RuntimeError):
@@ -191,7 +191,7 @@ def _result_row(sc: Scenario, controller: str, truth, control, done, ap_done, wa
         row["sim_link"] = dataclasses.asdict(done.sim_link)
     if ap_done is not None and ap_done.gcs_links is not None:
         row["gcs_links"] = [dataclasses.asdict(g) for g in ap_done.gcs_links]
-    if ap_done is not None and ap_done.camera is not None:  # the pictures' count and geotags (autopilot.camera)
+    if ap_done is not None and ap_done.camera is not None:  # the pictures' count and geotags (autopilot.gcs.camera)
         row["camera"] = ap_done.camera
     return row
 

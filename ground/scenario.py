@@ -6,8 +6,8 @@ A scenario is a TOML file (scenarios/*.toml, docs/scenarios.md):
     name = "wind"            description = "..."
     duration_s = 90.0        seed = 1
     [sim]        sitl.sim.SimConfig keys (model, substeps, initial, wind, periodic, damage, ...)
-    [vehicle]    sitl.vehicle.VehicleConfig overrides of the paper's Table 1
-    [autopilot]  autopilot.params.ControllerParams overrides (gains, options)
+    [vehicle]    sitl.plant.vehicle.VehicleConfig overrides of the paper's Table 1
+    [autopilot]  autopilot.laws.params.ControllerParams overrides (gains, options)
     [reference]  type = "circle" (radius_m, period_s, altitude_m) or "guided" (the potential-field guidance)
     [[obstacles]] center_m = [x, y, z] (paper frame, Z up), radius_m
     [scoring]    ground.scoring.ScoringConfig keys
@@ -27,11 +27,11 @@ from pathlib import Path
 
 from l1quad.config import ConfigError, build, load_toml, param, tomllib
 from l1quad.faults import FaultsConfig
-from autopilot.guidance import GuidanceConfig
-from autopilot.params import ControllerParams
+from autopilot.navigator.guidance import GuidanceConfig
+from autopilot.laws.params import ControllerParams
 from sitl.sim import SimConfig
-from sitl.vehicle import VehicleConfig
-from .scoring import ScoringConfig
+from sitl.plant.vehicle import VehicleConfig
+from ground.scoring import ScoringConfig
 
 
 TOP_KEYS = ("name", "description", "duration_s", "seed", "sim", "vehicle", "autopilot", "reference", "obstacles",

@@ -8,15 +8,13 @@ gets every key). `--instance N` runs a further vehicle beside the first, as PX4 
 N + 1, its stream to 14550 too (from 18570 + N: one ground station sees every vehicle, by system id), its API
 port 14540 + N, the simulator link and the Zenoh router offset by N (`Instance`). `--signing-key FILE` turns
 MAVLink 2 signing on for the ground-station links (the autopilot gets the file's path, never the key; see
-`l1quad.signing`).
+`l1quad.mavlink.signing`).
 """
 from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -26,9 +24,9 @@ from pathlib import Path
 # light imports only: `l1quad --help` registers this parser (the simulator's configuration, the telemetry and the
 # process helpers are imported by what uses them; tests/test_cli_startup.py)
 from autopilot.laws.catalog import CONTROLLERS
-from l1quad import geo, procs as l1procs, sched, signing
+from l1quad import geo, procs as l1procs, sched
+from l1quad.mavlink import signing
 from l1quad.config import ConfigError, build
-from l1quad.transport import free_port
 
 SET_TABLES = ("sim", "faults")
 MAX_INSTANCE = 9  # 14540 + 10 would be the ground-station port 14550 (PX4 falls back to 14549 there)
@@ -53,7 +51,7 @@ class Instance:
 
     @property
     def gcs(self) -> list:
-        """The `--gcs` links, `udp:LOCAL@HOST:PORT` (autopilot.gcslink.parse_gcs)."""
+        """The `--gcs` links, `udp:LOCAL@HOST:PORT` (autopilot.gcs.link.parse_gcs)."""
         return [f"udp:{18570 + self.n}@127.0.0.1:14550", f"udp:{14580 + self.n}@127.0.0.1:{14540 + self.n}"]
 
     @property
@@ -71,7 +69,7 @@ def with_sets(cfg: dict, sets) -> dict:
     validated here so that a bad key fails before anything starts."""
     from l1quad.faults import FaultsConfig
     from sitl.sim import SimConfig
-    from .scenario import apply_sets
+    from ground.scenario import apply_sets
     out = apply_sets(cfg, sets)
     unknown = sorted(set(out) - set(SET_TABLES))
     if unknown:
@@ -149,7 +147,7 @@ def udp_port_in_use(port: int, host: str = "127.0.0.1") -> bool:
 
 def _local_gcs_ports(specs) -> list:
     """The local ports the `--gcs` links send from (those that name one)."""
-    from autopilot.gcslink import parse_gcs
+    from autopilot.gcs.link import parse_gcs
     out = []
     for spec in specs:
         try:
@@ -182,8 +180,8 @@ def _check(args) -> tuple:
             signing.load_key(args.signing_key)
         except signing.SigningKeyError as exc:
             raise ConfigError(str(exc)) from None
-    from autopilot.gcs import parameter_table
-    from autopilot.paramserver import apply_startup_params, startup_params
+    from autopilot.gcs.server import parameter_table
+    from autopilot.gcs.paramserver import apply_startup_params, startup_params
     apply_startup_params(parameter_table(), startup_params(getattr(args, "param", None) or (), os.environ))
     if getattr(args, "log_dir", None):
         from autopilot.flightlog import check_log_dir
@@ -214,7 +212,7 @@ def resolve_instance(args) -> Instance:
 def main_sitl(args) -> int:
     """`l1quad sitl`: start the two processes, keep the simulator running until Ctrl-C (exit 130) or SIGTERM
     (exit 0: stopped as asked)."""
-    from .run import stop_processes
+    from ground.run import stop_processes
     inst = resolve_instance(args)
     args.log_dir = log_dir(args)
     try:
@@ -254,7 +252,7 @@ def main_sitl(args) -> int:
 def _supervise(args, sim_p, ap_p, ap_cmd, procs, env) -> int:
     """Wait on the simulator; as with PX4 SITL it outlives its autopilot (the vehicle falls: watchdog), and a
     restarted autopilot reconnects to it."""
-    from .run import describe_exit
+    from ground.run import describe_exit
     while sim_p.poll() is None:
         time.sleep(0.2)
         if ap_p.poll() is None:
@@ -316,98 +314,3 @@ def add_parser(sub) -> None:
                    help="the vehicle's flight logs (a ULog per arming, served over MAVLink's log protocol): "
                         "default ./log, ./log/instance_N for --instance N")
     s.set_defaults(func=main_sitl)
-
-
-def free_udp_port() -> int:
-    """A free UDP port on 127.0.0.1 (bound and released), e.g. for a ground station to listen on."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class SitlProcess:
-    """`l1quad sitl` as a background process, for scripts and tests: the vehicle streams to each of `gcs_ports`
-    (udp 127.0.0.1) and answers there; the simulator and Zenoh get free ports; `instance` sets its system id
-    (instance + 1) and Zenoh key space (`Instance`).
-
-    It runs in its own process group, so `stop()` ends the simulator and the autopilot with it even if the
-    `l1quad sitl` parent has to be killed. Use as a context manager. `log` is a file (path) for its output.
-    `params`: start-up parameters (`--param`); by default the preflight auto-disarm is off (COM_DISARM_PRFLT -1),
-    because scripts run the vehicle many times faster than real time, where its 10 s of vehicle time pass
-    between two ground-station commands (`PX4_DEFAULTS` keeps PX4's)."""
-
-    SCRIPT_PARAMS = {"COM_DISARM_PRFLT": -1}
-    PX4_DEFAULTS: dict = {}
-
-    def __init__(self, gcs_ports, speed: float = 1.0, controller: str = "l1-nftstc", log=None, extra=(),
-                 instance: int = 0, params: dict | None = None, log_dir=None):
-        self.gcs_ports = list(gcs_ports)
-        self.instance = Instance(instance)
-        self.sim_port = self.zenoh_port = None  # chosen (free) at start
-        self.speed = speed
-        self.controller = controller
-        self.log = log
-        self.extra = list(extra)
-        self.params = dict(self.SCRIPT_PARAMS if params is None else params)
-        self.proc = None
-        self._log_fh = None
-        self.log_dir = log_dir  # the flight logs (`--log-dir`); None: a temporary folder, removed at stop()
-        self._tmp_logs = None
-
-    def command(self) -> list:
-        """Its `l1quad sitl` command line: the instance's system id and key space, free simulator and Zenoh ports
-        (`sim_port`, `zenoh_port`), the ground stations on `gcs_ports`."""
-        self.sim_port, self.zenoh_port = free_port(), free_port()
-        cmd = [sys.executable, "-m", "ground.cli", "sitl", "--speed", str(self.speed), "--controller",
-               self.controller, "--instance", str(self.instance.n), "--sim-port", str(self.sim_port),
-               "--zenoh-port", str(self.zenoh_port)]
-        for p in self.gcs_ports:
-            cmd += ["--gcs", f"udp:127.0.0.1:{p}"]
-        for name, value in self.params.items():
-            cmd += ["--param", f"{name}={value:g}"]
-        if self.log_dir is None:
-            self._tmp_logs = tempfile.TemporaryDirectory(prefix="l1quad-sitl-logs-")
-            self.log_dir = self._tmp_logs.name
-        return cmd + ["--log-dir", str(self.log_dir)] + self.extra
-
-    def start(self) -> "SitlProcess":
-        out = subprocess.DEVNULL
-        if self.log is not None:
-            self._log_fh = out = open(self.log, "w")
-        self.proc = subprocess.Popen(self.command(), stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                     env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
-        return self
-
-    def running(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    def stop(self, timeout_s: float = 10.0) -> int | None:
-        """SIGTERM (the parent stops its children), then SIGKILL to the whole group if needed; the exit code."""
-        p = self.proc
-        if p is None:
-            return None
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                pass
-        if p.returncode != 0:  # killed, failed or hanging: end whatever of its group is left (ours alone)
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
-            p.wait(5)
-        if self._log_fh is not None:
-            self._log_fh.close()
-            self._log_fh = None
-        if self._tmp_logs is not None:
-            self._tmp_logs.cleanup()
-            self._tmp_logs = self.log_dir = None
-        return p.returncode
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc):
-        self.stop()

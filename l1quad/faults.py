@@ -2,7 +2,8 @@
 
 One schema for the three processes (docs/scenarios.md): the ground validates it with the rest of the scenario and
 writes it into the resolved configuration every process reads (`--config`); the simulator applies `sim_link`,
-`noise`, `bias` and `gps_loss_s` (`sitl.faults`), the autopilot applies `gcs_link` (`autopilot.gcs`). Every random
+`noise`, `bias` and `gps_loss_s` (`sitl.faults`), the autopilot applies `gcs_link` (`autopilot.gcs.server`). Every
+random
 source is a Generator of its own named stream of the scenario seed (`l1quad.netem.stream`).
 
 Noise and bias are per axis, in the frame and units of the message field they perturb; sigma is the standard
@@ -13,8 +14,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from .config import ConfigError, param
-from .netem import LinkFaults
+from l1quad.config import ConfigError, param
+from l1quad.netem import LinkFaults
 
 _Z3 = (0.0, 0.0, 0.0)
 

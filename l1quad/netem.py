@@ -17,7 +17,7 @@ not move when the latency changes and vice versa. The Generator comes from `stre
 independent endpoints at once (one Generator each: the vehicles of a batch), in one compiled kernel.
 
 `DatagramLink` puts one Impairment on each direction of a datagram socket on the wall clock (the autopilot's
-ground-station links, `autopilot.gcs.GcsLink`). `VehicleTimeLink` is the simulator link on the vehicle clock, one
+ground-station links, `autopilot.gcs.server.GcsLink`). `VehicleTimeLink` is the simulator link on the vehicle clock, one
 control period a step, for n vehicles, whatever its packets carry: it hands out ring slots, the vehicle-time loop
 (`l1quad.vehicletime`) and its runners keep the payloads in them (MAVLink bytes in the simulator process, arrays in
 the batch engine), so a seed loses and delays the same packets at the same steps in both.
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .config import ConfigError, param
+from l1quad.config import ConfigError, param
 
 _NAMESPACE = zlib.crc32(b"l1quad.faults")
 BLOCK = 1024  # packets' uniforms drawn at a time per endpoint (the numbers do not depend on it)

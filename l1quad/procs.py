@@ -9,8 +9,8 @@ import subprocess
 import sys
 import threading
 
-from . import sched
-from .config import ConfigError, load_toml
+from l1quad import sched
+from l1quad.config import ConfigError, load_toml
 
 
 def load_config_file(path: str) -> dict:
@@ -168,7 +168,7 @@ class VehicleProcess:
         args = self.args
         if args.no_zenoh:
             return None
-        from . import telemetry  # numpy: after `require`
+        from l1quad import telemetry  # numpy: after `require`
         try:
             self.session = telemetry.open_session(args.zenoh_listen, args.zenoh_connect,
                                                   connect_timeout_s=args.connect_timeout)

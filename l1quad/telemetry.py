@@ -41,7 +41,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from .config import Field, Layout, vector_names
+from l1quad.config import Field, Layout, vector_names
 
 DEFAULT_VEHICLE = "v1"
 DEFAULT_PORT = 7447
@@ -358,7 +358,7 @@ class AutopilotDone:
     failsafes: list
     gcs_links: list | None = None     # of GcsLinkCounters
     gcs_refused: dict | None = None   # signing refusals by reason (with --signing-key)
-    camera: dict | None = None        # {"images": n, "geotags": [autopilot.camera.capture_event, ...]}
+    camera: dict | None = None        # {"images": n, "geotags": [autopilot.gcs.camera.capture_event, ...]}
 
 
 @dataclass(frozen=True)

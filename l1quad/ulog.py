@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import frames, geo
-from .telemetry import CONTROL_FIELDS, CONTROL_INDEX, TRUTH_FIELDS, TRUTH_INDEX, _vec
+from l1quad import frames, geo
+from l1quad.telemetry import CONTROL_FIELDS, CONTROL_INDEX, TRUTH_FIELDS, TRUTH_INDEX, _vec
 
 ESTIMATE_FIELDS = (_vec("est_pos_m", 3) + _vec("est_vel_mps", 3) + _vec("est_eta_rad", 3, ("phi", "theta", "psi"))
                    + _vec("est_eta_rate_radps", 3, ("phi", "theta", "psi")))

@@ -14,10 +14,10 @@ _deps.require("l1quad-sim", ("numpy", "numba", "pymavlink", "zenoh"))
 from l1quad import procs, sched, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.faults import FaultsConfig
-from l1quad.tlog import TlogWriter, vehicle_clock
-from .link import LinkError, SimLink, run
-from .sim import SimConfig, Simulation
-from .vehicle import load_vehicle
+from l1quad.mavlink.tlog import TlogWriter, vehicle_clock
+from sitl.link import LinkError, SimLink, run
+from sitl.sim import SimConfig, Simulation
+from sitl.plant.vehicle import load_vehicle
 
 
 def parse_args(argv=None):

@@ -9,7 +9,8 @@ change another's. sigma is per sample (per message instance): ODOMETRY and HIL_S
 its rate.
 
 * ODOMETRY (`OdometryFaults`, over a batch axis: the simulator's one vehicle, and the n vehicles of the in-process
-  path and the sweep, `ground.batch`, which so fly on the same perturbed measurements): position (local NED, m),
+  path and the sweep, `ground.campaign.batch`, which so fly on the same perturbed measurements): position (local NED,
+  m),
   velocity (body FRD, m/s), attitude (a rotation vector about the body FRD axes, rad: q <- q exp(theta / 2)),
   body rates (FRD, rad/s). The autopilot flies on this message.
 * HIL_SENSOR (`SensorFaults.sensor`): specific force (m/s^2), gyro (rad/s), magnetometer (gauss), all body FRD;
@@ -34,9 +35,9 @@ from numba import njit
 
 from l1quad import frames, geo
 from l1quad.faults import FaultsConfig, SensorErrors
-from l1quad.mav import clamp_i16, clamp_u16
+from l1quad.mavlink.mav import clamp_i16, clamp_u16
 from l1quad.netem import stream
-from . import sensors
+from sitl import sensors
 
 FIELDS = {  # SensorErrors fields drawn per message, in draw order
     "ODOMETRY": ("odometry_pos_m", "odometry_vel_mps", "odometry_att_rad", "odometry_rates_radps"),

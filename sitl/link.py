@@ -13,12 +13,12 @@ import time
 import numpy as np
 
 from l1quad import telemetry
-from l1quad.mav import MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint
+from l1quad.mavlink.mav import MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint
 from l1quad.netem import VehicleTimeLink
 from l1quad.transport import Channel
 from l1quad.vehicletime import VehicleTime, policy
-from .messages import MessageBuilder
-from .sim import Simulation
+from sitl.messages import MessageBuilder
+from sitl.sim import Simulation
 
 
 class LinkError(RuntimeError):
@@ -29,7 +29,7 @@ class SimLink(Channel):
     """Socket to the autopilot (TCP server or UDP), MAVLink framing and counters.
 
     Only the messages in `WANTED` are decoded; the rest are CRC-checked and counted in
-    `endpoint.ignored_packets` (see `l1quad.mav`)."""
+    `endpoint.ignored_packets` (see `l1quad.mavlink.mav`)."""
 
     WANTED = (MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, MAV.MAVLINK_MSG_ID_TIMESYNC)
 
@@ -49,7 +49,7 @@ class SimLink(Channel):
             raise ValueError(f"unknown sim transport {transport!r}; use tcp or udp")
         self.port = (self.server or self.sock).getsockname()[1]
         self.pending: list = []
-        self.tlog = None  # an l1quad.tlog.TlogWriter: every frame in both directions, when set
+        self.tlog = None  # an l1quad.mavlink.tlog.TlogWriter: every frame in both directions, when set
         self._received: list = []  # (time, bytes) received and not logged yet
         # spin: an l1quad.sched.SpinWait, set when lockstep has a CPU of its own (sitl.__main__)
 

@@ -11,16 +11,17 @@ import math
 
 import numpy as np
 
-from l1quad import geo, mav
-from l1quad.mav import HIL_SENSOR_ALL, MAV, Endpoint, clamp_i16, clamp_u16
-from . import dynamics as dyn
-from . import faults as sim_faults
-from . import sensors
-from .sim import Simulation
+from l1quad import geo
+from l1quad.mavlink import mav
+from l1quad.mavlink.mav import HIL_SENSOR_ALL, MAV, Endpoint, clamp_i16, clamp_u16
+from sitl.plant import dynamics as dyn
+from sitl import faults as sim_faults
+from sitl import sensors
+from sitl.sim import Simulation
 
 T_ACC = dyn.T_ACC
 if (dyn.T_POS, dyn.T_VEL, dyn.T_QUAT, dyn.T_RATES) != (0, 3, 9, 13):  # MessageBuilder unpacks n[:16] by position
-    raise ImportError("sitl.dynamics truth layout changed: update MessageBuilder.sensor_frames")
+    raise ImportError("sitl.plant.dynamics truth layout changed: update MessageBuilder.sensor_frames")
 _MG_PER_MPS2 = 1000 / 9.80665  # HIL_STATE_QUATERNION accelerations are in mG
 
 
@@ -34,7 +35,8 @@ class MessageBuilder:
 
     Hot path: the truth row is converted to NED/FRD in one multiply by `sensors.ned_signs()` (the sign pattern of
     the `l1quad.frames` conversions) and read once as Python floats (numpy scalars are several times slower in
-    scalar math); every message is packed with a precomputed `l1quad.mav.FastCodec` struct (constant fields packed
+    scalar math); every message is packed with a precomputed `l1quad.mavlink.mav.FastCodec` struct (constant fields
+    packed
     once) and framed by `Endpoint.frame`. The bytes equal pymavlink's encoding of the same values
     (tests/test_mavlink.py).
     """

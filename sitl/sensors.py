@@ -1,6 +1,6 @@
 """Sensor models fed to the autopilot as HIL_SENSOR / HIL_GPS: pure functions of the ground truth.
 
-Inputs are Z-up truth rows (`sitl.dynamics` T_* layout); outputs are in MAVLink's frames (body FRD, NED) and
+Inputs are Z-up truth rows (`sitl.plant.dynamics` T_* layout); outputs are in MAVLink's frames (body FRD, NED) and
 units (m/s^2, rad/s, gauss, hPa, degC, m), converted through `l1quad.frames` only.
 
 Fast path (the simulator's per-step encoder): `ned_signs()` is the whole truth row's Z-up -> NED/FRD conversion
@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 from l1quad import frames, geo
-from . import dynamics as dyn
+from sitl.plant import dynamics as dyn
 
 # Earth's field near the default home, NED, gauss (a fixed field is enough for SITL; no declination model)
 MAG_NED_GAUSS = (0.21, 0.015, 0.42)

@@ -1,8 +1,10 @@
 """The simulated vehicle as one pure object: plant, wind, periodic disturbance and propeller damage, stepped one
 control period at a time. No sockets, clocks or printing: `sitl.link` drives it, and so can an in-process run.
 
-`SimBatch` is n vehicles of one configuration, each with its own seed (a Monte Carlo sweep, `ground.sweep`): the
-same kernels over a leading batch axis (`sitl.dynamics`, `sitl.wind`), the periodic disturbance and the damage
+`SimBatch` is n vehicles of one configuration, each with its own seed (a Monte Carlo sweep, `ground.campaign.sweep`):
+the
+same kernels over a leading batch axis (`sitl.plant.dynamics`, `sitl.environment.wind`), the periodic disturbance and
+the damage
 computed once per period for all. `Simulation` is the batch of one vehicle with the single-vehicle interface the
 simulator process and the in-process run use, so a sweep's vehicle on seed s is the very same computation as a
 `Simulation` on seed s.
@@ -18,12 +20,12 @@ from numba import njit
 
 from l1quad import frames
 from l1quad.config import ConfigError, param
-from . import dynamics as dyn
-from . import gusts
-from . import wind as dryden
-from .disturbances import DamageConfig, PeriodicConfig, periodic_wrench, rotor_effectiveness
-from .vehicle import VehicleConfig
-from .wind import DrydenWindBatch, WindConfig
+from sitl.plant import dynamics as dyn
+from sitl.environment import gusts
+from sitl.environment import wind as dryden
+from sitl.environment.disturbances import DamageConfig, PeriodicConfig, periodic_wrench, rotor_effectiveness
+from sitl.plant.vehicle import VehicleConfig
+from sitl.environment.wind import DrydenWindBatch, WindConfig
 
 
 @dataclass(frozen=True)
@@ -65,8 +67,9 @@ class SimConfig:
 
 @njit(cache=True)
 def wind_inputs(model, S, U, PP, WP, W, N, WA, NA, WIND, dt):
-    """Wind of the period starting now for every vehicle: the Dryden model (`sitl.wind`, state rows W, noise rows
-    N; with the angular gusts `sitl.gusts`, rows WA, noise NA) at the vehicle's altitude and at its airspeed
+    """Wind of the period starting now for every vehicle: the Dryden model (`sitl.environment.wind`, state rows W,
+    noise rows
+    N; with the angular gusts `sitl.environment.gusts`, rows WA, noise NA) at the vehicle's altitude and at its airspeed
     against the last period's wind WIND[v] (the airspeed that sets the frozen-turbulence V); the total wind into
     WIND (n, 3). Coupling "drag": that wind into U[:, U_WIND:U_WIND + 3]; "channels": `gusts.channel_wrench`
     (the mean wind into U_WIND, the gusts added to U_FEXT and U_TEXT, which hold the periodic wrench already).
@@ -95,7 +98,8 @@ class SimBatch:
     `command_all(W)` sets the rotor-speed commands (n, 4) held over the next period; `advance()` integrates it.
     Every vehicle's wind draws from its own Generator, `numpy.random.default_rng(seed)`, `wind_block` steps ahead
     (the numbers, and so the runs, do not depend on the block); the angular gusts of the channels coupling from
-    one of their own (`sitl.gusts.AngularGusts`). `wind_mps` (n, 3): the current period's wind (NWU, m/s)."""
+    one of their own (`sitl.environment.gusts.AngularGusts`). `wind_mps` (n, 3): the current period's wind (NWU,
+    m/s)."""
 
     def __init__(self, cfg: SimConfig, vehicle: VehicleConfig, seeds, wind_block: int = 256):
         self.cfg = cfg
@@ -191,7 +195,7 @@ class Simulation(SimBatch):
         self.rng = self.rngs[0]
 
     def truth(self) -> np.ndarray:
-        """Ground truth (NT,) at the current instant, Z-up (see `sitl.dynamics` T_* indices)."""
+        """Ground truth (NT,) at the current instant, Z-up (see `sitl.plant.dynamics` T_* indices)."""
         return self.T[0]
 
     @property

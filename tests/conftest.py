@@ -28,10 +28,10 @@ def hypothesis_profile(env=os.environ) -> str:
 
 settings.load_profile(hypothesis_profile())
 
-from autopilot import control as ctl  # noqa: E402
-from autopilot import params as prm  # noqa: E402
-from sitl import dynamics as dyn  # noqa: E402
-from sitl.vehicle import load_vehicle  # noqa: E402
+from autopilot.laws import control as ctl  # noqa: E402
+from autopilot.laws import params as prm  # noqa: E402
+from sitl.plant import dynamics as dyn  # noqa: E402
+from sitl.plant.vehicle import load_vehicle  # noqa: E402
 
 MODEL_NAMES = tuple(dyn.MODELS)  # ("paper", "rigid-body")
 

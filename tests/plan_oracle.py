@@ -7,8 +7,8 @@ from __future__ import annotations
 import math
 
 from l1quad import geo
-from l1quad.mav import MAV
-from l1quad.mission import GLOBAL_FRAMES
+from l1quad.mavlink.mav import MAV
+from l1quad.mavlink.mission import GLOBAL_FRAMES
 
 C = MAV
 

@@ -1,4 +1,4 @@
-"""The plant's kernels as they were before the batch layout (sitl.dynamics up to c451bfe): one vehicle at a time,
+"""The plant's kernels as they were before the batch layout (sitl.plant.dynamics up to c451bfe): one vehicle at a time,
 in plain Python (no numba), so a test can hold the structure-of-arrays kernels to the per-vehicle arithmetic bit
 for bit. Python's float operations and `math` functions are the same IEEE-754 double operations and libm calls
 numba compiles (without fastmath, no contraction into fused multiply-adds), so equal inputs give equal bits.
@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 
-from sitl.dynamics import (GROUND_CONTACT, GROUND_PAPER, MODEL_PAPER, MODEL_RIGID, NC, P_B, P_D, P_G, P_GC,
+from sitl.plant.dynamics import (GROUND_CONTACT, GROUND_PAPER, MODEL_PAPER, MODEL_RIGID, NC, P_B, P_D, P_G, P_GC,
                            P_GK, P_GMU, P_GPTS, P_GREACH, P_GROUND, P_GVS, P_IXX, P_IYY, P_IZZ, P_JR, P_KDRAG,
                            P_L, P_M, P_OMAX, P_TC, P_ZCP, U_CMD, U_EFF, U_EFFD, U_FEXT, U_TEXT, U_WIND)
 

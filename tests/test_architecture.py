@@ -56,7 +56,7 @@ def test_ground_composes_the_step_and_never_calls_the_kernels():
 
 
 def test_the_import_graph_is_read():
-    assert "l1quad.mav" in GRAPH["sitl.link"] and "autopilot.laws.layout" in GRAPH["autopilot.params"]
+    assert "l1quad.mavlink.mav" in GRAPH["sitl.link"] and "autopilot.laws.layout" in GRAPH["autopilot.laws.params"]
 
 
 def test_no_import_cycle():
@@ -88,6 +88,12 @@ def test_layers(a, b):
     assert crossing == []
 
 
+def test_the_product_never_imports_the_test_harnesses():
+    """testing/ (SitlProcess, the hostile GCS, the soak) is not installed: no product module may import it."""
+    pattern = re.compile(r"^\s*(from|import) testing\b", re.M)
+    assert sorted(name for name, path in MODULES.items() if pattern.search(path.read_text())) == []
+
+
 def test_modules_stay_focused():
     long = sorted(f"{name} ({n} lines)" for name, path in MODULES.items()
                   if (n := len(path.read_text().splitlines())) > 500)
@@ -114,9 +120,9 @@ def test_nothing_outside_the_repository_is_cited():
 MAX_FUNCTION_LINES = 80  # a function a reader holds in view (ruff's C901 bounds the complexity, pyproject.toml)
 # "module.py:function" -> the one-line reason it must be longer (none today); a stale entry fails below
 LONG_FUNCTIONS: dict[str, str] = {}
-MAX_PACKAGE_MODULES = 12  # modules of one package level (its .py files but __init__.py)
-# Flat for now: the lead moves their modules into packages by role at the end (item 4, /work layout notes)
-WIDE_PACKAGES = {"autopilot", "ground", "l1quad", "sitl"}
+MAX_PACKAGE_MODULES = 12  # modules of one package level (its .py files but __init__.py): a room one can walk
+# a package -> the one-line reason it must hold more (none today); a stale entry fails below
+WIDE_PACKAGES: dict[str, str] = {}
 
 
 def _function_sizes(source: str, rel: str):

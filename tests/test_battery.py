@@ -13,9 +13,9 @@ from pymavlink.dialects.v20 import common as PM
 from autopilot import battery as B
 from autopilot.failsafe import Failsafes
 from autopilot.flight import Autopilot
-from autopilot.gcs import GcsServer, parameter_table
-from autopilot.params import ControllerParams
-from l1quad.mav import Endpoint, encode_int32
+from autopilot.gcs.server import GcsServer, parameter_table
+from autopilot.laws.params import ControllerParams
+from l1quad.mavlink.mav import Endpoint, encode_int32
 from test_failsafe import HOME, flying_commander as flying  # noqa: F401 - the failsafes' flying vehicle
 
 DT = 0.01
@@ -170,7 +170,8 @@ def test_parameters_reach_the_battery_over_mavlink():
 def test_a_paper_run_is_untouched_by_the_battery(monkeypatch):
     """The paper's circle flies 90 s armed from the first step: with PX4's defaults the battery drains to its 50 %
     floor after 30 s and stays there, above every threshold; the flight is the paper's to the last bit."""
-    from ground import batch, inprocess, scenario as scen
+    from ground.campaign import batch, inprocess
+    from ground import scenario as scen
     from ground.run import score_run
     made = []
 

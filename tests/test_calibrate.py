@@ -1,4 +1,5 @@
-"""The calibration protocol (ground.calibrate): candidates, cost, rankings, sanity, choice, the fit's optimizer on a
+"""The calibration protocol (ground.research.calibrate): candidates, cost, rankings, sanity, choice, the fit's
+optimizer on a
 synthetic response with a known optimum, and the scenario file it writes."""
 from __future__ import annotations
 
@@ -7,12 +8,12 @@ import shutil
 
 import pytest
 
-from autopilot.params import CONTROLLERS
-from ground import calibrate as cal
+from autopilot.laws.params import CONTROLLERS
+from ground.research import calibrate as cal
 from ground import scenario as scen
-from ground.paper import TABLE3, WITHOUT_L1
+from ground.research.paper import TABLE3, WITHOUT_L1
 from l1quad.config import ConfigError
-from sitl.wind import PRESETS_W20_MPS
+from sitl.environment.wind import PRESETS_W20_MPS
 
 
 def synthetic(scale: dict, n: int = 4) -> dict:

@@ -147,7 +147,7 @@ def test_ctrl_c_in_a_campaign_keeps_the_finished_runs_and_draws_their_figures(tm
     """Interrupted in the second seed's second run: the five finished runs are kept (complete = false) and drawn:
     the first seed's figure set with its four controllers, the position error over the seeds flown."""
     import json
-    from ground import inprocess
+    from ground.campaign import inprocess
     real, calls = inprocess.run, []
 
     def run(sc, controller, progress=None):

@@ -1,4 +1,4 @@
-"""sitl.dynamics ground contact (vehicle.ground = "contact", docs/ground.md) against analytic oracles: rest on the
+"""sitl.plant.dynamics ground contact (vehicle.ground = "contact", docs/ground.md) against analytic oracles: rest on the
 static deflection, the creep bound of the regularized friction, the Coulomb skid distance, the tipping torque
 m g d, the contact wrench of one foot computed independently, RK4's stability region; in free flight the step is
 the paper ground's, bit for bit. Both plant models throughout.
@@ -16,10 +16,10 @@ from ground import scenario as scen
 from ground.sitl_cmd import sitl_config
 from l1quad import frames as fr
 from l1quad.config import ConfigError, build
-from sitl import dynamics as dyn
+from sitl.plant import dynamics as dyn
 from sitl import sensors
 from sitl.sim import SimConfig, Simulation
-from sitl.vehicle import VehicleConfig, load_vehicle
+from sitl.plant.vehicle import VehicleConfig, load_vehicle
 
 PAPER, RIGID = dyn.MODEL_PAPER, dyn.MODEL_RIGID
 DT, NSUB = 0.01, 10  # the simulator's control period and substeps (h = 1 ms)

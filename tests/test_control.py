@@ -1,4 +1,4 @@
-"""autopilot.control: sliding surfaces (finite-time vs exponential), L1 estimate of a constant disturbance,
+"""autopilot.laws.control: sliding surfaces (finite-time vs exponential), L1 estimate of a constant disturbance,
 singularity-free evaluation, saturation reporting, hover trim, and the rotor mixing.
 """
 from __future__ import annotations
@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 from scipy.integrate import quad
 
-from autopilot import control as ctl
-from autopilot import params as prm
-from sitl import dynamics as dyn
+from autopilot.laws import control as ctl
+from autopilot.laws import params as prm
+from sitl.plant import dynamics as dyn
 
 from conftest import controller_buffers, measurement_from_truth
 from numerics import roundings

@@ -1,4 +1,4 @@
-"""Scenario 2 periodic wrench and scenario 3 propeller damage (sitl.disturbances)."""
+"""Scenario 2 periodic wrench and scenario 3 propeller damage (sitl.environment.disturbances)."""
 from __future__ import annotations
 
 import math
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from l1quad.config import ConfigError, build
-from sitl.disturbances import DamageConfig, PeriodicConfig, periodic_wrench, rotor_effectiveness
+from sitl.environment.disturbances import DamageConfig, PeriodicConfig, periodic_wrench, rotor_effectiveness
 
 from numerics import roundings
 

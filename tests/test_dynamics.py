@@ -1,4 +1,4 @@
-"""sitl.dynamics: physical and numerical properties of the paper model (eqs 1-6) and the rigid-body model.
+"""sitl.plant.dynamics: physical and numerical properties of the paper model (eqs 1-6) and the rigid-body model.
 
 Every test states the property it checks; oracles are closed forms (hover, free fall, first-order lag), an
 independent formula (rotation matrices, Euler kinematics), a finite difference, or a conservation law.
@@ -13,7 +13,7 @@ from numpy.testing import assert_allclose
 from scipy.spatial.transform import Rotation
 
 from l1quad import frames as fr
-from sitl import dynamics as dyn
+from sitl.plant import dynamics as dyn
 
 PAPER, RIGID = dyn.MODEL_PAPER, dyn.MODEL_RIGID
 

@@ -1,4 +1,4 @@
-"""sitl.dynamics over a batch: the structure-of-arrays kernels give every vehicle the bits it would get alone.
+"""sitl.plant.dynamics over a batch: the structure-of-arrays kernels give every vehicle the bits it would get alone.
 
 The plant is integrated in chunks of `dyn.CHUNK` vehicles with the vehicles innermost (vectorized across them).
 The property: each vehicle's floating-point operations do not depend on its neighbours, so a batch of n equals n
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sitl import dynamics as dyn
+from sitl.plant import dynamics as dyn
 import plant_oracle as oracle
 
 GROUNDS = tuple(dyn.GROUNDS.items())

@@ -18,9 +18,9 @@ from autopilot.flight import Autopilot
 from autopilot.deadreckon import DeadReckoning
 from autopilot.failsafe import FailsafeConfig, Failsafes, Geofence
 from autopilot.link import ControlLoop
-from autopilot.params import ControllerParams
-from l1quad.mav import AUTOPILOT_COMPONENT, SYSTEM_ID, Endpoint
-from l1quad.mission import FENCE, MissionItem
+from autopilot.laws.params import ControllerParams
+from l1quad.mavlink.mav import AUTOPILOT_COMPONENT, SYSTEM_ID, Endpoint
+from l1quad.mavlink.mission import FENCE, MissionItem
 
 from numerics import roundings
 
@@ -254,7 +254,7 @@ vehicle = vehicle_gcs  # the fixture under the name this module's tests use
 
 
 def set_param(gcs, name, value, int32=False):
-    from l1quad.mav import decode_int32, encode_int32
+    from l1quad.mavlink.mav import decode_int32, encode_int32
     v = encode_int32(value) if int32 else float(value)
     t = M.MAV_PARAM_TYPE_INT32 if int32 else M.MAV_PARAM_TYPE_REAL32
     gcs.send(M.MAVLink_param_set_message(1, 1, name.encode(), v, t))

@@ -12,16 +12,17 @@ import time
 import numpy as np
 import pytest
 
-from ground import inprocess, run as grun, scenario as scen, scoring
+from ground.campaign import inprocess
+from ground import run as grun, scenario as scen, scoring
 from l1quad import netem
 from l1quad.config import ConfigError
 from l1quad.faults import BiasConfig, FaultsConfig, NoiseConfig
-from l1quad.mav import Endpoint
+from l1quad.mavlink.mav import Endpoint
 from l1quad.netem import DatagramLink, Impairment, LinkFaults
 from l1quad.telemetry import CONTROL_FIELDS, CONTROL_INDEX as CI, TRUTH_FIELDS, TRUTH_INDEX as TI
 from sitl import messages
 from sitl.sim import SimConfig, Simulation
-from sitl.vehicle import load_vehicle
+from sitl.plant.vehicle import load_vehicle
 
 from numerics import roundings
 
@@ -237,7 +238,7 @@ def test_faults_reach_the_process_config_and_the_fast_paths_refuse_only_the_wall
     assert not scen.load("circle").faults.active
     with pytest.raises(ConfigError, match="does not model faults.gcs_link"):
         inprocess.run(sc, "stc")
-    from ground import sweep
+    from ground.campaign import sweep
     with pytest.raises(ConfigError, match="l1quad sweep does not model faults.gcs_link"):
         sweep.sweep(sc, ["stc"], [1], workers=1)
 
@@ -321,7 +322,7 @@ def test_sitl_set_delays_the_ground_station_link(tmp_path):
     import os
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
-    from ground.sitl_cmd import SitlProcess, free_udp_port
+    from testing.sitlproc import SitlProcess, free_udp_port
 
     port = free_udp_port()
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190,
@@ -343,7 +344,7 @@ def test_sitl_set_delays_the_ground_station_link(tmp_path):
 
 
 def test_report_robustness_section_is_replaced_in_place(tmp_path):
-    from ground import report, robustness as rb
+    from ground.research import report, robustness as rb
     md = tmp_path / "reproduction.md"
     md.write_text("# Reproduction report\n\n## Scenario 3\n\nrows\n\n## Where and why we differ\n\n* text\n")
     report.update_section(md, [rb.BEGIN, "first", rb.END])

@@ -1,4 +1,4 @@
-"""Mission feasibility as PX4 checks it (`autopilot.feasibility`), without processes: the distances against an
+"""Mission feasibility as PX4 checks it (`autopilot.navigator.feasibility`), without processes: the distances against an
 independent great-circle oracle and the local frame's own geometry, each check with its item, distance and limit,
 the paper's scenarios feasible, and the refusal at start through the commander and the ground-station server
 (the STATUSTEXTs, the COMMAND_ACK, the MISSION_ACK of an upload)."""
@@ -13,16 +13,17 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from autopilot import feasibility
+from autopilot.navigator import feasibility
 from autopilot.commander import Commander
-from autopilot.gcs import GcsServer, parameter_table
+from autopilot.gcs.server import GcsServer, parameter_table
 from autopilot.flight import Autopilot
-from autopilot.params import ControllerParams
-from autopilot.trajectory import MissionTrajectory
-from ground import missions, planfile, scenario
+from autopilot.laws.params import ControllerParams
+from autopilot.navigator.trajectory import MissionTrajectory
+from ground import missions, scenario
+from ground.plans import planfile
 from l1quad import geo
-from l1quad.mav import MAV
-from l1quad.mission import FENCE, MISSION, MissionItem, StatusTextAssembler
+from l1quad.mavlink.mav import MAV
+from l1quad.mavlink.mission import FENCE, MISSION, MissionItem, StatusTextAssembler
 
 ROOT = Path(__file__).resolve().parents[1]
 FAR_PLAN = ROOT / "tests" / "data" / "far_away.plan"  # SectionTest.plan-like: waypoints near Seattle

@@ -16,9 +16,9 @@ os.environ.setdefault("MAVLINK20", "1")
 
 import pytest  # noqa: E402
 
-from ground.mavclient import MavClient  # noqa: E402
-from ground.sitl_cmd import SitlProcess, free_udp_port  # noqa: E402
-from l1quad.mav import MAV  # noqa: E402
+from ground.station.mavclient import MavClient  # noqa: E402
+from testing.sitlproc import SitlProcess, free_udp_port  # noqa: E402
+from l1quad.mavlink.mav import MAV  # noqa: E402
 
 pytestmark = pytest.mark.integration
 

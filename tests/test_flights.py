@@ -8,7 +8,9 @@ import re
 import numpy as np
 import pytest
 
-from ground import robustness as rb, scenario as scen, sweep
+from ground.research import robustness as rb
+from ground import scenario as scen
+from ground.campaign import sweep
 from ground.research import flights
 
 SHORT = ["duration_s=2.0"]  # 2 s of the wind scenario: enough for the rows to differ by seed and case

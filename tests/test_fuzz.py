@@ -6,13 +6,13 @@ import numpy as np
 from hypothesis import given, settings, strategies as st
 
 from autopilot.flight import Autopilot
-from autopilot.gcs import GcsServer
+from autopilot.gcs.server import GcsServer
 from autopilot.link import measurement_from_odometry
-from autopilot.params import ControllerParams
-from l1quad.mav import MAV, Endpoint
+from autopilot.laws.params import ControllerParams
+from l1quad.mavlink.mav import MAV, Endpoint
 from sitl.link import ActuatorInput
 from sitl.sim import SimConfig, Simulation
-from sitl.vehicle import load_vehicle
+from sitl.plant.vehicle import load_vehicle
 
 floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=32), st.sampled_from([0.0, 1e30, -1e30]))
 

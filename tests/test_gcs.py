@@ -14,8 +14,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from ground.sitl_cmd import SitlProcess, free_udp_port  # noqa: E402
-from sitl.vehicle import load_vehicle  # noqa: E402
+from testing.sitlproc import SitlProcess, free_udp_port  # noqa: E402
+from sitl.plant.vehicle import load_vehicle  # noqa: E402
 
 pytestmark = pytest.mark.integration
 

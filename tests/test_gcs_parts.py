@@ -9,13 +9,13 @@ import time
 
 import pytest
 
-from autopilot import control as ctl
-from autopilot import streams
+from autopilot.laws import control as ctl
+from autopilot.gcs import streams
 from autopilot.flight import Autopilot
-from autopilot.gcs import GcsServer
-from autopilot.params import ControllerParams, NominalVehicle
-from ground.mavclient import MavClient
-from l1quad.mav import MAV, Endpoint
+from autopilot.gcs.server import GcsServer
+from autopilot.laws.params import ControllerParams, NominalVehicle
+from ground.station.mavclient import MavClient
+from l1quad.mavlink.mav import MAV, Endpoint
 
 
 def _server(params=None):

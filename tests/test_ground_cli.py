@@ -16,8 +16,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 import pytest  # noqa: E402
 
-from ground.sitl_cmd import SitlProcess, free_udp_port  # noqa: E402
-from ground.watch import mode_name, num, status_line  # noqa: E402
+from testing.sitlproc import SitlProcess, free_udp_port  # noqa: E402
+from ground.station.watch import mode_name, num, status_line  # noqa: E402
 
 pytestmark = pytest.mark.integration
 
@@ -77,7 +77,7 @@ def test_watch_names_the_mode_from_its_first_line():
     """The heartbeat the connection waited for is the mode of the first line, before the next one (1 Hz) arrives."""
     import io
     from types import SimpleNamespace as N
-    from ground.watch import watch
+    from ground.station.watch import watch
     lp = N(x=0.0, y=0.0, z=-3.0, vx=0.0, vy=0.0, get_type=lambda: "LOCAL_POSITION_NED", get_srcComponent=lambda: 1)
     queue = [lp]
 
@@ -145,7 +145,7 @@ class _Stamped:
 
 
 def test_watch_says_link_lost_after_qgcs_timeout_and_regained_when_the_heartbeat_returns():
-    from ground.watch import LINK_LOST_S, watch
+    from ground.station.watch import LINK_LOST_S, watch
     gone, back = 2.0, 9.0  # the vehicle is silent from 2 s to 9 s
     vehicle = _ScriptedVehicle(lambda t: not gone <= t < back)
     out = _Stamped(vehicle.clock)
@@ -312,7 +312,7 @@ def test_unsigned_ground_station_against_a_signing_vehicle_is_told_why(tmp_path)
 
 def test_a_misspelt_parameter_gets_the_close_names(capsys, monkeypatch):
     from ground import __main__ as cli
-    from ground.maverrors import ParamUnknown
+    from ground.station.maverrors import ParamUnknown
 
     class Vehicle:
         def __enter__(self):
@@ -332,7 +332,7 @@ def test_a_misspelt_parameter_gets_the_close_names(capsys, monkeypatch):
 
 def test_params_get_names_each_missing_parameter_and_prints_the_found_ones(capsys, monkeypatch):
     from ground import __main__ as cli
-    from ground.maverrors import ParamUnknown
+    from ground.station.maverrors import ParamUnknown
     table = {"CTRL_TS": 0.01, "MPC_XY_CRUISE": 5.0}
 
     class Vehicle:

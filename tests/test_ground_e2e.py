@@ -14,10 +14,10 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from ground import planfile  # noqa: E402
-from ground.sitl_cmd import SitlProcess, free_udp_port  # noqa: E402
+from ground.plans import planfile  # noqa: E402
+from testing.sitlproc import SitlProcess, free_udp_port  # noqa: E402
 from l1quad import geo  # noqa: E402
-from l1quad.mission import MissionItem  # noqa: E402
+from l1quad.mavlink.mission import MissionItem  # noqa: E402
 from test_sitl_mission import ground  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

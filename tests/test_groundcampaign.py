@@ -1,11 +1,12 @@
-"""The ground campaign (ground.groundcampaign) in small: every law and both profiles through whole seeded cycles on
+"""The ground campaign (ground.campaign.groundcampaign) in small: every law and both profiles through whole seeded
+cycles on
 the contact ground in light wind, on the batch engine; the full campaign is benchmarks/ground.py."""
 from __future__ import annotations
 
 import pytest
 
-from autopilot.params import CONTROLLERS
-from ground import groundcampaign as gc
+from autopilot.laws.params import CONTROLLERS
+from ground.campaign import groundcampaign as gc
 
 TS = 0.01
 SEEDS = (2, 4)  # seed 2 lands where its leg ends; seed 4 waits past COM_DISARM_PRFLT first, then returns (RTL)

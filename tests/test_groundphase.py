@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from autopilot import control as ctl
+from autopilot.laws import control as ctl
 from autopilot import groundphase as gp
 from autopilot.commander import Commander
 from autopilot.flight import Autopilot
-from autopilot.params import CONTROLLERS, ControllerParams
-from l1quad.mav import MAV, wire_float32
+from autopilot.laws.params import CONTROLLERS, ControllerParams
+from l1quad.mavlink.mav import MAV, wire_float32
 from sitl.sim import InitialConfig, SimBatch, SimConfig
 
 TS = 0.01
@@ -243,7 +243,7 @@ def fly_cycle(controller, profile, yaw=0.7, on_ground_s=3.0):
 
 
 def _vehicle():
-    from sitl.vehicle import load_vehicle
+    from sitl.plant.vehicle import load_vehicle
     return load_vehicle()
 
 

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.reference import CircleReference
-from autopilot.guidance import GuidanceConfig, GuidedReference, acceleration, velocity
+from autopilot.navigator.reference import CircleReference
+from autopilot.navigator.guidance import GuidanceConfig, GuidedReference, acceleration, velocity
 from l1quad.config import ConfigError
 
 from numerics import roundings
@@ -105,7 +105,8 @@ def test_vehicle_reading_needs_the_position():
 def test_the_sweep_flies_the_vehicle_reading_each_vehicle_on_its_own_reference():
     """The vehicle reading makes the reference depend on the vehicle: each vehicle of a batch gets its own (no
     shared reference), and a sweep row equals the in-process run of its seed."""
-    from ground import batch, inprocess, run as grun, scenario as scen
+    from ground.campaign import batch, inprocess
+    from ground import run as grun, scenario as scen
     sc = scen.load("avoidance", ['guidance.gradient_at="vehicle"', "periodic.enabled=true"], duration_s=3.0)
     rows = batch.run_batch(sc, "stc", [1, 2])
     for r in rows:
@@ -117,7 +118,8 @@ def test_the_sweep_flies_the_vehicle_reading_each_vehicle_on_its_own_reference()
 
 
 def test_in_process_flies_both_readings_and_they_differ():
-    from ground import inprocess, scenario as scen
+    from ground.campaign import inprocess
+    from ground import scenario as scen
     ref = {}
     for at in ("guide", "vehicle"):
         sc = scen.load("avoidance", [f'guidance.gradient_at="{at}"'], duration_s=16.0)
@@ -131,8 +133,8 @@ def test_in_process_flies_both_readings_and_they_differ():
 def test_gcs_parameter_carries_the_reading():
     """GUID_AT_VEH (0 guide point, 1 vehicle), set like any GUID_* parameter, reaches the commander's config."""
     from autopilot.flight import Autopilot
-    from autopilot.gcs import GcsServer
-    from autopilot.params import ControllerParams
+    from autopilot.gcs.server import GcsServer
+    from autopilot.laws.params import ControllerParams
     from ground.missions import scenario_plans
     from ground import scenario as scen
     srv = GcsServer([], Autopilot(ControllerParams()))

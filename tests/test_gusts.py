@@ -1,4 +1,5 @@
-"""MIL-F-8785C angular gusts and the disturbance-channel coupling (sitl.gusts): the exact discretization against
+"""MIL-F-8785C angular gusts and the disturbance-channel coupling (sitl.environment.gusts): the exact discretization
+against
 scipy, the simulated variances, spectra and correlation lengths against the spec's PSDs, and the wrench the plant
 receives against p'' = u_p + d_p, eta'' = u_eta + d_eta."""
 from __future__ import annotations
@@ -11,12 +12,12 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy import integrate, linalg, signal
 
-from sitl import dynamics as dyn
-from sitl import gusts
-from sitl import wind as dryden
+from sitl.plant import dynamics as dyn
+from sitl.environment import gusts
+from sitl.environment import wind as dryden
 from sitl.sim import SimBatch, SimConfig
-from sitl.vehicle import load_vehicle
-from sitl.wind import DrydenWindBatch, WindConfig
+from sitl.plant.vehicle import load_vehicle
+from sitl.environment.wind import DrydenWindBatch, WindConfig
 
 from numerics import dot_atol, expm_atol, lyapunov_atol, roundings
 

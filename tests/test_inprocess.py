@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ground import batch, inprocess, run as grun, scenario as scen
+from ground.campaign import batch, inprocess
+from ground import run as grun, scenario as scen
 from l1quad.netem import LinkFaults, VehicleTimeLink
 
 SIGMA1 = ["faults.noise.odometry_pos_m=[0.02, 0.02, 0.02]", "faults.noise.odometry_vel_mps=[0.05, 0.05, 0.05]",

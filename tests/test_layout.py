@@ -11,7 +11,7 @@ import pytest
 
 from autopilot.laws import layout as lay
 from autopilot.laws.catalog import LAWS
-from autopilot.params import ControllerParams, LoopGains, NominalVehicle, RobustParams, gain_vector
+from autopilot.laws.params import ControllerParams, LoopGains, NominalVehicle, RobustParams, gain_vector
 from l1quad import telemetry
 from l1quad.config import Field, Layout
 

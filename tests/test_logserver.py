@@ -1,6 +1,6 @@
-"""MAVLink's log protocol, both ends, without processes: the vehicle's `autopilot.logserver` against common.xml
+"""MAVLink's log protocol, both ends, without processes: the vehicle's `autopilot.gcs.logserver` against common.xml
 (its frames decoded by pymavlink: entries, chunk offsets and sizes, the end of a log, erase, pacing) and the ground's
-`ground.mavlogs` bringing a log home through a link that loses datagrams."""
+`ground.station.mavlogs` bringing a log home through a link that loses datagrams."""
 from __future__ import annotations
 
 import os
@@ -14,9 +14,9 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from autopilot.logserver import LogServer  # noqa: E402
-from ground import mavlogs  # noqa: E402
-from l1quad.mav import MAV, Endpoint  # noqa: E402
+from autopilot.gcs.logserver import LogServer  # noqa: E402
+from ground.station import mavlogs  # noqa: E402
+from l1quad.mavlink.mav import MAV, Endpoint  # noqa: E402
 
 COMMON_XML = Path(mavutil.__file__).parent / "dialects" / "v20" / "common.xml"
 SPEC = {m.get("name"): m for m in ET.parse(COMMON_XML).getroot().iter("message")}
@@ -181,7 +181,7 @@ def test_pacing_is_a_token_bucket_on_the_clock(tmp_path, rng):
 # ---- the ground's client through a lossy link ---------------------------------------------------------------
 
 class LossyClient:
-    """What `ground.mavlogs` needs of a MavClient, wired to a LogServer: every `drop`-th message lost."""
+    """What `ground.station.mavlogs` needs of a MavClient, wired to a LogServer: every `drop`-th message lost."""
 
     def __init__(self, server: LogServer, drop: int):
         self.server, self.drop = server, drop

@@ -1,6 +1,7 @@
-"""autopilot.margins / autopilot.linmodel: the linearized closed loop against oracles: describing functions
+"""autopilot.analysis.margins / autopilot.analysis.linmodel: the linearized closed loop against oracles: describing
+functions
 against numerical first harmonics, the delay margin of a delayed integrator (Jury) and of a PD-controlled double
-integrator (phase margin / crossover), the channel plants against `sitl.dynamics.step`, the sliding surrogate
+integrator (phase margin / crossover), the channel plants against `sitl.plant.dynamics.step`, the sliding surrogate
 against `control.sliding_axis`, and the whole linear loop against the real kernels flown in closed loop."""
 from __future__ import annotations
 
@@ -12,11 +13,11 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import quad
 
-from autopilot import control as ctl
-from autopilot import margins as mg
-from autopilot.linmodel import ChannelModel, LoopModel, SlidingLinear
-from autopilot.params import ControllerParams, gain_vector, with_controller
-from sitl import dynamics as dyn
+from autopilot.laws import control as ctl
+from autopilot.analysis import margins as mg
+from autopilot.analysis.linmodel import ChannelModel, LoopModel, SlidingLinear
+from autopilot.laws.params import ControllerParams, gain_vector, with_controller
+from sitl.plant import dynamics as dyn
 
 from conftest import controller_buffers, measurement_from_truth
 from numerics import roundings
@@ -83,7 +84,7 @@ def _channel_map(ch, v, om):
 
 @pytest.mark.parametrize("ch", mg.CHANNELS)
 def test_channel_plants_match_the_plant_kernel(vehicle, P_free, hover_radps, ch):
-    """Small perturbations of the paper plant over one period (sitl.dynamics.step, 10 RK4 substeps, about hover)
+    """Small perturbations of the paper plant over one period (sitl.plant.dynamics.step, 10 RK4 substeps, about hover)
     equal the channel's zero-order-hold model, states and rotor command alike; its open-loop eigenvalues are the
     integrators and the rotor lag."""
     om, eps = hover_radps, 1e-4

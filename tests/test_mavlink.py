@@ -1,4 +1,4 @@
-"""The MAVLink fast path (`l1quad.mav`): encoder and decoder against pymavlink, the frame splitter on awkward
+"""The MAVLink fast path (`l1quad.mavlink.mav`): encoder and decoder against pymavlink, the frame splitter on awkward
 input, and the simulator -> autopilot conversions (NED/FRD on the wire, Z-up on both ends)."""
 from __future__ import annotations
 
@@ -8,14 +8,15 @@ import numpy as np
 import pytest
 
 from autopilot import link as al
-from l1quad import frames, geo, mav
-from l1quad.mav import MAV, Endpoint
-from sitl import dynamics as dyn
+from l1quad import frames, geo
+from l1quad.mavlink import mav
+from l1quad.mavlink.mav import MAV, Endpoint
+from sitl.plant import dynamics as dyn
 from sitl import link as sl
 from sitl import messages
 from sitl import sensors
 from sitl.sim import SimConfig, Simulation
-from sitl.vehicle import load_vehicle
+from sitl.plant.vehicle import load_vehicle
 
 NAN_COV = [float("nan")] + [0.0] * 20
 
@@ -334,7 +335,7 @@ def test_parse_never_raises_on_random_bytes(rng):
 
 
 def test_partial_frame_is_kept_where_pymavlink_keeps_it():
-    """ground.mavclient drops a datagram's partial frame through mav.buf / mav.buf_index."""
+    """ground.station.mavclient drops a datagram's partial frame through mav.buf / mav.buf_index."""
     frame = sensor_msg().pack(pym())
     ep = Endpoint()
     assert ep.parse(frame[:20]) == []

@@ -18,7 +18,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from ground.sitl_cmd import SitlProcess, free_udp_port  # noqa: E402
+from testing.sitlproc import SitlProcess, free_udp_port  # noqa: E402
 
 M = mavutil.mavlink
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,8 +79,8 @@ class Session:
 def vehicle_param_count() -> int:
     """The size of the parameter table `l1quad sitl`'s autopilot serves (its GcsServer's)."""
     from autopilot.flight import Autopilot
-    from autopilot.gcs import GcsServer
-    from autopilot.params import ControllerParams
+    from autopilot.gcs.server import GcsServer
+    from autopilot.laws.params import ControllerParams
     gcs = GcsServer([], Autopilot(ControllerParams()), log=lambda s: None)
     try:
         return gcs.params.count

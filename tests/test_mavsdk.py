@@ -24,7 +24,7 @@ except ImportError as exc:  # pragma: no cover - the gRPC package (mavsdk < 4) o
     pytest.skip(f"mavsdk {getattr(mavsdk, '__version__', '?')} is not the native 4.x binding this test drives: "
                 f"{exc}", allow_module_level=True)
 
-from ground.sitl_cmd import SitlProcess, free_udp_port  # noqa: E402
+from testing.sitlproc import SitlProcess, free_udp_port  # noqa: E402
 from l1quad import geo  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

@@ -1,6 +1,6 @@
 """The mission items of a PX4 multicopter mission, flown by the commander with a perfectly tracking vehicle (no
 processes): jumps, delays, headings, regions of interest, speed changes, the return, home, the camera triggers.
-Oracles: the MAVLink spec and PX4's mission semantics (autopilot.trajectory's docstring), geometry."""
+Oracles: the MAVLink spec and PX4's mission semantics (autopilot.navigator.trajectory's docstring), geometry."""
 from __future__ import annotations
 
 import math
@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from autopilot.commander import Commander
-from autopilot.profiles import HeadingTracker, Line
-from autopilot.navigation import NavConfig
+from autopilot.navigator.profiles import HeadingTracker, Line
+from autopilot.navigator.navigation import NavConfig
 from l1quad import geo
-from l1quad.mav import MAV
-from l1quad.mission import MISSION, MissionItem, validate_all
+from l1quad.mavlink.mav import MAV
+from l1quad.mavlink.mission import MISSION, MissionItem, validate_all
 
 HOME = (47.397742, 8.545594, 488.0)
 L = MAV.MAV_FRAME_LOCAL_NED

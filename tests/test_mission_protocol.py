@@ -15,11 +15,11 @@ import time
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from autopilot.mission import MissionServer
-from autopilot.paramserver import ParamServer
-from ground.mavclient import MavClient, MissionError, NoVehicle, ParamRefused
-from l1quad.mav import MAV, Endpoint
-from l1quad.mission import (FENCE, INT32_MAX, MISSION, RALLY, MissionItem, status_text, StatusTextAssembler,
+from autopilot.gcs.mission import MissionServer
+from autopilot.gcs.paramserver import ParamServer
+from ground.station.mavclient import MavClient, MissionError, NoVehicle, ParamRefused
+from l1quad.mavlink.mav import MAV, Endpoint
+from l1quad.mavlink.mission import (FENCE, INT32_MAX, MISSION, RALLY, MissionItem, status_text, StatusTextAssembler,
                             validate_item, validate_sequence)
 
 GCS = Endpoint(255, 190)

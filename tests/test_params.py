@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from autopilot import control as ctl
-from autopilot.params import CONTROLLERS, ControllerParams, gain_vector
-from autopilot.paramserver import INT32, REAL32, ParamServer, decode_int32, encode_int32
-from ground import mavclient
-from l1quad.mav import MAV, Endpoint
+from autopilot.laws import control as ctl
+from autopilot.laws.params import CONTROLLERS, ControllerParams, gain_vector
+from autopilot.gcs.paramserver import INT32, REAL32, ParamServer, decode_int32, encode_int32
+from ground.station import mavclient
+from l1quad.mavlink.mav import MAV, Endpoint
 
 GCS, VEH = Endpoint(255, 190), Endpoint(1, 1)
 LOOP_GAINS = ("SL", "ALPHA", "BETA", "LAMBDA", "MU", "K1", "K2", "L1_AS", "L1_WC")

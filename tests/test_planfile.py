@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-from ground.planfile import PlanError, load, read_plan, to_qgc_plan
-from l1quad.mav import MAV
-from l1quad.mission import FENCE, INT32_MAX, MISSION, RALLY, validate_item
+from ground.plans.planfile import PlanError, load, read_plan, to_qgc_plan
+from l1quad.mavlink.mav import MAV
+from l1quad.mavlink.mission import FENCE, INT32_MAX, MISSION, RALLY, validate_item
 
 HOME = [47.397742, 8.545594, 488.0]
 

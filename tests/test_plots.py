@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from ground import plots, plots_sweep, scenario as scen
+from ground import plots, scenario as scen
+from ground.campaign import plots_sweep
 from ground.telemetry_sink import load_telemetry, save_telemetry
 from l1quad import telemetry
 
@@ -30,7 +31,7 @@ def test_figures_of_a_delayed_and_of_a_lossy_run(tmp_path):
     step the autopilot never saw (no control sample), a delayed one ends the control samples before the truth
     samples. Every figure is drawn on each series' own time axis (the README's fault line flies such a run across
     the processes: tests/test_readme.py)."""
-    from ground import inprocess
+    from ground.campaign import inprocess
     sc = scen.load("wind", duration_s=2.0)
     truth, control, _ = inprocess.run(sc, "nftstc")
     lossy = (truth, control[np.random.default_rng(1).random(len(control)) > 0.05])  # 5 % of the steps lost

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from proclist import live_processes
 
-from ground import inprocess, run as grun, scenario as scen
-from l1quad.mav import MAV, Endpoint
+from ground.campaign import inprocess
+from ground import run as grun, scenario as scen
+from l1quad.mavlink.mav import MAV, Endpoint
 from l1quad.transport import free_port
 
 pytestmark = pytest.mark.integration

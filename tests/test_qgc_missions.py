@@ -19,8 +19,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from ground import planfile  # noqa: E402
-from ground.sitl_cmd import SitlProcess, free_udp_port  # noqa: E402
+from ground.plans import planfile  # noqa: E402
+from testing.sitlproc import SitlProcess, free_udp_port  # noqa: E402
 from l1quad import geo, telemetry  # noqa: E402
 from ground.run import free_port  # noqa: E402
 from plan_oracle import walk  # noqa: E402
@@ -213,7 +213,7 @@ def test_survey_plan_flies_through_mavsdk_and_its_pictures_cover_the_polygon(tmp
     check_pictures(mon.images, mon.triggers, shots, mon.track)
     assert len(captures) == len(mon.images) and all(c.is_success for c in captures)  # MAVSDK's camera plugin
     # coverage: every point of the polygon lies in a nadir picture's footprint (15 m up, the SimCam's lens)
-    from autopilot.camera import SENSOR
+    from autopilot.gcs.camera import SENSOR
     alt = survey["TransectStyleComplexItem"]["CameraCalc"]["DistanceToSurface"]
     half = 0.5 * alt * min(SENSOR["sensor_mm"]) / SENSOR["focal_length_mm"]  # the narrow side, any heading
     pics = [geo.geodetic_to_ned(m.lat / 1e7, m.lon / 1e7, HOME[2], HOME)[:2] for m in mon.images]

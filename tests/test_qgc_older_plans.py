@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 from numpy.testing import assert_allclose
 
-from ground.planfile import PlanError, read_plan, to_qgc_plan
-from l1quad.mav import MAV
-from l1quad.mission import FENCE, RALLY
+from ground.plans.planfile import PlanError, read_plan, to_qgc_plan
+from l1quad.mavlink.mav import MAV
+from l1quad.mavlink.mission import FENCE, RALLY
 
 DATA = Path(__file__).resolve().parent / "data"
 ROOT = DATA.parents[1]
@@ -183,7 +183,7 @@ def test_an_older_format_plan_near_home_uploads_and_flies_across_the_processes(t
     import threading
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
-    from ground.sitl_cmd import SitlProcess, free_udp_port
+    from testing.sitlproc import SitlProcess, free_udp_port
     from l1quad import geo
     from test_sitl_mission import arm_and_start, ground
 

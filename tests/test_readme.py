@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 
 from ground import cli
-from ground.mavclient import MavClient
+from ground.station.mavclient import MavClient
 from ground.run import free_port
-from ground.sitl_cmd import free_udp_port
+from testing.sitlproc import free_udp_port
 from l1quad import telemetry
 
 pytestmark = pytest.mark.integration

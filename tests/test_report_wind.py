@@ -1,13 +1,14 @@
-"""The report's wind sections (ground.report_wind): generated from a calibration document, no number typed in."""
+"""The report's wind sections (ground.research.report_wind): generated from a calibration document, no number typed
+in."""
 from __future__ import annotations
 
 import re
 
-from autopilot.params import CONTROLLERS
-from ground import calibrate as cal
-from ground import report_wind
+from autopilot.laws.params import CONTROLLERS
+from ground.research import calibrate as cal
+from ground.research import report_wind
 from ground import scenario as scen
-from ground.paper import TABLE3
+from ground.research.paper import TABLE3
 
 
 def _doc():

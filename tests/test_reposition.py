@@ -21,12 +21,12 @@ from pymavlink.dialects.v20 import common as PM  # noqa: E402
 
 from autopilot.commander import px4_custom_mode  # noqa: E402
 from autopilot.flight import Autopilot  # noqa: E402
-from autopilot.gcs import GcsServer  # noqa: E402
-from autopilot.params import ControllerParams  # noqa: E402
-from ground import flycmds  # noqa: E402
+from autopilot.gcs.server import GcsServer  # noqa: E402
+from autopilot.laws.params import ControllerParams  # noqa: E402
+from ground.station import flycmds  # noqa: E402
 from l1quad import geo  # noqa: E402
-from l1quad.mav import MAV, Endpoint  # noqa: E402
-from l1quad.mission import FENCE, INT32_MAX, MissionItem  # noqa: E402
+from l1quad.mavlink.mav import MAV, Endpoint  # noqa: E402
+from l1quad.mavlink.mission import FENCE, INT32_MAX, MissionItem  # noqa: E402
 
 HOME = geo.DEFAULT_HOME
 G, REL = MAV.MAV_FRAME_GLOBAL, MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT
@@ -179,7 +179,7 @@ def test_mode_and_goto_mistakes_are_one_line_before_any_vehicle():
 
 @pytest.mark.integration
 def test_mode_and_goto_against_the_vehicle(tmp_path):
-    from ground.sitl_cmd import SitlProcess, free_udp_port
+    from testing.sitlproc import SitlProcess, free_udp_port
     from test_gcs import Gcs
     port, api = free_udp_port(), free_udp_port()
     log = tmp_path / "sitl.log"

@@ -1,6 +1,6 @@
-"""The robust profile in autopilot.control: it reduces exactly to the paper with its elements off, flies a
+"""The robust profile in autopilot.laws.control: it reduces exactly to the paper with its elements off, flies a
 compensated loop delay that the paper profile does not survive, predicts the state the command will act on, leads
-its translation filter only on a clean velocity measurement, and autopilot.delay measures that delay from TIMESYNC
+its translation filter only on a clean velocity measurement, and autopilot.laws.delay measures that delay from TIMESYNC
 round trips."""
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from autopilot import control as ctl
-from autopilot.delay import LoopDelayEstimator
+from autopilot.laws import control as ctl
+from autopilot.laws.delay import LoopDelayEstimator
 from autopilot.laws.layout import NOISE_STATE
-from autopilot.noiseest import noise_gains, velocity_noise
-from autopilot.params import ControllerParams, RobustParams, gain_vector, with_controller
-from sitl import dynamics as dyn
+from autopilot.laws.noiseest import noise_gains, velocity_noise
+from autopilot.laws.params import ControllerParams, RobustParams, gain_vector, with_controller
+from sitl.plant import dynamics as dyn
 
 from conftest import controller_buffers, measurement_from_truth
 from numerics import roundings
@@ -181,7 +181,7 @@ def test_switching_to_the_robust_profile_in_flight_is_bumpless(P, hover_radps):
 
 
 def test_velocity_noise_is_read_from_second_differences(rng):
-    """`autopilot.noiseest.velocity_noise`: one step from a zero estimate is (1 - e^(-T_s / 50 ms)) r^2 / 18, r
+    """`autopilot.laws.noiseest.velocity_noise`: one step from a zero estimate is (1 - e^(-T_s / 50 ms)) r^2 / 18, r
     the second difference pooled over the axes; a velocity at constant acceleration reads 0 (its second
     difference vanishes); white noise of sigma reads no less than sigma and less than twice it (the estimate rises
     within 50 ms and falls over 1 s, so it rides on the noise's peaks: conservative)."""

@@ -4,8 +4,9 @@ import statistics
 
 import pytest
 
-from autopilot.params import CONTROLLERS
-from ground import batch, inprocess, run as grun, scenario as scen
+from autopilot.laws.params import CONTROLLERS
+from ground.campaign import batch, inprocess
+from ground import run as grun, scenario as scen
 
 PAPER_L1 = {"l1-stc": (86.01, 19.01), "l1-nftstc": (61.48, 14.58)}
 

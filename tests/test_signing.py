@@ -16,11 +16,12 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from l1quad import mav, telemetry  # noqa: E402
-from l1quad.mav import Endpoint  # noqa: E402
-from l1quad.signing import (BAD_SIGNATURE, OK, REPLAYED, STALE, TICKS_PER_S, UNSIGNED, Signing,  # noqa: E402
+from l1quad.mavlink import mav  # noqa: E402
+from l1quad import telemetry  # noqa: E402
+from l1quad.mavlink.mav import Endpoint  # noqa: E402
+from l1quad.mavlink.signing import (BAD_SIGNATURE, OK, REPLAYED, STALE, TICKS_PER_S, UNSIGNED, Signing,  # noqa: E402
                             SigningKeyError, load_key, wall_ticks)
-from l1quad.tlog import TlogWriter  # noqa: E402
+from l1quad.mavlink.tlog import TlogWriter  # noqa: E402
 
 PASSPHRASE = "l1quad test passphrase, not a secret"
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()  # what MAVProxy's `signing setup PASSPHRASE` derives
@@ -235,7 +236,7 @@ def test_command_lines_carry_the_path_and_bad_key_files_fail_before_starting(tmp
     assert ap_main.main(["--signing-key", str(keyfile), "--no-zenoh"]) == 2  # nothing to sign on
     assert "needs a ground-station link" in capsys.readouterr().err
     monkeypatch.setattr(sitl_cmd.l1procs, "install_signal_handlers", lambda: None)
-    monkeypatch.setattr(sitl_cmd.subprocess, "Popen", None)  # must fail before starting anything
+    monkeypatch.setattr(subprocess, "Popen", None)  # must fail before starting anything
     args.signing_key, args.home, args.model, args.sim_port, args.zenoh_port = missing, None, "rigid-body", 0, 0
     assert sitl_cmd.main_sitl(args) == 2
     assert "no such file" in capsys.readouterr().err
@@ -254,7 +255,8 @@ class Vehicle:
         import zenoh
         from ground import sitl_cmd
         from l1quad.transport import free_port
-        self.ports = [sitl_cmd.free_udp_port() for _ in range(4)]  # signed, unsigned, wrong key; MavClient
+        from testing.sitlproc import free_udp_port
+        self.ports = [free_udp_port() for _ in range(4)]  # signed, unsigned, wrong key; MavClient
         self.tmp = tmp
         ep = telemetry.endpoint(free_port())
         self.events, self.status_payloads = [], []
@@ -437,7 +439,7 @@ def test_a_captured_signed_command_resent_verbatim_is_refused(sitl):
 @pytest.mark.integration
 def test_mavclient_and_l1quad_ground_sign_with_the_key_file(sitl, capsys):
     from ground import __main__ as ground_main
-    from ground.mavclient import MavClient, NoVehicle, ParamError
+    from ground.station.mavclient import MavClient, NoVehicle, ParamError
     where = ("127.0.0.1", sitl.ports[3])
     with MavClient(local=where, signing_key=load_key(str(sitl.keyfile))) as c:
         c.wait_heartbeat(10.0)

@@ -15,12 +15,13 @@ from pathlib import Path
 import pytest
 
 from ground import cli, sitl_cmd
-from ground.mavclient import MavClient
+from ground.station.mavclient import MavClient
 from ground.run import free_port
-from ground.sitl_cmd import Instance, SitlProcess, free_udp_port
-from autopilot.gcslink import parse_gcs
+from ground.sitl_cmd import Instance
+from testing.sitlproc import SitlProcess, free_udp_port
+from autopilot.gcs.link import parse_gcs
 from l1quad import telemetry
-from l1quad.mav import MAV
+from l1quad.mavlink.mav import MAV
 
 SPEED = 4.0
 

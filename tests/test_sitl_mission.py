@@ -17,8 +17,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from ground import planfile  # noqa: E402
-from ground.sitl_cmd import SitlProcess, free_udp_port  # noqa: E402
+from ground.plans import planfile  # noqa: E402
+from testing.sitlproc import SitlProcess, free_udp_port  # noqa: E402
 from l1quad import geo  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -90,7 +90,7 @@ def fly_reference(mission, fence, t_end=400.0, dt=0.01):
     """The commander's mission reference with a perfectly tracking vehicle (no processes): (track Z-up, reached
     seqs, the time the landing's last point was reached or None)."""
     from autopilot.commander import Commander
-    from l1quad.mission import FENCE, MISSION
+    from l1quad.mavlink.mission import FENCE, MISSION
 
     c = Commander(home=HOME)
     c.set_plan(MISSION, mission)
@@ -125,7 +125,7 @@ def test_reference_of_the_plan_clears_both_circles_and_finishes():
 @pytest.mark.parametrize("radius", [0.8, 3.0, 8.0])
 def test_a_circle_exactly_on_the_leg_is_passed_without_stalling(radius):
     """The worst case of a potential field: the obstacle centre exactly on the line to the next waypoint."""
-    from l1quad.mission import FENCE, MissionItem
+    from l1quad.mavlink.mission import FENCE, MissionItem
 
     L = M.MAV_FRAME_LOCAL_NED
     far = 4 * radius + 10.0

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import pytest
 
-from ground import inprocess, run as grun, scenario as scen
-from ground.soak import run_soak
+from ground.campaign import inprocess
+from ground import run as grun, scenario as scen
+from testing.soak import run_soak
 
 pytestmark = pytest.mark.integration
 SETS = ("faults.sim_link.loss=0.05", "faults.sim_link.latency_ms=20")

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from autopilot import control as ctl
+from autopilot.laws import control as ctl
 from autopilot.laws import layout as lay
 from autopilot.laws.robust import thrust_dir
 from autopilot.laws.stages import allocate, attitude_command, command_rates, rotation, translation
-from autopilot.noiseest import noise_gains
-from autopilot.params import ControllerParams, gain_vector, with_controller
+from autopilot.laws.noiseest import noise_gains
+from autopilot.laws.params import ControllerParams, gain_vector, with_controller
 
 EPS = np.finfo(float).eps
 G = gain_vector(ControllerParams())

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ground import batch, scenario as scen
+from ground.campaign import batch
+from ground import scenario as scen
 
 
 def _flights(sc, seeds):

@@ -1,4 +1,5 @@
-"""ground.sweep: the vectorized Monte Carlo campaign equals single runs, on local workers and on a Dask cluster."""
+"""ground.campaign.sweep: the vectorized Monte Carlo campaign equals single runs, on local workers and on a Dask
+cluster."""
 from __future__ import annotations
 
 import io
@@ -7,7 +8,8 @@ import math
 
 import pytest
 
-from ground import batch, cli, inprocess, scenario as scen, stats, sweep
+from ground.campaign import batch, inprocess, stats, sweep
+from ground import cli, scenario as scen
 from ground.progress import Progress
 from ground.run import score_run
 

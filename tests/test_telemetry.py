@@ -124,7 +124,7 @@ def test_every_documented_key_decodes_from_what_its_publisher_sends():
     """One payload per key, built as its publisher builds it (the samples' bytes, `encode_event` of a status
     event, the camera's `capture_event` as `autopilot.__main__` puts it), decoded by the key."""
     import json
-    from autopilot.camera import capture_event
+    from autopilot.gcs.camera import capture_event
     from autopilot.payload import Capture
     from l1quad import geo
     keys = _documented_keys()

@@ -3,8 +3,8 @@ import os
 
 from pymavlink import mavutil
 
-from l1quad.mav import MAV, Endpoint
-from l1quad.tlog import TlogWriter
+from l1quad.mavlink.mav import MAV, Endpoint
+from l1quad.mavlink.tlog import TlogWriter
 
 
 def test_frames_split_across_writes_are_logged_once_each(tmp_path):

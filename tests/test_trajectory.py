@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from autopilot.reference import circle
-from autopilot.trajectory import MissionTrajectory, item_position
+from autopilot.navigator.reference import circle
+from autopilot.navigator.trajectory import MissionTrajectory, item_position
 from ground.missions import circle_plan
-from l1quad.mav import MAV
-from l1quad.mission import MissionItem
+from l1quad.mavlink.mav import MAV
+from l1quad.mavlink.mission import MissionItem
 
 from numerics import roundings
 
@@ -86,7 +86,7 @@ def _hover_at(tr, vehicle, t_end=30.0):
                                                           (2.0, 6.0, True)])
 def test_a_waypoint_without_its_own_radius_is_reached_within_nav_acc_rad(nav_acc_rad, param2, reached):
     """PX4: the waypoint's param2 when set, else NAV_ACC_RAD (10 m). The vehicle stays 5 m short of it."""
-    from autopilot.navigation import NavConfig
+    from autopilot.navigator.navigation import NavConfig
     items = [MissionItem.from_params(0, MAV.MAV_CMD_NAV_WAYPOINT, L, [0, param2, 0, 0, 10, 0, -5])]
     nav = NavConfig(accept_radius_m=nav_acc_rad)
     tr = _hover_at(MissionTrajectory(items, HOME, (0, 0, 5), 0.0, nav=nav), (5.0, 0.0, 5.0))
@@ -96,8 +96,8 @@ def test_a_waypoint_without_its_own_radius_is_reached_within_nav_acc_rad(nav_acc
 def test_nav_acc_rad_has_px4s_default_and_range_and_timed_missions_ignore_it():
     """PX4 v1.14+: NAV_ACC_RAD 10 m in [0.05, 200] m. A timed mission (the paper's) never waits for the vehicle, so
     its reference is the same to the last bit whatever the radius and wherever the vehicle is."""
-    from autopilot.gcs import parameter_table
-    from autopilot.navigation import NavConfig
+    from autopilot.gcs.server import parameter_table
+    from autopilot.navigator.navigation import NavConfig
     meta = parameter_table().meta("NAV_ACC_RAD")
     assert (parameter_table().get("NAV_ACC_RAD"), meta.lo, meta.hi, meta.unit) == (10.0, 0.05, 200.0, "m")
     refs = []

@@ -16,10 +16,10 @@ from pyulog import ULog
 
 from autopilot.flight import Autopilot
 from autopilot.flightlog import FlightLogger, TruthTap, log_time_utc
-from autopilot.gcs import GcsServer
-from autopilot.params import ControllerParams
+from autopilot.gcs.server import GcsServer
+from autopilot.laws.params import ControllerParams
 from l1quad import telemetry, ulog, ulogfile
-from l1quad.mav import MAV
+from l1quad.mavlink.mav import MAV
 from l1quad.telemetry import CONTROL_FIELDS, CONTROL_INDEX, TRUTH_FIELDS, TRUTH_INDEX
 
 F32 = np.finfo(np.float32).eps

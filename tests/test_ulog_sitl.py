@@ -18,8 +18,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from pyulog import ULog  # noqa: E402
 
-from ground.mavclient import MavClient  # noqa: E402
-from ground.sitl_cmd import SitlProcess, free_udp_port  # noqa: E402
+from ground.station.mavclient import MavClient  # noqa: E402
+from testing.sitlproc import SitlProcess, free_udp_port  # noqa: E402
 from ground.telemetry_sink import load_telemetry  # noqa: E402
 from l1quad import frames  # noqa: E402
 from l1quad.telemetry import CONTROL_FIELDS, TRUTH_FIELDS  # noqa: E402

@@ -21,9 +21,9 @@ import time
 import pytest
 from proclist import live_processes
 
-from l1quad.mav import MAV, MODE_ARMED, Endpoint
+from l1quad.mavlink.mav import MAV, MODE_ARMED, Endpoint
 from l1quad.transport import free_port
-from sitl.vehicle import load_vehicle
+from sitl.plant.vehicle import load_vehicle
 
 pytestmark = pytest.mark.integration
 G = 9.81
@@ -97,7 +97,7 @@ def test_watchdog_fall_drops_the_vehicle_to_the_ground(tmp_path):
 
 def _hover_answer(ep):
     from autopilot.link import actuator_payload
-    from l1quad import mav
+    from l1quad.mavlink import mav
     codec = mav.codec(MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
     hover = math.sqrt(5.0 * 9.81 / (4 * 5e-5)) / 800.0  # Table 1: f = b w^2, omega_max 800 rad/s
     return lambda tu: ep.frame(codec, actuator_payload(tu, (hover,) * 4, MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED |
@@ -133,7 +133,7 @@ def test_reconnect_keeps_the_run_and_a_new_autopilot_takes_over(tmp_path):
 
 
 def test_restarted_autopilot_reconnects_to_a_running_l1quad_sitl(tmp_path):
-    from ground.sitl_cmd import SitlProcess, free_udp_port
+    from testing.sitlproc import SitlProcess, free_udp_port
     from test_gcs import Gcs
     gport = free_udp_port()
     log = tmp_path / "sitl.log"

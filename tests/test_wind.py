@@ -1,4 +1,4 @@
-"""Dryden wind (sitl.wind): exact discretization, statistics, frames, reproducibility and configuration."""
+"""Dryden wind (sitl.environment.wind): exact discretization, statistics, frames, reproducibility and configuration."""
 from __future__ import annotations
 
 import math
@@ -10,8 +10,9 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from l1quad.config import ConfigError, build
-from sitl.wind import (FT_M, KT_MPS, PRESETS_W20_MPS, WS_GUST, WS_KEY, Z0_TERMINAL_M, DrydenWind, DrydenWindBatch,
-                       WindConfig, dryden_scales, mean_wind, second_order_discrete, wind_params)
+from sitl.environment.wind import (FT_M, KT_MPS, PRESETS_W20_MPS, WS_GUST, WS_KEY, Z0_TERMINAL_M, DrydenWind,
+                                   DrydenWindBatch, WindConfig, dryden_scales, mean_wind, second_order_discrete,
+                                   wind_params)
 
 from numerics import dot_atol, expm_atol, roundings
 

@@ -1,7 +1,7 @@
 """The law's arrays, declared once (`l1quad.config.Layout`): the gains G, the state C, the diagnostics D.
 
 Every index the kernels use is a module constant taken from these layouts by field name (plain ints: numba folds
-them); `autopilot.params.gain_vector` packs G with `GAINS.pack`; the control sample of `l1quad.telemetry`
+them); `autopilot.laws.params.gain_vector` packs G with `GAINS.pack`; the control sample of `l1quad.telemetry`
 (CONTROL_SAMPLE) carries D's fields in D's order (tests/test_layout.py ties the two); docs/law-arrays.md is
 `python -m autopilot.laws.layout` (`tables`). Frames are the paper's Z-up ones (world NWU, body FLU).
 """
@@ -20,7 +20,7 @@ LOOP_GAINS = Layout("loop gains", (
     Field("k2", 1, "", "super-twisting integral gain"),
     Field("a_s", 1, "1/s", "L1 predictor pole: A_s = -a_s I"),
     Field("omega_c", 1, "rad/s", "L1 filter bandwidth (each stage)"),
-), "one loop's sliding, super-twisting and L1 gains (`autopilot.params.LoopGains`)")
+), "one loop's sliding, super-twisting and L1 gains (`autopilot.laws.params.LoopGains`)")
 VEHICLE_GAINS = Layout("nominal vehicle", (
     Field("mass_kg", 1, "kg"), Field("arm_m", 1, "m"),
     Field("ixx_kgm2", 1, "kg m^2"), Field("iyy_kgm2", 1, "kg m^2"), Field("izz_kgm2", 1, "kg m^2"),
@@ -28,7 +28,7 @@ VEHICLE_GAINS = Layout("nominal vehicle", (
     Field("lift_coeff", 1, "N s^2", "b: f = b Omega^2"), Field("drag_coeff", 1, "N m s^2", "d: tau = d Omega^2"),
     Field("gravity_mps2", 1, "m/s^2"), Field("omega_max_radps", 1, "rad/s", "rotor speed at a command of 1"),
     Field("rotor_tc_s", 1, "s", "rotor-speed lag T_c (the robust profile's model)"),
-), "what the law believes the vehicle is (`autopilot.params.NominalVehicle`)")
+), "what the law believes the vehicle is (`autopilot.laws.params.NominalVehicle`)")
 LAW_GAINS = Layout("law", (
     Field("terminal_surface", 1, "", "1: the NFT surface (NFTSTC), 0: the linear one (STC)"),
     Field("l1_adaptive", 1, "", "1: u_L1 adds to the super-twisting command"),
@@ -43,7 +43,7 @@ ROBUST_GAINS = Layout("robust profile", (
     Field("delay_periods", 1, "periods", "compensated loop delay; < 0: the input C delay_in"),
     Field("l1_lead_s", 1, "s", "lead of the two-stage translation filter (0: none)"),
     Field("lead_noise_mps", 1, "m/s", "velocity noise at which the lead has faded out"),
-), "the robust profile's elements, all off in the paper profile (`autopilot.params.RobustParams`)")
+), "the robust profile's elements, all off in the paper profile (`autopilot.laws.params.RobustParams`)")
 GAINS = Layout("G", (
     block("translation", LOOP_GAINS), block("rotation", LOOP_GAINS), block("vehicle", VEHICLE_GAINS),
     Field("ts_s", 1, "s", "control period T_s"),
@@ -84,7 +84,7 @@ NOISE = Layout("velocity noise", (
     Field("vel_last", 3, "m/s", "the last measured velocity"),
     Field("vel_before", 3, "m/s", "the one before"),
     Field("variance", 1, "(m/s)^2", "the noise estimate, per axis and sample"),
-), "`autopilot.noiseest` state")
+), "`autopilot.laws.noiseest` state")
 NOISE_STATE = NOISE.size
 STATE = Layout("C", (
     Field("xhat_p", 6, "m, m/s", "translation L1 state predictor (position, velocity)"),

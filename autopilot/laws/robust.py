@@ -15,7 +15,7 @@ from autopilot.laws.layout import (B_T, B_UE, B_UP, BUF_W, C_BIDX, C_BLEND, C_BU
                                    G_DELAY, G_G, G_IXX, G_IYY, G_IZZ, G_L, G_L1IN_E, G_L1IN_P, G_L1ORD_P,
                                    G_LEAD_NOISE, G_LEAD_P, G_M, G_RATE_TAU, G_ROT, G_TC, G_TS, G_WC,
                                    L1_INPUT_ACTUATOR, L1_INPUT_DELAYED, NBUF, NOISE_STATE, SMITH_ACTUATOR)
-from autopilot.noiseest import velocity_noise
+from autopilot.laws.noiseest import velocity_noise
 
 
 @njit(cache=True, inline="always")
@@ -154,7 +154,7 @@ def reference_ahead(r, tau, ra):
 @njit(cache=True, inline="always")
 def lead_gain(G, c, vel, noise_gains):
     """The lead of the translation filter's second stage (G_LEAD_P times omega_c), faded out as the noise of the
-    measured velocity vel (`autopilot.noiseest`, updated here) grows to G_LEAD_NOISE."""
+    measured velocity vel (`autopilot.laws.noiseest`, updated here) grows to G_LEAD_NOISE."""
     if not G[G_LEAD_P] > 0.0:
         return 0.0
     share = 1.0 - velocity_noise(c[C_VNOISE:C_VNOISE + NOISE_STATE], vel, noise_gains) / G[G_LEAD_NOISE]

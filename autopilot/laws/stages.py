@@ -1,4 +1,4 @@
-"""The stages of the cascade that `autopilot.control.step` composes, PX4's split: translation (the position loop),
+"""The stages of the cascade that `autopilot.laws.control.step` composes, PX4's split: translation (the position loop),
 attitude command, rotation (the attitude loop) and control allocation (the mixer). Numba; each stage is pure over
 the law's state row `c` and writes its part of the diagnostics row `d`. The equations: docs/equations.md.
 """

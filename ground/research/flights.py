@@ -4,13 +4,15 @@ A table asks for flights (`Plan.need`: a scenario with `--set` values, a law, se
 after `Plan.fly` (`Plan.rows`). Two tables that ask for the same flight share it: a flight is the resolved scenario
 (every parameter after defaults and overrides, `Scenario.resolved`), the law and the seed, so that seeds 1-10 of a
 case already asked on seeds 1-100 cost nothing, and a `--set` that restates the shipped value is the shipped
-flight. `fly` flies everything asked since the last call in one campaign: the batch engine (`ground.batch`) flies
+flight. `fly` flies everything asked since the last call in one campaign: the batch engine (`ground.campaign.batch`)
+flies
 vehicles of one configuration per batch, so each configuration's seeds are cut into as few batches as the load
-balance allows, largest first, on the local workers (`ground.executors`). A vehicle's row does not depend on the
+balance allows, largest first, on the local workers (`ground.campaign.executors`). A vehicle's row does not depend on
+the
 other vehicles of its batch (one seed per vehicle, nothing shared), so the rows are those of the sweeps a table
 would have flown alone.
 
-`RunnerPlan` asks a robustness runner (`ground.robustness.RUNNERS`, e.g. across the processes) instead, one
+`RunnerPlan` asks a robustness runner (`ground.research.robustness.RUNNERS`, e.g. across the processes) instead, one
 configuration after the other.
 """
 from __future__ import annotations
@@ -20,8 +22,9 @@ import math
 import os
 import time
 
-from ground import executors, scenario as scen
-from ground.batch import REC_BYTES_PER_STEP, require_vehicle_time_faults
+from ground.campaign import executors
+from ground import scenario as scen
+from ground.campaign.batch import REC_BYTES_PER_STEP, require_vehicle_time_faults
 
 BATCHES_PER_WORKER = 4     # a campaign's batches per worker at least (the tail: batches end at different times)
 

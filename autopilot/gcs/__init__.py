@@ -1,0 +1,2 @@
+"""The autopilot towards ground stations: a MAVLink vehicle on UDP (links, parameters, missions, commands, streams,
+the camera component, logs)."""

@@ -1,0 +1,228 @@
+"""Vehicles flown in this process: n vehicles of one scenario and controller in the vehicle-time loop
+(`l1quad.vehicletime`), the simulator's pure parts (`sitl.sim.SimBatch`, `sitl.faults.OdometryFaults`) on one side
+and the autopilot's step (`autopilot.flight.Autopilot`) on the other; a sweep's batch, the in-process run a batch of
+one. The float32 fields are rounded as the wire rounds them, so a flight here is the flight across the processes
+(docs/architecture.md). A vehicle that diverges stops at that step (status "diverged"); scoring reads the
+`Recorder`'s arrays (all columns: `full`; a sweep: those scoring reads).
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from autopilot.flight import Autopilot
+from l1quad.config import ConfigError
+from l1quad.mavlink.mav import wire_float32
+from l1quad.netem import VehicleTimeLink
+from l1quad.telemetry import CONTROL_FIELDS, CONTROL_INDEX as CI, TRUTH_FIELDS, TRUTH_INDEX as TI
+from l1quad.vehicletime import StartGate, VehicleTime, answer_tc1
+from sitl.faults import OdometryFaults
+from sitl.sim import SimBatch
+from ground import scenario as scen
+from ground.missions import configure_commander
+from ground.run import score_run
+
+PROGRESS_EVERY = 250               # steps between progress reports of a batch
+TRUTH_SCORED = [TI[f] for f in ("pos_m_x", "pos_m_y", "pos_m_z", "quat_x", "quat_y")]
+CONTROL_SCORED = [CI[f] for f in ("ref_pos_m_x", "ref_pos_m_y", "ref_pos_m_z", "saturated_rotors")]
+REC_BYTES_PER_STEP = 8 * (len(TRUTH_SCORED) + len(CONTROL_SCORED) + 1)  # a sweep's recording, vehicle and step
+
+
+def require_vehicle_time_faults(sc: scen.Scenario, what: str = "this in-process flight") -> None:
+    """ConfigError when the scenario impairs the ground-station links: they run on the wall clock between the
+    processes, which a flight in this process does not have."""
+    if sc.faults.gcs_link.active:
+        raise ConfigError(f"{sc.path}: {what} does not model faults.gcs_link (it acts on the wall clock between the "
+                          "processes); fly it across the processes (l1quad run without --in-process)")
+
+
+class Recorder:
+    """The telemetry of a batch: truth per step, control per control sample (indexed by its step), per vehicle;
+    all schema columns (`full`) or those scoring reads."""
+
+    def __init__(self, n: int, steps: int, ts_us: int, full: bool):
+        self.ts_us = ts_us
+        self.tcols = list(range(1, len(TRUTH_FIELDS))) if full else TRUTH_SCORED
+        self.ccols = list(range(1, len(CONTROL_FIELDS))) if full else CONTROL_SCORED
+        self.truth = np.zeros((steps, n, len(self.tcols)))
+        self.control = np.zeros((steps, n, len(self.ccols)))
+        self.present = np.zeros((steps, n), dtype=bool)
+        self._tbuf = np.zeros((n, len(TRUTH_FIELDS)))
+        self._cbuf = np.zeros((n, len(CONTROL_FIELDS)))
+
+    def record_truth(self, k: int, sim: SimBatch) -> None:
+        sim.fill_truth_rows(self._tbuf)
+        self.truth[k] = self._tbuf[:, self.tcols]
+
+    def record_control(self, ap: Autopilot, rows, times_us) -> None:
+        buf = self._cbuf[:len(rows)]
+        ap.fill_control_rows(buf, rows, times_us)
+        ks = np.asarray(times_us, dtype=np.int64) // self.ts_us
+        r = np.asarray(rows, dtype=np.int64)
+        self.control[ks, r] = buf[:, self.ccols]
+        self.present[ks, r] = True
+
+    def arrays(self, i: int, end: int):
+        """(truth (end, len TRUTH_FIELDS), control (m, len CONTROL_FIELDS)) of vehicle i's first `end` steps."""
+        times = np.arange(end, dtype=np.int64) * self.ts_us
+        truth = np.zeros((end, len(TRUTH_FIELDS)))
+        truth[:, 0] = times
+        truth[:, self.tcols] = self.truth[:end, i]
+        keep = self.present[:end, i]
+        control = np.zeros((int(keep.sum()), len(CONTROL_FIELDS)))
+        control[:, 0] = times[keep]
+        control[:, self.ccols] = self.control[:end, i][keep]
+        return truth, control
+
+
+class _Batch:
+    """n vehicles of one scenario in the vehicle-time loop (`l1quad.vehicletime`): the plant and the ODOMETRY rows
+    on the simulator's side, `autopilot.flight.Autopilot` on the autopilot's, the packets in the loop's slots."""
+
+    def __init__(self, sc: scen.Scenario, controller: str, seeds: list, full: bool, script):
+        self.n = n = len(seeds)
+        self.sim = sim = SimBatch(sc.sim, sc.vehicle, seeds)
+        self.ap = ap = Autopilot(dataclasses.replace(sc.autopilot, controller=controller), n, home=sc.sim.home)
+        for v in ap.vehicles:
+            configure_commander(v.commander, sc)
+        faults = sc.faults
+        self.odo_faults = OdometryFaults(faults, seeds) if OdometryFaults.needed(faults) else None
+        link = VehicleTimeLink(faults.sim_link, seeds, sc.sim.ts_s) if faults.sim_link.active else None
+        self.vt = VehicleTime(link, n, timesync=ap.measures_delay)
+        self.gate = StartGate(n, None if script is not None else self._ground_starts)  # the ground's, or the script's
+        if link is not None:  # the packets in flight, in the link's slots: ODOMETRY rows, commands
+            self.up_odo = np.zeros((n, link.depth, 13))
+            self.down_cmd = np.zeros((n, link.depth, 4))
+        self.rec = Recorder(n, sc.sim.steps, sim.ts_us, full)
+        self.odo = np.empty((n, 13))
+        self.cmd = np.zeros((n, 4))
+        self.omax = sc.vehicle.omega_max_radps  # the simulator's scale of the normalised commands
+        self.script = script
+        self.alive = np.ones(n, dtype=bool)
+        self.end = np.full(n, sc.sim.steps)
+        self.rows = list(range(n))
+        self.r_all = np.asarray(self.rows, dtype=np.int64)
+
+    def _ground_starts(self, i: int, t_us: int) -> bool:
+        """What the ground does over MAVLink while vehicle i's first bundle waits at the gate: arm, start."""
+        self.ap.observe(t_us, i)
+        c = self.ap.vehicles[i].commander
+        c.arm(None)
+        c.start_mission()
+        return True
+
+    def prune(self, k: int) -> bool:
+        """Stop the vehicles that diverged at k (their slots idle on a finite state); False once none is left."""
+        sim = self.sim
+        dead = sim.diverged_mask()
+        if dead.any():
+            self.end[dead & self.alive] = k
+            self.alive &= ~dead
+            if not self.alive.any():
+                return False
+            sim.S[dead] = sim.S0  # nothing of them is recorded
+            self.rows = np.flatnonzero(self.alive).tolist()
+            self.r_all = np.asarray(self.rows, dtype=np.int64)
+        return True
+
+    def period(self, k: int) -> None:
+        """Period k: the instant's truth and ODOMETRY, bundle, deliver, the autopilot's steps, act, integrate."""
+        sim, vt, odo = self.sim, self.vt, self.odo
+        tu = sim.time_usec
+        if self.script is not None:
+            self.script(k, sim, self.ap)
+        self.rec.record_truth(k, sim)
+        sim.odometry(odo)
+        if self.odo_faults is not None:
+            self.odo_faults.apply(tu, odo)
+        wire_float32(odo)
+        r_all = self.r_all
+        slot = vt.bundle(k, tu, r_all)
+        if slot is not None:
+            kept = slot >= 0
+            self.up_odo[r_all[kept], slot[kept]] = odo[r_all[kept]]
+        for vr, sr, tv in vt.rounds(k, r_all):  # round r: every vehicle's r-th bundle delivered now
+            self._answer(k, tu, vr, sr, tv)
+        if vt.link is not None:
+            counts, slots = vt.act(k, r_all)
+            acted = counts > 0  # the rotors take the last command that acted (FIFO: the newest)
+            self.cmd[r_all[acted]] = self.down_cmd[r_all[acted], slots[acted, counts[acted] - 1]]
+        sim.command_all(self.cmd)
+        sim.advance()
+
+    def _answer(self, k: int, tu: int, vr, sr, tv) -> None:
+        """The autopilot's side of one round of delivered bundles (`sr` None: this instant's, on a direct link):
+        TIMESYNC answers, the start gate, the step, the answer down the link."""
+        ap, vt = self.ap, self.vt
+        if sr is None:
+            rows, odo = self.rows, (self.odo[self.rows] if len(self.rows) < self.n else self.odo)
+            times = [tu] * len(rows)
+        else:
+            rows, odo, times = vr.tolist(), self.up_odo[vr, sr], tv.tolist()
+        if vt.timesync:
+            for j, (i, t) in enumerate(zip(rows, times)):
+                for ts1 in vt.answers(i, None if sr is None else int(sr[j])):
+                    ap.timesync(answer_tc1(t), ts1, t, i)
+        ap.odometry(times, odo, rows)
+        gate = self.gate
+        if not gate.open.all():
+            for i, t in zip(rows, times):
+                gate.held(i, t)
+        ap.step(times, rows)
+        self.rec.record_control(ap, rows, times)
+        ts1 = (np.full(len(rows), tu, dtype=np.int64) if sr is None else tv) if vt.timesync else None
+        down = vt.answer(k, vr, ts1)  # the TIMESYNC request rides with the command (ts1: the bundle's time)
+        if down is None:
+            self.cmd[rows] = wire_float32(ap.out[rows]) * self.omax
+        else:
+            ok = down >= 0
+            vo = vr[ok]
+            self.down_cmd[vo, down[ok]] = wire_float32(ap.out[vo]) * self.omax
+
+
+def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None, script=None):
+    """Fly `sc` with `controller` on every seed of `seeds` at once (module docstring). Returns (recorder, end,
+    link counters): vehicle i's telemetry is `recorder.arrays(i, end[i])`, it diverged when end[i] < the scenario's
+    steps; the link counters are per vehicle (None without link faults). `progress(vehicle_steps)`, when given,
+    is called every PROGRESS_EVERY steps with the vehicle-steps flown since the last call. `script(k, sim, ap)`,
+    when given, plays the ground station instead of the start gate (no mission is started): it is called at the
+    start of every period k and commands the vehicles through their commanders."""
+    require_vehicle_time_faults(sc)
+    b = _Batch(sc, controller, [int(s) for s in seeds], full, script)
+    reported = 0
+    for k in range(sc.sim.steps):
+        if not b.prune(k):
+            break
+        b.period(k)
+        if progress is not None and (k + 1) % PROGRESS_EVERY == 0:
+            done = int(b.alive.sum()) * (k + 1) + int(b.end[~b.alive].sum())
+            progress(done - reported)
+            reported = done
+    if progress is not None:
+        progress(int(b.end.sum()) - reported)
+    link = b.vt.link
+    counters = [link.counters(i) for i in range(b.n)] if link is not None else None
+    return b.rec, b.end, counters
+
+
+def run_batch(sc: scen.Scenario, controller: str, seeds, progress=None) -> list[dict]:
+    """Fly `sc` with `controller` on every seed of `seeds` at once; returns one `score_run` row per seed (the
+    sweep's rows: `mode` "sweep", the batch's wall time shared out among its vehicles)."""
+    wall0 = time.perf_counter()
+    seeds = [int(s) for s in seeds]
+    rec, end, counters = fly(sc, controller, seeds, progress=progress)
+    share = (time.perf_counter() - wall0) / len(seeds)
+    rows = []
+    for i, seed in enumerate(seeds):
+        sci = scen.with_seed(sc, seed)
+        truth, control = rec.arrays(i, int(end[i]))
+        row = score_run(sci, controller, truth, control, "diverged" if end[i] < sc.sim.steps else "done")
+        row.update(wall_time_s=share, mode="sweep", batch_size=len(seeds),
+                   real_time_factor=row["sim_time_s"] / share if share > 0 else None)
+        if counters is not None:
+            row["sim_link"] = counters[i]
+        row["parameters"] = sci.resolved()
+        rows.append(row)
+    return rows

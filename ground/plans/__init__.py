@@ -1,0 +1,1 @@
+"""Plan files (QGroundControl .plan/.mission, QGC WPL, our TOML) -> mission items."""

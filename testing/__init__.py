@@ -1,0 +1,1 @@
+"""Test harnesses (not part of the installed product): processes for tests, a hostile ground station, the soak."""
