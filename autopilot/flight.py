@@ -133,9 +133,10 @@ def _control_sample(i, t, R, D, W, armed, code, o):
 
 @njit(cache=True)
 def _control_samples(rows, times, R, D, W, armed, code, out):
-    """`l1quad.telemetry.CONTROL_FIELDS` rows of the last steps of `rows` into out."""
+    """`l1quad.telemetry.CONTROL_FIELDS` rows of the last steps of `rows` into out (armed[i]: vehicle i's law)."""
     for j in range(rows.shape[0]):
-        _control_sample(rows[j], times[j], R, D, W, armed[j], code, out[j])
+        i = rows[j]
+        _control_sample(i, times[j], R, D, W, armed[i], code, out[j])
 
 
 @njit(cache=True)
@@ -200,6 +201,7 @@ class Autopilot:
         self._times = np.zeros(n, dtype=np.int64)
         self._scratch = np.zeros((n, 9))
         self._armed = np.zeros(n, dtype=np.bool_)
+        self._law_armed = np.zeros(n, dtype=np.bool_)  # each vehicle's `law_armed`, for the samples' kernel
         self._delay_periods = np.zeros(n)  # each vehicle's loop delay (`timesync`), for the robust law
         self._set_frac = np.full(n, -1.0)  # rotor speeds the ground phase sets (fraction of omega_max; < 0: the law's)
         self._sat = np.zeros(n, dtype=np.bool_)
@@ -393,7 +395,7 @@ class Autopilot:
         thrust = float(self.diagnostics[i, ctl.D_UWRENCH]) / self.thrust_max_n
         (p, vd, a, yaw), frac = c.ground.step(c, t, pos, vel, rates_xy, thrust, self.hover_frac, ref)
         self._set_frac[j] = -1.0 if frac is None else frac
-        v.law_armed = self._armed[j] = c.armed
+        v.law_armed = self._armed[j] = self._law_armed[i] = c.armed
         self.reference[i] = (*p, *vd, *a, yaw)
 
     def _law(self, idx) -> None:
@@ -427,8 +429,5 @@ class Autopilot:
         idx = self._rows(rows)
         times = self._times[:len(idx)]
         times[:] = times_us
-        armed = self._armed[:len(idx)]
-        for j, i in enumerate(idx.tolist()):
-            armed[j] = self.vehicles[i].law_armed
-        _control_samples(idx, times, self.reference, self.diagnostics, self.rotor_radps, armed, self.controller_code,
-                         out)
+        _control_samples(idx, times, self.reference, self.diagnostics, self.rotor_radps, self._law_armed,
+                         self.controller_code, out)

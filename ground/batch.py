@@ -11,6 +11,7 @@ import dataclasses
 import time
 
 import numpy as np
+from numba import njit
 
 from autopilot.flight import Autopilot
 from l1quad.config import ConfigError
@@ -38,6 +39,25 @@ def require_vehicle_time_faults(sc: scen.Scenario, what: str = "this in-process 
                           "processes); fly it across the processes (l1quad run without --in-process)")
 
 
+@njit(cache=True)
+def _select(src, cols, dst):
+    """dst[j, c] = src[j, cols[c]]: the recorded columns of a sample row (no temporary, one call)."""
+    for j in range(src.shape[0]):
+        for c in range(cols.shape[0]):
+            dst[j, c] = src[j, cols[c]]
+
+
+@njit(cache=True)
+def _scatter(buf, cols, rows, times, ts_us, control, present):
+    """Row j of buf (vehicle rows[j] at times[j] us): its columns `cols` into control[step, vehicle], present."""
+    for j in range(rows.shape[0]):
+        k = times[j] // ts_us
+        i = rows[j]
+        for c in range(cols.shape[0]):
+            control[k, i, c] = buf[j, cols[c]]
+        present[k, i] = True
+
+
 class Recorder:
     """The telemetry of a batch: truth per step, control per control sample (indexed by its step), per vehicle;
     all schema columns (`full`) or those scoring reads."""
@@ -51,18 +71,21 @@ class Recorder:
         self.present = np.zeros((steps, n), dtype=bool)
         self._tbuf = np.zeros((n, len(TRUTH_FIELDS)))
         self._cbuf = np.zeros((n, len(CONTROL_FIELDS)))
+        self._tsel = np.asarray(self.tcols, dtype=np.int64)
+        self._csel = np.asarray(self.ccols, dtype=np.int64)
+        self._times = np.zeros(n, dtype=np.int64)
 
     def record_truth(self, k: int, sim: SimBatch) -> None:
         sim.fill_truth_rows(self._tbuf)
-        self.truth[k] = self._tbuf[:, self.tcols]
+        _select(self._tbuf, self._tsel, self.truth[k])
 
     def record_control(self, ap: Autopilot, rows, times_us) -> None:
-        buf = self._cbuf[:len(rows)]
-        ap.fill_control_rows(buf, rows, times_us)
-        ks = np.asarray(times_us, dtype=np.int64) // self.ts_us
-        r = np.asarray(rows, dtype=np.int64)
-        self.control[ks, r] = buf[:, self.ccols]
-        self.present[ks, r] = True
+        """The control samples of `rows` (int64 array) at `times_us` (one int, or one per row)."""
+        m = len(rows)
+        buf, times = self._cbuf[:m], self._times[:m]
+        times[:] = times_us
+        ap.fill_control_rows(buf, rows, times)
+        _scatter(buf, self._csel, rows, times, self.ts_us, self.control, self.present)
 
     def arrays(self, i: int, end: int):
         """(truth (end, len TRUTH_FIELDS), control (m, len CONTROL_FIELDS)) of vehicle i's first `end` steps."""
@@ -157,19 +180,19 @@ class _Batch:
         TIMESYNC answers, the start gate, the step, the answer down the link."""
         ap, vt = self.ap, self.vt
         if sr is None:
-            rows, odo = self.rows, (self.odo[self.rows] if len(self.rows) < self.n else self.odo)
-            times = [tu] * len(rows)
+            rows, odo, times = self.r_all, (self.odo[self.r_all] if len(self.r_all) < self.n else self.odo), tu
         else:
-            rows, odo, times = vr.tolist(), self.up_odo[vr, sr], tv.tolist()
+            rows, odo, times = vr, self.up_odo[vr, sr], tv
         if vt.timesync:
-            for j, (i, t) in enumerate(zip(rows, times)):
+            for j, i in enumerate(rows.tolist()):
+                t = tu if sr is None else int(tv[j])
                 for ts1 in vt.answers(i, None if sr is None else int(sr[j])):
                     ap.timesync(answer_tc1(t), ts1, t, i)
         ap.odometry(times, odo, rows)
         gate = self.gate
         if not gate.open.all():
-            for i, t in zip(rows, times):
-                gate.held(i, t)
+            for j, i in enumerate(rows.tolist()):
+                gate.held(i, tu if sr is None else int(tv[j]))
         ap.step(times, rows)
         self.rec.record_control(ap, rows, times)
         ts1 = (np.full(len(rows), tu, dtype=np.int64) if sr is None else tv) if vt.timesync else None

@@ -35,11 +35,14 @@ def join(truth: np.ndarray, control: np.ndarray):
     autopilot never saw that step: its sensor bundle was lost on an impaired simulator link, `l1quad.faults`)
     gets a control row interpolated linearly in time between its neighbours, so that every step of the vehicle
     is scored; truth rows outside the span of the control samples (bundles still in flight at the end) are left
-    out. Without gaps the rows are exactly the common ones."""
+    out. Without gaps the rows are exactly the common ones (the arrays themselves when both hold the same steps
+    in increasing order, the common case)."""
     if len(truth) == 0 or len(control) == 0:
         return truth[:0], control[:0]
     tt = truth[:, 0].astype(np.int64)
     tc = control[:, 0].astype(np.int64)
+    if len(tt) == len(tc) and np.array_equal(tt, tc) and bool(np.all(tt[1:] > tt[:-1])):
+        return truth, control  # what the intersection below returns then, without its sorts
     common, it, ic = np.intersect1d(tt, tc, assume_unique=False, return_indices=True)
     inside = np.unique(tt[(tt >= common[0]) & (tt <= common[-1])]) if len(common) else common
     if len(inside) == len(common):
@@ -49,6 +52,15 @@ def join(truth: np.ndarray, control: np.ndarray):
     c = control[ic]
     cols = [np.interp(t[:, 0], c[:, 0], c[:, j]) for j in range(c.shape[1])]
     return t, np.stack(cols, axis=1)
+
+
+def _interpolated(t: np.ndarray, control: np.ndarray) -> int:
+    """How many joined rows t have no control sample of their own (none when t holds control's very steps)."""
+    tt = t[:, 0].astype(np.int64)
+    tc = control[:, 0].astype(np.int64)
+    if len(tt) == len(tc) and np.array_equal(tt, tc):
+        return 0
+    return len(tt) - int(np.isin(tt, tc).sum())
 
 
 def tilt_deg(truth: np.ndarray) -> np.ndarray:
@@ -71,7 +83,7 @@ def score(truth: np.ndarray, control: np.ndarray, ts_s: float, cfg: ScoringConfi
     n = len(t)
     out = {"samples": n, "transient_s": cfg.transient_s}
     if n:  # steps the autopilot never saw (an impaired simulator link): their reference is interpolated
-        out["interpolated_samples"] = n - int(np.isin(t[:, 0].astype(np.int64), control[:, 0].astype(np.int64)).sum())
+        out["interpolated_samples"] = _interpolated(t, control)
     if n == 0:
         out.update(ise=None, iae=None, max_error_m=None, max_error_after_transient_m=None, diverged=True,
                    diverged_at_s=None)

@@ -89,6 +89,53 @@ def wind_inputs(model, S, U, PP, WP, W, N, WA, NA, WIND, dt):
             u[dyn.U_WIND], u[dyn.U_WIND + 1], u[dyn.U_WIND + 2] = wind[0], wind[1], wind[2]
 
 
+@njit(cache=True)
+def _hold_inputs(U, eff, effd, force, torque):
+    """The period's rotor effectiveness and periodic wrench into every row of U (one call, not four slices)."""
+    for v in range(U.shape[0]):
+        u = U[v]
+        for i in range(4):
+            u[dyn.U_EFF + i] = eff[i]
+            u[dyn.U_EFFD + i] = effd[i]
+        for i in range(3):
+            u[dyn.U_FEXT + i] = force[i]
+            u[dyn.U_TEXT + i] = torque[i]
+
+
+@njit(cache=True)
+def _truth_rows(T, U, WIND, t_us, out):
+    """`SimBatch.fill_truth_rows` in one call: time, T's first 16 columns, rotor speeds, accelerations, the wind,
+    the commands and the effectiveness of every vehicle into out (n, 41)."""
+    for v in range(T.shape[0]):
+        t, u, o = T[v], U[v], out[v]
+        o[0] = t_us
+        for c in range(16):
+            o[1 + c] = t[c]
+        for c in range(4):
+            o[17 + c] = t[dyn.T_OMEGA + c]
+            o[33 + c] = u[dyn.U_CMD + c]
+            o[37 + c] = u[dyn.U_EFF + c]
+        for c in range(9):
+            o[21 + c] = t[dyn.T_ACC + c]
+        for c in range(3):
+            o[30 + c] = WIND[v, c]
+
+
+@njit(cache=True)
+def _diverged_rows(S, lim, out):
+    """out[v]: vehicle v's state is not finite (its sum is not) or |x|, |y| or |z| > lim; returns whether any is."""
+    anyv = False
+    for v in range(S.shape[0]):
+        s = S[v]
+        total = 0.0
+        for c in range(s.shape[0]):
+            total += s[c]
+        inside = abs(s[0]) <= lim and abs(s[1]) <= lim and abs(s[2]) <= lim
+        out[v] = not (inside and math.isfinite(total))
+        anyv = anyv or out[v]
+    return anyv
+
+
 class SimBatch:
     """n vehicles of one configuration, one seed each (`seeds`; `cfg.seed` is not used). Arrays with a leading
     batch axis: S (n, NS) state, U (n, NU) inputs of the current period, T (n, NT) truth of the current instant.
@@ -118,6 +165,7 @@ class SimBatch:
         self.k = 0
         self.ts_us = int(round(cfg.ts_s * 1e6))
         self._inertia = (vehicle.ixx_kgm2, vehicle.iyy_kgm2, vehicle.izz_kgm2)
+        self._dead = np.zeros(n, dtype=np.bool_)
         self._prepare()
 
     @property
@@ -133,11 +181,8 @@ class SimBatch:
         t = self.time_s
         U = self.U
         eff, effd = rotor_effectiveness(self.cfg.damage, t)
-        U[:, dyn.U_EFF:dyn.U_EFF + 4] = eff
-        U[:, dyn.U_EFFD:dyn.U_EFFD + 4] = effd
         force, torque = periodic_wrench(self.cfg.periodic, t, self.vehicle.mass_kg, self._inertia)
-        U[:, dyn.U_FEXT:dyn.U_FEXT + 3] = force
-        U[:, dyn.U_TEXT:dyn.U_TEXT + 3] = torque
+        _hold_inputs(U, eff, effd, force, torque)
         w, g = self.wind, self.gusts
         wind_inputs(self.model, self.S, U, self.P, w.P, w.W, w.noise(), g.WA, g.noise(), self.wind_mps, self.cfg.ts_s)
         dyn.observe(self.model, self.S, self.P, U, self.T)
@@ -164,21 +209,13 @@ class SimBatch:
 
     def fill_truth_rows(self, out: np.ndarray) -> None:
         """Every vehicle's `l1quad.telemetry.TRUTH_FIELDS` sample of the current instant into out (n, 41)."""
-        T, U = self.T, self.U
-        out[:, 0] = self.time_usec
-        out[:, 1:17] = T[:, 0:16]
-        out[:, 17:21] = T[:, dyn.T_OMEGA:dyn.T_OMEGA + 4]
-        out[:, 21:30] = T[:, dyn.T_ACC:dyn.T_ACC + 9]
-        out[:, 30:33] = self.wind_mps
-        out[:, 33:37] = U[:, dyn.U_CMD:dyn.U_CMD + 4]
-        out[:, 37:41] = U[:, dyn.U_EFF:dyn.U_EFF + 4]
+        _truth_rows(self.T, self.U, self.wind_mps, float(self.time_usec), out)
 
     def diverged_mask(self) -> np.ndarray:
-        """(n,) True where the state is not finite or the vehicle left the region of interest (`diverged`)."""
-        S = self.S
-        lim = self.cfg.diverge_pos_m
-        inside = (np.abs(S[:, 0]) <= lim) & (np.abs(S[:, 1]) <= lim) & (np.abs(S[:, 2]) <= lim)
-        return ~(inside & np.isfinite(S.sum(axis=1)))
+        """(n,) True where the state is not finite or the vehicle left the region of interest (`diverged`); an
+        internal buffer, overwritten by the next call."""
+        _diverged_rows(self.S, float(self.cfg.diverge_pos_m), self._dead)
+        return self._dead
 
 
 class Simulation(SimBatch):
