@@ -66,6 +66,21 @@ def _steady_rows(rows, fast, scratch, valid, limits, held, charge, charge_t, kee
     return kept
 
 
+@njit(cache=True)
+def _one_group(rows, fast, group_of, times):
+    """The group of `rows` when every one is on the fast path, all in that group and at one time; else -1."""
+    g = -1
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        if not fast[i] or times[j] != times[0]:
+            return -1
+        if j == 0:
+            g = group_of[i]
+        elif group_of[i] != g:
+            return -1
+    return g
+
+
 def _groups(gid) -> list:
     """The distinct group numbers of gid (mostly one: every vehicle of a sweep's batch flies the same reference)."""
     if len(gid) == 0:
@@ -147,6 +162,7 @@ class FastPath:
         self.charge = np.zeros(n)
         self.charge_t = np.zeros(n)
         self.keep = np.zeros(n, dtype=np.bool_)
+        self._every = np.arange(n, dtype=np.int64)  # row positions 0..m-1 (read only)
         self._syncs = [self._syncer(i) for i in range(n)]
 
     def _syncer(self, i: int):
@@ -198,6 +214,9 @@ class FastPath:
             away = self.fast.copy()
             away[idx] = False
             self._sync_rows(np.flatnonzero(away))
+        g = _one_group(idx, self.fast, self.group_of, times)
+        if g >= 0:  # the common case: every row fast, in one group, at one time
+            return self._step_group(g, idx, times, scratch, valid, gcs_silence_s, R)
         fast_rows = np.flatnonzero(self.fast[idx])
         if len(fast_rows) == 0:
             return fast_rows, fast_rows
@@ -211,6 +230,30 @@ class FastPath:
                 self._sync_rows(idx[fast_rows[gid == g]])
         keep = self.keep[:len(idx)]
         _steady_rows(idx, self.fast, scratch, valid, self.limits, self.held, self.charge, self.charge_t, keep)
+        return self._sample(idx, fast_rows, keep, t_s, R)
+
+    def _step_group(self, g, idx, times, scratch, valid, gcs_silence_s, R):
+        """`step` when every row of idx is fast in group g at one time: the same checks, without the gathers."""
+        m = len(idx)
+        every = self._every[:m]
+        t_s = float(times[0]) * 1e-6
+        group = self.groups[g]
+        if not group.still(t_s, gcs_silence_s):
+            self._sync_rows(idx)
+            return every[:0], every[:0]
+        keep = self.keep[:m]
+        kept = _steady_rows(idx, self.fast, scratch, valid, self.limits, self.held, self.charge, self.charge_t, keep)
+        if kept < m:
+            return self._sample(idx, every, keep, t_s, R)
+        row = group.sample(t_s)
+        if row is None:  # the ground phase has work: the rest of the step per vehicle
+            self._sync_rows(idx)
+            return every[:0], every
+        R[idx] = row
+        return every, every[:0]
+
+    def _sample(self, idx, fast_rows, keep, t_s, R):
+        """After the kernel: the fast rows it did not keep leave; each group of the kept samples its reference."""
         self._sync_rows(idx[fast_rows[~keep[fast_rows]]])
         kept = np.flatnonzero(keep)
         gid = self.group_of[idx[kept]]

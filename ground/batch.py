@@ -205,6 +205,15 @@ class _Batch:
             self.down_cmd[vo, down[ok]] = wire_float32(ap.out[vo]) * self.omax
 
 
+def seed_parameters(resolved: dict, seed: int) -> dict:
+    """`with_seed(sc, seed).resolved()` from `sc.resolved()`: only the seeds differ (`ground.scenario.with_seed`);
+    the other sections are shared with `resolved`, not copied (a row's parameters are read, never written)."""
+    d = dict(resolved)
+    d["sim"] = dict(resolved["sim"], seed=int(seed))
+    d["seed"] = int(seed)
+    return d
+
+
 def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None, script=None):
     """Fly `sc` with `controller` on every seed of `seeds` at once (module docstring). Returns (recorder, end,
     link counters): vehicle i's telemetry is `recorder.arrays(i, end[i])`, it diverged when end[i] < the scenario's
@@ -237,6 +246,7 @@ def run_batch(sc: scen.Scenario, controller: str, seeds, progress=None) -> list[
     seeds = [int(s) for s in seeds]
     rec, end, counters = fly(sc, controller, seeds, progress=progress)
     share = (time.perf_counter() - wall0) / len(seeds)
+    base = sc.resolved()
     rows = []
     for i, seed in enumerate(seeds):
         sci = scen.with_seed(sc, seed)
@@ -246,6 +256,6 @@ def run_batch(sc: scen.Scenario, controller: str, seeds, progress=None) -> list[
                    real_time_factor=row["sim_time_s"] / share if share > 0 else None)
         if counters is not None:
             row["sim_link"] = counters[i]
-        row["parameters"] = sci.resolved()
+        row["parameters"] = seed_parameters(base, seed)
         rows.append(row)
     return rows

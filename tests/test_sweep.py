@@ -92,6 +92,17 @@ def test_seed_copy_resolves_like_loading_the_seed():
                                                           duration_s=2.0).resolved()
 
 
+@pytest.mark.parametrize("name", ["circle", "wind", "avoidance", "damage"])
+def test_a_rows_parameters_are_its_seeds_resolved_scenario(name):
+    """The sweep's rows build their parameters from the batch's scenario (`batch.seed_parameters`): the very dict,
+    keys in the same order, that the scenario loaded on that seed resolves to."""
+    sc = scen.load(name, [], seed=1, duration_s=2.0)
+    for seed in (1, 7, scen.SEED_MAX):
+        got = batch.seed_parameters(sc.resolved(), seed)
+        want = scen.load(name, [], seed=seed, duration_s=2.0).resolved()
+        assert got == want and list(got) == list(want) and list(got["sim"]) == list(want["sim"])
+
+
 def test_local_workers_match_one_process():
     sc = scen.load("wind", [], duration_s=1.0)
     one, _ = sweep.sweep(sc, ["l1-nftstc"], [1, 2, 3], workers=1)
