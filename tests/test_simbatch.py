@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from sitl import dynamics as dyn
-from sitl.disturbances import DamageConfig, PeriodicConfig
+from sitl.environment.disturbances import DamageConfig, PeriodicConfig
 from sitl.sim import InitialConfig, SimBatch, SimConfig, Simulation, replace
-from sitl.vehicle import load_vehicle
-from sitl.wind import WindConfig
+from sitl.plant.vehicle import load_vehicle
+from sitl.environment.wind import WindConfig
 
 SEEDS = [11, 12, 13, 14, 15, 16, 17]
 WINDS = {
