@@ -116,8 +116,6 @@ MAX_FUNCTION_LINES = 80  # issue #21's acceptance (ruff's C901 bounds the comple
 # refactoring lands (test_the_allowlists_hold_no_stale_entry fails until then).
 LONG_FUNCTIONS = {
     "autopilot/control.py:step",  # the law in stages (item 2)
-    "sitl/link.py:run",  # the one vehicle-time loop (item 3)
-    "ground/batch.py:fly",  # the one vehicle-time loop (item 3)
     "ground/robustness.py:section",  # being split
     "ground/plots.py:figures",  # being split
 }
