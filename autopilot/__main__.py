@@ -40,18 +40,18 @@ def parse_home(text: str):
     return lat, lon, alt
 
 
-def _flight_log(args, autopilot, gcs, session):
-    """The flight logger of `--log-dir` (with the simulator's truth when there is a Zenoh session) and its
-    MAVLink log server on the GCS links."""
+def _flight_log(args, log_dir, autopilot, gcs, session):
+    """The flight logger into `log_dir` (--log-dir, or a reset's run folder; with the simulator's truth when there
+    is a Zenoh session) and its MAVLink log server on the GCS links."""
     truth = sub = None
     if session is not None:
         truth = TruthTap()
         sub = session.declare_subscriber(telemetry.key(args.vehicle_id, "sim/truth"),
                                          lambda sample: truth.put(sample.payload.to_bytes()))
-    logger = FlightLogger(args.log_dir, autopilot, gcs, truth, system_id=args.system_id)
+    logger = FlightLogger(log_dir, autopilot, gcs, truth, system_id=args.system_id)
     logger.subscriber = sub  # alive as long as the logger
     if gcs is not None:
-        gcs.serve_logs(LogServer(args.log_dir, system_id=args.system_id))
+        gcs.serve_logs(LogServer(log_dir, system_id=args.system_id))
     return logger
 
 
@@ -90,6 +90,9 @@ def parse_args(argv=None):
     p.add_argument("--log-dir", metavar="DIR",
                    help="write a ULog flight log per arming (to the disarming, PX4's SDLOG_MODE 0) into DIR and "
                         "serve DIR's logs over MAVLink's log protocol (LOG_REQUEST_LIST, LOG_REQUEST_DATA)")
+    p.add_argument("--serve", action="store_true",
+                   help="fly run after run: the ground ends a run and starts the next over Zenoh "
+                        "(l1quad/<vehicle>/autopilot/reset, docs/sitl-protocol.md); needs --gcs and Zenoh")
     p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
                    help="seconds to wait for the simulator and the Zenoh router (default 30)")
     procs.add_zenoh_args(p)
@@ -114,14 +117,19 @@ class _Setup:
     faults: FaultsConfig
     start_params: dict
     seed: object
+    log_dir: str | None
 
 
-def _setup(args) -> _Setup:
-    """The checked settings; ConfigError (or ValueError) names what is wrong."""
-    data = procs.load_config_file(args.config) if args.config else {}
-    params = build(ControllerParams, dict(data.get("autopilot", {})), args.config or "<defaults>",
-                   prefix="autopilot.")
-    if args.controller:
+def _setup(args, data: dict | None = None, log_dir: str | None = None) -> _Setup:
+    """The checked settings of the command line and --config, or of a reset request's config and run folder
+    (`data`, `log_dir`: its controller is the config's); ConfigError (or ValueError) names what is wrong."""
+    reset = data is not None
+    source = "reset request" if reset else args.config or "<defaults>"
+    if not reset:
+        data = procs.load_config_file(args.config) if args.config else {}
+        log_dir = args.log_dir
+    params = build(ControllerParams, dict(data.get("autopilot", {})), source, prefix="autopilot.")
+    if args.controller and not reset:
         params = dataclasses.replace(params, controller=args.controller)
     home = parse_home(args.home) if args.home else tuple(data.get("sim", {}).get("home", geo.DEFAULT_HOME))
     if not 1 <= args.system_id <= 254:
@@ -134,13 +142,15 @@ def _setup(args) -> _Setup:
         if not remotes:
             raise ConfigError("--signing-key needs a ground-station link (--gcs)")
         sign = signing.Signing(signing.load_key(args.signing_key), allow_unsigned=SIGNING_UNSIGNED_OK)
-    faults = build(FaultsConfig, data.get("faults", {}), args.config or "<defaults>", prefix="faults.")
+    faults = build(FaultsConfig, data.get("faults", {}), source, prefix="faults.")
     start_params = startup_params(args.param, os.environ)  # PX4_PARAM_* too
     if start_params and not remotes:
         raise ConfigError("--param needs a ground-station link (--gcs): the parameters are the GCS table's")
-    if args.log_dir:
-        check_log_dir(args.log_dir)
-    return _Setup(params, home, remotes, local_ports, sign, faults, start_params, seed_of(data))
+    if log_dir:
+        check_log_dir(log_dir)
+    if args.serve and (not remotes or args.no_zenoh):
+        raise ConfigError("--serve takes its runs from a ground station over Zenoh: give --gcs, leave out --no-zenoh")
+    return _Setup(params, home, remotes, local_ports, sign, faults, start_params, seed_of(data), log_dir)
 
 
 def _autopilot(args, setup: _Setup) -> Autopilot:
@@ -156,13 +166,14 @@ def _autopilot(args, setup: _Setup) -> Autopilot:
     return autopilot
 
 
-def _gcs_server(args, setup: _Setup, autopilot, camera_events: list):
-    """The ground-station links of --gcs (None without)."""
+def _gcs_server(args, setup: _Setup, autopilot, camera_events: list, ports=None):
+    """The ground-station links of --gcs (None without), from local `ports` when given (a new run keeps the
+    last run's, so that the ground stations' peer stays the same)."""
     if not setup.remotes:
         return None
     return GcsServer(setup.remotes, autopilot, signing=setup.sign, faults=setup.faults.gcs_link, seed=setup.seed,
                      on_capture=lambda ev: [p(ev) for p in camera_events], system_id=args.system_id,
-                     local_ports=setup.local_ports)
+                     local_ports=setup.local_ports if ports is None else ports)
 
 
 def _start_gcs(args, vp, setup: _Setup, gcs) -> None:
@@ -205,34 +216,116 @@ def _report_close(vp, autopilot, gcs, signed: bool) -> None:
         vp.say(f"camera: {autopilot.commander.payload.camera.images} pictures")
 
 
+@dataclasses.dataclass
+class _Flight:
+    """The run state of the autopilot process: what a new run rebuilds as at start (`_new_flight`)."""
+    autopilot: Autopilot
+    gcs: object = None         # GcsServer
+    flight_log: object = None  # FlightLogger
+    loop: ControlLoop | None = None
+    ended: bool = False        # its done event published, its flight log closed
+
+
+def _end_flight(vp, fl: _Flight, sim, reason: str, signed: bool) -> None:
+    """The end of a run: its done event and its flight log (once)."""
+    if fl.ended or fl.loop is None:
+        return
+    fl.ended = True
+    _done_event(vp, fl.autopilot, fl.gcs, sim, fl.loop, reason, signed)
+    vp.say(f"{reason} after {fl.loop.control_steps} control steps")
+    if fl.flight_log is not None:
+        fl.flight_log.close()
+        if fl.flight_log.subscriber is not None:
+            fl.flight_log.subscriber.undeclare()
+        fl.flight_log = None
+
+
+def _new_flight(args, vp, setup: _Setup, fl: _Flight, sim, camera_events: list) -> None:
+    """A new run over the same links, built as at start: a fresh Autopilot (its commander, failsafes, loop delay
+    estimator, TIMESYNC) from `setup`, a fresh GCS server on the same local ports, the simulator link's framing
+    and the sample count as a fresh process's, a new flight log in the run's folder."""
+    ports = [link.sock.getsockname()[1] for link in fl.gcs.links] if fl.gcs is not None else None
+    _report_close(vp, fl.autopilot, fl.gcs, setup.sign is not None)
+    fl.autopilot, fl.gcs, fl.flight_log = _autopilot(args, setup), None, None
+    fl.gcs = _gcs_server(args, setup, fl.autopilot, camera_events, ports)
+    if fl.gcs is not None:
+        _start_gcs(args, vp, setup, fl.gcs)
+    if vp.pub is not None:
+        vp.pub.sent = 0
+    sim.new_run()
+    if setup.log_dir:
+        fl.flight_log = _flight_log(args, setup.log_dir, fl.autopilot, fl.gcs, vp.session)
+    fl.loop, fl.ended = None, False
+
+
+def _on_request(args, vp, fl: _Flight, sim, req, signed: bool):
+    """The ground's request (l1quad.procs.RunRequest): `end` ends the run (answered); a reset whose content is
+    good ends it too and returns its settings (answered once the new run is built); a bad one is answered with
+    its error and changes nothing. None: go on with the flight as it is."""
+    if req.end:
+        _end_flight(vp, fl, sim, "run-ended", signed)
+        req.ok()
+        return None
+    try:
+        setup = _setup(args, req.config, req.run_dir)
+    except (ConfigError, ValueError) as exc:
+        req.error(str(exc))
+        return None
+    _end_flight(vp, fl, sim, "run-ended", signed)
+    return setup
+
+
+def _start_gate(commander):
+    """The start gate's condition: the ground has armed and started a mode (l1quad run)."""
+    return lambda: commander.armed and commander.mode != "hold"
+
+
+def _fly_runs(args, vp, setup: _Setup, fl: _Flight, sim, camera_events: list) -> int:
+    """The run, and with --serve the runs after it, each ended and reset by the ground over Zenoh
+    (docs/sitl-protocol.md, "Run after run"); until the simulator closes the link: the exit status."""
+    requests = procs.RunRequests(vp.session, args.vehicle_id, "autopilot") if args.serve else None
+    signed = setup.sign is not None
+    while True:
+        vp.event(telemetry.AutopilotStarted(controller=setup.params.controller))
+        gate = _start_gate(fl.autopilot.commander) if args.start_gate else None
+        fl.loop = ControlLoop(fl.autopilot, sim, vp.pub, gcs=fl.gcs, gate=gate, flight_log=fl.flight_log,
+                              requests=requests)
+        new = None
+        while new is None:
+            reason = fl.loop.run()
+            if reason == "sim-closed":
+                _end_flight(vp, fl, sim, reason, signed)
+                return 0
+            req = fl.loop.request
+            new = _on_request(args, vp, fl, sim, req, signed)
+        setup = new
+        _new_flight(args, vp, setup, fl, sim, camera_events)
+        vp.say(f"new run: {setup.params.controller}, logs in {setup.log_dir}")
+        req.ok(controller=setup.params.controller)
+
+
 def _main(args) -> int:
     vp = procs.VehicleProcess("l1quad-autopilot", args)
     try:
         setup = _setup(args)
     except (ConfigError, ValueError) as exc:
         return vp.fail(str(exc))
-    autopilot = _autopilot(args, setup)
-    commander = autopilot.commander
-    sim = gcs = flight_log = None
+    fl = _Flight(_autopilot(args, setup))
+    sim = None
+    signed = setup.sign is not None
     camera_events = []  # the camera's pictures, published once the Zenoh session is open (l1quad.telemetry keys)
     try:
-        gcs = _gcs_server(args, setup, autopilot, camera_events)
-        if gcs is not None:
-            _start_gcs(args, vp, setup, gcs)
+        fl.gcs = _gcs_server(args, setup, fl.autopilot, camera_events)
+        if fl.gcs is not None:
+            _start_gcs(args, vp, setup, fl.gcs)
         if vp.open_telemetry("autopilot", "control") is not None:
             camera_events.append(_camera_publisher(vp.session, args.vehicle_id))
         vp.started()
-        if args.log_dir:  # before the simulator starts publishing: the flight log subscribes to its truth
-            flight_log = _flight_log(args, autopilot, gcs, vp.session)
+        if setup.log_dir:  # before the simulator starts publishing: the flight log subscribes to its truth
+            fl.flight_log = _flight_log(args, setup.log_dir, fl.autopilot, fl.gcs, vp.session)
         sim = SimClient(args.sim, args.connect_timeout)
         sim.spin = vp.spin_wait()  # on a CPU of its own: spin for the next sensor message (l1quad.sched)
-        vp.event(telemetry.AutopilotStarted(controller=setup.params.controller))
-        gate = (lambda: commander.armed and commander.mode != "hold") if args.start_gate else None
-        loop = ControlLoop(autopilot, sim, vp.pub, gcs=gcs, gate=gate, flight_log=flight_log)
-        reason = loop.run()
-        _done_event(vp, autopilot, gcs, sim, loop, reason, setup.sign is not None)
-        vp.say(f"{reason} after {loop.control_steps} control steps")
-        return 0
+        return _fly_runs(args, vp, setup, fl, sim, camera_events)
     except procs.StartupError as exc:
         return vp.fail(str(exc), exc.code)
     except SimLinkError as exc:
@@ -244,9 +337,9 @@ def _main(args) -> int:
     finally:
         if sim is not None:
             sim.close()
-        if flight_log is not None:  # also on Ctrl-C: the flight so far is a log (PX4 closes it at shutdown)
-            flight_log.close()
-        _report_close(vp, autopilot, gcs, setup.sign is not None)
+        if fl.flight_log is not None:  # also on Ctrl-C: the flight so far is a log (PX4 closes it at shutdown)
+            fl.flight_log.close()
+        _report_close(vp, fl.autopilot, fl.gcs, signed)
         vp.close()
 
 

@@ -73,6 +73,11 @@ class SimClient(Channel):
             return None
         return self.endpoint.parse(data)
 
+    def new_run(self) -> None:
+        """A new run over this connection (`l1quad-autopilot --serve`): the framing and its counters as a fresh
+        process's."""
+        self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT, wanted=self.endpoint.wanted)
+
     def close(self) -> None:
         self.sock.close()
 
@@ -131,11 +136,13 @@ class ControlLoop:
     messages."""
 
     def __init__(self, autopilot: Autopilot, sim: SimClient, pub=None, gcs=None, log=None, gate=None,
-                 flight_log=None):
+                 flight_log=None, requests=None):
         """`gate()`, when given, must be true before the loop answers the simulator: while it is false the first
         sensor message waits unanswered (the simulator's lockstep waits with it) and the GCS links are served, so
         a ground station can upload a plan, arm and start before the vehicle clock moves (l1quad run).
-        `flight_log`: an `autopilot.flightlog.FlightLogger` that records every control step."""
+        `flight_log`: an `autopilot.flightlog.FlightLogger` that records every control step. `requests`: the
+        ground's run requests (`l1quad.procs.RunRequests`, --serve), polled while the loop waits (at the start
+        gate, or the simulator silent): `run` returns 'request' with it in `request`."""
         self.autopilot = autopilot
         self.flight_log = flight_log
         self.start = StartGate(1, None if gate is None else lambda i, t_us: gate())
@@ -148,6 +155,7 @@ class ControlLoop:
         self.control_steps = 0
         self.time_usec = 0
         self.sim_silent = False
+        self.requests, self.request = requests, None
         self._frame = sim.endpoint.frame
         self._odo = np.zeros((1, 13))
         self._vehicle = autopilot.vehicles[0]
@@ -230,8 +238,18 @@ class ControlLoop:
             if c.armed or not silent:
                 c.say(MAV.MAV_SEVERITY_CRITICAL if silent else MAV.MAV_SEVERITY_INFO, text)
 
+    def _waited(self, idle: bool, last_msg_s: float) -> bool:
+        """A wait without simulator data: the silence announced (when idle), the ground's run requests polled;
+        True when one came (in `request`)."""
+        if idle:
+            self._check_silence(last_msg_s)
+        if self.requests is None:
+            return False
+        self.request = self.requests.poll()
+        return self.request is not None
+
     def run(self) -> str:
-        """Until the simulator closes the link: returns 'sim-closed'."""
+        """Until the simulator closes the link ('sim-closed') or the ground sends a run request ('request')."""
         sim_sock = self.sim.sock
         next_gcs = 0.0
         last_msg = time.monotonic()
@@ -258,8 +276,8 @@ class ControlLoop:
                 if pending is not None and self.start.opens(0, pending):
                     self.on_sensor(pending)
                 if waiting and sim_sock not in ready:
-                    if idle:
-                        self._check_silence(last_msg)
+                    if self._waited(idle, last_msg):
+                        return "request"
                     continue
             msgs = self.sim.receive(GCS_PERIOD_S)
             if msgs is None:

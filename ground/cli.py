@@ -145,11 +145,12 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _fly_one(args, sc, c, run_dir):
-    """(row, truth, control) of one run, in-process or across the processes, with its progress bar."""
+def _fly_one(args, sc, c, run_dir, campaign=None, label=""):
+    """(row, truth, control) of one run, in-process or across the processes (over `campaign`'s process pair,
+    `ground.campaign.pair`), with its progress bar (`label`: which run of how many)."""
     from .progress import Progress
-    from .run import run_processes, score_run
-    bar = None if args.quiet else Progress(1, f"{sc.name} {c} seed {sc.seed}")
+    from .run import score_run
+    bar = None if args.quiet else Progress(1, f"{label}{sc.name} {c} seed {sc.seed}")
     progress = bar.update_to if bar is not None else None
     truth = None
     try:
@@ -160,10 +161,7 @@ def _fly_one(args, sc, c, run_dir):
             row.update(wall_time_s=summ["wall_time_s"], mode="in-process",
                        real_time_factor=row["sim_time_s"] / summ["wall_time_s"])
         else:
-            row, truth, control = run_processes(
-                sc, c, run_dir, speed=args.speed or 0.0, zenoh_connect=args.zenoh_connect, progress=progress,
-                pin=not args.no_pin, zenoh_port=args.zenoh_port, watchdog_s=args.watchdog,
-                watchdog_action=args.watchdog_action)
+            row, truth, control = campaign.run(sc, c, run_dir, progress=progress)
     finally:
         if bar is not None:
             bar.close(len(truth) if truth is not None else None, sc.sim.steps)
@@ -174,10 +172,26 @@ def _fly_one(args, sc, c, run_dir):
 def _fly_all(args, scenarios, controllers, out, rows, telemetry_runs, planned) -> None:
     """Fly every (scenario, controller); rows are appended as runs finish, results.json rewritten each time.
     `telemetry_runs[(seed, controller)]`: with --plots, the first seed's telemetry and every run's position error."""
+    campaign = None
+    if not args.in_process:  # one simulator and one autopilot process for the runs (reset between runs)
+        from .campaign.pair import Campaign
+        campaign = Campaign(speed=args.speed or 0.0, zenoh_connect=args.zenoh_connect, pin=not args.no_pin,
+                            zenoh_port=args.zenoh_port, watchdog_s=args.watchdog,
+                            watchdog_action=args.watchdog_action)
+    try:
+        _fly_each(args, scenarios, controllers, out, rows, telemetry_runs, planned, campaign)
+    finally:
+        if campaign is not None:
+            campaign.close()
+
+
+def _fly_each(args, scenarios, controllers, out, rows, telemetry_runs, planned, campaign) -> None:
+    """`_fly_all`'s loop over the runs."""
     from .run import write_results
     for sc in scenarios:
         for c in controllers:
-            row, truth, control = _fly_one(args, sc, c, out / f"{sc.name}-{c}-s{sc.seed}")
+            label = f"[{len(rows) + 1}/{planned}] " if planned > 1 else ""
+            row, truth, control = _fly_one(args, sc, c, out / f"{sc.name}-{c}-s{sc.seed}", campaign, label)
             rows.append(row)
             if args.plots:
                 from . import plots

@@ -202,3 +202,78 @@ class VehicleProcess:
             if self.pub is not None:
                 self.pub.flush()
             self.session.close()
+
+
+RESET_TOPIC = "reset"  # l1quad/<vehicle>/<node>/reset: the ground's request for a new run (docs/sitl-protocol.md)
+
+
+class RunRequest:
+    """One request of the ground to a process that serves run after run (`RunRequests`): `end` (end the run
+    that is flying: its done event, its flight log) or a new run from `config` (the resolved scenario the process
+    would read from --config, a dict) with its records in `run_dir`. `ok()` / `error(message)` answer it once."""
+
+    def __init__(self, query, end: bool, config: dict | None, run_dir: str | None):
+        self.query, self.end, self.config, self.run_dir = query, end, config, run_dir
+
+    def _reply(self, doc: dict, err: bool) -> None:
+        q, self.query = self.query, None
+        if q is None:
+            return
+        try:
+            (q.reply_err if err else lambda payload: q.reply(q.key_expr, payload))(json.dumps(doc))
+        finally:
+            q.drop()  # the final answer: the ground's get returns now
+
+    def ok(self, **info) -> None:
+        """Answer: done (with `info` and this process's pid)."""
+        import os
+        self._reply({"ok": True, "pid": os.getpid(), **info}, err=False)
+
+    def error(self, message: str) -> None:
+        """Answer: refused, with a one-line reason naming what to fix; the process goes on as before."""
+        self._reply({"ok": False, "error": message}, err=True)
+
+
+def parse_run_request(payload: bytes) -> tuple[bool, dict | None, str | None]:
+    """(end, config, run_dir) of a reset request's JSON payload; ConfigError naming what to fix."""
+    try:
+        doc = json.loads(payload.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"reset request: not a JSON object ({exc})") from None
+    if not isinstance(doc, dict):
+        raise ConfigError("reset request: not a JSON object; send {\"end\": true} or {\"config\": {...}, "
+                          "\"run_dir\": \"DIR\"}")
+    unknown = sorted(set(doc) - {"end", "config", "run_dir"})
+    if unknown:
+        raise ConfigError(f"reset request: unknown key {unknown[0]!r}; the keys are end, config and run_dir")
+    if doc.get("end") is True and len(doc) == 1:
+        return True, None, None
+    config, run_dir = doc.get("config"), doc.get("run_dir")
+    if not isinstance(config, dict) or not isinstance(run_dir, str) or not run_dir or "end" in doc:
+        raise ConfigError("reset request: give {\"end\": true} alone, or \"config\" (the resolved scenario, an "
+                          "object) with \"run_dir\" (the folder of the run's logs, a string)")
+    return False, config, run_dir
+
+
+class RunRequests:
+    """The queryable `l1quad/<vehicle>/<node>/reset` of a process serving run after run (`--serve`): `poll()`
+    takes the next request without blocking; one that cannot be read is answered with its error at once (the
+    process keeps serving; it never raises on network input)."""
+
+    def __init__(self, session, vehicle: str, node: str):
+        from . import telemetry  # numpy: after `require`
+        self._q = session.declare_queryable(telemetry.key(vehicle, f"{node}/{RESET_TOPIC}"))
+
+    def poll(self) -> RunRequest | None:
+        """The next well-formed request, or None."""
+        while True:
+            q = self._q.try_recv()
+            if q is None:
+                return None
+            payload = q.payload.to_bytes() if q.payload is not None else b""
+            try:
+                end, config, run_dir = parse_run_request(payload)
+            except ConfigError as exc:
+                RunRequest(q, False, None, None).error(str(exc))
+                continue
+            return RunRequest(q, end, config, run_dir)

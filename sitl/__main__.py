@@ -7,6 +7,8 @@ gc.disable()  # for the start-up (imports, numba cache loads): l1quad.procs.star
 
 import argparse
 import sys
+import time
+from pathlib import Path
 
 from l1quad import procs as _deps
 # before the imports below need them: a clear error, not a traceback
@@ -43,6 +45,11 @@ def parse_args(argv=None):
                    help="tcp: when the autopilot disconnects, fire the watchdog and wait for a new one (l1quad sitl)")
     p.add_argument("--progress", action="store_true", help="print progress to stderr")
     p.add_argument("--tlog", help="write every MAVLink frame of the autopilot link to this .tlog file")
+    p.add_argument("--serve", action="store_true",
+                   help="after a run keep the autopilot link and wait for the ground's next run over Zenoh "
+                        "(l1quad/<vehicle>/sim/reset, docs/sitl-protocol.md); exit when none comes in --serve-idle S")
+    p.add_argument("--serve-idle", type=float, default=60.0, metavar="S",
+                   help="with --serve: seconds to wait for the next run before exiting (default 60)")
     procs.add_zenoh_args(p)
     sched.add_args(p)
     return p.parse_args(argv)
@@ -54,10 +61,12 @@ def main(argv=None) -> int:
     return procs.entry(_main, parse_args(argv))
 
 
-def _configs(args):
-    """(SimConfig, vehicle, FaultsConfig) of --config and the options; ConfigError names what is wrong."""
-    data = procs.load_config_file(args.config) if args.config else {}
-    source = args.config or "<defaults>"
+def _configs(args, data: dict | None = None, source: str | None = None):
+    """(SimConfig, vehicle, FaultsConfig) of --config (or of `data`, a reset request's, from `source`) and the
+    options; ConfigError names what is wrong."""
+    if data is None:
+        data = procs.load_config_file(args.config) if args.config else {}
+    source = source or args.config or "<defaults>"
     sim_map = dict(data.get("sim", {}))
     for key, val in (("model", args.model), ("duration_s", args.duration), ("seed", args.seed)):
         if val is not None:
@@ -87,10 +96,12 @@ def _listen(args, vp, sim, faults) -> SimLink:
     return link
 
 
-def _fly(args, vp, sim, link, faults) -> int:
-    """Wait for the autopilot, run the loop to its end and report it: the exit status."""
+def _fly(args, vp, sim, link, faults, accept: bool = True) -> int:
+    """Wait for the autopilot (`accept`; a run after a reset has it), run the loop to its end and report it: the
+    exit status."""
     cfg = sim.cfg
-    link.accept(args.connect_timeout)
+    if accept:
+        link.accept(args.connect_timeout)
     vp.event(telemetry.SimStarted(model=cfg.model, steps=cfg.steps, ts_s=cfg.ts_s, seed=cfg.seed))
     progress = None
     if args.progress:
@@ -109,29 +120,83 @@ def _fly(args, vp, sim, link, faults) -> int:
     return 0 if summary["status"] == "done" else 3
 
 
+def _next_request(requests, idle_s: float):
+    """The ground's next request (`l1quad.procs.RunRequests`), or None when none came within idle_s."""
+    deadline = time.monotonic() + idle_s
+    while time.monotonic() < deadline:
+        req = requests.poll()
+        if req is not None:
+            return req
+        time.sleep(0.002)  # between runs only: the ground waits on this answer
+    return None
+
+
+def _reset(args, vp, link, req, run: dict) -> bool:
+    """A new run of `req` (an l1quad.procs.RunRequest) as at start: the Simulation from the request's config and
+    seed, the link's framing and tlog renewed, the sample count back to 0; True when it is ready (answered ok),
+    False when the request was refused (answered with its error, nothing changed)."""
+    try:
+        cfg, vehicle, faults = _configs(args, req.config, "reset request")
+    except ConfigError as exc:
+        req.error(str(exc))
+        return False
+    sim = Simulation(cfg, vehicle)
+    sim.warm_up()
+    tlog = None
+    if args.tlog:  # the run's own tlog, beside its other logs
+        tlog = TlogWriter(str(Path(req.run_dir) / Path(args.tlog).name), clock=vehicle_clock(lambda: sim.time_usec))
+    link.new_run(tlog)
+    if vp.pub is not None:
+        vp.pub.sent = 0
+    run.update(sim=sim, faults=faults)
+    vp.say(f"new run: seed {cfg.seed}, {cfg.steps} steps, logs in {req.run_dir}")
+    req.ok(seed=cfg.seed)
+    return True
+
+
+def _serve(args, vp, link, run: dict, status: int) -> int:
+    """--serve: run after run over the same autopilot link, each reset by the ground (docs/sitl-protocol.md, "Run
+    after run"); a bad request is answered with its error and the process keeps serving. The exit status: the
+    last run's, once no request came within --serve-idle."""
+    requests = procs.RunRequests(vp.session, args.vehicle_id, "sim")
+    while True:
+        req = _next_request(requests, args.serve_idle)
+        if req is None:
+            vp.say(f"no new run within {args.serve_idle:g} s: exiting")
+            return status
+        if req.end:  # nothing flies between two of our runs
+            req.ok()
+        elif _reset(args, vp, link, req, run):
+            status = _fly(args, vp, run["sim"], link, run["faults"], accept=False)
+
+
 def _main(args) -> int:
     vp = procs.VehicleProcess("l1quad-sim", args)
     try:
         cfg, vehicle, faults = _configs(args)
+        if args.serve and args.no_zenoh:
+            raise ConfigError("--serve takes its runs over Zenoh: leave out --no-zenoh")
     except ConfigError as exc:
         return vp.fail(str(exc))
     sim = Simulation(cfg, vehicle)
     sim.warm_up()
+    run = {"sim": sim, "faults": faults}
     link = None
     try:
         link = _listen(args, vp, sim, faults)
         vp.open_telemetry("sim", "truth", f" on {args.zenoh_connect or args.zenoh_listen}")
         vp.started()
-        return _fly(args, vp, sim, link, faults)
+        status = _fly(args, vp, sim, link, faults)
+        return _serve(args, vp, link, run, status) if args.serve else status
     except procs.StartupError as exc:
         return vp.fail(str(exc), exc.code)
     except LinkError as exc:
         if vp.pub is not None:
-            vp.event(telemetry.SimError(message=str(exc), time_usec=sim.time_usec, samples=vp.pub.sent))
+            vp.event(telemetry.SimError(message=str(exc), time_usec=run["sim"].time_usec, samples=vp.pub.sent))
         return vp.fail(str(exc), 4)
     except KeyboardInterrupt:
         if vp.pub is not None:
-            vp.event(telemetry.SimInterrupted(time_usec=sim.time_usec, samples=vp.pub.sent))
+            vp.event(telemetry.SimInterrupted(time_usec=run["sim"].time_usec, samples=vp.pub.sent))
         return 130
     finally:
         if link is not None:

@@ -133,6 +133,18 @@ class SimLink(Channel):
             self._received.append((self.tlog.clock(), data))  # logged at the next send (_log)
         return self.endpoint.parse(data)
 
+    def new_run(self, tlog) -> None:
+        """A new run over this connection (`l1quad-sim --serve`): the framing and its counters as a fresh
+        process's (sequence numbers from 0), the last run's tlog completed and `tlog` (or none) recording this
+        one."""
+        if self.tlog is not None:
+            self._log(None)
+            self.tlog.close()
+        self.tlog = tlog
+        self._received.clear()
+        self.pending = []
+        self.endpoint = Endpoint(SYSTEM_ID, SIM_COMPONENT, wanted=self.WANTED)
+
     def close(self) -> None:
         if self.tlog is not None:
             self._log(None)

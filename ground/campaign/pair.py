@@ -1,0 +1,238 @@
+"""Campaigns across the processes: one simulator and one autopilot process (`--serve`) fly run after run, reset
+over the link between runs (docs/sitl-protocol.md, "Run after run"), so that a campaign costs its flights, not its
+process starts. They stay separate processes speaking MAVLink and Zenoh; each run is delivered, armed and started
+over MAVLink as a fresh run is, and its row is `ground.run.run_processes`'s for the same run, to the bit."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+
+from l1quad import telemetry
+from l1quad.procs import RESET_TOPIC, spawn
+from l1quad.transport import free_port
+from ..mavclient import MavClient, MavError
+from ..missions import deliver
+from ..run import (RunError, RunInterrupted, _commands, _open_session, _result_row, _save_partial, _tail,
+                   _wait_telemetry, _wait_vehicle, describe_exit, stop_processes)
+from ..scenario import Scenario, write_json
+from ..telemetry_sink import TelemetrySink, save_telemetry
+
+REPLY_TIMEOUT_S = 60.0  # a reset rebuilds the run's objects (a new controller: its kernels from numba's cache)
+
+
+class ResetFailed(RuntimeError):
+    """A process did not take the new run (it died, or did not answer): the campaign starts fresh ones."""
+
+
+class ResetRefused(RuntimeError):
+    """A process refused a reset request; the message is its one-line reason."""
+
+
+def ask(session, node: str, doc: dict, vehicle: str = telemetry.DEFAULT_VEHICLE,
+        timeout_s: float = REPLY_TIMEOUT_S) -> dict:
+    """Send `doc` (a run request, docs/sitl-protocol.md) to `node` ('sim' or 'autopilot') over Zenoh and return
+    its answer; ResetRefused with the process's reason, ResetFailed when nobody answered."""
+    replies = session.get(telemetry.key(vehicle, f"{node}/{RESET_TOPIC}"), payload=json.dumps(doc),
+                          timeout=timeout_s)
+    for reply in replies:
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+        try:
+            why = json.loads(reply.err.payload.to_bytes()).get("error", "refused")
+        except (ValueError, AttributeError):
+            why = "refused"
+        raise ResetRefused(f"the {node} refused the run: {why}")
+    raise ResetFailed(f"the {node} did not answer the reset request within {timeout_s:g} s")
+
+
+def pair_key(sc: Scenario) -> tuple:
+    """What a pair of processes cannot reset (their command lines, the vehicle): runs with the same key share
+    one pair, others start new processes."""
+    return (str(sc.path), sc.name, sc.sim.model, json.dumps(sc.process_config()["vehicle"], sort_keys=True),
+            sc.faults.gcs_link.active)
+
+
+class ProcessPair:
+    """A simulator and an autopilot process started for the run of `sc` with `controller` in `run_dir` and kept
+    for the runs after it (`fly`); their own logs (sim.log, autopilot.log) stay in the first run's folder.
+    `options`: `ground.run.run_processes`'s keyword arguments of the processes (speed, zenoh_connect,
+    sim_transport, paced, extra_gcs, pin, zenoh_port, watchdog_s, watchdog_action)."""
+
+    def __init__(self, sc: Scenario, controller: str, run_dir: Path, options: dict):
+        self.key = pair_key(sc)
+        self.options = options
+        self.runs = 0
+        run_dir.mkdir(parents=True, exist_ok=True)
+        cfg_path = run_dir / "scenario.json"
+        write_json(cfg_path, sc.process_config(controller))
+        ep = telemetry.endpoint(options.get("zenoh_port") or free_port())
+        connect = list(options.get("zenoh_connect") or [])
+        self.session = _open_session([] if connect else [ep], connect)
+        self.gcs = MavClient(local=("127.0.0.1", 0))
+        o = dict(speed=0.0, sim_transport="tcp", paced=False, extra_gcs=(), pin=True, watchdog_s=None,
+                 watchdog_action="stop")
+        o.update({k: v for k, v in options.items() if k in o and v is not None})
+        sim_cmd, ap_cmd = _commands(sc, controller, run_dir, cfg_path, connect or [ep], self.gcs.local_address[1],
+                                    **o)
+        self.log_paths = {name: run_dir / f"{name}.log" for name in ("sim", "autopilot")}
+        self._logs = {name: open(p, "w") for name, p in self.log_paths.items()}
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.wall0 = time.perf_counter()
+        self.procs = []
+        try:
+            for cmd, name in ((sim_cmd, "sim"), (ap_cmd, "autopilot")):
+                self.procs.append(spawn(cmd + ["--serve"], stdout=self._logs[name], stderr=subprocess.STDOUT,
+                                        env=env))
+        except BaseException:
+            self.close()
+            raise
+        self.sim_p, self.ap_p = self.procs
+
+    @property
+    def pids(self) -> tuple:
+        """(simulator pid, autopilot pid)."""
+        return self.sim_p.pid, self.ap_p.pid
+
+    def alive(self) -> bool:
+        """Both processes still running."""
+        return self.sim_p.poll() is None and self.ap_p.poll() is None
+
+    def logs_tail(self) -> str:
+        """The last lines of both processes' logs, for an error message."""
+        return (f"simulator log:\n{_tail(self.log_paths['sim'])}\n"
+                f"autopilot log:\n{_tail(self.log_paths['autopilot'])}")
+
+    def reset(self, sc: Scenario, controller: str, run_dir: Path) -> None:
+        """Ask both processes for the next run (the autopilot first: it must hold the simulator's first bundle at
+        its start gate), with a fresh ground-station client on the same port; ResetFailed / ResetRefused."""
+        doc = {"config": sc.process_config(controller), "run_dir": str(run_dir)}
+        port = self.gcs.local_address[1]
+        self.gcs.close()  # nothing of the last run's exchanges (acks, transfers) waits in the new client's inbox
+        self.gcs = MavClient(local=("127.0.0.1", port))
+        for node in ("autopilot", "sim"):
+            if not self.alive():
+                raise ResetFailed(f"a process of the pair exited ({self.describe()})")
+            try:
+                ask(self.session, node, doc)
+            except ResetRefused as exc:
+                raise RunError(str(exc)) from None
+
+    def describe(self) -> str:
+        """The processes' state, e.g. 'simulator running, autopilot exit 4'."""
+        return ", ".join(f"{name} {'running' if p.poll() is None else describe_exit(p.returncode)}"
+                         for name, p in (("simulator", self.sim_p), ("autopilot", self.ap_p)))
+
+    def fly(self, sc: Scenario, controller: str, run_dir: Path, progress=None, during=None):
+        """One run (the pair's first, or after a reset): (result row, truth array, control array), as
+        `ground.run.run_processes` returns them; telemetry.npz and scenario.json in run_dir."""
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_json(run_dir / "scenario.json", sc.process_config(controller))
+        sink = TelemetrySink(self.session)
+        stop_during = None
+        try:
+            if self.runs:
+                self.reset(sc, controller, run_dir)
+                self.wall0 = time.perf_counter()
+            self.runs += 1
+            try:
+                _wait_vehicle(self.gcs, self.ap_p, self.sim_p, 180.0)  # a fresh clone compiles the kernels first
+                deliver(self.gcs, sc)
+                stop_during = during() if during is not None else None
+            except (MavError, RuntimeError) as exc:
+                raise RunError(f"could not deliver the scenario over MAVLink: {exc}\n{self.logs_tail()}") from None
+            self._watch(sink, sc.sim.steps, progress)
+            done, ap_done = self._ends(run_dir, sink)
+            wall = time.perf_counter() - self.wall0
+            _wait_telemetry(sink, done)
+            truth, control = sink.arrays()
+        except KeyboardInterrupt:
+            self.close()
+            n, t, _ = _save_partial(run_dir, sink)
+            raise RunInterrupted(run_dir, n, t) from None
+        finally:
+            if callable(stop_during):
+                stop_during()
+            sink.close()
+        save_telemetry(run_dir / "telemetry.npz", truth, control, complete=True)
+        return _result_row(sc, controller, truth, control, done, ap_done, wall), truth, control
+
+    def _watch(self, sink, steps: int, progress) -> None:
+        """Until the simulator's run ends (its done event) or a process exits, reporting progress."""
+        last = 0.0
+        while sink.event("sim", "done") is None and self.alive():
+            time.sleep(0.01)  # also how late the end of the run is noticed
+            if progress is not None and time.monotonic() - last > 0.5:
+                last = time.monotonic()
+                progress(len(sink.truth), steps)
+
+    def _ends(self, run_dir: Path, sink):
+        """(the simulator's done event, the autopilot's) once the run ended well: the autopilot is asked to end
+        its run (its done event, its flight log); RunError otherwise (the telemetry so far saved)."""
+        done = sink.event("sim", "done")
+        if done is None:
+            kept = _save_partial(run_dir, sink)[2]
+            raise RunError(f"the run ended early ({self.describe()}){kept}:\n{self.logs_tail()}")
+        try:
+            ask(self.session, "autopilot", {"end": True})
+        except (ResetFailed, ResetRefused) as exc:
+            _, t, kept = _save_partial(run_dir, sink)
+            raise RunError(f"the autopilot did not end its run ({exc}; {self.describe()}); the run is void{kept}\n"
+                           f"{self.logs_tail()}") from None
+        deadline = time.monotonic() + 10.0
+        while (ap_done := sink.event("autopilot", "done")) is None and time.monotonic() < deadline:
+            time.sleep(0.005)  # published before the answer; Zenoh may deliver the answer first
+        return done, ap_done
+
+    def close(self) -> None:
+        """Stop both processes (SIGTERM, SIGKILL after 5 s) and close the links and the session."""
+        stop_processes(getattr(self, "procs", []))
+        for f in self._logs.values():
+            f.close()
+        self.gcs.close()
+        self.session.close()
+
+
+class Campaign:
+    """Runs across the processes, one after another, over as few process pairs as they allow: the runs that share
+    a `pair_key` reuse one pair (reset between runs); a run that fails closes its pair (the next run starts fresh
+    processes: a failure never poisons the next run) and a pair that cannot take a new run (a process died) is
+    replaced by a fresh one for that run. `options`: `ground.run.run_processes`'s keyword arguments (the
+    processes' options). A context manager; `close()` stops the processes."""
+
+    def __init__(self, **options):
+        self.options = options
+        self.pair: ProcessPair | None = None
+        self.pairs_started = 0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def run(self, sc: Scenario, controller: str, run_dir: Path, progress=None, during=None):
+        """One run: (result row, truth, control), as `ground.run.run_processes`."""
+        if self.pair is not None and (self.pair.key != pair_key(sc) or not self.pair.alive()):
+            self.close()
+        for attempt in range(2):
+            if self.pair is None:
+                self.pair = ProcessPair(sc, controller, run_dir, self.options)
+                self.pairs_started += 1
+            try:
+                return self.pair.fly(sc, controller, run_dir, progress, during)
+            except ResetFailed as exc:
+                self.close()
+                if attempt:
+                    raise RunError(f"fresh processes could not take the run: {exc}") from None
+            except BaseException:
+                self.close()
+                raise
+
+    def close(self) -> None:
+        """Stop the current pair, if any."""
+        if self.pair is not None:
+            pair, self.pair = self.pair, None
+            pair.close()
