@@ -52,6 +52,10 @@ class SimClient(Channel):
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.bind(("127.0.0.1", 0))
             self.peer = (self.host, self.port)
+        self.hello()
+
+    def hello(self) -> None:
+        """The HEARTBEAT that opens a run on the link (the simulator's UDP transport learns its peer from it)."""
         self.send(self.endpoint.pack(MAV.MAVLink_heartbeat_message(
             MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_GENERIC, 0, 0, MAV.MAV_STATE_STANDBY, 3)))
 
@@ -75,8 +79,9 @@ class SimClient(Channel):
 
     def new_run(self) -> None:
         """A new run over this connection (`l1quad-autopilot --serve`): the framing and its counters as a fresh
-        process's."""
+        process's, opened with a HEARTBEAT as at the connection."""
         self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT, wanted=self.endpoint.wanted)
+        self.hello()
 
     def close(self) -> None:
         self.sock.close()

@@ -147,23 +147,24 @@ def _watch(sim_p, ap_p, sink, steps: int, progress) -> bool:
     return ap_p.poll() not in (None, 0) and sim_p.poll() is None
 
 
-def _check_ends(run_dir: Path, sink, sim_p, ap_p, ap_died: bool):
+def _check_ends(run_dir: Path, sink, sim_p, ap_p, ap_died: bool, logs: dict | None = None):
     """The simulator's done event (an l1quad.telemetry.SimDone) once both processes ended well, else RunError
-    (the telemetry so far saved)."""
+    (the telemetry so far saved). `logs`: the processes' log files (default run_dir/sim.log, autopilot.log)."""
+    logs = logs or {name: run_dir / f"{name}.log" for name in ("sim", "autopilot")}
     done = sink.event("sim", "done")
     if ap_died:
         _, t, kept = _save_partial(run_dir, sink)
         raise RunError(f"the autopilot died mid-flight ({describe_exit(ap_p.returncode)}) at vehicle time "
                        f"{t:.2f} s; the run is void{kept}\n"
-                       f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
+                       f"autopilot log:\n{_tail(logs['autopilot'])}")
     if sim_p.returncode not in (0, 3) or done is None:
         kept = _save_partial(run_dir, sink)[2]
         raise RunError(f"the simulator failed ({describe_exit(sim_p.returncode)}){kept}:\n"
-                       f"{_tail(run_dir / 'sim.log')}\n"
-                       f"autopilot log:\n{_tail(run_dir / 'autopilot.log')}")
+                       f"{_tail(logs['sim'])}\n"
+                       f"autopilot log:\n{_tail(logs['autopilot'])}")
     if ap_p.returncode not in (0, None):
         raise RunError(f"the autopilot failed ({describe_exit(ap_p.returncode)}):\n"
-                       f"{_tail(run_dir / 'autopilot.log')}")
+                       f"{_tail(logs['autopilot'])}")
     return done
 
 

@@ -9,6 +9,8 @@ Key space (`<vehicle>` defaults to `v1`):
   (`{"event": "started"|"watchdog"|"done"|"error"|..., ...}`), each with a schema of its own (`SimDone`,
   `AutopilotDone`, ... at the end of this module: `encode_event`, `decode_event`)
 * `l1quad/<vehicle>/camera/captured`  one UTF-8 JSON object per picture of the simulated camera (`CameraCaptured`)
+* `l1quad/<vehicle>/sim/reset`, `l1quad/<vehicle>/autopilot/reset`  queryables (`--serve`): the ground's request for
+  a new run (`l1quad.procs.RunRequests`, docs/sitl-protocol.md "Run after run")
 
 `decode(payload, key)` turns a payload of any of them into what it holds (the samples, or the typed event).
 

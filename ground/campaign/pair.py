@@ -15,7 +15,7 @@ from l1quad.procs import RESET_TOPIC, spawn
 from l1quad.transport import free_port
 from ..mavclient import MavClient, MavError
 from ..missions import deliver
-from ..run import (RunError, RunInterrupted, _commands, _open_session, _result_row, _save_partial, _tail,
+from ..run import (RunError, RunInterrupted, _check_ends, _commands, _open_session, _result_row, _save_partial, _tail,
                    _wait_telemetry, _wait_vehicle, describe_exit, stop_processes)
 from ..scenario import Scenario, write_json
 from ..telemetry_sink import TelemetrySink, save_telemetry
@@ -65,6 +65,7 @@ class ProcessPair:
         self.key = pair_key(sc)
         self.options = options
         self.runs = 0
+        self.closed = False
         run_dir.mkdir(parents=True, exist_ok=True)
         cfg_path = run_dir / "scenario.json"
         write_json(cfg_path, sc.process_config(controller))
@@ -172,9 +173,11 @@ class ProcessPair:
         """(the simulator's done event, the autopilot's) once the run ended well: the autopilot is asked to end
         its run (its done event, its flight log); RunError otherwise (the telemetry so far saved)."""
         done = sink.event("sim", "done")
-        if done is None:
-            kept = _save_partial(run_dir, sink)[2]
-            raise RunError(f"the run ended early ({self.describe()}){kept}:\n{self.logs_tail()}")
+        if done is None or not self.alive():  # a process exited: the reasons of a fresh run's failure
+            ap_died = self.ap_p.poll() not in (None, 0) and self.sim_p.poll() is None
+            stop_processes(self.procs)
+            _check_ends(run_dir, sink, self.sim_p, self.ap_p, ap_died, self.log_paths)
+            raise RunError(f"the processes exited after the run ({self.describe()}):\n{self.logs_tail()}")
         try:
             ask(self.session, "autopilot", {"end": True})
         except (ResetFailed, ResetRefused) as exc:
@@ -187,7 +190,10 @@ class ProcessPair:
         return done, ap_done
 
     def close(self) -> None:
-        """Stop both processes (SIGTERM, SIGKILL after 5 s) and close the links and the session."""
+        """Stop both processes (SIGTERM, SIGKILL after 5 s) and close the links and the session (once)."""
+        if self.closed:
+            return
+        self.closed = True
         stop_processes(getattr(self, "procs", []))
         for f in self._logs.values():
             f.close()

@@ -1,0 +1,88 @@
+"""Campaigns across the processes (`ground.campaign.pair`): one simulator and one autopilot process fly run after
+run, reset over Zenoh between runs (docs/sitl-protocol.md, "Run after run"). The oracle of every run is the same
+run on a fresh pair of processes (`ground.run.run_processes`): the same computation, so the same bits."""
+import json
+
+import numpy as np
+import pytest
+
+from ground import run as grun, scenario as scen
+from ground.campaign.pair import Campaign, ResetRefused, ask
+from l1quad import telemetry
+from l1quad.procs import RESET_TOPIC
+
+pytestmark = pytest.mark.integration
+
+DURATION_S = 3.0  # long enough for the wind, the laws' adaptation and the TIMESYNC exchange to shape the flight
+
+
+def test_campaign_over_one_pair_is_bit_identical_to_fresh_pairs(tmp_path):
+    """2 seeds x 2 controllers over one pair (the same pids throughout): each run's telemetry and row are those of
+    the same run on a fresh pair, to the last bit."""
+    scs = [scen.load("wind", seed=seed, duration_s=DURATION_S) for seed in (1, 2)]
+    runs, pids = {}, set()
+    with Campaign() as camp:
+        for sc in scs:
+            for c in ("stc", "l1-nftstc"):
+                runs[(sc.seed, c)] = camp.run(sc, c, tmp_path / f"pair-{c}-s{sc.seed}")
+                pids.add(camp.pair.pids)
+        assert camp.pairs_started == 1
+    assert len(pids) == 1
+    for sc in scs:
+        for c in ("stc", "l1-nftstc"):
+            row, truth, control = runs[(sc.seed, c)]
+            frow, ftruth, fcontrol = grun.run_processes(sc, c, tmp_path / f"fresh-{c}-s{sc.seed}")
+            assert row["samples"] == frow["samples"] == sc.sim.steps
+            assert (row["ise"], row["iae"], row["diverged"]) == (frow["ise"], frow["iae"], frow["diverged"])
+            np.testing.assert_array_equal(truth, ftruth)  # exact: the same floating-point operations
+            np.testing.assert_array_equal(control, fcontrol)
+
+
+def test_bad_reset_request_is_refused_and_the_pair_keeps_serving(tmp_path):
+    """A reset with bad content gets a one-line error naming what is wrong; the processes keep serving, and the
+    next run on them flies as the first did (same seed, same controller: the same bits)."""
+    sc = scen.load("circle", duration_s=2.0)
+    with Campaign() as camp:
+        first, truth1, _ = camp.run(sc, "stc", tmp_path / "a")
+        pair = camp.pair
+        pids = pair.pids
+        bad_config = dict(sc.process_config("stc"), sim={"seed": -1}, autopilot={"controller": "pid"})
+        for node, bad_field in (("sim", "sim.seed"), ("autopilot", "autopilot.controller")):
+            with pytest.raises(ResetRefused, match="unknown key 'seed'"):
+                ask(pair.session, node, {"seed": 3})
+            with pytest.raises(ResetRefused, match="give .*end.* alone"):
+                ask(pair.session, node, {"config": [], "run_dir": str(tmp_path / "bad")})
+            with pytest.raises(ResetRefused, match=bad_field):
+                ask(pair.session, node, {"config": bad_config, "run_dir": str(tmp_path / "bad")})
+            replies = list(pair.session.get(telemetry.key(telemetry.DEFAULT_VEHICLE, f"{node}/{RESET_TOPIC}"),
+                                            payload=b"\xff not json", timeout=30.0))
+            assert len(replies) == 1 and replies[0].err is not None
+            assert "not a JSON object" in json.loads(replies[0].err.payload.to_bytes())["error"]
+        assert pair.alive() and pair.pids == pids
+        second, truth2, _ = camp.run(sc, "stc", tmp_path / "b")
+        assert camp.pair is pair and pair.pids == pids
+    assert (second["ise"], second["iae"]) == (first["ise"], first["iae"])
+    np.testing.assert_array_equal(truth2, truth1)
+
+
+def test_a_diverged_run_and_a_dead_process_do_not_poison_the_next_run(tmp_path):
+    """A diverged run is reset like any other (the next run on the same pair is a fresh pair's run); a process that
+    died between runs is replaced by a fresh pair and the campaign goes on, with the same bits."""
+    import signal
+    sc = scen.load("circle", duration_s=2.0)
+    diverging = scen.load("circle", ["sim.diverge_pos_m=1"], duration_s=2.0)  # leaves a 1 m box in the transient
+    with Campaign() as camp:
+        bad, _, _ = camp.run(diverging, "stc", tmp_path / "diverged")
+        assert bad["diverged"] and bad["samples"] < diverging.sim.steps
+        pair = camp.pair
+        after, truth_after, _ = camp.run(sc, "stc", tmp_path / "after")
+        assert camp.pair is pair
+        pair.ap_p.send_signal(signal.SIGKILL)
+        pair.ap_p.wait(10)
+        again, truth_again, _ = camp.run(sc, "stc", tmp_path / "again")
+        assert camp.pair is not pair and camp.pair.alive() and camp.pairs_started == 2
+        assert not pair.alive()
+    fresh, ftruth, _ = grun.run_processes(sc, "stc", tmp_path / "fresh")
+    for row, truth in ((after, truth_after), (again, truth_again)):
+        assert (row["ise"], row["iae"], row["diverged"]) == (fresh["ise"], fresh["iae"], False)
+        np.testing.assert_array_equal(truth, ftruth)
