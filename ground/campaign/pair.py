@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -57,7 +59,8 @@ def pair_key(sc: Scenario) -> tuple:
 
 class ProcessPair:
     """A simulator and an autopilot process started for the run of `sc` with `controller` in `run_dir` and kept
-    for the runs after it (`fly`); their own logs (sim.log, autopilot.log) stay in the first run's folder.
+    for the runs after it (`fly`). Their output goes to a hidden folder beside the runs' while they live, and each
+    run's part of it to the run's own sim.log and autopilot.log (as a fresh pair's).
     `options`: `ground.run.run_processes`'s keyword arguments of the processes (speed, zenoh_connect,
     sim_transport, paced, extra_gcs, pin, zenoh_port, watchdog_s, watchdog_action)."""
 
@@ -78,8 +81,11 @@ class ProcessPair:
         o.update({k: v for k, v in options.items() if k in o and v is not None})
         sim_cmd, ap_cmd = _commands(sc, controller, run_dir, cfg_path, connect or [ep], self.gcs.local_address[1],
                                     **o)
-        self.log_paths = {name: run_dir / f"{name}.log" for name in ("sim", "autopilot")}
+        self.live_dir = Path(tempfile.mkdtemp(prefix=".l1quad-pair-", dir=run_dir.parent))
+        self.log_paths = {name: self.live_dir / f"{name}.log" for name in ("sim", "autopilot")}
         self._logs = {name: open(p, "w") for name, p in self.log_paths.items()}
+        self._marks = {name: 0 for name in self.log_paths}  # where the current run's part of each log starts
+        self._run_dir = run_dir
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.wall0 = time.perf_counter()
         self.procs = []
@@ -131,6 +137,7 @@ class ProcessPair:
         `ground.run.run_processes` returns them; telemetry.npz and scenario.json in run_dir."""
         run_dir.mkdir(parents=True, exist_ok=True)
         write_json(run_dir / "scenario.json", sc.process_config(controller))
+        self._run_dir = run_dir
         sink = TelemetrySink(self.session)
         stop_during = None
         try:
@@ -157,6 +164,7 @@ class ProcessPair:
             if callable(stop_during):
                 stop_during()
             sink.close()
+            self._slice()
         save_telemetry(run_dir / "telemetry.npz", truth, control, complete=True)
         return _result_row(sc, controller, truth, control, done, ap_done, wall), truth, control
 
@@ -189,6 +197,20 @@ class ProcessPair:
             time.sleep(0.005)  # published before the answer; Zenoh may deliver the answer first
         return done, ap_done
 
+    def _slice(self) -> None:
+        """The current run's part of the processes' output into its folder (sim.log, autopilot.log)."""
+        for name, path in self.log_paths.items():
+            f = self._logs[name]
+            if not f.closed:
+                f.flush()
+            try:
+                with open(path, "rb") as src, open(self._run_dir / f"{name}.log", "ab") as dst:
+                    src.seek(self._marks[name])
+                    shutil.copyfileobj(src, dst)
+                    self._marks[name] = src.tell()
+            except OSError:
+                pass  # a log we cannot copy must not hide the run's own outcome
+
     def close(self) -> None:
         """Stop both processes (SIGTERM, SIGKILL after 5 s) and close the links and the session (once)."""
         if self.closed:
@@ -197,6 +219,8 @@ class ProcessPair:
         stop_processes(getattr(self, "procs", []))
         for f in self._logs.values():
             f.close()
+        self._slice()  # what the processes said as they stopped belongs to the last run
+        shutil.rmtree(self.live_dir, ignore_errors=True)
         self.gcs.close()
         self.session.close()
 
