@@ -253,6 +253,7 @@ def _new_flight(args, vp, setup: _Setup, fl: _Flight, sim, camera_events: list) 
     if vp.pub is not None:
         vp.pub.sent = 0
     sim.new_run()
+    sim.spin = vp.new_run_wait()
     if setup.log_dir:
         fl.flight_log = _flight_log(args, setup.log_dir, fl.autopilot, fl.gcs, vp.session)
     fl.loop, fl.ended = None, False
@@ -268,8 +269,8 @@ def _on_request(args, vp, fl: _Flight, sim, req, signed: bool):
         return None
     try:
         setup = _setup(args, req.config, req.run_dir)
-    except (ConfigError, ValueError) as exc:
-        req.error(str(exc))
+    except (ConfigError, TypeError, ValueError, AttributeError) as exc:  # network input: refused, never raised
+        req.error(str(exc) if isinstance(exc, ConfigError) else f"reset request: {exc}")
         return None
     _end_flight(vp, fl, sim, "run-ended", signed)
     return setup

@@ -191,6 +191,13 @@ class VehicleProcess:
             return None
         return sched.SpinWait(log=self.say)
 
+    def new_run_wait(self):
+        """A new run (--serve) waits as the process's first did: pinned to --cpu again (a contended run may have
+        unpinned it, `l1quad.sched.SpinWait`) with a fresh spin wait (its back-off learnt afresh), or None."""
+        if self.args.cpu is not None:
+            sched.pin_self(self.args.cpu)
+        return self.spin_wait()
+
     def event(self, event) -> None:
         """Publish a lifecycle event when there is telemetry."""
         if self.pub is not None:

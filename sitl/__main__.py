@@ -135,17 +135,26 @@ def _reset(args, vp, link, req, run: dict) -> bool:
     """A new run of `req` (an l1quad.procs.RunRequest) as at start: the Simulation from the request's config and
     seed, the link's framing and tlog renewed, the sample count back to 0; True when it is ready (answered ok),
     False when the request was refused (answered with its error, nothing changed)."""
+    run_sim = []  # the new run's Simulation, for the tlog's clock
     try:
         cfg, vehicle, faults = _configs(args, req.config, "reset request")
-    except ConfigError as exc:
-        req.error(str(exc))
+        tlog = None
+        if args.tlog:  # the run's own tlog, beside its other logs
+            tlog = TlogWriter(str(Path(req.run_dir) / Path(args.tlog).name),
+                              clock=vehicle_clock(lambda: run_sim[0].time_usec))
+    except (ConfigError, TypeError, ValueError, AttributeError) as exc:  # network input: refused, never raised
+        req.error(f"reset request: {exc}" if not isinstance(exc, ConfigError) else str(exc))
+        return False
+    except OSError as exc:
+        req.error(f"reset request: run_dir {req.run_dir}: cannot write the tlog there ({exc.strerror or exc})")
         return False
     sim = Simulation(cfg, vehicle)
     sim.warm_up()
-    tlog = None
-    if args.tlog:  # the run's own tlog, beside its other logs
-        tlog = TlogWriter(str(Path(req.run_dir) / Path(args.tlog).name), clock=vehicle_clock(lambda: sim.time_usec))
+    run_sim.append(sim)
     link.new_run(tlog)
+    spin = vp.new_run_wait()
+    if args.speed <= 0:  # lockstep: spin for the answers, as at start
+        link.spin = spin
     if vp.pub is not None:
         vp.pub.sent = 0
     run.update(sim=sim, faults=faults)

@@ -54,6 +54,8 @@ def test_bad_reset_request_is_refused_and_the_pair_keeps_serving(tmp_path):
                 ask(pair.session, node, {"config": [], "run_dir": str(tmp_path / "bad")})
             with pytest.raises(ResetRefused, match=bad_field):
                 ask(pair.session, node, {"config": bad_config, "run_dir": str(tmp_path / "bad")})
+            with pytest.raises(ResetRefused, match="reset request"):  # tables that are not tables
+                ask(pair.session, node, {"config": {"sim": 5, "autopilot": 5}, "run_dir": str(tmp_path / "bad")})
             replies = list(pair.session.get(telemetry.key(telemetry.DEFAULT_VEHICLE, f"{node}/{RESET_TOPIC}"),
                                             payload=b"\xff not json", timeout=30.0))
             assert len(replies) == 1 and replies[0].err is not None
