@@ -1,2 +1,2 @@
-"""Vehicles flown in this process: the batch engine, the in-process path, sweeps and their statistics and
-figures."""
+"""Campaigns: many runs of one scenario (seeds, controllers): the batch engine and the in-process path, sweeps
+over workers and their statistics and figures, and run after run over one pair of processes (`pair`)."""
