@@ -192,6 +192,13 @@ class Failsafes:
             self.commander._lazy()
         return self._battery
 
+    @battery.setter
+    def battery(self, battery) -> None:
+        """Fit another battery (anything with Battery's `update`, `voltage_v`, `charge`, `warning`)."""
+        if self.commander._lazy is not None:
+            self.commander._lazy()
+        self._battery = battery
+
     def update(self, t_s: float, *, state_age_s: float, position_valid: bool, gcs_silence_s: float | None,
                pos, tilt_deg: float) -> None:
         """One control step: `state_age_s` is the vehicle-time age of the last ODOMETRY; `position_valid` false

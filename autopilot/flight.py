@@ -165,16 +165,9 @@ class VehicleState:
         self.bad_state = 0          # ODOMETRY refused (non-finite values, zero quaternion)
 
 
-def _letter(name: str) -> property:
-    return property(lambda self: getattr(self, name), doc=f"`{name}` by `autopilot.laws.control`'s letter")
-
-
 class Autopilot:
     """n vehicles flying one configuration (module docstring). For one vehicle (the process), `commander`,
     `failsafes` and the counters' properties refer to vehicle 0."""
-
-    G, C, Y, R = _letter("gains"), _letter("law_state"), _letter("law_input"), _letter("reference")
-    W, D, E = _letter("rotor_radps"), _letter("diagnostics"), _letter("estimate")
 
     def __init__(self, params: ControllerParams, n: int = 1, home=geo.DEFAULT_HOME,
                  failsafe_cfg: FailsafeConfig | None = None):

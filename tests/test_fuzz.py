@@ -119,7 +119,7 @@ def test_gcs_messages_with_absurd_fields_never_raise(kind, p, n, xy):
     for m in link.endpoint.parse(frame):
         gcs.handle(link, m, ("127.0.0.1", 9))
     assert gcs.bad_commands == 0  # handled (answered or refused), not crashed into the catch-all
-    assert math.isfinite(gcs.core.G.sum())  # no NaN reached the controller's gains
+    assert math.isfinite(gcs.core.gains.sum())  # no NaN reached the controller's gains
 
 
 @given(st.sampled_from([MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAV_CMD_DO_SET_MODE,

@@ -35,11 +35,11 @@ def test_vfr_hud_throttle_is_the_thrust_over_the_configured_vehicles_maximum(veh
     try:
         s.meas = ((0.0, 0.0, 2.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         hover = vehicle.mass_kg * vehicle.gravity_mps2
-        s.core.D[0, ctl.D_UWRENCH] = hover
+        s.core.diagnostics[0, ctl.D_UWRENCH] = hover
         hud = s.build("VFR_HUD")
         full = 4 * vehicle.lift_coeff * vehicle.omega_max_radps ** 2
         assert hud.throttle == round(100 * hover / full)
-        s.core.D[0, ctl.D_UWRENCH] = 10 * full  # saturated
+        s.core.diagnostics[0, ctl.D_UWRENCH] = 10 * full  # saturated
         assert s.build("VFR_HUD").throttle == 100
     finally:
         s.close()

@@ -229,7 +229,7 @@ def fly_cycle(controller, profile, yaw=0.7, on_ground_s=3.0):
         ap.step([tu], [0])
         T = sim.T[0]
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(T[6]) * math.cos(T[7])))))
-        log.append((k * TS, T[0:3].copy(), tilt, c.ground.state, c.armed, float(ap.out[0, 0]), ap.C[0].copy()))
+        log.append((k * TS, T[0:3].copy(), tilt, c.ground.state, c.armed, float(ap.out[0, 0]), ap.law_state[0].copy()))
         if not c.armed and landed_cycles == 0 and c.ground.t_landed is None and k * TS > 10 and \
                 any("COM_DISARM_LAND" in m for _, m in c.messages):
             landed_cycles = 1
@@ -284,7 +284,7 @@ def test_release_at_takeoff_is_the_fresh_start_of_arming():
     a.commander.arm(None)
     for k in range(50):  # on the ground at idle for 0.5 s
         a.step(k * 10_000)
-    assert a.commander.ground.state == gp.READY and not a.C.any()
+    assert a.commander.ground.state == gp.READY and not a.law_state.any()
     t = 50 * 10_000
     a.commander.update(t * 1e-6, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     a.commander.takeoff(5.0)
@@ -301,8 +301,8 @@ def test_release_at_takeoff_is_the_fresh_start_of_arming():
         if a.commander.ground.state == gp.FLIGHT:
             break
     assert a.commander.ground.state == b.commander.ground.state == gp.FLIGHT
-    assert_allclose(a.W, b.W, rtol=0, atol=0)  # bit for bit
-    assert_allclose(a.C[:, :ctl.C_BUF], b.C[:, :ctl.C_BUF], rtol=0, atol=0)
+    assert_allclose(a.rotor_radps, b.rotor_radps, rtol=0, atol=0)  # bit for bit
+    assert_allclose(a.law_state[:, :ctl.C_BUF], b.law_state[:, :ctl.C_BUF], rtol=0, atol=0)
 
 
 def test_re_armed_right_after_an_auto_disarm_spools_up_and_times_again():
