@@ -156,7 +156,7 @@ def _fly_one(args, sc, c, run_dir, campaign=None, label=""):
     truth = None
     try:
         if args.in_process:
-            from ground import inprocess
+            from ground.campaign import inprocess
             truth, control, summ = inprocess.run(sc, c, progress=progress)
             row = score_run(sc, c, truth, control, summ["status"])
             row.update(wall_time_s=summ["wall_time_s"], mode="in-process",
@@ -254,12 +254,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
     sitl_cmd.add_parser(sub)
     try:
-        from ground import sweep as sweep_cmd
+        from ground.campaign import sweep as sweep_cmd
     except ImportError:  # pragma: no cover - the sweep's optional pieces are missing
         sweep_cmd = None
     if sweep_cmd is not None and hasattr(sweep_cmd, "add_parser"):
         sweep_cmd.add_parser(sub)
-        from ground import calibrate as calibrate_cmd
+        from ground.research import calibrate as calibrate_cmd
         calibrate_cmd.add_parser(sub)
     rp = sub.add_parser("report", help="fly the paper's scenarios and write the reproduction report",
                         description="Fly the paper's three scenarios with the four controllers (scenario 1 across "

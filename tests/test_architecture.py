@@ -94,6 +94,40 @@ def test_the_product_never_imports_the_test_harnesses():
     assert sorted(name for name, path in MODULES.items() if pattern.search(path.read_text())) == []
 
 
+def _project_imports(path: Path):
+    """(line, module, name or None) of every import of a project module in `path`, inside functions too."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            yield from ((node.lineno, a.name, None) for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            yield from ((node.lineno, node.module, a.name) for a in node.names)
+
+
+def test_every_import_of_a_project_module_resolves():
+    """An import names a module (or a module's attribute) that exists: a moved module leaves no stale import, even
+    in a function that no test happens to call."""
+    import importlib
+    roots = set(PACKAGES) | {"testing"}
+    files = [p for pkg in sorted(roots) for p in (ROOT / pkg).rglob("*.py")]
+    files += list((ROOT / "tests").glob("*.py")) + list((ROOT / "benchmarks").glob("*.py"))
+    missing = []
+    for path in files:
+        for line, module, name in _project_imports(path):
+            if module.split(".")[0] not in roots:
+                continue
+            try:
+                mod = importlib.import_module(module)
+            except ModuleNotFoundError:
+                missing.append(f"{path.relative_to(ROOT)}:{line} {module}")
+                continue
+            if name is not None and name != "*" and not hasattr(mod, name):
+                try:
+                    importlib.import_module(f"{module}.{name}")
+                except ModuleNotFoundError:
+                    missing.append(f"{path.relative_to(ROOT)}:{line} {module}.{name}")
+    assert missing == []
+
+
 def test_modules_stay_focused():
     long = sorted(f"{name} ({n} lines)" for name, path in MODULES.items()
                   if (n := len(path.read_text().splitlines())) > 500)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sitl import dynamics as dyn
+from sitl.plant import dynamics as dyn
 from sitl.environment.disturbances import DamageConfig, PeriodicConfig
 from sitl.sim import InitialConfig, SimBatch, SimConfig, Simulation, replace
 from sitl.plant.vehicle import load_vehicle
