@@ -127,7 +127,12 @@ def test_every_documented_key_decodes_from_what_its_publisher_sends():
     from autopilot.gcs.camera import capture_event
     from autopilot.payload import Capture
     from l1quad import geo
-    keys = _documented_keys()
+    from l1quad.procs import RESET_TOPIC
+    documented = _documented_keys()
+    # the reset keys are queryables (requests, not publications: tests/test_campaign_processes.py sends them)
+    resets = [telemetry.key("v1", f"{node}/{RESET_TOPIC}") for node in ("sim", "autopilot")]
+    assert sorted(k for k in documented if k in resets) == sorted(resets)
+    keys = [k for k in documented if k not in resets]
     assert sorted(k.split("/", 2)[2] for k in keys) == ["autopilot/control", "autopilot/status", "camera/captured",
                                                         "sim/status", "sim/truth"]
     cap = Capture(index=3, time_usec=12_340_000, pos=(10.0, -4.0, 12.0), gimbal=(-90.0, 0.0), by="item 5")

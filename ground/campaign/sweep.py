@@ -57,6 +57,9 @@ def sweep(sc: Scenario, controllers, seeds, *, workers: int | None = None, sched
     if scheduler:
         client = executors.connect(scheduler)
         try:
+            # the kernels compiled (or loaded) once here and written to numba's cache: the workers of this machine
+            # load them instead of each compiling them for minutes, its GIL held, as their first task
+            executors.warm_up(sc, controllers[0])
             slots = sum(client.nthreads().values()) or 1
             tasks = executors.make_tasks(sc, controllers, seeds, slots, batch)
             results = executors.run_dask(client, tasks, progress, sc.sim.steps)
