@@ -125,26 +125,49 @@ def _listening_addresses():
     return out
 
 
+_DASK_CAMPAIGN = """
+import json, sys
+import distributed
+from ground import scenario as scen
+from ground.campaign import sweep
+sys.path.insert(0, sys.argv[1])
+from test_sweep import _listening_addresses
+sc = scen.load("wind", [], duration_s=1.0)
+with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                              dashboard_address=None) as cluster:
+    done = []
+    rows, info = sweep.sweep(sc, ["l1-nftstc", "stc"], [1, 2], scheduler=cluster.scheduler_address,
+                             progress=done.append)
+    with distributed.Client(cluster.scheduler_address) as client:
+        workers = list(client.scheduler_info()["workers"])
+    addresses = _listening_addresses()
+print(json.dumps({"scheduler": cluster.scheduler_address, "workers": workers, "addresses": addresses,
+                  "info": info["workers"], "done": sum(done), "steps": sc.sim.steps,
+                  "rows": [[r["controller"], r["seed"], r["ise"]] for r in rows]}))
+"""
+
+
 def test_dask_local_cluster_on_loopback():
-    """The campaign on a Dask LocalCluster (2 worker processes, loopback only) gives the local rows."""
-    distributed = pytest.importorskip("distributed")
+    """The campaign on a Dask LocalCluster (2 worker processes, loopback only) gives the local rows. The cluster
+    lives in a fresh interpreter of its own, as a user's would (not inside a test runner's worker process)."""
+    pytest.importorskip("distributed")
+    import subprocess
+    import sys
+    from pathlib import Path
+    here = str(Path(__file__).resolve().parent)
+    res = subprocess.run([sys.executable, "-c", _DASK_CAMPAIGN, here], capture_output=True, text=True,
+                         timeout=600)  # a hang guard: the campaign takes seconds
+    assert res.returncode == 0, res.stderr[-3000:]
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    assert got["scheduler"].startswith("tcp://127.0.0.1:")
+    assert len(got["workers"]) == 2 and all(w.startswith("tcp://127.0.0.1:") for w in got["workers"])
+    assert got["addresses"] and all(a in ("127.0.0.1", "::1") for a in got["addresses"]), got["addresses"]
+    assert got["info"].startswith("dask tcp://127.0.0.1:")
+    assert got["done"] == 4 * got["steps"]
     sc = scen.load("wind", [], duration_s=1.0)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as cluster:
-        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
-        done = []
-        rows, info = sweep.sweep(sc, ["l1-nftstc", "stc"], [1, 2], scheduler=cluster.scheduler_address,
-                                 progress=done.append)
-        with distributed.Client(cluster.scheduler_address) as client:
-            workers = list(client.scheduler_info()["workers"])
-        addresses = _listening_addresses()
-    assert len(workers) == 2 and all(w.startswith("tcp://127.0.0.1:") for w in workers)
-    assert addresses and all(a in ("127.0.0.1", "::1") for a in addresses), addresses
-    assert info["workers"].startswith("dask tcp://127.0.0.1:")
-    assert sum(done) == 4 * sc.sim.steps
     local = {(r["controller"], r["seed"]): r["ise"] for c in ("l1-nftstc", "stc")
              for r in batch.run_batch(sc, c, [1, 2])}
-    assert {(r["controller"], r["seed"]): r["ise"] for r in rows} == local
+    assert {(c, s): ise for c, s, ise in got["rows"]} == local
 
 
 def test_cli_writes_results_in_the_run_schema(tmp_path, capsys):
