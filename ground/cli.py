@@ -273,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="regenerate one section in the existing report: robustness = Robustness beyond the paper "
                          "(delay margins, noise tolerance, fault cases, ablation)")
     rp.add_argument("--robustness-seeds", type=int, default=100, metavar="N",
-                    help="seeds of the robustness study (default 100: about half an hour on two cores)")
+                    help="seeds of the robustness study (default 100; its flights dominate the report's time)")
     rp.set_defaults(func=lambda a: __import__("ground.research.report", fromlist=["main_report"]).main_report(a))
     return p
 
