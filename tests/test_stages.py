@@ -100,7 +100,9 @@ def test_command_rates_are_backward_differences_with_yaw_wrapped(ff):
     command_rates(Gf, c, 0.0, np.array([0.15, -0.2, -math.pi + 0.01]), rate, acc, d)
     want = np.array([0.05, 0.0, 0.02]) / ts if ff >= 1 else np.zeros(3)
     assert_allclose(rate, want, rtol=1e-12)  # 0.05, 0.02 from differences of O(1..pi) values: ~1e-15 each, / 0.05
-    assert_allclose(acc, want / ts if ff == 2 else np.zeros(3), rtol=1e-12)
+    # acc = (rate - 0) / ts: rate's relative error (eps pi / 0.02 ~ 3.5e-14 for the yaw difference) plus one
+    # rounding of the division; 1e-12 holds that 30 times over on any IEEE-754 double machine
+    assert_allclose(acc, want / ts if ff == 2 else np.zeros(3), rtol=1e-12)  # bound: the two lines above
     assert_allclose(d[lay.D_ETADOT:lay.D_ETADOT + 3], rate, rtol=0)
 
 
