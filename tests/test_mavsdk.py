@@ -24,6 +24,7 @@ except ImportError as exc:  # pragma: no cover - the gRPC package (mavsdk < 4) o
     pytest.skip(f"mavsdk {getattr(mavsdk, '__version__', '?')} is not the native 4.x binding this test drives: "
                 f"{exc}", allow_module_level=True)
 
+from testing.mavsdkwait import autopilot_type_once  # noqa: E402
 from testing.sitlproc import SitlProcess, free_udp_port  # noqa: E402
 from l1quad import geo  # noqa: E402
 
@@ -58,7 +59,9 @@ async def fly(port):
         await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
         system = await sdk.first_autopilot(timeout_s=60.0)
         assert system is not None, "MAVSDK found no autopilot"
-        assert await system.autopilot_type() == Autopilot.PX4  # so it speaks PX4 modes to us
+        # first_autopilot returns on component 1's first message of any kind; MAVSDK learns the autopilot type from
+        # its HEARTBEAT, which may come a heartbeat period later (a stream message can be the first to arrive)
+        assert await autopilot_type_once(system, Autopilot.PX4) == Autopilot.PX4  # so it speaks PX4 modes to us
         assert await system.vehicle_type() == Vehicle.MULTICOPTER
         tel, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
 

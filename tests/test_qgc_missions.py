@@ -160,12 +160,15 @@ async def _fly_survey(port, plan):
     from mavsdk.asyncio.plugins.camera import CameraAsync
     from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk import Autopilot
+    from testing.mavsdkwait import autopilot_type_once
 
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(cfg) as sdk:
         await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
         system = await sdk.first_autopilot(timeout_s=60.0)
         assert system is not None
+        assert await autopilot_type_once(system, Autopilot.PX4) == Autopilot.PX4
         tel, action = TelemetryAsync(system), ActionAsync(system)
         raw, cam = MissionRawAsync(system), CameraAsync(system)
         async for h in tel.subscribe_health_all_ok():
