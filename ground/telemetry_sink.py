@@ -44,6 +44,7 @@ class TelemetrySink:
 
     def __init__(self, session, vehicle: str = telemetry.DEFAULT_VEHICLE):
         self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)  # notified at each status event (`wait_event`)
         self.truth = SampleStore("truth")
         self.control = SampleStore("control")
         self.events: list = []  # (source, typed status event) in arrival order
@@ -75,6 +76,7 @@ class TelemetrySink:
             return
         with self._lock:
             self.events.append((source, ev))
+            self._arrived.notify_all()
 
     def event(self, source: str, name: str):
         """The last status event `name` from `source` ('sim' or 'autopilot'), typed (`l1quad.telemetry`), or None."""
@@ -84,13 +86,25 @@ class TelemetrySink:
                     return ev
         return None
 
+    def wait_event(self, source: str, name: str, timeout_s: float):
+        """`event(source, name)`, waiting up to timeout_s for it to come (woken as it arrives, not polled)."""
+        deadline = time.monotonic() + timeout_s
+        with self._arrived:
+            while True:
+                for src, ev in reversed(self.events):
+                    if src == source and ev.EVENT == name:
+                        return ev
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self._arrived.wait(remaining):
+                    return None
+
     def wait_samples(self, truth_n: int, control_n: int, timeout_s: float) -> bool:
         """Wait until at least this many samples arrived; False on timeout."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if len(self.truth) >= truth_n and len(self.control) >= control_n:
                 return True
-            time.sleep(0.01)
+            time.sleep(0.002)  # the last payloads follow the done events closely
         return False
 
     def arrays(self):

@@ -17,8 +17,9 @@ from l1quad.procs import RESET_TOPIC, spawn
 from l1quad.transport import free_port
 from ground.station.mavclient import MavClient, MavError
 from ground.missions import deliver
-from ground.run import (RunError, RunInterrupted, _check_ends, _commands, _open_session, _result_row,
-    _save_partial, _tail, _wait_telemetry, _wait_vehicle, describe_exit, stop_processes)
+from ground.processes import (RunError, RunInterrupted, check_ends, command_lines, describe_exit, log_tail,
+    open_session, save_partial, stop_processes, timed_row, wait_telemetry, wait_vehicle)
+from ground.run import score_run
 from ground.scenario import Scenario, write_json
 from ground.telemetry_sink import TelemetrySink, save_telemetry
 
@@ -74,12 +75,12 @@ class ProcessPair:
         write_json(cfg_path, sc.process_config(controller))
         ep = telemetry.endpoint(options.get("zenoh_port") or free_port())
         connect = list(options.get("zenoh_connect") or [])
-        self.session = _open_session([] if connect else [ep], connect)
+        self.session = open_session([] if connect else [ep], connect)
         self.gcs = MavClient(local=("127.0.0.1", 0))
         o = dict(speed=0.0, sim_transport="tcp", paced=False, extra_gcs=(), pin=True, watchdog_s=None,
                  watchdog_action="stop")
         o.update({k: v for k, v in options.items() if k in o and v is not None})
-        sim_cmd, ap_cmd = _commands(sc, controller, run_dir, cfg_path, connect or [ep], self.gcs.local_address[1],
+        sim_cmd, ap_cmd = command_lines(sc, controller, run_dir, cfg_path, connect or [ep], self.gcs.local_address[1],
                                     **o)
         self.live_dir = Path(tempfile.mkdtemp(prefix=".l1quad-pair-", dir=run_dir.parent))
         self.log_paths = {name: self.live_dir / f"{name}.log" for name in ("sim", "autopilot")}
@@ -109,8 +110,8 @@ class ProcessPair:
 
     def logs_tail(self) -> str:
         """The last lines of both processes' logs, for an error message."""
-        return (f"simulator log:\n{_tail(self.log_paths['sim'])}\n"
-                f"autopilot log:\n{_tail(self.log_paths['autopilot'])}")
+        return (f"simulator log:\n{log_tail(self.log_paths['sim'])}\n"
+                f"autopilot log:\n{log_tail(self.log_paths['autopilot'])}")
 
     def reset(self, sc: Scenario, controller: str, run_dir: Path) -> None:
         """Ask both processes for the next run (the autopilot first: it must hold the simulator's first bundle at
@@ -146,7 +147,7 @@ class ProcessPair:
                 self.wall0 = time.perf_counter()
             self.runs += 1
             try:
-                _wait_vehicle(self.gcs, self.ap_p, self.sim_p, 180.0)  # a fresh clone compiles the kernels first
+                wait_vehicle(self.gcs, self.ap_p, self.sim_p, 180.0)  # a fresh clone compiles the kernels first
                 deliver(self.gcs, sc)
                 stop_during = during() if during is not None else None
             except (MavError, RuntimeError) as exc:
@@ -154,11 +155,11 @@ class ProcessPair:
             self._watch(sink, sc.sim.steps, progress)
             done, ap_done = self._ends(run_dir, sink)
             wall = time.perf_counter() - self.wall0
-            _wait_telemetry(sink, done)
+            wait_telemetry(sink, done)
             truth, control = sink.arrays()
         except KeyboardInterrupt:
             self.close()
-            n, t, _ = _save_partial(run_dir, sink)
+            n, t, _ = save_partial(run_dir, sink)
             raise RunInterrupted(run_dir, n, t) from None
         finally:
             if callable(stop_during):
@@ -166,13 +167,14 @@ class ProcessPair:
             sink.close()
             self._slice()
         save_telemetry(run_dir / "telemetry.npz", truth, control, complete=True)
-        return _result_row(sc, controller, truth, control, done, ap_done, wall), truth, control
+        row = score_run(sc, controller, truth, control, sim_status=done.status)
+        return timed_row(row, done, ap_done, wall), truth, control
 
     def _watch(self, sink, steps: int, progress) -> None:
         """Until the simulator's run ends (its done event) or a process exits, reporting progress."""
         last = 0.0
-        while sink.event("sim", "done") is None and self.alive():
-            time.sleep(0.01)  # also how late the end of the run is noticed
+        # woken by the done event as it arrives; the timeout is how late a process's exit is noticed
+        while self.alive() and sink.wait_event("sim", "done", 0.05) is None:
             if progress is not None and time.monotonic() - last > 0.5:
                 last = time.monotonic()
                 progress(len(sink.truth), steps)
@@ -184,18 +186,16 @@ class ProcessPair:
         if done is None or not self.alive():  # a process exited: the reasons of a fresh run's failure
             ap_died = self.ap_p.poll() not in (None, 0) and self.sim_p.poll() is None
             stop_processes(self.procs)
-            _check_ends(run_dir, sink, self.sim_p, self.ap_p, ap_died, self.log_paths)
+            check_ends(run_dir, sink, self.sim_p, self.ap_p, ap_died, self.log_paths)
             raise RunError(f"the processes exited after the run ({self.describe()}):\n{self.logs_tail()}")
         try:
             ask(self.session, "autopilot", {"end": True})
         except (ResetFailed, ResetRefused) as exc:
-            _, t, kept = _save_partial(run_dir, sink)
+            _, t, kept = save_partial(run_dir, sink)
             raise RunError(f"the autopilot did not end its run ({exc}; {self.describe()}); the run is void{kept}\n"
                            f"{self.logs_tail()}") from None
-        deadline = time.monotonic() + 10.0
-        while (ap_done := sink.event("autopilot", "done")) is None and time.monotonic() < deadline:
-            time.sleep(0.005)  # published before the answer; Zenoh may deliver the answer first
-        return done, ap_done
+        # published before the answer; Zenoh may deliver the answer first
+        return done, sink.wait_event("autopilot", "done", 10.0)
 
     def _slice(self) -> None:
         """The current run's part of the processes' output into its folder (sim.log, autopilot.log)."""
