@@ -1,14 +1,17 @@
 """The simulator link's byte transport, for both of its ends: a TCP stream or UDP datagrams on loopback.
 
 `Channel` is what the simulator (`sitl.link.SimLink`, the listening end) and the autopilot (`autopilot.link.SimClient`,
-the connecting end) share: sending framed bytes to the peer, waiting for bytes (blocking or spinning, `l1quad.sched`)
-and reading them. `parse_address` reads the `tcp:HOST:PORT` / `udp:HOST:PORT` specs of the command lines and
-`free_port` finds a free loopback port (the processes, the ground and the tests).
+the connecting end) share: sending framed bytes to the peer, waiting for bytes (blocking or spinning, `l1quad.sched`;
+a spinning wait reads as it looks, one syscall per look, `_ReadingPoller`) and reading them. `parse_address` reads the
+`tcp:HOST:PORT` / `udp:HOST:PORT` specs of the command lines and `free_port` finds a free loopback port (the
+processes, the ground and the tests).
 """
 from __future__ import annotations
 
 import select
 import socket
+
+_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -43,6 +46,8 @@ class Channel:
     peer = None
     spin = None
     _poller = None
+    _reader = None  # a _ReadingPoller, for the spinning waits
+    _stash = None   # what a spinning wait read (bytes, or the OSError it met), for recv_bytes
 
     def send_bytes(self, data: bytes) -> None:
         """Send to the peer; OSError when it went away."""
@@ -53,19 +58,57 @@ class Channel:
 
     def readable(self, timeout_s) -> bool:
         """True once bytes wait to be read, within timeout_s (0: poll now; None: block)."""
+        if self._stash is not None:
+            return True
+        spin = self.spin
+        if spin is not None and _DONTWAIT and (timeout_s is None or timeout_s > 0):
+            poller = self._reader
+            if poller is None:
+                poller = self._reader = _ReadingPoller(self)
+            return bool(spin.wait(poller, timeout_s))
         poller = self._poller
         if poller is None:
             poller = self._poller = select.poll()
             poller.register(self.sock, select.POLLIN)
-        spin = self.spin
-        if spin is not None and (timeout_s is None or timeout_s > 0):
-            return bool(spin.wait(poller, timeout_s))
         return bool(poller.poll(None if timeout_s is None else max(timeout_s, 0.0) * 1000.0))
 
     def recv_bytes(self) -> bytes:
         """What waits (b"" when a TCP peer closed); OSError when the socket failed."""
+        stash = self._stash
+        if stash is not None:
+            self._stash = None
+            if isinstance(stash, OSError):
+                raise stash
+            return stash
         return self.sock.recv(65536) if self.transport == "tcp" else self.sock.recvfrom(65536)[0]
 
     def forget_poller(self) -> None:
         """The socket changed (a reconnect): the next wait registers the new one."""
-        self._poller = None
+        self._poller = self._reader = None
+        self._stash = None
+
+
+class _ReadingPoller:
+    """What `l1quad.sched.SpinWait` polls while it spins: a look without blocking is a non-blocking read
+    (MSG_DONTWAIT) whose bytes, end of stream or error wait in the channel's stash for `recv_bytes`, so a spinning
+    wait costs one syscall per look and none after it (poll, then recv, cost two); a blocking wait polls."""
+
+    def __init__(self, channel: Channel):
+        self.channel = channel
+        self.sock = channel.sock
+        self.poller = select.poll()
+        self.poller.register(self.sock, select.POLLIN)
+
+    def poll(self, timeout_ms=None):
+        """True when bytes (or the end of the stream, or an error) came; `timeout_ms` 0: a non-blocking read,
+        else poll's wait."""
+        if timeout_ms != 0:
+            return self.poller.poll(timeout_ms)
+        try:
+            data = self.sock.recv(65536, _DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError as exc:
+            data = exc
+        self.channel._stash = data
+        return True
