@@ -225,6 +225,7 @@ class _Flight:
     flight_log: object = None  # FlightLogger
     loop: ControlLoop | None = None
     ended: bool = False        # its done event published, its flight log closed
+    writing: object = None     # the last run's FlightLogger while its ULog is written (`_written`)
 
 
 def _end_flight(vp, fl: _Flight, sim, reason: str, signed: bool) -> None:
@@ -234,11 +235,19 @@ def _end_flight(vp, fl: _Flight, sim, reason: str, signed: bool) -> None:
     fl.ended = True
     _done_event(vp, fl.autopilot, fl.gcs, sim, fl.loop, reason, signed)
     vp.say(f"{reason} after {fl.loop.control_steps} control steps")
-    if fl.flight_log is not None:
-        fl.flight_log.close()
-        if fl.flight_log.subscriber is not None:
-            fl.flight_log.subscriber.undeclare()
-        fl.flight_log = None
+    if fl.flight_log is not None:  # written while the ground scores the run; the next run waits for it (_written)
+        _written(fl)
+        fl.flight_log.close(wait=False)
+        fl.writing, fl.flight_log = fl.flight_log, None
+
+
+def _written(fl: _Flight) -> None:
+    """The last run's ULog on disk (its truth taken: then its subscriber goes)."""
+    if fl.writing is not None:
+        fl.writing.wait()
+        if fl.writing.subscriber is not None:
+            fl.writing.subscriber.undeclare()
+        fl.writing = None
 
 
 def _new_flight(args, vp, setup: _Setup, fl: _Flight, sim, camera_events: list) -> None:
@@ -255,6 +264,7 @@ def _new_flight(args, vp, setup: _Setup, fl: _Flight, sim, camera_events: list) 
         vp.pub.sent = 0
     sim.new_run()
     sim.spin = vp.new_run_wait()
+    _written(fl)
     if setup.log_dir:
         fl.flight_log = _flight_log(args, setup.log_dir, fl.autopilot, fl.gcs, vp.session)
     fl.loop, fl.ended = None, False
@@ -341,6 +351,7 @@ def _main(args) -> int:
             sim.close()
         if fl.flight_log is not None:  # also on Ctrl-C: the flight so far is a log (PX4 closes it at shutdown)
             fl.flight_log.close()
+        _written(fl)
         _report_close(vp, fl.autopilot, fl.gcs, signed)
         vp.close()
 

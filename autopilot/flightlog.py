@@ -251,10 +251,16 @@ class FlightLogger:
         entry = (self._last_us, severity, text)
         (self._log.texts if self._log is not None else self._pending).append(entry)
 
-    def close(self) -> None:
-        """End of the process: the open log is closed and every log written before this returns."""
+    def close(self, wait: bool = True) -> None:
+        """End of the process: the open log is closed and, with `wait`, every log written before this returns
+        (without: its writer runs on, `wait()` joins it)."""
         if self._log is not None:
             self._close(self._log)
+        if wait:
+            self.wait()
+
+    def wait(self) -> None:
+        """Return once every log closed so far is written."""
         for w in self._writers:
             w.join()
         self._writers.clear()

@@ -134,6 +134,8 @@ def actuator_payload(time_usec: int, cmd, mode: int, flags: int = HIL_ACTUATOR_L
 
 
 GCS_PERIOD_S = 0.005
+WAIT_S = 0.005  # the longest select while the loop waits (start gate, simulator silent): how late the ground's run
+                # requests (`l1quad.procs.RunRequests`, polled in between) are seen; the GCS links wake it at once
 SIM_SILENCE_S = 1.0  # wall time without a simulator message, armed, before the loop announces the stream lost
 
 
@@ -277,7 +279,7 @@ class ControlLoop:
             waiting = pending is not None or idle
             if waiting or now >= next_gcs:
                 next_gcs = now + GCS_PERIOD_S
-                ready, _, _ = select.select(socks, [], [], 0.02 if waiting else 0.0)
+                ready, _, _ = select.select(socks, [], [], WAIT_S if waiting else 0.0)
                 self.gcs.serve(ready)
                 if pending is not None and self.start.opens(0, pending):
                     self.on_sensor(pending)
