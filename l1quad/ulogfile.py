@@ -29,7 +29,7 @@ class FastULog(ULog):
     """`ULog` whose data messages are packed with numpy (module docstring)."""
 
     def _make_data_items(self):
-        stamps, chunks, order = [], [], []
+        stamps, rows, order = [], [], []
         for data_set in sorted(self._data_list, key=lambda x: x.msg_id):
             body = _records(data_set)
             n = len(body)
@@ -41,28 +41,22 @@ class FastULog(ULog):
             msg = np.empty((n, 5 + body.dtype.itemsize), dtype=np.uint8)
             msg[:, :5] = head.view(np.uint8).reshape(n, 5)
             msg[:, 5:] = body.view(np.uint8).reshape(n, -1)
+            flat, w = msg.tobytes(), msg.shape[1]
+            rows += [flat[k:k + w] for k in range(0, n * w, w)]  # one bytes object per message, in sample order
             stamps.append(data_set.data["timestamp"].astype(np.uint64))
-            chunks.append(msg)
             order.append(np.full(n, len(order)))
-        if not chunks:
+        if not rows:
             return []
         t = np.concatenate(stamps)
         k = np.concatenate(order)
         idx = np.lexsort((np.concatenate([np.arange(len(s)) for s in stamps]), k, t))  # time, subscription, sample
-        lengths = np.concatenate([np.full(len(c), c.shape[1]) for c in chunks])
-        flat = [c.reshape(-1) for c in chunks]
-        starts = np.cumsum([0] + [len(f) for f in flat])[:-1]
-        row_start = np.concatenate([s + np.arange(len(c)) * c.shape[1] for s, c in zip(starts, chunks)])
-        stream = np.concatenate(flat)
-        sel_len = lengths[idx]
-        out_start = np.cumsum(sel_len) - sel_len
-        gather = np.repeat(row_start[idx] - out_start, sel_len) + np.arange(int(sel_len.sum()))
-        data = stream[gather].tobytes()
         ts = t[idx]
         bounds = np.flatnonzero(np.diff(ts)) + 1  # one item per distinct timestamp
-        first = np.concatenate(([0], bounds))
-        byte_at = np.concatenate((out_start[first], [len(data)]))
-        return [(int(ts[i]), data[byte_at[j]:byte_at[j + 1]]) for j, i in enumerate(first.tolist())]
+        first = np.concatenate(([0], bounds)).tolist()
+        ends = first[1:] + [len(idx)]
+        ordered = [rows[i] for i in idx.tolist()]
+        join = b"".join
+        return [(int(ts[a]), join(ordered[a:b])) for a, b in zip(first, ends)]
 
 
 def _records(data_set) -> np.ndarray:
