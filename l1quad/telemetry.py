@@ -20,12 +20,12 @@ decodes them as an array of doubles; the Zenoh encoding carries the schema name,
 `application/octet-stream;l1quad.truth.v1`. Frames are the paper's Z-up frames (world NWU, body FLU).
 
 One payload carries one or more consecutive samples, concatenated (k * len(schema) doubles, oldest first; decode
-with `decode`, or `np.frombuffer(payload, "<f8").reshape(-1, len(fields))`). A publisher sends a sample at once
-when `MAX_DELAY_S` of wall time or more passed since the sample before it (samples that come at most that often,
-real time at 1x, go one per payload, as live tools expect); faster samples (lockstep at tens of times real time,
-where a put per control step would cost more than the step, and each put takes the CPU for Zenoh's own threads) are
-held until `MAX_BATCH` of them or `MAX_LATENCY_S` of wall time since the last payload; held samples also go out
-before a status event and on `flush()`. Batching keeps the order and loses nothing.
+with `decode`, or `np.frombuffer(payload, "<f8").reshape(-1, len(fields))`). A publisher sends a payload when
+`MAX_DELAY_S` of wall time has passed since its last one (so samples that come at most that often, real time at
+1x, go one per payload, as live tools expect) or when it holds `MAX_BATCH` samples; once samples come faster than
+one per `FAST_GAP_S` on average (lockstep at tens of times real time, where a put per control step would cost more
+than the step and each put takes the CPU for Zenoh's own threads), a payload waits up to `MAX_LATENCY_S` instead.
+Held samples also go out before a status event and on `flush()`. Batching keeps the order and loses nothing.
 
 Sessions are on loopback with multicast scouting off (`session_config`): the process that listens on the one TCP
 endpoint (the scoring side of `l1quad run`, the simulator of `l1quad sitl`) is a Zenoh router, the others connect
@@ -49,8 +49,9 @@ from l1quad.config import Field, Layout, vector_names
 DEFAULT_VEHICLE = "v1"
 DEFAULT_PORT = 7447
 MAX_BATCH = 128        # samples per payload at most (72 kB of control samples)
-MAX_DELAY_S = 0.005    # wall time between two samples below which they are batched
-MAX_LATENCY_S = 0.04   # wall time a batched sample waits at most (a live plot of a lockstep run: 25 payloads/s)
+MAX_DELAY_S = 0.005    # wall time between payloads below which samples are batched
+FAST_GAP_S = 0.001     # mean wall time between samples below which they come fast (lockstep, > 10x at 100 Hz)
+MAX_LATENCY_S = 0.04   # wall time between payloads of fast samples (a live plot of a lockstep run: 25 payloads/s)
 
 
 _vec = vector_names
@@ -157,7 +158,8 @@ class Publisher:
 
     def __init__(self, session, vehicle: str, role: str, schema: str, max_batch: int = MAX_BATCH,
                  max_delay_s: float = MAX_DELAY_S, max_latency_s: float | None = None):
-        """`max_latency_s` (default the larger of MAX_LATENCY_S and `max_delay_s`): see the module docstring."""
+        """`max_latency_s` (default the larger of MAX_LATENCY_S and `max_delay_s`): the delay of fast samples
+        (module docstring)."""
         import zenoh
 
         self.fields = SCHEMAS[schema]
@@ -177,6 +179,8 @@ class Publisher:
         self._max_latency = max(MAX_LATENCY_S, max_delay_s) if max_latency_s is None else max_latency_s
         self._last_flush = -math.inf
         self._last_put = -math.inf
+        self._gap = max_delay_s  # mean wall time between samples (exponential, 1/16 per sample): slow at first
+        self._delay = max_delay_s
         self._clock = time.perf_counter
 
     def put(self, buffer: np.ndarray | None = None) -> None:
@@ -186,12 +190,14 @@ class Publisher:
         self._held = n = n + 1
         self.sent += 1
         now = self._clock()
-        last, self._last_put = self._last_put, now
-        if n == len(self._batch) or now - last >= self._max_delay or now - self._last_flush >= self._max_latency:
+        self._gap += (min(now - self._last_put, 1.0) - self._gap) * 0.0625
+        self._last_put = now
+        if n == len(self._batch) or now - self._last_flush >= self._delay:
             self._pub.put(self._batch[:n].tobytes())
             self.payloads += 1
             self._held = 0
             self._last_flush = now
+            self._delay = self._max_latency if self._gap < FAST_GAP_S else self._max_delay
 
     def flush(self) -> None:
         """Send the samples held for batching, if any."""
