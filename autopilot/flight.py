@@ -56,8 +56,9 @@ S_SIZE = CONTROL_SAMPLE.size
 
 
 @njit(cache=True)
-def _gather(rows, times, E, odo_time, Y, out):
-    """The estimates of `rows` become their law inputs Y; out[j] = (pos, vel, ODOMETRY age s, tilt deg, time us)."""
+def _gather(rows, times, E, odo_time, D, Y, out):
+    """The estimates of `rows` become their law inputs Y; out[j] = (pos, vel, ODOMETRY age s, tilt deg, time us,
+    roll and pitch rates rad/s, the law's last collective thrust N): what the per-vehicle steps read."""
     for j in range(rows.shape[0]):
         i = rows[j]
         for c in range(12):
@@ -68,11 +69,15 @@ def _gather(rows, times, E, odo_time, Y, out):
         ct = math.cos(E[i, 6]) * math.cos(E[i, 7])  # the body z axis against the vertical
         out[j, 7] = math.degrees(math.acos(-1.0 if ct < -1.0 else (1.0 if ct > 1.0 else ct)))
         out[j, 8] = times[j]
+        out[j, 9], out[j, 10] = E[i, 9], E[i, 10]
+        out[j, 11] = D[i, ctl.D_UWRENCH]
 
 
 @njit(cache=True)
-def _accept(rows, times, meas, status, E, E_time, odo_time, has_estimate, position_valid):
-    """The full measurements (status 0) of `rows` become their estimates; True when other rows are left."""
+def _accept(rows, times, odo, meas, status, E, E_time, odo_time, has_estimate, position_valid):
+    """ODOMETRY rows `odo` of `rows` into Z-up measurements (`l1quad.frames.odometry_to_zup`: meas, status); the
+    full ones (status 0) become their estimates. True when other rows are left."""
+    frames.odometry_to_zup(odo, meas, status)
     left = False
     for j in range(rows.shape[0]):
         if status[j] != 0:
@@ -96,6 +101,30 @@ def _take(rows, src, dst):
 def _put(rows, src, dst):
     for j in range(rows.shape[0]):
         dst[rows[j]] = src[j]
+
+
+@njit(cache=True)
+def _law(rows, G, C, Y, R, W, D, sC, sY, sR, sW, sD):
+    """Step 6: the law (`autopilot.laws.control.step`) over the rows that step: all of them in place, some gathered
+    into the scratch rows sC..sD and scattered back."""
+    m = rows.shape[0]
+    if m == C.shape[0]:
+        ctl.step(G, C, Y, R, W, D)
+        return
+    _take(rows, C, sC[:m])
+    _take(rows, Y, sY[:m])
+    _take(rows, R, sR[:m])
+    ctl.step(G, sC[:m], sY[:m], sR[:m], sW[:m], sD[:m])
+    _put(rows, sC[:m], C)
+    _put(rows, sW[:m], W)
+    _put(rows, sD[:m], D)
+
+
+@njit(cache=True)
+def _law_commands(rows, G, C, Y, R, W, D, sC, sY, sR, sW, sD, armed, set_frac, omax, out, saturated):
+    """Steps 6-7 in one call: `_law`, then `_commands`; returns whether a rotor was out of range."""
+    _law(rows, G, C, Y, R, W, D, sC, sY, sR, sW, sD)
+    return _commands(rows, W, D, C, armed, set_frac, omax, out, saturated)
 
 
 @njit(cache=True)
@@ -192,7 +221,7 @@ class Autopilot:
         self._status = np.zeros(n, dtype=np.int64)
         self._all_rows = np.arange(n, dtype=np.int64)
         self._times = np.zeros(n, dtype=np.int64)
-        self._scratch = np.zeros((n, 9))
+        self._scratch = np.zeros((n, 12))  # `_gather`'s rows
         self._armed = np.zeros(n, dtype=np.bool_)
         self._law_armed = np.zeros(n, dtype=np.bool_)  # each vehicle's `law_armed`, for the samples' kernel
         self._delay_periods = np.zeros(n)  # each vehicle's loop delay (`timesync`), for the robust law
@@ -259,9 +288,8 @@ class Autopilot:
         out, status = self._meas[:m], self._status[:m]
         times = self._times[:m]
         times[:] = time_usec
-        frames.odometry_to_zup(odo, out, status)
-        if not _accept(idx, times, out, status, self.estimate, self.E_time_us, self.odo_time_us, self.has_estimate,
-                       self.position_valid):
+        if not _accept(idx, times, odo, out, status, self.estimate, self.E_time_us, self.odo_time_us,
+                       self.has_estimate, self.position_valid):
             return
         for j in np.flatnonzero(status).tolist():  # the rows the kernel left: invalid, or without a position
             i, t = int(idx[j]), int(times[j])
@@ -325,19 +353,20 @@ class Autopilot:
         if imu is not None:
             self._strapdown(idx, times, imu)
         scratch = self._scratch[:m]
-        _gather(idx, times, self.estimate, self.odo_time_us, self.law_input, scratch)
+        _gather(idx, times, self.estimate, self.odo_time_us, self.diagnostics, self.law_input, scratch)
         armed, set_frac = self._armed[:m], self._set_frac[:m]
-        steady, from_reference = self.fast.step(idx, times, scratch, self.position_valid, gcs_silence_s,
-                                                self.reference)
-        if len(steady):
-            armed[steady], set_frac[steady] = True, -1.0
-            if self.measures_delay:
-                self.law_state[idx[steady], ctl.C_DELAY] = self._delay_periods[idx[steady]]
-        if len(steady) < m:
+        steady = from_reference = None  # the fast path's rows (None: none, as for a batch of one)
+        if self.fast.on:
+            steady, from_reference = self.fast.step(idx, times, scratch, self.position_valid, gcs_silence_s,
+                                                    self.reference)
+            if len(steady):
+                armed[steady], set_frac[steady] = True, -1.0
+                if self.measures_delay:
+                    self.law_state[idx[steady], ctl.C_DELAY] = self._delay_periods[idx[steady]]
+        if steady is None or len(steady) < m:
             self._step_vehicles(idx, scratch, steady, from_reference, gcs_silence_s)
-        self._law(idx)
-        if _commands(idx, self.rotor_radps, self.diagnostics, self.law_state, armed, set_frac, self.omega_max,
-                     self.out, self._sat):
+        if _law_commands(idx, self.gains, self.law_state, self.law_input, self.reference, self.rotor_radps,
+                         self.diagnostics, *self._law_scratch, armed, set_frac, self.omega_max, self.out, self._sat):
             for i in idx[self._sat[:m]].tolist():
                 self.vehicles[i].saturated_steps += 1
         return self.out
@@ -353,58 +382,49 @@ class Autopilot:
                 self.E_time_us[i] = t  # the estimate is of this instant now; the ODOMETRY's age keeps growing
 
     def _step_vehicles(self, idx, scratch, steady, from_reference, gcs_silence_s) -> None:
-        """Steps 2-5 of the rows the fast path did not step, one vehicle at a time: `from_reference` had their
-        commander and failsafes updated there; each vehicle left steady joins the fast path for its next step."""
-        m = len(idx)
-        todo = np.ones(m, dtype=np.bool_)
-        todo[steady] = False
-        updated = np.zeros(m, dtype=np.bool_)
-        updated[from_reference] = True
+        """Steps 2-5 of the rows the fast path did not step (`steady` None: every row), one vehicle at a time:
+        `from_reference` had their commander and failsafes updated there; each vehicle left steady joins the fast
+        path for its next step."""
+        ids = idx.tolist()
+        todo, updated = range(len(ids)), None
+        if steady is not None and (len(steady) or len(from_reference)):
+            left = np.ones(len(ids), dtype=np.bool_)
+            left[steady] = False
+            todo = np.flatnonzero(left).tolist()
+            updated = np.zeros(len(ids), dtype=np.bool_)
+            updated[from_reference] = True
         vals = scratch.tolist()
-        valid = self.position_valid[idx].tolist()
-        for j in np.flatnonzero(todo).tolist():
-            i = int(idx[j])
-            x, y, z, vx, vy, vz, age, tilt, t_us = vals[j]
+        valid = self.position_valid
+        for j in todo:
+            i = ids[j]
+            x, y, z, vx, vy, vz, age, tilt, t_us, p_rate, q_rate, uwrench = vals[j]
             pos, vel, t = (x, y, z), (vx, vy, vz), t_us * 1e-6
             v = self.vehicles[i]
-            if not updated[j]:
+            if updated is None or not updated[j]:
                 v.commander.update(t, pos, vel)
-                v.failsafes.update(t, state_age_s=age, position_valid=valid[j], gcs_silence_s=gcs_silence_s,
+                v.failsafes.update(t, state_age_s=age, position_valid=bool(valid[i]), gcs_silence_s=gcs_silence_s,
                                    pos=pos, tilt_deg=tilt)
-            self._vehicle_reference(j, i, t, pos, vel)
+            self._vehicle_reference(j, i, t, pos, vel, math.hypot(p_rate, q_rate), uwrench / self.thrust_max_n)
             self.fast.admit(i)
 
-    def _vehicle_reference(self, j: int, i: int, t: float, pos, vel) -> None:
-        """Steps 4-5 of vehicle i (row j): arming, the reference of its commander's mode through its ground phase."""
+    def _vehicle_reference(self, j: int, i: int, t: float, pos, vel, rates_xy: float, thrust: float) -> None:
+        """Steps 4-5 of vehicle i (row j): arming, the reference of its commander's mode through its ground phase
+        (`rates_xy` its roll/pitch rate rad/s, `thrust` the law's last collective thrust, fraction of the most)."""
         v = self.vehicles[i]
         c = v.commander
-        law_state, e = self.law_state, self.estimate
-        if c.armed and not v.law_armed:
+        law_state = self.law_state
+        armed = c.armed
+        if armed and not v.law_armed:
             law_state[i] = 0.0  # a fresh start of the law's memory (integrals, predictors) on arming
         if self.measures_delay:
             law_state[i, ctl.C_DELAY] = v.delay.periods or 0
         ref = c.sample(t, pos)
-        rates_xy = math.hypot(e[i, 9], e[i, 10])
-        thrust = float(self.diagnostics[i, ctl.D_UWRENCH]) / self.thrust_max_n
         (p, vd, a, yaw), frac = c.ground.step(c, t, pos, vel, rates_xy, thrust, self.hover_frac, ref)
         self._set_frac[j] = -1.0 if frac is None else frac
-        v.law_armed = self._armed[j] = self._law_armed[i] = c.armed
+        armed = c.armed  # (the ground phase may have disarmed)
+        v.law_armed = armed
+        self._armed[j] = self._law_armed[i] = armed
         self.reference[i] = (*p, *vd, *a, yaw)
-
-    def _law(self, idx) -> None:
-        """Step 6: the law over the rows that step (all: in place; some: gathered and scattered back)."""
-        m = len(idx)
-        if m == self.n:
-            ctl.step(self.gains, self.law_state, self.law_input, self.reference, self.rotor_radps, self.diagnostics)
-            return
-        state, meas, ref, rotors, diag = (a[:m] for a in self._law_scratch)
-        _take(idx, self.law_state, state)
-        _take(idx, self.law_input, meas)
-        _take(idx, self.reference, ref)
-        ctl.step(self.gains, state, meas, ref, rotors, diag)
-        _put(idx, state, self.law_state)
-        _put(idx, rotors, self.rotor_radps)
-        _put(idx, diag, self.diagnostics)
 
     # ---- outputs
     def fill_control(self, buf: np.ndarray, time_usec: int, i: int = 0) -> None:

@@ -106,6 +106,23 @@ def _hold_inputs(U, eff, effd, force, torque):
 
 
 @njit(cache=True)
+def _period_inputs(model, S, P, U, dt, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T):
+    """The inputs of the period starting now (`SimBatch._prepare`) in one call: the rotor effectiveness and the
+    periodic wrench held over it (`_hold_inputs`), the wind (`wind_inputs`, noise rows N and NA), the truth T."""
+    _hold_inputs(U, eff, effd, force, torque)
+    wind_inputs(model, S, U, P, WP, W, N, WA, NA, WIND, dt)
+    dyn.observe(model, S, P, U, T)
+
+
+@njit(cache=True)
+def _advance(model, S, P, U, dt, nsub, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T):
+    """`SimBatch.advance` in one call: the period integrated (`sitl.plant.dynamics.step`), the next one's inputs
+    (`_period_inputs`, with the next period's effectiveness, wrench and noise)."""
+    dyn.step(model, S, P, U, dt, nsub)
+    _period_inputs(model, S, P, U, dt, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T)
+
+
+@njit(cache=True)
 def _truth_rows(T, U, WIND, t_us, out):
     """`SimBatch.fill_truth_rows` in one call: time, T's first 16 columns, rotor speeds, accelerations, the wind,
     the commands and the effectiveness of every vehicle into out (n, 41)."""
@@ -170,6 +187,7 @@ class SimBatch:
         self.ts_us = int(round(cfg.ts_s * 1e6))
         self._inertia = (vehicle.ixx_kgm2, vehicle.iyy_kgm2, vehicle.izz_kgm2)
         self._dead = np.zeros(n, dtype=np.bool_)
+        self.any_diverged = False
         self._prepare()
 
     @property
@@ -180,16 +198,18 @@ class SimBatch:
     def time_usec(self) -> int:
         return self.k * self.ts_us
 
-    def _prepare(self) -> None:
-        """Disturbance inputs for the period starting now, held over it (zero-order hold at the control rate)."""
-        t = self.time_s
-        U = self.U
+    def _disturbance(self):
+        """The arguments of `_period_inputs` after the state ones: the period's rotor effectiveness, periodic
+        wrench, wind arrays and noise draws, the truth array."""
+        t = self.k * self.cfg.ts_s
         eff, effd = rotor_effectiveness(self.cfg.damage, t)
         force, torque = periodic_wrench(self.cfg.periodic, t, self.vehicle.mass_kg, self._inertia)
-        _hold_inputs(U, eff, effd, force, torque)
         w, g = self.wind, self.gusts
-        wind_inputs(self.model, self.S, U, self.P, w.P, w.W, w.noise(), g.WA, g.noise(), self.wind_mps, self.cfg.ts_s)
-        dyn.observe(self.model, self.S, self.P, U, self.T)
+        return eff, effd, force, torque, w.P, w.W, w.noise(), g.WA, g.noise(), self.wind_mps, self.T
+
+    def _prepare(self) -> None:
+        """Disturbance inputs for the period starting now, held over it (zero-order hold at the control rate)."""
+        _period_inputs(self.model, self.S, self.P, self.U, self.cfg.ts_s, *self._disturbance())
 
     def warm_up(self) -> None:
         """Run the compiled integrator once on a scratch copy (loads or compiles numba's cache before the link
@@ -201,10 +221,10 @@ class SimBatch:
         self.U[:, dyn.U_CMD:dyn.U_CMD + 4] = omega_cmd_radps
 
     def advance(self) -> None:
-        """Integrate one control period and prepare the next one."""
-        dyn.step(self.model, self.S, self.P, self.U, self.cfg.ts_s, self.cfg.substeps)
+        """Integrate one control period and prepare the next one (one kernel call: `_advance`)."""
         self.k += 1
-        self._prepare()
+        cfg = self.cfg
+        _advance(self.model, self.S, self.P, self.U, cfg.ts_s, cfg.substeps, *self._disturbance())
 
     def odometry(self, out: np.ndarray) -> None:
         """The ODOMETRY fields (n, 13) of the current instant, from the truth (`l1quad.frames.odometry_from_zup`):
@@ -217,8 +237,8 @@ class SimBatch:
 
     def diverged_mask(self) -> np.ndarray:
         """(n,) True where the state is not finite or the vehicle left the region of interest (`diverged`); an
-        internal buffer, overwritten by the next call."""
-        _diverged_rows(self.S, float(self.cfg.diverge_pos_m), self._dead)
+        internal buffer, overwritten by the next call; `any_diverged` then says whether any is True."""
+        self.any_diverged = _diverged_rows(self.S, float(self.cfg.diverge_pos_m), self._dead)
         return self._dead
 
 

@@ -58,6 +58,24 @@ def _scatter(buf, cols, rows, times, ts_us, control, present):
         present[k, i] = True
 
 
+@njit(cache=True)
+def _wire_rows(a):
+    """`l1quad.mavlink.mav.wire_float32` of a 2-d array in one call, no temporary: each value rounded in place to
+    the IEEE float32 a MAVLink float field carries."""
+    for j in range(a.shape[0]):
+        for c in range(a.shape[1]):
+            a[j, c] = np.float32(a[j, c])
+
+
+@njit(cache=True)
+def _rotor_commands(rows, out, omax, cmd):
+    """cmd[i] = the normalised commands out[i] of `rows` as the wire carries them (float32), times omax (rad/s)."""
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        for c in range(out.shape[1]):
+            cmd[i, c] = np.float64(np.float32(out[i, c])) * omax
+
+
 class Recorder:
     """The telemetry of a batch: truth per step, control per control sample (indexed by its step), per vehicle;
     all schema columns (`full`) or those scoring reads."""
@@ -115,6 +133,7 @@ class _Batch:
         link = VehicleTimeLink(faults.sim_link, seeds, sc.sim.ts_s) if faults.sim_link.active else None
         self.vt = VehicleTime(link, n, timesync=ap.measures_delay)
         self.gate = StartGate(n, None if script is not None else self._ground_starts)  # the ground's, or the script's
+        self.gate_open = bool(self.gate.open.all())
         if link is not None:  # the packets in flight, in the link's slots: ODOMETRY rows, commands
             self.up_odo = np.zeros((n, link.depth, 13))
             self.down_cmd = np.zeros((n, link.depth, 4))
@@ -140,7 +159,7 @@ class _Batch:
         """Stop the vehicles that diverged at k (their slots idle on a finite state); False once none is left."""
         sim = self.sim
         dead = sim.diverged_mask()
-        if dead.any():
+        if sim.any_diverged:
             self.end[dead & self.alive] = k
             self.alive &= ~dead
             if not self.alive.any():
@@ -160,7 +179,7 @@ class _Batch:
         sim.odometry(odo)
         if self.odo_faults is not None:
             self.odo_faults.apply(tu, odo)
-        wire_float32(odo)
+        _wire_rows(odo)
         r_all = self.r_all
         slot = vt.bundle(k, tu, r_all)
         if slot is not None:
@@ -190,15 +209,16 @@ class _Batch:
                     ap.timesync(answer_tc1(t), ts1, t, i)
         ap.odometry(times, odo, rows)
         gate = self.gate
-        if not gate.open.all():
+        if not self.gate_open:
             for j, i in enumerate(rows.tolist()):
                 gate.held(i, tu if sr is None else int(tv[j]))
+            self.gate_open = bool(gate.open.all())  # (a gate open stays open)
         ap.step(times, rows)
         self.rec.record_control(ap, rows, times)
         ts1 = (np.full(len(rows), tu, dtype=np.int64) if sr is None else tv) if vt.timesync else None
         down = vt.answer(k, vr, ts1)  # the TIMESYNC request rides with the command (ts1: the bundle's time)
         if down is None:
-            self.cmd[rows] = wire_float32(ap.out[rows]) * self.omax
+            _rotor_commands(rows, ap.out, self.omax, self.cmd)
         else:
             ok = down >= 0
             vo = vr[ok]
