@@ -283,11 +283,9 @@ class Autopilot:
     def odometry(self, time_usec, odo, rows=None) -> None:
         """ODOMETRY of `rows` (default all vehicles): `odo` (len(rows), 13) in `l1quad.frames.ODOMETRY_FIELDS` order
         (MAVLink's frames and units) at vehicle time `time_usec` (an int, or one per row)."""
-        idx = self._rows(rows)
+        idx, times = self._rows_times(rows, time_usec)
         m = len(idx)
-        out, status = self._meas[:m], self._status[:m]
-        times = self._times[:m]
-        times[:] = time_usec
+        out, status = (self._meas, self._status) if m == self.n else (self._meas[:m], self._status[:m])
         if not _accept(idx, times, odo, out, status, self.estimate, self.E_time_us, self.odo_time_us,
                        self.has_estimate, self.position_valid):
             return
@@ -340,21 +338,34 @@ class Autopilot:
             return self._all_rows
         return np.asarray(rows, dtype=np.int64)
 
+    def _rows_times(self, rows, times_us):
+        """(`_rows(rows)`, their times: `times_us`, an int or one per row, as an int64 array: `times_us` itself when
+        it is one, else a buffer of ours)."""
+        idx = self._rows(rows)
+        if type(times_us) is np.ndarray and times_us.dtype == np.int64 and len(times_us) == len(idx):
+            return idx, times_us
+        times = self._times if len(idx) == self.n else self._times[:len(idx)]
+        if isinstance(times_us, int):
+            times.fill(times_us)  # (a third of a slice assignment's cost)
+        else:
+            times[:] = times_us
+        return idx, times
+
     def step(self, time_usec, rows=None, imu=None, gcs_silence_s=None) -> np.ndarray:
         """One control period of `rows` (default all vehicles; each must be `ready`) at vehicle time `time_usec` (an
         int, or one per row): the module docstring's steps 1-7. `imu` (vehicle 0 only): (accel, gyro) body FRD of
         this instant, for the strapdown estimate when no ODOMETRY of this instant came. `gcs_silence_s`: wall
         seconds since the last ground-station HEARTBEAT (None: none heard). Returns `out` (n, 4); rows that did not
         step keep their last commands."""
-        idx = self._rows(rows)
+        idx, times = self._rows_times(rows, time_usec)
         m = len(idx)
-        times = self._times[:m]
-        times[:] = time_usec
         if imu is not None:
             self._strapdown(idx, times, imu)
-        scratch = self._scratch[:m]
+        if m == self.n:
+            scratch, armed, set_frac = self._scratch, self._armed, self._set_frac
+        else:
+            scratch, armed, set_frac = self._scratch[:m], self._armed[:m], self._set_frac[:m]
         _gather(idx, times, self.estimate, self.odo_time_us, self.diagnostics, self.law_input, scratch)
-        armed, set_frac = self._armed[:m], self._set_frac[:m]
         steady = from_reference = None  # the fast path's rows (None: none, as for a batch of one)
         if self.fast.on:
             steady, from_reference = self.fast.step(idx, times, scratch, self.position_valid, gcs_silence_s,
@@ -439,8 +450,6 @@ class Autopilot:
 
     def fill_control_rows(self, out: np.ndarray, rows, times_us) -> None:
         """The `l1quad.telemetry.CONTROL_FIELDS` samples of the last steps of `rows`, at `times_us`, into out."""
-        idx = self._rows(rows)
-        times = self._times[:len(idx)]
-        times[:] = times_us
+        idx, times = self._rows_times(rows, times_us)
         _control_samples(idx, times, self.reference, self.diagnostics, self.rotor_radps, self._law_armed,
                          self.controller_code, out)

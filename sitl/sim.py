@@ -115,9 +115,13 @@ def _period_inputs(model, S, P, U, dt, eff, effd, force, torque, WP, W, N, WA, N
 
 
 @njit(cache=True)
-def _advance(model, S, P, U, dt, nsub, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T):
-    """`SimBatch.advance` in one call: the period integrated (`sitl.plant.dynamics.step`), the next one's inputs
-    (`_period_inputs`, with the next period's effectiveness, wrench and noise)."""
+def _advance(model, S, P, U, cmd, dt, nsub, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T):
+    """`SimBatch.advance` in one call: the period's rotor commands `cmd` (n, 4) into U (none when cmd has no rows),
+    the period integrated (`sitl.plant.dynamics.step`), the next one's inputs (`_period_inputs`, with the next
+    period's effectiveness, wrench and noise)."""
+    for v in range(cmd.shape[0]):
+        for c in range(4):
+            U[v, dyn.U_CMD + c] = cmd[v, c]
     dyn.step(model, S, P, U, dt, nsub)
     _period_inputs(model, S, P, U, dt, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T)
 
@@ -142,6 +146,13 @@ def _truth_rows(T, U, WIND, t_us, out):
 
 
 @njit(cache=True)
+def _instant_rows(T, U, WIND, t_us, truth, odo):
+    """`SimBatch.fill_truth_rows` and `SimBatch.odometry` in one call."""
+    _truth_rows(T, U, WIND, t_us, truth)
+    frames.odometry_from_zup(T, dyn.T_POS, dyn.T_VEL, dyn.T_QUAT, dyn.T_RATES, odo)
+
+
+@njit(cache=True)
 def _diverged_rows(S, lim, out):
     """out[v]: vehicle v's state is not finite (its sum is not) or |x|, |y| or |z| > lim; returns whether any is."""
     anyv = False
@@ -159,7 +170,8 @@ def _diverged_rows(S, lim, out):
 class SimBatch:
     """n vehicles of one configuration, one seed each (`seeds`; `cfg.seed` is not used). Arrays with a leading
     batch axis: S (n, NS) state, U (n, NU) inputs of the current period, T (n, NT) truth of the current instant.
-    `command_all(W)` sets the rotor-speed commands (n, 4) held over the next period; `advance()` integrates it.
+    `command_all(W)` sets the rotor-speed commands (n, 4) held over the next period; `advance()` integrates it
+    (`advance(W)`: both).
     Every vehicle's wind draws from its own Generator, `numpy.random.default_rng(seed)`, `wind_block` steps ahead
     (the numbers, and so the runs, do not depend on the block); the angular gusts of the channels coupling from
     one of their own (`sitl.environment.gusts.AngularGusts`). `wind_mps` (n, 3): the current period's wind (NWU,
@@ -188,6 +200,7 @@ class SimBatch:
         self._inertia = (vehicle.ixx_kgm2, vehicle.iyy_kgm2, vehicle.izz_kgm2)
         self._dead = np.zeros(n, dtype=np.bool_)
         self.any_diverged = False
+        self._no_command = np.zeros((0, 4))
         self._prepare()
 
     @property
@@ -220,11 +233,13 @@ class SimBatch:
         """Rotor-speed commands (n, 4), rad/s, for the current period."""
         self.U[:, dyn.U_CMD:dyn.U_CMD + 4] = omega_cmd_radps
 
-    def advance(self) -> None:
-        """Integrate one control period and prepare the next one (one kernel call: `_advance`)."""
+    def advance(self, omega_cmd_radps: np.ndarray | None = None) -> None:
+        """Integrate one control period and prepare the next one (one kernel call: `_advance`); with
+        `omega_cmd_radps` (n, 4), rad/s, the period's rotor commands first (`command_all`)."""
         self.k += 1
         cfg = self.cfg
-        _advance(self.model, self.S, self.P, self.U, cfg.ts_s, cfg.substeps, *self._disturbance())
+        cmd = self._no_command if omega_cmd_radps is None else omega_cmd_radps
+        _advance(self.model, self.S, self.P, self.U, cmd, cfg.ts_s, cfg.substeps, *self._disturbance())
 
     def odometry(self, out: np.ndarray) -> None:
         """The ODOMETRY fields (n, 13) of the current instant, from the truth (`l1quad.frames.odometry_from_zup`):
@@ -234,6 +249,10 @@ class SimBatch:
     def fill_truth_rows(self, out: np.ndarray) -> None:
         """Every vehicle's `l1quad.telemetry.TRUTH_FIELDS` sample of the current instant into out (n, 41)."""
         _truth_rows(self.T, self.U, self.wind_mps, float(self.time_usec), out)
+
+    def fill_instant(self, truth: np.ndarray, odo: np.ndarray) -> None:
+        """`fill_truth_rows(truth)` and `odometry(odo)` of the current instant, in one kernel call."""
+        _instant_rows(self.T, self.U, self.wind_mps, float(self.time_usec), truth, odo)
 
     def diverged_mask(self) -> np.ndarray:
         """(n,) True where the state is not finite or the vehicle left the region of interest (`diverged`); an

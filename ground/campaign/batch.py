@@ -68,6 +68,15 @@ def _wire_rows(a):
 
 
 @njit(cache=True)
+def _truth_and_wire(buf, cols, dst, odo, wire):
+    """`_select(buf, cols, dst)`, the recorded truth, and with `wire` the ODOMETRY rows `odo` rounded as the wire
+    rounds them (`_wire_rows`), in one call."""
+    _select(buf, cols, dst)
+    if wire:
+        _wire_rows(odo)
+
+
+@njit(cache=True)
 def _rotor_commands(rows, out, omax, cmd):
     """cmd[i] = the normalised commands out[i] of `rows` as the wire carries them (float32), times omax (rad/s)."""
     for j in range(rows.shape[0]):
@@ -93,15 +102,23 @@ class Recorder:
         self._csel = np.asarray(self.ccols, dtype=np.int64)
         self._times = np.zeros(n, dtype=np.int64)
 
-    def record_truth(self, k: int, sim: SimBatch) -> None:
-        sim.fill_truth_rows(self._tbuf)
-        _select(self._tbuf, self._tsel, self.truth[k])
+    def record_truth(self, k: int, sim: SimBatch, odo: np.ndarray, wire: bool) -> None:
+        """The truth of step k, and the instant's ODOMETRY rows into odo (n, 13) (`SimBatch.fill_instant`), with
+        `wire` rounded as the wire rounds them."""
+        sim.fill_instant(self._tbuf, odo)
+        _truth_and_wire(self._tbuf, self._tsel, self.truth[k], odo, wire)
 
     def record_control(self, ap: Autopilot, rows, times_us) -> None:
         """The control samples of `rows` (int64 array) at `times_us` (one int, or one per row)."""
         m = len(rows)
-        buf, times = self._cbuf[:m], self._times[:m]
-        times[:] = times_us
+        if m == len(self._cbuf):
+            buf, times = self._cbuf, self._times
+        else:
+            buf, times = self._cbuf[:m], self._times[:m]
+        if isinstance(times_us, int):
+            times.fill(times_us)
+        else:
+            times[:] = times_us
         ap.fill_control_rows(buf, rows, times)
         _scatter(buf, self._csel, rows, times, self.ts_us, self.control, self.present)
 
@@ -175,11 +192,11 @@ class _Batch:
         tu = sim.time_usec
         if self.script is not None:
             self.script(k, sim, self.ap)
-        self.rec.record_truth(k, sim)
-        sim.odometry(odo)
-        if self.odo_faults is not None:
-            self.odo_faults.apply(tu, odo)
-        _wire_rows(odo)
+        faults = self.odo_faults
+        self.rec.record_truth(k, sim, odo, faults is None)
+        if faults is not None:  # the sensors' faults, then the wire's rounding
+            faults.apply(tu, odo)
+            _wire_rows(odo)
         r_all = self.r_all
         slot = vt.bundle(k, tu, r_all)
         if slot is not None:
@@ -191,8 +208,7 @@ class _Batch:
             counts, slots = vt.act(k, r_all)
             acted = counts > 0  # the rotors take the last command that acted (FIFO: the newest)
             self.cmd[r_all[acted]] = self.down_cmd[r_all[acted], slots[acted, counts[acted] - 1]]
-        sim.command_all(self.cmd)
-        sim.advance()
+        sim.advance(self.cmd)  # the commands held over the period, integrated
 
     def _answer(self, k: int, tu: int, vr, sr, tv) -> None:
         """The autopilot's side of one round of delivered bundles (`sr` None: this instant's, on a direct link):
