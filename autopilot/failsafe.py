@@ -186,6 +186,18 @@ class Failsafes:
             c.terminate()
 
     @property
+    def cfg(self) -> FailsafeConfig:
+        """The failsafe parameters (a PARAM_SET replaces them)."""
+        return self._cfg
+
+    @cfg.setter
+    def cfg(self, cfg: FailsafeConfig) -> None:
+        """New parameters: a vehicle on the steady fast path leaves it (its checks were made with the old ones)."""
+        if self.commander._lazy is not None:
+            self.commander._lazy()
+        self._cfg = cfg
+
+    @property
     def battery(self) -> Battery:
         """The simulated battery (its charge may be held by the steady fast path between steps: brought back)."""
         if self.commander._lazy is not None:

@@ -21,8 +21,9 @@ One control period of a vehicle, in order (`Autopilot.step`):
    speed on the ground, where the law's memory is held at rest), and the diagnostics
    (`fill_control`: the `l1quad.telemetry.CONTROL_FIELDS` sample).
 
-Steps 2-5 of the vehicles of a batch in a steady flight sharing a reference are taken together, as array
-operations and one compiled kernel (`autopilot.steady`, the same bits); the others', one vehicle at a time.
+Steps 2-5 of the vehicles in a steady flight sharing a reference are taken together, as array operations and one
+compiled kernel (`autopilot.steady`, the same bits; the vehicles no ground station watches: `steady`); the others',
+one vehicle at a time.
 
 Arrays (float64, Z-up; `autopilot.laws.control`'s letters in brackets): `estimate` (n, 12) what each vehicle flies on
 (position m, velocity m/s, Euler angles rad, their rates rad/s), copied into the law's input `law_input` [Y] at
@@ -199,13 +200,15 @@ class Autopilot:
     `failsafes` and the counters' properties refer to vehicle 0."""
 
     def __init__(self, params: ControllerParams, n: int = 1, home=geo.DEFAULT_HOME,
-                 failsafe_cfg: FailsafeConfig | None = None):
+                 failsafe_cfg: FailsafeConfig | None = None, steady: bool | None = None):
+        """`steady`: the vehicles may take the fast path (`autopilot.steady`: when no ground station watches them
+        between steps); None: a batch does (n > 1), one vehicle (the process's) does not."""
         self.n = n
         self.home = home
         cfg = failsafe_cfg if failsafe_cfg is not None else FailsafeConfig()
         shared = SharedReferences()  # timed references of vehicles that start alike are built and sampled once
         self.vehicles = [VehicleState(home, params.vehicle.gravity_mps2, cfg, shared, params.ts_s) for _ in range(n)]
-        self.fast = FastPath(self.vehicles, shared)
+        self.fast = FastPath(self.vehicles, shared, n > 1 if steady is None else steady)
         self.law_state = ctl.new_state(n)
         self.law_input = np.zeros((n, 12))
         self.reference = np.zeros((n, 10))
@@ -235,6 +238,8 @@ class Autopilot:
     def set_params(self, params: ControllerParams) -> None:
         """Take new parameters; they act from the next step. Changing the control law resets its memory."""
         old = getattr(self, "params", None)
+        if old is not None:
+            self.fast.leave_all()  # its checks were made with the old configuration
         self.params = params
         self.gains = gain_vector(params)
         self.omega_max = params.vehicle.omega_max_radps
@@ -369,11 +374,9 @@ class Autopilot:
         steady = from_reference = None  # the fast path's rows (None: none, as for a batch of one)
         if self.fast.on:
             steady, from_reference = self.fast.step(idx, times, scratch, self.position_valid, gcs_silence_s,
-                                                    self.reference)
-            if len(steady):
-                armed[steady], set_frac[steady] = True, -1.0
-                if self.measures_delay:
-                    self.law_state[idx[steady], ctl.C_DELAY] = self._delay_periods[idx[steady]]
+                                                    self.reference, armed, set_frac)
+            if self.measures_delay and len(steady):
+                self.law_state[idx[steady], ctl.C_DELAY] = self._delay_periods[idx[steady]]
         if steady is None or len(steady) < m:
             self._step_vehicles(idx, scratch, steady, from_reference, gcs_silence_s)
         if _law_commands(idx, self.gains, self.law_state, self.law_input, self.reference, self.rotor_radps,

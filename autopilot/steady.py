@@ -16,8 +16,11 @@ asks for it: a read of those attributes, a command of the commander, a failsafe'
 step that finds the vehicle no longer steady, which then steps it on the per-vehicle path
 (`autopilot.flight.Autopilot`). A vehicle is admitted after a per-vehicle step that leaves it steady.
 
-Only batches (n > 1) take the fast path: the process's vehicle is watched by a ground station that may change
-its configuration between steps (parameters), which the checks here do not see.
+Only the vehicles no ground station watches take the fast path (`FastPath.on`: a batch of this process, the sweep's
+or the in-process run's): the process's vehicle has one between its steps, reading the objects this path holds
+(the streams, the flight log's battery samples). A change of configuration between steps takes a vehicle off the
+fast path all the same (`Autopilot.set_params`, `Failsafes.cfg`, `Failsafes.battery`): its checks were made
+with the configuration it was admitted with.
 """
 from __future__ import annotations
 
@@ -65,6 +68,19 @@ def _steady_rows(rows, fast, scratch, valid, limits, held, charge, charge_t, kee
         keep[j] = True
         kept += 1
     return kept
+
+
+@njit(cache=True)
+def _fly_reference(idx, js, row, R, armed, set_frac):
+    """Rows js of idx fly the group's reference `row` (p_d, v_d, a_d, psi_d) with the law: R[idx[j]] = row, armed,
+    no rotor speed set by the ground phase (what `Autopilot._vehicle_reference` gives a steady vehicle)."""
+    for k in range(js.shape[0]):
+        j = js[k]
+        i = idx[j]
+        for c in range(10):
+            R[i, c] = row[c]
+        armed[j] = True
+        set_frac[j] = -1.0
 
 
 @njit(cache=True)
@@ -149,11 +165,12 @@ def _payload_steady(p) -> bool:
 class FastPath:
     """The fast path's state over a batch of n vehicles (module docstring)."""
 
-    def __init__(self, vehicles, shared):
+    def __init__(self, vehicles, shared, on: bool):
+        """`on`: whether the vehicles may take the fast path (module docstring)."""
         n = len(vehicles)
         self.vehicles = vehicles
         self.shared = shared
-        self.on = n > 1
+        self.on = on
         self.fast = np.zeros(n, dtype=np.bool_)
         self.group_of = np.full(n, -1, dtype=np.int64)
         self.groups: list[_Group] = []
@@ -207,17 +224,23 @@ class FastPath:
         bat = v.failsafes._battery
         bat.charge, bat._t = float(self.charge[i]), float(self.charge_t[i])
 
-    def step(self, idx, times, scratch, valid, gcs_silence_s, R):
+    def leave_all(self) -> None:
+        """Every vehicle off the fast path (their configuration changed); each rejoins after a per-vehicle step."""
+        if self.fast.any():
+            self._sync_rows(np.flatnonzero(self.fast))
+
+    def step(self, idx, times, scratch, valid, gcs_silence_s, R, armed, set_frac):
         """The fast path of one step over the rows idx (`Autopilot.step`): returns (rows stepped here, rows to step
         on the per-vehicle path from the reference on (their update done here)); the others' of idx left, their
-        vehicles off the fast path."""
+        vehicles off the fast path. The rows stepped here have their reference in R, armed[j] and set_frac[j] (-1:
+        the law's rotor speeds) as the per-vehicle path would give them."""
         if len(idx) < len(self.fast) and self.fast.any():  # the fast vehicles that do not step now leave
             away = self.fast.copy()
             away[idx] = False
             self._sync_rows(np.flatnonzero(away))
         g = _one_group(idx, self.fast, self.group_of, times)
         if g >= 0:  # the common case: every row fast, in one group, at one time
-            return self._step_group(g, idx, times, scratch, valid, gcs_silence_s, R)
+            return self._step_group(g, idx, times, scratch, valid, gcs_silence_s, R, armed, set_frac)
         fast_rows = np.flatnonzero(self.fast[idx])
         if len(fast_rows) == 0:
             return fast_rows, fast_rows
@@ -231,9 +254,9 @@ class FastPath:
                 self._sync_rows(idx[fast_rows[gid == g]])
         keep = self.keep[:len(idx)]
         _steady_rows(idx, self.fast, scratch, valid, self.limits, self.held, self.charge, self.charge_t, keep)
-        return self._sample(idx, fast_rows, keep, t_s, R)
+        return self._sample(idx, fast_rows, keep, t_s, R, armed, set_frac)
 
-    def _step_group(self, g, idx, times, scratch, valid, gcs_silence_s, R):
+    def _step_group(self, g, idx, times, scratch, valid, gcs_silence_s, R, armed, set_frac):
         """`step` when every row of idx is fast in group g at one time: the same checks, without the gathers."""
         m = len(idx)
         every = self._every[:m]
@@ -245,15 +268,15 @@ class FastPath:
         keep = self.keep[:m]
         kept = _steady_rows(idx, self.fast, scratch, valid, self.limits, self.held, self.charge, self.charge_t, keep)
         if kept < m:
-            return self._sample(idx, every, keep, t_s, R)
+            return self._sample(idx, every, keep, t_s, R, armed, set_frac)
         row = group.sample(t_s)
         if row is None:  # the ground phase has work: the rest of the step per vehicle
             self._sync_rows(idx)
             return every[:0], every
-        R[idx] = row
+        _fly_reference(idx, every, row, R, armed, set_frac)
         return every, every[:0]
 
-    def _sample(self, idx, fast_rows, keep, t_s, R):
+    def _sample(self, idx, fast_rows, keep, t_s, R, armed, set_frac):
         """After the kernel: the fast rows it did not keep leave; each group of the kept samples its reference."""
         self._sync_rows(idx[fast_rows[~keep[fast_rows]]])
         kept = np.flatnonzero(keep)
@@ -266,7 +289,7 @@ class FastPath:
                 self._sync_rows(idx[js])
                 reference.append(js)
             else:
-                R[idx[js]] = row
+                _fly_reference(idx, js, row, R, armed, set_frac)
                 stepped.append(js)
         return (np.concatenate(stepped) if stepped else kept[:0]), (np.concatenate(reference) if reference
                                                                    else kept[:0])

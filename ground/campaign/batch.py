@@ -139,10 +139,12 @@ class _Batch:
     """n vehicles of one scenario in the vehicle-time loop (`l1quad.vehicletime`): the plant and the ODOMETRY rows
     on the simulator's side, `autopilot.flight.Autopilot` on the autopilot's, the packets in the loop's slots."""
 
-    def __init__(self, sc: scen.Scenario, controller: str, seeds: list, full: bool, script):
+    def __init__(self, sc: scen.Scenario, controller: str, seeds: list, full: bool, script, steady: bool = True):
         self.n = n = len(seeds)
         self.sim = sim = SimBatch(sc.sim, sc.vehicle, seeds)
-        self.ap = ap = Autopilot(dataclasses.replace(sc.autopilot, controller=controller), n, home=sc.sim.home)
+        # no ground station watches these vehicles between steps: the steady fast path is theirs (`autopilot.steady`)
+        self.ap = ap = Autopilot(dataclasses.replace(sc.autopilot, controller=controller), n, home=sc.sim.home,
+                                 steady=steady)
         for v in ap.vehicles:
             configure_commander(v.commander, sc)
         faults = sc.faults
@@ -250,15 +252,17 @@ def seed_parameters(resolved: dict, seed: int) -> dict:
     return d
 
 
-def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None, script=None):
+def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None, script=None,
+        steady: bool = True):
     """Fly `sc` with `controller` on every seed of `seeds` at once (module docstring). Returns (recorder, end,
     link counters): vehicle i's telemetry is `recorder.arrays(i, end[i])`, it diverged when end[i] < the scenario's
     steps; the link counters are per vehicle (None without link faults). `progress(vehicle_steps)`, when given,
     is called every PROGRESS_EVERY steps with the vehicle-steps flown since the last call. `script(k, sim, ap)`,
     when given, plays the ground station instead of the start gate (no mission is started): it is called at the
-    start of every period k and commands the vehicles through their commanders."""
+    start of every period k and commands the vehicles through their commanders. `steady` False: every step on the
+    autopilot's per-vehicle path (`autopilot.steady`'s oracle; the same bits)."""
     require_vehicle_time_faults(sc)
-    b = _Batch(sc, controller, [int(s) for s in seeds], full, script)
+    b = _Batch(sc, controller, [int(s) for s in seeds], full, script, steady)
     reported = 0
     for k in range(sc.sim.steps):
         if not b.prune(k):
