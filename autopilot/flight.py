@@ -54,6 +54,7 @@ from autopilot.laws.params import CONTROLLERS, ControllerParams, gain_vector
 S_REF, S_DIAG, S_CMD, S_CONTROLLER, S_ARMED = CONTROL_SAMPLE.offsets(
     "ref_pos_m", "err_pos_m", "rotor_cmd_radps", "controller", "armed")
 S_SIZE = CONTROL_SAMPLE.size
+_INT64 = np.dtype(np.int64)
 
 
 @njit(cache=True)
@@ -341,13 +342,15 @@ class Autopilot:
         """`rows` (None: all vehicles) as an int64 array."""
         if rows is None:
             return self._all_rows
+        if type(rows) is np.ndarray and rows.dtype is _INT64:  # (what asarray would return, at a tenth of its cost)
+            return rows
         return np.asarray(rows, dtype=np.int64)
 
     def _rows_times(self, rows, times_us):
         """(`_rows(rows)`, their times: `times_us`, an int or one per row, as an int64 array: `times_us` itself when
         it is one, else a buffer of ours)."""
         idx = self._rows(rows)
-        if type(times_us) is np.ndarray and times_us.dtype == np.int64 and len(times_us) == len(idx):
+        if type(times_us) is np.ndarray and times_us.dtype is _INT64 and len(times_us) == len(idx):
             return idx, times_us
         times = self._times if len(idx) == self.n else self._times[:len(idx)]
         if isinstance(times_us, int):

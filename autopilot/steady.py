@@ -181,6 +181,7 @@ class FastPath:
         self.charge_t = np.zeros(n)
         self.keep = np.zeros(n, dtype=np.bool_)
         self._every = np.arange(n, dtype=np.int64)  # row positions 0..m-1 (read only)
+        self._none = self._every[:0]
         self._syncs = [self._syncer(i) for i in range(n)]
 
     def _syncer(self, i: int):
@@ -259,13 +260,12 @@ class FastPath:
     def _step_group(self, g, idx, times, scratch, valid, gcs_silence_s, R, armed, set_frac):
         """`step` when every row of idx is fast in group g at one time: the same checks, without the gathers."""
         m = len(idx)
-        every = self._every[:m]
+        every, keep = (self._every, self.keep) if m == len(self.keep) else (self._every[:m], self.keep[:m])
         t_s = float(times[0]) * 1e-6
         group = self.groups[g]
         if not group.still(t_s, gcs_silence_s):
             self._sync_rows(idx)
             return every[:0], every[:0]
-        keep = self.keep[:m]
         kept = _steady_rows(idx, self.fast, scratch, valid, self.limits, self.held, self.charge, self.charge_t, keep)
         if kept < m:
             return self._sample(idx, every, keep, t_s, R, armed, set_frac)
@@ -274,7 +274,7 @@ class FastPath:
             self._sync_rows(idx)
             return every[:0], every
         _fly_reference(idx, every, row, R, armed, set_frac)
-        return every, every[:0]
+        return every, self._none
 
     def _sample(self, idx, fast_rows, keep, t_s, R, armed, set_frac):
         """After the kernel: the fast rows it did not keep leave; each group of the kept samples its reference."""

@@ -1,16 +1,23 @@
-"""The autopilot's fast path (`autopilot.steady`): a batch's vehicles in a steady flight stepped together fly, bit for
+"""The autopilot's fast path (`autopilot.steady`): the vehicles in a steady flight stepped together fly, bit for
 bit, what each flies alone on the per-vehicle path; a vehicle leaves it with its commander's state as that path
-would have written it. Oracle: the per-vehicle path itself (a batch of one never takes the fast path)."""
+would have written it, and on a change of its configuration. Oracle: the per-vehicle path itself
+(`batch.fly(..., steady=False)`)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from autopilot.flight import Autopilot
+from autopilot.gcs.server import GcsServer
+from autopilot.laws.params import ControllerParams
+from autopilot.steady import L_TILT
 from ground.campaign import batch
+from ground.missions import scenario_plans
 from ground import scenario as scen
 
 
-def _flights(sc, seeds):
-    rec, end, _ = batch.fly(sc, "l1-nftstc", seeds, full=True)
+def _flights(sc, seeds, controller="l1-nftstc", steady=True, script=None):
+    rec, end, _ = batch.fly(sc, controller, seeds, full=True, steady=steady, script=script)
     return [rec.arrays(i, int(end[i])) for i in range(len(seeds))]
 
 
@@ -21,9 +28,83 @@ def test_a_batch_on_the_fast_path_flies_each_vehicle_as_alone():
     seeds = [1, 2, 3]
     together = _flights(sc, seeds)
     for seed, (truth, control) in zip(seeds, together):
-        alone_truth, alone_control = _flights(sc, [seed])[0]
+        alone_truth, alone_control = _flights(sc, [seed], steady=False)[0]
         np.testing.assert_array_equal(truth, alone_truth)  # the plant's every state, to the last bit
         np.testing.assert_array_equal(control, alone_control)
+
+
+def _ground(fast_steps):
+    """A script playing the ground: arm and start the mission at step 1 (after the first ODOMETRY); notes at every
+    step whether the vehicle was on the fast path."""
+    def script(k, sim, ap):
+        if k == 1:
+            c = ap.vehicles[0].commander
+            c.arm(None)
+            c.start_mission()
+        fast_steps.append(bool(ap.fast.fast[0]))
+    return script
+
+
+@pytest.mark.parametrize("name, controller, sets, shared", [
+    ("circle", "l1-nftstc", [], True), ("wind", "l1-stc", ["autopilot.profile=robust"], True),
+    ("damage", "nftstc", [], True),
+    # the guided reference of the avoidance looks at the vehicle: its own, never on the fast path
+    ("avoidance", "l1-nftstc", ["autopilot.profile=robust"], False)])
+def test_one_vehicle_on_the_fast_path_flies_as_on_the_per_vehicle_path(name, controller, sets, shared):
+    # the in-process run is a batch of one no ground station watches: it takes the fast path
+    sc = scen.load(name, sets, duration_s=4.0)
+    (truth, control), = _flights(sc, [sc.seed], controller)
+    (ref_truth, ref_control), = _flights(sc, [sc.seed], controller, steady=False)
+    np.testing.assert_array_equal(truth, ref_truth)
+    np.testing.assert_array_equal(control, ref_control)
+    fast, slow = [], []
+    (truth, control), = _flights(sc, [sc.seed], controller, script=_ground(fast))
+    (ref_truth, ref_control), = _flights(sc, [sc.seed], controller, steady=False, script=_ground(slow))
+    np.testing.assert_array_equal(truth, ref_truth)
+    np.testing.assert_array_equal(control, ref_control)
+    assert not any(slow)
+    # a timed mission's reference is shared and never looks at the vehicle: the flight is steady most of the time
+    assert (sum(fast) > len(fast) // 2) if shared else not any(fast)
+
+
+def test_a_parameter_change_takes_the_vehicle_off_the_fast_path():
+    assert not Autopilot(ControllerParams()).fast.on  # the process's vehicle: a ground station watches it
+    sc = scen.load("circle", [], duration_s=3.0)
+
+    def ground(seen):
+        server = []
+
+        def script(k, sim, ap):
+            if k == 0:  # PARAM_SET's handler, with the scenario's parameters as a ground station sets them
+                server.append(GcsServer([("127.0.0.1", 9)], ap, log=lambda s: None))
+                for name, value in scenario_plans(sc)[2].items():
+                    assert server[0].params.set(name, value)[0]
+            if k == 1:
+                c = ap.vehicles[0].commander
+                c.arm(None)
+                c.start_mission()
+            s = server[0]
+            if k == 150:
+                seen["before"] = bool(ap.fast.fast[0])
+                ok, _ = s.params.set("FD_FAIL_TILT", 30.0)
+                seen["after"] = (ok, bool(ap.fast.fast[0]))
+            if k == 152:
+                seen["again"] = (bool(ap.fast.fast[0]), float(ap.fast.limits[0, L_TILT]))
+                ok, _ = s.params.set("TR_K1", 1.1 * s.params.get("TR_K1"))  # the law's: at the next step
+                s.before_step(sim.time_usec)
+                seen["law"] = (ok, bool(ap.fast.fast[0]))
+            if k == sc.sim.steps - 1:
+                s.close()
+        return script
+
+    seen = {}
+    (truth, control), = _flights(sc, [sc.seed], "l1-nftstc", script=ground(seen))
+    assert seen["before"] and seen["after"] == (True, False)
+    assert seen["again"] == (True, 30.0)  # back on it after one per-vehicle step, with the new limit
+    assert seen["law"] == (True, False)
+    (ref_truth, ref_control), = _flights(sc, [sc.seed], "l1-nftstc", steady=False, script=ground({}))
+    np.testing.assert_array_equal(truth, ref_truth)
+    np.testing.assert_array_equal(control, ref_control)
 
 
 def test_the_fast_path_takes_the_steady_vehicles_and_gives_back_their_state():

@@ -68,10 +68,10 @@ def _wire_rows(a):
 
 
 @njit(cache=True)
-def _truth_and_wire(buf, cols, dst, odo, wire):
-    """`_select(buf, cols, dst)`, the recorded truth, and with `wire` the ODOMETRY rows `odo` rounded as the wire
-    rounds them (`_wire_rows`), in one call."""
-    _select(buf, cols, dst)
+def _truth_and_wire(buf, cols, truth, k, odo, wire):
+    """`_select(buf, cols, truth[k])`, the recorded truth of step k, and with `wire` the ODOMETRY rows `odo` rounded
+    as the wire rounds them (`_wire_rows`), in one call."""
+    _select(buf, cols, truth[k])
     if wire:
         _wire_rows(odo)
 
@@ -106,7 +106,7 @@ class Recorder:
         """The truth of step k, and the instant's ODOMETRY rows into odo (n, 13) (`SimBatch.fill_instant`), with
         `wire` rounded as the wire rounds them."""
         sim.fill_instant(self._tbuf, odo)
-        _truth_and_wire(self._tbuf, self._tsel, self.truth[k], odo, wire)
+        _truth_and_wire(self._tbuf, self._tsel, self.truth, k, odo, wire)
 
     def record_control(self, ap: Autopilot, rows, times_us) -> None:
         """The control samples of `rows` (int64 array) at `times_us` (one int, or one per row)."""
