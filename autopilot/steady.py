@@ -25,6 +25,7 @@ with the configuration it was admitted with.
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 from numba import njit
@@ -37,6 +38,7 @@ from autopilot.groundphase import DESCENT_MPS, FLIGHT
 L_STATE_TO, L_TILT, L_DRAIN, L_FLOOR, L_WARN = range(5)
 # the commander's measurement held for it: t s, position m, velocity m/s
 H_T, H_POS, H_VEL = 0, 1, 4
+_ROW = struct.Struct("=10d")  # a reference row (p_d, v_d, a_d, psi_d) as float64, native order
 
 
 @njit(cache=True)
@@ -132,7 +134,7 @@ class _Group:
         if (tr is not None and tr.landed) or out[1][2] < -DESCENT_MPS:
             return None
         p, v, a, yaw = out
-        self.row[:] = (*p, *v, *a, yaw)
+        _ROW.pack_into(self.row, 0, *p, *v, *a, yaw)  # (the row's ten float64, at half a slice assignment's cost)
         self.last_ref, self.last_yaw = p, yaw
         return self.row
 
