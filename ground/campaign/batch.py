@@ -85,6 +85,11 @@ def _rotor_commands(rows, out, omax, cmd):
             cmd[i, c] = np.float64(np.float32(out[i, c])) * omax
 
 
+def _columns(cols: list):
+    """`cols` as an index of the columns it names: a slice when they follow one another (all of a schema's)."""
+    return slice(cols[0], cols[-1] + 1) if cols == list(range(cols[0], cols[-1] + 1)) else cols
+
+
 class Recorder:
     """The telemetry of a batch: truth per step, control per control sample (indexed by its step), per vehicle;
     all schema columns (`full`) or those scoring reads."""
@@ -101,6 +106,7 @@ class Recorder:
         self._tsel = np.asarray(self.tcols, dtype=np.int64)
         self._csel = np.asarray(self.ccols, dtype=np.int64)
         self._times = np.zeros(n, dtype=np.int64)
+        self._tdst, self._cdst = _columns(self.tcols), _columns(self.ccols)
 
     def record_truth(self, k: int, sim: SimBatch, odo: np.ndarray, wire: bool) -> None:
         """The truth of step k, and the instant's ODOMETRY rows into odo (n, 13) (`SimBatch.fill_instant`), with
@@ -127,11 +133,11 @@ class Recorder:
         times = np.arange(end, dtype=np.int64) * self.ts_us
         truth = np.zeros((end, len(TRUTH_FIELDS)))
         truth[:, 0] = times
-        truth[:, self.tcols] = self.truth[:end, i]
+        truth[:, self._tdst] = self.truth[:end, i]
         keep = self.present[:end, i]
         control = np.zeros((int(keep.sum()), len(CONTROL_FIELDS)))
         control[:, 0] = times[keep]
-        control[:, self.ccols] = self.control[:end, i][keep]
+        control[:, self._cdst] = self.control[:end, i][keep]
         return truth, control
 
 
