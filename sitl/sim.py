@@ -201,6 +201,12 @@ class SimBatch:
         self._dead = np.zeros(n, dtype=np.bool_)
         self.any_diverged = False
         self._no_command = np.zeros((0, 4))
+        # without damage and periodic disturbance their inputs are the same every period (healthy rotors, no
+        # wrench: `sitl.environment.disturbances`): taken once
+        self._held_inputs = None  # (the configuration, its inputs)
+        if not (cfg.damage.enabled or cfg.periodic.enabled):
+            self._held_inputs = (cfg, (*rotor_effectiveness(cfg.damage, 0.0),
+                                       *periodic_wrench(cfg.periodic, 0.0, vehicle.mass_kg, self._inertia)))
         self._prepare()
 
     @property
@@ -215,8 +221,12 @@ class SimBatch:
         """The arguments of `_period_inputs` after the state ones: the period's rotor effectiveness, periodic
         wrench, wind arrays and noise draws, the truth array."""
         t = self.k * self.cfg.ts_s
-        eff, effd = rotor_effectiveness(self.cfg.damage, t)
-        force, torque = periodic_wrench(self.cfg.periodic, t, self.vehicle.mass_kg, self._inertia)
+        cfg, held = self.cfg, self._held_inputs
+        if held is None or held[0] is not cfg:
+            eff, effd = rotor_effectiveness(cfg.damage, t)
+            force, torque = periodic_wrench(cfg.periodic, t, self.vehicle.mass_kg, self._inertia)
+        else:
+            eff, effd, force, torque = held[1]
         w, g = self.wind, self.gusts
         return eff, effd, force, torque, w.P, w.W, w.noise(), g.WA, g.noise(), self.wind_mps, self.T
 
