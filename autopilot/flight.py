@@ -21,8 +21,9 @@ One control period of a vehicle, in order (`Autopilot.step`):
    speed on the ground, where the law's memory is held at rest), and the diagnostics
    (`fill_control`: the `l1quad.telemetry.CONTROL_FIELDS` sample).
 
-Steps 2-5 of the vehicles of a batch in a steady flight sharing a reference are taken together, as array
-operations and one compiled kernel (`autopilot.steady`, the same bits); the others', one vehicle at a time.
+Steps 2-5 of the vehicles in a steady flight sharing a reference are taken together, as array operations and one
+compiled kernel (`autopilot.steady`, the same bits; the vehicles no ground station watches: `steady`); the others',
+one vehicle at a time.
 
 Arrays (float64, Z-up; `autopilot.laws.control`'s letters in brackets): `estimate` (n, 12) what each vehicle flies on
 (position m, velocity m/s, Euler angles rad, their rates rad/s), copied into the law's input `law_input` [Y] at
@@ -53,11 +54,13 @@ from autopilot.laws.params import CONTROLLERS, ControllerParams, gain_vector
 S_REF, S_DIAG, S_CMD, S_CONTROLLER, S_ARMED = CONTROL_SAMPLE.offsets(
     "ref_pos_m", "err_pos_m", "rotor_cmd_radps", "controller", "armed")
 S_SIZE = CONTROL_SAMPLE.size
+_INT64 = np.dtype(np.int64)
 
 
 @njit(cache=True)
-def _gather(rows, times, E, odo_time, Y, out):
-    """The estimates of `rows` become their law inputs Y; out[j] = (pos, vel, ODOMETRY age s, tilt deg, time us)."""
+def _gather(rows, times, E, odo_time, D, Y, out):
+    """The estimates of `rows` become their law inputs Y; out[j] = (pos, vel, ODOMETRY age s, tilt deg, time us,
+    roll and pitch rates rad/s, the law's last collective thrust N): what the per-vehicle steps read."""
     for j in range(rows.shape[0]):
         i = rows[j]
         for c in range(12):
@@ -68,11 +71,15 @@ def _gather(rows, times, E, odo_time, Y, out):
         ct = math.cos(E[i, 6]) * math.cos(E[i, 7])  # the body z axis against the vertical
         out[j, 7] = math.degrees(math.acos(-1.0 if ct < -1.0 else (1.0 if ct > 1.0 else ct)))
         out[j, 8] = times[j]
+        out[j, 9], out[j, 10] = E[i, 9], E[i, 10]
+        out[j, 11] = D[i, ctl.D_UWRENCH]
 
 
 @njit(cache=True)
-def _accept(rows, times, meas, status, E, E_time, odo_time, has_estimate, position_valid):
-    """The full measurements (status 0) of `rows` become their estimates; True when other rows are left."""
+def _accept(rows, times, odo, meas, status, E, E_time, odo_time, has_estimate, position_valid):
+    """ODOMETRY rows `odo` of `rows` into Z-up measurements (`l1quad.frames.odometry_to_zup`: meas, status); the
+    full ones (status 0) become their estimates. True when other rows are left."""
+    frames.odometry_to_zup(odo, meas, status)
     left = False
     for j in range(rows.shape[0]):
         if status[j] != 0:
@@ -96,6 +103,30 @@ def _take(rows, src, dst):
 def _put(rows, src, dst):
     for j in range(rows.shape[0]):
         dst[rows[j]] = src[j]
+
+
+@njit(cache=True)
+def _law(rows, G, C, Y, R, W, D, sC, sY, sR, sW, sD):
+    """Step 6: the law (`autopilot.laws.control.step`) over the rows that step: all of them in place, some gathered
+    into the scratch rows sC..sD and scattered back."""
+    m = rows.shape[0]
+    if m == C.shape[0]:
+        ctl.step(G, C, Y, R, W, D)
+        return
+    _take(rows, C, sC[:m])
+    _take(rows, Y, sY[:m])
+    _take(rows, R, sR[:m])
+    ctl.step(G, sC[:m], sY[:m], sR[:m], sW[:m], sD[:m])
+    _put(rows, sC[:m], C)
+    _put(rows, sW[:m], W)
+    _put(rows, sD[:m], D)
+
+
+@njit(cache=True)
+def _law_commands(rows, G, C, Y, R, W, D, sC, sY, sR, sW, sD, armed, set_frac, omax, out, saturated):
+    """Steps 6-7 in one call: `_law`, then `_commands`; returns whether a rotor was out of range."""
+    _law(rows, G, C, Y, R, W, D, sC, sY, sR, sW, sD)
+    return _commands(rows, W, D, C, armed, set_frac, omax, out, saturated)
 
 
 @njit(cache=True)
@@ -170,13 +201,15 @@ class Autopilot:
     `failsafes` and the counters' properties refer to vehicle 0."""
 
     def __init__(self, params: ControllerParams, n: int = 1, home=geo.DEFAULT_HOME,
-                 failsafe_cfg: FailsafeConfig | None = None):
+                 failsafe_cfg: FailsafeConfig | None = None, steady: bool | None = None):
+        """`steady`: the vehicles may take the fast path (`autopilot.steady`: when no ground station watches them
+        between steps); None: a batch does (n > 1), one vehicle (the process's) does not."""
         self.n = n
         self.home = home
         cfg = failsafe_cfg if failsafe_cfg is not None else FailsafeConfig()
         shared = SharedReferences()  # timed references of vehicles that start alike are built and sampled once
         self.vehicles = [VehicleState(home, params.vehicle.gravity_mps2, cfg, shared, params.ts_s) for _ in range(n)]
-        self.fast = FastPath(self.vehicles, shared)
+        self.fast = FastPath(self.vehicles, shared, n > 1 if steady is None else steady)
         self.law_state = ctl.new_state(n)
         self.law_input = np.zeros((n, 12))
         self.reference = np.zeros((n, 10))
@@ -192,7 +225,7 @@ class Autopilot:
         self._status = np.zeros(n, dtype=np.int64)
         self._all_rows = np.arange(n, dtype=np.int64)
         self._times = np.zeros(n, dtype=np.int64)
-        self._scratch = np.zeros((n, 9))
+        self._scratch = np.zeros((n, 12))  # `_gather`'s rows
         self._armed = np.zeros(n, dtype=np.bool_)
         self._law_armed = np.zeros(n, dtype=np.bool_)  # each vehicle's `law_armed`, for the samples' kernel
         self._delay_periods = np.zeros(n)  # each vehicle's loop delay (`timesync`), for the robust law
@@ -206,6 +239,8 @@ class Autopilot:
     def set_params(self, params: ControllerParams) -> None:
         """Take new parameters; they act from the next step. Changing the control law resets its memory."""
         old = getattr(self, "params", None)
+        if old is not None:
+            self.fast.leave_all()  # its checks were made with the old configuration
         self.params = params
         self.gains = gain_vector(params)
         self.omega_max = params.vehicle.omega_max_radps
@@ -254,14 +289,11 @@ class Autopilot:
     def odometry(self, time_usec, odo, rows=None) -> None:
         """ODOMETRY of `rows` (default all vehicles): `odo` (len(rows), 13) in `l1quad.frames.ODOMETRY_FIELDS` order
         (MAVLink's frames and units) at vehicle time `time_usec` (an int, or one per row)."""
-        idx = self._rows(rows)
+        idx, times = self._rows_times(rows, time_usec)
         m = len(idx)
-        out, status = self._meas[:m], self._status[:m]
-        times = self._times[:m]
-        times[:] = time_usec
-        frames.odometry_to_zup(odo, out, status)
-        if not _accept(idx, times, out, status, self.estimate, self.E_time_us, self.odo_time_us, self.has_estimate,
-                       self.position_valid):
+        out, status = (self._meas, self._status) if m == self.n else (self._meas[:m], self._status[:m])
+        if not _accept(idx, times, odo, out, status, self.estimate, self.E_time_us, self.odo_time_us,
+                       self.has_estimate, self.position_valid):
             return
         for j in np.flatnonzero(status).tolist():  # the rows the kernel left: invalid, or without a position
             i, t = int(idx[j]), int(times[j])
@@ -310,7 +342,22 @@ class Autopilot:
         """`rows` (None: all vehicles) as an int64 array."""
         if rows is None:
             return self._all_rows
+        if type(rows) is np.ndarray and rows.dtype is _INT64:  # (what asarray would return, at a tenth of its cost)
+            return rows
         return np.asarray(rows, dtype=np.int64)
+
+    def _rows_times(self, rows, times_us):
+        """(`_rows(rows)`, their times: `times_us`, an int or one per row, as an int64 array: `times_us` itself when
+        it is one, else a buffer of ours)."""
+        idx = self._rows(rows)
+        if type(times_us) is np.ndarray and times_us.dtype is _INT64 and len(times_us) == len(idx):
+            return idx, times_us
+        times = self._times if len(idx) == self.n else self._times[:len(idx)]
+        if isinstance(times_us, int):
+            times.fill(times_us)  # (a third of a slice assignment's cost)
+        else:
+            times[:] = times_us
+        return idx, times
 
     def step(self, time_usec, rows=None, imu=None, gcs_silence_s=None) -> np.ndarray:
         """One control period of `rows` (default all vehicles; each must be `ready`) at vehicle time `time_usec` (an
@@ -318,26 +365,25 @@ class Autopilot:
         this instant, for the strapdown estimate when no ODOMETRY of this instant came. `gcs_silence_s`: wall
         seconds since the last ground-station HEARTBEAT (None: none heard). Returns `out` (n, 4); rows that did not
         step keep their last commands."""
-        idx = self._rows(rows)
+        idx, times = self._rows_times(rows, time_usec)
         m = len(idx)
-        times = self._times[:m]
-        times[:] = time_usec
         if imu is not None:
             self._strapdown(idx, times, imu)
-        scratch = self._scratch[:m]
-        _gather(idx, times, self.estimate, self.odo_time_us, self.law_input, scratch)
-        armed, set_frac = self._armed[:m], self._set_frac[:m]
-        steady, from_reference = self.fast.step(idx, times, scratch, self.position_valid, gcs_silence_s,
-                                                self.reference)
-        if len(steady):
-            armed[steady], set_frac[steady] = True, -1.0
-            if self.measures_delay:
+        if m == self.n:
+            scratch, armed, set_frac = self._scratch, self._armed, self._set_frac
+        else:
+            scratch, armed, set_frac = self._scratch[:m], self._armed[:m], self._set_frac[:m]
+        _gather(idx, times, self.estimate, self.odo_time_us, self.diagnostics, self.law_input, scratch)
+        steady = from_reference = None  # the fast path's rows (None: none, as for a batch of one)
+        if self.fast.on:
+            steady, from_reference = self.fast.step(idx, times, scratch, self.position_valid, gcs_silence_s,
+                                                    self.reference, armed, set_frac)
+            if self.measures_delay and len(steady):
                 self.law_state[idx[steady], ctl.C_DELAY] = self._delay_periods[idx[steady]]
-        if len(steady) < m:
+        if steady is None or len(steady) < m:
             self._step_vehicles(idx, scratch, steady, from_reference, gcs_silence_s)
-        self._law(idx)
-        if _commands(idx, self.rotor_radps, self.diagnostics, self.law_state, armed, set_frac, self.omega_max,
-                     self.out, self._sat):
+        if _law_commands(idx, self.gains, self.law_state, self.law_input, self.reference, self.rotor_radps,
+                         self.diagnostics, *self._law_scratch, armed, set_frac, self.omega_max, self.out, self._sat):
             for i in idx[self._sat[:m]].tolist():
                 self.vehicles[i].saturated_steps += 1
         return self.out
@@ -353,58 +399,49 @@ class Autopilot:
                 self.E_time_us[i] = t  # the estimate is of this instant now; the ODOMETRY's age keeps growing
 
     def _step_vehicles(self, idx, scratch, steady, from_reference, gcs_silence_s) -> None:
-        """Steps 2-5 of the rows the fast path did not step, one vehicle at a time: `from_reference` had their
-        commander and failsafes updated there; each vehicle left steady joins the fast path for its next step."""
-        m = len(idx)
-        todo = np.ones(m, dtype=np.bool_)
-        todo[steady] = False
-        updated = np.zeros(m, dtype=np.bool_)
-        updated[from_reference] = True
+        """Steps 2-5 of the rows the fast path did not step (`steady` None: every row), one vehicle at a time:
+        `from_reference` had their commander and failsafes updated there; each vehicle left steady joins the fast
+        path for its next step."""
+        ids = idx.tolist()
+        todo, updated = range(len(ids)), None
+        if steady is not None and (len(steady) or len(from_reference)):
+            left = np.ones(len(ids), dtype=np.bool_)
+            left[steady] = False
+            todo = np.flatnonzero(left).tolist()
+            updated = np.zeros(len(ids), dtype=np.bool_)
+            updated[from_reference] = True
         vals = scratch.tolist()
-        valid = self.position_valid[idx].tolist()
-        for j in np.flatnonzero(todo).tolist():
-            i = int(idx[j])
-            x, y, z, vx, vy, vz, age, tilt, t_us = vals[j]
+        valid = self.position_valid
+        for j in todo:
+            i = ids[j]
+            x, y, z, vx, vy, vz, age, tilt, t_us, p_rate, q_rate, uwrench = vals[j]
             pos, vel, t = (x, y, z), (vx, vy, vz), t_us * 1e-6
             v = self.vehicles[i]
-            if not updated[j]:
+            if updated is None or not updated[j]:
                 v.commander.update(t, pos, vel)
-                v.failsafes.update(t, state_age_s=age, position_valid=valid[j], gcs_silence_s=gcs_silence_s,
+                v.failsafes.update(t, state_age_s=age, position_valid=bool(valid[i]), gcs_silence_s=gcs_silence_s,
                                    pos=pos, tilt_deg=tilt)
-            self._vehicle_reference(j, i, t, pos, vel)
+            self._vehicle_reference(j, i, t, pos, vel, math.hypot(p_rate, q_rate), uwrench / self.thrust_max_n)
             self.fast.admit(i)
 
-    def _vehicle_reference(self, j: int, i: int, t: float, pos, vel) -> None:
-        """Steps 4-5 of vehicle i (row j): arming, the reference of its commander's mode through its ground phase."""
+    def _vehicle_reference(self, j: int, i: int, t: float, pos, vel, rates_xy: float, thrust: float) -> None:
+        """Steps 4-5 of vehicle i (row j): arming, the reference of its commander's mode through its ground phase
+        (`rates_xy` its roll/pitch rate rad/s, `thrust` the law's last collective thrust, fraction of the most)."""
         v = self.vehicles[i]
         c = v.commander
-        law_state, e = self.law_state, self.estimate
-        if c.armed and not v.law_armed:
+        law_state = self.law_state
+        armed = c.armed
+        if armed and not v.law_armed:
             law_state[i] = 0.0  # a fresh start of the law's memory (integrals, predictors) on arming
         if self.measures_delay:
             law_state[i, ctl.C_DELAY] = v.delay.periods or 0
         ref = c.sample(t, pos)
-        rates_xy = math.hypot(e[i, 9], e[i, 10])
-        thrust = float(self.diagnostics[i, ctl.D_UWRENCH]) / self.thrust_max_n
         (p, vd, a, yaw), frac = c.ground.step(c, t, pos, vel, rates_xy, thrust, self.hover_frac, ref)
         self._set_frac[j] = -1.0 if frac is None else frac
-        v.law_armed = self._armed[j] = self._law_armed[i] = c.armed
+        armed = c.armed  # (the ground phase may have disarmed)
+        v.law_armed = armed
+        self._armed[j] = self._law_armed[i] = armed
         self.reference[i] = (*p, *vd, *a, yaw)
-
-    def _law(self, idx) -> None:
-        """Step 6: the law over the rows that step (all: in place; some: gathered and scattered back)."""
-        m = len(idx)
-        if m == self.n:
-            ctl.step(self.gains, self.law_state, self.law_input, self.reference, self.rotor_radps, self.diagnostics)
-            return
-        state, meas, ref, rotors, diag = (a[:m] for a in self._law_scratch)
-        _take(idx, self.law_state, state)
-        _take(idx, self.law_input, meas)
-        _take(idx, self.reference, ref)
-        ctl.step(self.gains, state, meas, ref, rotors, diag)
-        _put(idx, state, self.law_state)
-        _put(idx, rotors, self.rotor_radps)
-        _put(idx, diag, self.diagnostics)
 
     # ---- outputs
     def fill_control(self, buf: np.ndarray, time_usec: int, i: int = 0) -> None:
@@ -419,8 +456,6 @@ class Autopilot:
 
     def fill_control_rows(self, out: np.ndarray, rows, times_us) -> None:
         """The `l1quad.telemetry.CONTROL_FIELDS` samples of the last steps of `rows`, at `times_us`, into out."""
-        idx = self._rows(rows)
-        times = self._times[:len(idx)]
-        times[:] = times_us
+        idx, times = self._rows_times(rows, times_us)
         _control_samples(idx, times, self.reference, self.diagnostics, self.rotor_radps, self._law_armed,
                          self.controller_code, out)

@@ -106,6 +106,27 @@ def _hold_inputs(U, eff, effd, force, torque):
 
 
 @njit(cache=True)
+def _period_inputs(model, S, P, U, dt, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T):
+    """The inputs of the period starting now (`SimBatch._prepare`) in one call: the rotor effectiveness and the
+    periodic wrench held over it (`_hold_inputs`), the wind (`wind_inputs`, noise rows N and NA), the truth T."""
+    _hold_inputs(U, eff, effd, force, torque)
+    wind_inputs(model, S, U, P, WP, W, N, WA, NA, WIND, dt)
+    dyn.observe(model, S, P, U, T)
+
+
+@njit(cache=True)
+def _advance(model, S, P, U, cmd, dt, nsub, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T):
+    """`SimBatch.advance` in one call: the period's rotor commands `cmd` (n, 4) into U (none when cmd has no rows),
+    the period integrated (`sitl.plant.dynamics.step`), the next one's inputs (`_period_inputs`, with the next
+    period's effectiveness, wrench and noise)."""
+    for v in range(cmd.shape[0]):
+        for c in range(4):
+            U[v, dyn.U_CMD + c] = cmd[v, c]
+    dyn.step(model, S, P, U, dt, nsub)
+    _period_inputs(model, S, P, U, dt, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T)
+
+
+@njit(cache=True)
 def _truth_rows(T, U, WIND, t_us, out):
     """`SimBatch.fill_truth_rows` in one call: time, T's first 16 columns, rotor speeds, accelerations, the wind,
     the commands and the effectiveness of every vehicle into out (n, 41)."""
@@ -122,6 +143,13 @@ def _truth_rows(T, U, WIND, t_us, out):
             o[21 + c] = t[dyn.T_ACC + c]
         for c in range(3):
             o[30 + c] = WIND[v, c]
+
+
+@njit(cache=True)
+def _instant_rows(T, U, WIND, t_us, truth, odo):
+    """`SimBatch.fill_truth_rows` and `SimBatch.odometry` in one call."""
+    _truth_rows(T, U, WIND, t_us, truth)
+    frames.odometry_from_zup(T, dyn.T_POS, dyn.T_VEL, dyn.T_QUAT, dyn.T_RATES, odo)
 
 
 @njit(cache=True)
@@ -142,7 +170,8 @@ def _diverged_rows(S, lim, out):
 class SimBatch:
     """n vehicles of one configuration, one seed each (`seeds`; `cfg.seed` is not used). Arrays with a leading
     batch axis: S (n, NS) state, U (n, NU) inputs of the current period, T (n, NT) truth of the current instant.
-    `command_all(W)` sets the rotor-speed commands (n, 4) held over the next period; `advance()` integrates it.
+    `command_all(W)` sets the rotor-speed commands (n, 4) held over the next period; `advance()` integrates it
+    (`advance(W)`: both).
     Every vehicle's wind draws from its own Generator, `numpy.random.default_rng(seed)`, `wind_block` steps ahead
     (the numbers, and so the runs, do not depend on the block); the angular gusts of the channels coupling from
     one of their own (`sitl.environment.gusts.AngularGusts`). `wind_mps` (n, 3): the current period's wind (NWU,
@@ -170,6 +199,14 @@ class SimBatch:
         self.ts_us = int(round(cfg.ts_s * 1e6))
         self._inertia = (vehicle.ixx_kgm2, vehicle.iyy_kgm2, vehicle.izz_kgm2)
         self._dead = np.zeros(n, dtype=np.bool_)
+        self.any_diverged = False
+        self._no_command = np.zeros((0, 4))
+        # without damage and periodic disturbance their inputs are the same every period (healthy rotors, no
+        # wrench: `sitl.environment.disturbances`): taken once
+        self._held_inputs = None  # (the configuration, its inputs)
+        if not (cfg.damage.enabled or cfg.periodic.enabled):
+            self._held_inputs = (cfg, (*rotor_effectiveness(cfg.damage, 0.0),
+                                       *periodic_wrench(cfg.periodic, 0.0, vehicle.mass_kg, self._inertia)))
         self._prepare()
 
     @property
@@ -180,16 +217,22 @@ class SimBatch:
     def time_usec(self) -> int:
         return self.k * self.ts_us
 
+    def _disturbance(self):
+        """The arguments of `_period_inputs` after the state ones: the period's rotor effectiveness, periodic
+        wrench, wind arrays and noise draws, the truth array."""
+        t = self.k * self.cfg.ts_s
+        cfg, held = self.cfg, self._held_inputs
+        if held is None or held[0] is not cfg:
+            eff, effd = rotor_effectiveness(cfg.damage, t)
+            force, torque = periodic_wrench(cfg.periodic, t, self.vehicle.mass_kg, self._inertia)
+        else:
+            eff, effd, force, torque = held[1]
+        w, g = self.wind, self.gusts
+        return eff, effd, force, torque, w.P, w.W, w.noise(), g.WA, g.noise(), self.wind_mps, self.T
+
     def _prepare(self) -> None:
         """Disturbance inputs for the period starting now, held over it (zero-order hold at the control rate)."""
-        t = self.time_s
-        U = self.U
-        eff, effd = rotor_effectiveness(self.cfg.damage, t)
-        force, torque = periodic_wrench(self.cfg.periodic, t, self.vehicle.mass_kg, self._inertia)
-        _hold_inputs(U, eff, effd, force, torque)
-        w, g = self.wind, self.gusts
-        wind_inputs(self.model, self.S, U, self.P, w.P, w.W, w.noise(), g.WA, g.noise(), self.wind_mps, self.cfg.ts_s)
-        dyn.observe(self.model, self.S, self.P, U, self.T)
+        _period_inputs(self.model, self.S, self.P, self.U, self.cfg.ts_s, *self._disturbance())
 
     def warm_up(self) -> None:
         """Run the compiled integrator once on a scratch copy (loads or compiles numba's cache before the link
@@ -200,11 +243,13 @@ class SimBatch:
         """Rotor-speed commands (n, 4), rad/s, for the current period."""
         self.U[:, dyn.U_CMD:dyn.U_CMD + 4] = omega_cmd_radps
 
-    def advance(self) -> None:
-        """Integrate one control period and prepare the next one."""
-        dyn.step(self.model, self.S, self.P, self.U, self.cfg.ts_s, self.cfg.substeps)
+    def advance(self, omega_cmd_radps: np.ndarray | None = None) -> None:
+        """Integrate one control period and prepare the next one (one kernel call: `_advance`); with
+        `omega_cmd_radps` (n, 4), rad/s, the period's rotor commands first (`command_all`)."""
         self.k += 1
-        self._prepare()
+        cfg = self.cfg
+        cmd = self._no_command if omega_cmd_radps is None else omega_cmd_radps
+        _advance(self.model, self.S, self.P, self.U, cmd, cfg.ts_s, cfg.substeps, *self._disturbance())
 
     def odometry(self, out: np.ndarray) -> None:
         """The ODOMETRY fields (n, 13) of the current instant, from the truth (`l1quad.frames.odometry_from_zup`):
@@ -215,10 +260,14 @@ class SimBatch:
         """Every vehicle's `l1quad.telemetry.TRUTH_FIELDS` sample of the current instant into out (n, 41)."""
         _truth_rows(self.T, self.U, self.wind_mps, float(self.time_usec), out)
 
+    def fill_instant(self, truth: np.ndarray, odo: np.ndarray) -> None:
+        """`fill_truth_rows(truth)` and `odometry(odo)` of the current instant, in one kernel call."""
+        _instant_rows(self.T, self.U, self.wind_mps, float(self.time_usec), truth, odo)
+
     def diverged_mask(self) -> np.ndarray:
         """(n,) True where the state is not finite or the vehicle left the region of interest (`diverged`); an
-        internal buffer, overwritten by the next call."""
-        _diverged_rows(self.S, float(self.cfg.diverge_pos_m), self._dead)
+        internal buffer, overwritten by the next call; `any_diverged` then says whether any is True."""
+        self.any_diverged = _diverged_rows(self.S, float(self.cfg.diverge_pos_m), self._dead)
         return self._dead
 
 

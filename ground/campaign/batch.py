@@ -58,6 +58,38 @@ def _scatter(buf, cols, rows, times, ts_us, control, present):
         present[k, i] = True
 
 
+@njit(cache=True)
+def _wire_rows(a):
+    """`l1quad.mavlink.mav.wire_float32` of a 2-d array in one call, no temporary: each value rounded in place to
+    the IEEE float32 a MAVLink float field carries."""
+    for j in range(a.shape[0]):
+        for c in range(a.shape[1]):
+            a[j, c] = np.float32(a[j, c])
+
+
+@njit(cache=True)
+def _truth_and_wire(buf, cols, truth, k, odo, wire):
+    """`_select(buf, cols, truth[k])`, the recorded truth of step k, and with `wire` the ODOMETRY rows `odo` rounded
+    as the wire rounds them (`_wire_rows`), in one call."""
+    _select(buf, cols, truth[k])
+    if wire:
+        _wire_rows(odo)
+
+
+@njit(cache=True)
+def _rotor_commands(rows, out, omax, cmd):
+    """cmd[i] = the normalised commands out[i] of `rows` as the wire carries them (float32), times omax (rad/s)."""
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        for c in range(out.shape[1]):
+            cmd[i, c] = np.float64(np.float32(out[i, c])) * omax
+
+
+def _columns(cols: list):
+    """`cols` as an index of the columns it names: a slice when they follow one another (all of a schema's)."""
+    return slice(cols[0], cols[-1] + 1) if cols == list(range(cols[0], cols[-1] + 1)) else cols
+
+
 class Recorder:
     """The telemetry of a batch: truth per step, control per control sample (indexed by its step), per vehicle;
     all schema columns (`full`) or those scoring reads."""
@@ -74,16 +106,25 @@ class Recorder:
         self._tsel = np.asarray(self.tcols, dtype=np.int64)
         self._csel = np.asarray(self.ccols, dtype=np.int64)
         self._times = np.zeros(n, dtype=np.int64)
+        self._tdst, self._cdst = _columns(self.tcols), _columns(self.ccols)
 
-    def record_truth(self, k: int, sim: SimBatch) -> None:
-        sim.fill_truth_rows(self._tbuf)
-        _select(self._tbuf, self._tsel, self.truth[k])
+    def record_truth(self, k: int, sim: SimBatch, odo: np.ndarray, wire: bool) -> None:
+        """The truth of step k, and the instant's ODOMETRY rows into odo (n, 13) (`SimBatch.fill_instant`), with
+        `wire` rounded as the wire rounds them."""
+        sim.fill_instant(self._tbuf, odo)
+        _truth_and_wire(self._tbuf, self._tsel, self.truth, k, odo, wire)
 
     def record_control(self, ap: Autopilot, rows, times_us) -> None:
         """The control samples of `rows` (int64 array) at `times_us` (one int, or one per row)."""
         m = len(rows)
-        buf, times = self._cbuf[:m], self._times[:m]
-        times[:] = times_us
+        if m == len(self._cbuf):
+            buf, times = self._cbuf, self._times
+        else:
+            buf, times = self._cbuf[:m], self._times[:m]
+        if isinstance(times_us, int):
+            times.fill(times_us)
+        else:
+            times[:] = times_us
         ap.fill_control_rows(buf, rows, times)
         _scatter(buf, self._csel, rows, times, self.ts_us, self.control, self.present)
 
@@ -92,11 +133,11 @@ class Recorder:
         times = np.arange(end, dtype=np.int64) * self.ts_us
         truth = np.zeros((end, len(TRUTH_FIELDS)))
         truth[:, 0] = times
-        truth[:, self.tcols] = self.truth[:end, i]
+        truth[:, self._tdst] = self.truth[:end, i]
         keep = self.present[:end, i]
         control = np.zeros((int(keep.sum()), len(CONTROL_FIELDS)))
         control[:, 0] = times[keep]
-        control[:, self.ccols] = self.control[:end, i][keep]
+        control[:, self._cdst] = self.control[:end, i][keep]
         return truth, control
 
 
@@ -104,10 +145,12 @@ class _Batch:
     """n vehicles of one scenario in the vehicle-time loop (`l1quad.vehicletime`): the plant and the ODOMETRY rows
     on the simulator's side, `autopilot.flight.Autopilot` on the autopilot's, the packets in the loop's slots."""
 
-    def __init__(self, sc: scen.Scenario, controller: str, seeds: list, full: bool, script):
+    def __init__(self, sc: scen.Scenario, controller: str, seeds: list, full: bool, script, steady: bool = True):
         self.n = n = len(seeds)
         self.sim = sim = SimBatch(sc.sim, sc.vehicle, seeds)
-        self.ap = ap = Autopilot(dataclasses.replace(sc.autopilot, controller=controller), n, home=sc.sim.home)
+        # no ground station watches these vehicles between steps: the steady fast path is theirs (`autopilot.steady`)
+        self.ap = ap = Autopilot(dataclasses.replace(sc.autopilot, controller=controller), n, home=sc.sim.home,
+                                 steady=steady)
         for v in ap.vehicles:
             configure_commander(v.commander, sc)
         faults = sc.faults
@@ -115,6 +158,7 @@ class _Batch:
         link = VehicleTimeLink(faults.sim_link, seeds, sc.sim.ts_s) if faults.sim_link.active else None
         self.vt = VehicleTime(link, n, timesync=ap.measures_delay)
         self.gate = StartGate(n, None if script is not None else self._ground_starts)  # the ground's, or the script's
+        self.gate_open = bool(self.gate.open.all())
         if link is not None:  # the packets in flight, in the link's slots: ODOMETRY rows, commands
             self.up_odo = np.zeros((n, link.depth, 13))
             self.down_cmd = np.zeros((n, link.depth, 4))
@@ -140,7 +184,7 @@ class _Batch:
         """Stop the vehicles that diverged at k (their slots idle on a finite state); False once none is left."""
         sim = self.sim
         dead = sim.diverged_mask()
-        if dead.any():
+        if sim.any_diverged:
             self.end[dead & self.alive] = k
             self.alive &= ~dead
             if not self.alive.any():
@@ -156,11 +200,11 @@ class _Batch:
         tu = sim.time_usec
         if self.script is not None:
             self.script(k, sim, self.ap)
-        self.rec.record_truth(k, sim)
-        sim.odometry(odo)
-        if self.odo_faults is not None:
-            self.odo_faults.apply(tu, odo)
-        wire_float32(odo)
+        faults = self.odo_faults
+        self.rec.record_truth(k, sim, odo, faults is None)
+        if faults is not None:  # the sensors' faults, then the wire's rounding
+            faults.apply(tu, odo)
+            _wire_rows(odo)
         r_all = self.r_all
         slot = vt.bundle(k, tu, r_all)
         if slot is not None:
@@ -172,8 +216,7 @@ class _Batch:
             counts, slots = vt.act(k, r_all)
             acted = counts > 0  # the rotors take the last command that acted (FIFO: the newest)
             self.cmd[r_all[acted]] = self.down_cmd[r_all[acted], slots[acted, counts[acted] - 1]]
-        sim.command_all(self.cmd)
-        sim.advance()
+        sim.advance(self.cmd)  # the commands held over the period, integrated
 
     def _answer(self, k: int, tu: int, vr, sr, tv) -> None:
         """The autopilot's side of one round of delivered bundles (`sr` None: this instant's, on a direct link):
@@ -190,15 +233,16 @@ class _Batch:
                     ap.timesync(answer_tc1(t), ts1, t, i)
         ap.odometry(times, odo, rows)
         gate = self.gate
-        if not gate.open.all():
+        if not self.gate_open:
             for j, i in enumerate(rows.tolist()):
                 gate.held(i, tu if sr is None else int(tv[j]))
+            self.gate_open = bool(gate.open.all())  # (a gate open stays open)
         ap.step(times, rows)
         self.rec.record_control(ap, rows, times)
         ts1 = (np.full(len(rows), tu, dtype=np.int64) if sr is None else tv) if vt.timesync else None
         down = vt.answer(k, vr, ts1)  # the TIMESYNC request rides with the command (ts1: the bundle's time)
         if down is None:
-            self.cmd[rows] = wire_float32(ap.out[rows]) * self.omax
+            _rotor_commands(rows, ap.out, self.omax, self.cmd)
         else:
             ok = down >= 0
             vo = vr[ok]
@@ -214,15 +258,17 @@ def seed_parameters(resolved: dict, seed: int) -> dict:
     return d
 
 
-def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None, script=None):
+def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None, script=None,
+        steady: bool = True):
     """Fly `sc` with `controller` on every seed of `seeds` at once (module docstring). Returns (recorder, end,
     link counters): vehicle i's telemetry is `recorder.arrays(i, end[i])`, it diverged when end[i] < the scenario's
     steps; the link counters are per vehicle (None without link faults). `progress(vehicle_steps)`, when given,
     is called every PROGRESS_EVERY steps with the vehicle-steps flown since the last call. `script(k, sim, ap)`,
     when given, plays the ground station instead of the start gate (no mission is started): it is called at the
-    start of every period k and commands the vehicles through their commanders."""
+    start of every period k and commands the vehicles through their commanders. `steady` False: every step on the
+    autopilot's per-vehicle path (`autopilot.steady`'s oracle; the same bits)."""
     require_vehicle_time_faults(sc)
-    b = _Batch(sc, controller, [int(s) for s in seeds], full, script)
+    b = _Batch(sc, controller, [int(s) for s in seeds], full, script, steady)
     reported = 0
     for k in range(sc.sim.steps):
         if not b.prune(k):
