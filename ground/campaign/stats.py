@@ -5,9 +5,13 @@ result rows of `ground.run.score_run`; a row whose metric is None (a run that pr
 `runs` and, if it diverged, in `diverged`, but not in the statistics of that metric (`*_n` says how many did).
 
 * mean, sample standard deviation (ddof = 1; 0 for one run) and the 95 % confidence interval of the mean from
-  Student's t with n - 1 degrees of freedom (`scipy.stats.t.interval`), of ISE, IAE and the clearance (minimum
-  distance to an obstacle centre, scenarios with obstacles);
-* the divergence rate k / n with its 95 % Wilson score interval (`scipy.stats.binomtest(...).proportion_ci`).
+  Student's t with n - 1 degrees of freedom, of ISE, IAE and the clearance (minimum distance to an obstacle centre,
+  scenarios with obstacles);
+* the divergence rate k / n with its 95 % Wilson score interval.
+
+Both are what `scipy.stats.t.interval` and `scipy.stats.binomtest(k, n).proportion_ci(method="wilson")` return, to
+the bit (tests/test_campaign_stats.py): the same quantile functions of `scipy.special` (`stdtrit`, `ndtri`) and the
+same floating-point operations in the same order, without importing scipy.stats (~0.8 s of a sweep's command).
 """
 from __future__ import annotations
 
@@ -15,7 +19,12 @@ import math
 import sys
 
 import numpy as np
-from scipy import stats as sps
+from scipy.special import ndtri, stdtrit
+
+CONFIDENCE = 0.95
+# scipy.stats' interval: the quantiles (1 - c) / 2 and (1 + c) / 2 (rv_continuous.interval)
+T_TAILS = ((1.0 - CONFIDENCE) / 2, (1.0 + CONFIDENCE) / 2)
+Z_WILSON = ndtri(0.5 + 0.5 * CONFIDENCE)  # scipy.stats._binomtest's two-sided z (a numpy float64, as there)
 
 
 def mean_ci(values) -> dict:
@@ -29,17 +38,32 @@ def mean_ci(values) -> dict:
     if n == 1:
         return {"n": 1, "mean": mean, "std": 0.0, "ci95": None, "min": mean, "max": mean}
     std = float(np.std(x, ddof=1))
-    lo, hi = sps.t.interval(0.95, n - 1, loc=mean, scale=std / math.sqrt(n)) if std > 0 else (mean, mean)
+    lo, hi = t_interval(n - 1, mean, std / math.sqrt(n)) if std > 0 else (mean, mean)
     return {"n": n, "mean": mean, "std": std, "ci95": [float(lo), float(hi)], "min": float(np.min(x)),
             "max": float(np.max(x))}
 
 
+def t_interval(df: int, loc: float, scale: float) -> tuple:
+    """The 95 % interval of Student's t with `df` degrees of freedom at `loc`, `scale` > 0: scipy.stats.t.interval's
+    quantile times the scale plus the location (rv_continuous.ppf), each end on its own."""
+    return tuple(float(stdtrit(df, q) * scale + loc) for q in T_TAILS)
+
+
 def wilson(k: int, n: int) -> list[float] | None:
-    """95 % Wilson score interval of a proportion k / n (None for n = 0)."""
+    """95 % Wilson score interval of a proportion k / n (None for n = 0): Newcombe (1998)'s formula as
+    scipy.stats._binomtest._binom_wilson_conf_int writes it (two-sided, no continuity correction)."""
     if n == 0:
         return None
-    ci = sps.binomtest(int(k), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
-    return [float(ci.low), float(ci.high)]
+    k, n = int(k), int(n)
+    z = Z_WILSON
+    p = k / n
+    denom = 2*(n + z**2)
+    center = (2*n*p + z**2)/denom
+    q = 1 - p
+    delta = z/denom * math.sqrt(4*n*p*q + z**2)
+    lo = 0.0 if k == 0 else center - delta
+    hi = 1.0 if k == n else center + delta
+    return [float(lo), float(hi)]
 
 
 def summarize(rows: list[dict]) -> dict:
