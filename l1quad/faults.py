@@ -3,8 +3,9 @@
 One schema for the three processes (docs/scenarios.md): the ground validates it with the rest of the scenario and
 writes it into the resolved configuration every process reads (`--config`); the simulator applies `sim_link`,
 `noise`, `bias` and `gps_loss_s` (`sitl.faults`), the autopilot applies `gcs_link` (`autopilot.gcs.server`). Every
-random
-source is a Generator of its own named stream of the scenario seed (`l1quad.netem.stream`).
+random source is a Generator of its own named stream of the scenario seed (`l1quad.netem.stream`). A link's
+impairment (`LinkFaults`) is modelled by `l1quad.netem`; the schema is here, so that reading a scenario loads no
+compiled code (numba).
 
 Noise and bias are per axis, in the frame and units of the message field they perturb; sigma is the standard
 deviation of each sample, whatever the message rate (it does not scale with the period).
@@ -12,12 +13,35 @@ deviation of each sample, whatever the message rate (it does not scale with the 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 from l1quad.config import ConfigError, param
-from l1quad.netem import LinkFaults
 
 _Z3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class LinkFaults:
+    """Impairment of one link, applied to each direction on its own (latency is one-way)."""
+    loss: float = param(0.0, 0.0, 1.0, "", "probability that a packet is lost (independent per packet)")
+    latency_ms: float = param(0.0, 0.0, 10_000.0, "ms", "one-way delay of every packet")
+    jitter_ms: float = param(0.0, 0.0, 10_000.0, "ms", "extra delay per packet, uniform on [0, jitter_ms]")
+    outage_s: tuple = param((), 0.0, 1e7, "s", "windows [[t0, t1], ...] in which every packet is lost")
+
+    def validate(self) -> None:
+        for w in self.outage_s:
+            if not isinstance(w, tuple) or len(w) != 2:
+                raise ConfigError(f"outage_s must be a list of [t0, t1] windows, e.g. [[10.0, 12.0]]; got "
+                                  f"{list(self.outage_s)}")
+            t0, t1 = w
+            if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 <= t0 < t1):
+                raise ConfigError(f"outage_s window {list(w)}: expected 0 <= t0 < t1 (seconds)")
+
+    @property
+    def active(self) -> bool:
+        """True when the link is impaired at all."""
+        return self.loss > 0 or self.latency_ms > 0 or self.jitter_ms > 0 or bool(self.outage_s)
 
 
 @dataclass(frozen=True)

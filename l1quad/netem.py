@@ -28,38 +28,14 @@ import math
 import time
 import zlib
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from l1quad.config import ConfigError, param
+from l1quad.faults import LinkFaults  # noqa: F401  (its schema lives with the [faults] table; here for netem's users)
 
 _NAMESPACE = zlib.crc32(b"l1quad.faults")
 BLOCK = 1024  # packets' uniforms drawn at a time per endpoint (the numbers do not depend on it)
-
-
-@dataclass(frozen=True)
-class LinkFaults:
-    """Impairment of one link, applied to each direction on its own (latency is one-way)."""
-    loss: float = param(0.0, 0.0, 1.0, "", "probability that a packet is lost (independent per packet)")
-    latency_ms: float = param(0.0, 0.0, 10_000.0, "ms", "one-way delay of every packet")
-    jitter_ms: float = param(0.0, 0.0, 10_000.0, "ms", "extra delay per packet, uniform on [0, jitter_ms]")
-    outage_s: tuple = param((), 0.0, 1e7, "s", "windows [[t0, t1], ...] in which every packet is lost")
-
-    def validate(self) -> None:
-        for w in self.outage_s:
-            if not isinstance(w, tuple) or len(w) != 2:
-                raise ConfigError(f"outage_s must be a list of [t0, t1] windows, e.g. [[10.0, 12.0]]; got "
-                                  f"{list(self.outage_s)}")
-            t0, t1 = w
-            if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 <= t0 < t1):
-                raise ConfigError(f"outage_s window {list(w)}: expected 0 <= t0 < t1 (seconds)")
-
-    @property
-    def active(self) -> bool:
-        """True when the link is impaired at all."""
-        return self.loss > 0 or self.latency_ms > 0 or self.jitter_ms > 0 or bool(self.outage_s)
 
 
 def stream(seed: int, name: str) -> np.random.Generator:
