@@ -19,12 +19,22 @@ Two kinds of function:
   fields from its truth, and the autopilot's measurement from ODOMETRY, over a leading batch axis) and from plain
   Python (scalars and tuples, or arrays: they index their arguments). Quaternions are (w, x, y, z), body to world;
   Euler angles ZYX (phi, theta, psi), R = Rz(psi) Ry(theta) Rx(phi).
+
+The kernels are compiled (loaded from numba's cache) on the first use of any of them, not when the module is
+imported: a ground station, which converts frames with the sign flips alone, never imports numba
+(tests/test_cli_startup.py).
 """
 from __future__ import annotations
 
 import math
 
-from numba import njit
+_KERNELS: dict = {}  # name -> Python function; compiled by `__getattr__` on first use
+
+
+def _kernel(fn):
+    """Mark `fn` as a numba kernel of this module (njit, cache=True), compiled with the others on first use."""
+    _KERNELS[fn.__name__] = fn
+    return fn
 
 __all__ = [
     "zup_to_ned", "ned_to_zup", "euler_zup_to_ned", "euler_ned_to_zup", "quat_zup_to_ned", "quat_ned_to_zup",
@@ -58,7 +68,7 @@ def quat_zup_to_ned(q):
 quat_ned_to_zup = quat_zup_to_ned
 
 
-@njit(cache=True)
+@_kernel
 def quat_from_euler(phi: float, theta: float, psi: float):
     """Quaternion (w, x, y, z) of R = Rz(psi) Ry(theta) Rx(phi)."""
     cr, sr = math.cos(phi / 2), math.sin(phi / 2)
@@ -70,7 +80,7 @@ def quat_from_euler(phi: float, theta: float, psi: float):
             cr * cp * sy - sr * sp * cy)
 
 
-@njit(cache=True)
+@_kernel
 def euler_from_quat(q):
     """ZYX Euler angles (phi, theta, psi) in rad of a unit quaternion (w, x, y, z); theta in [-pi/2, pi/2]."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -81,7 +91,7 @@ def euler_from_quat(q):
     return (phi, theta, psi)
 
 
-@njit(cache=True)
+@_kernel
 def body_rates_from_euler_rates(eta, eta_dot):
     """Body rates (p, q, r) in rad/s from ZYX Euler angles and their rates: omega = W(eta) eta_dot."""
     phi, theta = eta[0], eta[1]
@@ -91,7 +101,7 @@ def body_rates_from_euler_rates(eta, eta_dot):
     return (dphi - st * dpsi, cf * dth + sf * ct * dpsi, -sf * dth + cf * ct * dpsi)
 
 
-@njit(cache=True)
+@_kernel
 def euler_rates_from_body_rates(eta, omega):
     """ZYX Euler-angle rates from body rates: eta_dot = W(eta)^-1 omega (singular at theta = +-90 deg)."""
     phi, theta = eta[0], eta[1]
@@ -103,7 +113,7 @@ def euler_rates_from_body_rates(eta, omega):
     return (p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct)
 
 
-@njit(cache=True)
+@_kernel
 def quat_rotate(q, v):
     """R(q) v: the body vector v in the world frame (q body to world)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -113,7 +123,7 @@ def quat_rotate(q, v):
             2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
 
 
-@njit(cache=True)
+@_kernel
 def quat_rotate_inverse(q, v):
     """R(q)^T v: the world vector v in the body frame (q body to world)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -123,7 +133,7 @@ def quat_rotate_inverse(q, v):
             2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
 
 
-@njit(cache=True)
+@_kernel
 def quat_multiply(a, b):
     """The Hamilton product a b of two quaternions (w, x, y, z)."""
     w, x, y, z = a[0], a[1], a[2], a[3]
@@ -132,7 +142,7 @@ def quat_multiply(a, b):
             w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)
 
 
-@njit(cache=True)
+@_kernel
 def quat_turned_body(q, theta):
     """q exp(theta / 2): the attitude q turned by the rotation vector theta (rad) about its own body axes."""
     ax, ay, az = theta[0], theta[1], theta[2]
@@ -149,7 +159,7 @@ ODOMETRY_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "rol
 ODOMETRY_OK, ODOMETRY_NO_POSITION, ODOMETRY_INVALID = 0, 1, 2
 
 
-@njit(cache=True)
+@_kernel
 def odometry_from_zup(states, ipos, ivel, iquat, irates, out):
     """ODOMETRY fields (n, 13), `ODOMETRY_FIELDS` order, of n Z-up state rows `states` (n, m) holding, from column
     ipos, the position (m) and from ivel the velocity (m/s), both in the world NWU frame, from iquat the quaternion
@@ -165,7 +175,7 @@ def odometry_from_zup(states, ipos, ivel, iquat, irates, out):
         o[10], o[11], o[12] = s[irates], -s[irates + 1], -s[irates + 2]
 
 
-@njit(cache=True)
+@_kernel
 def odometry_to_zup(odo, out, status):
     """The Z-up measurement (n, 12) of n ODOMETRY rows (n, 13): position (m), world velocity (m/s), ZYX Euler angles
     (rad) and their rates (rad/s). status[i]: ODOMETRY_OK; ODOMETRY_NO_POSITION when x, y and z are all NaN (no
@@ -196,7 +206,28 @@ def odometry_to_zup(odo, out, status):
                                                                         else ODOMETRY_OK)
 
 
-@njit(cache=True)
+@_kernel
 def wrap_pi(a: float) -> float:
     """Angle wrapped to [-pi, pi)."""
     return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+for _name in _KERNELS:  # reached through __getattr__ until compiled: numba is not imported with the module
+    del globals()[_name]
+del _name
+
+
+def __getattr__(name: str):
+    """A kernel, compiled on the first use of any: all of them at once, so that a kernel's callees are module
+    globals when numba types it (PEP 562; numba's cache makes the compilation a load)."""
+    if name not in _KERNELS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from numba import njit
+    g = globals()
+    for n, fn in _KERNELS.items():
+        g.setdefault(n, njit(cache=True)(fn))
+    return g[name]
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_KERNELS))
