@@ -171,7 +171,7 @@ def cmd_simple(args) -> int:
 def _labels():
     """{name: ParamMeta} of this vehicle's parameters (units and enum labels), or {} when unavailable."""
     try:
-        from autopilot.gcs.server import parameter_table
+        from autopilot.gcs.paramtable import parameter_table
     except ImportError:  # pragma: no cover - a ground-only install talking to another vehicle
         return {}
     t = parameter_table()

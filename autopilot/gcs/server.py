@@ -35,62 +35,23 @@ from l1quad.mavlink.mav import AUTOPILOT_COMPONENT, MAV, SYSTEM_ID
 from l1quad.mavlink.mission import FENCE, MISSION, status_text
 from autopilot.gcs import commands, streams
 from autopilot.navigator import feasibility
-from autopilot.battery import PARAMS as BATTERY_PARAMS, BatteryConfig
+from autopilot.battery import PARAMS as BATTERY_PARAMS
 from autopilot.gcs.camera import CAMERA_COMPONENT, CameraComponent, capture_event
 from autopilot.commander import Commander
 from autopilot.failsafe import PARAMS as FAILSAFE_PARAMS, FailsafeConfig, Failsafes
-from autopilot.groundphase import PARAMS as GROUND_PARAMS, GroundConfig, with_params
+from autopilot.groundphase import PARAMS as GROUND_PARAMS, with_params
 from autopilot.gcs.link import REFUSAL_TEXTS, GcsLink, parse_udp
 from autopilot.navigator.guidance import GuidanceConfig
 from autopilot.gcs.mission import MissionServer
-from autopilot.gcs.paramserver import INT32, REAL32, ParamServer
-from autopilot.navigator.navigation import NAV_PARAMS, NavConfig
+from autopilot.gcs.paramserver import ParamServer
+# the table lives apart, so that tools build it without the server's imports (numba through the laws)
+from autopilot.gcs.paramtable import parameter_table, register_vehicle_params  # noqa: F401  (API)
+from autopilot.navigator.navigation import NAV_PARAMS
 
 __all__ = ["GcsServer", "GcsLink", "parse_udp", "REFUSAL_TEXT_PERIOD_S"]
 
 REFUSAL_TEXT_PERIOD_S = 5.0  # at most one "refused" STATUSTEXT per link in this period (never a flood back)
 MISSION_TICK_S = 0.05
-
-
-def register_vehicle_params(params: ParamServer, nav: NavConfig | None = None,
-                            failsafe: FailsafeConfig | None = None, ground: GroundConfig | None = None,
-                            battery: BatteryConfig | None = None) -> ParamServer:
-    """Register the parameters the GCS server owns (missions, guidance, navigation as PX4 names it, failsafes, the
-    ground phase, the battery) on `params`, with their defaults from `nav`, `failsafe`, `ground` and `battery`."""
-    g = GuidanceConfig()
-    nav = nav if nav is not None else NavConfig()
-    failsafe = failsafe if failsafe is not None else FailsafeConfig()
-    ground = ground if ground is not None else GroundConfig()
-    reg = params.register
-    reg("MIS_TIMED", 0, 0, 1, "", "mission as a timed reference from its first item (paper scenarios)", INT32)
-    reg("MIS_TAKEOFF_ALT", 2.5, 0.5, 100.0, "m", "takeoff altitude when none is given")
-    reg("GUID_ENABLE", 1, 0, 1, "", "potential-field guidance around exclusion fences", INT32)
-    reg("GUID_CS", g.c_s_mps, 0.01, 50.0, "m/s", "attractive gradient C_s")
-    reg("GUID_LS", g.l_s_m2, 1e-4, 100.0, "m^2", "attractive smoothing L_s")
-    reg("GUID_CR", g.c_r_m2ps, 0.0, 1000.0, "m^2/s", "repulsive magnitude C_r")
-    reg("GUID_LR", g.l_r_m2, 1e-3, 100.0, "m^2", "repulsive width L_r")
-    reg("GUID_AT_VEH", int(g.gradient_at == "vehicle"), 0, 1, "", "potential gradients at the vehicle's position "
-        "(1, the paper's words) or at the guide point (0)", INT32)
-    meta = {f.name: f.metadata for f in dataclasses.fields(NavConfig)}
-    for name, fname in NAV_PARAMS.items():
-        md, value = meta[fname], getattr(nav, fname)
-        reg(name, value, md["lo"], md["hi"], md["unit"], md["doc"], INT32 if isinstance(value, int) else REAL32)
-    battery = battery if battery is not None else BatteryConfig()
-    for table, cfg in ((FAILSAFE_PARAMS, failsafe), (BATTERY_PARAMS, battery)):
-        meta = {f.name: f.metadata for f in dataclasses.fields(cfg)}
-        for name, (fname, is_int) in table.items():
-            md = meta[fname]
-            reg(name, getattr(cfg, fname), md["lo"], md["hi"], md["unit"], md["doc"], INT32 if is_int else REAL32)
-    meta = {f.name: f.metadata for f in dataclasses.fields(GroundConfig)}
-    for name, fname in GROUND_PARAMS.items():
-        md = meta[fname]
-        reg(name, getattr(ground, fname), md["lo"], md["hi"], md["unit"], md["doc"], REAL32)
-    return params
-
-
-def parameter_table() -> ParamServer:
-    """Every parameter of this vehicle with its defaults and metadata (for tools; no links, no core)."""
-    return register_vehicle_params(ParamServer())
 
 
 class GcsServer:
