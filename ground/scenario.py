@@ -22,16 +22,20 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from l1quad.config import ConfigError, build, load_toml, param, tomllib
 from l1quad.faults import FaultsConfig
 from autopilot.navigator.guidance import GuidanceConfig
-from autopilot.laws.params import ControllerParams
-from sitl.sim import SimConfig
-from sitl.plant.vehicle import VehicleConfig
-from ground.scoring import ScoringConfig
+
+if TYPE_CHECKING:  # imported where a scenario is resolved (`from_mapping`): sitl.sim and the vehicle load numba
+    from autopilot.laws.params import ControllerParams
+    from ground.scoring import ScoringConfig
+    from sitl.plant.vehicle import VehicleConfig
+    from sitl.sim import SimConfig
 
 
 TOP_KEYS = ("name", "description", "duration_s", "seed", "sim", "vehicle", "autopilot", "reference", "obstacles",
@@ -144,28 +148,31 @@ def apply_sets(raw: dict, sets: list[str]) -> dict:
     return out
 
 
-def from_mapping(raw: dict, source: str) -> Scenario:
-    """Validate and resolve a scenario mapping."""
+def check_keys(raw: dict, source: str) -> None:
+    """ConfigError naming the first key of a scenario mapping that is not a scenario's (`TOP_KEYS`)."""
     unknown = sorted(set(raw) - set(TOP_KEYS))
     if unknown:
         raise ConfigError(f"{source}: unknown key {unknown[0]}; valid top-level keys: {', '.join(TOP_KEYS)}")
-    name = raw.get("name", Path(source).stem)
+
+
+@dataclass(frozen=True)
+class Plans:
+    """What a scenario's MAVLink plans are made of (`load_plans`): its reference, obstacles and duration."""
+    name: str
+    path: str
+    duration_s: float
+    reference: ReferenceConfig
+    obstacles: tuple
+
+
+def plan_tables(raw: dict, source: str) -> Plans:
+    """The keys of a scenario mapping and the tables its plans are made of, checked: the top-level keys,
+    duration_s, [reference], [[obstacles]], [guidance]."""
+    check_keys(raw, source)
     duration = raw.get("duration_s", 90.0)
-    seed = raw.get("seed", 1)
-    sim_map = dict(raw.get("sim", {}))
-    for k in ("duration_s", "seed"):
-        if k in sim_map:
-            raise ConfigError(f"{source}: sim.{k} is set at the top level of a scenario ({k} = ...)")
-    sim_map.update(duration_s=duration, seed=seed)
-    sim = build(SimConfig, sim_map, source, prefix="sim.")
-    vehicle = build(VehicleConfig, raw.get("vehicle", {}), source, prefix="vehicle.")
-    autopilot = build(ControllerParams, raw.get("autopilot", {}), source, prefix="autopilot.")
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not 0.0 <= duration < math.inf:
+        raise ConfigError(f"{source}: duration_s = {duration!r}: must be a number of seconds >= 0")
     reference = build(ReferenceConfig, raw.get("reference", {}), source, prefix="reference.")
-    scoring = build(ScoringConfig, raw.get("scoring", {}), source, prefix="scoring.")
-    faults = raw.get("faults", {})
-    if not isinstance(faults, dict):
-        raise ConfigError(f"{source}: faults must be a table (faults.sim_link, faults.noise, ...)")
-    faults = build(FaultsConfig, faults, source, prefix="faults.")
     obstacles = []
     for i, o in enumerate(raw.get("obstacles", [])):
         if not isinstance(o, dict):
@@ -174,9 +181,37 @@ def from_mapping(raw: dict, source: str) -> Scenario:
     if raw.get("guidance") is not None and not isinstance(raw["guidance"], dict):
         raise ConfigError(f"{source}: guidance must be a table")
     build(GuidanceConfig, raw.get("guidance") or {}, source, prefix="guidance.")  # checked now, used by the plans
-    return Scenario(name=str(name), description=str(raw.get("description", "")), path=source,
-                    duration_s=float(duration), seed=int(seed), sim=sim, vehicle=vehicle, autopilot=autopilot,
-                    reference=reference, obstacles=tuple(obstacles), scoring=scoring, raw=raw, faults=faults)
+    return Plans(name=str(raw.get("name", Path(source).stem)), path=source, duration_s=float(duration),
+                 reference=reference, obstacles=tuple(obstacles))
+
+
+def from_mapping(raw: dict, source: str) -> Scenario:
+    """Validate and resolve a scenario mapping."""
+    from autopilot.laws.params import ControllerParams
+    from ground.scoring import ScoringConfig
+    from sitl.plant.vehicle import VehicleConfig
+    from sitl.sim import SimConfig
+
+    check_keys(raw, source)
+    duration = raw.get("duration_s", 90.0)
+    seed = raw.get("seed", 1)
+    sim_map = dict(raw.get("sim", {}))
+    for k in ("duration_s", "seed"):
+        if k in sim_map:
+            raise ConfigError(f"{source}: sim.{k} is set at the top level of a scenario ({k} = ...)")
+    sim_map.update(duration_s=duration, seed=seed)
+    sim = build(SimConfig, sim_map, source, prefix="sim.")  # first: its message names a bad duration_s or seed
+    vehicle = build(VehicleConfig, raw.get("vehicle", {}), source, prefix="vehicle.")
+    autopilot = build(ControllerParams, raw.get("autopilot", {}), source, prefix="autopilot.")
+    plans = plan_tables(raw, source)
+    scoring = build(ScoringConfig, raw.get("scoring", {}), source, prefix="scoring.")
+    faults = raw.get("faults", {})
+    if not isinstance(faults, dict):
+        raise ConfigError(f"{source}: faults must be a table (faults.sim_link, faults.noise, ...)")
+    faults = build(FaultsConfig, faults, source, prefix="faults.")
+    return Scenario(name=plans.name, description=str(raw.get("description", "")), path=source,
+                    duration_s=plans.duration_s, seed=int(seed), sim=sim, vehicle=vehicle, autopilot=autopilot,
+                    reference=plans.reference, obstacles=plans.obstacles, scoring=scoring, raw=raw, faults=faults)
 
 
 def load(name_or_path: str, sets: list[str] | None = None, seed: int | None = None,
@@ -206,6 +241,14 @@ def load(name_or_path: str, sets: list[str] | None = None, seed: int | None = No
             except ConfigError:
                 resolve(sets[:k], set_source(item))  # raises, naming that --set
         raise
+
+
+def load_plans(name_or_path: str) -> Plans:
+    """A scenario file's plan tables, checked (`plan_tables`): what `l1quad-ground mission upload` reads of a
+    scenario, without resolving the tables that fly ([sim], [vehicle], [autopilot], [faults], [scoring]: checked by
+    the commands that fly them), so that the ground station loads no numba."""
+    path = find(name_or_path)
+    return plan_tables(load_toml(str(path)), str(path))
 
 
 def set_source(item: str) -> str:

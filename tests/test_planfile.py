@@ -230,3 +230,33 @@ def test_bad_toml_names_file_and_item(tmp_path, text, expect):
     with pytest.raises(PlanError, match=expect) as exc:
         load(str(p))
     assert str(exc.value).startswith(str(p))
+
+
+@pytest.mark.parametrize("name", ["circle", "wind", "avoidance", "damage"])
+def test_a_scenario_file_uploads_the_plans_the_run_flies(name):
+    """`mission upload` of a scenario file (its plan tables alone, no numba) gives the mission and fence that
+    `l1quad run` delivers from the fully resolved scenario (`ground.missions.scenario_plans`)."""
+    from pathlib import Path
+    from ground import missions, scenario
+    path = str(Path(__file__).resolve().parents[1] / "scenarios" / f"{name}.toml")
+    mission, fence, _ = missions.scenario_plans(scenario.load(path))
+    assert load(path) == (mission, fence)
+
+
+@pytest.mark.parametrize("text, expect", [
+    ("duration_s = -1.0\n[reference]\nradius_m = 5.0\n", "duration_s = -1.0: must be a number of seconds >= 0"),
+    ("duration_s = 'long'\n[reference]\nradius_m = 5.0\n", "duration_s = 'long'"),
+    ("[reference]\nradius_m = -5.0\n", "reference.radius_m"),
+    ("[reference]\nradius_m = 5.0\n[[obstacles]]\nradius_m = 'big'\n", r"obstacles\[0\].radius_m"),
+    ("[reference]\nradius_m = 5.0\nspeed = 3\n", "reference.speed"),
+    ("[reference]\nradius_m = 5.0\n[guidance]\nc_s = 1\n", "guidance.c_s"),
+    ("reference = 1\nwind = 3\n", "unknown key wind"),
+])
+def test_a_scenario_file_with_a_bad_plan_table_is_refused(tmp_path, text, expect):
+    """The tables a scenario's plans are made of are checked before any vehicle is contacted: one line naming the
+    file and the key."""
+    p = tmp_path / "sc.toml"
+    p.write_text(text)
+    with pytest.raises(PlanError, match=expect) as exc:
+        load(str(p))
+    assert str(exc.value).startswith(f"{p}: a scenario file that does not load: {p}")

@@ -192,13 +192,15 @@ def read_toml(path: str) -> Plan:
 
 
 def read_scenario(path: str) -> Plan:
-    """The plans of a scenario file: its reference as mission items and its obstacles as the fence."""
+    """The plans of a scenario file: its reference as mission items and its obstacles as the fence (the tables they
+    are made of checked, `ground.scenario.load_plans`; the flying tables are the flying commands' to check)."""
     from l1quad.config import ConfigError
     from ground import missions, scenario
 
     try:
-        sc = scenario.load(path)
+        sc = scenario.load_plans(path)
     except (ConfigError, OSError, ValueError) as exc:
         raise PlanError(f"{path}: a scenario file that does not load: {exc}") from None
-    mission, fence, _params = missions.scenario_plans(sc)
-    return Plan(mission, fence, [], None)
+    r = sc.reference
+    mission = missions.circle_plan(r.radius_m, r.period_s, r.altitude_m, sc.duration_s)  # as scenario_plans
+    return Plan(mission, missions.fence_plan(sc.obstacles), [], None)
