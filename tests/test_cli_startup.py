@@ -1,13 +1,17 @@
 """Start-up: what a person types before anything flies (`--help`, a subcommand's --help, an argument error,
-`l1quad-ground`) answers without loading the heavy packages. A property of the modules each command imports,
-checked in a fresh interpreter (its sys.modules after the command), not a timing (benchmarks/startup.py times it)."""
+`l1quad-ground`'s commands: parameters, mission uploads) answers without loading the heavy packages. A property of
+the modules each command imports, checked in a fresh interpreter (its sys.modules after the command), not a timing
+(benchmarks/startup.py times it)."""
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+from testing.sitlproc import SitlProcess, free_udp_port
 
 HEAVY = ("scipy.stats", "numba", "matplotlib")
 ENTRY = {"l1quad": "ground.cli", "l1quad-ground": "ground.__main__"}
@@ -25,9 +29,13 @@ print(json.dumps({{"code": code, "err": err.getvalue(), "heavy": [m for m in {he
 """
 
 
+ROOT = Path(__file__).resolve().parents[1]
+AVOIDANCE = str(ROOT / "scenarios" / "avoidance.toml")  # a scenario file with a fence
+
+
 def _imports(program: str, argv: list) -> dict:
     src = PROBE.format(module=ENTRY[program], argv=argv, heavy=HEAVY)
-    p = subprocess.run([sys.executable, "-c", src], capture_output=True, text=True, timeout=120)
+    p = subprocess.run([sys.executable, "-c", src], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert p.returncode == 0, p.stderr
     return json.loads(p.stdout.strip().splitlines()[-1])
 
@@ -48,19 +56,44 @@ def _imports(program: str, argv: list) -> dict:
     ("l1quad-ground", ["params", "--help"], 0),
     ("l1quad-ground", ["--listen", "70000", "arm"], 2),
     ("l1quad-ground", ["mission", "upload"], 2),
+    # no vehicle on the port: each does its own work (the parameter table, the plan read and checked) up to the
+    # vehicle's heartbeat, then says none was heard (the whole exchange: test_ground_commands_load_no_heavy_package)
+    ("l1quad-ground", ["--listen", "PORT", "--timeout", "0.2", "params", "get", "MIS_TIMED"], 1),
+    ("l1quad-ground", ["--listen", "PORT", "--timeout", "0.2", "params", "set", "MIS_TIMED", "1"], 1),
+    ("l1quad-ground", ["--listen", "PORT", "--timeout", "0.2", "params", "get"], 1),
+    ("l1quad-ground", ["--listen", "PORT", "--timeout", "0.2", "mission", "upload", AVOIDANCE], 1),
+    ("l1quad-ground", ["--listen", "PORT", "--timeout", "0.2", "fence", "upload", AVOIDANCE], 1),
 ])
 def test_help_and_argument_errors_load_no_heavy_package(program, argv, code):
     """None of scipy.stats, numba, matplotlib is imported, and the command still answers as it should (the exit
     status; an error says `error:`)."""
-    got = _imports(program, argv)
+    port = str(free_udp_port())
+    got = _imports(program, [port if a == "PORT" else a for a in argv])
     assert got["code"] == code, got
     assert code == 0 or "error:" in got["err"], got
     assert got["heavy"] == [], f"{program} {' '.join(argv)} imported {got['heavy']}"
 
 
 def test_the_probe_sees_a_command_that_does_load_them(tmp_path):
-    """The same probe on a command that flies (in-process, 0.1 s) finds numba: the property above is not vacuous."""
-    got = _imports("l1quad", ["run", "circle", "--in-process", "--duration", "0.1", "--quiet", "--out",
-                              str(tmp_path)])
+    """The same probe on a command that flies (in-process, two seeds of 0.1 s, so a summary over seeds) finds
+    numba: the property above is not vacuous. The summary's intervals load scipy.special, not scipy.stats
+    (`ground.campaign.stats`), and figures are opt-in (--plots)."""
+    got = _imports("l1quad", ["run", "circle", "--in-process", "--duration", "0.1", "--seeds", "1-2", "--quiet",
+                              "--out", str(tmp_path)])
     assert got["code"] == 0, got
-    assert "numba" in got["heavy"] and "matplotlib" not in got["heavy"]  # figures are opt-in (--plots)
+    assert got["heavy"] == ["numba"], got
+    assert "summary" in json.loads((tmp_path / "results.json").read_text())
+
+
+@pytest.mark.integration
+def test_ground_commands_load_no_heavy_package(tmp_path):
+    """Against `l1quad sitl`: `params get`, `params set` and `mission upload` of a scenario file do their whole
+    exchange with the vehicle (exit 0) and import none of scipy.stats, numba, matplotlib."""
+    port = free_udp_port()
+    with SitlProcess([port], speed=6.0, log=tmp_path / "sitl.log"):
+        base = ["--listen", str(port), "--timeout", "20"]
+        for argv in (["params", "get", "MIS_TIMED"], ["params", "set", "MIS_TIMED", "1"], ["params", "get"],
+                     ["mission", "upload", AVOIDANCE]):
+            got = _imports("l1quad-ground", base + argv)
+            assert got["code"] == 0, (argv, got, (tmp_path / "sitl.log").read_text()[-2000:])
+            assert got["heavy"] == [], f"l1quad-ground {' '.join(argv)} imported {got['heavy']}"
