@@ -1,7 +1,9 @@
 """Start-up: the wall time of the commands a user types before anything flies (`l1quad --help`, a subcommand's
---help, an argument error, `l1quad-ground --help`) and of a whole short command (`l1quad run circle --in-process`,
-its flight beside it), on this tree and, with --base, on another checkout of the project, interleaved (base, this,
-base, this, ...) in the same minutes; the best of --repeat runs each. It prints figures and asserts nothing.
+--help, an argument error, `l1quad-ground --help`; `l1quad-ground params get` and `mission upload` of a scenario
+file with no vehicle on the port: their work up to the vehicle's heartbeat, plus 0.1 s of waiting for it) and of a
+whole short command (`l1quad run circle --in-process`, its flight beside it), on this tree and, with --base, on
+another checkout of the project, interleaved (base, this, base, this, ...) in the same minutes; the best of
+--repeat runs each. It prints figures and asserts nothing.
 
     .venv/bin/python benchmarks/startup.py [--base DIR] [--repeat 5] [--json FILE]
 
@@ -16,6 +18,7 @@ import argparse
 import hashlib
 import json
 import os
+import socket
 import subprocess
 import sys
 import tempfile
@@ -24,7 +27,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 ENTRY = {"l1quad": "ground.cli", "l1quad-ground": "ground.__main__"}
-# (label, program, arguments); OUT is replaced by a fresh output folder
+# (label, program, arguments); OUT is replaced by a fresh output folder, PORT by a free UDP port
+NO_VEHICLE = ["--listen", "PORT", "--timeout", "0.1"]  # l1quad-ground's work up to the heartbeat, then 0.1 s of wait
 COMMANDS = (
     ("l1quad --help", "l1quad", ["--help"]),
     ("l1quad run --help", "l1quad", ["run", "--help"]),
@@ -32,6 +36,8 @@ COMMANDS = (
     ("argument error (--seed with --seeds)", "l1quad", ["run", "circle", "--seed", "1", "--seeds", "1-2"]),
     ("l1quad-ground --help", "l1quad-ground", ["--help"]),
     ("l1quad-ground mission --help", "l1quad-ground", ["mission", "--help"]),
+    ("ground params get X (no vehicle, 0.1 s)", "l1quad-ground", NO_VEHICLE + ["params", "get", "MIS_TIMED"]),
+    ("ground mission upload SCENARIO (idem)", "l1quad-ground", NO_VEHICLE + ["mission", "upload", "AVOIDANCE"]),
     ("run circle --in-process (default)", "l1quad", ["run", "circle", "--in-process", "--quiet", "--out", "OUT"]),
     ("run circle --in-process --no-plots", "l1quad",
      ["run", "circle", "--in-process", "--quiet", "--no-plots", "--out", "OUT"]),
@@ -48,10 +54,18 @@ def environment(tree: Path) -> dict:
     return env
 
 
+def free_udp_port() -> int:
+    """A free UDP port on 127.0.0.1 (bound and released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def run_once(tree: Path, program: str, args: list, workdir: Path) -> dict:
     """Run one command on `tree`: {"wall_s", "flight_s" (a run's results.json wall_time_s, else None), "rc"}."""
     out = workdir / f"out-{time.monotonic_ns()}"
-    argv = [str(out) if a == "OUT" else a for a in args]
+    fill = {"OUT": str(out), "PORT": str(free_udp_port()), "AVOIDANCE": str(tree / "scenarios" / "avoidance.toml")}
+    argv = [fill.get(a, a) for a in args]
     code = f"import sys; from {ENTRY[program]} import main; sys.argv[0] = {program!r}; sys.exit(main())"
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-c", code, *argv], cwd=workdir, env=environment(tree),
@@ -60,7 +74,8 @@ def run_once(tree: Path, program: str, args: list, workdir: Path) -> dict:
     flight = None
     if (out / "results.json").exists():
         flight = sum(r["wall_time_s"] for r in json.loads((out / "results.json").read_text())["runs"])
-    if p.returncode not in (0, 2):  # --help and the argument error exit 0 and 2; anything else is a failure
+    # --help, the argument error and no vehicle heard exit 0, 2 and 1; anything else is a failure
+    if p.returncode not in (0, 2) and not (p.returncode == 1 and "no vehicle heard" in p.stderr):
         raise RuntimeError(f"{tree}: {program} {' '.join(argv)} exited {p.returncode}:\n{p.stderr[-1500:]}")
     return {"wall_s": wall, "flight_s": flight, "rc": p.returncode}
 
