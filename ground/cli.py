@@ -70,30 +70,6 @@ def writable_dir(path: Path, what: str) -> None:
                           "write to") from None
 
 
-def blas_without_scipy_linalg() -> None:
-    """Load scipy's BLAS table `scipy.linalg.cython_blas` without the package scipy.linalg, before numba's first
-    kernel. numba's CPU target checks that BLAS is there by importing it (numba.np.arraymath, on the first cache
-    load), and scipy.linalg's own imports cost ~0.13 s of CPU (a quarter of numba's start-up) that no kernel here
-    needs: none calls BLAS. The module is the one that import would create (same name, file and loader); a later
-    `import scipy.linalg` runs as usual. When anything differs (scipy.linalg already there, another layout) it does
-    nothing and numba imports scipy.linalg itself."""
-    name = "scipy.linalg.cython_blas"
-    if "scipy.linalg" in sys.modules or name in sys.modules:
-        return
-    try:
-        import importlib.machinery
-        import importlib.util
-        import scipy
-        here = Path(scipy.__file__).parent / "linalg"
-        path = next(p for s in importlib.machinery.EXTENSION_SUFFIXES if (p := here / f"cython_blas{s}").exists())
-        spec = importlib.util.spec_from_file_location(name, path)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-    except (ImportError, OSError, StopIteration):
-        return
-    sys.modules[name] = module
-
-
 def _prepare(args) -> tuple:
     """(scenarios, controllers, seeds, out) of `l1quad run`, checked before anything flies; in-process, numba's
     kernels loaded from its cache too (a two-step flight), with the cyclic GC off for the start-up as the processes
@@ -116,7 +92,6 @@ def _prepare(args) -> tuple:
         writable_dir(out, "--out")  # before any flight: a one-line error, not a traceback after the first run
         if args.in_process:
             from ground.campaign.executors import warm_up
-            blas_without_scipy_linalg()
             warm_up(scenarios[0], controllers[0])
     finally:
         if was_enabled:
