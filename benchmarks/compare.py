@@ -46,7 +46,9 @@ class Benchmark:
 def tree_env(tree: Tree) -> dict:
     """The environment of a benchmark's subprocess on `tree`: its packages first on the path (they shadow the
     editable install's), unbuffered output."""
-    return dict(os.environ, PYTHONPATH=str(tree.path), PYTHONUNBUFFERED="1", MPLBACKEND="Agg")
+    env = dict(os.environ, PYTHONPATH=str(tree.path), PYTHONUNBUFFERED="1", MPLBACKEND="Agg")
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # as users run: bytecode cached, not compiled again by every run
+    return env
 
 
 def higher_is_better(unit: str) -> bool:

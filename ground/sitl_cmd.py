@@ -180,7 +180,7 @@ def _check(args) -> tuple:
             signing.load_key(args.signing_key)
         except signing.SigningKeyError as exc:
             raise ConfigError(str(exc)) from None
-    from autopilot.gcs.server import parameter_table
+    from autopilot.gcs.paramtable import parameter_table
     from autopilot.gcs.paramserver import apply_startup_params, startup_params
     apply_startup_params(parameter_table(), startup_params(getattr(args, "param", None) or (), os.environ))
     if getattr(args, "log_dir", None):
