@@ -1,8 +1,8 @@
 """Per-call cost of the hot kernels at one vehicle and on a batch: controller step (the paper profile, and the
-robust profile compensating a 12-period loop delay), plant step (10 RK4 substeps; on the paper's ground in flight,
-on the contact ground in flight and at rest on its feet) at n = 1, 100 and 1000 vehicles (the plant is vectorized
-across vehicles, so its cost per vehicle falls with n); and the Dryden wind's step of one vehicle (the
-simulator's per-step budget: well under 20 us).
+robust profile compensating a 12-period loop delay), plant step (10 RK4 substeps; on the paper's ground in flight
+level and tilted, on the contact ground in flight and at rest on its feet) at n = 1, 100 and 1000 vehicles (the
+plant is vectorized across vehicles, so its cost per vehicle falls with n); and the Dryden wind's step of one
+vehicle (the simulator's per-step budget: well under 20 us).
 
 Run: .venv/bin/python benchmarks/kernels.py   (prints a table; --json FILE writes the figures)
 Measured with time.perf_counter over many calls after a warm-up call (numba compiled and cached).
@@ -23,12 +23,27 @@ from sitl.plant.vehicle import load_vehicle
 from sitl.environment.wind import DrydenWind, WindConfig
 
 
-# plant cases: row suffix -> (vehicle ground, CG height m, rotors). The first is the row of earlier versions (the
-# paper's ground, hovering at 5 m); the contact ground in flight (its early exit) and at rest on its four feet
-# with the rotors stopped (every stage computes four feet's forces; the arm tips are looked at and skipped).
-PLANT_CASES = {"": ("paper", 5.0, "hover"),
-               ", contact ground in flight": ("contact", 5.0, "hover"),
-               ", contact ground at rest": ("contact", load_vehicle().rest_z_m(), "stopped")}
+# plant cases: row suffix -> (vehicle ground, CG height m, rotors, roll = pitch rad). The first is the row of earlier
+# versions (the paper's ground, hovering level at 5 m: sin/cos of zero cost libm next to nothing); tilted by 0.2 rad
+# in roll and pitch (libm's sines and cosines at their cost in flight); the contact ground in flight (its early exit)
+# and at rest on its four feet with the rotors stopped (every stage computes four feet's forces; the arm tips are
+# looked at and skipped).
+PLANT_CASES = {"": ("paper", 5.0, "hover", 0.0),
+               ", tilted": ("paper", 5.0, "hover", 0.2),
+               ", contact ground in flight": ("contact", 5.0, "hover", 0.0),
+               ", contact ground at rest": ("contact", load_vehicle().rest_z_m(), "stopped", 0.0)}
+
+
+def tilted_state(model: int, z: float, rotor_radps: float, tilt: float) -> np.ndarray:
+    """One vehicle at height z (m) rolled and pitched by `tilt` (rad), heading 0.3 rad, rotors at rotor_radps."""
+    s = dyn.initial_state(model, (0.0, 0.0, z), 0.3, rotor_radps)
+    if model == dyn.MODEL_PAPER:
+        s[3] = s[4] = tilt
+    else:  # the quaternion of ZYX Euler angles (tilt, tilt, 0.3)
+        cr, sr, cy, sy = np.cos(tilt / 2), np.sin(tilt / 2), np.cos(0.15), np.sin(0.15)
+        s[6:10] = (cr * cr * cy + sr * sr * sy, sr * cr * cy - cr * sr * sy, cr * sr * cy + sr * cr * sy,
+                   cr * cr * sy - sr * sr * cy)
+    return s
 
 
 def per_call_us(fn, n: int) -> float:
@@ -61,11 +76,12 @@ def main() -> None:
                              max(20, 20000 // nveh))
             rows[f"controller {name} {profile} step, n={nveh}"] = us
         for model_name, model in dyn.MODELS.items():
-            for case, (ground, z, rotor) in PLANT_CASES.items():
+            for case, (ground, z, rotor, tilt) in PLANT_CASES.items():
                 Pg = P.copy()
                 Pg[dyn.P_GROUND] = dyn.GROUNDS[ground]
                 w = veh.hover_radps() if rotor == "hover" else 0.0
-                S = np.repeat(dyn.initial_state(model, (0, 0, z), 0, w)[None, :], nveh, axis=0)
+                s0 = tilted_state(model, z, w, tilt) if tilt else dyn.initial_state(model, (0, 0, z), 0, w)
+                S = np.repeat(s0[None, :], nveh, axis=0)
                 U = dyn.healthy_inputs(nveh)
                 U[:, 0:4] = w
                 us = min(per_call_us(lambda model=model, S=S, Pg=Pg, U=U: dyn.step(model, S, Pg, U, 0.01, 10),

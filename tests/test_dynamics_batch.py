@@ -50,10 +50,12 @@ def random_inputs(vehicle, rng, n):
 @pytest.mark.parametrize("model", (dyn.MODEL_PAPER, dyn.MODEL_RIGID))
 def test_a_batch_of_n_is_n_batches_of_one(model, ground_name, ground, vehicle, rng):
     """37 vehicles (two full chunks and a partial one) for 100 periods of fresh random inputs: state and truth
-    equal those of each vehicle stepped alone."""
+    equal those of each vehicle stepped alone (a batch of one takes its own path, `dyn.N_ONE`: in its row of S,
+    not in a chunk; the same bits)."""
     P = vehicle.to_array()
     P[dyn.P_GROUND] = ground
     n = 2 * dyn.CHUNK + 5
+    assert 1 < dyn.N_ONE <= n  # each vehicle alone goes the one-vehicle path, the batch the chunks
     S = random_batch(model, vehicle, rng, n)
     alone = S.copy()
     T, T1 = np.zeros((n, dyn.NT)), np.zeros((1, dyn.NT))

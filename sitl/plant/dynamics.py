@@ -58,10 +58,9 @@ def _params(P):
 
 
 @njit(**_INLINE)
-def _lane_wrench(X, Ub, j, w0, iv, pp, R):
-    """Rotor and disturbance wrench of vehicle j (rotor speeds at row w0, velocity at iv, `_params` pp, R its
-    rotation matrix): (U1, U2, U3, U4, Omega_gyro, Fd (3, world), Td (3, body))."""
-    C = CHUNK
+def _lane_wrench(X, Ub, j, C, w0, iv, pp, R):
+    """Rotor and disturbance wrench of vehicle j (lane stride C; rotor speeds at row w0, velocity at iv, `_params`
+    pp, R its rotation matrix): (U1, U2, U3, U4, Omega_gyro, Fd (3, world), Td (3, body))."""
     b, L = pp[6], pp[1]
     w1, w2, w3, w4 = X[w0 * C + j], X[(w0 + 1) * C + j], X[(w0 + 2) * C + j], X[(w0 + 3) * C + j]
     f1 = Ub[(U_EFF + 0) * C + j] * b * w1 * w1
@@ -85,9 +84,8 @@ def _lane_wrench(X, Ub, j, w0, iv, pp, R):
 
 
 @njit(**_INLINE)
-def _lane_paper(X, j, pp, trig, w, D):
+def _lane_paper(X, j, C, pp, trig, w, D):
     """The paper model's eqs (1)-(6) of vehicle j into rows 0..11 of D (w: `_lane_wrench`)."""
-    C = CHUNK
     U1, U2, U3, U4, Og = w[0], w[1], w[2], w[3], w[4]
     m, g = pp[0], pp[9]
     Ixx, Iyy, Izz, Jr = pp[2], pp[3], pp[4], pp[5]
@@ -105,9 +103,8 @@ def _lane_paper(X, j, pp, trig, w, D):
 
 
 @njit(**_INLINE)
-def _lane_rigid(X, j, pp, R, w, D):
+def _lane_rigid(X, j, C, pp, R, w, D):
     """The rigid-body model (Newton-Euler, quaternion kinematics) of vehicle j into rows 0..12 of D."""
-    C = CHUNK
     U1, U2, U3, U4, Og = w[0], w[1], w[2], w[3], w[4]
     m, g = pp[0], pp[9]
     Ixx, Iyy, Izz, Jr = pp[2], pp[3], pp[4], pp[5]
@@ -129,9 +126,8 @@ def _lane_rigid(X, j, pp, R, w, D):
 
 
 @njit(**_INLINE)
-def _lane_lag(X, Ub, j, k0, pp, D):
+def _lane_lag(X, Ub, j, C, k0, pp, D):
     """Each rotor's first-order lag towards its command clipped to [0, omega_max] (rows k0..k0+3 of vehicle j)."""
-    C = CHUNK
     omax, tc = pp[11], pp[8]
     c0, c1, c2, c3 = Ub[U_CMD * C + j], Ub[(U_CMD + 1) * C + j], Ub[(U_CMD + 2) * C + j], Ub[(U_CMD + 3) * C + j]
     c0 = 0.0 if c0 < 0.0 else (omax if c0 > omax else c0)
@@ -145,9 +141,8 @@ def _lane_lag(X, Ub, j, k0, pp, D):
 
 
 @njit(**_INLINE)
-def _keep(Z, R, w, j):
+def _keep(Z, R, w, j, C):
     """Vehicle j's rotation matrix (rows 6..14 of Z, for the contact) and wrench (rows 15..25, for `observe`)."""
-    C = CHUNK
     Z[6 * C + j], Z[7 * C + j], Z[8 * C + j] = R[0], R[1], R[2]
     Z[9 * C + j], Z[10 * C + j], Z[11 * C + j] = R[3], R[4], R[5]
     Z[12 * C + j], Z[13 * C + j], Z[14 * C + j] = R[6], R[7], R[8]
@@ -157,10 +152,9 @@ def _keep(Z, R, w, j):
 
 
 @njit(**_KERNEL)
-def _contact_chunk(model, X, P, Z, D, nv):
+def _contact_lanes(model, X, P, Z, D, nv, C):
     """The contact ground's reaction (`_contact`) added to D for the vehicles whose gear can reach Z = 0 and
     pushes: a vehicle in the air computes exactly what it would on the paper ground."""
-    C = CHUNK
     m, Ixx, Iyy, Izz = P[P_M], P[P_IXX], P[P_IYY], P[P_IZZ]
     iv, ir = (6, 9) if model == MODEL_PAPER else (3, 10)
     for j in range(nv):
@@ -179,11 +173,11 @@ def _contact_chunk(model, X, P, Z, D, nv):
             D[(ir + 2) * C + j] += fc[5] / Izz
 
 
-@njit(**_KERNEL)
-def _rhs_chunk(model, X, Ub, P, D, Z, nv):
-    """State derivatives D of the nv vehicles in X (inputs Ub; flat SoA, see above). Z (NZ * CHUNK): scratch
-    (trig, rotation, and the wrench of X afterwards). One loop per model, so that each is one straight body."""
-    C = CHUNK
+@njit(**_INLINE)
+def _rhs_lanes(model, X, Ub, P, D, Z, nv, C):
+    """State derivatives D of the nv vehicles in X (inputs Ub; element r of vehicle j at r * C + j). Z (NZ * C):
+    scratch (trig, rotation, and the wrench of X afterwards). One loop per model, so that each is one straight
+    body. C is a constant where this is inlined: CHUNK (`_rhs_chunk`) or 1 (one vehicle's own rows, `_rhs_one`)."""
     pp = _params(P)
     if model == MODEL_PAPER:
         for j in range(nv):  # libm calls: a loop of their own
@@ -193,20 +187,41 @@ def _rhs_chunk(model, X, Ub, P, D, Z, nv):
         for j in range(nv):
             trig = (Z[j], Z[C + j], Z[2 * C + j], Z[3 * C + j], Z[4 * C + j], Z[5 * C + j])
             R = _rot_euler(trig)
-            w = _lane_wrench(X, Ub, j, 12, 6, pp, R)
-            _lane_paper(X, j, pp, trig, w, D)
-            _lane_lag(X, Ub, j, 12, pp, D)
-            _keep(Z, R, w, j)
+            w = _lane_wrench(X, Ub, j, C, 12, 6, pp, R)
+            _lane_paper(X, j, C, pp, trig, w, D)
+            _lane_lag(X, Ub, j, C, 12, pp, D)
+            _keep(Z, R, w, j, C)
     else:
         for j in range(nv):
             R = _rot_quat(X[6 * C + j], X[7 * C + j], X[8 * C + j], X[9 * C + j])
-            w = _lane_wrench(X, Ub, j, 13, 3, pp, R)
-            _lane_rigid(X, j, pp, R, w, D)
-            _lane_lag(X, Ub, j, 13, pp, D)
-            _keep(Z, R, w, j)
+            w = _lane_wrench(X, Ub, j, C, 13, 3, pp, R)
+            _lane_rigid(X, j, C, pp, R, w, D)
+            _lane_lag(X, Ub, j, C, 13, pp, D)
+            _keep(Z, R, w, j, C)
     # the ground's reaction: one compare per stage unless the contact model is on and a point can reach Z = 0
     if P[P_GROUND] == GROUND_CONTACT:
-        _contact_chunk(model, X, P, Z, D, nv)
+        _contact_lanes(model, X, P, Z, D, nv, C)
+
+
+@njit(**_KERNEL)
+def _rhs_chunk(model, X, Ub, P, D, Z, nv):
+    """`_rhs_lanes` over a chunk's SoA scratch (the vehicles innermost: vectorized across them)."""
+    _rhs_lanes(model, X, Ub, P, D, Z, nv, CHUNK)
+
+
+@njit(**_INLINE)
+def _rhs_one(model, s, u, P, d, z):
+    """`_rhs_lanes` of one vehicle in its own rows: state s (NS,), inputs u (NU,), derivative d, scratch z (NZ,)."""
+    _rhs_lanes(model, s, u, P, d, z, 1, 1)
+
+
+@njit(**_INLINE)
+def _rhs(model, X, Ub, P, D, Z, nv, C):
+    """`_rhs_chunk` or `_rhs_one` by the (constant) lane stride C."""
+    if C == 1:
+        _rhs_one(model, X, Ub, P, D, Z)
+    else:
+        _rhs_chunk(model, X, Ub, P, D, Z, nv)
 
 
 @njit(**_KERNEL)
@@ -237,42 +252,37 @@ def _load(S, U, v0, nv, X, Ub, K):
 @njit(**_KERNEL)
 def rhs(model, s, u, P, ds):
     """State derivative ds of one vehicle (see module docstring for layouts)."""
-    X, _, K, Ub, Z = _scratch(s.shape[0])
-    _load(s.reshape(1, -1), u.reshape(1, -1), 0, 1, X, Ub, K)
-    _rhs_chunk(model, X, Ub, P, K[0], Z, 1)
-    for i in range(s.shape[0]):
-        ds[i] = K[0, i * CHUNK]
+    _rhs_one(model, s, u, P, ds, np.empty(NZ))
 
 
 @njit(**_INLINE)
-def _stage(x, k, i, c, y, nv):
-    """y = x + c k[i] (an RK4 stage's state): over the whole flat chunk, or the nv vehicles' columns when that
-    is less than half of it (a batch of one)."""
-    if 2 * nv > CHUNK:
+def _stage(x, k, i, c, y, nv, C):
+    """y = x + c k[i] (an RK4 stage's state): over the whole flat array (a full chunk, or one vehicle's rows), or
+    the nv vehicles' columns when that is less than half of a chunk."""
+    if 2 * nv > C:
         for j in range(x.size):
             y[j] = x[j] + c * k[i, j]
         return
     for j in range(nv):
-        for r in range(j, x.size, CHUNK):
+        for r in range(j, x.size, C):
             y[r] = x[r] + c * k[i, r]
 
 
 @njit(**_INLINE)
-def _rk4_update(x, k, h6, nv):
+def _rk4_update(x, k, h6, nv, C):
     """x += h/6 (k1 + 2 k2 + 2 k3 + k4), as `_stage`."""
-    if 2 * nv > CHUNK:
+    if 2 * nv > C:
         for j in range(x.size):
             x[j] += h6 * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
         return
     for j in range(nv):
-        for r in range(j, x.size, CHUNK):
+        for r in range(j, x.size, C):
             x[r] += h6 * (k[0, r] + 2.0 * k[1, r] + 2.0 * k[2, r] + k[3, r])
 
 
 @njit(**_INLINE)
-def _normalize_quaternion(X, nv):
+def _normalize_quaternion(X, nv, C):
     """The rigid model's quaternion rows renormalized after a substep."""
-    C = CHUNK
     for j in range(nv):
         nq = math.sqrt(X[6 * C + j] * X[6 * C + j] + X[7 * C + j] * X[7 * C + j] + X[8 * C + j] * X[8 * C + j]
                        + X[9 * C + j] * X[9 * C + j])
@@ -283,10 +293,9 @@ def _normalize_quaternion(X, nv):
 
 
 @njit(**_INLINE)
-def _ground_chunk(model, X, nv):
+def _ground_lanes(model, X, nv, C):
     """The paper's flat ground at Z = 0: a vehicle that touches it and moves down stops and sits level-free (no
     bounce). As selects, so that it vectorizes; `not z > 0` as before (a NaN height is clamped too)."""
-    C = CHUNK
     iv = 6 if model == MODEL_PAPER else 3
     ir = 9 if model == MODEL_PAPER else 10
     for j in range(nv):
@@ -301,36 +310,53 @@ def _ground_chunk(model, X, nv):
         X[(ir + 2) * C + j] = 0.0 if stop else X[(ir + 2) * C + j]
 
 
+@njit(**_INLINE)
+def _substeps(model, X, Ub, P, h, nsub, Y, K, Z, nv, C):
+    """nsub RK4 substeps of h seconds of the nv vehicles in X (lane stride C, a constant where inlined)."""
+    for _ in range(nsub):
+        _rhs(model, X, Ub, P, K[0], Z, nv, C)
+        _stage(X, K, 0, 0.5 * h, Y, nv, C)
+        _rhs(model, Y, Ub, P, K[1], Z, nv, C)
+        _stage(X, K, 1, 0.5 * h, Y, nv, C)
+        _rhs(model, Y, Ub, P, K[2], Z, nv, C)
+        _stage(X, K, 2, h, Y, nv, C)
+        _rhs(model, Y, Ub, P, K[3], Z, nv, C)
+        _rk4_update(X, K, h / 6.0, nv, C)
+        if model == MODEL_RIGID:
+            _normalize_quaternion(X, nv, C)
+        if P[P_GROUND] == GROUND_PAPER:
+            _ground_lanes(model, X, nv, C)
+
+
+# A batch of one (the simulator process, the in-process flight) is integrated in its own row of S (stride 1: no copy
+# into a chunk, no loops sized for 16 lanes, the stages inlined without a call and its array references each
+# stage); the same `_rhs_lanes` arithmetic, so the same bits. From two vehicles on the chunks cost no more.
+N_ONE = 2
+
+
 @njit(**_KERNEL)
 def step(model, S, P, U, dt, nsub):
     """Advance every vehicle of S (n, NS) in place by dt seconds with nsub RK4 substeps, inputs U held."""
     n, ns = S.shape
     h = dt / nsub
+    if n < N_ONE:
+        Y, K, Z = np.empty(ns), np.empty((4, ns)), np.empty(NZ)
+        for v in range(n):
+            _substeps(model, S[v], U[v], P, h, nsub, Y, K, Z, 1, 1)
+        return
     X, Y, K, Ub, Z = _scratch(ns)
     for v0 in range(0, n, CHUNK):
         nv = min(CHUNK, n - v0)
         _load(S, U, v0, nv, X, Ub, K)
-        for _ in range(nsub):
-            _rhs_chunk(model, X, Ub, P, K[0], Z, nv)
-            _stage(X, K, 0, 0.5 * h, Y, nv)
-            _rhs_chunk(model, Y, Ub, P, K[1], Z, nv)
-            _stage(X, K, 1, 0.5 * h, Y, nv)
-            _rhs_chunk(model, Y, Ub, P, K[2], Z, nv)
-            _stage(X, K, 2, h, Y, nv)
-            _rhs_chunk(model, Y, Ub, P, K[3], Z, nv)
-            _rk4_update(X, K, h / 6.0, nv)
-            if model == MODEL_RIGID:
-                _normalize_quaternion(X, nv)
-            if P[P_GROUND] == GROUND_PAPER:
-                _ground_chunk(model, X, nv)
+        _substeps(model, X, Ub, P, h, nsub, Y, K, Z, nv, CHUNK)
         for j in range(nv):
             for i in range(ns):
                 S[v0 + j, i] = X[i * CHUNK + j]
 
 
 @njit(**_KERNEL)
-def _truth_paper(s, ds, t):
-    """The paper model's truth row t from its state s and derivative ds (`observe`)."""
+def _truth_paper(s, ds, trig, t):
+    """The paper model's truth row t from its state s, derivative ds and `_trig(s)` (`observe`)."""
     phi, th, psi = s[3], s[4], s[5]
     for i in range(3):
         t[T_POS + i] = s[i]
@@ -346,7 +372,7 @@ def _truth_paper(s, ds, t):
     t[T_QUAT + 2] = cr * sp * cy + sr * cp * sy
     t[T_QUAT + 3] = cr * cp * sy - sr * sp * cy
     # body rates consistent with the Euler rates: omega = W(eta) eta_dot
-    t[T_RATES], t[T_RATES + 1], t[T_RATES + 2] = _body_rates(MODEL_PAPER, s, _trig(s))
+    t[T_RATES], t[T_RATES + 1], t[T_RATES + 2] = _body_rates(MODEL_PAPER, s, trig)
     for i in range(4):
         t[T_OMEGA + i] = s[12 + i]
 
@@ -379,27 +405,40 @@ def _truth_rigid(s, ds, t):
         t[T_OMEGA + i] = s[13 + i]
 
 
+@njit(**_INLINE)
+def _truth_lanes(model, S, v0, nv, D, Z, T, C):
+    """Truth rows v0..v0+nv-1 of T from S and the derivatives D and scratch Z of `_rhs` (lane stride C)."""
+    for j in range(nv):
+        s, t = S[v0 + j], T[v0 + j]
+        if model == MODEL_PAPER:
+            trig = (Z[j], Z[C + j], Z[2 * C + j], Z[3 * C + j], Z[4 * C + j], Z[5 * C + j])
+            _truth_paper(s, D[j::C], trig, t)
+        else:
+            _truth_rigid(s, D[j::C], t)
+        for i in range(3):
+            t[T_FDIST + i] = Z[(20 + i) * C + j]  # the wrench rows 5..10 of Z[15:26]
+            t[T_TDIST + i] = Z[(23 + i) * C + j]
+
+
 @njit(**_KERNEL)
 def observe(model, S, P, U, T):
     """Ground truth of every vehicle into T (n, NT): pos, vel, Euler (ZYX), quaternion, body rates, Euler rates,
     rotor speeds, world acceleration (with the ground's reaction: the accelerometer reads it), disturbance force
     (world, N) and torque (body, N m; without the ground's reaction); Z-up frames."""
     n, ns = S.shape
+    if n < N_ONE:
+        d, z = np.empty(ns), np.empty(NZ)
+        for v in range(n):
+            _rhs_one(model, S[v], U[v], P, d, z)
+            _truth_lanes(model, S, v, 1, d, z, T, 1)
+        return
     X, _, K, Ub, Z = _scratch(ns)
     D = K[0]
     for v0 in range(0, n, CHUNK):
         nv = min(CHUNK, n - v0)
         _load(S, U, v0, nv, X, Ub, K)
         _rhs_chunk(model, X, Ub, P, D, Z, nv)
-        for j in range(nv):
-            s, t = S[v0 + j], T[v0 + j]
-            if model == MODEL_PAPER:
-                _truth_paper(s, D[j::CHUNK], t)
-            else:
-                _truth_rigid(s, D[j::CHUNK], t)
-            for i in range(3):
-                t[T_FDIST + i] = Z[(20 + i) * CHUNK + j]  # the wrench rows 5..10 of Z[15:26]
-                t[T_TDIST + i] = Z[(23 + i) * CHUNK + j]
+        _truth_lanes(model, S, v0, nv, D, Z, T, CHUNK)
 
 
 def initial_state(model: int, pos=(0.0, 0.0, 0.0), yaw: float = 0.0, rotor_radps: float = 0.0) -> np.ndarray:
