@@ -21,9 +21,13 @@ class NormalBlocks:
         self.width = int(width)
         self.block = max(1, int(block))
         self.active = bool(active)
-        self._buf = np.zeros((self.n, self.block, self.width))
+        # steps outermost, so that a step's (n, width) normals are one contiguous block (the kernels that take
+        # them see a C array, cheaper to pass than a strided view); a vehicle's draws go through _draw, since a
+        # Generator fills only a contiguous array
+        self._buf = np.zeros((self.block, self.n, self.width))
+        self._draw = self._buf[:, 0, :] if self.n == 1 else np.zeros((self.block, self.width))
         self._used = self.block                          # the buffer is empty
-        self._zero = self._buf[:, 0, :]
+        self._zero = self._buf[0]
 
     def initial(self) -> np.ndarray:
         """(n, width) normals drawn now (the stationary initial states), before any step's."""
@@ -34,14 +38,16 @@ class NormalBlocks:
         return z0
 
     def next(self) -> np.ndarray:
-        """The (n, width) normals of the next step."""
+        """The (n, width) normals of the next step (C-contiguous)."""
         if not self.active:
             return self._zero
         if self._used == self.block:
-            buf = self._buf
+            buf, draw = self._buf, self._draw
             for i, g in enumerate(self.rngs):
-                g.standard_normal(out=buf[i])
+                g.standard_normal(out=draw)
+                if self.n > 1:
+                    buf[:, i, :] = draw
             self._used = 0
         j = self._used
         self._used = j + 1
-        return self._buf[:, j, :]
+        return self._buf[j]
