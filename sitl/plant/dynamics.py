@@ -151,7 +151,7 @@ def _keep(Z, R, w, j, C):
     Z[23 * C + j], Z[24 * C + j], Z[25 * C + j] = w[8], w[9], w[10]
 
 
-@njit(**_KERNEL)
+@njit(**_INLINE)
 def _contact_lanes(model, X, P, Z, D, nv, C):
     """The contact ground's reaction (`_contact`) added to D for the vehicles whose gear can reach Z = 0 and
     pushes: a vehicle in the air computes exactly what it would on the paper ground."""
@@ -171,6 +171,18 @@ def _contact_lanes(model, X, P, Z, D, nv, C):
             D[ir * C + j] += fc[3] / Ixx
             D[(ir + 1) * C + j] += fc[4] / Iyy
             D[(ir + 2) * C + j] += fc[5] / Izz
+
+
+@njit(**_KERNEL)
+def _contact_chunk(model, X, P, Z, D, nv):
+    """`_contact_lanes` over a chunk (a call of its own: most stages skip it)."""
+    _contact_lanes(model, X, P, Z, D, nv, CHUNK)
+
+
+@njit(**_KERNEL)
+def _contact_one(model, X, P, Z, D):
+    """`_contact_lanes` of one vehicle in its own rows."""
+    _contact_lanes(model, X, P, Z, D, 1, 1)
 
 
 @njit(**_INLINE)
@@ -200,7 +212,10 @@ def _rhs_lanes(model, X, Ub, P, D, Z, nv, C):
             _keep(Z, R, w, j, C)
     # the ground's reaction: one compare per stage unless the contact model is on and a point can reach Z = 0
     if P[P_GROUND] == GROUND_CONTACT:
-        _contact_lanes(model, X, P, Z, D, nv, C)
+        if C == 1:
+            _contact_one(model, X, P, Z, D)
+        else:
+            _contact_chunk(model, X, P, Z, D, nv)
 
 
 @njit(**_KERNEL)
