@@ -274,11 +274,11 @@ class SimBatch:
 class Simulation(SimBatch):
     """One vehicle (a batch of one, seed `cfg.seed`). `truth()` describes the current instant; `command(omega)`
     sets the rotor-speed commands held over the next period; `advance()` integrates that period. `time_usec` is
-    the vehicle clock. The wind draws its 5 normals per step from `rng` when the step is taken."""
+    the vehicle clock. The wind's normals come from the seed's Generator in blocks of steps, as a batch's do (the
+    same numbers: nothing else draws from that Generator)."""
 
     def __init__(self, cfg: SimConfig, vehicle: VehicleConfig):
-        super().__init__(cfg, vehicle, (cfg.seed,), wind_block=1)
-        self.rng = self.rngs[0]
+        super().__init__(cfg, vehicle, (cfg.seed,))
 
     def truth(self) -> np.ndarray:
         """Ground truth (NT,) at the current instant, Z-up (see `sitl.plant.dynamics` T_* indices)."""
