@@ -4,6 +4,7 @@ between them, Zenoh telemetry to us), score every run, print a table and write r
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -119,11 +120,27 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
 
 def score_run(sc: Scenario, controller: str, truth, control, sim_status: str = "done") -> dict:
     """The result row of one run from its telemetry arrays."""
-    obstacles = [(o.center_m, o.radius_m) for o in sc.obstacles]
-    fault_t = sc.sim.damage.time_s if sc.sim.damage.enabled else None
-    goal = reference_end(sc)
-    metrics = scoring.score(truth, control, sc.sim.ts_s, sc.scoring, obstacles=obstacles, fault_time_s=fault_t,
-                            goal_m=goal, sim_status=sim_status)
+    return _row(sc, controller, scoring.score(truth, control, sc.sim.ts_s, sc.scoring, sim_status=sim_status,
+                                              **scenario_places(sc)))
+
+
+def score_run_steps(sc: Scenario, controller: str, steps: dict, sim_status: str = "done",
+                    places: dict | None = None) -> dict:
+    """`score_run` of a run whose every step has its control sample, from the steps' columns (`steps`: the
+    arguments of `ground.scoring.score_steps` from time_us to saturated): the same row, without the arrays.
+    `places`: `scenario_places(sc)`, when the caller has it (a batch's seeds share it)."""
+    return _row(sc, controller, scoring.score_steps(ts_s=sc.sim.ts_s, cfg=sc.scoring, sim_status=sim_status,
+                                                    **steps, **(places or scenario_places(sc))))
+
+
+def scenario_places(sc: Scenario) -> dict:
+    """The scenario's obstacles, fault time and goal, as `ground.scoring.score` takes them (the seed changes
+    none of them)."""
+    return {"obstacles": [(o.center_m, o.radius_m) for o in sc.obstacles],
+            "fault_time_s": sc.sim.damage.time_s if sc.sim.damage.enabled else None, "goal_m": reference_end(sc)}
+
+
+def _row(sc: Scenario, controller: str, metrics: dict) -> dict:
     row = {"scenario": sc.name, "controller": controller, "seed": sc.seed,
            "sim_time_s": metrics["samples"] * sc.sim.ts_s}
     row.update(metrics)
@@ -179,10 +196,66 @@ def print_table(rows: list[dict], file=None) -> None:
 
 
 def write_results(out_dir: Path, rows: list[dict], extra: dict | None = None) -> Path:
-    """results.json in out_dir, written atomically."""
+    """results.json in out_dir, written atomically (`json_text`)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     doc = {"schema": "l1quad.results.v1", "runs": rows}
     doc.update(extra or {})
     path = out_dir / "results.json"
-    write_json(path, json.loads(json.dumps(doc, default=float)))
+    tmp = path.with_suffix(".json.tmp")  # readers never see half a file
+    tmp.write_text(json_text(doc))
+    tmp.replace(path)
     return path
+
+
+def json_text(doc) -> str:
+    """`json.dumps(doc, indent=2, default=float)`'s text (`ground.scenario.write_json`'s), each dict or list that
+    several rows share (a sweep's scenario sections) encoded once per depth: Python's encoder with an indent is
+    its slow pure-Python one."""
+    return _encode(doc, 0, {})
+
+
+_SCALARS = ((str, json.encoder.encode_basestring_ascii), (type(None), lambda o: "null"),
+            (bool, lambda o: "true" if o else "false"), (int, int.__repr__))
+
+
+def _float(o: float) -> str:
+    if o != o:
+        return "NaN"
+    return "Infinity" if o == math.inf else "-Infinity" if o == -math.inf else float.__repr__(o)
+
+
+def _key(k) -> str:
+    """A dict key as json writes it (skipkeys off: other keys are a TypeError, as there)."""
+    if isinstance(k, str):
+        return k
+    if isinstance(k, float):
+        return _float(k)
+    if k is None or isinstance(k, (bool, int)):
+        return _encode(k, 0, {})
+    raise TypeError(f"keys must be str, int, float, bool or None, not {type(k).__name__}")
+
+
+def _encode(o, level: int, memo: dict) -> str:
+    for kind, enc in _SCALARS:
+        if isinstance(o, kind):
+            return enc(o)
+    if isinstance(o, float):
+        return _float(o)
+    if not isinstance(o, (list, tuple, dict)):
+        return _encode(float(o), level, memo)  # `default=float`: numpy scalars
+    got = memo.get((id(o), level))
+    if got is not None:
+        return got
+    if not o:
+        text = "{}" if isinstance(o, dict) else "[]"
+    else:
+        inner = "\n" + "  " * (level + 1)
+        if isinstance(o, dict):
+            parts = [f"{json.encoder.encode_basestring_ascii(_key(k))}: {_encode(v, level + 1, memo)}"
+                     for k, v in o.items()]
+        else:
+            parts = [_encode(v, level + 1, memo) for v in o]
+        brackets = "{}" if isinstance(o, dict) else "[]"
+        text = brackets[0] + inner + ("," + inner).join(parts) + "\n" + "  " * level + brackets[1]
+    memo[(id(o), level)] = text
+    return text

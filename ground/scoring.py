@@ -65,7 +65,18 @@ def _interpolated(t: np.ndarray, control: np.ndarray) -> int:
 
 def tilt_deg(truth: np.ndarray) -> np.ndarray:
     """Angle between body up and world up (deg) per row."""
-    qx, qy = truth[:, TI["quat_x"]], truth[:, TI["quat_y"]]
+    return _tilt(truth[:, TI["quat_x"]], truth[:, TI["quat_y"]])
+
+
+def error_norm(pos: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """|pos - ref| per row of (m, 3) arrays: `np.linalg.norm(pos - ref, axis=1)`'s operations column by column
+    (its sum over a row adds left to right: (x^2 + y^2) + z^2; tests/test_scoring.py), without its slow reduction
+    over three columns."""
+    dx, dy, dz = (pos[:, j] - ref[:, j] for j in range(3))
+    return np.sqrt((dx * dx + dy * dy) + dz * dz)
+
+
+def _tilt(qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
     cos_tilt = np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0)
     return np.degrees(np.arccos(cos_tilt))
 
@@ -81,18 +92,28 @@ def score(truth: np.ndarray, control: np.ndarray, ts_s: float, cfg: ScoringConfi
     """Metrics of one run from its joined telemetry (see module docstring)."""
     t, c = join(truth, control)
     n = len(t)
-    out = {"samples": n, "transient_s": cfg.transient_s}
-    if n:  # steps the autopilot never saw (an impaired simulator link): their reference is interpolated
-        out["interpolated_samples"] = _interpolated(t, control)
     if n == 0:
+        out = {"samples": 0, "transient_s": cfg.transient_s}
         out.update(ise=None, iae=None, max_error_m=None, max_error_after_transient_m=None, diverged=True,
                    diverged_at_s=None)
         return out
-    time_s = t[:, 0] * 1e-6
-    pos = t[:, TI["pos_m_x"]:TI["pos_m_x"] + 3]
-    ref = c[:, CI["ref_pos_m_x"]:CI["ref_pos_m_x"] + 3]
-    err = np.linalg.norm(pos - ref, axis=1)
-    tilt = tilt_deg(t)
+    # steps the autopilot never saw (an impaired simulator link): their reference is interpolated
+    p, r = TI["pos_m_x"], CI["ref_pos_m_x"]
+    return score_steps(t[:, 0], t[:, p:p + 3], c[:, r:r + 3], t[:, TI["quat_x"]], t[:, TI["quat_y"]],
+                       c[:, CI["saturated_rotors"]], ts_s, cfg, obstacles=obstacles, fault_time_s=fault_time_s,
+                       goal_m=goal_m, sim_status=sim_status, interpolated=_interpolated(t, control))
+
+
+def score_steps(time_us, pos, ref, quat_x, quat_y, saturated, ts_s: float, cfg: ScoringConfig = ScoringConfig(),
+                obstacles=(), fault_time_s: float | None = None, goal_m=None, sim_status: str = "done",
+                interpolated: int = 0) -> dict:
+    """`score`'s metrics from the joined steps' columns (m >= 1 rows, any strides): times (us, float), position
+    and reference (m, 3) in m, the quaternion's x and y, the saturated rotors; `interpolated` of them had no
+    control sample. The same operations as `score`, so the same bits (a sweep passes its recorder's columns)."""
+    out = {"samples": len(time_us), "transient_s": cfg.transient_s, "interpolated_samples": interpolated}
+    time_s = time_us * 1e-6
+    err = error_norm(pos, ref)
+    tilt = _tilt(quat_x, quat_y)
     bad = (tilt > cfg.diverge_tilt_deg) | (err > cfg.diverge_error_m) | ~np.isfinite(err)
     first = int(np.argmax(bad)) if bad.any() else None
     diverged = first is not None or sim_status == "diverged"
@@ -105,9 +126,17 @@ def score(truth: np.ndarray, control: np.ndarray, ts_s: float, cfg: ScoringConfi
         diverged=bool(diverged),
         diverged_at_s=float(time_s[first]) if first is not None else (float(time_s[-1]) if diverged else None),
         max_tilt_deg=float(np.nanmax(tilt)),
-        rotor_saturation_pct=float(100.0 * np.mean(c[:, CI["saturated_rotors"]] > 0)),
+        rotor_saturation_pct=float(100.0 * np.mean(saturated > 0)),
         final_error_m=float(err[-1]),
     )
+    out.update(_places(pos, obstacles, goal_m))
+    out["max_error_after_fault_m"] = _max_from(err, time_s, fault_time_s) if fault_time_s is not None else None
+    return out
+
+
+def _places(pos, obstacles, goal_m) -> dict:
+    """Clearance and collision with the obstacles, the last position's distance to the goal."""
+    out = {"min_obstacle_distance_m": None, "collided": False}
     if obstacles:
         dmin = math.inf
         collided = False
@@ -116,14 +145,6 @@ def score(truth: np.ndarray, control: np.ndarray, ts_s: float, cfg: ScoringConfi
             dmin = min(dmin, float(np.nanmin(d)))
             collided = collided or bool(np.any(d < radius))
         out.update(min_obstacle_distance_m=dmin, collided=collided)
-    else:
-        out.update(min_obstacle_distance_m=None, collided=False)
-    if goal_m is not None:
-        out["final_goal_distance_m"] = float(np.linalg.norm(pos[-1] - np.asarray(goal_m, dtype=float)))
-    else:
-        out["final_goal_distance_m"] = None
-    if fault_time_s is not None:
-        out["max_error_after_fault_m"] = _max_from(err, time_s, fault_time_s)
-    else:
-        out["max_error_after_fault_m"] = None
+    out["final_goal_distance_m"] = (float(np.linalg.norm(pos[-1] - np.asarray(goal_m, dtype=float)))
+                                    if goal_m is not None else None)
     return out

@@ -23,7 +23,7 @@ from sitl.faults import OdometryFaults
 from sitl.sim import SimBatch
 from ground import scenario as scen
 from ground.missions import configure_commander
-from ground.run import score_run
+from ground.run import scenario_places, score_run, score_run_steps
 
 PROGRESS_EVERY = 250               # steps between progress reports of a batch
 TRUTH_SCORED = [TI[f] for f in ("pos_m_x", "pos_m_y", "pos_m_z", "quat_x", "quat_y")]
@@ -127,6 +127,18 @@ class Recorder:
             times[:] = times_us
         ap.fill_control_rows(buf, rows, times)
         _scatter(buf, self._csel, rows, times, self.ts_us, self.control, self.present)
+
+    def steps(self, i: int, end: int) -> dict | None:
+        """Vehicle i's first `end` steps as `ground.scoring.score_steps` reads them (views of the recording, no
+        telemetry arrays), or None when a step has no control sample (scoring's join interpolates those)."""
+        if end == 0 or not self.present[:end, i].all():
+            return None
+        t, c = self.truth[:end, i], self.control[:end, i]
+        tp, cp = self.tcols.index, self.ccols.index
+        p, r = tp(TI["pos_m_x"]), cp(CI["ref_pos_m_x"])
+        return {"time_us": (np.arange(end, dtype=np.int64) * self.ts_us).astype(np.float64),
+                "pos": t[:, p:p + 3], "ref": c[:, r:r + 3], "quat_x": t[:, tp(TI["quat_x"])],
+                "quat_y": t[:, tp(TI["quat_y"])], "saturated": c[:, cp(CI["saturated_rotors"])]}
 
     def arrays(self, i: int, end: int):
         """(truth (end, len TRUTH_FIELDS), control (m, len CONTROL_FIELDS)) of vehicle i's first `end` steps."""
@@ -293,11 +305,16 @@ def run_batch(sc: scen.Scenario, controller: str, seeds, progress=None) -> list[
     rec, end, counters = fly(sc, controller, seeds, progress=progress)
     share = (time.perf_counter() - wall0) / len(seeds)
     base = sc.resolved()
+    places = scenario_places(sc)  # the same for every seed
     rows = []
     for i, seed in enumerate(seeds):
         sci = scen.with_seed(sc, seed)
-        truth, control = rec.arrays(i, int(end[i]))
-        row = score_run(sci, controller, truth, control, "diverged" if end[i] < sc.sim.steps else "done")
+        status = "diverged" if end[i] < sc.sim.steps else "done"
+        steps = rec.steps(i, int(end[i]))
+        if steps is not None:  # every step sampled: scored from the recording's columns
+            row = score_run_steps(sci, controller, steps, status, places)
+        else:
+            row = score_run(sci, controller, *rec.arrays(i, int(end[i])), status)
         row.update(wall_time_s=share, mode="sweep", batch_size=len(seeds),
                    real_time_factor=row["sim_time_s"] / share if share > 0 else None)
         if counters is not None:

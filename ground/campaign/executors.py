@@ -13,6 +13,7 @@ import signal
 import queue as queue_mod
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+from autopilot.laws.catalog import LAWS
 from l1quad.config import ConfigError
 from ground import scenario as scen
 from ground.campaign.batch import REC_BYTES_PER_STEP, run_batch
@@ -20,6 +21,9 @@ from ground.run import RunError
 
 MAX_BATCH = 256                    # vehicles per batch at most
 REC_BUDGET = 200_000_000           # bytes of recording per batch at most
+# a vehicle-step's relative cost by the law's surface: the terminal surface's fractional powers cost ~13 % more
+# (wind and circle, 100 vehicles: 3.65 against 3.2 us); only the order the batches are handed out depends on it
+TERMINAL_SURFACE_COST = 1.13
 
 
 _progress_queue = None
@@ -57,6 +61,19 @@ def make_tasks(sc, controllers, seeds, slots: int, batch: int | None = None) -> 
     return tasks
 
 
+def task_cost(task) -> float:
+    """A batch's estimated cost, in vehicle-steps of the linear surface's laws."""
+    sc, controller, seeds = task
+    law = LAWS.get(controller)
+    return len(seeds) * sc.sim.steps * (TERMINAL_SURFACE_COST if law is not None and law.terminal_surface else 1.0)
+
+
+def dearest_first(tasks) -> list[int]:
+    """The tasks' indices, the dearest first (ties in task order): handed out so, the last batches to start are
+    the cheapest and the workers end together (longest processing time first)."""
+    return sorted(range(len(tasks)), key=lambda i: -task_cost(tasks[i]))
+
+
 def warm_up(sc: scen.Scenario, controller: str) -> None:
     """Load every numba kernel of a batch (from numba's cache) in this process, so forked workers inherit them."""
     two = 2 * sc.sim.ts_s
@@ -84,7 +101,7 @@ def run_local(tasks, workers: int, progress):
     pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx, initializer=_init_worker,
                                initargs=(q,))
     try:
-        futures = {pool.submit(_run_task, t): i for i, t in enumerate(tasks)}
+        futures = {pool.submit(_run_task, tasks[i]): i for i in dearest_first(tasks)}
         results = [None] * len(tasks)
         pending = set(futures)
         while pending:
@@ -126,7 +143,8 @@ def connect(address: str):
 def run_dask(client, tasks, progress, steps: int):
     """Tasks on a Dask distributed client; rows in task order (progress per finished batch)."""
     from distributed import as_completed
-    futures = [client.submit(_run_task, t, pure=False) for t in tasks]
+    # the scheduler starts the higher priorities first: the dearest batches (`dearest_first`)
+    futures = [client.submit(_run_task, t, pure=False, priority=int(task_cost(t))) for t in tasks]
     index = {f.key: i for i, f in enumerate(futures)}
     results = [None] * len(tasks)
     try:
