@@ -59,3 +59,37 @@ def test_saturation_share():
     truth, control, t = _arrays(lambda t: 0 * t, n=100)
     control[:25, CI["saturated_rotors"]] = 1
     assert scoring.score(truth, control, 0.01)["rotor_saturation_pct"] == pytest.approx(25.0)
+
+
+def test_error_norm_is_numpys_norm_bit_for_bit():
+    """|e_p| column by column is np.linalg.norm(pos - ref, axis=1) to the bit (the definition it replaces), over
+    magnitudes from 1e-160 to 1e150, signed zeros and non-finite entries."""
+    rng = np.random.default_rng(23)
+    scale = 10.0 ** rng.integers(-160, 150, size=(2, 5000, 3))
+    scale[:, :2500] = 1.0  # terms of one size: the order of the sum shows (wide ones: the largest dominates)
+    pos, ref = rng.standard_normal((2, 5000, 3)) * scale
+    pos[:4] = [[0.0, -0.0, 0.0], [np.nan, 0.0, 1.0], [np.inf, 1.0, 0.0], [1.0, 1e-16, 1e-16]]
+    ref[:4] = [[-0.0, 0.0, -0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+    got = scoring.error_norm(pos, ref)
+    want = np.linalg.norm(pos - ref, axis=1)
+    assert np.array_equal(got.view(np.int64), want.view(np.int64))
+
+
+def test_score_steps_is_score_without_the_join():
+    """The metrics from the joined steps' columns (strided views, as a sweep's recording holds them) are `score`'s,
+    key for key and bit for bit, through a divergence and an obstacle."""
+    truth, control, t = _arrays(lambda t: 0.01 * np.exp(1.5 * t), n=600)  # beyond 20 m at 5 s
+    truth[:, TI["pos_m_y"]] = np.sin(t)
+    control[:, CI["ref_pos_m_y"]] = np.cos(t)
+    control[::7, CI["saturated_rotors"]] = 1.0
+    kw = dict(obstacles=[((1.0, 0.5, 0.0), 0.3)], fault_time_s=2.0, goal_m=(1.0, 2.0, 3.0), sim_status="done")
+    want = scoring.score(truth, control, 0.01, **kw)
+    wide = np.zeros((600, 3, 9))  # the columns as views of a wider array, another vehicle between the rows
+    wide[:, 1, :5] = truth[:, [TI["pos_m_x"], TI["pos_m_y"], TI["pos_m_z"], TI["quat_x"], TI["quat_y"]]]
+    wide[:, 1, 5:] = control[:, [CI["ref_pos_m_x"], CI["ref_pos_m_y"], CI["ref_pos_m_z"], CI["saturated_rotors"]]]
+    v = wide[:, 1]
+    got = scoring.score_steps(truth[:, 0].copy(), v[:, 0:3], v[:, 5:8], v[:, 3], v[:, 4], v[:, 8], 0.01, **kw)
+    assert want["diverged"] and want["min_obstacle_distance_m"] is not None
+    assert list(got) == list(want)
+    for k in want:
+        assert got[k] == want[k] or (got[k] != got[k] and want[k] != want[k]), k

@@ -251,3 +251,45 @@ def test_progress_bar_is_drawn_on_a_terminal_and_ends_at_the_total():
     run.update_to(9000, 9000)  # l1quad run: the total is the run's steps, known once it starts
     run.close()
     assert "9.00k/9.00k" in term.getvalue()
+
+
+@pytest.mark.parametrize("name, sets", [("avoidance", []), ("wind", ["sim.diverge_pos_m=2.0"])])
+def test_rows_from_the_recordings_columns_equal_rows_from_its_arrays(name, sets):
+    """`score_run_steps` over `Recorder.steps` (what a batch scores) gives `score_run` over `Recorder.arrays` (the
+    telemetry arrays a run has), key for key, through obstacles and diverged vehicles."""
+    from ground.run import score_run_steps
+    sc = scen.load(name, sets, seed=1, duration_s=3.0)
+    rec, end, _ = batch.fly(sc, "stc", [1, 2, 3])
+    for i, seed in enumerate([1, 2, 3]):
+        sci = scen.with_seed(sc, seed)
+        status = "diverged" if end[i] < sc.sim.steps else "done"
+        want = score_run(sci, "stc", *rec.arrays(i, int(end[i])), status)
+        got = score_run_steps(sci, "stc", rec.steps(i, int(end[i])), status)
+        assert got == want and list(got) == list(want)
+    assert (name == "wind") == bool((end < sc.sim.steps).any())
+
+
+def test_results_text_is_jsons_indented_text():
+    """results.json's text (`json_text`, shared sections encoded once) is json.dumps(doc, indent=2, default=float)'s
+    after the round trip write_results made before, for numpy scalars, non-finite floats, odd keys, empties."""
+    import numpy as np
+    from ground.run import json_text
+    shared = {"wind": {"w20_mps": np.float64(10.23), "on": np.bool_(True)}, "list": [1, (2, 3.5), []]}
+    rows = [{"seed": s, "ise": np.float64(s) / 3, "n": np.int64(s), "parameters": {"sim": shared, "seed": s}}
+            for s in range(3)]
+    doc = {"schema": "x", "runs": rows, "odd": {1: "é\n\"", 2.5: {}, None: [math.nan, math.inf, -math.inf],
+                                                False: None, "deep": [[[]], [{"k": -0.0}]]}}
+    want = json.dumps(json.loads(json.dumps(doc, default=float)), indent=2, default=float)
+    assert json_text(doc) == want
+
+
+def test_batches_are_handed_out_dearest_first_and_rows_come_back_in_order():
+    """The terminal surface's laws first, then the linear ones; each law's seeds in order; rows in task order."""
+    from ground.campaign import executors
+    sc = scen.load("wind", [], duration_s=1.0)
+    tasks = executors.make_tasks(sc, ["stc", "nftstc", "l1-stc", "l1-nftstc"], [1, 2, 3, 4], 2, batch=2)
+    order = [tasks[i][1:] for i in executors.dearest_first(tasks)]
+    assert order == [("nftstc", [1, 2]), ("nftstc", [3, 4]), ("l1-nftstc", [1, 2]), ("l1-nftstc", [3, 4]),
+                     ("stc", [1, 2]), ("stc", [3, 4]), ("l1-stc", [1, 2]), ("l1-stc", [3, 4])]
+    rows, _ = sweep.sweep(sc, ["stc", "nftstc"], [1, 2, 3], workers=2, batch=2)
+    assert [(r["controller"], r["seed"]) for r in rows] == [(c, s) for c in ("stc", "nftstc") for s in (1, 2, 3)]
