@@ -97,8 +97,7 @@ def score(truth: np.ndarray, control: np.ndarray, ts_s: float, cfg: ScoringConfi
         out.update(ise=None, iae=None, max_error_m=None, max_error_after_transient_m=None, diverged=True,
                    diverged_at_s=None)
         return out
-    # steps the autopilot never saw (an impaired simulator link): their reference is interpolated
-    p, r = TI["pos_m_x"], CI["ref_pos_m_x"]
+    p, r = TI["pos_m_x"], CI["ref_pos_m_x"]  # (interpolated: steps whose bundle an impaired link lost)
     return score_steps(t[:, 0], t[:, p:p + 3], c[:, r:r + 3], t[:, TI["quat_x"]], t[:, TI["quat_y"]],
                        c[:, CI["saturated_rotors"]], ts_s, cfg, obstacles=obstacles, fault_time_s=fault_time_s,
                        goal_m=goal_m, sim_status=sim_status, interpolated=_interpolated(t, control))
