@@ -3,8 +3,6 @@ between them, Zenoh telemetry to us), score every run, print a table and write r
 """
 from __future__ import annotations
 
-import json
-import math
 import os
 import subprocess
 import sys
@@ -196,66 +194,10 @@ def print_table(rows: list[dict], file=None) -> None:
 
 
 def write_results(out_dir: Path, rows: list[dict], extra: dict | None = None) -> Path:
-    """results.json in out_dir, written atomically (`json_text`)."""
+    """results.json in out_dir, written atomically (`ground.scenario.write_json`: numpy scalars as floats)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     doc = {"schema": "l1quad.results.v1", "runs": rows}
     doc.update(extra or {})
     path = out_dir / "results.json"
-    tmp = path.with_suffix(".json.tmp")  # readers never see half a file
-    tmp.write_text(json_text(doc))
-    tmp.replace(path)
+    write_json(path, doc)
     return path
-
-
-def json_text(doc) -> str:
-    """`json.dumps(doc, indent=2, default=float)`'s text (`ground.scenario.write_json`'s), each dict or list that
-    several rows share (a sweep's scenario sections) encoded once per depth: Python's encoder with an indent is
-    its slow pure-Python one."""
-    return _encode(doc, 0, {})
-
-
-_SCALARS = ((str, json.encoder.encode_basestring_ascii), (type(None), lambda o: "null"),
-            (bool, lambda o: "true" if o else "false"), (int, int.__repr__))
-
-
-def _float(o: float) -> str:
-    if o != o:
-        return "NaN"
-    return "Infinity" if o == math.inf else "-Infinity" if o == -math.inf else float.__repr__(o)
-
-
-def _key(k) -> str:
-    """A dict key as json writes it (skipkeys off: other keys are a TypeError, as there)."""
-    if isinstance(k, str):
-        return k
-    if isinstance(k, float):
-        return _float(k)
-    if k is None or isinstance(k, (bool, int)):
-        return _encode(k, 0, {})
-    raise TypeError(f"keys must be str, int, float, bool or None, not {type(k).__name__}")
-
-
-def _encode(o, level: int, memo: dict) -> str:
-    for kind, enc in _SCALARS:
-        if isinstance(o, kind):
-            return enc(o)
-    if isinstance(o, float):
-        return _float(o)
-    if not isinstance(o, (list, tuple, dict)):
-        return _encode(float(o), level, memo)  # `default=float`: numpy scalars
-    got = memo.get((id(o), level))
-    if got is not None:
-        return got
-    if not o:
-        text = "{}" if isinstance(o, dict) else "[]"
-    else:
-        inner = "\n" + "  " * (level + 1)
-        if isinstance(o, dict):
-            parts = [f"{json.encoder.encode_basestring_ascii(_key(k))}: {_encode(v, level + 1, memo)}"
-                     for k, v in o.items()]
-        else:
-            parts = [_encode(v, level + 1, memo) for v in o]
-        brackets = "{}" if isinstance(o, dict) else "[]"
-        text = brackets[0] + inner + ("," + inner).join(parts) + "\n" + "  " * level + brackets[1]
-    memo[(id(o), level)] = text
-    return text

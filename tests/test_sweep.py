@@ -269,18 +269,19 @@ def test_rows_from_the_recordings_columns_equal_rows_from_its_arrays(name, sets)
     assert (name == "wind") == bool((end < sc.sim.steps).any())
 
 
-def test_results_text_is_jsons_indented_text():
-    """results.json's text (`json_text`, shared sections encoded once) is json.dumps(doc, indent=2, default=float)'s
-    after the round trip write_results made before, for numpy scalars, non-finite floats, odd keys, empties."""
+def test_results_text_is_jsons_indented_text(tmp_path):
+    """results.json's text is json.dumps(doc, indent=2, default=float)'s after the round trip write_results made
+    before (one dump now), for numpy scalars, non-finite floats, odd keys, empties."""
     import numpy as np
-    from ground.run import json_text
+    from ground.run import write_results
     shared = {"wind": {"w20_mps": np.float64(10.23), "on": np.bool_(True)}, "list": [1, (2, 3.5), []]}
     rows = [{"seed": s, "ise": np.float64(s) / 3, "n": np.int64(s), "parameters": {"sim": shared, "seed": s}}
             for s in range(3)]
-    doc = {"schema": "x", "runs": rows, "odd": {1: "é\n\"", 2.5: {}, None: [math.nan, math.inf, -math.inf],
-                                                False: None, "deep": [[[]], [{"k": -0.0}]]}}
+    extra = {"odd": {1: "é\n\"", 2.5: {}, None: [math.nan, math.inf, -math.inf], False: None,
+                     "deep": [[[]], [{"k": -0.0}]]}}
+    doc = {"schema": "l1quad.results.v1", "runs": rows, **extra}
     want = json.dumps(json.loads(json.dumps(doc, default=float)), indent=2, default=float)
-    assert json_text(doc) == want
+    assert write_results(tmp_path, rows, extra).read_text() == want
 
 
 def test_batches_are_handed_out_dearest_first_and_rows_come_back_in_order():
