@@ -17,6 +17,10 @@ from ground.station.mavclient import MavError
 from ground.scenario import Scenario
 from ground.telemetry_sink import save_telemetry
 
+# how long the first vehicle may take to be heard: on a fresh clone both processes compile numba's kernels before
+# they talk (the simulator before it listens, so the autopilot waits as long for it)
+CONNECT_TIMEOUT_S = 180.0
+
 
 class RunError(RuntimeError):
     """A run could not complete; the message says why and what to do."""
@@ -124,7 +128,8 @@ def command_lines(sc: Scenario, controller: str, run_dir: Path, cfg_path: Path, 
     sim_cmd += sched.child_args(0, realtime, pair)
     ap_cmd = [py, "-m", "autopilot", "--config", str(cfg_path), "--controller", controller, "--start-gate",
               "--gcs", f"udp:127.0.0.1:{gcs_port}",
-              "--sim", f"{sim_transport}:127.0.0.1:{sim_port}", "--log-dir", str(run_dir)] + zargs + \
+              "--sim", f"{sim_transport}:127.0.0.1:{sim_port}", "--log-dir", str(run_dir),
+              "--connect-timeout", f"{CONNECT_TIMEOUT_S:g}"] + zargs + \
         sched.child_args(1, realtime, pair)  # the autopilot's ULog beside sim.tlog
     for port in extra_gcs:
         ap_cmd += ["--gcs", f"udp:127.0.0.1:{port}"]

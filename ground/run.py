@@ -15,8 +15,8 @@ from l1quad.transport import free_port  # noqa: F401  (imported from here by tes
 from ground import scoring
 from ground.station.mavclient import MavClient, MavError
 from ground.missions import deliver, reference_end
-from ground.processes import (RunError, RunInterrupted, check_ends, command_lines, log_tail, open_session,
-    save_partial, stop_processes, timed_row, wait_telemetry, wait_vehicle)
+from ground.processes import (CONNECT_TIMEOUT_S, RunError, RunInterrupted, check_ends, command_lines, log_tail,
+    open_session, save_partial, stop_processes, timed_row, wait_telemetry, wait_vehicle)
 from ground.processes import describe_exit  # noqa: F401  (its home is ground.processes; `l1quad sitl` imports it here)
 from ground.scenario import Scenario, write_json
 from ground.telemetry_sink import TelemetrySink, save_telemetry
@@ -80,7 +80,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             ap_p = spawn(ap_cmd, stdout=logs["autopilot"], stderr=subprocess.STDOUT, env=env)
             procs.append(ap_p)
             try:
-                wait_vehicle(gcs, ap_p, sim_p, 180.0)  # a fresh clone compiles the numba kernels first
+                wait_vehicle(gcs, ap_p, sim_p, CONNECT_TIMEOUT_S)
                 deliver(gcs, sc)
                 if during is not None:
                     stop_during = during()

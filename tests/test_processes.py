@@ -214,3 +214,15 @@ def test_missing_dependency_is_named_with_the_install_command(capsys):
 def test_bad_command_line_values_name_what_to_fix(argv, text):
     p = subprocess.run([sys.executable, *argv], capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and text in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+def test_the_autopilot_waits_for_the_simulator_as_long_as_the_ground_waits_for_the_vehicle(tmp_path):
+    """On a fresh clone the simulator compiles numba's kernels before it listens (tens of seconds on two busy
+    cores): the autopilot the ground starts must wait for it as long as the ground waits to hear the vehicle, or
+    `make run` fails on its first run with "cannot reach the simulator"."""
+    from ground import processes
+    sc = scen.load("circle")
+    sim_cmd, ap_cmd = processes.command_lines(
+        sc, "stc", tmp_path, tmp_path / "c.json", ["tcp/127.0.0.1:1"], 14550, speed=0.0, sim_transport="tcp",
+        paced=False, extra_gcs=(), pin=False, watchdog_s=None, watchdog_action="stop")
+    assert float(ap_cmd[ap_cmd.index("--connect-timeout") + 1]) == processes.CONNECT_TIMEOUT_S >= 120.0

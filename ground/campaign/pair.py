@@ -17,8 +17,8 @@ from l1quad.procs import RESET_TOPIC, spawn
 from l1quad.transport import free_port
 from ground.station.mavclient import MavClient, MavError
 from ground.missions import deliver
-from ground.processes import (RunError, RunInterrupted, check_ends, command_lines, describe_exit, log_tail,
-    open_session, save_partial, stop_processes, timed_row, wait_telemetry, wait_vehicle)
+from ground.processes import (CONNECT_TIMEOUT_S, RunError, RunInterrupted, check_ends, command_lines, describe_exit,
+    log_tail, open_session, save_partial, stop_processes, timed_row, wait_telemetry, wait_vehicle)
 from ground.run import score_run
 from ground.scenario import Scenario, write_json
 from ground.telemetry_sink import TelemetrySink, save_telemetry
@@ -147,7 +147,7 @@ class ProcessPair:
                 self.wall0 = time.perf_counter()
             self.runs += 1
             try:
-                wait_vehicle(self.gcs, self.ap_p, self.sim_p, 180.0)  # a fresh clone compiles the kernels first
+                wait_vehicle(self.gcs, self.ap_p, self.sim_p, CONNECT_TIMEOUT_S)
                 deliver(self.gcs, sc)
                 stop_during = during() if during is not None else None
             except (MavError, RuntimeError) as exc:
