@@ -170,6 +170,33 @@ def _control_samples(rows, times, R, D, W, armed, code, out):
         _control_sample(i, times[j], R, D, W, armed[i], code, out[j])
 
 
+@njit(cache=True, inline="always")
+def _control_value(i, t, R, D, W, armed, code, c):
+    """Column c of vehicle i's `_control_sample` (the same value, without the others)."""
+    if c == 0:
+        return float(t)
+    if c < S_DIAG:
+        return R[i, c - S_REF]
+    if c < S_CMD:
+        return D[i, c - S_DIAG]
+    if c < S_CONTROLLER:
+        return W[i, c - S_CMD] if armed else 0.0
+    if c == S_CONTROLLER:
+        return float(code)
+    return 1.0 if armed else 0.0
+
+
+@njit(cache=True)
+def _control_columns(rows, times, R, D, W, armed, code, cols, ts_us, control, present):
+    """Columns `cols` of the control samples of `rows` into control[times[j] // ts_us, rows[j]], present there."""
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        k = times[j] // ts_us
+        for c in range(cols.shape[0]):
+            control[k, i, c] = _control_value(i, times[j], R, D, W, armed[i], code, cols[c])
+        present[k, i] = True
+
+
 @njit(cache=True)
 def _log_row(i, t, R, D, W, E, valid, armed, code, out):
     """Vehicle i's `l1quad.ulog.ROW_FIELDS` row of its last step at time t into out: its CONTROL_FIELDS sample,
@@ -459,3 +486,10 @@ class Autopilot:
         idx, times = self._rows_times(rows, times_us)
         _control_samples(idx, times, self.reference, self.diagnostics, self.rotor_radps, self._law_armed,
                          self.controller_code, out)
+
+    def record_control_columns(self, rows, times_us, cols, ts_us: int, control, present) -> None:
+        """The columns `cols` (int64 indices of CONTROL_FIELDS) of the samples of `rows` at `times_us` straight into
+        a recording: control[t // ts_us, row] (steps, n, len(cols)), present[t // ts_us, row] set (a sweep)."""
+        idx, times = self._rows_times(rows, times_us)
+        _control_columns(idx, times, self.reference, self.diagnostics, self.rotor_radps, self._law_armed,
+                         self.controller_code, cols, ts_us, control, present)

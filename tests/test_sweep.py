@@ -294,3 +294,21 @@ def test_batches_are_handed_out_dearest_first_and_rows_come_back_in_order():
                      ("stc", [1, 2]), ("stc", [3, 4]), ("l1-stc", [1, 2]), ("l1-stc", [3, 4])]
     rows, _ = sweep.sweep(sc, ["stc", "nftstc"], [1, 2, 3], workers=2, batch=2)
     assert [(r["controller"], r["seed"]) for r in rows] == [(c, s) for c in ("stc", "nftstc") for s in (1, 2, 3)]
+
+
+@pytest.mark.parametrize("sets", [[], ["faults.sim_link.latency_ms=25", "faults.sim_link.loss=0.1"]])
+def test_a_sweeps_recording_is_the_full_recordings_columns(sets):
+    """A sweep records only the columns scoring reads (the control samples' written in place): they equal the
+    same columns of the full recording (every column, as an in-process run keeps it), step for step, bit for bit,
+    with the link's delays and losses too (whose samples come late or not at all)."""
+    import numpy as np
+    sc = scen.load("wind", sets, seed=1, duration_s=2.0)
+    full, end_f, _ = batch.fly(sc, "l1-nftstc", [1, 2, 3], full=True)
+    some, end_s, _ = batch.fly(sc, "l1-nftstc", [1, 2, 3])
+    assert np.array_equal(end_f, end_s)
+    tsel = [full.tcols.index(c) for c in some.tcols]
+    csel = [full.ccols.index(c) for c in some.ccols]
+    assert np.array_equal(some.truth, full.truth[:, :, tsel])
+    assert np.array_equal(some.present, full.present)
+    assert np.array_equal(some.control, full.control[:, :, csel])
+    assert some.present.any() and (bool(sets) == (not some.present.all()))

@@ -96,6 +96,7 @@ class Recorder:
 
     def __init__(self, n: int, steps: int, ts_us: int, full: bool):
         self.ts_us = ts_us
+        self.full = full
         self.tcols = list(range(1, len(TRUTH_FIELDS))) if full else TRUTH_SCORED
         self.ccols = list(range(1, len(CONTROL_FIELDS))) if full else CONTROL_SCORED
         self.truth = np.zeros((steps, n, len(self.tcols)))
@@ -116,6 +117,9 @@ class Recorder:
 
     def record_control(self, ap: Autopilot, rows, times_us) -> None:
         """The control samples of `rows` (int64 array) at `times_us` (one int, or one per row)."""
+        if not self.full:  # the columns scoring reads, written in place
+            ap.record_control_columns(rows, times_us, self._csel, self.ts_us, self.control, self.present)
+            return
         m = len(rows)
         if m == len(self._cbuf):
             buf, times = self._cbuf, self._times
