@@ -287,6 +287,7 @@ def _is_run_error(exc: BaseException) -> bool:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    _deps.skip_exit_collection()
     old = _deps.install_signal_handlers()  # Ctrl-C and SIGTERM once: a clean stop, exit 130, no traceback
     try:
         return args.func(args)

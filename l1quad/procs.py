@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import atexit
 import gc
 import json
 import signal
@@ -66,6 +67,19 @@ def startup_done() -> None:
     and the GC is back on for the loop."""
     gc.freeze()
     gc.enable()
+
+
+def skip_exit_collection() -> None:
+    """Have the interpreter's exit skip its last cyclic collections over what is alive then (`gc.freeze` at exit):
+    they walk every object numba's cache loads made, ~0.5 s between a command's last output and its end. The
+    process's memory goes back to the OS all the same; atexit handlers and non-daemon threads run before it."""
+    global _EXIT_FREEZE
+    if not _EXIT_FREEZE:
+        _EXIT_FREEZE = True
+        atexit.register(gc.freeze)
+
+
+_EXIT_FREEZE = False
 
 
 class Terminated(KeyboardInterrupt):
@@ -136,6 +150,7 @@ def entry(body, args) -> int:
     """Run a process's `body(args)` with the signal handlers installed: its exit status, 130 on Ctrl-C before or
     after the loop's own handling (start-up, shutdown); a SIGTERM ends it cleanly, without a traceback."""
     install_signal_handlers()
+    skip_exit_collection()
     try:
         return body(args)
     except KeyboardInterrupt:
