@@ -4,7 +4,6 @@ writes the reproduction report."""
 from __future__ import annotations
 
 import argparse
-import gc
 import sys
 from pathlib import Path
 
@@ -75,9 +74,7 @@ def _prepare(args) -> tuple:
     kernels loaded from its cache too (a two-step flight), with the cyclic GC off for the start-up as the processes
     have it (`l1quad.procs.startup_done`: the imports and cache loads allocate ~10^5 objects and no garbage)."""
     check_run_args(args)
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
+    with _deps.startup():
         from ground import scenario as scen
         controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
         seeds = scen.parse_seeds(args.seeds) if args.seeds else [args.seed]
@@ -93,9 +90,6 @@ def _prepare(args) -> tuple:
         if args.in_process:
             from ground.campaign.executors import warm_up
             warm_up(scenarios[0], controllers[0])
-    finally:
-        if was_enabled:
-            _deps.startup_done()
     return scenarios, controllers, seeds, out
 
 

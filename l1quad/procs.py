@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import contextlib
 import gc
 import json
 import signal
@@ -80,6 +81,19 @@ def skip_exit_collection() -> None:
 
 
 _EXIT_FREEZE = False
+
+
+@contextlib.contextmanager
+def startup():
+    """A command's start-up with the cyclic GC off (its imports and numba's cache loads: ~10^5 objects, no garbage;
+    ~0.2 s of collections otherwise), then `startup_done` (when the GC was on before)."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            startup_done()
 
 
 class Terminated(KeyboardInterrupt):

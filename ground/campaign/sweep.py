@@ -83,14 +83,16 @@ def sweep(sc: Scenario, controllers, seeds, *, workers: int | None = None, sched
 
 
 def cmd_sweep(args) -> int:
-    from ground import scenario as scen
-    from ground.progress import Progress
-    from ground.run import write_results
-    from ground.campaign.stats import print_summary, summarize
-    seeds = scen.parse_seeds(args.seeds)
-    workers = parse_workers(args.workers) if args.workers is not None else None
-    controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
-    sc = scen.load(args.scenario, args.set, seed=seeds[0], duration_s=args.duration)
+    from l1quad.procs import startup
+    with startup():  # the imports with the cyclic GC off, as `l1quad run`'s
+        from ground import scenario as scen
+        from ground.progress import Progress
+        from ground.run import write_results
+        from ground.campaign.stats import print_summary, summarize
+        seeds = scen.parse_seeds(args.seeds)
+        workers = parse_workers(args.workers) if args.workers is not None else None
+        controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
+        sc = scen.load(args.scenario, args.set, seed=seeds[0], duration_s=args.duration)
     batch = args.batch
     if batch is not None and batch < 1:
         raise ConfigError(f"--batch {batch}: expected a whole number >= 1")
