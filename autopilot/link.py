@@ -20,6 +20,9 @@ from l1quad.mavlink.mav import AUTOPILOT_COMPONENT, HIL_ACTUATOR_LOCKSTEP, MAV, 
 from autopilot.flight import Autopilot
 
 
+HELLO_EVERY_S = 0.1  # UDP: the opening HEARTBEAT's period until the simulator answers
+
+
 class SimLinkError(RuntimeError):
     """The simulator could not be reached or went away."""
 
@@ -53,7 +56,21 @@ class SimClient(Channel):
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.bind(("127.0.0.1", 0))
             self.peer = (self.host, self.port)
+            self._greet(deadline, timeout_s)
+            return
         self.hello()
+
+    def _greet(self, deadline: float, timeout_s: float) -> None:
+        """UDP: the opening HEARTBEAT, again every HELLO_EVERY_S until the simulator's first datagram waits to be
+        read (left for `receive`): one sent before the simulator's socket is bound is lost, nothing resends a
+        datagram, and the simulator waits for one to learn its peer (as TCP's connect is retried above)."""
+        while True:
+            self.hello()
+            if self.readable(HELLO_EVERY_S):
+                return
+            if time.monotonic() > deadline:
+                raise SimLinkError(f"no answer from the simulator at udp {self.host}:{self.port} within "
+                                   f"{timeout_s:g} s; start `l1quad-sim --transport udp --port {self.port}`")
 
     def hello(self) -> None:
         """The HEARTBEAT that opens a run on the link (the simulator's UDP transport learns its peer from it)."""

@@ -226,3 +226,37 @@ def test_the_autopilot_waits_for_the_simulator_as_long_as_the_ground_waits_for_t
         sc, "stc", tmp_path, tmp_path / "c.json", ["tcp/127.0.0.1:1"], 14550, speed=0.0, sim_transport="tcp",
         paced=False, extra_gcs=(), pin=False, watchdog_s=None, watchdog_action="stop")
     assert float(ap_cmd[ap_cmd.index("--connect-timeout") + 1]) == processes.CONNECT_TIMEOUT_S >= 120.0
+
+
+def test_udp_simulator_link_takes_an_autopilot_that_started_first(tmp_path):
+    """On UDP the simulator learns its peer from the autopilot's first datagram; one sent before the simulator's
+    socket is bound is lost, so the autopilot repeats its opening HEARTBEAT until the simulator answers. Started
+    first (its greetings lost for over a second), it still flies the run, and the lockstep over UDP is the
+    lockstep over TCP: every ODOMETRY and HIL_ACTUATOR_CONTROLS of the link's .tlog, decoded by pymavlink, equal."""
+    from pymavlink import mavutil
+    sc = scen.load("circle", duration_s=2.0)
+    cfg = tmp_path / "scenario.json"
+    scen.write_json(cfg, sc.process_config("l1-nftstc"))
+    flights = {}
+    for transport in ("udp", "tcp"):
+        port = free_port(socket.SOCK_DGRAM if transport == "udp" else socket.SOCK_STREAM)
+        ap = subprocess.Popen([sys.executable, "-m", "autopilot", "--config", str(cfg), "--sim",
+                               f"{transport}:127.0.0.1:{port}", "--arm", "--no-zenoh"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        time.sleep(1.5)  # the autopilot's first HEARTBEATs go to a port nobody has bound yet
+        tlog = tmp_path / f"{transport}.tlog"
+        sim = subprocess.run([sys.executable, "-m", "sitl", "--config", str(cfg), "--port", str(port),
+                              "--transport", transport, "--no-zenoh", "--tlog", str(tlog)],
+                             capture_output=True, text=True, timeout=240)
+        if transport == "udp":  # no end of stream on UDP: the autopilot waits for the simulator until stopped (130)
+            ap.terminate()
+        _, ap_err = ap.communicate(timeout=60)
+        assert sim.returncode == 0 and ap.returncode == (130 if transport == "udp" else 0), sim.stderr + ap_err
+        assert f"done: {sc.sim.steps} steps" in sim.stderr
+        log = mavutil.mavlink_connection(str(tlog))
+        msgs = []
+        while (m := log.recv_match(type=["ODOMETRY", "HIL_ACTUATOR_CONTROLS"])) is not None:
+            msgs.append((m.get_type(), m.get_payload()))
+        flights[transport] = msgs
+    assert len(flights["udp"]) == 2 * sc.sim.steps
+    assert flights["udp"] == flights["tcp"]
