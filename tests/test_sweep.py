@@ -312,3 +312,23 @@ def test_a_sweeps_recording_is_the_full_recordings_columns(sets):
     assert np.array_equal(some.present, full.present)
     assert np.array_equal(some.control, full.control[:, :, csel])
     assert some.present.any() and (bool(sets) == (not some.present.all()))
+
+
+@pytest.mark.parametrize("full", [True, False])
+def test_recorded_control_is_the_autopilots_telemetry_sample(full):
+    """What a batch records of each control step (its columns written in place by one kernel) is the sample the
+    autopilot process publishes (`Autopilot.fill_control_rows`, the telemetry's own kernel), step for step, bit for
+    bit, all columns (an in-process run) or those scoring reads (a sweep); from the pad: arming, spool-up, flight."""
+    import numpy as np
+    from l1quad.telemetry import CONTROL_FIELDS
+    sc = scen.load("wind", [], seed=1, duration_s=3.0)
+    b = batch._Batch(sc, "l1-nftstc", [1, 2, 3], full, None)
+    sample = np.zeros((3, len(CONTROL_FIELDS)))
+    cols = b.rec.ccols
+    for k in range(sc.sim.steps):
+        t_us = b.sim.time_usec
+        b.period(k)
+        b.ap.fill_control_rows(sample, b.r_all, t_us)
+        assert b.rec.present[k].all()
+        assert np.array_equal(b.rec.control[k], sample[:, cols])
+    assert sample[:, CONTROL_FIELDS.index("armed")].all()

@@ -48,17 +48,6 @@ def _select(src, cols, dst):
 
 
 @njit(cache=True)
-def _scatter(buf, cols, rows, times, ts_us, control, present):
-    """Row j of buf (vehicle rows[j] at times[j] us): its columns `cols` into control[step, vehicle], present."""
-    for j in range(rows.shape[0]):
-        k = times[j] // ts_us
-        i = rows[j]
-        for c in range(cols.shape[0]):
-            control[k, i, c] = buf[j, cols[c]]
-        present[k, i] = True
-
-
-@njit(cache=True)
 def _wire_rows(a):
     """`l1quad.mavlink.mav.wire_float32` of a 2-d array in one call, no temporary: each value rounded in place to
     the IEEE float32 a MAVLink float field carries."""
@@ -96,17 +85,14 @@ class Recorder:
 
     def __init__(self, n: int, steps: int, ts_us: int, full: bool):
         self.ts_us = ts_us
-        self.full = full
         self.tcols = list(range(1, len(TRUTH_FIELDS))) if full else TRUTH_SCORED
         self.ccols = list(range(1, len(CONTROL_FIELDS))) if full else CONTROL_SCORED
         self.truth = np.zeros((steps, n, len(self.tcols)))
         self.control = np.zeros((steps, n, len(self.ccols)))
         self.present = np.zeros((steps, n), dtype=bool)
         self._tbuf = np.zeros((n, len(TRUTH_FIELDS)))
-        self._cbuf = np.zeros((n, len(CONTROL_FIELDS)))
         self._tsel = np.asarray(self.tcols, dtype=np.int64)
         self._csel = np.asarray(self.ccols, dtype=np.int64)
-        self._times = np.zeros(n, dtype=np.int64)
         self._tdst, self._cdst = _columns(self.tcols), _columns(self.ccols)
 
     def record_truth(self, k: int, sim: SimBatch, odo: np.ndarray, wire: bool) -> None:
@@ -116,21 +102,9 @@ class Recorder:
         _truth_and_wire(self._tbuf, self._tsel, self.truth, k, odo, wire)
 
     def record_control(self, ap: Autopilot, rows, times_us) -> None:
-        """The control samples of `rows` (int64 array) at `times_us` (one int, or one per row)."""
-        if not self.full:  # the columns scoring reads, written in place
-            ap.record_control_columns(rows, times_us, self._csel, self.ts_us, self.control, self.present)
-            return
-        m = len(rows)
-        if m == len(self._cbuf):
-            buf, times = self._cbuf, self._times
-        else:
-            buf, times = self._cbuf[:m], self._times[:m]
-        if isinstance(times_us, int):
-            times.fill(times_us)
-        else:
-            times[:] = times_us
-        ap.fill_control_rows(buf, rows, times)
-        _scatter(buf, self._csel, rows, times, self.ts_us, self.control, self.present)
+        """The control samples of `rows` (int64 array) at `times_us` (one int, or one per row): their recorded
+        columns written in place (`Autopilot.record_control_columns`)."""
+        ap.record_control_columns(rows, times_us, self._csel, self.ts_us, self.control, self.present)
 
     def steps(self, i: int, end: int) -> dict | None:
         """Vehicle i's first `end` steps as `ground.scoring.score_steps` reads them (views of the recording, no
