@@ -40,7 +40,8 @@ __all__ = [
     "zup_to_ned", "ned_to_zup", "euler_zup_to_ned", "euler_ned_to_zup", "quat_zup_to_ned", "quat_ned_to_zup",
     "quat_from_euler", "euler_from_quat", "body_rates_from_euler_rates", "euler_rates_from_body_rates",
     "wrap_pi", "quat_rotate", "quat_rotate_inverse", "quat_multiply", "quat_turned_body", "odometry_from_zup",
-    "odometry_to_zup", "ODOMETRY_FIELDS", "ODOMETRY_OK", "ODOMETRY_NO_POSITION", "ODOMETRY_INVALID",
+    "odometry_to_zup", "quat_from_euler_rows", "body_rates_rows", "wrap_pi_rows",
+    "ODOMETRY_FIELDS", "ODOMETRY_OK", "ODOMETRY_NO_POSITION", "ODOMETRY_INVALID",
 ]
 
 
@@ -210,6 +211,30 @@ def odometry_to_zup(odo, out, status):
 def wrap_pi(a: float) -> float:
     """Angle wrapped to [-pi, pi)."""
     return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+@_kernel
+def quat_from_euler_rows(eta, out):
+    """`quat_from_euler` of each row of eta (k, 3) into out (k, 4) (a flight log's k steps in one call)."""
+    for i in range(eta.shape[0]):
+        q = quat_from_euler(eta[i, 0], eta[i, 1], eta[i, 2])
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = q
+
+
+@_kernel
+def body_rates_rows(eta, eta_dot, out):
+    """`body_rates_from_euler_rates` of each row of eta, eta_dot (k, 3) into out (k, 3)."""
+    for i in range(eta.shape[0]):
+        w = body_rates_from_euler_rates((eta[i, 0], eta[i, 1], eta[i, 2]),
+                                        (eta_dot[i, 0], eta_dot[i, 1], eta_dot[i, 2]))
+        out[i, 0], out[i, 1], out[i, 2] = w
+
+
+@_kernel
+def wrap_pi_rows(a, out):
+    """`wrap_pi` of each value of a (k,) into out (k,)."""
+    for i in range(a.shape[0]):
+        out[i] = wrap_pi(a[i])
 
 
 for _name in _KERNELS:  # reached through __getattr__ until compiled: numba is not imported with the module

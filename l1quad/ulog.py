@@ -133,22 +133,25 @@ def _ned(a: np.ndarray) -> np.ndarray:
 
 def _quat_ned(eta: np.ndarray) -> np.ndarray:
     """(k, 4) NED quaternions (w, x, y, z) of (k, 3) Z-up Euler angles."""
-    f = frames.quat_from_euler.py_func  # the numba function's Python body: per row, no dispatch cost
-    q = np.array([f(*e) for e in eta.tolist()]).reshape(-1, 4)
+    q = np.empty((len(eta), 4))
+    frames.quat_from_euler_rows(np.ascontiguousarray(eta, dtype=np.float64), q)
     return np.column_stack(frames.quat_zup_to_ned(q.T))
 
 
 def _rates_frd(eta: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
     """(k, 3) body rates FRD of Z-up Euler angles and their rates."""
-    f = frames.body_rates_from_euler_rates.py_func
-    w = np.array([f(e, d) for e, d in zip(eta.tolist(), eta_dot.tolist())])
-    return _ned(w.reshape(-1, 3))
+    w = np.empty((len(eta), 3))
+    frames.body_rates_rows(np.ascontiguousarray(eta, dtype=np.float64),
+                           np.ascontiguousarray(eta_dot, dtype=np.float64), w)
+    return _ned(w)
 
 
 def _yaw_ned(psi_zup: np.ndarray) -> np.ndarray:
     """Heading (rad, NED, -pi..pi) of Z-up yaw angles."""
-    f = frames.wrap_pi.py_func
-    return np.array([f(a) for a in frames.euler_zup_to_ned(0.0, 0.0, psi_zup)[2].tolist()])
+    psi = np.ascontiguousarray(frames.euler_zup_to_ned(0.0, 0.0, psi_zup)[2], dtype=np.float64).reshape(-1)
+    out = np.empty(len(psi))
+    frames.wrap_pi_rows(psi, out)
+    return out
 
 
 def _cols(rows: np.ndarray, index: dict, names) -> np.ndarray:

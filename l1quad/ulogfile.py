@@ -6,9 +6,10 @@ pyulog (1.3) reads files and writes back what it read; it has no public way to s
 `ULog._MessageAddLogged` and `ULog.Data`, `ULog.MessageLogging`), i.e. the object pyulog would hold after reading
 the file. `FastULog` changes one thing: pyulog packs each data message field by field in Python (slow for
 a long flight); `FastULog._make_data_items` packs the same bytes with numpy, one item per timestamp
-holding that instant's messages in subscription order, which after pyulog's stable sort by timestamp is the byte
-stream pyulog's own method gives (tests/test_ulog.py compares the two). Without that method (another pyulog) the
-stock one runs: slower, the same file.
+holding that instant's messages in subscription order (tables of the instants that have the same topics, or
+message by message when a topic has two samples at one time), which after pyulog's stable sort by timestamp is
+the byte stream pyulog's own method gives (tests/test_ulog.py compares the two). Without that method (another
+pyulog) the stock one runs: slower, the same file.
 """
 from __future__ import annotations
 
@@ -25,11 +26,15 @@ COMPAT_DEFAULT_PARAMETERS = 1  # compat_flags[0] bit 0: the log holds default pa
 LOG_LEVEL_BASE = ord("0")
 
 
+CHUNK_STAMPS = 16384  # distinct timestamps packed at once (a long log's scratch stays a few tens of MB)
+MAX_PATTERN_SETS = 63  # `_items_by_stamp` numbers the sets present at a timestamp with one bit each, in an int64
+
+
 class FastULog(ULog):
     """`ULog` whose data messages are packed with numpy (module docstring)."""
 
     def _make_data_items(self):
-        stamps, rows, order = [], [], []
+        sets = []  # (timestamps, messages (n, 5 + record size) uint8) in subscription order
         for data_set in sorted(self._data_list, key=lambda x: x.msg_id):
             body = _records(data_set)
             n = len(body)
@@ -41,22 +46,62 @@ class FastULog(ULog):
             msg = np.empty((n, 5 + body.dtype.itemsize), dtype=np.uint8)
             msg[:, :5] = head.view(np.uint8).reshape(n, 5)
             msg[:, 5:] = body.view(np.uint8).reshape(n, -1)
-            flat, w = msg.tobytes(), msg.shape[1]
-            rows += [flat[k:k + w] for k in range(0, n * w, w)]  # one bytes object per message, in sample order
-            stamps.append(data_set.data["timestamp"].astype(np.uint64))
-            order.append(np.full(n, len(order)))
-        if not rows:
+            sets.append((data_set.data["timestamp"].astype(np.uint64), msg))
+        if not sets:
             return []
-        t = np.concatenate(stamps)
-        k = np.concatenate(order)
-        idx = np.lexsort((np.concatenate([np.arange(len(s)) for s in stamps]), k, t))  # time, subscription, sample
-        ts = t[idx]
-        bounds = np.flatnonzero(np.diff(ts)) + 1  # one item per distinct timestamp
-        first = np.concatenate(([0], bounds)).tolist()
-        ends = first[1:] + [len(idx)]
-        ordered = [rows[i] for i in idx.tolist()]
-        join = b"".join
-        return [(int(ts[a]), join(ordered[a:b])) for a, b in zip(first, ends)]
+        if len(sets) < MAX_PATTERN_SETS and all(len(t) < 2 or bool(np.all(t[1:] > t[:-1])) for t, _ in sets):
+            return _items_by_stamp(sets)
+        return _items_by_message(sets)
+
+
+def _items_by_stamp(sets) -> list:
+    """One item per distinct timestamp, its messages in subscription order, when no set has two samples at one
+    time. The timestamps that have the same sets present (a handful of patterns: every step's topics, with the
+    10 Hz ones, with the status...) form one table each, a row per timestamp and each present set's messages in a
+    band of their own, so that a row's bytes are that instant's messages in order; the items are the rows, in time
+    order."""
+    stamps = np.unique(np.concatenate([t for t, _ in sets]))
+    items = []
+    for c0 in range(0, len(stamps), CHUNK_STAMPS):
+        u = stamps[c0:c0 + CHUNK_STAMPS]
+        where = np.full((len(sets), len(u)), -1, dtype=np.int64)  # where[i, j]: set i's sample at u[j], or -1
+        for i, (t, _) in enumerate(sets):
+            a, b = int(np.searchsorted(t, u[0], "left")), int(np.searchsorted(t, u[-1], "right"))
+            where[i, np.searchsorted(u, t[a:b])] = np.arange(a, b)
+        present = where >= 0
+        pattern = np.zeros(len(u), dtype=np.int64)
+        for i in range(len(sets)):  # the sets present at each timestamp, as one number (bit i: set i)
+            pattern = pattern * 2 + present[i]
+        rows = [None] * len(u)
+        for p in np.unique(pattern).tolist():
+            cols = np.flatnonzero(pattern == p)
+            members = np.flatnonzero(present[:, cols[0]]).tolist()
+            table = np.hstack([sets[i][1][where[i, cols]] for i in members])
+            flat, w = table.tobytes(), table.shape[1]
+            for j, k in zip(cols.tolist(), range(0, len(flat), w)):
+                rows[j] = flat[k:k + w]
+        items += list(zip(u.tolist(), rows))
+    return items
+
+
+def _items_by_message(sets) -> list:
+    """One item per distinct timestamp, its messages ordered by (subscription, sample): the general case."""
+    rows, stamps, order = [], [], []
+    for t, msg in sets:
+        flat, w = msg.tobytes(), msg.shape[1]
+        rows += [flat[k:k + w] for k in range(0, len(msg) * w, w)]  # one bytes object per message, in sample order
+        stamps.append(t)
+        order.append(np.full(len(t), len(order)))
+    t = np.concatenate(stamps)
+    k = np.concatenate(order)
+    idx = np.lexsort((np.concatenate([np.arange(len(s)) for s in stamps]), k, t))  # time, subscription, sample
+    ts = t[idx]
+    bounds = np.flatnonzero(np.diff(ts)) + 1  # one item per distinct timestamp
+    first = np.concatenate(([0], bounds)).tolist()
+    ends = first[1:] + [len(idx)]
+    ordered = [rows[i] for i in idx.tolist()]
+    join = b"".join
+    return [(int(ts[a]), join(ordered[a:b])) for a, b in zip(first, ends)]
 
 
 def _records(data_set) -> np.ndarray:

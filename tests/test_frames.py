@@ -207,3 +207,20 @@ def test_wrap_pi():
     # w = x - 2 pi k (|x| <= 20, k <= 3) rounds ~4 times on 20; sin and cos are 1-Lipschitz
     assert_allclose(np.sin(w), np.sin(x), atol=roundings(4, 20))
     assert_allclose(np.cos(w), np.cos(x), atol=roundings(4, 20))
+
+
+def test_row_kernels_are_the_scalar_conversions_row_by_row():
+    """The flight log's row kernels (`quat_from_euler_rows`, `body_rates_rows`, `wrap_pi_rows`) give, bit for bit,
+    what the scalar conversions' Python bodies give row by row (the same IEEE operations and libm calls), on
+    angles over several turns, where the wrap and the trigonometry's range reduction both matter."""
+    import numpy as np
+    rng = np.random.default_rng(3)
+    eta, rates = rng.uniform(-10.0, 10.0, (500, 3)), rng.normal(0.0, 2.0, (500, 3))
+    q, w, a = np.empty((500, 4)), np.empty((500, 3)), np.empty(500)
+    fr.quat_from_euler_rows(eta, q)
+    fr.body_rates_rows(eta, rates, w)
+    fr.wrap_pi_rows(eta[:, 2], a)
+    np.testing.assert_array_equal(q, [fr.quat_from_euler.py_func(*e) for e in eta.tolist()])
+    np.testing.assert_array_equal(w, [fr.body_rates_from_euler_rates.py_func(e, r)
+                                      for e, r in zip(eta.tolist(), rates.tolist())])
+    np.testing.assert_array_equal(a, [fr.wrap_pi.py_func(x) for x in eta[:, 2].tolist()])

@@ -130,12 +130,32 @@ def build(f, cls=ulogfile.FastULog):
                            (int(f.time_us[-1]), MAV.MAV_SEVERITY_WARNING, "landed, disarming")], cls=cls)
 
 
-def test_the_fast_data_section_is_the_byte_stream_of_pyulogs_own_writer():
+@pytest.mark.parametrize("chunk", [ulogfile.CHUNK_STAMPS, 7])
+def test_the_fast_data_section_is_the_byte_stream_of_pyulogs_own_writer(chunk, monkeypatch):
+    """Topics at the step's rate, at 10 Hz and on changes, parameter changes and texts between them: the same
+    bytes as pyulog's writer, whole or in chunks of timestamps."""
+    monkeypatch.setattr(ulogfile, "CHUNK_STAMPS", chunk)
     f = flight(k=137)
     fast, stock = io.BytesIO(), io.BytesIO()
     build(f).write_ulog(fast)
     build(f, cls=ULog).write_ulog(stock)  # pyulog's field-by-field packing
     assert fast.getvalue() == stock.getvalue()
+
+
+def test_two_samples_of_a_topic_at_one_time_keep_pyulogs_order():
+    """A topic with two samples at one timestamp (the general path): the bytes of pyulog's writer still."""
+    f = flight(k=60)
+    out = []
+    for cls in (ulogfile.FastULog, ULog):
+        u = build(f, cls=cls)
+        for d in u._data_list[:2]:  # a repeated time in the first two topics
+            ts = d.data["timestamp"].copy()
+            ts[5] = ts[4]
+            d.data["timestamp"] = ts
+        buf = io.BytesIO()
+        u.write_ulog(buf)
+        out.append(buf.getvalue())
+    assert out[0] == out[1]
 
 
 def test_pyulog_reads_topics_parameters_and_messages(tmp_path):
