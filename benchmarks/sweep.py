@@ -9,9 +9,9 @@ Figures:
 and
   figures): wall time, vehicle-seconds per wall second (target >= 1000 on two cores: 200 seeds of the 90 s wind
   scenario in under 18 s), and the same per process;
-* profile (one process, one batch of 100 vehicles over 10 s of the scenario): µs per vehicle-step of each part
-  of a batch step (plant `dyn.step`, controller `ctl.step`, wind `sim.wind_inputs`, `dyn.observe`, the rest:
-  reference, recording, numpy glue), timed by wrapping the kernels;
+* profile (one process, one batch of 100 vehicles over 10 s of the scenario): µs per vehicle-step of each call a
+  batch's period makes (the plant with the wind, the autopilot's step, the ODOMETRY in, the recording; the rest:
+  the period's own Python, the link, the scoring), timed by wrapping them (a part no longer called is an error);
 * batch size: single-process throughput at 1, 10 and 100 vehicles per batch (the vectorization's gain).
 """
 from __future__ import annotations
@@ -44,38 +44,47 @@ def campaign(seeds, duration_s, workers, controller, sets=()) -> dict:
 
 def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc", sets=()) -> dict:
     """µs per vehicle-step of each part of `run_batch` (kernels wrapped with timers)."""
-    from autopilot.laws import control as ctl
+    from autopilot.flight import Autopilot
     from ground.campaign import batch
     from ground import scenario as scen
-    from sitl.plant import dynamics as dyn
-    from sitl import sim as simmod
+    from sitl.sim import SimBatch
 
     sc = scen.load("wind", list(sets), duration_s=duration_s)
     batch.run_batch(sc, controller, [1])
-    acc = {"plant dyn.step": 0.0, "controller ctl.step": 0.0, "wind sim.wind_inputs": 0.0,
-           "truth dyn.observe": 0.0}
-    saved = (dyn.step, ctl.step, simmod.wind_inputs, dyn.observe)
+    # the calls a batch's period makes, each one kernel or the autopilot's step (`ground.campaign.batch._Batch`)
+    parts = {"plant, wind, disturbances (SimBatch.advance)": (SimBatch, "advance"),
+             "autopilot step: modes, reference, law (Autopilot.step)": (Autopilot, "step"),
+             "ODOMETRY in (Autopilot.odometry)": (Autopilot, "odometry"),
+             "truth recorded, ODOMETRY out (Recorder.record_truth)": (batch.Recorder, "record_truth"),
+             "control recorded (Recorder.record_control)": (batch.Recorder, "record_control")}
+    acc = dict.fromkeys(parts, 0.0)
+    calls = dict.fromkeys(parts, 0)
+    saved = {name: getattr(cls, attr) for name, (cls, attr) in parts.items()}
 
     def timed(name, fn):
-        def wrapper(*a):
+        def wrapper(*a, **k):
             t0 = time.perf_counter()
-            fn(*a)
+            out = fn(*a, **k)
             acc[name] += time.perf_counter() - t0
+            calls[name] += 1
+            return out
         return wrapper
 
-    dyn.step = timed("plant dyn.step", saved[0])
-    ctl.step = timed("controller ctl.step", saved[1])
-    simmod.wind_inputs = timed("wind sim.wind_inputs", saved[2])
-    dyn.observe = timed("truth dyn.observe", saved[3])
+    for name, (cls, attr) in parts.items():
+        setattr(cls, attr, timed(name, saved[name]))
     try:
         t0 = time.perf_counter()
         batch.run_batch(sc, controller, list(range(1, n + 1)))
         total = time.perf_counter() - t0
     finally:
-        dyn.step, ctl.step, simmod.wind_inputs, dyn.observe = saved
+        for name, (cls, attr) in parts.items():
+            setattr(cls, attr, saved[name])
+    missing = [name for name, c in calls.items() if c == 0]
+    if missing:  # a part the batch no longer calls would read as free
+        raise RuntimeError(f"the batch did not call {', '.join(missing)}: update benchmarks/sweep.py's parts")
     vsteps = n * sc.sim.steps
     out = {k: v / vsteps * 1e6 for k, v in acc.items()}
-    out["rest (reference, recording, numpy glue, scoring)"] = (total - sum(acc.values())) / vsteps * 1e6
+    out["rest (the period's Python, link, scoring)"] = (total - sum(acc.values())) / vsteps * 1e6
     out["total"] = total / vsteps * 1e6
     return {"batch": n, "duration_s": duration_s, "us_per_vehicle_step": out}
 
@@ -116,7 +125,7 @@ def main(argv=None) -> int:
         p = result["profile"] = profile(controller=args.controller, sets=args.set)
         print(f"one batch of {p['batch']} vehicles, µs per vehicle-step:")
         for k, v in p["us_per_vehicle_step"].items():
-            print(f"  {k:52s} {v:7.2f}")
+            print(f"  {k:58s} {v:7.2f}")
         s = result["batch_scaling"] = batch_scaling(controller=args.controller, sets=args.set)
         print("one process, vehicle-s per s by batch size: " +
               ", ".join(f"{n}: {v:.0f}" for n, v in s["vehicle_s_per_wall_s_one_process"].items()))
