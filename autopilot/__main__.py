@@ -341,9 +341,9 @@ def _main(args) -> int:
     except procs.StartupError as exc:
         return vp.fail(str(exc), exc.code)
     except SimLinkError as exc:
-        return vp.fail(str(exc), 4)
+        return vp.fail(str(exc), procs.LINK_FAILED)
     except OSError as exc:
-        return vp.fail(f"cannot open a ground-station link: {exc}", 4)
+        return vp.fail(f"cannot open a ground-station link: {exc}", procs.LINK_FAILED)
     except KeyboardInterrupt:
         return 130
     finally:

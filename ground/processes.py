@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from l1quad import sched, telemetry
+from l1quad.procs import LINK_FAILED
 from l1quad.transport import free_port
 from ground.station.mavclient import MavError
 from ground.scenario import Scenario
@@ -47,6 +48,12 @@ def wait_vehicle(gcs, ap_p, sim_p, timeout_s: float) -> None:
                 raise MavError("a process exited before the vehicle was heard") from None
             if time.monotonic() > deadline:
                 raise
+
+
+def autopilot_died(sim_p, ap_p) -> bool:
+    """The autopilot ended badly while the simulator flew on, or the simulator ended of it (its link failed when the
+    autopilot went: both may have exited by the time anyone looks)."""
+    return ap_p.poll() not in (None, 0) and sim_p.poll() in (None, LINK_FAILED)
 
 
 def stop_processes(procs) -> None:

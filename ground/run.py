@@ -15,25 +15,25 @@ from l1quad.transport import free_port  # noqa: F401  (imported from here by tes
 from ground import scoring
 from ground.station.mavclient import MavClient, MavError
 from ground.missions import deliver, reference_end
-from ground.processes import (CONNECT_TIMEOUT_S, RunError, RunInterrupted, check_ends, command_lines, log_tail,
-    open_session, save_partial, stop_processes, timed_row, wait_telemetry, wait_vehicle)
+from ground.processes import (CONNECT_TIMEOUT_S, RunError, RunInterrupted, autopilot_died, check_ends,
+    command_lines, log_tail, open_session, save_partial, stop_processes, timed_row, wait_telemetry, wait_vehicle)
 from ground.processes import describe_exit  # noqa: F401  (its home is ground.processes; `l1quad sitl` imports it here)
 from ground.scenario import Scenario, write_json
 from ground.telemetry_sink import TelemetrySink, save_telemetry
 
 
 def _watch(sim_p, ap_p, sink, steps: int, progress) -> bool:
-    """Wait for both processes to end, reporting progress; True when the autopilot died mid-flight (the simulator
-    still running)."""
+    """Wait for both processes to end, reporting progress; True when the autopilot died mid-flight
+    (`ground.processes.autopilot_died`)."""
     last = 0.0
     while sim_p.poll() is None or ap_p.poll() is None:
         time.sleep(0.01)  # also how late the end of the run is noticed
-        if ap_p.poll() not in (None, 0) and sim_p.poll() is None:
-            break  # the autopilot died: the caller stops the simulator
+        if autopilot_died(sim_p, ap_p):
+            break  # the caller stops the simulator, if it still runs
         if progress is not None and time.monotonic() - last > 0.5:
             last = time.monotonic()
             progress(len(sink.truth), steps)
-    return ap_p.poll() not in (None, 0) and sim_p.poll() is None
+    return autopilot_died(sim_p, ap_p)
 
 
 def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float = 0.0, zenoh_connect=None,

@@ -146,6 +146,9 @@ def spawn(cmd, **popen_kwargs) -> subprocess.Popen:
         signal.signal(signal.SIGINT, prev)
 
 
+LINK_FAILED = 4  # the exit status of a vehicle process whose link failed (the simulator's, when its autopilot died)
+
+
 def fail(prog: str, message: str, code: int = 2) -> int:
     """Print an error the user can act on and return an exit code."""
     print(f"{prog}: error: {message}", file=sys.stderr, flush=True)

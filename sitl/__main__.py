@@ -202,7 +202,7 @@ def _main(args) -> int:
     except LinkError as exc:
         if vp.pub is not None:
             vp.event(telemetry.SimError(message=str(exc), time_usec=run["sim"].time_usec, samples=vp.pub.sent))
-        return vp.fail(str(exc), 4)
+        return vp.fail(str(exc), procs.LINK_FAILED)
     except KeyboardInterrupt:
         if vp.pub is not None:
             vp.event(telemetry.SimInterrupted(time_usec=run["sim"].time_usec, samples=vp.pub.sent))

@@ -260,3 +260,23 @@ def test_udp_simulator_link_takes_an_autopilot_that_started_first(tmp_path):
         flights[transport] = msgs
     assert len(flights["udp"]) == 2 * sc.sim.steps
     assert flights["udp"] == flights["tcp"]
+
+
+class _Exited:
+    """A child process's `poll()`: None while it runs, else its exit status."""
+
+    def __init__(self, code):
+        self.code = code
+
+    def poll(self):
+        return self.code
+
+
+@pytest.mark.parametrize("sim, ap, died", [
+    (None, None, False), (None, -9, True), (4, -9, True), (4, 1, True), (None, 0, False), (0, 1, False),
+    (3, -9, False), (0, None, False)])
+def test_the_autopilot_died_when_the_simulator_flew_on_or_lost_its_link_of_it(sim, ap, died):
+    """Who failed a run: an autopilot that ended badly while the simulator flew on, or that took the simulator's
+    link with it (the simulator's exit 4, LINK_FAILED): both may have exited by the time the ground looks."""
+    from ground.processes import autopilot_died
+    assert autopilot_died(_Exited(sim), _Exited(ap)) is died

@@ -17,8 +17,9 @@ from l1quad.procs import RESET_TOPIC, spawn
 from l1quad.transport import free_port
 from ground.station.mavclient import MavClient, MavError
 from ground.missions import deliver
-from ground.processes import (CONNECT_TIMEOUT_S, RunError, RunInterrupted, check_ends, command_lines, describe_exit,
-    log_tail, open_session, save_partial, stop_processes, timed_row, wait_telemetry, wait_vehicle)
+from ground.processes import (CONNECT_TIMEOUT_S, RunError, RunInterrupted, autopilot_died, check_ends,
+    command_lines, describe_exit, log_tail, open_session, save_partial, stop_processes, timed_row, wait_telemetry,
+    wait_vehicle)
 from ground.run import score_run
 from ground.scenario import Scenario, write_json
 from ground.telemetry_sink import TelemetrySink, save_telemetry
@@ -184,7 +185,7 @@ class ProcessPair:
         its run (its done event, its flight log); RunError otherwise (the telemetry so far saved)."""
         done = sink.event("sim", "done")
         if done is None or not self.alive():  # a process exited: the reasons of a fresh run's failure
-            ap_died = self.ap_p.poll() not in (None, 0) and self.sim_p.poll() is None
+            ap_died = autopilot_died(self.sim_p, self.ap_p)
             stop_processes(self.procs)
             check_ends(run_dir, sink, self.sim_p, self.ap_p, ap_died, self.log_paths)
             raise RunError(f"the processes exited after the run ({self.describe()}):\n{self.logs_tail()}")
