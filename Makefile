@@ -28,9 +28,12 @@ $(STAMP): pyproject.toml $(LOCK)
 run: $(STAMP)
 	$(BIN)/l1quad run circle --controller all --out out/circle
 
-# two workers, a test file each (its module fixtures, e.g. one vehicle, stay in one worker): most integration tests
-# wait on a vehicle's clock or a ground station, so two files at once take about 5 1/2 min against 8 one at a time
+# numba's cache filled first, once (testing/warm.py: on a fresh clone both workers and the processes of their first
+# tests would each compile the same kernels at once); then two workers, a test file each (its module fixtures, e.g.
+# one vehicle, stay in one worker): most integration tests wait on a vehicle's clock or a ground station, so two
+# files at once take about 6 min against 9 one at a time
 test: lint
+	$(BIN)/python -m testing.warm
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 # the tests that start no process (no MAVLink or Zenoh over loopback): a minute
