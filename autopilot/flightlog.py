@@ -315,8 +315,9 @@ class FlightLogger:
         if log.truth is not None:
             self.truth.close(log.truth, log.t1)
         w = threading.Thread(target=self._write, args=(log,), name="ulog-writer", daemon=False)
-        self._writers = [x for x in self._writers if x.is_alive()] + [w]
-        w.start()
+        self._writers = [x for x in self._writers if x.is_alive()]
+        w.start()  # then waited for: a signal can interrupt start(), and a thread not started cannot be joined
+        self._writers.append(w)
 
     def flight(self, log: _Log, truth) -> ulog.Flight:
         """The `l1quad.ulog.Flight` of a closed log."""

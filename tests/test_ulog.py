@@ -349,3 +349,27 @@ def test_a_log_dir_that_cannot_be_made_fails_before_anything_starts(tmp_path, mo
     assert cli.main(["sitl", "--log-dir", str(blocker / "logs")]) == 2
     assert capsys.readouterr().err.strip() == \
         f"l1quad sitl: error: --log-dir {blocker / 'logs'}: cannot create it: Not a directory"
+
+
+def test_a_signal_while_the_writer_starts_leaves_a_clean_shutdown(tmp_path, monkeypatch):
+    """Ctrl-C or SIGTERM can land inside the writer thread's start() as a log closes (the process then unwinds and
+    closes the logger again in its `finally`): that second close must not try to join a thread that never
+    started ("cannot join thread before it is started"), and the next log is written as usual."""
+    import threading
+    import autopilot.flightlog as fl_mod
+    v = Vehicle(tmp_path)
+    v.command(lambda: v.ap.commander.arm(None))
+    v.steps(5)
+    real_start = threading.Thread.start
+
+    def interrupted(self):
+        raise KeyboardInterrupt  # the signal, before the thread ran
+    monkeypatch.setattr(fl_mod.threading.Thread, "start", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        v.logger.close()
+    monkeypatch.setattr(fl_mod.threading.Thread, "start", real_start)
+    v.logger.close()  # the unwinding's close: nothing to join, no error
+    v.command(lambda: v.ap.commander.arm(None))
+    v.steps(5)
+    v.logger.close()
+    assert len(list(tmp_path.glob("*.ulg"))) == 1
