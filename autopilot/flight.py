@@ -489,7 +489,8 @@ class Autopilot:
 
     def record_control_columns(self, rows, times_us, cols, ts_us: int, control, present) -> None:
         """The columns `cols` (int64 indices of CONTROL_FIELDS) of the samples of `rows` at `times_us` straight into
-        a recording: control[t // ts_us, row] (steps, n, len(cols)), present[t // ts_us, row] set (a sweep)."""
+        a recording (`ground.campaign.batch.Recorder`): control[t // ts_us, row] (steps, n, len(cols)), present[t //
+        ts_us, row] set; the values `fill_control_rows` gives, without the others."""
         idx, times = self._rows_times(rows, times_us)
         _control_columns(idx, times, self.reference, self.diagnostics, self.rotor_radps, self._law_armed,
                          self.controller_code, cols, ts_us, control, present)
