@@ -33,22 +33,14 @@ DEFAULT = 10
 
 def _fly(sc, controllers, seeds):
     """{controller: (positions (steps, n, 3), ISE per seed, end step per seed)} and the wall time of the batches."""
-    from ground import scenario as scen
     from ground.campaign import batch
-    from ground.run import scenario_places, score_run_steps
     out, wall = {}, 0.0
-    places = scenario_places(sc)
     p = batch.TRUTH_SCORED.index(batch.TI["pos_m_x"])
     for c in controllers:
         t0 = time.perf_counter()
         rec, end, _ = batch.fly(sc, c, seeds)
         wall += time.perf_counter() - t0
-        ise = []
-        for i, seed in enumerate(seeds):  # scored as `batch.run_batch` scores a sweep's runs
-            status = "diverged" if end[i] < sc.sim.steps else "done"
-            steps = rec.steps(i, int(end[i]))
-            ise.append(score_run_steps(scen.with_seed(sc, seed), c, steps, status, places)["ise"]
-                       if steps is not None else float("nan"))
+        ise = [row["ise"] for row in batch.score_batch(sc, c, seeds, rec, end)]  # as a sweep scores its runs
         out[c] = (rec.truth[:, :, p:p + 3].copy(), ise, end.copy())
     return out, wall
 

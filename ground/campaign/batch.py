@@ -275,6 +275,22 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
     return b.rec, b.end, counters
 
 
+def score_batch(sc: scen.Scenario, controller: str, seeds, rec: Recorder, end) -> list[dict]:
+    """One `score_run` row per seed of a flown batch (`fly`'s recorder and end steps), scored from the recording's
+    columns where every step has its sample, else from its telemetry arrays."""
+    places = scenario_places(sc)  # the same for every seed
+    rows = []
+    for i, seed in enumerate(seeds):
+        sci = scen.with_seed(sc, int(seed))
+        status = "diverged" if end[i] < sc.sim.steps else "done"
+        steps = rec.steps(i, int(end[i]))
+        if steps is not None:  # every step sampled: scored from the recording's columns
+            rows.append(score_run_steps(sci, controller, steps, status, places))
+        else:
+            rows.append(score_run(sci, controller, *rec.arrays(i, int(end[i])), status))
+    return rows
+
+
 def run_batch(sc: scen.Scenario, controller: str, seeds, progress=None) -> list[dict]:
     """Fly `sc` with `controller` on every seed of `seeds` at once; returns one `score_run` row per seed (the
     sweep's rows: `mode` "sweep", the batch's wall time shared out among its vehicles)."""
@@ -283,20 +299,11 @@ def run_batch(sc: scen.Scenario, controller: str, seeds, progress=None) -> list[
     rec, end, counters = fly(sc, controller, seeds, progress=progress)
     share = (time.perf_counter() - wall0) / len(seeds)
     base = sc.resolved()
-    places = scenario_places(sc)  # the same for every seed
-    rows = []
-    for i, seed in enumerate(seeds):
-        sci = scen.with_seed(sc, seed)
-        status = "diverged" if end[i] < sc.sim.steps else "done"
-        steps = rec.steps(i, int(end[i]))
-        if steps is not None:  # every step sampled: scored from the recording's columns
-            row = score_run_steps(sci, controller, steps, status, places)
-        else:
-            row = score_run(sci, controller, *rec.arrays(i, int(end[i])), status)
+    rows = score_batch(sc, controller, seeds, rec, end)
+    for i, (row, seed) in enumerate(zip(rows, seeds)):
         row.update(wall_time_s=share, mode="sweep", batch_size=len(seeds),
                    real_time_factor=row["sim_time_s"] / share if share > 0 else None)
         if counters is not None:
             row["sim_link"] = counters[i]
         row["parameters"] = seed_parameters(base, seed)
-        rows.append(row)
     return rows
