@@ -17,6 +17,7 @@ from l1quad import procs, sched, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.faults import FaultsConfig
 from l1quad.mavlink.tlog import TlogWriter, vehicle_clock
+from sitl import messages
 from sitl.link import LinkError, SimLink, run
 from sitl.sim import SimConfig, Simulation
 from sitl.plant.vehicle import load_vehicle
@@ -120,6 +121,12 @@ def _fly(args, vp, sim, link, faults, accept: bool = True) -> int:
     return 0 if summary["status"] == "done" else 3
 
 
+def _warm_up(sim) -> None:
+    """The plant's and the bundle's kernels loaded from numba's cache (or compiled) before the link opens."""
+    sim.warm_up()
+    messages.warm_up(sim)
+
+
 def _next_request(requests, idle_s: float):
     """The ground's next request (`l1quad.procs.RunRequests`), or None when none came within idle_s."""
     deadline = time.monotonic() + idle_s
@@ -149,7 +156,7 @@ def _reset(args, vp, link, req, run: dict) -> bool:
         req.error(f"reset request: run_dir {req.run_dir}: cannot write the tlog there ({exc.strerror or exc})")
         return False
     sim = Simulation(cfg, vehicle)
-    sim.warm_up()
+    _warm_up(sim)
     run_sim.append(sim)
     link.new_run(tlog)
     spin = vp.new_run_wait()
@@ -188,7 +195,7 @@ def _main(args) -> int:
     except ConfigError as exc:
         return vp.fail(str(exc))
     sim = Simulation(cfg, vehicle)
-    sim.warm_up()
+    _warm_up(sim)
     run = {"sim": sim, "faults": faults}
     link = None
     try:

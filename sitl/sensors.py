@@ -26,6 +26,7 @@ ISA_T0_K = 288.15
 ISA_LAPSE_KPM = 0.0065
 
 
+@njit(cache=True)
 def isa(alt_amsl_m: float):
     """International Standard Atmosphere below 11 km: (pressure hPa, temperature degC)."""
     t = ISA_T0_K - ISA_LAPSE_KPM * alt_amsl_m
@@ -70,6 +71,7 @@ def baro(t_row, home_alt_m: float):
     return baro_at(home_alt_m + t_row[dyn.T_POS + 2])
 
 
+@njit(cache=True)
 def baro_at(alt_amsl_m: float):
     """(abs_pressure hPa, pressure_alt m, temperature degC) at an altitude AMSL."""
     p, temp = isa(alt_amsl_m)

@@ -199,6 +199,7 @@ class SimBatch:
         self.ts_us = int(round(cfg.ts_s * 1e6))
         self._inertia = (vehicle.ixx_kgm2, vehicle.iyy_kgm2, vehicle.izz_kgm2)
         self._dead = np.zeros(n, dtype=np.bool_)
+        self._diverge_m = float(cfg.diverge_pos_m)
         self.any_diverged = False
         self._no_command = np.zeros((0, 4))
         # without damage and periodic disturbance their inputs are the same every period (healthy rotors, no
@@ -267,7 +268,7 @@ class SimBatch:
     def diverged_mask(self) -> np.ndarray:
         """(n,) True where the state is not finite or the vehicle left the region of interest (`diverged`); an
         internal buffer, overwritten by the next call; `any_diverged` then says whether any is True."""
-        self.any_diverged = _diverged_rows(self.S, float(self.cfg.diverge_pos_m), self._dead)
+        self.any_diverged = _diverged_rows(self.S, self._diverge_m, self._dead)
         return self._dead
 
 
@@ -302,12 +303,9 @@ class Simulation(SimBatch):
         self.fill_truth_rows(buf.reshape(1, -1))
 
     def diverged(self) -> bool:
-        """True when the state is not finite or the vehicle left the region of interest."""
-        s = self.S[0]
-        x, y, z = float(s[0]), float(s[1]), float(s[2])
-        lim = self.cfg.diverge_pos_m
-        # plain float checks: numpy's per-call overhead on a 16-element array costs ~10 us on the hot path
-        return not (abs(x) <= lim and abs(y) <= lim and abs(z) <= lim and math.isfinite(float(s.sum())))
+        """True when the state is not finite or the vehicle left the region of interest (`diverged_mask`'s kernel:
+        one call, where a numpy sum alone costs several microseconds on the lockstep's hot path)."""
+        return _diverged_rows(self.S, self._diverge_m, self._dead)
 
 
 def replace(cfg: SimConfig, **changes) -> SimConfig:
