@@ -4,12 +4,12 @@ written by pyulog's own `ULog.write_ulog` (pure until `write`).
 pyulog (1.3) reads files and writes back what it read; it has no public way to start a log from nothing, so
 `build` fills a fresh `ULog(None)` through the same classes its reader fills (`ULog.MessageFormat`,
 `ULog._MessageAddLogged` and `ULog.Data`, `ULog.MessageLogging`), i.e. the object pyulog would hold after reading
-the file. `FastULog` changes one thing: pyulog packs each data message field by field in Python (slow for
-a long flight); `FastULog._make_data_items` packs the same bytes with numpy, one item per timestamp
-holding that instant's messages in subscription order (tables of the instants that have the same topics, or
-message by message when a topic has two samples at one time), which after pyulog's stable sort by timestamp is
-the byte stream pyulog's own method gives (tests/test_ulog.py compares the two). Without that method (another
-pyulog) the stock one runs: slower, the same file.
+the file. `FastULog` changes one thing: pyulog packs each data message field by field in Python and writes them
+one by one (slow for a long flight); `FastULog` packs the same bytes with numpy, the instants' messages in
+subscription order (tables of the instants that have the same topics, or message by message when a topic has two
+samples at one time), and writes the data section in a few large writes, which is the byte stream pyulog's own
+method gives after its stable sort by timestamp (tests/test_ulog.py compares the two). Without those methods
+(another pyulog) the stock ones run: slower, the same file.
 """
 from __future__ import annotations
 
@@ -33,8 +33,9 @@ MAX_PATTERN_SETS = 63  # `_items_by_stamp` numbers the sets present at a timesta
 class FastULog(ULog):
     """`ULog` whose data messages are packed with numpy (module docstring)."""
 
-    def _make_data_items(self):
-        sets = []  # (timestamps, messages (n, 5 + record size) uint8) in subscription order
+    def _data_sets(self) -> list:
+        """(timestamps, messages (n, 5 + record size) uint8) of each data set with samples, in subscription order."""
+        sets = []
         for data_set in sorted(self._data_list, key=lambda x: x.msg_id):
             body = _records(data_set)
             n = len(body)
@@ -47,21 +48,57 @@ class FastULog(ULog):
             msg[:, :5] = head.view(np.uint8).reshape(n, 5)
             msg[:, 5:] = body.view(np.uint8).reshape(n, -1)
             sets.append((data_set.data["timestamp"].astype(np.uint64), msg))
+        return sets
+
+    def _make_data_items(self):
+        sets = self._data_sets()
         if not sets:
             return []
-        if len(sets) < MAX_PATTERN_SETS and all(len(t) < 2 or bool(np.all(t[1:] > t[:-1])) for t, _ in sets):
-            return _items_by_stamp(sets)
+        if _by_stamp(sets):
+            items = []
+            for u, offsets, chunk in _stamp_chunks(sets):
+                flat = chunk.tobytes()
+                items += [(t, flat[a:b]) for t, a, b in zip(u.tolist(), offsets[:-1].tolist(), offsets[1:].tolist())]
+            return items
         return _items_by_message(sets)
 
+    def _write_data_section(self, file):
+        """pyulog's data section (every item sorted by timestamp, stably: the data first at a tie), written as the
+        instants' tables in a few large writes with the other items (logged messages, parameter changes) between
+        them where the sort puts them."""
+        sets = self._data_sets()
+        if not sets or not _by_stamp(sets):
+            return super()._write_data_section(file)
+        others = (self._make_logged_message_items() + self._make_tagged_logged_message_items()
+                  + self._make_dropout_items() + self._make_changed_param_items())
+        others.sort(key=lambda x: x[0])
+        k = 0
+        for u, offsets, chunk in _stamp_chunks(sets):
+            view, pos = memoryview(chunk), 0  # written as it is, without a copy
+            while k < len(others) and others[k][0] <= u[-1]:
+                end = int(offsets[int(np.searchsorted(u, others[k][0], "right"))])  # after the data of its time
+                file.write(view[pos:end])
+                file.write(others[k][1])
+                pos, k = end, k + 1
+            file.write(view[pos:])
+        for _, buffer in others[k:]:
+            file.write(buffer)
 
-def _items_by_stamp(sets) -> list:
-    """One item per distinct timestamp, its messages in subscription order, when no set has two samples at one
-    time. The timestamps that have the same sets present (a handful of patterns: every step's topics, with the
-    10 Hz ones, with the status...) form one table each, a row per timestamp and each present set's messages in a
-    band of their own, so that a row's bytes are that instant's messages in order; the items are the rows, in time
-    order."""
+
+def _by_stamp(sets) -> bool:
+    """Whether `_stamp_chunks` applies: few enough sets, and none with two samples at one time."""
+    return len(sets) < MAX_PATTERN_SETS and all(len(t) < 2 or bool(np.all(t[1:] > t[:-1])) for t, _ in sets)
+
+
+def _stamp_chunks(sets):
+    """The data section as (timestamps (k,), offsets (k + 1,), uint8 array) chunks of up to CHUNK_STAMPS distinct
+    timestamps, when no set has two samples at one time: the bytes of timestamp u[j], its messages in subscription
+    order, are chunk[offsets[j]:offsets[j + 1]]. The timestamps that have the same sets present (a handful of
+    patterns: every step's topics, with the 10 Hz ones, with the status...) form one table each, a row per
+    timestamp and each present set's messages in a band of their own; the chunk is the tables' rows in time order,
+    copied a run of consecutive rows of one pattern at a time."""
     stamps = np.unique(np.concatenate([t for t, _ in sets]))
-    items = []
+    widths = np.array([m.shape[1] for _, m in sets], dtype=np.int64)
     for c0 in range(0, len(stamps), CHUNK_STAMPS):
         u = stamps[c0:c0 + CHUNK_STAMPS]
         where = np.full((len(sets), len(u)), -1, dtype=np.int64)  # where[i, j]: set i's sample at u[j], or -1
@@ -72,16 +109,21 @@ def _items_by_stamp(sets) -> list:
         pattern = np.zeros(len(u), dtype=np.int64)
         for i in range(len(sets)):  # the sets present at each timestamp, as one number (bit i: set i)
             pattern = pattern * 2 + present[i]
-        rows = [None] * len(u)
-        for p in np.unique(pattern).tolist():
-            cols = np.flatnonzero(pattern == p)
+        offsets = np.zeros(len(u) + 1, dtype=np.int64)
+        np.cumsum(widths @ present, out=offsets[1:])
+        kinds, pid = np.unique(pattern, return_inverse=True)
+        tables, rank = [], np.empty(len(u), dtype=np.int64)
+        for p in range(len(kinds)):
+            cols = np.flatnonzero(pid == p)
+            rank[cols] = np.arange(len(cols))
             members = np.flatnonzero(present[:, cols[0]]).tolist()
-            table = np.hstack([sets[i][1][where[i, cols]] for i in members])
-            flat, w = table.tobytes(), table.shape[1]
-            for j, k in zip(cols.tolist(), range(0, len(flat), w)):
-                rows[j] = flat[k:k + w]
-        items += list(zip(u.tolist(), rows))
-    return items
+            tables.append(np.hstack([sets[i][1][where[i, cols]] for i in members]))
+        chunk = np.empty(int(offsets[-1]), dtype=np.uint8)
+        starts = np.concatenate(([0], np.flatnonzero(np.diff(pid)) + 1, [len(u)])).tolist()
+        for j0, j1 in zip(starts[:-1], starts[1:]):  # a run of rows of one pattern: one contiguous copy
+            table, r0 = tables[pid[j0]], int(rank[j0])
+            chunk[offsets[j0]:offsets[j1]] = table[r0:r0 + j1 - j0].reshape(-1)
+        yield u, offsets, chunk
 
 
 def _items_by_message(sets) -> list:
