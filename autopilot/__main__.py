@@ -235,7 +235,7 @@ def _end_flight(vp, fl: _Flight, sim, reason: str, signed: bool) -> None:
     fl.ended = True
     _done_event(vp, fl.autopilot, fl.gcs, sim, fl.loop, reason, signed)
     vp.say(f"{reason} after {fl.loop.control_steps} control steps")
-    if fl.flight_log is not None:  # written while the ground scores the run; the next run waits for it (_written)
+    if fl.flight_log is not None:  # written while the ground scores the run; the next run's start waits for it
         _written(fl)
         fl.flight_log.close(wait=False)
         fl.writing, fl.flight_log = fl.flight_log, None
@@ -264,7 +264,8 @@ def _new_flight(args, vp, setup: _Setup, fl: _Flight, sim, camera_events: list) 
         vp.pub.sent = 0
     sim.new_run()
     sim.spin = vp.new_run_wait()
-    _written(fl)
+    if not args.start_gate:  # else the start gate waits for it (`_start_gate`): it is written during the delivery
+        _written(fl)
     if setup.log_dir:
         fl.flight_log = _flight_log(args, setup.log_dir, fl.autopilot, fl.gcs, vp.session)
     fl.loop, fl.ended = None, False
@@ -287,9 +288,16 @@ def _on_request(args, vp, fl: _Flight, sim, req, signed: bool):
     return setup
 
 
-def _start_gate(commander):
-    """The start gate's condition: the ground has armed and started a mode (l1quad run)."""
-    return lambda: commander.armed and commander.mode != "hold"
+def _start_gate(commander, fl: _Flight):
+    """The start gate's condition: the ground has armed and started a mode (l1quad run). It opens once the last
+    run's flight log is on disk (`_written`): a reset answers without waiting for the log's writer, which works
+    while the ground scores that run, resets the simulator and delivers this run, and is done before the first step."""
+    def opens() -> bool:
+        if not (commander.armed and commander.mode != "hold"):
+            return False
+        _written(fl)
+        return True
+    return opens
 
 
 def _fly_runs(args, vp, setup: _Setup, fl: _Flight, sim, camera_events: list) -> int:
@@ -299,7 +307,7 @@ def _fly_runs(args, vp, setup: _Setup, fl: _Flight, sim, camera_events: list) ->
     signed = setup.sign is not None
     while True:
         vp.event(telemetry.AutopilotStarted(controller=setup.params.controller))
-        gate = _start_gate(fl.autopilot.commander) if args.start_gate else None
+        gate = _start_gate(fl.autopilot.commander, fl) if args.start_gate else None
         fl.loop = ControlLoop(fl.autopilot, sim, vp.pub, gcs=fl.gcs, gate=gate, flight_log=fl.flight_log,
                               requests=requests)
         new = None

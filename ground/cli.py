@@ -140,9 +140,10 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _fly_one(args, sc, c, run_dir, campaign=None, label=""):
+def _fly_one(args, sc, c, run_dir, campaign=None, label="", next_run=None):
     """(row, truth, control) of one run, in-process or across the processes (over `campaign`'s process pair,
-    `ground.campaign.pair`), with its progress bar (`label`: which run of how many)."""
+    `ground.campaign.pair`; `next_run`: the campaign's next (scenario, controller, run folder)), with its progress
+    bar (`label`: which run of how many)."""
     from ground.progress import Progress
     from ground.run import score_run
     bar = None if args.quiet else Progress(1, f"{label}{sc.name} {c} seed {sc.seed}")
@@ -156,7 +157,7 @@ def _fly_one(args, sc, c, run_dir, campaign=None, label=""):
             row.update(wall_time_s=summ["wall_time_s"], mode="in-process",
                        real_time_factor=row["sim_time_s"] / summ["wall_time_s"])
         else:
-            row, truth, control = campaign.run(sc, c, run_dir, progress=progress)
+            row, truth, control = campaign.run(sc, c, run_dir, progress=progress, next_run=next_run)
     finally:
         if bar is not None:
             bar.close(len(truth) if truth is not None else None, sc.sim.steps)
@@ -183,16 +184,17 @@ def _fly_all(args, scenarios, controllers, out, rows, telemetry_runs, planned) -
 def _fly_each(args, scenarios, controllers, out, rows, telemetry_runs, planned, campaign) -> None:
     """`_fly_all`'s loop over the runs."""
     from ground.run import write_results
-    for sc in scenarios:
-        for c in controllers:
-            label = f"[{len(rows) + 1}/{planned}] " if planned > 1 else ""
-            row, truth, control = _fly_one(args, sc, c, out / f"{sc.name}-{c}-s{sc.seed}", campaign, label)
-            rows.append(row)
-            if args.plots:
-                from ground import plots
-                keep = (truth, control) if sc is scenarios[0] else None
-                telemetry_runs[(sc.seed, c)] = (keep, plots.position_error(truth, control))
-            write_results(out, rows, {"complete": False, "status": "running", "planned_runs": planned})
+    runs = [(sc, c, out / f"{sc.name}-{c}-s{sc.seed}") for sc in scenarios for c in controllers]
+    for k, (sc, c, run_dir) in enumerate(runs):
+        label = f"[{len(rows) + 1}/{planned}] " if planned > 1 else ""
+        next_run = runs[k + 1] if k + 1 < len(runs) else None
+        row, truth, control = _fly_one(args, sc, c, run_dir, campaign, label, next_run)
+        rows.append(row)
+        if args.plots:
+            from ground import plots
+            keep = (truth, control) if sc is scenarios[0] else None
+            telemetry_runs[(sc.seed, c)] = (keep, plots.position_error(truth, control))
+        write_results(out, rows, {"complete": False, "status": "running", "planned_runs": planned})
 
 
 def _figures(scenarios, telemetry_runs, out, seeds_label) -> None:

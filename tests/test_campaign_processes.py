@@ -17,15 +17,18 @@ DURATION_S = 3.0  # long enough for the wind, the laws' adaptation and the TIMES
 
 
 def test_campaign_over_one_pair_is_bit_identical_to_fresh_pairs(tmp_path):
-    """2 seeds x 2 controllers over one pair (the same pids throughout): each run's telemetry and row are those of
-    the same run on a fresh pair, to the last bit."""
+    """2 seeds x 2 controllers over one pair (the same pids throughout), each run's reset sent ahead as the last
+    one ends (`next_run`, as `l1quad run` does; once for another run than the one that follows, which is then
+    reset anew): each run's telemetry and row are those of the same run on a fresh pair, to the last bit."""
     scs = [scen.load("wind", seed=seed, duration_s=DURATION_S) for seed in (1, 2)]
+    order = [(sc, c, tmp_path / f"pair-{c}-s{sc.seed}") for sc in scs for c in ("stc", "l1-nftstc")]
+    ahead = order[1:] + [None]
+    ahead[1] = order[3]  # prepared for the last run while the third follows
     runs, pids = {}, set()
     with Campaign() as camp:
-        for sc in scs:
-            for c in ("stc", "l1-nftstc"):
-                runs[(sc.seed, c)] = camp.run(sc, c, tmp_path / f"pair-{c}-s{sc.seed}")
-                pids.add(camp.pair.pids)
+        for (sc, c, run_dir), next_run in zip(order, ahead):
+            runs[(sc.seed, c)] = camp.run(sc, c, run_dir, next_run=next_run)
+            pids.add(camp.pair.pids)
         assert camp.pairs_started == 1
     assert len(pids) == 1
     for sc in scs:

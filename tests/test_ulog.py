@@ -373,3 +373,20 @@ def test_a_signal_while_the_writer_starts_leaves_a_clean_shutdown(tmp_path, monk
     v.steps(5)
     v.logger.close()
     assert len(list(tmp_path.glob("*.ulg"))) == 1
+
+
+def test_a_new_runs_start_gate_opens_once_the_last_runs_log_is_written():
+    """--serve: a reset answers before the last run's log is written; its start gate opens (the first step) only
+    after the writer is done, and not before the ground has armed and started a mode."""
+    from types import SimpleNamespace
+
+    from autopilot import __main__ as ap_main
+    waits = []
+    writer = SimpleNamespace(wait=lambda: waits.append("wait"), subscriber=None)
+    fl = ap_main._Flight(autopilot=None, writing=writer)
+    commander = SimpleNamespace(armed=False, mode="hold")
+    gate = ap_main._start_gate(commander, fl)
+    assert not gate() and waits == []  # on the ground: the writer works on
+    commander.armed, commander.mode = True, "mission"
+    assert gate() and waits == ["wait"] and fl.writing is None
+    assert gate() and waits == ["wait"]  # written once

@@ -35,12 +35,21 @@ class ResetRefused(RuntimeError):
     """A process refused a reset request; the message is its one-line reason."""
 
 
+def query(session, node: str, doc: dict, vehicle: str = telemetry.DEFAULT_VEHICLE, timeout_s: float = REPLY_TIMEOUT_S):
+    """Send `doc` (a run request, docs/sitl-protocol.md) to `node` ('sim' or 'autopilot') over Zenoh without
+    waiting: the handler of its replies, for `answer`."""
+    return session.get(telemetry.key(vehicle, f"{node}/{RESET_TOPIC}"), payload=json.dumps(doc), timeout=timeout_s)
+
+
 def ask(session, node: str, doc: dict, vehicle: str = telemetry.DEFAULT_VEHICLE,
         timeout_s: float = REPLY_TIMEOUT_S) -> dict:
-    """Send `doc` (a run request, docs/sitl-protocol.md) to `node` ('sim' or 'autopilot') over Zenoh and return
-    its answer; ResetRefused with the process's reason, ResetFailed when nobody answered."""
-    replies = session.get(telemetry.key(vehicle, f"{node}/{RESET_TOPIC}"), payload=json.dumps(doc),
-                          timeout=timeout_s)
+    """Send `doc` to `node` and return its answer (`query`, `answer`)."""
+    return answer(query(session, node, doc, vehicle, timeout_s), node, timeout_s)
+
+
+def answer(replies, node: str, timeout_s: float = REPLY_TIMEOUT_S) -> dict:
+    """The answer among a query's `replies`; ResetRefused with the process's reason, ResetFailed when nobody
+    answered within timeout_s."""
     for reply in replies:
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_bytes())
@@ -71,6 +80,7 @@ class ProcessPair:
         self.options = options
         self.runs = 0
         self.closed = False
+        self._prepared = None  # (request, replies) of the autopilot's reset sent ahead (`prepare`)
         run_dir.mkdir(parents=True, exist_ok=True)
         cfg_path = run_dir / "scenario.json"
         write_json(cfg_path, sc.process_config(controller))
@@ -116,27 +126,44 @@ class ProcessPair:
 
     def reset(self, sc: Scenario, controller: str, run_dir: Path) -> None:
         """Ask both processes for the next run (the autopilot first: it must hold the simulator's first bundle at
-        its start gate), with a fresh ground-station client on the same port; ResetFailed / ResetRefused."""
+        its start gate; its request may be on its way already, `prepare`), with a fresh ground-station client on
+        the same port; ResetFailed / ResetRefused."""
         doc = {"config": sc.process_config(controller), "run_dir": str(run_dir)}
-        port = self.gcs.local_address[1]
-        self.gcs.close()  # nothing of the last run's exchanges (acks, transfers) waits in the new client's inbox
-        self.gcs = MavClient(local=("127.0.0.1", port))
+        prepared, self._prepared = self._prepared, None
+        if prepared is None or prepared[0] != doc:
+            prepared = self._send_reset(doc)
         for node in ("autopilot", "sim"):
             if not self.alive():
                 raise ResetFailed(f"a process of the pair exited ({self.describe()})")
             try:
-                ask(self.session, node, doc)
+                answer(prepared[1], node) if node == "autopilot" else ask(self.session, node, doc)
             except ResetRefused as exc:
                 raise RunError(str(exc)) from None
+
+    def prepare(self, sc: Scenario, controller: str, run_dir: Path) -> None:
+        """The next run's reset sent to the autopilot now, without waiting for its answer (`reset` takes it): it
+        builds that run while the ground saves and scores the last one."""
+        if self.alive():
+            self._prepared = self._send_reset({"config": sc.process_config(controller), "run_dir": str(run_dir)})
+
+    def _send_reset(self, doc: dict) -> tuple:
+        """(doc, the replies' handler) of the autopilot's reset request, sent with a fresh ground-station client
+        (nothing of the last run's exchanges, acks or transfers, waits in the new client's inbox)."""
+        port = self.gcs.local_address[1]
+        self.gcs.close()
+        self.gcs = MavClient(local=("127.0.0.1", port))
+        return doc, query(self.session, "autopilot", doc)
 
     def describe(self) -> str:
         """The processes' state, e.g. 'simulator running, autopilot exit 4'."""
         return ", ".join(f"{name} {'running' if p.poll() is None else describe_exit(p.returncode)}"
                          for name, p in (("simulator", self.sim_p), ("autopilot", self.ap_p)))
 
-    def fly(self, sc: Scenario, controller: str, run_dir: Path, progress=None, during=None):
+    def fly(self, sc: Scenario, controller: str, run_dir: Path, progress=None, during=None, next_run=None):
         """One run (the pair's first, or after a reset): (result row, truth array, control array), as
-        `ground.run.run_processes` returns them; telemetry.npz and scenario.json in run_dir."""
+        `ground.run.run_processes` returns them; telemetry.npz and scenario.json in run_dir. `next_run`: (scenario,
+        controller, run folder) of the run this pair flies next, whose reset goes out as this run ends
+        (`prepare`)."""
         run_dir.mkdir(parents=True, exist_ok=True)
         write_json(run_dir / "scenario.json", sc.process_config(controller))
         self._run_dir = run_dir
@@ -158,6 +185,8 @@ class ProcessPair:
             wall = time.perf_counter() - self.wall0
             wait_telemetry(sink, done)
             truth, control = sink.arrays()
+            if next_run is not None:
+                self.prepare(*next_run)
         except KeyboardInterrupt:
             self.close()
             n, t, _ = save_partial(run_dir, sink)
@@ -244,16 +273,19 @@ class Campaign:
     def __exit__(self, *exc):
         self.close()
 
-    def run(self, sc: Scenario, controller: str, run_dir: Path, progress=None, during=None):
-        """One run: (result row, truth, control), as `ground.run.run_processes`."""
+    def run(self, sc: Scenario, controller: str, run_dir: Path, progress=None, during=None, next_run=None):
+        """One run: (result row, truth, control), as `ground.run.run_processes`. `next_run`: (scenario, controller,
+        run folder) of the campaign's next run, if any: when it can share the pair, its reset goes out as this run
+        ends (`ProcessPair.prepare`)."""
         if self.pair is not None and (self.pair.key != pair_key(sc) or not self.pair.alive()):
             self.close()
+        ahead = next_run if next_run is not None and pair_key(next_run[0]) == pair_key(sc) else None
         for attempt in range(2):
             if self.pair is None:
                 self.pair = ProcessPair(sc, controller, run_dir, self.options)
                 self.pairs_started += 1
             try:
-                return self.pair.fly(sc, controller, run_dir, progress, during)
+                return self.pair.fly(sc, controller, run_dir, progress, during, ahead)
             except ResetFailed as exc:
                 self.close()
                 if attempt:
