@@ -149,7 +149,11 @@ def _items_by_message(sets) -> list:
 def _records(data_set) -> np.ndarray:
     """The data set's samples as a packed little-endian structured array in the field order of its format."""
     dt = np.dtype([(f.field_name, ULog._UNPACK_TYPES[f.type_str][2]) for f in data_set.field_data]).newbyteorder("<")
-    n = len(data_set.data[data_set.field_data[0].field_name])
+    columns = [data_set.data[f.field_name] for f in data_set.field_data]
+    base = columns[0].base
+    if isinstance(base, np.ndarray) and base.dtype == dt and all(c.base is base for c in columns):
+        return base  # the records pyulog read (or `_data_set` built), every column a view of them: as they are
+    n = len(columns[0])
     out = np.empty(n, dtype=dt)
     for f in data_set.field_data:
         out[f.field_name] = data_set.data[f.field_name]
