@@ -245,9 +245,16 @@ def _written(fl: _Flight) -> None:
     """The last run's ULog on disk (its truth taken: then its subscriber goes)."""
     if fl.writing is not None:
         fl.writing.wait()
-        if fl.writing.subscriber is not None:
-            fl.writing.subscriber.undeclare()
+        _unsubscribe(fl.writing)
         fl.writing = None
+
+
+def _unsubscribe(logger) -> None:
+    """The flight logger's truth subscriber undeclared (its callback's thread ends with it), once its log is
+    written."""
+    if logger.subscriber is not None:
+        logger.subscriber.undeclare()
+        logger.subscriber = None
 
 
 def _new_flight(args, vp, setup: _Setup, fl: _Flight, sim, camera_events: list) -> None:
@@ -355,10 +362,12 @@ def _main(args) -> int:
     except KeyboardInterrupt:
         return 130
     finally:
+        procs.stopping()
         if sim is not None:
             sim.close()
         if fl.flight_log is not None:  # also on Ctrl-C: the flight so far is a log (PX4 closes it at shutdown)
             fl.flight_log.close()
+            _unsubscribe(fl.flight_log)
         _written(fl)
         _report_close(vp, fl.autopilot, fl.gcs, signed)
         vp.close()

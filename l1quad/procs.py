@@ -111,6 +111,19 @@ def _interrupt_once(signum, frame):
     raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
 
+def stopping() -> None:
+    """The process's cleanup has begun (call it first in the `finally` that closes the links, the logs and the
+    session): SIGINT and SIGTERM are ignored from now on. A signal that lands in the cleanup (a SIGTERM while the
+    process is already stopping, e.g. after its peer closed the link) would otherwise cut it short: the Zenoh
+    session left open, its callback threads running, and the interpreter waiting for them at exit (the process
+    then ends only by SIGKILL). Outside the main thread it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is _interrupt_once:
+            signal.signal(sig, signal.SIG_IGN)
+
+
 def install_signal_handlers() -> dict:
     """SIGTERM, and SIGINT unless it is ignored (a child of `spawn`), raise KeyboardInterrupt once, so that a
     terminated process unwinds like Ctrl-C (finally blocks run) and a second signal does not interrupt that.

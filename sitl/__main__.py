@@ -215,6 +215,7 @@ def _main(args) -> int:
             vp.event(telemetry.SimInterrupted(time_usec=run["sim"].time_usec, samples=vp.pub.sent))
         return 130
     finally:
+        procs.stopping()
         if link is not None:
             link.close()
         vp.close()

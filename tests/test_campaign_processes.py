@@ -2,6 +2,8 @@
 run, reset over Zenoh between runs (docs/sitl-protocol.md, "Run after run"). The oracle of every run is the same
 run on a fresh pair of processes (`ground.run.run_processes`): the same computation, so the same bits."""
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -91,3 +93,25 @@ def test_a_diverged_run_and_a_dead_process_do_not_poison_the_next_run(tmp_path):
     for row, truth in ((after, truth_after), (again, truth_again)):
         assert (row["ise"], row["iae"], row["diverged"]) == (fresh["ise"], fresh["iae"], False)
         np.testing.assert_array_equal(truth, ftruth)
+
+
+def test_a_signal_during_a_process_cleanup_does_not_cut_it_short():
+    """`l1quad.procs.stopping` at the start of a process's cleanup: a SIGTERM that lands in it (the ground stops the
+    pair as the autopilot, its simulator gone, is already closing its logs and its session) is ignored and the
+    cleanup runs to its end; before, it raised there, the session stayed open and the interpreter waited for its
+    callback threads until the ground's SIGKILL."""
+    script = ("import os, signal, time\n"
+              "from l1quad import procs\n"
+              "procs.install_signal_handlers()\n"
+              "try:\n"
+              "    pass\n"
+              "finally:\n"
+              "    procs.stopping()\n"
+              "    os.kill(os.getpid(), signal.SIGTERM)\n"
+              "    time.sleep(0.05)\n"
+              "    print('cleaned up')\n")
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == "cleaned up", r.stderr
+    unprotected = script.replace("    procs.stopping()\n", "")
+    r = subprocess.run([sys.executable, "-c", unprotected], capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0 and "cleaned up" not in r.stdout  # the oracle: without it the signal cuts the cleanup
