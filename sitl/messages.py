@@ -136,8 +136,6 @@ def _encode(T, odo, signs, g, home, tu, speed, course, m, sv, raw, layout, with_
     return _frame(raw, layout, with_gps, buf, pos, seq, sysid, compid)
 
 
-
-
 class MessageBuilder:
     """Encodes the simulator's outgoing messages from a truth row (conversion to NED/FRD here, via frames).
 

@@ -136,15 +136,22 @@ class ProcessPair:
             if not self.alive():
                 raise ResetFailed(f"a process of the pair exited ({self.describe()})")
             try:
-                answer(prepared[1], node) if node == "autopilot" else ask(self.session, node, doc)
+                if node == "autopilot":
+                    answer(prepared[1], node)
+                else:
+                    ask(self.session, node, doc)
             except ResetRefused as exc:
                 raise RunError(str(exc)) from None
 
     def prepare(self, sc: Scenario, controller: str, run_dir: Path) -> None:
         """The next run's reset sent to the autopilot now, without waiting for its answer (`reset` takes it): it
         builds that run while the ground saves and scores the last one."""
-        if self.alive():
+        if not self.alive():
+            return
+        try:
             self._prepared = self._send_reset({"config": sc.process_config(controller), "run_dir": str(run_dir)})
+        except OSError:  # the run that just ended stands; the next one's reset (`reset`) sends it again and says why
+            self._prepared = None
 
     def _send_reset(self, doc: dict) -> tuple:
         """(doc, the replies' handler) of the autopilot's reset request, sent with a fresh ground-station client
