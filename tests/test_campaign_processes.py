@@ -2,6 +2,7 @@
 run, reset over Zenoh between runs (docs/sitl-protocol.md, "Run after run"). The oracle of every run is the same
 run on a fresh pair of processes (`ground.run.run_processes`): the same computation, so the same bits."""
 import json
+from pathlib import Path
 import subprocess
 import sys
 
@@ -115,3 +116,20 @@ def test_a_signal_during_a_process_cleanup_does_not_cut_it_short():
     unprotected = script.replace("    procs.stopping()\n", "")
     r = subprocess.run([sys.executable, "-c", unprotected], capture_output=True, text=True, timeout=60)
     assert r.returncode != 0 and "cleaned up" not in r.stdout  # the oracle: without it the signal cuts the cleanup
+
+
+def test_a_reset_that_cannot_go_ahead_leaves_the_ended_run_standing(monkeypatch):
+    """`ProcessPair.prepare` when the ground-station client cannot be opened again (its port taken meanwhile):
+    nothing is raised into the run that just ended; nothing is prepared, so the next run's reset sends it anew."""
+    from ground.campaign.pair import ProcessPair
+
+    pair = ProcessPair.__new__(ProcessPair)  # the method's own state only: no processes behind it
+    pair._prepared = ("an older request", None)
+    monkeypatch.setattr(pair, "alive", lambda: True, raising=False)
+
+    def taken(doc):
+        raise OSError(98, "Address already in use")
+    monkeypatch.setattr(pair, "_send_reset", taken, raising=False)
+    sc = scen.load("circle", duration_s=1.0)
+    pair.prepare(sc, "stc", Path("/nonexistent/run"))
+    assert pair._prepared is None
