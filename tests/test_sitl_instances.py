@@ -167,7 +167,11 @@ def test_two_instances_fly_at_once_each_its_own_system_and_ports(tmp_path):
         for n, k in enumerate(keys):  # each vehicle's telemetry on its own router, in its own key space
             mine = {key for key in k.counts if key.endswith(("/truth", "/control"))}
             assert mine == {f"l1quad/v{n + 1}/sim/truth", f"l1quad/v{n + 1}/autopilot/control"}, k.counts
-            assert min(k.counts[key] for key in mine) > 50
+            end = time.monotonic() + 30  # and it keeps coming (hovering): how many by now depends on the machine's load
+            while min(k.counts[key] for key in mine) <= 50 and time.monotonic() < end:
+                time.sleep(0.1)
+            assert min(k.counts[key] for key in mine) > 50, k.counts
+            assert {key for key in k.counts if key.endswith(("/truth", "/control"))} == mine  # still only its own
     finally:
         for k in keys:
             k.close()
