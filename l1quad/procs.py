@@ -105,9 +105,7 @@ def _interrupt_once(signum, frame):
     """Raise KeyboardInterrupt (Terminated for SIGTERM) for the first SIGINT/SIGTERM; ignore both from then on, so
     that the cleanup the first one started (stopping children, flushing logs, closing sessions) is not itself
     interrupted (the second traceback of a double Ctrl-C)."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        if signal.getsignal(sig) is _interrupt_once:
-            signal.signal(sig, signal.SIG_IGN)
+    stopping()
     raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
 

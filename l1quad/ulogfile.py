@@ -51,16 +51,10 @@ class FastULog(ULog):
         return sets
 
     def _make_data_items(self):
+        """pyulog's items, for its own `_write_data_section` (the general case `_write_data_section` leaves to it:
+        a topic with two samples at one time)."""
         sets = self._data_sets()
-        if not sets:
-            return []
-        if _by_stamp(sets):
-            items = []
-            for u, offsets, chunk in _stamp_chunks(sets):
-                flat = chunk.tobytes()
-                items += [(t, flat[a:b]) for t, a, b in zip(u.tolist(), offsets[:-1].tolist(), offsets[1:].tolist())]
-            return items
-        return _items_by_message(sets)
+        return _items_by_message(sets) if sets else []
 
     def _write_data_section(self, file):
         """pyulog's data section (every item sorted by timestamp, stably: the data first at a tie), written as the
