@@ -14,6 +14,7 @@ import numpy as np
 
 from l1quad import frames
 from l1quad.mavlink import mav
+from l1quad.mavlink.reader import FrameReader
 from l1quad.transport import Channel, parse_address
 from l1quad.vehicletime import StartGate, Ticks
 from l1quad.mavlink.mav import AUTOPILOT_COMPONENT, HIL_ACTUATOR_LOCKSTEP, MAV, MODE_ARMED, SYSTEM_ID, Endpoint
@@ -38,6 +39,7 @@ class SimClient(Channel):
     def __init__(self, spec: str, timeout_s: float = 30.0, wanted=None):
         self.transport, self.host, self.port = parse_address(spec)
         self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT, wanted=self.WANTED if wanted is None else wanted)
+        self.reader = bundle_reader(self.endpoint)
         # spin: an l1quad.sched.SpinWait, set when the autopilot has a CPU of its own (autopilot.__main__)
         deadline = time.monotonic() + timeout_s
         if self.transport == "tcp":
@@ -83,26 +85,48 @@ class SimClient(Channel):
         except OSError as exc:
             raise SimLinkError(f"simulator link lost: {exc}") from None
 
-    def receive(self, timeout_s):
-        """Messages within timeout_s (None = block). Returns None when the simulator closed the link."""
+    def receive_bytes(self, timeout_s):
+        """The bytes that come within timeout_s (None = block): b"" when none came, None when the simulator closed
+        the link."""
         if (timeout_s is not None or self.spin is not None) and not self.readable(timeout_s):
-            return []
+            return b""
         try:
             data = self.recv_bytes()  # blocking socket: with no timeout this is the wait itself
         except OSError:
             return None
-        if not data:
-            return None
-        return self.endpoint.parse(data)
+        return data or None
+
+    def receive(self, timeout_s):
+        """Messages within timeout_s (None = block). Returns None when the simulator closed the link."""
+        data = self.receive_bytes(timeout_s)
+        return self.endpoint.parse(data) if data else data if data is None else []
 
     def new_run(self) -> None:
         """A new run over this connection (`l1quad-autopilot --serve`): the framing and its counters as a fresh
         process's, opened with a HEARTBEAT as at the connection."""
         self.endpoint = Endpoint(SYSTEM_ID, AUTOPILOT_COMPONENT, wanted=self.endpoint.wanted)
+        self.reader = bundle_reader(self.endpoint)
         self.hello()
 
     def close(self) -> None:
         self.sock.close()
+
+
+# What `ControlLoop.feed` reads of the simulator's bundle with one compiled call (`l1quad.mavlink.reader`): the
+# kinds in this order, ODOMETRY's floats in `l1quad.frames.ODOMETRY_FIELDS` order (odometry_row's), HIL_SENSOR's
+# accelerometer and gyroscope, TIMESYNC's two stamps.
+K_ODOMETRY, K_SENSOR, K_TIMESYNC = range(3)
+BUNDLE_FIELDS = {
+    MAV.MAVLINK_MSG_ID_ODOMETRY: (("time_usec",), ("x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed",
+                                                   "yawspeed")),
+    MAV.MAVLINK_MSG_ID_HIL_SENSOR: (("time_usec",), ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro")),
+    MAV.MAVLINK_MSG_ID_TIMESYNC: (("tc1", "ts1"), ()),
+}
+
+
+def bundle_reader(endpoint: Endpoint) -> FrameReader:
+    """The compiled reader of the simulator's bundle for `endpoint` (`BUNDLE_FIELDS`)."""
+    return FrameReader(endpoint, BUNDLE_FIELDS)
 
 
 def odometry_row(msg, out) -> None:
@@ -185,6 +209,7 @@ class ControlLoop:
         self._odo = np.zeros((1, 13))
         self._vehicle = autopilot.vehicles[0]
         self._timesync: list = []  # TIMESYNC answers of this bundle, handled at its HIL_SENSOR (its time)
+        self._last_msg_s = time.monotonic()  # when the simulator's last message came (`run`)
 
     @property
     def bad_state(self) -> int:
@@ -204,17 +229,56 @@ class ControlLoop:
         mid = msg.get_msgId()
         if mid == MAV.MAVLINK_MSG_ID_ODOMETRY:
             odometry_row(msg, self._odo[0])
-            before = self._vehicle.bad_state
-            self.autopilot.odometry(msg.time_usec, self._odo)
-            if self._vehicle.bad_state != before and before < 4:
-                self.log("autopilot: dropped ODOMETRY: a non-finite value or a zero quaternion")
+            self._odometry(msg.time_usec, self._odo)
         elif mid == MAV.MAVLINK_MSG_ID_HIL_SENSOR:
-            self.on_sensor(msg.time_usec, msg)
+            self.on_sensor(msg.time_usec, ((msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)))
         elif mid == MAV.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 != 0:  # an answer to one of our requests
             self._timesync.append((msg.tc1, msg.ts1))
 
-    def on_sensor(self, time_usec: int, sensor=None) -> None:
-        """Run the control step when the vehicle clock reaches the next tick, and answer the simulator."""
+    def feed(self, data: bytes, heard=None) -> int:
+        """The simulator's bytes: each wanted message handled in order, as `handle` handles it (read by the
+        compiled `SimClient.reader` when the bytes are plain frames, else parsed); `heard()`, when given, is called
+        first if there is any. Returns how many there were."""
+        reader = self.sim.reader
+        k = reader.read(data)
+        if k is None:
+            msgs = self.sim.endpoint.parse(data)
+            if msgs and heard is not None:
+                heard()
+            for m in msgs:
+                self.handle(m)
+            return len(msgs)
+        kinds = reader.kinds[:k].tolist()
+        if heard is not None and max(kinds) >= 0:
+            heard()
+        ints, floats = reader.ints, reader.floats
+        wanted = 0
+        for j, kind in enumerate(kinds):
+            if kind == K_ODOMETRY:
+                self._odometry(int(ints[j, 0]), floats[j:j + 1])
+            elif kind == K_SENSOR:
+                f = floats[j, :6].tolist()
+                self.on_sensor(int(ints[j, 0]), ((f[0], f[1], f[2]), (f[3], f[4], f[5])))
+            elif kind == K_TIMESYNC:
+                tc1, ts1 = ints[j, :2].tolist()
+                if tc1 != 0:  # an answer to one of our requests
+                    self._timesync.append((tc1, ts1))
+            else:
+                continue
+            wanted += 1
+        return wanted
+
+    def _odometry(self, time_usec: int, odo) -> None:
+        """An ODOMETRY (`odo` (1, 13) in `l1quad.frames.ODOMETRY_FIELDS` order) to the autopilot; the first few
+        refused are said."""
+        before = self._vehicle.bad_state
+        self.autopilot.odometry(time_usec, odo)
+        if self._vehicle.bad_state != before and before < 4:
+            self.log("autopilot: dropped ODOMETRY: a non-finite value or a zero quaternion")
+
+    def on_sensor(self, time_usec: int, imu=None) -> None:
+        """Run the control step when the vehicle clock reaches the next tick, and answer the simulator. `imu`:
+        HIL_SENSOR's ((xacc, yacc, zacc), (xgyro, ygyro, zgyro)), body FRD (None: the start gate's opening)."""
         self.time_usec = time_usec
         ap = self.autopilot
         if not self.ticks.due(time_usec) or not ap.ready():
@@ -232,8 +296,6 @@ class ControlLoop:
         gcs = self.gcs
         if gcs is not None:
             gcs.before_step(time_usec)
-        imu = ((sensor.xacc, sensor.yacc, sensor.zacc), (sensor.xgyro, sensor.ygyro, sensor.zgyro)) \
-            if sensor is not None else None
         cmd = ap.step(time_usec, imu=imu, gcs_silence_s=gcs.gcs_silence_s() if gcs is not None else None)[0]
         mode = _MODE_ARMED if ap.armed else _MODE_DISARMED
         out = self._frame(_ACT, actuator_payload(time_usec, cmd, mode))
@@ -250,6 +312,12 @@ class ControlLoop:
                 self.pub.put()
             else:  # the sample the log recorded, filled once
                 self.pub.put(row)
+
+    def _heard(self) -> None:
+        """Simulator messages came: the time noted, a silence announced over."""
+        self._last_msg_s = time.monotonic()
+        if self.sim_silent:
+            self._check_silence(self._last_msg_s)
 
     def _check_silence(self, last_msg_s: float) -> None:
         """Announce (once) that the simulator went silent while armed, and when it comes back."""
@@ -277,15 +345,15 @@ class ControlLoop:
         """Until the simulator closes the link ('sim-closed') or the ground sends a run request ('request')."""
         sim_sock = self.sim.sock
         next_gcs = 0.0
-        last_msg = time.monotonic()
+        self._last_msg_s = time.monotonic()
         idle = False
         if self.gcs is None:
             while True:
-                msgs = self.sim.receive(None)
-                if msgs is None:
+                data = self.sim.receive_bytes(None)
+                if data is None:
                     return "sim-closed"
-                for m in msgs:
-                    self.handle(m)
+                if data:
+                    self.feed(data)
         socks = [sim_sock] + self.gcs.sockets()
         while True:
             # the GCS links are served at most every GCS_PERIOD_S between sensor messages (a select over all
@@ -301,16 +369,10 @@ class ControlLoop:
                 if pending is not None and self.start.opens(0, pending):
                     self.on_sensor(pending)
                 if waiting and sim_sock not in ready:
-                    if self._waited(idle, last_msg):
+                    if self._waited(idle, self._last_msg_s):
                         return "request"
                     continue
-            msgs = self.sim.receive(GCS_PERIOD_S)
-            if msgs is None:
+            data = self.sim.receive_bytes(GCS_PERIOD_S)
+            if data is None:
                 return "sim-closed"
-            idle = not msgs
-            if msgs:
-                last_msg = time.monotonic()
-                if self.sim_silent:
-                    self._check_silence(last_msg)
-            for m in msgs:
-                self.handle(m)
+            idle = not (self.feed(data, self._heard) if data else 0)

@@ -197,9 +197,9 @@ def autopilot_child(args) -> int:
     class TimedLoop(al.ControlLoop):
         """ControlLoop that tells the client which sensor time the next actuator message answers."""
 
-        def on_sensor(self, time_usec, sensor=None):
+        def on_sensor(self, time_usec, imu=None):
             self.sim.current_tu = time_usec
-            super().on_sensor(time_usec, sensor)
+            super().on_sensor(time_usec, imu)
             self.sim.current_tu = None
 
     _startup(args, 1)
