@@ -125,8 +125,10 @@ BUNDLE_FIELDS = {
 
 
 def bundle_reader(endpoint: Endpoint) -> FrameReader:
-    """The compiled reader of the simulator's bundle for `endpoint` (`BUNDLE_FIELDS`)."""
-    return FrameReader(endpoint, BUNDLE_FIELDS)
+    """The compiled reader of the simulator's bundle for `endpoint` (`BUNDLE_FIELDS`), its kernel loaded."""
+    reader = FrameReader(endpoint, BUNDLE_FIELDS)
+    reader.warm_up()
+    return reader
 
 
 def odometry_row(msg, out) -> None:

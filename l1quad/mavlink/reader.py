@@ -112,6 +112,12 @@ class FrameReader:
         ep.ignored_packets += int(self._counts[1])
         return k
 
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the kernel now, before a lockstep's watchdog is running: one call on
+        a byte that is not a frame (nothing read, nothing counted)."""
+        _read(b"\x00", self._kind_of, self._extra, self._full, self._int_cols, self._float_cols, self._pad,
+              self.kinds, self.ints, self.floats, self._counts)
+
 
 @njit(cache=True)
 def _value(pad, off, code):
