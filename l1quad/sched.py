@@ -104,8 +104,11 @@ def child_args(process: int, realtime_: bool = False, pair=None) -> list[str]:
 
 SPIN_S = 0.001  # lockstep: the peer's answer comes within ~100-300 us of work
 SPIN_BACKOFF_MAX = 1024  # waits
-CONTENTION_CHECK = 256   # waits between two looks at the run-queue delay
-CONTENDED_SHARE = 0.2    # of the wall time spent waiting for our CPU: another task shares it
+CONTENTION_CHECK = 256   # waits between two looks at the run-queue delay (about 25 ms of lockstep)
+CONTENDED_SHARE = 1 / 3  # of the wall time spent waiting for our CPU: another task shares it (one sharing it evenly
+                         # takes half; a lockstep run on an otherwise idle machine sees 0-24 %, its bursts included)
+CONTENDED_LOOKS = 2      # consecutive contended looks before unpinning: a burst (the ground scoring a run, a
+                         # collection) is over by the next look, a task that shares the CPU is not
 
 
 class SpinWait:
@@ -120,10 +123,10 @@ class SpinWait:
     after each such spin up to SPIN_BACKOFF_MAX, half as many after each spin that got its data.
 
     Every CONTENTION_CHECK waits it looks at how long this thread waited for its CPU: beyond CONTENDED_SHARE of
-    the time, some other task shares the pinned CPU (with one CPU hog on a 2-core machine, the process pinned
-    beside it runs at half speed while both unpinned processes would take turns on the free core), so it
-    unpins the process (`unpin_self`) and never spins again: from then on it waits as an unpinned process does.
-    `log`, when given, is told so."""
+    the time at CONTENDED_LOOKS looks in a row, some other task shares the pinned CPU (with one CPU hog on a
+    2-core machine, the process pinned beside it runs at half speed while both unpinned processes would take turns
+    on the free core), so it unpins the process (`unpin_self`) and never spins again: from then on it waits as an
+    unpinned process does. `log`, when given, is told so."""
 
     def __init__(self, limit_s: float = SPIN_S, log=None):
         self.limit = limit_s
@@ -135,12 +138,17 @@ class SpinWait:
         self._penalty = 1
         self._waits = 0
         self._mark = None    # (perf_counter_ns, run delay ns) at the last check
+        self._contended = 0  # contended looks in a row
 
     def _check_contention(self) -> None:
         now, delay = time.perf_counter_ns(), run_delay_ns()
         if delay is None:
             return
         if self._mark is not None and delay - self._mark[1] > CONTENDED_SHARE * (now - self._mark[0]):
+            self._contended += 1
+        else:
+            self._contended = 0
+        if self._contended >= CONTENDED_LOOKS:
             self.unpinned = True
             unpin_self()
             if self.log is not None:

@@ -83,8 +83,15 @@ def test_spin_wait_returns_data_that_comes_after_the_spin(timeout):
 
 
 def test_spin_wait_unpins_and_stops_spinning_when_another_task_shares_its_cpu(monkeypatch):
-    delays = iter([0, 10 ** 6, 10 ** 6 + 10 ** 9])  # ns waited for the CPU at three checks
-    monkeypatch.setattr(sched, "run_delay_ns", lambda: next(delays))
+    """Contended at two looks in a row, not at one (a burst): unpinned, and it blocks from then on."""
+    waited = iter([0, 10 ** 6, 10 ** 9, 10 ** 6, 10 ** 9, 10 ** 9])  # ns waited for the CPU between two looks
+    total = [0]
+
+    def run_delay():
+        total[0] += next(waited)
+        return total[0]
+
+    monkeypatch.setattr(sched, "run_delay_ns", run_delay)
     calls = []
     monkeypatch.setattr(sched, "unpin_self", lambda: calls.append("unpin") or True)
     said = []
@@ -92,8 +99,12 @@ def test_spin_wait_unpins_and_stops_spinning_when_another_task_shares_its_cpu(mo
     w._check_contention()                    # first mark
     time.sleep(0.01)
     w._check_contention()                    # 1 ms of 10 ms waiting: 10 %, not contended
+    w._check_contention()                    # 1 s waited within a few microseconds: contended, once (a burst)
+    time.sleep(0.01)
+    w._check_contention()                    # 1 ms of 10 ms again: the burst is over
     assert not w.unpinned and calls == []
-    w._check_contention()                    # 1 s waited within microseconds: contended
+    w._check_contention()                    # contended
+    w._check_contention()                    # and again: another task shares the CPU
     assert w.unpinned and calls == ["unpin"] and "unpinned" in said[0]
     a, b = socket.socketpair()
     try:
