@@ -133,3 +133,23 @@ def test_a_reset_that_cannot_go_ahead_leaves_the_ended_run_standing(monkeypatch)
     sc = scen.load("circle", duration_s=1.0)
     pair.prepare(sc, "stc", Path("/nonexistent/run"))
     assert pair._prepared is None
+
+
+def test_a_zenoh_port_in_use_is_one_line_and_leaves_no_process_behind(tmp_path, monkeypatch):
+    """The pair's processes start before the ground's Zenoh session opens (they connect once it listens): when it
+    cannot listen (the port taken), the error names the port and the option, and both processes are stopped."""
+    import socket
+
+    from ground.campaign import pair as gpair
+    from ground.processes import RunError
+
+    spawned = []
+    real_spawn = gpair.spawn
+    monkeypatch.setattr(gpair, "spawn", lambda *a, **kw: spawned.append(real_spawn(*a, **kw)) or spawned[-1])
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        with pytest.raises(RunError, match=f"{port}.*--zenoh-port"):
+            gpair.ProcessPair(scen.load("circle", duration_s=1.0), "stc", tmp_path / "run", {"zenoh_port": port})
+    assert len(spawned) == 2 and all(p.poll() is not None for p in spawned)

@@ -86,7 +86,7 @@ class ProcessPair:
         write_json(cfg_path, sc.process_config(controller))
         ep = telemetry.endpoint(options.get("zenoh_port") or free_port())
         connect = list(options.get("zenoh_connect") or [])
-        self.session = open_session([] if connect else [ep], connect)
+        self.session = None
         self.gcs = MavClient(local=("127.0.0.1", 0))
         o = dict(speed=0.0, sim_transport="tcp", paced=False, extra_gcs=(), pin=True, watchdog_s=None,
                  watchdog_action="stop")
@@ -105,6 +105,9 @@ class ProcessPair:
             for cmd, name in ((sim_cmd, "sim"), (ap_cmd, "autopilot")):
                 self.procs.append(spawn(cmd + ["--serve"], stdout=self._logs[name], stderr=subprocess.STDOUT,
                                         env=env))
+            # our session opens while the processes start (half a second each, on the two cores): they connect
+            # to it once their imports are done, retrying until it listens (l1quad.telemetry.session_config)
+            self.session = open_session([] if connect else [ep], connect)
         except BaseException:
             self.close()
             raise
@@ -259,7 +262,8 @@ class ProcessPair:
         self._slice()  # what the processes said as they stopped belongs to the last run
         shutil.rmtree(self.live_dir, ignore_errors=True)
         self.gcs.close()
-        self.session.close()
+        if self.session is not None:
+            self.session.close()
 
 
 class Campaign:
