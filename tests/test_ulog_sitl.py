@@ -143,8 +143,12 @@ def test_pyulog_reads_the_flight_as_flight_review_does(flight):
     assert 18 in set(st["nav_state"].tolist())  # AUTO_LAND was flown
     sp = u.get_dataset("vehicle_local_position_setpoint").data
     # the takeoff reference tops out there (NED); the altitude travelled as COMMAND_LONG's float32 AMSL value
-    # (491 m: a float32 spacing of 3.05e-5 m)
-    assert sp["z"].min() == pytest.approx(-TAKEOFF_M, abs=3.1e-5)
+    # (491 m: a float32 spacing of 3.05e-5 m). Until the landing: the landing's reference starts where the
+    # vehicle is when the command comes (wall-clock timed), within its tracking error of that top
+    t_land = st["timestamp"][np.flatnonzero(st["nav_state"] == 18)[0]]
+    climb = sp["timestamp"] < t_land
+    assert sp["z"][climb].min() == pytest.approx(-TAKEOFF_M, abs=3.1e-5)
+    assert sp["z"][~climb][0] == pytest.approx(-TAKEOFF_M, abs=0.3)
     assert lp["z"].min() == pytest.approx(-TAKEOFF_M, abs=0.3) and abs(lp["z"][-1]) < 0.3
     on = motors["control[0]"]
     assert np.nanmax(on) <= 1.0 and np.isnan(motors["control[4]"]).all()
