@@ -6,8 +6,8 @@ pyulog (1.3) reads files and writes back what it read; it has no public way to s
 `ULog._MessageAddLogged` and `ULog.Data`, `ULog.MessageLogging`), i.e. the object pyulog would hold after reading
 the file. `FastULog` changes one thing: pyulog packs each data message field by field in Python and writes them
 one by one (slow for a long flight); `FastULog` packs the same bytes with numpy, the instants' messages in
-subscription order (tables of the instants that have the same topics, or message by message when a topic has two
-samples at one time), and writes the data section in a few large writes, which is the byte stream pyulog's own
+subscription order (copied by one compiled call, or message by message when a topic has two samples at one time),
+and writes the data section in a few large writes, which is the byte stream pyulog's own
 method gives after its stable sort by timestamp (tests/test_ulog.py compares the two). Without those methods
 (another pyulog) the stock ones run: slower, the same file.
 """
@@ -27,7 +27,6 @@ LOG_LEVEL_BASE = ord("0")
 
 
 CHUNK_STAMPS = 16384  # distinct timestamps packed at once (a long log's scratch stays a few tens of MB)
-MAX_PATTERN_SETS = 63  # `_items_by_stamp` numbers the sets present at a timestamp with one bit each, in an int64
 
 
 class FastULog(ULog):
@@ -80,44 +79,66 @@ class FastULog(ULog):
 
 
 def _by_stamp(sets) -> bool:
-    """Whether `_stamp_chunks` applies: few enough sets, and none with two samples at one time."""
-    return len(sets) < MAX_PATTERN_SETS and all(len(t) < 2 or bool(np.all(t[1:] > t[:-1])) for t, _ in sets)
+    """Whether `_stamp_chunks` applies: no set has two samples at one time."""
+    return all(len(t) < 2 or bool(np.all(t[1:] > t[:-1])) for t, _ in sets)
 
 
 def _stamp_chunks(sets):
     """The data section as (timestamps (k,), offsets (k + 1,), uint8 array) chunks of up to CHUNK_STAMPS distinct
     timestamps, when no set has two samples at one time: the bytes of timestamp u[j], its messages in subscription
-    order, are chunk[offsets[j]:offsets[j + 1]]. The timestamps that have the same sets present (a handful of
-    patterns: every step's topics, with the 10 Hz ones, with the status...) form one table each, a row per
-    timestamp and each present set's messages in a band of their own; the chunk is the tables' rows in time order,
-    copied a run of consecutive rows of one pattern at a time."""
-    stamps = np.unique(np.concatenate([t for t, _ in sets]))
+    order, are chunk[offsets[j]:offsets[j + 1]], packed by one compiled call (`_pack_stamps`) from the sets'
+    messages side by side."""
+    stamps = _distinct_stamps([t for t, _ in sets])
     widths = np.array([m.shape[1] for _, m in sets], dtype=np.int64)
+    flat = np.concatenate([m.reshape(-1) for _, m in sets])
+    base = np.concatenate(([0], np.cumsum([m.size for _, m in sets])[:-1])).astype(np.int64)
+    pack = _packer()
     for c0 in range(0, len(stamps), CHUNK_STAMPS):
         u = stamps[c0:c0 + CHUNK_STAMPS]
         where = np.full((len(sets), len(u)), -1, dtype=np.int64)  # where[i, j]: set i's sample at u[j], or -1
         for i, (t, _) in enumerate(sets):
             a, b = int(np.searchsorted(t, u[0], "left")), int(np.searchsorted(t, u[-1], "right"))
             where[i, np.searchsorted(u, t[a:b])] = np.arange(a, b)
-        present = where >= 0
-        pattern = np.zeros(len(u), dtype=np.int64)
-        for i in range(len(sets)):  # the sets present at each timestamp, as one number (bit i: set i)
-            pattern = pattern * 2 + present[i]
         offsets = np.zeros(len(u) + 1, dtype=np.int64)
-        np.cumsum(widths @ present, out=offsets[1:])
-        kinds, pid = np.unique(pattern, return_inverse=True)
-        tables, rank = [], np.empty(len(u), dtype=np.int64)
-        for p in range(len(kinds)):
-            cols = np.flatnonzero(pid == p)
-            rank[cols] = np.arange(len(cols))
-            members = np.flatnonzero(present[:, cols[0]]).tolist()
-            tables.append(np.hstack([sets[i][1][where[i, cols]] for i in members]))
+        np.cumsum(widths @ (where >= 0), out=offsets[1:])
         chunk = np.empty(int(offsets[-1]), dtype=np.uint8)
-        starts = np.concatenate(([0], np.flatnonzero(np.diff(pid)) + 1, [len(u)])).tolist()
-        for j0, j1 in zip(starts[:-1], starts[1:]):  # a run of rows of one pattern: one contiguous copy
-            table, r0 = tables[pid[j0]], int(rank[j0])
-            chunk[offsets[j0]:offsets[j1]] = table[r0:r0 + j1 - j0].reshape(-1)
+        pack(where, widths, base, flat, offsets, chunk)
         yield u, offsets, chunk
+
+
+def _distinct_stamps(stamps: list) -> np.ndarray:
+    """The sorted union of the sets' timestamps (each strictly increasing, `_by_stamp`; most sets share the
+    control step's, so equal arrays are merged once)."""
+    distinct: list = []
+    for t in stamps:
+        if not any(len(t) == len(d) and np.array_equal(t, d) for d in distinct):
+            distinct.append(t)
+    return distinct[0] if len(distinct) == 1 else np.unique(np.concatenate(distinct))
+
+
+def _pack_stamps(where, widths, base, flat, offsets, chunk):
+    """chunk[offsets[j]:offsets[j + 1]] = the messages of timestamp j in set order: set i's message where[i, j]
+    (>= 0: present), widths[i] bytes at flat[base[i] + where[i, j] * widths[i]:]."""
+    for j in range(where.shape[1]):
+        pos = offsets[j]
+        for i in range(where.shape[0]):
+            r = where[i, j]
+            if r >= 0:
+                w = widths[i]
+                src = base[i] + r * w
+                chunk[pos:pos + w] = flat[src:src + w]
+                pos += w
+
+
+_PACK = []  # `_pack_stamps` compiled, once asked for
+
+
+def _packer():
+    """`_pack_stamps` compiled by numba (imported here: only the autopilot writes logs; a reader never loads it)."""
+    if not _PACK:
+        from numba import njit
+        _PACK.append(njit(cache=True)(_pack_stamps))
+    return _PACK[0]
 
 
 def _items_by_message(sets) -> list:
