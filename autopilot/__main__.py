@@ -69,7 +69,8 @@ def _camera_publisher(session, vehicle: str):
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="l1quad-autopilot", description=__doc__)
-    p.add_argument("--sim", default="tcp:127.0.0.1:4560", help="simulator address (default tcp:127.0.0.1:4560)")
+    p.add_argument("--sim", default="tcp:127.0.0.1:4560",
+                   help="simulator address: tcp:HOST:PORT (default tcp:127.0.0.1:4560), udp:HOST:PORT or unix:PATH")
     p.add_argument("--controller", choices=CONTROLLERS, help="control law (default l1-nftstc)")
     p.add_argument("--config", help="resolved scenario (.json) or TOML with an [autopilot] table")
     p.add_argument("--arm", action="store_true", help="armed from the first step, flying the built-in circle")

@@ -42,18 +42,20 @@ class SimClient(Channel):
         self.reader = bundle_reader(self.endpoint)
         # spin: an l1quad.sched.SpinWait, set when the autopilot has a CPU of its own (autopilot.__main__)
         deadline = time.monotonic() + timeout_s
-        if self.transport == "tcp":
+        if self.stream:
             while True:
                 try:
-                    self.sock = socket.create_connection((self.host, self.port), timeout=1.0)
+                    self.sock = self._connect()
                     break
                 except OSError as exc:
                     if time.monotonic() > deadline:
-                        raise SimLinkError(f"cannot reach the simulator at tcp {self.host}:{self.port} "
+                        where = self.host if self.transport == "unix" else f"{self.host}:{self.port}"
+                        raise SimLinkError(f"cannot reach the simulator at {self.transport} {where} "
                                            f"within {timeout_s:g} s ({exc}); start `l1quad-sim` first") from None
                     time.sleep(0.05)
             self.sock.settimeout(None)
-            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            if self.transport == "tcp":
+                self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         else:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.bind(("127.0.0.1", 0))
@@ -61,6 +63,18 @@ class SimClient(Channel):
             self._greet(deadline, timeout_s)
             return
         self.hello()
+
+    def _connect(self) -> socket.socket:
+        """A stream to the simulator: TCP to host:port, or the Unix socket at `host` (the path)."""
+        if self.transport == "tcp":
+            return socket.create_connection((self.host, self.port), timeout=1.0)
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            sock.connect(self.host)
+        except OSError:
+            sock.close()
+            raise
+        return sock
 
     def _greet(self, deadline: float, timeout_s: float) -> None:
         """UDP: the opening HEARTBEAT, again every HELLO_EVERY_S until the simulator's first datagram waits to be

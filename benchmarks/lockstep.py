@@ -7,7 +7,8 @@ Run: .venv/bin/python benchmarks/lockstep.py            (90 s wind: without Zeno
      options: --duration S, --repeat N (best of N), --only calls|plain|zenoh|cli, --scenario NAME (repeatable;
               default wind and circle: the first one for the plain and Zenoh runs), --no-pin, --cpu, --json FILE,
               --set KEY=VALUE (repeatable: the plain and Zenoh runs with e.g. faults.sim_link.loss=0.05),
-              --ulog (the plain and Zenoh runs with the autopilot's flight log: --log-dir, one log of the run)
+              --ulog (the plain and Zenoh runs with the autopilot's flight log: --log-dir, one log of the run),
+              --transport tcp|unix (the plain and Zenoh runs' simulator link; default tcp, PX4's)
 
 Figures:
 * per call (µs, best of several batches after a warm-up): the simulator's encoding of one step (ODOMETRY,
@@ -42,13 +43,14 @@ import json
 import os
 import re
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
-from l1quad.transport import free_port
+from l1quad.transport import free_port, private_socket_path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -210,6 +212,7 @@ def _children_cpu_s() -> float:
 
 SETS: list = []  # --set overrides of the plain and Zenoh runs (e.g. injected faults)
 ULOG: list = []  # [True]: the plain and Zenoh runs' autopilot writes its flight log (--ulog)
+TRANSPORT = ["tcp"]  # the plain and Zenoh runs' simulator link (--transport): PX4's TCP, or a Unix socket
 
 
 def _scenario_config(scenario: str, duration_s: float, folder: str) -> str:
@@ -249,9 +252,14 @@ def lockstep_run(duration_s: float, zenoh: bool, scenario: str = "wind", pin: bo
         zargs = ["--zenoh-connect", ep, "--zenoh-wait", "15"]
     cfg_dir = tempfile.TemporaryDirectory(prefix="l1quad-bench-")
     cfg = _scenario_config(scenario, duration_s, cfg_dir.name)
-    sim_cmd = [PY, "-m", "sitl", "--config", cfg, "--port", str(port), "--progress",
-               "--watchdog", "20"] + zargs + _sched_args(0, pin)
-    ap_cmd = [PY, "-m", "autopilot", "--config", cfg, "--sim", f"tcp:127.0.0.1:{port}", "--arm",
+    if TRANSPORT[0] == "unix":
+        path = private_socket_path()
+        link, spec = ["--transport", "unix", "--socket", str(path)], f"unix:{path}"
+    else:
+        link, spec = ["--port", str(port)], f"tcp:127.0.0.1:{port}"
+    sim_cmd = [PY, "-m", "sitl", "--config", cfg] + link + ["--progress", "--watchdog", "20"] + zargs + \
+        _sched_args(0, pin)
+    ap_cmd = [PY, "-m", "autopilot", "--config", cfg, "--sim", spec, "--arm",
               "--controller", "l1-nftstc"] + zargs + _sched_args(1, pin)
     if ULOG:  # armed from the first step: one log of the whole run, written when the simulator closes the link
         ap_cmd += ["--log-dir", cfg_dir.name]
@@ -284,6 +292,8 @@ def lockstep_run(duration_s: float, zenoh: bool, scenario: str = "wind", pin: bo
                 p.kill()
                 p.wait()
     cfg_dir.cleanup()
+    if TRANSPORT[0] == "unix":
+        shutil.rmtree(path.parent, ignore_errors=True)
     done = [ln for ln in lines if "simulated in" in ln]
     if sim_p.returncode != 0 or not done:
         raise RuntimeError("lockstep run failed:\n" + "\n".join(lines[-10:] + ap_err[-10:]))
@@ -362,9 +372,12 @@ def main(argv=None) -> int:
                     help="plain and Zenoh runs with this override, e.g. --set faults.sim_link.loss=0.05")
     ap.add_argument("--ulog", action="store_true",
                     help="plain and Zenoh runs with the autopilot's flight log (--log-dir): its per-step cost")
+    ap.add_argument("--transport", choices=("tcp", "unix"), default="tcp",
+                    help="plain and Zenoh runs' simulator link: tcp (PX4's, default) or unix (l1quad run's pair)")
     args = ap.parse_args(argv)
     SETS[:] = args.set
     ULOG[:] = [True] if args.ulog else []
+    TRANSPORT[:] = [args.transport]
     if args.root:
         global ROOT
         ROOT = Path(args.root).resolve()

@@ -115,17 +115,23 @@ def open_session(listen, connect):
 
 def command_lines(sc: Scenario, controller: str, run_dir: Path, cfg_path: Path, child_connect: list, gcs_port: int,
                   *, speed: float, sim_transport: str, paced: bool, extra_gcs, pin: bool, watchdog_s: float | None,
-                  watchdog_action: str) -> tuple[list, list]:
+                  watchdog_action: str, sim_socket: Path | None = None) -> tuple[list, list]:
     """The simulator's and the autopilot's command lines of a run (`ground.run.run_processes`'s arguments; the
-    ground listens for the autopilot's GCS stream on `gcs_port`)."""
-    sim_port = free_port()
+    ground listens for the autopilot's GCS stream on `gcs_port`). `sim_transport` "unix" links them at the socket
+    `sim_socket` (`l1quad.transport.private_socket_path`), tcp and udp on a free loopback port."""
+    if sim_transport == "unix":
+        link, sim_spec = ["--transport", "unix", "--socket", str(sim_socket)], f"unix:{sim_socket}"
+    else:
+        sim_port = free_port()
+        link = ["--port", str(sim_port), "--transport", sim_transport]
+        sim_spec = f"{sim_transport}:127.0.0.1:{sim_port}"
     py = sys.executable
     zargs = sum((["--zenoh-connect", e] for e in child_connect), []) + ["--zenoh-wait", "15"]
     if watchdog_s is None:
         # the first sensor message waits at the start gate while we deliver the scenario: over an impaired GCS
         # link the MAVLink protocols' retries take longer
         watchdog_s = 60 if sc.faults.gcs_link.active else 10
-    sim_cmd = [py, "-m", "sitl", "--config", str(cfg_path), "--port", str(sim_port), "--transport", sim_transport,
+    sim_cmd = [py, "-m", "sitl", "--config", str(cfg_path)] + link + [
                "--watchdog", f"{watchdog_s:g}", "--watchdog-action", watchdog_action,
                "--tlog", str(run_dir / "sim.tlog")] + zargs
     if speed > 0:
@@ -135,7 +141,7 @@ def command_lines(sc: Scenario, controller: str, run_dir: Path, cfg_path: Path, 
     sim_cmd += sched.child_args(0, realtime, pair)
     ap_cmd = [py, "-m", "autopilot", "--config", str(cfg_path), "--controller", controller, "--start-gate",
               "--gcs", f"udp:127.0.0.1:{gcs_port}",
-              "--sim", f"{sim_transport}:127.0.0.1:{sim_port}", "--log-dir", str(run_dir),
+              "--sim", sim_spec, "--log-dir", str(run_dir),
               "--connect-timeout", f"{CONNECT_TIMEOUT_S:g}"] + zargs + \
         sched.child_args(1, realtime, pair)  # the autopilot's ULog beside sim.tlog
     for port in extra_gcs:

@@ -4,6 +4,7 @@ between them, Zenoh telemetry to us), score every run, print a table and write r
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -11,6 +12,7 @@ from pathlib import Path
 
 from l1quad import telemetry
 from l1quad.procs import spawn
+from l1quad.transport import LOCAL, private_socket_path
 from l1quad.transport import free_port  # noqa: F401  (imported from here by tests and tools)
 from ground import scoring
 from ground.station.mavclient import MavClient, MavError
@@ -37,7 +39,7 @@ def _watch(sim_p, ap_p, sink, steps: int, progress) -> bool:
 
 
 def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float = 0.0, zenoh_connect=None,
-                  progress=None, sim_transport: str = "tcp", paced: bool = False, extra_gcs=(), during=None,
+                  progress=None, sim_transport: str = LOCAL, paced: bool = False, extra_gcs=(), during=None,
                   pin: bool = True, zenoh_port: int | None = None, watchdog_s: float | None = None,
                   watchdog_action: str = "stop"):
     """One run of `sc` with `controller` across the processes: (result row, truth array, control array).
@@ -59,15 +61,19 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
     listen = [] if zenoh_connect else [ep]
     connect = list(zenoh_connect or [])
     gcs = MavClient(local=("127.0.0.1", 0))  # the autopilot streams to us as to QGroundControl
+    sim_socket = private_socket_path() if sim_transport == "unix" else None
     sim_cmd, ap_cmd = command_lines(sc, controller, run_dir, cfg_path, connect or [ep], gcs.local_address[1],
-                                speed=speed, sim_transport=sim_transport, paced=paced, extra_gcs=extra_gcs,
-                                pin=pin, watchdog_s=watchdog_s, watchdog_action=watchdog_action)
+                                    speed=speed, sim_transport=sim_transport, paced=paced, extra_gcs=extra_gcs,
+                                    pin=pin, watchdog_s=watchdog_s, watchdog_action=watchdog_action,
+                                    sim_socket=sim_socket)
     stop_during = None
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     try:
         session = open_session(listen, connect)
     except RunError:
         gcs.close()
+        if sim_socket is not None:
+            shutil.rmtree(sim_socket.parent, ignore_errors=True)
         raise
     with session:
         sink = TelemetrySink(session)
@@ -79,15 +85,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             procs.append(sim_p)
             ap_p = spawn(ap_cmd, stdout=logs["autopilot"], stderr=subprocess.STDOUT, env=env)
             procs.append(ap_p)
-            try:
-                wait_vehicle(gcs, ap_p, sim_p, CONNECT_TIMEOUT_S)
-                deliver(gcs, sc)
-                if during is not None:
-                    stop_during = during()
-            except (MavError, RuntimeError) as exc:
-                raise RunError(f"could not deliver the scenario over MAVLink: {exc}\n"
-                               f"simulator log:\n{log_tail(run_dir / 'sim.log')}\n"
-                               f"autopilot log:\n{log_tail(run_dir / 'autopilot.log')}") from None
+            stop_during = _start(gcs, sc, sim_p, ap_p, run_dir, during)
             ap_died = _watch(sim_p, ap_p, sink, sc.sim.steps, progress)
             if callable(stop_during):
                 stop_during()
@@ -109,11 +107,26 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             gcs.close()
             for f in logs.values():
                 f.close()
+            if sim_socket is not None:
+                shutil.rmtree(sim_socket.parent, ignore_errors=True)
         truth, control = sink.arrays()
         sink.close()
     save_telemetry(run_dir / "telemetry.npz", truth, control, complete=True)
     return timed_row(score_run(sc, controller, truth, control, sim_status=done.status), done,
                      sink.event("autopilot", "done"), wall), truth, control
+
+
+def _start(gcs, sc: Scenario, sim_p, ap_p, run_dir: Path, during):
+    """The vehicle heard, the scenario delivered, `during()` called (what it returned); RunError with both logs'
+    tails when it cannot be delivered."""
+    try:
+        wait_vehicle(gcs, ap_p, sim_p, CONNECT_TIMEOUT_S)
+        deliver(gcs, sc)
+        return during() if during is not None else None
+    except (MavError, RuntimeError) as exc:
+        raise RunError(f"could not deliver the scenario over MAVLink: {exc}\n"
+                       f"simulator log:\n{log_tail(run_dir / 'sim.log')}\n"
+                       f"autopilot log:\n{log_tail(run_dir / 'autopilot.log')}") from None
 
 
 def score_run(sc: Scenario, controller: str, truth, control, sim_status: str = "done") -> dict:

@@ -1,17 +1,27 @@
-"""The simulator link's byte transport, for both of its ends: a TCP stream or UDP datagrams on loopback.
+"""The simulator link's byte transport, for both of its ends: a TCP stream or UDP datagrams on loopback, or a Unix
+stream socket.
 
 `Channel` is what the simulator (`sitl.link.SimLink`, the listening end) and the autopilot (`autopilot.link.SimClient`,
 the connecting end) share: sending framed bytes to the peer, waiting for bytes (blocking or spinning, `l1quad.sched`;
 a spinning wait reads as it looks, one syscall per look, `_ReadingPoller`) and reading them. `parse_address` reads the
-`tcp:HOST:PORT` / `udp:HOST:PORT` specs of the command lines and `free_port` finds a free loopback port (the
-processes, the ground and the tests).
+`tcp:HOST:PORT` / `udp:HOST:PORT` / `unix:PATH` specs of the command lines and `free_port` finds a free loopback port
+(the processes, the ground and the tests).
+
+TCP on port 4560 is PX4's simulator link, what `l1quad sitl` offers any autopilot. The pair `l1quad run` starts
+itself speaks the same MAVLink over a Unix stream socket (`LOCAL`, where the system has them) in a folder only its
+user can enter: a stream as TCP is, without the loopback's TCP stack on each of the lockstep's two hops a period
+(benchmarks/transport.py), and reachable by nobody else on the machine.
 """
 from __future__ import annotations
 
 import select
 import socket
+import tempfile
+from pathlib import Path
 
 _DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
+LOCAL = "unix" if hasattr(socket, "AF_UNIX") else "tcp"  # the transport of a pair the ground starts itself
+SOCKET_NAME = "sim.sock"
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -22,7 +32,12 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
 
 
 def parse_address(spec: str, default_port: int = 4560):
-    """'tcp:127.0.0.1:4560' / 'udp:127.0.0.1:4560' / '127.0.0.1:4560' -> (transport, host, port)."""
+    """'tcp:127.0.0.1:4560' / 'udp:127.0.0.1:4560' / '127.0.0.1:4560' -> (transport, host, port);
+    'unix:PATH' -> ("unix", PATH, 0)."""
+    if spec.startswith("unix:"):
+        if not spec[5:]:
+            raise ValueError(f"bad simulator address {spec!r}; expected unix:PATH")
+        return "unix", spec[5:], 0
     parts = spec.split(":")
     transport = "tcp"
     if parts[0] in ("tcp", "udp"):
@@ -31,15 +46,23 @@ def parse_address(spec: str, default_port: int = 4560):
     try:
         port = int(parts[1]) if len(parts) > 1 else default_port
     except ValueError:
-        raise ValueError(f"bad simulator address {spec!r}; expected tcp:HOST:PORT or udp:HOST:PORT") from None
+        raise ValueError(f"bad simulator address {spec!r}; expected tcp:HOST:PORT, udp:HOST:PORT or "
+                         "unix:PATH") from None
     if not 0 < port < 65536:
         raise ValueError(f"bad simulator address {spec!r}: port {port} is not in 1..65535")
     return transport, host, port
 
 
+def private_socket_path() -> Path:
+    """A Unix socket path in a new folder only this user can enter (mode 0700, in the system's temporary folder, so
+    that the path stays within AF_UNIX's ~100 bytes); remove the folder (`path.parent`) when done."""
+    return Path(tempfile.mkdtemp(prefix="l1quad-")) / SOCKET_NAME
+
+
 class Channel:
-    """One end of the link: `sock` (connected TCP, or UDP with the peer's address in `peer`), `transport` ("tcp" or
-    "udp"), `spin` (an `l1quad.sched.SpinWait` when the process has a CPU of its own, else None)."""
+    """One end of the link: `sock` (a connected stream, TCP or Unix, or UDP with the peer's address in `peer`),
+    `transport` ("tcp", "unix" or "udp"), `spin` (an `l1quad.sched.SpinWait` when the process has a CPU of its own,
+    else None)."""
 
     transport = "tcp"
     sock = None
@@ -49,9 +72,14 @@ class Channel:
     _reader = None  # a _ReadingPoller, for the spinning waits
     _stash = None   # what a spinning wait read (bytes, or the OSError it met), for recv_bytes
 
+    @property
+    def stream(self) -> bool:
+        """A byte stream (TCP, Unix): frames may be cut between reads, an empty read is the peer's end."""
+        return self.transport != "udp"
+
     def send_bytes(self, data: bytes) -> None:
         """Send to the peer; OSError when it went away."""
-        if self.transport == "tcp":
+        if self.transport != "udp":
             self.sock.sendall(data)
         else:
             self.sock.sendto(data, self.peer)
@@ -73,14 +101,14 @@ class Channel:
         return bool(poller.poll(None if timeout_s is None else max(timeout_s, 0.0) * 1000.0))
 
     def recv_bytes(self) -> bytes:
-        """What waits (b"" when a TCP peer closed); OSError when the socket failed."""
+        """What waits (b"" when a stream's peer closed); OSError when the socket failed."""
         stash = self._stash
         if stash is not None:
             self._stash = None
             if isinstance(stash, OSError):
                 raise stash
             return stash
-        return self.sock.recv(65536) if self.transport == "tcp" else self.sock.recvfrom(65536)[0]
+        return self.sock.recv(65536) if self.transport != "udp" else self.sock.recvfrom(65536)[0]
 
     def forget_poller(self) -> None:
         """The socket changed (a reconnect): the next wait registers the new one."""

@@ -30,9 +30,11 @@ def parse_args(argv=None):
     p.add_argument("--model", choices=("paper", "rigid-body"), help="plant model (default from config: paper)")
     p.add_argument("--duration", type=float, help="seconds of simulated time; 0 runs until stopped")
     p.add_argument("--seed", type=int, help="seed of the wind and every other random source")
-    p.add_argument("--transport", choices=("tcp", "udp"), default="tcp")
+    p.add_argument("--transport", choices=("tcp", "udp", "unix"), default="tcp",
+                   help="the autopilot link: tcp (PX4's, the default), udp, or a unix stream socket at --socket")
     p.add_argument("--port", type=int, default=4560, help="port to listen on for the autopilot (default 4560)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--socket", metavar="PATH", help="with --transport unix: the socket's path")
     p.add_argument("--speed", type=float, default=0.0,
                    help="real time at this factor (1 = wall clock); default 0 = lockstep, as fast as possible")
     p.add_argument("--lockstep", action="store_true",
@@ -53,7 +55,10 @@ def parse_args(argv=None):
                    help="with --serve: seconds to wait for the next run before exiting (default 60)")
     procs.add_zenoh_args(p)
     sched.add_args(p)
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if (args.transport == "unix") != bool(args.socket):
+        p.error("--transport unix takes --socket PATH (and --socket only goes with it)")
+    return args
 
 
 def main(argv=None) -> int:
@@ -81,10 +86,11 @@ def _configs(args, data: dict | None = None, source: str | None = None):
 def _listen(args, vp, sim, faults) -> SimLink:
     """The autopilot's link, listening (StartupError when the port is taken), with its tlog and spin wait."""
     try:
-        link = SimLink(args.transport, args.host, args.port)
+        link = SimLink(args.transport, args.host, args.port, args.socket)
     except OSError as exc:
-        raise procs.StartupError(f"cannot listen on {args.transport} {args.host}:{args.port}: {exc}; "
-                                 "is another simulator running? choose --port") from None
+        where, other = (args.socket, "--socket") if args.socket else (f"{args.host}:{args.port}", "--port")
+        raise procs.StartupError(f"cannot listen on {args.transport} {where}: {exc}; "
+                                 f"is another simulator running? choose {other}") from None
     if args.tlog:  # stamped with the vehicle clock, as PX4 logs: a lockstep run replays at its own pace
         link.tlog = TlogWriter(args.tlog, clock=vehicle_clock(lambda: sim.time_usec))
     if faults.sim_active:
@@ -93,7 +99,7 @@ def _listen(args, vp, sim, faults) -> SimLink:
         link.spin = vp.spin_wait()
     pacing = "lockstep" if args.speed <= 0 else (f"lockstep paced at x{args.speed:g}" if args.lockstep
                                                   else f"real time x{args.speed:g}")
-    vp.say(f"listening on {args.transport} {args.host}:{link.port} ({sim.cfg.model} plant, {pacing})")
+    vp.say(f"listening on {link.address} ({sim.cfg.model} plant, {pacing})")
     return link
 
 

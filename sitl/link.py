@@ -4,9 +4,12 @@ policies, the watchdog and reconnects. Malformed frames and bad controls are cou
 """
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import select
 import socket
+import stat
 import sys
 import time
 
@@ -33,9 +36,12 @@ class SimLink(Channel):
 
     WANTED = (MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, MAV.MAVLINK_MSG_ID_TIMESYNC)
 
-    def __init__(self, transport: str = "tcp", host: str = "127.0.0.1", port: int = 4560):
+    def __init__(self, transport: str = "tcp", host: str = "127.0.0.1", port: int = 4560, path: str | None = None):
+        """Listening on `host`:`port` (tcp, udp), or at the socket `path` (unix: a stream as TCP, `l1quad.transport`;
+        a file left there by a simulator that was killed is replaced)."""
         self.transport = transport
         self.endpoint = Endpoint(SYSTEM_ID, SIM_COMPONENT, wanted=self.WANTED)
+        self.path = None
         if transport == "tcp":
             self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -45,24 +51,39 @@ class SimLink(Channel):
             self.server = None
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.bind((host, port))
+        elif transport == "unix" and path:
+            self.server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            if os.path.exists(path) and stat.S_ISSOCK(os.stat(path).st_mode):
+                os.unlink(path)
+            self.server.bind(path)
+            self.server.listen(1)
+            self.path = path
         else:
-            raise ValueError(f"unknown sim transport {transport!r}; use tcp or udp")
-        self.port = (self.server or self.sock).getsockname()[1]
+            raise ValueError(f"unknown sim transport {transport!r}; use tcp, udp or unix (with a socket path)")
+        self.port = 0 if self.path else (self.server or self.sock).getsockname()[1]
         self.pending: list = []
         self.tlog = None  # an l1quad.mavlink.tlog.TlogWriter: every frame in both directions, when set
         self._received: list = []  # (time, bytes) received and not logged yet
         # spin: an l1quad.sched.SpinWait, set when lockstep has a CPU of its own (sitl.__main__)
 
+    @property
+    def address(self) -> str:
+        """The autopilot's `--sim` spec for this link (tcp:HOST:PORT, udp:HOST:PORT, unix:PATH)."""
+        if self.path:
+            return f"unix:{self.path}"
+        return f"{self.transport}:127.0.0.1:{self.port}"
+
     def accept(self, timeout_s: float) -> None:
-        """Wait for the autopilot: a TCP connection, or the first UDP datagram (whose source becomes the peer)."""
-        if self.transport == "tcp":
+        """Wait for the autopilot: a stream connection (TCP, Unix), or the first UDP datagram (whose source becomes
+        the peer)."""
+        if self.stream:
             self.server.settimeout(timeout_s)
             try:
                 self.sock, self.peer = self.server.accept()
             except socket.timeout:
-                raise LinkError(f"no autopilot connected to tcp 127.0.0.1:{self.port} within {timeout_s:g} s; "
-                                "start it with `l1quad-autopilot --sim tcp:127.0.0.1:%d`" % self.port) from None
-            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                raise LinkError(f"no autopilot connected to {self.address} within {timeout_s:g} s; "
+                                f"start it with `l1quad-autopilot --sim {self.address}`") from None
+            self._no_delay()
         else:
             r, _, _ = select.select([self.sock], [], [], timeout_s)
             if not r:
@@ -74,9 +95,14 @@ class SimLink(Channel):
     def connected(self) -> bool:
         return self.sock is not None
 
+    def _no_delay(self) -> None:
+        """TCP: every bundle leaves at once (no Nagle wait for the answer's acknowledgement)."""
+        if self.transport == "tcp":
+            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
     def disconnect(self) -> None:
-        """Forget a TCP autopilot that went away (its half-received frame too); the server keeps listening."""
-        if self.transport == "tcp" and self.sock is not None:
+        """Forget a stream's autopilot that went away (its half-received frame too); the server keeps listening."""
+        if self.stream and self.sock is not None:
             self.sock.close()
             self.sock = None
             self.forget_poller()
@@ -84,14 +110,14 @@ class SimLink(Channel):
             self.endpoint = Endpoint(SYSTEM_ID, SIM_COMPONENT, wanted=self.WANTED)
 
     def try_accept(self) -> bool:
-        """A new autopilot connection if one is waiting (TCP, non-blocking); True once connected."""
+        """A new autopilot connection if one is waiting (a stream's, non-blocking); True once connected."""
         if self.sock is not None:
             return True
         r, _, _ = select.select([self.server], [], [], 0.0)
         if r:
             self.sock, self.peer = self.server.accept()
             self.sock.setblocking(True)
-            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._no_delay()
         return self.sock is not None
 
     def send(self, data: bytes) -> None:
@@ -127,7 +153,7 @@ class SimLink(Channel):
             data = self.recv_bytes()
         except OSError as exc:
             raise LinkError(f"autopilot link lost: {exc}") from None
-        if self.transport == "tcp" and not data:
+        if self.stream and not data:
             raise LinkError("the autopilot closed the simulator link")
         if self.tlog is not None:
             self._received.append((self.tlog.clock(), data))  # logged at the next send (_log)
@@ -152,6 +178,9 @@ class SimLink(Channel):
         for s in (self.sock, self.server):
             if s is not None:
                 s.close()
+        if self.path:
+            with contextlib.suppress(OSError):
+                os.unlink(self.path)
 
 
 class ActuatorInput:
@@ -216,7 +245,7 @@ class Watchdog:
 
     def lost(self, link, exc: LinkError, reconnect: bool) -> None:
         """The autopilot link broke: without `reconnect` that ends the run; with it, report and keep listening."""
-        if not reconnect or link.transport != "tcp":
+        if not reconnect or not link.stream:
             raise exc
         self.disconnects += 1
         link.disconnect()

@@ -207,6 +207,9 @@ def test_missing_dependency_is_named_with_the_install_command(capsys):
 
 @pytest.mark.parametrize("argv, text", [
     (["-m", "autopilot", "--sim", "tcp:127.0.0.1:x"], "bad simulator address"),
+    (["-m", "autopilot", "--sim", "unix:"], "expected unix:PATH"),
+    (["-m", "sitl", "--transport", "unix"], "--transport unix takes --socket PATH"),
+    (["-m", "sitl", "--socket", "/tmp/x.sock"], "--transport unix takes --socket PATH"),
     (["-m", "autopilot", "--gcs", "udp:127.0.0.1:abc"], "bad ground-station address"),
     (["-m", "sitl", "--speed", "fast"], "invalid float value"),
     (["-m", "ground.cli", "run", "circle", "--duration", "-5"], "--duration -5: must be > 0 s"),
@@ -228,38 +231,43 @@ def test_the_autopilot_waits_for_the_simulator_as_long_as_the_ground_waits_for_t
     assert float(ap_cmd[ap_cmd.index("--connect-timeout") + 1]) == processes.CONNECT_TIMEOUT_S >= 120.0
 
 
-def test_udp_simulator_link_takes_an_autopilot_that_started_first(tmp_path):
+def test_every_simulator_link_takes_an_autopilot_that_started_first_and_flies_the_same_lockstep(tmp_path):
     """On UDP the simulator learns its peer from the autopilot's first datagram; one sent before the simulator's
-    socket is bound is lost, so the autopilot repeats its opening HEARTBEAT until the simulator answers. Started
-    first (its greetings lost for over a second), it still flies the run, and the lockstep over UDP is the
-    lockstep over TCP: every ODOMETRY and HIL_ACTUATOR_CONTROLS of the link's .tlog, decoded by pymavlink, equal."""
+    socket is bound is lost, so the autopilot repeats its opening HEARTBEAT until the simulator answers. On the
+    streams (TCP, a Unix socket) the autopilot retries its connection. Started first (its greetings lost for over
+    a second), it still flies the run, and the lockstep is the same on all three: every ODOMETRY and
+    HIL_ACTUATOR_CONTROLS of the link's .tlog, decoded by pymavlink, equal."""
     from pymavlink import mavutil
     sc = scen.load("circle", duration_s=2.0)
     cfg = tmp_path / "scenario.json"
     scen.write_json(cfg, sc.process_config("l1-nftstc"))
     flights = {}
-    for transport in ("udp", "tcp"):
-        port = free_port(socket.SOCK_DGRAM if transport == "udp" else socket.SOCK_STREAM)
-        ap = subprocess.Popen([sys.executable, "-m", "autopilot", "--config", str(cfg), "--sim",
-                               f"{transport}:127.0.0.1:{port}", "--arm", "--no-zenoh"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    for transport in ("udp", "tcp", "unix"):
+        if transport == "unix":
+            path = tmp_path / "sim.sock"
+            spec, listen = f"unix:{path}", ["--transport", "unix", "--socket", str(path)]
+        else:
+            port = free_port(socket.SOCK_DGRAM if transport == "udp" else socket.SOCK_STREAM)
+            spec, listen = f"{transport}:127.0.0.1:{port}", ["--port", str(port), "--transport", transport]
+        ap = subprocess.Popen([sys.executable, "-m", "autopilot", "--config", str(cfg), "--sim", spec, "--arm",
+                               "--no-zenoh"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         time.sleep(1.5)  # the autopilot's first HEARTBEATs go to a port nobody has bound yet
         tlog = tmp_path / f"{transport}.tlog"
-        sim = subprocess.run([sys.executable, "-m", "sitl", "--config", str(cfg), "--port", str(port),
-                              "--transport", transport, "--no-zenoh", "--tlog", str(tlog)],
-                             capture_output=True, text=True, timeout=240)
+        sim = subprocess.run([sys.executable, "-m", "sitl", "--config", str(cfg), *listen, "--no-zenoh", "--tlog",
+                              str(tlog)], capture_output=True, text=True, timeout=240)
         if transport == "udp":  # no end of stream on UDP: the autopilot waits for the simulator until stopped (130)
             ap.terminate()
         _, ap_err = ap.communicate(timeout=60)
         assert sim.returncode == 0 and ap.returncode == (130 if transport == "udp" else 0), sim.stderr + ap_err
-        assert f"done: {sc.sim.steps} steps" in sim.stderr
+        assert f"done: {sc.sim.steps} steps" in sim.stderr and f"listening on {spec} " in sim.stderr
         log = mavutil.mavlink_connection(str(tlog))
         msgs = []
         while (m := log.recv_match(type=["ODOMETRY", "HIL_ACTUATOR_CONTROLS"])) is not None:
             msgs.append((m.get_type(), m.get_payload()))
         flights[transport] = msgs
     assert len(flights["udp"]) == 2 * sc.sim.steps
-    assert flights["udp"] == flights["tcp"]
+    assert flights["udp"] == flights["tcp"] == flights["unix"]
+    assert not (tmp_path / "sim.sock").exists()  # the simulator removes its socket
 
 
 class _Exited:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from l1quad import telemetry
 from l1quad.procs import RESET_TOPIC, spawn
-from l1quad.transport import free_port
+from l1quad.transport import LOCAL, free_port, private_socket_path
 from ground.station.mavclient import MavClient, MavError
 from ground.missions import deliver
 from ground.processes import (CONNECT_TIMEOUT_S, RunError, RunInterrupted, autopilot_died, check_ends,
@@ -88,11 +88,12 @@ class ProcessPair:
         connect = list(options.get("zenoh_connect") or [])
         self.session = None
         self.gcs = MavClient(local=("127.0.0.1", 0))
-        o = dict(speed=0.0, sim_transport="tcp", paced=False, extra_gcs=(), pin=True, watchdog_s=None,
+        o = dict(speed=0.0, sim_transport=LOCAL, paced=False, extra_gcs=(), pin=True, watchdog_s=None,
                  watchdog_action="stop")
         o.update({k: v for k, v in options.items() if k in o and v is not None})
+        self.sim_socket = private_socket_path() if o["sim_transport"] == "unix" else None
         sim_cmd, ap_cmd = command_lines(sc, controller, run_dir, cfg_path, connect or [ep], self.gcs.local_address[1],
-                                    **o)
+                                        sim_socket=self.sim_socket, **o)
         self.live_dir = Path(tempfile.mkdtemp(prefix=".l1quad-pair-", dir=run_dir.parent))
         self.log_paths = {name: self.live_dir / f"{name}.log" for name in ("sim", "autopilot")}
         self._logs = {name: open(p, "w") for name, p in self.log_paths.items()}
@@ -261,6 +262,8 @@ class ProcessPair:
             f.close()
         self._slice()  # what the processes said as they stopped belongs to the last run
         shutil.rmtree(self.live_dir, ignore_errors=True)
+        if getattr(self, "sim_socket", None) is not None:
+            shutil.rmtree(self.sim_socket.parent, ignore_errors=True)
         self.gcs.close()
         if self.session is not None:
             self.session.close()
