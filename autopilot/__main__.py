@@ -64,7 +64,10 @@ def _camera_publisher(session, vehicle: str):
     pub = session.declare_publisher(telemetry.key(vehicle, "camera/captured"), encoding=zenoh.Encoding.APPLICATION_JSON,
                                     congestion_control=zenoh.CongestionControl.BLOCK,
                                     reliability=zenoh.Reliability.RELIABLE)
-    return lambda event: pub.put(json.dumps(event))
+    def put(event) -> None:
+        with procs.signals_held():  # (a signal raised inside Zenoh's put would be lost)
+            pub.put(json.dumps(event))
+    return put
 
 
 def parse_args(argv=None):

@@ -104,9 +104,38 @@ class Terminated(KeyboardInterrupt):
 def _interrupt_once(signum, frame):
     """Raise KeyboardInterrupt (Terminated for SIGTERM) for the first SIGINT/SIGTERM; ignore both from then on, so
     that the cleanup the first one started (stopping children, flushing logs, closing sessions) is not itself
-    interrupted (the second traceback of a double Ctrl-C)."""
+    interrupted (the second traceback of a double Ctrl-C). Inside `signals_held` it is raised at the block's end."""
     stopping()
-    raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+    if _HELD[0]:
+        _HELD[1] = signum
+        return
+    raise _interrupt(signum)
+
+
+def _interrupt(signum) -> KeyboardInterrupt:
+    return Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+
+_HELD = [0, None]  # the depth of `signals_held` blocks in the main thread, the signal that came inside one
+
+
+@contextlib.contextmanager
+def signals_held():
+    """A block of foreign code in the main thread (a Zenoh put, a reply) where SIGINT/SIGTERM wait for its end: an
+    exception our handler raised inside the Rust code would be printed as ignored and lost, the process running on
+    with the signals ignored (ended only by SIGKILL). A signal that came inside is raised at the end of the
+    outermost block; outside the main thread the block changes nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    _HELD[0] += 1
+    try:
+        yield
+    finally:
+        _HELD[0] -= 1
+        if not _HELD[0] and _HELD[1] is not None:
+            signum, _HELD[1] = _HELD[1], None
+            raise _interrupt(signum)
 
 
 def stopping() -> None:
@@ -217,7 +246,7 @@ class VehicleProcess:
                                                   connect_timeout_s=args.connect_timeout)
         except telemetry.SessionError as exc:
             raise StartupError(str(exc)) from None
-        self.pub = telemetry.Publisher(self.session, args.vehicle_id, node, stream)
+        self.pub = telemetry.Publisher(self.session, args.vehicle_id, node, stream, guard=signals_held)
         if args.zenoh_wait > 0 and not self.pub.wait_for_subscriber(args.zenoh_wait):
             raise StartupError(f"no telemetry subscriber within {args.zenoh_wait:g} s{where}")
         return self.pub
@@ -269,10 +298,11 @@ class RunRequest:
         q, self.query = self.query, None
         if q is None:
             return
-        try:
-            (q.reply_err if err else lambda payload: q.reply(q.key_expr, payload))(json.dumps(doc))
-        finally:
-            q.drop()  # the final answer: the ground's get returns now
+        with signals_held():
+            try:
+                (q.reply_err if err else lambda payload: q.reply(q.key_expr, payload))(json.dumps(doc))
+            finally:
+                q.drop()  # the final answer: the ground's get returns now
 
     def ok(self, **info) -> None:
         """Answer: done (with `info` and this process's pid)."""

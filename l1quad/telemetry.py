@@ -35,6 +35,7 @@ publisher instead of losing samples.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -156,10 +157,15 @@ class Publisher:
     Samples are batched as the module docstring says; `flush()` sends what is held (events flush first, so a
     status event follows the samples before it; call it before closing the session)."""
 
+    _guard = staticmethod(contextlib.nullcontext)
+
     def __init__(self, session, vehicle: str, role: str, schema: str, max_batch: int = MAX_BATCH,
-                 max_delay_s: float = MAX_DELAY_S, max_latency_s: float | None = None):
+                 max_delay_s: float = MAX_DELAY_S, max_latency_s: float | None = None, guard=None):
         """`max_latency_s` (default the larger of MAX_LATENCY_S and `max_delay_s`): the delay of fast samples
-        (module docstring)."""
+        (module docstring). `guard()`: a context around each of Zenoh's puts (a vehicle process's
+        `l1quad.procs.signals_held`: a signal raised inside Zenoh's Rust code would be lost)."""
+        if guard is not None:
+            self._guard = guard
         import zenoh
 
         self.fields = SCHEMAS[schema]
@@ -193,7 +199,8 @@ class Publisher:
         self._gap += (min(now - self._last_put, 1.0) - self._gap) * 0.0625
         self._last_put = now
         if n == len(self._batch) or now - self._last_flush >= self._delay:
-            self._pub.put(self._batch[:n].tobytes())
+            with self._guard():
+                self._pub.put(self._batch[:n].tobytes())
             self.payloads += 1
             self._held = 0
             self._last_flush = now
@@ -202,7 +209,8 @@ class Publisher:
     def flush(self) -> None:
         """Send the samples held for batching, if any."""
         if self._held:
-            self._pub.put(self._batch[:self._held].tobytes())
+            with self._guard():
+                self._pub.put(self._batch[:self._held].tobytes())
             self.payloads += 1
             self._held = 0
         self._last_flush = self._clock()
@@ -210,7 +218,8 @@ class Publisher:
     def event(self, event) -> None:
         """Send a status event (one of the schemas below, e.g. `SimDone(...)`) as JSON, after the samples held."""
         self.flush()
-        self._status.put(encode_event(event))
+        with self._guard():
+            self._status.put(encode_event(event))
 
     def wait_for_subscriber(self, timeout_s: float) -> bool:
         """Block until a subscriber matches the sample key (so the first samples are not lost); False on timeout."""

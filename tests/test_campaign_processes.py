@@ -118,6 +118,50 @@ def test_a_signal_during_a_process_cleanup_does_not_cut_it_short():
     assert r.returncode != 0 and "cleaned up" not in r.stdout  # the oracle: without it the signal cuts the cleanup
 
 
+def test_a_signal_during_a_zenoh_put_waits_for_its_end_and_is_not_lost():
+    """A SIGTERM that lands while Zenoh's Rust code runs a put was raised there, printed as "Exception ignored"
+    and lost: the process flew on with the signals ignored (seen in CI as the autopilot published its done
+    event). Inside `l1quad.procs.signals_held` (every put and reply of the processes) the signal waits for the
+    call's end and is raised then. The put here is a stand-in that sends the signal and finishes its work."""
+    script = ("import os, signal\n"
+              "from l1quad import procs, telemetry\n"
+              "procs.install_signal_handlers()\n"
+              "class Put:\n"
+              "    def put(self, payload):\n"
+              "        os.kill(os.getpid(), signal.SIGTERM)\n"
+              "        for _ in range(1000): pass\n"
+              "        print('put finished', flush=True)\n"
+              "pub = telemetry.Publisher.__new__(telemetry.Publisher)\n"
+              "pub._status, pub._held, pub._clock = Put(), 0, lambda: 0.0\n"
+              "pub._guard = procs.signals_held  # as VehicleProcess.open_telemetry gives it\n"
+              "try:\n"
+              "    pub.event(telemetry.AutopilotStarted(controller='stc'))\n"
+              "    print('not raised')\n"
+              "except procs.Terminated:\n"
+              "    print('raised after it')\n")
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.split("\n")[:2] == ["put finished", "raised after it"], r.stdout + r.stderr
+    bare = script.replace("    pub.event(telemetry.AutopilotStarted(controller='stc'))\n",
+                          "    pub._status.put('x')\n")
+    r = subprocess.run([sys.executable, "-c", bare], capture_output=True, text=True, timeout=60)
+    assert r.stdout.strip() == "raised after it", r.stdout + r.stderr  # the oracle: unheld, it raises inside
+
+
+def test_the_vehicle_processes_publish_with_their_signals_held(monkeypatch):
+    """What `VehicleProcess.open_telemetry` gives the processes' publisher: `signals_held` around each put."""
+    import argparse
+
+    from l1quad import procs
+
+    made = {}
+    monkeypatch.setattr(telemetry, "open_session", lambda *a, **kw: object())
+    monkeypatch.setattr(telemetry, "Publisher", lambda *a, **kw: made.update(kw) or "pub")
+    args = argparse.Namespace(no_zenoh=False, zenoh_listen=[], zenoh_connect=["tcp/127.0.0.1:1"], connect_timeout=1,
+                              vehicle_id="v1", zenoh_wait=0, cpu=None)
+    assert procs.VehicleProcess("l1quad-test", args).open_telemetry("sim", "truth") == "pub"
+    assert made["guard"] is procs.signals_held
+
+
 def test_a_reset_that_cannot_go_ahead_leaves_the_ended_run_standing(monkeypatch):
     """`ProcessPair.prepare` when the ground-station client cannot be opened again (its port taken meanwhile):
     nothing is raised into the run that just ended; nothing is prepared, so the next run's reset sends it anew."""
