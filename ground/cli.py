@@ -96,15 +96,28 @@ def _prepare(args) -> tuple:
 def cmd_run(args) -> int:
     scenarios, controllers, seeds, out = _prepare(args)
     from l1quad import telemetry
-    from ground.run import RunError, print_table, write_results
+    from ground.run import RunError
     rows, telemetry_runs = [], {}
     planned = len(scenarios) * len(controllers)
     if args.zenoh_port and not args.quiet:
         print(f"l1quad: telemetry on a Zenoh router at {telemetry.endpoint(args.zenoh_port)} during each run "
               f"(keys l1quad/{telemetry.DEFAULT_VEHICLE}/**)", file=sys.stderr)
+    campaign = None
     try:
-        _fly_all(args, scenarios, controllers, out, rows, telemetry_runs, planned)
-    except KeyboardInterrupt as exc:
+        try:
+            campaign = _fly_all(args, scenarios, controllers, out, rows, telemetry_runs, planned)
+        except (KeyboardInterrupt, RunError) as exc:
+            return _fly_failed(args, exc, scenarios, out, rows, telemetry_runs, planned)
+        return _results_of(args, seeds, scenarios, out, rows, telemetry_runs, planned)
+    finally:
+        if campaign is not None:  # its processes were asked to stop after the last run and have been unwinding since
+            campaign.close()
+
+
+def _fly_failed(args, exc, scenarios, out, rows, telemetry_runs, planned) -> int:
+    """The runs kept when the campaign was interrupted (130) or a run failed (`RunError`: 1)."""
+    from ground.run import write_results
+    if isinstance(exc, KeyboardInterrupt):
         extra = {"complete": False, "status": "interrupted", "planned_runs": planned}
         partial = ""
         if getattr(exc, "run_dir", None) is not None:
@@ -117,11 +130,15 @@ def cmd_run(args) -> int:
             flown = {seed for seed, _ in telemetry_runs}
             _figures([sc for sc in scenarios if sc.seed in flown], telemetry_runs, out, args.seeds)
         return 130
-    except RunError as exc:
-        why = str(exc).splitlines()[0]
-        path = write_results(out, rows, {"complete": False, "status": f"failed: {why}", "planned_runs": planned})
-        print(f"\nl1quad: run failed: {exc}\nl1quad: {len(rows)}/{planned} runs kept in {path}", file=sys.stderr)
-        return 1
+    why = str(exc).splitlines()[0]
+    path = write_results(out, rows, {"complete": False, "status": f"failed: {why}", "planned_runs": planned})
+    print(f"\nl1quad: run failed: {exc}\nl1quad: {len(rows)}/{planned} runs kept in {path}", file=sys.stderr)
+    return 1
+
+
+def _results_of(args, seeds, scenarios, out, rows, telemetry_runs, planned) -> int:
+    """A complete `l1quad run`'s results: results.json, the table, the summary over seeds, the figures."""
+    from ground.run import print_table, write_results
     if len(seeds) > 1:
         from ground.campaign.stats import (print_summary,  # scipy.stats: only a campaign over seeds has a summary
             summarize)
@@ -165,9 +182,10 @@ def _fly_one(args, sc, c, run_dir, campaign=None, label="", next_run=None):
     return row, truth, control
 
 
-def _fly_all(args, scenarios, controllers, out, rows, telemetry_runs, planned) -> None:
+def _fly_all(args, scenarios, controllers, out, rows, telemetry_runs, planned):
     """Fly every (scenario, controller); rows are appended as runs finish, results.json rewritten each time.
-    `telemetry_runs[(seed, controller)]`: with --plots, the first seed's telemetry and every run's position error."""
+    `telemetry_runs[(seed, controller)]`: with --plots, the first seed's telemetry and every run's position error.
+    Returns the campaign across the processes (None in process), its pair asked to stop: the caller closes it."""
     campaign = None
     if not args.in_process:  # one simulator and one autopilot process for the runs (reset between runs)
         from ground.campaign.pair import Campaign
@@ -176,9 +194,13 @@ def _fly_all(args, scenarios, controllers, out, rows, telemetry_runs, planned) -
                             watchdog_action=args.watchdog_action)
     try:
         _fly_each(args, scenarios, controllers, out, rows, telemetry_runs, planned, campaign)
-    finally:
+    except BaseException:
         if campaign is not None:
             campaign.close()
+        raise
+    if campaign is not None:
+        campaign.stop()  # they unwind while the results are written; the caller closes it
+    return campaign
 
 
 def _fly_each(args, scenarios, controllers, out, rows, telemetry_runs, planned, campaign) -> None:

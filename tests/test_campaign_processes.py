@@ -197,3 +197,28 @@ def test_a_zenoh_port_in_use_is_one_line_and_leaves_no_process_behind(tmp_path, 
         with pytest.raises(RunError, match=f"{port}.*--zenoh-port"):
             gpair.ProcessPair(scen.load("circle", duration_s=1.0), "stc", tmp_path / "run", {"zenoh_port": port})
     assert len(spawned) == 2 and all(p.poll() is not None for p in spawned)
+
+
+def test_the_last_run_over_the_pair_is_asked_to_stop_before_the_results_are_written():
+    """`Campaign.stop` after the last run: SIGTERM to each process still running, without waiting (they unwind
+    while the ground writes its results and summary); `close` then waits for them."""
+    import signal
+
+    from ground.campaign.pair import Campaign, ProcessPair
+
+    class Proc:
+        def __init__(self, running):
+            self.running, self.signals = running, []
+
+        def poll(self):
+            return None if self.running else 0
+
+        def send_signal(self, sig):
+            self.signals.append(sig)
+
+    pair = ProcessPair.__new__(ProcessPair)  # the method's own state only: no processes behind it
+    pair.procs = [Proc(True), Proc(False)]
+    campaign = Campaign.__new__(Campaign)
+    campaign.pair = pair
+    campaign.stop()
+    assert [p.signals for p in pair.procs] == [[signal.SIGTERM], []] and campaign.pair is pair

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -252,6 +253,13 @@ class ProcessPair:
             except OSError:
                 pass  # a log we cannot copy must not hide the run's own outcome
 
+    def stop(self) -> None:
+        """Ask both processes to stop (SIGTERM) without waiting: they unwind while the ground goes on (its
+        results, its summary); `close` then waits for them."""
+        for p in getattr(self, "procs", []):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+
     def close(self) -> None:
         """Stop both processes (SIGTERM, SIGKILL after 5 s) and close the links and the session (once)."""
         if self.closed:
@@ -307,6 +315,11 @@ class Campaign:
             except BaseException:
                 self.close()
                 raise
+
+    def stop(self) -> None:
+        """The campaign's last run is over: the current pair asked to stop, without waiting (`close` waits)."""
+        if self.pair is not None:
+            self.pair.stop()
 
     def close(self) -> None:
         """Stop the current pair, if any."""
