@@ -44,6 +44,8 @@ __all__ = ["MavClient", "MavError", "MavTimeout", "MissionError", "NoVehicle", "
 GCS_COMPONENT = MAV.MAV_COMP_ID_MISSIONPLANNER  # 190, as QGroundControl
 API_PORT = 14540  # the second ground-station port of `l1quad sitl` (PX4 SITL's API/offboard port)
 PARAM_RETRY_S = 1.0
+REASON_WAIT_S = 1.0  # after a refusing COMMAND_ACK, the longest wait for the STATUSTEXT with its reason: the vehicle
+                     # sends it right after the ACK, but on a loaded machine its second datagram came over 0.3 s late
 # Listening this long (from the socket's opening) hears every vehicle on the port: each streams its attitude and
 # position at 10 Hz or more (ours: ATTITUDE, LOCAL_POSITION_NED; PX4's GCS link: 50 Hz), so 5 periods at least.
 DISCOVERY_S = 0.5
@@ -423,7 +425,7 @@ class MavClient(MissionTransfers):
             return result
         finally:
             if result not in (None, MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS) and not self._texts_since(t0):
-                self.recv_match("STATUSTEXT", 0.3)  # the reason of a refusal follows its ACK
+                self.recv_match("STATUSTEXT", REASON_WAIT_S)  # the reason of a refusal follows its ACK
             self.last_texts = self._texts_since(t0)
 
     def _command_long(self, cmd, params, timeout, retries) -> int:
