@@ -78,7 +78,7 @@ class SimClient(Channel):
 
     def _greet(self, deadline: float, timeout_s: float) -> None:
         """UDP: the opening HEARTBEAT, again every HELLO_EVERY_S until the simulator's first datagram waits to be
-        read (left for `receive`): one sent before the simulator's socket is bound is lost, nothing resends a
+        read (left for `receive_bytes`): one sent before the simulator's socket is bound is lost, nothing resends a
         datagram, and the simulator waits for one to learn its peer (as TCP's connect is retried above)."""
         while True:
             self.hello()
@@ -109,11 +109,6 @@ class SimClient(Channel):
         except OSError:
             return None
         return data or None
-
-    def receive(self, timeout_s):
-        """Messages within timeout_s (None = block). Returns None when the simulator closed the link."""
-        data = self.receive_bytes(timeout_s)
-        return self.endpoint.parse(data) if data else data if data is None else []
 
     def new_run(self) -> None:
         """A new run over this connection (`l1quad-autopilot --serve`): the framing and its counters as a fresh

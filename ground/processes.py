@@ -56,12 +56,16 @@ def autopilot_died(sim_p, ap_p) -> bool:
     return ap_p.poll() not in (None, 0) and sim_p.poll() in (None, LINK_FAILED)
 
 
-def stop_processes(procs) -> None:
-    """SIGTERM to each child still running (they unwind and flush their logs, `l1quad.procs`), SIGKILL to those
-    still running after 5 s."""
+def terminate(procs) -> None:
+    """SIGTERM to each child still running (they unwind and flush their logs, `l1quad.procs`), without waiting."""
     for p in procs:
         if p.poll() is None:
             p.send_signal(signal.SIGTERM)
+
+
+def stop_processes(procs) -> None:
+    """`terminate`, then SIGKILL to those still running after 5 s."""
+    terminate(procs)
     deadline = time.monotonic() + 5.0
     for p in procs:
         try:

@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import subprocess
 import tempfile
 import time
@@ -19,8 +18,8 @@ from l1quad.transport import LOCAL, free_port, private_socket_path
 from ground.station.mavclient import MavClient, MavError
 from ground.missions import deliver
 from ground.processes import (CONNECT_TIMEOUT_S, RunError, RunInterrupted, autopilot_died, check_ends,
-    command_lines, describe_exit, log_tail, open_session, save_partial, stop_processes, timed_row, wait_telemetry,
-    wait_vehicle)
+    command_lines, describe_exit, log_tail, open_session, save_partial, stop_processes, terminate, timed_row,
+    wait_telemetry, wait_vehicle)
 from ground.run import score_run
 from ground.scenario import Scenario, write_json
 from ground.telemetry_sink import TelemetrySink, save_telemetry
@@ -256,9 +255,7 @@ class ProcessPair:
     def stop(self) -> None:
         """Ask both processes to stop (SIGTERM) without waiting: they unwind while the ground goes on (its
         results, its summary); `close` then waits for them."""
-        for p in getattr(self, "procs", []):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
+        terminate(getattr(self, "procs", []))
 
     def close(self) -> None:
         """Stop both processes (SIGTERM, SIGKILL after 5 s) and close the links and the session (once)."""
