@@ -43,7 +43,8 @@ def _import_targets():
     from autopilot.laws.params import ControllerParams
     from l1quad.mavlink.mav import MAV, Endpoint
     from sitl.link import ActuatorInput
-    from sitl.sim import SimConfig, Simulation
+    from sitl.config import SimConfig
+    from sitl.sim import Simulation
     from sitl.plant.vehicle import load_vehicle
 
 GCS_KINDS = ("COMMAND_LONG", "COMMAND_INT", "PARAM_SET", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST",

@@ -20,7 +20,8 @@ from autopilot.laws import control as ctl
 from autopilot.laws.params import ControllerParams, gain_vector, with_controller
 from sitl.plant import dynamics as dyn
 from sitl.plant.vehicle import load_vehicle
-from sitl.environment.wind import DrydenWind, WindConfig
+from sitl.config import WindConfig
+from sitl.environment.wind import DrydenWind
 
 
 # plant cases: row suffix -> (vehicle ground, CG height m, rotors, roll = pitch rad). The first is the row of earlier

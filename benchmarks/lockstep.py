@@ -77,7 +77,8 @@ def call_costs() -> dict:
     from l1quad.mavlink.mav import MAV, Endpoint, SIM_COMPONENT, SYSTEM_ID
     from sitl import link as sl
     from sitl import messages
-    from sitl.sim import SimConfig, Simulation
+    from sitl.config import SimConfig
+    from sitl.sim import Simulation
     from sitl.plant.vehicle import load_vehicle
 
     sim = Simulation(SimConfig(), load_vehicle())

@@ -90,7 +90,8 @@ def sim_child(args) -> int:
     from l1quad import telemetry
     from l1quad.mavlink.mav import MAV
     from sitl import link as sl
-    from sitl.sim import SimConfig, Simulation
+    from sitl.config import SimConfig
+    from sitl.sim import Simulation
     from sitl.plant.vehicle import load_vehicle
 
     act_id = MAV.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS

@@ -35,7 +35,7 @@ if TYPE_CHECKING:  # imported where a scenario is resolved (`from_mapping`): sit
     from autopilot.laws.params import ControllerParams
     from ground.scoring import ScoringConfig
     from sitl.plant.vehicle import VehicleConfig
-    from sitl.sim import SimConfig
+    from sitl.config import SimConfig
 
 
 TOP_KEYS = ("name", "description", "duration_s", "seed", "sim", "vehicle", "autopilot", "reference", "obstacles",
@@ -190,7 +190,7 @@ def from_mapping(raw: dict, source: str) -> Scenario:
     from autopilot.laws.params import ControllerParams
     from ground.scoring import ScoringConfig
     from sitl.plant.vehicle import VehicleConfig
-    from sitl.sim import SimConfig
+    from sitl.config import SimConfig
 
     check_keys(raw, source)
     duration = raw.get("duration_s", 90.0)

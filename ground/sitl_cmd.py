@@ -68,7 +68,7 @@ def with_sets(cfg: dict, sets) -> dict:
     """The process configuration with `--set KEY=VALUE` overrides (sim.* and its short forms, faults.*),
     validated here so that a bad key fails before anything starts."""
     from l1quad.faults import FaultsConfig
-    from sitl.sim import SimConfig
+    from sitl.config import SimConfig
     from ground.scenario import apply_sets
     out = apply_sets(cfg, sets)
     unknown = sorted(set(out) - set(SET_TABLES))

@@ -19,7 +19,8 @@ from l1quad.faults import FaultsConfig
 from l1quad.mavlink.tlog import TlogWriter, vehicle_clock
 from sitl import messages
 from sitl.link import LinkError, SimLink, run
-from sitl.sim import SimConfig, Simulation
+from sitl.config import SimConfig
+from sitl.sim import Simulation
 from sitl.plant.vehicle import load_vehicle
 
 

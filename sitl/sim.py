@@ -13,56 +13,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
 
 from l1quad import frames
-from l1quad.config import ConfigError, param
 from sitl.plant import dynamics as dyn
 from sitl.environment import gusts
 from sitl.environment import wind as dryden
-from sitl.environment.disturbances import DamageConfig, PeriodicConfig, periodic_wrench, rotor_effectiveness
+from sitl.config import SimConfig
+from sitl.environment.disturbances import periodic_wrench, rotor_effectiveness
 from sitl.plant.vehicle import VehicleConfig
-from sitl.environment.wind import DrydenWindBatch, WindConfig
-
-
-@dataclass(frozen=True)
-class InitialConfig:
-    """Where the vehicle starts (paper frame: X north, Y west, Z up). On the contact ground (`vehicle.ground`) a
-    CG height at or below the gear height means standing on the feet: the vehicle starts at rest at
-    `VehicleConfig.rest_z_m` (the gear height less the static deflection)."""
-    pos_m: tuple = param((0.0, 0.0, 0.0), -1e4, 1e4, "m", "initial CG position, Z-up")
-    yaw_rad: float = param(0.0, -3.1416, 3.1416, "rad")
-    rotors: str = field(default="hover", metadata={"choices": ("hover", "stopped"),
-                                                   "doc": "initial rotor speeds: hover speed or at rest"})
-
-
-@dataclass(frozen=True)
-class SimConfig:
-    """Everything the simulator process needs besides the vehicle."""
-    model: str = field(default="paper", metadata={"choices": tuple(dyn.MODELS), "doc": "plant model"})
-    ts_s: float = param(0.01, 1e-4, 0.1, "s", "control period (one lockstep step)")
-    substeps: int = param(10, 1, 1000, "", "RK4 substeps per control period (10 -> 1 kHz)")
-    duration_s: float = param(90.0, 0.0, 1e6, "s")
-    seed: int = param(1, 0, 2**32 - 1, "", "seed of every random source of the simulator")
-    initial: InitialConfig = InitialConfig()
-    wind: WindConfig = WindConfig()
-    periodic: PeriodicConfig = PeriodicConfig()
-    damage: DamageConfig = DamageConfig()
-    home: tuple = param((47.397742, 8.545594, 488.0), -1e4, 1e4, "deg, deg, m", "home lat, lon, alt AMSL")
-    gps_rate_hz: float = param(10.0, 0.0, 1000.0, "Hz", "HIL_GPS rate (0 = none)")
-    diverge_pos_m: float = param(1e4, 1.0, 1e9, "m", "stop the run when the vehicle is this far from home")
-
-    def validate(self) -> None:
-        if self.model not in dyn.MODELS:
-            raise ConfigError(f"model = {self.model!r} is not one of {', '.join(dyn.MODELS)}")
-
-    @property
-    def steps(self) -> int:
-        """Number of control periods in the run."""
-        return int(round(self.duration_s / self.ts_s))
+from sitl.environment.wind import DrydenWindBatch
 
 
 @njit(cache=True)

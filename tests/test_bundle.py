@@ -13,7 +13,8 @@ from l1quad.mavlink import mav, records
 from l1quad.mavlink.mav import MAV, Endpoint
 from sitl import messages, sensors
 from sitl.plant import dynamics as dyn
-from sitl.sim import SimConfig, Simulation
+from sitl.config import SimConfig
+from sitl.sim import Simulation
 from sitl.plant.vehicle import load_vehicle
 
 BUNDLE_IDS = [mid for _, mid in messages.BUNDLE]

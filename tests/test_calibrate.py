@@ -13,7 +13,7 @@ from ground.research import calibrate as cal
 from ground import scenario as scen
 from ground.research.paper import TABLE3, WITHOUT_L1
 from l1quad.config import ConfigError
-from sitl.environment.wind import PRESETS_W20_MPS
+from sitl.config import PRESETS_W20_MPS
 
 
 def synthetic(scale: dict, n: int = 4) -> dict:

@@ -50,6 +50,10 @@ def _imports(program: str, argv: list) -> dict:
     ("l1quad", ["run", "circle", "--controller", "pid"], 2),            # argparse's: not a controller
     ("l1quad", ["run", "circle", "--seed", "1", "--seeds", "1-2"], 2),  # ours: before the scenario is read
     ("l1quad", ["run", "circle", "--in-process", "--speed", "2"], 2),
+    # the scenario is read and resolved (its [sim] and [vehicle] tables: `sitl.config`, `sitl.plant.vehicle`) and
+    # a value is out of range: reading a scenario loads no kernel
+    ("l1quad", ["run", "circle", "--set", "sim.ts_s=5"], 2),
+    ("l1quad", ["run", "wind", "--set", "vehicle.mass_kg=-1"], 2),
     ("l1quad", [], 2),
     ("l1quad-ground", ["--help"], 0),
     ("l1quad-ground", ["mission", "--help"], 0),
@@ -97,3 +101,15 @@ def test_ground_commands_load_no_heavy_package(tmp_path):
             got = _imports("l1quad-ground", base + argv)
             assert got["code"] == 0, (argv, got, (tmp_path / "sitl.log").read_text()[-2000:])
             assert got["heavy"] == [], f"l1quad-ground {' '.join(argv)} imported {got['heavy']}"
+
+
+@pytest.mark.integration
+def test_a_run_across_the_processes_loads_no_heavy_package_in_the_ground(tmp_path):
+    """`l1quad run` across the processes (a 0.5 s wind run, two seeds: the pair reused, a summary): the simulator
+    and the autopilot fly and load numba in their own processes; the ground reads the scenario, starts them, scores
+    and summarizes without it, so it starts the pair without waiting for the compiler's import."""
+    got = _imports("l1quad", ["run", "wind", "--duration", "0.5", "--seeds", "1-2", "--quiet", "--out", str(tmp_path)])
+    assert got["code"] == 0, got
+    assert got["heavy"] == [], got
+    runs = json.loads((tmp_path / "results.json").read_text())["runs"]
+    assert [r["seed"] for r in runs] == [1, 2] and all(r["ise"] > 0.0 for r in runs), runs

@@ -18,7 +18,8 @@ from l1quad import frames as fr
 from l1quad.config import ConfigError, build
 from sitl.plant import dynamics as dyn
 from sitl import sensors
-from sitl.sim import SimConfig, Simulation
+from sitl.config import SimConfig
+from sitl.sim import Simulation
 from sitl.plant.vehicle import VehicleConfig, load_vehicle
 
 PAPER, RIGID = dyn.MODEL_PAPER, dyn.MODEL_RIGID

@@ -21,7 +21,8 @@ from l1quad.mavlink.mav import Endpoint
 from l1quad.netem import DatagramLink, Impairment, LinkFaults
 from l1quad.telemetry import CONTROL_FIELDS, CONTROL_INDEX as CI, TRUTH_FIELDS, TRUTH_INDEX as TI
 from sitl import messages
-from sitl.sim import SimConfig, Simulation
+from sitl.config import SimConfig
+from sitl.sim import Simulation
 from sitl.plant.vehicle import load_vehicle
 
 from numerics import roundings

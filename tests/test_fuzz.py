@@ -11,7 +11,8 @@ from autopilot.link import measurement_from_odometry
 from autopilot.laws.params import ControllerParams
 from l1quad.mavlink.mav import MAV, Endpoint
 from sitl.link import ActuatorInput
-from sitl.sim import SimConfig, Simulation
+from sitl.config import SimConfig
+from sitl.sim import Simulation
 from sitl.plant.vehicle import load_vehicle
 
 floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=32), st.sampled_from([0.0, 1e30, -1e30]))

@@ -15,7 +15,8 @@ from autopilot.commander import Commander
 from autopilot.flight import Autopilot
 from autopilot.laws.params import CONTROLLERS, ControllerParams
 from l1quad.mavlink.mav import MAV, wire_float32
-from sitl.sim import InitialConfig, SimBatch, SimConfig
+from sitl.config import InitialConfig, SimConfig
+from sitl.sim import SimBatch
 
 TS = 0.01
 HOVER = 0.383  # hover thrust of Table 1 as a fraction of the maximum: 5 * 9.81 / (4 * 5e-5 * 800^2)

@@ -15,9 +15,11 @@ from scipy import integrate, linalg, signal
 from sitl.plant import dynamics as dyn
 from sitl.environment import gusts
 from sitl.environment import wind as dryden
-from sitl.sim import SimBatch, SimConfig
+from sitl.config import SimConfig
+from sitl.sim import SimBatch
 from sitl.plant.vehicle import load_vehicle
-from sitl.environment.wind import DrydenWindBatch, WindConfig
+from sitl.config import WindConfig
+from sitl.environment.wind import DrydenWindBatch
 
 from numerics import dot_atol, expm_atol, lyapunov_atol, roundings
 

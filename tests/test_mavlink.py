@@ -15,7 +15,8 @@ from sitl.plant import dynamics as dyn
 from sitl import link as sl
 from sitl import messages
 from sitl import sensors
-from sitl.sim import SimConfig, Simulation
+from sitl.config import SimConfig
+from sitl.sim import Simulation
 from sitl.plant.vehicle import load_vehicle
 
 NAN_COV = [float("nan")] + [0.0] * 20

@@ -16,7 +16,8 @@ from l1quad.mavlink.signing import Signing
 from sitl.messages import MessageBuilder
 from sitl.plant import dynamics as dyn
 from sitl.plant.vehicle import load_vehicle
-from sitl.sim import SimConfig, Simulation
+from sitl.config import SimConfig
+from sitl.sim import Simulation
 
 SIM_IDS = (mav.SYSTEM_ID, mav.SIM_COMPONENT)
 # Messages whose fields cover every numeric type MAVLink has: uint8..uint64, int8..int64, float, double, arrays

@@ -15,9 +15,10 @@ import pytest
 
 from sitl.plant import dynamics as dyn
 from sitl.environment.disturbances import DamageConfig, PeriodicConfig
-from sitl.sim import InitialConfig, SimBatch, SimConfig, Simulation, replace
+from sitl.config import InitialConfig, SimConfig
+from sitl.sim import SimBatch, Simulation, replace
 from sitl.plant.vehicle import load_vehicle
-from sitl.environment.wind import WindConfig
+from sitl.config import WindConfig
 
 SEEDS = [11, 12, 13, 14, 15, 16, 17]
 WINDS = {

@@ -10,9 +10,9 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from l1quad.config import ConfigError, build
-from sitl.environment.wind import (FT_M, KT_MPS, PRESETS_W20_MPS, WS_GUST, WS_KEY, Z0_TERMINAL_M, DrydenWind,
-                                   DrydenWindBatch, WindConfig, dryden_scales, mean_wind, second_order_discrete,
-                                   wind_params)
+from sitl.config import FT_M, KT_MPS, PRESETS_W20_MPS, WindConfig, Z0_TERMINAL_M
+from sitl.environment.wind import (WS_GUST, WS_KEY, DrydenWind, DrydenWindBatch, dryden_scales, mean_wind,
+                                   second_order_discrete, wind_params)
 
 from numerics import dot_atol, expm_atol, roundings
 

@@ -83,7 +83,7 @@ class Model:
         w.update(self.fixed)
         w.update({f.key: float(v) for f, v in zip(self.free, x)})
         if self.mil_mean:
-            from sitl.environment.wind import PRESETS_W20_MPS
+            from sitl.config import PRESETS_W20_MPS
             w["mean_profile"] = "log"
             w["mean_speed_mps"] = w["w20_mps"] if w["w20_mps"] > 0 else PRESETS_W20_MPS[w["preset"]]
         return w
@@ -174,7 +174,7 @@ def rankings(res: dict) -> int:
 
 def sanity(model: Model, x) -> list[str]:
     """Why the candidate's optimum is not physically sane (empty: sane)."""
-    from sitl.environment.wind import PRESETS_W20_MPS
+    from sitl.config import PRESETS_W20_MPS
     severe_w20_mps = PRESETS_W20_MPS["severe"]
     w = model.wind(x)
     w20 = w["w20_mps"] if w["w20_mps"] > 0 else PRESETS_W20_MPS.get(w["preset"], 0.0)

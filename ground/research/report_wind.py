@@ -5,7 +5,8 @@ from __future__ import annotations
 import math
 
 from autopilot.laws.params import CONTROLLERS
-from sitl.environment.wind import KT_MPS, PRESETS_W20_MPS, mean_wind, wind_params
+from sitl.config import KT_MPS, PRESETS_W20_MPS
+from sitl.environment.wind import mean_wind, wind_params
 from ground.research.paper import METRICS, NAMES, TABLE3, WITHOUT_L1
 
 def knots(mps: float) -> str:

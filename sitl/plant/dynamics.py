@@ -30,8 +30,9 @@ from sitl.plant.layout import (  # noqa: F401 (re-exported: the layout is part o
     MODEL_PAPER, MODEL_RIGID, MODELS, NS_PAPER, NS_RIGID, P_M, P_L, P_IXX, P_IYY, P_IZZ, P_JR, P_B, P_D, P_TC, P_G,
     P_KDRAG, P_OMAX, P_GROUND, P_ZCP, P_GK, P_GC, P_GMU, P_GVS, P_GREACH, P_GPTS, NC, NP, GROUND_NONE,
     GROUND_PAPER, GROUND_CONTACT, GROUNDS, U_CMD, U_EFF, U_EFFD, U_FEXT, U_TEXT, U_WIND, NU, T_POS, T_VEL, T_ETA,
-    T_QUAT, T_RATES, T_ETAD, T_OMEGA, T_ACC, T_FDIST, T_TDIST, NT, state_size, _trig, _rot_euler, _rot_quat, _rot,
-    _rotation, _body_rates, _contact)
+    T_QUAT, T_RATES, T_ETAD, T_OMEGA, T_ACC, T_FDIST, T_TDIST, NT, state_size)
+from sitl.plant.geometry import (  # noqa: F401 (re-exported, as the layout)
+    _trig, _rot_euler, _rot_quat, _rot, _rotation, _body_rates, _contact)
 
 # ---------------------------------------------------------------------------------------------------------------
 # The batch kernels. The vehicles are integrated CHUNK at a time in structure-of-arrays scratch: flat arrays in

@@ -1,4 +1,5 @@
-"""The simulated vehicle's physical parameters (Table 1 by default), loaded from TOML with units and ranges."""
+"""The simulated vehicle's physical parameters (Table 1 by default), loaded from TOML with units and ranges (no
+kernels: reading a scenario does not load the compiler)."""
 from __future__ import annotations
 
 import math
@@ -8,7 +9,7 @@ from importlib import resources
 import numpy as np
 
 from l1quad.config import build, load_toml, param
-from sitl.plant import dynamics as dyn
+from sitl.plant import layout
 
 
 @dataclass(frozen=True)
@@ -31,7 +32,7 @@ class VehicleConfig:
     # the ground at Z = 0 (docs/ground.md): "contact" the landing gear's spring-damper and friction contact, "paper"
     # the paper's clamp (stops a descending vehicle, attitude free), "none"; older files' true/false: paper/none
     ground: str = field(default="contact", metadata={
-        "choices": tuple(dyn.GROUNDS), "legacy": ((True, "paper"), (False, "none")),
+        "choices": tuple(layout.GROUNDS), "legacy": ((True, "paper"), (False, "none")),
         "doc": "ground model at Z = 0: contact (landing gear), paper (the paper's clamp) or none"})
     gear_radius_m: float = param(0.3, 0.0, 10.0, "m", "CG to foot, horizontal, on the diagonals between the arms")
     gear_height_m: float = param(0.15, 0.0, 10.0, "m", "feet below the CG")
@@ -60,19 +61,19 @@ class VehicleConfig:
 
     def to_array(self) -> np.ndarray:
         """The (NP,) parameter array of `sitl.plant.dynamics`."""
-        P = np.zeros(dyn.NP)
-        P[dyn.P_M], P[dyn.P_L] = self.mass_kg, self.arm_m
-        P[dyn.P_IXX], P[dyn.P_IYY], P[dyn.P_IZZ] = self.ixx_kgm2, self.iyy_kgm2, self.izz_kgm2
-        P[dyn.P_JR], P[dyn.P_B], P[dyn.P_D] = self.jr_kgm2, self.lift_coeff, self.drag_coeff
-        P[dyn.P_TC], P[dyn.P_G], P[dyn.P_OMAX] = self.rotor_tc_s, self.gravity_mps2, self.omega_max_radps
-        P[dyn.P_KDRAG] = 0.5 * self.air_density_kgpm3 * self.drag_cda_m2
-        P[dyn.P_GROUND] = dyn.GROUNDS[self.ground]
-        P[dyn.P_ZCP] = self.cp_height_m
-        P[dyn.P_GK], P[dyn.P_GC] = self.gear_stiffness_npm, self.gear_damping_nspm
-        P[dyn.P_GMU], P[dyn.P_GVS] = self.gear_friction_coeff, self.gear_slip_mps
+        P = np.zeros(layout.NP)
+        P[layout.P_M], P[layout.P_L] = self.mass_kg, self.arm_m
+        P[layout.P_IXX], P[layout.P_IYY], P[layout.P_IZZ] = self.ixx_kgm2, self.iyy_kgm2, self.izz_kgm2
+        P[layout.P_JR], P[layout.P_B], P[layout.P_D] = self.jr_kgm2, self.lift_coeff, self.drag_coeff
+        P[layout.P_TC], P[layout.P_G], P[layout.P_OMAX] = self.rotor_tc_s, self.gravity_mps2, self.omega_max_radps
+        P[layout.P_KDRAG] = 0.5 * self.air_density_kgpm3 * self.drag_cda_m2
+        P[layout.P_GROUND] = layout.GROUNDS[self.ground]
+        P[layout.P_ZCP] = self.cp_height_m
+        P[layout.P_GK], P[layout.P_GC] = self.gear_stiffness_npm, self.gear_damping_nspm
+        P[layout.P_GMU], P[layout.P_GVS] = self.gear_friction_coeff, self.gear_slip_mps
         pts = self.contact_points_m()
-        P[dyn.P_GREACH] = float(np.sqrt((pts ** 2).sum(axis=1)).max())
-        P[dyn.P_GPTS:dyn.P_GPTS + 3 * dyn.NC] = pts.ravel()
+        P[layout.P_GREACH] = float(np.sqrt((pts ** 2).sum(axis=1)).max())
+        P[layout.P_GPTS:layout.P_GPTS + 3 * layout.NC] = pts.ravel()
         return P
 
 
