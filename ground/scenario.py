@@ -5,7 +5,7 @@ A scenario is a TOML file (scenarios/*.toml, docs/scenarios.md):
 
     name = "wind"            description = "..."
     duration_s = 90.0        seed = 1
-    [sim]        sitl.sim.SimConfig keys (model, substeps, initial, wind, periodic, damage, ...)
+    [sim]        sitl.config.SimConfig keys (model, substeps, initial, wind, periodic, damage, ...)
     [vehicle]    sitl.plant.vehicle.VehicleConfig overrides of the paper's Table 1
     [autopilot]  autopilot.laws.params.ControllerParams overrides (gains, options)
     [reference]  type = "circle" (radius_m, period_s, altitude_m) or "guided" (the potential-field guidance)

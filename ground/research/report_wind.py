@@ -15,7 +15,7 @@ def knots(mps: float) -> str:
 
 
 def describe(w, vehicle, altitude_m: float) -> str:
-    """One sentence on a wind configuration (`sitl.environment.wind.WindConfig`) as the report prints it."""
+    """One sentence on a wind configuration (`sitl.config.WindConfig`) as the report prints it."""
     w20 = w.w20_effective_mps
     grade = [p for p, v in PRESETS_W20_MPS.items() if v <= w20 * (1 + 1e-9)]
     level = (f"MIL-F-8785C's '{grade[-1]}'" if grade and abs(PRESETS_W20_MPS[grade[-1]] - w20) < 0.05 else
