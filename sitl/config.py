@@ -111,6 +111,7 @@ class SimConfig:
     diverge_pos_m: float = param(1e4, 1.0, 1e9, "m", "stop the run when the vehicle is this far from home")
 
     def validate(self) -> None:
+        """Raise ConfigError on a plant model that is not one of `sitl.plant.layout.MODELS`."""
         if self.model not in layout.MODELS:
             raise ConfigError(f"model = {self.model!r} is not one of {', '.join(layout.MODELS)}")
 
