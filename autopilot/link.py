@@ -54,8 +54,7 @@ class SimClient(Channel):
                                            f"within {timeout_s:g} s ({exc}); start `l1quad-sim` first") from None
                     time.sleep(0.05)
             self.sock.settimeout(None)
-            if self.transport == "tcp":
-                self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.no_delay()
         else:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.bind(("127.0.0.1", 0))

@@ -43,14 +43,13 @@ import json
 import os
 import re
 import resource
-import shutil
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
-from l1quad.transport import free_port, private_socket_path
+from l1quad.transport import free_port, private_socket_path, remove_socket_folder
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -294,7 +293,7 @@ def lockstep_run(duration_s: float, zenoh: bool, scenario: str = "wind", pin: bo
                 p.wait()
     cfg_dir.cleanup()
     if TRANSPORT[0] == "unix":
-        shutil.rmtree(path.parent, ignore_errors=True)
+        remove_socket_folder(path)
     done = [ln for ln in lines if "simulated in" in ln]
     if sim_p.returncode != 0 or not done:
         raise RuntimeError("lockstep run failed:\n" + "\n".join(lines[-10:] + ap_err[-10:]))

@@ -4,7 +4,6 @@ between them, Zenoh telemetry to us), score every run, print a table and write r
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -12,7 +11,7 @@ from pathlib import Path
 
 from l1quad import telemetry
 from l1quad.procs import spawn
-from l1quad.transport import LOCAL, private_socket_path
+from l1quad.transport import LOCAL, private_socket_path, remove_socket_folder
 from l1quad.transport import free_port  # noqa: F401  (imported from here by tests and tools)
 from ground import scoring
 from ground.station.mavclient import MavClient, MavError
@@ -72,8 +71,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
         session = open_session(listen, connect)
     except RunError:
         gcs.close()
-        if sim_socket is not None:
-            shutil.rmtree(sim_socket.parent, ignore_errors=True)
+        remove_socket_folder(sim_socket)
         raise
     with session:
         sink = TelemetrySink(session)
@@ -107,8 +105,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
             gcs.close()
             for f in logs.values():
                 f.close()
-            if sim_socket is not None:
-                shutil.rmtree(sim_socket.parent, ignore_errors=True)
+            remove_socket_folder(sim_socket)
         truth, control = sink.arrays()
         sink.close()
     save_telemetry(run_dir / "telemetry.npz", truth, control, complete=True)

@@ -15,6 +15,7 @@ user can enter: a stream as TCP is, without the loopback's TCP stack on each of 
 from __future__ import annotations
 
 import select
+import shutil
 import socket
 import tempfile
 from pathlib import Path
@@ -59,6 +60,12 @@ def private_socket_path() -> Path:
     return Path(tempfile.mkdtemp(prefix="l1quad-")) / SOCKET_NAME
 
 
+def remove_socket_folder(path: Path | None) -> None:
+    """Remove the folder of a `private_socket_path` (nothing for None, or when it is gone already)."""
+    if path is not None:
+        shutil.rmtree(path.parent, ignore_errors=True)
+
+
 class Channel:
     """One end of the link: `sock` (a connected stream, TCP or Unix, or UDP with the peer's address in `peer`),
     `transport` ("tcp", "unix" or "udp"), `spin` (an `l1quad.sched.SpinWait` when the process has a CPU of its own,
@@ -76,6 +83,11 @@ class Channel:
     def stream(self) -> bool:
         """A byte stream (TCP, Unix): frames may be cut between reads, an empty read is the peer's end."""
         return self.transport != "udp"
+
+    def no_delay(self) -> None:
+        """TCP: every message leaves at once (no Nagle wait for the peer's acknowledgement); other links have none."""
+        if self.transport == "tcp":
+            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
     def send_bytes(self, data: bytes) -> None:
         """Send to the peer; OSError when it went away."""

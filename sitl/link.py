@@ -83,7 +83,7 @@ class SimLink(Channel):
             except socket.timeout:
                 raise LinkError(f"no autopilot connected to {self.address} within {timeout_s:g} s; "
                                 f"start it with `l1quad-autopilot --sim {self.address}`") from None
-            self._no_delay()
+            self.no_delay()
         else:
             r, _, _ = select.select([self.sock], [], [], timeout_s)
             if not r:
@@ -94,11 +94,6 @@ class SimLink(Channel):
     @property
     def connected(self) -> bool:
         return self.sock is not None
-
-    def _no_delay(self) -> None:
-        """TCP: every bundle leaves at once (no Nagle wait for the answer's acknowledgement)."""
-        if self.transport == "tcp":
-            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
     def disconnect(self) -> None:
         """Forget a stream's autopilot that went away (its half-received frame too); the server keeps listening."""
@@ -117,7 +112,7 @@ class SimLink(Channel):
         if r:
             self.sock, self.peer = self.server.accept()
             self.sock.setblocking(True)
-            self._no_delay()
+            self.no_delay()
         return self.sock is not None
 
     def send(self, data: bytes) -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from l1quad import telemetry
 from l1quad.procs import RESET_TOPIC, spawn
-from l1quad.transport import LOCAL, free_port, private_socket_path
+from l1quad.transport import LOCAL, free_port, private_socket_path, remove_socket_folder
 from ground.station.mavclient import MavClient, MavError
 from ground.missions import deliver
 from ground.processes import (CONNECT_TIMEOUT_S, RunError, RunInterrupted, autopilot_died, check_ends,
@@ -267,8 +267,7 @@ class ProcessPair:
             f.close()
         self._slice()  # what the processes said as they stopped belongs to the last run
         shutil.rmtree(self.live_dir, ignore_errors=True)
-        if getattr(self, "sim_socket", None) is not None:
-            shutil.rmtree(self.sim_socket.parent, ignore_errors=True)
+        remove_socket_folder(getattr(self, "sim_socket", None))
         self.gcs.close()
         if self.session is not None:
             self.session.close()
