@@ -43,12 +43,15 @@ def one_line_error(r):
 
 
 def vehicle_state(port):
-    """(LOCAL_POSITION_NED, HEARTBEAT) as the vehicle streams them now."""
+    """(LOCAL_POSITION_NED, HEARTBEAT) as the vehicle streams them now: both heard after the socket opened.
+
+    The autopilot's HEARTBEAT (component 1) is the one `wait_heartbeat` returns. The streams run on the wall clock
+    (1 Hz and 10 Hz), so 20 s is 20 periods even on a machine whose other tests load both cores (asking for a
+    second HEARTBEAT within 5 s failed once in CI)."""
     with MavClient(local=("127.0.0.1", port), keepalive=False) as c:
-        c.wait_heartbeat(20.0)
-        pos = c.recv_match("LOCAL_POSITION_NED", 5.0)
-        hb = c.recv_match("HEARTBEAT", 5.0, lambda m: m.get_srcComponent() == 1)
-    assert pos is not None and hb is not None
+        hb = c.wait_heartbeat(20.0)
+        pos = c.recv_match("LOCAL_POSITION_NED", 20.0)
+    assert pos is not None and hb.get_srcComponent() == 1
     return pos, hb
 
 
