@@ -56,6 +56,9 @@ def parse_connect(spec: str) -> tuple[str, int]:
     return host, int(port)
 
 
+_OPENED: list[MavClient] = []  # this command's clients, for the report of their internal errors at the end
+
+
 def client(args, keepalive: bool = False) -> MavClient:
     key = signing.load_key(args.signing_key) if args.signing_key else None
     kw = dict(signing_key=key, keepalive=keepalive, target_system=args.system)
@@ -63,6 +66,7 @@ def client(args, keepalive: bool = False) -> MavClient:
         c = MavClient(local=None, remote=parse_connect(args.connect), **kw)
     else:
         c = MavClient(local=("127.0.0.1", args.listen), **kw)
+    _OPENED.append(c)
     try:
         c.wait_heartbeat(args.timeout)
         if args.system is None and not args.connect:
@@ -356,6 +360,18 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(file=sys.stderr)
         return 130
+    finally:
+        _report_internal_errors()
+
+
+def _report_internal_errors() -> None:
+    """A line on stderr for each client whose own handling of a decoded frame raised (a bug of ours, counted by
+    `MavClient.internal_errors`, never bad input): the command's result stands, the bug is not hidden."""
+    while _OPENED:
+        c = _OPENED.pop()
+        if c.internal_errors:
+            print(f"l1quad-ground: {c.internal_errors} internal error(s) handling the vehicle's messages, a bug "
+                  f"(please report it); the last: {c.ep.last_internal_error}", file=sys.stderr)
 
 
 if __name__ == "__main__":

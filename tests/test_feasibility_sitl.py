@@ -51,6 +51,7 @@ def vehicle_state(port):
     with MavClient(local=("127.0.0.1", port), keepalive=False) as c:
         hb = c.wait_heartbeat(20.0)
         pos = c.recv_match("LOCAL_POSITION_NED", 20.0)
+    assert c.internal_errors == 0, c.ep.last_internal_error
     assert pos is not None and hb.get_srcComponent() == 1
     return pos, hb
 

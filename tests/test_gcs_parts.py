@@ -121,6 +121,43 @@ def test_ground_client_counts_a_frame_cut_at_a_datagrams_end_once_and_reads_the_
     vehicle.close()
 
 
+def _statustexts(c, n, timeout=2.0):
+    """The client's first n reassembled STATUSTEXTs (text only), read from its socket."""
+    end = time.monotonic() + timeout
+    while len(c.statustexts) < n and time.monotonic() < end:
+        c.recv_match("HEARTBEAT", 0.1)
+    return [text for _, _, text in c.statustexts]
+
+
+def test_ground_client_reads_odd_statustexts_and_counts_a_bug_of_its_own_apart_from_bad_input():
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    ep = Endpoint(1, 1)
+    hb = ep.pack(MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_QUADROTOR, 12, 0, 0, 3, 3))
+    first = b"x" * 50  # a whole chunk (no terminator): the text goes on in the next chunk of the same id
+    odd = [MAV.MAVLink_statustext_message(4, b"bad \xff\xfe utf-8", 0, 0),  # not UTF-8: replaced, never raised
+           MAV.MAVLink_statustext_message(6, first, 7, 0), MAV.MAVLink_statustext_message(6, b"end", 7, 1)]
+    try:
+        with MavClient(local=("127.0.0.1", 0)) as c:
+            vehicle.sendto(hb, c.local_address)
+            assert c.wait_heartbeat(2.0) is not None
+            for m in odd:
+                vehicle.sendto(ep.pack(m), c.local_address)
+            assert _statustexts(c, 2) == ["bad \ufffd\ufffd utf-8", "x" * 50 + "end"]
+            assert (c.internal_errors, c.bad_packets) == (0, 0)
+
+            def broken(msg, source=None):
+                raise RuntimeError("assembler bug")
+            c._assembler.add = broken  # a bug in our handling of a frame that decoded well
+            vehicle.sendto(ep.pack(MAV.MAVLink_statustext_message(6, b"lost", 0, 0)), c.local_address)
+            vehicle.sendto(hb, c.local_address)
+            assert c.recv_match("HEARTBEAT", 2.0) is not None  # the client goes on
+            assert (c.internal_errors, c.bad_packets) == (1, 0), c.ep.last_internal_error
+            assert c.ep.last_internal_error == "STATUSTEXT: RuntimeError: assembler bug"
+    finally:
+        vehicle.close()
+
+
 def _camera_command(s, cmd, *p, target=100):
     """COMMAND_LONG to the camera component through the server's own handler; (ACK, messages after it)."""
     sent = []

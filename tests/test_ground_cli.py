@@ -356,6 +356,37 @@ def test_params_get_names_each_missing_parameter_and_prints_the_found_ones(capsy
     assert cli.main(["params", "get", "CTRL_TS"]) == 0 and capsys.readouterr().err == ""
 
 
+def test_a_bug_in_handling_the_vehicles_messages_is_said_beside_the_commands_result(capsys, monkeypatch):
+    from types import SimpleNamespace
+
+    from ground import __main__ as cli
+
+    class Vehicle:  # a client whose own handling of a decoded frame raised once (MavClient.internal_errors)
+        internal_errors = 1
+        ep = SimpleNamespace(last_internal_error="STATUSTEXT: RuntimeError: assembler bug")
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *a):
+            pass
+
+        def param_get(self, name):
+            return 0.01
+
+    def client(args, keepalive=False):
+        cli._OPENED.append(Vehicle())
+        return cli._OPENED[-1]
+
+    monkeypatch.setattr(cli, "client", client)
+    assert cli.main(["params", "get", "CTRL_TS"]) == 0  # the result stands
+    out, err = capsys.readouterr()
+    assert out == "CTRL_TS = 0.01 s\n"
+    assert err == ("l1quad-ground: 1 internal error(s) handling the vehicle's messages, a bug (please report it); "
+                   "the last: STATUSTEXT: RuntimeError: assembler bug\n")
+    assert cli._OPENED == []  # reported once
+
+
 def test_params_get_of_a_missing_name_against_the_vehicle(sitl):
     port, _ = sitl
     r = ground(port, "params", "get", "CTRL_TS", "NOPE_A", "MIS_TIMED", "NOPE_B")

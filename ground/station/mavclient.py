@@ -12,7 +12,8 @@ Mission upload/download/clear are `ground.station.mavmission.MissionTransfers` (
 `ParamRefused` with the vehicle's STATUSTEXT when it answers with the old value.
 INT32 parameters travel bytewise in `param_value` (PX4 convention, as `autopilot.gcs.paramserver`).
 
-Bad input never raises: undecodable datagrams are counted (`bad_packets`), messages from other systems are ignored.
+Bad input never raises: undecodable datagrams are counted (`bad_packets`), messages from other systems are ignored;
+an exception in our own handling of a decoded frame is counted apart (`internal_errors`: a bug, never bad input).
 
 `MavClient(..., signing_key=KEY)` (32 bytes, `l1quad.mavlink.signing.load_key`) signs everything it sends and accepts
 only
@@ -128,6 +129,12 @@ class MavClient(MissionTransfers):
         """Undecodable frames received so far."""
         return self.ep.bad_packets
 
+    @property
+    def internal_errors(self) -> int:
+        """Exceptions in our own handling of frames that decoded (bugs, never bad input; the last one is
+        `ep.last_internal_error`)."""
+        return self.ep.internal_errors
+
     def close(self) -> None:
         """Close the socket."""
         self.sock.close()
@@ -212,8 +219,11 @@ class MavClient(MissionTransfers):
                                 self.statustexts.append((time.monotonic(), msg.severity, text))
                         self._inbox.append(msg)
                         got = True
-                    except Exception:  # noqa: BLE001 - a malformed field must not take the client down
-                        self.ep.bad_packets += 1
+                    except Exception as exc:  # noqa: BLE001 - a bug of ours must not take the client down, nor
+                        # pass for bad input: the frame decoded (its fields are what the sender sent), so what
+                        # failed is our handling of it (tests assert zero)
+                        self.ep.internal_errors += 1
+                        self.ep.last_internal_error = f"{msg.get_type()}: {type(exc).__name__}: {exc}"
             if got or time.monotonic() >= end:
                 return
 
