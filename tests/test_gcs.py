@@ -294,15 +294,18 @@ def _rate(gcs, name, seconds):
 
 def test_set_message_interval_changes_the_measured_rate(gcs):
     mid = M.MAVLINK_MSG_ID_ATTITUDE
-    assert 6 <= _rate(gcs, "ATTITUDE", 1.0) <= 13  # the default 10 Hz
+    # 2 s windows and the 50 Hz stream's floor at 30: a stream late by more than an interval goes on from now, much
+    # as PX4's does (no burst to catch up), so a stall of the vehicle's loop on a loaded machine drops messages (39
+    # in 1 s once in CI); 30 is still three times the default
+    assert 6 <= _rate(gcs, "ATTITUDE", 2.0) <= 13  # the default 10 Hz
     try:
         assert gcs.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 20000) == M.MAV_RESULT_ACCEPTED  # 50 Hz
-        assert 40 <= _rate(gcs, "ATTITUDE", 1.0) <= 60
+        assert 30 <= _rate(gcs, "ATTITUDE", 2.0) <= 60
         assert gcs.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1) == M.MAV_RESULT_ACCEPTED  # off
         assert _rate(gcs, "ATTITUDE", 0.7) == 0
     finally:
         assert gcs.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 0) == M.MAV_RESULT_ACCEPTED  # default
-    assert 6 <= _rate(gcs, "ATTITUDE", 1.0) <= 13
+    assert 6 <= _rate(gcs, "ATTITUDE", 2.0) <= 13
     # errors: a message that is not streamed, a non-finite interval
     n = len(gcs.texts)
     assert gcs.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_PARAM_VALUE, 1000) == \

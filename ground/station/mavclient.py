@@ -219,9 +219,8 @@ class MavClient(MissionTransfers):
                                 self.statustexts.append((time.monotonic(), msg.severity, text))
                         self._inbox.append(msg)
                         got = True
-                    except Exception as exc:  # noqa: BLE001 - a bug of ours must not take the client down, nor
-                        # pass for bad input: the frame decoded (its fields are what the sender sent), so what
-                        # failed is our handling of it (tests assert zero)
+                    except Exception as exc:  # noqa: BLE001 - the frame decoded, so this is a bug of ours: it
+                        # must not take the client down, nor pass for bad input (tests assert zero)
                         self.ep.internal_errors += 1
                         self.ep.last_internal_error = f"{msg.get_type()}: {type(exc).__name__}: {exc}"
             if got or time.monotonic() >= end:
