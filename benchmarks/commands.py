@@ -4,6 +4,8 @@ the benchmark scripts of a tree, each run as a subprocess on that tree (`compare
 * sweep_circle / sweep_wind: `l1quad sweep SCENARIO --controller all --seeds 1-100 --workers 2` (--quick: seeds
   1-10): vehicle-seconds (runs x the scenario's 90 s) per wall second of the whole command, start-up and figures
   included; its wall time; and the sweep's own figure (results.json: its flights alone).
+* sweep_circle_substeps4 / sweep_wind_substeps4: the same with `--set sim.substeps=4`, the disclosed option of
+  fewer RK4 substeps (docs/speed.md, "Fewer RK4 substeps"; the default's 10 keeps every published row's bits).
 * inprocess: `l1quad run circle --in-process --controller l1-nftstc`: the flight's real-time factor (results.json's
   `real_time_factor`: simulated time / the flight's wall time) and the whole command's wall time.
 * help: `l1quad --help`, its wall time.
@@ -97,11 +99,13 @@ def _vehicle_s(runs: list) -> float:
     return len(runs) * max(r["sim_time_s"] for r in runs)
 
 
-def sweep_command(scenario: str, log=None):
-    """The benchmark of `l1quad sweep SCENARIO --controller all --seeds S --workers 2` (module docstring)."""
+def sweep_command(scenario: str, log=None, sets: tuple[str, ...] = ()):
+    """The benchmark of `l1quad sweep SCENARIO --controller all --seeds S --workers 2`, each of `sets` passed as
+    `--set KEY=VALUE` (module docstring)."""
     def run(tree: Tree, quick: bool) -> list:
         seeds = "1-10" if quick else "1-100"
         args = ("sweep", scenario, "--controller", "all", "--seeds", seeds, "--workers", "2")
+        args += tuple(a for kv in sets for a in ("--set", kv))
         label = "l1quad " + " ".join(args)
         with tempfile.TemporaryDirectory(prefix="l1quad-bench-") as out:
             wall, _, _ = timed(l1quad_argv(*args, "--out", out), tree, log=log)
@@ -191,6 +195,8 @@ def benchmarks(rows_of, log=None) -> dict:
     """Every benchmark by name, in the order they run: the whole commands, then the scripts."""
     out = [Benchmark("sweep_circle", sweep_command("circle", log)),
            Benchmark("sweep_wind", sweep_command("wind", log)),
+           Benchmark("sweep_circle_substeps4", sweep_command("circle", log, ("sim.substeps=4",))),
+           Benchmark("sweep_wind_substeps4", sweep_command("wind", log, ("sim.substeps=4",))),
            Benchmark("inprocess", inprocess_command),
            Benchmark("help", help_command),
            Benchmark("campaign", campaign_command(log))]

@@ -11,6 +11,7 @@ Run: .venv/bin/python benchmarks/run_all.py                (everything once on t
 
 Benchmarks (benchmarks/commands.py says what each measures):
   whole commands: sweep_circle, sweep_wind (`l1quad sweep ... --controller all --seeds 1-100 --workers 2`),
+                  sweep_circle_substeps4, sweep_wind_substeps4 (the same with `--set sim.substeps=4`),
                   inprocess (`l1quad run circle --in-process`), help (`l1quad --help`), campaign
                   (`l1quad run wind --controller all --seeds 1-5` across the processes);
   scripts: kernels, lockstep, realtime, sweep, mission_transfer (benchmarks/NAME.py, each on its own documents its
@@ -41,9 +42,10 @@ sys.path.insert(0, str(HERE))
 import commands  # noqa: E402
 import compare  # noqa: E402
 
-ORDER = ("sweep_circle", "sweep_wind", "inprocess", "help", "campaign", "kernels", "lockstep", "realtime", "sweep",
-         "mission_transfer")
-SPEED = ("sweep_circle", "sweep_wind", "inprocess", "help", "campaign", "kernels", "lockstep")
+ORDER = ("sweep_circle", "sweep_wind", "sweep_circle_substeps4", "sweep_wind_substeps4", "inprocess", "help",
+         "campaign", "kernels", "lockstep", "realtime", "sweep", "mission_transfer")
+SPEED = ("sweep_circle", "sweep_wind", "sweep_circle_substeps4", "sweep_wind_substeps4", "inprocess", "help",
+         "campaign", "kernels", "lockstep")
 
 
 def rows_of(name: str, fig: dict) -> list[tuple[str, str, float | None, str]]:
