@@ -138,6 +138,7 @@ def _fly_failed(args, exc, scenarios, out, rows, telemetry_runs, planned) -> int
 
 def _results_of(args, seeds, scenarios, out, rows, telemetry_runs, planned) -> int:
     """A complete `l1quad run`'s results: results.json, the table, the summary over seeds, the figures."""
+    from ground.processes import client_error_lines
     from ground.run import print_table, write_results
     if len(seeds) > 1:
         from ground.campaign.stats import (print_summary,  # scipy.stats: only a campaign over seeds has a summary
@@ -148,6 +149,8 @@ def _results_of(args, seeds, scenarios, out, rows, telemetry_runs, planned) -> i
         extra["summary"] = summary
     path = write_results(out, rows, extra)  # before the figures: the results stand whatever the plotting does
     print_table(rows)
+    for line in client_error_lines(rows):
+        print(line, file=sys.stderr)
     if summary:
         print(f"\nover seeds {args.seeds}:")
         print_summary(summary)

@@ -187,9 +187,10 @@ def wait_telemetry(sink, done) -> None:
                        "control samples arrived over Zenoh")
 
 
-def timed_row(row: dict, done, ap_done, wall: float) -> dict:
+def timed_row(row: dict, done, ap_done, wall: float, gcs=None) -> dict:
     """A run's scored row (`ground.run.score_run`) with the run's timing, link counters and pictures: `done` and
-    `ap_done` the simulator's and the autopilot's done events, `wall` the run's wall time (s)."""
+    `ap_done` the simulator's and the autopilot's done events, `wall` the run's wall time (s); with `gcs`, the
+    run's ground-station client (`ground.station.mavclient.MavClient`), its counters as `ground_client`."""
     loop_wall = done.wall_time_s or wall  # the simulator's step loop, without process start-up
     row.update(wall_time_s=wall, loop_wall_time_s=loop_wall,
                real_time_factor=row["sim_time_s"] / loop_wall if loop_wall > 0 else None,
@@ -200,4 +201,21 @@ def timed_row(row: dict, done, ap_done, wall: float) -> dict:
         row["gcs_links"] = [dataclasses.asdict(g) for g in ap_done.gcs_links]
     if ap_done is not None and ap_done.camera is not None:  # the pictures' count and geotags (autopilot.gcs.camera)
         row["camera"] = ap_done.camera
+    if gcs is not None:  # what the ground's own client could not decode, and its own bugs, counted apart
+        row["ground_client"] = {"bad_packets": gcs.bad_packets, "internal_errors": gcs.internal_errors}
+        if gcs.internal_errors:
+            row["ground_client"]["last_internal_error"] = gcs.ep.last_internal_error
     return row
+
+
+def client_error_lines(rows) -> list[str]:
+    """One line for each run whose ground-station client raised handling a decoded frame (`timed_row`'s
+    `ground_client`): a bug of ours, never bad input, said beside the run's result, which stands."""
+    lines = []
+    for r in rows:
+        c = r.get("ground_client") or {}
+        if c.get("internal_errors"):
+            lines.append(f"l1quad: {r['scenario']} {r['controller']} seed {r['seed']}: {c['internal_errors']} "
+                         f"internal error(s) in the ground's MAVLink client, a bug (please report it); the last: "
+                         f"{c.get('last_internal_error', '')}")
+    return lines

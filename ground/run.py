@@ -110,7 +110,7 @@ def run_processes(sc: Scenario, controller: str, run_dir: Path, *, speed: float 
         sink.close()
     save_telemetry(run_dir / "telemetry.npz", truth, control, complete=True)
     return timed_row(score_run(sc, controller, truth, control, sim_status=done.status), done,
-                     sink.event("autopilot", "done"), wall), truth, control
+                     sink.event("autopilot", "done"), wall, gcs), truth, control
 
 
 def _start(gcs, sc: Scenario, sim_p, ap_p, run_dir: Path, during):

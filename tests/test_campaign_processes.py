@@ -40,6 +40,8 @@ def test_campaign_over_one_pair_is_bit_identical_to_fresh_pairs(tmp_path):
             frow, ftruth, fcontrol = grun.run_processes(sc, c, tmp_path / f"fresh-{c}-s{sc.seed}")
             assert row["samples"] == frow["samples"] == sc.sim.steps
             assert (row["ise"], row["iae"], row["diverged"]) == (frow["ise"], frow["iae"], frow["diverged"])
+            # each run's fresh client (`ProcessPair._send_reset`) decoded all and raised nowhere, as a fresh run's
+            assert row["ground_client"] == frow["ground_client"] == {"bad_packets": 0, "internal_errors": 0}
             np.testing.assert_array_equal(truth, ftruth)  # exact: the same floating-point operations
             np.testing.assert_array_equal(control, fcontrol)
 

@@ -158,6 +158,42 @@ def test_ground_client_reads_odd_statustexts_and_counts_a_bug_of_its_own_apart_f
         vehicle.close()
 
 
+def test_a_runs_row_carries_its_ground_clients_counters_and_a_bug_is_said_beside_the_result():
+    """`l1quad run`'s row (`ground.processes.timed_row`) counts the ground client's undecodable frames and its own
+    bugs apart; a run with a bug gets one line naming it (`client_error_lines`), a clean run none."""
+    from types import SimpleNamespace
+    from ground.processes import client_error_lines, timed_row
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    ep = Endpoint(1, 1)
+    hb = ep.pack(MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_QUADROTOR, 12, 0, 0, 3, 3))
+    done = SimpleNamespace(wall_time_s=1.0, watchdog_events=0, bad_packets=0, sim_link=None)
+    base = {"scenario": "circle", "controller": "stc", "seed": 3, "sim_time_s": 90.0}
+    try:
+        with MavClient(local=("127.0.0.1", 0)) as c:
+            vehicle.sendto(hb, c.local_address)
+            vehicle.sendto(b"\xfd\x09garbage", c.local_address)  # a frame that does not decode: bad input
+            vehicle.sendto(hb, c.local_address)
+            assert c.recv_match("HEARTBEAT", 2.0) is not None and c.recv_match("HEARTBEAT", 2.0) is not None
+            clean = timed_row(dict(base), done, None, 2.0, c)
+            assert clean["ground_client"] == {"bad_packets": c.bad_packets, "internal_errors": 0}
+            assert clean["ground_client"]["bad_packets"] >= 1 and client_error_lines([clean]) == []
+
+            def broken(msg, source=None):
+                raise RuntimeError("assembler bug")
+            c._assembler.add = broken
+            vehicle.sendto(ep.pack(MAV.MAVLink_statustext_message(6, b"lost", 0, 0)), c.local_address)
+            vehicle.sendto(hb, c.local_address)
+            assert c.recv_match("HEARTBEAT", 2.0) is not None
+            row = timed_row(dict(base), done, None, 2.0, c)
+    finally:
+        vehicle.close()
+    assert row["ground_client"]["internal_errors"] == 1
+    assert row["ground_client"]["last_internal_error"] == "STATUSTEXT: RuntimeError: assembler bug"
+    (line,) = client_error_lines([clean, row])
+    assert line.startswith("l1quad: circle stc seed 3: 1 internal error(s)") and "assembler bug" in line
+
+
 def _camera_command(s, cmd, *p, target=100):
     """COMMAND_LONG to the camera component through the server's own handler; (ACK, messages after it)."""
     sent = []

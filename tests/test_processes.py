@@ -29,6 +29,8 @@ def test_circle_across_processes_matches_in_process(tmp_path):
     assert row["samples"] == sc.sim.steps == ref["samples"]
     assert not row["diverged"]
     assert (row["ise"], row["iae"]) == (ref["ise"], ref["iae"])
+    # the ground's own client: every frame the autopilot sent it decoded, none of its handling raised
+    assert row["ground_client"] == {"bad_packets": 0, "internal_errors": 0}
     np.testing.assert_array_equal(ptruth, truth)
     # how much faster than real time lockstep flies is a benchmark figure (benchmarks/lockstep.py), not asserted
     # the simulator link's MAVLink log holds every step in both directions

@@ -209,7 +209,7 @@ class ProcessPair:
             self._slice()
         save_telemetry(run_dir / "telemetry.npz", truth, control, complete=True)
         row = score_run(sc, controller, truth, control, sim_status=done.status)
-        return timed_row(row, done, ap_done, wall), truth, control
+        return timed_row(row, done, ap_done, wall, self.gcs), truth, control
 
     def _watch(self, sink, steps: int, progress) -> None:
         """Until the simulator's run ends (its done event) or a process exits, reporting progress."""
