@@ -18,3 +18,22 @@ async def autopilot_type_once(system, expected, timeout_s=10.0):
         await asyncio.sleep(0.05)
         kind = await system.autopilot_type()
     return kind
+
+
+async def listen_udp(sdk, tries: int = 10) -> int:
+    """The port on 127.0.0.1 where `sdk` (a `mavsdk.asyncio.Mavsdk`) now listens (udpin), for the vehicle to be
+    started towards after it. A port found free and released can be taken by any ephemeral bind on the machine
+    before MAVSDK binds it (BIND_ERROR once in CI, with the vehicle started first); bound here before the vehicle
+    exists, a taken port costs only another try."""
+    from mavsdk.asyncio.exceptions import MavsdkConnectionError
+
+    from testing.sitlproc import free_udp_port
+    for _ in range(tries):
+        port = free_udp_port()
+        try:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            return port
+        except MavsdkConnectionError as exc:
+            if "BIND_ERROR" not in str(exc):
+                raise
+    raise OSError(f"MAVSDK could bind none of {tries} free UDP ports on 127.0.0.1")

@@ -24,8 +24,8 @@ except ImportError as exc:  # pragma: no cover - the gRPC package (mavsdk < 4) o
     pytest.skip(f"mavsdk {getattr(mavsdk, '__version__', '?')} is not the native 4.x binding this test drives: "
                 f"{exc}", allow_module_level=True)
 
-from testing.mavsdkwait import autopilot_type_once  # noqa: E402
-from testing.sitlproc import SitlProcess, free_udp_port  # noqa: E402
+from testing.mavsdkwait import autopilot_type_once, listen_udp  # noqa: E402
+from testing.sitlproc import SitlProcess  # noqa: E402
 from l1quad import geo  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -53,78 +53,105 @@ async def _first(gen, cond=lambda x: True, timeout=10.0):
         await gen.aclose()
 
 
-async def fly(port):
+async def fly(log):
+    """MAVSDK listening first (`listen_udp`), then the vehicle started towards it (`log`: its output), then the
+    flight."""
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=60.0)
-        assert system is not None, "MAVSDK found no autopilot"
-        # first_autopilot returns on component 1's first message of any kind; MAVSDK learns the autopilot type from
-        # its HEARTBEAT, which may come a heartbeat period later (a stream message can be the first to arrive)
-        assert await autopilot_type_once(system, Autopilot.PX4) == Autopilot.PX4  # so it speaks PX4 modes to us
-        assert await system.vehicle_type() == Vehicle.MULTICOPTER
-        tel, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
+        port = await listen_udp(sdk)
+        with SitlProcess([port], speed=SPEED, log=log):
+            await _mission(sdk)
 
-        # the classic "wait until ready" of MAVSDK's examples, then everything MAVSDK checks
-        health = await _first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok,
-                              20.0)
-        assert health.is_local_position_ok and health.is_gyrometer_calibration_ok
-        assert await _first(tel.subscribe_health_all_ok(), bool, 10.0)  # armable included (SYS_STATUS pre-arm)
-        home = await _first(tel.subscribe_home(), timeout=10.0)
-        assert (home.latitude_deg, home.longitude_deg) == pytest.approx(HOME[:2], abs=1e-6)
-        assert home.absolute_altitude_m == pytest.approx(HOME[2], abs=0.01)
-        assert await _first(tel.subscribe_landed_state(), timeout=5.0) == LandedState.ON_GROUND
 
-        items = []
-        for k, (n, e) in enumerate(WAYPOINTS_NE):
-            lat, lon = _ll(n, e)
-            items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=ALT_M,
-                                     speed_m_s=3.0 if k == 0 else float("nan"), is_fly_through=k < 2,
-                                     acceptance_radius_m=1.0))
-        await mission.set_return_to_launch_after_mission(False)
-        await mission.upload_mission(MissionPlan(items))
-        back = (await mission.download_mission()).mission_items
-        assert len(back) == len(items)
-        for a, b in zip(items, back):
-            assert (b.latitude_deg, b.longitude_deg) == pytest.approx((a.latitude_deg, a.longitude_deg), abs=1e-7)
-            assert b.relative_altitude_m == pytest.approx(ALT_M)
-        assert back[0].speed_m_s == pytest.approx(3.0)
+async def _mission(sdk):
+    """The flight of the module docstring, on the vehicle `sdk` hears."""
+    system = await sdk.first_autopilot(timeout_s=60.0)
+    assert system is not None, "MAVSDK found no autopilot"
+    # first_autopilot returns on component 1's first message of any kind; MAVSDK learns the autopilot type from
+    # its HEARTBEAT, which may come a heartbeat period later (a stream message can be the first to arrive)
+    assert await autopilot_type_once(system, Autopilot.PX4) == Autopilot.PX4  # so it speaks PX4 modes to us
+    assert await system.vehicle_type() == Vehicle.MULTICOPTER
+    tel, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
 
-        progress = []
+    # the classic "wait until ready" of MAVSDK's examples, then everything MAVSDK checks
+    health = await _first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok,
+                          20.0)
+    assert health.is_local_position_ok and health.is_gyrometer_calibration_ok
+    assert await _first(tel.subscribe_health_all_ok(), bool, 10.0)  # armable included (SYS_STATUS pre-arm)
+    home = await _first(tel.subscribe_home(), timeout=10.0)
+    assert (home.latitude_deg, home.longitude_deg) == pytest.approx(HOME[:2], abs=1e-6)
+    assert home.absolute_altitude_m == pytest.approx(HOME[2], abs=0.01)
+    assert await _first(tel.subscribe_landed_state(), timeout=5.0) == LandedState.ON_GROUND
 
-        async def follow():
-            async for p in mission.subscribe_mission_progress():
-                progress.append((p.current, p.total))
-                if p.total and p.current == p.total:
-                    return
+    items = []
+    for k, (n, e) in enumerate(WAYPOINTS_NE):
+        lat, lon = _ll(n, e)
+        items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=ALT_M,
+                                 speed_m_s=3.0 if k == 0 else float("nan"), is_fly_through=k < 2,
+                                 acceptance_radius_m=1.0))
+    await mission.set_return_to_launch_after_mission(False)
+    await mission.upload_mission(MissionPlan(items))
+    back = (await mission.download_mission()).mission_items
+    assert len(back) == len(items)
+    for a, b in zip(items, back):
+        assert (b.latitude_deg, b.longitude_deg) == pytest.approx((a.latitude_deg, a.longitude_deg), abs=1e-7)
+        assert b.relative_altitude_m == pytest.approx(ALT_M)
+    assert back[0].speed_m_s == pytest.approx(3.0)
 
-        watcher = asyncio.ensure_future(follow())
-        await asyncio.sleep(0)  # subscribed before the mission can move
-        await action.arm()
-        await mission.start_mission()
-        assert await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION, 5.0)
-        await asyncio.wait_for(watcher, 60.0)     # a hang guard only (the mission takes ~25 s), not a speed claim
-        assert progress[-1] == (3, 3) and [c for c, _ in progress] == sorted(c for c, _ in progress), progress
-        assert await mission.is_mission_finished()
-        assert await tel.in_air()
+    progress = []
 
-        pos = await _first(tel.subscribe_position(), timeout=5.0)
-        n, e, _ = geo.geodetic_to_ned(pos.latitude_deg, pos.longitude_deg, HOME[2], HOME)
-        last = WAYPOINTS_NE[-1]
-        assert math.hypot(n - last[0], e - last[1]) < 1.5, (n, e)
-        assert pos.relative_altitude_m == pytest.approx(ALT_M, abs=0.5)
+    async def follow():
+        async for p in mission.subscribe_mission_progress():
+            progress.append((p.current, p.total))
+            if p.total and p.current == p.total:
+                return
 
-        await action.land()
-        assert await _first(tel.subscribe_armed(), lambda armed: not armed, 30.0) is False
-        assert await _first(tel.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 5.0)
+    watcher = asyncio.ensure_future(follow())
+    await asyncio.sleep(0)  # subscribed before the mission can move
+    await action.arm()
+    await mission.start_mission()
+    assert await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION, 5.0)
+    await asyncio.wait_for(watcher, 60.0)     # a hang guard only (the mission takes ~25 s), not a speed claim
+    assert progress[-1] == (3, 3) and [c for c, _ in progress] == sorted(c for c, _ in progress), progress
+    assert await mission.is_mission_finished()
+    assert await tel.in_air()
+
+    pos = await _first(tel.subscribe_position(), timeout=5.0)
+    n, e, _ = geo.geodetic_to_ned(pos.latitude_deg, pos.longitude_deg, HOME[2], HOME)
+    last = WAYPOINTS_NE[-1]
+    assert math.hypot(n - last[0], e - last[1]) < 1.5, (n, e)
+    assert pos.relative_altitude_m == pytest.approx(ALT_M, abs=0.5)
+
+    await action.land()
+    assert await _first(tel.subscribe_armed(), lambda armed: not armed, 30.0) is False
+    assert await _first(tel.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 5.0)
 
 
 def test_mavsdk_flies_a_mission_to_the_last_waypoint(tmp_path):
-    port = free_udp_port()
     log = tmp_path / "sitl.log"
-    with SitlProcess([port], speed=SPEED, log=log):
-        try:
-            asyncio.run(asyncio.wait_for(fly(port), 150.0))      # a hang guard only, not a speed claim
-        except BaseException:
+    try:
+        asyncio.run(asyncio.wait_for(fly(log), 150.0))      # a hang guard only, not a speed claim
+    except BaseException:
+        if log.exists():
             print(log.read_text()[-3000:])
-            raise
+        raise
+
+
+def test_a_taken_port_costs_mavsdk_only_another_try(monkeypatch):
+    import socket
+
+    import testing.sitlproc
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))  # what an ephemeral bind elsewhere did to the port found free
+    offered = [taken.getsockname()[1], testing.sitlproc.free_udp_port()]
+    ports = iter(offered)
+    monkeypatch.setattr(testing.sitlproc, "free_udp_port", lambda: next(ports))
+
+    async def listen():
+        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+            return await listen_udp(sdk)
+    try:
+        port = asyncio.run(asyncio.wait_for(listen(), 30.0))
+    finally:
+        taken.close()
+    assert port == offered[1]  # MAVSDK's BIND_ERROR on the first, the second bound

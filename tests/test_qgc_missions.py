@@ -39,6 +39,7 @@ class Monitor:
     slow reader leaves in the socket buffer)."""
 
     def __init__(self, port):
+        self.port = port
         self.m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=254, source_component=190,
                                             dialect="common")
         self.track, self.speed, self.reached, self.texts, self.images, self.triggers = [], [], [], [], [], []
@@ -154,42 +155,46 @@ def test_camera_mission_flies_to_the_end_through_l1quad_ground(tmp_path):
 mavsdk = pytest.importorskip("mavsdk", reason="MAVSDK-Python is not installed (pip install 'mavsdk>=4')")
 
 
-async def _fly_survey(port, plan):
+async def _fly_survey(plan, log, mon):
+    """MAVSDK listening first (`listen_udp`; `mon`, a `Monitor`, bound before too), then the vehicle started towards
+    both (`log`: its output), then the survey: (the plan's item count, MAVSDK's captures)."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.camera import CameraAsync
     from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
     from mavsdk import Autopilot
-    from testing.mavsdkwait import autopilot_type_once
+    from testing.mavsdkwait import autopilot_type_once, listen_udp
 
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=60.0)
-        assert system is not None
-        assert await autopilot_type_once(system, Autopilot.PX4) == Autopilot.PX4
-        tel, action = TelemetryAsync(system), ActionAsync(system)
-        raw, cam = MissionRawAsync(system), CameraAsync(system)
-        async for h in tel.subscribe_health_all_ok():
-            if h:
-                break
-        imported = await raw.import_qgroundcontrol_mission(str(plan))
-        await raw.upload_mission(imported.mission_items)
-        captures = []
+        port = await listen_udp(sdk)
+        with SitlProcess([port, mon.port], speed=SPEED, log=log):
+            mon.start()
+            system = await sdk.first_autopilot(timeout_s=60.0)
+            assert system is not None
+            assert await autopilot_type_once(system, Autopilot.PX4) == Autopilot.PX4
+            tel, action = TelemetryAsync(system), ActionAsync(system)
+            raw, cam = MissionRawAsync(system), CameraAsync(system)
+            async for h in tel.subscribe_health_all_ok():
+                if h:
+                    break
+            imported = await raw.import_qgroundcontrol_mission(str(plan))
+            await raw.upload_mission(imported.mission_items)
+            captures = []
 
-        async def collect():
-            async for info in cam.subscribe_capture_info():
-                captures.append(info)
-        collector = asyncio.ensure_future(collect())
-        await action.arm()
-        await raw.start_mission()
-        async for armed in tel.subscribe_armed():
-            if not armed:
-                break
-        await asyncio.sleep(1.0)
-        collector.cancel()
-        return len(imported.mission_items), captures
+            async def collect():
+                async for info in cam.subscribe_capture_info():
+                    captures.append(info)
+            collector = asyncio.ensure_future(collect())
+            await action.arm()
+            await raw.start_mission()
+            async for armed in tel.subscribe_armed():
+                if not armed:
+                    break
+            await asyncio.sleep(1.0)
+            collector.cancel()
+            return len(imported.mission_items), captures
 
 
 def test_survey_plan_flies_through_mavsdk_and_its_pictures_cover_the_polygon(tmp_path):
@@ -198,19 +203,16 @@ def test_survey_plan_flies_through_mavsdk_and_its_pictures_cover_the_polygon(tmp
     survey = doc["mission"]["items"][2]
     mission = planfile.read_plan(str(plan)).mission
     _, shots = walk(mission, HOME)
-    p_mavsdk, p_monitor = free_udp_port(), free_udp_port()
     log = tmp_path / "sitl.log"
-    mon = None
-    with SitlProcess([p_mavsdk, p_monitor], speed=SPEED, log=log):
-        try:
-            mon = Monitor(p_monitor).start()
-            n_items, captures = asyncio.run(asyncio.wait_for(_fly_survey(p_mavsdk, plan), 150.0))
-        except BaseException:
+    mon = Monitor(free_udp_port())  # bound before the vehicle streams to it, as MAVSDK's port
+    try:
+        n_items, captures = asyncio.run(asyncio.wait_for(_fly_survey(plan, log, mon), 150.0))
+    except BaseException:
+        if log.exists():
             print(log.read_text()[-3000:])
-            raise
-        finally:
-            if mon is not None:
-                mon.close()
+        raise
+    finally:
+        mon.close()
     assert n_items == len(mission)
     assert mon.reached[-1] == len(mission) - 1
     check_pictures(mon.images, mon.triggers, shots, mon.track)
