@@ -1,20 +1,22 @@
 """The autopilot step's fast path: the vehicles of a batch in a steady flight, stepped together.
 
 A vehicle is steady when its step would change nothing of its commander, failsafes, payload and ground phase but
-the measurement they keep, the battery's charge and the reference: armed and flying (ground phase FLIGHT, the land
-detector idle) a timed reference shared with others (`autopilot.navigator.trajectory.SharedReferences`, which never
-looks at
-the vehicle), no failsafe active or near its trigger, no pending mission event, an idle payload. The vehicles that
-fly one shared reference in one mode with one configuration form a group: the group's reference is sampled once
-and its checks made once (`FastPath.groups`), the per-vehicle ones (the estimate's age and position, the tilt, the
-battery's drain) in one compiled kernel over the batch (`_steady_rows`, the per-vehicle code's floating-point
-operations, so the same bits), and nothing of it is a Python loop over vehicles.
+the measurement they keep, the battery's charge, its tilt detector and the reference: armed and flying (ground
+phase FLIGHT, the land detector idle) a timed reference shared with others
+(`autopilot.navigator.trajectory.SharedReferences`, which never looks at the vehicle), no failsafe active or near
+its trigger, no pending mission event, an idle payload. The tilt detector is the exception among the failsafes: a
+vehicle tilted beyond `FD_FAIL_TILT` stays while the detector counts and after it tripped (its counting is stepped
+in the kernel); only the step that trips it, which says so, is a per-vehicle step. The vehicles that fly one shared
+reference in one mode with one configuration form a group: the group's reference is sampled once and its checks
+made once (`FastPath.groups`), the per-vehicle ones (the estimate's age and position, the tilt, the battery's
+drain) in one compiled kernel over the batch (`_steady_rows`, the per-vehicle code's floating-point operations, so
+the same bits), and nothing of it is a Python loop over vehicles.
 
 What such a step would have written into the vehicle's objects (its commander's `t`, `pos`, `vel`, `last_ref`,
-`last_yaw`, the gimbal's time, the battery's charge) is held here and written back (`sync`) as soon as anything
-asks for it: a read of those attributes, a command of the commander, a failsafe's or a mission's event, or the
-step that finds the vehicle no longer steady, which then steps it on the per-vehicle path
-(`autopilot.flight.Autopilot`). A vehicle is admitted after a per-vehicle step that leaves it steady.
+`last_yaw`, the gimbal's time, the battery's charge, the tilt detector's state) is held here and written back
+(`sync`) as soon as anything asks for it: a read of those attributes, a command of the commander, a failsafe's
+or a mission's event, or the step that finds the vehicle no longer steady, which then steps it on the
+per-vehicle path (`autopilot.flight.Autopilot`). A vehicle is admitted after a per-vehicle step that leaves it steady.
 
 Only the vehicles no ground station watches take the fast path (`FastPath.on`: a batch of this process, the sweep's
 or the in-process run's): the process's vehicle has one between its steps, reading the objects this path holds
@@ -34,18 +36,20 @@ from l1quad.mavlink.mission import FENCE
 from autopilot.groundphase import DESCENT_MPS, FLIGHT
 
 # the vehicle's limits the kernel checks: state timeout s, tilt limit deg (inf: not watched), battery drain s,
-# the charge's floor, the lowest charge without a warning
-L_STATE_TO, L_TILT, L_DRAIN, L_FLOOR, L_WARN = range(5)
-# the commander's measurement held for it: t s, position m, velocity m/s
-H_T, H_POS, H_VEL = 0, 1, 4
+# the charge's floor, the lowest charge without a warning, the tilt's trigger time s
+L_STATE_TO, L_TILT, L_DRAIN, L_FLOOR, L_WARN, L_TILT_TRIGGER = range(6)
+# what the fast path holds for the vehicle's objects: its commander's measurement (t s, position m, velocity m/s) and
+# its tilt detector's state (`Failsafes.tilt_since` s, NaN for None; `tilt_tripped`, 0 or 1)
+H_T, H_POS, H_VEL, H_TILT_SINCE, H_TILT_TRIPPED = 0, 1, 4, 7, 8
 _ROW = struct.Struct("=10d")  # a reference row (p_d, v_d, a_d, psi_d) as float64, native order
 
 
 @njit(cache=True)
 def _steady_rows(rows, fast, scratch, valid, limits, held, charge, charge_t, keep):
     """keep[j]: vehicle rows[j] is on the fast path and stays steady in this step (scratch[j] = pos, vel, ODOMETRY
-    age s, tilt deg, time us: `flight._gather`); for those its commander's measurement and its battery's charge
-    are stepped as `Commander.update` and `Battery.update` step them. Returns how many were kept."""
+    age s, tilt deg, time us: `flight._gather`); for those its commander's measurement, its tilt detector and its
+    battery's charge are stepped as `Commander.update` and `Failsafes.update` step them. A tilt that trips the
+    detector in this step, an event to say, leaves the fast path instead. Returns how many were kept."""
     kept = 0
     for j in range(rows.shape[0]):
         i = rows[j]
@@ -57,14 +61,23 @@ def _steady_rows(rows, fast, scratch, valid, limits, held, charge, charge_t, kee
         if scratch[j, 6] > lim[L_STATE_TO] or not valid[i]:  # the estimate lost: the failsafe acts
             continue
         tilt = scratch[j, 7]
-        if math.isfinite(tilt) and tilt > lim[L_TILT]:  # the tilt detector starts counting
-            continue
+        since, tripped = held[i, H_TILT_SINCE], held[i, H_TILT_TRIPPED] != 0.0
+        if math.isfinite(tilt) and tilt > lim[L_TILT]:  # `Failsafes._tilt`: the detector counts (flying, watched)
+            if math.isnan(since):
+                since = t
+            if not tripped and t - since >= lim[L_TILT_TRIGGER]:  # it trips now
+                continue
+        else:
+            since = math.nan
+            if tilt < lim[L_TILT]:
+                tripped = False
         c = charge[i] - (t - charge_t[i]) / lim[L_DRAIN]
         c = max(c, lim[L_FLOOR])
         if c < lim[L_WARN]:  # a battery warning to say
             continue
         charge[i], charge_t[i] = c, t
         held[i, H_T] = t
+        held[i, H_TILT_SINCE], held[i, H_TILT_TRIPPED] = since, 1.0 if tripped else 0.0
         for k in range(6):
             held[i, H_POS + k] = scratch[j, k]
         keep[j] = True
@@ -153,8 +166,8 @@ def _ground_steady(g) -> bool:
 
 def _failsafes_steady(fs) -> bool:
     bat = fs._battery
-    return (fs.estimate_lost_at is None and not fs.dl_lost and not fs.in_breach and fs.tilt_since is None
-            and not fs.tilt_tripped and fs._fence_items is fs.commander.plans.get(FENCE, ())
+    return (fs.estimate_lost_at is None and not fs.dl_lost and not fs.in_breach
+            and fs._fence_items is fs.commander.plans.get(FENCE, ())
             and not (fs.cfg.gf_action and fs.fence.shapes) and bat._t is not None and bat.warning == 0)
 
 
@@ -177,8 +190,8 @@ class FastPath:
         self.group_of = np.full(n, -1, dtype=np.int64)
         self.groups: list[_Group] = []
         self._keys: dict = {}
-        self.limits = np.zeros((n, 5))
-        self.held = np.zeros((n, 7))
+        self.limits = np.zeros((n, 6))
+        self.held = np.zeros((n, 9))
         self.charge = np.zeros(n)
         self.charge_t = np.zeros(n)
         self.keep = np.zeros(n, dtype=np.bool_)
@@ -206,8 +219,9 @@ class FastPath:
         group.last_ref, group.last_yaw = c._v_last_ref, c._v_last_yaw
         cfg, bc = fs.cfg, bat.cfg
         self.limits[i] = (cfg.state_timeout_s, cfg.tilt_max_deg if cfg.tilt_action else math.inf, bc.drain_s,
-                          bc.min_pct / 100.0, max(bc.low_thr, bc.crit_thr, bc.emergen_thr))
-        self.held[i] = (c._v_t, *c._v_pos, *c._v_vel)
+                          bc.min_pct / 100.0, max(bc.low_thr, bc.crit_thr, bc.emergen_thr), cfg.tilt_trigger_s)
+        self.held[i] = (c._v_t, *c._v_pos, *c._v_vel, math.nan if fs.tilt_since is None else fs.tilt_since,
+                        1.0 if fs.tilt_tripped else 0.0)
         self.charge[i], self.charge_t[i] = bat.charge, bat._t
         self.group_of[i] = g
         self.fast[i] = True
@@ -224,7 +238,10 @@ class FastPath:
         g = self.groups[int(self.group_of[i])]
         c._v_last_ref, c._v_last_yaw = g.last_ref, g.last_yaw
         c.payload.gimbal.t = h[H_T]
-        bat = v.failsafes._battery
+        fs = v.failsafes
+        fs.tilt_since = None if math.isnan(h[H_TILT_SINCE]) else h[H_TILT_SINCE]
+        fs.tilt_tripped = h[H_TILT_TRIPPED] != 0.0
+        bat = fs._battery
         bat.charge, bat._t = float(self.charge[i]), float(self.charge_t[i])
 
     def leave_all(self) -> None:

@@ -128,3 +128,26 @@ def test_the_fast_path_takes_the_steady_vehicles_and_gives_back_their_state():
     # before this period's ODOMETRY)
     assert seen["pos"] == tuple(seen["estimate"])
     assert not seen["after"]
+
+
+def test_vehicles_tilted_beyond_the_tilt_limit_stay_on_the_fast_path_and_fly_as_alone(monkeypatch):
+    # the paper profile's L1-NFTSTC flies every seed only up to 1 sigma1 of ODOMETRY noise: at 3 sigma1 its
+    # vehicles tilt past FD_FAIL_TILT (60 deg) again and again, the tilt detector counting, tripping (a warning)
+    # and resetting; the kernel steps its counting, and only the steps that trip it go per vehicle
+    from autopilot.failsafe import Failsafes
+    from ground.research.robustness import case_sets
+    sc = scen.load("wind", case_sets(noise_k=3), duration_s=12.0)
+    seeds = [1, 2, 3]
+    said, per_vehicle = [], []
+    act, reference = Failsafes._act, Autopilot._vehicle_reference
+    monkeypatch.setattr(Failsafes, "_act", lambda self, t, what, *a: (said.append((t, what)), act(self, t, what, *a)))
+    monkeypatch.setattr(Autopilot, "_vehicle_reference", lambda self, *a: (per_vehicle.append(1), reference(self, *a)))
+    together = _flights(sc, seeds)
+    fast_said, fast_steps = sorted(said), len(per_vehicle)
+    said.clear()
+    alone = _flights(sc, seeds, steady=False)
+    for (truth, control), (ref_truth, ref_control) in zip(together, alone):
+        np.testing.assert_array_equal(truth, ref_truth)  # to the last bit
+        np.testing.assert_array_equal(control, ref_control)
+    assert fast_said == sorted(said) and any(what == "tilt" for _, what in said)  # the same trips, at the same steps
+    assert fast_steps < 0.05 * sum(len(t) for t, _ in together)  # off the fast path only around a trip
