@@ -36,8 +36,9 @@ from l1quad.mavlink.mission import FENCE
 from autopilot.groundphase import DESCENT_MPS, FLIGHT
 
 # the vehicle's limits the kernel checks: state timeout s, tilt limit deg (inf: not watched), battery drain s,
-# the charge's floor, the lowest charge without a warning, the tilt's trigger time s
-L_STATE_TO, L_TILT, L_DRAIN, L_FLOOR, L_WARN, L_TILT_TRIGGER = range(6)
+# the charge's floor, the lowest charge without a warning, the tilt's trigger time s, the tilt limit deg below which a
+# trip resets (watched or not, as `Failsafes._tilt` resets it)
+L_STATE_TO, L_TILT, L_DRAIN, L_FLOOR, L_WARN, L_TILT_TRIGGER, L_TILT_RESET = range(7)
 # what the fast path holds for the vehicle's objects: its commander's measurement (t s, position m, velocity m/s) and
 # its tilt detector's state (`Failsafes.tilt_since` s, NaN for None; `tilt_tripped`, 0 or 1)
 H_T, H_POS, H_VEL, H_TILT_SINCE, H_TILT_TRIPPED = 0, 1, 4, 7, 8
@@ -69,7 +70,7 @@ def _steady_rows(rows, fast, scratch, valid, limits, held, charge, charge_t, kee
                 continue
         else:
             since = math.nan
-            if tilt < lim[L_TILT]:
+            if tilt < lim[L_TILT_RESET]:
                 tripped = False
         c = charge[i] - (t - charge_t[i]) / lim[L_DRAIN]
         c = max(c, lim[L_FLOOR])
@@ -190,7 +191,7 @@ class FastPath:
         self.group_of = np.full(n, -1, dtype=np.int64)
         self.groups: list[_Group] = []
         self._keys: dict = {}
-        self.limits = np.zeros((n, 6))
+        self.limits = np.zeros((n, 7))
         self.held = np.zeros((n, 9))
         self.charge = np.zeros(n)
         self.charge_t = np.zeros(n)
@@ -219,7 +220,8 @@ class FastPath:
         group.last_ref, group.last_yaw = c._v_last_ref, c._v_last_yaw
         cfg, bc = fs.cfg, bat.cfg
         self.limits[i] = (cfg.state_timeout_s, cfg.tilt_max_deg if cfg.tilt_action else math.inf, bc.drain_s,
-                          bc.min_pct / 100.0, max(bc.low_thr, bc.crit_thr, bc.emergen_thr), cfg.tilt_trigger_s)
+                          bc.min_pct / 100.0, max(bc.low_thr, bc.crit_thr, bc.emergen_thr), cfg.tilt_trigger_s,
+                          cfg.tilt_max_deg)
         self.held[i] = (c._v_t, *c._v_pos, *c._v_vel, math.nan if fs.tilt_since is None else fs.tilt_since,
                         1.0 if fs.tilt_tripped else 0.0)
         self.charge[i], self.charge_t[i] = bat.charge, bat._t
