@@ -40,6 +40,7 @@ class Gcs:
         self.texts: list[str] = []
         self._chunks: dict[int, dict[int, str]] = {}
         self.seen: dict[str, int] = {}
+        self.vehicle_ms = 0  # the latest time_boot_ms heard (ATTITUDE, LOCAL_POSITION_NED, ...): the vehicle's clock
 
     def close(self):
         self.m.close()
@@ -63,6 +64,7 @@ class Gcs:
             if t == "BAD_DATA" or msg.get_srcSystem() != 1:
                 continue
             self.seen[t] = self.seen.get(t, 0) + 1
+            self.vehicle_ms = max(self.vehicle_ms, getattr(msg, "time_boot_ms", 0))
             if t == "STATUSTEXT":  # MAVLink 2 chunks (id != 0) reassembled; the last chunk is short
                 if not msg.id:
                     self.texts.append(msg.text)
@@ -285,11 +287,25 @@ def test_streams_arrive_with_the_vehicle_on_the_ground_at_home(gcs):
     assert mc.mission_state in (M.MISSION_STATE_NO_MISSION, M.MISSION_STATE_NOT_STARTED)
 
 
-def _rate(gcs, name, seconds):
-    gcs.drain(0.2)  # let the new interval take effect
-    n0 = gcs.seen.get(name, 0)
-    gcs.drain(seconds)
-    return (gcs.seen.get(name, 0) - n0) / seconds
+def _rate(gcs, name, seconds, tries=5):
+    """Messages `name` per second of wall time over a window of `seconds` in which the vehicle kept its pace.
+
+    The streams are scheduled on the wall clock by the autopilot's loop, and `l1quad sitl` runs lockstep paced at
+    x SPEED: a machine that starves the loop (both cores taken by the other test worker's processes: 16.5 of 50 Hz
+    once in CI) holds the vehicle clock back with every stream. The vehicle clock's advance over the window says
+    whether the loop ran (at least 0.7 x SPEED: the pacing's own slack is far below that); a window in which it did
+    not is measured again."""
+    paces = []
+    for _ in range(tries):
+        gcs.drain(0.2)  # let the new interval take effect
+        n0, v0, t0 = gcs.seen.get(name, 0), gcs.vehicle_ms, time.monotonic()
+        gcs.drain(seconds)
+        wall = time.monotonic() - t0
+        paces.append((gcs.vehicle_ms - v0) / 1000.0 / wall)
+        if paces[-1] >= 0.7 * SPEED:
+            return (gcs.seen.get(name, 0) - n0) / wall
+    pytest.fail(f"the vehicle clock ran at x{max(paces):.2f} at best in {tries} windows, paced at x{SPEED:g}: "
+                f"the machine starved the vehicle ({paces})")
 
 
 def test_set_message_interval_changes_the_measured_rate(gcs):
@@ -403,7 +419,7 @@ def test_refused_parameter_sets_answer_the_old_value_and_a_statustext(gcs):
     n = len(gcs.texts)
     gcs.send(M.MAVLink_param_request_read_message(1, 1, b"NO_SUCH_PARAM", -1))
     assert gcs.recv("PARAM_VALUE", 0.5, lambda m: m.param_id == "NO_SUCH_PARAM") is None
-    assert "unknown parameter NO_SUCH_PARAM" in gcs.texts_since(n)
+    gcs.wait_text("unknown parameter NO_SUCH_PARAM", n)  # said on the next GCS tick, later on a loaded machine
 
 
 # ---- missions and fences -----------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
+from pyulog import ULog  # noqa: E402
 
 from ground.plans import planfile  # noqa: E402
 from testing.sitlproc import SitlProcess, free_udp_port  # noqa: E402
@@ -104,7 +105,8 @@ def test_after_rtl_and_auto_disarm_an_armed_vehicle_left_alone_stays_put_and_dis
     last = square_plan(plan)
     p_ground, p_monitor = free_udp_port(), free_udp_port()
     log = tmp_path / "sitl.log"
-    sitl = SitlProcess([p_ground, p_monitor], speed=SPEED, log=log, params={}).start()  # PX4's defaults
+    logs = tmp_path / "logs"
+    sitl = SitlProcess([p_ground, p_monitor], speed=SPEED, log=log, params={}, log_dir=logs).start()  # PX4's defaults
     mon = Monitor(p_monitor)
     try:
         mon.start()
@@ -128,7 +130,7 @@ def test_after_rtl_and_auto_disarm_an_armed_vehicle_left_alone_stays_put_and_dis
         t_arm = time.monotonic()
         r = ground(p_ground, "arm")
         assert r.returncode == 0 and "MAV_RESULT_ACCEPTED" in r.stdout, r.stdout + r.stderr
-        t_off = mon.wait_text("COM_DISARM_PRFLT", 30, after=t_arm)
+        t_off = mon.wait_text("COM_DISARM_PRFLT", 60, after=t_arm)
         time.sleep(1.0)  # and a second more on the ground, disarmed
         t_end = time.monotonic()
     finally:
@@ -149,5 +151,11 @@ def test_after_rtl_and_auto_disarm_an_armed_vehicle_left_alone_stays_put_and_dis
     assert math.hypot(x0, y0) < 1.0  # it landed at home
     assert any(armed for t, armed in mon.armed if t_arm <= t <= t_off)
     assert not mon.armed[-1][1] and mon.landed_state == M.MAV_LANDED_STATE_ON_GROUND
-    # 10 s of vehicle time are 2 s of wall time at x5; the wall clock only bounds it (CLI start-up, scheduling)
-    assert t_off - t_arm < 10.0
+    # the time it stood armed, on the vehicle clock (its flight log; the wall clock is the machine's, 2 s at x5 or
+    # 17 s on a starved CI machine): PX4's COM_DISARM_PRFLT default of 10 s, from the arming's step to the step
+    # that disarms, whose text is stamped with the step before it (tests/test_ulog.py)
+    flights = sorted(logs.glob("*.ulg"))
+    assert len(flights) == 2  # the mission, and the arming left alone
+    said = {m.message.split(" (")[0]: m.timestamp for m in ULog(str(flights[1])).logged_messages}
+    armed_s = (said["no takeoff, disarming"] - said["armed"]) * 1e-6
+    assert armed_s == pytest.approx(10.0, abs=0.015)  # within a control step (10 ms) and a half of the limit
