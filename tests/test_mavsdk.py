@@ -114,7 +114,9 @@ async def _mission(sdk):
     await asyncio.wait_for(watcher, 60.0)     # a hang guard only (the mission takes ~25 s), not a speed claim
     assert progress[-1] == (3, 3) and [c for c, _ in progress] == sorted(c for c, _ in progress), progress
     assert await mission.is_mission_finished()
-    assert await tel.in_air()
+    # in the air (the landed state streams at 1 Hz of wall time: waited for, not read from MAVSDK's cache, which
+    # lagged on a loaded machine)
+    assert await _first(tel.subscribe_in_air(), bool, 5.0)
 
     pos = await _first(tel.subscribe_position(), timeout=5.0)
     n, e, _ = geo.geodetic_to_ned(pos.latitude_deg, pos.longitude_deg, HOME[2], HOME)

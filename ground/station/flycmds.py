@@ -23,6 +23,7 @@ import time
 from l1quad.mavlink.mav import MAV
 from l1quad.mavlink.mission import command_name
 from ground.station.maverrors import MavTimeout
+from ground.station.mavclient import REASON_WAIT_S
 from ground.station.watch import PX4_MODES
 
 # QGroundControl's names (lower case, "-" for spaces) -> (main, sub) PX4 custom mode, and the usual other names
@@ -58,8 +59,9 @@ def send_command(c, msg, timeout: float = 3.0, retries: int = 3) -> int:
             ack = c.recv_match("COMMAND_ACK", per, lambda m: m.command == msg.command
                                and getattr(m, "target_system", 0) in (0, c.system_id))
             if ack is not None:
-                if ack.result not in (MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS):
-                    c.recv_match("STATUSTEXT", 0.3)  # the reason of a refusal follows its ACK
+                if ack.result not in (MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS) and \
+                        not any(t >= t0 for t, _sev, _text in c.statustexts):
+                    c.recv_match("STATUSTEXT", REASON_WAIT_S)  # the reason of a refusal follows its ACK
                 return ack.result
         raise MavTimeout(f"no COMMAND_ACK for {command_name(msg.command)} within {timeout:g} s")
     finally:
