@@ -21,9 +21,8 @@ One control period of a vehicle, in order (`Autopilot.step`):
    speed on the ground, where the law's memory is held at rest), and the diagnostics
    (`fill_control`: the `l1quad.telemetry.CONTROL_FIELDS` sample).
 
-Steps 2-5 of the vehicles in a steady flight sharing a reference are taken together, as array operations and one
-compiled kernel (`autopilot.steady`, the same bits; the vehicles no ground station watches: `steady`); the others',
-one vehicle at a time.
+Steps 2-5 of the vehicles in a steady flight sharing a reference are taken together in one compiled kernel
+(`autopilot.steady`, the same bits; the vehicles no ground station watches: `steady`); the others', one at a time.
 
 Arrays (float64, Z-up; `autopilot.laws.control`'s letters in brackets): `estimate` (n, 12) what each vehicle flies on
 (position m, velocity m/s, Euler angles rad, their rates rad/s), copied into the law's input `law_input` [Y] at
@@ -45,7 +44,7 @@ from autopilot.commander import Commander
 from autopilot.navigator.trajectory import SharedReferences
 from autopilot.steady import FastPath
 from autopilot.deadreckon import DeadReckoning
-from autopilot.laws.delay import LoopDelayEstimator
+from autopilot.laws.delay import LoopDelayBank
 from autopilot.failsafe import FailsafeConfig, Failsafes
 from autopilot.laws.params import CONTROLLERS, ControllerParams, gain_vector
 
@@ -211,10 +210,8 @@ class VehicleState:
     """What the autopilot keeps of one vehicle besides its rows of the batch arrays: its commander and failsafes,
     its dead reckoning, counters."""
 
-    def __init__(self, home, gravity_mps2: float, failsafe_cfg: FailsafeConfig, shared: SharedReferences,
-                 ts_s: float):
+    def __init__(self, home, gravity_mps2: float, failsafe_cfg: FailsafeConfig, shared: SharedReferences):
         self.commander = Commander(home=home, shared=shared)
-        self.delay = LoopDelayEstimator(ts_s, reply_lag_periods=1)  # the link's loop delay, from TIMESYNC
         self.failsafes = Failsafes(self.commander, failsafe_cfg)
         self.dead = DeadReckoning(gravity_mps2)  # seeded from the estimate when it is needed
         self.law_armed = False      # the commander's arming state at the last step (a change resets the law)
@@ -235,7 +232,7 @@ class Autopilot:
         self.home = home
         cfg = failsafe_cfg if failsafe_cfg is not None else FailsafeConfig()
         shared = SharedReferences()  # timed references of vehicles that start alike are built and sampled once
-        self.vehicles = [VehicleState(home, params.vehicle.gravity_mps2, cfg, shared, params.ts_s) for _ in range(n)]
+        self.vehicles = [VehicleState(home, params.vehicle.gravity_mps2, cfg, shared) for _ in range(n)]
         self.fast = FastPath(self.vehicles, shared, n > 1 if steady is None else steady)
         self.law_state = ctl.new_state(n)
         self.law_input = np.zeros((n, 12))
@@ -255,7 +252,9 @@ class Autopilot:
         self._scratch = np.zeros((n, 12))  # `_gather`'s rows
         self._armed = np.zeros(n, dtype=np.bool_)
         self._law_armed = np.zeros(n, dtype=np.bool_)  # each vehicle's `law_armed`, for the samples' kernel
-        self._delay_periods = np.zeros(n)  # each vehicle's loop delay (`timesync`), for the robust law
+        self.delay = LoopDelayBank(params.ts_s, n, reply_lag_periods=1)  # each vehicle's loop delay, from TIMESYNC
+        # the robust law's C_DELAY (the bank's periods, 0 before an answer); `timesync`'s message (who, tc1, ts1, now)
+        self._delay_periods, self._sync = np.zeros(n), np.zeros((4, 1), dtype=np.int64)
         self._set_frac = np.full(n, -1.0)  # rotor speeds the ground phase sets (fraction of omega_max; < 0: the law's)
         self._sat = np.zeros(n, dtype=np.bool_)
         self._law_scratch = (np.zeros((n, ctl.NC)), np.zeros((n, 12)), np.zeros((n, 10)), np.zeros((n, 4)),
@@ -351,14 +350,19 @@ class Autopilot:
     def timesync(self, tc1: int, ts1: int, now_us: int, i: int = 0) -> None:
         """A TIMESYNC answer (tc1 the simulator's time, ts1 our request's) handled at vehicle time now_us: a round
         trip of vehicle i's loop delay (`autopilot.laws.delay`)."""
-        delay = self.vehicles[i].delay
-        delay.on_timesync(tc1, ts1, now_us)
-        self._delay_periods[i] = delay.periods or 0
+        self._sync[:, 0] = i, tc1, ts1, now_us
+        self.timesyncs(*self._sync)
+
+    def timesyncs(self, who, tc1, ts1, now_us) -> None:
+        """TIMESYNC answers in the order they came (`timesync`'s), answer j vehicle who[j]'s at now_us[j] (int64)."""
+        delay = self.delay
+        delay.on_timesync(who, tc1, ts1, now_us)
+        self._delay_periods[who] = np.maximum(delay.periods[who], 0)
 
     @staticmethod
     def timesync_request(time_usec: int) -> tuple[int, int]:
         """(tc1, ts1) of the TIMESYNC request that goes with the command answering the bundle of time_usec."""
-        return LoopDelayEstimator.request(time_usec)
+        return LoopDelayBank.request(time_usec)
 
     # ---- the step
     def ready(self, i: int = 0) -> bool:
@@ -461,7 +465,7 @@ class Autopilot:
         if armed and not v.law_armed:
             law_state[i] = 0.0  # a fresh start of the law's memory (integrals, predictors) on arming
         if self.measures_delay:
-            law_state[i, ctl.C_DELAY] = v.delay.periods or 0
+            law_state[i, ctl.C_DELAY] = self._delay_periods[i]
         ref = c.sample(t, pos)
         (p, vd, a, yaw), frac = c.ground.step(c, t, pos, vel, rates_xy, thrust, self.hover_frac, ref)
         self._set_frac[j] = -1.0 if frac is None else frac

@@ -11,7 +11,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from autopilot.laws import control as ctl
-from autopilot.laws.delay import LoopDelayEstimator
+from autopilot.laws.delay import LoopDelayBank, LoopDelayEstimator
 from autopilot.laws.layout import NOISE_STATE
 from autopilot.laws.noiseest import noise_gains, velocity_noise
 from autopilot.laws.params import ControllerParams, RobustParams, gain_vector, with_controller
@@ -137,6 +137,35 @@ def test_delay_estimator_is_the_median_of_its_window_after_every_answer(rng):
         rtts.append(rtt)
         want = int(statistics.median(rtts[-7:]) / 10_000 + 0.5)
         assert est.periods == min(want, ctl.NBUF - 1) == int(np.median(rtts[-7:]) / 10_000 + 0.5)
+
+
+def test_a_bank_of_estimators_keeps_each_vehicles_window(rng):
+    """LoopDelayBank over interleaved messages of 5 vehicles (requests and answers from the future among them)
+    against the definition per vehicle (oracle: statistics.median of that vehicle's last 7 round trips, less the
+    reply's lag, within [0, NBUF - 1]), after every batch of messages."""
+    import statistics
+    n, window, lag = 5, 7, 1
+    bank = LoopDelayBank(TS, n, window=window, reply_lag_periods=lag)
+    rtts, ignored = [[] for _ in range(n)], [0] * n
+    for _ in range(60):
+        m = int(rng.integers(1, 12))
+        who = rng.integers(0, n, m)
+        tc1 = rng.choice([0, 5, 5, 5], m)
+        ts1 = rng.integers(0, 2_000_000, m) * 1000
+        now = rng.integers(0, 2_200_000, m)  # some before their request: from the future
+        added = bank.on_timesync(who, tc1, ts1, now)
+        for j, (i, a, b, c) in enumerate(zip(who.tolist(), tc1.tolist(), ts1.tolist(), now.tolist())):
+            rtt = c - b / 1000.0
+            assert added[j] == (a != 0 and rtt >= 0.0)
+            if a != 0 and rtt >= 0.0:
+                rtts[i].append(rtt)
+            elif a != 0:
+                ignored[i] += 1
+        want = [min(max(int(statistics.median(r[-window:]) / 10_000 + 0.5) - lag, 0), ctl.NBUF - 1) if r else -1
+                for r in rtts]
+        assert bank.periods.tolist() == want
+    assert bank.answers.tolist() == [len(r) for r in rtts] and bank.ignored.tolist() == ignored
+    assert sum(ignored) > 0 and min(len(r) for r in rtts) > window
 
 
 def test_delay_estimator_caps_at_the_buffer_and_checks_its_inputs():

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from l1quad.netem import LinkFaults, VehicleTimeLink
-from l1quad.vehicletime import Lockstep, Paced, RealTime, StartGate, Ticks, VehicleTime, answer_tc1, policy
+from l1quad.vehicletime import (REQUESTS_PER_ANSWER, Lockstep, Paced, RealTime, StartGate, Ticks, VehicleTime,
+                                answer_tc1, policy)
 
 TS_S = 0.01
 TS_US = 10_000
@@ -72,8 +73,53 @@ def test_a_request_sent_apart_follows_its_answer():
     assert lost.carried(0) == []
 
 
+@pytest.mark.parametrize("faults", [LinkFaults(), LinkFaults(latency_ms=30.0, jitter_ms=15.0, loss=0.1)])
+def test_a_rounds_answers_at_once_are_each_vehicles_answers_in_turn(faults):
+    """`answers_of` (the batch's read of a round) against `answers` vehicle by vehicle (the oracle: the order
+    above): two VehicleTimes of the same seeds, one read each way, through delays, bunching and losses."""
+    n, rows = 6, np.arange(6, dtype=np.int64)
+    seeds = list(range(1, n + 1))
+    link = (lambda: VehicleTimeLink(faults, seeds, TS_S)) if faults.active else (lambda: None)
+    one, many = VehicleTime(link(), n), VehicleTime(link(), n)
+    seen_one, seen_many = [], []
+    for k in range(300):
+        t = k * TS_US
+        for vt in (one, many):
+            vt.bundle(k, t, rows)
+        for (vr, sr, tv), (vr2, sr2, tv2) in zip(one.rounds(k, rows), many.rounds(k, rows)):
+            assert np.array_equal(vr, vr2)
+            times = np.full(len(vr), t, dtype=np.int64) if sr is None else tv
+            for j, i in enumerate(vr.tolist()):
+                for ts1 in one.answers(i, None if sr is None else int(sr[j])):
+                    seen_one.append((i, ts1, int(times[j])))
+            who, ts1, now = many.answers_of(vr2, sr2, t if sr2 is None else tv2)
+            seen_many += list(zip(who.tolist(), ts1.tolist(), now.tolist()))
+            for vt, v in ((one, vr), (many, vr2)):
+                vt.answer(k, v, times)
+        if faults.active:
+            for vt in (one, many):
+                vt.act(k, rows)
+    assert seen_one == seen_many and len(seen_one) > 100 * n
+    assert not one.timesync_dropped.any() and not many.timesync_dropped.any()
+
+
+def test_requests_beyond_what_an_answer_holds_are_dropped_and_counted():
+    vt = VehicleTime(VehicleTimeLink(LinkFaults(latency_ms=10.0), [1], TS_S), 1)
+    vt.bundle(0, 0, ONE)
+    vt.answer(0, ONE)
+    for r in range(REQUESTS_PER_ANSWER + 3):
+        vt.request(0, 1000 + r)
+    assert vt.timesync_dropped.tolist() == [3]
+    vt.act(0, ONE)
+    vt.bundle(1, TS_US, ONE)
+    vt.act(1, ONE)
+    vt.bundle(2, 2 * TS_US, ONE)
+    assert vt.carried(0) == [1000 + r for r in range(REQUESTS_PER_ANSWER)]  # the first ones, in order
+
+
 def test_answer_tc1_is_never_a_request():
     assert answer_tc1(0) == 1 and answer_tc1(TS_US) == TS_US * 1000
+    assert answer_tc1(np.array([0, TS_US])).tolist() == [1, TS_US * 1000]
 
 
 def test_the_start_gate_holds_the_first_bundle_until_the_ground_has_started():

@@ -216,11 +216,10 @@ class _Batch:
             rows, odo, times = self.r_all, (self.odo[self.r_all] if len(self.r_all) < self.n else self.odo), tu
         else:
             rows, odo, times = vr, self.up_odo[vr, sr], tv
-        if vt.timesync:
-            for j, i in enumerate(rows.tolist()):
-                t = tu if sr is None else int(tv[j])
-                for ts1 in vt.answers(i, None if sr is None else int(sr[j])):
-                    ap.timesync(answer_tc1(t), ts1, t, i)
+        if vt.timesync:  # the TIMESYNC answers the bundles carry, read before the step
+            who, ts1, now = vt.answers_of(rows, sr, tu if sr is None else tv)
+            if len(who):
+                ap.timesyncs(who, answer_tc1(now), ts1, now)
         ap.odometry(times, odo, rows)
         gate = self.gate
         if not self.gate_open:
