@@ -17,6 +17,8 @@ What such a step would have written into the vehicle's objects (its commander's 
 (`sync`) as soon as anything asks for it: a read of those attributes, a command of the commander, a failsafe's
 or a mission's event, or the step that finds the vehicle no longer steady, which then steps it on the
 per-vehicle path (`autopilot.flight.Autopilot`). A vehicle is admitted after a per-vehicle step that leaves it steady.
+A vehicle that does not step in a period (its bundle lost or late on the link) stays: its last reference sample is
+its own, a version of its group's samples (`_Group.history`, `FastPath.ver`), kept HISTORY_KEPT samples back.
 
 Only the vehicles no ground station watches take the fast path (`FastPath.on`: a batch of this process, the sweep's
 or the in-process run's): the process's vehicle has one between its steps, reading the objects this path holds
@@ -42,6 +44,7 @@ L_STATE_TO, L_TILT, L_DRAIN, L_FLOOR, L_WARN, L_TILT_TRIGGER, L_TILT_RESET = ran
 # what the fast path holds for the vehicle's objects: its commander's measurement (t s, position m, velocity m/s) and
 # its tilt detector's state (`Failsafes.tilt_since` s, NaN for None; `tilt_tripped`, 0 or 1)
 H_T, H_POS, H_VEL, H_TILT_SINCE, H_TILT_TRIPPED = 0, 1, 4, 7, 8
+HISTORY_KEPT = 32  # a group's reference samples kept for its members that did not step (their bundles lost)
 _ROW = struct.Struct("=10d")  # a reference row (p_d, v_d, a_d, psi_d) as float64, native order
 
 
@@ -87,9 +90,10 @@ def _steady_rows(rows, fast, scratch, valid, limits, held, charge, charge_t, kee
 
 
 @njit(cache=True)
-def _fly_reference(idx, js, row, R, armed, set_frac):
-    """Rows js of idx fly the group's reference `row` (p_d, v_d, a_d, psi_d) with the law: R[idx[j]] = row, armed,
-    no rotor speed set by the ground phase (what `Autopilot._vehicle_reference` gives a steady vehicle)."""
+def _fly_reference(idx, js, row, R, armed, set_frac, ver, version):
+    """Rows js of idx fly the group's reference `row` (p_d, v_d, a_d, psi_d), its sample `version`, with the law:
+    R[idx[j]] = row, armed, no rotor speed set by the ground phase (what `Autopilot._vehicle_reference` gives a
+    steady vehicle)."""
     for k in range(js.shape[0]):
         j = js[k]
         i = idx[j]
@@ -97,6 +101,7 @@ def _fly_reference(idx, js, row, R, armed, set_frac):
             R[i, c] = row[c]
         armed[j] = True
         set_frac[j] = -1.0
+        ver[i] = version
 
 
 @njit(cache=True)
@@ -129,8 +134,16 @@ class _Group:
         self.ref, self.trajectory, self.mode = c.ref, c.trajectory, c.mode
         self.reached, self.actions = c._reached_seen, c._actions_seen
         self.dl_action, self.dl_timeout_s = fs_cfg.dl_action, fs_cfg.dl_timeout_s
-        self.last_ref, self.last_yaw = c._v_last_ref, c._v_last_yaw  # the reference's last sample, of every member
+        # the reference's last samples (p_d, psi_d) by version: each member's last is `FastPath.ver`'s (a member that
+        # did not step, its bundle lost, keeps its own)
+        self.version, self.history = 0, {}
         self.row = np.zeros(10)
+
+    def remember(self, last_ref, last_yaw) -> int:
+        """A version for a member's own last sample (a vehicle admitted)."""
+        self.version += 1
+        self.history[self.version] = (last_ref, last_yaw)
+        return self.version
 
     def still(self, t_s: float, gcs_silence_s) -> bool:
         """The group's own checks before its step: no mission event to take, no data link lost."""
@@ -149,7 +162,8 @@ class _Group:
             return None
         p, v, a, yaw = out
         _ROW.pack_into(self.row, 0, *p, *v, *a, yaw)  # (the row's ten float64, at half a slice assignment's cost)
-        self.last_ref, self.last_yaw = p, yaw
+        self.version += 1
+        self.history[self.version] = (p, yaw)
         return self.row
 
 
@@ -189,6 +203,7 @@ class FastPath:
         self.on = on
         self.fast = np.zeros(n, dtype=np.bool_)
         self.group_of = np.full(n, -1, dtype=np.int64)
+        self.ver = np.zeros(n, dtype=np.int64)  # the version of each vehicle's last reference sample in its group
         self.groups: list[_Group] = []
         self._keys: dict = {}
         self.limits = np.zeros((n, 7))
@@ -216,8 +231,7 @@ class FastPath:
         if g is None:
             g = self._keys[key] = len(self.groups)
             self.groups.append(_Group(c, fs.cfg, bat.cfg))
-        group = self.groups[g]
-        group.last_ref, group.last_yaw = c._v_last_ref, c._v_last_yaw
+        self.ver[i] = self.groups[g].remember(c._v_last_ref, c._v_last_yaw)
         cfg, bc = fs.cfg, bat.cfg
         self.limits[i] = (cfg.state_timeout_s, cfg.tilt_max_deg if cfg.tilt_action else math.inf, bc.drain_s,
                           bc.min_pct / 100.0, max(bc.low_thr, bc.crit_thr, bc.emergen_thr), cfg.tilt_trigger_s,
@@ -237,8 +251,7 @@ class FastPath:
         self.fast[i] = False
         h = self.held[i].tolist()
         c._v_t, c._v_pos, c._v_vel = h[H_T], tuple(h[H_POS:H_POS + 3]), tuple(h[H_VEL:H_VEL + 3])
-        g = self.groups[int(self.group_of[i])]
-        c._v_last_ref, c._v_last_yaw = g.last_ref, g.last_yaw
+        c._v_last_ref, c._v_last_yaw = self.groups[int(self.group_of[i])].history[int(self.ver[i])]
         c.payload.gimbal.t = h[H_T]
         fs = v.failsafes
         fs.tilt_since = None if math.isnan(h[H_TILT_SINCE]) else h[H_TILT_SINCE]
@@ -256,11 +269,7 @@ class FastPath:
         on the per-vehicle path from the reference on (their update done here)); the others' of idx left, their
         vehicles off the fast path. The rows stepped here have their reference in R, armed[j] and set_frac[j] (-1:
         the law's rotor speeds) as the per-vehicle path would give them."""
-        if len(idx) < len(self.fast) and self.fast.any():  # the fast vehicles that do not step now leave
-            away = self.fast.copy()
-            away[idx] = False
-            self._sync_rows(np.flatnonzero(away))
-        g = _one_group(idx, self.fast, self.group_of, times)
+        g = _one_group(idx, self.fast, self.group_of, times)  # (the fast vehicles not stepping now stay)
         if g >= 0:  # the common case: every row fast, in one group, at one time
             return self._step_group(g, idx, times, scratch, valid, gcs_silence_s, R, armed, set_frac)
         fast_rows = np.flatnonzero(self.fast[idx])
@@ -294,7 +303,7 @@ class FastPath:
         if row is None:  # the ground phase has work: the rest of the step per vehicle
             self._sync_rows(idx)
             return every[:0], every
-        _fly_reference(idx, every, row, R, armed, set_frac)
+        self._flown(g, idx, every, row, R, armed, set_frac)
         return every, self._none
 
     def _sample(self, idx, fast_rows, keep, t_s, R, armed, set_frac):
@@ -310,10 +319,21 @@ class FastPath:
                 self._sync_rows(idx[js])
                 reference.append(js)
             else:
-                _fly_reference(idx, js, row, R, armed, set_frac)
+                self._flown(g, idx, js, row, R, armed, set_frac)
                 stepped.append(js)
         return (np.concatenate(stepped) if stepped else kept[:0]), (np.concatenate(reference) if reference
                                                                    else kept[:0])
+
+    def _flown(self, g, idx, js, row, R, armed, set_frac) -> None:
+        """Rows js of idx fly group g's sample `row` (`_fly_reference`); the group's history of samples is cut back
+        to the members' last HISTORY_KEPT (a member whose bundles were lost for longer leaves the fast path)."""
+        group = self.groups[g]
+        _fly_reference(idx, js, row, R, armed, set_frac, self.ver, group.version)
+        if len(group.history) > 2 * HISTORY_KEPT:
+            floor = group.version - HISTORY_KEPT
+            members = np.flatnonzero(self.fast & (self.group_of == g))
+            self._sync_rows(members[self.ver[members] <= floor])
+            group.history = {v: h for v, h in group.history.items() if v > floor}
 
     def _sync_rows(self, rows) -> None:
         for i in rows.tolist():

@@ -10,6 +10,7 @@ import pytest
 from autopilot.flight import Autopilot
 from autopilot.gcs.server import GcsServer
 from autopilot.laws.params import ControllerParams
+from autopilot import steady
 from autopilot.steady import L_TILT
 from ground.campaign import batch
 from ground.missions import scenario_plans
@@ -151,3 +152,29 @@ def test_vehicles_tilted_beyond_the_tilt_limit_stay_on_the_fast_path_and_fly_as_
         np.testing.assert_array_equal(control, ref_control)
     assert fast_said == sorted(said) and any(what == "tilt" for _, what in said)  # the same trips, at the same steps
     assert fast_steps < 0.05 * sum(len(t) for t, _ in together)  # off the fast path only around a trip
+
+
+@pytest.mark.parametrize("kept", [steady.HISTORY_KEPT, 1])
+def test_vehicles_whose_bundles_are_lost_stay_on_the_fast_path_and_fly_as_alone(monkeypatch, kept):
+    # 5 % of the bundles lost, 20 ms each way: a vehicle whose bundle is lost does not step in that period; it
+    # stays on the fast path with its own last reference sample while its group samples on. kept=1: the group
+    # keeps one sample back, so such a vehicle leaves the fast path when the group cuts its history (its state
+    # written back from what the fast path held) and is admitted again after a per-vehicle step
+    from ground.research.robustness import case_sets
+    monkeypatch.setattr(steady, "HISTORY_KEPT", kept)
+    sc = scen.load("wind", case_sets(latency_ms=20, loss=0.05), duration_s=6.0)
+    seeds = [1, 2, 3, 4, 5, 6]
+    per_vehicle = []
+    reference = Autopilot._vehicle_reference
+    monkeypatch.setattr(Autopilot, "_vehicle_reference", lambda self, *a: (per_vehicle.append(1), reference(self, *a)))
+    together = _flights(sc, seeds)
+    fast_steps = len(per_vehicle)
+    alone = _flights(sc, seeds, steady=False)
+    for (truth, control), (ref_truth, ref_control) in zip(together, alone):
+        np.testing.assert_array_equal(truth, ref_truth)  # to the last bit
+        np.testing.assert_array_equal(control, ref_control)
+    steps = sum(len(t) for t, _ in together)
+    if kept == 1:  # each loss costs a per-vehicle step, as it did before the vehicles stayed
+        assert fast_steps > 0.02 * steps  # (120 of 3600 here)
+    else:  # the ground phase before the flight and the takeoff's end, per vehicle; nothing for the losses
+        assert fast_steps < 0.01 * steps  # (22 of 3600 here, 193 before they stayed)
