@@ -253,8 +253,7 @@ class Autopilot:
         self._armed = np.zeros(n, dtype=np.bool_)
         self._law_armed = np.zeros(n, dtype=np.bool_)  # each vehicle's `law_armed`, for the samples' kernel
         self.delay = LoopDelayBank(params.ts_s, n, reply_lag_periods=1)  # each vehicle's loop delay, from TIMESYNC
-        # the robust law's C_DELAY (the bank's periods, 0 before an answer); `timesync`'s message (who, tc1, ts1, now)
-        self._delay_periods, self._sync = np.zeros(n), np.zeros((4, 1), dtype=np.int64)
+        self._delay_periods = np.zeros(n)  # the robust law's C_DELAY: the bank's periods, 0 before an answer
         self._set_frac = np.full(n, -1.0)  # rotor speeds the ground phase sets (fraction of omega_max; < 0: the law's)
         self._sat = np.zeros(n, dtype=np.bool_)
         self._law_scratch = (np.zeros((n, ctl.NC)), np.zeros((n, 12)), np.zeros((n, 10)), np.zeros((n, 4)),
@@ -350,8 +349,8 @@ class Autopilot:
     def timesync(self, tc1: int, ts1: int, now_us: int, i: int = 0) -> None:
         """A TIMESYNC answer (tc1 the simulator's time, ts1 our request's) handled at vehicle time now_us: a round
         trip of vehicle i's loop delay (`autopilot.laws.delay`)."""
-        self._sync[:, 0] = i, tc1, ts1, now_us
-        self.timesyncs(*self._sync)
+        if self.delay.on_one(i, tc1, ts1, now_us):
+            self._delay_periods[i] = self.delay.periods[i]
 
     def timesyncs(self, who, tc1, ts1, now_us) -> None:
         """TIMESYNC answers in the order they came (`timesync`'s), answer j vehicle who[j]'s at now_us[j] (int64)."""

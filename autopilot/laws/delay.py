@@ -31,30 +31,39 @@ def _median(q, m):
     return d[h] if m % 2 == 1 else (d[h - 1] + d[h]) / 2
 
 
+S_COUNT, S_HEAD, S_ANSWERS, S_IGNORED, S_PERIODS = range(5)  # a bank's state columns per vehicle (int64)
+
+
 @njit(cache=True)
-def _on_timesync(who, tc1, ts1, now_us, rtts, count, head, answers, ignored, periods, ts_us, lag, max_periods):
-    """The TIMESYNC messages j, in order, each of estimator who[j] (the bank's arrays, `LoopDelayBank`): an answer
-    (tc1 != 0) not from the future adds its round trip to the estimator's window and sets its periods. out[j]:
-    True when message j added a sample."""
-    out = np.zeros(who.shape[0], dtype=np.bool_)
+def _add(i, tc1, ts1, now_us, rtts, state, ts_us, lag, max_periods):
+    """A TIMESYNC message (tc1, ts1 ns) of vehicle i at its time now_us: an answer (tc1 != 0) not from the future
+    adds its round trip to the vehicle's window (a ring of the last w, oldest at S_HEAD) and sets its periods. True
+    when it added a sample."""
+    if tc1 == 0:
+        return False
+    rtt_us = now_us - ts1 / 1000.0
+    if rtt_us < 0.0:
+        state[i, S_IGNORED] += 1
+        return False
     w = rtts.shape[1]
+    c, h = state[i, S_COUNT], state[i, S_HEAD]
+    rtts[i, (h + c) % w] = rtt_us
+    if c < w:
+        state[i, S_COUNT] = c + 1
+    else:
+        state[i, S_HEAD] = (h + 1) % w
+    state[i, S_ANSWERS] += 1
+    n = int(_median(rtts[i], state[i, S_COUNT]) / ts_us + 0.5) - lag  # (the median does not depend on the order)
+    state[i, S_PERIODS] = min(max(n, 0), max_periods)
+    return True
+
+
+@njit(cache=True)
+def _add_all(who, tc1, ts1, now_us, rtts, state, ts_us, lag, max_periods):
+    """`_add` of the messages j in order, message j vehicle who[j]'s; whether each added a sample."""
+    out = np.zeros(who.shape[0], dtype=np.bool_)
     for j in range(who.shape[0]):
-        if tc1[j] == 0:
-            continue
-        i = who[j]
-        rtt_us = now_us[j] - ts1[j] / 1000.0
-        if rtt_us < 0.0:
-            ignored[i] += 1
-            continue
-        rtts[i, (head[i] + count[i]) % w] = rtt_us  # a ring of the last w round trips, oldest at head
-        if count[i] < w:
-            count[i] += 1
-        else:
-            head[i] = (head[i] + 1) % w
-        answers[i] += 1
-        n = int(_median(rtts[i], count[i]) / ts_us + 0.5) - lag  # (the median does not depend on the ring's order)
-        periods[i] = min(max(n, 0), max_periods)
-        out[j] = True
+        out[j] = _add(who[j], tc1[j], ts1[j], now_us[j], rtts, state, ts_us, lag, max_periods)
     return out
 
 
@@ -73,11 +82,10 @@ class LoopDelayBank:
         self.max_periods = max_periods
         self.reply_lag = reply_lag_periods
         self.rtts_us = np.zeros((n, window))
-        self.count = np.zeros(n, dtype=np.int64)
-        self.head = np.zeros(n, dtype=np.int64)
-        self.answers = np.zeros(n, dtype=np.int64)
-        self.ignored = np.zeros(n, dtype=np.int64)
-        self.periods = np.full(n, -1, dtype=np.int64)
+        self.state = np.zeros((n, 5), dtype=np.int64)
+        self.state[:, S_PERIODS] = -1
+        # views of the state: answers added, messages ignored (from the future), periods (-1 before an answer)
+        self.answers, self.ignored, self.periods = (self.state[:, c] for c in (S_ANSWERS, S_IGNORED, S_PERIODS))
 
     @staticmethod
     def request(now_us: int) -> tuple[int, int]:
@@ -88,8 +96,11 @@ class LoopDelayBank:
         """TIMESYNC messages received, in order: message j (tc1[j], ts1[j] in ns) by vehicle who[j] at its time
         now_us[j] (int64 arrays). Answers to our requests add round trips; requests from the other side and answers
         from the future are ignored. True for each message that added a sample."""
-        return _on_timesync(who, tc1, ts1, now_us, self.rtts_us, self.count, self.head, self.answers, self.ignored,
-                            self.periods, self.ts_us, self.reply_lag, self.max_periods)
+        return _add_all(who, tc1, ts1, now_us, self.rtts_us, self.state, self.ts_us, self.reply_lag, self.max_periods)
+
+    def on_one(self, i: int, tc1: int, ts1: int, now_us: int) -> bool:
+        """`on_timesync` of one message (vehicle i's): True when it added a sample."""
+        return _add(i, tc1, ts1, now_us, self.rtts_us, self.state, self.ts_us, self.reply_lag, self.max_periods)
 
 
 class LoopDelayEstimator:
@@ -97,15 +108,12 @@ class LoopDelayEstimator:
 
     def __init__(self, ts_s: float, window: int = 15, max_periods: int = NBUF - 1, reply_lag_periods: int = 0):
         self.bank = LoopDelayBank(ts_s, 1, window, max_periods, reply_lag_periods)
-        self._who, self._msg = np.zeros(1, dtype=np.int64), np.zeros((3, 1), dtype=np.int64)
 
     request = staticmethod(LoopDelayBank.request)
 
     def on_timesync(self, tc1: int, ts1: int, now_us: int) -> bool:
         """A TIMESYNC received at now_us (autopilot clock): True when it added a round trip (`LoopDelayBank`)."""
-        msg = self._msg
-        msg[0, 0], msg[1, 0], msg[2, 0] = tc1, ts1, now_us
-        return bool(self.bank.on_timesync(self._who, msg[0], msg[1], msg[2])[0])
+        return self.bank.on_one(0, tc1, ts1, now_us)
 
     @property
     def periods(self) -> int | None:
