@@ -87,16 +87,17 @@ def _arrive(rows, counts, slots, dn, q, dropped):
 
 
 @njit(cache=True)
-def _take(rows, slot, times, up, out):
+def _take(rows, slot, times, up, out, pop):
     """The answers in the bundles delivered from slot[j] of rows[j] at times[j], in order, into out's columns
-    (vehicle, ts1, time) (the slots emptied); their number."""
+    (vehicle, ts1, time) (with `pop`, the slots emptied); their number."""
     m = 0
     for j in range(rows.shape[0]):
         u = up[rows[j], slot[j]]
         for r in range(u[0]):
             out[0, m], out[1, m], out[2, m] = rows[j], u[1 + r], times[j]
             m += 1
-        u[0] = 0
+        if pop:
+            u[0] = 0
     return m
 
 
@@ -131,6 +132,7 @@ class VehicleTime:
         self.timesync_dropped = np.zeros(n, dtype=np.int64)
         self._moved = False  # some requests arrived or answers are carried (the bundle has work to do)
         self._none = np.zeros(0, dtype=np.int64)
+        self._carried_slot = np.ones(n, dtype=np.int64)  # `answers_of`'s index of the carried queue in self._q
         self._taken = np.zeros((3, n * q), dtype=np.int64)  # `answers_of`'s: every answer of every vehicle
 
     # ---- up: the bundle of instant k, and the bundles delivered at k
@@ -183,11 +185,11 @@ class VehicleTime:
         time now[j], in the order `answers` gives them vehicle by vehicle. `slots` None: this instant's bundles
         (`times` one int); else the round's up slots and their times (`rounds`)."""
         out = self._taken
-        if slots is None:  # (a copy of the carried queues: reading them leaves them)
-            m = _take(rows, np.ones(len(rows), dtype=np.int64), np.full(len(rows), times, dtype=np.int64),
-                      self._q.copy(), out)
+        if slots is None:  # the carried queues (q[i, 1]), read and left
+            m = _take(rows, self._carried_slot[:len(rows)], np.full(len(rows), times, dtype=np.int64), self._q, out,
+                      False)
         else:
-            m = _take(rows, slots, times, self._up, out)
+            m = _take(rows, slots, times, self._up, out, True)
         return out[0, :m], out[1, :m], out[2, :m]
 
     # ---- down: the answers and when they act
