@@ -105,13 +105,13 @@ class _HoldAt:
 
 
 def _synced(name: str) -> property:
-    """An attribute the autopilot's steady fast path may hold for the commander (`autopilot.steady`): read or
-    written, it is brought back first."""
+    """An attribute the autopilot's steady fast path may hold for the commander (`autopilot.steady`): read, it is
+    brought back first (`_lazy_read`); written, the vehicle leaves the fast path first (`_lazy`)."""
     slot = "_v_" + name
 
     def get(self):
-        if self._lazy is not None:
-            self._lazy()
+        if self._lazy_read is not None:
+            self._lazy_read()
         return getattr(self, slot)
 
     def set(self, value):
@@ -147,6 +147,7 @@ class Commander:
         self.home = tuple(home)    # the return point (DO_SET_HOME moves it)
         self.shared = shared
         self._lazy = None  # set while the steady fast path holds this vehicle (`autopilot.steady`): brings it back
+        self._lazy_read = None  # the same for a read (None when the fast path writes the vehicle back every step)
         self._reached_seen = 0  # items of the trajectory's `reached` already turned into events
         self._actions_seen = 0  # and of its `actions` already run (a shared trajectory's lists are never cleared)
         self.armed = False

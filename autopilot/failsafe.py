@@ -200,8 +200,8 @@ class Failsafes:
     @property
     def battery(self) -> Battery:
         """The simulated battery (its charge may be held by the steady fast path between steps: brought back)."""
-        if self.commander._lazy is not None:
-            self.commander._lazy()
+        if self.commander._lazy_read is not None:
+            self.commander._lazy_read()
         return self._battery
 
     @battery.setter

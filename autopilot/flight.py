@@ -22,7 +22,7 @@ One control period of a vehicle, in order (`Autopilot.step`):
    (`fill_control`: the `l1quad.telemetry.CONTROL_FIELDS` sample).
 
 Steps 2-5 of the vehicles in a steady flight sharing a reference are taken together in one compiled kernel
-(`autopilot.steady`, the same bits; the vehicles no ground station watches: `steady`); the others', one at a time.
+(`autopilot.steady`, the same bits; `steady`, and `watched` for the process's); the others', one at a time.
 
 Arrays (float64, Z-up; `autopilot.laws.control`'s letters in brackets): `estimate` (n, 12) what each vehicle flies on
 (position m, velocity m/s, Euler angles rad, their rates rad/s), copied into the law's input `law_input` [Y] at
@@ -225,15 +225,15 @@ class Autopilot:
     `failsafes` and the counters' properties refer to vehicle 0."""
 
     def __init__(self, params: ControllerParams, n: int = 1, home=geo.DEFAULT_HOME,
-                 failsafe_cfg: FailsafeConfig | None = None, steady: bool | None = None):
-        """`steady`: the vehicles may take the fast path (`autopilot.steady`: when no ground station watches them
-        between steps); None: a batch does (n > 1), one vehicle (the process's) does not."""
+                 failsafe_cfg: FailsafeConfig | None = None, steady: bool | None = None, watched: bool = False):
+        """`steady`: the vehicles may take the fast path (`autopilot.steady`; None: a batch does, n > 1, one vehicle
+        does not); `watched`: a ground station reads their objects between steps (the process's vehicle)."""
         self.n = n
         self.home = home
         cfg = failsafe_cfg if failsafe_cfg is not None else FailsafeConfig()
         shared = SharedReferences()  # timed references of vehicles that start alike are built and sampled once
         self.vehicles = [VehicleState(home, params.vehicle.gravity_mps2, cfg, shared) for _ in range(n)]
-        self.fast = FastPath(self.vehicles, shared, n > 1 if steady is None else steady)
+        self.fast = FastPath(self.vehicles, shared, n > 1 if steady is None else steady, watched)
         self.law_state = ctl.new_state(n)
         self.law_input = np.zeros((n, 12))
         self.reference = np.zeros((n, 10))
@@ -287,6 +287,7 @@ class Autopilot:
         odo = np.zeros((1, 13))
         odo[0, 3] = 1.0
         frames.odometry_to_zup(odo, np.zeros((1, 12)), np.zeros(1, dtype=np.int64))
+        self.fast.warm_up(self._scratch, self.position_valid, self.reference, self._armed, self._set_frac)
 
     # ---- vehicle 0 (the autopilot process flies one)
     @property

@@ -235,9 +235,9 @@ class FlightLogger:
         ap.fill_log_row(row, time_usec)
         log.t1 = time_usec
         self._status(log, time_usec)
-        bat = self._battery
-        if bat is not None and time_usec - log.battery_us >= BATTERY_PERIOD_US:
+        if self._battery is not None and time_usec - log.battery_us >= BATTERY_PERIOD_US:
             log.battery_us = time_usec
+            bat = battery_of(ap)  # (through `Failsafes.battery`: the steady fast path may hold its charge)
             log.battery.append((time_usec, bat.voltage_v, bat.charge, bat.warning))
         params = self.gcs.params if self.gcs is not None else None
         if params is not None and params.version != log.param_version:

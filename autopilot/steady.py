@@ -20,11 +20,12 @@ per-vehicle path (`autopilot.flight.Autopilot`). A vehicle is admitted after a p
 A vehicle that does not step in a period (its bundle lost or late on the link) stays: its last reference sample is
 its own, a version of its group's samples (`_Group.history`, `FastPath.ver`), kept HISTORY_KEPT samples back.
 
-Only the vehicles no ground station watches take the fast path (`FastPath.on`: a batch of this process, the sweep's
-or the in-process run's): the process's vehicle has one between its steps, reading the objects this path holds
-(the streams, the flight log's battery samples). A change of configuration between steps takes a vehicle off the
-fast path all the same (`Autopilot.set_params`, `Failsafes.cfg`, `Failsafes.battery`): its checks were made
-with the configuration it was admitted with.
+A vehicle a ground station watches between its steps (the autopilot process's: the streams and the flight log read
+its objects) takes the fast path `watched`: a read of what the fast path holds writes it back and the vehicle
+stays (`write_back`); a write or a command still takes it off, and so does any message of a ground station but its
+HEARTBEAT, before it is handled (`autopilot.gcs.server`). A change of configuration between steps takes a vehicle
+off the fast path all the same (`Autopilot.set_params`, `Failsafes.cfg`, `Failsafes.battery`): its checks were
+made with the configuration it was admitted with.
 """
 from __future__ import annotations
 
@@ -195,12 +196,14 @@ def _payload_steady(p) -> bool:
 class FastPath:
     """The fast path's state over a batch of n vehicles (module docstring)."""
 
-    def __init__(self, vehicles, shared, on: bool):
-        """`on`: whether the vehicles may take the fast path (module docstring)."""
+    def __init__(self, vehicles, shared, on: bool, watched: bool = False):
+        """`on`: whether the vehicles may take the fast path; `watched`: a ground station reads their objects
+        between steps (module docstring)."""
         n = len(vehicles)
         self.vehicles = vehicles
         self.shared = shared
         self.on = on
+        self.watched = watched
         self.fast = np.zeros(n, dtype=np.bool_)
         self.group_of = np.full(n, -1, dtype=np.int64)
         self.ver = np.zeros(n, dtype=np.int64)  # the version of each vehicle's last reference sample in its group
@@ -214,9 +217,13 @@ class FastPath:
         self._every = np.arange(n, dtype=np.int64)  # row positions 0..m-1 (read only)
         self._none = self._every[:0]
         self._syncs = [self._syncer(i) for i in range(n)]
+        self._backs = [self._writer(i) for i in range(n)]
 
     def _syncer(self, i: int):
         return lambda: self.sync(i)
+
+    def _writer(self, i: int):
+        return lambda: self.write_back(i)
 
     def admit(self, i: int) -> None:
         """After vehicle i's per-vehicle step: on the fast path from the next step when it is steady."""
@@ -242,13 +249,19 @@ class FastPath:
         self.group_of[i] = g
         self.fast[i] = True
         c._lazy = self._syncs[i]
+        c._lazy_read = self._backs[i] if self.watched else c._lazy
 
     def sync(self, i: int) -> None:
         """Vehicle i off the fast path: what its steps there wrote, written into its objects."""
+        c = self.vehicles[i].commander
+        c._lazy = c._lazy_read = None
+        self.fast[i] = False
+        self.write_back(i)
+
+    def write_back(self, i: int) -> None:
+        """What vehicle i's steps on the fast path wrote, written into its objects (it stays on the fast path)."""
         v = self.vehicles[i]
         c = v.commander
-        c._lazy = None
-        self.fast[i] = False
         h = self.held[i].tolist()
         c._v_t, c._v_pos, c._v_vel = h[H_T], tuple(h[H_POS:H_POS + 3]), tuple(h[H_VEL:H_VEL + 3])
         c._v_last_ref, c._v_last_yaw = self.groups[int(self.group_of[i])].history[int(self.ver[i])]
@@ -258,6 +271,15 @@ class FastPath:
         fs.tilt_tripped = h[H_TILT_TRIPPED] != 0.0
         bat = fs._battery
         bat.charge, bat._t = float(self.charge[i]), float(self.charge_t[i])
+
+    def warm_up(self, scratch, valid, R, armed, set_frac) -> None:
+        """Load the kernels from numba's cache (when on): calls over no rows with `Autopilot.step`'s arrays."""
+        if self.on:
+            none = self._none
+            _one_group(none, self.fast, self.group_of, none)
+            _steady_rows(none, self.fast, scratch[:0], valid, self.limits, self.held, self.charge, self.charge_t,
+                         self.keep[:0])
+            _fly_reference(none, none, R[0], R, armed[:0], set_frac[:0], self.ver, 0)
 
     def leave_all(self) -> None:
         """Every vehicle off the fast path (their configuration changed); each rejoins after a per-vehicle step."""

@@ -69,7 +69,7 @@ def test_one_vehicle_on_the_fast_path_flies_as_on_the_per_vehicle_path(name, con
 
 
 def test_a_parameter_change_takes_the_vehicle_off_the_fast_path():
-    assert not Autopilot(ControllerParams()).fast.on  # the process's vehicle: a ground station watches it
+    assert not Autopilot(ControllerParams()).fast.on  # one vehicle: off unless asked for (the process asks, watched)
     sc = scen.load("circle", [], duration_s=3.0)
 
     def ground(seen):
@@ -178,3 +178,76 @@ def test_vehicles_whose_bundles_are_lost_stay_on_the_fast_path_and_fly_as_alone(
         assert fast_steps > 0.02 * steps  # (120 of 3600 here)
     else:  # the ground phase before the flight and the takeoff's end, per vehicle; nothing for the losses
         assert fast_steps < 0.01 * steps  # (22 of 3600 here, 193 before they stayed)
+
+
+def _watched_ground(seen, every):
+    """A script playing the ground station of a watched vehicle: arms and starts at step 1; every `every` periods
+    reads what the streams and the flight log read (the commander's measurement and reference, the battery), and
+    notes whether the vehicle is on the fast path before and after the read."""
+    def script(k, sim, ap):
+        v = ap.vehicles[0]
+        c = v.commander
+        if k == 1:
+            c.arm(None)
+            c.start_mission()
+        if k % every == 0:
+            before = bool(ap.fast.fast[0])
+            bat = v.failsafes.battery
+            seen.append((k, c.t, c.pos, c.vel, c.last_ref, c.last_yaw, bat.charge, bat.warning,
+                         before, bool(ap.fast.fast[0])))
+    return script
+
+
+@pytest.mark.parametrize("every", [1, 7])
+def test_a_watched_vehicle_stays_on_the_fast_path_when_read_and_reads_as_on_the_per_vehicle_path(monkeypatch,
+                                                                                                  every):
+    # the autopilot process's vehicle: its ground stations read its objects between steps (every step, or now and
+    # then); each read writes back what the fast path holds and the vehicle stays on it
+    import functools
+    sc = scen.load("circle", [], duration_s=4.0)
+    fast_seen, slow_seen = [], []
+    monkeypatch.setattr(batch, "Autopilot", functools.partial(Autopilot, watched=True))
+    (truth, control), = _flights(sc, [sc.seed], script=_watched_ground(fast_seen, every))
+    monkeypatch.undo()
+    (ref_truth, ref_control), = _flights(sc, [sc.seed], steady=False, script=_watched_ground(slow_seen, every))
+    np.testing.assert_array_equal(truth, ref_truth)  # the flight, to the last bit
+    np.testing.assert_array_equal(control, ref_control)
+    assert [s[:8] for s in fast_seen] == [s[:8] for s in slow_seen]  # what the ground station read, the same
+    on = [before and after for *_, before, after in fast_seen]
+    assert sum(on) > 0.7 * len(on)  # steady most of the flight, and a read did not take it off
+    assert not any(before for *_, before, _ in slow_seen)
+
+
+def test_a_ground_station_message_but_a_heartbeat_takes_a_watched_vehicle_off_the_fast_path(monkeypatch):
+    import functools
+    from l1quad.mavlink.mav import MAV
+    sc = scen.load("circle", [], duration_s=2.0)
+    seen = {}
+
+    def script(k, sim, ap):
+        if k == 0:  # with the scenario's parameters, as a ground station sets them
+            seen["server"] = GcsServer([("127.0.0.1", 9)], ap, log=lambda s: None)
+            for name, value in scenario_plans(sc)[2].items():
+                assert seen["server"].params.set(name, value)[0]
+        if k == 1:
+            c = ap.vehicles[0].commander
+            c.arm(None)
+            c.start_mission()
+        s = seen["server"]
+        if k == 150:
+            link = s.links[0]
+            s.handle(link, MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3),
+                     ("127.0.0.1", 9))
+            seen["heartbeat"] = (bool(ap.fast.fast[0]), ap.fast.watched)
+            s.handle(link, MAV.MAVLink_param_request_read_message(1, 1, b"MPC_XY_CRUISE", -1), ("127.0.0.1", 9))
+            seen["param"] = bool(ap.fast.fast[0])
+        if k == 152:
+            seen["again"] = bool(ap.fast.fast[0])
+        if k == sc.sim.steps - 1:
+            s.close()
+
+    monkeypatch.setattr(batch, "Autopilot", functools.partial(Autopilot, watched=True))
+    batch.fly(sc, "l1-nftstc", [sc.seed], script=script)
+    assert seen["heartbeat"] == (True, True)  # a HEARTBEAT changes nothing the fast path assumed
+    assert not seen["param"]  # any other message: off first, then handled
+    assert seen["again"]  # back on after one per-vehicle step

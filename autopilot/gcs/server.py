@@ -295,8 +295,11 @@ class GcsServer:
 
     # ---- receiving
     def handle(self, link, msg, addr):
-        """One message from a GCS."""
+        """One message from a GCS. Any but a HEARTBEAT may change what the steady fast path's checks assumed (a
+        mission, a parameter, the gimbal, a mode): the vehicle leaves it first (`autopilot.steady`, watched)."""
         t = msg.get_type()
+        if t != "HEARTBEAT":
+            self.core.fast.leave_all()
         try:
             handler = self._handlers.get(t)
             if handler is not None:
