@@ -147,7 +147,7 @@ class Commander:
         self.home = tuple(home)    # the return point (DO_SET_HOME moves it)
         self.shared = shared
         self._lazy = None  # set while the steady fast path holds this vehicle (`autopilot.steady`): brings it back
-        self._lazy_read = None  # the same for a read (None when the fast path writes the vehicle back every step)
+        self._lazy_read = None  # the same for a read (watched: it is written back and stays, `autopilot.steady`)
         self._reached_seen = 0  # items of the trajectory's `reached` already turned into events
         self._actions_seen = 0  # and of its `actions` already run (a shared trajectory's lists are never cleared)
         self.armed = False
