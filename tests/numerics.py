@@ -1,9 +1,9 @@
 """Error bounds for the tests' numerical oracles: each tolerance is what the computation can guarantee.
 
-EPS is the machine epsilon (2.2e-16, twice the unit roundoff u). `roundings(n, scale)` = n EPS scale bounds n
-chained roundings on values of magnitude `scale` (twice Higham's gamma_n = n u / (1 - n u)); the others bound a
-library reference's error by its condition number times EPS, so they hold whichever BLAS kernel computes it
-(OPENBLAS_CORETYPE changes the rounding, not the bound).
+EPS is the machine epsilon (2.2e-16, twice the unit roundoff u). `roundings(n, scale)` = n (EPS scale + ETA) bounds
+n chained roundings on values of magnitude `scale` (twice Higham's gamma_n = n u / (1 - n u), and an underflow's
+absolute error each); the others bound a library reference's error by its condition number times EPS, so they hold
+whichever BLAS kernel computes it (OPENBLAS_CORETYPE changes the rounding, not the bound).
 """
 from __future__ import annotations
 
@@ -11,12 +11,15 @@ import numpy as np
 from scipy import linalg
 
 EPS = float(np.finfo(float).eps)
+ETA = float(np.finfo(float).smallest_subnormal)  # 4.9e-324
 
 
 def roundings(n: int, scale: float = 1.0) -> float:
-    """n EPS |scale|: n floating-point operations on values of magnitude scale (libm's exp, sin, sqrt: one each,
-    being correctly rounded to within 1 ulp)."""
-    return n * EPS * abs(scale)
+    """n (EPS |scale| + ETA): n floating-point operations on values of magnitude scale (libm's exp, sin, sqrt: one
+    each, being correctly rounded to within 1 ulp). ETA, the smallest subnormal, is the absolute error a product or
+    quotient may make when it underflows (Higham's model with gradual underflow, fl(x op y) = (x op y)(1 + d) + e,
+    |e| <= ETA / 2): on values near zero the relative bound alone is zero."""
+    return n * (EPS * abs(scale) + ETA)
 
 
 def expm_atol(A: np.ndarray) -> float:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 from scipy.spatial.transform import Rotation
@@ -162,6 +162,7 @@ def test_yaw_sense():
 
 @settings(max_examples=200)
 @given(angle, pitch, angle, rate, rate, rate)
+@example(0.0, 1.0, 0.0, 0.0, 0.0, 2.2250738585e-313)  # subnormal rates: an underflow's error is absolute
 def test_body_euler_rates_inverse(phi, theta, psi, a, b, c):
     eta = (phi, theta, psi)
     W = np.column_stack([fr.body_rates_from_euler_rates(eta, e) for e in np.eye(3)])
