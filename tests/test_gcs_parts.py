@@ -274,3 +274,45 @@ def test_nav_acc_rad_set_over_mavlink_reaches_the_commander():
         assert values == [2.5] and s.commander.nav.accept_radius_m == 2.5  # refused: the old value answered
     finally:
         s.close()
+
+
+@pytest.mark.parametrize("via", ["command_long", "send_command"])
+def test_a_refusals_reason_in_two_chunks_is_read_whole_when_its_second_chunk_comes_late(via):
+    # the vehicle sends the reason right after its COMMAND_ACK; a text over 50 characters goes in chunks, one
+    # datagram each, and on a loaded machine the second came late: the client waits for the whole text, not for
+    # the first STATUSTEXT frame (which made `l1quad-ground disarm` say no reason in CI once)
+    import threading
+    from ground.station import flycmds
+    reason = "disarm refused in flight (land first, or force with param2 = 21196)"
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    vehicle.settimeout(5.0)
+    ep = Endpoint(1, 1)
+
+    def answer():
+        data, addr = vehicle.recvfrom(65536)
+        cmd = next(m for m in ep.parse(data) if m.get_type() == "COMMAND_LONG")
+        vehicle.sendto(ep.pack(MAV.MAVLink_command_ack_message(cmd.command, MAV.MAV_RESULT_DENIED, 0, 0, 255, 190)),
+                       addr)
+        chunks = [reason[:50].encode(), reason[50:].encode()]
+        vehicle.sendto(ep.pack(MAV.MAVLink_statustext_message(4, chunks[0], 9, 0)), addr)
+        time.sleep(0.3)
+        vehicle.sendto(ep.pack(MAV.MAVLink_statustext_message(4, chunks[1], 9, 1)), addr)
+
+    try:
+        with MavClient(local=("127.0.0.1", 0)) as c:
+            vehicle.sendto(ep.pack(MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_QUADROTOR, 12, 0, 0, 3, 3)),
+                           c.local_address)
+            assert c.wait_heartbeat(2.0) is not None
+            t = threading.Thread(target=answer)
+            t.start()
+            if via == "command_long":
+                result = c.command_long(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, retries=1)
+            else:
+                result = flycmds.send_command(c, MAV.MAVLink_command_long_message(
+                    1, 1, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0), retries=1)
+            t.join()
+            assert result == MAV.MAV_RESULT_DENIED
+            assert c.last_texts == [reason]
+    finally:
+        vehicle.close()

@@ -59,13 +59,12 @@ def send_command(c, msg, timeout: float = 3.0, retries: int = 3) -> int:
             ack = c.recv_match("COMMAND_ACK", per, lambda m: m.command == msg.command
                                and getattr(m, "target_system", 0) in (0, c.system_id))
             if ack is not None:
-                if ack.result not in (MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS) and \
-                        not any(t >= t0 for t, _sev, _text in c.statustexts):
-                    c.recv_match("STATUSTEXT", REASON_WAIT_S)  # the reason of a refusal follows its ACK
+                if ack.result not in (MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS):
+                    c.texts_since(t0, REASON_WAIT_S)  # the reason of a refusal follows its ACK (whole: in chunks)
                 return ack.result
         raise MavTimeout(f"no COMMAND_ACK for {command_name(msg.command)} within {timeout:g} s")
     finally:
-        c.last_texts = list(dict.fromkeys(text for (t, _sev, text) in c.statustexts if t >= t0))
+        c.last_texts = c.texts_since(t0)
 
 
 def _number(text: str, what: str, usage_error) -> float:

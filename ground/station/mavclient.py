@@ -39,19 +39,16 @@ from ground.station.maverrors import (MavError, MavTimeout, MissionError,
 from ground.station.mavmission import ACK_TIMEOUT_S, ITEM_TIMEOUT_S, MAX_RETRIES, MissionTransfers
 
 __all__ = ["MavClient", "MavError", "MavTimeout", "MissionError", "NoVehicle", "ParamError", "ParamRefused",
-           "ParamUnknown",
-           "ACK_TIMEOUT_S", "ITEM_TIMEOUT_S", "decode_int32", "encode_int32"]
+           "ParamUnknown", "ACK_TIMEOUT_S", "ITEM_TIMEOUT_S", "decode_int32", "encode_int32"]
 
 GCS_COMPONENT = MAV.MAV_COMP_ID_MISSIONPLANNER  # 190, as QGroundControl
 API_PORT = 14540  # the second ground-station port of `l1quad sitl` (PX4 SITL's API/offboard port)
 PARAM_RETRY_S = 1.0
-REASON_WAIT_S = 1.0  # after a refusing COMMAND_ACK, the longest wait for the STATUSTEXT with its reason: the vehicle
-                     # sends it right after the ACK, but on a loaded machine its second datagram came over 0.3 s late
+REASON_WAIT_S = 1.0  # after a refusing COMMAND_ACK, the longest wait for the whole STATUSTEXT of its reason
 # Listening this long (from the socket's opening) hears every vehicle on the port: each streams its attitude and
 # position at 10 Hz or more (ours: ATTITUDE, LOCAL_POSITION_NED; PX4's GCS link: 50 Hz), so 5 periods at least.
 DISCOVERY_S = 0.5
 REAL32, INT32 = MAV.MAV_PARAM_TYPE_REAL32, MAV.MAV_PARAM_TYPE_INT32
-
 
 _f32 = to_float32
 
@@ -298,8 +295,12 @@ class MavClient(MissionTransfers):
         if self.target_system is None:
             self.wait_heartbeat()
 
-    def _texts_since(self, t0: float) -> list[str]:
-        """The vehicle's STATUSTEXTs since `t0`, each text once (a retried request repeats its answer)."""
+    def texts_since(self, t0: float, wait_s: float = 0.0) -> list[str]:
+        """The vehicle's STATUSTEXTs since `t0`, each text once (a retried request repeats its answer); with `wait_s`,
+        waiting up to that long for one when none came (a text in chunks counts once its last chunk came)."""
+        end = time.monotonic() + wait_s
+        while not any(t >= t0 for t, _sev, _text in self.statustexts) and time.monotonic() < end:
+            self._pump(end - time.monotonic())
         return list(dict.fromkeys(text for (t, _sev, text) in self.statustexts if t >= t0))
 
     def warnings_since(self, t0: float, severity: int = MAV.MAV_SEVERITY_WARNING) -> list[str]:
@@ -309,7 +310,7 @@ class MavClient(MissionTransfers):
 
     def _texts_about(self, t0: float, name: str) -> list[str]:
         """STATUSTEXTs since `t0` that mention `name` (all of them if none does)."""
-        texts = self._texts_since(t0)
+        texts = self.texts_since(t0)
         return [t for t in texts if name.upper() in t.upper()] or texts
 
     def _for_me(self, m) -> bool:
@@ -377,11 +378,11 @@ class MavClient(MissionTransfers):
 
         def answer(m):  # its PARAM_VALUE, or the STATUSTEXT that says there is no such parameter
             return _pname(m.param_id) == name if m.get_type() == "PARAM_VALUE" else \
-                any(t == unknown for t in self._texts_since(t0))
+                any(t == unknown for t in self.texts_since(t0))
         m = self._exchange(req, ("PARAM_VALUE", "STATUSTEXT"), answer, PARAM_RETRY_S, t0 + timeout,
                            retries=max(int(timeout / PARAM_RETRY_S) - 1, 0))
         if m is None or m.get_type() == "STATUSTEXT":
-            texts = [t for t in self._texts_since(t0) if name.upper() in t.upper()]
+            texts = [t for t in self.texts_since(t0) if name.upper() in t.upper()]
             if any(t.startswith("unknown parameter") for t in texts):
                 raise ParamUnknown(f"the vehicle has no parameter {name}", name)
             if texts:
@@ -433,9 +434,8 @@ class MavClient(MissionTransfers):
             result = self._command_long(cmd, params, timeout, retries)
             return result
         finally:
-            if result not in (None, MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS) and not self._texts_since(t0):
-                self.recv_match("STATUSTEXT", REASON_WAIT_S)  # the reason of a refusal follows its ACK
-            self.last_texts = self._texts_since(t0)
+            refused = result not in (None, MAV.MAV_RESULT_ACCEPTED, MAV.MAV_RESULT_IN_PROGRESS)
+            self.last_texts = self.texts_since(t0, REASON_WAIT_S if refused else 0.0)  # a refusal's reason follows
 
     def _command_long(self, cmd, params, timeout, retries) -> int:
         if len(params) > 7:
@@ -461,7 +461,7 @@ class MavClient(MissionTransfers):
 
     def _why_silent(self, t0: float) -> str:
         """What the vehicle said since `t0` when it did not answer (signing refusals get the fix)."""
-        texts = self._texts_since(t0)
+        texts = self.texts_since(t0)
         if not texts:
             return ""
         hint = ""

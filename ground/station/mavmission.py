@@ -22,7 +22,7 @@ MAX_RETRIES = 5
 
 class MissionTransfers:
     """Mixin of `MavClient`: needs its `send`, `recv_match`, `_exchange`, `_need_vehicle`, `_for_me`,
-    `_texts_since`, `target_system` and `target_component`."""
+    `texts_since`, `target_system` and `target_component`."""
 
     # -- missions ---------------------------------------------------------------------------------------------
     def upload(self, items: Sequence[MissionItem], mission_type: int = MISSION, timeout: float = 15.0,
@@ -49,7 +49,7 @@ class MissionTransfers:
             now = time.monotonic()
             if now >= end:
                 raise MissionError(f"{kind} upload timed out after {timeout:g} s (last item requested: "
-                                   f"{last_req})", None, self._texts_since(t0))
+                                   f"{last_req})", None, self.texts_since(t0))
             # waiting for the first request or the final ACK: resend after 1.5 s; mid-upload the vehicle drives
             # the retries (0.25 s re-requests, cancel after ~1.5 s), so 3 s of silence means it gave up
             limit = 2 * ACK_TIMEOUT_S if 0 <= last_req < n - 1 else ACK_TIMEOUT_S
@@ -62,30 +62,30 @@ class MissionTransfers:
                 if last_req < 0:
                     if sends > MAX_RETRIES:
                         raise MissionError(f"{kind} upload failed: the vehicle did not answer MISSION_COUNT "
-                                           f"({sends} sent)", None, self._texts_since(t0))
+                                           f"({sends} sent)", None, self.texts_since(t0))
                     self.send(count)
                     sends += 1
                 elif last_req == n - 1:
                     if tail_resends >= MAX_RETRIES:
                         raise MissionError(f"{kind} upload failed: no final MISSION_ACK after the last item",
-                                           None, self._texts_since(t0))
+                                           None, self.texts_since(t0))
                     self.send(items[-1].to_msg(self.target_system, self.target_component))  # final ACK lost?
                     tail_resends += 1
                 else:
                     raise MissionError(f"{kind} upload failed: the vehicle stopped requesting items after item "
-                                       f"{last_req}", None, self._texts_since(t0))
+                                       f"{last_req}", None, self.texts_since(t0))
                 continue
             last_activity = time.monotonic()
             if msg.get_type() == "MISSION_ACK":
                 if msg.type == MAV.MAV_MISSION_ACCEPTED and (n == 0 or last_req == n - 1):
                     return items
-                texts = self._texts_since(t0)
+                texts = self.texts_since(t0)
                 detail = f": {'; '.join(texts)}" if texts else ""
                 raise MissionError(f"{kind} upload refused: {result_name(msg.type)}{detail}", msg.type, texts)
             seq = msg.seq
             if seq >= n:
                 raise MissionError(f"{kind} upload failed: the vehicle requested item {seq} of {n}", None,
-                                   self._texts_since(t0))
+                                   self.texts_since(t0))
             self.send(items[seq].to_msg(self.target_system, self.target_component))
             last_req = seq
 
@@ -101,7 +101,7 @@ class MissionTransfers:
         msg = self._exchange(req, ("MISSION_COUNT", "MISSION_ACK"), cond, ACK_TIMEOUT_S, end)
         if msg is None:
             raise MissionError(f"{kind} download failed: no MISSION_COUNT from the vehicle", None,
-                               self._texts_since(t0))
+                               self.texts_since(t0))
         self._raise_on_ack(msg, f"{kind} download", t0)
         items = []
         for seq in range(msg.count):
@@ -110,7 +110,7 @@ class MissionTransfers:
                                  lambda m, s=seq: cond(m) and (m.get_type() == "MISSION_ACK" or m.seq == s),
                                  ITEM_TIMEOUT_S, end, retries=2 * MAX_RETRIES)
             if got is None:
-                raise MissionError(f"{kind} download failed: item {seq} never came", None, self._texts_since(t0))
+                raise MissionError(f"{kind} download failed: item {seq} never came", None, self.texts_since(t0))
             self._raise_on_ack(got, f"{kind} download", t0)
             items.append(MissionItem.from_msg(got))
         self.send(MAV.MAVLink_mission_ack_message(self.target_system, self.target_component,
@@ -126,12 +126,12 @@ class MissionTransfers:
         msg = self._exchange(req, "MISSION_ACK", lambda m: m.mission_type == mission_type and self._for_me(m),
                              ACK_TIMEOUT_S, t0 + timeout)
         if msg is None:
-            raise MissionError(f"{kind} clear failed: no MISSION_ACK from the vehicle", None, self._texts_since(t0))
+            raise MissionError(f"{kind} clear failed: no MISSION_ACK from the vehicle", None, self.texts_since(t0))
         if msg.type != MAV.MAV_MISSION_ACCEPTED:
             self._raise_on_ack(msg, f"{kind} clear", t0)
 
     def _raise_on_ack(self, msg, what: str, t0: float) -> None:
         if msg.get_type() == "MISSION_ACK":
-            texts = self._texts_since(t0)
+            texts = self.texts_since(t0)
             detail = f": {'; '.join(texts)}" if texts else ""
             raise MissionError(f"{what} refused: {result_name(msg.type)}{detail}", msg.type, texts)
