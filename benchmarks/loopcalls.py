@@ -121,7 +121,6 @@ class _After:
 
         def exec_module(module):
             run(module)
-            sys.modules[fullname] = module
             _install()
         spec.loader.exec_module = exec_module
         return spec

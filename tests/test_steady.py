@@ -4,6 +4,8 @@ would have written it, and on a change of its configuration. Oracle: the per-veh
 (`batch.fly(..., steady=False)`)."""
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -180,6 +182,11 @@ def test_vehicles_whose_bundles_are_lost_stay_on_the_fast_path_and_fly_as_alone(
         assert fast_steps < 0.01 * steps  # (22 of 3600 here, 193 before they stayed)
 
 
+def _watch(monkeypatch):
+    """The batch's autopilot built as the process builds its own: watched (`autopilot.steady`)."""
+    monkeypatch.setattr(batch, "Autopilot", functools.partial(Autopilot, watched=True))
+
+
 def _watched_ground(seen, every):
     """A script playing the ground station of a watched vehicle: arms and starts at step 1; every `every` periods
     reads what the streams and the flight log read (the commander's measurement and reference, the battery), and
@@ -203,10 +210,9 @@ def test_a_watched_vehicle_stays_on_the_fast_path_when_read_and_reads_as_on_the_
                                                                                                   every):
     # the autopilot process's vehicle: its ground stations read its objects between steps (every step, or now and
     # then); each read writes back what the fast path holds and the vehicle stays on it
-    import functools
     sc = scen.load("circle", [], duration_s=4.0)
     fast_seen, slow_seen = [], []
-    monkeypatch.setattr(batch, "Autopilot", functools.partial(Autopilot, watched=True))
+    _watch(monkeypatch)
     (truth, control), = _flights(sc, [sc.seed], script=_watched_ground(fast_seen, every))
     monkeypatch.undo()
     (ref_truth, ref_control), = _flights(sc, [sc.seed], steady=False, script=_watched_ground(slow_seen, every))
@@ -219,7 +225,6 @@ def test_a_watched_vehicle_stays_on_the_fast_path_when_read_and_reads_as_on_the_
 
 
 def test_a_ground_station_message_but_a_heartbeat_takes_a_watched_vehicle_off_the_fast_path(monkeypatch):
-    import functools
     from l1quad.mavlink.mav import MAV
     sc = scen.load("circle", [], duration_s=2.0)
     seen = {}
@@ -246,7 +251,7 @@ def test_a_ground_station_message_but_a_heartbeat_takes_a_watched_vehicle_off_th
         if k == sc.sim.steps - 1:
             s.close()
 
-    monkeypatch.setattr(batch, "Autopilot", functools.partial(Autopilot, watched=True))
+    _watch(monkeypatch)
     batch.fly(sc, "l1-nftstc", [sc.seed], script=script)
     assert seen["heartbeat"] == (True, True)  # a HEARTBEAT changes nothing the fast path assumed
     assert not seen["param"]  # any other message: off first, then handled
