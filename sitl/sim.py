@@ -76,16 +76,6 @@ def _period_inputs(model, S, P, U, dt, eff, effd, force, torque, WP, W, N, WA, N
     dyn.observe(model, S, P, U, T)
 
 
-@njit(cache=True)
-def _advance(model, S, P, U, cmd, dt, nsub, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T):
-    """`SimBatch.advance` in one call: the period's rotor commands `cmd` (n, 4) into U (none when cmd has no rows),
-    the period integrated (`sitl.plant.dynamics.step`), the next one's inputs (`_period_inputs`, with the next
-    period's effectiveness, wrench and noise)."""
-    for v in range(cmd.shape[0]):
-        for c in range(4):
-            U[v, dyn.U_CMD + c] = cmd[v, c]
-    dyn.step(model, S, P, U, dt, nsub)
-    _period_inputs(model, S, P, U, dt, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T)
 
 
 @njit(cache=True)
@@ -129,6 +119,20 @@ def _diverged_rows(S, lim, out):
     return anyv
 
 
+@njit(cache=True)
+def _advance(model, S, P, U, cmd, dt, nsub, lim, dead, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T):
+    """`SimBatch.advance` in one call: the period's rotor commands `cmd` (n, 4) into U (none when cmd has no rows),
+    the period integrated (`sitl.plant.dynamics.step`), the new state's divergence (`_diverged_rows` into dead,
+    limit lim m; returns whether any diverged), the next period's inputs (`_period_inputs`, with its
+    effectiveness, wrench and noise)."""
+    for v in range(cmd.shape[0]):
+        for c in range(4):
+            U[v, dyn.U_CMD + c] = cmd[v, c]
+    dyn.step(model, S, P, U, dt, nsub)
+    _period_inputs(model, S, P, U, dt, eff, effd, force, torque, WP, W, N, WA, NA, WIND, T)
+    return _diverged_rows(S, lim, dead)
+
+
 class SimBatch:
     """n vehicles of one configuration, one seed each (`seeds`; `cfg.seed` is not used). Arrays with a leading
     batch axis: S (n, NS) state, U (n, NU) inputs of the current period, T (n, NT) truth of the current instant.
@@ -163,6 +167,7 @@ class SimBatch:
         self._dead = np.zeros(n, dtype=np.bool_)
         self._diverge_m = float(cfg.diverge_pos_m)
         self.any_diverged = False
+        self._checked_k = -1  # the step whose state `_dead` describes (`advance` checks it, `diverged_mask`)
         self._no_command = np.zeros((0, 4))
         # without damage and periodic disturbance their inputs are the same every period (healthy rotors, no
         # wrench: `sitl.environment.disturbances`): taken once
@@ -212,7 +217,9 @@ class SimBatch:
         self.k += 1
         cfg = self.cfg
         cmd = self._no_command if omega_cmd_radps is None else omega_cmd_radps
-        _advance(self.model, self.S, self.P, self.U, cmd, cfg.ts_s, cfg.substeps, *self._disturbance())
+        self.any_diverged = _advance(self.model, self.S, self.P, self.U, cmd, cfg.ts_s, cfg.substeps,
+                                     self._diverge_m, self._dead, *self._disturbance())
+        self._checked_k = self.k
 
     def odometry(self, out: np.ndarray) -> None:
         """The ODOMETRY fields (n, 13) of the current instant, from the truth (`l1quad.frames.odometry_from_zup`):
@@ -229,8 +236,12 @@ class SimBatch:
 
     def diverged_mask(self) -> np.ndarray:
         """(n,) True where the state is not finite or the vehicle left the region of interest (`diverged`); an
-        internal buffer, overwritten by the next call; `any_diverged` then says whether any is True."""
-        self.any_diverged = _diverged_rows(self.S, self._diverge_m, self._dead)
+        internal buffer, overwritten by the next call; `any_diverged` then says whether any is True. The last
+        `advance` checked the state it integrated in its kernel: that check is the answer until the vehicle steps
+        again (a write into S in between is not seen; the check runs here before the first step)."""
+        if self._checked_k != self.k:
+            self.any_diverged = _diverged_rows(self.S, self._diverge_m, self._dead)
+            self._checked_k = self.k
         return self._dead
 
 
@@ -267,7 +278,8 @@ class Simulation(SimBatch):
     def diverged(self) -> bool:
         """True when the state is not finite or the vehicle left the region of interest (`diverged_mask`'s kernel:
         one call, where a numpy sum alone costs several microseconds on the lockstep's hot path)."""
-        return _diverged_rows(self.S, self._diverge_m, self._dead)
+        self.diverged_mask()
+        return self.any_diverged
 
 
 def replace(cfg: SimConfig, **changes) -> SimConfig:

@@ -97,3 +97,28 @@ def test_divergence_check_is_the_numpy_formula():
     want = diverged_reference(sim.S, 100.0)
     assert want.any() and not want.all()
     assert np.array_equal(sim.diverged_mask(), want)
+    assert sim.any_diverged
+
+
+def test_divergence_is_checked_on_the_state_each_step_integrated():
+    """The kernel of `advance` checks the state it integrated: after every step `diverged_mask` and `diverged` are
+    the numpy formula of the new state, as vehicles leave the region one after the other (10 m up, 20 m/s north
+    from 5, 10, 15 and 19.9 m out of 20; one starts outside it)."""
+    cfg = SimConfig(diverge_pos_m=20.0)
+    sim = SimBatch(cfg, load_vehicle(), list(range(5)))
+    iv = 6 if sim.model == dyn.MODEL_PAPER else 3  # the velocity's first column (`sitl.plant.dynamics`)
+    sim.S[:, 0] = (5.0, 10.0, 15.0, 19.9, 25.0)
+    sim.S[:, 2] = 10.0
+    sim.S[:, iv] = 20.0
+    seen = []
+    for _ in range(100):
+        want = diverged_reference(sim.S, 20.0)
+        assert np.array_equal(sim.diverged_mask(), want) and sim.any_diverged == want.any()
+        seen.append(int(want.sum()))
+        sim.advance(np.zeros((5, 4)))
+    assert set(seen) == {1, 2, 3, 4, 5}  # vehicles left one after the other
+    alone = Simulation(replace(cfg, seed=0), load_vehicle())
+    alone.S[0, 0], alone.S[0, 2], alone.S[0, iv] = 19.9, 10.0, 20.0
+    first = alone.diverged()
+    alone.advance()
+    assert not first and alone.diverged() and bool(diverged_reference(alone.S, 20.0)[0])
