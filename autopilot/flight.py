@@ -352,9 +352,21 @@ class Autopilot:
             self._step_vehicles(idx, scratch, steady, from_reference, gcs_silence_s)
         if _law_commands(idx, self.gains, self.law_state, self.law_input, self.reference, self.rotor_radps,
                          self.diagnostics, *self._law_scratch, armed, set_frac, self.omega_max, self.out, self._sat):
-            for i in idx[self._sat[:m]].tolist():
-                self.vehicles[i].saturated_steps += 1
+            self.saturated(idx)
         return self.out
+
+    def saturated(self, idx) -> None:
+        """After a step of the rows idx in which a rotor was out of range: each such vehicle's count."""
+        for i in idx[self._sat[:len(idx)]].tolist():
+            self.vehicles[i].saturated_steps += 1
+
+    def steady_arrays(self) -> tuple:
+        """(apt, lawt): the arrays of a step of every vehicle on the steady fast path, in the order of
+        `ground.campaign.kernels._period` (`odometry`'s and `step`'s, the law's and the allocation's)."""
+        apt = (self._all_rows, self._times, self._meas, self._status, self.estimate, self.E_time_us, self.odo_time_us,
+               self.has_estimate, self.position_valid, self.diagnostics, self.law_input, self._scratch, self.reference,
+               self._armed, self._set_frac, self.rotor_radps, self._law_armed, self.controller_code)
+        return apt, (self.gains, self.law_state, *self._law_scratch, self.omega_max, self.out, self._sat)
 
     def _strapdown(self, idx, times, imu) -> None:
         """No ODOMETRY of this instant (vehicle 0): the strapdown propagation of the estimate from the IMU."""

@@ -216,6 +216,9 @@ class FastPath:
         self.keep = np.zeros(n, dtype=np.bool_)
         self._every = np.arange(n, dtype=np.int64)  # row positions 0..m-1 (read only)
         self._none = self._every[:0]
+        # the arrays of a steady step, in the order of `ground.campaign.kernels._period` (all kept in place)
+        self.arrays_of_step = (self._every, self.fast, self.limits, self.held, self.charge, self.charge_t, self.keep,
+                               self.ver)
         self._syncs = [self._syncer(i) for i in range(n)]
         self._backs = [self._writer(i) for i in range(n)]
 
@@ -347,10 +350,14 @@ class FastPath:
                                                                    else kept[:0])
 
     def _flown(self, g, idx, js, row, R, armed, set_frac) -> None:
-        """Rows js of idx fly group g's sample `row` (`_fly_reference`); the group's history of samples is cut back
-        to the members' last HISTORY_KEPT (a member whose bundles were lost for longer leaves the fast path)."""
+        """Rows js of idx fly group g's sample `row` (`_fly_reference`), and the group's history is cut back."""
+        _fly_reference(idx, js, row, R, armed, set_frac, self.ver, self.groups[g].version)
+        self.cut_history(g)
+
+    def cut_history(self, g: int) -> None:
+        """After a step of group g's: its history of samples cut back to the members' last HISTORY_KEPT (a member
+        whose bundles were lost for longer leaves the fast path)."""
         group = self.groups[g]
-        _fly_reference(idx, js, row, R, armed, set_frac, self.ver, group.version)
         if len(group.history) > 2 * HISTORY_KEPT:
             floor = group.version - HISTORY_KEPT
             members = np.flatnonzero(self.fast & (self.group_of == g))

@@ -221,6 +221,34 @@ class SimBatch:
                                      self._diverge_m, self._dead, *self._disturbance())
         self._checked_k = self.k
 
+    def held_inputs(self):
+        """(eff, effd, force, torque): the rotor effectiveness and periodic wrench of every period when they do not
+        change (no damage, no periodic disturbance), else None."""
+        held = self._held_inputs
+        return held[1] if held is not None and held[0] is self.cfg else None
+
+    def period_arrays(self, held) -> tuple:
+        """The arrays and numbers `_advance` takes besides the commands and the normals, in its order, with the
+        inputs `held` (`held_inputs`), and the state's divergence check (for `ground.campaign.kernels._period`)."""
+        w = self.wind
+        return (self.model, self.S, self.P, self.U, self.T, self.wind_mps, self.cfg.ts_s, self.cfg.substeps,
+                self._diverge_m, self._dead, *held, w.P, w.W, self.gusts.WA)
+
+    def next_noise(self):
+        """(N, NA): the wind's and the angular gusts' normals the next `advance` takes, not taken (for a compiled
+        caller of `_advance`, `ground.campaign.kernels`; `advanced` then takes them)."""
+        return self.wind.next_noise(), self.gusts.next_noise()
+
+    def advanced(self, diverged: bool) -> None:
+        """What `advance` does besides its kernel, after a compiled caller ran `_advance` with `held_inputs` and
+        `next_noise` (whether the state `diverged`, as the kernel answered): the clock, the normals taken, the
+        divergence check's answer."""
+        self.k += 1
+        self.wind.noise()
+        self.gusts.noise()
+        self.any_diverged = diverged
+        self._checked_k = self.k
+
     def odometry(self, out: np.ndarray) -> None:
         """The ODOMETRY fields (n, 13) of the current instant, from the truth (`l1quad.frames.odometry_from_zup`):
         what the simulator process sends and what the in-process path and the sweep fly on."""

@@ -11,9 +11,8 @@ import dataclasses
 import time
 
 import numpy as np
-from numba import njit
-
 from autopilot.flight import Autopilot
+from autopilot.steady import _one_group
 from l1quad.config import ConfigError
 from l1quad.mavlink.mav import wire_float32
 from l1quad.netem import VehicleTimeLink
@@ -22,6 +21,8 @@ from l1quad.vehicletime import StartGate, VehicleTime, answer_tc1
 from sitl.faults import OdometryFaults
 from sitl.sim import SimBatch
 from ground import scenario as scen
+from ground.campaign import kernels
+from ground.campaign.kernels import _rotor_commands, _truth_and_wire, _wire_rows
 from ground.missions import configure_commander
 from ground.run import scenario_places, score_run, score_run_steps
 
@@ -37,41 +38,6 @@ def require_vehicle_time_faults(sc: scen.Scenario, what: str = "this in-process 
     if sc.faults.gcs_link.active:
         raise ConfigError(f"{sc.path}: {what} does not model faults.gcs_link (it acts on the wall clock between the "
                           "processes); fly it across the processes (l1quad run without --in-process)")
-
-
-@njit(cache=True)
-def _select(src, cols, dst):
-    """dst[j, c] = src[j, cols[c]]: the recorded columns of a sample row (no temporary, one call)."""
-    for j in range(src.shape[0]):
-        for c in range(cols.shape[0]):
-            dst[j, c] = src[j, cols[c]]
-
-
-@njit(cache=True)
-def _wire_rows(a):
-    """`l1quad.mavlink.mav.wire_float32` of a 2-d array in one call, no temporary: each value rounded in place to
-    the IEEE float32 a MAVLink float field carries."""
-    for j in range(a.shape[0]):
-        for c in range(a.shape[1]):
-            a[j, c] = np.float32(a[j, c])
-
-
-@njit(cache=True)
-def _truth_and_wire(buf, cols, truth, k, odo, wire):
-    """`_select(buf, cols, truth[k])`, the recorded truth of step k, and with `wire` the ODOMETRY rows `odo` rounded
-    as the wire rounds them (`_wire_rows`), in one call."""
-    _select(buf, cols, truth[k])
-    if wire:
-        _wire_rows(odo)
-
-
-@njit(cache=True)
-def _rotor_commands(rows, out, omax, cmd):
-    """cmd[i] = the normalised commands out[i] of `rows` as the wire carries them (float32), times omax (rad/s)."""
-    for j in range(rows.shape[0]):
-        i = rows[j]
-        for c in range(out.shape[1]):
-            cmd[i, c] = np.float64(np.float32(out[i, c])) * omax
 
 
 def _columns(cols: list):
@@ -94,6 +60,8 @@ class Recorder:
         self._tsel = np.asarray(self.tcols, dtype=np.int64)
         self._csel = np.asarray(self.ccols, dtype=np.int64)
         self._tdst, self._cdst = _columns(self.tcols), _columns(self.ccols)
+        # what `kernels._period` records into (`record_truth`'s and `record_control`'s arrays)
+        self.period_arrays = (self._tbuf, self._tsel, self.truth, self._csel, ts_us, self.control, self.present)
 
     def record_truth(self, k: int, sim: SimBatch, odo: np.ndarray, wire: bool) -> None:
         """The truth of step k, and the instant's ODOMETRY rows into odo (n, 13) (`SimBatch.fill_instant`), with
@@ -135,7 +103,8 @@ class _Batch:
     """n vehicles of one scenario in the vehicle-time loop (`l1quad.vehicletime`): the plant and the ODOMETRY rows
     on the simulator's side, `autopilot.flight.Autopilot` on the autopilot's, the packets in the loop's slots."""
 
-    def __init__(self, sc: scen.Scenario, controller: str, seeds: list, full: bool, script, steady: bool = True):
+    def __init__(self, sc: scen.Scenario, controller: str, seeds: list, full: bool, script, steady: bool = True,
+                 fused: bool = True):
         self.n = n = len(seeds)
         self.sim = sim = SimBatch(sc.sim, sc.vehicle, seeds)
         # no ground station watches these vehicles between steps: the steady fast path is theirs (`autopilot.steady`)
@@ -161,6 +130,10 @@ class _Batch:
         self.end = np.full(n, sc.sim.steps)
         self.rows = list(range(n))
         self.r_all = np.asarray(self.rows, dtype=np.int64)
+        # a steady period in one call (`kernels._period`, `fused`): only on a direct link without TIMESYNC, sensor
+        # faults or a script (what the kernel does not do)
+        self.fusable = fused and link is None and not self.vt.timesync and self.odo_faults is None and script is None
+        self._same_time = np.zeros(n, dtype=np.int64)  # `_one_group`'s times: the period's one time
 
     def _ground_starts(self, i: int, t_us: int) -> bool:
         """What the ground does over MAVLink while vehicle i's first bundle waits at the gate: arm, start."""
@@ -208,6 +181,49 @@ class _Batch:
             self.cmd[r_all[acted]] = self.down_cmd[r_all[acted], slots[acted, counts[acted] - 1]]
         sim.advance(self.cmd)  # the commands held over the period, integrated
 
+    def fused(self, k: int) -> bool:
+        """Period k in one compiled call (`kernels._period`) when it is a steady one; False (nothing done that
+        `period` does not do again with the same values) when it is not.
+
+        It qualifies with every vehicle alive and past the start gate, all on the fast path in one group, the group
+        still at this time (`_Group.still`) and its reference sampled (`_Group.sample`: the rest of the step is the
+        kernels'), the rotor effectiveness and the periodic wrench the same every period (`SimBatch.held_inputs`).
+        The sample is taken before the call where `FastPath._step_group` takes it after the steady rows' kernel: it
+        does not look at the vehicles, and a second sample at the same time (the period flown by `period` after
+        the kernel stopped) is the trajectory's remembered one, in a version of its own. The kernel stops before
+        the law where the period is not steady after all: an ODOMETRY row left to the per-vehicle code (invalid,
+        or without a position), or a vehicle the steady checks do not keep (a failsafe's or a battery warning's
+        step). What it wrote until then (the truth row, the instant's estimates and law inputs, the steady rows'
+        measurement, tilt and charge) `period` writes again with the same values."""
+        if not self.gate_open or len(self.r_all) < self.n:
+            return False
+        sim, ap = self.sim, self.ap
+        fp = ap.fast
+        idx = self.r_all
+        g = _one_group(idx, fp.fast, fp.group_of, self._same_time)
+        held = sim.held_inputs()
+        if g < 0 or held is None:
+            return False
+        tu = sim.time_usec
+        t_s = float(tu) * 1e-6
+        group = fp.groups[g]
+        if not group.still(t_s, None):
+            return False
+        row = group.sample(t_s)
+        if row is None:
+            return False
+        N, NA = sim.next_noise()
+        apt, lawt = ap.steady_arrays()
+        r = kernels._period(k, tu, row, group.version, N, NA, sim.period_arrays(held), self.rec.period_arrays,
+                            (self.odo, self.cmd, self.omax), apt, fp.arrays_of_step, lawt)
+        if r == kernels.STOPPED:
+            return False
+        sim.advanced(bool(r & kernels.DIVERGED))
+        fp.cut_history(g)
+        if r & kernels.SATURATED:
+            ap.saturated(idx)
+        return True
+
     def _answer(self, k: int, tu: int, vr, sr, tv) -> None:
         """The autopilot's side of one round of delivered bundles (`sr` None: this instant's, on a direct link):
         TIMESYNC answers, the start gate, the step, the answer down the link."""
@@ -248,21 +264,23 @@ def seed_parameters(resolved: dict, seed: int) -> dict:
 
 
 def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progress=None, script=None,
-        steady: bool = True):
+        steady: bool = True, fused: bool = True):
     """Fly `sc` with `controller` on every seed of `seeds` at once (module docstring). Returns (recorder, end,
     link counters): vehicle i's telemetry is `recorder.arrays(i, end[i])`, it diverged when end[i] < the scenario's
     steps; the link counters are per vehicle (None without link faults). `progress(vehicle_steps)`, when given,
     is called every PROGRESS_EVERY steps with the vehicle-steps flown since the last call. `script(k, sim, ap)`,
     when given, plays the ground station instead of the start gate (no mission is started): it is called at the
     start of every period k and commands the vehicles through their commanders. `steady` False: every step on the
-    autopilot's per-vehicle path (`autopilot.steady`'s oracle; the same bits)."""
+    autopilot's per-vehicle path (`autopilot.steady`'s oracle; the same bits). `fused` False: no steady period in
+    one call (`_Batch.fused`'s oracle; the same bits)."""
     require_vehicle_time_faults(sc)
-    b = _Batch(sc, controller, [int(s) for s in seeds], full, script, steady)
+    b = _Batch(sc, controller, [int(s) for s in seeds], full, script, steady, fused)
     reported = 0
     for k in range(sc.sim.steps):
         if not b.prune(k):
             break
-        b.period(k)
+        if not (b.fusable and b.fused(k)):
+            b.period(k)
         if progress is not None and (k + 1) % PROGRESS_EVERY == 0:
             done = int(b.alive.sum()) * (k + 1) + int(b.end[~b.alive].sum())
             progress(done - reported)

@@ -75,9 +75,10 @@ def dearest_first(tasks) -> list[int]:
 
 
 def warm_up(sc: scen.Scenario, controller: str) -> None:
-    """Load every numba kernel of a batch (from numba's cache) in this process, so forked workers inherit them."""
-    two = 2 * sc.sim.ts_s
-    short = dataclasses.replace(sc, duration_s=two, sim=dataclasses.replace(sc.sim, duration_s=two))
+    """Load every numba kernel of a batch (from numba's cache) in this process, so forked workers inherit them:
+    three steps, the start gate's, the first per-vehicle step's and a steady one (`kernels._period`)."""
+    three = 3 * sc.sim.ts_s
+    short = dataclasses.replace(sc, duration_s=three, sim=dataclasses.replace(sc.sim, duration_s=three))
     run_batch(short, controller, [sc.seed])
 
 

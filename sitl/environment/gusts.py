@@ -225,6 +225,10 @@ class AngularGusts:
         """The (n, 3) normals of the next step (zeros without angular gusts)."""
         return self._normals.next()
 
+    def next_noise(self) -> np.ndarray:
+        """The normals `noise` returns next, not taken (`sitl.environment.normals.NormalBlocks.peek`)."""
+        return self._normals.peek()
+
     def rates(self) -> np.ndarray:
         """(n, 3) last rates (p, q, r), rad/s, on the gust axes."""
         return self.WA[:, WA_RATES:WA_RATES + 3]

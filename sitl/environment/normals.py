@@ -42,12 +42,23 @@ class NormalBlocks:
         if not self.active:
             return self._zero
         if self._used == self.block:
-            buf, draw = self._buf, self._draw
-            for i, g in enumerate(self.rngs):
-                g.standard_normal(out=draw)
-                if self.n > 1:
-                    buf[:, i, :] = draw
-            self._used = 0
+            self._refill()
         j = self._used
         self._used = j + 1
         return self._buf[j]
+
+    def peek(self) -> np.ndarray:
+        """The normals `next` returns next, without taking them (a block drawn now if none is left)."""
+        if not self.active:
+            return self._zero
+        if self._used == self.block:
+            self._refill()
+        return self._buf[self._used]
+
+    def _refill(self) -> None:
+        buf, draw = self._buf, self._draw
+        for i, g in enumerate(self.rngs):
+            g.standard_normal(out=draw)
+            if self.n > 1:
+                buf[:, i, :] = draw
+        self._used = 0

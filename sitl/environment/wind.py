@@ -267,6 +267,10 @@ class DrydenWindBatch:
         """The (n, 5) standard normals of the next step (zeros, and nothing drawn, without turbulence)."""
         return self._normals.next()
 
+    def next_noise(self) -> np.ndarray:
+        """The normals `noise` returns next, not taken (`sitl.environment.normals.NormalBlocks.peek`)."""
+        return self._normals.peek()
+
     def step(self, dt_s: float, altitude_m, airspeed_mps, out=None) -> np.ndarray:
         """Advance every vehicle by dt_s at altitude_m[v] and airspeed_mps[v] (n,); returns the total wind (n, 3)
         (into `out` when given, else into an internal buffer)."""

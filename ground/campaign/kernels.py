@@ -1,0 +1,94 @@
+"""The compiled kernels of a batch (`ground.campaign.batch`): the recording's and the commands', and a steady period
+in one call (`_period`): the kernels `batch._Batch.period` calls in a period of the steady fast path
+(`autopilot.steady`), called in the same order on the same arrays, so the same bits.
+
+A period of a batch costs its kernels' work and a fixed cost: a dozen compiled calls, each paying numba's dispatch
+(about 0.1 µs per array argument), and the Python between them. With one vehicle (`l1quad run --in-process`) the
+fixed cost is most of the period. When nothing but the steady flight happens in a period, its kernels run as one
+call: the instant's truth recorded and its ODOMETRY rounded as the wire rounds them (`SimBatch.fill_instant`,
+`_truth_and_wire`), the ODOMETRY accepted (`Autopilot.odometry`'s kernel), the law inputs gathered and the steady
+checks made (`Autopilot.step`, `FastPath._step_group`), the group's reference flown, the law and the allocation, the
+control sample recorded, the commands held and the period integrated (`SimBatch.advance`).
+
+Which periods qualify, and why a period the kernel stops is flown as before, bit for bit: `batch._Batch.fused`.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from autopilot.flight import _accept, _gather, _law_commands
+from autopilot.samples import _control_columns
+from autopilot.steady import _fly_reference, _steady_rows
+from sitl.sim import _advance, _instant_rows
+
+STOPPED = -1  # the kernel's answer: not steady after all, nothing done that the period will not do again
+DIVERGED, SATURATED = 1, 2  # bits of its answer when the period was flown
+
+
+@njit(cache=True)
+def _select(src, cols, dst):
+    """dst[j, c] = src[j, cols[c]]: the recorded columns of a sample row (no temporary, one call)."""
+    for j in range(src.shape[0]):
+        for c in range(cols.shape[0]):
+            dst[j, c] = src[j, cols[c]]
+
+
+@njit(cache=True)
+def _wire_rows(a):
+    """`l1quad.mavlink.mav.wire_float32` of a 2-d array in one call, no temporary: each value rounded in place to
+    the IEEE float32 a MAVLink float field carries."""
+    for j in range(a.shape[0]):
+        for c in range(a.shape[1]):
+            a[j, c] = np.float32(a[j, c])
+
+
+@njit(cache=True)
+def _truth_and_wire(buf, cols, truth, k, odo, wire):
+    """`_select(buf, cols, truth[k])`, the recorded truth of step k, and with `wire` the ODOMETRY rows `odo` rounded
+    as the wire rounds them (`_wire_rows`), in one call."""
+    _select(buf, cols, truth[k])
+    if wire:
+        _wire_rows(odo)
+
+
+@njit(cache=True)
+def _rotor_commands(rows, out, omax, cmd):
+    """cmd[i] = the normalised commands out[i] of `rows` as the wire carries them (float32), times omax (rad/s)."""
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        for c in range(out.shape[1]):
+            cmd[i, c] = np.float64(np.float32(out[i, c])) * omax
+
+
+@njit(cache=True)
+def _period(k, tu, row, version, N, NA, simt, rect, bt, apt, fpt, lawt):
+    """Period k (vehicle time tu us) of a steady batch, every vehicle flying the group's reference `row` (its sample
+    `version`), with the wind's normals N and NA of the period: STOPPED, or the DIVERGED and SATURATED bits. The
+    arrays: the simulator's `simt` (`SimBatch.period_arrays`), the recording's `rect` (`batch.Recorder`), the
+    batch's ODOMETRY rows, rotor commands and their scale `bt`, the autopilot's `apt` and `lawt`
+    (`Autopilot.steady_arrays`) and the fast path's `fpt` (`FastPath.arrays`)."""
+    model, S, P, U, T, WIND, dt, nsub, lim, dead, eff, effd, force, torque, WP, W, WA = simt
+    tbuf, tsel, truth, csel, ts_us, control, present = rect
+    odo, cmd, omax = bt
+    (idx, times, meas, status, E, E_time, odo_time, has_est, valid, D, Y, scratch, R, armed, set_frac, W_rotor,
+     law_armed, code) = apt
+    every, fast, limits, held, charge, charge_t, keep, ver = fpt
+    G, C, sC, sY, sR, sW, sD, omega_max, out, sat = lawt
+    _instant_rows(T, U, WIND, float(tu), tbuf, odo)
+    _truth_and_wire(tbuf, tsel, truth, k, odo, True)
+    for j in range(times.shape[0]):
+        times[j] = tu
+    if _accept(idx, times, odo, meas, status, E, E_time, odo_time, has_est, valid):
+        return STOPPED
+    _gather(idx, times, E, odo_time, D, Y, scratch)
+    if _steady_rows(idx, fast, scratch, valid, limits, held, charge, charge_t, keep) < idx.shape[0]:
+        return STOPPED
+    _fly_reference(idx, every, row, R, armed, set_frac, ver, version)
+    saturated = _law_commands(idx, G, C, Y, R, W_rotor, D, sC, sY, sR, sW, sD, armed, set_frac, omega_max, out,
+                              sat)
+    _control_columns(idx, times, R, D, W_rotor, law_armed, code, csel, ts_us, control, present)
+    _rotor_commands(idx, out, omax, cmd)
+    diverged = _advance(model, S, P, U, cmd, dt, nsub, lim, dead, eff, effd, force, torque, WP, W, N, WA, NA,
+                        WIND, T)
+    return (DIVERGED if diverged else 0) | (SATURATED if saturated else 0)
