@@ -10,8 +10,10 @@ and
   figures): wall time, vehicle-seconds per wall second (target >= 1000 on two cores: 200 seeds of the 90 s wind
   scenario in under 18 s), and the same per process;
 * profile (one process, one batch of 100 vehicles over 10 s of the scenario): µs per vehicle-step of each call a
-  batch's period makes (the plant with the wind, the autopilot's step, the ODOMETRY in, the recording; the rest:
-  the period's own Python, the link, the scoring), timed by wrapping them (a part no longer called is an error);
+  batch's period makes period by period (`batch.fly(..., fused=False)`: the plant with the wind, the autopilot's
+  step, the ODOMETRY in, the recording; the rest: the period's own Python and the link), timed by wrapping them (a
+  part no longer called is an error), and the same flight's total with its steady periods in one call each (the
+  default, `ground.campaign.kernels._period`, whose parts no wrapper sees);
 * batch size: single-process throughput at 1, 10 and 100 vehicles per batch (the vectorization's gain).
 """
 from __future__ import annotations
@@ -43,14 +45,19 @@ def campaign(seeds, duration_s, workers, controller, sets=()) -> dict:
 
 
 def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc", sets=()) -> dict:
-    """µs per vehicle-step of each part of `run_batch` (kernels wrapped with timers)."""
+    """µs per vehicle-step of each part of a batch's flight period by period (kernels wrapped with timers), and the
+    total of the same flight fused (the module docstring)."""
     from autopilot.flight import Autopilot
     from ground.campaign import batch
     from ground import scenario as scen
     from sitl.sim import SimBatch
 
     sc = scen.load("wind", list(sets), duration_s=duration_s)
-    batch.run_batch(sc, controller, [1])
+    seeds = list(range(1, n + 1))
+    batch.fly(sc, controller, [1])
+    t0 = time.perf_counter()
+    batch.fly(sc, controller, seeds)
+    fused = time.perf_counter() - t0
     # the calls a batch's period makes, each one kernel or the autopilot's step (`ground.campaign.batch._Batch`)
     parts = {"plant, wind, disturbances (SimBatch.advance)": (SimBatch, "advance"),
              "autopilot step: modes, reference, law (Autopilot.step)": (Autopilot, "step"),
@@ -74,7 +81,7 @@ def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc
         setattr(cls, attr, timed(name, saved[name]))
     try:
         t0 = time.perf_counter()
-        batch.run_batch(sc, controller, list(range(1, n + 1)))
+        batch.fly(sc, controller, seeds, fused=False)
         total = time.perf_counter() - t0
     finally:
         for name, (cls, attr) in parts.items():
@@ -84,8 +91,9 @@ def profile(n: int = 100, duration_s: float = 10.0, controller: str = "l1-nftstc
         raise RuntimeError(f"the batch did not call {', '.join(missing)}: update benchmarks/sweep.py's parts")
     vsteps = n * sc.sim.steps
     out = {k: v / vsteps * 1e6 for k, v in acc.items()}
-    out["rest (the period's Python, link, scoring)"] = (total - sum(acc.values())) / vsteps * 1e6
+    out["rest (the period's Python, link)"] = (total - sum(acc.values())) / vsteps * 1e6
     out["total"] = total / vsteps * 1e6
+    out["total, the steady periods in one call each"] = fused / vsteps * 1e6
     return {"batch": n, "duration_s": duration_s, "us_per_vehicle_step": out}
 
 
