@@ -258,8 +258,11 @@ class VehicleProcess:
             self.say(f"scheduling: {sched.realtime()}")
 
     def spin_wait(self):
-        """On a CPU of its own (--cpu) the wait for the peer's next message spins (l1quad.sched), else None."""
-        if self.args.cpu is None:
+        """On a CPU of its own (--cpu) the wait for the peer's next message spins (l1quad.sched), else None; never
+        at a real-time priority (--realtime, where permitted): a spinning real-time thread keeps its CPU from every
+        thread of its priority and below, the other vehicles' processes and its own Zenoh threads, as long as its
+        messages keep coming within the spin (three `l1quad sitl` vehicles on two CPUs: two starved for seconds)."""
+        if self.args.cpu is None or sched.real_time_class():
             return None
         return sched.SpinWait(log=self.say)
 

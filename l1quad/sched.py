@@ -10,7 +10,8 @@ without the permission, each call does nothing and says so).
   does not delay the 100 Hz loop. Call it after the helper threads are started (Zenoh's stay in the normal
   class). Real-time runs only: a lockstep run as fast as possible must not take the machine from everyone else.
 * `SpinWait`: how a pinned process waits for its peer's message in lockstep: polling without blocking for up to
-  a millisecond, then blocking, with a backoff when spinning does not pay (see the class).
+  a millisecond, then blocking, with a backoff when spinning does not pay (see the class); never at a real-time
+  priority (`real_time_class`), where a spinning thread keeps its CPU from every thread of its priority and below.
 Measured effects are in benchmarks/lockstep.py and benchmarks/realtime.py (--no-pin, --no-rt compare).
 """
 from __future__ import annotations
@@ -84,6 +85,14 @@ def realtime(priority: int = FIFO_PRIORITY) -> str:
         except (AttributeError, OSError):
             continue
     return "normal"
+
+
+def real_time_class() -> bool:
+    """True when the calling thread runs in a real-time scheduling class (SCHED_FIFO or SCHED_RR)."""
+    try:
+        return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
+    except (AttributeError, OSError):
+        return False
 
 
 def add_args(p) -> None:

@@ -294,12 +294,28 @@ class Lockstep:
         return 0.0
 
 
+CATCH_UP_S = 0.05  # wall seconds a paced lockstep may fall behind its schedule and make up at full speed
+
+
 class Paced(Lockstep):
-    """Lockstep, no faster than `speed` times the wall clock (PX4 SITL's lockstep with a speed factor)."""
+    """Lockstep, no faster than `speed` times the wall clock (PX4 SITL's lockstep with a speed factor).
+
+    A vehicle that fell behind its schedule (the autopilot stalled, a ground station's burst, the machine busy)
+    makes up at most CATCH_UP_S of it; beyond, the schedule moves on and the lost time stays lost, as a stalled
+    simulator's does. Without that bound a 3 s stall at x6 was followed by half a second at x64: a burst that
+    takes both CPUs from everything else at the processes' real-time priority (another vehicle's processes starved
+    for seconds), and a vehicle that flies faster than `speed` asks."""
     paced = True
 
+    def __init__(self, ts_s: float, speed: float = 1.0):
+        super().__init__(ts_s, speed)
+        self.lost_s = 0.0  # wall seconds the schedule moved on by
+
     def sleep_s(self, k: int, elapsed_s: float) -> float:
-        return max(0.0, self.end_s(k) - elapsed_s)
+        wait = self.end_s(k) + self.lost_s - elapsed_s
+        if wait < -CATCH_UP_S:
+            self.lost_s -= wait + CATCH_UP_S
+        return max(0.0, wait)
 
 
 class RealTime(Lockstep):

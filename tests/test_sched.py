@@ -115,3 +115,19 @@ def test_spin_wait_unpins_and_stops_spinning_when_another_task_shares_its_cpu(mo
     finally:
         a.close()
         b.close()
+
+
+def test_a_process_at_a_real_time_priority_never_spins():
+    # the vehicle processes' wait on a CPU of their own: a spin wait, unless the process runs in a real-time class
+    # (a spinning SCHED_FIFO thread keeps its CPU from every other vehicle's processes and from its own Zenoh
+    # threads); asked in a child, whose class is its own: FIFO where this machine permits it, else the class stays
+    # normal and only the normal half is shown
+    code = ("import argparse; from l1quad import procs, sched; "
+            "vp = procs.VehicleProcess('t', argparse.Namespace(cpu=%d, realtime=True)); before = vp.spin_wait(); "
+            "got = sched.realtime(); print(type(before).__name__, sched.real_time_class(), got.split()[0], "
+            "vp.spin_wait())" % sorted(os.sched_getaffinity(0))[0])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    before, rt, got, after = out.stdout.split()
+    assert before == "SpinWait"  # normal class, a CPU of its own: it spins
+    assert rt == str(got == "SCHED_FIFO")
+    assert after == ("None" if got == "SCHED_FIFO" else "SpinWait")

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from l1quad.netem import LinkFaults, VehicleTimeLink
-from l1quad.vehicletime import (REQUESTS_PER_ANSWER, Lockstep, Paced, RealTime, StartGate, Ticks, VehicleTime,
-                                answer_tc1, policy)
+from l1quad.vehicletime import (CATCH_UP_S, REQUESTS_PER_ANSWER, Lockstep, Paced, RealTime, StartGate, Ticks,
+                                VehicleTime, answer_tc1, policy)
 
 TS_S = 0.01
 TS_US = 10_000
@@ -150,3 +150,23 @@ def test_the_policies(lockstep, paced, kind):
     assert pol.end_s(9) == pytest.approx(0.05, rel=1e-15)  # 10 periods of 10 ms at x2 (rounding of the division)
     assert pol.sleep_s(9, 0.03) == pytest.approx(0.02 if paced else 0.0, rel=1e-14)  # from end_s's rounding
     assert pol.sleep_s(9, 0.06) == 0.0
+
+
+def test_a_paced_lockstep_behind_its_schedule_makes_up_at_most_the_catch_up():
+    # x2, periods of 10 ms: period k ends 5 ms x (k + 1) after the start. A stall of 1 s before period 10 leaves it
+    # 0.95 s behind; it runs unpaced for CATCH_UP_S of wall time, then the schedule has moved on and paces again
+    pol = Paced(TS_S, 2.0)
+    per = TS_S / 2.0
+    assert pol.sleep_s(9, 0.04) == pytest.approx(0.01, rel=1e-12)  # on schedule: the period's rest
+    t, k, unpaced = 1.05, 10, 0
+    while True:  # each period takes 1 ms of wall time at full speed
+        pause = pol.sleep_s(k, t)
+        if pause > 0.0:
+            break
+        unpaced += 1
+        t, k = t + 0.001, k + 1
+    # the periods flown at full speed: those that make up CATCH_UP_S (4 ms gained a period), one more to land on it
+    made_up = CATCH_UP_S / (per - 0.001)
+    assert made_up <= unpaced <= made_up + 2
+    assert pause <= per  # and the next waits are the period's rest again
+    assert pol.sleep_s(k + 1, t + pause + 0.001) == pytest.approx(per - 0.001, rel=1e-9)
