@@ -85,7 +85,7 @@ def _configs(args, data: dict | None = None, source: str | None = None):
 
 
 def _listen(args, vp, sim, faults) -> SimLink:
-    """The autopilot's link, listening (StartupError when the port is taken), with its tlog and spin wait."""
+    """The autopilot's link, listening (StartupError when the port is taken), with its tlog."""
     try:
         link = SimLink(args.transport, args.host, args.port, args.socket)
     except OSError as exc:
@@ -96,8 +96,6 @@ def _listen(args, vp, sim, faults) -> SimLink:
         link.tlog = TlogWriter(args.tlog, clock=vehicle_clock(lambda: sim.time_usec))
     if faults.sim_active:
         vp.say(f"faults: {faults.describe(('sim_link', 'sensors'))}")
-    if args.speed <= 0:  # lockstep on a CPU of its own: spin for the answers
-        link.spin = vp.spin_wait()
     pacing = "lockstep" if args.speed <= 0 else (f"lockstep paced at x{args.speed:g}" if args.lockstep
                                                   else f"real time x{args.speed:g}")
     vp.say(f"listening on {link.address} ({sim.cfg.model} plant, {pacing})")
@@ -209,6 +207,8 @@ def _main(args) -> int:
         link = _listen(args, vp, sim, faults)
         vp.open_telemetry("sim", "truth", f" on {args.zenoh_connect or args.zenoh_listen}")
         vp.started()
+        if args.speed <= 0:  # lockstep on a CPU of its own: spin for the answers (not at a real-time priority)
+            link.spin = vp.spin_wait()
         status = _fly(args, vp, sim, link, faults)
         return _serve(args, vp, link, run, status) if args.serve else status
     except procs.StartupError as exc:
