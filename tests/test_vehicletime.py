@@ -157,7 +157,8 @@ def test_a_paced_lockstep_behind_its_schedule_makes_up_at_most_the_catch_up():
     # 0.95 s behind; it runs unpaced for CATCH_UP_S of wall time, then the schedule has moved on and paces again
     pol = Paced(TS_S, 2.0)
     per = TS_S / 2.0
-    assert pol.sleep_s(9, 0.04) == pytest.approx(0.01, rel=1e-12)  # on schedule: the period's rest
+    # (sums of a few terms of at most ~1 s: a few roundings of 2.2e-16 s each, so 1e-12 s is a wide bound)
+    assert pol.sleep_s(9, 0.04) == pytest.approx(0.01, abs=1e-12)  # on schedule: the period's rest
     t, k, unpaced = 1.05, 10, 0
     while True:  # each period takes 1 ms of wall time at full speed
         pause = pol.sleep_s(k, t)
@@ -169,4 +170,4 @@ def test_a_paced_lockstep_behind_its_schedule_makes_up_at_most_the_catch_up():
     made_up = CATCH_UP_S / (per - 0.001)
     assert made_up <= unpaced <= made_up + 2
     assert pause <= per  # and the next waits are the period's rest again
-    assert pol.sleep_s(k + 1, t + pause + 0.001) == pytest.approx(per - 0.001, rel=1e-9)
+    assert pol.sleep_s(k + 1, t + pause + 0.001) == pytest.approx(per - 0.001, abs=1e-12)  # (the same bound)
