@@ -2,12 +2,10 @@
 control period at a time. No sockets, clocks or printing: `sitl.link` drives it, and so can an in-process run.
 
 `SimBatch` is n vehicles of one configuration, each with its own seed (a Monte Carlo sweep, `ground.campaign.sweep`):
-the
-same kernels over a leading batch axis (`sitl.plant.dynamics`, `sitl.environment.wind`), the periodic disturbance and
-the damage
-computed once per period for all. `Simulation` is the batch of one vehicle with the single-vehicle interface the
-simulator process and the in-process run use, so a sweep's vehicle on seed s is the very same computation as a
-`Simulation` on seed s.
+the same kernels over a leading batch axis (`sitl.plant.dynamics`, `sitl.environment.wind`), the periodic
+disturbance and the damage computed once per period for all. `Simulation` is the batch of one vehicle with the
+single-vehicle interface the simulator process and the in-process run use, so a sweep's vehicle on seed s is the
+very same computation as a `Simulation` on seed s.
 """
 from __future__ import annotations
 
@@ -74,8 +72,6 @@ def _period_inputs(model, S, P, U, dt, eff, effd, force, torque, WP, W, N, WA, N
     _hold_inputs(U, eff, effd, force, torque)
     wind_inputs(model, S, U, P, WP, W, N, WA, NA, WIND, dt)
     dyn.observe(model, S, P, U, T)
-
-
 
 
 @njit(cache=True)
