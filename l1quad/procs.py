@@ -119,23 +119,28 @@ def _interrupt(signum) -> KeyboardInterrupt:
 _HELD = [0, None]  # the depth of `signals_held` blocks in the main thread, the signal that came inside one
 
 
-@contextlib.contextmanager
-def signals_held():
-    """A block of foreign code in the main thread (a Zenoh put, a reply) where SIGINT/SIGTERM wait for its end: an
-    exception our handler raised inside the Rust code would be printed as ignored and lost, the process running on
-    with the signals ignored (ended only by SIGKILL). A signal that came inside is raised at the end of the
-    outermost block; outside the main thread the block changes nothing."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    _HELD[0] += 1
-    try:
-        yield
-    finally:
-        _HELD[0] -= 1
-        if not _HELD[0] and _HELD[1] is not None:
-            signum, _HELD[1] = _HELD[1], None
-            raise _interrupt(signum)
+class signals_held:
+    """A block in the main thread where SIGINT/SIGTERM wait for its end (`with signals_held():`): foreign code (a
+    Zenoh put, a reply), where an exception our handler raised inside the Rust code would be printed as ignored and
+    lost, the process running on with the signals ignored (ended only by SIGKILL); or our own bookkeeping that must
+    not be cut in half (the simulator link's .tlog records, `sitl.link.SimLink._log`). A signal that came inside is
+    raised at the end of the outermost block; outside the main thread the block changes nothing. (A class, not a
+    generator's context manager: a block costs a third as much, and the processes enter one every period.)"""
+    __slots__ = ("_main",)
+
+    def __enter__(self):
+        self._main = threading.current_thread() is threading.main_thread()
+        if self._main:
+            _HELD[0] += 1
+        return self
+
+    def __exit__(self, *exc) -> bool:
+        if self._main:
+            _HELD[0] -= 1
+            if not _HELD[0] and _HELD[1] is not None:
+                signum, _HELD[1] = _HELD[1], None
+                raise _interrupt(signum)
+        return False
 
 
 def stopping() -> None:

@@ -18,6 +18,7 @@ import numpy as np
 from l1quad import telemetry
 from l1quad.mavlink.mav import MAV, MODE_ARMED, SIM_COMPONENT, SYSTEM_ID, Endpoint
 from l1quad.netem import VehicleTimeLink
+from l1quad.procs import signals_held
 from l1quad.transport import Channel
 from l1quad.vehicletime import VehicleTime, policy
 from sitl.messages import MessageBuilder
@@ -128,14 +129,17 @@ class SimLink(Channel):
         """The .tlog records of what was received since the last send (stamped when it came), then of `sent`.
 
         Logging happens after sending, while the autopilot works on the message, not on the lockstep's
-        round trip; the records keep the order of the link."""
+        round trip; the records keep the order of the link. A Ctrl-C waits for the end (`signals_held`): cut
+        between a record written and the list cleared, the close's last `_log` wrote those records again (a
+        .tlog with a frame twice, its sequence number repeated)."""
         tlog = self.tlog
-        if self._received:
-            for t_s, data in self._received:
-                tlog.write(data, t_s)
-            self._received.clear()
-        if sent is not None:
-            tlog.write(sent)
+        with signals_held():
+            if self._received:
+                for t_s, data in self._received:
+                    tlog.write(data, t_s)
+                self._received.clear()
+            if sent is not None:
+                tlog.write(sent)
 
     def receive(self, timeout_s: float) -> list:
         """Messages that arrive within timeout_s (0 = poll). A closed TCP connection is a LinkError."""

@@ -120,6 +120,13 @@ def test_a_signal_during_a_process_cleanup_does_not_cut_it_short():
     assert r.returncode != 0 and "cleaned up" not in r.stdout  # the oracle: without it the signal cuts the cleanup
 
 
+def _script(script: str):
+    """`script` run by a fresh interpreter (its signal handlers its own): (exit status, its stdout's lines, all it
+    said)."""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    return r.returncode, r.stdout.split("\n"), r.stdout + r.stderr
+
+
 def test_a_signal_during_a_zenoh_put_waits_for_its_end_and_is_not_lost():
     """A SIGTERM that lands while Zenoh's Rust code runs a put was raised there, printed as "Exception ignored"
     and lost: the process flew on with the signals ignored (seen in CI as the autopilot published its done
@@ -141,12 +148,40 @@ def test_a_signal_during_a_zenoh_put_waits_for_its_end_and_is_not_lost():
               "    print('not raised')\n"
               "except procs.Terminated:\n"
               "    print('raised after it')\n")
-    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0 and r.stdout.split("\n")[:2] == ["put finished", "raised after it"], r.stdout + r.stderr
+    code, lines, said = _script(script)
+    assert code == 0 and lines[:2] == ["put finished", "raised after it"], said
     bare = script.replace("    pub.event(telemetry.AutopilotStarted(controller='stc'))\n",
                           "    pub._status.put('x')\n")
     r = subprocess.run([sys.executable, "-c", bare], capture_output=True, text=True, timeout=60)
     assert r.stdout.strip() == "raised after it", r.stdout + r.stderr  # the oracle: unheld, it raises inside
+
+
+def test_a_ctrl_c_while_the_simulator_logs_its_link_leaves_no_frame_twice():
+    """The simulator's .tlog records what came from the autopilot at its next send (`SimLink._log`); a Ctrl-C
+    between a record written and the list cleared had the close's last `_log` write those records again (seen in
+    CI: a HIL_ACTUATOR_CONTROLS sequence number twice in an interrupted campaign's sim.tlog). Here the first
+    record's write sends the SIGINT: it is raised after the records are written and cleared, and closing writes
+    each record once."""
+    script = ("import os, signal, types\n"
+              "from l1quad import procs\n"
+              "from sitl.link import SimLink\n"
+              "procs.install_signal_handlers()\n"
+              "written = []\n"
+              "class Tlog:\n"
+              "    def write(self, data, t_s=None):\n"
+              "        if not written:\n"
+              "            os.kill(os.getpid(), signal.SIGINT)\n"
+              "        for _ in range(1000): pass\n"
+              "        written.append(data)\n"
+              "link = types.SimpleNamespace(tlog=Tlog(), _received=[(0.1, b'a'), (0.2, b'b'), (0.3, b'c')])\n"
+              "try:\n"
+              "    SimLink._log(link, b'sent')\n"
+              "except KeyboardInterrupt:\n"
+              "    print('raised after', len(written))\n"
+              "SimLink._log(link, None)  # the close's\n"
+              "print(b''.join(written).decode())\n")
+    code, lines, said = _script(script)
+    assert code == 0 and lines[:2] == ["raised after 4", "abcsent"], said
 
 
 def test_the_vehicle_processes_publish_with_their_signals_held(monkeypatch):
