@@ -331,8 +331,7 @@ class Commander:
     @_command
     def goto(self, point, yaw_deg: float = math.nan, speed_mps: float | None = None):
         """Fly to `point` (Z-up) and hold there, in Hold (DO_REPOSITION, `autopilot.navigator.reposition`): a waypoint
-        leg
-        at `speed_mps` (None: the cruise speed) turning to `yaw_deg` (compass; NaN: MPC_YAW_MODE), climbing first
+        leg at `speed_mps` (None: the cruise speed) turning to `yaw_deg` (compass; NaN: MPC_YAW_MODE), climbing first
         when on the ground."""
         if not self.armed:
             return MAV.MAV_RESULT_DENIED, "arm first"

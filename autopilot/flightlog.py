@@ -7,10 +7,10 @@ estimate and the times (`l1quad.ulog.ROW_FIELDS`), and on a change (or once a se
 parameters' changes (the GCS table's `version` moves), the STATUSTEXTs the vehicle says (`on_statustext`, a
 `autopilot.gcs.server.GcsServer` hook) and, when the process has a Zenoh session, the simulator's truth samples
 (`TruthTap`, fed by a subscriber of `l1quad/<vehicle>/sim/truth`) and, on a vehicle with a simulated battery, its
-samples at 10 Hz go with it. Nothing is built during the flight:
-at disarming the log's arrays are handed to a writer thread, which maps them to topics (`l1quad.ulog`) and
-writes the file with pyulog (`l1quad.ulogfile`), as `DIR/YYYY-MM-DD_HH_MM_SS.ulg` (UTC of the arming, `_1`, `_2`
-... when that name is taken), through a `.part` file renamed into place; the control loop goes on meanwhile.
+samples at 10 Hz go with it. Nothing is built during the flight: at disarming the log's arrays are handed to a writer
+thread, which maps them to topics (`l1quad.ulog`) and writes the file with pyulog (`l1quad.ulogfile`), as
+`DIR/YYYY-MM-DD_HH_MM_SS.ulg` (UTC of the arming, `_1`, `_2` ... when that name is taken), through a `.part` file
+renamed into place; the control loop goes on meanwhile.
 
 A failure to write (a full disk, a removed folder) is said on stderr and to the ground stations and costs that
 log only; the vehicle flies on.

@@ -1,6 +1,5 @@
 """The ground campaign (ground.campaign.groundcampaign): for every law and both profiles, seeded cycles of arm -> wait
-->
-takeoff -> a leg in light wind -> land or RTL -> auto-disarm -> arm -> wait -> auto-disarm, flown by the batch
+-> takeoff -> a leg in light wind -> land or RTL -> auto-disarm -> arm -> wait -> auto-disarm, flown by the batch
 engine; prints, per law and profile, the flips, the largest tilt and drift on the ground and the auto-disarms'
 lateness against their parameters (vehicle time), and writes them to out/ground_campaign.json.
 

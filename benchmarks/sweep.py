@@ -5,10 +5,9 @@ Run: .venv/bin/python benchmarks/sweep.py            (200 seeds of the 90 s wind
               another wind model), --no-profile, --json FILE
 
 Figures:
-* campaign: `ground.campaign.sweep.sweep` over the seeds (the work of `l1quad sweep` without its start-up, results file
-and
-  figures): wall time, vehicle-seconds per wall second (target >= 1000 on two cores: 200 seeds of the 90 s wind
-  scenario in under 18 s), and the same per process;
+* campaign: `ground.campaign.sweep.sweep` over the seeds (the work of `l1quad sweep` without its start-up, results
+  file and figures): wall time, vehicle-seconds per wall second (target >= 1000 on two cores: 200 seeds of the 90 s
+  wind scenario in under 18 s), and the same per process;
 * profile (one process, one batch of 100 vehicles over 10 s of the scenario): µs per vehicle-step of each call a
   batch's period makes period by period (`batch.fly(..., fused=False)`: the plant with the wind, the autopilot's
   step, the ODOMETRY in, the recording; the rest: the period's own Python and the link), timed by wrapping them (a

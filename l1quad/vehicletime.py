@@ -1,8 +1,7 @@
-"""One control period of the simulator link in vehicle time, as pure state: bundle, deliver, TIMESYNC, the start
-gate, act; and the lockstep, paced and real-time policies. The simulator (`sitl.link`), the autopilot
-(`autopilot.link`) and the batch engine (`ground.campaign.batch`) run it; their transports only move bytes. The order
-and
-its reasons: docs/sitl-protocol.md ("One period")."""
+"""One control period of the simulator link in vehicle time, as pure state: bundle, deliver, TIMESYNC, the start gate,
+act; and the lockstep, paced and real-time policies. The simulator (`sitl.link`), the autopilot (`autopilot.link`) and
+the batch engine (`ground.campaign.batch`) run it; their transports only move bytes. The order and its reasons:
+docs/sitl-protocol.md ("One period")."""
 from __future__ import annotations
 
 import numpy as np

@@ -10,9 +10,8 @@ its rate.
 
 * ODOMETRY (`OdometryFaults`, over a batch axis: the simulator's one vehicle, and the n vehicles of the in-process
   path and the sweep, `ground.campaign.batch`, which so fly on the same perturbed measurements): position (local NED,
-  m),
-  velocity (body FRD, m/s), attitude (a rotation vector about the body FRD axes, rad: q <- q exp(theta / 2)),
-  body rates (FRD, rad/s). The autopilot flies on this message.
+  m), velocity (body FRD, m/s), attitude (a rotation vector about the body FRD axes, rad: q <- q exp(theta / 2)), body
+  rates (FRD, rad/s). The autopilot flies on this message.
 * HIL_SENSOR (`SensorFaults.sensor`): specific force (m/s^2), gyro (rad/s), magnetometer (gauss), all body FRD;
   the barometric altitude (m), with abs_pressure recomputed from it through the ISA (temperature stays exact).
 * HIL_GPS (`SensorFaults.gps`): position (NED offsets in m, applied to lat/lon/alt), velocity (NED, m/s; ground

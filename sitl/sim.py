@@ -27,12 +27,11 @@ from sitl.environment.wind import DrydenWindBatch
 
 @njit(cache=True)
 def wind_inputs(model, S, U, PP, WP, W, N, WA, NA, WIND, dt):
-    """Wind of the period starting now for every vehicle: the Dryden model (`sitl.environment.wind`, state rows W,
-    noise rows
-    N; with the angular gusts `sitl.environment.gusts`, rows WA, noise NA) at the vehicle's altitude and at its airspeed
-    against the last period's wind WIND[v] (the airspeed that sets the frozen-turbulence V); the total wind into
-    WIND (n, 3). Coupling "drag": that wind into U[:, U_WIND:U_WIND + 3]; "channels": `gusts.channel_wrench`
-    (the mean wind into U_WIND, the gusts added to U_FEXT and U_TEXT, which hold the periodic wrench already).
+    """Wind of the period starting now for every vehicle: the Dryden model (`sitl.environment.wind`, state rows W, noise
+    rows N; with the angular gusts `sitl.environment.gusts`, rows WA, noise NA) at the vehicle's altitude and at its
+    airspeed against the last period's wind WIND[v] (the airspeed that sets the frozen-turbulence V); the total wind
+    into WIND (n, 3). Coupling "drag": that wind into U[:, U_WIND:U_WIND + 3]; "channels": `gusts.channel_wrench` (the
+    mean wind into U_WIND, the gusts added to U_FEXT and U_TEXT, which hold the periodic wrench already).
     PP: the plant parameters (mass and inertia)."""
     iv = 6 if model == dyn.MODEL_PAPER else 3
     channels = WP[dryden.WP_CHANNELS] != 0.0

@@ -1,6 +1,5 @@
-"""The calibration protocol (ground.research.calibrate): candidates, cost, rankings, sanity, choice, the fit's
-optimizer on a
-synthetic response with a known optimum, and the scenario file it writes."""
+"""The calibration protocol (ground.research.calibrate): candidates, cost, rankings, sanity, choice, the fit's optimizer
+on a synthetic response with a known optimum, and the scenario file it writes."""
 from __future__ import annotations
 
 import math

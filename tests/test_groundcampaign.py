@@ -1,6 +1,5 @@
 """The ground campaign (ground.campaign.groundcampaign) in small: every law and both profiles through whole seeded
-cycles on
-the contact ground in light wind, on the batch engine; the full campaign is benchmarks/ground.py."""
+cycles on the contact ground in light wind, on the batch engine; the full campaign is benchmarks/ground.py."""
 from __future__ import annotations
 
 import pytest

@@ -1,7 +1,6 @@
 """MIL-F-8785C angular gusts and the disturbance-channel coupling (sitl.environment.gusts): the exact discretization
-against
-scipy, the simulated variances, spectra and correlation lengths against the spec's PSDs, and the wrench the plant
-receives against p'' = u_p + d_p, eta'' = u_eta + d_eta."""
+against scipy, the simulated variances, spectra and correlation lengths against the spec's PSDs, and the wrench the
+plant receives against p'' = u_p + d_p, eta'' = u_eta + d_eta."""
 from __future__ import annotations
 
 import functools

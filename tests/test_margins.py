@@ -1,8 +1,7 @@
 """autopilot.analysis.margins / autopilot.analysis.linmodel: the linearized closed loop against oracles: describing
-functions
-against numerical first harmonics, the delay margin of a delayed integrator (Jury) and of a PD-controlled double
-integrator (phase margin / crossover), the channel plants against `sitl.plant.dynamics.step`, the sliding surrogate
-against `control.sliding_axis`, and the whole linear loop against the real kernels flown in closed loop."""
+functions against numerical first harmonics, the delay margin of a delayed integrator (Jury) and of a PD-controlled
+double integrator (phase margin / crossover), the channel plants against `sitl.plant.dynamics.step`, the sliding
+surrogate against `control.sliding_axis`, and the whole linear loop against the real kernels flown in closed loop."""
 from __future__ import annotations
 
 import dataclasses

@@ -16,8 +16,7 @@ Malformed input is counted (`bad_packets`, published in SYS_STATUS drop counts),
 raises is a bug, counted in `bad_commands` and logged.
 
 Signing (`GcsServer(..., signing=l1quad.mavlink.signing.Signing)`, `l1quad-autopilot --signing-key FILE`): every frame
-we
-send is signed (link id = the link's index) and every frame received must carry a valid signature with a fresh
+we send is signed (link id = the link's index) and every frame received must carry a valid signature with a fresh
 timestamp; the rest is dropped in `Endpoint.parse`, before any handler (commands, PARAM_SET, MISSION_*, PING,
 HEARTBEAT alike). The only exception is what the Signing allows unsigned: `l1quad-autopilot` allows RADIO_STATUS
 (`mav.SIGNING_UNSIGNED_OK`, which radios inject unsigned; no handler acts on it). A sender becomes a peer (gets

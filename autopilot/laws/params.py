@@ -57,9 +57,8 @@ class NominalVehicle:
 @dataclass(frozen=True)
 class RobustParams:
     """The robust profile's elements (docs/robustness.md, designed with `autopilot.analysis.margins`): each acts only
-    with
-    `profile = "robust"`, and each can be switched off alone (the ablation). The rotation loop keeps its Table 2
-    L1 bandwidth; the translation loop's two-stage filter has its own (`translation_omega_c`)."""
+    with `profile = "robust"`, and each can be switched off alone (the ablation). The rotation loop keeps its Table 2 L1
+    bandwidth; the translation loop's two-stage filter has its own (`translation_omega_c`)."""
     rate_tau_s: float = param(0.02, 0.0, 1.0, "s", "time constant of the filtered attitude-command rate (0: raw)")
     l1_input_translation: int = param(2, 0, 2, "", "translation L1 predictor input: 0 this period's command, "
                                       "1 the command that acted, 2 the measured attitude's acceleration")

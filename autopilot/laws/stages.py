@@ -179,10 +179,9 @@ def rotation(G, c, x, y, eta_cmd, rate_cmd, acc_cmd, d, u_eta, dh):
 @njit(cache=True, inline="always")
 def allocate(G, U1, U2, U3, U4, forces, at, omega, v):
     """Control allocation: the wrench (U1 N; U2, U3, U4 N m) -> rotor forces forces[at:at+4] (N) and speeds
-    omega[v, 0:4] (rad/s) by
-    the inverse of the mixing map, forces clipped to [0, b omega_max^2], a yaw demand beyond the rotors' headroom
-    reduced first (as PX4's and ArduPilot's mixers do) so that thrust, roll and pitch keep their authority.
-    Returns how many rotors' demanded force (the plain inverse) was out of range."""
+    omega[v, 0:4] (rad/s) by the inverse of the mixing map, forces clipped to [0, b omega_max^2], a yaw demand beyond
+    the rotors' headroom reduced first (as PX4's and ArduPilot's mixers do) so that thrust, roll and pitch keep their
+    authority. Returns how many rotors' demanded force (the plain inverse) was out of range."""
     b, L, dcoef = G[G_B], G[G_L], G[G_D]
     fmax = b * G[G_OMAX] * G[G_OMAX]
     yaw_part = b * U4 / (4.0 * dcoef)

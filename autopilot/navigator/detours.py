@@ -1,7 +1,6 @@
 """Straight mission legs routed around obstacles (vertical cylinders): the detour a leg of
 `autopilot.navigator.trajectory.MissionTrajectory` takes when its horizontal path passes closer than an obstacle's
-detour
-radius (that module's docstring says why and how)."""
+detour radius (that module's docstring says why and how)."""
 from __future__ import annotations
 
 import math

@@ -1,11 +1,9 @@
 """Mission items -> a smooth reference p_d, v_d, a_d, psi_d (Z-up, NWU), segment by segment.
 
 The pieces and their time laws are `autopilot.navigator.profiles`; the speeds are PX4's parameters (`NavConfig`). Two
-modes
-(MIS_TIMED): normal (PX4-like: the reference starts where the vehicle is and waits for it at each item) and timed
-(the paper's scenarios: it never waits). Item geometry goes through `l1quad.geo` and `l1quad.frames`; in normal
-mode the legs go around the obstacles (`autopilot.navigator.detours`). What each item does, the two modes and the
-detours:
+modes (MIS_TIMED): normal (PX4-like: the reference starts where the vehicle is and waits for it at each item) and timed
+(the paper's scenarios: it never waits). Item geometry goes through `l1quad.geo` and `l1quad.frames`; in normal mode the
+legs go around the obstacles (`autopilot.navigator.detours`). What each item does, the two modes and the detours:
 docs/plans.md ("Mission items").
 """
 from __future__ import annotations
@@ -37,9 +35,8 @@ YAW_GATED = frozenset({C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_
 class SharedReferences:
     """Timed mission references shared by the commanders of one batch (`autopilot.flight.Autopilot`). A timed mission
     never looks at the vehicle (`autopilot.navigator.trajectory`, `autopilot.navigator.guidance` on its own guide
-    point), so commanders
-    that start the same plan at the same instant from the same point fly the very same reference: it is built
-    once, and sampled once per step (the references remember their last sample)."""
+    point), so commanders that start the same plan at the same instant from the same point fly the very same reference:
+    it is built once, and sampled once per step (the references remember their last sample)."""
 
     def __init__(self):
         self._refs: dict = {}

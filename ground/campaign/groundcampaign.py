@@ -1,6 +1,5 @@
 """The ground campaign: seeded cycles of what a user does on the pad, flown by the batch engine
-(`ground.campaign.batch.fly`
-with a script playing the ground station), for any law and profile (docs/ground.md).
+(`ground.campaign.batch.fly` with a script playing the ground station), for any law and profile (docs/ground.md).
 
 One cycle per vehicle, every choice drawn from the vehicle's own `numpy.random.Generator(seed)`:
 

@@ -1,6 +1,5 @@
 """The in-process path: one vehicle flown in this process, a batch of one of `ground.campaign.batch` (the simulator's
-pure
-parts, the simulator link's model and the autopilot's step composed directly, no sockets or processes).
+pure parts, the simulator link's model and the autopilot's step composed directly, no sockets or processes).
 
 It produces the same telemetry arrays as a run across the processes (schemas of `l1quad.telemetry`), so the same
 scoring applies; tests compare the two. Faults in vehicle time (the simulator link's loss, latency, jitter and

@@ -3,12 +3,9 @@
     l1quad sweep wind --controller all --seeds 1-200 [--set KEY=VALUE ...] [--workers N] [--scheduler ADDRESS]
 
 Batches of many vehicles (`ground.campaign.batch`) go to local worker processes (`--workers`, default: the CPU count)
-or,
-with `--scheduler ADDRESS`, to a Dask distributed cluster (`ground.campaign.executors`). The output folder gets
-results.json
-(the schema of `l1quad run`: one row per run, plus `summary` per controller (`ground.campaign.stats`) and `sweep` with
-the
-campaign's figures) and box plots and histograms (PNG, `ground.campaign.plots_sweep`).
+or, with `--scheduler ADDRESS`, to a Dask distributed cluster (`ground.campaign.executors`). The output folder gets
+results.json (the schema of `l1quad run`: one row per run, plus `summary` per controller (`ground.campaign.stats`) and
+`sweep` with the campaign's figures) and box plots and histograms (PNG, `ground.campaign.plots_sweep`).
 """
 from __future__ import annotations
 

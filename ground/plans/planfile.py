@@ -5,17 +5,15 @@ files, our TOML waypoint file, a scenario file.
 `.txt` or `.toml`);
 `read_plan(path) -> Plan` also returns rally points and the planned home. Every produced item is checked with
 `l1quad.mavlink.mission.validate_item` / `validate_sequence` before any vehicle is contacted, so a plan the vehicle
-would
-refuse fails here, with an error that names the file and the item in the plan's own numbering (QGroundControl
+would refuse fails here, with an error that names the file and the item in the plan's own numbering (QGroundControl
 numbers the items of `mission.items` from 1; generated items of a complex item count within it).
 
 QGroundControl `.plan` (fileType "Plan", `version` 1 or "1.0"; a newer version is refused, as QGroundControl
-refuses it): `mission.items[]` of `"type": "SimpleItem"` with `command`, `frame`,
-`params` [7] (null = NaN; param5/6 in degrees for global frames), `autoContinue`, `doJumpId`, or the older forms
-QGroundControl's MissionItem::load converts (`_qgc_simple`): `coordinate` [lat, lon, alt] with 4 `params`, and
-`"type": "missionItem"` with `param1`..`param4`; DO_JUMP's param1 is
-the `doJumpId` of its target, turned into the target's sequence number as QGroundControl does when it loads a
-plan. ComplexItems (survey, corridor scan, structure scan) become the items QGroundControl uploads for them
+refuses it): `mission.items[]` of `"type": "SimpleItem"` with `command`, `frame`, `params` [7] (null = NaN; param5/6 in
+degrees for global frames), `autoContinue`, `doJumpId`, or the older forms QGroundControl's MissionItem::load converts
+(`_qgc_simple`): `coordinate` [lat, lon, alt] with 4 `params`, and `"type": "missionItem"` with `param1`..`param4`;
+DO_JUMP's param1 is the `doJumpId` of its target, turned into the target's sequence number as QGroundControl does when
+it loads a plan. ComplexItems (survey, corridor scan, structure scan) become the items QGroundControl uploads for them
 (`ground.plans.plan_complex`). Altitudes QGroundControl computes from terrain (`AltitudeMode` 3 with `params[6]` null,
 or `CameraCalc.DistanceMode` 3) and the terrain frame (MAV_FRAME_GLOBAL_TERRAIN_ALT) are refused: they need terrain
 heights we do not have offline. `mission.plannedHomePosition` [lat, lon, alt AMSL] is returned as `Plan.home`, not
@@ -29,9 +27,8 @@ QGroundControl drops a version-1 fence on load: an empty one is all it can have 
 [lat, lon, alt] rally points (version 1 and 2 alike). A `.mission` file (QGroundControl's mission-only file
 before plans: fileType "Mission" or none, `version` 1/"1.0" or 2) is the `mission` object alone.
 
-QGC WPL 110/120 text files: `ground.plans.plan_wpl`. Our TOML waypoint file and scenario files:
-`ground.plans.plan_toml` (the
-format: docs/plans.md).
+QGC WPL 110/120 text files: `ground.plans.plan_wpl`. Our TOML waypoint file and scenario files: `ground.plans.plan_toml`
+(the format: docs/plans.md).
 """
 from __future__ import annotations
 

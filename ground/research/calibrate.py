@@ -42,8 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 # light imports only: `l1quad --help` registers this parser (the wind's presets come with sitl.environment.wind and
-# numba, the
-# scenarios with the vehicle's kernels: imported where used; tests/test_cli_startup.py)
+# numba, the scenarios with the vehicle's kernels: imported where used; tests/test_cli_startup.py)
 from autopilot.laws.catalog import CONTROLLERS
 from l1quad.config import ConfigError
 from ground.campaign import sweep

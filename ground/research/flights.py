@@ -5,11 +5,9 @@ after `Plan.fly` (`Plan.rows`). Two tables that ask for the same flight share it
 (every parameter after defaults and overrides, `Scenario.resolved`), the law and the seed, so that seeds 1-10 of a
 case already asked on seeds 1-100 cost nothing, and a `--set` that restates the shipped value is the shipped
 flight. `fly` flies everything asked since the last call in one campaign: the batch engine (`ground.campaign.batch`)
-flies
-vehicles of one configuration per batch, so each configuration's seeds are cut into as few batches as the load
+flies vehicles of one configuration per batch, so each configuration's seeds are cut into as few batches as the load
 balance allows, largest first, on the local workers (`ground.campaign.executors`). A vehicle's row does not depend on
-the
-other vehicles of its batch (one seed per vehicle, nothing shared), so the rows are those of the sweeps a table
+the other vehicles of its batch (one seed per vehicle, nothing shared), so the rows are those of the sweeps a table
 would have flown alone.
 
 `RunnerPlan` asks a robustness runner (`ground.research.robustness.RUNNERS`, e.g. across the processes) instead, one

@@ -1,6 +1,5 @@
 """Figures of the robustness analysis (`ground.research.robustness`): the predicted margin against the L1 bandwidth and
-the
-predictor pole, the spectral radius against the loop delay, and the mean ISE of the fault cases (PNG, Agg)."""
+the predictor pole, the spectral radius against the loop delay, and the mean ISE of the fault cases (PNG, Agg)."""
 from __future__ import annotations
 
 import dataclasses

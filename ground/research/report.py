@@ -5,8 +5,7 @@ seed statistics and the wind-intensity sensitivity: the two paths agree within 1
 the figures next to the report and states plainly where our numbers differ from the paper's and why.
 
 The section "Robustness beyond the paper" (`robustness_section`, `ground.research.robustness`) measures the four laws'
-delay
-margins and noise tolerance in both profiles on the wind scenario with the batched sweep, beside the margins the
+delay margins and noise tolerance in both profiles on the wind scenario with the batched sweep, beside the margins the
 linearized closed loop predicts, the fault cases and the ablation of the robust profile; it sits between markers in
 reproduction.md, so `l1quad report --only robustness` regenerates it alone (`update_section`).
 
@@ -139,10 +138,9 @@ def build(out: Path, seeds: int = 10, sens_factors=(0.5, 0.75, 1.0, 1.25, 1.5), 
 
 
 def robustness_section(log=print, seeds: int = 100, out: Path = Path("docs"), plan=None) -> list[str]:
-    """The markdown lines of "Robustness beyond the paper" (`ground.research.robustness`: margins predicted and
-    measured on
-    `seeds` seeds of the wind scenario, noise tolerance, the fault cases, the ablation) and its figures; the
-    flights go to `plan` (`ground.research.flights`: shared with the report's other tables; default its own)."""
+    """The markdown lines of "Robustness beyond the paper" (`ground.research.robustness`: margins predicted and measured
+    on `seeds` seeds of the wind scenario, noise tolerance, the fault cases, the ablation) and its figures; the flights
+    go to `plan` (`ground.research.flights`: shared with the report's other tables; default its own)."""
     t0 = time.perf_counter()
     plan = plan or flights.Plan(log=log)
     nominal = {prof: {c: plan.need("wind", rb.case_sets(profile=prof), c, range(1, 11))

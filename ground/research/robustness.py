@@ -9,16 +9,13 @@ measured, the ISE under the fault cases, and what each element of the robust pro
 * measured (`delay_search`, `noise_search`): the largest one-way sim-link latency (10 ms steps) and the
   largest multiple k of sigma1 (ODOMETRY noise per axis and sample: 0.02 m, 0.05 m/s, 0.005 rad, 0.01 rad/s) that fly
   the wind scenario on every seed without divergence, searched from the prediction;
-* the fault cases (`ask_faults`, `fault_table`): mean ISE / IAE and divergences per law and profile; the ablation:
-  the robust
-  profile with one element off at a time.
+* the fault cases (`ask_faults`, `fault_table`): mean ISE / IAE and divergences per law and profile; the ablation: the
+  robust profile with one element off at a time.
 
-A runner flies a scenario with `--set` values on seeds and returns result rows: `sweep_runner` (default; the
-batched sweep, which flies the processes' flight: ground.campaign.batch) or `process_runner` (`l1quad run`). The robust
-profile measures the loop delay on the link itself (TIMESYNC, `autopilot.laws.delay`) unless told not to. `l1quad
-report`
-writes the section "Robustness beyond the paper" from `measure`'s document (`section`,
-`ground.research.plots_robustness`);
+A runner flies a scenario with `--set` values on seeds and returns result rows: `sweep_runner` (default; the batched
+sweep, which flies the processes' flight: ground.campaign.batch) or `process_runner` (`l1quad run`). The robust profile
+measures the loop delay on the link itself (TIMESYNC, `autopilot.laws.delay`) unless told not to. `l1quad report` writes
+the section "Robustness beyond the paper" from `measure`'s document (`section`, `ground.research.plots_robustness`);
 `benchmarks/margins.py` prints it.
 """
 from __future__ import annotations

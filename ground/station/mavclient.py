@@ -3,8 +3,8 @@
 `MavClient()` listens on udp 127.0.0.1:14550 like QGroundControl and talks to the first vehicle that heartbeats
 there, or to system `target_system` where several do (PX4 SITL's instances, `l1quad sitl --instance N`, all send
 to 14550): `wait_heartbeat` learns its address from the datagram source, `vehicles()` lists the system ids heard;
-`MavClient(local=None, remote=(host, port))`
-sends to a vehicle that listens, like MAVSDK's udpout (heartbeats go out while waiting, so the vehicle learns us).
+`MavClient(local=None, remote=(host, port))` sends to a vehicle that listens, like MAVSDK's udpout (heartbeats go out
+while waiting, so the vehicle learns us).
 It speaks MAVLink 2 through `l1quad.mavlink.mav.Endpoint(GCS_SYSTEM_ID, 190)` and, once a vehicle is known, sends a GCS
 HEARTBEAT every second from inside every wait, so a vehicle's GCS-loss failsafe never fires because we block.
 
@@ -16,8 +16,7 @@ Bad input never raises: undecodable datagrams are counted (`bad_packets`), messa
 an exception in our own handling of a decoded frame is counted apart (`internal_errors`: a bug, never bad input).
 
 `MavClient(..., signing_key=KEY)` (32 bytes, `l1quad.mavlink.signing.load_key`) signs everything it sends and accepts
-only
-the vehicle's validly signed, fresh frames (RADIO_STATUS excepted, as the vehicle does); without a key it accepts
+only the vehicle's validly signed, fresh frames (RADIO_STATUS excepted, as the vehicle does); without a key it accepts
 signed and unsigned frames alike (the spec). A vehicle that cannot be heard because of signing says so in the
 NoVehicle error.
 """

@@ -1,8 +1,7 @@
 """The MAVLink pin: MAVLink 2 and pymavlink's `common` dialect, decided once for every process.
 
 Imported first by `l1quad.mavlink.mav` (the endpoint and the constants every link uses) and `l1quad.mavlink.mavcodec`;
-nothing else
-imports pymavlink's dialect directly.
+nothing else imports pymavlink's dialect directly.
 """
 from __future__ import annotations
 

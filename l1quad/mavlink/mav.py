@@ -26,11 +26,10 @@ A partial frame waiting for more bytes is kept in `mav.buf` (from `mav.buf_index
 datagram user can see and drop it.
 
 Signing (`attach_signing(l1quad.mavlink.signing.Signing, link_id)`, for the GCS links): every frame sent is signed and
-every
-frame received is verified before it is decoded; unsigned, badly signed and replayed frames are dropped and counted
-(`unsigned_refused`, `bad_signature`, `replayed`; a new stream too old counts as replayed). Without it an endpoint
-works as before, at the same cost (the sim link's hot path pays one local `is None` test per accepted frame) and
-accepts signed frames without checking them, as the spec says a system without signing does.
+every frame received is verified before it is decoded; unsigned, badly signed and replayed frames are dropped and
+counted (`unsigned_refused`, `bad_signature`, `replayed`; a new stream too old counts as replayed). Without it an
+endpoint works as before, at the same cost (the sim link's hot path pays one local `is None` test per accepted frame)
+and accepts signed frames without checking them, as the spec says a system without signing does.
 """
 from __future__ import annotations
 

@@ -14,9 +14,8 @@ m v' = ... + (m / tau) (v_air - v), i.e. a gust acceleration v_gust / tau, and l
 constant tau turns the air's rotation rate into an angular acceleration omega_gust / tau; k = 1/tau, the same for
 both. k = 1 s^-1 feeds the Dryden outputs in as the numbers a turbulence block produces.
 
-Angular gusts (MIL-F-8785C, low altitude, b = `span_m`), on the gust axes of `sitl.environment.wind` (u downwind, v = w
-x u,
-w up), the vehicle moving upwind through frozen turbulence at the speed V:
+Angular gusts (MIL-F-8785C, low altitude, b = `span_m`), on the gust axes of `sitl.environment.wind` (u downwind,
+v = w x u, w up), the vehicle moving upwind through frozen turbulence at the speed V:
 
     p (about u):  H_p(s) = sigma_w sqrt(0.8 / V) (pi / (4 b))^(1/6) / (L_w^(1/3) (1 + (4 b / (pi V)) s))
     q (about v):  H_q(s) = +(s / V) / (1 + (4 b / (pi V)) s) H_w(s)       (q = -dw/dx, x along u)
@@ -24,12 +23,10 @@ w up), the vehicle moving upwind through frozen turbulence at the speed V:
 
 p is driven by its own noise (sigma_p^2 = 0.1 pi^2 sigma_w^2 (pi / (4 b))^(1/3) / (b L_w^(2/3))); q and r are
 filters of the very w and v gusts of `sitl.environment.wind` (the same noise), so their correlation with the gusts is
-the
-spec's. The signs are those of a rigid rotation of the air (the spec leaves them to the axis convention).
+the spec's. The signs are those of a rigid rotation of the air (the spec leaves them to the axis convention).
 
-Exact discretization. In the normalized time tau = a t (a = V/L) the w filter of `sitl.environment.wind` is z' = [[0,
-1],
-[-1, -2]] z + [0, 2] white with unit stationary covariance and y = h z, h = (1/2, sqrt(3)/2). The lag
+Exact discretization. In the normalized time tau = a t (a = V/L) the w filter of `sitl.environment.wind` is z' =
+[[0, 1], [-1, -2]] z + [0, 2] white with unit stationary covariance and y = h z, h = (1/2, sqrt(3)/2). The lag
 l' = c (y - l) of q (c = pi V / (4 b)) becomes dl/dtau = rho (h z - l) with rho = c / a = pi L_w / (4 b),
 independent of V, and q = sigma_w (pi / (4 b)) (y - l) (r: rho = pi L_v / (3 b), gain sigma_v pi / (3 b)).
 The stationary cross-covariance of (z, l) solves (A - rho I) p = -rho h^T: p = rho / (1 + rho)^2
@@ -152,8 +149,7 @@ def _lag_out(wa, o, z3, z1, z2):
 @njit(cache=True)
 def advance(P, w, wa, noise, noise_a, dt, altitude, airspeed, out):
     """`sitl.environment.wind.advance` (row w, noise (5,), wind into out (3,)) and, with the angular gusts on, row wa
-    (NWA,)
-    with its own normals noise_a (3,): the rates (p, q, r) on the gust axes and in the world frame (rad/s)."""
+    (NWA,) with its own normals noise_a (3,): the rates (p, q, r) on the gust axes and in the world frame (rad/s)."""
     zv1, zv2, zw1, zw2 = w[dryden.WS_Z + 1], w[dryden.WS_Z + 2], w[dryden.WS_Z + 3], w[dryden.WS_Z + 4]
     dryden.advance(P, w, noise, dt, altitude, airspeed, out)
     if P[dryden.WP_ANGULAR] == 0.0:
