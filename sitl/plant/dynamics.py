@@ -211,12 +211,18 @@ def _rhs_lanes(model, X, Ub, P, D, Z, nv, C):
             _lane_rigid(X, j, C, pp, R, w, D)
             _lane_lag(X, Ub, j, C, 13, pp, D)
             _keep(Z, R, w, j, C)
-    # the ground's reaction: one compare per stage unless the contact model is on and a point can reach Z = 0
+    # the ground's reaction: one compare per stage unless the contact model is on and a point can reach Z = 0 (a
+    # call passes arrays, each counted: not made in flight)
     if P[P_GROUND] == GROUND_CONTACT:
-        if C == 1:
-            _contact_one(model, X, P, Z, D)
-        else:
-            _contact_chunk(model, X, P, Z, D, nv)
+        reach = P[P_GREACH]
+        low = False
+        for j in range(nv):
+            low = low or X[2 * C + j] <= reach  # `_contact_lanes`'s test
+        if low:
+            if C == 1:
+                _contact_one(model, X, P, Z, D)
+            else:
+                _contact_chunk(model, X, P, Z, D, nv)
 
 
 @njit(**_KERNEL)
@@ -233,11 +239,12 @@ def _rhs_one(model, s, u, P, d, z):
 
 @njit(**_INLINE)
 def _rhs(model, X, Ub, P, D, Z, nv, C):
-    """`_rhs_chunk` or `_rhs_one` by the (constant) lane stride C."""
+    """`_rhs_lanes` inlined by the (constant) lane stride C: one vehicle's own rows or a chunk's (inside
+    `_substeps_chunk`)."""
     if C == 1:
         _rhs_one(model, X, Ub, P, D, Z)
     else:
-        _rhs_chunk(model, X, Ub, P, D, Z, nv)
+        _rhs_lanes(model, X, Ub, P, D, Z, nv, CHUNK)
 
 
 @njit(**_KERNEL)
@@ -328,20 +335,26 @@ def _ground_lanes(model, X, nv, C):
 
 @njit(**_INLINE)
 def _substeps(model, X, Ub, P, h, nsub, Y, K, Z, nv, C):
-    """nsub RK4 substeps of h seconds of the nv vehicles in X (lane stride C, a constant where inlined)."""
+    """nsub RK4 substeps of h seconds of the nv vehicles in X (lane stride C, a constant where inlined). The four
+    stages are one loop, so that `_rhs` is inlined once (four copies took minutes to compile)."""
     for _ in range(nsub):
-        _rhs(model, X, Ub, P, K[0], Z, nv, C)
-        _stage(X, K, 0, 0.5 * h, Y, nv, C)
-        _rhs(model, Y, Ub, P, K[1], Z, nv, C)
-        _stage(X, K, 1, 0.5 * h, Y, nv, C)
-        _rhs(model, Y, Ub, P, K[2], Z, nv, C)
-        _stage(X, K, 2, h, Y, nv, C)
-        _rhs(model, Y, Ub, P, K[3], Z, nv, C)
+        for i in range(4):
+            _rhs(model, X if i == 0 else Y, Ub, P, K[i], Z, nv, C)
+            if i < 3:
+                _stage(X, K, i, h if i == 2 else 0.5 * h, Y, nv, C)
         _rk4_update(X, K, h / 6.0, nv, C)
         if model == MODEL_RIGID:
             _normalize_quaternion(X, nv, C)
         if P[P_GROUND] == GROUND_PAPER:
             _ground_lanes(model, X, nv, C)
+
+
+@njit(**_KERNEL)
+def _substeps_chunk(model, X, Ub, P, h, nsub, Y, K, Z, nv):
+    """`_substeps` of a chunk: one call a period, its stages inlined in it. A call a stage (`_rhs_chunk`) passed
+    its five arrays 40 times a period, each passage counting their references (NRT_incref and NRT_decref,
+    atomic): about 6 % of the plant's time."""
+    _substeps(model, X, Ub, P, h, nsub, Y, K, Z, nv, CHUNK)
 
 
 # A batch of one (the simulator process, the in-process flight) is integrated in its own row of S (stride 1: no copy
@@ -364,7 +377,7 @@ def step(model, S, P, U, dt, nsub):
     for v0 in range(0, n, CHUNK):
         nv = min(CHUNK, n - v0)
         _load(S, U, v0, nv, X, Ub, K)
-        _substeps(model, X, Ub, P, h, nsub, Y, K, Z, nv, CHUNK)
+        _substeps_chunk(model, X, Ub, P, h, nsub, Y, K, Z, nv)
         for j in range(nv):
             for i in range(ns):
                 S[v0 + j, i] = X[i * CHUNK + j]
