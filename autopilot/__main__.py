@@ -13,6 +13,7 @@ import sys
 from l1quad import procs as _deps
 # before the imports below need them: a clear error, not a traceback
 _deps.require("l1quad-autopilot", ("numpy", "numba", "pymavlink", "zenoh", "pyulog"))
+_deps.numba_without_blas_probe()  # before any kernel loads
 from l1quad import geo, procs, sched, telemetry
 from l1quad.mavlink import signing
 from l1quad.config import ConfigError, build

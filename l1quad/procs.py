@@ -83,6 +83,25 @@ def skip_exit_collection() -> None:
 _EXIT_FREEZE = False
 
 
+_BLAS = "scipy.linalg.cython_blas"
+
+
+def numba_without_blas_probe() -> None:
+    """Import numba's array maths (`numba.np.arraymath`) with scipy's BLAS hidden from it, before a process loads its
+    first kernel. numba looks for that BLAS when the module is imported (for np.dot and np.linalg inside kernels,
+    which ours do not use), and the look imports all of scipy.linalg: 0.13 s of every process's start-up. A kernel
+    that used them would fail to compile, saying scipy is required. Afterwards scipy.linalg imports as usual; nothing
+    is done when numba's array maths or scipy's BLAS is imported already."""
+    if "numba.np.arraymath" in sys.modules or _BLAS in sys.modules:
+        return
+    sys.modules[_BLAS] = None  # an import of it raises ImportError, before any of scipy.linalg is imported
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        if sys.modules.get(_BLAS, 0) is None:
+            del sys.modules[_BLAS]
+
+
 @contextlib.contextmanager
 def startup():
     """A command's start-up with the cyclic GC off (its imports and numba's cache loads: ~10^5 objects, no garbage;

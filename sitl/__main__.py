@@ -13,6 +13,7 @@ from pathlib import Path
 from l1quad import procs as _deps
 # before the imports below need them: a clear error, not a traceback
 _deps.require("l1quad-sim", ("numpy", "numba", "pymavlink", "zenoh"))
+_deps.numba_without_blas_probe()  # before any kernel loads
 from l1quad import procs, sched, telemetry
 from l1quad.config import ConfigError, build
 from l1quad.faults import FaultsConfig

@@ -33,8 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 AVOIDANCE = str(ROOT / "scenarios" / "avoidance.toml")  # a scenario file with a fence
 
 
-def _imports(program: str, argv: list) -> dict:
-    src = PROBE.format(module=ENTRY[program], argv=argv, heavy=HEAVY)
+def _imports(program: str, argv: list, heavy=HEAVY) -> dict:
+    src = PROBE.format(module=ENTRY[program], argv=argv, heavy=heavy)
     p = subprocess.run([sys.executable, "-c", src], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert p.returncode == 0, p.stderr
     return json.loads(p.stdout.strip().splitlines()[-1])
@@ -87,6 +87,35 @@ def test_the_probe_sees_a_command_that_does_load_them(tmp_path):
     assert got["code"] == 0, got
     assert got["heavy"] == ["numba"], got
     assert "summary" in json.loads((tmp_path / "results.json").read_text())
+
+
+def test_a_flying_command_loads_its_kernels_without_scipy_linalg(tmp_path):
+    """numba looks for scipy's BLAS when it first loads a kernel, and the look imports all of scipy.linalg (0.13 s of
+    a start-up); the commands that fly hide it from that look (`l1quad.procs.numba_without_blas_probe`): the
+    in-process run imports numba and not scipy.linalg."""
+    got = _imports("l1quad", ["run", "circle", "--in-process", "--duration", "0.1", "--quiet", "--out", str(tmp_path)],
+                   heavy=("numba", "scipy.linalg"))
+    assert got["code"] == 0, got
+    assert got["heavy"] == ["numba"], got
+
+
+def test_scipy_linalg_imports_as_usual_after_the_blas_probe_was_skipped():
+    """After `numba_without_blas_probe`, in a fresh interpreter: numba took BLAS for absent, a kernel compiles and
+    runs, and scipy.linalg imports with its BLAS (the hiding entry is gone from sys.modules)."""
+    src = """
+import sys
+from l1quad.procs import numba_without_blas_probe
+numba_without_blas_probe()
+import numba.np.arraymath as am
+from numba import njit
+assert not am._HAVE_BLAS and "scipy.linalg" not in sys.modules
+assert njit(lambda x: 2.0 * x)(1.5) == 3.0
+import scipy.linalg, scipy.linalg.cython_blas
+assert scipy.linalg.cython_blas.__file__
+print("ok")
+"""
+    p = subprocess.run([sys.executable, "-c", src], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert p.returncode == 0 and p.stdout.strip() == "ok", p.stderr
 
 
 @pytest.mark.integration

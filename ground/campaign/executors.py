@@ -15,6 +15,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 from autopilot.laws.catalog import LAWS
 from l1quad.config import ConfigError
+from l1quad.procs import numba_without_blas_probe
 from ground import scenario as scen
 from ground.campaign.batch import REC_BYTES_PER_STEP, run_batch
 from ground.run import RunError
@@ -77,6 +78,7 @@ def dearest_first(tasks) -> list[int]:
 def warm_up(sc: scen.Scenario, controller: str) -> None:
     """Load every numba kernel of a batch (from numba's cache) in this process, so forked workers inherit them:
     three steps, the start gate's, the first per-vehicle step's and a steady one (`kernels._period`)."""
+    numba_without_blas_probe()
     three = 3 * sc.sim.ts_s
     short = dataclasses.replace(sc, duration_s=three, sim=dataclasses.replace(sc.sim, duration_s=three))
     run_batch(short, controller, [sc.seed])
