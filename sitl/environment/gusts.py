@@ -132,13 +132,13 @@ def _discretize_rates(P, wa, w):
     wa[WA_KEY], wa[WA_KEY + 1], wa[WA_KEY + 2] = dt, v, h
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lag_step(wa, o, z3, z1, z2, na, nb, nown):
     """z3+ of the lag row at offset o from the filter's states before the step and its two noises."""
     return (wa[o] * z1 + wa[o + 1] * z2 + wa[o + 2] * z3 + wa[o + 3] * na + wa[o + 4] * nb + wa[o + 5] * nown)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lag_out(wa, o, z3, z1, z2):
     """q or r (rad/s) from the filter's new states and the lag's: gain (y - l)."""
     y = 0.5 * (z1 + _SQRT3 * z2)
@@ -146,7 +146,7 @@ def _lag_out(wa, o, z3, z1, z2):
     return wa[o + 9] * (y - lag)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def advance(P, w, wa, noise, noise_a, dt, altitude, airspeed, out):
     """`sitl.environment.wind.advance` (row w, noise (5,), wind into out (3,)) and, with the angular gusts on, row wa
     (NWA,) with its own normals noise_a (3,): the rates (p, q, r) on the gust axes and in the world frame (rad/s)."""
@@ -180,7 +180,7 @@ def step(P, W, WA, N, NA, dt, altitude, airspeed, out):
         advance(P, W[v], WA[v], N[v], NA[v], dt, altitude[v], airspeed[v], out[v])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def channel_wrench(model, s, u, PP, P, w, wa):
     """The channels coupling into the plant input row u (`sitl.plant.dynamics` U_*) of state s: the mean wind at s's
     altitude into U_WIND (the drag's air), m k v_gust added to U_FEXT (world, N) and I k R^T omega_gust to U_TEXT

@@ -185,7 +185,7 @@ def _discretize(P, w, dt, v, h):
     w[WS_KEY], w[WS_KEY + 1], w[WS_KEY + 2] = dt, v, h
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def mean_wind(P, altitude):
     """(speed, x, y) of the mean wind (m/s, NWU; its z is 0) at `altitude` (m): the constant one, or the log
     profile at the floored altitude (module docstring)."""
@@ -197,7 +197,7 @@ def mean_wind(P, altitude):
     return P[WP_MEAN_SPEED] * f, P[WP_MEAN] * f, P[WP_MEAN + 1] * f
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def advance(P, w, noise, dt, altitude, airspeed, out):
     """One vehicle: advance state row w (NWS,) by dt (s, > 0) at `altitude` (m above ground) and `airspeed` (m/s,
     relative to the air) with the five standard normals `noise` (5,), and write the total wind velocity (mean +
