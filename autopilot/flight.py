@@ -215,6 +215,12 @@ class Autopilot:
         self.measures_delay = params.profile == "robust" and params.robust.delay_periods < 0
         if old is not None and old.controller != params.controller:
             self.law_state[:] = 0.0
+        # `steady_arrays`'s tuples, built once for these parameters (every array is the vehicle's for its life)
+        self._steady = ((self._all_rows, self._times, self._meas, self._status, self.estimate, self.E_time_us,
+                         self.odo_time_us, self.has_estimate, self.position_valid, self.diagnostics, self.law_input,
+                         self._scratch, self.reference, self._armed, self._set_frac, self.rotor_radps,
+                         self._law_armed, self.controller_code),
+                        (self.gains, self.law_state, *self._law_scratch, self.omega_max, self.out, self._sat))
 
     def warm_up(self) -> None:
         """Run the compiled kernels once on scratch arrays, so that loading numba's cache (0.3-0.9 s) happens before
@@ -362,11 +368,9 @@ class Autopilot:
 
     def steady_arrays(self) -> tuple:
         """(apt, lawt): the arrays of a step of every vehicle on the steady fast path, in the order of
-        `ground.campaign.kernels._period` (`odometry`'s and `step`'s, the law's and the allocation's)."""
-        apt = (self._all_rows, self._times, self._meas, self._status, self.estimate, self.E_time_us, self.odo_time_us,
-               self.has_estimate, self.position_valid, self.diagnostics, self.law_input, self._scratch, self.reference,
-               self._armed, self._set_frac, self.rotor_radps, self._law_armed, self.controller_code)
-        return apt, (self.gains, self.law_state, *self._law_scratch, self.omega_max, self.out, self._sat)
+        `ground.campaign.kernels._period` (`odometry`'s and `step`'s, the law's and the allocation's), built by
+        `set_params`."""
+        return self._steady
 
     def _strapdown(self, idx, times, imu) -> None:
         """No ODOMETRY of this instant (vehicle 0): the strapdown propagation of the estimate from the IMU."""

@@ -167,6 +167,7 @@ class SimBatch:
         # without damage and periodic disturbance their inputs are the same every period (healthy rotors, no
         # wrench: `sitl.environment.disturbances`): taken once
         self._held_inputs = None  # (the configuration, its inputs)
+        self._period_arrays = None  # (the configuration, the held inputs, `period_arrays`'s tuple)
         if not (cfg.damage.enabled or cfg.periodic.enabled):
             self._held_inputs = (cfg, (*rotor_effectiveness(cfg.damage, 0.0),
                                        *periodic_wrench(cfg.periodic, 0.0, vehicle.mass_kg, self._inertia)))
@@ -224,10 +225,16 @@ class SimBatch:
 
     def period_arrays(self, held) -> tuple:
         """The arrays and numbers `_advance` takes besides the commands and the normals, in its order, with the
-        inputs `held` (`held_inputs`), and the state's divergence check (for `ground.campaign.kernels._period`)."""
+        inputs `held` (`held_inputs`), and the state's divergence check (for `ground.campaign.kernels._period`); built
+        once for a configuration and its inputs (the arrays are the batch's for its life)."""
+        cached = self._period_arrays
+        if cached is not None and cached[0] is self.cfg and cached[1] is held:
+            return cached[2]
         w = self.wind
-        return (self.model, self.S, self.P, self.U, self.T, self.wind_mps, self.cfg.ts_s, self.cfg.substeps,
-                self._diverge_m, self._dead, *held, w.P, w.W, self.gusts.WA)
+        arrays = (self.model, self.S, self.P, self.U, self.T, self.wind_mps, self.cfg.ts_s, self.cfg.substeps,
+                  self._diverge_m, self._dead, *held, w.P, w.W, self.gusts.WA)
+        self._period_arrays = (self.cfg, held, arrays)
+        return arrays
 
     def next_noise(self):
         """(N, NA): the wind's and the angular gusts' normals the next `advance` takes, not taken (for a compiled
