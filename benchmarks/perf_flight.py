@@ -10,9 +10,10 @@ perf cannot name code that numba compiled at run time: it shows `[JIT] tid N` an
 flight has loaded the kernels from numba's cache, this script writes /tmp/perf-PID.map, the file perf reads for
 such code: each function of each loaded kernel's library, from its start to the next one, named `module.function
 @library` (the library is the kernel numba compiled it into: what one call inlined shows under its caller's
-library). Then, after a pause, it flies the measured flight and prints its µs per vehicle-step. `-D 3000` (ms)
-keeps the start-up and the warm-up out of the profile. The map relies on numba's cache format (the libraries'
-bitcode, read as they load): a tool of this repository's speed work, not part of the product.
+library). Then, after a pause, it flies the measured flight, prints its µs per vehicle-step and ends at once.
+`-D 3000` (ms) keeps the start-up and the warm-up out of the profile. The map relies on numba's internals (the
+libraries' bitcode, kept as they load from the cache): a tool of this repository's speed work, not part of the
+product; a kernel whose library it cannot read shows as an address.
 """
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from numba.core import codegen  # noqa: E402
+from numba.core.dispatcher import Dispatcher  # noqa: E402
 
 LIBRARIES = []
 _unserialize = codegen.CPUCodeLibrary._unserialize.__func__
@@ -56,11 +58,22 @@ def demangle(name: str) -> str:
     return ".".join(parts)
 
 
+def _libraries() -> list:
+    """The libraries loaded from numba's cache (kept as they load) and those of the kernels compiled here."""
+    libs = list(LIBRARIES)
+    for mod in list(sys.modules.values()):
+        for obj in list(getattr(mod, "__dict__", {}).values()):
+            if isinstance(obj, Dispatcher):
+                libs += [cres.library for cres in obj.overloads.values()]
+    return libs
+
+
 def write_map(path: Path) -> int:
     """perf's map of every function defined in the loaded libraries; returns how many."""
     starts = {}
-    for lib in LIBRARIES:
-        for f in lib._shared_module.functions:
+    for lib in _libraries():
+        module = getattr(lib, "_shared_module", None) or lib._final_module
+        for f in module.functions:
             if not f.is_declaration:
                 address = lib.get_pointer_to_function(f.name)
                 if address:
@@ -94,6 +107,8 @@ def main() -> None:
     wall = time.perf_counter() - t0
     print(f"{args.scenario}, {args.vehicles} vehicles x {sc.sim.steps} steps: {wall:.2f} s, "
           f"{wall / (args.vehicles * sc.sim.steps) * 1e6:.3f} us per vehicle-step", file=sys.stderr)
+    sys.stderr.flush()
+    os._exit(0)  # no exit: its collections would walk every object the loads made, inside the profile
 
 
 if __name__ == "__main__":
