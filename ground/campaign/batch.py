@@ -125,6 +125,8 @@ class _Batch:
         self.odo = np.empty((n, 13))
         self.cmd = np.zeros((n, 4))
         self.omax = sc.vehicle.omega_max_radps  # the simulator's scale of the normalised commands
+        self._bt = (self.odo, self.cmd, self.omax)
+        self._period_arrays = None  # (the tuples, `kernels.PeriodArrays` of them): `fused`'s argument
         self.script = script
         self.alive = np.ones(n, dtype=bool)
         self.end = np.full(n, sc.sim.steps)
@@ -213,9 +215,7 @@ class _Batch:
         if row is None:
             return False
         N, NA = sim.next_noise()
-        apt, lawt = ap.steady_arrays()
-        r = kernels._period(k, tu, row, group.version, N, NA, sim.period_arrays(held), self.rec.period_arrays,
-                            (self.odo, self.cmd, self.omax), apt, fp.arrays_of_step, lawt)
+        r = kernels._period(k, tu, row, group.version, N, NA, self._arrays(sim.period_arrays(held)))
         if r == kernels.STOPPED:
             return False
         sim.advanced(bool(r & kernels.DIVERGED))
@@ -223,6 +223,18 @@ class _Batch:
         if r & kernels.SATURATED:
             ap.saturated(idx)
         return True
+
+    def _arrays(self, simt) -> kernels.PeriodArrays:
+        """`kernels.PeriodArrays` of this period's tuples: the last one while each tuple is the same object (they are
+        built once, `SimBatch.period_arrays`, `Autopilot.steady_arrays`)."""
+        apt, lawt = self.ap.steady_arrays()
+        rect, fpt = self.rec.period_arrays, self.ap.fast.arrays_of_step
+        last = self._period_arrays
+        if last is None or not (last[0] is simt and last[1] is rect and last[2] is apt and last[3] is fpt
+                                and last[4] is lawt):
+            last = self._period_arrays = (simt, rect, apt, fpt, lawt,
+                                          kernels.period_arrays(simt, rect, self._bt, apt, fpt, lawt))
+        return last[5]
 
     def _answer(self, k: int, tu: int, vr, sr, tv) -> None:
         """The autopilot's side of one round of delivered bundles (`sr` None: this instant's, on a direct link):

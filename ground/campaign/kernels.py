@@ -15,7 +15,8 @@ Which periods qualify, and why a period the kernel stops is flown as before, bit
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.experimental import structref
 
 from autopilot.flight import _accept, _gather, _law_commands
 from autopilot.samples import _control_columns
@@ -61,20 +62,45 @@ def _rotor_commands(rows, out, omax, cmd):
             cmd[i, c] = np.float64(np.float32(out[i, c])) * omax
 
 
+@structref.register
+class PeriodArraysType(types.StructRef):
+    """numba's type of `PeriodArrays`."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class PeriodArrays(structref.StructRefProxy):
+    """The arrays and numbers `_period` works on, as one argument: the simulator's `simt`
+    (`SimBatch.period_arrays`), the recording's `rect` (`batch.Recorder`), the batch's ODOMETRY rows, rotor
+    commands and their scale `bt`, the autopilot's `apt` and `lawt` (`Autopilot.steady_arrays`) and the fast path's
+    `fpt` (`FastPath.arrays_of_step`). numba unboxes a call's arguments one array at a time (about 5 µs a call for
+    these sixty, a quarter of a one-vehicle period); a structure is passed as one pointer. Built by `period_arrays`
+    when one of the tuples is new (`batch._Batch.fused` keeps it)."""
+
+
+structref.define_proxy(PeriodArrays, PeriodArraysType, ["simt", "rect", "bt", "apt", "fpt", "lawt"])
+
+
 @njit(cache=True)
-def _period(k, tu, row, version, N, NA, simt, rect, bt, apt, fpt, lawt):
+def period_arrays(simt, rect, bt, apt, fpt, lawt):
+    """`PeriodArrays` of the six tuples (compiled and cached: the proxy's own constructor is compiled in every
+    process)."""
+    return PeriodArrays(simt, rect, bt, apt, fpt, lawt)
+
+
+@njit(cache=True)
+def _period(k, tu, row, version, N, NA, arrays):
     """Period k (vehicle time tu us) of a steady batch, every vehicle flying the group's reference `row` (its sample
-    `version`), with the wind's normals N and NA of the period: STOPPED, or the DIVERGED and SATURATED bits. The
-    arrays: the simulator's `simt` (`SimBatch.period_arrays`), the recording's `rect` (`batch.Recorder`), the
-    batch's ODOMETRY rows, rotor commands and their scale `bt`, the autopilot's `apt` and `lawt`
-    (`Autopilot.steady_arrays`) and the fast path's `fpt` (`FastPath.arrays`)."""
-    model, S, P, U, T, WIND, dt, nsub, lim, dead, eff, effd, force, torque, WP, W, WA = simt
-    tbuf, tsel, truth, csel, ts_us, control, present = rect
-    odo, cmd, omax = bt
+    `version`), with the wind's normals N and NA of the period, on `arrays` (`PeriodArrays`): STOPPED, or the
+    DIVERGED and SATURATED bits."""
+    model, S, P, U, T, WIND, dt, nsub, lim, dead, eff, effd, force, torque, WP, W, WA = arrays.simt
+    tbuf, tsel, truth, csel, ts_us, control, present = arrays.rect
+    odo, cmd, omax = arrays.bt
     (idx, times, meas, status, E, E_time, odo_time, has_est, valid, D, Y, scratch, R, armed, set_frac, W_rotor,
-     law_armed, code) = apt
-    every, fast, limits, held, charge, charge_t, keep, ver = fpt
-    G, C, sC, sY, sR, sW, sD, omega_max, out, sat = lawt
+     law_armed, code) = arrays.apt
+    every, fast, limits, held, charge, charge_t, keep, ver = arrays.fpt
+    G, C, sC, sY, sR, sW, sD, omega_max, out, sat = arrays.lawt
     _instant_rows(T, U, WIND, float(tu), tbuf, odo)
     _truth_and_wire(tbuf, tsel, truth, k, odo, True)
     for j in range(times.shape[0]):
