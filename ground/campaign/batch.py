@@ -126,7 +126,7 @@ class _Batch:
         self.cmd = np.zeros((n, 4))
         self.omax = sc.vehicle.omega_max_radps  # the simulator's scale of the normalised commands
         self._bt = (self.odo, self.cmd, self.omax)
-        self._period_arrays = None  # (the tuples, `kernels.PeriodArrays` of them): `fused`'s argument
+        self._period_arrays = None  # (five tuples, `kernels.PeriodArrays` of them): `fused`'s argument (`_arrays`)
         self.script = script
         self.alive = np.ones(n, dtype=bool)
         self.end = np.full(n, sc.sim.steps)

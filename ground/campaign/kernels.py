@@ -76,7 +76,7 @@ class PeriodArrays(structref.StructRefProxy):
     commands and their scale `bt`, the autopilot's `apt` and `lawt` (`Autopilot.steady_arrays`) and the fast path's
     `fpt` (`FastPath.arrays_of_step`). numba unboxes a call's arguments one array at a time (about 5 µs a call for
     these sixty, a quarter of a one-vehicle period); a structure is passed as one pointer. Built by `period_arrays`
-    when one of the tuples is new (`batch._Batch.fused` keeps it)."""
+    when one of the tuples is new (`batch._Batch._arrays` keeps it)."""
 
 
 structref.define_proxy(PeriodArrays, PeriodArraysType, ["simt", "rect", "bt", "apt", "fpt", "lawt"])
