@@ -30,16 +30,18 @@ from numba.core import codegen  # noqa: E402
 from numba.core.dispatcher import Dispatcher  # noqa: E402
 
 LIBRARIES = []
-_unserialize = codegen.CPUCodeLibrary._unserialize.__func__
 
 
-def _keep(cls, cg, state):
-    lib = _unserialize(cls, cg, state)
-    LIBRARIES.append(lib)
-    return lib
+def keep_libraries() -> None:
+    """From now on, keep each library numba loads from its cache (before the first kernel loads)."""
+    unserialize = codegen.CPUCodeLibrary._unserialize.__func__
 
+    def keep(cls, cg, state):
+        lib = unserialize(cls, cg, state)
+        LIBRARIES.append(lib)
+        return lib
 
-codegen.CPUCodeLibrary._unserialize = classmethod(_keep)
+    codegen.CPUCodeLibrary._unserialize = classmethod(keep)
 
 
 def demangle(name: str) -> str:
@@ -94,6 +96,7 @@ def main() -> None:
     ap.add_argument("--controller", default="l1-nftstc")
     ap.add_argument("--no-fused", dest="fused", action="store_false")
     args = ap.parse_args()
+    keep_libraries()
     from ground import scenario as scen
     from ground.campaign import batch
     sc = scen.load(args.scenario, [], duration_s=args.duration)

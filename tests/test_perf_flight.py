@@ -3,6 +3,7 @@ interpreter, holds the steady period's kernel and the plant's, each at an addres
 `START SIZE NAME` lines, hexadecimal)."""
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,7 @@ SCRIPT = """
 import sys
 sys.path.insert(0, "benchmarks")
 import perf_flight as pf
+pf.keep_libraries()
 from ground import scenario as scen
 from ground.campaign import batch
 batch.fly(scen.load("circle", [], duration_s=0.05), "l1-nftstc", [1, 2])
@@ -21,8 +23,9 @@ print(pf.write_map(sys.argv[1]))
 
 
 def test_demangle_reads_numbas_length_prefixed_parts():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    import perf_flight
+    spec = importlib.util.spec_from_file_location("perf_flight", ROOT / "benchmarks" / "perf_flight.py")
+    perf_flight = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(perf_flight)
     assert perf_flight.demangle("_ZN4sitl5plant8dynamics4stepB4v196B54c8tJTIeFIjxB2IKSg") == "sitl.plant.dynamics.step"
     assert perf_flight.demangle("NRT_incref") == "NRT_incref"
 
