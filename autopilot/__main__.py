@@ -160,8 +160,9 @@ def _setup(args, data: dict | None = None, log_dir: str | None = None) -> _Setup
 
 
 def _autopilot(args, setup: _Setup) -> Autopilot:
-    """The compiled autopilot, on the steady fast path as a vehicle the ground stations watch (`autopilot.steady`);
-    with --arm the paper's start: the rotors at hover, the circle above, no spool-up and no ramp."""
+    """The compiled autopilot, on the steady fast path as a vehicle the ground stations watch
+    (`autopilot.fastpath.steady`); with --arm the paper's start: the rotors at hover, the circle above, no spool-up and
+    no ramp."""
     autopilot = Autopilot(setup.params, home=setup.home, steady=True, watched=True)
     autopilot.warm_up()
     if args.arm:

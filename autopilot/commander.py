@@ -105,8 +105,8 @@ class _HoldAt:
 
 
 def _synced(name: str) -> property:
-    """An attribute the autopilot's steady fast path may hold for the commander (`autopilot.steady`): read, it is
-    brought back first (`_lazy_read`); written, the vehicle leaves the fast path first (`_lazy`)."""
+    """An attribute the autopilot's steady fast path may hold for the commander (`autopilot.fastpath.steady`): read,
+    it is brought back first (`_lazy_read`); written, the vehicle leaves the fast path first (`_lazy`)."""
     slot = "_v_" + name
 
     def get(self):
@@ -118,11 +118,11 @@ def _synced(name: str) -> property:
         if self._lazy is not None:
             self._lazy()
         setattr(self, slot, value)
-    return property(get, set, doc=f"`{name}` (held by the steady fast path between steps, `autopilot.steady`)")
+    return property(get, set, doc=f"`{name}` (held by the steady fast path between steps, `autopilot.fastpath.steady`)")
 
 
 def _command(method):
-    """A command of the commander: a vehicle on the steady fast path leaves it first (`autopilot.steady`)."""
+    """A command of the commander: a vehicle on the steady fast path leaves it first (`autopilot.fastpath.steady`)."""
     @functools.wraps(method)
     def run(self, *args, **kwargs):
         if self._lazy is not None:
@@ -146,8 +146,9 @@ class Commander:
         self.origin = tuple(home)  # the local frame's geodetic origin: never moves
         self.home = tuple(home)    # the return point (DO_SET_HOME moves it)
         self.shared = shared
-        self._lazy = None  # set while the steady fast path holds this vehicle (`autopilot.steady`): brings it back
-        self._lazy_read = None  # the same for a read (watched: it is written back and stays, `autopilot.steady`)
+        # set while the steady fast path holds this vehicle (`autopilot.fastpath.steady`): brings it back
+        self._lazy = None
+        self._lazy_read = None  # the same for a read (watched: it is written back and stays)
         self._reached_seen = 0  # items of the trajectory's `reached` already turned into events
         self._actions_seen = 0  # and of its `actions` already run (a shared trajectory's lists are never cleared)
         self.armed = False

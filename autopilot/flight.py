@@ -22,7 +22,7 @@ One control period of a vehicle, in order (`Autopilot.step`):
    (`fill_control`: the `l1quad.telemetry.CONTROL_FIELDS` sample).
 
 Steps 2-5 of the vehicles in a steady flight sharing a reference are taken together in one compiled kernel
-(`autopilot.steady`, the same bits; `steady`, and `watched` for the process's); the others', one at a time.
+(`autopilot.fastpath.steady`, the same bits; `steady`, and `watched` for the process's); the others', one at a time.
 
 Arrays (float64, Z-up; `autopilot.laws.control`'s letters in brackets): `estimate` (n, 12) what each vehicle flies on
 (position m, velocity m/s, Euler angles rad, their rates rad/s), copied into the law's input `law_input` [Y] at
@@ -41,7 +41,7 @@ from l1quad import frames, geo
 from autopilot.laws import control as ctl
 from autopilot.commander import Commander
 from autopilot.navigator.trajectory import SharedReferences
-from autopilot.steady import FastPath
+from autopilot.fastpath.steady import FastPath
 from autopilot.samples import _control_columns, _control_samples, _log_row
 from autopilot.deadreckon import DeadReckoning
 from autopilot.laws.delay import LoopDelayBank
@@ -163,8 +163,8 @@ class Autopilot:
 
     def __init__(self, params: ControllerParams, n: int = 1, home=geo.DEFAULT_HOME,
                  failsafe_cfg: FailsafeConfig | None = None, steady: bool | None = None, watched: bool = False):
-        """`steady`: the vehicles may take the fast path (`autopilot.steady`; None: a batch does, n > 1, one vehicle
-        does not); `watched`: a ground station reads their objects between steps (the process's vehicle)."""
+        """`steady`: the vehicles may take the fast path (`autopilot.fastpath.steady`; None: a batch does, n > 1, one
+        vehicle does not); `watched`: a ground station reads their objects between steps (the process's vehicle)."""
         self.n = n
         self.home = home
         cfg = failsafe_cfg if failsafe_cfg is not None else FailsafeConfig()

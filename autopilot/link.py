@@ -19,6 +19,7 @@ from l1quad.transport import Channel, parse_address
 from l1quad.vehicletime import StartGate, Ticks
 from l1quad.mavlink.mav import AUTOPILOT_COMPONENT, HIL_ACTUATOR_LOCKSTEP, MAV, MODE_ARMED, SYSTEM_ID, Endpoint
 from autopilot.flight import Autopilot
+from autopilot.fastpath.step import ProcessStep
 
 
 HELLO_EVERY_S = 0.1  # UDP: the opening HEARTBEAT's period until the simulator answers
@@ -124,6 +125,7 @@ class SimClient(Channel):
 # kinds in this order, ODOMETRY's floats in `l1quad.frames.ODOMETRY_FIELDS` order (odometry_row's), HIL_SENSOR's
 # accelerometer and gyroscope, TIMESYNC's two stamps.
 K_ODOMETRY, K_SENSOR, K_TIMESYNC = range(3)
+_STEADY_KINDS = [K_ODOMETRY, K_SENSOR]  # the wanted messages of a steady flight's bundle (`ControlLoop._steady_feed`)
 BUNDLE_FIELDS = {
     MAV.MAVLINK_MSG_ID_ODOMETRY: (("time_usec",), ("x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed",
                                                    "yawspeed")),
@@ -218,6 +220,9 @@ class ControlLoop:
         self._frame = sim.endpoint.frame
         self._odo = np.zeros((1, 13))
         self._vehicle = autopilot.vehicles[0]
+        self._steady = ProcessStep(autopilot)
+        if autopilot.fast.on:
+            self._steady.warm_up()
         self._timesync: list = []  # TIMESYNC answers of this bundle, handled at its HIL_SENSOR (its time)
         self._last_msg_s = time.monotonic()  # when the simulator's last message came (`run`)
 
@@ -261,6 +266,8 @@ class ControlLoop:
         kinds = reader.kinds[:k].tolist()
         if heard is not None and max(kinds) >= 0:
             heard()
+        if self._steady_feed(kinds, reader.ints, reader.floats):
+            return 2
         ints, floats = reader.ints, reader.floats
         wanted = 0
         for j, kind in enumerate(kinds):
@@ -277,6 +284,30 @@ class ControlLoop:
                 continue
             wanted += 1
         return wanted
+
+    def _steady_feed(self, kinds, ints, floats) -> bool:
+        """The usual bundle of a steady flight (an ODOMETRY then a HIL_SENSOR of one instant, no other message
+        wanted) in one compiled step (`autopilot.fastpath.step.ProcessStep`), answered as `on_sensor`
+        answers. False, nothing done that the bundle's messages handled one by one will not do again with the same
+        values, when the step is not that: not a control tick, the start gate or TIMESYNC answers pending, a loop
+        delay measured, or not a steady step."""
+        if [k for k in kinds if k >= 0] != _STEADY_KINDS or self._timesync:
+            return False
+        j = kinds.index(K_ODOMETRY)
+        t_us = int(ints[j, 0])
+        ap = self.autopilot
+        if (int(ints[kinds.index(K_SENSOR), 0]) != t_us or not self.start.open[0] or ap.measures_delay
+                or not ap.has_estimate[0] or not self.ticks.due(t_us)):
+            return False
+        gcs = self.gcs
+        if gcs is not None:
+            gcs.before_step(t_us)  # (a second call at the same time, from `on_sensor`, changes nothing)
+        if not self._steady.step(t_us, floats[j:j + 1], gcs.gcs_silence_s() if gcs is not None else None):
+            return False
+        self.time_usec = t_us
+        self.ticks.stepped(t_us)
+        self._answer(t_us)
+        return True
 
     def _odometry(self, time_usec: int, odo) -> None:
         """An ODOMETRY (`odo` (1, 13) in `l1quad.frames.ODOMETRY_FIELDS` order) to the autopilot; the first few
@@ -306,7 +337,14 @@ class ControlLoop:
         gcs = self.gcs
         if gcs is not None:
             gcs.before_step(time_usec)
-        cmd = ap.step(time_usec, imu=imu, gcs_silence_s=gcs.gcs_silence_s() if gcs is not None else None)[0]
+        ap.step(time_usec, imu=imu, gcs_silence_s=gcs.gcs_silence_s() if gcs is not None else None)
+        self._answer(time_usec)
+
+    def _answer(self, time_usec: int) -> None:
+        """After the control step of time_usec: the simulator answered, then the ground stations' hooks, the flight
+        log's row and the telemetry."""
+        ap, gcs = self.autopilot, self.gcs
+        cmd = ap.out[0]
         mode = _MODE_ARMED if ap.armed else _MODE_DISARMED
         out = self._frame(_ACT, actuator_payload(time_usec, cmd, mode))
         if ap.measures_delay:  # the link's loop delay: a TIMESYNC request rides with the command (one packet)

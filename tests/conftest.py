@@ -92,3 +92,19 @@ def measurement_from_truth(T: np.ndarray, Y: np.ndarray) -> None:
 def controller_buffers(n: int = 1):
     """Fresh (C, Y, R, W, D) arrays for `control.step`."""
     return ctl.new_state(n), np.zeros((n, 12)), np.zeros((n, 10)), np.zeros((n, 4)), np.zeros((n, ctl.ND))
+
+
+def count_answers(monkeypatch, owner, name: str):
+    """A Counter of the answers of `owner.name` (a function) in the calls that follow (monkeypatch undoes it)."""
+    import collections
+
+    seen = collections.Counter()
+    real = getattr(owner, name)
+
+    def counting(*args):
+        r = real(*args)
+        seen[r] += 1
+        return r
+
+    monkeypatch.setattr(owner, name, counting)
+    return seen

@@ -5,10 +5,9 @@ the loop has more than the step (link faults, TIMESYNC), and where the kernel st
 vehicle diverges the period is flown as the loop flies it."""
 from __future__ import annotations
 
-import collections
-
 import numpy as np
 import pytest
+from conftest import count_answers
 
 from autopilot.battery import Battery, BatteryConfig
 from ground.campaign import batch, kernels
@@ -19,16 +18,7 @@ from ground import scenario as scen
 def answers(monkeypatch):
     """The answers of `kernels._period` in the flights that follow, counted (STOPPED, or its DIVERGED and
     SATURATED bits)."""
-    seen = collections.Counter()
-    real = kernels._period
-
-    def counting(*args):
-        r = real(*args)
-        seen[r] += 1
-        return r
-
-    monkeypatch.setattr(kernels, "_period", counting)
-    return seen
+    return count_answers(monkeypatch, kernels, "_period")
 
 
 def _flights(sc, controller, seeds, fused):

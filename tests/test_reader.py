@@ -18,6 +18,7 @@ from sitl.plant import dynamics as dyn
 from sitl.plant.vehicle import load_vehicle
 from sitl.config import SimConfig
 from sitl.sim import Simulation
+from simside import SentToSim
 
 SIM_IDS = (mav.SYSTEM_ID, mav.SIM_COMPONENT)
 # Messages whose fields cover every numeric type MAVLink has: uint8..uint64, int8..int64, float, double, arrays
@@ -273,18 +274,6 @@ def test_a_field_it_cannot_read_is_refused_at_construction():
         FrameReader(ep, {MAV.MAVLINK_MSG_ID_ATTITUDE: (("roll",), ())})
 
 
-class _Sent:
-    """The simulator side of a ControlLoop without a socket: what it sends is kept."""
-
-    def __init__(self):
-        self.endpoint = Endpoint(mav.SYSTEM_ID, mav.AUTOPILOT_COMPONENT, wanted=SimClient.WANTED)
-        self.reader = bundle_reader(self.endpoint)
-        self.sent: list[bytes] = []
-
-    def send(self, data: bytes) -> None:
-        self.sent.append(data)
-
-
 ROBUST = ["autopilot.profile=robust"]  # (its law measures the loop's delay: the TIMESYNC answers act)
 
 
@@ -295,7 +284,7 @@ def _armed_loop():
 
     data = scenario.load("wind", sets=ROBUST, duration_s=3.0).process_config("l1-nftstc")
     args = parse_args(["--arm"])
-    loop = ControlLoop(_autopilot(args, _setup(args, data, None)), _Sent(), log=lambda s: None)
+    loop = ControlLoop(_autopilot(args, _setup(args, data, None)), SentToSim(), log=lambda s: None)
     assert loop.autopilot.measures_delay
     return loop
 

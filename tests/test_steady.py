@@ -1,5 +1,5 @@
-"""The autopilot's fast path (`autopilot.steady`): the vehicles in a steady flight stepped together fly, bit for
-bit, what each flies alone on the per-vehicle path; a vehicle leaves it with its commander's state as that path
+"""The autopilot's fast path (`autopilot.fastpath.steady`): the vehicles in a steady flight stepped together fly,
+bit for bit, what each flies alone on the per-vehicle path; a vehicle leaves it with its commander's state as that path
 would have written it, and on a change of its configuration. Oracle: the per-vehicle path itself
 (`batch.fly(..., steady=False)`)."""
 from __future__ import annotations
@@ -12,8 +12,8 @@ import pytest
 from autopilot.flight import Autopilot
 from autopilot.gcs.server import GcsServer
 from autopilot.laws.params import ControllerParams
-from autopilot import steady
-from autopilot.steady import L_TILT
+from autopilot.fastpath import steady
+from autopilot.fastpath.steady import L_TILT
 from ground.campaign import batch
 from ground.missions import scenario_plans
 from ground import scenario as scen
@@ -183,7 +183,7 @@ def test_vehicles_whose_bundles_are_lost_stay_on_the_fast_path_and_fly_as_alone(
 
 
 def _watch(monkeypatch):
-    """The batch's autopilot built as the process builds its own: watched (`autopilot.steady`)."""
+    """The batch's autopilot built as the process builds its own: watched (`autopilot.fastpath.steady`)."""
     monkeypatch.setattr(batch, "Autopilot", functools.partial(Autopilot, watched=True))
 
 

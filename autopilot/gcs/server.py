@@ -295,7 +295,8 @@ class GcsServer:
     # ---- receiving
     def handle(self, link, msg, addr):
         """One message from a GCS. Any but a HEARTBEAT may change what the steady fast path's checks assumed (a
-        mission, a parameter, the gimbal, a mode): the vehicle leaves it first (`autopilot.steady`, watched)."""
+        mission, a parameter, the gimbal, a mode): the vehicle leaves it first (`autopilot.fastpath.steady`,
+        watched)."""
         t = msg.get_type()
         if t != "HEARTBEAT":
             self.core.fast.leave_all()

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 from autopilot.flight import Autopilot
-from autopilot.steady import _one_group
+from autopilot.fastpath.steady import _one_group
 from l1quad.config import ConfigError
 from l1quad.mavlink.mav import wire_float32
 from l1quad.netem import VehicleTimeLink
@@ -107,7 +107,8 @@ class _Batch:
                  fused: bool = True):
         self.n = n = len(seeds)
         self.sim = sim = SimBatch(sc.sim, sc.vehicle, seeds)
-        # no ground station watches these vehicles between steps: the steady fast path is theirs (`autopilot.steady`)
+        # no ground station watches these vehicles between steps: the steady fast path is theirs
+        # (`autopilot.fastpath.steady`)
         self.ap = ap = Autopilot(dataclasses.replace(sc.autopilot, controller=controller), n, home=sc.sim.home,
                                  steady=steady)
         for v in ap.vehicles:
@@ -283,8 +284,8 @@ def fly(sc: scen.Scenario, controller: str, seeds, *, full: bool = False, progre
     is called every PROGRESS_EVERY steps with the vehicle-steps flown since the last call. `script(k, sim, ap)`,
     when given, plays the ground station instead of the start gate (no mission is started): it is called at the
     start of every period k and commands the vehicles through their commanders. `steady` False: every step on the
-    autopilot's per-vehicle path (`autopilot.steady`'s oracle; the same bits). `fused` False: no steady period in
-    one call (`_Batch.fused`'s oracle; the same bits)."""
+    autopilot's per-vehicle path (`autopilot.fastpath.steady`'s oracle; the same bits). `fused` False: no steady
+    period in one call (`_Batch.fused`'s oracle; the same bits)."""
     require_vehicle_time_faults(sc)
     b = _Batch(sc, controller, [int(s) for s in seeds], full, script, steady, fused)
     reported = 0

@@ -1,14 +1,14 @@
 """The compiled kernels of a batch (`ground.campaign.batch`): the recording's and the commands', and a steady period
 in one call (`_period`): the kernels `batch._Batch.period` calls in a period of the steady fast path
-(`autopilot.steady`), called in the same order on the same arrays, so the same bits.
+(`autopilot.fastpath.steady`), called in the same order on the same arrays, so the same bits.
 
 A period of a batch costs its kernels' work and a fixed cost: a dozen compiled calls, each paying numba's dispatch
 (about 0.1 µs per array argument), and the Python between them. With one vehicle (`l1quad run --in-process`) the
 fixed cost is most of the period. When nothing but the steady flight happens in a period, its kernels run as one
 call: the instant's truth recorded and its ODOMETRY rounded as the wire rounds them (`SimBatch.fill_instant`,
-`_truth_and_wire`), the ODOMETRY accepted (`Autopilot.odometry`'s kernel), the law inputs gathered and the steady
-checks made (`Autopilot.step`, `FastPath._step_group`), the group's reference flown, the law and the allocation, the
-control sample recorded, the commands held and the period integrated (`SimBatch.advance`).
+`_truth_and_wire`), the autopilot's steady step (`autopilot.fastpath.step.steady_law`: the ODOMETRY accepted, the law
+inputs gathered and the steady checks made, the group's reference flown, the law and the allocation), the control
+sample recorded, the commands held and the period integrated (`SimBatch.advance`).
 
 Which periods qualify, and why a period the kernel stops is flown as before, bit for bit: `batch._Batch.fused`.
 """
@@ -18,13 +18,13 @@ import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 
-from autopilot.flight import _accept, _gather, _law_commands
 from autopilot.samples import _control_columns
-from autopilot.steady import _fly_reference, _steady_rows
+from autopilot.fastpath.step import STOPPED, steady_law
 from sitl.sim import _advance, _instant_rows
 
-STOPPED = -1  # the kernel's answer: not steady after all, nothing done that the period will not do again
-DIVERGED, SATURATED = 1, 2  # bits of its answer when the period was flown
+# the kernel's answer: STOPPED (`autopilot.fastpath.step`'s: not steady after all, nothing done that the period will
+# not do again), or these bits when the period was flown
+DIVERGED, SATURATED = 1, 2
 
 
 @njit(cache=True)
@@ -97,24 +97,15 @@ def _period(k, tu, row, version, N, NA, arrays):
     model, S, P, U, T, WIND, dt, nsub, lim, dead, eff, effd, force, torque, WP, W, WA = arrays.simt
     tbuf, tsel, truth, csel, ts_us, control, present = arrays.rect
     odo, cmd, omax = arrays.bt
-    (idx, times, meas, status, E, E_time, odo_time, has_est, valid, D, Y, scratch, R, armed, set_frac, W_rotor,
-     law_armed, code) = arrays.apt
-    every, fast, limits, held, charge, charge_t, keep, ver = arrays.fpt
-    G, C, sC, sY, sR, sW, sD, omega_max, out, sat = arrays.lawt
+    apt = arrays.apt
+    idx, times, R, D, W_rotor, law_armed, code = apt[0], apt[1], apt[12], apt[9], apt[15], apt[16], apt[17]
     _instant_rows(T, U, WIND, float(tu), tbuf, odo)
     _truth_and_wire(tbuf, tsel, truth, k, odo, True)
-    for j in range(times.shape[0]):
-        times[j] = tu
-    if _accept(idx, times, odo, meas, status, E, E_time, odo_time, has_est, valid):
+    saturated = steady_law(tu, odo, row, version, apt, arrays.fpt, arrays.lawt)
+    if saturated == STOPPED:
         return STOPPED
-    _gather(idx, times, E, odo_time, D, Y, scratch)
-    if _steady_rows(idx, fast, scratch, valid, limits, held, charge, charge_t, keep) < idx.shape[0]:
-        return STOPPED
-    _fly_reference(idx, every, row, R, armed, set_frac, ver, version)
-    saturated = _law_commands(idx, G, C, Y, R, W_rotor, D, sC, sY, sR, sW, sD, armed, set_frac, omega_max, out,
-                              sat)
     _control_columns(idx, times, R, D, W_rotor, law_armed, code, csel, ts_us, control, present)
-    _rotor_commands(idx, out, omax, cmd)
+    _rotor_commands(idx, arrays.lawt[8], omax, cmd)
     diverged = _advance(model, S, P, U, cmd, dt, nsub, lim, dead, eff, effd, force, torque, WP, W, N, WA, NA,
                         WIND, T)
     return (DIVERGED if diverged else 0) | (SATURATED if saturated else 0)
