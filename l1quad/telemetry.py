@@ -107,7 +107,9 @@ def session_config(listen: list[str] | None = None, connect: list[str] | None = 
         mode = "router" if listen else "client"
     conf = {
         "mode": mode,
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+        # no scouting delay: with multicast off and explicit endpoints there is nothing to wait for, and a router's
+        # `zenoh.open` waited Zenoh's default 500 ms for it (a client's connects before it returns, delay or not)
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}, "delay": 0},
         "listen": {"endpoints": listen},
         "connect": {"endpoints": connect},
     }

@@ -173,3 +173,16 @@ def test_every_documented_key_decodes_from_what_its_publisher_sends():
 def test_a_payload_that_is_not_what_its_key_carries_is_a_value_error(key, payload, why):
     with pytest.raises(ValueError, match=why):
         telemetry.decode(payload, key)
+
+
+def test_every_session_has_multicast_scouting_off_and_no_scouting_delay():
+    """The project's rule (multicast off, explicit endpoints), and no scouting delay: a router's `zenoh.open` would
+    otherwise wait Zenoh's 500 ms for peers that multicast would have found."""
+    import json
+
+    ep = telemetry.endpoint(7447)
+    for listen, connect in (([ep], []), ([], [ep])):
+        conf = json.loads(str(telemetry.session_config(listen, connect)))
+        assert conf["scouting"]["multicast"]["enabled"] is False
+        assert conf["scouting"]["delay"] == 0
+        assert conf["listen"]["endpoints"] == listen and conf["connect"]["endpoints"] == connect
