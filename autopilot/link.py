@@ -307,6 +307,7 @@ class ControlLoop:
         self.time_usec = t_us
         self.ticks.stepped(t_us)
         self._answer(t_us)
+        self._steady.look_ahead(self.ticks.next_us)
         return True
 
     def _odometry(self, time_usec: int, odo) -> None:

@@ -14,6 +14,7 @@ from conftest import count_answers
 from autopilot.fastpath import step as steadystep
 from autopilot.battery import Battery, BatteryConfig
 from autopilot.link import ControlLoop
+from autopilot.navigator.trajectory import MissionTrajectory
 from ground import scenario
 from ground.missions import configure_commander
 from l1quad.mavlink import mav
@@ -65,10 +66,10 @@ def _loop(sc, data, steady: bool, battery=None) -> ControlLoop:
     return loop
 
 
-def _fly(answers, duration_s: float, sets=(), odometry_faults=None, battery=None, timesync_every=0):
+def _fly(answers, duration_s: float, sets=(), odometry_faults=None, battery=None, timesync_every=0, lost_every=0):
     """The wind scenario's flight from its start gate (armed there), fed to a loop with the steady step and to the
     oracle: their answers compared at every bundle; `answers` counts the steady step's kernel in it. Returns the
-    number of bundles."""
+    number of bundles. `lost_every`: one bundle in so many is lost on the way (neither loop gets it)."""
     from sitl.__main__ import _configs, parse_args
 
     sc = scenario.load("wind", sets=list(sets), duration_s=duration_s)
@@ -86,20 +87,36 @@ def _fly(answers, duration_s: float, sets=(), odometry_faults=None, battery=None
         out = (b.heartbeat() if k % 100 == 0 else b"") + b.sensor_frames(k % 10 == 0, ())
         if timesync_every and k % timesync_every == 3:  # an answer to a request of ours, before the ODOMETRY
             out = sync.timesync_encode(sim.time_usec * 1000, (sim.time_usec - 20_000) * 1000).pack(sync) + out
-        assert fused.feed(out) == oracle.feed(out)
-        assert fused.sim.sent == oracle.sim.sent, f"bundle {k}"
+        if not (lost_every and k % lost_every == lost_every - 1):
+            assert fused.feed(out) == oracle.feed(out)
+            assert fused.sim.sent == oracle.sim.sent, f"bundle {k}"
         for m in act.parse(fused.sim.sent[-1]) if fused.sim.sent else ():
             sim.command([x * sim.vehicle.omega_max_radps for x in m.controls[:4]])
         sim.advance()
-    assert len(fused.sim.sent) == steps
+    assert len(fused.sim.sent) == steps - (steps // lost_every if lost_every else 0)
     assert fused.autopilot.vehicles[0].saturated_steps == oracle.autopilot.vehicles[0].saturated_steps
     return steps
 
 
-def test_a_steady_flight_answers_as_its_messages_handled_one_by_one(answers):
+@pytest.fixture
+def takes(monkeypatch):
+    """How often a step took the reference sampled ahead after the last answer (`MissionTrajectory.take`)."""
+    return count_answers(monkeypatch, MissionTrajectory, "take")
+
+
+def test_a_steady_flight_answers_as_its_messages_handled_one_by_one(answers, takes):
     steps = _fly(answers, 6.0)
-    # the paper's start (at hover on its clamp): every step in one call from the first few on, none stopped
+    # the paper's start (at hover on its clamp): every step in one call from the first few on, none stopped, and
+    # each after the first on the reference sampled ahead but where a segment of the mission ends
     assert answers[0] + answers[1] > steps - 10 and answers[steadystep.STOPPED] == 0
+    assert sum(takes.values()) > steps - 20
+
+
+def test_a_lost_bundle_leaves_the_sample_taken_ahead_unused(answers, takes):
+    # the bundle after a lost one is a tick later than the sample taken ahead for it: sampled anew, the same bits
+    steps = _fly(answers, 6.0, lost_every=25)
+    assert answers[0] + answers[1] > steps - steps // 25 - 10
+    assert sum(takes.values()) < answers[0] + answers[1] - steps // 25 + 2
 
 
 def test_from_arming_on_the_pad_the_takeoff_is_the_usual_step_and_the_flight_the_steady_one(answers):

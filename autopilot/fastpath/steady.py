@@ -139,6 +139,8 @@ class _Group:
         # did not step, its bundle lost, keeps its own)
         self.version, self.history = 0, {}
         self.row = np.zeros(10)
+        self._ahead = None  # `look_ahead`'s sample: (t_s, the sample, the trajectory's segment and its start then)
+        self._ahead_row = np.zeros(10)  # and its row (`sample` swaps it with `row`)
 
     def remember(self, last_ref, last_yaw) -> int:
         """A version for a member's own last sample (a vehicle admitted)."""
@@ -154,15 +156,34 @@ class _Group:
             return False
         return gcs_silence_s is None or not self.dl_action or gcs_silence_s <= self.dl_timeout_s
 
-    def sample(self, t_s: float):
-        """The reference at t_s, or None when the ground phase would not just fly it (a landing's end, a descent:
-        the land detector watches)."""
-        out = self.ref.sample(t_s, None)
+    def look_ahead(self, t_s: float) -> None:
+        """The mission's sample at t_s (the next tick) taken now, while the simulator works (the autopilot process,
+        after its answer): `sample(t_s)` uses it when the trajectory's segment is still the one it was taken in
+        (`MissionTrajectory.peek`, `take`: the same sample, the trajectory left as `sample` leaves it)."""
         tr = self.trajectory
-        if (tr is not None and tr.landed) or out[1][2] < -DESCENT_MPS:
-            return None
-        p, v, a, yaw = out
-        _ROW.pack_into(self.row, 0, *p, *v, *a, yaw)  # (the row's ten float64, at half a slice assignment's cost)
+        out = tr.peek(t_s) if tr is not None and tr is self.ref else None
+        self._ahead = None
+        if out is not None and out[1][2] >= -DESCENT_MPS:  # (a descent's sample is left to `sample`)
+            p, v, a, yaw = out
+            _ROW.pack_into(self._ahead_row, 0, *p, *v, *a, yaw)
+            self._ahead = (t_s, out, tr._seg, tr.t_seg)
+
+    def sample(self, t_s: float):
+        """The reference at t_s as a row (p_d, v_d, a_d, psi_d; valid until the next sample), or None when the
+        ground phase would not just fly it (a landing's end, a descent: the land detector watches)."""
+        tr, ahead = self.trajectory, self._ahead
+        self._ahead = None
+        if ahead is not None and ahead[0] == t_s and tr._seg is ahead[2] and tr.t_seg == ahead[3]:
+            p, _v, _a, yaw = tr.take(t_s, ahead[1])
+            if tr.landed:  # (as below; a segment's end sets it, and the segment is the same)
+                return None
+            self.row, self._ahead_row = self._ahead_row, self.row
+        else:
+            out = self.ref.sample(t_s, None)
+            if (tr is not None and tr.landed) or out[1][2] < -DESCENT_MPS:
+                return None
+            p, v, a, yaw = out
+            _ROW.pack_into(self.row, 0, *p, *v, *a, yaw)  # (the row's ten float64, at half a slice assignment's cost)
         self.version += 1
         self.history[self.version] = (p, yaw)
         return self.row

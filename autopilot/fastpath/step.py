@@ -131,3 +131,10 @@ class ProcessStep:
         if r:
             ap.saturated(ap._all_rows)
         return True
+
+    def look_ahead(self, t_us: int) -> None:
+        """After a steady step's answer: the group's reference at t_us (the next tick) sampled ahead, while the
+        simulator works (`_Group.look_ahead`; the step of t_us then takes it, or samples anew)."""
+        fp = self.ap.fast
+        if fp.fast[0]:
+            fp.groups[int(fp.group_of[0])].look_ahead(t_us * 1e-6)

@@ -394,6 +394,26 @@ class MissionTrajectory(DetourLegs):
             self._last_t, self._last = t_s, out
         return out
 
+    def peek(self, t_s: float):
+        """What `sample(t_s)` of a timed trajectory will return when t_s falls in the current segment (no segment
+        ends, so no event): the sample, with nothing of the trajectory changed; None otherwise. `take` then takes it
+        as `sample` would, while `_seg` and `t_seg` are still what they were."""
+        seg = self._seg.seg
+        tau = t_s - self.t_seg
+        if not self.timed or not (tau < seg.duration or self.finished):
+            return None
+        p, v, a = seg.sample(min(tau, seg.duration))
+        return p, v, a, 0.0
+
+    def take(self, t_s: float, out):
+        """`sample(t_s)` of a timed trajectory whose `peek(t_s)` gave `out`, the segment unchanged since: the same
+        answer and the same memory of it."""
+        if t_s == self._last_t:
+            return self._last
+        self._before = (t_s, len(self.reached), len(self.actions))
+        self._last_t, self._last = t_s, out
+        return out
+
     def reached_before(self, t_s: float) -> int:
         """How many of `reached` the samples before time t_s made: a shared trajectory already sampled at t_s by
         another vehicle's step shows each vehicle its events of a sample at its next step, as an own one does."""
