@@ -125,7 +125,6 @@ class SimClient(Channel):
 # kinds in this order, ODOMETRY's floats in `l1quad.frames.ODOMETRY_FIELDS` order (odometry_row's), HIL_SENSOR's
 # accelerometer and gyroscope, TIMESYNC's two stamps.
 K_ODOMETRY, K_SENSOR, K_TIMESYNC = range(3)
-_STEADY_KINDS = [K_ODOMETRY, K_SENSOR]  # the wanted messages of a steady flight's bundle (`ControlLoop._steady_feed`)
 BUNDLE_FIELDS = {
     MAV.MAVLINK_MSG_ID_ODOMETRY: (("time_usec",), ("x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed",
                                                    "yawspeed")),
@@ -220,9 +219,9 @@ class ControlLoop:
         self._frame = sim.endpoint.frame
         self._odo = np.zeros((1, 13))
         self._vehicle = autopilot.vehicles[0]
-        self._steady = ProcessStep(autopilot)
+        self._steady = ProcessStep(autopilot, K_ODOMETRY, K_SENSOR)
         if autopilot.fast.on:
-            self._steady.warm_up()
+            self._steady.warm_up(sim.reader)
         self._timesync: list = []  # TIMESYNC answers of this bundle, handled at its HIL_SENSOR (its time)
         self._last_msg_s = time.monotonic()  # when the simulator's last message came (`run`)
 
@@ -252,10 +251,18 @@ class ControlLoop:
 
     def feed(self, data: bytes, heard=None) -> int:
         """The simulator's bytes: each wanted message handled in order, as `handle` handles it (read by the
-        compiled `SimClient.reader` when the bytes are plain frames, else parsed); `heard()`, when given, is called
-        first if there is any. Returns how many there were."""
+        compiled `SimClient.reader` when the bytes are plain frames, else parsed; a steady flight's bundle read and
+        stepped in one compiled call, `_steady_feed`); `heard()`, when given, is called first if there is any.
+        Returns how many there were."""
         reader = self.sim.reader
-        k = reader.read(data)
+        k, stepped = self._steady_feed(data, reader)
+        if stepped:
+            if heard is not None:
+                heard()
+            self._answered_steady()
+            return 2
+        if k is None:
+            k = reader.read(data)
         if k is None:
             msgs = self.sim.endpoint.parse(data)
             if msgs and heard is not None:
@@ -266,8 +273,6 @@ class ControlLoop:
         kinds = reader.kinds[:k].tolist()
         if heard is not None and max(kinds) >= 0:
             heard()
-        if self._steady_feed(kinds, reader.ints, reader.floats):
-            return 2
         ints, floats = reader.ints, reader.floats
         wanted = 0
         for j, kind in enumerate(kinds):
@@ -285,30 +290,29 @@ class ControlLoop:
             wanted += 1
         return wanted
 
-    def _steady_feed(self, kinds, ints, floats) -> bool:
-        """The usual bundle of a steady flight (an ODOMETRY then a HIL_SENSOR of one instant, no other message
-        wanted) in one compiled step (`autopilot.fastpath.step.ProcessStep`), answered as `on_sensor`
-        answers. False, nothing done that the bundle's messages handled one by one will not do again with the same
-        values, when the step is not that: not a control tick, the start gate or TIMESYNC answers pending, a loop
-        delay measured, or not a steady step."""
-        if [k for k in kinds if k >= 0] != _STEADY_KINDS or self._timesync:
-            return False
-        j = kinds.index(K_ODOMETRY)
-        t_us = int(ints[j, 0])
-        ap = self.autopilot
-        if (int(ints[kinds.index(K_SENSOR), 0]) != t_us or not self.start.open[0] or ap.measures_delay
-                or not ap.has_estimate[0] or not self.ticks.due(t_us)):
-            return False
-        gcs = self.gcs
-        if gcs is not None:
-            gcs.before_step(t_us)  # (a second call at the same time, from `on_sensor`, changes nothing)
-        if not self._steady.step(t_us, floats[j:j + 1], gcs.gcs_silence_s() if gcs is not None else None):
-            return False
-        self.time_usec = t_us
+    def _steady_feed(self, data, reader):
+        """`ProcessStep.bundle` of the simulator's bytes when they may be a steady flight's bundle of the next tick
+        (the start gate open, no TIMESYNC answer pending, no loop delay measured, no parameter change waiting, the
+        stream not announced lost): (frames read or None, whether it was stepped there)."""
+        t_us = self.ticks.next_us
+        ap, gcs = self.autopilot, self.gcs
+        if (t_us is None or self._timesync or self.sim_silent or not self.start.open[0] or ap.measures_delay
+                or not ap.has_estimate[0] or (gcs is not None and gcs.params_changed())):
+            return None, False
+        k, stepped = self._steady.bundle(data, reader, t_us, gcs.gcs_silence_s() if gcs is not None else None)
+        if stepped:
+            self.time_usec = t_us
+        return k, stepped
+
+    def _answered_steady(self) -> None:
+        """After `_steady_feed` stepped the bundle of `time_usec`: what `on_sensor` does after the step (the tick,
+        the ground stations' `before_step`, the answer), then the next tick's reference sampled ahead."""
+        t_us = self.time_usec
         self.ticks.stepped(t_us)
+        if self.gcs is not None:
+            self.gcs.before_step(t_us)
         self._answer(t_us)
         self._steady.look_ahead(self.ticks.next_us)
-        return True
 
     def _odometry(self, time_usec: int, odo) -> None:
         """An ODOMETRY (`odo` (1, 13) in `l1quad.frames.ODOMETRY_FIELDS` order) to the autopilot; the first few

@@ -54,7 +54,7 @@ CALLS = {
         ("autopilot.link", "SimClient.receive_bytes", "wait for the bundle (the simulator's work and two hops)",
          False),
         ("l1quad.mavlink.reader", "FrameReader.read", "bundle read (kernel)", True),
-        ("autopilot.fastpath.step", "ProcessStep.step", "steady step (the reference's sample, one kernel)", True),
+        ("autopilot.fastpath.step", "ProcessStep.bundle", "steady bundle read and stepped (one kernel)", True),
         ("autopilot.flight", "Autopilot.odometry", "ODOMETRY taken (a bundle not stepped so)", True),
         ("autopilot.flight", "Autopilot.step", "control step (likewise)", True),
         ("autopilot.flight", "Autopilot._step_vehicles", "  of it: modes, failsafes, reference (per vehicle)", False),

@@ -94,8 +94,9 @@ def controller_buffers(n: int = 1):
     return ctl.new_state(n), np.zeros((n, 12)), np.zeros((n, 10)), np.zeros((n, 4)), np.zeros((n, ctl.ND))
 
 
-def count_answers(monkeypatch, owner, name: str):
-    """A Counter of the answers of `owner.name` (a function) in the calls that follow (monkeypatch undoes it)."""
+def count_answers(monkeypatch, owner, name: str, part=None):
+    """A Counter of the answers of `owner.name` (a function) in the calls that follow (monkeypatch undoes it);
+    `part`: of that item of each answer (a tuple) only."""
     import collections
 
     seen = collections.Counter()
@@ -103,7 +104,7 @@ def count_answers(monkeypatch, owner, name: str):
 
     def counting(*args):
         r = real(*args)
-        seen[r] += 1
+        seen[r if part is None else r[part]] += 1
         return r
 
     monkeypatch.setattr(owner, name, counting)

@@ -39,8 +39,8 @@ class _NoPosition:
 
 @pytest.fixture
 def answers(monkeypatch):
-    """The answers of the steady step's kernel in the flights that follow, counted (STOPPED, 0 or 1)."""
-    return count_answers(monkeypatch, steadystep, "_process_step")
+    """The answers of the steady step's kernel in the flights that follow, counted (NOT_STEADY, STOPPED, 0 or 1)."""
+    return count_answers(monkeypatch, steadystep, "_bundle_step", part=1)
 
 
 def _loop(sc, data, steady: bool, battery=None) -> ControlLoop:
@@ -62,7 +62,7 @@ def _loop(sc, data, steady: bool, battery=None) -> ControlLoop:
     if battery is not None:
         ap.failsafes.battery = battery()
     if not steady:  # the oracle: every bundle's messages handled one by one
-        loop._steady_feed = lambda *a: False
+        loop._steady_feed = lambda *a: (None, False)
     return loop
 
 
@@ -100,23 +100,26 @@ def _fly(answers, duration_s: float, sets=(), odometry_faults=None, battery=None
 
 @pytest.fixture
 def takes(monkeypatch):
-    """How often a step took the reference sampled ahead after the last answer (`MissionTrajectory.take`)."""
+    """How often a step took the reference sampled ahead for it (`MissionTrajectory.take`)."""
     return count_answers(monkeypatch, MissionTrajectory, "take")
 
 
 def test_a_steady_flight_answers_as_its_messages_handled_one_by_one(answers, takes):
     steps = _fly(answers, 6.0)
-    # the paper's start (at hover on its clamp): every step in one call from the first few on, none stopped, and
-    # each after the first on the reference sampled ahead but where a segment of the mission ends
-    assert answers[0] + answers[1] > steps - 10 and answers[steadystep.STOPPED] == 0
-    assert sum(takes.values()) > steps - 20
+    # the paper's start (at hover on its clamp): every step in one call from the first few on, none stopped, each
+    # on the reference sampled ahead for it
+    stepped = answers[0] + answers[1]
+    assert stepped > steps - 10 and answers[steadystep.STOPPED] == 0
+    assert sum(takes.values()) == stepped
 
 
-def test_a_lost_bundle_leaves_the_sample_taken_ahead_unused(answers, takes):
-    # the bundle after a lost one is a tick later than the sample taken ahead for it: sampled anew, the same bits
+def test_a_lost_bundle_is_no_steady_step_and_the_next_one_is(answers, takes):
+    # the bundle after a lost one is a tick later than the one expected (and sampled ahead): read, then stepped
+    # message by message, the same bits; the one after is a steady step again
     steps = _fly(answers, 6.0, lost_every=25)
-    assert answers[0] + answers[1] > steps - steps // 25 - 10
-    assert sum(takes.values()) < answers[0] + answers[1] - steps // 25 + 2
+    lost = steps // 25
+    assert answers[steadystep.NOT_STEADY] >= lost - 1
+    assert answers[0] + answers[1] > steps - 2 * lost - 10
 
 
 def test_from_arming_on_the_pad_the_takeoff_is_the_usual_step_and_the_flight_the_steady_one(answers):

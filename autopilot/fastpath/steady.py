@@ -168,6 +168,20 @@ class _Group:
             _ROW.pack_into(self._ahead_row, 0, *p, *v, *a, yaw)
             self._ahead = (t_s, out, tr._seg, tr.t_seg)
 
+    def ahead_row(self, t_s: float):
+        """The row of the sample at t_s taken ahead (`look_ahead`, now when it was not), the trajectory's segment
+        the same; None when there is none (a segment ends, a descent, a landing). `take_ahead` then takes it."""
+        tr, ahead = self.trajectory, self._ahead
+        if ahead is None or ahead[0] != t_s or tr._seg is not ahead[2] or tr.t_seg != ahead[3]:
+            self.look_ahead(t_s)
+            ahead = self._ahead
+        return None if ahead is None or tr.landed else self._ahead_row
+
+    def take_ahead(self, t_s: float) -> None:
+        """`sample(t_s)` after `ahead_row(t_s)` gave the row, nothing sampled since: its row flown in version + 1."""
+        if self.sample(t_s) is None:  # pragma: no cover - `ahead_row`'s checks are the ahead branch's of `sample`
+            raise AssertionError("the sample taken ahead was not taken")
+
     def sample(self, t_s: float):
         """The reference at t_s as a row (p_d, v_d, a_d, psi_d; valid until the next sample), or None when the
         ground phase would not just fly it (a landing's end, a descent: the land detector watches)."""

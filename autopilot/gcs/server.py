@@ -234,6 +234,10 @@ class GcsServer:
         self.time_usec = time_usec
         self.meas = self.core.measurement
 
+    def params_changed(self) -> bool:
+        """Whether a parameter changed since the last step (the next `before_step` takes it)."""
+        return self.params.version != self.seen_version
+
     def before_step(self, time_usec):
         """Called by the control loop before each control step: parameter changes act from this step."""
         self.time_usec = time_usec

@@ -96,20 +96,33 @@ class FrameReader:
         self.ints = np.zeros((capacity, width_i), dtype=np.int64)
         self.floats = np.zeros((capacity, width_f))
         self._counts = np.zeros(2, dtype=np.int64)
+        # `_read`'s arrays in its order, for a compiled caller that reads a buffer itself (then `counted`)
+        self.arrays = (self._kind_of, self._extra, self._full, self._int_cols, self._float_cols, self._pad,
+                       self.kinds, self.ints, self.floats, self._counts)
+
+    def plain(self, data) -> bool:
+        """Whether `data` may be read here: the endpoint verifies no signatures and holds nothing of an earlier
+        buffer, and there is data (else it is `Endpoint.parse`'s)."""
+        ep = self.endpoint
+        mav = ep.mav
+        return ep._verify is None and len(mav.buf) <= mav.buf_index and bool(data)
+
+    def counted(self) -> None:
+        """After `_read` read a buffer on `arrays` (k >= 0): the endpoint's counters moved as `Endpoint.parse` would
+        move them."""
+        ep = self.endpoint
+        ep.good_packets += int(self._counts[0])
+        ep.ignored_packets += int(self._counts[1])
 
     def read(self, data) -> int | None:
         """The number of frames read from `data` (bytes), or None (nothing read, nothing counted): hand `data` to
         `Endpoint.parse`."""
-        ep = self.endpoint
-        mav = ep.mav
-        if ep._verify is not None or len(mav.buf) > mav.buf_index or not data:
+        if not self.plain(data):
             return None
-        k = _read(data, self._kind_of, self._extra, self._full, self._int_cols, self._float_cols, self._pad,
-                  self.kinds, self.ints, self.floats, self._counts)
+        k = _read(data, *self.arrays)
         if k < 0:
             return None
-        ep.good_packets += int(self._counts[0])
-        ep.ignored_packets += int(self._counts[1])
+        self.counted()
         return k
 
     def warm_up(self) -> None:
