@@ -321,7 +321,11 @@ class _Run:
             pause = self.pol.sleep_s(k, time.perf_counter() - self.wall0)
             if pause > 0:
                 time.sleep(pause)  # sleeping, not spinning: the two cores are shared with the autopilot
-        sim.advance()
+        nk = k + 1
+        if nk % self.hb_every and not (self.gps_every and nk % self.gps_every == 0) and not self.vt.carried(0):
+            self.builder.advance()  # the next bundle, none of these in it, encoded in the same call
+        else:
+            sim.advance()
 
     def _connected(self) -> bool:
         link = self.link

@@ -15,7 +15,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.experimental import structref
 
 from l1quad import frames, geo
 from l1quad.mavlink import mav, records
@@ -23,7 +24,7 @@ from l1quad.mavlink.mav import HIL_SENSOR_ALL, MAV, Endpoint
 from sitl.plant import dynamics as dyn
 from sitl import faults as sim_faults
 from sitl import sensors
-from sitl.sim import Simulation
+from sitl.sim import Simulation, _advance
 
 T_POS, T_VEL, T_QUAT, T_RATES, T_ACC = dyn.T_POS, dyn.T_VEL, dyn.T_QUAT, dyn.T_RATES, dyn.T_ACC
 _MG_PER_MPS2 = 1000 / 9.80665  # HIL_STATE_QUATERNION accelerations are in mG
@@ -136,6 +137,43 @@ def _encode(T, odo, signs, g, home, tu, speed, course, m, sv, raw, layout, with_
     return _frame(raw, layout, with_gps, buf, pos, seq, sysid, compid)
 
 
+@structref.register
+class AdvanceArraysType(types.StructRef):
+    """numba's type of `AdvanceArrays`."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class AdvanceArrays(structref.StructRefProxy):
+    """`_advance_encode`'s arrays as one argument: the period's (`SimBatch.period_arrays`) and the bundle's (the
+    builder's records and buffers, `MessageBuilder._enct`). numba unboxes a call's arrays one at a time (about
+    0.1 µs each, thirty here); a structure is passed as one pointer."""
+
+
+structref.define_proxy(AdvanceArrays, AdvanceArraysType, ["simt", "enct"])
+
+
+@njit(cache=True)
+def advance_arrays(simt, enct):
+    """`AdvanceArrays` of the two tuples (compiled and cached: the proxy's constructor is compiled in every
+    process)."""
+    return AdvanceArrays(simt, enct)
+
+
+@njit(cache=True)
+def _advance_encode(cmd, N, NA, tu, seq, arrays):
+    """`SimBatch.advance`'s kernel (`_advance`, with the period's normals N and NA) and then the bundle of the
+    instant it ends at (time tu us) without HIL_GPS (`_encode`), sequence numbers from `seq`, in one call:
+    (whether the state diverged, the bundle's end in the buffer, the next sequence number)."""
+    model, S, P, U, T, WIND, dt, nsub, lim, dead, eff, effd, force, torque, WP, W, WA = arrays.simt
+    odo, signs, g, home, m, sv, raw, layout, buf, sysid, compid = arrays.enct
+    diverged = _advance(model, S, P, U, cmd, dt, nsub, lim, dead, eff, effd, force, torque, WP, W, N, WA, NA,
+                        WIND, T)
+    end, seq = _encode(T, odo, signs, g, home, tu, 0.0, 0.0, m, sv, raw, layout, False, buf, 0, seq, sysid, compid)
+    return diverged, end, seq
+
+
 class MessageBuilder:
     """Encodes the simulator's outgoing messages from a truth row (conversion to NED/FRD here, via frames).
 
@@ -177,6 +215,11 @@ class MessageBuilder:
         self._buf = np.zeros(BUFFER_BYTES, dtype=np.uint8)
         self._signs = sensors.ned_signs()
         self._odo_rows = np.empty((1, 13))
+        # `_encode`'s arrays and constants besides the instant's, in its order (`advance`'s one call)
+        self._enct = (self._odo_rows, self._signs, self.g, self.home, self.records, self._sv, self._raw, self._layout,
+                      self._buf, endpoint.system_id, endpoint.component_id)
+        self._adv = None  # (the period's tuple, `AdvanceArrays` of it and `_enct`)
+        self._next = None  # `advance`'s bundle: (its time us, its end in the buffer, the sequence numbers then, after)
         seed = sim.cfg.seed
         self.odometry_faults = sim_faults.OdometryFaults(faults, [seed]) \
             if sim_faults.OdometryFaults.needed(faults) else None
@@ -200,12 +243,39 @@ class MessageBuilder:
             speed, course = sensors.ground_speed_course(vel.tolist())
         if self.odometry_faults is None and self.sensor_faults is None and ep.signing is None:
             mv = ep.mav
+            ready, self._next = self._next, None
+            if ready is not None and ready[0] == tu and ready[2] == mv.seq and not with_gps and not head:
+                mv.seq = ready[3]  # `advance` encoded this very bundle, nothing framed since
+                return self._buf[:ready[1]].tobytes()
             end, mv.seq = _encode(sim.T, self._odo_rows, self._signs, self.g, self.home, tu, speed, course,
                                   self.records, self._sv, self._raw, self._layout, with_gps, self._buf, 0, mv.seq,
                                   ep.system_id, ep.component_id)
             out = self._buf[:end].tobytes()
             return head + out if head else out
         return head + self._faulted_frames(tu, with_gps, speed, course)
+
+    def advance(self) -> None:
+        """`sim.advance()`; without faults, damage or a periodic disturbance, in one compiled call with the bundle
+        of the instant it ends at, without HIL_GPS (`_advance_encode`): `sensor_frames` then sends those bytes
+        when that bundle is asked for and nothing was framed since (the same bytes it would encode: the truth and
+        the records are what they were), and encodes anew otherwise. On the lockstep's critical path (the answer
+        to the plant to the next bundle) this is one kernel where there were two and their Python."""
+        sim, ep = self.sim, self.ep
+        held = sim.held_inputs()
+        if held is None or self.odometry_faults is not None or self.sensor_faults is not None or \
+                ep.signing is not None or sim.n != 1:
+            self._next = None
+            sim.advance()
+            return
+        simt = sim.period_arrays(held)
+        adv = self._adv
+        if adv is None or adv[0] is not simt:
+            adv = self._adv = (simt, advance_arrays(simt, self._enct))
+        N, NA = sim.next_noise()
+        tu, seq = sim.time_usec + sim.ts_us, ep.mav.seq
+        diverged, end, after = _advance_encode(sim._no_command, N, NA, tu, seq, adv[1])
+        sim.advanced(bool(diverged))
+        self._next = (tu, end, seq, after)
 
     def _faulted_frames(self, tu: int, with_gps: bool, speed: float, course: float) -> bytes:
         """The bundle with the scenario's faults (or a signing endpoint): `_fill`, the hooks of `sitl.faults` on
@@ -240,4 +310,9 @@ def warm_up(sim: Simulation) -> None:
     first lockstep period is not the cache's load."""
     b = MessageBuilder(sim, Endpoint(mav.SYSTEM_ID, mav.SIM_COMPONENT))
     b.sensor_frames(True)
+    held = sim.held_inputs()
+    if held is not None:  # `advance`'s kernel, on copies of the period's arrays (the simulation does not move)
+        simt = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in sim.period_arrays(held))
+        N, NA = (x.copy() for x in sim.next_noise())
+        _advance_encode(sim._no_command, N, NA, sim.time_usec, 0, advance_arrays(simt, b._enct))
     b._faulted_frames(sim.time_usec, True, 0.0, 0.0)  # the faults' kernels: loaded now, used or not

@@ -178,3 +178,44 @@ def test_timesync_answers_go_first_and_the_faults_path_frames_the_same(rng):
     speed, course = sensors.ground_speed_course(
         (sim.truth()[dyn.T_VEL:dyn.T_VEL + 3] * sensors.ned_signs()[dyn.T_VEL:dyn.T_VEL + 3]).tolist())
     assert b._faulted_frames(sim.time_usec, True, speed, course) == wire[sum(len(x.get_msgbuf()) for x in got[:2]):]
+
+
+@pytest.mark.parametrize("name, sets", [("wind", []), ("circle", ["sim.model=rigid-body"]), ("damage", [])])
+def test_a_period_advanced_with_its_next_bundle_is_the_period_then_the_bundle(name, sets, rng, monkeypatch):
+    """`MessageBuilder.advance` (the plant and the next instant's bundle in one call) against `Simulation.advance`
+    then `sensor_frames`: the same states and bytes at every period, with HEARTBEATs and HIL_GPS between (a frame
+    framed after such an advance, or HIL_GPS asked for, and the bundle is encoded anew: the sequence numbers run
+    on as ever). The damage scenario's inputs change every period: its advance is `Simulation.advance`."""
+    from ground import scenario
+    from sitl.__main__ import _configs, parse_args
+
+    data = scenario.load(name, sets=sets, duration_s=2.0).process_config("l1-nftstc")
+    cfg, vehicle, _ = _configs(parse_args([]), data, "x")
+    fused, oracle = Simulation(cfg, vehicle), Simulation(cfg, vehicle)
+    bf = messages.MessageBuilder(fused, Endpoint(mav.SYSTEM_ID, mav.SIM_COMPONENT))
+    bo = messages.MessageBuilder(oracle, Endpoint(mav.SYSTEM_ID, mav.SIM_COMPONENT))
+    hover = vehicle.omega_max_radps * 0.6
+    encoded, real = [0], messages._encode
+
+    def encode(*args):
+        encoded[0] += 1
+        return real(*args)
+
+    monkeypatch.setattr(messages, "_encode", encode)
+    reused = 0
+    for k in range(150):
+        cmd = hover * (1.0 + 0.05 * rng.standard_normal(4))
+        fused.command(cmd)
+        oracle.command(cmd)
+        bf.advance()
+        oracle.advance()
+        np.testing.assert_array_equal(fused.T, oracle.T)
+        assert fused.diverged() == oracle.diverged()
+        wires = []
+        for b in (bf, bo):
+            before = encoded[0]
+            wires.append((b.heartbeat() if k % 7 == 0 else b"") + b.sensor_frames(k % 5 == 0))
+            reused += b is bf and encoded[0] == before
+        assert wires[0] == wires[1], f"period {k}"
+    # the bundle `advance` encoded is sent at every period without a HEARTBEAT or HIL_GPS before it (but damage's)
+    assert reused == (0 if name == "damage" else sum(1 for k in range(150) if k % 7 and k % 5))
