@@ -304,8 +304,7 @@ class _Run:
         connected = self._connected()
         slot = self.vt.bundle(k, tu, self.row, sent=connected)
         b = self.builder
-        out = (b.heartbeat() if k % self.hb_every == 0 else b"") + \
-            b.sensor_frames(self.gps_every and k % self.gps_every == 0, self.vt.carried(0))
+        out = (b.heartbeat() if self._heartbeat_at(k) else b"") + b.sensor_frames(self._gps_at(k), self.vt.carried(0))
         connected = connected and self._deliver(k, tu, slot, out)
         if self.pub is not None:
             sim.fill_truth(self.buf)
@@ -321,11 +320,18 @@ class _Run:
             pause = self.pol.sleep_s(k, time.perf_counter() - self.wall0)
             if pause > 0:
                 time.sleep(pause)  # sleeping, not spinning: the two cores are shared with the autopilot
-        nk = k + 1
-        if nk % self.hb_every and not (self.gps_every and nk % self.gps_every == 0) and not self.vt.carried(0):
-            self.builder.advance()  # the next bundle, none of these in it, encoded in the same call
-        else:
+        if self._heartbeat_at(k + 1) or self._gps_at(k + 1) or self.vt.carried(0):
             sim.advance()
+        else:
+            self.builder.advance()  # the next bundle, none of these in it, encoded in the same call
+
+    def _heartbeat_at(self, k: int) -> bool:
+        """Period k's bundle starts with a HEARTBEAT (1 Hz)."""
+        return k % self.hb_every == 0
+
+    def _gps_at(self, k: int) -> bool:
+        """Period k's bundle carries HIL_GPS (at `gps_rate_hz`; never when it is 0)."""
+        return bool(self.gps_every) and k % self.gps_every == 0
 
     def _connected(self) -> bool:
         link = self.link

@@ -263,7 +263,7 @@ class MessageBuilder:
         sim, ep = self.sim, self.ep
         held = sim.held_inputs()
         if held is None or self.odometry_faults is not None or self.sensor_faults is not None or \
-                ep.signing is not None or sim.n != 1:
+                ep.signing is not None:
             self._next = None
             sim.advance()
             return

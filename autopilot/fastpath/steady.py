@@ -171,11 +171,18 @@ class _Group:
     def ahead_row(self, t_s: float):
         """The row of the sample at t_s taken ahead (`look_ahead`, now when it was not), the trajectory's segment
         the same; None when there is none (a segment ends, a descent, a landing). `take_ahead` then takes it."""
-        tr, ahead = self.trajectory, self._ahead
-        if ahead is None or ahead[0] != t_s or tr._seg is not ahead[2] or tr.t_seg != ahead[3]:
+        ahead = self._ahead_for(t_s)
+        if ahead is None:
             self.look_ahead(t_s)
             ahead = self._ahead
-        return None if ahead is None or tr.landed else self._ahead_row
+        return None if ahead is None or self.trajectory.landed else self._ahead_row
+
+    def _ahead_for(self, t_s: float):
+        """`look_ahead`'s sample when it is of t_s and the trajectory's segment is still the one it was taken in."""
+        tr, ahead = self.trajectory, self._ahead
+        if ahead is not None and ahead[0] == t_s and tr._seg is ahead[2] and tr.t_seg == ahead[3]:
+            return ahead
+        return None
 
     def take_ahead(self, t_s: float) -> None:
         """`sample(t_s)` after `ahead_row(t_s)` gave the row, nothing sampled since: its row flown in version + 1."""
@@ -185,9 +192,9 @@ class _Group:
     def sample(self, t_s: float):
         """The reference at t_s as a row (p_d, v_d, a_d, psi_d; valid until the next sample), or None when the
         ground phase would not just fly it (a landing's end, a descent: the land detector watches)."""
-        tr, ahead = self.trajectory, self._ahead
+        tr, ahead = self.trajectory, self._ahead_for(t_s)
         self._ahead = None
-        if ahead is not None and ahead[0] == t_s and tr._seg is ahead[2] and tr.t_seg == ahead[3]:
+        if ahead is not None:
             p, _v, _a, yaw = tr.take(t_s, ahead[1])
             if tr.landed:  # (as below; a segment's end sets it, and the segment is the same)
                 return None
