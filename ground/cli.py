@@ -7,7 +7,6 @@ import argparse
 import sys
 from pathlib import Path
 
-from typing import TYPE_CHECKING
 
 from l1quad import procs as _deps
 _deps.require("l1quad")  # before the imports below need them: a clear error, not a traceback
@@ -16,9 +15,6 @@ _deps.require("l1quad")  # before the imports below need them: a clear error, no
 from autopilot.laws.catalog import CONTROLLERS  # noqa: E402
 from l1quad.config import ConfigError  # noqa: E402
 from ground import sitl_cmd  # noqa: E402
-
-if TYPE_CHECKING:
-    from ground.scenario import Scenario
 
 CONTROLLER_HELP = "control law: stc, nftstc, l1-stc, l1-nftstc (the paper's), or all four (default l1-nftstc)"
 # options that only the processes have: (attribute, flag, what it is about)
@@ -43,14 +39,6 @@ def check_run_args(args) -> None:
             if getattr(args, attr) is not None:
                 raise ConfigError(f"{flag} is about {what} between the processes; --in-process composes the pure "
                                   "parts in one process as fast as it can: leave out one of the two")
-
-
-def resolved_parameters(sc: Scenario, controller: str) -> dict:
-    """results.json's `parameters` of one run: the resolved scenario with the controller that flew it (the
-    autopilot table of the run's own scenario.json)."""
-    d = sc.resolved()
-    d["autopilot"] = sc.process_config(controller)["autopilot"]
-    return d
 
 
 def writable_dir(path: Path, what: str) -> None:
@@ -181,7 +169,7 @@ def _fly_one(args, sc, c, run_dir, campaign=None, label="", next_run=None):
     finally:
         if bar is not None:
             bar.close(len(truth) if truth is not None else None, sc.sim.steps)
-    row["parameters"] = resolved_parameters(sc, c)
+    row["parameters"] = sc.resolved(c)
     return row, truth, control
 
 

@@ -86,9 +86,10 @@ class Scenario:
                 "obstacles": [dataclasses.asdict(o) for o in self.obstacles],
                 "faults": dataclasses.asdict(self.faults)}
 
-    def resolved(self) -> dict:
-        """Every parameter of the scenario after defaults and overrides (for results.json)."""
-        d = self.process_config()
+    def resolved(self, controller: str | None = None) -> dict:
+        """Every parameter of the scenario after defaults and overrides (results.json's `parameters` of a run):
+        with `controller`, the autopilot table of that controller's run (its scenario.json's)."""
+        d = self.process_config(controller)
         d.update(name=self.name, duration_s=self.duration_s, seed=self.seed,
                  scoring=dataclasses.asdict(self.scoring))
         return d

@@ -97,12 +97,22 @@ def test_seed_copy_resolves_like_loading_the_seed():
 @pytest.mark.parametrize("name", ["circle", "wind", "avoidance", "damage"])
 def test_a_rows_parameters_are_its_seeds_resolved_scenario(name):
     """The sweep's rows build their parameters from the batch's scenario (`batch.seed_parameters`): the very dict,
-    keys in the same order, that the scenario loaded on that seed resolves to."""
+    keys in the same order, that the scenario loaded on that seed resolves to, with the controller flown."""
     sc = scen.load(name, [], seed=1, duration_s=2.0)
     for seed in (1, 7, scen.SEED_MAX):
-        got = batch.seed_parameters(sc.resolved(), seed)
-        want = scen.load(name, [], seed=seed, duration_s=2.0).resolved()
+        got = batch.seed_parameters(sc.resolved("stc"), seed)
+        want = scen.load(name, [], seed=seed, duration_s=2.0).resolved("stc")
         assert got == want and list(got) == list(want) and list(got["sim"]) == list(want["sim"])
+        assert got["autopilot"]["controller"] == "stc" != sc.resolved()["autopilot"]["controller"]
+
+
+def test_a_sweep_rows_parameters_name_the_controller_it_flew():
+    """Each row's parameters are those of its own run (`l1quad run`'s rows: `Scenario.resolved(controller)`), not
+    the scenario file's default controller."""
+    sc = scen.load("circle", [], duration_s=0.05)
+    rows = batch.run_batch(sc, "stc", [3])
+    assert rows[0]["parameters"] == batch.seed_parameters(sc.resolved("stc"), 3)
+    assert rows[0]["parameters"]["autopilot"]["controller"] == "stc"
 
 
 def test_local_workers_match_one_process():

@@ -268,8 +268,9 @@ class _Batch:
 
 
 def seed_parameters(resolved: dict, seed: int) -> dict:
-    """`with_seed(sc, seed).resolved()` from `sc.resolved()`: only the seeds differ (`ground.scenario.with_seed`);
-    the other sections are shared with `resolved`, not copied (a row's parameters are read, never written)."""
+    """`with_seed(sc, seed).resolved(controller)` from `sc.resolved(controller)`: only the seeds differ
+    (`ground.scenario.with_seed`); the other sections are shared with `resolved`, not copied (a row's parameters are
+    read, never written)."""
     d = dict(resolved)
     d["sim"] = dict(resolved["sim"], seed=int(seed))
     d["seed"] = int(seed)
@@ -328,7 +329,7 @@ def run_batch(sc: scen.Scenario, controller: str, seeds, progress=None) -> list[
     seeds = [int(s) for s in seeds]
     rec, end, counters = fly(sc, controller, seeds, progress=progress)
     share = (time.perf_counter() - wall0) / len(seeds)
-    base = sc.resolved()
+    base = sc.resolved(controller)  # the controller flown, as `l1quad run`'s rows say
     rows = score_batch(sc, controller, seeds, rec, end)
     for i, (row, seed) in enumerate(zip(rows, seeds)):
         row.update(wall_time_s=share, mode="sweep", batch_size=len(seeds),
