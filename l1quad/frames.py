@@ -29,12 +29,21 @@ from __future__ import annotations
 import math
 
 _KERNELS: dict = {}  # name -> Python function; compiled by `__getattr__` on first use
+_ROW_LOOPS: set = set()  # of those, the loops over the rows of their callers' arrays (`_row_loop`)
 
 
 def _kernel(fn):
     """Mark `fn` as a numba kernel of this module (njit, cache=True), compiled with the others on first use."""
     _KERNELS[fn.__name__] = fn
     return fn
+
+
+def _row_loop(fn):
+    """`_kernel`, compiled without numba's NRT (`_nrt=False`): a loop over the rows of its arguments that allocates
+    nothing and returns no array, where the atomic reference count of each row's view protects nothing
+    (docs/speed.md)."""
+    _ROW_LOOPS.add(fn.__name__)
+    return _kernel(fn)
 
 __all__ = [
     "zup_to_ned", "ned_to_zup", "euler_zup_to_ned", "euler_ned_to_zup", "quat_zup_to_ned", "quat_ned_to_zup",
@@ -160,7 +169,7 @@ ODOMETRY_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "rol
 ODOMETRY_OK, ODOMETRY_NO_POSITION, ODOMETRY_INVALID = 0, 1, 2
 
 
-@_kernel
+@_row_loop
 def odometry_from_zup(states, ipos, ivel, iquat, irates, out):
     """ODOMETRY fields (n, 13), `ODOMETRY_FIELDS` order, of n Z-up state rows `states` (n, m) holding, from column
     ipos, the position (m) and from ivel the velocity (m/s), both in the world NWU frame, from iquat the quaternion
@@ -176,7 +185,7 @@ def odometry_from_zup(states, ipos, ivel, iquat, irates, out):
         o[10], o[11], o[12] = s[irates], -s[irates + 1], -s[irates + 2]
 
 
-@_kernel
+@_row_loop
 def odometry_to_zup(odo, out, status):
     """The Z-up measurement (n, 12) of n ODOMETRY rows (n, 13): position (m), world velocity (m/s), ZYX Euler angles
     (rad) and their rates (rad/s). status[i]: ODOMETRY_OK; ODOMETRY_NO_POSITION when x, y and z are all NaN (no
@@ -250,7 +259,7 @@ def __getattr__(name: str):
     from numba import njit
     g = globals()
     for n, fn in _KERNELS.items():
-        g.setdefault(n, njit(cache=True)(fn))
+        g.setdefault(n, njit(cache=True, _nrt=n not in _ROW_LOOPS)(fn))
     return g[name]
 
 

@@ -24,8 +24,11 @@ from sitl.environment.disturbances import periodic_wrench, rotor_effectiveness
 from sitl.plant.vehicle import VehicleConfig
 from sitl.environment.wind import DrydenWindBatch
 
+# The per-vehicle loops that allocate nothing and return no array take numba's NRT off: the atomic reference counts
+# of each row view protect nothing there (33 increments and decrements a vehicle-step in the wind's, docs/speed.md).
+_NO_NRT = dict(cache=True, _nrt=False)
 
-@njit(cache=True)
+@njit(**_NO_NRT)
 def wind_inputs(model, S, U, PP, WP, W, N, WA, NA, WIND, dt):
     """Wind of the period starting now for every vehicle: the Dryden model (`sitl.environment.wind`, state rows W, noise
     rows N; with the angular gusts `sitl.environment.gusts`, rows WA, noise NA) at the vehicle's altitude and at its
@@ -51,7 +54,7 @@ def wind_inputs(model, S, U, PP, WP, W, N, WA, NA, WIND, dt):
             u[dyn.U_WIND], u[dyn.U_WIND + 1], u[dyn.U_WIND + 2] = wind[0], wind[1], wind[2]
 
 
-@njit(cache=True)
+@njit(**_NO_NRT)
 def _hold_inputs(U, eff, effd, force, torque):
     """The period's rotor effectiveness and periodic wrench into every row of U (one call, not four slices)."""
     for v in range(U.shape[0]):
@@ -73,7 +76,7 @@ def _period_inputs(model, S, P, U, dt, eff, effd, force, torque, WP, W, N, WA, N
     dyn.observe(model, S, P, U, T)
 
 
-@njit(cache=True)
+@njit(**_NO_NRT)
 def _truth_rows(T, U, WIND, t_us, out):
     """`SimBatch.fill_truth_rows` in one call: time, T's first 16 columns, rotor speeds, accelerations, the wind,
     the commands and the effectiveness of every vehicle into out (n, 41)."""
@@ -99,7 +102,7 @@ def _instant_rows(T, U, WIND, t_us, truth, odo):
     frames.odometry_from_zup(T, dyn.T_POS, dyn.T_VEL, dyn.T_QUAT, dyn.T_RATES, odo)
 
 
-@njit(cache=True)
+@njit(**_NO_NRT)
 def _diverged_rows(S, lim, out):
     """out[v]: vehicle v's state is not finite (its sum is not) or |x|, |y| or |z| > lim; returns whether any is."""
     anyv = False

@@ -23,9 +23,22 @@ from autopilot.laws.noiseest import noise_gains
 __all__ = ["step", "new_state", "sliding_axis"]
 
 
+# The per-vehicle loop takes numba's NRT off (`_nrt=False`): it allocates nothing and only reads and writes rows of
+# the arrays its caller holds, so the reference counts numba keeps for each row and each inlined stage's array
+# argument (about 75 atomic increments and decrements a vehicle-step, docs/speed.md) have nothing to protect. A
+# callee that takes arrays is compiled so too (`robust`, `noiseest`); none returns an array.
+_NO_NRT = dict(cache=True, _nrt=False)
+
+
 @njit(cache=True)
 def step(G, C, Y, R, W, D):
     """One control period for every vehicle: measurement Y and reference R -> rotor commands W, diagnostics D."""
+    _vehicles(G, C, Y, R, W, D, np.empty(58))  # one allocation per call for every work array (views of it)
+
+
+@njit(**_NO_NRT)
+def _vehicles(G, C, Y, R, W, D, work):
+    """`step`'s loop over the vehicles, `work` (58,) its scratch."""
     ts = G[G_TS]
     smith = int(G[G_SMITH])
     buffered = (int(G[G_L1IN_P]) != L1_INPUT_COMMAND or int(G[G_L1IN_E]) != L1_INPUT_COMMAND
@@ -33,7 +46,6 @@ def step(G, C, Y, R, W, D):
     robust_memory = buffered or G[G_L1ORD_P] > 1.5
     rate_pole = robust.rate_filter_gain(G)
     ngains = noise_gains(ts)
-    work = np.empty(58)  # one allocation per call for every work array (views of it)
     dh, dh_kept, u_p, u_eta = work[0:9], work[9:18], work[18:21], work[21:24]
     eta_cmd, rate_cmd, acc_cmd = work[24:27], work[27:30], work[30:33]
     x_ahead, ref_ahead, scratch3 = work[33:45], work[45:55], work[55:58]

@@ -25,7 +25,7 @@ def noise_gains(ts):
     return 1.0 - math.exp(-ts / RISE_S), 1.0 - math.exp(-ts / FALL_S)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # (`control._NO_NRT`)
 def velocity_noise(state, vel, gains):
     """Update `state` with the next measured velocity vel (m/s, 3); return the noise estimate (m/s per axis and
     sample): the second differences' variance / 6, pooled over the axes, low-passed with `noise_gains` (rising

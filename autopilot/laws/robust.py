@@ -62,7 +62,7 @@ def keep_memory(c, y, g, active):
         _start_memory(c, y, g)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # (`control._NO_NRT`)
 def _start_memory(c, y, g):
     """The memory at hover: the thrust that holds the weight, no angular acceleration, the filters as they are."""
     for k in range(NBUF):
@@ -93,7 +93,7 @@ def _advance(xs, i, p0, p1, p2, v0, v1, v2, ts, h2):
     xs[i + 5] += v2 * ts
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # (`control._NO_NRT`)
 def predict_state(G, c, y, nd, model, xs):
     """The measured state y carried nd periods ahead into xs (12) with the nd newest buffered inputs (oldest
     first) and the filtered L1 disturbance estimates as constant accelerations (also for the laws without L1,
@@ -141,7 +141,7 @@ def predict_state(G, c, y, nd, model, xs):
         _advance(xs, 0, bx + dp0, by + dp1, bz + dp2, ax + dp0, ay + dp1, az + dp2, ts, h2)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # (`control._NO_NRT`)
 def reference_ahead(r, tau, ra):
     """The reference r (10) extrapolated tau seconds ahead into ra: second order in v_d, a_d; a_d, psi_d held."""
     for i in range(3):
@@ -183,7 +183,7 @@ def filtered_rate(pole, last, raw):
     return pole * last + (1.0 - pole) * raw if pole > 0.0 else raw
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # (`control._NO_NRT`)
 def _record(G, c, d, up, ue, U2, U3, U4):
     """This period's achieved inputs into the ring buffer's next entry (what the clipping of each demanded torque
     took is what the plant does not get); returns the entry's index."""
@@ -201,7 +201,7 @@ def _record(G, c, d, up, ue, U2, U3, U4):
     return idx
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # (`control._NO_NRT`)
 def actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e, w):
     """After the mixing: this period's achieved inputs into the ring buffer, the rotor-lag model advanced with the
     inputs that acted on the measured state (nd periods old), and the L1 predictors fed as G_L1IN_P / G_L1IN_E say

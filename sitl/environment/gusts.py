@@ -109,7 +109,7 @@ def sigma_p(sigma_w, l_w, span):
                                / (span * l_w ** (2.0 / 3.0)))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # (`sitl.sim._NO_NRT`)
 def _set_lag(wa, o, w, mo, eps, rho, gain):
     """Lag row at offset o of wa for the second-order filter whose (M, N) sit at offset mo of w."""
     row = lag_row(eps, rho, w[mo], w[mo + 1], w[mo + 2], w[mo + 3], w[mo + 4], w[mo + 5], w[mo + 6])
@@ -118,7 +118,7 @@ def _set_lag(wa, o, w, mo, eps, rho, gain):
     wa[o + 9] = gain
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # (`sitl.sim._NO_NRT`)
 def _discretize_rates(P, wa, w):
     """Vehicle row wa's discretization for the translational row w's current (dt, V, h) and scales."""
     dt, v, h = w[dryden.WS_KEY], w[dryden.WS_KEY + 1], w[dryden.WS_KEY + 2]

@@ -168,7 +168,7 @@ def initial_states(P: np.ndarray, z0: np.ndarray) -> np.ndarray:
     return W
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # (`sitl.sim._NO_NRT`)
 def _discretize(P, w, dt, v, h):
     """Recompute vehicle w's discretization for step dt, speed v and altitude h (after the floors)."""
     lu, lv, lw, su, sv, sw = dryden_scales(h, P[WP_W20])

@@ -49,6 +49,8 @@ CHUNK = 16
 NZ = 26  # per-vehicle scratch of a stage: trig (6), rotation matrix (9), wrench (11)
 _KERNEL = dict(cache=True, error_model="numpy")
 _INLINE = dict(_KERNEL, inline="always")
+# for kernels that allocate nothing and return no array: no atomic reference counts, they guard nothing (docs/speed.md)
+_NO_NRT = dict(_KERNEL, _nrt=False)
 
 
 @njit(**_INLINE)
@@ -174,13 +176,13 @@ def _contact_lanes(model, X, P, Z, D, nv, C):
             D[(ir + 2) * C + j] += fc[5] / Izz
 
 
-@njit(**_KERNEL)
+@njit(**_NO_NRT)
 def _contact_chunk(model, X, P, Z, D, nv):
     """`_contact_lanes` over a chunk (a call of its own: most stages skip it)."""
     _contact_lanes(model, X, P, Z, D, nv, CHUNK)
 
 
-@njit(**_KERNEL)
+@njit(**_NO_NRT)
 def _contact_one(model, X, P, Z, D):
     """`_contact_lanes` of one vehicle in its own rows."""
     _contact_lanes(model, X, P, Z, D, 1, 1)
@@ -225,7 +227,7 @@ def _rhs_lanes(model, X, Ub, P, D, Z, nv, C):
                 _contact_chunk(model, X, P, Z, D, nv)
 
 
-@njit(**_KERNEL)
+@njit(**_NO_NRT)
 def _rhs_chunk(model, X, Ub, P, D, Z, nv):
     """`_rhs_lanes` over a chunk's SoA scratch (the vehicles innermost: vectorized across them)."""
     _rhs_lanes(model, X, Ub, P, D, Z, nv, CHUNK)
@@ -349,7 +351,7 @@ def _substeps(model, X, Ub, P, h, nsub, Y, K, Z, nv, C):
             _ground_lanes(model, X, nv, C)
 
 
-@njit(**_KERNEL)
+@njit(**_NO_NRT)
 def _substeps_chunk(model, X, Ub, P, h, nsub, Y, K, Z, nv):
     """`_substeps` of a chunk: one call a period, its stages inlined in it. A call a stage (`_rhs_chunk`) passed
     its five arrays 40 times a period, each passage counting their references (NRT_incref and NRT_decref,
@@ -383,7 +385,7 @@ def step(model, S, P, U, dt, nsub):
                 S[v0 + j, i] = X[i * CHUNK + j]
 
 
-@njit(**_KERNEL)
+@njit(**_NO_NRT)
 def _truth_paper(s, ds, trig, t):
     """The paper model's truth row t from its state s, derivative ds and `_trig(s)` (`observe`)."""
     phi, th, psi = s[3], s[4], s[5]
@@ -406,7 +408,7 @@ def _truth_paper(s, ds, trig, t):
         t[T_OMEGA + i] = s[12 + i]
 
 
-@njit(**_KERNEL)
+@njit(**_NO_NRT)
 def _truth_rigid(s, ds, t):
     """The rigid-body model's truth row t from its state s and derivative ds (`observe`)."""
     qw, qx, qy, qz = s[6], s[7], s[8], s[9]
@@ -462,9 +464,15 @@ def observe(model, S, P, U, T):
             _truth_lanes(model, S, v, 1, d, z, T, 1)
         return
     X, _, K, Ub, Z = _scratch(ns)
+    _observe_chunks(model, S, P, U, T, X, K, Ub, Z)
+
+
+@njit(**_NO_NRT)
+def _observe_chunks(model, S, P, U, T, X, K, Ub, Z):
+    """`observe` of a batch of two or more, chunk by chunk in its scratch (`_scratch`)."""
     D = K[0]
-    for v0 in range(0, n, CHUNK):
-        nv = min(CHUNK, n - v0)
+    for v0 in range(0, S.shape[0], CHUNK):
+        nv = min(CHUNK, S.shape[0] - v0)
         _load(S, U, v0, nv, X, Ub, K)
         _rhs_chunk(model, X, Ub, P, D, Z, nv)
         _truth_lanes(model, S, v0, nv, D, Z, T, CHUNK)
