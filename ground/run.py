@@ -204,10 +204,11 @@ def print_table(rows: list[dict], file=None) -> None:
 
 
 def write_results(out_dir: Path, rows: list[dict], extra: dict | None = None) -> Path:
-    """results.json in out_dir, written atomically (`ground.scenario.write_json`: numpy scalars as floats)."""
+    """results.json in out_dir, written atomically (`ground.scenario.write_json`: numpy scalars as floats), a run's
+    row a line."""
     out_dir.mkdir(parents=True, exist_ok=True)
     doc = {"schema": "l1quad.results.v1", "runs": rows}
     doc.update(extra or {})
     path = out_dir / "results.json"
-    write_json(path, doc)
+    write_json(path, doc, one_per_line=("runs",))
     return path

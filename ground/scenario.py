@@ -257,12 +257,27 @@ def set_source(item: str) -> str:
     return f"--set {item} (on the command line)"
 
 
-def write_json(path: Path, doc: dict) -> None:
-    """Write JSON atomically (temporary file, then rename): readers never see half a file."""
+def write_json(path: Path, doc: dict, one_per_line: tuple = ()) -> None:
+    """Write JSON atomically (temporary file, then rename): readers never see half a file. Indented, except the
+    lists of the keys `one_per_line`, whose items are one line each (results.json's runs: a sweep's 400 rows
+    indented took 0.14 s, Python's JSON encoder; one line each is its C encoder's, a tenth of that)."""
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=2, default=float))
+    tmp.write_text(_dumps(doc, one_per_line))
     tmp.replace(path)
+
+
+def _dumps(doc: dict, one_per_line: tuple) -> str:
+    if not any(isinstance(doc.get(k), list) and doc[k] for k in one_per_line):
+        return json.dumps(doc, indent=2, default=float)
+    parts = []
+    for key, value in doc.items():
+        if key in one_per_line and isinstance(value, list) and value:
+            body = "[\n" + ",\n".join("    " + json.dumps(v, default=float) for v in value) + "\n  ]"
+        else:
+            body = json.dumps(value, indent=2, default=float).replace("\n", "\n  ")
+        parts.append(f"  {json.dumps(key)}: {body}")
+    return "{\n" + ",\n".join(parts) + "\n}"
 
 
 SEED_MAX = 2 ** 32 - 1

@@ -279,9 +279,10 @@ def test_rows_from_the_recordings_columns_equal_rows_from_its_arrays(name, sets)
     assert (name == "wind") == bool((end < sc.sim.steps).any())
 
 
-def test_results_text_is_jsons_indented_text(tmp_path):
-    """results.json's text is json.dumps(doc, indent=2, default=float)'s after the round trip write_results made
-    before (one dump now), for numpy scalars, non-finite floats, odd keys, empties."""
+def test_results_text_is_json_with_a_run_a_line(tmp_path):
+    """results.json is the document write_results was given after a round trip through JSON (numpy scalars as
+    floats, non-finite floats, odd keys, empties): each run's row on a line of its own, the rest json.dumps(doc,
+    indent=2)'s text."""
     import numpy as np
     from ground.run import write_results
     shared = {"wind": {"w20_mps": np.float64(10.23), "on": np.bool_(True)}, "list": [1, (2, 3.5), []]}
@@ -289,9 +290,15 @@ def test_results_text_is_jsons_indented_text(tmp_path):
             for s in range(3)]
     extra = {"odd": {1: "é\n\"", 2.5: {}, None: [math.nan, math.inf, -math.inf], False: None,
                      "deep": [[[]], [{"k": -0.0}]]}}
-    doc = {"schema": "l1quad.results.v1", "runs": rows, **extra}
-    want = json.dumps(json.loads(json.dumps(doc, default=float)), indent=2, default=float)
-    assert write_results(tmp_path, rows, extra).read_text() == want
+    want = json.loads(json.dumps({"schema": "l1quad.results.v1", "runs": rows, **extra}, default=float))
+    text = write_results(tmp_path, rows, extra).read_text()
+    assert json.dumps(json.loads(text)) == json.dumps(want)  # the same document (NaN compares unequal to itself)
+    lines = text.splitlines()
+    i = lines.index('  "runs": [')
+    assert lines[i + 1:i + 4] == ["    " + json.dumps(r) + ("," if j < 2 else "") for j, r in enumerate(want["runs"])]
+    assert "\n".join(lines[:i] + ['  "runs": [],'] + lines[i + 5:]) == json.dumps(dict(want, runs=[]), indent=2)
+    empty = write_results(tmp_path / "empty", [], extra).read_text()
+    assert empty == json.dumps(dict(want, runs=[]), indent=2)
 
 
 def test_batches_are_handed_out_dearest_first_and_rows_come_back_in_order():
