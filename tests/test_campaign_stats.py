@@ -37,9 +37,10 @@ def test_the_summary_module_does_not_import_scipy_stats():
     fresh interpreter: this test file imports scipy.stats itself)."""
     import subprocess
     import sys
-    code = ("import sys; from ground.campaign import stats; stats.summarize([{'controller': 'stc', 'ise': 1.0, "
+    code = ("import sys; from ground.campaign import stats; print('scipy.special' in sys.modules); "
+            "stats.summarize([{'controller': 'stc', 'ise': 1.0, "
             "'iae': 1.0}, {'controller': 'stc', 'ise': 2.0, 'iae': 3.0, 'diverged': True}]); "
-            "print('scipy.stats' in sys.modules)")
+            "print('scipy.special' in sys.modules, 'scipy.stats' in sys.modules)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
-    assert p.stdout.strip() == "False"
+    assert p.stdout.split() == ["False", "True", "False"]  # scipy.special at the first interval (`stats.prefetch`)

@@ -115,6 +115,18 @@ def test_a_sweep_rows_parameters_name_the_controller_it_flew():
     assert rows[0]["parameters"]["autopilot"]["controller"] == "stc"
 
 
+def test_the_parent_does_its_own_work_meanwhile_while_the_workers_fly():
+    """`meanwhile` (the sweep's summary's imports, `stats.prefetch`) runs in the parent once its workers fly, not
+    before them: the workers are alive when it is called, and it is called once."""
+    import multiprocessing
+    seen = []
+    sc = scen.load("circle", [], duration_s=0.2)
+    rows, info = sweep.sweep(sc, ["stc"], [1, 2], workers=2, batch=1,
+                             meanwhile=lambda: seen.append(len(multiprocessing.active_children())))
+    assert info["batches"] == 2 and len(rows) == 2
+    assert len(seen) == 1 and seen[0] >= 1
+
+
 def test_local_workers_match_one_process():
     sc = scen.load("wind", [], duration_s=1.0)
     one, _ = sweep.sweep(sc, ["l1-nftstc"], [1, 2, 3], workers=1)

@@ -92,10 +92,10 @@ def _terminate(pool) -> None:
     pool.shutdown(wait=True, cancel_futures=True)
 
 
-def run_local(tasks, workers: int, progress):
+def run_local(tasks, workers: int, progress, meanwhile=None):
     """Tasks over `workers` local processes (in this process for one worker); rows in task order. The workers are
     forked where the platform can (they inherit the loaded kernels, see `warm_up`); Ctrl-C or a failing batch
-    stops them."""
+    stops them. `meanwhile()`, when given, runs here once they fly (what only this process needs later)."""
     if workers <= 1 or len(tasks) <= 1:
         return [run_batch(sc, c, s, progress=progress) for sc, c, s in tasks]
     methods = multiprocessing.get_all_start_methods()
@@ -105,6 +105,8 @@ def run_local(tasks, workers: int, progress):
                                initargs=(q,))
     try:
         futures = {pool.submit(_run_task, tasks[i]): i for i in dearest_first(tasks)}
+        if meanwhile is not None:
+            meanwhile()
         results = [None] * len(tasks)
         pending = set(futures)
         while pending:

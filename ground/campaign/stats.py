@@ -15,16 +15,29 @@ same floating-point operations in the same order, without importing scipy.stats 
 """
 from __future__ import annotations
 
+import functools
 import math
 import sys
 
 import numpy as np
-from scipy.special import ndtri, stdtrit
 
 CONFIDENCE = 0.95
 # scipy.stats' interval: the quantiles (1 - c) / 2 and (1 + c) / 2 (rv_continuous.interval)
 T_TAILS = ((1.0 - CONFIDENCE) / 2, (1.0 + CONFIDENCE) / 2)
-Z_WILSON = ndtri(0.5 + 0.5 * CONFIDENCE)  # scipy.stats._binomtest's two-sided z (a numpy float64, as there)
+
+
+@functools.cache
+def _special():
+    """scipy.special's `stdtrit` and Wilson's z, `ndtri`'s two-sided quantile (a numpy float64, as in
+    scipy.stats._binomtest), at the first interval: its import is 0.15 s, which a sweep's parent spends while its
+    workers fly (`prefetch`), not before them."""
+    from scipy.special import ndtri, stdtrit
+    return stdtrit, ndtri(0.5 + 0.5 * CONFIDENCE)
+
+
+def prefetch() -> None:
+    """Import now what the intervals need (`ground.campaign.executors.run_local`'s `meanwhile`)."""
+    _special()
 
 
 def mean_ci(values) -> dict:
@@ -46,6 +59,7 @@ def mean_ci(values) -> dict:
 def t_interval(df: int, loc: float, scale: float) -> tuple:
     """The 95 % interval of Student's t with `df` degrees of freedom at `loc`, `scale` > 0: scipy.stats.t.interval's
     quantile times the scale plus the location (rv_continuous.ppf), each end on its own."""
+    stdtrit = _special()[0]
     return tuple(float(stdtrit(df, q) * scale + loc) for q in T_TAILS)
 
 
@@ -55,7 +69,7 @@ def wilson(k: int, n: int) -> list[float] | None:
     if n == 0:
         return None
     k, n = int(k), int(n)
-    z = Z_WILSON
+    z = _special()[1]
     p = k / n
     denom = 2*(n + z**2)
     center = (2*n*p + z**2)/denom

@@ -37,9 +37,10 @@ def parse_workers(text) -> int:
 
 
 def sweep(sc: Scenario, controllers, seeds, *, workers: int | None = None, scheduler: str | None = None,
-          batch: int | None = None, progress=None) -> tuple[list[dict], dict]:
+          batch: int | None = None, progress=None, meanwhile=None) -> tuple[list[dict], dict]:
     """Fly every (controller, seed) of the campaign on `workers` local processes (default: the CPU count) or on
-    the Dask scheduler at `scheduler`; returns (rows ordered by controller then seed, info)."""
+    the Dask scheduler at `scheduler`; returns (rows ordered by controller then seed, info). `meanwhile()`: work of
+    this process's for later, done while the local workers fly (`executors.run_local`)."""
     from ground.campaign import executors
     from ground.campaign.batch import require_vehicle_time_faults
     require_vehicle_time_faults(sc, "l1quad sweep")
@@ -67,7 +68,7 @@ def sweep(sc: Scenario, controllers, seeds, *, workers: int | None = None, sched
         tasks = executors.make_tasks(sc, controllers, seeds, workers, batch)
         if workers > 1 and len(tasks) > 1:
             executors.warm_up(sc, controllers[0])
-        results = executors.run_local(tasks, workers, progress)
+        results = executors.run_local(tasks, workers, progress, meanwhile)
         where = f"{min(workers, len(tasks))} local process(es)"
     wall = time.perf_counter() - wall0
     rows = [r for res in results for r in res]
@@ -85,7 +86,7 @@ def cmd_sweep(args) -> int:
         from ground import scenario as scen
         from ground.progress import Progress
         from ground.run import write_results
-        from ground.campaign.stats import print_summary, summarize
+        from ground.campaign.stats import prefetch, print_summary, summarize
         seeds = scen.parse_seeds(args.seeds)
         workers = parse_workers(args.workers) if args.workers is not None else None
         controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
@@ -99,7 +100,7 @@ def cmd_sweep(args) -> int:
                                            unit="vehicle-step")
     try:
         rows, info = sweep(sc, controllers, seeds, workers=workers, scheduler=args.scheduler, batch=batch,
-                           progress=bar)
+                           progress=bar, meanwhile=prefetch)
     finally:
         if bar is not None:
             bar.close()
