@@ -13,6 +13,7 @@ from numpy.testing import assert_allclose
 
 from autopilot.laws import control as ctl
 from autopilot.laws import layout as lay
+from autopilot.laws.l1 import l1_constants
 from autopilot.laws.robust import thrust_dir
 from autopilot.laws.stages import allocate, attitude_command, command_rates, rotation, translation
 from autopilot.laws.noiseest import noise_gains
@@ -123,7 +124,7 @@ def test_translation_on_the_linear_surface_gives_the_analytic_u_eq(rng):
     x, ref = rng.normal(size=12), rng.normal(size=10)
     c[lay.C_NU_P:lay.C_NU_P + 3] = nu = rng.normal(size=3)
     u_p, dh, kept = np.zeros(3), np.zeros(9), np.zeros(9)
-    translation(Gs, c, x, ref, x, d, noise_gains(Gs[lay.G_TS]), u_p, dh, kept)
+    translation(Gs, l1_constants(Gs, 0, Gs[lay.G_TS]), c, x, ref, x, d, noise_gains(Gs[lay.G_TS]), u_p, dh, kept)
     e, ed = x[0:3] - ref[0:3], x[3:6] - ref[3:6]
     sigma = sl * e + ed
     ueq = -sl * ed + ref[6:9]
@@ -140,7 +141,7 @@ def test_rotation_torques_of_a_still_vehicle_are_the_inertia_times_the_pseudo_in
     x[6:9] = rng.normal(0.0, 0.2, 3)
     cmd = rng.normal(0.0, 0.2, 3)
     u_eta, dh = np.zeros(3), np.zeros(9)
-    U = rotation(G, c, x, x, cmd, np.zeros(3), np.zeros(3), d, u_eta, dh)
+    U = rotation(G, l1_constants(G, lay.G_ROT, G[lay.G_TS]), c, x, x, cmd, np.zeros(3), np.zeros(3), d, u_eta, dh)
     inertia = G[lay.G_IXX:lay.G_IZZ + 1]
     assert_allclose(U, inertia * u_eta, rtol=EPS)  # the rates are zero: no coupling, no gyroscopic term
     assert_allclose(d[lay.D_EE:lay.D_EE + 3], x[6:9] - cmd, rtol=0, atol=EPS)

@@ -14,8 +14,9 @@ from numba import njit
 
 from autopilot.laws import robust
 from autopilot.laws.layout import *  # noqa: F403 (the index constants, where the law's callers have always found them)
-from autopilot.laws.layout import (C_INIT, C_WPREV, D_F, D_SAT, D_UWRENCH, G_G, G_L1IN_E,
+from autopilot.laws.layout import (C_INIT, C_WPREV, D_F, D_SAT, D_UWRENCH, G_G, G_L1IN_E, G_ROT,
     G_L1IN_P, G_L1ORD_P, G_SMITH, G_TS, L1_INPUT_COMMAND, NC, SMITH_OFF)
+from autopilot.laws.l1 import l1_constants
 from autopilot.laws.stages import (allocate, attitude_command, command_rates,
     rotation, seed_predictors, sliding_axis, translation)
 from autopilot.laws.noiseest import noise_gains
@@ -46,6 +47,7 @@ def _vehicles(G, C, Y, R, W, D, work):
     robust_memory = buffered or G[G_L1ORD_P] > 1.5
     rate_pole = robust.rate_filter_gain(G)
     ngains = noise_gains(ts)
+    l1p, l1e = l1_constants(G, 0, ts), l1_constants(G, G_ROT, ts)  # (each vehicle's exp of the same numbers before)
     dh, dh_kept, u_p, u_eta = work[0:9], work[9:18], work[18:21], work[21:24]
     eta_cmd, rate_cmd, acc_cmd = work[24:27], work[27:30], work[30:33]
     x_ahead, ref_ahead, scratch3 = work[33:45], work[45:55], work[55:58]
@@ -60,10 +62,10 @@ def _vehicles(G, C, Y, R, W, D, work):
             x, ref = x_ahead, ref_ahead
         if c[C_INIT] < 0.5:
             seed_predictors(c, y)
-        translation(G, c, x, ref, y, d, ngains, u_p, dh, dh_kept)
+        translation(G, l1p, c, x, ref, y, d, ngains, u_p, dh, dh_kept)
         U1 = attitude_command(G, u_p, x[8], ref[9], eta_cmd)
         command_rates(G, c, rate_pole, eta_cmd, rate_cmd, acc_cmd, d)
-        U2, U3, U4 = rotation(G, c, x, y, eta_cmd, rate_cmd, acc_cmd, d, u_eta, dh)
+        U2, U3, U4 = rotation(G, l1e, c, x, y, eta_cmd, rate_cmd, acc_cmd, d, u_eta, dh)
         c[C_INIT] = 1.0
         d[D_UWRENCH], d[D_UWRENCH + 1], d[D_UWRENCH + 2], d[D_UWRENCH + 3] = U1, U2, U3, U4
         d[D_SAT] = allocate(G, U1, U2, U3, U4, d, D_F, W, v)

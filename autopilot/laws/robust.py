@@ -9,7 +9,7 @@ import math
 
 from numba import njit
 
-from autopilot.laws.l1 import l1_predict
+from autopilot.laws.l1 import l1_constants, l1_predict
 from autopilot.laws.layout import (B_T, B_UE, B_UP, BUF_W, C_BIDX, C_BLEND, C_BUF, C_DELAY, C_LAG, C_LPF2_P,
                                    C_LPF_E, C_LPF_P, C_RINIT, C_VNOISE, C_XHAT_E, C_XHAT_P, D_F, G_B, G_BLEND_WB, G_D,
                                    G_DELAY, G_G, G_IXX, G_IYY, G_IZZ, G_L, G_L1IN_E, G_L1IN_P, G_L1ORD_P,
@@ -213,7 +213,7 @@ def actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e, w):
     c[C_LAG], tv, _ = _lag(c[C_LAG], c[bo + B_T], el, mv, mp)
     mode_p, mode_e = int(G[G_L1IN_P]), int(G[G_L1IN_E])
     if mode_p == L1_INPUT_DELAYED:
-        l1_predict(G, 0, c, C_XHAT_P, y, 0, c, bo + B_UP, l1p, ts)
+        l1_predict(l1_constants(G, 0, ts), c, C_XHAT_P, y, 0, c, bo + B_UP, l1p)
     elif mode_p == L1_INPUT_ACTUATOR:
         h = 0.5 * ts
         nx, ny, nz = thrust_dir(y[6] + h * y[9], y[7] + h * y[10], y[8] + h * y[11])
@@ -223,10 +223,10 @@ def actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e, w):
             for i in range(3):
                 c[C_BLEND + i] = eb * c[C_BLEND + i] + (1.0 - eb) * (c[bo + B_UP + i] - w[i])
                 w[i] += c[C_BLEND + i]
-        l1_predict(G, 0, c, C_XHAT_P, y, 0, w, 0, l1p, ts)
+        l1_predict(l1_constants(G, 0, ts), c, C_XHAT_P, y, 0, w, 0, l1p)
     for i in range(3):
         c[C_LAG + 1 + i], w[i], _ = _lag(c[C_LAG + 1 + i], c[bo + B_UE + i], el, mv, mp)
     if mode_e == L1_INPUT_DELAYED:
-        l1_predict(G, G_ROT, c, C_XHAT_E, y, 6, c, bo + B_UE, l1e, ts)
+        l1_predict(l1_constants(G, G_ROT, ts), c, C_XHAT_E, y, 6, c, bo + B_UE, l1e)
     elif mode_e == L1_INPUT_ACTUATOR:
-        l1_predict(G, G_ROT, c, C_XHAT_E, y, 6, w, 0, l1e, ts)
+        l1_predict(l1_constants(G, G_ROT, ts), c, C_XHAT_E, y, 6, w, 0, l1e)

@@ -64,11 +64,12 @@ def seed_predictors(c, y):
 
 
 @njit(cache=True, inline="always")
-def translation(G, c, x, ref, y, d, noise_gains, u_p, dh, dh_kept):
+def translation(G, l1k, c, x, ref, y, d, noise_gains, u_p, dh, dh_kept):
     """The position loop: sliding surface and super-twisting per axis on the state x (12) against the reference ref
-    (10), the L1 adaptation on the measurement y (its filter in two stages with the robust profile's
-    G_L1ORD_P = 2). u_p (3) <- the pseudo-input u_eq + u_st + u_L1; dh (9) <- d_hat_m, d_hat_um, u_L1, which go
-    into dh_kept when the predictor is advanced after the mixing (`robust.actuated`), else advanced here."""
+    (10), the L1 adaptation (its constants l1k: `l1.l1_constants` of loop 0) on the measurement y (its filter in
+    two stages with the robust profile's G_L1ORD_P = 2). u_p (3) <- the pseudo-input u_eq + u_st + u_L1; dh (9) <-
+    d_hat_m, d_hat_um, u_L1, which go into dh_kept when the predictor is advanced after the mixing
+    (`robust.actuated`), else advanced here."""
     ts = G[G_TS]
     surface = int(G[G_SURFACE])
     l1_on = G[G_L1] > 0.5
@@ -83,7 +84,7 @@ def translation(G, c, x, ref, y, d, noise_gains, u_p, dh, dh_kept):
         d[D_UEQP + i] = ueq
         d[D_USTP + i] = ust
         u_p[i] = ueq + ust
-    l1_estimate(G, 0, c, C_XHAT_P, C_LPF_P, y, 0, l1_on, ts, dh)  # on the measurement itself
+    l1_estimate(l1k, c, C_XHAT_P, C_LPF_P, y, 0, l1_on, dh)  # on the measurement itself
     if G[G_L1ORD_P] > 1.5:  # a second filter stage, led as far as the velocity noise allows
         robust.second_stage(G, c, robust.lead_gain(G, c, y[3:6], noise_gains), l1_on, dh)
     for i in range(3):
@@ -94,7 +95,7 @@ def translation(G, c, x, ref, y, d, noise_gains, u_p, dh, dh_kept):
         for i in range(9):
             dh_kept[i] = dh[i]
     else:
-        l1_predict(G, 0, c, C_XHAT_P, y, 0, u_p, 0, dh, ts)
+        l1_predict(l1k, c, C_XHAT_P, y, 0, u_p, 0, dh)
 
 
 @njit(cache=True, inline="always")
@@ -140,11 +141,11 @@ def command_rates(G, c, pole, eta_cmd, rate_cmd, acc_cmd, d):
 
 
 @njit(cache=True, inline="always")
-def rotation(G, c, x, y, eta_cmd, rate_cmd, acc_cmd, d, u_eta, dh):
+def rotation(G, l1k, c, x, y, eta_cmd, rate_cmd, acc_cmd, d, u_eta, dh):
     """The attitude loop: sliding surface and super-twisting per axis on the angles and rates of x (12) against the
-    command, the L1 adaptation on the measurement y, then the feedback linearization of the rotation with the
-    previous rotor commands' gyroscopic term. u_eta (3) <- the pseudo-input; dh (9) <- as `translation`'s;
-    returns the body torques (U2, U3, U4)."""
+    command, the L1 adaptation (constants l1k, of loop G_ROT) on the measurement y, then the feedback linearization
+    of the rotation with the previous rotor commands' gyroscopic term. u_eta (3) <- the pseudo-input; dh (9) <- as
+    `translation`'s; returns the body torques (U2, U3, U4)."""
     ts = G[G_TS]
     surface = int(G[G_SURFACE])
     for i in range(3):
@@ -160,13 +161,13 @@ def rotation(G, c, x, y, eta_cmd, rate_cmd, acc_cmd, d, u_eta, dh):
         d[D_EE + i] = e
         u_eta[i] = ueq + ust
     # the rotation predictor works on unwrapped yaw relative to the measurement: use eta as measured
-    l1_estimate(G, G_ROT, c, C_XHAT_E, C_LPF_E, y, 6, G[G_L1] > 0.5, ts, dh)
+    l1_estimate(l1k, c, C_XHAT_E, C_LPF_E, y, 6, G[G_L1] > 0.5, dh)
     for i in range(3):
         u_eta[i] += dh[6 + i]
         d[D_UL1E + i] = dh[6 + i]
         d[D_DHE + i] = dh[i]
     if int(G[G_L1IN_E]) == L1_INPUT_COMMAND:
-        l1_predict(G, G_ROT, c, C_XHAT_E, y, 6, u_eta, 0, dh, ts)
+        l1_predict(l1k, c, C_XHAT_E, y, 6, u_eta, 0, dh)
     Ixx, Iyy, Izz, Jr = G[G_IXX], G[G_IYY], G[G_IZZ], G[G_JR]
     rotor_sum = c[C_WPREV + 1] + c[C_WPREV + 3] - c[C_WPREV] - c[C_WPREV + 2]  # Omega of the gyroscopic term
     phi_rate, theta_rate, psi_rate = x[9], x[10], x[11]
