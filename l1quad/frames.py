@@ -45,6 +45,7 @@ def _row_loop(fn):
     _ROW_LOOPS.add(fn.__name__)
     return _kernel(fn)
 
+
 __all__ = [
     "zup_to_ned", "ned_to_zup", "euler_zup_to_ned", "euler_ned_to_zup", "quat_zup_to_ned", "quat_ned_to_zup",
     "quat_from_euler", "euler_from_quat", "body_rates_from_euler_rates", "euler_rates_from_body_rates",
@@ -259,7 +260,7 @@ def __getattr__(name: str):
     from numba import njit
     g = globals()
     for n, fn in _KERNELS.items():
-        g.setdefault(n, njit(cache=True, _nrt=n not in _ROW_LOOPS)(fn))
+        g.setdefault(n, njit(cache=True, **({"_nrt": False} if n in _ROW_LOOPS else {}))(fn))
     return g[name]
 
 
