@@ -72,7 +72,7 @@ def _vehicles(G, C, Y, R, W, D, work):
         for i in range(4):
             c[C_WPREV + i] = W[v, i]
         if buffered:
-            robust.actuated(G, c, d, u_p, u_eta, U2, U3, U4, nd, y, dh_kept, dh, scratch3)
+            robust.actuated(G, l1p, l1e, c, d, u_p, u_eta, U2, U3, U4, nd, y, dh_kept, dh, scratch3)
 
 
 def new_state(n: int = 1) -> np.ndarray:

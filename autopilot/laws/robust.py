@@ -9,11 +9,11 @@ import math
 
 from numba import njit
 
-from autopilot.laws.l1 import l1_constants, l1_predict
+from autopilot.laws.l1 import l1_predict
 from autopilot.laws.layout import (B_T, B_UE, B_UP, BUF_W, C_BIDX, C_BLEND, C_BUF, C_DELAY, C_LAG, C_LPF2_P,
                                    C_LPF_E, C_LPF_P, C_RINIT, C_VNOISE, C_XHAT_E, C_XHAT_P, D_F, G_B, G_BLEND_WB, G_D,
                                    G_DELAY, G_G, G_IXX, G_IYY, G_IZZ, G_L, G_L1IN_E, G_L1IN_P, G_L1ORD_P,
-                                   G_LEAD_NOISE, G_LEAD_P, G_M, G_RATE_TAU, G_ROT, G_TC, G_TS, G_WC,
+                                   G_LEAD_NOISE, G_LEAD_P, G_M, G_RATE_TAU, G_TC, G_TS, G_WC,
                                    L1_INPUT_ACTUATOR, L1_INPUT_DELAYED, NBUF, NOISE_STATE, SMITH_ACTUATOR)
 from autopilot.laws.noiseest import velocity_noise
 
@@ -202,10 +202,11 @@ def _record(G, c, d, up, ue, U2, U3, U4):
 
 
 @njit(cache=True, _nrt=False)  # (`control._NO_NRT`)
-def actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e, w):
+def actuated(G, kp, ke, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e, w):
     """After the mixing: this period's achieved inputs into the ring buffer, the rotor-lag model advanced with the
-    inputs that acted on the measured state (nd periods old), and the L1 predictors fed as G_L1IN_P / G_L1IN_E say
-    (y: the measurement; l1p, l1e: this step's translation and rotation d_hat; w: scratch (3,))."""
+    inputs that acted on the measured state (nd periods old), and the L1 predictors (their constants kp, ke:
+    `l1.l1_constants`) fed as G_L1IN_P / G_L1IN_E say (y: the measurement; l1p, l1e: this step's translation and
+    rotation d_hat; w: scratch (3,))."""
     ts = G[G_TS]
     idx = _record(G, c, d, up, ue, U2, U3, U4)
     bo = C_BUF + ((idx - nd) % NBUF) * BUF_W  # the acting entry: this one when nd = 0
@@ -213,7 +214,7 @@ def actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e, w):
     c[C_LAG], tv, _ = _lag(c[C_LAG], c[bo + B_T], el, mv, mp)
     mode_p, mode_e = int(G[G_L1IN_P]), int(G[G_L1IN_E])
     if mode_p == L1_INPUT_DELAYED:
-        l1_predict(l1_constants(G, 0, ts), c, C_XHAT_P, y, 0, c, bo + B_UP, l1p)
+        l1_predict(kp, c, C_XHAT_P, y, 0, c, bo + B_UP, l1p)
     elif mode_p == L1_INPUT_ACTUATOR:
         h = 0.5 * ts
         nx, ny, nz = thrust_dir(y[6] + h * y[9], y[7] + h * y[10], y[8] + h * y[11])
@@ -223,10 +224,10 @@ def actuated(G, c, d, up, ue, U2, U3, U4, nd, y, l1p, l1e, w):
             for i in range(3):
                 c[C_BLEND + i] = eb * c[C_BLEND + i] + (1.0 - eb) * (c[bo + B_UP + i] - w[i])
                 w[i] += c[C_BLEND + i]
-        l1_predict(l1_constants(G, 0, ts), c, C_XHAT_P, y, 0, w, 0, l1p)
+        l1_predict(kp, c, C_XHAT_P, y, 0, w, 0, l1p)
     for i in range(3):
         c[C_LAG + 1 + i], w[i], _ = _lag(c[C_LAG + 1 + i], c[bo + B_UE + i], el, mv, mp)
     if mode_e == L1_INPUT_DELAYED:
-        l1_predict(l1_constants(G, G_ROT, ts), c, C_XHAT_E, y, 6, c, bo + B_UE, l1e)
+        l1_predict(ke, c, C_XHAT_E, y, 6, c, bo + B_UE, l1e)
     elif mode_e == L1_INPUT_ACTUATOR:
-        l1_predict(l1_constants(G, G_ROT, ts), c, C_XHAT_E, y, 6, w, 0, l1e)
+        l1_predict(ke, c, C_XHAT_E, y, 6, w, 0, l1e)
