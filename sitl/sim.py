@@ -28,6 +28,7 @@ from sitl.environment.wind import DrydenWindBatch
 # of each row view protect nothing there (33 increments and decrements a vehicle-step in the wind's, docs/speed.md).
 _NO_NRT = dict(cache=True, _nrt=False)
 
+
 @njit(**_NO_NRT)
 def wind_inputs(model, S, U, PP, WP, W, N, WA, NA, WIND, dt):
     """Wind of the period starting now for every vehicle: the Dryden model (`sitl.environment.wind`, state rows W, noise
