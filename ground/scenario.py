@@ -268,8 +268,9 @@ def write_json(path: Path, doc: dict, one_per_line: tuple = ()) -> None:
 
 
 def _dumps(doc: dict, one_per_line: tuple) -> str:
-    if not any(isinstance(doc.get(k), list) and doc[k] for k in one_per_line):
-        return json.dumps(doc, indent=2, default=float)
+    """`json.dumps(doc, indent=2)`'s text, the items of `one_per_line`'s lists a line each."""
+    if not doc:
+        return "{}"
     parts = []
     for key, value in doc.items():
         if key in one_per_line and isinstance(value, list) and value:
